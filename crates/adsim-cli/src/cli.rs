@@ -1,0 +1,23 @@
+//! The clap definitions: one variant per subcommand, whose `Args` live in `cmd/<name>.rs`.
+
+use clap::{Parser, Subcommand};
+
+use crate::cmd;
+
+/// adsim: attitude determination for satellite attitude simulators and ADCS benches.
+#[derive(Debug, Parser)]
+#[command(name = "adsim", version, about, long_about = None)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    #[doc(hidden)]
+    #[command(hide = true)]
+    Version(cmd::version::Args),
+}

@@ -1,0 +1,12 @@
+//! One module per subcommand: its `Args` and `run(args) -> anyhow::Result<()>`.
+
+use crate::cli::Command;
+
+pub mod version;
+
+/// Dispatches a parsed command.
+pub fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Version(args) => version::run(args),
+    }
+}

@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# Installs everything adsim needs on a fresh machine (idempotent, quick when already done):
+# rust targets and components, the apt packages of the static build, and a Python venv (.venv)
+# with the build and test packages. Nothing else has to be installed by hand.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+log() { printf '[setup] %s\n' "$*" >&2; }
+
+# Rust: the bare-metal target proves adsim-core is no_std; musl gives the static binary.
+if command -v rustup >/dev/null 2>&1; then
+  installed=$(rustup target list --installed)
+  for t in thumbv7em-none-eabihf x86_64-unknown-linux-musl; do
+    grep -qx "$t" <<<"$installed" || { log "rustup target add $t"; rustup target add "$t"; }
+  done
+  comps=$(rustup component list --installed)
+  for c in rustfmt clippy; do
+    grep -q "^$c" <<<"$comps" || { log "rustup component add $c"; rustup component add "$c"; }
+  done
+fi
+
+# apt: musl-gcc for the static build (mcap's zstd compiles C).
+need_apt=()
+command -v musl-gcc >/dev/null 2>&1 || need_apt+=(musl-tools)
+if [ ${#need_apt[@]} -gt 0 ]; then
+  SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  log "apt-get install ${need_apt[*]}"
+  $SUDO apt-get update -qq >/dev/null
+  DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${need_apt[@]}" >/dev/null
+fi
+
+# Python: a project venv with the build backend and the test/peer packages.
+PY=${PYTHON:-python3}
+if [ ! -x .venv/bin/python ]; then
+  log "creating .venv"
+  "$PY" -m venv .venv
+fi
+stamp=.venv/.adsim-requirements
+if ! cmp -s scripts/requirements-dev.txt "$stamp" 2>/dev/null; then
+  log "pip install -r scripts/requirements-dev.txt"
+  .venv/bin/python -m pip install -q --upgrade pip
+  .venv/bin/python -m pip install -q -r scripts/requirements-dev.txt
+  cp scripts/requirements-dev.txt "$stamp"
+fi
+log "ready"
