@@ -1,0 +1,566 @@
+//! Vehicle motion of the simulated scenarios: a pure, seeded function of time.
+//!
+//! Each trajectory gives, at any time since the start of the run, the position, the attitude
+//! (`ned_from_body`), the body angular rate and the body specific force. The rate is the exact
+//! derivative of the attitude (central difference of the quaternion), and the specific force is
+//! `R(q)ᵀ (a_ned − g_ned)` with the vehicle's acceleration `a_ned`, so the simulated sensors are
+//! consistent with the attitude truth.
+
+use core::f64::consts::PI;
+
+use adsim_core::math::{UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+
+/// The experiment's start, end and events, in GPS seconds of day (DESIGN.md, "The paper's numbers").
+pub mod street_times {
+    /// Start of the first leg (and of the run).
+    pub const START_GPS_SOD: f64 = 51_270.0;
+    /// The trailer stands at the start, facing opposite to the motion, until here.
+    pub const TURN_GPS_SOD: f64 = 51_316.0;
+    /// Start of the second leg (at the main gate).
+    pub const LEG2_GPS_SOD: f64 = 51_538.0;
+    /// Start of the third leg (the way back).
+    pub const LEG3_GPS_SOD: f64 = 51_657.0;
+    /// End of the run (the paper gives no end; the way back takes as long as the way out).
+    pub const END_GPS_SOD: f64 = 51_900.0;
+}
+
+/// The southeast gate (start): latitude, longitude (degrees), WGS-84 height (m).
+pub const SOUTHEAST_GATE: [f64; 3] = [-23.208_449_75, -45.861_381_41, 609.222];
+/// The main gate (far end of the path).
+pub const MAIN_GATE: [f64; 3] = [-23.211_876_49, -45.857_605_08, 613.866];
+
+/// WGS-84 semi-major axis and first eccentricity squared.
+const WGS84_A_M: f64 = 6_378_137.0;
+const WGS84_E2: f64 = 6.694_379_990_14e-3;
+
+/// The state of the vehicle at one instant.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct VehicleState {
+    /// Latitude (deg), WGS-84.
+    pub lat_deg: f64,
+    /// Longitude (deg).
+    pub lon_deg: f64,
+    /// Ellipsoidal height (m).
+    pub height_m: f64,
+    /// Attitude: body (FRD) in NED.
+    pub ned_from_body: UnitQuaternion<f64>,
+    /// Body angular rate (rad/s).
+    pub rate_in_body_rps: Vector3<f64>,
+    /// Specific force in the body frame (m/s²), without sensor errors; gravity `g_mps2` downward.
+    pub specific_force_in_body_mps2: Vector3<f64>,
+    /// Speed over ground (m/s).
+    pub speed_mps: f64,
+    /// Velocity in NED (m/s).
+    pub velocity_ned_mps: Vector3<f64>,
+    /// True when the vehicle is at rest (no translation, no rotation).
+    pub at_rest: bool,
+}
+
+/// Euler angles plus translation of the vehicle, before the rate and specific force are derived.
+#[derive(Copy, Clone, Debug)]
+struct Pose {
+    roll_rad: f64,
+    pitch_rad: f64,
+    heading_rad: f64,
+    /// North, east offsets from the start (m) and height (m).
+    north_m: f64,
+    east_m: f64,
+    height_m: f64,
+    velocity_ned_mps: Vector3<f64>,
+    accel_ned_mps2: Vector3<f64>,
+    /// 0 at rest, 1 at cruise speed: scales vibration.
+    vibration: f64,
+    at_rest: bool,
+}
+
+/// A sum of sinusoids with seeded phases: road undulation and vibration.
+#[derive(Clone, Debug)]
+struct Ripple {
+    /// (amplitude, angular frequency per unit of the argument, phase)
+    terms: Vec<(f64, f64, f64)>,
+}
+
+impl Ripple {
+    fn new(rng: &mut StdRng, amplitudes: &[f64], periods: &[f64]) -> Ripple {
+        let terms = amplitudes
+            .iter()
+            .zip(periods)
+            .map(|(&a, &p)| (a, 2.0 * PI / p, rng.random_range(0.0..2.0 * PI)))
+            .collect();
+        Ripple { terms }
+    }
+    fn at(&self, x: f64) -> f64 {
+        self.terms.iter().map(|&(a, w, ph)| a * (w * x + ph).sin()).sum()
+    }
+    /// Derivative with respect to `x`.
+    fn rate(&self, x: f64) -> f64 {
+        self.terms.iter().map(|&(a, w, ph)| a * w * (w * x + ph).cos()).sum()
+    }
+}
+
+/// Smooth step 0 → 1 over [0, 1] with zero end slopes: `(1 − cos πu)/2`, and its derivatives.
+fn smooth_step(u: f64) -> (f64, f64, f64) {
+    if u <= 0.0 {
+        (0.0, 0.0, 0.0)
+    } else if u >= 1.0 {
+        (1.0, 0.0, 0.0)
+    } else {
+        (
+            0.5 * (1.0 - (PI * u).cos()),
+            0.5 * PI * (PI * u).sin(),
+            0.5 * PI * PI * (PI * u).cos(),
+        )
+    }
+}
+
+/// Which scenario a trajectory follows.
+#[derive(Clone, Debug)]
+enum Kind {
+    Street(Street),
+    Table(Table),
+}
+
+/// A simulated vehicle motion.
+#[derive(Clone, Debug)]
+pub struct Trajectory {
+    kind: Kind,
+    origin: [f64; 3],
+    vib_roll: Ripple,
+    vib_pitch: Ripple,
+    vib_accel: [Ripple; 3],
+}
+
+/// The street run: towed trailer, out to the main gate and back.
+#[derive(Clone, Debug)]
+struct Street {
+    /// Heading of the path from the southeast gate to the main gate (rad).
+    path_heading_rad: f64,
+    path_length_m: f64,
+    /// Road gradient along the path (dh/ds).
+    gradient: f64,
+    cruise_mps: f64,
+    pitch_ripple: Ripple,
+    roll_ripple: Ripple,
+    camber_rad: f64,
+}
+
+/// One held pose of the air-bearing table.
+#[derive(Copy, Clone, Debug)]
+struct TablePose {
+    roll_rad: f64,
+    pitch_rad: f64,
+    yaw_rate_rps: f64,
+}
+
+/// The air-bearing table: free yaw, tilts up to ±30°, held poses with smooth transitions.
+#[derive(Clone, Debug)]
+struct Table {
+    poses: Vec<TablePose>,
+    initial_heading_rad: f64,
+}
+
+/// Street timing (seconds since the run start).
+const TURN_S: f64 = 20.0;
+const RAMP_S: f64 = 20.0;
+const DRIVE_S: f64 = 194.0;
+/// Lateral acceleration per unit yaw rate while the trailer is swung round (m/s per rad/s).
+const TURN_SWEEP_MPS: f64 = 0.5;
+/// Table: hold and transition durations (s).
+const TABLE_HOLD_S: f64 = 10.0;
+const TABLE_MOVE_S: f64 = 3.0;
+
+impl Trajectory {
+    /// The street run of the experiment, seeded.
+    pub fn street(seed: u64) -> Trajectory {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x5747_5245_4554);
+        let [n, e] = local_offset_m(SOUTHEAST_GATE, MAIN_GATE);
+        let path_length_m = n.hypot(e);
+        let gradient = (MAIN_GATE[2] - SOUTHEAST_GATE[2]) / path_length_m;
+        let v_ramped = DRIVE_S - RAMP_S; // distance = v · (drive − ramp) with two half-ramps
+        let street = Street {
+            path_heading_rad: e.atan2(n).rem_euclid(2.0 * PI),
+            path_length_m,
+            gradient,
+            cruise_mps: path_length_m / v_ramped,
+            pitch_ripple: Ripple::new(&mut rng, &[0.20_f64.to_radians(), 0.12_f64.to_radians(), 0.06_f64.to_radians()], &[83.0, 31.0, 11.0]),
+            roll_ripple: Ripple::new(&mut rng, &[0.25_f64.to_radians(), 0.10_f64.to_radians()], &[57.0, 17.0]),
+            camber_rad: 0.4_f64.to_radians(),
+        };
+        Self::with(Kind::Street(street), SOUTHEAST_GATE, &mut rng, 1.0)
+    }
+
+    /// The air-bearing table, seeded (poses fixed, vibration phases and start heading seeded).
+    pub fn table(seed: u64) -> Trajectory {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x5441_424c_45);
+        const POSES_DEG: [(f64, f64); 12] = [
+            (0.0, 0.0),
+            (25.0, 0.0),
+            (-25.0, 0.0),
+            (0.0, 25.0),
+            (0.0, -25.0),
+            (20.0, 20.0),
+            (-20.0, 20.0),
+            (20.0, -20.0),
+            (-20.0, -20.0),
+            (30.0, 5.0),
+            (-5.0, 30.0),
+            (10.0, -30.0),
+        ];
+        let poses = POSES_DEG
+            .iter()
+            .enumerate()
+            .map(|(i, &(r, p))| TablePose {
+                roll_rad: r.to_radians(),
+                pitch_rad: p.to_radians(),
+                yaw_rate_rps: if i % 2 == 0 { 15.0_f64 } else { -12.0 }.to_radians(),
+            })
+            .collect();
+        let table = Table { poses, initial_heading_rad: rng.random_range(0.0..2.0 * PI) };
+        // An air bearing is smooth: a tenth of the trailer's vibration.
+        Self::with(Kind::Table(table), SOUTHEAST_GATE, &mut rng, 0.1)
+    }
+
+    fn with(kind: Kind, origin: [f64; 3], rng: &mut StdRng, vib: f64) -> Trajectory {
+        let deg = |x: f64| (x * vib).to_radians();
+        Trajectory {
+            kind,
+            origin,
+            vib_roll: Ripple::new(rng, &[deg(0.04), deg(0.02)], &[1.0 / 4.3, 1.0 / 9.1]),
+            vib_pitch: Ripple::new(rng, &[deg(0.05), deg(0.02)], &[1.0 / 3.7, 1.0 / 7.9]),
+            vib_accel: [
+                Ripple::new(rng, &[0.04 * vib, 0.02 * vib], &[1.0 / 5.3, 1.0 / 11.7]),
+                Ripple::new(rng, &[0.05 * vib, 0.02 * vib], &[1.0 / 6.1, 1.0 / 13.3]),
+                Ripple::new(rng, &[0.12 * vib, 0.05 * vib], &[1.0 / 8.3, 1.0 / 14.9]),
+            ],
+        }
+    }
+
+    /// The scenario's natural length (s).
+    pub fn natural_duration_s(&self) -> f64 {
+        match &self.kind {
+            Kind::Street(_) => street_times::END_GPS_SOD - street_times::START_GPS_SOD,
+            Kind::Table(t) => t.poses.len() as f64 * (TABLE_HOLD_S + TABLE_MOVE_S),
+        }
+    }
+
+    /// The start position (lat, lon in degrees, height in m).
+    pub fn origin(&self) -> [f64; 3] {
+        self.origin
+    }
+
+    /// The state at `t_s` seconds after the start of the run.
+    pub fn state(&self, t_s: f64) -> VehicleState {
+        const H_S: f64 = 1e-3;
+        let pose = self.pose(t_s);
+        let q = self.attitude(&pose, t_s);
+        let q_before = self.attitude(&self.pose(t_s - H_S), t_s - H_S);
+        let q_after = self.attitude(&self.pose(t_s + H_S), t_s + H_S);
+        // q(t+h) = q(t−h) ⊗ exp(ω·2h/2): ω in the body frame.
+        let rate_in_body_rps = (q_before.inverse() * q_after).scaled_axis() / (2.0 * H_S);
+        let v = pose.vibration;
+        let vib = Vector3::new(
+            v * self.vib_accel[0].at(t_s),
+            v * self.vib_accel[1].at(t_s),
+            v * self.vib_accel[2].at(t_s),
+        );
+        let (lat_deg, lon_deg) = geodetic_from_offset(self.origin, pose.north_m, pose.east_m);
+        let g = gravity_mps2(lat_deg, pose.height_m);
+        let f_ned = pose.accel_ned_mps2 - Vector3::new(0.0, 0.0, g);
+        let specific_force_in_body_mps2 = q.inverse() * f_ned + vib;
+        VehicleState {
+            lat_deg,
+            lon_deg,
+            height_m: pose.height_m,
+            ned_from_body: q,
+            rate_in_body_rps,
+            specific_force_in_body_mps2,
+            speed_mps: pose.velocity_ned_mps.xy().norm(),
+            velocity_ned_mps: pose.velocity_ned_mps,
+            at_rest: pose.at_rest,
+        }
+    }
+
+    fn attitude(&self, pose: &Pose, t_s: f64) -> UnitQuaternion<f64> {
+        let v = pose.vibration;
+        let roll = pose.roll_rad + v * self.vib_roll.at(t_s);
+        let pitch = pose.pitch_rad + v * self.vib_pitch.at(t_s);
+        euler_321(roll, pitch, pose.heading_rad)
+    }
+
+    fn pose(&self, t_s: f64) -> Pose {
+        match &self.kind {
+            Kind::Street(s) => s.pose(t_s, self.origin[2]),
+            Kind::Table(t) => t.pose(t_s, self.origin[2]),
+        }
+    }
+}
+
+impl Street {
+    /// Heading (rad) and yaw rate at `t_s`, and whether the trailer is being turned.
+    fn heading(&self, t_s: f64) -> (f64, f64, f64) {
+        use street_times::*;
+        let back = (self.path_heading_rad + PI).rem_euclid(2.0 * PI);
+        let turn1 = TURN_GPS_SOD - START_GPS_SOD;
+        let turn2 = LEG2_GPS_SOD - START_GPS_SOD + 52.0;
+        // Both turns clockwise (+180°): together they sweep the whole circle.
+        let (s1, d1, dd1) = smooth_step((t_s - turn1) / TURN_S);
+        let (s2, d2, dd2) = smooth_step((t_s - turn2) / TURN_S);
+        let heading = back + PI * (s1 + s2);
+        (heading.rem_euclid(2.0 * PI), PI * (d1 + d2) / TURN_S, PI * (dd1 + dd2) / (TURN_S * TURN_S))
+    }
+
+    /// Distance along the path from the southeast gate, speed along the path (signed), and
+    /// acceleration along the path.
+    fn along(&self, t_s: f64) -> (f64, f64, f64) {
+        use street_times::*;
+        let out_start = TURN_GPS_SOD - START_GPS_SOD + TURN_S;
+        let back_start = LEG3_GPS_SOD - START_GPS_SOD;
+        let (d_out, v_out, a_out) = self.drive(t_s - out_start);
+        let (d_back, v_back, a_back) = self.drive(t_s - back_start);
+        (d_out - d_back, v_out - v_back, a_out - a_back)
+    }
+
+    /// A drive of `DRIVE_S` seconds starting at 0: smooth ramps up and down, cruise between.
+    fn drive(&self, u_s: f64) -> (f64, f64, f64) {
+        let v = self.cruise_mps;
+        if u_s <= 0.0 {
+            return (0.0, 0.0, 0.0);
+        }
+        if u_s >= DRIVE_S {
+            return (self.path_length_m, 0.0, 0.0);
+        }
+        // Speed profile: v·step(u/R) − v·step((u − (D − R))/R); its integral in closed form.
+        let ramp_dist = |x: f64| -> f64 {
+            // ∫0^x step(τ/R) dτ
+            if x <= 0.0 {
+                0.0
+            } else if x >= RAMP_S {
+                x - RAMP_S / 2.0
+            } else {
+                0.5 * (x - RAMP_S / PI * (PI * x / RAMP_S).sin())
+            }
+        };
+        let (s_up, ds_up, _) = smooth_step(u_s / RAMP_S);
+        let (s_dn, ds_dn, _) = smooth_step((u_s - (DRIVE_S - RAMP_S)) / RAMP_S);
+        let speed = v * (s_up - s_dn);
+        let accel = v * (ds_up - ds_dn) / RAMP_S;
+        let dist = v * (ramp_dist(u_s) - ramp_dist(u_s - (DRIVE_S - RAMP_S)));
+        (dist.min(self.path_length_m), speed, accel)
+    }
+
+    fn pose(&self, t_s: f64, start_height_m: f64) -> Pose {
+        let (heading, yaw_rate, _) = self.heading(t_s);
+        let (s, v, a) = self.along(t_s);
+        let (sp, cp) = self.path_heading_rad.sin_cos();
+        let dir = Vector3::new(cp, sp, 0.0);
+        let rel = heading - self.path_heading_rad;
+        // Facing the main gate: +1; facing back: −1 (smoothly through the turns).
+        let facing = rel.cos();
+        let pitch = (self.gradient * facing).atan() + facing * self.pitch_ripple.at(s);
+        let roll = self.gradient * rel.sin() + self.camber_rad + self.roll_ripple.at(s);
+        let height_m = start_height_m + self.gradient * s;
+        let mut velocity = dir * v;
+        velocity.z = -self.gradient * v;
+        // Along-path acceleration, plus the sideways push while the trailer is swung round.
+        let (sh, ch) = heading.sin_cos();
+        let right = Vector3::new(-sh, ch, 0.0);
+        let mut accel = dir * a + right * (TURN_SWEEP_MPS * yaw_rate);
+        accel.z = -self.gradient * a;
+        let moving = v.abs() / self.cruise_mps;
+        let turning = (yaw_rate / (PI / 2.0 * PI / TURN_S)).abs();
+        Pose {
+            roll_rad: roll,
+            pitch_rad: pitch,
+            heading_rad: heading,
+            north_m: s * cp,
+            east_m: s * sp,
+            height_m,
+            velocity_ned_mps: velocity,
+            accel_ned_mps2: accel,
+            vibration: moving.max(0.3 * turning),
+            at_rest: v == 0.0 && yaw_rate == 0.0,
+        }
+    }
+}
+
+impl Table {
+    fn pose(&self, t_s: f64, height_m: f64) -> Pose {
+        let period = TABLE_HOLD_S + TABLE_MOVE_S;
+        let n = self.poses.len();
+        let k = ((t_s / period).floor().max(0.0) as usize).min(n.saturating_sub(1));
+        let u = t_s - k as f64 * period;
+        let here = self.poses.get(k).copied().unwrap_or(TablePose { roll_rad: 0.0, pitch_rad: 0.0, yaw_rate_rps: 0.0 });
+        let next = self.poses.get(k + 1).copied().unwrap_or(here);
+        let (w, _, _) = smooth_step((u - TABLE_HOLD_S) / TABLE_MOVE_S);
+        let roll = here.roll_rad + w * (next.roll_rad - here.roll_rad);
+        let pitch = here.pitch_rad + w * (next.pitch_rad - here.pitch_rad);
+        Pose {
+            roll_rad: roll,
+            pitch_rad: pitch,
+            heading_rad: (self.initial_heading_rad + self.yaw(t_s)).rem_euclid(2.0 * PI),
+            north_m: 0.0,
+            east_m: 0.0,
+            height_m,
+            velocity_ned_mps: Vector3::zeros(),
+            accel_ned_mps2: Vector3::zeros(),
+            vibration: 1.0,
+            at_rest: false,
+        }
+    }
+
+    /// Yaw angle turned since the start: the rate of each pose, blended smoothly in the
+    /// transitions (integrated in closed form per segment).
+    fn yaw(&self, t_s: f64) -> f64 {
+        let period = TABLE_HOLD_S + TABLE_MOVE_S;
+        let mut yaw = 0.0;
+        for (k, p) in self.poses.iter().enumerate() {
+            let t0 = k as f64 * period;
+            if t_s <= t0 {
+                break;
+            }
+            let next = self.poses.get(k + 1).copied().unwrap_or(*p);
+            let hold = (t_s - t0).min(TABLE_HOLD_S);
+            yaw += p.yaw_rate_rps * hold;
+            let m = (t_s - t0 - TABLE_HOLD_S).clamp(0.0, TABLE_MOVE_S);
+            // ∫ (r0 + (r1 − r0)·step(τ/M)) dτ over [0, m]
+            let stepped = 0.5 * (m - TABLE_MOVE_S / PI * (PI * m / TABLE_MOVE_S).sin());
+            yaw += p.yaw_rate_rps * m + (next.yaw_rate_rps - p.yaw_rate_rps) * stepped;
+            if k + 1 == self.poses.len() && t_s > t0 + period {
+                yaw += next.yaw_rate_rps * (t_s - t0 - period);
+            }
+        }
+        yaw
+    }
+}
+
+/// `R = Rz(heading)·Ry(pitch)·Rx(roll)` as a unit quaternion (w ≥ 0).
+pub fn euler_321(roll_rad: f64, pitch_rad: f64, heading_rad: f64) -> UnitQuaternion<f64> {
+    let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading_rad)
+        * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch_rad)
+        * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll_rad);
+    if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q }
+}
+
+/// Radii of curvature (meridian, prime vertical) at a latitude.
+fn radii_m(lat_deg: f64) -> (f64, f64) {
+    let s = lat_deg.to_radians().sin();
+    let w = (1.0 - WGS84_E2 * s * s).sqrt();
+    (WGS84_A_M * (1.0 - WGS84_E2) / (w * w * w), WGS84_A_M / w)
+}
+
+/// North and east offsets (m) of `to` from `from` (both lat, lon in degrees), locally flat.
+pub fn local_offset_m(from: [f64; 3], to: [f64; 3]) -> [f64; 2] {
+    let (rm, rn) = radii_m(from[0]);
+    let n = (to[0] - from[0]).to_radians() * (rm + from[2]);
+    let e = (to[1] - from[1]).to_radians() * (rn + from[2]) * from[0].to_radians().cos();
+    [n, e]
+}
+
+fn geodetic_from_offset(origin: [f64; 3], north_m: f64, east_m: f64) -> (f64, f64) {
+    let (rm, rn) = radii_m(origin[0]);
+    let lat = origin[0] + (north_m / (rm + origin[2])).to_degrees();
+    let lon = origin[1] + (east_m / ((rn + origin[2]) * origin[0].to_radians().cos())).to_degrees();
+    (lat, lon)
+}
+
+/// WGS-84 normal gravity (Somigliana with the second-order height term), for the trajectory's
+/// own specific force. The references of the aligner use `adsim_core::geomag`'s; the two must
+/// agree (tested there).
+pub fn gravity_mps2(lat_deg: f64, height_m: f64) -> f64 {
+    const GE: f64 = 9.780_325_335_9;
+    const K: f64 = 1.931_852_652_41e-3;
+    const F: f64 = 1.0 / 298.257_223_563;
+    const M: f64 = 0.003_449_786_506_84;
+    let s2 = lat_deg.to_radians().sin().powi(2);
+    let g0 = GE * (1.0 + K * s2) / (1.0 - WGS84_E2 * s2).sqrt();
+    g0 * (1.0 - 2.0 / WGS84_A_M * (1.0 + F + M - 2.0 * F * s2) * height_m + 3.0 / (WGS84_A_M * WGS84_A_M) * height_m * height_m)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    fn euler_of(q: &UnitQuaternion<f64>) -> (f64, f64, f64) {
+        let (r, p, y) = q.euler_angles();
+        (r, p, y.rem_euclid(2.0 * PI))
+    }
+
+    #[test]
+    fn street_path_is_the_papers_542_m() {
+        let [n, e] = local_offset_m(SOUTHEAST_GATE, MAIN_GATE);
+        let d = n.hypot(e);
+        assert!((d - 542.0).abs() < 2.0, "{d}");
+    }
+
+    #[test]
+    fn street_stands_facing_back_then_turns_and_reaches_the_main_gate() {
+        let tr = Trajectory::street(1);
+        let Kind::Street(st) = &tr.kind else { panic!() };
+        let s0 = tr.state(10.0);
+        assert!(s0.at_rest);
+        let (_, _, h0) = euler_of(&s0.ned_from_body);
+        let diff = (h0 - st.path_heading_rad - PI).rem_euclid(2.0 * PI);
+        assert!(diff < 0.01 || diff > 2.0 * PI - 0.01, "{h0} {}", st.path_heading_rad);
+        // After the turn it faces the main gate and moves towards it.
+        let s1 = tr.state(120.0);
+        let (_, p1, h1) = euler_of(&s1.ned_from_body);
+        assert!((h1 - st.path_heading_rad).abs() < 0.01);
+        assert!(s1.speed_mps > 2.0 && s1.speed_mps < 4.0);
+        assert!(p1 > 0.0, "climbing towards the main gate: pitch {p1}");
+        // At the main gate at the start of leg 2, at rest.
+        let s2 = tr.state(street_times::LEG2_GPS_SOD - street_times::START_GPS_SOD + 1.0);
+        let [n, e] = local_offset_m(SOUTHEAST_GATE, [s2.lat_deg, s2.lon_deg, 0.0]);
+        let [nb, eb] = local_offset_m(SOUTHEAST_GATE, MAIN_GATE);
+        assert!((n - nb).hypot(e - eb) < 0.5, "{n} {e}");
+        assert!((s2.height_m - MAIN_GATE[2]).abs() < 0.05);
+        // Back at the southeast gate at the end.
+        let s3 = tr.state(tr.natural_duration_s() - 1.0);
+        let [n, e] = local_offset_m(SOUTHEAST_GATE, [s3.lat_deg, s3.lon_deg, 0.0]);
+        assert!(n.hypot(e) < 0.5);
+        assert!(s3.at_rest);
+    }
+
+    #[test]
+    fn rate_and_specific_force_are_consistent_with_the_attitude() {
+        let tr = Trajectory::street(3);
+        for &t in &[5.0, 56.0, 120.0, 300.0, 330.0] {
+            let s = tr.state(t);
+            // Integrate the body rate over a short step and compare with the attitude there.
+            let dt = 0.002;
+            let mid = tr.state(t + dt / 2.0).rate_in_body_rps;
+            let q_pred = s.ned_from_body * UnitQuaternion::from_scaled_axis(mid * dt);
+            let q_next = tr.state(t + dt).ned_from_body;
+            assert!(q_pred.angle_to(&q_next) < 1e-7, "t {t}: {}", q_pred.angle_to(&q_next));
+            // At rest, |f| = g and f points up in NED.
+            if s.at_rest {
+                let f_ned = s.ned_from_body * s.specific_force_in_body_mps2;
+                let g = gravity_mps2(s.lat_deg, s.height_m);
+                assert!((f_ned - Vector3::new(0.0, 0.0, -g)).norm() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn table_tilts_within_30_degrees_and_spins_in_yaw() {
+        let tr = Trajectory::table(2);
+        let mut yaw_cover = [false; 12];
+        let mut t = 0.0;
+        while t < tr.natural_duration_s() {
+            let s = tr.state(t);
+            let (r, p, y) = euler_of(&s.ned_from_body);
+            assert!(r.abs() <= 30.5_f64.to_radians() && p.abs() <= 30.5_f64.to_radians());
+            yaw_cover[(y / (PI / 6.0)) as usize % 12] = true;
+            t += 0.5;
+        }
+        assert!(yaw_cover.iter().all(|&c| c));
+    }
+
+    #[test]
+    fn gravity_matches_wgs84_reference_values() {
+        // WGS-84 normal gravity on the ellipsoid: 9.7803253359 at the equator, 9.8321849378 at the poles.
+        assert!((gravity_mps2(0.0, 0.0) - 9.780_325_335_9).abs() < 1e-9);
+        assert!((gravity_mps2(90.0, 0.0) - 9.832_184_937_8).abs() < 1e-8);
+    }
+}
