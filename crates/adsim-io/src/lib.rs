@@ -28,3 +28,11 @@
 pub mod decode;
 #[cfg(feature = "sim")]
 pub mod sim;
+#[cfg(feature = "std")]
+pub mod align;
+#[cfg(feature = "std")]
+pub mod pipeline;
+#[cfg(feature = "mcap")]
+pub mod record;
+#[cfg(feature = "sim")]
+pub mod offline;

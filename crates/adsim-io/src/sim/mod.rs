@@ -1,2 +1,502 @@
-//! The run simulator: scenarios of the experiment, recorded as a real run would be.
+//! The run simulator: the experiment's scenarios, recorded exactly as a live run would be.
+//!
+//! A [`Scenario`] is a seeded vehicle motion ([`trajectory`]) in a seeded world ([`truth`]: the
+//! paper's calibrations, a local field anomaly, device noise, GPS geometry). The three devices
+//! are emulated byte for byte with the project's own encoders (HMR2300 ASCII lines at 50 Hz,
+//! IMU400 scaled packets polled with `G` at 20 Hz, Z-12 GGA + GSA + `$PASHR,POS` at 1 Hz), paced
+//! at their baud rates and read in chunks as a host's serial reads deliver them; the chunks go
+//! through [`crate::record::Recorder`], the live logger's path. The truth goes to `/truth/…`
+//! and to the `truth_calibration.json` attachment.
+//!
+//! **Design decision:** the simulator writes the *bytes*, not the samples: decoding, time
+//! stamping and alignment of a simulated run exercise the same code as a real one.
+//!
+//! Time: the street run happens on [`RUN_DATE`] (the paper's era; its exact date is not in
+//! our sources) from 51 270 s GPS time of day; GPS − UTC was 15 s in 2011, so the run starts at
+//! 14:14:15 UTC. The host clock is UTC.
+
+pub mod serial;
 pub mod trajectory;
+pub mod truth;
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::path::Path;
+
+use adsim_core::geomag::{Geodetic, igrf};
+use adsim_core::math::{Vector3, quat_to_wxyz};
+use adsim_core::time::{decimal_year_from_unix_ns, unix_ns_from_civil};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+use rand_distr::{Distribution, Normal};
+use serde_json::json;
+
+use crate::hmr2300::{Hmr2300Config, MagSample, encode_ascii};
+use crate::run::{Device, RunError, RunWriter};
+use crate::xbow::{Command as ImuCommand, ImuConfig, ImuSample, encode_packet};
+use crate::z12::{GpsFix, encode_gga, encode_gsa, encode_pashr_pos};
+use crate::record::{RecordStats, Recorder};
+
+use serial::{Chunk, Frame, chunk_frames};
+use trajectory::{Trajectory, local_offset_m, street_times};
+pub use truth::Truth;
+
+/// The date of the simulated runs (year, month, day).
+pub const RUN_DATE: (i32, u32, u32) = (2011, 9, 28);
+/// GPS − UTC in 2011 (s).
+pub const GPS_MINUS_UTC_S: f64 = 15.0;
+/// Baud rates: HMR2300 ASCII at 19 200, IMU400 at 38 400, Z-12 at 9600.
+pub const MAG_BAUD: u32 = 19_200;
+/// IMU baud.
+pub const IMU_BAUD: u32 = 38_400;
+/// GPS baud.
+pub const GPS_BAUD: u32 = 9_600;
+/// Rates (Hz).
+pub const MAG_RATE_HZ: f64 = 50.0;
+/// IMU poll rate.
+pub const IMU_RATE_HZ: f64 = 20.0;
+/// Shortest run accepted (s).
+pub const MIN_DURATION_S: f64 = 2.0;
+
+/// Which experiment to simulate.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Scenario {
+    /// The paper's street run: a trailer towed to the main gate and back.
+    Street,
+    /// An air-bearing table: free yaw, tilts up to ±30°, held poses.
+    Table,
+}
+
+impl Scenario {
+    /// `street` or `table`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Scenario::Street => "street",
+            Scenario::Table => "table",
+        }
+    }
+
+    /// From its name.
+    pub fn from_name(s: &str) -> Option<Scenario> {
+        match s {
+            "street" => Some(Scenario::Street),
+            "table" => Some(Scenario::Table),
+            _ => None,
+        }
+    }
+}
+
+/// What to simulate.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct SimOptions {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Seed of every random choice (noise, anomaly, misalignment, GPS geometry, read timing).
+    pub seed: u64,
+    /// Shorten the run to this many seconds (`None`: the scenario's natural length).
+    pub duration_s: Option<f64>,
+    /// Write the GPS stream (false: a run without GPS, to test `--site`).
+    pub gps: bool,
+}
+
+impl SimOptions {
+    /// The scenario with seed 1, full length, with GPS.
+    pub fn new(scenario: Scenario) -> SimOptions {
+        SimOptions { scenario, seed: 1, duration_s: None, gps: true }
+    }
+}
+
+/// What a simulation wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SimSummary {
+    /// The scenario.
+    pub scenario: Scenario,
+    /// Its seed.
+    pub seed: u64,
+    /// Start of the run (ns since the Unix epoch, UTC).
+    pub start_unix_ns: i64,
+    /// Length (s).
+    pub duration_s: f64,
+    /// Samples sent by each device (mag lines, IMU packets, GPS epochs).
+    pub frames: [u64; 3],
+    /// GPS epochs with PDOP ≥ 5.
+    pub high_pdop_fixes: u64,
+    /// What the recorder counted.
+    pub record: RecordStats,
+    /// The truth.
+    pub truth: Truth,
+}
+
+/// Why a simulation failed.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum SimError {
+    /// `--duration` not finite or too short.
+    InvalidDuration {
+        /// The value.
+        duration_s: f64,
+    },
+    /// The field model refused the position or time.
+    Reference(String),
+    /// A device configuration was refused by its encoder.
+    Device(String),
+    /// Writing the run file.
+    Run(RunError),
+}
+
+impl fmt::Display for SimError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::InvalidDuration { duration_s } => {
+                write!(f, "duration must be a finite number of seconds ≥ {MIN_DURATION_S}, got {duration_s}")
+            }
+            Self::Reference(e) => write!(f, "reference field: {e}"),
+            Self::Device(e) => write!(f, "device emulation: {e}"),
+            Self::Run(e) => write!(f, "{e}"),
+        }
+    }
+}
+
+impl std::error::Error for SimError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Run(e) => Some(e),
+            _ => None,
+        }
+    }
+}
+
+impl From<RunError> for SimError {
+    fn from(e: RunError) -> Self {
+        SimError::Run(e)
+    }
+}
+
+/// Truth emitted when a frame has been read.
+#[derive(Clone, Debug)]
+enum TruthItem {
+    /// At an IMU sample.
+    Imu {
+        sample_ns: i64,
+        q_wxyz: [f64; 4],
+        euler_deg: [f64; 3],
+        rate_rps: [f64; 3],
+        specific_force_mps2: [f64; 3],
+    },
+    /// At a magnetometer sample.
+    Field { sample_ns: i64, field_ned_nt: [f64; 3], field_body_nt: [f64; 3] },
+    /// At a GPS epoch.
+    Position { sample_ns: i64, lat_deg: f64, lon_deg: f64, height_m: f64, pdop: f64 },
+}
+
+enum Item {
+    Rx(Device, Chunk<TruthItem>),
+    Tx(Device, i64, Vec<u8>),
+}
+
+impl Item {
+    fn t_ns(&self) -> i64 {
+        match self {
+            Item::Rx(_, c) => c.t_ns,
+            Item::Tx(_, t, _) => *t,
+        }
+    }
+}
+
+/// Start of the run (ns since the Unix epoch, UTC).
+pub fn start_unix_ns() -> i64 {
+    let (y, m, d) = RUN_DATE;
+    let midnight = unix_ns_from_civil(y, m, d, 0, 0, 0.0).unwrap_or(0);
+    midnight + ((street_times::START_GPS_SOD - GPS_MINUS_UTC_S) * 1e9) as i64
+}
+
+fn ns(s: f64) -> i64 {
+    (s * 1e9).round() as i64
+}
+
+fn euler_deg(q: &adsim_core::math::UnitQuaternion<f64>) -> [f64; 3] {
+    let (r, p, y) = q.euler_angles();
+    [r.to_degrees(), p.to_degrees(), y.to_degrees().rem_euclid(360.0)]
+}
+
+/// Simulates a run into `out`. `progress` is called with the fraction written (0..=1).
+pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64)) -> Result<SimSummary, SimError> {
+    let trajectory = match options.scenario {
+        Scenario::Street => Trajectory::street(options.seed),
+        Scenario::Table => Trajectory::table(options.seed),
+    };
+    let duration_s = match options.duration_s {
+        None => trajectory.natural_duration_s(),
+        Some(d) if d.is_finite() && d >= MIN_DURATION_S => d,
+        Some(d) => return Err(SimError::InvalidDuration { duration_s: d }),
+    };
+    let truth = Truth::seeded(options.seed);
+    let t0 = start_unix_ns();
+    let origin = trajectory.origin();
+    let year = decimal_year_from_unix_ns(t0);
+    let mag_cal = truth.magnetometer.params();
+    let accel_cal = truth.accelerometer.params();
+    let imu_config = ImuConfig::default();
+    let mag_config = Hmr2300Config::default();
+
+    let mut rng_mag = StdRng::seed_from_u64(options.seed ^ 0x6d61_67);
+    let mut rng_imu = StdRng::seed_from_u64(options.seed ^ 0x696d_75);
+    let mut rng_gps = StdRng::seed_from_u64(options.seed ^ 0x0067_7073);
+    let unit = |s: f64| Normal::new(0.0, s).map_err(|e| SimError::Device(e.to_string()));
+    let mag_noise = unit(truth.mag_noise_nt)?;
+    let accel_noise = unit(truth.accel_noise_mps2)?;
+    let gyro_noise = unit(truth.gyro_noise_rps)?;
+
+    // The true field: IGRF plus the anomaly. IGRF changes by well under a nanotesla over 10 m,
+    // so it is evaluated on a ~10 m grid of positions.
+    let igrf_at = |lat: f64, lon: f64, h: f64| -> Result<Vector3<f64>, SimError> {
+        igrf(&Geodetic { lat_deg: lat, lon_deg: lon, height_m: h }, year)
+            .map(|f| f.in_ned_nt)
+            .map_err(|e| SimError::Reference(e.to_string()))
+    };
+
+    let mut items: Vec<Item> = Vec::new();
+    let mut frames = [0u64; 3];
+
+    // Set-up commands, sent just before the run starts.
+    let setup_t = t0 - 2_000_000_000;
+    match mag_config.setup_commands() {
+        Ok(list) => {
+            for (k, c) in list.as_slice().iter().enumerate() {
+                let bytes = c.encode().map_err(|e| SimError::Device(e.to_string()))?;
+                items.push(Item::Tx(Device::Mag, setup_t + k as i64 * 50_000_000, bytes.as_bytes().to_vec()));
+            }
+        }
+        Err(e) => return Err(SimError::Device(e.to_string())),
+    }
+    for (k, c) in crate::xbow::setup_commands(imu_config.mode, true).iter().enumerate() {
+        items.push(Item::Tx(Device::Imu, setup_t + k as i64 * 50_000_000, vec![c.byte()]));
+    }
+
+    // Magnetometer: continuous 50 Hz on its own clock (+20 ppm), line sent 1 ms after sampling.
+    let mut mag_frames = Vec::new();
+    let mut field_cache: Option<((f64, f64), Vector3<f64>)> = None;
+    let period = 1.0 / MAG_RATE_HZ * (1.0 + 20e-6);
+    let mut k = 0u64;
+    loop {
+        let t_s = 0.004 + k as f64 * period;
+        if t_s >= duration_s {
+            break;
+        }
+        let s = trajectory.state(t_s);
+        // Re-evaluate IGRF every ~10 m.
+        let key = ((s.lat_deg * 1e4).round(), (s.lon_deg * 1e4).round());
+        let model = match field_cache {
+            Some((k0, f)) if k0 == key => f,
+            _ => {
+                let f = igrf_at(s.lat_deg, s.lon_deg, s.height_m)?;
+                field_cache = Some((key, f));
+                f
+            }
+        };
+        let [n, e] = local_offset_m(origin, [s.lat_deg, s.lon_deg, s.height_m]);
+        let field_ned = model + truth.anomaly_ned_nt(n, e);
+        let field_body = s.ned_from_body.inverse() * field_ned;
+        let measured = mag_cal.distort(&field_body);
+        let noisy = [0, 1, 2].map(|i| measured[i] + mag_noise.sample(&mut rng_mag));
+        let sample = MagSample::from_field_nt(noisy);
+        let sample_ns = t0 + ns(t_s);
+        mag_frames.push(Frame {
+            t_start_ns: sample_ns + 1_000_000,
+            bytes: encode_ascii(&sample).to_vec(),
+            payload: Some(TruthItem::Field {
+                sample_ns,
+                field_ned_nt: field_ned.into(),
+                field_body_nt: field_body.into(),
+            }),
+        });
+        k += 1;
+    }
+    frames[0] = mag_frames.len() as u64;
+    let chunks = chunk_frames(mag_frames, MAG_BAUD, &mut rng_mag);
+    items.extend(chunks.into_iter().map(|c| Item::Rx(Device::Mag, c)));
+
+    // IMU: polled with `G` at 20 Hz by the host (a little jitter); samples ~1 ms after the poll.
+    let mut imu_frames = Vec::new();
+    let temp0 = rng_imu.random_range(28.0..33.0);
+    let mut counter: u16 = rng_imu.random();
+    let mut k = 0u64;
+    loop {
+        let poll_s = 0.010 + k as f64 / IMU_RATE_HZ + rng_imu.random_range(0.0..0.002);
+        if poll_s >= duration_s {
+            break;
+        }
+        let poll_ns = t0 + ns(poll_s);
+        items.push(Item::Tx(Device::Imu, poll_ns, vec![ImuCommand::GetPacket.byte()]));
+        let t_s = poll_s + 0.001;
+        let s = trajectory.state(t_s);
+        let f_true = s.specific_force_in_body_mps2;
+        let f_meas = accel_cal.distort(&f_true);
+        let rate = s.rate_in_body_rps + Vector3::from(truth.gyro_bias_rps);
+        counter = counter.wrapping_sub(1);
+        let sample = ImuSample {
+            rate_rps: [0, 1, 2].map(|i| rate[i] + gyro_noise.sample(&mut rng_imu)),
+            specific_force_mps2: [0, 1, 2].map(|i| f_meas[i] + accel_noise.sample(&mut rng_imu)),
+            temperature_c: temp0 + 1.5 * (t_s / duration_s),
+            counter,
+        };
+        let packet = imu_config.to_packet(&sample);
+        let sample_ns = t0 + ns(t_s);
+        imu_frames.push(Frame {
+            t_start_ns: poll_ns + 1_000_000,
+            bytes: encode_packet(&packet).to_vec(),
+            payload: Some(TruthItem::Imu {
+                sample_ns,
+                q_wxyz: quat_to_wxyz(&s.ned_from_body),
+                euler_deg: euler_deg(&s.ned_from_body),
+                rate_rps: s.rate_in_body_rps.into(),
+                specific_force_mps2: f_true.into(),
+            }),
+        });
+        k += 1;
+    }
+    frames[1] = imu_frames.len() as u64;
+    let chunks = chunk_frames(imu_frames, IMU_BAUD, &mut rng_imu);
+    items.extend(chunks.into_iter().map(|c| Item::Rx(Device::Imu, c)));
+
+    // GPS: one epoch a second at whole UTC seconds, sentences starting 120 ms later.
+    let mut high_pdop = 0;
+    if options.gps {
+        let windows = match options.scenario {
+            Scenario::Street => 3,
+            Scenario::Table => 1,
+        };
+        let dops = truth::DopSchedule::seeded(options.seed, duration_s, windows);
+        let mut gps_frames = Vec::new();
+        let first = (t0 as f64 / 1e9).ceil() as i64;
+        let mut sec = first;
+        loop {
+            let t_s = (sec as f64) - t0 as f64 / 1e9;
+            if t_s >= duration_s {
+                break;
+            }
+            let s = trajectory.state(t_s);
+            let (pdop, hdop, vdop, sats) = dops.at(t_s);
+            if pdop >= 5.0 {
+                high_pdop += 1;
+            }
+            let sigma_h = truth::GPS_UERE_M * hdop;
+            let sigma_v = truth::GPS_UERE_M * vdop;
+            let dn = Normal::new(0.0, sigma_h).map_or(0.0, |d| d.sample(&mut rng_gps));
+            let de = Normal::new(0.0, sigma_h).map_or(0.0, |d| d.sample(&mut rng_gps));
+            let dh = Normal::new(0.0, sigma_v).map_or(0.0, |d| d.sample(&mut rng_gps));
+            let lat = s.lat_deg + (dn / 6_371_000.0).to_degrees();
+            let lon = s.lon_deg + (de / (6_371_000.0 * s.lat_deg.to_radians().cos())).to_degrees();
+            let fix = GpsFix {
+                time_unix_ns: Some(sec * 1_000_000_000),
+                lat_deg: lat,
+                lon_deg: lon,
+                height_m: s.height_m + dh,
+                pdop: Some(pdop),
+                hdop: Some(hdop),
+                vdop: Some(vdop),
+                satellites: Some(sats),
+                velocity_ned_mps: Some(s.velocity_ned_mps.into()),
+                usable: pdop < 5.0,
+            };
+            let mut text = encode_gga(&fix, truth::GEOID_SEPARATION_M);
+            text.push_str(&encode_gsa(&fix));
+            text.push_str(&encode_pashr_pos(&fix));
+            gps_frames.push(Frame {
+                t_start_ns: sec * 1_000_000_000 + 120_000_000,
+                bytes: text.into_bytes(),
+                payload: Some(TruthItem::Position {
+                    sample_ns: sec * 1_000_000_000,
+                    lat_deg: s.lat_deg,
+                    lon_deg: s.lon_deg,
+                    height_m: s.height_m,
+                    pdop,
+                }),
+            });
+            sec += 1;
+        }
+        frames[2] = gps_frames.len() as u64;
+        let chunks = chunk_frames(gps_frames, GPS_BAUD, &mut rng_gps);
+        items.extend(chunks.into_iter().map(|c| Item::Rx(Device::Gps, c)));
+    }
+
+    // One time-ordered stream, as the logger's threads would have written it.
+    items.sort_by_key(Item::t_ns);
+
+    let writer = RunWriter::create(out)?;
+    let mut rec = Recorder::new(writer, imu_config, crate::align::DEFAULT_PDOP_LIMIT);
+    let mut meta = BTreeMap::new();
+    meta.insert("source".to_string(), "adsim simulate".to_string());
+    meta.insert("scenario".to_string(), options.scenario.name().to_string());
+    meta.insert("seed".to_string(), options.seed.to_string());
+    meta.insert("duration_s".to_string(), format!("{duration_s}"));
+    meta.insert("date".to_string(), format!("{:04}-{:02}-{:02}", RUN_DATE.0, RUN_DATE.1, RUN_DATE.2));
+    meta.insert("gps".to_string(), options.gps.to_string());
+    rec.put_metadata("run", &meta)?;
+    let truth_json = serde_json::to_value(&truth).map_err(|e| SimError::Device(e.to_string()))?;
+    rec.writer().attach_json("truth_calibration.json", t0, &truth_json)?;
+    let config_json = json!({
+        "magnetometer": mag_config,
+        "imu": imu_config,
+        "imu_poll_hz": IMU_RATE_HZ,
+        "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": crate::align::DEFAULT_PDOP_LIMIT},
+    });
+    rec.writer().attach_json("config.json", t0, &config_json)?;
+    rec.writer().write_truth_json("calibration", t0, &truth_json)?;
+
+    let total = items.len().max(1);
+    for (n, item) in items.into_iter().enumerate() {
+        match item {
+            Item::Tx(device, t, bytes) => rec.tx(device, t, &bytes)?,
+            Item::Rx(device, chunk) => {
+                rec.rx(device, chunk.t_ns, &chunk.bytes)?;
+                for truth_item in chunk.completed {
+                    write_truth(rec.writer(), chunk.t_ns, &truth_item)?;
+                }
+            }
+        }
+        if n % 20_000 == 0 {
+            progress(n as f64 / total as f64);
+        }
+    }
+    progress(1.0);
+    let record = rec.finish()?;
+    Ok(SimSummary {
+        scenario: options.scenario,
+        seed: options.seed,
+        start_unix_ns: t0,
+        duration_s,
+        frames,
+        high_pdop_fixes: high_pdop,
+        record,
+        truth,
+    })
+}
+
+fn write_truth(w: &mut RunWriter, t_ns: i64, item: &TruthItem) -> Result<(), RunError> {
+    match item {
+        TruthItem::Imu { sample_ns, q_wxyz, euler_deg, rate_rps, specific_force_mps2 } => {
+            w.write_truth_json(
+                "attitude",
+                t_ns,
+                &json!({"sample_time_ns": sample_ns, "quaternion_wxyz": q_wxyz,
+                        "roll_deg": euler_deg[0], "pitch_deg": euler_deg[1], "heading_deg": euler_deg[2],
+                        "rate_rps": rate_rps}),
+            )?;
+            w.write_truth_json(
+                "specific_force",
+                t_ns,
+                &json!({"sample_time_ns": sample_ns, "specific_force_mps2": specific_force_mps2}),
+            )
+        }
+        TruthItem::Field { sample_ns, field_ned_nt, field_body_nt } => w.write_truth_json(
+            "field",
+            t_ns,
+            &json!({"sample_time_ns": sample_ns, "field_ned_nt": field_ned_nt, "field_body_nt": field_body_nt}),
+        ),
+        TruthItem::Position { sample_ns, lat_deg, lon_deg, height_m, pdop } => w.write_truth_json(
+            "position",
+            t_ns,
+            &json!({"sample_time_ns": sample_ns, "lat_deg": lat_deg, "lon_deg": lon_deg, "height_m": height_m, "pdop": pdop}),
+        ),
+    }
+}

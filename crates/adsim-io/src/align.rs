@@ -1,0 +1,516 @@
+//! The one causal time aligner (DESIGN.md, "Time alignment"), used live and offline alike.
+//!
+//! An epoch opens at each accelerometer (IMU) sample and closes when the first magnetometer
+//! sample at or after it arrives; the field is linearly interpolated to the IMU time from the
+//! magnetometer samples on either side. The reference vectors are the IGRF field and WGS-84
+//! gravity at the latest usable GPS fix (PDOP below the limit), or at a configured site when no
+//! usable fix has been seen; epochs without a current usable fix are flagged.
+//!
+//! **Design decision:** the aligner is causal and deterministic — it only ever uses samples that
+//! have arrived, in arrival order — so replaying a run file through it gives exactly the epochs
+//! the live logger produced. Times are the host receive times (`log_time`, ns since the Unix
+//! epoch).
+
+use std::collections::VecDeque;
+
+use adsim_core::geomag::{Geodetic, igrf, normal_gravity_mps2};
+use adsim_core::time::decimal_year_from_unix_ns;
+
+use crate::z12::GpsFix;
+
+/// Default PDOP limit: fixes with PDOP ≥ 5 are not used (as in the experiment).
+pub const DEFAULT_PDOP_LIMIT: f64 = 5.0;
+/// Default longest magnetometer interval interpolated over: 5 samples at 50 Hz. Beyond it the
+/// field at the epoch is not known well enough and the epoch is dropped (counted).
+pub const DEFAULT_MAX_MAG_GAP_NS: i64 = 100_000_000;
+/// Default age after which the last usable fix is flagged stale (GPS is 1 Hz: 5 missed fixes).
+pub const DEFAULT_MAX_FIX_AGE_NS: i64 = 5_000_000_000;
+/// Default bound on epochs waiting for a magnetometer sample (a stalled magnetometer must not
+/// grow memory): 5 s of IMU at 20 Hz. The oldest are dropped first.
+pub const DEFAULT_MAX_PENDING: usize = 100;
+/// Magnetometer samples kept for interpolating late IMU samples.
+const MAG_HISTORY: usize = 8;
+
+/// Configuration of the [`Aligner`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct AlignConfig {
+    /// Fixes with PDOP at or above this are not used (default [`DEFAULT_PDOP_LIMIT`]).
+    pub pdop_limit: f64,
+    /// Reference position used while no usable fix has been seen (`--site LAT,LON,HEIGHT`).
+    pub site: Option<Geodetic>,
+    /// Longest magnetometer interval interpolated over (default [`DEFAULT_MAX_MAG_GAP_NS`]).
+    pub max_mag_gap_ns: i64,
+    /// A usable fix older than this is flagged stale (default [`DEFAULT_MAX_FIX_AGE_NS`]).
+    pub max_fix_age_ns: i64,
+    /// Bound on open epochs (default [`DEFAULT_MAX_PENDING`]).
+    pub max_pending: usize,
+    /// Mark every epoch as having reconstructed (not host-stamped) times: set for imported
+    /// bare captures.
+    pub reconstructed_time: bool,
+}
+
+impl Default for AlignConfig {
+    fn default() -> Self {
+        AlignConfig {
+            pdop_limit: DEFAULT_PDOP_LIMIT,
+            site: None,
+            max_mag_gap_ns: DEFAULT_MAX_MAG_GAP_NS,
+            max_fix_age_ns: DEFAULT_MAX_FIX_AGE_NS,
+            max_pending: DEFAULT_MAX_PENDING,
+            reconstructed_time: false,
+        }
+    }
+}
+
+/// The reference vectors of an epoch, in NED.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct ReferenceVectors {
+    /// IGRF-14 field at the reference position and time (nT, NED).
+    pub mag_in_ned_nt: [f64; 3],
+    /// WGS-84 normal gravity at the reference position (m/s²); the specific force at rest is
+    /// `(0, 0, −gravity_mps2)` in NED.
+    pub gravity_mps2: f64,
+    /// Where the references were evaluated.
+    pub position: Geodetic,
+    /// True when the position came from a GPS fix (possibly an older one), false for the site.
+    pub from_fix: bool,
+}
+
+impl ReferenceVectors {
+    /// The specific force at rest in NED, `(0, 0, −g)`.
+    pub fn specific_force_in_ned_mps2(&self) -> [f64; 3] {
+        [0.0, 0.0, -self.gravity_mps2]
+    }
+}
+
+/// Quality flags of an epoch.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct EpochFlags {
+    /// No usable fix now: none received yet, or the latest fix has PDOP at or above the limit
+    /// (or no position). The reference comes from the last usable fix or the site.
+    pub no_usable_fix: bool,
+    /// The reference position is the configured site, not a fix.
+    pub site_reference: bool,
+    /// The last usable fix is older than `max_fix_age_ns`.
+    pub stale_fix: bool,
+    /// Times were reconstructed from nominal rates (imported bare captures).
+    pub reconstructed_time: bool,
+}
+
+/// One aligned epoch: the inputs of one attitude solution.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct Epoch {
+    /// Epoch time: the IMU sample's receive time (ns since the Unix epoch, UTC).
+    pub t_ns: i64,
+    /// Magnetometer field interpolated to `t_ns` (nT, sensor frame, uncalibrated).
+    pub mag_nt: [f64; 3],
+    /// Receive time of the magnetometer sample that closed the epoch.
+    pub closed_by_mag_ns: i64,
+    /// Specific force (m/s², sensor frame, uncalibrated).
+    pub accel_mps2: [f64; 3],
+    /// Angular rate (rad/s, sensor frame).
+    pub rate_rps: [f64; 3],
+    /// Reference vectors.
+    pub reference: ReferenceVectors,
+    /// Quality flags.
+    pub flags: EpochFlags,
+}
+
+/// Counters of what the aligner did with its input.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct AlignStats {
+    /// Epochs produced.
+    pub epochs: u64,
+    /// Epochs flagged `no_usable_fix`.
+    pub epochs_without_usable_fix: u64,
+    /// IMU samples dropped: before the first magnetometer sample.
+    pub dropped_before_first_mag: u64,
+    /// IMU samples dropped: the magnetometer interval around them exceeded `max_mag_gap_ns`.
+    pub dropped_mag_gap: u64,
+    /// IMU samples dropped: no reference yet (no usable fix and no site).
+    pub dropped_no_reference: u64,
+    /// IMU samples dropped: too many open epochs (the magnetometer stalled).
+    pub dropped_overflow: u64,
+    /// Magnetometer samples ignored because their time was not after the previous one's.
+    pub mag_out_of_order: u64,
+    /// Fixes received, and how many were usable.
+    pub fixes: u64,
+    /// Usable fixes received.
+    pub usable_fixes: u64,
+    /// Reference evaluations that failed (position or time outside the models' range).
+    pub reference_errors: u64,
+}
+
+#[derive(Copy, Clone, Debug)]
+struct ImuSample {
+    t_ns: i64,
+    accel: [f64; 3],
+    rate: [f64; 3],
+}
+
+/// The causal aligner. Feed it samples in arrival order; it returns epochs as they close.
+#[derive(Clone, Debug)]
+pub struct Aligner {
+    config: AlignConfig,
+    mags: VecDeque<(i64, [f64; 3])>,
+    pending: VecDeque<ImuSample>,
+    ready: VecDeque<Epoch>,
+    /// Reference from the last usable fix, and that fix's time.
+    fix_reference: Option<(i64, ReferenceVectors)>,
+    /// Time of the latest fix and whether it was usable.
+    latest_fix: Option<(i64, bool)>,
+    site_reference: Option<ReferenceVectors>,
+    last_reference_error: Option<String>,
+    stats: AlignStats,
+}
+
+impl Aligner {
+    /// A new aligner.
+    pub fn new(config: AlignConfig) -> Self {
+        Aligner {
+            config,
+            mags: VecDeque::with_capacity(MAG_HISTORY + 1),
+            pending: VecDeque::new(),
+            ready: VecDeque::new(),
+            fix_reference: None,
+            latest_fix: None,
+            site_reference: None,
+            last_reference_error: None,
+            stats: AlignStats::default(),
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &AlignConfig {
+        &self.config
+    }
+
+    /// What happened so far.
+    pub fn stats(&self) -> AlignStats {
+        self.stats
+    }
+
+    /// Why the last reference evaluation failed, if one did.
+    pub fn last_reference_error(&self) -> Option<&str> {
+        self.last_reference_error.as_deref()
+    }
+
+    /// A magnetometer sample (receive time, field in nT, sensor frame). Returns the oldest epoch
+    /// this sample closed; if it closed more than one (after a magnetometer gap, or IMU samples
+    /// that arrived late), the others come from [`Aligner::pop_epoch`].
+    pub fn push_mag(&mut self, t_ns: i64, field_nt: [f64; 3]) -> Option<Epoch> {
+        if self.mags.back().is_some_and(|&(t, _)| t_ns <= t) {
+            self.stats.mag_out_of_order += 1;
+            return self.ready.pop_front();
+        }
+        self.mags.push_back((t_ns, field_nt));
+        if self.mags.len() > MAG_HISTORY {
+            self.mags.pop_front();
+        }
+        while let Some(s) = self.pending.front().copied() {
+            if s.t_ns > t_ns {
+                break;
+            }
+            self.pending.pop_front();
+            self.close(s);
+        }
+        self.ready.pop_front()
+    }
+
+    /// An IMU sample (receive time, specific force m/s², rate rad/s, sensor frame). It opens an
+    /// epoch; if a magnetometer sample at or after its time has already arrived (late IMU data),
+    /// the epoch closes at once and waits in [`Aligner::pop_epoch`].
+    pub fn push_imu(&mut self, t_ns: i64, specific_force_mps2: [f64; 3], rate_rps: [f64; 3]) {
+        let s = ImuSample { t_ns, accel: specific_force_mps2, rate: rate_rps };
+        if self.mags.back().is_some_and(|&(t, _)| t >= t_ns) {
+            self.close(s);
+            return;
+        }
+        // Keep the open epochs in time order (arrival order nearly always is).
+        let at = self.pending.iter().rposition(|p| p.t_ns <= t_ns).map_or(0, |i| i + 1);
+        self.pending.insert(at, s);
+        while self.pending.len() > self.config.max_pending.max(1) {
+            self.pending.pop_front();
+            self.stats.dropped_overflow += 1;
+        }
+    }
+
+    /// A GPS fix (receive time of the sentence that completed it). A usable fix (flagged usable,
+    /// with a position, PDOP below the limit when known) becomes the reference position.
+    pub fn push_fix(&mut self, t_ns: i64, fix: &GpsFix) {
+        self.stats.fixes += 1;
+        let pdop_ok = fix.pdop.is_none_or(|p| p < self.config.pdop_limit);
+        let finite = fix.lat_deg.is_finite() && fix.lon_deg.is_finite() && fix.height_m.is_finite();
+        let usable = fix.usable && pdop_ok && finite;
+        self.latest_fix = Some((t_ns, usable));
+        if !usable {
+            return;
+        }
+        self.stats.usable_fixes += 1;
+        let position = Geodetic { lat_deg: fix.lat_deg, lon_deg: fix.lon_deg, height_m: fix.height_m };
+        let time_ns = fix.time_unix_ns.unwrap_or(t_ns);
+        match self.reference_at(position, time_ns, true) {
+            Some(r) => self.fix_reference = Some((t_ns, r)),
+            None => self.latest_fix = Some((t_ns, false)),
+        }
+    }
+
+    /// The next epoch already closed, if any.
+    pub fn pop_epoch(&mut self) -> Option<Epoch> {
+        self.ready.pop_front()
+    }
+
+    /// The reference vectors and flags an epoch at `t_ns` would get now (for selecting
+    /// calibration data with the same reference logic). `None` without a usable fix or site.
+    pub fn reference_now(&mut self, t_ns: i64) -> Option<(ReferenceVectors, EpochFlags)> {
+        self.reference_for(t_ns)
+    }
+
+    /// Epochs still open (waiting for a magnetometer sample).
+    pub fn open_epochs(&self) -> usize {
+        self.pending.len()
+    }
+
+    fn reference_at(&mut self, position: Geodetic, t_ns: i64, from_fix: bool) -> Option<ReferenceVectors> {
+        let year = decimal_year_from_unix_ns(t_ns);
+        let field = igrf(&position, year);
+        let gravity = normal_gravity_mps2(position.lat_deg, position.height_m);
+        match (field, gravity) {
+            (Ok(f), Ok(g)) => Some(ReferenceVectors {
+                mag_in_ned_nt: [f.in_ned_nt.x, f.in_ned_nt.y, f.in_ned_nt.z],
+                gravity_mps2: g,
+                position,
+                from_fix,
+            }),
+            (Err(e), _) | (_, Err(e)) => {
+                self.stats.reference_errors += 1;
+                self.last_reference_error =
+                    Some(format!("reference at {position:?}, year {year:.3}: {e}"));
+                None
+            }
+        }
+    }
+
+    fn close(&mut self, s: ImuSample) {
+        // Bracket: the latest magnetometer sample at or before the IMU time and the first after.
+        let after = self.mags.iter().position(|&(t, _)| t >= s.t_ns);
+        let Some(ia) = after else {
+            // Cannot happen (callers close only when a later sample exists); keep it open.
+            self.pending.push_front(s);
+            return;
+        };
+        let (t1, m1) = self.mags[ia];
+        let (t0, m0) = if t1 == s.t_ns {
+            (t1, m1)
+        } else if ia == 0 {
+            self.stats.dropped_before_first_mag += 1;
+            return;
+        } else {
+            self.mags[ia - 1]
+        };
+        if t1 - t0 > self.config.max_mag_gap_ns {
+            self.stats.dropped_mag_gap += 1;
+            return;
+        }
+        let w = if t1 == t0 { 0.0 } else { (s.t_ns - t0) as f64 / (t1 - t0) as f64 };
+        let mag = [0, 1, 2].map(|i| m0[i] + w * (m1[i] - m0[i]));
+        let Some((reference, flags)) = self.reference_for(s.t_ns) else {
+            self.stats.dropped_no_reference += 1;
+            return;
+        };
+        self.stats.epochs += 1;
+        if flags.no_usable_fix {
+            self.stats.epochs_without_usable_fix += 1;
+        }
+        self.ready.push_back(Epoch {
+            t_ns: s.t_ns,
+            mag_nt: mag,
+            closed_by_mag_ns: t1,
+            accel_mps2: s.accel,
+            rate_rps: s.rate,
+            reference,
+            flags,
+        });
+    }
+
+    fn reference_for(&mut self, t_ns: i64) -> Option<(ReferenceVectors, EpochFlags)> {
+        let mut flags = EpochFlags {
+            reconstructed_time: self.config.reconstructed_time,
+            no_usable_fix: !matches!(self.latest_fix, Some((_, true))),
+            ..EpochFlags::default()
+        };
+        if let Some((t_fix, r)) = self.fix_reference {
+            flags.stale_fix = t_ns - t_fix > self.config.max_fix_age_ns;
+            return Some((r, flags));
+        }
+        let site = self.config.site?;
+        if self.site_reference.is_none() {
+            self.site_reference = self.reference_at(site, t_ns, false);
+        }
+        flags.site_reference = true;
+        self.site_reference.map(|r| (r, flags))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    const MS: i64 = 1_000_000;
+    /// 2011-09-28 14:14:15 UTC.
+    const T0: i64 = 1_317_219_255_000_000_000;
+
+    fn fix(pdop: f64) -> GpsFix {
+        GpsFix {
+            time_unix_ns: Some(T0),
+            lat_deg: -23.208_449_75,
+            lon_deg: -45.861_381_41,
+            height_m: 609.222,
+            pdop: Some(pdop),
+            hdop: Some(pdop * 0.6),
+            vdop: Some(pdop * 0.8),
+            satellites: Some(7),
+            velocity_ned_mps: None,
+            usable: pdop < 5.0,
+        }
+    }
+
+    fn site() -> Geodetic {
+        Geodetic { lat_deg: -23.2, lon_deg: -45.86, height_m: 600.0 }
+    }
+
+    #[test]
+    fn epoch_closes_on_the_first_mag_after_the_imu_sample_with_interpolated_field() {
+        let mut a = Aligner::new(AlignConfig::default());
+        a.push_fix(T0, &fix(2.0));
+        assert_eq!(a.push_mag(T0, [100.0, 0.0, -50.0]), None);
+        a.push_imu(T0 + 5 * MS, [0.0, 0.0, -9.8], [0.0; 3]);
+        // Still open: no magnetometer sample after it yet.
+        assert_eq!(a.open_epochs(), 1);
+        let e = a.push_mag(T0 + 20 * MS, [200.0, 40.0, -50.0]).expect("closed");
+        assert_eq!(e.t_ns, T0 + 5 * MS);
+        assert_eq!(e.closed_by_mag_ns, T0 + 20 * MS);
+        // 5 ms of 20 ms: a quarter of the way.
+        assert_eq!(e.mag_nt, [125.0, 10.0, -50.0]);
+        assert_eq!(e.accel_mps2, [0.0, 0.0, -9.8]);
+        assert!(!e.flags.no_usable_fix && !e.flags.site_reference && e.reference.from_fix);
+        assert_eq!(a.open_epochs(), 0);
+        assert_eq!(a.stats().epochs, 1);
+    }
+
+    #[test]
+    fn reference_is_igrf_and_gravity_at_the_fix() {
+        let mut a = Aligner::new(AlignConfig::default());
+        a.push_fix(T0, &fix(2.0));
+        a.push_mag(T0, [0.0; 3]);
+        a.push_imu(T0 + MS, [0.0; 3], [0.0; 3]);
+        let e = a.push_mag(T0 + 20 * MS, [0.0; 3]).unwrap();
+        let f = fix(2.0);
+        let pos = Geodetic { lat_deg: f.lat_deg, lon_deg: f.lon_deg, height_m: f.height_m };
+        let expect = igrf(&pos, decimal_year_from_unix_ns(T0)).unwrap().in_ned_nt;
+        assert_eq!(e.reference.mag_in_ned_nt, [expect.x, expect.y, expect.z]);
+        // INPE, 2011: total field about 23 µT, pointing up (negative inclination).
+        let total = expect.norm();
+        assert!((22_000.0..24_500.0).contains(&total), "{total}");
+        assert!(expect.z < 0.0);
+        assert!((e.reference.gravity_mps2 - 9.787).abs() < 0.01, "{}", e.reference.gravity_mps2);
+    }
+
+    #[test]
+    fn fix_with_high_pdop_is_not_used_and_epochs_are_flagged() {
+        let mut a = Aligner::new(AlignConfig::default());
+        a.push_fix(T0, &fix(2.0));
+        let mut high = fix(6.0);
+        high.lat_deg = 10.0; // would move the reference far away if it were used
+        high.usable = true; // even if the tracker said usable, PDOP ≥ 5 is not used
+        a.push_fix(T0 + 1_000 * MS, &high);
+        a.push_mag(T0 + 1_000 * MS, [0.0; 3]);
+        a.push_imu(T0 + 1_005 * MS, [0.0; 3], [0.0; 3]);
+        let e = a.push_mag(T0 + 1_020 * MS, [0.0; 3]).unwrap();
+        assert!(e.flags.no_usable_fix);
+        assert!(e.reference.from_fix);
+        assert!((e.reference.position.lat_deg - fix(2.0).lat_deg).abs() < 1e-12);
+        assert_eq!(a.stats().usable_fixes, 1);
+        assert_eq!(a.stats().epochs_without_usable_fix, 1);
+    }
+
+    #[test]
+    fn without_fix_the_site_is_used_and_flagged_and_without_site_nothing_is_emitted() {
+        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        a.push_mag(T0, [0.0; 3]);
+        a.push_imu(T0 + MS, [0.0; 3], [0.0; 3]);
+        let e = a.push_mag(T0 + 20 * MS, [0.0; 3]).unwrap();
+        assert!(e.flags.site_reference && e.flags.no_usable_fix && !e.reference.from_fix);
+        assert_eq!(e.reference.position, site());
+
+        let mut b = Aligner::new(AlignConfig::default());
+        b.push_mag(T0, [0.0; 3]);
+        b.push_imu(T0 + MS, [0.0; 3], [0.0; 3]);
+        assert_eq!(b.push_mag(T0 + 20 * MS, [0.0; 3]), None);
+        assert_eq!(b.stats().dropped_no_reference, 1);
+    }
+
+    #[test]
+    fn a_later_usable_fix_replaces_the_site_and_old_fixes_become_stale() {
+        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        a.push_fix(T0, &fix(2.0));
+        a.push_mag(T0, [0.0; 3]);
+        a.push_imu(T0 + 6_000 * MS, [0.0; 3], [0.0; 3]);
+        let e = a.push_mag(T0 + 6_010 * MS, [0.0; 3]);
+        // The magnetometer gap (6 s) is too long to interpolate over: dropped, counted.
+        assert_eq!(e, None);
+        assert_eq!(a.stats().dropped_mag_gap, 1);
+        a.push_imu(T0 + 6_015 * MS, [0.0; 3], [0.0; 3]);
+        let e = a.push_mag(T0 + 6_030 * MS, [0.0; 3]).unwrap();
+        assert!(e.reference.from_fix && !e.flags.site_reference);
+        assert!(e.flags.stale_fix, "the fix is 6 s old");
+    }
+
+    #[test]
+    fn imu_before_the_first_mag_is_dropped_and_late_imu_closes_at_once() {
+        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        a.push_imu(T0, [1.0; 3], [0.0; 3]);
+        assert_eq!(a.push_mag(T0 + 10 * MS, [0.0; 3]), None);
+        assert_eq!(a.stats().dropped_before_first_mag, 1);
+        a.push_mag(T0 + 30 * MS, [30.0, 0.0, 0.0]);
+        // Arrives after the 30 ms sample but is stamped 20 ms: interpolated between 10 and 30.
+        a.push_imu(T0 + 20 * MS, [2.0; 3], [0.0; 3]);
+        let e = a.pop_epoch().unwrap();
+        assert_eq!(e.mag_nt[0], 15.0);
+        assert_eq!(a.pop_epoch(), None);
+    }
+
+    #[test]
+    fn several_epochs_closed_by_one_mag_sample_all_come_out_in_order() {
+        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        a.push_mag(T0, [0.0; 3]);
+        a.push_imu(T0 + 10 * MS, [0.0; 3], [0.0; 3]);
+        a.push_imu(T0 + 30 * MS, [0.0; 3], [0.0; 3]);
+        let first = a.push_mag(T0 + 40 * MS, [40.0, 0.0, 0.0]).unwrap();
+        let second = a.pop_epoch().unwrap();
+        assert_eq!((first.t_ns, second.t_ns), (T0 + 10 * MS, T0 + 30 * MS));
+        assert_eq!((first.mag_nt[0], second.mag_nt[0]), (10.0, 30.0));
+        assert_eq!(a.pop_epoch(), None);
+    }
+
+    #[test]
+    fn stalled_magnetometer_bounds_the_open_epochs() {
+        let mut a = Aligner::new(AlignConfig { max_pending: 4, site: Some(site()), ..AlignConfig::default() });
+        a.push_mag(T0, [0.0; 3]);
+        for k in 1..=10 {
+            a.push_imu(T0 + k * 50 * MS, [0.0; 3], [0.0; 3]);
+        }
+        assert_eq!(a.open_epochs(), 4);
+        assert_eq!(a.stats().dropped_overflow, 6);
+    }
+
+    #[test]
+    fn out_of_order_mag_is_ignored() {
+        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        a.push_mag(T0 + 10 * MS, [0.0; 3]);
+        a.push_mag(T0 + 5 * MS, [0.0; 3]);
+        a.push_mag(T0 + 10 * MS, [0.0; 3]);
+        assert_eq!(a.stats().mag_out_of_order, 2);
+    }
+}

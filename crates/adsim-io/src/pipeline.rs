@@ -1,0 +1,565 @@
+//! Epochs → attitude: QUEST per aligned epoch, uncalibrated and calibrated, with honest σ.
+//!
+//! [`Pipeline`] is the one library entry point that `adsim attitude`, `adsim live` and the
+//! Python bindings call: push samples in arrival order, get an [`AttitudeOutput`] each time an
+//! epoch closes.
+//!
+//! **Design decision:** the QUEST weights are the user's choice (0.625 magnetometer / 0.375
+//! accelerometer by default, as in the experiment) and need not be optimal, so the covariance is
+//! the general first-order one, `P = F⁻¹ (Σ aᵢ² [bᵢ×] Cᵢ [bᵢ×]ᵀ) F⁻¹`, `F = Σ aᵢ (I − bᵢbᵢᵀ)`,
+//! with each observation's *full* 3×3 direction covariance `Cᵢ`: the sensor noise, the
+//! calibration's 9×9 parameter covariance propagated to the corrected vector (an unknown
+//! magnetometer z bias tilts the field direction up or down but hardly turns it; an isotropic σ
+//! would wrongly smear that into heading), and the reference uncertainty. With `Cᵢ = σᵢ²(I − bᵢbᵢᵀ)`
+//! it reduces to QUEST's own covariance (tested).
+
+use std::collections::VecDeque;
+use std::fmt;
+
+use adsim_core::attitude::{
+    AttitudeError, Euler, Observation, euler_covariance, euler_from_quaternion, quest,
+};
+use adsim_core::calib::CalibrationParams;
+use adsim_core::math::{Matrix3, SMatrix, UnitQuaternion, Vector3, quat_to_wxyz};
+
+use crate::align::{AlignConfig, Aligner, Epoch, EpochFlags};
+use crate::calfile::{CalFile, SensorCalibration};
+use crate::z12::GpsFix;
+
+/// QUEST weights of the two observations (only their ratio matters).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct AttitudeWeights {
+    /// Magnetometer weight (default 0.625: 5 mG in 300 mG, as in the experiment).
+    pub mag: f64,
+    /// Accelerometer weight (default 0.375: 0.01 g in 1 g).
+    pub accel: f64,
+}
+
+impl Default for AttitudeWeights {
+    fn default() -> Self {
+        AttitudeWeights { mag: 0.625, accel: 0.375 }
+    }
+}
+
+/// Per-axis white noise of the sensors, and the allowance for what a moving vehicle adds.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct SensorNoise {
+    /// Magnetometer noise per axis (nT). Default 7: the HMR2300's < 70 µG resolution.
+    pub mag_nt: f64,
+    /// Accelerometer noise per axis (m/s²). Default 0.0098 (1 mg, IMU400 class).
+    pub accel_mps2: f64,
+    /// Non-gravitational acceleration and vibration per axis (m/s²), added to the accelerometer's
+    /// σ because the reference assumes rest. Default 0.05 (a slowly towed trailer).
+    pub accel_dynamic_mps2: f64,
+}
+
+impl Default for SensorNoise {
+    fn default() -> Self {
+        SensorNoise { mag_nt: 7.0, accel_mps2: 0.0098, accel_dynamic_mps2: 0.05 }
+    }
+}
+
+/// Uncertainty of the reference vectors.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct ReferenceSigma {
+    /// Local field minus IGRF, per axis (nT). Default 150: crustal fields and buildings make the
+    /// real field differ from IGRF by 100–300 nT (DESIGN.md).
+    pub mag_nt: f64,
+    /// Direction of the vertical (rad): deflection of the vertical. Default 5e-5 (10″).
+    pub gravity_rad: f64,
+}
+
+impl Default for ReferenceSigma {
+    fn default() -> Self {
+        ReferenceSigma { mag_nt: 150.0, gravity_rad: 5e-5 }
+    }
+}
+
+/// Configuration of a [`Pipeline`].
+#[derive(Clone, Debug, Default)]
+pub struct PipelineConfig {
+    /// The aligner's configuration (PDOP limit, site, gaps).
+    pub align: AlignConfig,
+    /// QUEST weights.
+    pub weights: AttitudeWeights,
+    /// Sensor noise.
+    pub noise: SensorNoise,
+    /// Reference uncertainty.
+    pub reference_sigma: ReferenceSigma,
+    /// The calibration; without one only the uncalibrated attitude is computed.
+    pub calibration: Option<CalFile>,
+    /// Sensor-to-body alignment of the magnetometer (default identity).
+    pub mag_body_from_sensor: UnitQuaternion<f64>,
+    /// Sensor-to-body alignment of the accelerometer (default identity).
+    pub accel_body_from_sensor: UnitQuaternion<f64>,
+}
+
+/// Why a pipeline could not be set up.
+#[derive(Debug, Clone, PartialEq)]
+#[non_exhaustive]
+pub enum PipelineError {
+    /// A weight is not finite and > 0.
+    InvalidWeight {
+        /// Which sensor.
+        sensor: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// A noise or reference σ is not finite and ≥ 0.
+    InvalidSigma {
+        /// Which σ.
+        name: &'static str,
+        /// The value.
+        value: f64,
+    },
+    /// The calibration file's entry for a sensor is unusable.
+    Calibration {
+        /// Which sensor.
+        sensor: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+impl fmt::Display for PipelineError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::InvalidWeight { sensor, value } => {
+                write!(f, "{sensor} weight must be a finite number > 0, got {value}")
+            }
+            Self::InvalidSigma { name, value } => {
+                write!(f, "{name} must be a finite number ≥ 0, got {value}")
+            }
+            Self::Calibration { sensor, reason } => write!(f, "{sensor} calibration: {reason}"),
+        }
+    }
+}
+
+impl std::error::Error for PipelineError {}
+
+/// One attitude solution with its uncertainty.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct AttitudeEstimate {
+    /// Attitude, `ned_from_body`, `w ≥ 0`.
+    pub ned_from_body: UnitQuaternion<f64>,
+    /// Roll, pitch, heading.
+    pub euler: Euler,
+    /// σ of roll, pitch, heading (rad).
+    pub euler_std_rad: [f64; 3],
+    /// Covariance of the body-frame attitude error δθ (rad²), full model.
+    pub covariance_rad2: Matrix3<f64>,
+    /// Wahba's loss at the solution (weights as configured).
+    pub loss: f64,
+}
+
+/// What one closed epoch gives: the epoch and the two attitude solutions.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AttitudeOutput {
+    /// The aligned inputs.
+    pub epoch: Epoch,
+    /// QUEST on the raw sensor vectors.
+    pub uncalibrated: Result<AttitudeEstimate, AttitudeError>,
+    /// QUEST on the calibrated vectors (`None` without a calibration).
+    pub calibrated: Option<Result<AttitudeEstimate, AttitudeError>>,
+}
+
+/// A sensor calibration ready to apply: parameters in nT or m/s² and their 9×9 covariance
+/// (order bias xyz, scale xyz, misalignment ρ φ λ).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct PreparedCalibration {
+    /// Parameters in the pipeline's units.
+    pub params: CalibrationParams,
+    /// Parameter covariance (bias in nT² or (m/s²)², angles in rad²).
+    pub covariance: SMatrix<f64, 9, 9>,
+}
+
+impl PreparedCalibration {
+    /// From a cal.json entry (converted to nT or m/s²).
+    pub fn from_sensor(sensor: &'static str, s: &SensorCalibration) -> Result<Self, PipelineError> {
+        let params = s.params_nt_or_mps2();
+        let covariance = s.covariance_matrix_nt_or_mps2().map_err(|e| PipelineError::Calibration {
+            sensor,
+            reason: e.to_string(),
+        })?;
+        let ok = params.to_array().iter().all(|v| v.is_finite())
+            && covariance.iter().all(|v| v.is_finite());
+        if !ok {
+            return Err(PipelineError::Calibration { sensor, reason: "non-finite parameter or covariance".into() });
+        }
+        Ok(PreparedCalibration { params, covariance })
+    }
+
+    /// The corrected vector and its covariance from the parameter covariance (first order,
+    /// central differences of `correct`) plus the measurement noise `noise_sigma` per axis
+    /// (mapped through the inverse of the calibration's linear part).
+    pub fn correct_with_covariance(&self, measured: &Vector3<f64>, noise_sigma: f64) -> (Vector3<f64>, Matrix3<f64>) {
+        let h = self.params.correct(measured);
+        let p0 = self.params.to_array();
+        let magnitude = measured.norm().max(1.0);
+        let mut jac = SMatrix::<f64, 3, 9>::zeros();
+        for j in 0..9 {
+            let step = if j < 3 { 1e-6 * magnitude } else { 1e-7 * p0[j].abs().max(1.0) };
+            let mut plus = p0;
+            let mut minus = p0;
+            plus[j] += step;
+            minus[j] -= step;
+            let d = (CalibrationParams::from_array(plus).correct(measured)
+                - CalibrationParams::from_array(minus).correct(measured))
+                / (2.0 * step);
+            jac.set_column(j, &d);
+        }
+        // ∂h/∂m = −∂h/∂bias (h depends on m − o only).
+        let dh_dm = -jac.fixed_view::<3, 3>(0, 0).into_owned();
+        let cov = jac * self.covariance * jac.transpose()
+            + dh_dm * dh_dm.transpose() * (noise_sigma * noise_sigma);
+        (h, (cov + cov.transpose()) * 0.5)
+    }
+}
+
+/// A vector observation with its full error covariances.
+#[derive(Copy, Clone, Debug)]
+struct FullObservation {
+    body: Vector3<f64>,
+    body_cov: Matrix3<f64>,
+    reference: Vector3<f64>,
+    reference_cov: Matrix3<f64>,
+    weight: f64,
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Covariance of a unit direction from the covariance of the vector.
+fn direction_cov(v: &Vector3<f64>, cov: &Matrix3<f64>) -> Matrix3<f64> {
+    let n = v.norm();
+    let u = v / n;
+    let proj = Matrix3::identity() - u * u.transpose();
+    proj * cov * proj / (n * n)
+}
+
+/// QUEST on two observations and the full-model covariance.
+fn solve(obs: &[FullObservation; 2]) -> Result<AttitudeEstimate, AttitudeError> {
+    let quest_obs = obs.map(|o| {
+        let cb = direction_cov(&o.body, &o.body_cov);
+        let cr = direction_cov(&o.reference, &o.reference_cov);
+        // QUEST's isotropic σ (for its loss normalisation only): the mean perpendicular variance.
+        let sigma = ((cb.trace() + cr.trace()) / 2.0).sqrt().max(1e-9);
+        Observation::new(o.body, o.reference, o.weight, sigma)
+    });
+    let sol = quest(&quest_obs)?;
+    let body_from_ned = sol.ned_from_body.inverse();
+    let mut f = Matrix3::zeros();
+    let mut s = Matrix3::zeros();
+    for o in obs {
+        let b = o.body.normalize();
+        let cb = direction_cov(&o.body, &o.body_cov);
+        // A reference error δr appears in the body frame as −A δr.
+        let a = body_from_ned.to_rotation_matrix().into_inner();
+        let cr = a * direction_cov(&o.reference, &o.reference_cov) * a.transpose();
+        let bx = skew(&b);
+        f += (Matrix3::identity() - b * b.transpose()) * o.weight;
+        s += bx * (cb + cr) * bx.transpose() * (o.weight * o.weight);
+    }
+    let f_inv = f.try_inverse().ok_or(AttitudeError::ParallelObservations)?;
+    let p = f_inv * s * f_inv;
+    let p = (p + p.transpose()) * 0.5;
+    let e_cov = euler_covariance(&sol.ned_from_body, &p);
+    Ok(AttitudeEstimate {
+        ned_from_body: sol.ned_from_body,
+        euler: euler_from_quaternion(&sol.ned_from_body),
+        euler_std_rad: [0, 1, 2].map(|i| e_cov[(i, i)].max(0.0).sqrt()),
+        covariance_rad2: p,
+        loss: sol.loss,
+    })
+}
+
+/// Everything needed to turn one epoch into attitude (the pipeline without the aligner).
+#[derive(Clone, Debug)]
+pub struct EpochSolver {
+    weights: AttitudeWeights,
+    noise: SensorNoise,
+    reference_sigma: ReferenceSigma,
+    mag_cal: Option<PreparedCalibration>,
+    accel_cal: Option<PreparedCalibration>,
+    has_calibration: bool,
+    mag_body_from_sensor: UnitQuaternion<f64>,
+    accel_body_from_sensor: UnitQuaternion<f64>,
+}
+
+impl EpochSolver {
+    /// A solver from the pipeline configuration (the aligner part is ignored).
+    pub fn new(config: &PipelineConfig) -> Result<Self, PipelineError> {
+        let w = config.weights;
+        for (sensor, value) in [("magnetometer", w.mag), ("accelerometer", w.accel)] {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(PipelineError::InvalidWeight { sensor, value });
+            }
+        }
+        let n = config.noise;
+        let r = config.reference_sigma;
+        for (name, value) in [
+            ("magnetometer noise σ", n.mag_nt),
+            ("accelerometer noise σ", n.accel_mps2),
+            ("accelerometer dynamic σ", n.accel_dynamic_mps2),
+            ("reference field σ", r.mag_nt),
+            ("vertical deflection σ", r.gravity_rad),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(PipelineError::InvalidSigma { name, value });
+            }
+        }
+        let cal = config.calibration.as_ref();
+        let mag_cal = cal
+            .and_then(|c| c.magnetometer.as_ref())
+            .map(|s| PreparedCalibration::from_sensor("magnetometer", s))
+            .transpose()?;
+        let accel_cal = cal
+            .and_then(|c| c.accelerometer.as_ref())
+            .map(|s| PreparedCalibration::from_sensor("accelerometer", s))
+            .transpose()?;
+        Ok(EpochSolver {
+            weights: w,
+            noise: n,
+            reference_sigma: r,
+            mag_cal,
+            accel_cal,
+            has_calibration: cal.is_some(),
+            mag_body_from_sensor: config.mag_body_from_sensor,
+            accel_body_from_sensor: config.accel_body_from_sensor,
+        })
+    }
+
+    /// True when a calibration is configured (so calibrated solutions are computed).
+    pub fn has_calibration(&self) -> bool {
+        self.has_calibration
+    }
+
+    /// Both solutions for one epoch.
+    pub fn solve(&self, epoch: &Epoch) -> AttitudeOutput {
+        let uncalibrated = self.solve_with(epoch, None, None);
+        let calibrated = self
+            .has_calibration
+            .then(|| self.solve_with(epoch, self.mag_cal.as_ref(), self.accel_cal.as_ref()));
+        AttitudeOutput { epoch: *epoch, uncalibrated, calibrated }
+    }
+
+    fn solve_with(
+        &self,
+        epoch: &Epoch,
+        mag_cal: Option<&PreparedCalibration>,
+        accel_cal: Option<&PreparedCalibration>,
+    ) -> Result<AttitudeEstimate, AttitudeError> {
+        let m = Vector3::from(epoch.mag_nt);
+        let f = Vector3::from(epoch.accel_mps2);
+        let n = self.noise;
+        let (m_s, m_cov) = match mag_cal {
+            Some(c) => c.correct_with_covariance(&m, n.mag_nt),
+            None => (m, Matrix3::identity() * n.mag_nt.powi(2)),
+        };
+        let accel_sigma = n.accel_mps2.hypot(n.accel_dynamic_mps2);
+        let (f_s, f_cov) = match accel_cal {
+            Some(c) => {
+                let (v, cov) = c.correct_with_covariance(&f, n.accel_mps2);
+                (v, cov + Matrix3::identity() * n.accel_dynamic_mps2.powi(2))
+            }
+            None => (f, Matrix3::identity() * accel_sigma.powi(2)),
+        };
+        let rm = self.mag_body_from_sensor.to_rotation_matrix().into_inner();
+        let ra = self.accel_body_from_sensor.to_rotation_matrix().into_inner();
+        let r = &epoch.reference;
+        let g = r.gravity_mps2;
+        let obs = [
+            FullObservation {
+                body: rm * m_s,
+                body_cov: rm * m_cov * rm.transpose(),
+                reference: Vector3::from(r.mag_in_ned_nt),
+                reference_cov: Matrix3::identity() * self.reference_sigma.mag_nt.powi(2),
+                weight: self.weights.mag,
+            },
+            FullObservation {
+                body: ra * f_s,
+                body_cov: ra * f_cov * ra.transpose(),
+                reference: Vector3::new(0.0, 0.0, -g),
+                reference_cov: Matrix3::identity() * (self.reference_sigma.gravity_rad * g).powi(2),
+                weight: self.weights.accel,
+            },
+        ];
+        solve(&obs)
+    }
+
+    /// Statements about what limits the calibrated attitude, from the calibration's estimated
+    /// flags (e.g. accelerometer biases a flat-road run cannot observe). Empty when nothing
+    /// was held.
+    pub fn limitations(&self, calibration: Option<&CalFile>) -> Vec<String> {
+        let mut out = Vec::new();
+        let Some(cal) = calibration else { return out };
+        match &cal.accelerometer {
+            None => out.push(
+                "no accelerometer calibration: roll and pitch are as uncalibrated (accelerometer bias enters them directly)".into(),
+            ),
+            Some(a) => {
+                let held: Vec<&str> = ["x", "y"]
+                    .iter()
+                    .zip(a.estimated.bias.iter())
+                    .filter(|(_, e)| !**e)
+                    .map(|(n, _)| *n)
+                    .collect();
+                if !held.is_empty() {
+                    let std: Vec<String> = held
+                        .iter()
+                        .map(|n| {
+                            let i = if *n == "x" { 0 } else { 1 };
+                            format!("{n} ±{:.4} g", a.bias_std_mps2()[i] / 9.806_65)
+                        })
+                        .collect();
+                    out.push(format!(
+                        "roll/pitch limited by the accelerometer: bias {} not observable from this run (gravity stayed near body z: a flat-road run observes only the z combination); held at its prior ({}), carried into the σ",
+                        held.join(" and "),
+                        std.join(", ")
+                    ));
+                }
+            }
+        }
+        if let Some(m) = &cal.magnetometer {
+            let held = m.estimated.bias.iter().chain(&m.estimated.scale).chain(&m.estimated.misalignment).filter(|e| !**e).count();
+            if held > 0 {
+                out.push(format!(
+                    "magnetometer: {held} of 9 parameters held at their prior (not observable from the calibration run), carried into the σ"
+                ));
+            }
+        }
+        out
+    }
+}
+
+/// The live/offline attitude pipeline: the aligner plus the epoch solver.
+///
+/// ```ignore
+/// let mut p = Pipeline::new(PipelineConfig { calibration: Some(cal), ..Default::default() })?;
+/// p.push_fix(t_fix, &fix);
+/// p.push_imu(t_imu, accel, rate);
+/// if let Some(out) = p.push_mag(t_mag, field) { /* out.uncalibrated, out.calibrated */ }
+/// while let Some(out) = p.pop_output() { /* rare: several epochs closed at once */ }
+/// ```
+#[derive(Clone, Debug)]
+pub struct Pipeline {
+    aligner: Aligner,
+    solver: EpochSolver,
+    calibration: Option<CalFile>,
+    ready: VecDeque<AttitudeOutput>,
+}
+
+impl Pipeline {
+    /// A pipeline; checks the weights, σ and calibration.
+    pub fn new(config: PipelineConfig) -> Result<Self, PipelineError> {
+        let solver = EpochSolver::new(&config)?;
+        Ok(Pipeline {
+            aligner: Aligner::new(config.align),
+            solver,
+            calibration: config.calibration,
+            ready: VecDeque::new(),
+        })
+    }
+
+    /// A magnetometer sample (receive time ns, nT, sensor frame). Returns the attitude of the
+    /// oldest epoch it closed; any others come from [`Pipeline::pop_output`].
+    pub fn push_mag(&mut self, t_ns: i64, field_nt: [f64; 3]) -> Option<AttitudeOutput> {
+        if let Some(e) = self.aligner.push_mag(t_ns, field_nt) {
+            self.ready.push_back(self.solver.solve(&e));
+        }
+        self.drain_aligner();
+        self.ready.pop_front()
+    }
+
+    /// An IMU sample (receive time ns, specific force m/s², rate rad/s, sensor frame). Returns
+    /// an attitude only when the sample arrived after the magnetometer sample that closes it.
+    pub fn push_imu(&mut self, t_ns: i64, specific_force_mps2: [f64; 3], rate_rps: [f64; 3]) -> Option<AttitudeOutput> {
+        self.aligner.push_imu(t_ns, specific_force_mps2, rate_rps);
+        self.drain_aligner();
+        self.ready.pop_front()
+    }
+
+    /// A GPS fix (receive time ns).
+    pub fn push_fix(&mut self, t_ns: i64, fix: &GpsFix) {
+        self.aligner.push_fix(t_ns, fix);
+    }
+
+    /// The next output already computed, if any.
+    pub fn pop_output(&mut self) -> Option<AttitudeOutput> {
+        self.ready.pop_front()
+    }
+
+    /// The aligner (statistics, last reference error).
+    pub fn aligner(&self) -> &Aligner {
+        &self.aligner
+    }
+
+    /// The epoch solver (to solve epochs aligned elsewhere).
+    pub fn solver(&self) -> &EpochSolver {
+        &self.solver
+    }
+
+    /// What limits the calibrated attitude (see [`EpochSolver::limitations`]).
+    pub fn limitations(&self) -> Vec<String> {
+        self.solver.limitations(self.calibration.as_ref())
+    }
+
+    fn drain_aligner(&mut self) {
+        while let Some(e) = self.aligner.pop_epoch() {
+            self.ready.push_back(self.solver.solve(&e));
+        }
+    }
+}
+
+/// The contract's one-shot form: both solutions for one epoch. Prepares the calibration each
+/// call; a [`Pipeline`] or [`EpochSolver`] prepares it once.
+pub fn attitude_for_epoch(
+    epoch: &Epoch,
+    cal: Option<&CalFile>,
+    weights: &AttitudeWeights,
+) -> Result<AttitudeOutput, PipelineError> {
+    let config = PipelineConfig { weights: *weights, calibration: cal.cloned(), ..PipelineConfig::default() };
+    Ok(EpochSolver::new(&config)?.solve(epoch))
+}
+
+impl AttitudeEstimate {
+    /// Roll, pitch, heading in degrees (heading in [0, 360)).
+    pub fn euler_deg(&self) -> [f64; 3] {
+        [
+            self.euler.roll_rad.to_degrees(),
+            self.euler.pitch_rad.to_degrees(),
+            self.euler.heading_rad.to_degrees(),
+        ]
+    }
+
+    /// Quaternion `[w, x, y, z]`.
+    pub fn quaternion_wxyz(&self) -> [f64; 4] {
+        quat_to_wxyz(&self.ned_from_body)
+    }
+
+    /// Normalised estimation error squared of this estimate against a true attitude:
+    /// `δθᵀ P⁻¹ δθ` (χ² with 3 degrees of freedom when σ is honest). `None` if P is singular.
+    pub fn nees(&self, q_true: &UnitQuaternion<f64>) -> Option<f64> {
+        let d = adsim_core::attitude::attitude_error_rad(q_true, &self.ned_from_body);
+        self.covariance_rad2.try_inverse().map(|pi| (d.transpose() * pi * d)[(0, 0)])
+    }
+}
+
+/// The quality flags of an epoch as a short list of names (for CSV and logs).
+pub fn flag_names(flags: &EpochFlags) -> Vec<&'static str> {
+    let mut v = Vec::new();
+    if flags.no_usable_fix {
+        v.push("no_usable_fix");
+    }
+    if flags.site_reference {
+        v.push("site_reference");
+    }
+    if flags.stale_fix {
+        v.push("stale_fix");
+    }
+    if flags.reconstructed_time {
+        v.push("reconstructed_time");
+    }
+    v
+}

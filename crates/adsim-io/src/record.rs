@@ -1,0 +1,186 @@
+//! The recording path: bytes read from a port → `/…/raw`, decoded → `/mag`, `/imu`, `/gps/fix`,
+//! decode errors → `/log`. The simulator records through it exactly as a live logger does, so a
+//! simulated run is byte-for-byte what the live path would have written for the same bytes.
+
+use std::collections::BTreeMap;
+
+use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
+use crate::hmr2300::Hmr2300Decoder;
+use crate::run::{Device, ImuMessage, LogLevel, MagMessage, RunError, RunWriter};
+use crate::xbow::{ImuConfig, Imu400Decoder};
+use crate::z12::{FixTracker, GpsFix, Z12Decoder};
+
+/// A decoded item, as written, for callers that also feed a [`crate::pipeline::Pipeline`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum Recorded {
+    /// A magnetometer sample.
+    Mag {
+        /// Receive time (ns).
+        t_ns: i64,
+        /// The message written to `/mag`.
+        msg: MagMessage,
+    },
+    /// An IMU sample.
+    Imu {
+        /// Receive time (ns).
+        t_ns: i64,
+        /// The message written to `/imu`.
+        msg: ImuMessage,
+    },
+    /// A GPS fix.
+    Fix {
+        /// Receive time (ns).
+        t_ns: i64,
+        /// The fix written to `/gps/fix`.
+        fix: GpsFix,
+    },
+}
+
+/// Counters of a recording.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RecordStats {
+    /// Raw bytes per device (mag, imu, gps).
+    pub raw_bytes: [u64; 3],
+    /// Raw messages (reads) per device.
+    pub raw_messages: [u64; 3],
+    /// Decoded messages per device.
+    pub decoded: [u64; 3],
+    /// Decode errors per device.
+    pub decode_errors: [u64; 3],
+}
+
+/// Decoders for the three devices plus the run writer.
+pub struct Recorder {
+    writer: RunWriter,
+    mag: Hmr2300Decoder,
+    imu: Imu400Decoder,
+    imu_config: ImuConfig,
+    gps: Z12Decoder,
+    tracker: FixTracker,
+    stats: RecordStats,
+    out: Vec<Recorded>,
+}
+
+fn index(device: Device) -> usize {
+    match device {
+        Device::Mag => 0,
+        Device::Imu => 1,
+        Device::Gps => 2,
+    }
+}
+
+impl Recorder {
+    /// Records into `writer`; IMU packets are scaled with `imu_config`; fixes are usable below
+    /// `pdop_limit`.
+    pub fn new(writer: RunWriter, imu_config: ImuConfig, pdop_limit: f64) -> Recorder {
+        Recorder {
+            writer,
+            mag: Hmr2300Decoder::new(),
+            imu: Imu400Decoder::new(),
+            imu_config,
+            gps: Z12Decoder::new(),
+            tracker: FixTracker::new(pdop_limit),
+            stats: RecordStats::default(),
+            out: Vec::new(),
+        }
+    }
+
+    /// The writer (metadata, attachments, truth, attitude).
+    pub fn writer(&mut self) -> &mut RunWriter {
+        &mut self.writer
+    }
+
+    /// Counters so far.
+    pub fn stats(&self) -> &RecordStats {
+        &self.stats
+    }
+
+    /// Bytes sent to a device.
+    pub fn tx(&mut self, device: Device, t_ns: i64, bytes: &[u8]) -> Result<(), RunError> {
+        self.writer.write_tx(device, t_ns, bytes)
+    }
+
+    /// Bytes read from a device at `t_ns`: written raw, decoded, the decoded items written and
+    /// returned.
+    pub fn rx(&mut self, device: Device, t_ns: i64, bytes: &[u8]) -> Result<&[Recorded], RunError> {
+        let i = index(device);
+        self.stats.raw_bytes[i] += bytes.len() as u64;
+        self.stats.raw_messages[i] += 1;
+        self.writer.write_raw(device, t_ns, bytes)?;
+        self.out.clear();
+        let mut errors: Vec<(DecodeErrorKind, String)> = Vec::new();
+        match device {
+            Device::Mag => {
+                for item in self.mag.feed(bytes) {
+                    match item {
+                        Ok(frame) => {
+                            let msg = MagMessage {
+                                field_nt: frame.sample.field_in_sensor_nt(),
+                                counts: frame.sample.counts_raw(),
+                                saturated: frame.saturated,
+                            };
+                            self.out.push(Recorded::Mag { t_ns, msg });
+                        }
+                        Err(e) => errors.push((e.kind(), e.to_string())),
+                    }
+                }
+            }
+            Device::Imu => {
+                for item in self.imu.feed(bytes) {
+                    match item {
+                        Ok(packet) => {
+                            let s = self.imu_config.to_sample(&packet);
+                            let msg = ImuMessage {
+                                rate_rps: s.rate_rps,
+                                specific_force_mps2: s.specific_force_mps2,
+                                temperature_c: s.temperature_c,
+                                counter: s.counter,
+                            };
+                            self.out.push(Recorded::Imu { t_ns, msg });
+                        }
+                        Err(e) => errors.push((e.kind(), e.to_string())),
+                    }
+                }
+            }
+            Device::Gps => {
+                for item in self.gps.feed(bytes) {
+                    match item {
+                        Ok(sentence) => {
+                            if let Some(fix) = self.tracker.update(&sentence) {
+                                self.out.push(Recorded::Fix { t_ns, fix });
+                            }
+                        }
+                        Err(e) => errors.push((e.kind(), e.to_string())),
+                    }
+                }
+            }
+        }
+        for r in &self.out {
+            match r {
+                Recorded::Mag { t_ns, msg } => self.writer.write_mag(*t_ns, msg)?,
+                Recorded::Imu { t_ns, msg } => self.writer.write_imu(*t_ns, msg)?,
+                Recorded::Fix { t_ns, fix } => {
+                    self.writer.write_fix(*t_ns, fix.time_unix_ns.unwrap_or(*t_ns), fix)?
+                }
+            }
+            self.stats.decoded[i] += 1;
+        }
+        for (kind, detail) in errors {
+            self.stats.decode_errors[i] += 1;
+            self.writer.write_log(t_ns, LogLevel::Warning, device.name(), &format!("decode {kind}: {detail}"))?;
+        }
+        Ok(&self.out)
+    }
+
+    /// Metadata entries.
+    pub fn put_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), RunError> {
+        self.writer.put_metadata(name, entries)
+    }
+
+    /// Closes the run file.
+    pub fn finish(self) -> Result<RecordStats, RunError> {
+        let stats = self.stats;
+        self.writer.finish()?;
+        Ok(stats)
+    }
+}
