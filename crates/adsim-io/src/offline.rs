@@ -7,6 +7,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use adsim_core::attitude::attitude_error_rad;
+pub use adsim_core::calib::accel::StaticDetector;
+use adsim_core::calib::accel::detect_static;
 use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
 
 use crate::align::{AlignConfig, AlignStats, Aligner};
@@ -138,63 +140,32 @@ pub fn magnetometer_data(run: &RunSamples, align: &AlignConfig) -> CalibrationDa
     d
 }
 
-/// Static-interval detection for the accelerometer.
-#[derive(Copy, Clone, Debug, PartialEq)]
-pub struct StaticDetector {
-    /// Window length (samples); at 20 Hz, 20 = 1 s.
-    pub window: usize,
-    /// Largest per-axis standard deviation of the specific force in a static window (m/s²).
-    /// Rotation about the vertical (a spinning table) keeps the specific force constant and
-    /// counts as static; vibration and changing acceleration do not.
-    pub max_std_mps2: f64,
-}
-
-impl Default for StaticDetector {
-    fn default() -> Self {
-        // Three times the 1 mg noise of an IMU400-class accelerometer.
-        StaticDetector { window: 20, max_std_mps2: 0.03 }
-    }
-}
-
-/// The accelerometer's calibration data: IMU samples inside static windows, with the WGS-84
-/// normal gravity at the latest usable fix as reference magnitude.
+/// The accelerometer's calibration data: IMU samples inside static windows (the core's
+/// detector: small rate and small accelerometer spread), with the WGS-84 normal gravity at the
+/// latest usable fix as reference magnitude.
 pub fn accelerometer_data(run: &RunSamples, align: &AlignConfig, detector: &StaticDetector) -> CalibrationData {
     let mut aligner = Aligner::new(align.clone());
-    let mut imu: Vec<(i64, [f64; 3], Option<f64>, bool, bool)> = Vec::new();
+    let mut accel = Vec::new();
+    let mut rate = Vec::new();
+    let mut refs = Vec::new();
     for s in &run.samples {
         match s {
             Sample::Fix(t, fix) => aligner.push_fix(*t, fix),
-            Sample::Imu(t, f, _) => {
-                let r = aligner.reference_now(*t);
-                imu.push((
-                    *t,
-                    *f,
-                    r.map(|(r, _)| r.gravity_mps2),
-                    r.is_some_and(|(_, fl)| fl.site_reference),
-                    r.is_some_and(|(_, fl)| fl.no_usable_fix && !fl.site_reference),
-                ));
+            Sample::Imu(t, f, w) => {
+                accel.push(*f);
+                rate.push(*w);
+                refs.push(aligner.reference_now(*t));
             }
             Sample::Mag(..) => {}
         }
     }
-    let w = detector.window.max(2);
-    let mut is_static = vec![false; imu.len()];
-    if imu.len() >= w {
-        for start in 0..=imu.len() - w {
-            let win = &imu[start..start + w];
-            let quiet = (0..3).all(|i| {
-                let mean = win.iter().map(|s| s.1[i]).sum::<f64>() / w as f64;
-                let var = win.iter().map(|s| (s.1[i] - mean).powi(2)).sum::<f64>() / (w - 1) as f64;
-                var.sqrt() <= detector.max_std_mps2
-            });
-            if quiet {
-                is_static[start..start + w].iter_mut().for_each(|s| *s = true);
-            }
-        }
-    }
+    let mut is_static = vec![false; accel.len()];
     let mut d = CalibrationData::default();
+    if detect_static(&rate, &accel, detector, &mut is_static).is_err() {
+        return d;
+    }
     let mut previous = false;
-    for (s, &st) in imu.iter().zip(&is_static) {
+    for ((f, r), &st) in accel.iter().zip(&refs).zip(&is_static) {
         if st && !previous {
             d.intervals += 1;
         }
@@ -202,12 +173,12 @@ pub fn accelerometer_data(run: &RunSamples, align: &AlignConfig, detector: &Stat
         if !st {
             continue;
         }
-        match s.2 {
-            Some(g) => {
-                d.samples.push(s.1);
-                d.reference.push(g);
-                d.from_site += usize::from(s.3);
-                d.without_current_fix += usize::from(s.4);
+        match r {
+            Some((r, flags)) => {
+                d.samples.push(*f);
+                d.reference.push(r.gravity_mps2);
+                d.from_site += usize::from(flags.site_reference);
+                d.without_current_fix += usize::from(flags.no_usable_fix && !flags.site_reference);
             }
             None => d.skipped += 1,
         }

@@ -538,6 +538,31 @@ impl AttitudeEstimate {
         quat_to_wxyz(&self.ned_from_body)
     }
 
+    /// The run file's message for this estimate.
+    #[cfg(feature = "mcap")]
+    pub fn to_message(&self, flags: &EpochFlags) -> crate::run::AttitudeMessage {
+        let d = self.euler_deg();
+        let s = self.euler_std_rad.map(f64::to_degrees);
+        let p = &self.covariance_rad2;
+        crate::run::AttitudeMessage {
+            quaternion_wxyz: self.quaternion_wxyz(),
+            roll_deg: d[0],
+            pitch_deg: d[1],
+            heading_deg: d[2],
+            roll_std_deg: s[0],
+            pitch_std_deg: s[1],
+            heading_std_deg: s[2],
+            covariance_rad2: [p[(0, 0)], p[(0, 1)], p[(0, 2)], p[(1, 0)], p[(1, 1)], p[(1, 2)], p[(2, 0)], p[(2, 1)], p[(2, 2)]],
+            loss: self.loss,
+            flags: crate::run::AttitudeFlags {
+                no_fix: flags.no_usable_fix,
+                stale_fix: flags.stale_fix,
+                reconstructed_time: flags.reconstructed_time,
+                ..Default::default()
+            },
+        }
+    }
+
     /// Normalised estimation error squared of this estimate against a true attitude:
     /// `δθᵀ P⁻¹ δθ` (χ² with 3 degrees of freedom when σ is honest). `None` if P is singular.
     pub fn nees(&self, q_true: &UnitQuaternion<f64>) -> Option<f64> {

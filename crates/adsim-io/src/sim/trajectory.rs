@@ -145,15 +145,17 @@ struct Street {
     camber_rad: f64,
 }
 
-/// One held pose of the air-bearing table.
+/// One pose of the air-bearing table: held still, then spun in yaw at that tilt.
 #[derive(Copy, Clone, Debug)]
 struct TablePose {
     roll_rad: f64,
     pitch_rad: f64,
-    yaw_rate_rps: f64,
+    yaw_turn_rad: f64,
 }
 
-/// The air-bearing table: free yaw, tilts up to ±30°, held poses with smooth transitions.
+/// The air-bearing table: free yaw, tilts up to ±30°. Each pose is held still (a static
+/// interval for the accelerometer), then the table spins in yaw at that tilt (coverage for the
+/// magnetometer), then tilts smoothly to the next pose.
 #[derive(Clone, Debug)]
 struct Table {
     poses: Vec<TablePose>,
@@ -166,8 +168,9 @@ const RAMP_S: f64 = 20.0;
 const DRIVE_S: f64 = 194.0;
 /// Lateral acceleration per unit yaw rate while the trailer is swung round (m/s per rad/s).
 const TURN_SWEEP_MPS: f64 = 0.5;
-/// Table: hold and transition durations (s).
-const TABLE_HOLD_S: f64 = 10.0;
+/// Table: still, spin and transition durations of each pose (s).
+const TABLE_STILL_S: f64 = 5.0;
+const TABLE_SPIN_S: f64 = 6.0;
 const TABLE_MOVE_S: f64 = 3.0;
 
 impl Trajectory {
@@ -213,7 +216,7 @@ impl Trajectory {
             .map(|(i, &(r, p))| TablePose {
                 roll_rad: r.to_radians(),
                 pitch_rad: p.to_radians(),
-                yaw_rate_rps: if i % 2 == 0 { 15.0_f64 } else { -12.0 }.to_radians(),
+                yaw_turn_rad: if i % 2 == 0 { 200.0_f64 } else { -160.0 }.to_radians(),
             })
             .collect();
         let table = Table { poses, initial_heading_rad: rng.random_range(0.0..2.0 * PI) };
@@ -240,7 +243,7 @@ impl Trajectory {
     pub fn natural_duration_s(&self) -> f64 {
         match &self.kind {
             Kind::Street(_) => street_times::END_GPS_SOD - street_times::START_GPS_SOD,
-            Kind::Table(t) => t.poses.len() as f64 * (TABLE_HOLD_S + TABLE_MOVE_S),
+            Kind::Table(t) => t.poses.len() as f64 * (TABLE_STILL_S + TABLE_SPIN_S + TABLE_MOVE_S),
         }
     }
 
@@ -386,51 +389,31 @@ impl Street {
 
 impl Table {
     fn pose(&self, t_s: f64, height_m: f64) -> Pose {
-        let period = TABLE_HOLD_S + TABLE_MOVE_S;
+        let period = TABLE_STILL_S + TABLE_SPIN_S + TABLE_MOVE_S;
         let n = self.poses.len();
         let k = ((t_s / period).floor().max(0.0) as usize).min(n.saturating_sub(1));
         let u = t_s - k as f64 * period;
-        let here = self.poses.get(k).copied().unwrap_or(TablePose { roll_rad: 0.0, pitch_rad: 0.0, yaw_rate_rps: 0.0 });
+        let here = self.poses.get(k).copied().unwrap_or(TablePose { roll_rad: 0.0, pitch_rad: 0.0, yaw_turn_rad: 0.0 });
         let next = self.poses.get(k + 1).copied().unwrap_or(here);
-        let (w, _, _) = smooth_step((u - TABLE_HOLD_S) / TABLE_MOVE_S);
+        let (w, _, _) = smooth_step((u - TABLE_STILL_S - TABLE_SPIN_S) / TABLE_MOVE_S);
         let roll = here.roll_rad + w * (next.roll_rad - here.roll_rad);
         let pitch = here.pitch_rad + w * (next.pitch_rad - here.pitch_rad);
+        // Yaw: the turns of the earlier poses, plus this pose's turn, smoothly, while spinning.
+        let done: f64 = self.poses.iter().take(k).map(|p| p.yaw_turn_rad).sum();
+        let (spun, _, _) = smooth_step((u - TABLE_STILL_S) / TABLE_SPIN_S);
+        let still = u < TABLE_STILL_S || t_s >= period * n as f64;
         Pose {
             roll_rad: roll,
             pitch_rad: pitch,
-            heading_rad: (self.initial_heading_rad + self.yaw(t_s)).rem_euclid(2.0 * PI),
+            heading_rad: (self.initial_heading_rad + done + spun * here.yaw_turn_rad).rem_euclid(2.0 * PI),
             north_m: 0.0,
             east_m: 0.0,
             height_m,
             velocity_ned_mps: Vector3::zeros(),
             accel_ned_mps2: Vector3::zeros(),
-            vibration: 1.0,
-            at_rest: false,
+            vibration: if still { 0.0 } else { 1.0 },
+            at_rest: still,
         }
-    }
-
-    /// Yaw angle turned since the start: the rate of each pose, blended smoothly in the
-    /// transitions (integrated in closed form per segment).
-    fn yaw(&self, t_s: f64) -> f64 {
-        let period = TABLE_HOLD_S + TABLE_MOVE_S;
-        let mut yaw = 0.0;
-        for (k, p) in self.poses.iter().enumerate() {
-            let t0 = k as f64 * period;
-            if t_s <= t0 {
-                break;
-            }
-            let next = self.poses.get(k + 1).copied().unwrap_or(*p);
-            let hold = (t_s - t0).min(TABLE_HOLD_S);
-            yaw += p.yaw_rate_rps * hold;
-            let m = (t_s - t0 - TABLE_HOLD_S).clamp(0.0, TABLE_MOVE_S);
-            // ∫ (r0 + (r1 − r0)·step(τ/M)) dτ over [0, m]
-            let stepped = 0.5 * (m - TABLE_MOVE_S / PI * (PI * m / TABLE_MOVE_S).sin());
-            yaw += p.yaw_rate_rps * m + (next.yaw_rate_rps - p.yaw_rate_rps) * stepped;
-            if k + 1 == self.poses.len() && t_s > t0 + period {
-                yaw += next.yaw_rate_rps * (t_s - t0 - period);
-            }
-        }
-        yaw
     }
 }
 

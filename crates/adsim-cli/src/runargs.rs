@@ -1,0 +1,86 @@
+//! Arguments shared by the commands that process runs (`calibrate` on a run, `attitude`,
+//! `demo`): the reference site, the PDOP limit, the QUEST weights and the noise model.
+
+use adsim_core::geomag::Geodetic;
+use adsim_io::align::{AlignConfig, DEFAULT_PDOP_LIMIT};
+use adsim_io::pipeline::{AttitudeWeights, PipelineConfig, ReferenceSigma, SensorNoise};
+
+/// `--site LAT,LON,HEIGHT` (degrees, degrees, metres above the WGS-84 ellipsoid).
+pub fn parse_site(s: &str) -> Result<Geodetic, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [lat, lon, h] = parts.as_slice() else {
+        return Err(format!("expected LAT,LON,HEIGHT (degrees, degrees, metres), got `{s}`"));
+    };
+    let num = |name: &str, v: &str| v.parse::<f64>().map_err(|_| format!("{name} `{v}` is not a number"));
+    let (lat, lon, h) = (num("latitude", lat)?, num("longitude", lon)?, num("height", h)?);
+    if !(-90.0..=90.0).contains(&lat) || !lon.is_finite() || !h.is_finite() {
+        return Err(format!("site out of range: latitude {lat} must be in [-90, 90], longitude and height finite"));
+    }
+    Ok(Geodetic { lat_deg: lat, lon_deg: lon, height_m: h })
+}
+
+/// The reference and noise options of run processing.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ProcessArgs {
+    /// Reference position while the run has no usable GPS fix: LAT,LON,HEIGHT (deg, deg, m).
+    #[arg(long, value_parser = parse_site, allow_hyphen_values = true)]
+    pub site: Option<Geodetic>,
+    /// Fixes with PDOP at or above this are not used.
+    #[arg(long, default_value_t = DEFAULT_PDOP_LIMIT)]
+    pub pdop_limit: f64,
+    /// QUEST weight of the magnetometer.
+    #[arg(long, default_value_t = 0.625)]
+    pub mag_weight: f64,
+    /// QUEST weight of the accelerometer.
+    #[arg(long, default_value_t = 0.375)]
+    pub accel_weight: f64,
+    /// Magnetometer noise per axis, nT.
+    #[arg(long, default_value_t = SensorNoise::default().mag_nt)]
+    pub mag_noise_nt: f64,
+    /// Accelerometer noise per axis, m/s².
+    #[arg(long, default_value_t = SensorNoise::default().accel_mps2)]
+    pub accel_noise_mps2: f64,
+    /// Non-gravitational acceleration allowance per axis, m/s².
+    #[arg(long, default_value_t = SensorNoise::default().accel_dynamic_mps2)]
+    pub accel_dynamic_mps2: f64,
+    /// Local field minus IGRF, per axis, nT.
+    #[arg(long, default_value_t = ReferenceSigma::default().mag_nt)]
+    pub reference_sigma_nt: f64,
+}
+
+impl ProcessArgs {
+    /// The aligner configuration.
+    pub fn align(&self) -> AlignConfig {
+        AlignConfig { site: self.site, pdop_limit: self.pdop_limit, ..AlignConfig::default() }
+    }
+
+    /// The pipeline configuration (without calibration).
+    pub fn pipeline(&self) -> PipelineConfig {
+        PipelineConfig {
+            align: self.align(),
+            weights: AttitudeWeights { mag: self.mag_weight, accel: self.accel_weight },
+            noise: SensorNoise {
+                mag_nt: self.mag_noise_nt,
+                accel_mps2: self.accel_noise_mps2,
+                accel_dynamic_mps2: self.accel_dynamic_mps2,
+            },
+            reference_sigma: ReferenceSigma { mag_nt: self.reference_sigma_nt, ..ReferenceSigma::default() },
+            ..PipelineConfig::default()
+        }
+    }
+}
+
+impl Default for ProcessArgs {
+    fn default() -> Self {
+        ProcessArgs {
+            site: None,
+            pdop_limit: DEFAULT_PDOP_LIMIT,
+            mag_weight: 0.625,
+            accel_weight: 0.375,
+            mag_noise_nt: SensorNoise::default().mag_nt,
+            accel_noise_mps2: SensorNoise::default().accel_mps2,
+            accel_dynamic_mps2: SensorNoise::default().accel_dynamic_mps2,
+            reference_sigma_nt: ReferenceSigma::default().mag_nt,
+        }
+    }
+}
