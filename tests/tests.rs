@@ -5,3 +5,6 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// The offline pipeline end to end: simulate, calibrate, attitude against the truth.
+mod pipeline;

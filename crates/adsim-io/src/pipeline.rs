@@ -588,3 +588,168 @@ pub fn flag_names(flags: &EpochFlags) -> Vec<&'static str> {
     }
     v
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::align::ReferenceVectors;
+    use adsim_core::geomag::Geodetic;
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// INPE, 2011 (IGRF, NED, nT): the field points up and north-west.
+    const B_NED: [f64; 3] = [17_180.0, -6_740.0, -13_500.0];
+    const G: f64 = 9.787;
+
+    fn q_true() -> UnitQuaternion<f64> {
+        UnitQuaternion::from_euler_angles(0.05, -0.03, 2.3)
+    }
+
+    fn gaussian(rng: &mut StdRng, cov: &Matrix3<f64>) -> Vector3<f64> {
+        let l = cov.cholesky().unwrap().l();
+        let z = Vector3::from_fn(|_, _| StandardNormal.sample(rng));
+        l * z
+    }
+
+    fn obs(q: &UnitQuaternion<f64>, bm: Matrix3<f64>, ba: Matrix3<f64>, rm: Matrix3<f64>, rng: Option<&mut StdRng>) -> [FullObservation; 2] {
+        let b = Vector3::from(B_NED);
+        let f = Vector3::new(0.0, 0.0, -G);
+        let (mut dm, mut da, mut dr) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+        if let Some(rng) = rng {
+            dm = gaussian(rng, &bm);
+            da = gaussian(rng, &ba);
+            dr = gaussian(rng, &rm);
+        }
+        [
+            FullObservation { body: q.inverse() * b + dm, body_cov: bm, reference: b + dr, reference_cov: rm, weight: 0.625 },
+            FullObservation { body: q.inverse() * f + da, body_cov: ba, reference: f, reference_cov: Matrix3::zeros(), weight: 0.375 },
+        ]
+    }
+
+    #[test]
+    fn full_covariance_reduces_to_quests_for_isotropic_errors() {
+        let q = q_true();
+        let (sm, sa) = (50.0, 0.02);
+        let o = obs(&q, Matrix3::identity() * sm * sm, Matrix3::identity() * sa * sa, Matrix3::zeros(), None);
+        let ours = solve(&o).unwrap();
+        let b = Vector3::from(B_NED);
+        let qo = [
+            Observation::new(o[0].body, o[0].reference, 0.625, sm / b.norm()),
+            Observation::new(o[1].body, o[1].reference, 0.375, sa / G),
+        ];
+        let theirs = quest(&qo).unwrap();
+        let rel = (ours.covariance_rad2 - theirs.covariance_rad2).norm() / theirs.covariance_rad2.norm();
+        // The isotropic case is the same formula: equal to rounding.
+        assert!(rel < 1e-9, "{rel}");
+        assert!(ours.ned_from_body.angle_to(&q) < 1e-9);
+    }
+
+    #[test]
+    fn nees_is_three_for_anisotropic_errors_monte_carlo() {
+        // An uncertain magnetometer z bias (500 nT, as a held parameter gives), small x/y noise,
+        // reference field error 150 nT per axis, accelerometer noise + dynamics.
+        let q = q_true();
+        let bm = Matrix3::from_diagonal(&Vector3::new(20.0_f64.powi(2), 20.0_f64.powi(2), 500.0_f64.powi(2)));
+        let ba = Matrix3::identity() * 0.05_f64.powi(2);
+        let rm = Matrix3::identity() * 150.0_f64.powi(2);
+        let mut rng = StdRng::seed_from_u64(42);
+        const TRIALS: usize = 4000;
+        let mut sum = 0.0;
+        for _ in 0..TRIALS {
+            let o = obs(&q, bm, ba, rm, Some(&mut rng));
+            let est = solve(&o).unwrap();
+            sum += est.nees(&q).unwrap();
+        }
+        let mean = sum / TRIALS as f64;
+        // Mean of χ²₃ over 4000 trials: 3 ± 3·√(2/3/4000) ≈ ±0.04 (1σ); first-order model: ±5 %.
+        assert!((mean - 3.0).abs() < 0.2, "mean NEES {mean}");
+    }
+
+    #[test]
+    fn calibration_covariance_propagates_to_the_corrected_vector() {
+        let params = CalibrationParams {
+            bias: Vector3::new(-2593.0, 261.7, -3346.2),
+            scale: Vector3::new(1.0005, 0.9993, 1.0),
+            misalignment_rad: Vector3::new(0.002, -0.003, 0.001),
+        };
+        let mut cov = SMatrix::<f64, 9, 9>::zeros();
+        for (i, s) in [3.0, 4.0, 400.0, 1e-4, 1e-4, 1e-3, 1e-4, 2e-4, 2e-4].iter().enumerate() {
+            cov[(i, i)] = s * s;
+        }
+        let prep = PreparedCalibration { params, covariance: cov };
+        let m = params.distort(&(q_true().inverse() * Vector3::from(B_NED)));
+        let (h, c) = prep.correct_with_covariance(&m, 0.0);
+        let mut rng = StdRng::seed_from_u64(1);
+        let l = cov.cholesky().unwrap().l();
+        const N: usize = 20_000;
+        let mut s = Matrix3::zeros();
+        for _ in 0..N {
+            let z = SMatrix::<f64, 9, 1>::from_fn(|_, _| StandardNormal.sample(&mut rng));
+            let p = CalibrationParams::from_array(
+                (SMatrix::<f64, 9, 1>::from_row_slice(&params.to_array()) + l * z).as_slice().try_into().unwrap(),
+            );
+            let d = p.correct(&m) - h;
+            s += d * d.transpose() / N as f64;
+        }
+        // Each diagonal within 5 % (sampling error of a variance from 20 000 draws: ~1 %).
+        for i in 0..3 {
+            assert!((s[(i, i)] / c[(i, i)] - 1.0).abs() < 0.05, "{i}: {} vs {}", s[(i, i)], c[(i, i)]);
+        }
+        let _ = rng.random::<u8>();
+    }
+
+    fn epoch_for(q: &UnitQuaternion<f64>, mag_cal: &CalibrationParams, accel_cal: &CalibrationParams) -> Epoch {
+        let b = Vector3::from(B_NED);
+        let f = Vector3::new(0.0, 0.0, -G);
+        let m = mag_cal.distort(&(q.inverse() * b));
+        let a = accel_cal.distort(&(q.inverse() * f));
+        Epoch {
+            t_ns: 0,
+            mag_nt: m.into(),
+            closed_by_mag_ns: 0,
+            accel_mps2: a.into(),
+            rate_rps: [0.0; 3],
+            reference: ReferenceVectors {
+                mag_in_ned_nt: B_NED,
+                gravity_mps2: G,
+                position: Geodetic { lat_deg: -23.2, lon_deg: -45.86, height_m: 609.0 },
+                from_fix: true,
+            },
+            flags: EpochFlags::default(),
+        }
+    }
+
+    #[test]
+    fn calibrated_solution_removes_the_papers_biases() {
+        let q = q_true();
+        let mag = CalibrationParams {
+            bias: Vector3::new(-2593.094, 261.724, -3346.204),
+            scale: Vector3::new(1.00047, 0.99929, 1.0),
+            misalignment_rad: Vector3::zeros(),
+        };
+        let acc = CalibrationParams {
+            bias: Vector3::new(0.03572, -0.02001, -0.00328) * 9.80665,
+            scale: Vector3::new(1.0, 1.0, 1.0),
+            misalignment_rad: Vector3::zeros(),
+        };
+        let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
+        let e = epoch_for(&q, &mag, &acc);
+        let prep = |p: CalibrationParams| PreparedCalibration { params: p, covariance: SMatrix::zeros() };
+        let unc = solver.solve_with(&e, None, None).unwrap();
+        let cal = solver.solve_with(&e, Some(&prep(mag)), Some(&prep(acc))).unwrap();
+        assert!(unc.ned_from_body.angle_to(&q).to_degrees() > 2.0, "the paper's biases cost degrees");
+        assert!(cal.ned_from_body.angle_to(&q).to_degrees() < 1e-6);
+    }
+
+    #[test]
+    fn bad_weights_and_sigmas_are_typed_errors() {
+        let bad = PipelineConfig { weights: AttitudeWeights { mag: 0.0, accel: 1.0 }, ..PipelineConfig::default() };
+        assert!(matches!(EpochSolver::new(&bad), Err(PipelineError::InvalidWeight { .. })));
+        let bad = PipelineConfig {
+            noise: SensorNoise { mag_nt: f64::NAN, ..SensorNoise::default() },
+            ..PipelineConfig::default()
+        };
+        assert!(matches!(EpochSolver::new(&bad), Err(PipelineError::InvalidSigma { .. })));
+    }
+}
