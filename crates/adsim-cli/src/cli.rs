@@ -17,6 +17,14 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// Simulate a run (street or air-bearing table), recorded as the live logger records.
+    Simulate(cmd::simulate::Args),
+    /// QUEST attitude per epoch of a run, uncalibrated and calibrated, with σ.
+    Attitude(cmd::attitude::Args),
+    /// Import raw captures (bare, or host-timestamped) into a run file.
+    Import(cmd::import::Args),
+    /// The main job on the sample street run: calibrate, then attitude.
+    Demo(cmd::demo::Args),
     #[doc(hidden)]
     #[command(hide = true)]
     Version(cmd::version::Args),

@@ -3,10 +3,19 @@
 use crate::cli::Command;
 
 pub mod version;
+pub mod simulate;
+pub mod attitude;
+pub mod import;
+pub mod demo;
+pub mod calibrate_run;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Version(args) => version::run(args),
+        Command::Simulate(args) => simulate::run(args),
+        Command::Attitude(args) => attitude::run(args),
+        Command::Import(args) => import::run(args),
+        Command::Demo(args) => demo::run(args),
     }
 }

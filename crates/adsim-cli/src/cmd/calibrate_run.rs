@@ -1,0 +1,254 @@
+//! `adsim calibrate RUN.mcap`: the calibrate command on a recorded run — magnetometer against
+//! IGRF along the path (per-sample magnitude at the latest usable fix), accelerometer against
+//! WGS-84 gravity on static intervals — with the paper-style tables and, for simulated runs,
+//! each parameter's error against the truth in σ.
+
+use std::io::Write;
+use std::path::Path;
+
+use adsim_core::calib::{Calibration, Input, Magnitudes, ModelChoice, Options, Priors, ReferenceSigma, Sigmas, calibrate};
+use adsim_io::calfile::CalFile;
+use adsim_io::offline::{CalibrationData, RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data};
+use adsim_io::sim::Truth;
+use adsim_io::sim::truth::{MPS2_PER_G, NT_PER_MG, TruthSensor};
+use anyhow::{Context, bail};
+
+use crate::runargs::ProcessArgs;
+
+/// Options of the run calibration.
+#[derive(Clone, Debug)]
+pub struct RunCalOptions {
+    /// Magnetometer model (default: what the data support).
+    pub mag_model: ModelChoice,
+    /// Accelerometer model (default: what the data support).
+    pub accel_model: ModelChoice,
+    /// Prior σ of the accelerometer bias, m/s²: held axes carry it. Default 0.05 g (the
+    /// experiment's unit had 36 mg on x).
+    pub accel_bias_prior_mps2: f64,
+    /// Static-interval detector.
+    pub detector: StaticDetector,
+}
+
+impl Default for RunCalOptions {
+    fn default() -> Self {
+        RunCalOptions {
+            mag_model: ModelChoice::Auto,
+            accel_model: ModelChoice::Auto,
+            accel_bias_prior_mps2: 0.05 * MPS2_PER_G,
+            detector: StaticDetector::default(),
+        }
+    }
+}
+
+/// One sensor's result.
+pub struct SensorResult {
+    /// The solver's result.
+    pub calibration: Calibration,
+    /// The data it used.
+    pub data: CalibrationData,
+}
+
+/// The calibration of a run.
+pub struct RunCalibration {
+    /// What goes to cal.json.
+    pub file: CalFile,
+    /// Magnetometer result.
+    pub mag: Result<SensorResult, String>,
+    /// Accelerometer result.
+    pub accel: Result<SensorResult, String>,
+    /// The run's truth (simulated runs).
+    pub truth: Option<Truth>,
+    /// How the file ended, if cut.
+    pub truncated: Option<String>,
+    /// The run.
+    pub counts: [usize; 3],
+}
+
+fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibration, String> {
+    if data.samples.is_empty() {
+        return Err("no samples with a reference".into());
+    }
+    let input = Input { samples: &data.samples, reference: Magnitudes::PerSample(&data.reference), sigma: Sigmas::Constant(noise) };
+    let mut scratch = vec![0.0; data.samples.len()];
+    calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
+}
+
+/// Mean IGRF inclination over the run's usable references (for the mirror choice and the
+/// planar model).
+fn mean_inclination(run: &RunSamples, process: &ProcessArgs) -> Option<f64> {
+    let mut aligner = adsim_io::align::Aligner::new(process.align());
+    for s in &run.samples {
+        if let adsim_io::offline::Sample::Fix(t, f) = s {
+            aligner.push_fix(*t, f);
+        }
+    }
+    let t = run.samples.iter().rev().find_map(|s| match s {
+        adsim_io::offline::Sample::Mag(t, _) => Some(*t),
+        _ => None,
+    })?;
+    let (r, _) = aligner.reference_now(t)?;
+    let [n, e, d] = r.mag_in_ned_nt;
+    Some(d.atan2(n.hypot(e)))
+}
+
+/// Calibrates both sensors of a run.
+pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -> anyhow::Result<RunCalibration> {
+    eprintln!("reading {}", path.display());
+    let run = load_run(path).with_context(|| format!("reading run {}", path.display()))?;
+    if let Some(t) = &run.truncated {
+        eprintln!("warning: run truncated: {t}; calibrating with the messages before the cut");
+    }
+    let align = process.align();
+    let mag_data = magnetometer_data(&run, &align);
+    let accel_data = accelerometer_data(&run, &align, &opts.detector);
+    if mag_data.samples.is_empty() && mag_data.skipped > 0 {
+        bail!(
+            "{}: no usable GPS fix (PDOP < {}) and no --site: the reference field is unknown; give --site LAT,LON,HEIGHT",
+            path.display(),
+            process.pdop_limit
+        );
+    }
+    let mag_options = Options {
+        model: opts.mag_model,
+        reference_sigma: ReferenceSigma::Absolute(process.reference_sigma_nt),
+        inclination_rad: mean_inclination(&run, process),
+        ..Options::default()
+    };
+    let accel_options = Options {
+        model: opts.accel_model,
+        // Normal gravity vs the local gravity: anomalies of tens of mGal.
+        reference_sigma: ReferenceSigma::Absolute(5e-4),
+        inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
+        priors: Priors { bias_std: Some(opts.accel_bias_prior_mps2), ..Priors::default() },
+        ..Options::default()
+    };
+    eprintln!("calibrating the magnetometer on {} samples", mag_data.samples.len());
+    let mag = solve(&mag_data, process.mag_noise_nt, &mag_options).map(|c| SensorResult { calibration: c, data: mag_data });
+    eprintln!("calibrating the accelerometer on {} static samples", accel_data.samples.len());
+    let accel = solve(&accel_data, process.accel_noise_mps2, &accel_options)
+        .map(|c| SensorResult { calibration: c, data: accel_data });
+    if mag.is_err() && accel.is_err() {
+        bail!(
+            "{}: neither sensor could be calibrated: magnetometer: {}; accelerometer: {}",
+            path.display(),
+            mag.as_ref().err().map_or("", String::as_str),
+            accel.as_ref().err().map_or("", String::as_str)
+        );
+    }
+    let file = cal_file(mag.as_ref().ok(), accel.as_ref().ok());
+    Ok(RunCalibration { file, mag, accel, truth: run.truth.clone(), truncated: run.truncated.clone(), counts: run.counts })
+}
+
+fn cal_file(mag: Option<&SensorResult>, accel: Option<&SensorResult>) -> CalFile {
+    CalFile {
+        magnetometer: mag.map(|m| {
+            adsim_io::calfile::SensorCalibration::from_calibration(&m.calibration, "nT", "IGRF-14 along the path (latest usable fix)")
+        }),
+        accelerometer: accel.map(|a| {
+            adsim_io::calfile::SensorCalibration::from_calibration(&a.calibration, "m/s2", "WGS-84 normal gravity, static intervals")
+        }),
+        ..CalFile::default()
+    }
+}
+
+const NAMES: [&str; 9] = ["bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda"];
+
+fn truth_array(t: &TruthSensor) -> [f64; 9] {
+    let mut a = [0.0; 9];
+    a[..3].copy_from_slice(&t.bias);
+    a[3..6].copy_from_slice(&t.scale);
+    a[6..].copy_from_slice(&t.misalignment_rad);
+    a
+}
+
+fn table(
+    out: &mut dyn Write,
+    title: &str,
+    r: &SensorResult,
+    unit: &str,
+    paper_unit: &str,
+    per_paper_unit: f64,
+    truth: Option<&TruthSensor>,
+) -> std::io::Result<()> {
+    let c = &r.calibration;
+    writeln!(
+        out,
+        "{title}: model {}, {} samples ({} outliers), residual {:.3} -> {:.3} {unit} (rms)",
+        c.model,
+        c.samples,
+        c.outliers,
+        (c.residual_before.mean.powi(2) + c.residual_before.std.powi(2)).sqrt(),
+        (c.residual_after.mean.powi(2) + c.residual_after.std.powi(2)).sqrt(),
+    )?;
+    if r.data.intervals > 0 {
+        writeln!(out, "  static intervals: {}", r.data.intervals)?;
+    }
+    if r.data.from_site > 0 {
+        writeln!(out, "  reference: configured site (--site) for {} samples (no usable GPS fix)", r.data.from_site)?;
+    }
+    if r.data.without_current_fix > 0 {
+        writeln!(out, "  reference: last usable fix for {} samples taken while PDOP >= limit", r.data.without_current_fix)?;
+    }
+    let p = c.params.to_array();
+    write!(out, "  {:<9} {:>14} {:>12} {:>14} {:>12}", "parameter", format!("value ({unit})"), "sigma", format!("({paper_unit})"), "sigma")?;
+    if truth.is_some() {
+        write!(out, " {:>14} {:>8}", "truth", "err/sigma")?;
+    }
+    writeln!(out, "  status")?;
+    let t = truth.map(truth_array);
+    for i in 0..9 {
+        let (v, s, pv, ps) = if i < 3 {
+            (p[i], c.std[i], p[i] / per_paper_unit, c.std[i] / per_paper_unit)
+        } else if i < 6 {
+            (p[i], c.std[i], p[i], c.std[i])
+        } else {
+            (p[i].to_degrees(), c.std[i].to_degrees(), p[i].to_degrees(), c.std[i].to_degrees())
+        };
+        let label = if i >= 6 { format!("{} (deg)", NAMES[i]) } else { NAMES[i].to_string() };
+        write!(out, "  {:<9} {:>14.5} {:>12.5} {:>14.5} {:>12.5}", label, v, s, pv, ps)?;
+        if let Some(t) = t {
+            let tv = if i >= 6 { t[i].to_degrees() } else { t[i] };
+            let z = (p[i] - t[i]) / c.std[i];
+            write!(out, " {:>14.5} {:>8.2}", tv, z)?;
+        }
+        writeln!(out, "  {}", if c.estimated[i] { "estimated" } else { "held (prior sigma)" })?;
+    }
+    let held: Vec<String> = c.observability.unobservable().map(|u| u.to_string()).collect();
+    if !held.is_empty() {
+        writeln!(out, "  not observable from this run: {}", held.join("; "))?;
+    }
+    Ok(())
+}
+
+/// Prints the paper-style tables.
+pub fn print(r: &RunCalibration, out: &mut dyn Write) -> std::io::Result<()> {
+    if let Some(t) = &r.truncated {
+        writeln!(out, "run truncated: {t}")?;
+    }
+    writeln!(out, "samples: mag {} | imu {} | gps {}", r.counts[0], r.counts[1], r.counts[2])?;
+    match &r.mag {
+        Ok(m) => table(out, "Magnetometer (Table 1)", m, "nT", "mG", NT_PER_MG, r.truth.as_ref().map(|t| &t.magnetometer))?,
+        Err(e) => writeln!(out, "Magnetometer: not calibrated: {e}")?,
+    }
+    writeln!(out)?;
+    match &r.accel {
+        Ok(a) => table(out, "Accelerometer (Table 2)", a, "m/s2", "g", MPS2_PER_G, r.truth.as_ref().map(|t| &t.accelerometer))?,
+        Err(e) => writeln!(out, "Accelerometer: not calibrated: {e}")?,
+    }
+    if r.truth.is_some() {
+        writeln!(out, "(err/sigma: estimate minus the simulation's truth, in the reported sigma)")?;
+    }
+    Ok(())
+}
+
+/// `adsim calibrate RUN.mcap [-o cal.json]`: the branch the calibrate command takes for runs.
+pub fn run(path: &Path, output: Option<&Path>, process: &ProcessArgs) -> anyhow::Result<()> {
+    let r = calibrate_run(path, process, &RunCalOptions::default())?;
+    if let Some(o) = output {
+        r.file.save(o).with_context(|| format!("writing {}", o.display()))?;
+        eprintln!("wrote {}", o.display());
+    }
+    let stdout = std::io::stdout();
+    print(&r, &mut stdout.lock())?;
+    Ok(())
+}
