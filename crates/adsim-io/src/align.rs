@@ -362,18 +362,10 @@ mod tests {
     const T0: i64 = 1_317_219_255_000_000_000;
 
     fn fix(pdop: f64) -> GpsFix {
-        GpsFix {
-            time_unix_ns: Some(T0),
-            lat_deg: -23.208_449_75,
-            lon_deg: -45.861_381_41,
-            height_m: 609.222,
-            pdop: Some(pdop),
-            hdop: Some(pdop * 0.6),
-            vdop: Some(pdop * 0.8),
-            satellites: Some(7),
-            velocity_ned_mps: None,
-            usable: pdop < 5.0,
-        }
+        let mut f = GpsFix::at(-23.208_449_75, -45.861_381_41, 609.222, Some(T0));
+        f.pdop = Some(pdop);
+        f.usable = pdop < 5.0;
+        f
     }
 
     fn site() -> Geodetic {

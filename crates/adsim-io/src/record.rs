@@ -8,7 +8,8 @@ use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
 use crate::hmr2300::Hmr2300Decoder;
 use crate::run::{Device, ImuMessage, LogLevel, MagMessage, RunError, RunWriter};
 use crate::xbow::{ImuConfig, Imu400Decoder};
-use crate::z12::{FixTracker, GpsFix, Z12Decoder};
+use crate::z12::{Date, FixTracker, GpsFix, Z12Decoder};
+use adsim_core::time::civil_from_unix_ns;
 
 /// A decoded item, as written, for callers that also feed a [`crate::pipeline::Pipeline`].
 #[derive(Clone, Debug, PartialEq)]
@@ -59,6 +60,7 @@ pub struct Recorder {
     tracker: FixTracker,
     stats: RecordStats,
     out: Vec<Recorded>,
+    date_set: bool,
 }
 
 fn index(device: Device) -> usize {
@@ -82,6 +84,7 @@ impl Recorder {
             tracker: FixTracker::new(pdop_limit),
             stats: RecordStats::default(),
             out: Vec::new(),
+            date_set: false,
         }
     }
 
@@ -143,6 +146,13 @@ impl Recorder {
                 }
             }
             Device::Gps => {
+                if !self.date_set {
+                    // A Z-12 sends no date (no RMC/ZDA): take it from the host clock.
+                    let (y, mo, d, h, mi, sec) = civil_from_unix_ns(t_ns);
+                    let ms = ((f64::from(h * 3600 + mi * 60) + sec) * 1000.0) as u32;
+                    self.tracker.set_date(Date { year: y, month: mo, day: d }, ms);
+                    self.date_set = true;
+                }
                 for item in self.gps.feed(bytes) {
                     match item {
                         Ok(sentence) => {
@@ -159,9 +169,7 @@ impl Recorder {
             match r {
                 Recorded::Mag { t_ns, msg } => self.writer.write_mag(*t_ns, msg)?,
                 Recorded::Imu { t_ns, msg } => self.writer.write_imu(*t_ns, msg)?,
-                Recorded::Fix { t_ns, fix } => {
-                    self.writer.write_fix(*t_ns, fix.time_unix_ns.unwrap_or(*t_ns), fix)?
-                }
+                Recorded::Fix { t_ns, fix } => self.writer.write_fix(*t_ns, fix.time_unix_ns.unwrap_or(*t_ns), fix)?,
             }
             self.stats.decoded[i] += 1;
         }

@@ -386,18 +386,14 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
             let dh = Normal::new(0.0, sigma_v).map_or(0.0, |d| d.sample(&mut rng_gps));
             let lat = s.lat_deg + (dn / 6_371_000.0).to_degrees();
             let lon = s.lon_deg + (de / (6_371_000.0 * s.lat_deg.to_radians().cos())).to_degrees();
-            let fix = GpsFix {
-                time_unix_ns: Some(sec * 1_000_000_000),
-                lat_deg: lat,
-                lon_deg: lon,
-                height_m: s.height_m + dh,
-                pdop: Some(pdop),
-                hdop: Some(hdop),
-                vdop: Some(vdop),
-                satellites: Some(sats),
-                velocity_ned_mps: Some(s.velocity_ned_mps.into()),
-                usable: pdop < 5.0,
-            };
+            let mut fix = GpsFix::at(lat, lon, s.height_m + dh, Some(sec * 1_000_000_000));
+            fix.pdop = Some(pdop);
+            fix.hdop = Some(hdop);
+            fix.vdop = Some(vdop);
+            fix.satellites = Some(sats);
+            fix.velocity_ned_mps = Some(s.velocity_ned_mps.into());
+            fix.geoid_separation_m = Some(truth::GEOID_SEPARATION_M);
+            fix.usable = pdop < 5.0;
             let mut text = encode_gga(&fix, truth::GEOID_SEPARATION_M);
             text.push_str(&encode_gsa(&fix));
             text.push_str(&encode_pashr_pos(&fix));
