@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 
 use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
 use crate::hmr2300::Hmr2300Decoder;
-use crate::run::{Device, ImuMessage, LogLevel, MagMessage, RunError, RunWriter};
+use crate::run::{Device, ImuMessage, MagMessage, RunError, RunWriter};
 use crate::xbow::{ImuConfig, Imu400Decoder};
 use crate::z12::{Date, FixTracker, GpsFix, Z12Decoder};
 use adsim_core::time::civil_from_unix_ns;
@@ -175,7 +175,7 @@ impl Recorder {
         }
         for (kind, detail) in errors {
             self.stats.decode_errors[i] += 1;
-            self.writer.write_log(t_ns, LogLevel::Warning, device.name(), &format!("decode {kind}: {detail}"))?;
+            self.writer.write_decode_error(device, t_ns, kind, &detail)?;
         }
         Ok(&self.out)
     }
