@@ -5,3 +5,6 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
+mod field;

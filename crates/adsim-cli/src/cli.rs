@@ -17,7 +17,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
-    #[doc(hidden)]
-    #[command(hide = true)]
-    Version(cmd::version::Args),
+    /// IGRF-14 geomagnetic field at a position and time.
+    Field(cmd::field::Args),
+    /// WGS-84 normal gravity at a latitude and height.
+    Gravity(cmd::gravity::Args),
 }

@@ -34,9 +34,11 @@
 compile_error!("adsim-core needs the `std` or the `libm` feature");
 
 pub mod float;
-pub mod math;
 pub mod geomag;
+pub mod math;
 pub mod time;
 
-pub use geomag::{Geodetic, GeomagError, MagneticField, igrf, normal_gravity_mps2, specific_force_at_rest_in_ned};
+pub use geomag::{
+    Geodetic, GeomagError, MagneticField, igrf, normal_gravity_mps2, specific_force_at_rest_in_ned,
+};
 pub use time::{TimeParseError, parse_time};

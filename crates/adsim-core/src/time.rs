@@ -70,7 +70,8 @@ fn decimal_year_from_days(days: i64, seconds_of_day: f64) -> f64 {
     // Years of an i64 day count from f64 seconds fit i32 comfortably for any time in range.
     let year32 = year as i32;
     let day_of_year0 = days - days_from_civil(year, 1, 1);
-    let fraction = (day_of_year0 as f64 + seconds_of_day / SECONDS_PER_DAY) / days_in_year(year32) as f64;
+    let fraction =
+        (day_of_year0 as f64 + seconds_of_day / SECONDS_PER_DAY) / days_in_year(year32) as f64;
     year as f64 + fraction
 }
 
@@ -86,24 +87,45 @@ fn civil_is_valid(year: i32, month: u32, day: u32, hour: u32, minute: u32, secon
     let Some(dim) = days_in_month(year, month) else {
         return false;
     };
-    (1..=dim).contains(&day) && hour < 24 && minute < 60 && second.is_finite() && (0.0..61.0).contains(&second)
+    (1..=dim).contains(&day)
+        && hour < 24
+        && minute < 60
+        && second.is_finite()
+        && (0.0..61.0).contains(&second)
 }
 
 /// Decimal year (IGRF convention) of a UTC civil date-time, or `None` if a field is invalid
 /// (month 1..=12, day within the month, hour < 24, minute < 60, 0 ≤ second < 61).
-pub fn decimal_year_from_civil(year: i32, month: u32, day: u32, hour: u32, minute: u32, second: f64) -> Option<f64> {
+pub fn decimal_year_from_civil(
+    year: i32,
+    month: u32,
+    day: u32,
+    hour: u32,
+    minute: u32,
+    second: f64,
+) -> Option<f64> {
     if !civil_is_valid(year, month, day, hour, minute, second) {
         return None;
     }
     let days = days_from_civil(year as i64, month, day);
-    Some(decimal_year_from_days(days, hour as f64 * 3600.0 + minute as f64 * 60.0 + second))
+    Some(decimal_year_from_days(
+        days,
+        hour as f64 * 3600.0 + minute as f64 * 60.0 + second,
+    ))
 }
 
 /// Unix time (ns) of a UTC civil date-time, rounded to the nearest ns; `None` if a field is
 /// invalid (as for [`decimal_year_from_civil`]) or the time is outside the `i64` ns range
 /// (1677-09-21 … 2262-04-11). Like POSIX time, a leap second `23:59:60.x` maps onto the first
 /// second of the next day.
-pub fn unix_ns_from_civil(year: i32, month: u32, day: u32, hour: u32, minute: u32, second: f64) -> Option<i64> {
+pub fn unix_ns_from_civil(
+    year: i32,
+    month: u32,
+    day: u32,
+    hour: u32,
+    minute: u32,
+    second: f64,
+) -> Option<i64> {
     if !civil_is_valid(year, month, day, hour, minute, second) {
         return None;
     }
@@ -167,13 +189,17 @@ pub enum TimeParseError {
 impl fmt::Display for TimeParseError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
-            TimeParseError::Empty => f.write_str("empty time (expected an ISO 8601 UTC date or date-time, or a decimal year)"),
+            TimeParseError::Empty => f.write_str(
+                "empty time (expected an ISO 8601 UTC date or date-time, or a decimal year)",
+            ),
             TimeParseError::Syntax { position, expected } => write!(
                 f,
                 "expected {expected} at byte {position} (accepted forms: 2011-06-01, 2011-06-01T12:30:00Z, \
                  2011-06-01T12:30:00.5+02:00, 2011.4137)"
             ),
-            TimeParseError::OutOfRange { field, value } => write!(f, "{field} {value} is out of range"),
+            TimeParseError::OutOfRange { field, value } => {
+                write!(f, "{field} {value} is out of range")
+            }
         }
     }
 }
@@ -192,7 +218,10 @@ impl Cursor<'_> {
     }
 
     fn syntax(&self, expected: &'static str) -> TimeParseError {
-        TimeParseError::Syntax { position: self.pos, expected }
+        TimeParseError::Syntax {
+            position: self.pos,
+            expected,
+        }
     }
 
     /// Exactly `count` decimal digits.
@@ -239,7 +268,7 @@ impl Cursor<'_> {
 /// ```
 /// use adsim_core::time::parse_time;
 /// assert_eq!(parse_time("2011-01-01").unwrap(), 2011.0);
-/// assert!((parse_time("2011-06-01T00:00:00Z").unwrap() - 2011.413_698_630).abs() < 1e-9);
+/// assert!((parse_time("2011-06-01T00:00:00Z").unwrap() - 2011.413698630).abs() < 1e-9);
 /// assert_eq!(parse_time("2011.5").unwrap(), 2011.5);
 /// assert!(parse_time("2011-02-29").is_err());
 /// ```
@@ -250,7 +279,11 @@ pub fn parse_time(s: &str) -> Result<f64, TimeParseError> {
     }
     let bytes = s.as_bytes();
     let is_date = bytes.len() > 4 && bytes[..4].iter().all(u8::is_ascii_digit) && bytes[4] == b'-';
-    if is_date { parse_date_time(bytes) } else { parse_decimal_year(s) }
+    if is_date {
+        parse_date_time(bytes)
+    } else {
+        parse_decimal_year(s)
+    }
 }
 
 fn parse_decimal_year(s: &str) -> Result<f64, TimeParseError> {
@@ -278,7 +311,10 @@ fn parse_decimal_year(s: &str) -> Result<f64, TimeParseError> {
         return Err(cur.syntax("the end of the decimal year"));
     }
     // The grammar above is a subset of what core's f64 parser accepts.
-    s.parse::<f64>().map_err(|_| TimeParseError::Syntax { position: 0, expected: "a decimal year" })
+    s.parse::<f64>().map_err(|_| TimeParseError::Syntax {
+        position: 0,
+        expected: "a decimal year",
+    })
 }
 
 fn parse_date_time(bytes: &[u8]) -> Result<f64, TimeParseError> {
@@ -289,10 +325,16 @@ fn parse_date_time(bytes: &[u8]) -> Result<f64, TimeParseError> {
     cur.expect(b'-', "'-' after the month")?;
     let day = cur.digits(2, "a 2-digit day")?;
     let Some(dim) = days_in_month(year, month) else {
-        return Err(TimeParseError::OutOfRange { field: "month", value: month as f64 });
+        return Err(TimeParseError::OutOfRange {
+            field: "month",
+            value: month as f64,
+        });
     };
     if !(1..=dim).contains(&day) {
-        return Err(TimeParseError::OutOfRange { field: "day", value: day as f64 });
+        return Err(TimeParseError::OutOfRange {
+            field: "day",
+            value: day as f64,
+        });
     }
 
     let mut seconds_of_day = 0.0;
@@ -323,13 +365,22 @@ fn parse_date_time(bytes: &[u8]) -> Result<f64, TimeParseError> {
             }
         }
         if hour >= 24 {
-            return Err(TimeParseError::OutOfRange { field: "hour", value: hour as f64 });
+            return Err(TimeParseError::OutOfRange {
+                field: "hour",
+                value: hour as f64,
+            });
         }
         if minute >= 60 {
-            return Err(TimeParseError::OutOfRange { field: "minute", value: minute as f64 });
+            return Err(TimeParseError::OutOfRange {
+                field: "minute",
+                value: minute as f64,
+            });
         }
         if second >= 61.0 {
-            return Err(TimeParseError::OutOfRange { field: "second", value: second });
+            return Err(TimeParseError::OutOfRange {
+                field: "second",
+                value: second,
+            });
         }
         seconds_of_day = hour as f64 * 3600.0 + minute as f64 * 60.0 + second;
         seconds_of_day -= parse_utc_offset_s(&mut cur)?;
@@ -367,10 +418,16 @@ fn parse_utc_offset_s(cur: &mut Cursor<'_>) -> Result<f64, TimeParseError> {
         minutes = cur.digits(2, "2-digit offset minutes")?;
     }
     if hours > 23 {
-        return Err(TimeParseError::OutOfRange { field: "utc offset", value: hours as f64 });
+        return Err(TimeParseError::OutOfRange {
+            field: "utc offset",
+            value: hours as f64,
+        });
     }
     if minutes > 59 {
-        return Err(TimeParseError::OutOfRange { field: "utc offset", value: minutes as f64 });
+        return Err(TimeParseError::OutOfRange {
+            field: "utc offset",
+            value: minutes as f64,
+        });
     }
     Ok(sign * (hours as f64 * 3600.0 + minutes as f64 * 60.0))
 }

@@ -5,13 +5,13 @@
 
 use adsim_core::geomag::{
     self, Geocentric, Geodetic, GeomagError, IGRF_LAST_YEAR, MagneticField, ecef_from_geodetic,
-    geocentric_from_geodetic, geodetic_from_ecef, igrf, igrf_geocentric, ned_from_ecef, normal_gravity_mps2,
-    normal_gravity_on_ellipsoid_mps2, specific_force_at_rest_in_ned,
+    geocentric_from_geodetic, geodetic_from_ecef, igrf, igrf_geocentric, ned_from_ecef,
+    normal_gravity_mps2, normal_gravity_on_ellipsoid_mps2, specific_force_at_rest_in_ned,
 };
 use adsim_core::math::Vector3;
 use adsim_core::time::{
-    TimeParseError, civil_from_unix_ns, decimal_year_from_civil, decimal_year_from_unix_ns, parse_time,
-    unix_ns_from_civil, unix_ns_from_decimal_year,
+    TimeParseError, civil_from_unix_ns, decimal_year_from_civil, decimal_year_from_unix_ns,
+    parse_time, unix_ns_from_civil, unix_ns_from_decimal_year,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -69,9 +69,18 @@ fn official_igrf14_test_values() {
         (2030.0, 45.0, -5.0, 6375.0, 22959.82, 224.80, 40764.14),
     ];
     for (year, colat, lon, r_km, x, y, z) in rows {
-        let p = Geocentric { radius_m: r_km * 1000.0, lat_deg: 90.0 - colat, lon_deg: lon };
+        let p = Geocentric {
+            radius_m: r_km * 1000.0,
+            lat_deg: 90.0 - colat,
+            lon_deg: lon,
+        };
         let b = igrf_geocentric(&p, year).unwrap();
-        assert_vec_close(&b, &Vector3::new(x, y, z), OFFICIAL_TOL_NT, &format!("official {year}"));
+        assert_vec_close(
+            &b,
+            &Vector3::new(x, y, z),
+            OFFICIAL_TOL_NT,
+            &format!("official {year}"),
+        );
     }
 }
 
@@ -90,7 +99,9 @@ fn sample_rows() -> Vec<SampleRow> {
     let text = include_str!("data/igrf_sample.csv");
     let mut lines = text.lines();
     let header = lines.next().unwrap();
-    assert!(header.starts_with("decimal_year,datetime_utc,lat_geodetic_deg,lon_deg,height_km,N_nT"));
+    assert!(
+        header.starts_with("decimal_year,datetime_utc,lat_geodetic_deg,lon_deg,height_km,N_nT")
+    );
     let rows: Vec<SampleRow> = lines
         .filter(|l| !l.trim().is_empty())
         .map(|line| {
@@ -119,13 +130,28 @@ fn every_sample_row_matches_pyigrf_and_ppigrf() {
     for row in sample_rows() {
         // The time column is derived from the datetime with the IGRF convention, to 1e-9 yr.
         let t = parse_time(&row.datetime_utc).unwrap();
-        assert_close(t, row.decimal_year, 1e-9, &format!("decimal year of {}", row.datetime_utc));
+        assert_close(
+            t,
+            row.decimal_year,
+            1e-9,
+            &format!("decimal year of {}", row.datetime_utc),
+        );
         let field = igrf(&row.position, t).unwrap();
         let got = nedf(&field);
         for (i, name) in ["N", "E", "D", "F"].iter().enumerate() {
             let what = format!("{} {:?} {name}", row.datetime_utc, row.position);
-            assert_close(got[i], row.pyigrf_nedf[i], PYIGRF_TOL_NT, &format!("pyIGRF {what}"));
-            assert_close(got[i], row.ppigrf_nedf[i], PPIGRF_TOL_NT, &format!("ppigrf {what}"));
+            assert_close(
+                got[i],
+                row.pyigrf_nedf[i],
+                PYIGRF_TOL_NT,
+                &format!("pyIGRF {what}"),
+            );
+            assert_close(
+                got[i],
+                row.ppigrf_nedf[i],
+                PPIGRF_TOL_NT,
+                &format!("ppigrf {what}"),
+            );
         }
     }
 }
@@ -137,16 +163,55 @@ fn every_sample_row_matches_pyigrf_and_ppigrf() {
 fn inpe_site_table() {
     // UTC date, N, E, D, F nT, declination, inclination deg.
     let rows = [
-        ("2010-01-01T00:00Z", 17554.29, -6674.10, -13399.07, 23070.15, -20.817, -35.507),
-        ("2011-06-01T00:00Z", 17414.09, -6674.96, -13536.83, 23044.55, -20.972, -35.974),
-        ("2012-01-01T00:00Z", 17355.94, -6675.32, -13593.96, 23034.42, -21.037, -36.168),
+        (
+            "2010-01-01T00:00Z",
+            17554.29,
+            -6674.10,
+            -13399.07,
+            23070.15,
+            -20.817,
+            -35.507,
+        ),
+        (
+            "2011-06-01T00:00Z",
+            17414.09,
+            -6674.96,
+            -13536.83,
+            23044.55,
+            -20.972,
+            -35.974,
+        ),
+        (
+            "2012-01-01T00:00Z",
+            17355.94,
+            -6675.32,
+            -13593.96,
+            23034.42,
+            -21.037,
+            -36.168,
+        ),
     ];
     for (date, n, e, d, f, dec, inc) in rows {
         let field = igrf(&INPE, parse_time(date).unwrap()).unwrap();
-        assert_vec_close(&field.in_ned_nt, &Vector3::new(n, e, d), INPE_TABLE_TOL_NT, date);
+        assert_vec_close(
+            &field.in_ned_nt,
+            &Vector3::new(n, e, d),
+            INPE_TABLE_TOL_NT,
+            date,
+        );
         assert_close(field.total_nt, f, INPE_TABLE_TOL_NT, &format!("{date} F"));
-        assert_close(field.declination_deg(), dec, INPE_TABLE_TOL_DEG, &format!("{date} declination"));
-        assert_close(field.inclination_deg(), inc, INPE_TABLE_TOL_DEG, &format!("{date} inclination"));
+        assert_close(
+            field.declination_deg(),
+            dec,
+            INPE_TABLE_TOL_DEG,
+            &format!("{date} declination"),
+        );
+        assert_close(
+            field.inclination_deg(),
+            inc,
+            INPE_TABLE_TOL_DEG,
+            &format!("{date} inclination"),
+        );
     }
 }
 
@@ -158,7 +223,12 @@ fn inpe_total_intensity_is_about_23045_nt_and_230_mg() {
     assert_close(field.total_nt / 100.0, 230.0, 1.0, "F in mG");
     // Southern hemisphere near the South Atlantic Anomaly: the field points up, west of north.
     assert!(field.in_ned_nt.z < 0.0 && field.declination_rad < 0.0 && field.inclination_rad < 0.0);
-    assert_close(field.horizontal_nt, field.in_ned_nt.xy().norm(), FLOAT_TOL_NT, "H");
+    assert_close(
+        field.horizontal_nt,
+        field.in_ned_nt.xy().norm(),
+        FLOAT_TOL_NT,
+        "H",
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -169,7 +239,11 @@ fn geodetic_field_equals_geocentric_field_rotated_through_ecef() {
     // An independent path for the ψ rotation: geocentric NED → ECEF → geodetic NED.
     let mut rng = StdRng::seed_from_u64(20_111);
     for _ in 0..200 {
-        let p = Geodetic::new(rng.random_range(-89.9..89.9), rng.random_range(-180.0..180.0), rng.random_range(-400.0..40_000e3));
+        let p = Geodetic::new(
+            rng.random_range(-89.9..89.9),
+            rng.random_range(-180.0..180.0),
+            rng.random_range(-400.0..40_000e3),
+        );
         let t = rng.random_range(1900.0..2030.0);
         let g = geocentric_from_geodetic(&p);
         let in_gc_ned = igrf_geocentric(&g, t).unwrap();
@@ -185,18 +259,72 @@ fn reference_points_at_an_epoch_match_ppigrf() {
     // ppigrf 2.1.0, igrf(lon, lat, h_km, datetime(2020, 1, 1)) → (Bn, Be, −Bu); at an epoch both
     // time conventions coincide. Heights −0.4 km to GEO, ±180° longitude, near the poles.
     let rows = [
-        (-23.20845, -45.86138, -0.4, 16573.6164082441, -6644.786501100036, -14440.678766708443),
-        (0.0, -75.0, 35786.0, 98.47084661844352, -0.7545369350945416, 33.19864557785969),
-        (-23.20845, -45.86138, 35786.0, 94.70664776633711, -9.005042600787597, -50.261388452095375),
-        (89.5, 180.0, 0.0, -1553.9492256777414, -134.35157719464223, 56812.862810478895),
-        (-89.5, -180.0, 0.0, -14175.245525180884, 8617.860492118007, -52477.2050675405),
-        (10.0, 180.0, 100.0, 29985.313686093807, 4704.854627201384, 7811.645642618449),
-        (72.0, -40.0, 400.0, 6678.524629994176, -2975.176888288036, 45738.85327352396),
+        (
+            -23.20845,
+            -45.86138,
+            -0.4,
+            16573.6164082441,
+            -6644.786501100036,
+            -14440.678766708443,
+        ),
+        (
+            0.0,
+            -75.0,
+            35786.0,
+            98.47084661844352,
+            -0.7545369350945416,
+            33.19864557785969,
+        ),
+        (
+            -23.20845,
+            -45.86138,
+            35786.0,
+            94.70664776633711,
+            -9.005042600787597,
+            -50.261388452095375,
+        ),
+        (
+            89.5,
+            180.0,
+            0.0,
+            -1553.9492256777414,
+            -134.35157719464223,
+            56812.862810478895,
+        ),
+        (
+            -89.5,
+            -180.0,
+            0.0,
+            -14175.245525180884,
+            8617.860492118007,
+            -52477.2050675405,
+        ),
+        (
+            10.0,
+            180.0,
+            100.0,
+            29985.313686093807,
+            4704.854627201384,
+            7811.645642618449,
+        ),
+        (
+            72.0,
+            -40.0,
+            400.0,
+            6678.524629994176,
+            -2975.176888288036,
+            45738.85327352396,
+        ),
     ];
     for (lat, lon, h_km, n, e, d) in rows {
         let p = Geodetic::new(lat, lon, h_km * 1000.0);
         let field = igrf(&p, 2020.0).unwrap();
-        assert_vec_close(&field.in_ned_nt, &Vector3::new(n, e, d), PPIGRF_AT_EPOCH_TOL_NT, &format!("{p:?}"));
+        assert_vec_close(
+            &field.in_ned_nt,
+            &Vector3::new(n, e, d),
+            PPIGRF_AT_EPOCH_TOL_NT,
+            &format!("{p:?}"),
+        );
     }
 }
 
@@ -206,7 +334,10 @@ fn poles_give_a_finite_field_that_is_the_same_vector_for_every_meridian() {
         let mut first_in_ecef: Option<Vector3<f64>> = None;
         for lon in [-180.0, -97.3, 0.0, 45.0, 180.0] {
             let field = igrf(&Geodetic::new(lat, lon, 0.0), 2011.5).unwrap();
-            assert!(field.in_ned_nt.iter().all(|v| v.is_finite()), "{lat} {lon}: {field:?}");
+            assert!(
+                field.in_ned_nt.iter().all(|v| v.is_finite()),
+                "{lat} {lon}: {field:?}"
+            );
             // NED at a pole depends on the meridian chosen; the vector in ECEF must not.
             let in_ecef = ned_from_ecef(lat, lon).transpose() * field.in_ned_nt;
             match first_in_ecef {
@@ -223,22 +354,39 @@ fn field_is_continuous_onto_the_poles() {
     // which the field changes by ~1e-4 nT.
     for (lat, near) in [(90.0, 90.0 - 1e-7), (-90.0, -90.0 + 1e-7)] {
         for lon in [-180.0, 12.0, 100.0] {
-            let at = igrf(&Geodetic::new(lat, lon, 0.0), 2001.3).unwrap().in_ned_nt;
-            let by = igrf(&Geodetic::new(near, lon, 0.0), 2001.3).unwrap().in_ned_nt;
+            let at = igrf(&Geodetic::new(lat, lon, 0.0), 2001.3)
+                .unwrap()
+                .in_ned_nt;
+            let by = igrf(&Geodetic::new(near, lon, 0.0), 2001.3)
+                .unwrap()
+                .in_ned_nt;
             assert_vec_close(&at, &by, 1e-3, &format!("pole {lat} lon {lon}"));
         }
     }
     // ppigrf at 89.9999° N, 0° E, 2020-01-01 (6 m from the pole, ~0.06 nT/m): N, E, D.
-    let near = igrf(&Geodetic::new(89.9999, 0.0, 0.0), 2020.0).unwrap().in_ned_nt;
-    assert_vec_close(&near, &Vector3::new(1816.7651673939065, 126.55766011334418, 56727.85893030067), 0.03, "89.9999°");
+    let near = igrf(&Geodetic::new(89.9999, 0.0, 0.0), 2020.0)
+        .unwrap()
+        .in_ned_nt;
+    assert_vec_close(
+        &near,
+        &Vector3::new(1816.7651673939065, 126.55766011334418, 56727.85893030067),
+        0.03,
+        "89.9999°",
+    );
 }
 
 #[test]
 fn longitude_wraps() {
     for lat in [-60.0, 0.0, 33.3] {
-        let a = igrf(&Geodetic::new(lat, 180.0, 500.0), 1999.0).unwrap().in_ned_nt;
-        let b = igrf(&Geodetic::new(lat, -180.0, 500.0), 1999.0).unwrap().in_ned_nt;
-        let c = igrf(&Geodetic::new(lat, 540.0, 500.0), 1999.0).unwrap().in_ned_nt;
+        let a = igrf(&Geodetic::new(lat, 180.0, 500.0), 1999.0)
+            .unwrap()
+            .in_ned_nt;
+        let b = igrf(&Geodetic::new(lat, -180.0, 500.0), 1999.0)
+            .unwrap()
+            .in_ned_nt;
+        let c = igrf(&Geodetic::new(lat, 540.0, 500.0), 1999.0)
+            .unwrap()
+            .in_ned_nt;
         assert_vec_close(&a, &b, FLOAT_TOL_NT, "180 vs -180");
         assert_vec_close(&a, &c, FLOAT_TOL_NT, "180 vs 540");
     }
@@ -249,7 +397,9 @@ fn heights_from_below_sea_level_to_geo() {
     // The dipole falls off as r⁻³: from the surface (~23 000–60 000 nT) to GEO (~100 nT).
     let mut previous = f64::INFINITY;
     for h_m in [-400.0, 0.0, 609.0, 10e3, 400e3, 2000e3, 20_200e3, 35_786e3] {
-        let f = igrf(&Geodetic::new(-23.20845, -45.86138, h_m), 2011.5).unwrap().total_nt;
+        let f = igrf(&Geodetic::new(-23.20845, -45.86138, h_m), 2011.5)
+            .unwrap()
+            .total_nt;
         assert!(f < previous, "F must fall with height: {f} at {h_m} m");
         previous = f;
     }
@@ -267,16 +417,31 @@ fn field_is_linear_in_time_within_a_segment_and_continuous_across_epochs() {
         if epoch < IGRF_LAST_YEAR {
             let mid = at(epoch + 2.5);
             let ends = (at(epoch) + at(epoch + 5.0)) / 2.0;
-            assert_vec_close(&mid, &ends, FLOAT_TOL_NT * 10.0, &format!("midpoint after {epoch}"));
+            assert_vec_close(
+                &mid,
+                &ends,
+                FLOAT_TOL_NT * 10.0,
+                &format!("midpoint after {epoch}"),
+            );
         }
         if epoch > 1900.0 {
             // ≲ 200 nT/yr · 1e-9 yr on each side.
-            assert_vec_close(&at(epoch - 1e-9), &at(epoch), 1e-5, &format!("continuity at {epoch}"));
+            assert_vec_close(
+                &at(epoch - 1e-9),
+                &at(epoch),
+                1e-5,
+                &format!("continuity at {epoch}"),
+            );
         }
     }
     // The last segment is the secular variation: linear from 2025 to 2030 as well.
     let sv = (at(2030.0) - at(2025.0)) / 5.0;
-    assert_vec_close(&at(2027.3), &(at(2025.0) + sv * 2.3), FLOAT_TOL_NT * 10.0, "SV linear");
+    assert_vec_close(
+        &at(2027.3),
+        &(at(2025.0) + sv * 2.3),
+        FLOAT_TOL_NT * 10.0,
+        "SV linear",
+    );
 }
 
 #[test]
@@ -295,8 +460,11 @@ fn time_limits_are_inclusive_and_enforced() {
     let p = Geodetic::new(0.0, 0.0, 0.0);
     assert!(igrf(&p, 1900.0).is_ok());
     assert!(igrf(&p, 2030.0).is_ok());
-    for t in [1899.999_999, 2030.000_001, -1.0e9, 1.0e9] {
-        assert_eq!(igrf(&p, t), Err(GeomagError::TimeOutOfRange { decimal_year: t }));
+    for t in [1899.999999, 2030.000001, -1.0e9, 1.0e9] {
+        assert_eq!(
+            igrf(&p, t),
+            Err(GeomagError::TimeOutOfRange { decimal_year: t })
+        );
     }
     for t in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
         assert_eq!(igrf(&p, t), Err(GeomagError::NonFinite { input: "time" }));
@@ -307,22 +475,54 @@ fn time_limits_are_inclusive_and_enforced() {
 fn bad_positions_are_typed_errors() {
     let t = 2011.5;
     for lat in [90.000_001, -90.5, 1e9] {
-        assert_eq!(igrf(&Geodetic::new(lat, 0.0, 0.0), t), Err(GeomagError::LatitudeOutOfRange { lat_deg: lat }));
+        assert_eq!(
+            igrf(&Geodetic::new(lat, 0.0, 0.0), t),
+            Err(GeomagError::LatitudeOutOfRange { lat_deg: lat })
+        );
     }
-    assert_eq!(igrf(&Geodetic::new(f64::NAN, 0.0, 0.0), t), Err(GeomagError::NonFinite { input: "latitude" }));
-    assert_eq!(igrf(&Geodetic::new(0.0, f64::INFINITY, 0.0), t), Err(GeomagError::NonFinite { input: "longitude" }));
-    assert_eq!(igrf(&Geodetic::new(0.0, 0.0, f64::NAN), t), Err(GeomagError::NonFinite { input: "height" }));
+    assert_eq!(
+        igrf(&Geodetic::new(f64::NAN, 0.0, 0.0), t),
+        Err(GeomagError::NonFinite { input: "latitude" })
+    );
+    assert_eq!(
+        igrf(&Geodetic::new(0.0, f64::INFINITY, 0.0), t),
+        Err(GeomagError::NonFinite { input: "longitude" })
+    );
+    assert_eq!(
+        igrf(&Geodetic::new(0.0, 0.0, f64::NAN), t),
+        Err(GeomagError::NonFinite { input: "height" })
+    );
     for h in [-20_001.0, 1.0e8 + 1.0] {
-        assert!(matches!(igrf(&Geodetic::new(0.0, 0.0, h), t), Err(GeomagError::HeightOutOfRange { height_m, .. }) if height_m == h));
+        assert!(
+            matches!(igrf(&Geodetic::new(0.0, 0.0, h), t), Err(GeomagError::HeightOutOfRange { height_m, .. }) if height_m == h)
+        );
     }
-    let inside_core = Geocentric { radius_m: 3.0e6, lat_deg: 0.0, lon_deg: 0.0 };
-    assert!(matches!(igrf_geocentric(&inside_core, t), Err(GeomagError::RadiusOutOfRange { .. })));
-    let nan_radius = Geocentric { radius_m: f64::NAN, lat_deg: 0.0, lon_deg: 0.0 };
-    assert_eq!(igrf_geocentric(&nan_radius, t), Err(GeomagError::NonFinite { input: "radius" }));
+    let inside_core = Geocentric {
+        radius_m: 3.0e6,
+        lat_deg: 0.0,
+        lon_deg: 0.0,
+    };
+    assert!(matches!(
+        igrf_geocentric(&inside_core, t),
+        Err(GeomagError::RadiusOutOfRange { .. })
+    ));
+    let nan_radius = Geocentric {
+        radius_m: f64::NAN,
+        lat_deg: 0.0,
+        lon_deg: 0.0,
+    };
+    assert_eq!(
+        igrf_geocentric(&nan_radius, t),
+        Err(GeomagError::NonFinite { input: "radius" })
+    );
     // Messages say what was wrong.
-    let msg = igrf(&Geodetic::new(0.0, 0.0, 0.0), 2031.0).unwrap_err().to_string();
+    let msg = igrf(&Geodetic::new(0.0, 0.0, 0.0), 2031.0)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("2031") && msg.contains("2030"), "{msg}");
-    let msg = igrf(&Geodetic::new(95.0, 0.0, 0.0), t).unwrap_err().to_string();
+    let msg = igrf(&Geodetic::new(95.0, 0.0, 0.0), t)
+        .unwrap_err()
+        .to_string();
     assert!(msg.contains("95"), "{msg}");
 }
 
@@ -350,25 +550,57 @@ fn normal_gravity_reference_values() {
     ];
     for (lat, h, formula, exact) in rows {
         let g = normal_gravity_mps2(lat, h).unwrap();
-        assert_close(g, formula, GRAVITY_FORMULA_TOL_MPS2, &format!("γ({lat}°, {h} m) vs TR8350.2 formula"));
-        assert_close(g, exact, GRAVITY_EXACT_TOL_MPS2, &format!("γ({lat}°, {h} m) vs boule exact"));
+        assert_close(
+            g,
+            formula,
+            GRAVITY_FORMULA_TOL_MPS2,
+            &format!("γ({lat}°, {h} m) vs TR8350.2 formula"),
+        );
+        assert_close(
+            g,
+            exact,
+            GRAVITY_EXACT_TOL_MPS2,
+            &format!("γ({lat}°, {h} m) vs boule exact"),
+        );
     }
-    assert_close(normal_gravity_on_ellipsoid_mps2(-23.20845).unwrap(), 9.7883489333, GRAVITY_FORMULA_TOL_MPS2, "γ₀ INPE");
+    assert_close(
+        normal_gravity_on_ellipsoid_mps2(-23.20845).unwrap(),
+        9.7883489333,
+        GRAVITY_FORMULA_TOL_MPS2,
+        "γ₀ INPE",
+    );
 }
 
 #[test]
 fn specific_force_at_rest_points_up() {
     let f = specific_force_at_rest_in_ned(INPE.lat_deg, INPE.height_m).unwrap();
     assert_eq!((f.x, f.y), (0.0, 0.0));
-    assert_close(f.z, -9.7864692013, GRAVITY_FORMULA_TOL_MPS2, "f_down at INPE");
+    assert_close(
+        f.z,
+        -9.7864692013,
+        GRAVITY_FORMULA_TOL_MPS2,
+        "f_down at INPE",
+    );
 }
 
 #[test]
 fn gravity_errors() {
-    assert_eq!(normal_gravity_mps2(90.1, 0.0), Err(GeomagError::LatitudeOutOfRange { lat_deg: 90.1 }));
-    assert_eq!(normal_gravity_mps2(f64::NAN, 0.0), Err(GeomagError::NonFinite { input: "latitude" }));
-    assert_eq!(normal_gravity_mps2(0.0, f64::INFINITY), Err(GeomagError::NonFinite { input: "height" }));
-    assert!(matches!(normal_gravity_mps2(0.0, 400e3), Err(GeomagError::HeightOutOfRange { .. })));
+    assert_eq!(
+        normal_gravity_mps2(90.1, 0.0),
+        Err(GeomagError::LatitudeOutOfRange { lat_deg: 90.1 })
+    );
+    assert_eq!(
+        normal_gravity_mps2(f64::NAN, 0.0),
+        Err(GeomagError::NonFinite { input: "latitude" })
+    );
+    assert_eq!(
+        normal_gravity_mps2(0.0, f64::INFINITY),
+        Err(GeomagError::NonFinite { input: "height" })
+    );
+    assert!(matches!(
+        normal_gravity_mps2(0.0, 400e3),
+        Err(GeomagError::HeightOutOfRange { .. })
+    ));
     assert!(specific_force_at_rest_in_ned(-91.0, 0.0).is_err());
 }
 
@@ -396,7 +628,11 @@ fn ecef_of_known_points() {
 fn geodetic_ecef_round_trip() {
     let mut rng = StdRng::seed_from_u64(84);
     for _ in 0..2000 {
-        let p = Geodetic::new(rng.random_range(-90.0..=90.0), rng.random_range(-180.0..180.0), rng.random_range(-20e3..40_000e3));
+        let p = Geodetic::new(
+            rng.random_range(-90.0..=90.0),
+            rng.random_range(-180.0..180.0),
+            rng.random_range(-20e3..40_000e3),
+        );
         let q = geodetic_from_ecef(&ecef_from_geodetic(&p)).unwrap();
         assert_close(q.lat_deg, p.lat_deg, 1e-11, &format!("lat {p:?}"));
         assert_close(q.height_m, p.height_m, 1e-6, &format!("height {p:?}"));
@@ -404,7 +640,10 @@ fn geodetic_ecef_round_trip() {
             assert_close(q.lon_deg, p.lon_deg, 1e-11, &format!("lon {p:?}"));
         }
     }
-    assert_eq!(geodetic_from_ecef(&Vector3::new(f64::NAN, 0.0, 0.0)), Err(GeomagError::NonFinite { input: "ecef" }));
+    assert_eq!(
+        geodetic_from_ecef(&Vector3::new(f64::NAN, 0.0, 0.0)),
+        Err(GeomagError::NonFinite { input: "ecef" })
+    );
     // The centre of the Earth is degenerate but must not panic or give NaN.
     let c = geodetic_from_ecef(&Vector3::zeros()).unwrap();
     assert!(c.lat_deg.is_finite() && c.height_m.is_finite(), "{c:?}");
@@ -420,7 +659,10 @@ fn ned_from_ecef_is_a_proper_rotation_with_down_along_the_normal() {
     let up = ecef_from_geodetic(&Geodetic { height_m: 1.0, ..p }) - ecef_from_geodetic(&p);
     assert_vec_close(&(r * up), &Vector3::new(0.0, 0.0, -1.0), 1e-8, "up");
     // Moving north increases the first component.
-    let north = ecef_from_geodetic(&Geodetic { lat_deg: 37.0001, ..p }) - ecef_from_geodetic(&p);
+    let north = ecef_from_geodetic(&Geodetic {
+        lat_deg: 37.0001,
+        ..p
+    }) - ecef_from_geodetic(&p);
     let n = r * north;
     assert!(n.x > 10.0 && n.y.abs() < 1e-6 && n.z.abs() < 1e-3, "{n:?}");
 }
@@ -432,22 +674,48 @@ fn ned_from_ecef_is_a_proper_rotation_with_down_along_the_normal() {
 fn decimal_year_convention() {
     // Jan 1 00:00 is exactly the year; 2011-06-01 is day 152 of 365.
     assert_eq!(decimal_year_from_civil(2011, 1, 1, 0, 0, 0.0), Some(2011.0));
-    assert_close(decimal_year_from_civil(2011, 6, 1, 0, 0, 0.0).unwrap(), 2011.0 + 151.0 / 365.0, 1e-12, "2011-06-01");
+    assert_close(
+        decimal_year_from_civil(2011, 6, 1, 0, 0, 0.0).unwrap(),
+        2011.0 + 151.0 / 365.0,
+        1e-12,
+        "2011-06-01",
+    );
     // 2012 is a leap year: July 1 is day 183 of 366.
-    assert_close(decimal_year_from_civil(2012, 7, 1, 0, 0, 0.0).unwrap(), 2012.0 + 182.0 / 366.0, 1e-12, "2012-07-01");
+    assert_close(
+        decimal_year_from_civil(2012, 7, 1, 0, 0, 0.0).unwrap(),
+        2012.0 + 182.0 / 366.0,
+        1e-12,
+        "2012-07-01",
+    );
     let t = unix_ns_from_civil(2011, 6, 1, 0, 0, 0.0).unwrap();
     assert_eq!(t, 1_306_886_400_000_000_000);
-    assert_close(decimal_year_from_unix_ns(t), 2011.413_698_630, 1e-9, "2011-06-01 from ns");
+    assert_close(
+        decimal_year_from_unix_ns(t),
+        2011.413698630,
+        1e-9,
+        "2011-06-01 from ns",
+    );
     assert_eq!(decimal_year_from_unix_ns(0), 1970.0);
     // Before 1970 (negative ns) too.
-    assert_close(decimal_year_from_unix_ns(unix_ns_from_civil(1965, 7, 2, 12, 0, 0.0).unwrap()), 1965.0 + 182.5 / 365.0, 1e-12, "1965");
+    assert_close(
+        decimal_year_from_unix_ns(unix_ns_from_civil(1965, 7, 2, 12, 0, 0.0).unwrap()),
+        1965.0 + 182.5 / 365.0,
+        1e-12,
+        "1965",
+    );
 }
 
 #[test]
 fn civil_unix_round_trips() {
     assert_eq!(civil_from_unix_ns(0), (1970, 1, 1, 0, 0, 0.0));
-    assert_eq!(civil_from_unix_ns(-1_000_000_000), (1969, 12, 31, 23, 59, 59.0));
-    assert_eq!(civil_from_unix_ns(951_782_400_000_000_000), (2000, 2, 29, 0, 0, 0.0));
+    assert_eq!(
+        civil_from_unix_ns(-1_000_000_000),
+        (1969, 12, 31, 23, 59, 59.0)
+    );
+    assert_eq!(
+        civil_from_unix_ns(951_782_400_000_000_000),
+        (2000, 2, 29, 0, 0, 0.0)
+    );
     let mut rng = StdRng::seed_from_u64(7);
     for _ in 0..10_000 {
         let t: i64 = rng.random_range(-2_208_988_800_000_000_000..4_102_444_800_000_000_000); // 1900..2100
@@ -459,7 +727,7 @@ fn civil_unix_round_trips() {
     }
     // Invalid fields.
     assert_eq!(unix_ns_from_civil(1900, 2, 29, 0, 0, 0.0), None);
-    assert_eq!(unix_ns_from_civil(2000, 2, 29, 0, 0, 0.0).is_some(), true);
+    assert!(unix_ns_from_civil(2000, 2, 29, 0, 0, 0.0).is_some());
     assert_eq!(unix_ns_from_civil(2011, 13, 1, 0, 0, 0.0), None);
     assert_eq!(unix_ns_from_civil(2011, 4, 31, 0, 0, 0.0), None);
     assert_eq!(unix_ns_from_civil(2011, 1, 1, 24, 0, 0.0), None);
@@ -471,7 +739,10 @@ fn civil_unix_round_trips() {
     assert_eq!(unix_ns_from_civil(2300, 1, 1, 0, 0, 0.0), None);
     assert_eq!(unix_ns_from_decimal_year(f64::NAN), None);
     // A leap second counts into the next day, as in POSIX time.
-    assert_eq!(unix_ns_from_civil(2016, 12, 31, 23, 59, 60.0), unix_ns_from_civil(2017, 1, 1, 0, 0, 0.0));
+    assert_eq!(
+        unix_ns_from_civil(2016, 12, 31, 23, 59, 60.0),
+        unix_ns_from_civil(2017, 1, 1, 0, 0, 0.0)
+    );
 }
 
 #[test]
@@ -482,34 +753,112 @@ fn parse_time_forms() {
     assert_eq!(d("2011"), 2011.0);
     assert_eq!(d("2011.5"), 2011.5);
     let june = 2011.0 + 151.0 / 365.0;
-    for s in ["2011-06-01", "2011-06-01T00:00", "2011-06-01T00:00:00", "2011-06-01t00:00:00z", "2011-06-01 00:00:00.000Z", "2011-06-01T02:00:00+02:00", "2011-05-31T19:00-0500", "2011-06-01T01:00:00+01"] {
+    for s in [
+        "2011-06-01",
+        "2011-06-01T00:00",
+        "2011-06-01T00:00:00",
+        "2011-06-01t00:00:00z",
+        "2011-06-01 00:00:00.000Z",
+        "2011-06-01T02:00:00+02:00",
+        "2011-05-31T19:00-0500",
+        "2011-06-01T01:00:00+01",
+    ] {
         assert_close(d(s), june, 1e-12, s);
     }
     let noon = 2011.0 + 151.5 / 365.0;
     assert_close(d("2011-06-01T12:00:00.000000Z"), noon, 1e-12, "noon");
-    assert_close(d("2011-06-01T11:59:59,5Z"), noon - 0.5 / 86_400.0 / 365.0, 1e-12, "comma fraction");
+    assert_close(
+        d("2011-06-01T11:59:59,5Z"),
+        noon - 0.5 / 86_400.0 / 365.0,
+        1e-12,
+        "comma fraction",
+    );
     // The sample's boundary row.
     assert_close(d("1994-12-31T15:14:24"), 1994.999, 1e-9, "1994.999");
     // Leap second and an offset crossing the year.
     assert_close(d("2016-12-31T23:59:60Z"), 2017.0, 1e-12, "leap second");
-    assert_close(d("2017-01-01T01:00:00+01:00"), 2017.0, 1e-12, "offset across the year");
+    assert_close(
+        d("2017-01-01T01:00:00+01:00"),
+        2017.0,
+        1e-12,
+        "offset across the year",
+    );
 }
 
 #[test]
 fn parse_time_errors_say_where() {
     assert_eq!(parse_time("   "), Err(TimeParseError::Empty));
-    assert_eq!(parse_time("2011-02-29"), Err(TimeParseError::OutOfRange { field: "day", value: 29.0 }));
-    assert_eq!(parse_time("2011-13-01"), Err(TimeParseError::OutOfRange { field: "month", value: 13.0 }));
-    assert_eq!(parse_time("2011-06-01T24:00"), Err(TimeParseError::OutOfRange { field: "hour", value: 24.0 }));
-    assert_eq!(parse_time("2011-06-01T12:60"), Err(TimeParseError::OutOfRange { field: "minute", value: 60.0 }));
-    assert_eq!(parse_time("2011-06-01T12:00:61"), Err(TimeParseError::OutOfRange { field: "second", value: 61.0 }));
-    assert!(matches!(parse_time("2011-6-01"), Err(TimeParseError::Syntax { position: 6, .. })));
-    assert!(matches!(parse_time("2011-06-01X"), Err(TimeParseError::Syntax { position: 10, .. })));
-    assert!(matches!(parse_time("2011-06-01T12"), Err(TimeParseError::Syntax { position: 13, .. })));
-    assert!(matches!(parse_time("2011-06-01T12:00Q"), Err(TimeParseError::Syntax { position: 16, .. })));
-    assert!(matches!(parse_time("2011-06-01T12:00+2"), Err(TimeParseError::Syntax { position: 18, .. })));
-    for bad in ["yesterday", "2011.", ".5", "2011.5.1", "-2011", "nan", "inf", "1e3", "2011,5"] {
-        assert!(matches!(parse_time(bad), Err(TimeParseError::Syntax { .. })), "{bad}: {:?}", parse_time(bad));
+    assert_eq!(
+        parse_time("2011-02-29"),
+        Err(TimeParseError::OutOfRange {
+            field: "day",
+            value: 29.0
+        })
+    );
+    assert_eq!(
+        parse_time("2011-13-01"),
+        Err(TimeParseError::OutOfRange {
+            field: "month",
+            value: 13.0
+        })
+    );
+    assert_eq!(
+        parse_time("2011-06-01T24:00"),
+        Err(TimeParseError::OutOfRange {
+            field: "hour",
+            value: 24.0
+        })
+    );
+    assert_eq!(
+        parse_time("2011-06-01T12:60"),
+        Err(TimeParseError::OutOfRange {
+            field: "minute",
+            value: 60.0
+        })
+    );
+    assert_eq!(
+        parse_time("2011-06-01T12:00:61"),
+        Err(TimeParseError::OutOfRange {
+            field: "second",
+            value: 61.0
+        })
+    );
+    assert!(matches!(
+        parse_time("2011-6-01"),
+        Err(TimeParseError::Syntax { position: 6, .. })
+    ));
+    assert!(matches!(
+        parse_time("2011-06-01X"),
+        Err(TimeParseError::Syntax { position: 10, .. })
+    ));
+    assert!(matches!(
+        parse_time("2011-06-01T12"),
+        Err(TimeParseError::Syntax { position: 13, .. })
+    ));
+    assert!(matches!(
+        parse_time("2011-06-01T12:00Q"),
+        Err(TimeParseError::Syntax { position: 16, .. })
+    ));
+    assert!(matches!(
+        parse_time("2011-06-01T12:00+2"),
+        Err(TimeParseError::Syntax { position: 18, .. })
+    ));
+    for bad in [
+        "yesterday",
+        "2011.",
+        ".5",
+        "2011.5.1",
+        "-2011",
+        "nan",
+        "inf",
+        "1e3",
+        "2011,5",
+    ] {
+        assert!(
+            matches!(parse_time(bad), Err(TimeParseError::Syntax { .. })),
+            "{bad}: {:?}",
+            parse_time(bad)
+        );
     }
     let msg = parse_time("2011-06-01T12").unwrap_err().to_string();
     assert!(msg.contains("':'") && msg.contains("13"), "{msg}");

@@ -2,11 +2,13 @@
 
 use crate::cli::Command;
 
-pub mod version;
+pub mod field;
+pub mod gravity;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Version(args) => version::run(args),
+        Command::Field(args) => field::run(args),
+        Command::Gravity(args) => gravity::run(args),
     }
 }

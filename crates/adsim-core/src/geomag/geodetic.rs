@@ -42,7 +42,11 @@ pub struct Geodetic {
 impl Geodetic {
     /// A position from latitude (deg), longitude (deg) and ellipsoidal height (m), unchecked.
     pub const fn new(lat_deg: f64, lon_deg: f64, height_m: f64) -> Geodetic {
-        Geodetic { lat_deg, lon_deg, height_m }
+        Geodetic {
+            lat_deg,
+            lon_deg,
+            height_m,
+        }
     }
 
     /// Checks that every coordinate is finite and the latitude within ±90° (the height range is
@@ -90,14 +94,20 @@ impl GeocentricTrig {
         let n = WGS84_A_M / float::sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat);
         let rho = (n + p.height_m) * cos_lat;
         let z = (n * (1.0 - WGS84_E2) + p.height_m) * sin_lat;
-        let radius_m = float::hypot(rho, z);
+        let radius_m = float::sqrt(rho * rho + z * z);
         // The validated height range keeps radius_m far from 0.
         let cos_theta = z / radius_m;
         let sin_theta = rho / radius_m;
         // ψ = φ_d − φ_c with cos φ_c = sin θ, sin φ_c = cos θ.
         let cos_psi = cos_lat * sin_theta + sin_lat * cos_theta;
         let sin_psi = sin_lat * sin_theta - cos_lat * cos_theta;
-        GeocentricTrig { radius_m, cos_theta, sin_theta, cos_psi, sin_psi }
+        GeocentricTrig {
+            radius_m,
+            cos_theta,
+            sin_theta,
+            cos_psi,
+            sin_psi,
+        }
     }
 }
 
@@ -119,7 +129,11 @@ pub fn ecef_from_geodetic(p: &Geodetic) -> Vector3<f64> {
     let (sin_lon, cos_lon) = float::sin_cos(p.lon_deg.to_radians());
     let n = WGS84_A_M / float::sqrt(1.0 - WGS84_E2 * sin_lat * sin_lat);
     let rho = (n + p.height_m) * cos_lat;
-    Vector3::new(rho * cos_lon, rho * sin_lon, (n * (1.0 - WGS84_E2) + p.height_m) * sin_lat)
+    Vector3::new(
+        rho * cos_lon,
+        rho * sin_lon,
+        (n * (1.0 - WGS84_E2) + p.height_m) * sin_lat,
+    )
 }
 
 /// The geodetic position of an ECEF point (m); longitude in (−180°, 180°].
@@ -140,7 +154,10 @@ pub fn geodetic_from_ecef(ecef_m: &Vector3<f64>) -> Result<Geodetic, GeomagError
     let mut lat = 0.0;
     for _ in 0..5 {
         let (sb, cb) = float::sin_cos(beta);
-        let next = float::atan2(z + ep2 * WGS84_B_M * sb * sb * sb, p - WGS84_E2 * WGS84_A_M * cb * cb * cb);
+        let next = float::atan2(
+            z + ep2 * WGS84_B_M * sb * sb * sb,
+            p - WGS84_E2 * WGS84_A_M * cb * cb * cb,
+        );
         let converged = (next - lat).abs() < 1e-15;
         lat = next;
         let (sl, cl) = float::sin_cos(lat);
@@ -152,7 +169,11 @@ pub fn geodetic_from_ecef(ecef_m: &Vector3<f64>) -> Result<Geodetic, GeomagError
     let (sl, cl) = float::sin_cos(lat);
     let n = WGS84_A_M / float::sqrt(1.0 - WGS84_E2 * sl * sl);
     let height_m = p * cl + z * sl - WGS84_A_M * WGS84_A_M / n;
-    Ok(Geodetic { lat_deg: lat.to_degrees(), lon_deg: lon.to_degrees(), height_m })
+    Ok(Geodetic {
+        lat_deg: lat.to_degrees(),
+        lon_deg: lon.to_degrees(),
+        height_m,
+    })
 }
 
 /// The rotation `ned_from_ecef` at latitude `lat_deg` and longitude `lon_deg`:
@@ -163,8 +184,14 @@ pub fn ned_from_ecef(lat_deg: f64, lon_deg: f64) -> Matrix3<f64> {
     let (sl, cl) = float::sin_cos(lat_deg.to_radians());
     let (so, co) = float::sin_cos(lon_deg.to_radians());
     Matrix3::new(
-        -sl * co, -sl * so, cl, //
-        -so, co, 0.0, //
-        -cl * co, -cl * so, -sl,
+        -sl * co,
+        -sl * so,
+        cl, //
+        -so,
+        co,
+        0.0, //
+        -cl * co,
+        -cl * so,
+        -sl,
     )
 }

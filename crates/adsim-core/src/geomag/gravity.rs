@@ -6,7 +6,9 @@
 //! of the vertical (arcseconds), both negligible for IMU calibration.
 
 use super::geodetic::{WGS84_A_M, WGS84_E2, WGS84_F};
-use super::{GRAVITY_MAX_HEIGHT_M, GRAVITY_MIN_HEIGHT_M, GeomagError, check_height, check_latitude};
+use super::{
+    GRAVITY_MAX_HEIGHT_M, GRAVITY_MIN_HEIGHT_M, GeomagError, check_height, check_latitude,
+};
 use crate::float;
 use crate::math::Vector3;
 
@@ -50,6 +52,13 @@ pub fn normal_gravity_mps2(lat_deg: f64, height_m: f64) -> Result<f64, GeomagErr
 /// The specific force an accelerometer at rest measures, in NED: `(0, 0, −γ_h)` m/s² (it reads
 /// +γ on an axis pointing up). The tiny north component of normal gravity above the ellipsoid
 /// (~10⁻⁸ · h · sin 2φ m/s²) is neglected.
-pub fn specific_force_at_rest_in_ned(lat_deg: f64, height_m: f64) -> Result<Vector3<f64>, GeomagError> {
-    Ok(Vector3::new(0.0, 0.0, -normal_gravity_mps2(lat_deg, height_m)?))
+pub fn specific_force_at_rest_in_ned(
+    lat_deg: f64,
+    height_m: f64,
+) -> Result<Vector3<f64>, GeomagError> {
+    Ok(Vector3::new(
+        0.0,
+        0.0,
+        -normal_gravity_mps2(lat_deg, height_m)?,
+    ))
 }

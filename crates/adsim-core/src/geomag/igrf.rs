@@ -5,7 +5,8 @@ use super::coeffs::{self, EPOCH_COUNT, EPOCHS, MAX_DEGREE, SLOTS, slot};
 use super::geodetic::{Geocentric, GeocentricTrig, Geodetic, WGS84_A_M};
 use super::legendre::SchmidtLegendre;
 use super::{
-    GeomagError, IGRF_MAX_HEIGHT_M, IGRF_MIN_HEIGHT_M, IGRF_MIN_RADIUS_M, check_height, check_latitude, check_time,
+    GeomagError, IGRF_MAX_HEIGHT_M, IGRF_MIN_HEIGHT_M, IGRF_MIN_RADIUS_M, check_height,
+    check_latitude, check_time,
 };
 use crate::float;
 use crate::math::Vector3;
@@ -37,10 +38,12 @@ pub struct MagneticField {
 impl MagneticField {
     /// The derived quantities of a NED field vector (nT).
     pub fn from_ned_nt(in_ned_nt: Vector3<f64>) -> MagneticField {
-        let horizontal_nt = float::hypot(in_ned_nt.x, in_ned_nt.y);
+        // Plain sqrt, not hypot: field components in nT cannot overflow a square.
+        let (x, y, z) = (in_ned_nt.x, in_ned_nt.y, in_ned_nt.z);
+        let horizontal_nt = float::sqrt(x * x + y * y);
         MagneticField {
             in_ned_nt,
-            total_nt: float::hypot(horizontal_nt, in_ned_nt.z),
+            total_nt: float::sqrt(x * x + y * y + z * z),
             horizontal_nt,
             declination_rad: float::atan2(in_ned_nt.y, in_ned_nt.x),
             inclination_rad: float::atan2(in_ned_nt.z, horizontal_nt),
@@ -70,7 +73,7 @@ impl MagneticField {
 /// ```
 /// use adsim_core::geomag::{Geodetic, igrf};
 /// let inpe = Geodetic::new(-23.20845, -45.86138, 609.0);
-/// let field = igrf(&inpe, 2011.413_698_630).unwrap();
+/// let field = igrf(&inpe, 2011.413698630).unwrap();
 /// assert!((field.total_nt - 23_044.55).abs() < 0.05);
 /// ```
 pub fn igrf(position: &Geodetic, decimal_year: f64) -> Result<MagneticField, GeomagError> {
@@ -78,7 +81,14 @@ pub fn igrf(position: &Geodetic, decimal_year: f64) -> Result<MagneticField, Geo
     check_height(position.height_m, IGRF_MIN_HEIGHT_M, IGRF_MAX_HEIGHT_M)?;
     let (g, h) = coefficients_at(decimal_year)?;
     let t = GeocentricTrig::from_geodetic(position);
-    let xyz = synthesize(&g, &h, t.radius_m, t.cos_theta, t.sin_theta, position.lon_deg.to_radians());
+    let xyz = synthesize(
+        &g,
+        &h,
+        t.radius_m,
+        t.cos_theta,
+        t.sin_theta,
+        position.lon_deg.to_radians(),
+    );
     // Rotate geocentric (X_c, Y_c, Z_c) about east by ψ into geodetic NED.
     let north = xyz.x * t.cos_psi + xyz.z * t.sin_psi;
     let down = -xyz.x * t.sin_psi + xyz.z * t.cos_psi;
@@ -91,7 +101,10 @@ pub fn igrf(position: &Geodetic, decimal_year: f64) -> Result<MagneticField, Geo
 ///
 /// Errors: latitude outside ±90°, non-finite input, a radius below [`IGRF_MIN_RADIUS_M`] or
 /// above WGS-84 a + [`IGRF_MAX_HEIGHT_M`], a time outside the model.
-pub fn igrf_geocentric(position: &Geocentric, decimal_year: f64) -> Result<Vector3<f64>, GeomagError> {
+pub fn igrf_geocentric(
+    position: &Geocentric,
+    decimal_year: f64,
+) -> Result<Vector3<f64>, GeomagError> {
     check_latitude(position.lat_deg)?;
     if !position.lon_deg.is_finite() {
         return Err(GeomagError::NonFinite { input: "longitude" });
@@ -101,17 +114,30 @@ pub fn igrf_geocentric(position: &Geocentric, decimal_year: f64) -> Result<Vecto
     }
     let (min_m, max_m) = (IGRF_MIN_RADIUS_M, WGS84_A_M + IGRF_MAX_HEIGHT_M);
     if !(min_m..=max_m).contains(&position.radius_m) {
-        return Err(GeomagError::RadiusOutOfRange { radius_m: position.radius_m, min_m, max_m });
+        return Err(GeomagError::RadiusOutOfRange {
+            radius_m: position.radius_m,
+            min_m,
+            max_m,
+        });
     }
     let (g, h) = coefficients_at(decimal_year)?;
     // θ = 90° − φ_c: cos θ = sin φ_c, sin θ = cos φ_c (≥ 0 for |φ_c| ≤ 90°).
     let (sin_lat, cos_lat) = float::sin_cos(position.lat_deg.to_radians());
-    Ok(synthesize(&g, &h, position.radius_m, sin_lat, cos_lat.max(0.0), position.lon_deg.to_radians()))
+    Ok(synthesize(
+        &g,
+        &h,
+        position.radius_m,
+        sin_lat,
+        cos_lat.max(0.0),
+        position.lon_deg.to_radians(),
+    ))
 }
 
 /// Gauss coefficients (g, h) at `decimal_year`, by slot: linear interpolation in decimal year
 /// between the 5-yearly epochs, secular variation from the last epoch to 2030.0.
-pub(crate) fn coefficients_at(decimal_year: f64) -> Result<([f64; SLOTS], [f64; SLOTS]), GeomagError> {
+pub(crate) fn coefficients_at(
+    decimal_year: f64,
+) -> Result<([f64; SLOTS], [f64; SLOTS]), GeomagError> {
     check_time(decimal_year)?;
     let mut g = [0.0; SLOTS];
     let mut h = [0.0; SLOTS];

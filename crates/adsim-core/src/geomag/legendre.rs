@@ -23,6 +23,8 @@ impl SchmidtLegendre {
     /// Evaluates every P_n^m and dP_n^m/dθ at colatitude θ given by `cos θ` and `sin θ`
     /// (`sin θ ≥ 0`; the pair need not be re-normalised by the caller but should satisfy
     /// cos² + sin² = 1).
+    // The recursion reads slots of other (n, m) than the loop's own: indices, not iterators.
+    #[allow(clippy::needless_range_loop)]
     pub fn new(cos_theta: f64, sin_theta: f64) -> SchmidtLegendre {
         let (c, s) = (cos_theta, sin_theta);
         let mut p = [0.0; SLOTS];
@@ -91,8 +93,14 @@ mod tests {
             for ((n, m), want, dwant) in cases {
                 let got = l.value(n, m).unwrap();
                 let dgot = l.derivative(n, m).unwrap();
-                assert!((got - want).abs() < TOL, "P_{n}^{m}({theta_deg}°) = {got}, want {want}");
-                assert!((dgot - dwant).abs() < TOL, "dP_{n}^{m}({theta_deg}°) = {dgot}, want {dwant}");
+                assert!(
+                    (got - want).abs() < TOL,
+                    "P_{n}^{m}({theta_deg}°) = {got}, want {want}"
+                );
+                assert!(
+                    (dgot - dwant).abs() < TOL,
+                    "dP_{n}^{m}({theta_deg}°) = {dgot}, want {dwant}"
+                );
             }
         }
     }
@@ -109,7 +117,11 @@ mod tests {
             let lm = SchmidtLegendre::new((th - h).cos(), (th - h).sin());
             for k in 0..SLOTS {
                 let fd = (lp.p[k] - lm.p[k]) / (2.0 * h);
-                assert!((fd - l.dp[k]).abs() < FD_TOL, "slot {k} at {theta_deg}°: {fd} vs {}", l.dp[k]);
+                assert!(
+                    (fd - l.dp[k]).abs() < FD_TOL,
+                    "slot {k} at {theta_deg}°: {fd} vs {}",
+                    l.dp[k]
+                );
             }
         }
     }
@@ -132,7 +144,10 @@ mod tests {
             let l = SchmidtLegendre::new(th.cos(), th.sin());
             for n in 0..=MAX_DEGREE {
                 let sum: f64 = (0..=n).map(|m| l.value(n, m).unwrap().powi(2)).sum();
-                assert!((sum - 1.0).abs() < 1e-13, "n = {n}, θ = {theta_deg}°: Σ P² = {sum}");
+                assert!(
+                    (sum - 1.0).abs() < 1e-13,
+                    "n = {n}, θ = {theta_deg}°: Σ P² = {sum}"
+                );
             }
         }
     }

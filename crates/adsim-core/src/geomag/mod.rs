@@ -34,7 +34,9 @@ pub use geodetic::{
     Geocentric, Geodetic, ecef_from_geodetic, geocentric_from_geodetic, geodetic_from_ecef,
     ned_from_ecef,
 };
-pub use gravity::{normal_gravity_mps2, normal_gravity_on_ellipsoid_mps2, specific_force_at_rest_in_ned};
+pub use gravity::{
+    normal_gravity_mps2, normal_gravity_on_ellipsoid_mps2, specific_force_at_rest_in_ned,
+};
 pub use igrf::{MagneticField, igrf, igrf_geocentric};
 
 use core::fmt;
@@ -111,10 +113,21 @@ impl fmt::Display for GeomagError {
             GeomagError::LatitudeOutOfRange { lat_deg } => {
                 write!(f, "latitude {lat_deg}° is outside -90°..=90°")
             }
-            GeomagError::HeightOutOfRange { height_m, min_m, max_m } => {
-                write!(f, "height {height_m} m is outside the supported range {min_m} m..={max_m} m")
+            GeomagError::HeightOutOfRange {
+                height_m,
+                min_m,
+                max_m,
+            } => {
+                write!(
+                    f,
+                    "height {height_m} m is outside the supported range {min_m} m..={max_m} m"
+                )
             }
-            GeomagError::RadiusOutOfRange { radius_m, min_m, max_m } => write!(
+            GeomagError::RadiusOutOfRange {
+                radius_m,
+                min_m,
+                max_m,
+            } => write!(
                 f,
                 "geocentric radius {radius_m} m is outside the supported range {min_m} m..={max_m} m"
             ),
@@ -153,7 +166,11 @@ pub(crate) fn check_height(height_m: f64, min_m: f64, max_m: f64) -> Result<(), 
         return Err(GeomagError::NonFinite { input: "height" });
     }
     if !(min_m..=max_m).contains(&height_m) {
-        return Err(GeomagError::HeightOutOfRange { height_m, min_m, max_m });
+        return Err(GeomagError::HeightOutOfRange {
+            height_m,
+            min_m,
+            max_m,
+        });
     }
     Ok(())
 }
