@@ -262,7 +262,7 @@ impl Cursor<'_> {
 ///   second 60 (a leap second) is accepted and counts into the next minute, as in POSIX time;
 /// - a decimal year, `YYYY` or `YYYY.fff…` (digits, one optional point; e.g. `2011.4137`).
 ///
-/// The result is not range-checked against the geomagnetic model: [`crate::geomag::igrf`] does
+/// The result is not range-checked against the geomagnetic model: [`crate::geomag::igrf()`] does
 /// that.
 ///
 /// ```

@@ -30,28 +30,31 @@ impl SchmidtLegendre {
         let mut p = [0.0; SLOTS];
         let mut dp = [0.0; SLOTS];
         p[0] = 1.0;
-        for m in 0..=MAX_DEGREE {
-            if m >= 1 {
-                // Sectoral term from the previous diagonal.
-                let (k, prev) = (slot(m, m), slot(m - 1, m - 1));
-                let f = SECTORAL[m];
-                p[k] = f * s * p[prev];
-                dp[k] = f * (s * dp[prev] + c * p[prev]);
-            }
-            for n in (m + 1)..=MAX_DEGREE {
-                let (k, k1) = (slot(n, m), slot(n - 1, m));
-                let a = ALONG_N_A[k];
-                let mut pk = a * c * p[k1];
-                let mut dpk = a * (c * dp[k1] - s * p[k1]);
-                if n >= m + 2 {
-                    let k2 = slot(n - 2, m);
-                    let b = ALONG_N_B[k];
-                    pk -= b * p[k2];
-                    dpk -= b * dp[k2];
+        // Degree by degree (n-major, as the IAGA Fortran): the orders of one degree depend only
+        // on the two previous degrees, so they are independent of each other and pipeline well
+        // (order by order, every step would wait for the previous one).
+        for n in 1..=MAX_DEGREE {
+            let (row, row1) = (slot(n, 0), slot(n - 1, 0));
+            // m ≤ n − 2: three-term recursion along n.
+            if n >= 2 {
+                let row2 = slot(n - 2, 0);
+                for m in 0..=(n - 2) {
+                    let (k, k1, k2) = (row + m, row1 + m, row2 + m);
+                    let (a, b) = (ALONG_N_A[k], ALONG_N_B[k]);
+                    p[k] = a * c * p[k1] - b * p[k2];
+                    dp[k] = a * (c * dp[k1] - s * p[k1]) - b * dp[k2];
                 }
-                p[k] = pk;
-                dp[k] = dpk;
             }
+            // m = n − 1: P_{n−2}^{n−1} ≡ 0.
+            let (k, k1) = (row + n - 1, row1 + n - 1);
+            let a = ALONG_N_A[k];
+            p[k] = a * c * p[k1];
+            dp[k] = a * (c * dp[k1] - s * p[k1]);
+            // m = n: sectoral, from the previous diagonal.
+            let (k, k1) = (row + n, row1 + n - 1);
+            let f = SECTORAL[n];
+            p[k] = f * s * p[k1];
+            dp[k] = f * (s * dp[k1] + c * p[k1]);
         }
         SchmidtLegendre { p, dp }
     }

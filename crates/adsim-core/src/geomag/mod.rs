@@ -1,7 +1,7 @@
 //! Reference vectors for attitude determination: the IGRF-14 geomagnetic field and WGS-84 normal
 //! gravity, in the local geodetic NED frame, plus the geodetic ↔ ECEF ↔ NED helpers they need.
 //!
-//! - [`igrf`]: the International Geomagnetic Reference Field, 14th generation, degree 13, from the
+//! - [`igrf()`]: the International Geomagnetic Reference Field, 14th generation, degree 13, from the
 //!   official coefficient table (compiled in at build time, see [`coeffs`]), valid 1900.0–2030.0.
 //!   Input: WGS-84 geodetic latitude, east longitude and *ellipsoidal* height (GPS height);
 //!   output: the field in geodetic NED, nT, with total intensity, horizontal intensity,
@@ -46,9 +46,9 @@ pub const IGRF_FIRST_YEAR: f64 = coeffs::FIRST_EPOCH;
 /// The last decimal year the model covers (last epoch + 5 years of secular variation).
 pub const IGRF_LAST_YEAR: f64 = coeffs::VALID_UNTIL;
 
-/// Lowest ellipsoidal height [`igrf`] accepts, m (below the deepest ocean trench).
+/// Lowest ellipsoidal height [`igrf()`] accepts, m (below the deepest ocean trench).
 pub const IGRF_MIN_HEIGHT_M: f64 = -20_000.0;
-/// Highest ellipsoidal height [`igrf`] accepts, m: about 15.7 Earth radii, well beyond GEO
+/// Highest ellipsoidal height [`igrf()`] accepts, m: about 15.7 Earth radii, well beyond GEO
 /// (35 786 km). Further out the magnetosphere, not the internal field, dominates.
 pub const IGRF_MAX_HEIGHT_M: f64 = 1.0e8;
 
