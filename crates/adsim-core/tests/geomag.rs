@@ -863,3 +863,83 @@ fn parse_time_errors_say_where() {
     let msg = parse_time("2011-06-01T12").unwrap_err().to_string();
     assert!(msg.contains("':'") && msg.contains("13"), "{msg}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// Robustness: any input gives a finite result or a typed error, never a panic or a NaN.
+
+#[test]
+fn parse_time_never_panics_and_round_trips_formatted_times() {
+    let mut rng = StdRng::seed_from_u64(8601);
+    let alphabet: Vec<char> = "0123456789-T:Z.+, tz\u{e9}".chars().collect();
+    for _ in 0..50_000 {
+        let len = rng.random_range(0..28);
+        let s: String = (0..len)
+            .map(|_| alphabet[rng.random_range(0..alphabet.len())])
+            .collect();
+        if let Ok(t) = parse_time(&s) {
+            assert!(t.is_finite(), "{s:?} -> {t}");
+        }
+    }
+    for _ in 0..5_000 {
+        let (y, mo) = (rng.random_range(1900..2031), rng.random_range(1..=12));
+        let d = rng.random_range(1..=adsim_core::time::days_in_month(y, mo).unwrap());
+        let (h, mi, s) = (
+            rng.random_range(0..24),
+            rng.random_range(0..60),
+            rng.random_range(0..60),
+        );
+        let text = format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:02}Z");
+        let want = decimal_year_from_civil(y, mo, d, h, mi, f64::from(s)).unwrap();
+        assert_close(parse_time(&text).unwrap(), want, 1e-12, &text);
+        let ns = unix_ns_from_civil(y, mo, d, h, mi, f64::from(s)).unwrap();
+        assert_close(decimal_year_from_unix_ns(ns), want, 1e-12, &text);
+    }
+}
+
+#[test]
+fn igrf_and_gravity_give_finite_values_or_typed_errors_for_any_input() {
+    let specials = [
+        0.0,
+        -0.0,
+        90.0,
+        -90.0,
+        180.0,
+        -180.0,
+        1e308,
+        -1e308,
+        f64::MIN_POSITIVE,
+        f64::NAN,
+        f64::INFINITY,
+    ];
+    let mut rng = StdRng::seed_from_u64(1);
+    let mut pick = |range: core::ops::Range<f64>| {
+        if rng.random_bool(0.2) {
+            specials[rng.random_range(0..specials.len())]
+        } else {
+            rng.random_range(range)
+        }
+    };
+    for _ in 0..20_000 {
+        let p = Geodetic::new(pick(-100.0..100.0), pick(-720.0..720.0), pick(-30e3..2e8));
+        let t = pick(1890.0..2040.0);
+        match igrf(&p, t) {
+            Ok(f) => {
+                let all = [
+                    f.in_ned_nt.x,
+                    f.in_ned_nt.y,
+                    f.in_ned_nt.z,
+                    f.total_nt,
+                    f.horizontal_nt,
+                    f.declination_rad,
+                    f.inclination_rad,
+                ];
+                assert!(all.iter().all(|v| v.is_finite()), "{p:?} {t}: {f:?}");
+                assert!(f.total_nt < 70_000.0, "{p:?} {t}: {f:?}");
+            }
+            Err(e) => assert!(!e.to_string().is_empty()),
+        }
+        if let Ok(g) = normal_gravity_mps2(p.lat_deg, p.height_m) {
+            assert!((9.6..9.9).contains(&g), "{p:?}: {g}");
+        }
+    }
+}
