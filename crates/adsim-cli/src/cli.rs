@@ -25,7 +25,8 @@ pub enum Command {
     Import(cmd::import::Args),
     /// The main job on the sample street run: calibrate, then attitude.
     Demo(cmd::demo::Args),
-    #[doc(hidden)]
-    #[command(hide = true)]
-    Version(cmd::version::Args),
+    /// IGRF-14 geomagnetic field at a position and time.
+    Field(cmd::field::Args),
+    /// WGS-84 normal gravity at a latitude and height.
+    Gravity(cmd::gravity::Args),
 }

@@ -11,6 +11,7 @@
 pub mod cli;
 pub mod cmd;
 pub mod runargs;
+pub mod output;
 
 use std::process::ExitCode;
 

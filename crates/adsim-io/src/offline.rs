@@ -334,3 +334,195 @@ pub fn evaluate(outputs: &[AttitudeOutput], truth: &BTreeMap<i64, UnitQuaternion
 pub fn attitude_error(est: &AttitudeEstimate, q_true: &UnitQuaternion<f64>) -> [f64; 3] {
     attitude_error_rad(q_true, &est.ned_from_body).into()
 }
+
+/// Accelerometer bias from level-only data (a car on a flat road): the component along gravity
+/// from the magnitude, the horizontal components from the magnetometer–accelerometer
+/// dot-product invariant `h·f = B_ned·f_ned = −g·B_down`, which holds whatever the heading. Over a
+/// run whose headings go round the circle (the turns), `h·b` varies with heading and the
+/// horizontal bias becomes observable; the magnitude alone can never see it.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct LevelAccelBias {
+    /// Bias estimate (m/s², sensor frame).
+    pub bias: [f64; 3],
+    /// Its covariance (m/s²)².
+    pub covariance: adsim_core::math::Matrix3<f64>,
+    /// True when the horizontal components were determined (σ below the prior).
+    pub horizontal_estimated: bool,
+    /// Static samples used for the vertical component.
+    pub static_samples: usize,
+    /// Quasi-static samples used for the dot-product fit.
+    pub dot_samples: usize,
+    /// Fraction of the heading circle covered by the dot-product samples (0..=1).
+    pub heading_coverage: f64,
+    /// RMS of the dot-product residual (nT·m/s²).
+    pub dot_residual_rms: f64,
+}
+
+/// Options of [`level_accel_bias`].
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct LevelAccelOptions {
+    /// Quasi-static detector for the dot-product samples (no rate limit: turning in place is
+    /// allowed, accelerating is not).
+    pub detector: StaticDetector,
+    /// σ of the rotation between the magnetometer and accelerometer frames (rad): the
+    /// invariant assumes the two are aligned; a misalignment δ biases the horizontal bias by
+    /// about g·δ. Default 0.3° (mounting; the sensors' own non-orthogonality is ≤ 0.2°).
+    pub alignment_sigma_rad: f64,
+    /// Prior σ of a held horizontal bias component (m/s²).
+    pub prior_sigma_mps2: f64,
+    /// Scale σ of the held z scale factor (its error enters the vertical bias as g·σ).
+    pub scale_sigma: f64,
+    /// Accelerometer noise per axis (m/s²).
+    pub noise_mps2: f64,
+}
+
+impl Default for LevelAccelOptions {
+    fn default() -> Self {
+        LevelAccelOptions {
+            detector: StaticDetector { window: 20, max_rate_rps: f64::INFINITY, max_accel_std_mps2: 0.05 },
+            alignment_sigma_rad: 0.3_f64.to_radians(),
+            prior_sigma_mps2: 0.05 * 9.806_65,
+            scale_sigma: 0.02,
+            noise_mps2: 0.0098,
+        }
+    }
+}
+
+/// True when the static specific-force directions all lie within `max_deg` of their mean: the
+/// data observe only the component of the bias along gravity (level-only).
+pub fn is_level_only(data: &CalibrationData, max_deg: f64) -> bool {
+    let mut mean = adsim_core::math::Vector3::zeros();
+    for s in &data.samples {
+        let v = adsim_core::math::Vector3::from(*s);
+        if v.norm() > 0.0 {
+            mean += v.normalize();
+        }
+    }
+    if mean.norm() == 0.0 {
+        return false;
+    }
+    let mean = mean.normalize();
+    let cos_max = max_deg.to_radians().cos();
+    data.samples.iter().all(|s| {
+        let v = adsim_core::math::Vector3::from(*s);
+        v.norm() > 0.0 && v.normalize().dot(&mean) >= cos_max
+    })
+}
+
+/// Estimates the accelerometer bias of a level-only run (see [`LevelAccelBias`]).
+/// `mag_params` is the magnetometer calibration (nT) used to correct the field; `statics` the
+/// static accelerometer data (for the vertical component).
+pub fn level_accel_bias(
+    run: &RunSamples,
+    align: &AlignConfig,
+    mag_params: &adsim_core::calib::CalibrationParams,
+    statics: &CalibrationData,
+    options: &LevelAccelOptions,
+) -> Option<LevelAccelBias> {
+    use adsim_core::math::{Matrix3, Vector3};
+    if statics.samples.is_empty() {
+        return None;
+    }
+    // Vertical: along the mean static direction, |f| − g.
+    let n_s = statics.samples.len();
+    let mut mean_dir = Vector3::zeros();
+    let mut excess = 0.0;
+    for (s, g) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s);
+        mean_dir += v / v.norm().max(1e-12);
+        excess += v.norm() - g;
+    }
+    let along = mean_dir.normalize();
+    let b_along = excess / n_s as f64;
+    let g_mean = statics.reference.iter().sum::<f64>() / n_s as f64;
+    // Aligned epochs of the run.
+    let mut aligner = Aligner::new(align.clone());
+    let mut epochs = Vec::new();
+    for s in &run.samples {
+        let e = match s {
+            Sample::Mag(t, m) => aligner.push_mag(*t, *m),
+            Sample::Imu(t, f, w) => {
+                aligner.push_imu(*t, *f, *w);
+                None
+            }
+            Sample::Fix(t, fix) => {
+                aligner.push_fix(*t, fix);
+                None
+            }
+        };
+        epochs.extend(e);
+        while let Some(e) = aligner.pop_epoch() {
+            epochs.push(e);
+        }
+    }
+    let accel: Vec<[f64; 3]> = epochs.iter().map(|e| e.accel_mps2).collect();
+    let mut quiet = vec![false; accel.len()];
+    let ok = detect_static(&[], &accel, &options.detector, &mut quiet).is_ok();
+    // Normal equations of [h_x, h_y, −1]·[b_x, b_y, k] = h·f − h_z·b_z (k = g·B_down).
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
+    let mut rows = Vec::new();
+    let mut bins = [false; 36];
+    for (e, &q) in epochs.iter().zip(&quiet) {
+        if !ok || !q {
+            continue;
+        }
+        let h = mag_params.correct(&Vector3::from(e.mag_nt));
+        let f = Vector3::from(e.accel_mps2);
+        // The bias along the static specific force is known; the part across it is not.
+        let hz = h.dot(&along);
+        let a = Vector3::new(h.x - hz * along.x, h.y - hz * along.y, -1.0);
+        let y = h.dot(&f) - hz * b_along;
+        ata += a * a.transpose();
+        atb += a * y;
+        rows.push((a, y));
+        let az = h.y.atan2(h.x).rem_euclid(2.0 * core::f64::consts::PI);
+        bins[((az / (2.0 * core::f64::consts::PI) * 36.0) as usize).min(35)] = true;
+    }
+    let n_d = rows.len();
+    let coverage = bins.iter().filter(|b| **b).count() as f64 / 36.0;
+    let mut bias = along * b_along;
+    let mut cov = Matrix3::zeros();
+    let var_along = (options.noise_mps2.powi(2) * options.detector.window as f64 / n_s as f64)
+        + (options.scale_sigma * g_mean).powi(2)
+        + 5e-4_f64.powi(2);
+    let prior = options.prior_sigma_mps2.powi(2);
+    let mut horizontal_estimated = false;
+    let mut rms = f64::NAN;
+    if n_d > 3 * options.detector.window
+        && let Some(inv) = ata.try_inverse()
+    {
+        let x = inv * atb;
+        let rss: f64 = rows.iter().map(|(a, y)| (a.dot(&x) - y).powi(2)).sum();
+        rms = (rss / n_d as f64).sqrt();
+        // Residuals are correlated over about one detector window: inflate by its length.
+        let s2 = rss / (n_d as f64 - 3.0).max(1.0) * options.detector.window as f64;
+        let cxy = inv * s2;
+        let align_var = (options.alignment_sigma_rad * g_mean).powi(2);
+        let var_x = cxy[(0, 0)] + align_var;
+        let var_y = cxy[(1, 1)] + align_var;
+        if var_x.max(var_y) < prior / 4.0 {
+            horizontal_estimated = true;
+            // The fit's x/y are in the sensor frame's x–y plane (level: `along` ≈ −z).
+            bias = Vector3::new(x[0], x[1], 0.0) + along * b_along;
+            cov[(0, 0)] = var_x;
+            cov[(1, 1)] = var_y;
+            cov[(0, 1)] = cxy[(0, 1)];
+            cov[(1, 0)] = cxy[(1, 0)];
+        }
+    }
+    if !horizontal_estimated {
+        cov[(0, 0)] = prior;
+        cov[(1, 1)] = prior;
+    }
+    cov[(2, 2)] = var_along;
+    Some(LevelAccelBias {
+        bias: bias.into(),
+        covariance: cov,
+        horizontal_estimated,
+        static_samples: n_s,
+        dot_samples: n_d,
+        heading_coverage: coverage,
+        dot_residual_rms: rms,
+    })
+}

@@ -410,7 +410,7 @@ impl EpochSolver {
                         .iter()
                         .map(|n| {
                             let i = if *n == "x" { 0 } else { 1 };
-                            format!("{n} ±{:.4} g", a.bias_std_mps2()[i] / 9.806_65)
+                            format!("{n} ±{:.4} g", a.bias_std[i] / 9.806_65)
                         })
                         .collect();
                     out.push(format!(
@@ -418,6 +418,13 @@ impl EpochSolver {
                         held.join(" and "),
                         std.join(", ")
                     ));
+                } else {
+                    let held_shape = a.estimated.scale.iter().chain(&a.estimated.misalignment).filter(|e| !**e).count();
+                    if held_shape > 0 {
+                        out.push(format!(
+                            "roll/pitch limited by the accelerometer: {held_shape} of its 6 scale-factor and non-orthogonality parameters are not observable from this run (too few distinct static poses; a flat road gives one) and are held at their prior, carried into the σ"
+                        ));
+                    }
                 }
             }
         }

@@ -227,7 +227,7 @@ fn write_mcap(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Result<(
         }
     }
     let mut outputs = r.outputs.iter().peekable();
-    let mut write_until = |w: &mut RunWriter, t: i64, outputs: &mut std::iter::Peekable<std::slice::Iter<'_, AttitudeOutput>>| -> anyhow::Result<()> {
+    let write_until = |w: &mut RunWriter, t: i64, outputs: &mut std::iter::Peekable<std::slice::Iter<'_, AttitudeOutput>>| -> anyhow::Result<()> {
         while let Some(o) = outputs.next_if(|o| o.epoch.t_ns <= t) {
             if let Ok(e) = &o.uncalibrated {
                 w.write_attitude(AttitudeKind::Uncalibrated, o.epoch.t_ns, &e.to_message(&o.epoch.flags))?;

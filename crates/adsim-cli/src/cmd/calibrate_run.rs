@@ -6,9 +6,14 @@
 use std::io::Write;
 use std::path::Path;
 
-use adsim_core::calib::{Calibration, Input, Magnitudes, ModelChoice, Options, Priors, ReferenceSigma, Sigmas, calibrate};
+use adsim_core::calib::{Calibration, Input, Magnitudes, Model, ModelChoice, Options, Priors, ReferenceSigma, Sigmas, calibrate};
 use adsim_io::calfile::CalFile;
-use adsim_io::offline::{CalibrationData, RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data};
+use adsim_core::calib::{CalibrationParams, HeldReason, Observability, ResidualStats};
+use adsim_core::math::{SMatrix, Vector3};
+use adsim_io::offline::{
+    CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector, accelerometer_data, is_level_only,
+    level_accel_bias, load_run, magnetometer_data,
+};
 use adsim_io::sim::Truth;
 use adsim_io::sim::truth::{MPS2_PER_G, NT_PER_MG, TruthSensor};
 use anyhow::{Context, bail};
@@ -35,7 +40,8 @@ impl Default for RunCalOptions {
             mag_model: ModelChoice::Auto,
             accel_model: ModelChoice::Auto,
             accel_bias_prior_mps2: 0.05 * MPS2_PER_G,
-            detector: StaticDetector::default(),
+            // An IMU400's gyro bias reaches ±1°/s: a still table can read 0.02 rad/s.
+            detector: StaticDetector { max_rate_rps: 0.05, ..StaticDetector::default() },
         }
     }
 }
@@ -46,6 +52,8 @@ pub struct SensorResult {
     pub calibration: Calibration,
     /// The data it used.
     pub data: CalibrationData,
+    /// How it was obtained, where not by the ellipsoid solver alone.
+    pub notes: Vec<String>,
 }
 
 /// The calibration of a run.
@@ -66,11 +74,31 @@ pub struct RunCalibration {
 
 fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibration, String> {
     if data.samples.is_empty() {
-        return Err("no samples with a reference".into());
+        return Err(if data.skipped > 0 {
+            "no samples with a reference (no usable fix, no --site)".into()
+        } else {
+            "no samples to calibrate on (for the accelerometer: no static interval found)".into()
+        });
     }
     let input = Input { samples: &data.samples, reference: Magnitudes::PerSample(&data.reference), sigma: Sigmas::Constant(noise) };
     let mut scratch = vec![0.0; data.samples.len()];
     calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
+}
+
+/// The accelerometer: `Auto` as the solver does it, but never the planar model (gravity is the
+/// reference: a vertical vector has no horizontal part to fit), so full → scale → bias.
+fn solve_accel(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibration, String> {
+    if options.model != ModelChoice::Auto {
+        return solve(data, noise, options);
+    }
+    let mut last = String::new();
+    for m in [Model::Full, Model::Scale, Model::Bias] {
+        match solve(data, noise, &Options { model: ModelChoice::Fixed(m), ..*options }) {
+            Ok(c) => return Ok(c),
+            Err(e) => last = e,
+        }
+    }
+    Err(last)
 }
 
 /// Mean IGRF inclination over the run's usable references (for the mirror choice and the
@@ -123,10 +151,45 @@ pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -
         ..Options::default()
     };
     eprintln!("calibrating the magnetometer on {} samples", mag_data.samples.len());
-    let mag = solve(&mag_data, process.mag_noise_nt, &mag_options).map(|c| SensorResult { calibration: c, data: mag_data });
+    let mut mag = solve(&mag_data, process.mag_noise_nt, &mag_options).map(|c| SensorResult { calibration: c, data: mag_data, notes: Vec::new() });
+    // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
+    // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
+    // vertical field into the horizontal axes, correlated with heading: the planar fit is then
+    // biased far beyond its σ. Against |IGRF| per sample the 3-D bias model needs no such
+    // assumption (scale and non-orthogonality held at their prior, carried in σ).
+    let tilt_deg = tilt_spread_deg(&run);
+    if opts.mag_model == ModelChoice::Auto
+        && let Ok(m) = &mag
+        && m.calibration.model == Model::Planar
+        && tilt_deg > PLANAR_MAX_TILT_DEG
+    {
+        let data = mag.as_ref().map(|m| m.data.clone()).unwrap_or_default();
+        let bias_options = Options { model: ModelChoice::Fixed(Model::Bias), ..mag_options };
+        if let Ok(c) = solve(&data, process.mag_noise_nt, &bias_options) {
+            let note = format!(
+                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D bias model against |IGRF| per sample"
+            );
+            mag = Ok(SensorResult { calibration: c, data, notes: vec![note] });
+        }
+    }
     eprintln!("calibrating the accelerometer on {} static samples", accel_data.samples.len());
-    let accel = solve(&accel_data, process.accel_noise_mps2, &accel_options)
-        .map(|c| SensorResult { calibration: c, data: accel_data });
+    let accel = if is_level_only(&accel_data, LEVEL_ONLY_DEG) {
+        // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
+        // comes from the dot-product invariant with the calibrated magnetometer.
+        let mag_params = mag.as_ref().ok().map(|m| m.calibration.params);
+        let lopts = LevelAccelOptions {
+            prior_sigma_mps2: opts.accel_bias_prior_mps2,
+            noise_mps2: process.accel_noise_mps2,
+            ..LevelAccelOptions::default()
+        };
+        match mag_params.and_then(|p| level_accel_bias(&run, &align, &p, &accel_data, &lopts)) {
+            Some(lb) => Ok(level_result(&lb, accel_data, &lopts)),
+            None => Err("level-only static data and no magnetometer calibration to see the horizontal bias".to_string()),
+        }
+    } else {
+        solve_accel(&accel_data, process.accel_noise_mps2, &accel_options)
+            .map(|c| SensorResult { calibration: c, data: accel_data, notes: Vec::new() })
+    };
     if mag.is_err() && accel.is_err() {
         bail!(
             "{}: neither sensor could be calibrated: magnetometer: {}; accelerometer: {}",
@@ -149,6 +212,106 @@ fn cal_file(mag: Option<&SensorResult>, accel: Option<&SensorResult>) -> CalFile
         }),
         ..CalFile::default()
     }
+}
+
+/// Largest tilt spread (deg) for which the planar magnetometer model is accepted.
+const PLANAR_MAX_TILT_DEG: f64 = 0.1;
+
+/// 90th percentile of the angle between each IMU specific force and their mean direction (deg).
+fn tilt_spread_deg(run: &RunSamples) -> f64 {
+    let dirs: Vec<Vector3<f64>> = run
+        .samples
+        .iter()
+        .filter_map(|s| match s {
+            adsim_io::offline::Sample::Imu(_, f, _) => {
+                let v = Vector3::from(*f);
+                (v.norm() > 0.0).then(|| v.normalize())
+            }
+            _ => None,
+        })
+        .collect();
+    let mean: Vector3<f64> = dirs.iter().sum();
+    if dirs.is_empty() || mean.norm() == 0.0 {
+        return 0.0;
+    }
+    let mean = mean.normalize();
+    let mut angles: Vec<f64> = dirs.iter().map(|d| d.dot(&mean).clamp(-1.0, 1.0).acos().to_degrees()).collect();
+    angles.sort_unstable_by(f64::total_cmp);
+    angles[(angles.len() * 9 / 10).min(angles.len() - 1)]
+}
+
+/// Static directions all within this of their mean: level-only data.
+const LEVEL_ONLY_DEG: f64 = 10.0;
+
+fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
+    let n = data.samples.len().max(1) as f64;
+    let r: Vec<f64> = data
+        .samples
+        .iter()
+        .zip(&data.reference)
+        .map(|(s, g)| p.correct(&Vector3::from(*s)).norm() - g)
+        .collect();
+    let mean = r.iter().sum::<f64>() / n;
+    let std = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
+    ResidualStats { mean, std, max_abs: r.iter().fold(0.0, |a, x| a.max(x.abs())), samples: r.len() }
+}
+
+/// The level-only accelerometer result in the solver's result type (bias model; scale factors
+/// and non-orthogonality held at their prior).
+fn level_result(lb: &LevelAccelBias, data: CalibrationData, o: &LevelAccelOptions) -> SensorResult {
+    let params = CalibrationParams { bias: Vector3::from(lb.bias), ..CalibrationParams::IDENTITY };
+    let mut cov = SMatrix::<f64, 9, 9>::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            cov[(i, j)] = lb.covariance[(i, j)];
+        }
+        cov[(3 + i, 3 + i)] = o.scale_sigma.powi(2);
+        cov[(6 + i, 6 + i)] = 0.02_f64.powi(2);
+    }
+    let std: [f64; 9] = core::array::from_fn(|i| cov[(i, i)].sqrt());
+    let h = lb.horizontal_estimated;
+    let calibration = Calibration {
+        params,
+        model: Model::Bias,
+        estimated: [h, h, true, false, false, false, false, false, false],
+        held_because: HeldReason::NotSupported,
+        std,
+        covariance: cov,
+        observability: Observability {
+            condition: f64::INFINITY,
+            rank: if h { 3 } else { 1 },
+            crb_std: std,
+            unobservable: [None; 9],
+            unobservable_len: 0,
+            direction_spread: [0.0, 0.0, 1.0],
+        },
+        residual_before: residuals(&data, &CalibrationParams::IDENTITY),
+        residual_after: residuals(&data, &params),
+        samples: data.samples.len(),
+        outliers: 0,
+        variance_factor: 1.0,
+        iterations: 0,
+        reference_mean: data.reference.iter().sum::<f64>() / data.reference.len().max(1) as f64,
+        mirror_ambiguous: false,
+    };
+    let mut notes = vec![format!(
+        "level-only data (every static pose within {LEVEL_ONLY_DEG}° of one direction): the magnitude sees only the bias along gravity; scale factors and non-orthogonality are not observable (held at their prior σ)"
+    )];
+    if h {
+        notes.push(format!(
+            "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle (assumes the two frames aligned to ±{:.1}°, carried in σ)",
+            lb.dot_samples,
+            100.0 * lb.heading_coverage,
+            o.alignment_sigma_rad.to_degrees()
+        ));
+    } else {
+        notes.push(format!(
+            "horizontal bias not observable from this run (headings covered: {:.0}%): held at 0 with prior σ {:.3} m/s2",
+            100.0 * lb.heading_coverage,
+            o.prior_sigma_mps2
+        ));
+    }
+    SensorResult { calibration, data, notes }
 }
 
 const NAMES: [&str; 9] = ["bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda"];
@@ -212,6 +375,9 @@ fn table(
             write!(out, " {:>14.5} {:>8.2}", tv, z)?;
         }
         writeln!(out, "  {}", if c.estimated[i] { "estimated" } else { "held (prior sigma)" })?;
+    }
+    for n in &r.notes {
+        writeln!(out, "  note: {n}")?;
     }
     let held: Vec<String> = c.observability.unobservable().map(|u| u.to_string()).collect();
     if !held.is_empty() {

@@ -2,20 +2,22 @@
 
 use crate::cli::Command;
 
-pub mod version;
 pub mod simulate;
 pub mod attitude;
 pub mod import;
 pub mod demo;
 pub mod calibrate_run;
+pub mod field;
+pub mod gravity;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Version(args) => version::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Attitude(args) => attitude::run(args),
         Command::Import(args) => import::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Field(args) => field::run(args),
+        Command::Gravity(args) => gravity::run(args),
     }
 }

@@ -303,7 +303,8 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
         mag_frames.push(Frame {
             t_start_ns: sample_ns + 1_000_000,
             bytes: encode_ascii(&sample).to_vec(),
-            payload: Some(TruthItem::Field {
+            // The true field at 10 Hz: it changes slowly, and 50 Hz would double the file.
+            payload: (k % 5 == 0).then(|| TruthItem::Field {
                 sample_ns,
                 field_ned_nt: field_ned.into(),
                 field_body_nt: field_body.into(),
@@ -468,31 +469,34 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
     })
 }
 
+/// Rounds for the truth channels: far below any sensor's resolution, and it keeps the JSON short.
+fn r(x: f64, digits: i32) -> f64 {
+    let p = 10f64.powi(digits);
+    (x * p).round() / p
+}
+
+fn rv<const N: usize>(v: &[f64; N], digits: i32) -> [f64; N] {
+    v.map(|x| r(x, digits))
+}
+
 fn write_truth(w: &mut RunWriter, t_ns: i64, item: &TruthItem) -> Result<(), RunError> {
     match item {
-        TruthItem::Imu { sample_ns, q_wxyz, euler_deg, rate_rps, specific_force_mps2 } => {
-            w.write_truth_json(
-                "attitude",
-                t_ns,
-                &json!({"sample_time_ns": sample_ns, "quaternion_wxyz": q_wxyz,
-                        "roll_deg": euler_deg[0], "pitch_deg": euler_deg[1], "heading_deg": euler_deg[2],
-                        "rate_rps": rate_rps}),
-            )?;
-            w.write_truth_json(
-                "specific_force",
-                t_ns,
-                &json!({"sample_time_ns": sample_ns, "specific_force_mps2": specific_force_mps2}),
-            )
-        }
+        TruthItem::Imu { sample_ns, q_wxyz, euler_deg, rate_rps, specific_force_mps2 } => w.write_truth_json(
+            "attitude",
+            t_ns,
+            &json!({"sample_time_ns": sample_ns, "quaternion_wxyz": rv(q_wxyz, 10),
+                    "roll_deg": r(euler_deg[0], 6), "pitch_deg": r(euler_deg[1], 6), "heading_deg": r(euler_deg[2], 6),
+                    "rate_rps": rv(rate_rps, 7), "specific_force_mps2": rv(specific_force_mps2, 6)}),
+        ),
         TruthItem::Field { sample_ns, field_ned_nt, field_body_nt } => w.write_truth_json(
             "field",
             t_ns,
-            &json!({"sample_time_ns": sample_ns, "field_ned_nt": field_ned_nt, "field_body_nt": field_body_nt}),
+            &json!({"sample_time_ns": sample_ns, "field_ned_nt": rv(field_ned_nt, 3), "field_body_nt": rv(field_body_nt, 3)}),
         ),
         TruthItem::Position { sample_ns, lat_deg, lon_deg, height_m, pdop } => w.write_truth_json(
             "position",
             t_ns,
-            &json!({"sample_time_ns": sample_ns, "lat_deg": lat_deg, "lon_deg": lon_deg, "height_m": height_m, "pdop": pdop}),
+            &json!({"sample_time_ns": sample_ns, "lat_deg": r(*lat_deg, 9), "lon_deg": r(*lon_deg, 9), "height_m": r(*height_m, 4), "pdop": r(*pdop, 2)}),
         ),
     }
 }

@@ -30,10 +30,11 @@ pub fn byte_ns(baud: u32) -> i64 {
     (10.0e9 / f64::from(baud.max(1))).round() as i64
 }
 
-/// Read latency after the first byte arrives: usually a few ms (driver + scheduler), sometimes a
-/// long stall that makes a chunk span several frames.
+/// Read latency after the first byte arrives: a USB serial adapter delivers what it has when its
+/// latency timer (up to 16 ms) expires or its packet fills, then the scheduler adds a little;
+/// now and then a long stall makes a chunk span several frames.
 fn read_latency_ns(rng: &mut StdRng) -> i64 {
-    let ms = if rng.random_bool(0.02) { rng.random_range(8.0..40.0) } else { rng.random_range(0.3..4.0) };
+    let ms = if rng.random_bool(0.02) { rng.random_range(20.0..60.0) } else { rng.random_range(1.0..16.0) };
     (ms * 1e6) as i64
 }
 

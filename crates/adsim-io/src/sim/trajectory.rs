@@ -93,10 +93,6 @@ impl Ripple {
     fn at(&self, x: f64) -> f64 {
         self.terms.iter().map(|&(a, w, ph)| a * (w * x + ph).sin()).sum()
     }
-    /// Derivative with respect to `x`.
-    fn rate(&self, x: f64) -> f64 {
-        self.terms.iter().map(|&(a, w, ph)| a * w * (w * x + ph).cos()).sum()
-    }
 }
 
 /// Smooth step 0 → 1 over [0, 1] with zero end slopes: `(1 − cos πu)/2`, and its derivatives.
@@ -166,8 +162,9 @@ struct Table {
 const TURN_S: f64 = 20.0;
 const RAMP_S: f64 = 20.0;
 const DRIVE_S: f64 = 194.0;
-/// Lateral acceleration per unit yaw rate while the trailer is swung round (m/s per rad/s).
-const TURN_SWEEP_MPS: f64 = 0.5;
+/// Lateral acceleration per unit yaw rate while the trailer is swung round nearly in place
+/// (m/s per rad/s).
+const TURN_SWEEP_MPS: f64 = 0.1;
 /// Table: still, spin and transition durations of each pose (s).
 const TABLE_STILL_S: f64 = 5.0;
 const TABLE_SPIN_S: f64 = 6.0;
