@@ -9,14 +9,29 @@ use adsim_io::pipeline::{AttitudeWeights, PipelineConfig, ReferenceSigma, Sensor
 pub fn parse_site(s: &str) -> Result<Geodetic, String> {
     let parts: Vec<&str> = s.split(',').map(str::trim).collect();
     let [lat, lon, h] = parts.as_slice() else {
-        return Err(format!("expected LAT,LON,HEIGHT (degrees, degrees, metres), got `{s}`"));
+        return Err(format!(
+            "expected LAT,LON,HEIGHT (degrees, degrees, metres), got `{s}`"
+        ));
     };
-    let num = |name: &str, v: &str| v.parse::<f64>().map_err(|_| format!("{name} `{v}` is not a number"));
-    let (lat, lon, h) = (num("latitude", lat)?, num("longitude", lon)?, num("height", h)?);
+    let num = |name: &str, v: &str| {
+        v.parse::<f64>()
+            .map_err(|_| format!("{name} `{v}` is not a number"))
+    };
+    let (lat, lon, h) = (
+        num("latitude", lat)?,
+        num("longitude", lon)?,
+        num("height", h)?,
+    );
     if !(-90.0..=90.0).contains(&lat) || !lon.is_finite() || !h.is_finite() {
-        return Err(format!("site out of range: latitude {lat} must be in [-90, 90], longitude and height finite"));
+        return Err(format!(
+            "site out of range: latitude {lat} must be in [-90, 90], longitude and height finite"
+        ));
     }
-    Ok(Geodetic { lat_deg: lat, lon_deg: lon, height_m: h })
+    Ok(Geodetic {
+        lat_deg: lat,
+        lon_deg: lon,
+        height_m: h,
+    })
 }
 
 /// The reference and noise options of run processing.
@@ -51,20 +66,30 @@ pub struct ProcessArgs {
 impl ProcessArgs {
     /// The aligner configuration.
     pub fn align(&self) -> AlignConfig {
-        AlignConfig { site: self.site, pdop_limit: self.pdop_limit, ..AlignConfig::default() }
+        AlignConfig {
+            site: self.site,
+            pdop_limit: self.pdop_limit,
+            ..AlignConfig::default()
+        }
     }
 
     /// The pipeline configuration (without calibration).
     pub fn pipeline(&self) -> PipelineConfig {
         PipelineConfig {
             align: self.align(),
-            weights: AttitudeWeights { mag: self.mag_weight, accel: self.accel_weight },
+            weights: AttitudeWeights {
+                mag: self.mag_weight,
+                accel: self.accel_weight,
+            },
             noise: SensorNoise {
                 mag_nt: self.mag_noise_nt,
                 accel_mps2: self.accel_noise_mps2,
                 accel_dynamic_mps2: self.accel_dynamic_mps2,
             },
-            reference_sigma: ReferenceSigma { mag_nt: self.reference_sigma_nt, ..ReferenceSigma::default() },
+            reference_sigma: ReferenceSigma {
+                mag_nt: self.reference_sigma_nt,
+                ..ReferenceSigma::default()
+            },
             ..PipelineConfig::default()
         }
     }

@@ -221,13 +221,21 @@ impl Aligner {
     /// epoch; if a magnetometer sample at or after its time has already arrived (late IMU data),
     /// the epoch closes at once and waits in [`Aligner::pop_epoch`].
     pub fn push_imu(&mut self, t_ns: i64, specific_force_mps2: [f64; 3], rate_rps: [f64; 3]) {
-        let s = ImuSample { t_ns, accel: specific_force_mps2, rate: rate_rps };
+        let s = ImuSample {
+            t_ns,
+            accel: specific_force_mps2,
+            rate: rate_rps,
+        };
         if self.mags.back().is_some_and(|&(t, _)| t >= t_ns) {
             self.close(s);
             return;
         }
         // Keep the open epochs in time order (arrival order nearly always is).
-        let at = self.pending.iter().rposition(|p| p.t_ns <= t_ns).map_or(0, |i| i + 1);
+        let at = self
+            .pending
+            .iter()
+            .rposition(|p| p.t_ns <= t_ns)
+            .map_or(0, |i| i + 1);
         self.pending.insert(at, s);
         while self.pending.len() > self.config.max_pending.max(1) {
             self.pending.pop_front();
@@ -247,7 +255,11 @@ impl Aligner {
             return;
         }
         self.stats.usable_fixes += 1;
-        let position = Geodetic { lat_deg: fix.lat_deg, lon_deg: fix.lon_deg, height_m: fix.height_m };
+        let position = Geodetic {
+            lat_deg: fix.lat_deg,
+            lon_deg: fix.lon_deg,
+            height_m: fix.height_m,
+        };
         let time_ns = fix.time_unix_ns.unwrap_or(t_ns);
         match self.reference_at(position, time_ns, true) {
             Some(r) => self.fix_reference = Some((t_ns, r)),
@@ -271,7 +283,12 @@ impl Aligner {
         self.pending.len()
     }
 
-    fn reference_at(&mut self, position: Geodetic, t_ns: i64, from_fix: bool) -> Option<ReferenceVectors> {
+    fn reference_at(
+        &mut self,
+        position: Geodetic,
+        t_ns: i64,
+        from_fix: bool,
+    ) -> Option<ReferenceVectors> {
         let year = decimal_year_from_unix_ns(t_ns);
         let field = igrf(&position, year);
         let gravity = normal_gravity_mps2(position.lat_deg, position.height_m);
@@ -312,7 +329,11 @@ impl Aligner {
             self.stats.dropped_mag_gap += 1;
             return;
         }
-        let w = if t1 == t0 { 0.0 } else { (s.t_ns - t0) as f64 / (t1 - t0) as f64 };
+        let w = if t1 == t0 {
+            0.0
+        } else {
+            (s.t_ns - t0) as f64 / (t1 - t0) as f64
+        };
         let mag = [0, 1, 2].map(|i| m0[i] + w * (m1[i] - m0[i]));
         let Some((reference, flags)) = self.reference_for(s.t_ns) else {
             self.stats.dropped_no_reference += 1;
@@ -369,7 +390,11 @@ mod tests {
     }
 
     fn site() -> Geodetic {
-        Geodetic { lat_deg: -23.2, lon_deg: -45.86, height_m: 600.0 }
+        Geodetic {
+            lat_deg: -23.2,
+            lon_deg: -45.86,
+            height_m: 600.0,
+        }
     }
 
     #[test]
@@ -380,7 +405,9 @@ mod tests {
         a.push_imu(T0 + 5 * MS, [0.0, 0.0, -9.8], [0.0; 3]);
         // Still open: no magnetometer sample after it yet.
         assert_eq!(a.open_epochs(), 1);
-        let e = a.push_mag(T0 + 20 * MS, [200.0, 40.0, -50.0]).expect("closed");
+        let e = a
+            .push_mag(T0 + 20 * MS, [200.0, 40.0, -50.0])
+            .expect("closed");
         assert_eq!(e.t_ns, T0 + 5 * MS);
         assert_eq!(e.closed_by_mag_ns, T0 + 20 * MS);
         // 5 ms of 20 ms: a quarter of the way.
@@ -399,14 +426,22 @@ mod tests {
         a.push_imu(T0 + MS, [0.0; 3], [0.0; 3]);
         let e = a.push_mag(T0 + 20 * MS, [0.0; 3]).unwrap();
         let f = fix(2.0);
-        let pos = Geodetic { lat_deg: f.lat_deg, lon_deg: f.lon_deg, height_m: f.height_m };
+        let pos = Geodetic {
+            lat_deg: f.lat_deg,
+            lon_deg: f.lon_deg,
+            height_m: f.height_m,
+        };
         let expect = igrf(&pos, decimal_year_from_unix_ns(T0)).unwrap().in_ned_nt;
         assert_eq!(e.reference.mag_in_ned_nt, [expect.x, expect.y, expect.z]);
         // INPE, 2011: total field about 23 µT, pointing up (negative inclination).
         let total = expect.norm();
         assert!((22_000.0..24_500.0).contains(&total), "{total}");
         assert!(expect.z < 0.0);
-        assert!((e.reference.gravity_mps2 - 9.787).abs() < 0.01, "{}", e.reference.gravity_mps2);
+        assert!(
+            (e.reference.gravity_mps2 - 9.787).abs() < 0.01,
+            "{}",
+            e.reference.gravity_mps2
+        );
     }
 
     #[test]
@@ -429,7 +464,10 @@ mod tests {
 
     #[test]
     fn without_fix_the_site_is_used_and_flagged_and_without_site_nothing_is_emitted() {
-        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_mag(T0, [0.0; 3]);
         a.push_imu(T0 + MS, [0.0; 3], [0.0; 3]);
         let e = a.push_mag(T0 + 20 * MS, [0.0; 3]).unwrap();
@@ -445,7 +483,10 @@ mod tests {
 
     #[test]
     fn a_later_usable_fix_replaces_the_site_and_old_fixes_become_stale() {
-        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_fix(T0, &fix(2.0));
         a.push_mag(T0, [0.0; 3]);
         a.push_imu(T0 + 6_000 * MS, [0.0; 3], [0.0; 3]);
@@ -461,7 +502,10 @@ mod tests {
 
     #[test]
     fn imu_before_the_first_mag_is_dropped_and_late_imu_closes_at_once() {
-        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_imu(T0, [1.0; 3], [0.0; 3]);
         assert_eq!(a.push_mag(T0 + 10 * MS, [0.0; 3]), None);
         assert_eq!(a.stats().dropped_before_first_mag, 1);
@@ -475,7 +519,10 @@ mod tests {
 
     #[test]
     fn several_epochs_closed_by_one_mag_sample_all_come_out_in_order() {
-        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_mag(T0, [0.0; 3]);
         a.push_imu(T0 + 10 * MS, [0.0; 3], [0.0; 3]);
         a.push_imu(T0 + 30 * MS, [0.0; 3], [0.0; 3]);
@@ -488,7 +535,11 @@ mod tests {
 
     #[test]
     fn stalled_magnetometer_bounds_the_open_epochs() {
-        let mut a = Aligner::new(AlignConfig { max_pending: 4, site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            max_pending: 4,
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_mag(T0, [0.0; 3]);
         for k in 1..=10 {
             a.push_imu(T0 + k * 50 * MS, [0.0; 3], [0.0; 3]);
@@ -499,7 +550,10 @@ mod tests {
 
     #[test]
     fn out_of_order_mag_is_ignored() {
-        let mut a = Aligner::new(AlignConfig { site: Some(site()), ..AlignConfig::default() });
+        let mut a = Aligner::new(AlignConfig {
+            site: Some(site()),
+            ..AlignConfig::default()
+        });
         a.push_mag(T0 + 10 * MS, [0.0; 3]);
         a.push_mag(T0 + 5 * MS, [0.0; 3]);
         a.push_mag(T0 + 10 * MS, [0.0; 3]);

@@ -50,7 +50,9 @@ pub struct RunSamples {
 impl RunSamples {
     /// True when the run's times were reconstructed from nominal rates (imported bare captures).
     pub fn reconstructed_time(&self) -> bool {
-        self.metadata.get("reconstructed_time").is_some_and(|v| v == "true")
+        self.metadata
+            .get("reconstructed_time")
+            .is_some_and(|v| v == "true")
     }
 }
 
@@ -66,14 +68,26 @@ pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
             }
             Ok(RunMessage::Imu { log_time_ns, msg }) => {
                 out.counts[1] += 1;
-                out.samples.push(Sample::Imu(log_time_ns, msg.specific_force_mps2, msg.rate_rps));
+                out.samples.push(Sample::Imu(
+                    log_time_ns,
+                    msg.specific_force_mps2,
+                    msg.rate_rps,
+                ));
             }
-            Ok(RunMessage::Fix { log_time_ns, fix, .. }) => {
+            Ok(RunMessage::Fix {
+                log_time_ns, fix, ..
+            }) => {
                 out.counts[2] += 1;
                 out.samples.push(Sample::Fix(log_time_ns, fix));
             }
-            Ok(RunMessage::Truth { topic_suffix, log_time_ns, value }) if topic_suffix == "attitude" => {
-                let q = value.get("quaternion_wxyz").and_then(|v| serde_json::from_value::<[f64; 4]>(v.clone()).ok());
+            Ok(RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            }) if topic_suffix == "attitude" => {
+                let q = value
+                    .get("quaternion_wxyz")
+                    .and_then(|v| serde_json::from_value::<[f64; 4]>(v.clone()).ok());
                 if let Some(q) = q.and_then(quat_from_wxyz) {
                     out.truth_attitude.insert(log_time_ns, q);
                 }
@@ -128,9 +142,11 @@ pub fn magnetometer_data(run: &RunSamples, align: &AlignConfig) -> CalibrationDa
                 Some((r, flags)) => {
                     let b = r.mag_in_ned_nt;
                     d.samples.push(*m);
-                    d.reference.push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
+                    d.reference
+                        .push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
                     d.from_site += usize::from(flags.site_reference);
-                    d.without_current_fix += usize::from(flags.no_usable_fix && !flags.site_reference);
+                    d.without_current_fix +=
+                        usize::from(flags.no_usable_fix && !flags.site_reference);
                 }
                 None => d.skipped += 1,
             },
@@ -143,7 +159,11 @@ pub fn magnetometer_data(run: &RunSamples, align: &AlignConfig) -> CalibrationDa
 /// The accelerometer's calibration data: IMU samples inside static windows (the core's
 /// detector: small rate and small accelerometer spread), with the WGS-84 normal gravity at the
 /// latest usable fix as reference magnitude.
-pub fn accelerometer_data(run: &RunSamples, align: &AlignConfig, detector: &StaticDetector) -> CalibrationData {
+pub fn accelerometer_data(
+    run: &RunSamples,
+    align: &AlignConfig,
+    detector: &StaticDetector,
+) -> CalibrationData {
     let mut aligner = Aligner::new(align.clone());
     let mut accel = Vec::new();
     let mut rate = Vec::new();
@@ -187,7 +207,10 @@ pub fn accelerometer_data(run: &RunSamples, align: &AlignConfig, detector: &Stat
 }
 
 /// Replays a run through a pipeline: all attitude outputs, in order, and the aligner's counts.
-pub fn replay(run: &RunSamples, mut config: PipelineConfig) -> Result<(Vec<AttitudeOutput>, AlignStats), PipelineError> {
+pub fn replay(
+    run: &RunSamples,
+    mut config: PipelineConfig,
+) -> Result<(Vec<AttitudeOutput>, AlignStats), PipelineError> {
     config.align.reconstructed_time |= run.reconstructed_time();
     let mut p = Pipeline::new(config)?;
     let mut out = Vec::new();
@@ -268,7 +291,11 @@ fn score(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
     if n == 0 {
         return SolutionScore::default();
     }
-    let mut angles = [AngleStats { min_deg: f64::INFINITY, max_deg: f64::NEG_INFINITY, ..AngleStats::default() }; 3];
+    let mut angles = [AngleStats {
+        min_deg: f64::INFINITY,
+        max_deg: f64::NEG_INFINITY,
+        ..AngleStats::default()
+    }; 3];
     let mut nees_sum = 0.0;
     let mut nees_n = 0usize;
     let mut nees_ok = 0usize;
@@ -298,14 +325,25 @@ fn score(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
     }
     SolutionScore {
         angles,
-        nees_mean: if nees_n > 0 { nees_sum / nees_n as f64 } else { f64::NAN },
-        nees_within_99: if nees_n > 0 { nees_ok as f64 / nees_n as f64 } else { f64::NAN },
+        nees_mean: if nees_n > 0 {
+            nees_sum / nees_n as f64
+        } else {
+            f64::NAN
+        },
+        nees_within_99: if nees_n > 0 {
+            nees_ok as f64 / nees_n as f64
+        } else {
+            f64::NAN
+        },
         epochs: n,
     }
 }
 
 /// Scores the outputs against the truth attitude at the same epoch times.
-pub fn evaluate(outputs: &[AttitudeOutput], truth: &BTreeMap<i64, UnitQuaternion<f64>>) -> Option<Evaluation> {
+pub fn evaluate(
+    outputs: &[AttitudeOutput],
+    truth: &BTreeMap<i64, UnitQuaternion<f64>>,
+) -> Option<Evaluation> {
     if truth.is_empty() {
         return None;
     }
@@ -313,7 +351,9 @@ pub fn evaluate(outputs: &[AttitudeOutput], truth: &BTreeMap<i64, UnitQuaternion
     let mut cal = Vec::new();
     let mut any_cal = false;
     for o in outputs {
-        let Some(q) = truth.get(&o.epoch.t_ns) else { continue };
+        let Some(q) = truth.get(&o.epoch.t_ns) else {
+            continue;
+        };
         if let Ok(e) = &o.uncalibrated {
             unc.push((e, q));
         }
@@ -327,7 +367,10 @@ pub fn evaluate(outputs: &[AttitudeOutput], truth: &BTreeMap<i64, UnitQuaternion
     if unc.is_empty() {
         return None;
     }
-    Some(Evaluation { uncalibrated: score(&unc), calibrated: any_cal.then(|| score(&cal)) })
+    Some(Evaluation {
+        uncalibrated: score(&unc),
+        calibrated: any_cal.then(|| score(&cal)),
+    })
 }
 
 /// The body-frame attitude error of an estimate (rad), for callers that want the vector.
@@ -379,7 +422,11 @@ pub struct LevelAccelOptions {
 impl Default for LevelAccelOptions {
     fn default() -> Self {
         LevelAccelOptions {
-            detector: StaticDetector { window: 20, max_rate_rps: f64::INFINITY, max_accel_std_mps2: 0.05 },
+            detector: StaticDetector {
+                window: 20,
+                max_rate_rps: f64::INFINITY,
+                max_accel_std_mps2: 0.05,
+            },
             alignment_sigma_rad: 0.3_f64.to_radians(),
             prior_sigma_mps2: 0.05 * 9.806_65,
             scale_sigma: 0.02,

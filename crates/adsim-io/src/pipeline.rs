@@ -37,7 +37,10 @@ pub struct AttitudeWeights {
 
 impl Default for AttitudeWeights {
     fn default() -> Self {
-        AttitudeWeights { mag: 0.625, accel: 0.375 }
+        AttitudeWeights {
+            mag: 0.625,
+            accel: 0.375,
+        }
     }
 }
 
@@ -55,7 +58,11 @@ pub struct SensorNoise {
 
 impl Default for SensorNoise {
     fn default() -> Self {
-        SensorNoise { mag_nt: 7.0, accel_mps2: 0.0098, accel_dynamic_mps2: 0.05 }
+        SensorNoise {
+            mag_nt: 7.0,
+            accel_mps2: 0.0098,
+            accel_dynamic_mps2: 0.05,
+        }
     }
 }
 
@@ -71,7 +78,10 @@ pub struct ReferenceSigma {
 
 impl Default for ReferenceSigma {
     fn default() -> Self {
-        ReferenceSigma { mag_nt: 150.0, gravity_rad: 5e-5 }
+        ReferenceSigma {
+            mag_nt: 150.0,
+            gravity_rad: 5e-5,
+        }
     }
 }
 
@@ -125,7 +135,10 @@ impl fmt::Display for PipelineError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::InvalidWeight { sensor, value } => {
-                write!(f, "{sensor} weight must be a finite number > 0, got {value}")
+                write!(
+                    f,
+                    "{sensor} weight must be a finite number > 0, got {value}"
+                )
             }
             Self::InvalidSigma { name, value } => {
                 write!(f, "{name} must be a finite number ≥ 0, got {value}")
@@ -177,14 +190,19 @@ impl PreparedCalibration {
     /// From a cal.json entry (converted to nT or m/s²).
     pub fn from_sensor(sensor: &'static str, s: &SensorCalibration) -> Result<Self, PipelineError> {
         let params = s.params_nt_or_mps2();
-        let covariance = s.covariance_matrix_nt_or_mps2().map_err(|e| PipelineError::Calibration {
-            sensor,
-            reason: e.to_string(),
-        })?;
+        let covariance =
+            s.covariance_matrix_nt_or_mps2()
+                .map_err(|e| PipelineError::Calibration {
+                    sensor,
+                    reason: e.to_string(),
+                })?;
         let ok = params.to_array().iter().all(|v| v.is_finite())
             && covariance.iter().all(|v| v.is_finite());
         if !ok {
-            return Err(PipelineError::Calibration { sensor, reason: "non-finite parameter or covariance".into() });
+            return Err(PipelineError::Calibration {
+                sensor,
+                reason: "non-finite parameter or covariance".into(),
+            });
         }
         Ok(PreparedCalibration { params, covariance })
     }
@@ -192,13 +210,21 @@ impl PreparedCalibration {
     /// The corrected vector and its covariance from the parameter covariance (first order,
     /// central differences of `correct`) plus the measurement noise `noise_sigma` per axis
     /// (mapped through the inverse of the calibration's linear part).
-    pub fn correct_with_covariance(&self, measured: &Vector3<f64>, noise_sigma: f64) -> (Vector3<f64>, Matrix3<f64>) {
+    pub fn correct_with_covariance(
+        &self,
+        measured: &Vector3<f64>,
+        noise_sigma: f64,
+    ) -> (Vector3<f64>, Matrix3<f64>) {
         let h = self.params.correct(measured);
         let p0 = self.params.to_array();
         let magnitude = measured.norm().max(1.0);
         let mut jac = SMatrix::<f64, 3, 9>::zeros();
         for j in 0..9 {
-            let step = if j < 3 { 1e-6 * magnitude } else { 1e-7 * p0[j].abs().max(1.0) };
+            let step = if j < 3 {
+                1e-6 * magnitude
+            } else {
+                1e-7 * p0[j].abs().max(1.0)
+            };
             let mut plus = p0;
             let mut minus = p0;
             plus[j] += step;
@@ -341,7 +367,11 @@ impl EpochSolver {
         let calibrated = self
             .has_calibration
             .then(|| self.solve_with(epoch, self.mag_cal.as_ref(), self.accel_cal.as_ref()));
-        AttitudeOutput { epoch: *epoch, uncalibrated, calibrated }
+        AttitudeOutput {
+            epoch: *epoch,
+            uncalibrated,
+            calibrated,
+        }
     }
 
     fn solve_with(
@@ -366,7 +396,10 @@ impl EpochSolver {
             None => (f, Matrix3::identity() * accel_sigma.powi(2)),
         };
         let rm = self.mag_body_from_sensor.to_rotation_matrix().into_inner();
-        let ra = self.accel_body_from_sensor.to_rotation_matrix().into_inner();
+        let ra = self
+            .accel_body_from_sensor
+            .to_rotation_matrix()
+            .into_inner();
         let r = &epoch.reference;
         let g = r.gravity_mps2;
         let obs = [
@@ -429,7 +462,14 @@ impl EpochSolver {
             }
         }
         if let Some(m) = &cal.magnetometer {
-            let held = m.estimated.bias.iter().chain(&m.estimated.scale).chain(&m.estimated.misalignment).filter(|e| !**e).count();
+            let held = m
+                .estimated
+                .bias
+                .iter()
+                .chain(&m.estimated.scale)
+                .chain(&m.estimated.misalignment)
+                .filter(|e| !**e)
+                .count();
             if held > 0 {
                 out.push(format!(
                     "magnetometer: {held} of 9 parameters held at their prior (not observable from the calibration run), carried into the σ"
@@ -481,7 +521,12 @@ impl Pipeline {
 
     /// An IMU sample (receive time ns, specific force m/s², rate rad/s, sensor frame). Returns
     /// an attitude only when the sample arrived after the magnetometer sample that closes it.
-    pub fn push_imu(&mut self, t_ns: i64, specific_force_mps2: [f64; 3], rate_rps: [f64; 3]) -> Option<AttitudeOutput> {
+    pub fn push_imu(
+        &mut self,
+        t_ns: i64,
+        specific_force_mps2: [f64; 3],
+        rate_rps: [f64; 3],
+    ) -> Option<AttitudeOutput> {
         self.aligner.push_imu(t_ns, specific_force_mps2, rate_rps);
         self.drain_aligner();
         self.ready.pop_front()
@@ -526,7 +571,11 @@ pub fn attitude_for_epoch(
     cal: Option<&CalFile>,
     weights: &AttitudeWeights,
 ) -> Result<AttitudeOutput, PipelineError> {
-    let config = PipelineConfig { weights: *weights, calibration: cal.cloned(), ..PipelineConfig::default() };
+    let config = PipelineConfig {
+        weights: *weights,
+        calibration: cal.cloned(),
+        ..PipelineConfig::default()
+    };
     Ok(EpochSolver::new(&config)?.solve(epoch))
 }
 
@@ -559,7 +608,17 @@ impl AttitudeEstimate {
             roll_std_deg: s[0],
             pitch_std_deg: s[1],
             heading_std_deg: s[2],
-            covariance_rad2: [p[(0, 0)], p[(0, 1)], p[(0, 2)], p[(1, 0)], p[(1, 1)], p[(1, 2)], p[(2, 0)], p[(2, 1)], p[(2, 2)]],
+            covariance_rad2: [
+                p[(0, 0)],
+                p[(0, 1)],
+                p[(0, 2)],
+                p[(1, 0)],
+                p[(1, 1)],
+                p[(1, 2)],
+                p[(2, 0)],
+                p[(2, 1)],
+                p[(2, 2)],
+            ],
             loss: self.loss,
             flags: crate::run::AttitudeFlags {
                 no_fix: flags.no_usable_fix,
@@ -574,7 +633,9 @@ impl AttitudeEstimate {
     /// `δθᵀ P⁻¹ δθ` (χ² with 3 degrees of freedom when σ is honest). `None` if P is singular.
     pub fn nees(&self, q_true: &UnitQuaternion<f64>) -> Option<f64> {
         let d = adsim_core::attitude::attitude_error_rad(q_true, &self.ned_from_body);
-        self.covariance_rad2.try_inverse().map(|pi| (d.transpose() * pi * d)[(0, 0)])
+        self.covariance_rad2
+            .try_inverse()
+            .map(|pi| (d.transpose() * pi * d)[(0, 0)])
     }
 }
 
@@ -619,7 +680,13 @@ mod tests {
         l * z
     }
 
-    fn obs(q: &UnitQuaternion<f64>, bm: Matrix3<f64>, ba: Matrix3<f64>, rm: Matrix3<f64>, rng: Option<&mut StdRng>) -> [FullObservation; 2] {
+    fn obs(
+        q: &UnitQuaternion<f64>,
+        bm: Matrix3<f64>,
+        ba: Matrix3<f64>,
+        rm: Matrix3<f64>,
+        rng: Option<&mut StdRng>,
+    ) -> [FullObservation; 2] {
         let b = Vector3::from(B_NED);
         let f = Vector3::new(0.0, 0.0, -G);
         let (mut dm, mut da, mut dr) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
@@ -629,8 +696,20 @@ mod tests {
             dr = gaussian(rng, &rm);
         }
         [
-            FullObservation { body: q.inverse() * b + dm, body_cov: bm, reference: b + dr, reference_cov: rm, weight: 0.625 },
-            FullObservation { body: q.inverse() * f + da, body_cov: ba, reference: f, reference_cov: Matrix3::zeros(), weight: 0.375 },
+            FullObservation {
+                body: q.inverse() * b + dm,
+                body_cov: bm,
+                reference: b + dr,
+                reference_cov: rm,
+                weight: 0.625,
+            },
+            FullObservation {
+                body: q.inverse() * f + da,
+                body_cov: ba,
+                reference: f,
+                reference_cov: Matrix3::zeros(),
+                weight: 0.375,
+            },
         ]
     }
 
@@ -638,7 +717,13 @@ mod tests {
     fn full_covariance_reduces_to_quests_for_isotropic_errors() {
         let q = q_true();
         let (sm, sa) = (50.0, 0.02);
-        let o = obs(&q, Matrix3::identity() * sm * sm, Matrix3::identity() * sa * sa, Matrix3::zeros(), None);
+        let o = obs(
+            &q,
+            Matrix3::identity() * sm * sm,
+            Matrix3::identity() * sa * sa,
+            Matrix3::zeros(),
+            None,
+        );
         let ours = solve(&o).unwrap();
         let b = Vector3::from(B_NED);
         let qo = [
@@ -646,7 +731,8 @@ mod tests {
             Observation::new(o[1].body, o[1].reference, 0.375, sa / G),
         ];
         let theirs = quest(&qo).unwrap();
-        let rel = (ours.covariance_rad2 - theirs.covariance_rad2).norm() / theirs.covariance_rad2.norm();
+        let rel =
+            (ours.covariance_rad2 - theirs.covariance_rad2).norm() / theirs.covariance_rad2.norm();
         // The isotropic case is the same formula: equal to rounding.
         assert!(rel < 1e-9, "{rel}");
         assert!(ours.ned_from_body.angle_to(&q) < 1e-9);
@@ -657,7 +743,11 @@ mod tests {
         // An uncertain magnetometer z bias (500 nT, as a held parameter gives), small x/y noise,
         // reference field error 150 nT per axis, accelerometer noise + dynamics.
         let q = q_true();
-        let bm = Matrix3::from_diagonal(&Vector3::new(20.0_f64.powi(2), 20.0_f64.powi(2), 500.0_f64.powi(2)));
+        let bm = Matrix3::from_diagonal(&Vector3::new(
+            20.0_f64.powi(2),
+            20.0_f64.powi(2),
+            500.0_f64.powi(2),
+        ));
         let ba = Matrix3::identity() * 0.05_f64.powi(2);
         let rm = Matrix3::identity() * 150.0_f64.powi(2);
         let mut rng = StdRng::seed_from_u64(42);
@@ -681,10 +771,16 @@ mod tests {
             misalignment_rad: Vector3::new(0.002, -0.003, 0.001),
         };
         let mut cov = SMatrix::<f64, 9, 9>::zeros();
-        for (i, s) in [3.0, 4.0, 400.0, 1e-4, 1e-4, 1e-3, 1e-4, 2e-4, 2e-4].iter().enumerate() {
+        for (i, s) in [3.0, 4.0, 400.0, 1e-4, 1e-4, 1e-3, 1e-4, 2e-4, 2e-4]
+            .iter()
+            .enumerate()
+        {
             cov[(i, i)] = s * s;
         }
-        let prep = PreparedCalibration { params, covariance: cov };
+        let prep = PreparedCalibration {
+            params,
+            covariance: cov,
+        };
         let m = params.distort(&(q_true().inverse() * Vector3::from(B_NED)));
         let (h, c) = prep.correct_with_covariance(&m, 0.0);
         let mut rng = StdRng::seed_from_u64(1);
@@ -694,19 +790,31 @@ mod tests {
         for _ in 0..N {
             let z = SMatrix::<f64, 9, 1>::from_fn(|_, _| StandardNormal.sample(&mut rng));
             let p = CalibrationParams::from_array(
-                (SMatrix::<f64, 9, 1>::from_row_slice(&params.to_array()) + l * z).as_slice().try_into().unwrap(),
+                (SMatrix::<f64, 9, 1>::from_row_slice(&params.to_array()) + l * z)
+                    .as_slice()
+                    .try_into()
+                    .unwrap(),
             );
             let d = p.correct(&m) - h;
             s += d * d.transpose() / N as f64;
         }
         // Each diagonal within 5 % (sampling error of a variance from 20 000 draws: ~1 %).
         for i in 0..3 {
-            assert!((s[(i, i)] / c[(i, i)] - 1.0).abs() < 0.05, "{i}: {} vs {}", s[(i, i)], c[(i, i)]);
+            assert!(
+                (s[(i, i)] / c[(i, i)] - 1.0).abs() < 0.05,
+                "{i}: {} vs {}",
+                s[(i, i)],
+                c[(i, i)]
+            );
         }
         let _ = rng.random::<u8>();
     }
 
-    fn epoch_for(q: &UnitQuaternion<f64>, mag_cal: &CalibrationParams, accel_cal: &CalibrationParams) -> Epoch {
+    fn epoch_for(
+        q: &UnitQuaternion<f64>,
+        mag_cal: &CalibrationParams,
+        accel_cal: &CalibrationParams,
+    ) -> Epoch {
         let b = Vector3::from(B_NED);
         let f = Vector3::new(0.0, 0.0, -G);
         let m = mag_cal.distort(&(q.inverse() * b));
@@ -720,7 +828,11 @@ mod tests {
             reference: ReferenceVectors {
                 mag_in_ned_nt: B_NED,
                 gravity_mps2: G,
-                position: Geodetic { lat_deg: -23.2, lon_deg: -45.86, height_m: 609.0 },
+                position: Geodetic {
+                    lat_deg: -23.2,
+                    lon_deg: -45.86,
+                    height_m: 609.0,
+                },
                 from_fix: true,
             },
             flags: EpochFlags::default(),
@@ -742,21 +854,44 @@ mod tests {
         };
         let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
         let e = epoch_for(&q, &mag, &acc);
-        let prep = |p: CalibrationParams| PreparedCalibration { params: p, covariance: SMatrix::zeros() };
+        let prep = |p: CalibrationParams| PreparedCalibration {
+            params: p,
+            covariance: SMatrix::zeros(),
+        };
         let unc = solver.solve_with(&e, None, None).unwrap();
-        let cal = solver.solve_with(&e, Some(&prep(mag)), Some(&prep(acc))).unwrap();
-        assert!(unc.ned_from_body.angle_to(&q).to_degrees() > 2.0, "the paper's biases cost degrees");
+        let cal = solver
+            .solve_with(&e, Some(&prep(mag)), Some(&prep(acc)))
+            .unwrap();
+        assert!(
+            unc.ned_from_body.angle_to(&q).to_degrees() > 2.0,
+            "the paper's biases cost degrees"
+        );
         assert!(cal.ned_from_body.angle_to(&q).to_degrees() < 1e-6);
     }
 
     #[test]
     fn bad_weights_and_sigmas_are_typed_errors() {
-        let bad = PipelineConfig { weights: AttitudeWeights { mag: 0.0, accel: 1.0 }, ..PipelineConfig::default() };
-        assert!(matches!(EpochSolver::new(&bad), Err(PipelineError::InvalidWeight { .. })));
         let bad = PipelineConfig {
-            noise: SensorNoise { mag_nt: f64::NAN, ..SensorNoise::default() },
+            weights: AttitudeWeights {
+                mag: 0.0,
+                accel: 1.0,
+            },
             ..PipelineConfig::default()
         };
-        assert!(matches!(EpochSolver::new(&bad), Err(PipelineError::InvalidSigma { .. })));
+        assert!(matches!(
+            EpochSolver::new(&bad),
+            Err(PipelineError::InvalidWeight { .. })
+        ));
+        let bad = PipelineConfig {
+            noise: SensorNoise {
+                mag_nt: f64::NAN,
+                ..SensorNoise::default()
+            },
+            ..PipelineConfig::default()
+        };
+        assert!(matches!(
+            EpochSolver::new(&bad),
+            Err(PipelineError::InvalidSigma { .. })
+        ));
     }
 }

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
 use crate::hmr2300::Hmr2300Decoder;
 use crate::run::{Device, ImuMessage, MagMessage, RunError, RunWriter};
-use crate::xbow::{ImuConfig, Imu400Decoder};
+use crate::xbow::{Imu400Decoder, ImuConfig};
 use crate::z12::{Date, FixTracker, GpsFix, Z12Decoder};
 use adsim_core::time::civil_from_unix_ns;
 
@@ -150,7 +150,14 @@ impl Recorder {
                     // A Z-12 sends no date (no RMC/ZDA): take it from the host clock.
                     let (y, mo, d, h, mi, sec) = civil_from_unix_ns(t_ns);
                     let ms = ((f64::from(h * 3600 + mi * 60) + sec) * 1000.0) as u32;
-                    self.tracker.set_date(Date { year: y, month: mo, day: d }, ms);
+                    self.tracker.set_date(
+                        Date {
+                            year: y,
+                            month: mo,
+                            day: d,
+                        },
+                        ms,
+                    );
                     self.date_set = true;
                 }
                 for item in self.gps.feed(bytes) {
@@ -169,19 +176,27 @@ impl Recorder {
             match r {
                 Recorded::Mag { t_ns, msg } => self.writer.write_mag(*t_ns, msg)?,
                 Recorded::Imu { t_ns, msg } => self.writer.write_imu(*t_ns, msg)?,
-                Recorded::Fix { t_ns, fix } => self.writer.write_fix(*t_ns, fix.time_unix_ns.unwrap_or(*t_ns), fix)?,
+                Recorded::Fix { t_ns, fix } => {
+                    self.writer
+                        .write_fix(*t_ns, fix.time_unix_ns.unwrap_or(*t_ns), fix)?
+                }
             }
             self.stats.decoded[i] += 1;
         }
         for (kind, detail) in errors {
             self.stats.decode_errors[i] += 1;
-            self.writer.write_decode_error(device, t_ns, kind, &detail)?;
+            self.writer
+                .write_decode_error(device, t_ns, kind, &detail)?;
         }
         Ok(&self.out)
     }
 
     /// Metadata entries.
-    pub fn put_metadata(&mut self, name: &str, entries: &BTreeMap<String, String>) -> Result<(), RunError> {
+    pub fn put_metadata(
+        &mut self,
+        name: &str,
+        entries: &BTreeMap<String, String>,
+    ) -> Result<(), RunError> {
         self.writer.put_metadata(name, entries)
     }
 

@@ -6,7 +6,9 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use adsim_io::calfile::CalFile;
-use adsim_io::offline::{Evaluation, RunSamples, SolutionScore, euler_errors_deg, evaluate, load_run, replay};
+use adsim_io::offline::{
+    Evaluation, RunSamples, SolutionScore, euler_errors_deg, evaluate, load_run, replay,
+};
 use adsim_io::pipeline::{AttitudeOutput, EpochSolver, PipelineConfig, flag_names};
 use adsim_io::run::{AttitudeKind, RunMessage, RunReader, RunWriter};
 use anyhow::{Context, bail};
@@ -45,7 +47,11 @@ pub struct AttitudeReport {
 }
 
 /// Loads, replays and scores a run.
-pub fn compute(run_path: &Path, cal: Option<CalFile>, process: &ProcessArgs) -> anyhow::Result<AttitudeReport> {
+pub fn compute(
+    run_path: &Path,
+    cal: Option<CalFile>,
+    process: &ProcessArgs,
+) -> anyhow::Result<AttitudeReport> {
     eprintln!("reading {}", run_path.display());
     let run = load_run(run_path).with_context(|| format!("reading run {}", run_path.display()))?;
     if let Some(t) = &run.truncated {
@@ -55,13 +61,23 @@ pub fn compute(run_path: &Path, cal: Option<CalFile>, process: &ProcessArgs) -> 
         bail!(
             "{}: no decoded {} samples: nothing to align",
             run_path.display(),
-            if run.counts[0] == 0 { "magnetometer (/mag)" } else { "IMU (/imu)" }
+            if run.counts[0] == 0 {
+                "magnetometer (/mag)"
+            } else {
+                "IMU (/imu)"
+            }
         );
     }
-    let config = PipelineConfig { calibration: cal, ..process.pipeline() };
+    let config = PipelineConfig {
+        calibration: cal,
+        ..process.pipeline()
+    };
     let solver = EpochSolver::new(&config).context("pipeline configuration")?;
     let limitations = solver.limitations(config.calibration.as_ref());
-    eprintln!("aligning and solving {} mag / {} imu / {} gps samples", run.counts[0], run.counts[1], run.counts[2]);
+    eprintln!(
+        "aligning and solving {} mag / {} imu / {} gps samples",
+        run.counts[0], run.counts[1], run.counts[2]
+    );
     let (outputs, align) = replay(&run, config).context("attitude pipeline")?;
     if outputs.is_empty() {
         if align.dropped_no_reference > 0 {
@@ -71,29 +87,58 @@ pub fn compute(run_path: &Path, cal: Option<CalFile>, process: &ProcessArgs) -> 
                 process.pdop_limit
             );
         }
-        bail!("{}: no epoch could be aligned ({align:?})", run_path.display());
+        bail!(
+            "{}: no epoch could be aligned ({align:?})",
+            run_path.display()
+        );
     }
     let evaluation = evaluate(&outputs, &run.truth_attitude);
-    Ok(AttitudeReport { run, outputs, align, evaluation, limitations })
+    Ok(AttitudeReport {
+        run,
+        outputs,
+        align,
+        evaluation,
+        limitations,
+    })
 }
 
 /// Prints the summary tables to stdout.
 pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<()> {
     let a = &r.align;
-    writeln!(out, "epochs        {} (IMU rate; {} without a usable fix)", a.epochs, a.epochs_without_usable_fix)?;
-    let site = r.outputs.iter().filter(|o| o.epoch.flags.site_reference).count();
+    writeln!(
+        out,
+        "epochs        {} (IMU rate; {} without a usable fix)",
+        a.epochs, a.epochs_without_usable_fix
+    )?;
+    let site = r
+        .outputs
+        .iter()
+        .filter(|o| o.epoch.flags.site_reference)
+        .count();
     if site > 0 {
-        writeln!(out, "reference     configured site (--site) for {site} epochs: no usable GPS fix")?;
+        writeln!(
+            out,
+            "reference     configured site (--site) for {site} epochs: no usable GPS fix"
+        )?;
     }
     if r.run.reconstructed_time() {
-        writeln!(out, "time          reconstructed from nominal rates (imported bare captures)")?;
+        writeln!(
+            out,
+            "time          reconstructed from nominal rates (imported bare captures)"
+        )?;
     }
-    let dropped = a.dropped_before_first_mag + a.dropped_mag_gap + a.dropped_no_reference + a.dropped_overflow;
+    let dropped = a.dropped_before_first_mag
+        + a.dropped_mag_gap
+        + a.dropped_no_reference
+        + a.dropped_overflow;
     if dropped > 0 {
         writeln!(
             out,
             "dropped       {dropped} IMU samples (before first mag {}, mag gap {}, no reference {}, overflow {})",
-            a.dropped_before_first_mag, a.dropped_mag_gap, a.dropped_no_reference, a.dropped_overflow
+            a.dropped_before_first_mag,
+            a.dropped_mag_gap,
+            a.dropped_no_reference,
+            a.dropped_overflow
         )?;
     }
     // Mean and σ of the solutions.
@@ -116,15 +161,26 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
     let (mu, nu) = mean(&|o| o.uncalibrated.as_ref().ok().map(row));
     writeln!(out)?;
     writeln!(out, "mean sigma (deg)       roll    pitch  heading")?;
-    writeln!(out, "  uncalibrated      {:7.3}  {:7.3}  {:7.3}   ({nu} epochs)", mu[3], mu[4], mu[5])?;
+    writeln!(
+        out,
+        "  uncalibrated      {:7.3}  {:7.3}  {:7.3}   ({nu} epochs)",
+        mu[3], mu[4], mu[5]
+    )?;
     if r.outputs.iter().any(|o| o.calibrated.is_some()) {
         let (mc, nc) = mean(&|o| o.calibrated.as_ref().and_then(|c| c.as_ref().ok()).map(row));
-        writeln!(out, "  calibrated        {:7.3}  {:7.3}  {:7.3}   ({nc} epochs)", mc[3], mc[4], mc[5])?;
+        writeln!(
+            out,
+            "  calibrated        {:7.3}  {:7.3}  {:7.3}   ({nc} epochs)",
+            mc[3], mc[4], mc[5]
+        )?;
     }
     if let Some(ev) = &r.evaluation {
         writeln!(out)?;
         writeln!(out, "error against truth (estimate - truth, deg)")?;
-        writeln!(out, "                  angle      rms      min      max   mean σ  |e|<=3σ")?;
+        writeln!(
+            out,
+            "                  angle      rms      min      max   mean σ  |e|<=3σ"
+        )?;
         let mut table = |name: &str, s: &SolutionScore| -> std::io::Result<()> {
             for (i, angle) in ["roll", "pitch", "heading"].iter().enumerate() {
                 let a = &s.angles[i];
@@ -171,7 +227,10 @@ fn write_csv(r: &AttitudeReport, path: &Path) -> anyhow::Result<()> {
         "t_ns,flags,roll_deg,pitch_deg,heading_deg,roll_std_deg,pitch_std_deg,heading_std_deg,cal_roll_deg,cal_pitch_deg,cal_heading_deg,cal_roll_std_deg,cal_pitch_std_deg,cal_heading_std_deg"
     )?;
     if truth {
-        write!(w, ",true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg")?;
+        write!(
+            w,
+            ",true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg"
+        )?;
     }
     writeln!(w)?;
     let cells = |e: Option<&adsim_io::pipeline::AttitudeEstimate>| -> String {
@@ -179,7 +238,10 @@ fn write_csv(r: &AttitudeReport, path: &Path) -> anyhow::Result<()> {
             Some(e) => {
                 let d = e.euler_deg();
                 let s = e.euler_std_rad.map(f64::to_degrees);
-                format!("{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}", d[0], d[1], d[2], s[0], s[1], s[2])
+                format!(
+                    "{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                    d[0], d[1], d[2], s[0], s[1], s[2]
+                )
             }
             None => ",,,,,".into(),
         }
@@ -187,13 +249,26 @@ fn write_csv(r: &AttitudeReport, path: &Path) -> anyhow::Result<()> {
     for o in &r.outputs {
         let u = o.uncalibrated.as_ref().ok();
         let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
-        write!(w, "{},{},{},{}", o.epoch.t_ns, flag_names(&o.epoch.flags).join("|"), cells(u), cells(c))?;
+        write!(
+            w,
+            "{},{},{},{}",
+            o.epoch.t_ns,
+            flag_names(&o.epoch.flags).join("|"),
+            cells(u),
+            cells(c)
+        )?;
         if truth {
             match r.run.truth_attitude.get(&o.epoch.t_ns) {
                 Some(q) => {
                     let t = adsim_core::attitude::euler_from_quaternion(q);
                     let h = t.heading_rad.to_degrees().rem_euclid(360.0);
-                    write!(w, ",{:.5},{:.5},{:.5}", t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h)?;
+                    write!(
+                        w,
+                        ",{:.5},{:.5},{:.5}",
+                        t.roll_rad.to_degrees(),
+                        t.pitch_rad.to_degrees(),
+                        h
+                    )?;
                     for e in [u, c] {
                         match e {
                             Some(e) => {
@@ -209,7 +284,8 @@ fn write_csv(r: &AttitudeReport, path: &Path) -> anyhow::Result<()> {
         }
         writeln!(w)?;
     }
-    w.flush().with_context(|| format!("writing {}", path.display()))?;
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 
@@ -227,13 +303,24 @@ fn write_mcap(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Result<(
         }
     }
     let mut outputs = r.outputs.iter().peekable();
-    let write_until = |w: &mut RunWriter, t: i64, outputs: &mut std::iter::Peekable<std::slice::Iter<'_, AttitudeOutput>>| -> anyhow::Result<()> {
+    let write_until = |w: &mut RunWriter,
+                       t: i64,
+                       outputs: &mut std::iter::Peekable<std::slice::Iter<'_, AttitudeOutput>>|
+     -> anyhow::Result<()> {
         while let Some(o) = outputs.next_if(|o| o.epoch.t_ns <= t) {
             if let Ok(e) = &o.uncalibrated {
-                w.write_attitude(AttitudeKind::Uncalibrated, o.epoch.t_ns, &e.to_message(&o.epoch.flags))?;
+                w.write_attitude(
+                    AttitudeKind::Uncalibrated,
+                    o.epoch.t_ns,
+                    &e.to_message(&o.epoch.flags),
+                )?;
             }
             if let Some(Ok(e)) = &o.calibrated {
-                w.write_attitude(AttitudeKind::Calibrated, o.epoch.t_ns, &e.to_message(&o.epoch.flags))?;
+                w.write_attitude(
+                    AttitudeKind::Calibrated,
+                    o.epoch.t_ns,
+                    &e.to_message(&o.epoch.flags),
+                )?;
             }
         }
         Ok(())
@@ -242,19 +329,41 @@ fn write_mcap(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Result<(
     for m in reader.flatten() {
         write_until(&mut w, m.log_time_ns(), &mut outputs)?;
         match m {
-            RunMessage::Raw { device, log_time_ns, bytes } => w.write_raw(device, log_time_ns, &bytes)?,
-            RunMessage::Tx { device, log_time_ns, bytes } => w.write_tx(device, log_time_ns, &bytes)?,
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => w.write_raw(device, log_time_ns, &bytes)?,
+            RunMessage::Tx {
+                device,
+                log_time_ns,
+                bytes,
+            } => w.write_tx(device, log_time_ns, &bytes)?,
             RunMessage::Mag { log_time_ns, msg } => w.write_mag(log_time_ns, &msg)?,
             RunMessage::Imu { log_time_ns, msg } => w.write_imu(log_time_ns, &msg)?,
-            RunMessage::Fix { log_time_ns, publish_time_ns, fix } => w.write_fix(log_time_ns, publish_time_ns, &fix)?,
-            RunMessage::Log { log_time_ns, level, name, message } => w.write_log(log_time_ns, level, &name, &message)?,
-            RunMessage::Truth { topic_suffix, log_time_ns, value } => w.write_truth_json(&topic_suffix, log_time_ns, &value)?,
+            RunMessage::Fix {
+                log_time_ns,
+                publish_time_ns,
+                fix,
+            } => w.write_fix(log_time_ns, publish_time_ns, &fix)?,
+            RunMessage::Log {
+                log_time_ns,
+                level,
+                name,
+                message,
+            } => w.write_log(log_time_ns, level, &name, &message)?,
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => w.write_truth_json(&topic_suffix, log_time_ns, &value)?,
             // Old attitude, /tf and /gps/location are regenerated.
             _ => {}
         }
     }
     write_until(&mut w, i64::MAX, &mut outputs)?;
-    w.finish().with_context(|| format!("finishing {}", path.display()))?;
+    w.finish()
+        .with_context(|| format!("finishing {}", path.display()))?;
     Ok(())
 }
 
@@ -270,7 +379,9 @@ pub fn write_output(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Re
 /// Runs `adsim attitude`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let cal = match &args.cal {
-        Some(p) => Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?),
+        Some(p) => {
+            Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?)
+        }
         None => None,
     };
     let report = compute(&args.run, cal, &args.process)?;

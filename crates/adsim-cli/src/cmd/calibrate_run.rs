@@ -6,13 +6,16 @@
 use std::io::Write;
 use std::path::Path;
 
-use adsim_core::calib::{Calibration, Input, Magnitudes, Model, ModelChoice, Options, Priors, ReferenceSigma, Sigmas, calibrate};
-use adsim_io::calfile::CalFile;
+use adsim_core::calib::{
+    Calibration, Input, Magnitudes, Model, ModelChoice, Options, Priors, ReferenceSigma, Sigmas,
+    calibrate,
+};
 use adsim_core::calib::{CalibrationParams, HeldReason, Observability, ResidualStats};
 use adsim_core::math::{SMatrix, Vector3};
+use adsim_io::calfile::CalFile;
 use adsim_io::offline::{
-    CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector, accelerometer_data, is_level_only,
-    level_accel_bias, load_run, magnetometer_data,
+    CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector,
+    accelerometer_data, is_level_only, level_accel_bias, load_run, magnetometer_data,
 };
 use adsim_io::sim::Truth;
 use adsim_io::sim::truth::{MPS2_PER_G, NT_PER_MG, TruthSensor};
@@ -41,7 +44,10 @@ impl Default for RunCalOptions {
             accel_model: ModelChoice::Auto,
             accel_bias_prior_mps2: 0.05 * MPS2_PER_G,
             // An IMU400's gyro bias reaches ±1°/s: a still table can read 0.02 rad/s.
-            detector: StaticDetector { max_rate_rps: 0.05, ..StaticDetector::default() },
+            detector: StaticDetector {
+                max_rate_rps: 0.05,
+                ..StaticDetector::default()
+            },
         }
     }
 }
@@ -80,20 +86,35 @@ fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibr
             "no samples to calibrate on (for the accelerometer: no static interval found)".into()
         });
     }
-    let input = Input { samples: &data.samples, reference: Magnitudes::PerSample(&data.reference), sigma: Sigmas::Constant(noise) };
+    let input = Input {
+        samples: &data.samples,
+        reference: Magnitudes::PerSample(&data.reference),
+        sigma: Sigmas::Constant(noise),
+    };
     let mut scratch = vec![0.0; data.samples.len()];
     calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
 }
 
 /// The accelerometer: `Auto` as the solver does it, but never the planar model (gravity is the
 /// reference: a vertical vector has no horizontal part to fit), so full → scale → bias.
-fn solve_accel(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibration, String> {
+fn solve_accel(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+) -> Result<Calibration, String> {
     if options.model != ModelChoice::Auto {
         return solve(data, noise, options);
     }
     let mut last = String::new();
     for m in [Model::Full, Model::Scale, Model::Bias] {
-        match solve(data, noise, &Options { model: ModelChoice::Fixed(m), ..*options }) {
+        match solve(
+            data,
+            noise,
+            &Options {
+                model: ModelChoice::Fixed(m),
+                ..*options
+            },
+        ) {
             Ok(c) => return Ok(c),
             Err(e) => last = e,
         }
@@ -120,7 +141,11 @@ fn mean_inclination(run: &RunSamples, process: &ProcessArgs) -> Option<f64> {
 }
 
 /// Calibrates both sensors of a run.
-pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -> anyhow::Result<RunCalibration> {
+pub fn calibrate_run(
+    path: &Path,
+    process: &ProcessArgs,
+    opts: &RunCalOptions,
+) -> anyhow::Result<RunCalibration> {
     eprintln!("reading {}", path.display());
     let run = load_run(path).with_context(|| format!("reading run {}", path.display()))?;
     if let Some(t) = &run.truncated {
@@ -147,11 +172,21 @@ pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -
         // Normal gravity vs the local gravity: anomalies of tens of mGal.
         reference_sigma: ReferenceSigma::Absolute(5e-4),
         inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
-        priors: Priors { bias_std: Some(opts.accel_bias_prior_mps2), ..Priors::default() },
+        priors: Priors {
+            bias_std: Some(opts.accel_bias_prior_mps2),
+            ..Priors::default()
+        },
         ..Options::default()
     };
-    eprintln!("calibrating the magnetometer on {} samples", mag_data.samples.len());
-    let mut mag = solve(&mag_data, process.mag_noise_nt, &mag_options).map(|c| SensorResult { calibration: c, data: mag_data, notes: Vec::new() });
+    eprintln!(
+        "calibrating the magnetometer on {} samples",
+        mag_data.samples.len()
+    );
+    let mut mag = solve(&mag_data, process.mag_noise_nt, &mag_options).map(|c| SensorResult {
+        calibration: c,
+        data: mag_data,
+        notes: Vec::new(),
+    });
     // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
     // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
@@ -164,15 +199,25 @@ pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -
         && tilt_deg > PLANAR_MAX_TILT_DEG
     {
         let data = mag.as_ref().map(|m| m.data.clone()).unwrap_or_default();
-        let bias_options = Options { model: ModelChoice::Fixed(Model::Bias), ..mag_options };
+        let bias_options = Options {
+            model: ModelChoice::Fixed(Model::Bias),
+            ..mag_options
+        };
         if let Ok(c) = solve(&data, process.mag_noise_nt, &bias_options) {
             let note = format!(
                 "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D bias model against |IGRF| per sample"
             );
-            mag = Ok(SensorResult { calibration: c, data, notes: vec![note] });
+            mag = Ok(SensorResult {
+                calibration: c,
+                data,
+                notes: vec![note],
+            });
         }
     }
-    eprintln!("calibrating the accelerometer on {} static samples", accel_data.samples.len());
+    eprintln!(
+        "calibrating the accelerometer on {} static samples",
+        accel_data.samples.len()
+    );
     let accel = if is_level_only(&accel_data, LEVEL_ONLY_DEG) {
         // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
         // comes from the dot-product invariant with the calibrated magnetometer.
@@ -184,11 +229,17 @@ pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -
         };
         match mag_params.and_then(|p| level_accel_bias(&run, &align, &p, &accel_data, &lopts)) {
             Some(lb) => Ok(level_result(&lb, accel_data, &lopts)),
-            None => Err("level-only static data and no magnetometer calibration to see the horizontal bias".to_string()),
+            None => Err(
+                "level-only static data and no magnetometer calibration to see the horizontal bias"
+                    .to_string(),
+            ),
         }
     } else {
-        solve_accel(&accel_data, process.accel_noise_mps2, &accel_options)
-            .map(|c| SensorResult { calibration: c, data: accel_data, notes: Vec::new() })
+        solve_accel(&accel_data, process.accel_noise_mps2, &accel_options).map(|c| SensorResult {
+            calibration: c,
+            data: accel_data,
+            notes: Vec::new(),
+        })
     };
     if mag.is_err() && accel.is_err() {
         bail!(
@@ -199,16 +250,31 @@ pub fn calibrate_run(path: &Path, process: &ProcessArgs, opts: &RunCalOptions) -
         );
     }
     let file = cal_file(mag.as_ref().ok(), accel.as_ref().ok());
-    Ok(RunCalibration { file, mag, accel, truth: run.truth.clone(), truncated: run.truncated.clone(), counts: run.counts })
+    Ok(RunCalibration {
+        file,
+        mag,
+        accel,
+        truth: run.truth.clone(),
+        truncated: run.truncated.clone(),
+        counts: run.counts,
+    })
 }
 
 fn cal_file(mag: Option<&SensorResult>, accel: Option<&SensorResult>) -> CalFile {
     CalFile {
         magnetometer: mag.map(|m| {
-            adsim_io::calfile::SensorCalibration::from_calibration(&m.calibration, "nT", "IGRF-14 along the path (latest usable fix)")
+            adsim_io::calfile::SensorCalibration::from_calibration(
+                &m.calibration,
+                "nT",
+                "IGRF-14 along the path (latest usable fix)",
+            )
         }),
         accelerometer: accel.map(|a| {
-            adsim_io::calfile::SensorCalibration::from_calibration(&a.calibration, "m/s2", "WGS-84 normal gravity, static intervals")
+            adsim_io::calfile::SensorCalibration::from_calibration(
+                &a.calibration,
+                "m/s2",
+                "WGS-84 normal gravity, static intervals",
+            )
         }),
         ..CalFile::default()
     }
@@ -235,7 +301,10 @@ fn tilt_spread_deg(run: &RunSamples) -> f64 {
         return 0.0;
     }
     let mean = mean.normalize();
-    let mut angles: Vec<f64> = dirs.iter().map(|d| d.dot(&mean).clamp(-1.0, 1.0).acos().to_degrees()).collect();
+    let mut angles: Vec<f64> = dirs
+        .iter()
+        .map(|d| d.dot(&mean).clamp(-1.0, 1.0).acos().to_degrees())
+        .collect();
     angles.sort_unstable_by(f64::total_cmp);
     angles[(angles.len() * 9 / 10).min(angles.len() - 1)]
 }
@@ -253,13 +322,21 @@ fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
         .collect();
     let mean = r.iter().sum::<f64>() / n;
     let std = (r.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-    ResidualStats { mean, std, max_abs: r.iter().fold(0.0, |a, x| a.max(x.abs())), samples: r.len() }
+    ResidualStats {
+        mean,
+        std,
+        max_abs: r.iter().fold(0.0, |a, x| a.max(x.abs())),
+        samples: r.len(),
+    }
 }
 
 /// The level-only accelerometer result in the solver's result type (bias model; scale factors
 /// and non-orthogonality held at their prior).
 fn level_result(lb: &LevelAccelBias, data: CalibrationData, o: &LevelAccelOptions) -> SensorResult {
-    let params = CalibrationParams { bias: Vector3::from(lb.bias), ..CalibrationParams::IDENTITY };
+    let params = CalibrationParams {
+        bias: Vector3::from(lb.bias),
+        ..CalibrationParams::IDENTITY
+    };
     let mut cov = SMatrix::<f64, 9, 9>::zeros();
     for i in 0..3 {
         for j in 0..3 {
@@ -311,10 +388,16 @@ fn level_result(lb: &LevelAccelBias, data: CalibrationData, o: &LevelAccelOption
             o.prior_sigma_mps2
         ));
     }
-    SensorResult { calibration, data, notes }
+    SensorResult {
+        calibration,
+        data,
+        notes,
+    }
 }
 
-const NAMES: [&str; 9] = ["bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda"];
+const NAMES: [&str; 9] = [
+    "bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda",
+];
 
 fn truth_array(t: &TruthSensor) -> [f64; 9] {
     let mut a = [0.0; 9];
@@ -347,13 +430,29 @@ fn table(
         writeln!(out, "  static intervals: {}", r.data.intervals)?;
     }
     if r.data.from_site > 0 {
-        writeln!(out, "  reference: configured site (--site) for {} samples (no usable GPS fix)", r.data.from_site)?;
+        writeln!(
+            out,
+            "  reference: configured site (--site) for {} samples (no usable GPS fix)",
+            r.data.from_site
+        )?;
     }
     if r.data.without_current_fix > 0 {
-        writeln!(out, "  reference: last usable fix for {} samples taken while PDOP >= limit", r.data.without_current_fix)?;
+        writeln!(
+            out,
+            "  reference: last usable fix for {} samples taken while PDOP >= limit",
+            r.data.without_current_fix
+        )?;
     }
     let p = c.params.to_array();
-    write!(out, "  {:<9} {:>14} {:>12} {:>14} {:>12}", "parameter", format!("value ({unit})"), "sigma", format!("({paper_unit})"), "sigma")?;
+    write!(
+        out,
+        "  {:<9} {:>14} {:>12} {:>14} {:>12}",
+        "parameter",
+        format!("value ({unit})"),
+        "sigma",
+        format!("({paper_unit})"),
+        "sigma"
+    )?;
     if truth.is_some() {
         write!(out, " {:>14} {:>8}", "truth", "err/sigma")?;
     }
@@ -361,25 +460,55 @@ fn table(
     let t = truth.map(truth_array);
     for i in 0..9 {
         let (v, s, pv, ps) = if i < 3 {
-            (p[i], c.std[i], p[i] / per_paper_unit, c.std[i] / per_paper_unit)
+            (
+                p[i],
+                c.std[i],
+                p[i] / per_paper_unit,
+                c.std[i] / per_paper_unit,
+            )
         } else if i < 6 {
             (p[i], c.std[i], p[i], c.std[i])
         } else {
-            (p[i].to_degrees(), c.std[i].to_degrees(), p[i].to_degrees(), c.std[i].to_degrees())
+            (
+                p[i].to_degrees(),
+                c.std[i].to_degrees(),
+                p[i].to_degrees(),
+                c.std[i].to_degrees(),
+            )
         };
-        let label = if i >= 6 { format!("{} (deg)", NAMES[i]) } else { NAMES[i].to_string() };
-        write!(out, "  {:<9} {:>14.5} {:>12.5} {:>14.5} {:>12.5}", label, v, s, pv, ps)?;
+        let label = if i >= 6 {
+            format!("{} (deg)", NAMES[i])
+        } else {
+            NAMES[i].to_string()
+        };
+        write!(
+            out,
+            "  {:<9} {:>14.5} {:>12.5} {:>14.5} {:>12.5}",
+            label, v, s, pv, ps
+        )?;
         if let Some(t) = t {
             let tv = if i >= 6 { t[i].to_degrees() } else { t[i] };
             let z = (p[i] - t[i]) / c.std[i];
             write!(out, " {:>14.5} {:>8.2}", tv, z)?;
         }
-        writeln!(out, "  {}", if c.estimated[i] { "estimated" } else { "held (prior sigma)" })?;
+        writeln!(
+            out,
+            "  {}",
+            if c.estimated[i] {
+                "estimated"
+            } else {
+                "held (prior sigma)"
+            }
+        )?;
     }
     for n in &r.notes {
         writeln!(out, "  note: {n}")?;
     }
-    let held: Vec<String> = c.observability.unobservable().map(|u| u.to_string()).collect();
+    let held: Vec<String> = c
+        .observability
+        .unobservable()
+        .map(|u| u.to_string())
+        .collect();
     if !held.is_empty() {
         writeln!(out, "  not observable from this run: {}", held.join("; "))?;
     }
@@ -391,18 +520,41 @@ pub fn print(r: &RunCalibration, out: &mut dyn Write) -> std::io::Result<()> {
     if let Some(t) = &r.truncated {
         writeln!(out, "run truncated: {t}")?;
     }
-    writeln!(out, "samples: mag {} | imu {} | gps {}", r.counts[0], r.counts[1], r.counts[2])?;
+    writeln!(
+        out,
+        "samples: mag {} | imu {} | gps {}",
+        r.counts[0], r.counts[1], r.counts[2]
+    )?;
     match &r.mag {
-        Ok(m) => table(out, "Magnetometer (Table 1)", m, "nT", "mG", NT_PER_MG, r.truth.as_ref().map(|t| &t.magnetometer))?,
+        Ok(m) => table(
+            out,
+            "Magnetometer (Table 1)",
+            m,
+            "nT",
+            "mG",
+            NT_PER_MG,
+            r.truth.as_ref().map(|t| &t.magnetometer),
+        )?,
         Err(e) => writeln!(out, "Magnetometer: not calibrated: {e}")?,
     }
     writeln!(out)?;
     match &r.accel {
-        Ok(a) => table(out, "Accelerometer (Table 2)", a, "m/s2", "g", MPS2_PER_G, r.truth.as_ref().map(|t| &t.accelerometer))?,
+        Ok(a) => table(
+            out,
+            "Accelerometer (Table 2)",
+            a,
+            "m/s2",
+            "g",
+            MPS2_PER_G,
+            r.truth.as_ref().map(|t| &t.accelerometer),
+        )?,
         Err(e) => writeln!(out, "Accelerometer: not calibrated: {e}")?,
     }
     if r.truth.is_some() {
-        writeln!(out, "(err/sigma: estimate minus the simulation's truth, in the reported sigma)")?;
+        writeln!(
+            out,
+            "(err/sigma: estimate minus the simulation's truth, in the reported sigma)"
+        )?;
     }
     Ok(())
 }
@@ -411,7 +563,9 @@ pub fn print(r: &RunCalibration, out: &mut dyn Write) -> std::io::Result<()> {
 pub fn run(path: &Path, output: Option<&Path>, process: &ProcessArgs) -> anyhow::Result<()> {
     let r = calibrate_run(path, process, &RunCalOptions::default())?;
     if let Some(o) = output {
-        r.file.save(o).with_context(|| format!("writing {}", o.display()))?;
+        r.file
+            .save(o)
+            .with_context(|| format!("writing {}", o.display()))?;
         eprintln!("wrote {}", o.display());
     }
     let stdout = std::io::stdout();

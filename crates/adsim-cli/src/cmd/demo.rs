@@ -36,16 +36,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let process = ProcessArgs::default();
     println!("== adsim demo: {}", args.run.display());
     println!();
-    println!("== 1. calibration (magnetometer against IGRF along the path, accelerometer against gravity on static intervals)");
-    let cal = calibrate_run::calibrate_run(&args.run, &process, &calibrate_run::RunCalOptions::default())?;
+    println!(
+        "== 1. calibration (magnetometer against IGRF along the path, accelerometer against gravity on static intervals)"
+    );
+    let cal = calibrate_run::calibrate_run(
+        &args.run,
+        &process,
+        &calibrate_run::RunCalOptions::default(),
+    )?;
     let stdout = std::io::stdout();
     calibrate_run::print(&cal, &mut stdout.lock())?;
     if let Some(p) = &args.cal_output {
-        cal.file.save(p).with_context(|| format!("writing {}", p.display()))?;
+        cal.file
+            .save(p)
+            .with_context(|| format!("writing {}", p.display()))?;
         eprintln!("wrote {}", p.display());
     }
     println!();
-    println!("== 2. attitude (QUEST, weights 0.625 magnetometer / 0.375 accelerometer), uncalibrated and calibrated");
+    println!(
+        "== 2. attitude (QUEST, weights 0.625 magnetometer / 0.375 accelerometer), uncalibrated and calibrated"
+    );
     let report = attitude::compute(&args.run, Some(cal.file.clone()), &process)?;
     if let Some(o) = &args.output {
         attitude::write_output(&report, &args.run, o)?;

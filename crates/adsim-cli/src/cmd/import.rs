@@ -58,6 +58,9 @@ pub struct Args {
     pub output: PathBuf,
 }
 
+/// One read or write of a host log: time (ns), device, sent (tx) rather than read, the bytes.
+pub type HostRead = (i64, Device, bool, Vec<u8>);
+
 fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
     fs::read(path).with_context(|| format!("reading capture {}", path.display()))
 }
@@ -72,14 +75,17 @@ fn device_of(name: &str) -> Option<Device> {
 }
 
 fn hex(s: &str) -> Option<Vec<u8>> {
-    if s.len() % 2 != 0 {
+    if !s.len().is_multiple_of(2) {
         return None;
     }
-    (0..s.len()).step_by(2).map(|i| u8::from_str_radix(s.get(i..i + 2)?, 16).ok()).collect()
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(s.get(i..i + 2)?, 16).ok())
+        .collect()
 }
 
 /// Parses a host-timestamped log into (time, device, is_tx, bytes), in file order.
-pub fn parse_host_log(text: &str, path: &Path) -> anyhow::Result<Vec<(i64, Device, bool, Vec<u8>)>> {
+pub fn parse_host_log(text: &str, path: &Path) -> anyhow::Result<Vec<HostRead>> {
     let mut out = Vec::new();
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();
@@ -91,7 +97,9 @@ pub fn parse_host_log(text: &str, path: &Path) -> anyhow::Result<Vec<(i64, Devic
         let [t, dev, dir, data] = f.as_slice() else {
             bail!("{}: expected `T_NS DEVICE rx|tx HEX`, got `{line}`", at());
         };
-        let t: i64 = t.parse().with_context(|| format!("{}: time `{t}` is not an integer of ns", at()))?;
+        let t: i64 = t
+            .parse()
+            .with_context(|| format!("{}: time `{t}` is not an integer of ns", at()))?;
         let Some(device) = device_of(dev) else {
             bail!("{}: device `{dev}` is not mag, imu or gps", at());
         };
@@ -101,7 +109,10 @@ pub fn parse_host_log(text: &str, path: &Path) -> anyhow::Result<Vec<(i64, Devic
             _ => bail!("{}: direction `{dir}` is not rx or tx", at()),
         };
         let Some(bytes) = hex(data) else {
-            bail!("{}: `{data}` is not an even number of hexadecimal digits", at());
+            bail!(
+                "{}: `{data}` is not an even number of hexadecimal digits",
+                at()
+            );
         };
         out.push((t, device, tx, bytes));
     }
@@ -109,40 +120,62 @@ pub fn parse_host_log(text: &str, path: &Path) -> anyhow::Result<Vec<(i64, Devic
 }
 
 /// The reads of a bare capture with reconstructed times: one chunk per nominal frame.
-fn bare_chunks(device: Device, bytes: &[u8], start_ns: i64, rate_hz: f64, frame_len: usize) -> Vec<(i64, Device, bool, Vec<u8>)> {
+fn bare_chunks(
+    device: Device,
+    bytes: &[u8],
+    start_ns: i64,
+    rate_hz: f64,
+    frame_len: usize,
+) -> Vec<HostRead> {
     let period = 1e9 / rate_hz;
     bytes
         .chunks(frame_len.max(1))
         .enumerate()
-        .map(|(k, c)| (start_ns + (k as f64 * period).round() as i64, device, false, c.to_vec()))
+        .map(|(k, c)| {
+            (
+                start_ns + (k as f64 * period).round() as i64,
+                device,
+                false,
+                c.to_vec(),
+            )
+        })
         .collect()
 }
 
 /// GPS lines, an epoch advancing at each GGA.
-fn gps_chunks(bytes: &[u8], start_ns: i64) -> Vec<(i64, Device, bool, Vec<u8>)> {
+fn gps_chunks(bytes: &[u8], start_ns: i64) -> Vec<HostRead> {
     let mut out = Vec::new();
     let mut epoch: i64 = -1;
     for line in bytes.split_inclusive(|&b| b == b'\n') {
         if line.windows(4).any(|w| w == b"GGA,") {
             epoch += 1;
         }
-        out.push((start_ns + epoch.max(0) * 1_000_000_000, Device::Gps, false, line.to_vec()));
+        out.push((
+            start_ns + epoch.max(0) * 1_000_000_000,
+            Device::Gps,
+            false,
+            line.to_vec(),
+        ));
     }
     out
 }
 
 /// Mag frame length: ASCII 28 bytes unless the capture looks binary (7-byte frames ending in CR).
 fn mag_frame_len(bytes: &[u8]) -> usize {
-    let ascii = bytes.iter().take(280).all(|&b| b == b'\r' || b == b'\n' || (0x20..0x7f).contains(&b));
+    let ascii = bytes
+        .iter()
+        .take(280)
+        .all(|&b| b == b'\r' || b == b'\n' || (0x20..0x7f).contains(&b));
     if ascii { 28 } else { 7 }
 }
 
 /// Runs `adsim import`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut reads: Vec<(i64, Device, bool, Vec<u8>)>;
+    let mut reads: Vec<HostRead>;
     let reconstructed;
     if let Some(log) = &args.log {
-        let text = String::from_utf8(read(log)?).with_context(|| format!("{}: not UTF-8 text", log.display()))?;
+        let text = String::from_utf8(read(log)?)
+            .with_context(|| format!("{}: not UTF-8 text", log.display()))?;
         reads = parse_host_log(&text, log)?;
         reconstructed = false;
     } else {
@@ -157,7 +190,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         let start_ns = match &args.start {
             Some(s) => {
                 let year = parse_time(s).map_err(|e| anyhow::anyhow!("--start `{s}`: {e}"))?;
-                unix_ns_from_decimal_year(year).with_context(|| format!("--start `{s}` is out of range"))?
+                unix_ns_from_decimal_year(year)
+                    .with_context(|| format!("--start `{s}` is out of range"))?
             }
             None => {
                 let gps = args.gps.as_ref().map(|p| read(p)).transpose()?;
@@ -169,10 +203,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         reads = Vec::new();
         if let Some(p) = &args.mag {
             let b = read(p)?;
-            reads.extend(bare_chunks(Device::Mag, &b, start_ns, args.mag_rate, mag_frame_len(&b)));
+            reads.extend(bare_chunks(
+                Device::Mag,
+                &b,
+                start_ns,
+                args.mag_rate,
+                mag_frame_len(&b),
+            ));
         }
         if let Some(p) = &args.imu {
-            reads.extend(bare_chunks(Device::Imu, &read(p)?, start_ns, args.imu_rate, 18));
+            reads.extend(bare_chunks(
+                Device::Imu,
+                &read(p)?,
+                start_ns,
+                args.imu_rate,
+                18,
+            ));
         }
         if let Some(p) = &args.gps {
             reads.extend(gps_chunks(&read(p)?, start_ns));
@@ -180,12 +226,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         reconstructed = true;
     }
     reads.sort_by_key(|r| r.0);
-    let writer = RunWriter::create(&args.output).with_context(|| format!("creating {}", args.output.display()))?;
-    let mut rec = Recorder::new(writer, ImuConfig::default(), adsim_io::align::DEFAULT_PDOP_LIMIT);
+    let writer = RunWriter::create(&args.output)
+        .with_context(|| format!("creating {}", args.output.display()))?;
+    let mut rec = Recorder::new(
+        writer,
+        ImuConfig::default(),
+        adsim_io::align::DEFAULT_PDOP_LIMIT,
+    );
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim import".to_string());
     meta.insert("reconstructed_time".to_string(), reconstructed.to_string());
-    for (k, p) in [("mag_capture", &args.mag), ("imu_capture", &args.imu), ("gps_capture", &args.gps), ("host_log", &args.log)] {
+    for (k, p) in [
+        ("mag_capture", &args.mag),
+        ("imu_capture", &args.imu),
+        ("gps_capture", &args.gps),
+        ("host_log", &args.log),
+    ] {
         if let Some(p) = p {
             meta.insert(k.to_string(), p.display().to_string());
         }
@@ -202,9 +258,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             rec.rx(*device, *t, bytes)?;
         }
     }
-    let s = rec.finish().with_context(|| format!("finishing {}", args.output.display()))?;
+    let s = rec
+        .finish()
+        .with_context(|| format!("finishing {}", args.output.display()))?;
     println!("run        {}", args.output.display());
-    println!("time       {}", if reconstructed { "reconstructed from --start and nominal rates (flagged)" } else { "host timestamps" });
+    println!(
+        "time       {}",
+        if reconstructed {
+            "reconstructed from --start and nominal rates (flagged)"
+        } else {
+            "host timestamps"
+        }
+    );
     for (i, name) in ["mag", "imu", "gps"].iter().enumerate() {
         println!(
             "{name:<10} {} bytes in {} reads, {} decoded, {} decode errors",

@@ -28,13 +28,24 @@ pub struct Args {
 }
 
 fn parse_scenario(s: &str) -> Result<Scenario, String> {
-    Scenario::from_name(s).ok_or_else(|| format!("unknown scenario `{s}` (expected street or table)"))
+    Scenario::from_name(s)
+        .ok_or_else(|| format!("unknown scenario `{s}` (expected street or table)"))
 }
 
 /// Runs the simulation.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let options = SimOptions { scenario: args.scenario, seed: args.seed, duration_s: args.duration, gps: !args.no_gps };
-    eprintln!("simulating {} run (seed {}) into {}", args.scenario.name(), args.seed, args.output.display());
+    let options = SimOptions {
+        scenario: args.scenario,
+        seed: args.seed,
+        duration_s: args.duration,
+        gps: !args.no_gps,
+    };
+    eprintln!(
+        "simulating {} run (seed {}) into {}",
+        args.scenario.name(),
+        args.seed,
+        args.output.display()
+    );
     let mut last = -1;
     let mut progress = |f: f64| {
         let pct = (f * 100.0) as i32;
@@ -48,7 +59,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     eprintln!();
     let t = &s.truth;
     println!("run        {}", args.output.display());
-    println!("scenario   {} (seed {}), {:.1} s", s.scenario.name(), s.seed, s.duration_s);
+    println!(
+        "scenario   {} (seed {}), {:.1} s",
+        s.scenario.name(),
+        s.seed,
+        s.duration_s
+    );
     println!(
         "frames     mag {} | imu {} | gps {} ({} with PDOP >= 5)",
         s.frames[0], s.frames[1], s.frames[2], s.high_pdop_fixes
@@ -75,18 +91,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let a = &t.accelerometer;
     println!(
         "truth mag  bias {:.1} {:.1} {:.1} nT, scale {:.5} {:.5} {:.5}, misalignment {:.3} {:.3} {:.3} deg",
-        m.bias[0], m.bias[1], m.bias[2], m.scale[0], m.scale[1], m.scale[2],
-        m.misalignment_rad[0].to_degrees(), m.misalignment_rad[1].to_degrees(), m.misalignment_rad[2].to_degrees()
+        m.bias[0],
+        m.bias[1],
+        m.bias[2],
+        m.scale[0],
+        m.scale[1],
+        m.scale[2],
+        m.misalignment_rad[0].to_degrees(),
+        m.misalignment_rad[1].to_degrees(),
+        m.misalignment_rad[2].to_degrees()
     );
     println!(
         "truth acc  bias {:.4} {:.4} {:.4} m/s2, scale {:.5} {:.5} {:.5}, misalignment {:.3} {:.3} {:.3} deg",
-        a.bias[0], a.bias[1], a.bias[2], a.scale[0], a.scale[1], a.scale[2],
-        a.misalignment_rad[0].to_degrees(), a.misalignment_rad[1].to_degrees(), a.misalignment_rad[2].to_degrees()
+        a.bias[0],
+        a.bias[1],
+        a.bias[2],
+        a.scale[0],
+        a.scale[1],
+        a.scale[2],
+        a.misalignment_rad[0].to_degrees(),
+        a.misalignment_rad[1].to_degrees(),
+        a.misalignment_rad[2].to_degrees()
     );
     let an = t.field_anomaly_ned_nt;
     println!(
         "anomaly    {:.0} {:.0} {:.0} nT NED (|{:.0}| nT, plus ±{:.0} nT along the path)",
-        an[0], an[1], an[2], (an[0] * an[0] + an[1] * an[1] + an[2] * an[2]).sqrt(), t.field_anomaly_ripple_nt
+        an[0],
+        an[1],
+        an[2],
+        (an[0] * an[0] + an[1] * an[1] + an[2] * an[2]).sqrt(),
+        t.field_anomaly_ripple_nt
     );
     Ok(())
 }

@@ -31,10 +31,10 @@ use rand_distr::{Distribution, Normal};
 use serde_json::json;
 
 use crate::hmr2300::{Hmr2300Config, MagSample, encode_ascii};
+use crate::record::{RecordStats, Recorder};
 use crate::run::{Device, RunError, RunWriter};
 use crate::xbow::{Command as ImuCommand, ImuConfig, ImuSample, encode_packet};
 use crate::z12::{GpsFix, encode_gga, encode_gsa, encode_pashr_pos};
-use crate::record::{RecordStats, Recorder};
 
 use serial::{Chunk, Frame, chunk_frames};
 use trajectory::{Trajectory, local_offset_m, street_times};
@@ -101,7 +101,12 @@ pub struct SimOptions {
 impl SimOptions {
     /// The scenario with seed 1, full length, with GPS.
     pub fn new(scenario: Scenario) -> SimOptions {
-        SimOptions { scenario, seed: 1, duration_s: None, gps: true }
+        SimOptions {
+            scenario,
+            seed: 1,
+            duration_s: None,
+            gps: true,
+        }
     }
 }
 
@@ -147,7 +152,10 @@ impl fmt::Display for SimError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::InvalidDuration { duration_s } => {
-                write!(f, "duration must be a finite number of seconds ≥ {MIN_DURATION_S}, got {duration_s}")
+                write!(
+                    f,
+                    "duration must be a finite number of seconds ≥ {MIN_DURATION_S}, got {duration_s}"
+                )
             }
             Self::Reference(e) => write!(f, "reference field: {e}"),
             Self::Device(e) => write!(f, "device emulation: {e}"),
@@ -183,9 +191,19 @@ enum TruthItem {
         specific_force_mps2: [f64; 3],
     },
     /// At a magnetometer sample.
-    Field { sample_ns: i64, field_ned_nt: [f64; 3], field_body_nt: [f64; 3] },
+    Field {
+        sample_ns: i64,
+        field_ned_nt: [f64; 3],
+        field_body_nt: [f64; 3],
+    },
     /// At a GPS epoch.
-    Position { sample_ns: i64, lat_deg: f64, lon_deg: f64, height_m: f64, pdop: f64 },
+    Position {
+        sample_ns: i64,
+        lat_deg: f64,
+        lon_deg: f64,
+        height_m: f64,
+        pdop: f64,
+    },
 }
 
 enum Item {
@@ -215,11 +233,19 @@ fn ns(s: f64) -> i64 {
 
 fn euler_deg(q: &adsim_core::math::UnitQuaternion<f64>) -> [f64; 3] {
     let (r, p, y) = q.euler_angles();
-    [r.to_degrees(), p.to_degrees(), y.to_degrees().rem_euclid(360.0)]
+    [
+        r.to_degrees(),
+        p.to_degrees(),
+        y.to_degrees().rem_euclid(360.0),
+    ]
 }
 
 /// Simulates a run into `out`. `progress` is called with the fraction written (0..=1).
-pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64)) -> Result<SimSummary, SimError> {
+pub fn simulate(
+    options: &SimOptions,
+    out: &Path,
+    progress: &mut dyn FnMut(f64),
+) -> Result<SimSummary, SimError> {
     let trajectory = match options.scenario {
         Scenario::Street => Trajectory::street(options.seed),
         Scenario::Table => Trajectory::table(options.seed),
@@ -238,8 +264,8 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
     let imu_config = ImuConfig::default();
     let mag_config = Hmr2300Config::default();
 
-    let mut rng_mag = StdRng::seed_from_u64(options.seed ^ 0x6d61_67);
-    let mut rng_imu = StdRng::seed_from_u64(options.seed ^ 0x696d_75);
+    let mut rng_mag = StdRng::seed_from_u64(options.seed ^ 0x006d_6167);
+    let mut rng_imu = StdRng::seed_from_u64(options.seed ^ 0x0069_6d75);
     let mut rng_gps = StdRng::seed_from_u64(options.seed ^ 0x0067_7073);
     let unit = |s: f64| Normal::new(0.0, s).map_err(|e| SimError::Device(e.to_string()));
     let mag_noise = unit(truth.mag_noise_nt)?;
@@ -249,9 +275,16 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
     // The true field: IGRF plus the anomaly. IGRF changes by well under a nanotesla over 10 m,
     // so it is evaluated on a ~10 m grid of positions.
     let igrf_at = |lat: f64, lon: f64, h: f64| -> Result<Vector3<f64>, SimError> {
-        igrf(&Geodetic { lat_deg: lat, lon_deg: lon, height_m: h }, year)
-            .map(|f| f.in_ned_nt)
-            .map_err(|e| SimError::Reference(e.to_string()))
+        igrf(
+            &Geodetic {
+                lat_deg: lat,
+                lon_deg: lon,
+                height_m: h,
+            },
+            year,
+        )
+        .map(|f| f.in_ned_nt)
+        .map_err(|e| SimError::Reference(e.to_string()))
     };
 
     let mut items: Vec<Item> = Vec::new();
@@ -263,13 +296,24 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
         Ok(list) => {
             for (k, c) in list.as_slice().iter().enumerate() {
                 let bytes = c.encode().map_err(|e| SimError::Device(e.to_string()))?;
-                items.push(Item::Tx(Device::Mag, setup_t + k as i64 * 50_000_000, bytes.as_bytes().to_vec()));
+                items.push(Item::Tx(
+                    Device::Mag,
+                    setup_t + k as i64 * 50_000_000,
+                    bytes.as_bytes().to_vec(),
+                ));
             }
         }
         Err(e) => return Err(SimError::Device(e.to_string())),
     }
-    for (k, c) in crate::xbow::setup_commands(imu_config.mode, true).iter().enumerate() {
-        items.push(Item::Tx(Device::Imu, setup_t + k as i64 * 50_000_000, vec![c.byte()]));
+    for (k, c) in crate::xbow::setup_commands(imu_config.mode, true)
+        .iter()
+        .enumerate()
+    {
+        items.push(Item::Tx(
+            Device::Imu,
+            setup_t + k as i64 * 50_000_000,
+            vec![c.byte()],
+        ));
     }
 
     // Magnetometer: continuous 50 Hz on its own clock (+20 ppm), line sent 1 ms after sampling.
@@ -304,7 +348,7 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
             t_start_ns: sample_ns + 1_000_000,
             bytes: encode_ascii(&sample).to_vec(),
             // The true field at 10 Hz: it changes slowly, and 50 Hz would double the file.
-            payload: (k % 5 == 0).then(|| TruthItem::Field {
+            payload: k.is_multiple_of(5).then(|| TruthItem::Field {
                 sample_ns,
                 field_ned_nt: field_ned.into(),
                 field_body_nt: field_body.into(),
@@ -327,7 +371,11 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
             break;
         }
         let poll_ns = t0 + ns(poll_s);
-        items.push(Item::Tx(Device::Imu, poll_ns, vec![ImuCommand::GetPacket.byte()]));
+        items.push(Item::Tx(
+            Device::Imu,
+            poll_ns,
+            vec![ImuCommand::GetPacket.byte()],
+        ));
         let t_s = poll_s + 0.001;
         let s = trajectory.state(t_s);
         let f_true = s.specific_force_in_body_mps2;
@@ -426,11 +474,15 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
     meta.insert("scenario".to_string(), options.scenario.name().to_string());
     meta.insert("seed".to_string(), options.seed.to_string());
     meta.insert("duration_s".to_string(), format!("{duration_s}"));
-    meta.insert("date".to_string(), format!("{:04}-{:02}-{:02}", RUN_DATE.0, RUN_DATE.1, RUN_DATE.2));
+    meta.insert(
+        "date".to_string(),
+        format!("{:04}-{:02}-{:02}", RUN_DATE.0, RUN_DATE.1, RUN_DATE.2),
+    );
     meta.insert("gps".to_string(), options.gps.to_string());
     rec.put_metadata("run", &meta)?;
     let truth_json = serde_json::to_value(&truth).map_err(|e| SimError::Device(e.to_string()))?;
-    rec.writer().attach_json("truth_calibration.json", t0, &truth_json)?;
+    rec.writer()
+        .attach_json("truth_calibration.json", t0, &truth_json)?;
     let config_json = json!({
         "magnetometer": mag_config,
         "imu": imu_config,
@@ -438,7 +490,8 @@ pub fn simulate(options: &SimOptions, out: &Path, progress: &mut dyn FnMut(f64))
         "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": crate::align::DEFAULT_PDOP_LIMIT},
     });
     rec.writer().attach_json("config.json", t0, &config_json)?;
-    rec.writer().write_truth_json("calibration", t0, &truth_json)?;
+    rec.writer()
+        .write_truth_json("calibration", t0, &truth_json)?;
 
     let total = items.len().max(1);
     for (n, item) in items.into_iter().enumerate() {

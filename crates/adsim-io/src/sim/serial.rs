@@ -34,7 +34,11 @@ pub fn byte_ns(baud: u32) -> i64 {
 /// latency timer (up to 16 ms) expires or its packet fills, then the scheduler adds a little;
 /// now and then a long stall makes a chunk span several frames.
 fn read_latency_ns(rng: &mut StdRng) -> i64 {
-    let ms = if rng.random_bool(0.02) { rng.random_range(20.0..60.0) } else { rng.random_range(1.0..16.0) };
+    let ms = if rng.random_bool(0.02) {
+        rng.random_range(20.0..60.0)
+    } else {
+        rng.random_range(1.0..16.0)
+    };
     (ms * 1e6) as i64
 }
 
@@ -74,7 +78,11 @@ pub fn chunk_frames<T>(frames: Vec<Frame<T>>, baud: u32, rng: &mut StdRng) -> Ve
             }
             i += 1;
         }
-        chunks.push(Chunk { t_ns: t_read, bytes, completed });
+        chunks.push(Chunk {
+            t_ns: t_read,
+            bytes,
+            completed,
+        });
     }
     chunks
 }
@@ -89,18 +97,35 @@ mod tests {
     fn chunks_keep_every_byte_in_order_and_complete_each_frame_once() {
         let mut rng = StdRng::seed_from_u64(7);
         let frames: Vec<Frame<usize>> = (0..500)
-            .map(|k| Frame { t_start_ns: k * 20_000_000, bytes: vec![(k % 251) as u8; 28], payload: Some(k as usize) })
+            .map(|k| Frame {
+                t_start_ns: k * 20_000_000,
+                bytes: vec![(k % 251) as u8; 28],
+                payload: Some(k as usize),
+            })
             .collect();
         let chunks = chunk_frames(frames, 19_200, &mut rng);
-        let all: Vec<u8> = chunks.iter().flat_map(|c| c.bytes.iter().copied()).collect();
+        let all: Vec<u8> = chunks
+            .iter()
+            .flat_map(|c| c.bytes.iter().copied())
+            .collect();
         assert_eq!(all.len(), 500 * 28);
-        assert!(all.chunks(28).enumerate().all(|(k, f)| f.iter().all(|&b| b == (k % 251) as u8)));
-        let done: Vec<usize> = chunks.iter().flat_map(|c| c.completed.iter().copied()).collect();
+        assert!(
+            all.chunks(28)
+                .enumerate()
+                .all(|(k, f)| f.iter().all(|&b| b == (k % 251) as u8))
+        );
+        let done: Vec<usize> = chunks
+            .iter()
+            .flat_map(|c| c.completed.iter().copied())
+            .collect();
         assert_eq!(done, (0..500).collect::<Vec<_>>());
         // Times increase, and a frame is complete no earlier than its last byte could arrive.
         assert!(chunks.windows(2).all(|w| w[0].t_ns < w[1].t_ns));
         // Serial reads split frames: some chunks are partial frames.
         assert!(chunks.iter().any(|c| c.bytes.len() < 28));
-        assert!(chunks.iter().any(|c| c.bytes.len() > 28), "a stall gives a chunk of several frames");
+        assert!(
+            chunks.iter().any(|c| c.bytes.len() > 28),
+            "a stall gives a chunk of several frames"
+        );
     }
 }

@@ -91,7 +91,10 @@ impl Ripple {
         Ripple { terms }
     }
     fn at(&self, x: f64) -> f64 {
-        self.terms.iter().map(|&(a, w, ph)| a * (w * x + ph).sin()).sum()
+        self.terms
+            .iter()
+            .map(|&(a, w, ph)| a * (w * x + ph).sin())
+            .sum()
     }
 }
 
@@ -173,7 +176,7 @@ const TABLE_MOVE_S: f64 = 3.0;
 impl Trajectory {
     /// The street run of the experiment, seeded.
     pub fn street(seed: u64) -> Trajectory {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x5747_5245_4554);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0057_4752_4545_5400);
         let [n, e] = local_offset_m(SOUTHEAST_GATE, MAIN_GATE);
         let path_length_m = n.hypot(e);
         let gradient = (MAIN_GATE[2] - SOUTHEAST_GATE[2]) / path_length_m;
@@ -183,8 +186,20 @@ impl Trajectory {
             path_length_m,
             gradient,
             cruise_mps: path_length_m / v_ramped,
-            pitch_ripple: Ripple::new(&mut rng, &[0.20_f64.to_radians(), 0.12_f64.to_radians(), 0.06_f64.to_radians()], &[83.0, 31.0, 11.0]),
-            roll_ripple: Ripple::new(&mut rng, &[0.25_f64.to_radians(), 0.10_f64.to_radians()], &[57.0, 17.0]),
+            pitch_ripple: Ripple::new(
+                &mut rng,
+                &[
+                    0.20_f64.to_radians(),
+                    0.12_f64.to_radians(),
+                    0.06_f64.to_radians(),
+                ],
+                &[83.0, 31.0, 11.0],
+            ),
+            roll_ripple: Ripple::new(
+                &mut rng,
+                &[0.25_f64.to_radians(), 0.10_f64.to_radians()],
+                &[57.0, 17.0],
+            ),
             camber_rad: 0.4_f64.to_radians(),
         };
         Self::with(Kind::Street(street), SOUTHEAST_GATE, &mut rng, 1.0)
@@ -192,7 +207,7 @@ impl Trajectory {
 
     /// The air-bearing table, seeded (poses fixed, vibration phases and start heading seeded).
     pub fn table(seed: u64) -> Trajectory {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x5441_424c_45);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0054_4142_4c45);
         const POSES_DEG: [(f64, f64); 12] = [
             (0.0, 0.0),
             (25.0, 0.0),
@@ -216,7 +231,10 @@ impl Trajectory {
                 yaw_turn_rad: if i % 2 == 0 { 200.0_f64 } else { -160.0 }.to_radians(),
             })
             .collect();
-        let table = Table { poses, initial_heading_rad: rng.random_range(0.0..2.0 * PI) };
+        let table = Table {
+            poses,
+            initial_heading_rad: rng.random_range(0.0..2.0 * PI),
+        };
         // An air bearing is smooth: a tenth of the trailer's vibration.
         Self::with(Kind::Table(table), SOUTHEAST_GATE, &mut rng, 0.1)
     }
@@ -307,7 +325,11 @@ impl Street {
         let (s1, d1, dd1) = smooth_step((t_s - turn1) / TURN_S);
         let (s2, d2, dd2) = smooth_step((t_s - turn2) / TURN_S);
         let heading = back + PI * (s1 + s2);
-        (heading.rem_euclid(2.0 * PI), PI * (d1 + d2) / TURN_S, PI * (dd1 + dd2) / (TURN_S * TURN_S))
+        (
+            heading.rem_euclid(2.0 * PI),
+            PI * (d1 + d2) / TURN_S,
+            PI * (dd1 + dd2) / (TURN_S * TURN_S),
+        )
     }
 
     /// Distance along the path from the southeast gate, speed along the path (signed), and
@@ -390,7 +412,11 @@ impl Table {
         let n = self.poses.len();
         let k = ((t_s / period).floor().max(0.0) as usize).min(n.saturating_sub(1));
         let u = t_s - k as f64 * period;
-        let here = self.poses.get(k).copied().unwrap_or(TablePose { roll_rad: 0.0, pitch_rad: 0.0, yaw_turn_rad: 0.0 });
+        let here = self.poses.get(k).copied().unwrap_or(TablePose {
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_turn_rad: 0.0,
+        });
         let next = self.poses.get(k + 1).copied().unwrap_or(here);
         let (w, _, _) = smooth_step((u - TABLE_STILL_S - TABLE_SPIN_S) / TABLE_MOVE_S);
         let roll = here.roll_rad + w * (next.roll_rad - here.roll_rad);
@@ -402,7 +428,8 @@ impl Table {
         Pose {
             roll_rad: roll,
             pitch_rad: pitch,
-            heading_rad: (self.initial_heading_rad + done + spun * here.yaw_turn_rad).rem_euclid(2.0 * PI),
+            heading_rad: (self.initial_heading_rad + done + spun * here.yaw_turn_rad)
+                .rem_euclid(2.0 * PI),
             north_m: 0.0,
             east_m: 0.0,
             height_m,
@@ -419,7 +446,11 @@ pub fn euler_321(roll_rad: f64, pitch_rad: f64, heading_rad: f64) -> UnitQuatern
     let q = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading_rad)
         * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pitch_rad)
         * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), roll_rad);
-    if q.w < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q }
+    if q.w < 0.0 {
+        UnitQuaternion::new_unchecked(-q.into_inner())
+    } else {
+        q
+    }
 }
 
 /// Radii of curvature (meridian, prime vertical) at a latitude.
@@ -454,7 +485,8 @@ pub fn gravity_mps2(lat_deg: f64, height_m: f64) -> f64 {
     const M: f64 = 0.003_449_786_506_84;
     let s2 = lat_deg.to_radians().sin().powi(2);
     let g0 = GE * (1.0 + K * s2) / (1.0 - WGS84_E2 * s2).sqrt();
-    g0 * (1.0 - 2.0 / WGS84_A_M * (1.0 + F + M - 2.0 * F * s2) * height_m + 3.0 / (WGS84_A_M * WGS84_A_M) * height_m * height_m)
+    g0 * (1.0 - 2.0 / WGS84_A_M * (1.0 + F + M - 2.0 * F * s2) * height_m
+        + 3.0 / (WGS84_A_M * WGS84_A_M) * height_m * height_m)
 }
 
 #[cfg(test)]
@@ -482,7 +514,11 @@ mod tests {
         assert!(s0.at_rest);
         let (_, _, h0) = euler_of(&s0.ned_from_body);
         let diff = (h0 - st.path_heading_rad - PI).rem_euclid(2.0 * PI);
-        assert!(diff < 0.01 || diff > 2.0 * PI - 0.01, "{h0} {}", st.path_heading_rad);
+        assert!(
+            !(0.01..=2.0 * PI - 0.01).contains(&diff),
+            "{h0} {}",
+            st.path_heading_rad
+        );
         // After the turn it faces the main gate and moves towards it.
         let s1 = tr.state(120.0);
         let (_, p1, h1) = euler_of(&s1.ned_from_body);
@@ -512,7 +548,11 @@ mod tests {
             let mid = tr.state(t + dt / 2.0).rate_in_body_rps;
             let q_pred = s.ned_from_body * UnitQuaternion::from_scaled_axis(mid * dt);
             let q_next = tr.state(t + dt).ned_from_body;
-            assert!(q_pred.angle_to(&q_next) < 1e-7, "t {t}: {}", q_pred.angle_to(&q_next));
+            assert!(
+                q_pred.angle_to(&q_next) < 1e-7,
+                "t {t}: {}",
+                q_pred.angle_to(&q_next)
+            );
             // At rest, |f| = g and f points up in NED.
             if s.at_rest {
                 let f_ned = s.ned_from_body * s.specific_force_in_body_mps2;

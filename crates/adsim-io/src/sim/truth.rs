@@ -85,7 +85,7 @@ pub struct Truth {
 impl Truth {
     /// The paper's calibration with seeded non-orthogonality, gyro bias and field anomaly.
     pub fn seeded(seed: u64) -> Truth {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x7472_7574_68);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0074_7275_7468);
         let max = MAX_MISALIGNMENT_DEG.to_radians();
         let mut angles = || [0; 3].map(|_| rng.random_range(-max..max));
         let mag_angles = angles();
@@ -96,7 +96,8 @@ impl Truth {
         let az = rng.random_range(0.0..2.0 * PI);
         let r = (1.0 - z * z).sqrt();
         let anomaly = [r * az.cos(), r * az.sin(), z].map(|c| c * magnitude);
-        let gyro = Normal::new(0.0, 0.3_f64.to_radians()).map_or([0.0; 3], |n| [0; 3].map(|_| n.sample(&mut rng)));
+        let gyro = Normal::new(0.0, 0.3_f64.to_radians())
+            .map_or([0.0; 3], |n| [0; 3].map(|_| n.sample(&mut rng)));
         Truth {
             magnetometer: TruthSensor {
                 unit: "nT".into(),
@@ -142,7 +143,7 @@ pub struct DopSchedule {
 impl DopSchedule {
     /// Windows of bad geometry within `duration_s`.
     pub fn seeded(seed: u64, duration_s: f64, windows: usize) -> DopSchedule {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x0070_646f_70);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0070_646f_7000);
         let mut windows_s = Vec::new();
         for k in 0..windows {
             // Spread over the run, away from the first 20 s (the first fix is good).
@@ -150,7 +151,10 @@ impl DopSchedule {
             let start = 20.0 + span * k as f64 + rng.random_range(0.0..span * 0.6);
             windows_s.push((start, start + rng.random_range(8.0..20.0)));
         }
-        DopSchedule { windows_s, phase: rng.random_range(0.0..2.0 * PI) }
+        DopSchedule {
+            windows_s,
+            phase: rng.random_range(0.0..2.0 * PI),
+        }
     }
 
     /// (PDOP, HDOP, VDOP, satellites) at `t_s`.
@@ -163,7 +167,11 @@ impl DopSchedule {
         };
         let hdop = pdop * 0.55;
         let vdop = (pdop * pdop - hdop * hdop).sqrt();
-        let sats = if bad { 4 } else { 7 + ((t_s / 120.0 + self.phase).sin() * 1.5).round() as i32 };
+        let sats = if bad {
+            4
+        } else {
+            7 + ((t_s / 120.0 + self.phase).sin() * 1.5).round() as i32
+        };
         (pdop, hdop, vdop, sats.clamp(4, 12) as u8)
     }
 }
