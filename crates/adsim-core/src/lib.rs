@@ -35,3 +35,5 @@ compile_error!("adsim-core needs the `std` or the `libm` feature");
 
 pub mod float;
 pub mod math;
+pub mod attitude;
+pub use attitude::{AttitudeError, AttitudeSolution, Euler, Observation, q_method, quest, two_observation};

@@ -1,0 +1,37 @@
+//! Attitude-error covariance under the QUEST measurement model.
+//!
+//! Model: each measured unit vector is `bᵢ = A rᵢ + vᵢ` with `vᵢ ⟂ A rᵢ` and
+//! `E[vᵢvᵢᵀ] = σᵢ² (I − bᵢbᵢᵀ)`. Linearising Wahba's loss about the truth gives the body-frame
+//! error `δθ = −F⁻¹ Σ aᵢ [bᵢ×]ᵀ vᵢ` with `F = Σ aᵢ (I − bᵢbᵢᵀ)`, so for any weights
+//!
+//! `P = F⁻¹ (Σ aᵢ² σᵢ² (I − bᵢbᵢᵀ)) F⁻¹`,
+//!
+//! which is `[Σ σᵢ⁻² (I − bᵢbᵢᵀ)]⁻¹` when `aᵢ ∝ σᵢ⁻²` (the optimal, Cramér–Rao weights).
+//! The measured `bᵢ` stand in for `A rᵢ` (a first-order difference).
+
+use super::wahba::{self, Profile};
+use super::{AttitudeError, Observation};
+use crate::math::Matrix3;
+
+/// The normalised profile's covariance, scaled back to the caller's σ.
+pub(crate) fn from_profile(p: &Profile) -> Result<Matrix3<f64>, AttitudeError> {
+    // F is symmetric positive definite once the body vectors are not all parallel, which the
+    // profile has checked; a failed inverse can only mean that check's threshold was too lax.
+    let f_inv = p
+        .f
+        .try_inverse()
+        .ok_or(AttitudeError::ParallelObservations)?;
+    let cov = f_inv * p.g * f_inv;
+    let cov = (cov + cov.transpose()) * (0.5 * p.sigma_scale * p.sigma_scale);
+    if cov.iter().all(|x| x.is_finite()) {
+        Ok(cov)
+    } else {
+        Err(AttitudeError::ParallelObservations)
+    }
+}
+
+/// The covariance of `δθ` (body frame, rad²) that [`quest`](super::quest) reports, computed
+/// from the observations alone (it does not depend on the attitude estimate).
+pub fn quest_covariance(observations: &[Observation]) -> Result<Matrix3<f64>, AttitudeError> {
+    from_profile(&wahba::profile(observations)?)
+}

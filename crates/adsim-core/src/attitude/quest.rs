@@ -1,0 +1,195 @@
+//! QUEST (Shuster & Oh 1981) with the robust characteristic equation of Cheng & Shuster (2007)
+//! and Shuster's method of sequential rotations.
+//!
+//! 1. `λ_max` is the largest root of `det(λI − K) = 0`, written in the partially factored form
+//!    `f(λ) = (λ² − a)(λ² − b) − c(λ − σ) − d`. Expanded, the quartic's terms of size `λ⁴`
+//!    cancel and `λ_max` loses about as many digits as the weight ratio has; factored, each
+//!    factor is small near the root and the root keeps full precision (checked up to ratios of
+//!    10⁶ against the q-method and the closed form). Newton–Raphson starts at `λ₀ = Σ aᵢ`
+//!    (or at the exact two-observation value), from above the root, where `f` is increasing and
+//!    convex, so it descends monotonically; iterations are bounded.
+//! 2. The quaternion is the fourth column of `adj(λI − K)`: `(adj(M) z, det M)` with
+//!    `M = (λ + σ)I − S` (the Rodrigues form without the division). It vanishes when the
+//!    rotation is near 180° (scalar part → 0). Since `adj(λ_max I − K) = f′(λ_max) q̄q̄ᵀ`, the
+//!    scalar part is known before solving: `q₄² = det M / f′(λ_max)`. When `q₄² < ¼` the
+//!    reference frame is rotated by 180° about the axis `k` that maximises the new scalar part
+//!    (`det M` in that frame, which is `f′ q_k²`), solved there, and rotated back. The chosen
+//!    frame always has `|q₄| ≥ ½`, so no attitude is less accurate than another.
+
+use super::covariance;
+use super::wahba::{self, Profile};
+use super::{AttitudeError, AttitudeSolution, Observation, canonical, hamilton_from_shuster};
+use crate::math::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+
+/// Newton iterations allowed. From `λ₀` the iteration at worst halves its distance to a nearly
+/// double root each step until it is within the eigenvalue gap, so `log2(λ₀ / gap)` plus a few
+/// quadratic steps: under 60 for any gap the degeneracy test below lets through.
+pub const MAX_NEWTON_ITERATIONS: u32 = 100;
+
+/// Convergence: a Newton step this small (relative to `λ₀`) leaves `λ_max` at rounding level.
+const NEWTON_STEP_TOLERANCE: f64 = 4.0 * f64::EPSILON;
+
+/// `f′(λ_max)` is the product of the three gaps from `λ_max` to the other eigenvalues of `K`
+/// (relative to `λ₀³`). Below this the largest eigenvalue is repeated to rounding and the
+/// attitude is not determined.
+const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
+
+/// The quartic `f(λ) = det(λI − K)` in Shuster's coefficients.
+#[derive(Clone, Copy, Debug)]
+struct Characteristic {
+    a: f64,
+    b: f64,
+    c: f64,
+    d: f64,
+    sigma: f64,
+}
+
+impl Characteristic {
+    fn new(bm: &Matrix3<f64>) -> Self {
+        let s = bm + bm.transpose();
+        let sigma = bm.trace();
+        let z = wahba::z_vector(bm);
+        let kappa = s[(0, 0)] * s[(1, 1)] - s[(0, 1)] * s[(0, 1)] + s[(0, 0)] * s[(2, 2)]
+            - s[(0, 2)] * s[(0, 2)]
+            + s[(1, 1)] * s[(2, 2)]
+            - s[(1, 2)] * s[(1, 2)];
+        let delta = wahba::det_sym(&s);
+        let sz = s * z;
+        Self {
+            a: sigma * sigma - kappa,
+            b: sigma * sigma + z.norm_squared(),
+            c: delta + z.dot(&sz),
+            d: sz.norm_squared(),
+            sigma,
+        }
+    }
+
+    /// `(f(λ), f′(λ))`, factored (Cheng & Shuster): never expand `(λ² − a)(λ² − b)`.
+    #[inline]
+    fn eval(&self, lambda: f64) -> (f64, f64) {
+        let l2 = lambda * lambda;
+        let u = l2 - self.a;
+        let v = l2 - self.b;
+        let f = u * v - self.c * (lambda - self.sigma) - self.d;
+        let fp = 2.0 * lambda * (u + v) - self.c;
+        (f, fp)
+    }
+}
+
+/// The largest root of the characteristic equation, with the slope there and the number of
+/// Newton steps taken.
+fn lambda_max(p: &Profile, n: usize) -> Result<(f64, f64, u32), AttitudeError> {
+    let ch = Characteristic::new(&p.b);
+    let mut lambda = if n == 2 {
+        p.pair.lambda_max()
+    } else {
+        p.lambda0
+    };
+    let mut iterations = 0;
+    loop {
+        let (f, fp) = ch.eval(lambda);
+        if !(fp > DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0) {
+            return Err(if fp.is_finite() {
+                AttitudeError::IndeterminateAttitude
+            } else {
+                AttitudeError::NoConvergence
+            });
+        }
+        let step = f / fp;
+        lambda -= step;
+        iterations += 1;
+        if !lambda.is_finite() {
+            return Err(AttitudeError::NoConvergence);
+        }
+        if step.abs() <= NEWTON_STEP_TOLERANCE * p.lambda0 {
+            let (_, fp) = ch.eval(lambda);
+            if !(fp > DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0) {
+                return Err(AttitudeError::IndeterminateAttitude);
+            }
+            return Ok((lambda, fp, iterations));
+        }
+        if iterations >= MAX_NEWTON_ITERATIONS {
+            return Err(AttitudeError::NoConvergence);
+        }
+    }
+}
+
+/// `B` in the reference frame rotated by 180° about axis `k` (`r′ = T_k r`, `T_k = 2e_ke_kᵀ − I`):
+/// `B T_k`, i.e. the columns other than `k` negated.
+#[inline]
+fn rotated_profile(b: &Matrix3<f64>, k: usize) -> Matrix3<f64> {
+    let mut out = -b;
+    out.set_column(k, &b.column(k));
+    out
+}
+
+/// `M = (λ + tr B)I − (B + Bᵀ)`, whose determinant is `f′ q₄²` at `λ_max`.
+#[inline]
+fn rodrigues_matrix(b: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
+    let mut m = -(b + b.transpose());
+    let shift = lambda + b.trace();
+    for i in 0..3 {
+        m[(i, i)] += shift;
+    }
+    m
+}
+
+/// The Shuster quaternion `(adj(M) z, det M)` (unnormalised) of the frame with profile `b`.
+#[inline]
+fn unnormalised_quaternion(b: &Matrix3<f64>, lambda: f64) -> [f64; 4] {
+    let m = rodrigues_matrix(b, lambda);
+    let x = wahba::adjugate_sym(&m) * wahba::z_vector(b);
+    [x.x, x.y, x.z, wahba::det_sym(&m)]
+}
+
+/// The attitude quaternion `ned_from_body`, choosing the best-conditioned frame.
+fn quaternion(b: &Matrix3<f64>, lambda: f64, slope: f64) -> Result<UnitQuaternion<f64>, AttitudeError> {
+    let gamma = wahba::det_sym(&rodrigues_matrix(b, lambda));
+    // q₄² = γ / f′: accept the unrotated frame if |q₄| ≥ ½.
+    let (frame, frame_b) = if gamma >= 0.25 * slope {
+        (None, *b)
+    } else {
+        let mut best = (None, gamma, *b);
+        for k in 0..3 {
+            let bk = rotated_profile(b, k);
+            let gk = wahba::det_sym(&rodrigues_matrix(&bk, lambda));
+            if gk > best.1 {
+                best = (Some(k), gk, bk);
+            }
+        }
+        (best.0, best.2)
+    };
+    let q_frame = hamilton_from_shuster(unnormalised_quaternion(&frame_b, lambda))
+        .ok_or(AttitudeError::IndeterminateAttitude)?;
+    let q = match frame {
+        None => q_frame,
+        Some(k) => {
+            // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign.
+            let mut axis = Vector3::zeros();
+            axis[k] = 1.0;
+            let flip = UnitQuaternion::new_unchecked(Quaternion::from_parts(0.0, axis));
+            flip * q_frame
+        }
+    };
+    Ok(canonical(q))
+}
+
+/// QUEST for two or more weighted vector observations: the optimal attitude (Wahba's problem),
+/// `λ_max`, the loss and the covariance of the attitude error.
+///
+/// Errors: fewer than two observations, a zero or non-finite vector, a non-positive or
+/// non-finite weight or σ, all body (or all reference) vectors parallel, or an attitude that the
+/// data do not determine ([`AttitudeError::IndeterminateAttitude`]). Never panics, never
+/// allocates.
+pub fn quest(observations: &[Observation]) -> Result<AttitudeSolution, AttitudeError> {
+    let p = wahba::profile(observations)?;
+    let (lambda, slope, iterations) = lambda_max(&p, observations.len())?;
+    let q = quaternion(&p.b, lambda, slope)?;
+    Ok(AttitudeSolution {
+        ned_from_body: q,
+        lambda_max: lambda * p.weight_scale,
+        loss: (p.lambda0 - lambda).max(0.0) * p.weight_scale,
+        covariance_rad2: covariance::from_profile(&p)?,
+        iterations,
+    })
+}
