@@ -33,7 +33,9 @@
 #[cfg(not(any(feature = "std", feature = "libm")))]
 compile_error!("adsim-core needs the `std` or the `libm` feature");
 
+pub mod attitude;
 pub mod float;
 pub mod math;
-pub mod attitude;
-pub use attitude::{AttitudeError, AttitudeSolution, Euler, Observation, q_method, quest, two_observation};
+pub use attitude::{
+    AttitudeError, AttitudeSolution, Euler, Observation, q_method, quest, two_observation,
+};

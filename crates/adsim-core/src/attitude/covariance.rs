@@ -17,17 +17,16 @@ use crate::math::Matrix3;
 pub(crate) fn from_profile(p: &Profile) -> Result<Matrix3<f64>, AttitudeError> {
     // F is symmetric positive definite once the body vectors are not all parallel, which the
     // profile has checked; a failed inverse can only mean that check's threshold was too lax.
-    let f_inv = p
-        .f
-        .try_inverse()
-        .ok_or(AttitudeError::ParallelObservations)?;
+    let f_inv =
+        p.f.try_inverse()
+            .ok_or(AttitudeError::ParallelObservations)?;
     let cov = f_inv * p.g * f_inv;
-    let cov = (cov + cov.transpose()) * (0.5 * p.sigma_scale * p.sigma_scale);
-    if cov.iter().all(|x| x.is_finite()) {
-        Ok(cov)
-    } else {
-        Err(AttitudeError::ParallelObservations)
+    if !cov.iter().all(|x| x.is_finite()) {
+        return Err(AttitudeError::ParallelObservations);
     }
+    // Scaled twice rather than by σ_max² so that a σ near f64::MAX gives ∞ where the
+    // normalised covariance is non-zero and 0 where it is zero, never 0 × ∞ = NaN.
+    Ok((cov + cov.transpose()) * 0.5 * p.sigma_scale * p.sigma_scale)
 }
 
 /// The covariance of `δθ` (body frame, rad²) that [`quest`](super::quest) reports, computed

@@ -58,7 +58,10 @@ impl fmt::Display for AttitudeError {
                 write!(f, "observation {index}: body vector is zero or not finite")
             }
             Self::InvalidReference { index } => {
-                write!(f, "observation {index}: reference vector is zero or not finite")
+                write!(
+                    f,
+                    "observation {index}: reference vector is zero or not finite"
+                )
             }
             Self::ParallelObservations => f.write_str(
                 "observation vectors are all parallel or anti-parallel: attitude not observable",

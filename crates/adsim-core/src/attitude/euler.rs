@@ -115,17 +115,7 @@ pub fn euler_covariance(
     let (sr, cr) = float::sin_cos(e.roll_rad);
     let (sp, cp) = float::sin_cos(e.pitch_rad);
     let tp = sp / cp;
-    let jac = Matrix3::new(
-        1.0,
-        sr * tp,
-        cr * tp,
-        0.0,
-        cr,
-        -sr,
-        0.0,
-        sr / cp,
-        cr / cp,
-    );
+    let jac = Matrix3::new(1.0, sr * tp, cr * tp, 0.0, cr, -sr, 0.0, sr / cp, cr / cp);
     let cov = jac * covariance_rad2 * jac.transpose();
     (cov + cov.transpose()) * 0.5
 }

@@ -159,7 +159,10 @@ fn rotation_vector(q: &UnitQuaternion<f64>) -> Vector3<f64> {
 
 /// The body-frame attitude error `δθ` (rad) with `q_true = q_est ⊗ δq(δθ)`: the rotation vector
 /// of `q_est⁻¹ ⊗ q_true`, exact (not linearised), angle in `[0, π]`.
-pub fn attitude_error_rad(q_true: &UnitQuaternion<f64>, q_est: &UnitQuaternion<f64>) -> Vector3<f64> {
+pub fn attitude_error_rad(
+    q_true: &UnitQuaternion<f64>,
+    q_est: &UnitQuaternion<f64>,
+) -> Vector3<f64> {
     rotation_vector(&(q_est.inverse() * q_true))
 }
 

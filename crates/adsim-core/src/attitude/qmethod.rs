@@ -5,6 +5,7 @@
 use super::covariance;
 use super::wahba;
 use super::{AttitudeError, AttitudeSolution, Observation, canonical, hamilton_from_shuster};
+use crate::math::{Matrix4, Vector4};
 use nalgebra::SymmetricEigen;
 
 /// Jacobi/QR sweeps allowed to the symmetric eigen-solver (it needs a handful for 4×4).
@@ -25,15 +26,27 @@ pub fn q_method(observations: &[Observation]) -> Result<AttitudeSolution, Attitu
             best = i;
         }
     }
-    let lambda = eig.eigenvalues[best];
     let second = (0..4)
         .filter(|&i| i != best)
         .map(|i| eig.eigenvalues[i])
         .fold(f64::NEG_INFINITY, f64::max);
-    if !(lambda - second > DEGENERATE_GAP * p.lambda0) {
+    let gap = eig.eigenvalues[best] - second;
+    if gap.is_nan() || gap <= DEGENERATE_GAP * p.lambda0 {
         return Err(AttitudeError::IndeterminateAttitude);
     }
-    let v = eig.eigenvectors.column(best);
+    let mut v: Vector4<f64> = eig.eigenvectors.column(best).into_owned();
+    // The eigen-solver stops when off-diagonals reach about ε‖K‖, which leaves the eigenvector
+    // ε‖K‖/gap off. One step of Rayleigh-quotient (inverse) iteration brings it to rounding:
+    // the shifted matrix is singular to working precision, and its solution is the eigenvector.
+    let shift = v.dot(&(k * v));
+    let shifted = k - Matrix4::identity() * shift;
+    if let Some(x) = shifted.lu().solve(&v) {
+        let n = x.norm();
+        if n.is_finite() && n > 0.0 {
+            v = x / n;
+        }
+    }
+    let lambda = v.dot(&(k * v));
     let q = hamilton_from_shuster([v[0], v[1], v[2], v[3]]).ok_or(AttitudeError::NoConvergence)?;
     Ok(AttitudeSolution {
         ned_from_body: canonical(q),

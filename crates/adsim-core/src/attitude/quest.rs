@@ -1,13 +1,17 @@
 //! QUEST (Shuster & Oh 1981) with the robust characteristic equation of Cheng & Shuster (2007)
 //! and Shuster's method of sequential rotations.
 //!
-//! 1. `λ_max` is the largest root of `det(λI − K) = 0`, written in the partially factored form
-//!    `f(λ) = (λ² − a)(λ² − b) − c(λ − σ) − d`. Expanded, the quartic's terms of size `λ⁴`
-//!    cancel and `λ_max` loses about as many digits as the weight ratio has; factored, each
-//!    factor is small near the root and the root keeps full precision (checked up to ratios of
-//!    10⁶ against the q-method and the closed form). Newton–Raphson starts at `λ₀ = Σ aᵢ`
-//!    (or at the exact two-observation value), from above the root, where `f` is increasing and
-//!    convex, so it descends monotonically; iterations are bounded.
+//! 1. `λ_max` is the largest root of `f(λ) = det(λI − K)`. For two observations it is exact in
+//!    closed form (Shuster & Oh): `λ² = a₁² + a₂² + 2a₁a₂ cos(θ_b − θ_r)`, no iteration. For
+//!    more, Newton–Raphson starts at `λ₀ = Σ aᵢ`, above the root, where `f` is increasing and
+//!    convex, so it descends monotonically; iterations are bounded. The slope `f′` and the
+//!    value far from the root come from the quartic in Cheng & Shuster's partially factored
+//!    form `f(λ) = (λ² − a)(λ² − b) − c(λ − σ) − d` (expanded, its `λ⁴`-sized terms cancel).
+//!    Near the root the value comes from a pivoted elimination of `λI − K` instead: with
+//!    weights differing by `1/g` even the factored form is only good to an absolute `ε` (the
+//!    coefficient `c` is `O(g)` but carries the rounding of `O(1)` products), which cost the
+//!    attitude a factor `1/g²` in our tests (1e-6 rad at a ratio of 10⁶); elimination keeps
+//!    `λ_max` to rounding, and the attitude to `ε/g` like the q-method.
 //! 2. The quaternion is the fourth column of `adj(λI − K)`: `(adj(M) z, det M)` with
 //!    `M = (λ + σ)I − S` (the Rodrigues form without the division). It vanishes when the
 //!    rotation is near 180° (scalar part → 0). Since `adj(λ_max I − K) = f′(λ_max) q̄q̄ᵀ`, the
@@ -19,7 +23,7 @@
 use super::covariance;
 use super::wahba::{self, Profile};
 use super::{AttitudeError, AttitudeSolution, Observation, canonical, hamilton_from_shuster};
-use crate::math::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use crate::math::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3};
 
 /// Newton iterations allowed. From `λ₀` the iteration at worst halves its distance to a nearly
 /// double root each step until it is within the eigenvalue gap, so `log2(λ₀ / gap)` plus a few
@@ -76,42 +80,100 @@ impl Characteristic {
     }
 }
 
-/// The largest root of the characteristic equation, with the slope there and the number of
-/// Newton steps taken.
-fn lambda_max(p: &Profile, n: usize) -> Result<(f64, f64, u32), AttitudeError> {
-    let ch = Characteristic::new(&p.b);
-    let mut lambda = if n == 2 {
-        p.pair.lambda_max()
-    } else {
-        p.lambda0
-    };
-    let mut iterations = 0;
-    loop {
-        let (f, fp) = ch.eval(lambda);
-        if !(fp > DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0) {
-            return Err(if fp.is_finite() {
-                AttitudeError::IndeterminateAttitude
-            } else {
-                AttitudeError::NoConvergence
-            });
+/// `det(λI − K)` by Gaussian elimination with partial pivoting. Near `λ_max` the matrix has a
+/// tiny singular value (the distance to the root) and, for very unequal weights, a small one
+/// (the eigenvalue gap `g`); elimination is backward stable, so the value's error is about
+/// `ε·g`, and the root's `ε`. The quartic's coefficients cannot do that: `c = det S + zᵀSz`
+/// vanishes for a single observation, and is `O(g)` with an absolute error `ε` when the
+/// weights differ by `1/g`, which costs `λ_max` (and the attitude) a factor `1/g` of accuracy.
+fn characteristic_determinant(k: &Matrix4<f64>, lambda: f64) -> f64 {
+    let mut m = [[0.0_f64; 4]; 4];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            *x = -k[(i, j)];
         }
-        let step = f / fp;
-        lambda -= step;
-        iterations += 1;
-        if !lambda.is_finite() {
-            return Err(AttitudeError::NoConvergence);
-        }
-        if step.abs() <= NEWTON_STEP_TOLERANCE * p.lambda0 {
-            let (_, fp) = ch.eval(lambda);
-            if !(fp > DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0) {
-                return Err(AttitudeError::IndeterminateAttitude);
+        row[i] += lambda;
+    }
+    let mut det = 1.0;
+    for col in 0..4 {
+        let mut pivot = col;
+        for r in col + 1..4 {
+            if m[r][col].abs() > m[pivot][col].abs() {
+                pivot = r;
             }
-            return Ok((lambda, fp, iterations));
         }
-        if iterations >= MAX_NEWTON_ITERATIONS {
-            return Err(AttitudeError::NoConvergence);
+        if m[pivot][col] == 0.0 {
+            return 0.0;
+        }
+        if pivot != col {
+            m.swap(pivot, col);
+            det = -det;
+        }
+        let p = m[col][col];
+        det *= p;
+        let (top, bottom) = m.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for row in bottom.iter_mut() {
+            let factor = row[col] / p;
+            for (x, y) in row.iter_mut().zip(pivot_row.iter()).skip(col + 1) {
+                *x -= factor * y;
+            }
         }
     }
+    det
+}
+
+/// The largest root of the characteristic equation, with the slope there and the number of
+/// Newton steps taken (0 for two observations, whose `λ_max` is exact in closed form).
+fn lambda_max(p: &Profile, n: usize) -> Result<(f64, f64, u32), AttitudeError> {
+    let ch = Characteristic::new(&p.b);
+    let degenerate = DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0;
+    if n == 2 {
+        let lambda = p.pair.lambda_max();
+        let (_, fp) = ch.eval(lambda);
+        if fp.is_nan() || fp <= degenerate {
+            return Err(AttitudeError::IndeterminateAttitude);
+        }
+        return Ok((lambda, fp, 0));
+    }
+    let k = wahba::davenport_matrix(&p.b);
+    let mut lambda = p.lambda0;
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < MAX_NEWTON_ITERATIONS {
+        let (f_quartic, fp) = ch.eval(lambda);
+        if fp.is_nan() || fp <= degenerate {
+            break;
+        }
+        // Far from the root the factored quartic is accurate enough and cheaper.
+        let f = if f_quartic.abs() > 1e-3 * fp * p.lambda0 {
+            f_quartic
+        } else {
+            characteristic_determinant(&k, lambda)
+        };
+        let step = f / fp;
+        iterations += 1;
+        if !step.is_finite() {
+            return Err(AttitudeError::NoConvergence);
+        }
+        // From above the root the iteration descends; a non-positive step is rounding.
+        if step <= NEWTON_STEP_TOLERANCE * p.lambda0 {
+            if step > 0.0 {
+                lambda -= step;
+            }
+            converged = true;
+            break;
+        }
+        lambda -= step;
+    }
+    let (_, fp) = ch.eval(lambda);
+    if fp.is_nan() || fp <= degenerate {
+        return Err(AttitudeError::IndeterminateAttitude);
+    }
+    if !converged {
+        return Err(AttitudeError::NoConvergence);
+    }
+    Ok((lambda, fp, iterations))
 }
 
 /// `B` in the reference frame rotated by 180° about axis `k` (`r′ = T_k r`, `T_k = 2e_ke_kᵀ − I`):
@@ -143,7 +205,11 @@ fn unnormalised_quaternion(b: &Matrix3<f64>, lambda: f64) -> [f64; 4] {
 }
 
 /// The attitude quaternion `ned_from_body`, choosing the best-conditioned frame.
-fn quaternion(b: &Matrix3<f64>, lambda: f64, slope: f64) -> Result<UnitQuaternion<f64>, AttitudeError> {
+fn quaternion(
+    b: &Matrix3<f64>,
+    lambda: f64,
+    slope: f64,
+) -> Result<UnitQuaternion<f64>, AttitudeError> {
     let gamma = wahba::det_sym(&rodrigues_matrix(b, lambda));
     // q₄² = γ / f′: accept the unrotated frame if |q₄| ≥ ½.
     let (frame, frame_b) = if gamma >= 0.25 * slope {

@@ -52,7 +52,7 @@ pub fn two_observation(observations: &[Observation; 2]) -> Result<AttitudeSoluti
     }
     let beta = r3.dot(&beta_vec);
     let gamma = float::hypot(alpha, beta);
-    if !(gamma > 0.0) {
+    if gamma.is_nan() || gamma <= 0.0 {
         return Err(AttitudeError::IndeterminateAttitude);
     }
     // cos(φ/2), sin(φ/2) of φ = atan2(β, α), each from the branch without cancellation.
