@@ -385,7 +385,8 @@ fn weights_matter_only_through_their_ratios() {
             ..o
         });
         let t = quest(&scaled).unwrap();
-        assert!(angle_between(&s.ned_from_body, &t.ned_from_body) <= 1e-15);
+        // Rounding of the normalised weights only (a·(1/a_max) is not exactly a/a_max).
+        assert!(angle_between(&s.ned_from_body, &t.ned_from_body) <= 1e-14);
         assert!(
             ((t.lambda_max / k) - s.lambda_max).abs() <= 1e-14 * s.lambda_max,
             "k = {k:e}"
@@ -420,7 +421,11 @@ fn covariance_reduces_to_the_inverse_information_for_optimal_weights_and_exceeds
             .collect();
         let p_opt = optimal_covariance(&obs);
         let p = quest_covariance(&obs).unwrap();
-        assert!((p - p_opt).norm() <= 1e-10 * p_opt.norm(), "{p} vs {p_opt}");
+        // Two inversions of the same matrix agree to rounding × its condition number.
+        let eig = p_opt.symmetric_eigen().eigenvalues;
+        let cond = eig.max() / eig.min();
+        let tol = 64.0 * f64::EPSILON * cond;
+        assert!((p - p_opt).norm() <= tol * p_opt.norm(), "{p} vs {p_opt} (cond {cond:e})");
         // Any other weights: P − P_opt is positive semi-definite (Gauss–Markov).
         let other: Vec<_> = obs
             .iter()

@@ -14,19 +14,35 @@ use super::{AttitudeError, Observation};
 use crate::math::Matrix3;
 
 /// The normalised profile's covariance, scaled back to the caller's σ.
+#[inline]
 pub(crate) fn from_profile(p: &Profile) -> Result<Matrix3<f64>, AttitudeError> {
     // F is symmetric positive definite once the body vectors are not all parallel, which the
-    // profile has checked; a failed inverse can only mean that check's threshold was too lax.
-    let f_inv =
-        p.f.try_inverse()
-            .ok_or(AttitudeError::ParallelObservations)?;
-    let cov = f_inv * p.g * f_inv;
+    // profile has checked; P = adj F · G · adj F / det² (one division).
+    let adj = wahba::adjugate_sym(&p.f);
+    let det = p.f[(0, 0)] * adj[(0, 0)] + p.f[(0, 1)] * adj[(1, 0)] + p.f[(0, 2)] * adj[(2, 0)];
+    if det.is_nan() || det <= 0.0 {
+        return Err(AttitudeError::ParallelObservations);
+    }
+    let h = adj * p.g;
+    let sym = |i: usize, j: usize| {
+        h[(i, 0)] * adj[(0, j)] + h[(i, 1)] * adj[(1, j)] + h[(i, 2)] * adj[(2, j)]
+    };
+    let (p00, p01, p02, p11, p12, p22) = (
+        sym(0, 0),
+        sym(0, 1),
+        sym(0, 2),
+        sym(1, 1),
+        sym(1, 2),
+        sym(2, 2),
+    );
+    let inv_det = 1.0 / det;
+    let cov = Matrix3::new(p00, p01, p02, p01, p11, p12, p02, p12, p22) * (inv_det * inv_det);
     if !cov.iter().all(|x| x.is_finite()) {
         return Err(AttitudeError::ParallelObservations);
     }
     // Scaled twice rather than by σ_max² so that a σ near f64::MAX gives ∞ where the
     // normalised covariance is non-zero and 0 where it is zero, never 0 × ∞ = NaN.
-    Ok((cov + cov.transpose()) * 0.5 * p.sigma_scale * p.sigma_scale)
+    Ok(cov * p.sigma_scale * p.sigma_scale)
 }
 
 /// The covariance of `δθ` (body frame, rad²) that [`quest`](super::quest) reports, computed

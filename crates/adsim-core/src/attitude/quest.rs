@@ -126,16 +126,15 @@ fn characteristic_determinant(k: &Matrix4<f64>, lambda: f64) -> f64 {
 /// The largest root of the characteristic equation, with the slope there and the number of
 /// Newton steps taken (0 for two observations, whose `λ_max` is exact in closed form).
 fn lambda_max(p: &Profile, n: usize) -> Result<(f64, f64, u32), AttitudeError> {
-    let ch = Characteristic::new(&p.b);
     let degenerate = DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0;
     if n == 2 {
-        let lambda = p.pair.lambda_max();
-        let (_, fp) = ch.eval(lambda);
+        let (lambda, fp) = p.pair.lambda_max_and_slope();
         if fp.is_nan() || fp <= degenerate {
             return Err(AttitudeError::IndeterminateAttitude);
         }
         return Ok((lambda, fp, 0));
     }
+    let ch = Characteristic::new(&p.b);
     let k = wahba::davenport_matrix(&p.b);
     let mut lambda = p.lambda0;
     let mut iterations = 0;
@@ -196,12 +195,19 @@ fn rodrigues_matrix(b: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
     m
 }
 
-/// The Shuster quaternion `(adj(M) z, det M)` (unnormalised) of the frame with profile `b`.
+/// `adj(λI − K)_kk` for `k` in x, y, z: the principal minor of `λI − K` without row and column
+/// `k`, which is `f′ q_k²` at `λ_max` and equals `det M` in the frame rotated by 180° about `k`.
 #[inline]
-fn unnormalised_quaternion(b: &Matrix3<f64>, lambda: f64) -> [f64; 4] {
-    let m = rodrigues_matrix(b, lambda);
-    let x = wahba::adjugate_sym(&m) * wahba::z_vector(b);
-    [x.x, x.y, x.z, wahba::det_sym(&m)]
+fn principal_minor(m: &Matrix3<f64>, z: &Vector3<f64>, lambda_minus_sigma: f64, k: usize) -> f64 {
+    let (i, j) = match k {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    };
+    let (mii, mij, mjj) = (m[(i, i)], m[(i, j)], m[(j, j)]);
+    let (zi, zj) = (z[i], z[j]);
+    lambda_minus_sigma * (mii * mjj - mij * mij)
+        - (zi * zi * mjj - 2.0 * zi * zj * mij + zj * zj * mii)
 }
 
 /// The attitude quaternion `ned_from_body`, choosing the best-conditioned frame.
@@ -210,34 +216,43 @@ fn quaternion(
     lambda: f64,
     slope: f64,
 ) -> Result<UnitQuaternion<f64>, AttitudeError> {
-    let gamma = wahba::det_sym(&rodrigues_matrix(b, lambda));
-    // q₄² = γ / f′: accept the unrotated frame if |q₄| ≥ ½.
-    let (frame, frame_b) = if gamma >= 0.25 * slope {
-        (None, *b)
-    } else {
-        let mut best = (None, gamma, *b);
-        for k in 0..3 {
-            let bk = rotated_profile(b, k);
-            let gk = wahba::det_sym(&rodrigues_matrix(&bk, lambda));
-            if gk > best.1 {
-                best = (Some(k), gk, bk);
-            }
+    let m = rodrigues_matrix(b, lambda);
+    let gamma = wahba::det_sym(&m);
+    // q₄² = γ / f′: keep the unrotated frame if |q₄| ≥ ½.
+    if gamma >= 0.25 * slope {
+        let x = wahba::adjugate_sym(&m) * wahba::z_vector(b);
+        let q = hamilton_from_shuster([x.x, x.y, x.z, gamma])
+            .ok_or(AttitudeError::IndeterminateAttitude)?;
+        return Ok(canonical(q));
+    }
+    let z = wahba::z_vector(b);
+    let lambda_minus_sigma = lambda - b.trace();
+    let mut best = (0, principal_minor(&m, &z, lambda_minus_sigma, 0));
+    for k in 1..3 {
+        let g = principal_minor(&m, &z, lambda_minus_sigma, k);
+        if g > best.1 {
+            best.1 = g;
+            best.0 = k;
         }
-        (best.0, best.2)
-    };
-    let q_frame = hamilton_from_shuster(unnormalised_quaternion(&frame_b, lambda))
+    }
+    if best.1 <= gamma {
+        // Only when all four are rounding noise, i.e. a degenerate λ_max.
+        let x = wahba::adjugate_sym(&m) * z;
+        let q = hamilton_from_shuster([x.x, x.y, x.z, gamma])
+            .ok_or(AttitudeError::IndeterminateAttitude)?;
+        return Ok(canonical(q));
+    }
+    let k = best.0;
+    let bk = rotated_profile(b, k);
+    let mk = rodrigues_matrix(&bk, lambda);
+    let x = wahba::adjugate_sym(&mk) * wahba::z_vector(&bk);
+    let q_frame = hamilton_from_shuster([x.x, x.y, x.z, wahba::det_sym(&mk)])
         .ok_or(AttitudeError::IndeterminateAttitude)?;
-    let q = match frame {
-        None => q_frame,
-        Some(k) => {
-            // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign.
-            let mut axis = Vector3::zeros();
-            axis[k] = 1.0;
-            let flip = UnitQuaternion::new_unchecked(Quaternion::from_parts(0.0, axis));
-            flip * q_frame
-        }
-    };
-    Ok(canonical(q))
+    // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign.
+    let mut axis = Vector3::zeros();
+    axis[k] = 1.0;
+    let flip = UnitQuaternion::new_unchecked(Quaternion::from_parts(0.0, axis));
+    Ok(canonical(flip * q_frame))
 }
 
 /// QUEST for two or more weighted vector observations: the optimal attitude (Wahba's problem),

@@ -40,15 +40,20 @@ fn base_rotation(u: &Vector3<f64>, v: &Vector3<f64>) -> UnitQuaternion<f64> {
 pub fn two_observation(observations: &[Observation; 2]) -> Result<AttitudeSolution, AttitudeError> {
     let p = wahba::profile(observations)?;
     let pair = p.pair;
-    let b3 = unit(&pair.b[0].cross(&pair.b[1])).ok_or(AttitudeError::ParallelObservations)?;
-    let r3 = unit(&pair.r[0].cross(&pair.r[1])).ok_or(AttitudeError::ParallelObservations)?;
+    let unit_or = |v: &Vector3<f64>| unit(v).ok_or(AttitudeError::ParallelObservations);
+    let (b, r) = (
+        [unit_or(&pair.b[0])?, unit_or(&pair.b[1])?],
+        [unit_or(&pair.r[0])?, unit_or(&pair.r[1])?],
+    );
+    let b3 = unit_or(&b[0].cross(&b[1]))?;
+    let r3 = unit_or(&r[0].cross(&r[1]))?;
     let q0 = base_rotation(&b3, &r3);
     let mut alpha = 0.0;
     let mut beta_vec = Vector3::zeros();
     for i in 0..2 {
-        let bi = q0 * pair.b[i];
-        alpha += pair.a[i] * pair.r[i].dot(&bi);
-        beta_vec += bi.cross(&pair.r[i]) * pair.a[i];
+        let bi = q0 * b[i];
+        alpha += pair.a[i] * r[i].dot(&bi);
+        beta_vec += bi.cross(&r[i]) * pair.a[i];
     }
     let beta = r3.dot(&beta_vec);
     let gamma = float::hypot(alpha, beta);

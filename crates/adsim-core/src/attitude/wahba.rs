@@ -14,7 +14,7 @@ use crate::math::{Matrix3, Matrix4, Vector3};
 pub(crate) fn unit(v: &Vector3<f64>) -> Option<Vector3<f64>> {
     let n2 = v.norm_squared();
     if n2.is_finite() && n2 >= f64::MIN_POSITIVE {
-        return Some(v / float::sqrt(n2));
+        return Some(v * (1.0 / float::sqrt(n2)));
     }
     // Slow path: components so large that |v|² overflows, or so small that it underflows.
     let m = v.amax();
@@ -22,29 +22,54 @@ pub(crate) fn unit(v: &Vector3<f64>) -> Option<Vector3<f64>> {
         return None;
     }
     let w = v / m;
-    Some(w / float::sqrt(w.norm_squared()))
+    Some(w * (1.0 / float::sqrt(w.norm_squared())))
 }
 
-/// The unit vectors and (normalised) weights of the first two observations, which the
-/// two-observation closed forms use.
+/// `v` rescaled (if need be) so that `|v|²` is far from overflow and underflow, with `|v|²`;
+/// `None` for a zero or non-finite `v`. Only directions matter to the solvers.
+#[inline]
+fn tame(v: &Vector3<f64>) -> Option<(Vector3<f64>, f64)> {
+    const SAFE: core::ops::RangeInclusive<f64> = 1e-100..=1e100;
+    let n2 = v.norm_squared();
+    if SAFE.contains(&n2) {
+        return Some((*v, n2));
+    }
+    let m = v.amax();
+    if !m.is_finite() || m == 0.0 || !(v.x.is_finite() && v.y.is_finite() && v.z.is_finite()) {
+        return None;
+    }
+    let w = v * (1.0 / m);
+    Some((w, w.norm_squared()))
+}
+
+/// The first two observations as given (possibly rescaled, not normalised), with
+/// `inv = 1/(|bᵢ| |rᵢ|)` and the (normalised) weights: what the two-observation closed forms use.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Pair {
     pub b: [Vector3<f64>; 2],
     pub r: [Vector3<f64>; 2],
+    pub inv: [f64; 2],
     pub a: [f64; 2],
+    /// `b₁ × b₂` and `r₁ × r₂` (of the vectors as stored).
+    pub b_cross: Vector3<f64>,
+    pub r_cross: Vector3<f64>,
 }
 
 impl Pair {
     /// λ_max of two observations in closed form:
-    /// `λ² = a₁² + a₂² + 2a₁a₂ cos(θ_b − θ_r)`, `θ` the angle between the two vectors of a frame.
-    pub(crate) fn lambda_max(&self) -> f64 {
-        let cos_b = self.b[0].dot(&self.b[1]);
-        let cos_r = self.r[0].dot(&self.r[1]);
-        let sin_b = self.b[0].cross(&self.b[1]).norm();
-        let sin_r = self.r[0].cross(&self.r[1]).norm();
+    /// `λ² = a₁² + a₂² + 2a₁a₂ cos(θ_b − θ_r)`, `θ` the angle between the two vectors of a frame;
+    /// with the slope of the characteristic polynomial there. The spectrum of `K` is
+    /// `±λ₊, ±λ₋` with `λ₊² − λ₋² = 4a₁a₂ sin θ_b sin θ_r`, so
+    /// `f′(λ₊) = 2λ₊(λ₊² − λ₋²)`.
+    #[inline]
+    pub(crate) fn lambda_max_and_slope(&self) -> (f64, f64) {
+        let norm = self.inv[0] * self.inv[1];
+        let cos_cos = self.b[0].dot(&self.b[1]) * self.r[0].dot(&self.r[1]) * norm;
+        let sin_sin = float::sqrt(self.b_cross.norm_squared() * self.r_cross.norm_squared()) * norm;
         let [a1, a2] = self.a;
-        let l2 = a1 * a1 + a2 * a2 + 2.0 * a1 * a2 * (cos_b * cos_r + sin_b * sin_r);
-        float::sqrt(l2.max(0.0))
+        let l2 = a1 * a1 + a2 * a2 + 2.0 * a1 * a2 * (cos_cos + sin_sin);
+        let lambda = float::sqrt(l2.max(0.0));
+        (lambda, 8.0 * lambda * a1 * a2 * sin_sin)
     }
 }
 
@@ -67,7 +92,39 @@ pub(crate) struct Profile {
     pub pair: Pair,
 }
 
+/// `Σ cᵢ vᵢvᵢᵀ` kept as its six distinct entries `[xx, xy, xz, yy, yz, zz]`.
+#[inline]
+fn add_outer_sym(acc: &mut [f64; 6], v: &Vector3<f64>, c: f64) {
+    let cv = v * c;
+    acc[0] += cv.x * v.x;
+    acc[1] += cv.x * v.y;
+    acc[2] += cv.x * v.z;
+    acc[3] += cv.y * v.y;
+    acc[4] += cv.y * v.z;
+    acc[5] += cv.z * v.z;
+}
+
+/// `t I − Σ` from the six entries of a symmetric `Σ`.
+#[inline]
+fn shifted_sym(t: f64, m: &[f64; 6]) -> Matrix3<f64> {
+    Matrix3::new(
+        t - m[0],
+        -m[1],
+        -m[2],
+        -m[1],
+        t - m[3],
+        -m[4],
+        -m[2],
+        -m[4],
+        t - m[5],
+    )
+}
+
 /// Validate `observations` and form the sums every solver needs, without allocating.
+///
+/// Vectors are not normalised one by one: with `inv = 1/(|b||r|)` (one square root and one
+/// division per observation), `B` takes `a·inv·b rᵀ` and `F`, `G` take `bbᵀ/|b|² = inv²|r|² bbᵀ`.
+#[inline]
 pub(crate) fn profile(observations: &[Observation]) -> Result<Profile, AttitudeError> {
     if observations.len() < 2 {
         return Err(AttitudeError::TooFewObservations {
@@ -87,50 +144,67 @@ pub(crate) fn profile(observations: &[Observation]) -> Result<Profile, AttitudeE
         weight_scale = weight_scale.max(o.weight);
         sigma_scale = sigma_scale.max(o.sigma_rad);
     }
+    let inv_weight_scale = 1.0 / weight_scale;
+    let inv_sigma_scale = 1.0 / sigma_scale;
 
     let mut b = Matrix3::zeros();
-    let mut f = Matrix3::zeros();
-    let mut g = Matrix3::zeros();
+    let mut bbt_a = [0.0; 6];
+    let mut bbt_g = [0.0; 6];
     let mut lambda0 = 0.0;
-    let mut first = (Vector3::zeros(), Vector3::zeros());
+    let mut g_sum = 0.0;
     let mut pair = Pair {
         b: [Vector3::zeros(); 2],
         r: [Vector3::zeros(); 2],
+        inv: [0.0; 2],
         a: [0.0; 2],
+        b_cross: Vector3::zeros(),
+        r_cross: Vector3::zeros(),
     };
+    let mut first_inv_norm2 = (0.0, 0.0);
     // Largest sin² of the angle between the first vector of a frame and any other.
     let mut spread_b = 0.0_f64;
     let mut spread_r = 0.0_f64;
     for (index, o) in observations.iter().enumerate() {
-        let bi = unit(&o.body).ok_or(AttitudeError::InvalidVector { index })?;
-        let ri = unit(&o.reference).ok_or(AttitudeError::InvalidReference { index })?;
-        let a = o.weight / weight_scale;
-        let s = o.sigma_rad / sigma_scale;
-        if index == 0 {
-            first = (bi, ri);
-        } else {
-            spread_b = spread_b.max(first.0.cross(&bi).norm_squared());
-            spread_r = spread_r.max(first.1.cross(&ri).norm_squared());
-        }
+        let (bi, nb) = tame(&o.body).ok_or(AttitudeError::InvalidVector { index })?;
+        let (ri, nr) = tame(&o.reference).ok_or(AttitudeError::InvalidReference { index })?;
+        let inv = 1.0 / float::sqrt(nb * nr);
+        let inv2 = inv * inv;
+        let (inv_nb, inv_nr) = (inv2 * nr, inv2 * nb);
+        let a = o.weight * inv_weight_scale;
+        let s = o.sigma_rad * inv_sigma_scale;
         if index < 2 {
             pair.b[index] = bi;
             pair.r[index] = ri;
+            pair.inv[index] = inv;
             pair.a[index] = a;
         }
-        b += (bi * a) * ri.transpose();
-        let perp = Matrix3::identity() - bi * bi.transpose();
-        f += perp * a;
-        g += perp * (a * a * s * s);
+        if index == 0 {
+            first_inv_norm2 = (inv_nb, inv_nr);
+        } else {
+            let cb = pair.b[0].cross(&bi);
+            let cr = pair.r[0].cross(&ri);
+            spread_b = spread_b.max(cb.norm_squared() * first_inv_norm2.0 * inv_nb);
+            spread_r = spread_r.max(cr.norm_squared() * first_inv_norm2.1 * inv_nr);
+            if index == 1 {
+                pair.b_cross = cb;
+                pair.r_cross = cr;
+            }
+        }
+        b += (bi * (a * inv)) * ri.transpose();
+        let g = a * a * s * s;
+        add_outer_sym(&mut bbt_a, &bi, a * inv_nb);
+        add_outer_sym(&mut bbt_g, &bi, g * inv_nb);
         lambda0 += a;
+        g_sum += g;
     }
     let min2 = PARALLEL_SIN_MIN * PARALLEL_SIN_MIN;
-    if spread_b < min2 || spread_r < min2 {
+    if spread_b.is_nan() || spread_r.is_nan() || spread_b < min2 || spread_r < min2 {
         return Err(AttitudeError::ParallelObservations);
     }
     Ok(Profile {
         b,
-        f,
-        g,
+        f: shifted_sym(lambda0, &bbt_a),
+        g: shifted_sym(g_sum, &bbt_g),
         lambda0,
         weight_scale,
         sigma_scale,
