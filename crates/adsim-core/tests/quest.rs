@@ -425,7 +425,10 @@ fn covariance_reduces_to_the_inverse_information_for_optimal_weights_and_exceeds
         let eig = p_opt.symmetric_eigen().eigenvalues;
         let cond = eig.max() / eig.min();
         let tol = 64.0 * f64::EPSILON * cond;
-        assert!((p - p_opt).norm() <= tol * p_opt.norm(), "{p} vs {p_opt} (cond {cond:e})");
+        assert!(
+            (p - p_opt).norm() <= tol * p_opt.norm(),
+            "{p} vs {p_opt} (cond {cond:e})"
+        );
         // Any other weights: P − P_opt is positive semi-definite (Gauss–Markov).
         let other: Vec<_> = obs
             .iter()
@@ -944,4 +947,41 @@ fn random_garbage_never_panics() {
             assert!(r.covariance_rad2.iter().all(|x| !x.is_nan()));
         }
     }
+}
+
+#[test]
+fn igrf_field_and_gravity_at_inpe_give_the_expected_body_readings_and_attitude() {
+    use adsim_core::geomag::{Geodetic, igrf, specific_force_at_rest_in_ned};
+    use adsim_core::time::decimal_year_from_civil;
+    let site = Geodetic {
+        lat_deg: -23.20845,
+        lon_deg: -45.86138,
+        height_m: 609.0,
+    };
+    let field = igrf(
+        &site,
+        decimal_year_from_civil(2011, 6, 1, 0, 0, 0.0).unwrap(),
+    )
+    .unwrap();
+    let m = field.in_ned_nt;
+    let f = specific_force_at_rest_in_ned(site.lat_deg, site.height_m).unwrap();
+    // São José dos Campos in 2011: total ≈ 23 045 nT (issue 2), upward (D < 0), declination < 0.
+    assert!((field.total_nt - 23_045.0).abs() < 100.0, "{field:?}");
+    assert!(m.z < 0.0 && m.y < 0.0, "{m:?}");
+    // Level, heading east: body (x fwd, y right, z down) reads (E, −N, D) and (0, 0, −g).
+    let q = quaternion_from_euler(&Euler::from_degrees(0.0, 0.0, 90.0));
+    let a = attitude_matrix(&q);
+    assert!((a * m - Vector3::new(m.y, -m.x, m.z)).norm() <= 1e-9 * m.norm());
+    assert!((a * f - Vector3::new(0.0, 0.0, f.z)).norm() <= 1e-12 && f.z < -9.78);
+    // QUEST on those readings (the paper's weights) returns heading 90°, level.
+    let obs = [
+        Observation::new(a * m, m, 0.625, 500.0 / m.norm()),
+        Observation::new(a * f, f, 0.375, 0.01),
+    ];
+    let e = quest(&obs).unwrap().euler();
+    assert!(
+        (e.heading_rad - FRAC_PI_2).abs() <= 1e-12
+            && e.roll_rad.abs() <= 1e-12
+            && e.pitch_rad.abs() <= 1e-12
+    );
 }
