@@ -18,6 +18,25 @@
 //! - Wahba's loss: `L(A) = ½ Σ aᵢ |bᵢ − A rᵢ|²` on unit vectors, minimised by the solvers;
 //!   `loss = Σ aᵢ − λ_max`.
 //! - Euler angles: see [`Euler`].
+//!
+//! # Example
+//!
+//! ```
+//! use adsim_core::attitude::{Observation, quest};
+//! use adsim_core::math::Vector3;
+//! // Level, heading east: body x = east, y = south, z = down.
+//! let mag_ned = Vector3::new(17_300.0, -6_300.0, -13_900.0); // nT
+//! let f_ned = Vector3::new(0.0, 0.0, -9.79); // m/s², at rest
+//! let obs = [
+//!     Observation::new(Vector3::new(mag_ned.y, -mag_ned.x, mag_ned.z), mag_ned, 0.625, 0.02),
+//!     Observation::new(f_ned, f_ned, 0.375, 0.01),
+//! ];
+//! let s = quest(&obs)?;
+//! assert!((s.euler().heading_rad.to_degrees() - 90.0).abs() < 1e-9);
+//! let sigma_heading_deg = s.euler_covariance_rad2()[(2, 2)].sqrt().to_degrees();
+//! assert!(sigma_heading_deg > 0.0);
+//! # Ok::<(), adsim_core::attitude::AttitudeError>(())
+//! ```
 
 mod covariance;
 mod error;
