@@ -33,11 +33,15 @@
 #[cfg(not(any(feature = "std", feature = "libm")))]
 compile_error!("adsim-core needs the `std` or the `libm` feature");
 
+pub mod attitude;
 pub mod float;
 pub mod geomag;
 pub mod math;
 pub mod time;
 
+pub use attitude::{
+    AttitudeError, AttitudeSolution, Euler, Observation, q_method, quest, two_observation,
+};
 pub use geomag::{
     Geodetic, GeomagError, MagneticField, igrf, normal_gravity_mps2, specific_force_at_rest_in_ned,
 };
