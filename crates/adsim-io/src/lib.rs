@@ -26,3 +26,7 @@
 #![deny(missing_docs)]
 
 pub mod decode;
+pub mod hmr2300;
+mod ring;
+pub mod testing;
+pub mod xbow;

@@ -1,0 +1,418 @@
+//! Framing of the 28-byte ASCII and 7-byte binary formats, with resynchronisation.
+//!
+//! At every buffer position the decoder asks two questions: do the next 28 bytes make an ASCII
+//! line (strict structure: sign, digits or leading spaces, commas at 3, 12 and 21, separator
+//! spaces, CR at 27), and do the next bytes make binary frames (CR at offset 6 of three
+//! consecutive 7-byte frames, or of one frame once the stream is locked to binary)? The two
+//! are exclusive (an ASCII line has a digit where a binary frame has its CR). When neither can
+//! still be true, one byte is dropped and the question is asked again one byte later: the
+//! smallest safe step, so a frame right after garbage is not lost. Consecutive dropped bytes
+//! make one error.
+
+use super::{Hmr2300Error, MagFrame, MagSample, OutputFormat};
+use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
+use crate::ring::Ring;
+
+/// Bytes of an ASCII sample line, CR included.
+pub const ASCII_FRAME_LEN: usize = 28;
+/// Bytes of a binary sample frame, CR included.
+pub const BINARY_FRAME_LEN: usize = 7;
+/// Consecutive binary frames whose CR must line up before an unlocked decoder trusts the
+/// alignment (a data byte can be 0x0D, so one CR proves little).
+pub const BINARY_CONFIRM_FRAMES: usize = 3;
+
+const CR: u8 = b'\r';
+const LF: u8 = b'\n';
+const BUF_LEN: usize = 2 * ASCII_FRAME_LEN;
+const QUEUE_LEN: usize = 8;
+
+type Item = Result<MagFrame, Hmr2300Error>;
+
+#[derive(Copy, Clone, Debug)]
+struct Run {
+    at_byte: u64,
+    dropped: u32,
+}
+
+/// Push-style HMR2300 decoder: ASCII or binary, recognised from the bytes (see the module
+/// docs of [`crate::hmr2300`]).
+///
+/// A LF directly after an ASCII line (a terminal program saving CR as CR LF) is taken as part
+/// of the line's terminator and counted in the frame bytes. At the end of a stream call
+/// [`Hmr2300Decoder::finish`]: it delivers binary frames still waiting for confirmation
+/// (if their CRs line up as far as the bytes go) and reports what is left as truncated.
+#[derive(Clone, Debug)]
+pub struct Hmr2300Decoder {
+    buf: [u8; BUF_LEN],
+    len: usize,
+    queue: Ring<Item, QUEUE_LEN>,
+    stats: DecodeStats,
+    binary_locked: bool,
+    ascii_locked: bool,
+    after_ascii_frame: bool,
+    run: Option<Run>,
+    overflow: u32,
+    offset: u64,
+    eof: bool,
+}
+
+impl Default for Hmr2300Decoder {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+enum Check {
+    Frame(MagSample),
+    OutOfRange { axis: u8, value: i32 },
+    Partial,
+    No,
+}
+
+enum Step {
+    Progress,
+    NeedMore,
+}
+
+impl Hmr2300Decoder {
+    /// A decoder that does not yet know the format.
+    pub const fn new() -> Self {
+        Hmr2300Decoder {
+            buf: [0; BUF_LEN],
+            len: 0,
+            queue: Ring::new(),
+            stats: DecodeStats {
+                bytes_in: 0,
+                frame_bytes: 0,
+                dropped_bytes: 0,
+                frames: 0,
+                errors: [0; 7],
+            },
+            binary_locked: false,
+            ascii_locked: false,
+            after_ascii_frame: false,
+            run: None,
+            overflow: 0,
+            offset: 0,
+            eof: false,
+        }
+    }
+
+    /// The format of the last frame delivered, if any.
+    pub fn format(&self) -> Option<OutputFormat> {
+        if self.binary_locked {
+            Some(OutputFormat::Binary)
+        } else if self.ascii_locked {
+            Some(OutputFormat::Ascii)
+        } else {
+            None
+        }
+    }
+
+    /// Ends the stream: the returned iterator yields what the held bytes still give (binary
+    /// frames short of confirmation, then a [`Hmr2300Error::Truncated`] for the rest). Run it
+    /// to its end. Bytes pushed afterwards start a new stretch of stream.
+    pub fn finish(&mut self) -> Finish<'_> {
+        self.eof = true;
+        Finish { decoder: self }
+    }
+
+    fn process(&mut self) {
+        loop {
+            if self.queue.is_full() {
+                return;
+            }
+            if self.overflow > 0 {
+                let dropped = self.overflow;
+                self.overflow = 0;
+                self.queue.push(Err(Hmr2300Error::Overflow { dropped }));
+                continue;
+            }
+            if let Step::NeedMore = self.step() {
+                return;
+            }
+        }
+    }
+
+    fn step(&mut self) -> Step {
+        if self.len == 0 {
+            if self.eof
+                && let Some(run) = self.run.take()
+            {
+                self.emit_error(Hmr2300Error::Truncated {
+                    at_byte: run.at_byte,
+                    len: run.dropped,
+                });
+                return Step::Progress;
+            }
+            return Step::NeedMore;
+        }
+        let eof = self.eof;
+        if self.after_ascii_frame && self.buf[0] == LF {
+            self.after_ascii_frame = false;
+            self.stats.frame_bytes += 1;
+            self.shift(1);
+            return Step::Progress;
+        }
+        let ascii = check_ascii(&self.buf[..self.len]);
+        match ascii {
+            Check::Frame(sample) => {
+                if self.close_run() {
+                    return Step::Progress;
+                }
+                self.deliver(sample, OutputFormat::Ascii);
+                return Step::Progress;
+            }
+            Check::OutOfRange { axis, value } => {
+                if self.close_run() {
+                    return Step::Progress;
+                }
+                let at_byte = self.offset;
+                self.stats.dropped_bytes += ASCII_FRAME_LEN as u64;
+                self.shift(ASCII_FRAME_LEN);
+                self.ascii_locked = true;
+                self.emit_error(Hmr2300Error::OutOfRange {
+                    at_byte,
+                    axis,
+                    value,
+                });
+                return Step::Progress;
+            }
+            Check::Partial | Check::No => {}
+        }
+        let confirm = if self.binary_locked {
+            1
+        } else {
+            BINARY_CONFIRM_FRAMES
+        };
+        let binary = check_binary(&self.buf[..self.len], confirm, eof);
+        if let Check::Frame(sample) = binary {
+            if self.close_run() {
+                return Step::Progress;
+            }
+            self.deliver(sample, OutputFormat::Binary);
+            return Step::Progress;
+        }
+        let undecided = matches!(ascii, Check::Partial) || matches!(binary, Check::Partial);
+        if undecided && !eof {
+            return Step::NeedMore;
+        }
+        self.drop_one()
+    }
+
+    fn deliver(&mut self, sample: MagSample, format: OutputFormat) {
+        let len = format.frame_len();
+        self.stats.frame_bytes += len as u64;
+        self.stats.frames += 1;
+        let saturated = sample.is_saturated();
+        if saturated {
+            self.stats.count_error(DecodeErrorKind::Saturation);
+        }
+        self.shift(len);
+        self.binary_locked = format == OutputFormat::Binary;
+        self.ascii_locked = format == OutputFormat::Ascii;
+        self.after_ascii_frame = self.ascii_locked;
+        self.queue.push(Ok(MagFrame {
+            sample,
+            format,
+            saturated,
+        }));
+    }
+
+    fn drop_one(&mut self) -> Step {
+        let byte = self.buf[0];
+        let at_byte = self.offset;
+        self.binary_locked = false;
+        self.stats.dropped_bytes += 1;
+        self.shift(1);
+        let run = self.run.get_or_insert(Run {
+            at_byte,
+            dropped: 0,
+        });
+        run.dropped = run.dropped.saturating_add(1);
+        if byte == CR && self.ascii_locked {
+            // While the stream is ASCII, a CR ends whatever line was being dropped.
+            let run = *run;
+            self.run = None;
+            let error = if run.dropped as usize == ASCII_FRAME_LEN {
+                Hmr2300Error::Resync {
+                    at_byte: run.at_byte,
+                    dropped: run.dropped,
+                }
+            } else {
+                Hmr2300Error::LineLength {
+                    at_byte: run.at_byte,
+                    len: run.dropped,
+                }
+            };
+            self.emit_error(error);
+        }
+        Step::Progress
+    }
+
+    /// Queues the open run of dropped bytes as one error; true if there was one.
+    fn close_run(&mut self) -> bool {
+        match self.run.take() {
+            Some(run) => {
+                self.emit_error(Hmr2300Error::Resync {
+                    at_byte: run.at_byte,
+                    dropped: run.dropped,
+                });
+                true
+            }
+            None => false,
+        }
+    }
+
+    fn emit_error(&mut self, error: Hmr2300Error) {
+        self.stats.count_error(error.kind());
+        self.after_ascii_frame = false;
+        self.queue.push(Err(error));
+    }
+
+    fn shift(&mut self, n: usize) {
+        let n = n.min(self.len);
+        self.buf.copy_within(n..self.len, 0);
+        self.len -= n;
+        self.offset += n as u64;
+    }
+}
+
+impl Decoder for Hmr2300Decoder {
+    type Frame = MagFrame;
+    type Error = Hmr2300Error;
+
+    fn push_byte(&mut self, byte: u8) {
+        self.stats.bytes_in += 1;
+        self.eof = false;
+        if self.len == BUF_LEN {
+            self.process();
+        }
+        if self.len == BUF_LEN {
+            if self.overflow == 0 {
+                self.stats.count_error(DecodeErrorKind::BufferFull);
+            }
+            self.overflow = self.overflow.saturating_add(1);
+            self.stats.dropped_bytes += 1;
+            return;
+        }
+        self.buf[self.len] = byte;
+        self.len += 1;
+        self.process();
+    }
+
+    fn poll(&mut self) -> Option<Item> {
+        if let Some(item) = self.queue.pop() {
+            return Some(item);
+        }
+        self.process();
+        self.queue.pop()
+    }
+
+    fn pending(&self) -> usize {
+        self.len
+    }
+
+    fn stats(&self) -> &DecodeStats {
+        &self.stats
+    }
+}
+
+/// The iterator of [`Hmr2300Decoder::finish`].
+pub struct Finish<'a> {
+    decoder: &'a mut Hmr2300Decoder,
+}
+
+impl Iterator for Finish<'_> {
+    type Item = Item;
+
+    fn next(&mut self) -> Option<Item> {
+        self.decoder.poll()
+    }
+}
+
+fn ascii_char_ok(i: usize, c: u8) -> bool {
+    if i == ASCII_FRAME_LEN - 1 {
+        return c == CR;
+    }
+    match i % 9 {
+        0 => c == b' ' || c == b'-',
+        3 => c == b',',
+        7 | 8 => c == b' ',
+        _ => c == b' ' || c.is_ascii_digit(),
+    }
+}
+
+fn check_ascii(b: &[u8]) -> Check {
+    let n = b.len().min(ASCII_FRAME_LEN);
+    if !b[..n].iter().enumerate().all(|(i, &c)| ascii_char_ok(i, c)) {
+        return Check::No;
+    }
+    if n < ASCII_FRAME_LEN {
+        return Check::Partial;
+    }
+    let mut counts = [0i16; 3];
+    for (axis, count) in counts.iter_mut().enumerate() {
+        let field = &b[axis * 9..axis * 9 + 7];
+        let mut value: i32 = 0;
+        let mut seen_digit = false;
+        for &c in &field[1..] {
+            match c {
+                b',' => {}
+                b' ' if !seen_digit => {}
+                b'0'..=b'9' => {
+                    seen_digit = true;
+                    value = value * 10 + i32::from(c - b'0');
+                }
+                // A space after a digit: not the unit's layout.
+                _ => return Check::No,
+            }
+        }
+        if !seen_digit {
+            return Check::No;
+        }
+        if field[0] == b'-' {
+            value = -value;
+        }
+        match i16::try_from(value) {
+            Ok(v) => *count = v,
+            Err(_) => {
+                return Check::OutOfRange {
+                    axis: axis as u8,
+                    value,
+                };
+            }
+        }
+    }
+    Check::Frame(MagSample { counts })
+}
+
+fn check_binary(b: &[u8], confirm: usize, eof: bool) -> Check {
+    for k in 0..confirm {
+        let end = k * BINARY_FRAME_LEN + BINARY_FRAME_LEN - 1;
+        if end >= b.len() {
+            // At the end of the stream, what is there must line up; one frame at least.
+            return if eof && k >= 1 {
+                break_frame(b)
+            } else if eof {
+                Check::No
+            } else {
+                Check::Partial
+            };
+        }
+        if b[end] != CR {
+            return Check::No;
+        }
+    }
+    break_frame(b)
+}
+
+fn break_frame(b: &[u8]) -> Check {
+    Check::Frame(MagSample {
+        counts: [
+            i16::from_be_bytes([b[0], b[1]]),
+            i16::from_be_bytes([b[2], b[3]]),
+            i16::from_be_bytes([b[4], b[5]]),
+        ],
+    })
+}
