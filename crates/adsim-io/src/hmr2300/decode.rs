@@ -7,7 +7,8 @@
 //! are exclusive (an ASCII line has a digit where a binary frame has its CR). When neither can
 //! still be true, one byte is dropped and the question is asked again one byte later: the
 //! smallest safe step, so a frame right after garbage is not lost. Consecutive dropped bytes
-//! make one error.
+//! make one error. While the stream is ASCII, binary frames are looked for only at the start
+//! of a line (after a CR), where a switch to binary output begins.
 
 use super::{Hmr2300Error, MagFrame, MagSample, OutputFormat};
 use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
@@ -54,6 +55,7 @@ pub struct Hmr2300Decoder {
     overflow: u32,
     offset: u64,
     eof: bool,
+    line_start: bool,
 }
 
 impl Default for Hmr2300Decoder {
@@ -95,6 +97,7 @@ impl Hmr2300Decoder {
             overflow: 0,
             offset: 0,
             eof: false,
+            line_start: true,
         }
     }
 
@@ -185,7 +188,13 @@ impl Hmr2300Decoder {
         } else {
             BINARY_CONFIRM_FRAMES
         };
-        let binary = check_binary(&self.buf[..self.len], confirm, eof);
+        // In an ASCII stream, binary output starts after the CR of the `BINARY ON` reply; a
+        // window in the middle of a line (`ARY ON` + CR) is not a frame.
+        let binary = if self.ascii_locked && !self.line_start {
+            Check::No
+        } else {
+            check_binary(&self.buf[..self.len], confirm, eof)
+        };
         if let Check::Frame(sample) = binary {
             if self.close_run() {
                 return Step::Progress;
@@ -272,6 +281,9 @@ impl Hmr2300Decoder {
 
     fn shift(&mut self, n: usize) {
         let n = n.min(self.len);
+        if n > 0 {
+            self.line_start = matches!(self.buf[n - 1], CR | LF);
+        }
         self.buf.copy_within(n..self.len, 0);
         self.len -= n;
         self.offset += n as u64;

@@ -149,6 +149,12 @@ impl Imu400Decoder {
             self.deliver();
             return true;
         }
+        if self.later_packet() {
+            // A valid 18-byte packet further on: this header was a data byte; don't wait for
+            // the bytes a longer packet would need.
+            self.drop_bytes(1, true);
+            return true;
+        }
         let mut undecided = false;
         for &l in &ALTERNATE_PACKET_LENS {
             match self.check_alternate(l) {
@@ -162,6 +168,13 @@ impl Imu400Decoder {
         }
         self.drop_bytes(1, true);
         true
+    }
+
+    fn later_packet(&self) -> bool {
+        let b = &self.buf[..self.len];
+        (1..b.len().saturating_sub(PACKET_LEN - 1)).any(|p| {
+            b[p] == HEADER && checksum(&b[p + 1..p + PACKET_LEN - 1]) == b[p + PACKET_LEN - 1]
+        })
     }
 
     fn check_alternate(&self, l: usize) -> Check {
