@@ -505,3 +505,4 @@ fn error_messages_say_what_and_where() {
     assert!(text.contains("33") && text.contains("46"), "{text}");
     assert_eq!(e.kind(), DecodeErrorKind::Length);
 }
+

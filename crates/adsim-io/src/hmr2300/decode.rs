@@ -7,8 +7,9 @@
 //! are exclusive (an ASCII line has a digit where a binary frame has its CR). When neither can
 //! still be true, one byte is dropped and the question is asked again one byte later: the
 //! smallest safe step, so a frame right after garbage is not lost. Consecutive dropped bytes
-//! make one error. While the stream is ASCII, binary frames are looked for only at the start
-//! of a line (after a CR), where a switch to binary output begins.
+//! make one error. While the stream is ASCII, binary frames are not looked for inside what may
+//! be a line (fewer than 28 bytes after a CR): a switch to binary output begins after the CR
+//! of the `BINARY ON` reply.
 
 use super::{Hmr2300Error, MagFrame, MagSample, OutputFormat};
 use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
@@ -55,7 +56,7 @@ pub struct Hmr2300Decoder {
     overflow: u32,
     offset: u64,
     eof: bool,
-    line_start: bool,
+    since_line_start: usize,
 }
 
 impl Default for Hmr2300Decoder {
@@ -97,7 +98,7 @@ impl Hmr2300Decoder {
             overflow: 0,
             offset: 0,
             eof: false,
-            line_start: true,
+            since_line_start: 0,
         }
     }
 
@@ -189,8 +190,9 @@ impl Hmr2300Decoder {
             BINARY_CONFIRM_FRAMES
         };
         // In an ASCII stream, binary output starts after the CR of the `BINARY ON` reply; a
-        // window in the middle of a line (`ARY ON` + CR) is not a frame.
-        let binary = if self.ascii_locked && !self.line_start {
+        // window in the middle of what may be a line (`ARY ON` + CR) is not a frame.
+        let inside_line = self.since_line_start > 0 && self.since_line_start < ASCII_FRAME_LEN;
+        let binary = if self.ascii_locked && inside_line {
             Check::No
         } else {
             check_binary(&self.buf[..self.len], confirm, eof)
@@ -281,8 +283,12 @@ impl Hmr2300Decoder {
 
     fn shift(&mut self, n: usize) {
         let n = n.min(self.len);
-        if n > 0 {
-            self.line_start = matches!(self.buf[n - 1], CR | LF);
+        for &b in &self.buf[..n] {
+            self.since_line_start = if matches!(b, CR | LF) {
+                0
+            } else {
+                self.since_line_start.saturating_add(1)
+            };
         }
         self.buf.copy_within(n..self.len, 0);
         self.len -= n;
