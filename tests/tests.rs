@@ -5,3 +5,6 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;

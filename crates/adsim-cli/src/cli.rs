@@ -17,6 +17,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// Decode a raw device capture to CSV or JSON lines.
+    Decode(cmd::decode::Args),
     #[doc(hidden)]
     #[command(hide = true)]
     Version(cmd::version::Args),

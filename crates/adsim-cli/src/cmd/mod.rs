@@ -2,11 +2,13 @@
 
 use crate::cli::Command;
 
+pub mod decode;
 pub mod version;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Decode(args) => decode::run(args),
         Command::Version(args) => version::run(args),
     }
 }
