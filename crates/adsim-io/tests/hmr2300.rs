@@ -506,3 +506,15 @@ fn error_messages_say_what_and_where() {
     assert_eq!(e.kind(), DecodeErrorKind::Length);
 }
 
+
+#[test]
+fn lf_is_part_of_a_line_only_right_after_it() {
+    let mut stream = encode_ascii(&MagSample { counts: [1, 2, 3] }).to_vec();
+    stream.extend_from_slice(b"ab\n");
+    stream.extend_from_slice(&encode_ascii(&MagSample { counts: [4, 5, 6] }));
+    let (frames, errors, decoder) = decode_all(&stream);
+    assert_eq!(frames.len(), 2);
+    assert_eq!(decoder.stats().frame_bytes, 56);
+    assert_eq!(decoder.stats().dropped_bytes, 3);
+    assert_eq!(errors, vec![Hmr2300Error::Resync { at_byte: 28, dropped: 3 }]);
+}

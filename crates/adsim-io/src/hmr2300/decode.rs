@@ -152,11 +152,13 @@ impl Hmr2300Decoder {
             return Step::NeedMore;
         }
         let eof = self.eof;
-        if self.after_ascii_frame && self.buf[0] == LF {
+        if self.after_ascii_frame {
             self.after_ascii_frame = false;
-            self.stats.frame_bytes += 1;
-            self.shift(1);
-            return Step::Progress;
+            if self.buf[0] == LF {
+                self.stats.frame_bytes += 1;
+                self.shift(1);
+                return Step::Progress;
+            }
         }
         let ascii = check_ascii(&self.buf[..self.len]);
         match ascii {
@@ -175,6 +177,7 @@ impl Hmr2300Decoder {
                 self.stats.dropped_bytes += ASCII_FRAME_LEN as u64;
                 self.shift(ASCII_FRAME_LEN);
                 self.ascii_locked = true;
+                self.binary_locked = false;
                 self.emit_error(Hmr2300Error::OutOfRange {
                     at_byte,
                     axis,

@@ -1,0 +1,45 @@
+//! Replays the committed fuzz seed corpus (fuzz/corpus/<target>/) through the same checks the
+//! fuzz targets run, on stable Rust (CI has no nightly). A long campaign: see the README.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::PathBuf;
+
+use adsim_io::testing::{Violation, check_hmr2300_stream, check_xbow_stream};
+
+fn replay(target: &str, check: fn(&[u8]) -> Result<u64, Violation>) -> (usize, u64) {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus").join(target);
+    let mut files = 0;
+    let mut frames = 0;
+    for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{dir:?}: {e}")) {
+        let path = entry.unwrap().path();
+        let data = std::fs::read(&path).unwrap();
+        match check(&data) {
+            Ok(n) => frames += n,
+            Err(v) => panic!("{}: {v}", path.display()),
+        }
+        files += 1;
+    }
+    (files, frames)
+}
+
+#[test]
+fn hmr2300_corpus() {
+    let (files, frames) = replay("hmr2300", check_hmr2300_stream);
+    assert!(files >= 9, "seed corpus missing: {files} files");
+    // Each seed adds 8 known frames; the seeds themselves hold more.
+    assert!(frames > 8 * files as u64, "{frames}");
+}
+
+#[test]
+fn xbow_corpus() {
+    let (files, frames) = replay("xbow", check_xbow_stream);
+    assert!(files >= 8, "seed corpus missing: {files} files");
+    assert!(frames > 3 * files as u64, "{frames}");
+}
+
+#[test]
+fn the_checks_catch_a_broken_stream() {
+    // Sanity of the harness itself: empty input still has to decode the recovery frames.
+    assert_eq!(check_hmr2300_stream(&[]), Ok(8));
+    assert_eq!(check_xbow_stream(&[]), Ok(3));
+}

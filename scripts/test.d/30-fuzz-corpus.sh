@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# Fuzzing of the HMR2300 and IMU400 decoders. The committed seed corpus is replayed on stable
+# Rust by crates/adsim-io/tests/fuzz_corpus.rs (part of `cargo test`). Where nightly and
+# cargo-fuzz are installed, also fuzz each target briefly.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+cargo test -p adsim-io --profile opt-test --locked --test fuzz_corpus
+if cargo +nightly fuzz --version >/dev/null 2>&1; then
+  for target in hmr2300 xbow; do
+    (cd fuzz && cargo +nightly fuzz run "$target" -- -max_total_time=20)
+  done
+else
+  echo "cargo-fuzz (nightly) not installed: corpus replay only" >&2
+fi
