@@ -57,6 +57,10 @@ pub struct Hmr2300Decoder {
     offset: u64,
     eof: bool,
     since_line_start: usize,
+    /// Bytes from `buf[0]` already known to fit an ASCII line's layout.
+    ascii_checked: usize,
+    /// Whether `process` stopped with a full queue (so `poll` must resume it).
+    stalled: bool,
 }
 
 impl Default for Hmr2300Decoder {
@@ -99,6 +103,8 @@ impl Hmr2300Decoder {
             offset: 0,
             eof: false,
             since_line_start: 0,
+            ascii_checked: 0,
+            stalled: false,
         }
     }
 
@@ -124,6 +130,7 @@ impl Hmr2300Decoder {
     fn process(&mut self) {
         loop {
             if self.queue.is_full() {
+                self.stalled = true;
                 return;
             }
             if self.overflow > 0 {
@@ -133,6 +140,7 @@ impl Hmr2300Decoder {
                 continue;
             }
             if let Step::NeedMore = self.step() {
+                self.stalled = false;
                 return;
             }
         }
@@ -160,7 +168,10 @@ impl Hmr2300Decoder {
                 return Step::Progress;
             }
         }
-        let ascii = check_ascii(&self.buf[..self.len]);
+        let ascii = check_ascii(&self.buf[..self.len], self.ascii_checked);
+        if let Check::Partial = ascii {
+            self.ascii_checked = self.len;
+        }
         match ascii {
             Check::Frame(sample) => {
                 if self.close_run() {
@@ -296,6 +307,7 @@ impl Hmr2300Decoder {
         self.buf.copy_within(n..self.len, 0);
         self.len -= n;
         self.offset += n as u64;
+        self.ascii_checked = 0;
     }
 }
 
@@ -326,7 +338,9 @@ impl Decoder for Hmr2300Decoder {
         if let Some(item) = self.queue.pop() {
             return Some(item);
         }
-        self.process();
+        if self.stalled || self.eof {
+            self.process();
+        }
         self.queue.pop()
     }
 
@@ -364,9 +378,15 @@ fn ascii_char_ok(i: usize, c: u8) -> bool {
     }
 }
 
-fn check_ascii(b: &[u8]) -> Check {
+/// `checked`: bytes of `b` already known to fit the layout.
+fn check_ascii(b: &[u8], checked: usize) -> Check {
     let n = b.len().min(ASCII_FRAME_LEN);
-    if !b[..n].iter().enumerate().all(|(i, &c)| ascii_char_ok(i, c)) {
+    let from = checked.min(n);
+    if !b[from..n]
+        .iter()
+        .enumerate()
+        .all(|(i, &c)| ascii_char_ok(from + i, c))
+    {
         return Check::No;
     }
     if n < ASCII_FRAME_LEN {

@@ -47,6 +47,7 @@ pub struct Imu400Decoder {
     overflow: u32,
     offset: u64,
     eof: bool,
+    stalled: bool,
 }
 
 impl Default for Imu400Decoder {
@@ -74,6 +75,7 @@ impl Imu400Decoder {
             overflow: 0,
             offset: 0,
             eof: false,
+            stalled: false,
         }
     }
 
@@ -90,6 +92,7 @@ impl Imu400Decoder {
     }
 
     fn process(&mut self) {
+        self.stalled = true;
         while !self.queue.is_full() {
             if self.overflow > 0 {
                 let dropped = self.overflow;
@@ -98,6 +101,7 @@ impl Imu400Decoder {
                 continue;
             }
             if !self.step() {
+                self.stalled = false;
                 return;
             }
         }
@@ -303,7 +307,9 @@ impl Decoder for Imu400Decoder {
         if let Some(item) = self.queue.pop() {
             return Some(item);
         }
-        self.process();
+        if self.stalled || self.eof {
+            self.process();
+        }
         self.queue.pop()
     }
 
