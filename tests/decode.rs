@@ -1,4 +1,5 @@
 //! `adsim decode` on HMR2300 and IMU400 captures.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use crate::util::{Adsim, test_dir};
 
@@ -31,7 +32,11 @@ fn hmr2300_ascii_capture_to_csv() {
     let x_nt: f64 = first[3].parse().unwrap();
     assert!((x_nt - -4030.0 / 15_000.0 * 1e5).abs() < 1e-6);
     assert_eq!(first[6..], ["ascii", "false"]);
-    assert!(lines[2].starts_with("15000,-15000,2000,100000,-100000,"), "{}", lines[2]);
+    assert!(
+        lines[2].starts_with("15000,-15000,2000,100000,-100000,"),
+        "{}",
+        lines[2]
+    );
     assert!(stderr.contains("2 frames"), "{stderr}");
     assert!(stderr.contains("18 bytes dropped"), "{stderr}");
     assert!(stderr.contains("length 1"), "{stderr}");
@@ -97,15 +102,33 @@ fn imu400_capture_to_csv_level_unit_reads_minus_g() {
     let t: f64 = cols[14].parse().unwrap();
     assert!((t - 25.0).abs() < 0.05, "{t}");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("4 frames") && stderr.contains("1 bytes dropped"), "{stderr}");
+    assert!(
+        stderr.contains("4 frames") && stderr.contains("1 bytes dropped"),
+        "{stderr}"
+    );
     assert!(stderr.contains("0 missing"), "{stderr}");
 
     // The other sign convention, and another GR.
     let out = Adsim::new([
-        "decode", "--device", "imu400", "--accel-sign", "1", "--accel-range-g", "4", &file,
+        "decode",
+        "--device",
+        "imu400",
+        "--accel-sign",
+        "1",
+        "--accel-range-g",
+        "4",
+        &file,
     ])
     .ok();
-    let az: f64 = out.lines().nth(1).unwrap().split(',').nth(13).unwrap().parse().unwrap();
+    let az: f64 = out
+        .lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .nth(13)
+        .unwrap()
+        .parse()
+        .unwrap();
     assert!((az - 2.0 * 9.80665).abs() < 4e-3, "{az}");
 }
 

@@ -41,17 +41,40 @@ fn accounting_ok(stats: &DecodeStats, pending: usize) -> bool {
 
 /// Known frames appended after the fuzz input to check recovery.
 pub const HMR_RECOVERY: [MagSample; 4] = [
-    MagSample { counts: [-4030, 2778, 3589] },
-    MagSample { counts: [15_000, -15_000, 0] },
-    MagSample { counts: [3341, 0x0D0D, -7500] },
-    MagSample { counts: [-30_000, 30_000, 22_500] },
+    MagSample {
+        counts: [-4030, 2778, 3589],
+    },
+    MagSample {
+        counts: [15_000, -15_000, 0],
+    },
+    MagSample {
+        counts: [3341, 0x0D0D, -7500],
+    },
+    MagSample {
+        counts: [-30_000, 30_000, 22_500],
+    },
 ];
 
 /// Known packets appended after the fuzz input to check recovery.
 pub const XBOW_RECOVERY: [ImuPacket; 3] = [
-    ImuPacket { rate_raw: [1, -2, 3], accel_raw: [0, 0, 10_923], temp_raw: 1500, counter: 65_535 },
-    ImuPacket { rate_raw: [-1, 0x0FF, -255], accel_raw: [-1, 255, -10_923], temp_raw: 0xFFFF, counter: 65_000 },
-    ImuPacket { rate_raw: [i16::MIN, i16::MAX, 0], accel_raw: [0; 3], temp_raw: 0, counter: 0 },
+    ImuPacket {
+        rate_raw: [1, -2, 3],
+        accel_raw: [0, 0, 10_923],
+        temp_raw: 1500,
+        counter: 65_535,
+    },
+    ImuPacket {
+        rate_raw: [-1, 0x0FF, -255],
+        accel_raw: [-1, 255, -10_923],
+        temp_raw: 0xFFFF,
+        counter: 65_000,
+    },
+    ImuPacket {
+        rate_raw: [i16::MIN, i16::MAX, 0],
+        accel_raw: [0; 3],
+        temp_raw: 0,
+        counter: 0,
+    },
 ];
 
 /// Runs `data` through an [`Hmr2300Decoder`]: the first byte picks the chunk size (1–64),
@@ -90,7 +113,11 @@ pub fn check_hmr2300_stream(data: &[u8]) -> Result<u64, Violation> {
         feed(&mut decoder, &hmr2300::encode_binary(s))?;
     }
     let expected_tail = HMR_RECOVERY.iter().chain(HMR_RECOVERY.iter());
-    if !last.iter().zip(expected_tail).all(|(got, want)| *got == Some(*want)) {
+    if !last
+        .iter()
+        .zip(expected_tail)
+        .all(|(got, want)| *got == Some(*want))
+    {
         return Err(Violation::NoRecovery);
     }
     for item in decoder.finish() {
@@ -127,7 +154,11 @@ pub fn check_xbow_stream(data: &[u8]) -> Result<u64, Violation> {
     for p in &XBOW_RECOVERY {
         feed(&mut decoder, &xbow::encode_packet(p))?;
     }
-    if !last.iter().zip(XBOW_RECOVERY.iter()).all(|(got, want)| *got == Some(*want)) {
+    if !last
+        .iter()
+        .zip(XBOW_RECOVERY.iter())
+        .all(|(got, want)| *got == Some(*want))
+    {
         return Err(Violation::NoRecovery);
     }
     for item in decoder.finish() {
@@ -168,8 +199,8 @@ fn finish_checks(stats: &DecodeStats, pending: usize, yielded: &Counts) -> Resul
             counted: stats.frames,
         });
     }
-    let counted = stats.total_errors()
-        - stats.errors_of(crate::decode::DecodeErrorKind::Saturation);
+    let counted =
+        stats.total_errors() - stats.errors_of(crate::decode::DecodeErrorKind::Saturation);
     if counted != yielded.errors {
         return Err(Violation::ErrorCount {
             yielded: yielded.errors,

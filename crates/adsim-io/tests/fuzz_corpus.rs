@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use adsim_io::testing::{Violation, check_hmr2300_stream, check_xbow_stream};
 
 fn replay(target: &str, check: fn(&[u8]) -> Result<u64, Violation>) -> (usize, u64) {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus").join(target);
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../fuzz/corpus")
+        .join(target);
     let mut files = 0;
     let mut frames = 0;
     for entry in std::fs::read_dir(&dir).unwrap_or_else(|e| panic!("{dir:?}: {e}")) {

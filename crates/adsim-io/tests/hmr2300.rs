@@ -142,7 +142,11 @@ fn tolerant_forms_of_small_values() {
         line.pop();
         line.extend_from_slice(b"  \r");
         let (frames, errors, _) = decode_all(&line);
-        assert!(errors.is_empty(), "{:?}: {errors:?}", String::from_utf8_lossy(field));
+        assert!(
+            errors.is_empty(),
+            "{:?}: {errors:?}",
+            String::from_utf8_lossy(field)
+        );
         assert_eq!(frames[0].sample.counts, [500; 3]);
     }
 }
@@ -215,10 +219,22 @@ fn finish_delivers_binary_frames_short_of_confirmation() {
     assert!(frames.is_empty(), "two frames cannot confirm an alignment");
     let rest: Vec<_> = decoder.finish().collect();
     assert_eq!(rest.len(), 4, "{rest:?}");
-    assert_eq!(rest[0], Err(Hmr2300Error::Resync { at_byte: 0, dropped: 4 }));
+    assert_eq!(
+        rest[0],
+        Err(Hmr2300Error::Resync {
+            at_byte: 0,
+            dropped: 4
+        })
+    );
     assert_eq!(rest[1].unwrap().sample.counts, [1, 2, 3]);
     assert_eq!(rest[2].unwrap().sample.counts, [4, 5, 6]);
-    assert_eq!(rest[3], Err(Hmr2300Error::Truncated { at_byte: 18, len: 2 }));
+    assert_eq!(
+        rest[3],
+        Err(Hmr2300Error::Truncated {
+            at_byte: 18,
+            len: 2
+        })
+    );
     let s = decoder.stats();
     assert_eq!(decoder.pending(), 0);
     assert_eq!(s.bytes_in, s.frame_bytes + s.dropped_bytes);
@@ -228,11 +244,15 @@ fn finish_delivers_binary_frames_short_of_confirmation() {
 fn format_switch_in_the_stream_is_followed() {
     let mut stream = Vec::new();
     for i in 0..3 {
-        stream.extend_from_slice(&encode_ascii(&MagSample { counts: [i, -i, 100] }));
+        stream.extend_from_slice(&encode_ascii(&MagSample {
+            counts: [i, -i, 100],
+        }));
     }
     stream.extend_from_slice(b"BINARY ON\r");
     for i in 0..5 {
-        stream.extend_from_slice(&encode_binary(&MagSample { counts: [i, 0x0D0D, -i] }));
+        stream.extend_from_slice(&encode_binary(&MagSample {
+            counts: [i, 0x0D0D, -i],
+        }));
     }
     let (frames, errors, _) = decode_all(&stream);
     let formats: Vec<_> = frames.iter().map(|f| f.format).collect();
@@ -272,7 +292,12 @@ fn saturation_is_flagged_and_counted_out_of_range_is_an_error() {
     assert!(frames[0].saturated);
     assert_eq!(frames[0].sample.counts, [-32_768, 30_000, 32_608]);
     assert_eq!(decoder.stats().errors_of(DecodeErrorKind::Saturation), 1);
-    assert!(!MagSample { counts: [30_000, -30_000, 0] }.is_saturated());
+    assert!(
+        !MagSample {
+            counts: [30_000, -30_000, 0]
+        }
+        .is_saturated()
+    );
 
     let (frames, errors, _) = decode_all(b" 99,999    2,778    3,589  \r");
     assert!(frames.is_empty());
@@ -290,7 +315,9 @@ fn saturation_is_flagged_and_counted_out_of_range_is_an_error() {
 #[test]
 fn nanotesla_conversion_and_its_inverse() {
     // 1 count = 1e5 / 15000 nT = 6.667 nT.
-    let s = MagSample { counts: [1, -15_000, 30_000] };
+    let s = MagSample {
+        counts: [1, -15_000, 30_000],
+    };
     let nt = s.field_in_sensor_nt();
     assert!((nt[0] - 6.666_666_666_666_667).abs() < 1e-12);
     assert_eq!(nt[1], -1e5);
@@ -301,7 +328,10 @@ fn nanotesla_conversion_and_its_inverse() {
         MagSample::from_field_nt([10.0, -10.0, 1e9]).counts,
         [2, -2, i16::MAX]
     );
-    assert_eq!(MagSample::from_field_nt([f64::NAN, -1e9, 3.3]).counts, [0, i16::MIN, 0]);
+    assert_eq!(
+        MagSample::from_field_nt([f64::NAN, -1e9, 3.3]).counts,
+        [0, i16::MIN, 0]
+    );
 }
 
 #[test]
@@ -363,19 +393,28 @@ fn replies_parse() {
         (b"SER# 1234\r", Reply::SerialNumber(1234)),
     ];
     for (line, reply) in cases {
-        assert_eq!(parse_reply(line), Ok(reply), "{}", String::from_utf8_lossy(line));
+        assert_eq!(
+            parse_reply(line),
+            Ok(reply),
+            "{}",
+            String::from_utf8_lossy(line)
+        );
     }
     match parse_reply(b"S/W vers: 1.16\r") {
         Ok(Reply::SoftwareVersion(text)) => assert_eq!(text.as_str(), "1.16"),
         other => panic!("{other:?}"),
     }
-    assert_eq!(parse_reply(b"BAUD= 4800\r"), Err(Hmr2300Error::BadReplyValue));
+    assert_eq!(
+        parse_reply(b"BAUD= 4800\r"),
+        Err(Hmr2300Error::BadReplyValue)
+    );
     assert_eq!(
         parse_reply(b"HELLO\r"),
         Err(Hmr2300Error::UnknownReply { len: 5 })
     );
     // The datasheet's *ddQ row lists the factory set-up; the exact text is unconfirmed.
-    match parse_reply(b"ASCII, POLLED, S/R ON, ZERO OFF, AVG OFF, R ON, ID=00, 20 sps, 9600 baud\r") {
+    match parse_reply(b"ASCII, POLLED, S/R ON, ZERO OFF, AVG OFF, R ON, ID=00, 20 sps, 9600 baud\r")
+    {
         Ok(Reply::Query(q)) => {
             assert_eq!(q.format, Some(OutputFormat::Ascii));
             assert_eq!(q.continuous, Some(false));
@@ -464,13 +503,24 @@ fn default_config_is_the_experiments_and_forbidden_rates_say_why() {
         }
     );
     let text = err.to_string();
-    assert!(text.contains("50 samples/s") && text.contains("9600") && text.contains("30"), "{text}");
+    assert!(
+        text.contains("50 samples/s") && text.contains("9600") && text.contains("30"),
+        "{text}"
+    );
     assert_eq!(
-        Hmr2300Config { baud: 4800, ..config }.validate(),
+        Hmr2300Config {
+            baud: 4800,
+            ..config
+        }
+        .validate(),
         Err(Hmr2300Error::InvalidBaud { baud: 4800 })
     );
     assert_eq!(
-        Hmr2300Config { rate_hz: 35, ..config }.validate(),
+        Hmr2300Config {
+            rate_hz: 35,
+            ..config
+        }
+        .validate(),
         Err(Hmr2300Error::InvalidRate { rate_sps: 35 })
     );
     assert!(slow.setup_commands().is_err());
@@ -500,12 +550,14 @@ fn setup_sequence_of_the_default_config() {
 
 #[test]
 fn error_messages_say_what_and_where() {
-    let e = Hmr2300Error::LineLength { at_byte: 46, len: 33 };
+    let e = Hmr2300Error::LineLength {
+        at_byte: 46,
+        len: 33,
+    };
     let text = e.to_string();
     assert!(text.contains("33") && text.contains("46"), "{text}");
     assert_eq!(e.kind(), DecodeErrorKind::Length);
 }
-
 
 #[test]
 fn lf_is_part_of_a_line_only_right_after_it() {
@@ -516,5 +568,11 @@ fn lf_is_part_of_a_line_only_right_after_it() {
     assert_eq!(frames.len(), 2);
     assert_eq!(decoder.stats().frame_bytes, 56);
     assert_eq!(decoder.stats().dropped_bytes, 3);
-    assert_eq!(errors, vec![Hmr2300Error::Resync { at_byte: 28, dropped: 3 }]);
+    assert_eq!(
+        errors,
+        vec![Hmr2300Error::Resync {
+            at_byte: 28,
+            dropped: 3
+        }]
+    );
 }

@@ -164,7 +164,10 @@ fn counts_without(bad: u8) -> impl Strategy<Value = [i16; 3]> {
 }
 
 fn garbage_without(bad: &'static [u8], max: usize) -> impl Strategy<Value = Vec<u8>> {
-    prop::collection::vec(any::<u8>().prop_filter("forbidden", |b| !bad.contains(b)), 1..max)
+    prop::collection::vec(
+        any::<u8>().prop_filter("forbidden", |b| !bad.contains(b)),
+        1..max,
+    )
 }
 
 fn items<T: std::fmt::Debug + Clone>(
@@ -197,14 +200,18 @@ fn imu_finish(d: &mut Imu400Decoder) -> Vec<Result<ImuPacket, xbow::XbowError>> 
 }
 
 fn packet() -> impl Strategy<Value = ImuPacket> {
-    (any::<[i16; 3]>(), any::<[i16; 3]>(), any::<u16>(), any::<u16>()).prop_map(
-        |(rate_raw, accel_raw, temp_raw, counter)| ImuPacket {
+    (
+        any::<[i16; 3]>(),
+        any::<[i16; 3]>(),
+        any::<u16>(),
+        any::<u16>(),
+    )
+        .prop_map(|(rate_raw, accel_raw, temp_raw, counter)| ImuPacket {
             rate_raw,
             accel_raw,
             temp_raw,
             counter,
-        },
-    )
+        })
 }
 
 proptest! {

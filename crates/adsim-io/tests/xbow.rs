@@ -4,10 +4,9 @@
 
 use adsim_io::decode::{DecodeErrorKind, Decoder, ProtocolError};
 use adsim_io::xbow::{
-    Command, CounterEvent, CounterTracker, Imu400Decoder, ImuConfig, ImuMode, ImuPacket,
-    ImuSample, PollScheduler, STANDARD_GRAVITY_MPS2, XbowError, checksum, encode_packet,
-    encode_serial_number, encode_version, parse_serial_number, parse_version, setup_commands,
-    temperature_c,
+    Command, CounterEvent, CounterTracker, Imu400Decoder, ImuConfig, ImuMode, ImuPacket, ImuSample,
+    PollScheduler, STANDARD_GRAVITY_MPS2, XbowError, checksum, encode_packet, encode_serial_number,
+    encode_version, parse_serial_number, parse_version, setup_commands, temperature_c,
 };
 
 /// One packet written out byte by byte; the checksum 0x9D is the byte sum of the 16 data bytes
@@ -98,7 +97,14 @@ fn headers_inside_data_and_garbage_resync() {
     assert_eq!(packets.len(), 20);
     assert!(packets.iter().all(|q| *q == p));
     assert_eq!(errors.len(), 1, "{errors:?}");
-    assert!(matches!(errors[0], XbowError::Resync { at_byte: 0, dropped: 4, .. }));
+    assert!(matches!(
+        errors[0],
+        XbowError::Resync {
+            at_byte: 0,
+            dropped: 4,
+            ..
+        }
+    ));
     assert_eq!(decoder.pending(), 0);
 }
 
@@ -143,7 +149,13 @@ fn truncated_tail_is_reported_at_finish() {
     assert!(errors.is_empty());
     assert_eq!(decoder.pending(), 10);
     let rest: Vec<_> = decoder.finish().collect();
-    assert_eq!(rest, vec![Err(XbowError::Truncated { at_byte: 18, len: 10 })]);
+    assert_eq!(
+        rest,
+        vec![Err(XbowError::Truncated {
+            at_byte: 18,
+            len: 10
+        })]
+    );
     assert_eq!(decoder.pending(), 0);
 }
 
@@ -158,7 +170,10 @@ fn scale_factors_of_the_quick_reference() {
     let rad = std::f64::consts::PI / 180.0;
     const TOL: f64 = 1e-12; // pure arithmetic
     assert!((s.rate_rps[0] - dps(-1.0) * rad).abs() < TOL);
-    assert!((s.rate_rps[2] - 300.0 * rad).abs() < TOL, "full scale is 1.5 × RR");
+    assert!(
+        (s.rate_rps[2] - 300.0 * rad).abs() < TOL,
+        "full scale is 1.5 × RR"
+    );
     // accel = word × GR × 1.5 / 32767 (g); the level unit reads +1 g on its z, which adsim
     // reports as specific force (0, 0, −g).
     let g = 10_923.0 * 2.0 * 1.5 / 32_767.0 * STANDARD_GRAVITY_MPS2;
@@ -229,11 +244,23 @@ fn voltage_mode_is_raw_volts() {
 fn config_validation() {
     assert!(ImuConfig::default().validate().is_ok());
     for bad in [
-        ImuConfig { accel_range_g: 0.0, ..ImuConfig::default() },
-        ImuConfig { rate_range_dps: f64::NAN, ..ImuConfig::default() },
-        ImuConfig { accel_sign: 0.5, ..ImuConfig::default() },
+        ImuConfig {
+            accel_range_g: 0.0,
+            ..ImuConfig::default()
+        },
+        ImuConfig {
+            rate_range_dps: f64::NAN,
+            ..ImuConfig::default()
+        },
+        ImuConfig {
+            accel_sign: 0.5,
+            ..ImuConfig::default()
+        },
     ] {
-        assert!(matches!(bad.validate(), Err(XbowError::InvalidConfig { .. })));
+        assert!(matches!(
+            bad.validate(),
+            Err(XbowError::InvalidConfig { .. })
+        ));
     }
 }
 
@@ -276,7 +303,10 @@ fn commands_and_replies() {
             computed: 10
         })
     );
-    assert!(matches!(parse_serial_number(&serial[..5]), Err(XbowError::BadReply { len: 5 })));
+    assert!(matches!(
+        parse_serial_number(&serial[..5]),
+        Err(XbowError::BadReply { len: 5 })
+    ));
 
     let mut buf = [0u8; 32];
     let n = encode_version(b"IMU400CD-200 Rev C", &mut buf).unwrap();

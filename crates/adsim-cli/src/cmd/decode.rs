@@ -230,8 +230,21 @@ fn decode_imu400(args: &Args, bytes: &[u8], out: &mut impl Write) -> anyhow::Res
                     writeln!(
                         out,
                         "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                        r[0], r[1], r[2], a[0], a[1], a[2], p.temp_raw, p.counter,
-                        w[0], w[1], w[2], f[0], f[1], f[2], s.temperature_c
+                        r[0],
+                        r[1],
+                        r[2],
+                        a[0],
+                        a[1],
+                        a[2],
+                        p.temp_raw,
+                        p.counter,
+                        w[0],
+                        w[1],
+                        w[2],
+                        f[0],
+                        f[1],
+                        f[2],
+                        s.temperature_c
                     )?
                 }
                 (Format::Csv, ImuMode::Voltage) => {
@@ -239,9 +252,22 @@ fn decode_imu400(args: &Args, bytes: &[u8], out: &mut impl Write) -> anyhow::Res
                     writeln!(
                         out,
                         "{},{},{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                        r[0], r[1], r[2], a[0], a[1], a[2], p.temp_raw, p.counter,
-                        v.gyro_v[0], v.gyro_v[1], v.gyro_v[2],
-                        v.accel_v[0], v.accel_v[1], v.accel_v[2], v.temp_v, s.temperature_c
+                        r[0],
+                        r[1],
+                        r[2],
+                        a[0],
+                        a[1],
+                        a[2],
+                        p.temp_raw,
+                        p.counter,
+                        v.gyro_v[0],
+                        v.gyro_v[1],
+                        v.gyro_v[2],
+                        v.accel_v[0],
+                        v.accel_v[1],
+                        v.accel_v[2],
+                        v.temp_v,
+                        s.temperature_c
                     )?
                 }
                 (Format::Jsonl, ImuMode::Scaled) => writeln!(

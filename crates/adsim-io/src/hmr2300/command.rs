@@ -547,7 +547,11 @@ pub struct QueryResponse {
 }
 
 fn norm(c: u8) -> u8 {
-    if c == b'_' { b' ' } else { c.to_ascii_uppercase() }
+    if c == b'_' {
+        b' '
+    } else {
+        c.to_ascii_uppercase()
+    }
 }
 
 fn eq_reply(line: &[u8], text: &[u8]) -> bool {
@@ -680,7 +684,11 @@ pub fn parse_query(line: &[u8]) -> Option<QueryResponse> {
             q.continuous = Some(false);
         } else if eq_reply(word, b"CONT") || eq_reply(word, b"CONTINUOUS") {
             q.continuous = Some(true);
-        } else if eq_reply(word, b"S/R") || eq_reply(word, b"ZERO") || eq_reply(word, b"AVG") || eq_reply(word, b"R") {
+        } else if eq_reply(word, b"S/R")
+            || eq_reply(word, b"ZERO")
+            || eq_reply(word, b"AVG")
+            || eq_reply(word, b"R")
+        {
             let Some(value) = words.peek().and_then(|w| on_off(w)) else {
                 continue;
             };
