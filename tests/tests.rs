@@ -8,3 +8,6 @@ mod cli;
 
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
+
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;

@@ -2,6 +2,7 @@
 
 use crate::cli::Command;
 
+pub mod decode;
 pub mod field;
 pub mod gravity;
 
@@ -10,5 +11,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
+        Command::Decode(args) => decode::run(args),
     }
 }
