@@ -35,3 +35,4 @@ compile_error!("adsim-core needs the `std` or the `libm` feature");
 
 pub mod float;
 pub mod math;
+pub mod calib;

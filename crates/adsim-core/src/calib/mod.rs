@@ -1,0 +1,942 @@
+//! Attitude-independent calibration of 3-axis magnetometers and accelerometers (Foster & Elkaim's
+//! ellipsoid model, docs/calibration.md), with honest uncertainties.
+//!
+//! The model is `m = S·T·h + o` ([`CalibrationParams`]); the estimator, [`calibrate`], runs:
+//! input validation → centring and scaling → weighted linear least squares on the quadric
+//! (`A = 1`, the 10×10 scatter accumulated sample by sample, constant memory:
+//! [`ellipsoid`]) → ellipsoid check and closed-form extraction ([`extract`]) → maximum-likelihood
+//! refinement on the radial residual with per-sample reference magnitude `H_k` and σ_k, robust
+//! Huber/Tukey reweighting with a MAD scale ([`refine`], [`robust`]) → covariance, including
+//! the consider terms of held parameters and of the shared reference error ([`sigma`]) →
+//! observability and model selection ([`observability`]).
+//!
+//! **Design decision:** no allocation. Every pass streams over the caller's `&[[f64; 3]]`; the
+//! only per-sample storage is the caller's `scratch: &mut [f64]` (length ≥ N) that the robust
+//! MAD scale needs for its medians. A model is *supported* when every parameter it estimates
+//! has a Cramér–Rao σ at most `support_ratio ×` its prior σ; `Auto` picks the first supported
+//! of full → scale → planar → bias, so yaw-only data never yield a "full" calibration.
+//!
+//! The calibrated output is in the sensor-x-aligned orthogonal frame; the rotation to the body
+//! (or between magnetometer and accelerometer) is invisible to magnitudes: see [`alignment`].
+//!
+//! ```
+//! use adsim_core::calib::{calibrate, CalibrationParams, Input, Magnitudes, Options, Sigmas};
+//! use adsim_core::math::Vector3;
+//! let truth = CalibrationParams {
+//!     bias: Vector3::new(-2593.0, 261.7, -3346.0),
+//!     scale: Vector3::new(1.05, 0.97, 1.02),
+//!     misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
+//! };
+//! // 400 directions spread over the sphere (a Fibonacci lattice), field 23 000 nT.
+//! let samples: Vec<[f64; 3]> = (0..400)
+//!     .map(|k| {
+//!         let z = 1.0 - (2 * k + 1) as f64 / 400.0;
+//!         let r = (1.0 - z * z).sqrt();
+//!         let a = k as f64 * 2.399_963_229_728_653;
+//!         let m = truth.distort(&(23_000.0 * Vector3::new(r * a.cos(), r * a.sin(), z)));
+//!         [m.x, m.y, m.z]
+//!     })
+//!     .collect();
+//! let input = Input { samples: &samples, reference: Magnitudes::Constant(23_000.0), sigma: Sigmas::Constant(1.0) };
+//! let mut scratch = vec![0.0; samples.len()];
+//! let cal = calibrate(&input, &Options::default(), &mut scratch).unwrap();
+//! assert!((cal.params.bias - truth.bias).norm() < 1e-6);
+//! ```
+
+pub mod accel;
+pub mod alignment;
+pub mod ellipsoid;
+pub mod extract;
+pub mod model;
+pub mod observability;
+pub mod refine;
+pub mod robust;
+pub mod sigma;
+
+use core::fmt;
+
+use nalgebra::{Matrix3, SMatrix, SymmetricEigen, Vector3};
+
+pub use self::model::{CalibrationParams, Model, Param};
+pub use self::observability::{Combination, Observability};
+pub use self::robust::RobustLoss;
+
+use self::ellipsoid::QuadricScatter;
+use self::refine::{Mat10, Problem, ResidualKind, Weighting, NP, REF};
+use crate::float;
+
+/// Reference magnitudes `H_k` (data unit): one constant or one per sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Magnitudes<'a> {
+    /// The same magnitude for every sample (lab, one site).
+    Constant(f64),
+    /// One per sample (IGRF along a path; must have the samples' length).
+    PerSample(&'a [f64]),
+}
+
+impl Magnitudes<'_> {
+    /// `H_k`.
+    #[inline]
+    pub fn get(&self, k: usize) -> f64 {
+        match self {
+            Magnitudes::Constant(h) => *h,
+            Magnitudes::PerSample(h) => h.get(k).copied().unwrap_or(f64::NAN),
+        }
+    }
+}
+
+/// Per-axis noise σ_k of the samples (data unit).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Sigmas<'a> {
+    /// Unknown: estimated from the residual scatter (the covariance is scaled by it).
+    Unknown,
+    /// The same σ for every sample.
+    Constant(f64),
+    /// One per sample (must have the samples' length).
+    PerSample(&'a [f64]),
+}
+
+impl Sigmas<'_> {
+    /// σ_k (1 when unknown: relative weights).
+    #[inline]
+    pub fn get(&self, k: usize) -> f64 {
+        match self {
+            Sigmas::Unknown => 1.0,
+            Sigmas::Constant(s) => *s,
+            Sigmas::PerSample(s) => s.get(k).copied().unwrap_or(f64::NAN),
+        }
+    }
+
+    /// True unless [`Sigmas::Unknown`].
+    pub fn is_known(&self) -> bool {
+        !matches!(self, Sigmas::Unknown)
+    }
+}
+
+/// The uncertainty of the reference magnitude itself, common to all samples (IGRF vs the local
+/// field: 100–300 nT; 1 g₀ vs local gravity). It enters the covariance as one consider term.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ReferenceSigma {
+    /// The reference is taken as exact.
+    None,
+    /// σ as a fraction of `H` (e.g. 0.01 = 1 %).
+    Relative(f64),
+    /// σ in the data unit (e.g. 200 nT).
+    Absolute(f64),
+}
+
+impl ReferenceSigma {
+    fn variance(&self) -> f64 {
+        match *self {
+            ReferenceSigma::None => 0.0,
+            ReferenceSigma::Relative(s) | ReferenceSigma::Absolute(s) => s * s,
+        }
+    }
+}
+
+/// Which model to fit.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ModelChoice {
+    /// The largest model the data support: full → scale → planar → bias.
+    Auto,
+    /// This model; an error if the data do not support it.
+    Fixed(Model),
+}
+
+/// Nominal values and prior σ of the parameters. Held parameters are held at their nominal
+/// value, and their prior σ is carried into the covariance of the estimated ones.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Priors {
+    /// Nominal values (the held values; bias is always estimated).
+    pub nominal: CalibrationParams,
+    /// Prior σ of the bias (data unit) used to judge whether the data determine it; `None`:
+    /// 10 % of the mean reference magnitude.
+    pub bias_std: Option<f64>,
+    /// Prior σ of the scale factors (default 0.02: 2 %).
+    pub scale_std: f64,
+    /// Prior σ of the non-orthogonality angles (default 0.02 rad ≈ 1.1°).
+    pub misalignment_std_rad: f64,
+}
+
+impl Default for Priors {
+    fn default() -> Self {
+        Priors { nominal: CalibrationParams::IDENTITY, bias_std: None, scale_std: 0.02, misalignment_std_rad: 0.02 }
+    }
+}
+
+/// Solver options; [`Options::default`] suits a magnetometer or an accelerometer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Options {
+    /// Model choice (default [`ModelChoice::Auto`]).
+    pub model: ModelChoice,
+    /// Nominal values and prior σ of held parameters.
+    pub priors: Priors,
+    /// The reference's own error (default none).
+    pub reference_sigma: ReferenceSigma,
+    /// Robust loss (default Huber). Tukey runs a Huber round first.
+    pub robust: RobustLoss,
+    /// Inclination of the reference vector below the horizontal of a level sensor, rad (IGRF
+    /// inclination for a magnetometer; −π/2 for an accelerometer, whose specific force points
+    /// up). Its sign picks between the mirror solutions of yaw-only data; its cosine gives the
+    /// horizontal magnitude of the planar model. `None`: unknown (no planar model; the mirror
+    /// solution nearer the origin is taken and flagged).
+    pub inclination_rad: Option<f64>,
+    /// A parameter is supported if its Cramér–Rao σ ≤ `support_ratio ×` its prior σ (default 0.5).
+    pub support_ratio: f64,
+    /// Fewest samples accepted (default 50).
+    pub min_samples: usize,
+    /// Levenberg–Marquardt iterations per round (default 50).
+    pub max_iterations: u32,
+    /// Correct the `E‖h + ε‖ ≈ H + σ²/H` bias of the radial residual (default true).
+    pub correct_noise_bias: bool,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            model: ModelChoice::Auto,
+            priors: Priors::default(),
+            reference_sigma: ReferenceSigma::None,
+            robust: RobustLoss::HUBER,
+            inclination_rad: None,
+            support_ratio: 0.5,
+            min_samples: 50,
+            max_iterations: 50,
+            correct_noise_bias: true,
+        }
+    }
+}
+
+/// The samples to calibrate.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Input<'a> {
+    /// Raw measurements (data unit), sensor frame.
+    pub samples: &'a [[f64; 3]],
+    /// Reference magnitude per sample.
+    pub reference: Magnitudes<'a>,
+    /// Noise per sample.
+    pub sigma: Sigmas<'a>,
+}
+
+/// Statistics of the radial residual `‖h_k‖ − H_k` (data unit).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ResidualStats {
+    /// Mean.
+    pub mean: f64,
+    /// Standard deviation.
+    pub std: f64,
+    /// Largest absolute value.
+    pub max_abs: f64,
+    /// Samples counted.
+    pub samples: usize,
+}
+
+/// Why parameters were held.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeldReason {
+    /// Nothing is held (full model).
+    None,
+    /// The requested model does not include them.
+    NotInModel,
+    /// Auto selection: the data do not determine them (see [`Observability::unobservable`]).
+    NotSupported,
+}
+
+/// The result of [`calibrate`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Calibration {
+    /// The estimate (held parameters at their nominal values).
+    pub params: CalibrationParams,
+    /// The model fitted.
+    pub model: Model,
+    /// Which of the nine were estimated (order of [`Param::ALL`]).
+    pub estimated: [bool; 9],
+    /// Why the others were held.
+    pub held_because: HeldReason,
+    /// Standard deviation of each parameter (held ones: their prior σ).
+    pub std: [f64; 9],
+    /// Joint 9×9 covariance (order of [`Param::ALL`]), including the consider terms.
+    pub covariance: SMatrix<f64, 9, 9>,
+    /// Observability of the full model at the solution.
+    pub observability: Observability,
+    /// Radial residual of the raw data (identity calibration).
+    pub residual_before: ResidualStats,
+    /// Radial residual after calibration.
+    pub residual_after: ResidualStats,
+    /// Samples used.
+    pub samples: usize,
+    /// Samples beyond 3 robust σ at the solution.
+    pub outliers: usize,
+    /// The variance factor `s²` applied to the covariance (the robust scale of the
+    /// standardised residuals; ≥ 1 when σ was given).
+    pub variance_factor: f64,
+    /// Total Levenberg–Marquardt iterations.
+    pub iterations: u32,
+    /// Mean reference magnitude `√(mean H_k²)` (data unit).
+    pub reference_mean: f64,
+    /// True when yaw-only data left the sign of the vertical bias to a guess (no inclination
+    /// given): the mirror solution nearer the origin was taken.
+    pub mirror_ambiguous: bool,
+}
+
+impl Calibration {
+    /// σ of the bias.
+    pub fn bias_std(&self) -> Vector3<f64> {
+        Vector3::new(self.std[0], self.std[1], self.std[2])
+    }
+    /// σ of the scale factors.
+    pub fn scale_std(&self) -> Vector3<f64> {
+        Vector3::new(self.std[3], self.std[4], self.std[5])
+    }
+    /// σ of the angles ρ, φ, λ (rad).
+    pub fn misalignment_std_rad(&self) -> Vector3<f64> {
+        Vector3::new(self.std[6], self.std[7], self.std[8])
+    }
+    /// The covariance as nested arrays (row-major).
+    pub fn covariance_rows(&self) -> [[f64; 9]; 9] {
+        let mut out = [[0.0; 9]; 9];
+        for (i, row) in out.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = self.covariance[(i, j)];
+            }
+        }
+        out
+    }
+}
+
+/// Why a calibration could not be computed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum CalibError {
+    /// Not enough usable samples.
+    TooFewSamples {
+        /// Samples available.
+        got: usize,
+        /// Samples needed.
+        need: usize,
+    },
+    /// A sample has a non-finite component.
+    NonFinite {
+        /// Its index.
+        index: usize,
+    },
+    /// A reference magnitude is not finite and positive.
+    InvalidReference {
+        /// Its index.
+        index: usize,
+    },
+    /// A σ is not finite and positive.
+    InvalidSigma {
+        /// Its index.
+        index: usize,
+    },
+    /// A per-sample slice does not have the samples' length.
+    LengthMismatch {
+        /// Which slice.
+        what: &'static str,
+        /// Its length.
+        got: usize,
+        /// The number of samples.
+        expected: usize,
+    },
+    /// An option is out of range.
+    InvalidOption {
+        /// Which, and why.
+        what: &'static str,
+    },
+    /// The scratch buffer is shorter than the samples.
+    ScratchTooSmall {
+        /// Its length.
+        got: usize,
+        /// Needed.
+        need: usize,
+    },
+    /// The data cannot determine the requested quantities.
+    Degenerate {
+        /// What went wrong.
+        what: &'static str,
+    },
+    /// The fitted quadric is not an ellipsoid.
+    NotAnEllipsoid,
+    /// The refinement did not reach a valid solution.
+    NoConvergence,
+    /// The data do not support the model (requested, or the smallest one in auto mode).
+    NotObservable {
+        /// The model that was refused.
+        model: Model,
+        /// The observability report that says why.
+        observability: Observability,
+    },
+    /// The planar model needs the inclination of the reference.
+    PlanarNeedsInclination,
+}
+
+impl fmt::Display for CalibError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            CalibError::TooFewSamples { got, need } => write!(f, "too few usable samples: {got}, need at least {need}"),
+            CalibError::NonFinite { index } => write!(f, "sample {index} is not finite"),
+            CalibError::InvalidReference { index } => write!(f, "reference magnitude of sample {index} is not finite and positive"),
+            CalibError::InvalidSigma { index } => write!(f, "sigma of sample {index} is not finite and positive"),
+            CalibError::LengthMismatch { what, got, expected } => write!(f, "{what} has {got} entries, the samples {expected}"),
+            CalibError::InvalidOption { what } => write!(f, "invalid option: {what}"),
+            CalibError::ScratchTooSmall { got, need } => write!(f, "scratch buffer has {got} entries, need {need}"),
+            CalibError::Degenerate { what } => write!(f, "degenerate data: {what}"),
+            CalibError::NotAnEllipsoid => f.write_str("the samples do not lie on an ellipsoid (fitted quadric is not positive definite)"),
+            CalibError::NoConvergence => f.write_str("the refinement did not converge to a valid calibration"),
+            CalibError::NotObservable { model, observability } => {
+                write!(f, "the data do not support the {model} model")?;
+                let mut first = true;
+                for c in observability.unobservable() {
+                    f.write_str(if first { "; unobservable: " } else { ", " })?;
+                    write!(f, "{c}")?;
+                    first = false;
+                }
+                Ok(())
+            }
+            CalibError::PlanarNeedsInclination => f.write_str("the planar model needs the inclination of the reference field"),
+        }
+    }
+}
+
+impl core::error::Error for CalibError {}
+
+/// The scratch length [`calibrate`] needs for `samples` samples (robust loss on).
+pub const fn scratch_len(samples: usize) -> usize {
+    samples
+}
+
+/// Summary of pass A: validation, means, spread, raw residual.
+struct Survey {
+    mean: [f64; 3],
+    rms_radius: f64,
+    h_bar: f64,
+    before: ResidualStats,
+    cov: Matrix3<f64>,
+}
+
+fn survey(input: &Input<'_>, options: &Options) -> Result<Survey, CalibError> {
+    let n = input.samples.len();
+    if let Magnitudes::PerSample(h) = input.reference {
+        if h.len() != n {
+            return Err(CalibError::LengthMismatch { what: "reference magnitudes", got: h.len(), expected: n });
+        }
+    }
+    if let Sigmas::PerSample(s) = input.sigma {
+        if s.len() != n {
+            return Err(CalibError::LengthMismatch { what: "sigmas", got: s.len(), expected: n });
+        }
+    }
+    if !(options.support_ratio > 0.0) || !options.support_ratio.is_finite() {
+        return Err(CalibError::InvalidOption { what: "support_ratio must be finite and positive" });
+    }
+    let pr = &options.priors;
+    if !(pr.scale_std > 0.0 && pr.misalignment_std_rad > 0.0) || !pr.nominal.is_valid() {
+        return Err(CalibError::InvalidOption { what: "priors: nominal values must be valid and prior sigmas positive" });
+    }
+    if let Some(b) = pr.bias_std {
+        if !(b > 0.0) || !b.is_finite() {
+            return Err(CalibError::InvalidOption { what: "priors: bias_std must be finite and positive" });
+        }
+    }
+    match options.reference_sigma {
+        ReferenceSigma::Relative(s) | ReferenceSigma::Absolute(s) if !(s >= 0.0) || !s.is_finite() => {
+            return Err(CalibError::InvalidOption { what: "reference sigma must be finite and non-negative" });
+        }
+        _ => {}
+    }
+    if let Some(i) = options.inclination_rad {
+        if !i.is_finite() || i.abs() > core::f64::consts::FRAC_PI_2 {
+            return Err(CalibError::InvalidOption { what: "inclination must be within ±90°" });
+        }
+    }
+    let need = options.min_samples.max(10);
+    if n < need {
+        return Err(CalibError::TooFewSamples { got: n, need });
+    }
+    let mut sum = [0.0; 3];
+    let mut h2 = 0.0;
+    for k in 0..n {
+        let m = input.samples[k];
+        if !m.iter().all(|v| v.is_finite()) {
+            return Err(CalibError::NonFinite { index: k });
+        }
+        let h = input.reference.get(k);
+        if !(h > 0.0) || !h.is_finite() {
+            return Err(CalibError::InvalidReference { index: k });
+        }
+        let s = input.sigma.get(k);
+        if !(s > 0.0) || !s.is_finite() {
+            return Err(CalibError::InvalidSigma { index: k });
+        }
+        for i in 0..3 {
+            sum[i] += m[i];
+        }
+        h2 += h * h;
+    }
+    let nf = n as f64;
+    let mean = [sum[0] / nf, sum[1] / nf, sum[2] / nf];
+    let mut cov = Matrix3::zeros();
+    let mut acc_mean = 0.0;
+    let mut acc_m2 = 0.0;
+    let mut max_abs = 0.0f64;
+    for k in 0..n {
+        let m = input.samples[k];
+        let d = Vector3::new(m[0] - mean[0], m[1] - mean[1], m[2] - mean[2]);
+        cov += d * d.transpose();
+        let r = float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) - input.reference.get(k);
+        let delta = r - acc_mean;
+        acc_mean += delta / (k + 1) as f64;
+        acc_m2 += delta * (r - acc_mean);
+        max_abs = max_abs.max(r.abs());
+    }
+    cov /= nf;
+    let rms_radius = float::sqrt(cov.trace());
+    let h_bar = float::sqrt(h2 / nf);
+    if !(rms_radius > 1e-9 * h_bar) {
+        return Err(CalibError::Degenerate { what: "all samples are (nearly) the same vector" });
+    }
+    Ok(Survey {
+        mean,
+        rms_radius,
+        h_bar,
+        before: ResidualStats { mean: acc_mean, std: float::sqrt(acc_m2 / (nf - 1.0)), max_abs, samples: n },
+        cov,
+    })
+}
+
+/// One model fitted, with its covariance.
+#[derive(Clone, Copy, Debug)]
+struct Fitted {
+    params: CalibrationParams,
+    estimated: [bool; 9],
+    joint: Mat10,
+    /// 3-axis information matrix of all ten at the solution (for the observability report).
+    information3: Mat10,
+    after: ResidualStats,
+    used: usize,
+    outliers: usize,
+    variance_factor: f64,
+    iterations: u32,
+    supported: bool,
+}
+
+struct Context<'a, 'o> {
+    input: &'a Input<'a>,
+    options: &'o Options,
+    h_bar: f64,
+    prior_std: [f64; 9],
+}
+
+impl Context<'_, '_> {
+    fn problem(&self, kind: ResidualKind) -> Problem<'_> {
+        Problem {
+            samples: self.input.samples,
+            reference: self.input.reference,
+            sigma: self.input.sigma,
+            kind,
+            reference_sigma: self.options.reference_sigma,
+        }
+    }
+
+    fn noise_bias_factor(&self) -> f64 {
+        if self.options.correct_noise_bias { 1.0 } else { 0.0 }
+    }
+
+    /// Scale floor: never treat the data as a million times cleaner than declared; with unknown
+    /// σ (unit weights in data units), never below 1e-9 of the field.
+    fn scale_floor(&self) -> f64 {
+        if self.input.sigma.is_known() { 1e-6 } else { 1e-9 * self.h_bar }
+    }
+
+    /// Robust rounds of Levenberg–Marquardt on `estimated`, then the final variance factor and
+    /// information matrix at the solution.
+    fn refine(
+        &self,
+        kind: ResidualKind,
+        start: CalibrationParams,
+        estimated: &[bool; 9],
+        scratch: &mut [f64],
+    ) -> Result<(CalibrationParams, f64, refine::PassSums, u32), CalibError> {
+        let problem = self.problem(kind);
+        let robust = self.options.robust;
+        let floor = self.scale_floor();
+        let mut params = start;
+        let mut iterations = 0;
+        let nb = self.noise_bias_factor();
+        let rounds: &[RobustLoss] = match robust {
+            // With σ unknown, the second round uses the σ estimated at the first's solution.
+            RobustLoss::None if !self.input.sigma.is_known() => &[RobustLoss::None, RobustLoss::None],
+            RobustLoss::None => &[RobustLoss::None],
+            RobustLoss::Huber { .. } => &[robust, robust],
+            RobustLoss::Tukey { .. } => &[RobustLoss::HUBER, robust],
+        };
+        let n_est = estimated.iter().filter(|e| **e).count();
+        let mut scale = 1.0;
+        for &loss in rounds {
+            scale = if loss.is_robust() {
+                problem.robust_scale(&params, 0.0, scratch)?.max(floor)
+            } else if self.input.sigma.is_known() {
+                1.0
+            } else {
+                let sums = problem.pass(&params, &[false; NP], &Weighting { loss, scale: 1.0, noise_bias_sigma: 0.0 });
+                float::sqrt(sums.chi2 / sums.used.saturating_sub(n_est).max(1) as f64).max(floor)
+            };
+            let w = Weighting { loss, scale, noise_bias_sigma: nb * if self.input.sigma.is_known() { 1.0 } else { scale } };
+            let r = refine::levenberg_marquardt(&problem, params, estimated, &w, self.options.max_iterations)?;
+            params = r.params;
+            iterations += r.iterations;
+        }
+        let final_loss = *rounds.last().unwrap_or(&RobustLoss::None);
+        let nb_sigma = |s: f64| nb * if self.input.sigma.is_known() { 1.0 } else { s };
+        if final_loss.is_robust() {
+            scale = problem.robust_scale(&params, 0.0, scratch)?.max(floor);
+        } else {
+            let sums = problem.pass(&params, &[false; NP], &Weighting { loss: RobustLoss::None, scale: 1.0, noise_bias_sigma: nb_sigma(scale) });
+            let dof = sums.used.saturating_sub(n_est).max(1) as f64;
+            scale = float::sqrt(sums.chi2 / dof).max(floor);
+        }
+        if self.input.sigma.is_known() {
+            scale = scale.max(1.0);
+        }
+        let sums = problem.pass(&params, &[true; NP], &Weighting { loss: final_loss, scale, noise_bias_sigma: nb_sigma(scale) });
+        Ok((params, scale * scale, sums, iterations))
+    }
+
+    /// The prior covariance of the held entries (and of the reference error).
+    fn held_covariance(&self, estimated: &[bool; 9]) -> Mat10 {
+        let mut p = Mat10::zeros();
+        for i in 0..9 {
+            if !estimated[i] {
+                p[(i, i)] = self.prior_std[i] * self.prior_std[i];
+            }
+        }
+        p[(REF, REF)] = self.options.reference_sigma.variance();
+        p
+    }
+
+    fn supported(&self, information: &Mat10, estimated: &[bool; 9]) -> bool {
+        let mut mask = [false; NP];
+        mask[..9].copy_from_slice(estimated);
+        let Some(inv) = sigma::inverse_block(information, &mask) else {
+            return false;
+        };
+        (0..9).all(|i| !estimated[i] || float::sqrt(inv[(i, i)]) <= self.options.support_ratio * self.prior_std[i])
+    }
+
+    fn with_nominal_held(&self, start: &CalibrationParams, estimated: &[bool; 9]) -> CalibrationParams {
+        let mut p = start.to_array();
+        let nominal = self.options.priors.nominal.to_array();
+        for i in 0..9 {
+            if !estimated[i] {
+                p[i] = nominal[i];
+            }
+        }
+        CalibrationParams::from_array(p)
+    }
+
+    fn fit(&self, model: Model, start: &CalibrationParams, scratch: &mut [f64]) -> Result<Fitted, CalibError> {
+        match model {
+            Model::Planar => self.fit_planar(start, scratch),
+            _ => {
+                let estimated = model.estimated();
+                let start = self.with_nominal_held(start, &estimated);
+                let (params, vf, sums, iterations) = self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
+                let mut mask = [false; NP];
+                mask[..9].copy_from_slice(&estimated);
+                let joint = sigma::consider_covariance(&sums.normal, &mask, &self.held_covariance(&estimated))
+                    .ok_or(CalibError::Degenerate { what: "covariance: information matrix singular" })?;
+                Ok(Fitted {
+                    params,
+                    estimated,
+                    joint,
+                    information3: sums.normal,
+                    after: sums.stats,
+                    used: sums.used,
+                    outliers: sums.outliers,
+                    variance_factor: vf,
+                    iterations,
+                    supported: self.supported(&sums.normal, &estimated),
+                })
+            }
+        }
+    }
+
+    /// The planar model: the horizontal ellipse (x0, y0, a, b, ρ) against `H_k cos I`, then the
+    /// vertical bias from the 3-axis residual with c, φ, λ held, every error carried along.
+    fn fit_planar(&self, start: &CalibrationParams, scratch: &mut [f64]) -> Result<Fitted, CalibError> {
+        let incl = self.options.inclination_rad.ok_or(CalibError::PlanarNeedsInclination)?;
+        let (sin_i, cos_i) = float::sin_cos(incl);
+        if cos_i < 0.05 {
+            return Err(CalibError::InvalidOption { what: "planar model: the reference is (nearly) vertical" });
+        }
+        let planar_est = [true, true, false, true, true, false, true, false, false];
+        let start = self.with_nominal_held(start, &Model::Planar.estimated());
+        let (p1, vf1, sums1, it1) = self.refine(ResidualKind::Planar { cos_inclination: cos_i }, start, &planar_est, scratch)?;
+        let mut mask1 = [false; NP];
+        mask1[..9].copy_from_slice(&planar_est);
+        let mut held1 = self.held_covariance(&planar_est);
+        held1[(2, 2)] = 0.0; // bias z does not enter the horizontal residual
+        let joint1 = sigma::consider_covariance(&sums1.normal, &mask1, &held1)
+            .ok_or(CalibError::Degenerate { what: "planar covariance: information matrix singular" })?;
+        let supported = self.supported(&sums1.normal, &planar_est);
+        // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
+        let z_est = [false, false, true, false, false, false, false, false, false];
+        let p_start = vertical_bias_start(self.input, &p1, sin_i.signum(), self.h_bar);
+        let (p2, vf2, sums2, it2) = self.refine(ResidualKind::Full3, p_start, &z_est, scratch)?;
+        let mut mask2 = [false; NP];
+        mask2[..9].copy_from_slice(&z_est);
+        let mut held2 = joint1;
+        for j in 0..NP {
+            held2[(2, j)] = 0.0;
+            held2[(j, 2)] = 0.0;
+        }
+        let joint = sigma::consider_covariance(&sums2.normal, &mask2, &held2)
+            .ok_or(CalibError::Degenerate { what: "planar covariance: vertical bias undetermined" })?;
+        let _ = vf2;
+        Ok(Fitted {
+            params: p2,
+            estimated: Model::Planar.estimated(),
+            joint,
+            information3: sums2.normal,
+            after: sums2.stats,
+            used: sums1.used,
+            outliers: sums1.outliers,
+            variance_factor: vf1,
+            iterations: it1 + it2,
+            supported,
+        })
+    }
+}
+
+/// Bias z such that `m_z − o_z = c·(… + cos φ cos λ·h_z)` with `h_z = sign·√(H² − h_x² − h_y²)`,
+/// averaged over the samples (the mirror rule of docs §2.4); other parameters from `p`.
+fn vertical_bias_start(input: &Input<'_>, p: &CalibrationParams, sign: f64, h_bar: f64) -> CalibrationParams {
+    let shape = model::Shape::new(p);
+    let n = input.samples.len();
+    let mut sum = 0.0;
+    for (k, m) in input.samples.iter().enumerate() {
+        let h = shape.solve_lower([m[0] - p.bias.x, m[1] - p.bias.y, 0.0]);
+        let big_h = input.reference.get(k);
+        let hz = sign * float::sqrt((big_h * big_h - h[0] * h[0] - h[1] * h[1]).max(0.0));
+        let l = &shape.l;
+        sum += m[2] - (l[(2, 0)] * h[0] + l[(2, 1)] * h[1] + l[(2, 2)] * hz);
+    }
+    let _ = h_bar;
+    let mut out = *p;
+    out.bias.z = sum / n as f64;
+    out
+}
+
+/// The starting point when the closed form is unusable: nominal shape, bias at the centroid,
+/// the vertical bias by the mirror rule when the data are planar, refined bias-only.
+fn fallback_start(ctx: &Context<'_, '_>, sv: &Survey, scratch: &mut [f64]) -> (CalibrationParams, bool) {
+    let options = ctx.options;
+    let mut ambiguous = false;
+    let mut p = options.priors.nominal;
+    p.bias = Vector3::new(sv.mean[0], sv.mean[1], sv.mean[2]);
+    let eig = SymmetricEigen::new(sv.cov);
+    let (imin, lmin) = eig
+        .eigenvalues
+        .iter()
+        .enumerate()
+        .fold((0, f64::INFINITY), |a, (i, &l)| if l < a.1 { (i, l) } else { a });
+    let vertical = eig.eigenvectors.column(imin)[2].abs();
+    if lmin < PLANAR_SPREAD * sv.cov.trace() && vertical > 0.9 {
+        let sign = match options.inclination_rad {
+            Some(i) => i.signum(),
+            None => {
+                ambiguous = true;
+                (sv.mean[2] - options.priors.nominal.bias.z).signum()
+            }
+        };
+        let sign = if sign == 0.0 { 1.0 } else { sign };
+        p = vertical_bias_start(ctx.input, &p, sign, ctx.h_bar);
+    }
+    match ctx.refine(ResidualKind::Full3, p, &Model::Bias.estimated(), scratch) {
+        Ok((q, ..)) => (q, ambiguous),
+        Err(_) => (p, ambiguous),
+    }
+}
+
+/// Eigenvalues (ascending) of the direction scatter of the calibrated field.
+fn direction_spread(input: &Input<'_>, p: &CalibrationParams) -> [f64; 3] {
+    let shape = model::Shape::new(p);
+    let mut s = Matrix3::zeros();
+    let mut n = 0usize;
+    for m in input.samples {
+        let h = shape.solve_lower([m[0] - p.bias.x, m[1] - p.bias.y, m[2] - p.bias.z]);
+        let v = Vector3::new(h[0], h[1], h[2]);
+        let norm = v.norm();
+        if norm > 0.0 && norm.is_finite() {
+            let u = v / norm;
+            s += u * u.transpose();
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return [0.0; 3];
+    }
+    let e = SymmetricEigen::new(s / n as f64).eigenvalues;
+    let mut out = [e[0], e[1], e[2]];
+    out.sort_unstable_by(f64::total_cmp);
+    out
+}
+
+/// Calibrates `input`: see the module documentation for the pipeline. `scratch` must hold at
+/// least [`scratch_len`]`(N)` values when the robust loss is on (it is overwritten).
+pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> Result<Calibration, CalibError> {
+    let sv = survey(input, options)?;
+    let n = input.samples.len();
+    if options.robust.is_robust() && scratch.len() < n {
+        return Err(CalibError::ScratchTooSmall { got: scratch.len(), need: n });
+    }
+    let h_bar = sv.h_bar;
+    let pr = &options.priors;
+    let bias_std = pr.bias_std.unwrap_or(0.1 * h_bar);
+    let prior_std = [
+        bias_std,
+        bias_std,
+        bias_std,
+        pr.scale_std,
+        pr.scale_std,
+        pr.scale_std,
+        pr.misalignment_std_rad,
+        pr.misalignment_std_rad,
+        pr.misalignment_std_rad,
+    ];
+    let ctx = Context { input, options, h_bar, prior_std };
+
+    // Linear step on the quadric, in constant memory.
+    let mut scatter = QuadricScatter::new(sv.mean, sv.rms_radius);
+    for (k, m) in input.samples.iter().enumerate() {
+        let s = input.sigma.get(k);
+        scatter.accumulate(m, 1.0 / (s * s));
+    }
+    let linear = scatter.fit().and_then(|q| extract::extract(&q, h_bar)).ok().filter(CalibrationParams::is_valid);
+
+    // Starting point: the closed form, unless it is not an ellipsoid or the full model is not
+    // even nearly determined at it (poses, yaw-only data): then the nominal shape at the
+    // centroid, with the mirror rule for the vertical bias of planar data.
+    let screen_at = |p: &CalibrationParams, scratch: &mut [f64]| -> Result<refine::PassSums, CalibError> {
+        let problem = ctx.problem(ResidualKind::Full3);
+        let mut scale = if options.robust.is_robust() { problem.robust_scale(p, 0.0, scratch)?.max(ctx.scale_floor()) } else { 1.0 };
+        if input.sigma.is_known() {
+            scale = scale.max(1.0);
+        }
+        Ok(problem.pass(p, &[true; NP], &Weighting { loss: RobustLoss::None, scale, noise_bias_sigma: 0.0 }))
+    };
+    let mut mirror_ambiguous = false;
+    let mut start_and_screen = None;
+    if let Some(p) = linear {
+        let screen = screen_at(&p, scratch)?;
+        if ctx.supported(&screen.normal, &Model::Full.estimated()) {
+            start_and_screen = Some((p, screen));
+        }
+    }
+    let (start, screen) = match start_and_screen {
+        Some(s) => s,
+        None => {
+            let (p, ambiguous) = fallback_start(&ctx, &sv, scratch);
+            mirror_ambiguous = ambiguous;
+            (p, screen_at(&p, scratch)?)
+        }
+    };
+
+    let candidates: &[Model] = match options.model {
+        ModelChoice::Auto => {
+            if options.inclination_rad.is_some() {
+                &[Model::Full, Model::Scale, Model::Planar, Model::Bias]
+            } else {
+                &[Model::Full, Model::Scale, Model::Bias]
+            }
+        }
+        ModelChoice::Fixed(m) => match m {
+            Model::Full => &[Model::Full],
+            Model::Scale => &[Model::Scale],
+            Model::Bias => &[Model::Bias],
+            Model::Planar => &[Model::Planar],
+        },
+    };
+    let mut last_refused = Model::Bias;
+    let mut chosen: Option<(Model, Fitted)> = None;
+    for &model in candidates {
+        last_refused = model;
+        if model != Model::Planar {
+            let mut mask = [false; NP];
+            mask[..9].copy_from_slice(&model.estimated());
+            if sigma::inverse_block(&screen.normal, &mask).is_none() {
+                continue;
+            }
+        }
+        match ctx.fit(model, &start, scratch) {
+            Ok(f) if f.supported => {
+                chosen = Some((model, f));
+                break;
+            }
+            Ok(_) => {}
+            Err(e @ (CalibError::ScratchTooSmall { .. } | CalibError::PlanarNeedsInclination | CalibError::InvalidOption { .. })) => {
+                return Err(e);
+            }
+            Err(_) => {}
+        }
+    }
+    let prior_dimensionless = {
+        let mut p = prior_std;
+        for v in p.iter_mut().take(3) {
+            *v /= h_bar;
+        }
+        p
+    };
+    let Some((model, fitted)) = chosen else {
+        let spread = direction_spread(input, &start);
+        let observability = observability::analyse(&screen.normal, h_bar, &prior_dimensionless, options.support_ratio, spread);
+        if linear.is_none() && matches!(options.model, ModelChoice::Fixed(Model::Full | Model::Scale)) && observability.rank < 3 {
+            return Err(CalibError::Degenerate { what: "samples coplanar or too few directions" });
+        }
+        return Err(CalibError::NotObservable { model: last_refused, observability });
+    };
+    let spread = direction_spread(input, &fitted.params);
+    let observability = observability::analyse(&fitted.information3, h_bar, &prior_dimensionless, options.support_ratio, spread);
+    let mut covariance = SMatrix::<f64, 9, 9>::zeros();
+    let mut std = [0.0; 9];
+    for i in 0..9 {
+        for j in 0..9 {
+            covariance[(i, j)] = fitted.joint[(i, j)];
+        }
+        std[i] = float::sqrt(fitted.joint[(i, i)].max(0.0));
+    }
+    let held_because = if model == Model::Full {
+        HeldReason::None
+    } else if options.model == ModelChoice::Auto {
+        HeldReason::NotSupported
+    } else {
+        HeldReason::NotInModel
+    };
+    Ok(Calibration {
+        params: fitted.params,
+        model,
+        estimated: fitted.estimated,
+        held_because,
+        std,
+        covariance,
+        observability,
+        residual_before: sv.before,
+        residual_after: fitted.after,
+        samples: fitted.used,
+        outliers: fitted.outliers,
+        variance_factor: fitted.variance_factor,
+        iterations: fitted.iterations,
+        reference_mean: h_bar,
+        mirror_ambiguous: mirror_ambiguous && model != Model::Full && model != Model::Scale,
+    })
+}
+
+/// Data whose smallest spread is below this fraction of the total are treated as planar when
+/// choosing a starting point (±2° tilt gives ≈ 1e-3; ±30° gives ≈ 0.1).
+const PLANAR_SPREAD: f64 = 0.01;
+
+/// Applies `params` to every sample (`out[k] = h_k`); see [`CalibrationParams::correct_all`].
+pub fn apply(params: &CalibrationParams, measured: &[[f64; 3]], out: &mut [[f64; 3]]) {
+    params.correct_all(measured, out);
+}

@@ -1,0 +1,378 @@
+//! The maximum-likelihood step (docs/calibration.md §1.6): Levenberg–Marquardt on the radial
+//! residual `r_k = ‖L⁻¹(m_k − o)‖ − H_k`, with per-sample reference magnitude `H_k`, per-sample
+//! σ_k and robust IRLS weights. Every pass streams over the caller's samples; nothing is stored
+//! per sample.
+
+use nalgebra::{Cholesky, SMatrix, SVector};
+
+use super::model::{CalibrationParams, Shape};
+use super::robust::{mad_sigma, RobustLoss};
+use super::{CalibError, Magnitudes, ReferenceSigma, ResidualStats, Sigmas};
+use crate::float;
+
+/// 9 parameters plus the common reference-magnitude error (index 9).
+pub(crate) const NP: usize = 10;
+pub(crate) const REF: usize = 9;
+pub(crate) type Mat10 = SMatrix<f64, NP, NP>;
+pub(crate) type Vec10 = SVector<f64, NP>;
+
+/// Which residual: the 3-axis magnitude, or the 2-axis horizontal magnitude (planar model).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum ResidualKind {
+    Full3,
+    /// `H_h,k = H_k·cos I`.
+    Planar { cos_inclination: f64 },
+}
+
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Problem<'a> {
+    pub samples: &'a [[f64; 3]],
+    pub reference: Magnitudes<'a>,
+    pub sigma: Sigmas<'a>,
+    pub kind: ResidualKind,
+    pub reference_sigma: ReferenceSigma,
+}
+
+/// What one pass over the samples returns.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PassSums {
+    /// `Σ ω J Jᵀ` over the requested columns (cost units: `ω = w(z)/(σ_eff s)²`).
+    pub normal: Mat10,
+    /// `Σ ω r J`.
+    pub gradient: Vec10,
+    /// `Σ ρ(z)`.
+    pub cost: f64,
+    /// `Σ (r/σ_eff)²` (not robust).
+    pub chi2: f64,
+    /// Samples used (finite, non-degenerate).
+    pub used: usize,
+    /// Samples with `|z| > OUTLIER_Z`.
+    pub outliers: usize,
+    /// Mean, std, max |r| of the radial residuals in data units.
+    pub stats: ResidualStats,
+}
+
+/// A standardised residual beyond this counts as an outlier in the reports (3σ: 0.27 % of
+/// normal data).
+pub(crate) const OUTLIER_Z: f64 = 3.0;
+
+/// Per-pass settings.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Weighting {
+    pub loss: RobustLoss,
+    /// The robust scale `s` (standardised residuals are `r/(σ_eff s)`).
+    pub scale: f64,
+    /// Multiplier of σ_eff in the `E‖h + ε‖ ≈ H + σ²/H` bias correction (0 disables it).
+    pub noise_bias_sigma: f64,
+}
+
+struct Sample {
+    r: f64,
+    sigma_eff: f64,
+    jac: [f64; NP],
+}
+
+impl Problem<'_> {
+    #[inline]
+    fn evaluate(&self, k: usize, p: &[f64; 9], shape: &Shape, noise_bias_sigma: f64, want_jac: bool) -> Option<Sample> {
+        let m = self.samples[k];
+        let big_h = self.reference.get(k);
+        let sigma = self.sigma.get(k);
+        let mut jac = [0.0; NP];
+        match self.kind {
+            ResidualKind::Full3 => {
+                let h = shape.solve_lower([m[0] - p[0], m[1] - p[1], m[2] - p[2]]);
+                let n = float::sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]);
+                if !(n > 0.0) || !n.is_finite() {
+                    return None;
+                }
+                let u = [h[0] / n, h[1] / n, h[2] / n];
+                let w = shape.solve_upper_transposed(u);
+                let wn = float::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+                let sigma_eff = sigma * wn;
+                let e = noise_bias_sigma * sigma_eff;
+                let target = if e > 0.0 { float::sqrt(big_h * big_h + 2.0 * e * e) } else { big_h };
+                let r = n - target;
+                if want_jac {
+                    let (b, c) = (p[4], p[5]);
+                    jac[0] = -w[0];
+                    jac[1] = -w[1];
+                    jac[2] = -w[2];
+                    jac[3] = -w[0] * h[0];
+                    jac[4] = -w[1] * (shape.sin_rho * h[0] + shape.cos_rho * h[1]);
+                    jac[5] = -w[2]
+                        * (shape.sin_lambda * h[0]
+                            + shape.sin_phi * shape.cos_lambda * h[1]
+                            + shape.cos_phi * shape.cos_lambda * h[2]);
+                    jac[6] = -w[1] * b * (shape.cos_rho * h[0] - shape.sin_rho * h[1]);
+                    jac[7] = -w[2] * c * shape.cos_lambda * (shape.cos_phi * h[1] - shape.sin_phi * h[2]);
+                    jac[8] = -w[2]
+                        * c
+                        * (shape.cos_lambda * h[0]
+                            - shape.sin_lambda * (shape.sin_phi * h[1] + shape.cos_phi * h[2]));
+                    jac[REF] = match self.reference_sigma {
+                        ReferenceSigma::Relative(_) => -big_h,
+                        _ => -1.0,
+                    };
+                }
+                Some(Sample { r, sigma_eff, jac })
+            }
+            ResidualKind::Planar { cos_inclination } => {
+                let (a, b) = (p[3], p[4]);
+                let bs = b * shape.sin_rho;
+                let bc = b * shape.cos_rho;
+                let h0 = (m[0] - p[0]) / a;
+                let h1 = (m[1] - p[1] - bs * h0) / bc;
+                let n = float::hypot(h0, h1);
+                if !(n > 0.0) || !n.is_finite() {
+                    return None;
+                }
+                let (u0, u1) = (h0 / n, h1 / n);
+                let w1 = u1 / bc;
+                let w0 = (u0 - bs * w1) / a;
+                let sigma_eff = sigma * float::hypot(w0, w1);
+                let hh = big_h * cos_inclination;
+                let e = noise_bias_sigma * sigma_eff;
+                let target = if e > 0.0 { float::sqrt(hh * hh + e * e) } else { hh };
+                let r = n - target;
+                if want_jac {
+                    jac[0] = -w0;
+                    jac[1] = -w1;
+                    jac[3] = -w0 * h0;
+                    jac[4] = -w1 * (shape.sin_rho * h0 + shape.cos_rho * h1);
+                    jac[6] = -w1 * b * (shape.cos_rho * h0 - shape.sin_rho * h1);
+                    jac[REF] = match self.reference_sigma {
+                        ReferenceSigma::Relative(_) => -hh,
+                        _ => -cos_inclination,
+                    };
+                }
+                Some(Sample { r, sigma_eff, jac })
+            }
+        }
+    }
+
+    /// One pass: residuals, cost and (for the `columns` set) the weighted normal equations.
+    pub fn pass(&self, params: &CalibrationParams, columns: &[bool; NP], weighting: &Weighting) -> PassSums {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let mut idx = [0usize; NP];
+        let mut nidx = 0;
+        for (i, &c) in columns.iter().enumerate() {
+            if c {
+                idx[nidx] = i;
+                nidx += 1;
+            }
+        }
+        let idx = &idx[..nidx];
+        let want_jac = nidx > 0;
+        let mut normal = [[0.0f64; NP]; NP];
+        let mut grad = [0.0f64; NP];
+        let (mut cost, mut chi2) = (0.0, 0.0);
+        let (mut used, mut outliers) = (0usize, 0usize);
+        let mut acc = StatsAcc::default();
+        let inv_s = 1.0 / weighting.scale;
+        for k in 0..self.samples.len() {
+            let Some(smp) = self.evaluate(k, &p, &shape, weighting.noise_bias_sigma, want_jac) else {
+                continue;
+            };
+            used += 1;
+            acc.push(smp.r);
+            let zs = smp.r / smp.sigma_eff;
+            chi2 += zs * zs;
+            let z = zs * inv_s;
+            if z.abs() > OUTLIER_Z {
+                outliers += 1;
+            }
+            cost += weighting.loss.rho(z);
+            if want_jac {
+                let inv = inv_s / smp.sigma_eff;
+                let omega = weighting.loss.weight(z) * inv * inv;
+                if omega == 0.0 {
+                    continue;
+                }
+                let or = omega * smp.r;
+                for (a, &i) in idx.iter().enumerate() {
+                    let ji = smp.jac[i];
+                    grad[i] += or * ji;
+                    let oji = omega * ji;
+                    let row = &mut normal[i];
+                    for &j in &idx[a..] {
+                        row[j] += oji * smp.jac[j];
+                    }
+                }
+            }
+        }
+        let mut n = Mat10::zeros();
+        for i in 0..NP {
+            for j in i..NP {
+                n[(i, j)] = normal[i][j];
+                n[(j, i)] = normal[i][j];
+            }
+        }
+        PassSums {
+            normal: n,
+            gradient: Vec10::from(grad),
+            cost,
+            chi2,
+            used,
+            outliers,
+            stats: acc.finish(),
+        }
+    }
+
+    /// The MAD scale of the standardised residuals `r/σ_eff` at `params`, using `scratch`
+    /// (length ≥ number of samples).
+    pub fn robust_scale(&self, params: &CalibrationParams, noise_bias_sigma: f64, scratch: &mut [f64]) -> Result<f64, CalibError> {
+        let n = self.samples.len();
+        if scratch.len() < n {
+            return Err(CalibError::ScratchTooSmall { got: scratch.len(), need: n });
+        }
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let mut used = 0;
+        for k in 0..n {
+            if let Some(s) = self.evaluate(k, &p, &shape, noise_bias_sigma, false) {
+                scratch[used] = s.r / s.sigma_eff;
+                used += 1;
+            }
+        }
+        mad_sigma(&mut scratch[..used]).ok_or(CalibError::TooFewSamples { got: used, need: 1 })
+    }
+}
+
+#[derive(Default)]
+struct StatsAcc {
+    n: usize,
+    mean: f64,
+    m2: f64,
+    max_abs: f64,
+}
+
+impl StatsAcc {
+    #[inline]
+    fn push(&mut self, r: f64) {
+        self.n += 1;
+        let d = r - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (r - self.mean);
+        self.max_abs = self.max_abs.max(r.abs());
+    }
+    fn finish(&self) -> ResidualStats {
+        ResidualStats {
+            mean: self.mean,
+            std: if self.n > 1 { float::sqrt(self.m2 / (self.n - 1) as f64) } else { 0.0 },
+            max_abs: self.max_abs,
+            samples: self.n,
+        }
+    }
+}
+
+/// Solves `(N_EE + μ·diag N_EE) δ = −g_E` for the `estimated` columns; `None` if singular.
+pub(crate) fn damped_step(sums: &PassSums, estimated: &[bool; NP], mu: f64) -> Option<Vec10> {
+    let mut a = Mat10::identity();
+    let mut rhs = Vec10::zeros();
+    for i in 0..NP {
+        if !estimated[i] {
+            continue;
+        }
+        rhs[i] = -sums.gradient[i];
+        for j in 0..NP {
+            if estimated[j] {
+                a[(i, j)] = sums.normal[(i, j)];
+            }
+        }
+        let d = sums.normal[(i, i)];
+        if !(d > 0.0) {
+            return None;
+        }
+        a[(i, i)] = d * (1.0 + mu);
+    }
+    // Equilibrate: parameters differ by many orders of magnitude (bias in nT vs angles in rad).
+    let mut scale = Vec10::from_element(1.0);
+    for i in 0..NP {
+        if estimated[i] {
+            scale[i] = 1.0 / float::sqrt(a[(i, i)]);
+        }
+    }
+    for i in 0..NP {
+        rhs[i] *= scale[i];
+        for j in 0..NP {
+            a[(i, j)] *= scale[i] * scale[j];
+        }
+    }
+    let chol = Cholesky::new(a)?;
+    let mut x = chol.solve(&rhs);
+    for i in 0..NP {
+        x[i] = if estimated[i] { x[i] * scale[i] } else { 0.0 };
+    }
+    x.iter().all(|v| v.is_finite()).then_some(x)
+}
+
+/// Outcome of a Levenberg–Marquardt run.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LmResult {
+    pub params: CalibrationParams,
+    pub iterations: u32,
+}
+
+/// Expected cost decrease (in σ² units of the parameters) below which the iteration stops.
+const STEP_TOLERANCE: f64 = 1e-10;
+/// Damping beyond which no descent direction exists (the problem is singular there).
+const MAX_DAMPING: f64 = 1e10;
+
+pub(crate) fn levenberg_marquardt(
+    problem: &Problem<'_>,
+    start: CalibrationParams,
+    estimated: &[bool; 9],
+    weighting: &Weighting,
+    max_iterations: u32,
+) -> Result<LmResult, CalibError> {
+    let mut columns = [false; NP];
+    columns[..9].copy_from_slice(estimated);
+    let mut p = start;
+    let mut sums = problem.pass(&p, &columns, weighting);
+    if sums.used < estimated.iter().filter(|e| **e).count() {
+        return Err(CalibError::TooFewSamples { got: sums.used, need: 9 });
+    }
+    let mut mu = 1e-6;
+    let mut iterations = 0;
+    while iterations < max_iterations {
+        iterations += 1;
+        let Some(delta) = damped_step(&sums, &columns, mu) else {
+            mu *= 10.0;
+            if mu > MAX_DAMPING {
+                return Err(CalibError::Degenerate { what: "refinement: normal matrix singular" });
+            }
+            continue;
+        };
+        let predicted = (delta.transpose() * sums.normal * delta)[(0, 0)];
+        let mut trial = p.to_array();
+        for i in 0..9 {
+            trial[i] += delta[i];
+        }
+        let trial = CalibrationParams::from_array(trial);
+        if trial.is_valid() {
+            let new_sums = problem.pass(&trial, &columns, weighting);
+            if new_sums.used == sums.used && new_sums.cost <= sums.cost * (1.0 + 1e-14) + f64::MIN_POSITIVE {
+                p = trial;
+                sums = new_sums;
+                mu = (mu * 0.1).max(1e-12);
+                if predicted < STEP_TOLERANCE {
+                    break;
+                }
+                continue;
+            }
+        }
+        if predicted < STEP_TOLERANCE {
+            break;
+        }
+        mu *= 10.0;
+        if mu > MAX_DAMPING {
+            break;
+        }
+    }
+    if !p.is_valid() {
+        return Err(CalibError::NoConvergence);
+    }
+    Ok(LmResult { params: p, iterations })
+}
