@@ -5,3 +5,6 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

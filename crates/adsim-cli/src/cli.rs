@@ -17,6 +17,8 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// Calibrate a magnetometer or accelerometer from a CSV of raw samples.
+    Calibrate(cmd::calibrate::Args),
     #[doc(hidden)]
     #[command(hide = true)]
     Version(cmd::version::Args),

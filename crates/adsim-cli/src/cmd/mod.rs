@@ -2,11 +2,13 @@
 
 use crate::cli::Command;
 
+pub mod calibrate;
 pub mod version;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Calibrate(args) => calibrate::run(args),
         Command::Version(args) => version::run(args),
     }
 }

@@ -1,0 +1,137 @@
+//! `adsim calibrate`: CSV in, tables and cal.json out, clear failures.
+
+use adsim_core::calib::CalibrationParams;
+use adsim_core::math::Vector3;
+use adsim_io::calfile::CalFile;
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+use rand_distr::{Distribution, Normal};
+
+use crate::util::{test_dir, Adsim};
+
+fn truth_mg() -> CalibrationParams {
+    CalibrationParams {
+        bias: Vector3::new(-25.93094, 2.61724, -33.46204),
+        scale: Vector3::new(1.03, 0.98, 1.01),
+        misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
+    }
+}
+
+/// CSV of `n` samples: yaw uniform, roll/pitch uniform in ±tilt, field 230.4 mG at −35°.
+fn write_csv(path: &std::path::Path, n: usize, tilt_deg: f64, sigma: f64, seed: u64) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, sigma).unwrap();
+    let incl = (-35f64).to_radians();
+    let h_ned = Vector3::new(230.4 * incl.cos(), 0.0, 230.4 * incl.sin());
+    let t = tilt_deg.to_radians();
+    let mut text = String::from("x,y,z\n");
+    for _ in 0..n {
+        let yaw = rng.random_range(0.0..std::f64::consts::TAU);
+        let (roll, pitch) = (rng.random_range(-t..=t), rng.random_range(-t..=t));
+        let r = adsim_core::math::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
+        let m = truth_mg().distort(&(r.inverse() * h_ned));
+        text.push_str(&format!("{},{},{}\n", m.x + noise.sample(&mut rng), m.y + noise.sample(&mut rng), m.z + noise.sample(&mut rng)));
+    }
+    std::fs::write(path, text).unwrap();
+}
+
+#[test]
+fn table_coverage_gives_a_full_calibration_file() {
+    let dir = test_dir("calibrate_full");
+    let csv = dir.join("mag.csv");
+    write_csv(&csv, 3000, 60.0, 0.1, 1);
+    let cal = dir.join("cal.json");
+    let common = ["calibrate", csv.to_str().unwrap(), "--unit", "mG", "--reference-magnitude", "230.4", "--sigma", "0.1"];
+    let text = Adsim::new(common.iter().copied().chain(["-o", cal.to_str().unwrap()])).ok();
+    assert!(text.contains("model full"), "{text}");
+    for row in ["bias x (mG)", "scale z", "λ (deg)", "Cramér–Rao", "all nine parameters observable", "before"] {
+        assert!(text.contains(row), "{row} missing:\n{text}");
+    }
+    let file = CalFile::load(&cal).unwrap();
+    let m = file.magnetometer.as_ref().unwrap();
+    assert_eq!((m.model.as_str(), m.unit.as_str()), ("full", "mG"));
+    assert!(file.accelerometer.is_none());
+    let t = truth_mg().to_array();
+    let p = m.params().to_array();
+    let sd = [m.bias_std, m.scale_std, m.misalignment_std_rad].concat();
+    for i in 0..9 {
+        assert!((p[i] - t[i]).abs() < 3.0 * sd[i], "parameter {i}: {} vs {} (σ {})", p[i], t[i], sd[i]);
+    }
+    // nT conversion for the data streams.
+    assert!((m.params_nt_or_mps2().bias.x - 100.0 * p[0]).abs() < 1e-9);
+    // JSON on stdout is the same file.
+    let json = Adsim::new(common.iter().copied().chain(["--format", "json"])).ok();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["version"], 1);
+    assert_eq!(v["magnetometer"]["covariance"].as_array().unwrap().len(), 9);
+    assert_eq!(v["magnetometer"]["estimated"]["misalignment"], serde_json::json!([true, true, true]));
+}
+
+#[test]
+fn flat_road_is_planar_and_says_what_it_cannot_see() {
+    let dir = test_dir("calibrate_flat");
+    let csv = dir.join("road.csv");
+    write_csv(&csv, 4000, 2.0, 0.1, 2);
+    let text = Adsim::new([
+        "calibrate",
+        csv.to_str().unwrap(),
+        "--unit",
+        "mG",
+        "--reference-magnitude",
+        "230.4",
+        "--inclination-deg",
+        "-35",
+        "--reference-sigma",
+        "1%",
+    ])
+    .ok();
+    assert!(text.contains("model planar"), "{text}");
+    assert!(text.contains("unobservable:") && text.contains("scale z"), "{text}");
+    assert!(text.contains("held"), "{text}");
+    // Forcing the full model is refused, naming the unobservable combinations.
+    let err = Adsim::new(["calibrate", csv.to_str().unwrap(), "--unit", "mG", "--reference-magnitude", "230.4", "--model", "full"])
+        .fails(1);
+    assert!(err.contains("do not support the full model") && err.contains("↔"), "{err}");
+}
+
+#[test]
+fn unusable_input_fails_clearly() {
+    let dir = test_dir("calibrate_errors");
+    let missing = dir.join("nope.csv");
+    let err = Adsim::new(["calibrate", missing.to_str().unwrap(), "--reference-magnitude", "1"]).fails(1);
+    assert!(err.contains("nope.csv"), "{err}");
+
+    let few = dir.join("few.csv");
+    write_csv(&few, 10, 60.0, 0.1, 3);
+    let err = Adsim::new(["calibrate", few.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    assert!(err.contains("too few") && err.contains("few.csv"), "{err}");
+
+    let bad = dir.join("bad.csv");
+    std::fs::write(&bad, "x,y,z\n1,2,3\n4,five,6\n").unwrap();
+    let err = Adsim::new(["calibrate", bad.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    assert!(err.contains("line 3") && err.contains("five"), "{err}");
+
+    let nan = dir.join("nan.csv");
+    write_csv(&nan, 200, 60.0, 0.1, 4);
+    let mut t = std::fs::read_to_string(&nan).unwrap();
+    t.push_str("NaN,1,2\n");
+    std::fs::write(&nan, t).unwrap();
+    let err = Adsim::new(["calibrate", nan.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    assert!(err.contains("not finite"), "{err}");
+
+    let header = dir.join("header.csv");
+    std::fs::write(&header, "a,b,c\n1,2,3\n").unwrap();
+    let err = Adsim::new(["calibrate", header.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    assert!(err.contains("x, y, z"), "{err}");
+
+    let ok = dir.join("ok.csv");
+    write_csv(&ok, 200, 60.0, 0.1, 5);
+    let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--unit", "furlong", "--reference-magnitude", "1"]).fails(1);
+    assert!(err.contains("furlong"), "{err}");
+    let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--sensor", "accel", "--unit", "mG", "--reference-magnitude", "1"]).fails(1);
+    assert!(err.contains("not a unit"), "{err}");
+    let err = Adsim::new(["calibrate", ok.to_str().unwrap()]).fails(1);
+    assert!(err.contains("reference magnitude"), "{err}");
+    let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--model", "nine"]).fails(2);
+    assert!(err.contains("nine"), "{err}");
+}
