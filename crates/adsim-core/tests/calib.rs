@@ -243,6 +243,7 @@ fn air_bearing_table_coverage_estimates_all_nine() {
     assert_eq!(cal.held_because, HeldReason::None);
     within_sigmas(&cal, &truth, 3.0, &[true; 9]);
     assert_eq!(cal.observability.rank, 9);
+    assert!(cal.observability.direction_spread[0] > 0.01, "{:?}", cal.observability.direction_spread);
     assert!(cal.residual_after.std < 1.5 * SIGMA_NT);
 }
 
@@ -277,6 +278,7 @@ fn flat_road_names_the_unobservable_and_stays_honest() {
     let names: Vec<String> = cal.observability.unobservable().map(|c| c.to_string()).collect();
     eprintln!("flat road: {names:?}\n{cal:#?}");
     assert!(names.len() >= 3, "{names:?}");
+    assert!(cal.observability.direction_spread[0] < 1e-3, "{:?}", cal.observability.direction_spread);
     let all = names.join("; ");
     for p in ["bias z", "scale z", "λ", "φ"] {
         assert!(all.contains(p), "{p} missing from {all}");

@@ -291,7 +291,7 @@ pub fn report_text(solved: &Solved) -> String {
     }
     let _ = writeln!(o);
     let d = ob.direction_spread;
-    let _ = writeln!(o, "  direction spread (eigenvalues of Σuuᵀ/N; 1/3 each for a full sphere): {:.4} {:.4} {:.4}", d[0], d[1], d[2]);
+    let _ = writeln!(o, "  direction spread (eigenvalues of the direction covariance; 1/3 each for a full sphere, ≈ 0 for yaw only): {:.4} {:.4} {:.4}", d[0], d[1], d[2]);
     if ob.unobservable_len == 0 {
         let _ = writeln!(o, "  all nine parameters observable");
     } else {

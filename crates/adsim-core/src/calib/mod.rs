@@ -759,10 +759,13 @@ fn fallback_start(ctx: &Context<'_, '_>, sv: &Survey, scratch: &mut [f64]) -> (C
     }
 }
 
-/// Eigenvalues (ascending) of the direction scatter of the calibrated field.
+/// Eigenvalues (ascending) of the covariance of the calibrated field's directions
+/// `Σ (u − ū)(u − ū)ᵀ/N`: 1/3 each for a full sphere, ≈ 0 for
+/// the smallest when the directions sweep a cone or a plane (yaw-only motion, one axis).
 fn direction_spread(input: &Input<'_>, p: &CalibrationParams) -> [f64; 3] {
     let shape = model::Shape::new(p);
     let mut s = Matrix3::zeros();
+    let mut sum = Vector3::zeros();
     let mut n = 0usize;
     for m in input.samples {
         let h = shape.solve_lower([m[0] - p.bias.x, m[1] - p.bias.y, m[2] - p.bias.z]);
@@ -771,13 +774,16 @@ fn direction_spread(input: &Input<'_>, p: &CalibrationParams) -> [f64; 3] {
         if norm > 0.0 && norm.is_finite() {
             let u = v / norm;
             s += u * u.transpose();
+            sum += u;
             n += 1;
         }
     }
     if n == 0 {
         return [0.0; 3];
     }
-    let e = SymmetricEigen::new(s / n as f64).eigenvalues;
+    let mean = sum / n as f64;
+    let cov = s / n as f64 - mean * mean.transpose();
+    let e = SymmetricEigen::new(cov).eigenvalues;
     let mut out = [e[0], e[1], e[2]];
     out.sort_unstable_by(f64::total_cmp);
     out

@@ -61,8 +61,9 @@ pub struct Observability {
     pub unobservable: [Option<Combination>; 9],
     /// How many unobservable combinations there are.
     pub unobservable_len: usize,
-    /// Eigenvalues of the direction scatter `Σ u uᵀ/N` of the calibrated field, ascending
-    /// (1/3 each for a full sphere; ≈ 0 for the smallest when the data are planar).
+    /// Eigenvalues of the covariance of the calibrated field's unit directions, ascending
+    /// (1/3 each for a full sphere; ≈ 0 for the smallest when the directions sweep a cone or a
+    /// plane, as yaw-only motion does).
     pub direction_spread: [f64; 3],
 }
 

@@ -315,8 +315,9 @@ pub(crate) struct LmResult {
     pub iterations: u32,
 }
 
-/// Expected cost decrease (in σ² units of the parameters) below which the iteration stops.
-const STEP_TOLERANCE: f64 = 1e-10;
+/// Squared step length in σ units (`δᵀ F δ`) below which the iteration stops: a step of 1e-4 σ
+/// changes no statistic, and with σ floored for noise-free data it is still ≪ 1e-9 absolute.
+const STEP_TOLERANCE: f64 = 1e-8;
 /// Damping beyond which no descent direction exists (the problem is singular there).
 const MAX_DAMPING: f64 = 1e10;
 
@@ -345,7 +346,12 @@ pub(crate) fn levenberg_marquardt(
             }
             continue;
         };
+        // The step's length in σ units (Mahalanobis): once it is a small fraction of the
+        // parameters' own uncertainty, further steps only chase rounding.
         let predicted = (delta.transpose() * sums.normal * delta)[(0, 0)];
+        if predicted < STEP_TOLERANCE {
+            break;
+        }
         let mut trial = p.to_array();
         for i in 0..9 {
             trial[i] += delta[i];
@@ -357,14 +363,8 @@ pub(crate) fn levenberg_marquardt(
                 p = trial;
                 sums = new_sums;
                 mu = (mu * 0.1).max(1e-12);
-                if predicted < STEP_TOLERANCE {
-                    break;
-                }
                 continue;
             }
-        }
-        if predicted < STEP_TOLERANCE {
-            break;
         }
         mu *= 10.0;
         if mu > MAX_DAMPING {
