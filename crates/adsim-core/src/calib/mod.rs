@@ -524,6 +524,8 @@ struct Fitted {
 struct Context<'a, 'o> {
     input: &'a Input<'a>,
     options: &'o Options,
+    /// Stride of the subset the early rounds run on (1 for small data sets).
+    stride: usize,
     h_bar: f64,
     prior_std: [f64; 9],
 }
@@ -536,7 +538,12 @@ impl Context<'_, '_> {
             sigma: self.input.sigma,
             kind,
             reference_sigma: self.options.reference_sigma,
+            stride: 1,
         }
+    }
+
+    fn subset_problem(&self, kind: ResidualKind) -> Problem<'_> {
+        Problem { stride: self.stride, ..self.problem(kind) }
     }
 
     fn noise_bias_factor(&self) -> f64 {
@@ -558,7 +565,8 @@ impl Context<'_, '_> {
         estimated: &[bool; 9],
         scratch: &mut [f64],
     ) -> Result<(CalibrationParams, f64, refine::PassSums, u32), CalibError> {
-        let problem = self.problem(kind);
+        let full_problem = self.problem(kind);
+        let sub_problem = self.subset_problem(kind);
         let robust = self.options.robust;
         let floor = self.scale_floor();
         let mut params = start;
@@ -566,40 +574,47 @@ impl Context<'_, '_> {
         let nb = self.noise_bias_factor();
         let rounds: &[RobustLoss] = match robust {
             // With σ unknown, the second round uses the σ estimated at the first's solution.
-            RobustLoss::None if !self.input.sigma.is_known() => &[RobustLoss::None, RobustLoss::None],
+            RobustLoss::None if !self.input.sigma.is_known() || self.stride > 1 => &[RobustLoss::None, RobustLoss::None],
             RobustLoss::None => &[RobustLoss::None],
             RobustLoss::Huber { .. } => &[robust, robust],
             RobustLoss::Tukey { .. } => &[RobustLoss::HUBER, robust],
         };
         let n_est = estimated.iter().filter(|e| **e).count();
         let mut scale = 1.0;
-        for &loss in rounds {
+        for (round, &loss) in rounds.iter().enumerate() {
+            // All rounds but the last run on the subset; the last polishes on all samples.
+            let problem = if round + 1 < rounds.len() { &sub_problem } else { &full_problem };
             scale = if loss.is_robust() {
                 problem.robust_scale(&params, 0.0, scratch)?.max(floor)
             } else if self.input.sigma.is_known() {
                 1.0
             } else {
-                let sums = problem.pass(&params, &[false; NP], &Weighting { loss, scale: 1.0, noise_bias_sigma: 0.0 });
+                let sums = problem.pass(&params, &[false; NP], &Weighting { loss, scale: 1.0, noise_bias_sigma: 0.0, newton: false });
                 float::sqrt(sums.chi2 / sums.used.saturating_sub(n_est).max(1) as f64).max(floor)
             };
-            let w = Weighting { loss, scale, noise_bias_sigma: nb * if self.input.sigma.is_known() { 1.0 } else { scale } };
-            let r = refine::levenberg_marquardt(&problem, params, estimated, &w, self.options.max_iterations)?;
+            let w = Weighting {
+                loss,
+                scale,
+                noise_bias_sigma: nb * if self.input.sigma.is_known() { 1.0 } else { scale },
+                newton: true,
+            };
+            let r = refine::levenberg_marquardt(problem, params, estimated, &w, self.options.max_iterations)?;
             params = r.params;
             iterations += r.iterations;
         }
         let final_loss = *rounds.last().unwrap_or(&RobustLoss::None);
         let nb_sigma = |s: f64| nb * if self.input.sigma.is_known() { 1.0 } else { s };
         if final_loss.is_robust() {
-            scale = problem.robust_scale(&params, 0.0, scratch)?.max(floor);
+            scale = full_problem.robust_scale(&params, 0.0, scratch)?.max(floor);
         } else {
-            let sums = problem.pass(&params, &[false; NP], &Weighting { loss: RobustLoss::None, scale: 1.0, noise_bias_sigma: nb_sigma(scale) });
+            let sums = full_problem.pass(&params, &[false; NP], &Weighting { loss: RobustLoss::None, scale: 1.0, noise_bias_sigma: nb_sigma(scale), newton: false });
             let dof = sums.used.saturating_sub(n_est).max(1) as f64;
             scale = float::sqrt(sums.chi2 / dof).max(floor);
         }
         if self.input.sigma.is_known() {
             scale = scale.max(1.0);
         }
-        let sums = problem.pass(&params, &[true; NP], &Weighting { loss: final_loss, scale, noise_bias_sigma: nb_sigma(scale) });
+        let sums = full_problem.pass(&params, &[true; NP], &Weighting { loss: final_loss, scale, noise_bias_sigma: nb_sigma(scale), newton: false });
         Ok((params, scale * scale, sums, iterations))
     }
 
@@ -811,7 +826,8 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
         pr.misalignment_std_rad,
         pr.misalignment_std_rad,
     ];
-    let ctx = Context { input, options, h_bar, prior_std };
+    let stride = n.div_ceil(SUBSET_SAMPLES).max(1);
+    let ctx = Context { input, options, stride, h_bar, prior_std };
 
     // Linear step on the quadric, in constant memory.
     let mut scatter = QuadricScatter::new(sv.mean, sv.rms_radius);
@@ -825,12 +841,15 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
     // even nearly determined at it (poses, yaw-only data): then the nominal shape at the
     // centroid, with the mirror rule for the vertical bias of planar data.
     let screen_at = |p: &CalibrationParams, scratch: &mut [f64]| -> Result<refine::PassSums, CalibError> {
-        let problem = ctx.problem(ResidualKind::Full3);
+        let problem = ctx.subset_problem(ResidualKind::Full3);
         let mut scale = if options.robust.is_robust() { problem.robust_scale(p, 0.0, scratch)?.max(ctx.scale_floor()) } else { 1.0 };
         if input.sigma.is_known() {
             scale = scale.max(1.0);
         }
-        Ok(problem.pass(p, &[true; NP], &Weighting { loss: RobustLoss::None, scale, noise_bias_sigma: 0.0 }))
+        let mut sums = problem.pass(p, &[true; NP], &Weighting { loss: RobustLoss::None, scale, noise_bias_sigma: 0.0, newton: false });
+        // The subset's information, scaled up to all samples.
+        sums.normal *= ctx.stride as f64;
+        Ok(sums)
     };
     let mut mirror_ambiguous = false;
     let mut start_and_screen = None;
@@ -937,6 +956,10 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
         mirror_ambiguous: mirror_ambiguous && model != Model::Full && model != Model::Scale,
     })
 }
+
+/// Screening and all refinement rounds but the last use at most about this many samples
+/// (evenly strided); the last round and the covariance use all of them.
+const SUBSET_SAMPLES: usize = 50_000;
 
 /// Data whose smallest spread is below this fraction of the total are treated as planar when
 /// choosing a starting point (±2° tilt gives ≈ 1e-3; ±30° gives ≈ 0.1).

@@ -244,6 +244,8 @@ pub(crate) struct Shape {
     pub cos_phi: f64,
     pub sin_lambda: f64,
     pub cos_lambda: f64,
+    /// Reciprocals of the diagonal of `L` (the substitutions multiply instead of divide).
+    pub inv_diag: [f64; 3],
 }
 
 impl Shape {
@@ -264,16 +266,18 @@ impl Shape {
             s.y * t[(1, 0)], s.y * t[(1, 1)], 0.0,
             s.z * t[(2, 0)], s.z * t[(2, 1)], s.z * t[(2, 2)],
         );
-        Shape { l, t, sin_rho, cos_rho, sin_phi, cos_phi, sin_lambda, cos_lambda }
+        let inv_diag = [1.0 / l[(0, 0)], 1.0 / l[(1, 1)], 1.0 / l[(2, 2)]];
+        Shape { l, t, sin_rho, cos_rho, sin_phi, cos_phi, sin_lambda, cos_lambda, inv_diag }
     }
 
     /// `L⁻¹·d` by forward substitution.
     #[inline]
     pub fn solve_lower(&self, d: [f64; 3]) -> [f64; 3] {
         let l = &self.l;
-        let h0 = d[0] / l[(0, 0)];
-        let h1 = (d[1] - l[(1, 0)] * h0) / l[(1, 1)];
-        let h2 = (d[2] - l[(2, 0)] * h0 - l[(2, 1)] * h1) / l[(2, 2)];
+        let k = &self.inv_diag;
+        let h0 = d[0] * k[0];
+        let h1 = (d[1] - l[(1, 0)] * h0) * k[1];
+        let h2 = (d[2] - l[(2, 0)] * h0 - l[(2, 1)] * h1) * k[2];
         [h0, h1, h2]
     }
 
@@ -281,9 +285,10 @@ impl Shape {
     #[inline]
     pub fn solve_upper_transposed(&self, u: [f64; 3]) -> [f64; 3] {
         let l = &self.l;
-        let w2 = u[2] / l[(2, 2)];
-        let w1 = (u[1] - l[(2, 1)] * w2) / l[(1, 1)];
-        let w0 = (u[0] - l[(1, 0)] * w1 - l[(2, 0)] * w2) / l[(0, 0)];
+        let k = &self.inv_diag;
+        let w2 = u[2] * k[2];
+        let w1 = (u[1] - l[(2, 1)] * w2) * k[1];
+        let w0 = (u[0] - l[(1, 0)] * w1 - l[(2, 0)] * w2) * k[0];
         [w0, w1, w2]
     }
 }

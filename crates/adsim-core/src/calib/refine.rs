@@ -31,6 +31,8 @@ pub(crate) struct Problem<'a> {
     pub sigma: Sigmas<'a>,
     pub kind: ResidualKind,
     pub reference_sigma: ReferenceSigma,
+    /// Use every `stride`-th sample (1: all). Early rounds run on a subset of large data sets.
+    pub stride: usize,
 }
 
 /// What one pass over the samples returns.
@@ -64,6 +66,9 @@ pub(crate) struct Weighting {
     pub scale: f64,
     /// Multiplier of σ_eff in the `E‖h + ε‖ ≈ H + σ²/H` bias correction (0 disables it).
     pub noise_bias_sigma: f64,
+    /// Normal matrix from the loss curvature (Newton, for iterating) rather than the IRLS
+    /// weights (for the covariance).
+    pub newton: bool,
 }
 
 struct Sample {
@@ -86,7 +91,8 @@ impl Problem<'_> {
                 if !(n > 0.0) || !n.is_finite() {
                     return None;
                 }
-                let u = [h[0] / n, h[1] / n, h[2] / n];
+                let inv_n = 1.0 / n;
+                let u = [h[0] * inv_n, h[1] * inv_n, h[2] * inv_n];
                 let w = shape.solve_upper_transposed(u);
                 let wn = float::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
                 let sigma_eff = sigma * wn;
@@ -155,23 +161,16 @@ impl Problem<'_> {
     pub fn pass(&self, params: &CalibrationParams, columns: &[bool; NP], weighting: &Weighting) -> PassSums {
         let p = params.to_array();
         let shape = Shape::new(params);
-        let mut idx = [0usize; NP];
-        let mut nidx = 0;
-        for (i, &c) in columns.iter().enumerate() {
-            if c {
-                idx[nidx] = i;
-                nidx += 1;
-            }
-        }
-        let idx = &idx[..nidx];
-        let want_jac = nidx > 0;
+        let want_jac = columns.iter().any(|c| *c);
+        // The full 10×10 upper triangle with constant loop bounds (the compiler unrolls and
+        // vectorises it); columns not asked for are dropped afterwards.
         let mut normal = [[0.0f64; NP]; NP];
         let mut grad = [0.0f64; NP];
         let (mut cost, mut chi2) = (0.0, 0.0);
         let (mut used, mut outliers) = (0usize, 0usize);
         let mut acc = StatsAcc::default();
         let inv_s = 1.0 / weighting.scale;
-        for k in 0..self.samples.len() {
+        for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
             let Some(smp) = self.evaluate(k, &p, &shape, weighting.noise_bias_sigma, want_jac) else {
                 continue;
             };
@@ -187,17 +186,14 @@ impl Problem<'_> {
             if want_jac {
                 let inv = inv_s / smp.sigma_eff;
                 let omega = weighting.loss.weight(z) * inv * inv;
-                if omega == 0.0 {
-                    continue;
-                }
+                let curv = if weighting.newton { weighting.loss.curvature(z) * inv * inv } else { omega };
                 let or = omega * smp.r;
-                for (a, &i) in idx.iter().enumerate() {
-                    let ji = smp.jac[i];
-                    grad[i] += or * ji;
-                    let oji = omega * ji;
-                    let row = &mut normal[i];
-                    for &j in &idx[a..] {
-                        row[j] += oji * smp.jac[j];
+                let j = &smp.jac;
+                for i in 0..NP {
+                    grad[i] += or * j[i];
+                    let oji = curv * j[i];
+                    for c in i..NP {
+                        normal[i][c] += oji * j[c];
                     }
                 }
             }
@@ -205,8 +201,13 @@ impl Problem<'_> {
         let mut n = Mat10::zeros();
         for i in 0..NP {
             for j in i..NP {
-                n[(i, j)] = normal[i][j];
-                n[(j, i)] = normal[i][j];
+                if columns[i] && columns[j] {
+                    n[(i, j)] = normal[i][j];
+                    n[(j, i)] = normal[i][j];
+                }
+            }
+            if !columns[i] {
+                grad[i] = 0.0;
             }
         }
         PassSums {
@@ -230,7 +231,7 @@ impl Problem<'_> {
         let p = params.to_array();
         let shape = Shape::new(params);
         let mut used = 0;
-        for k in 0..n {
+        for k in (0..n).step_by(self.stride.max(1)) {
             if let Some(s) = self.evaluate(k, &p, &shape, noise_bias_sigma, false) {
                 scratch[used] = s.r / s.sigma_eff;
                 used += 1;
@@ -318,6 +319,11 @@ pub(crate) struct LmResult {
 /// Squared step length in σ units (`δᵀ F δ`) below which the iteration stops: a step of 1e-4 σ
 /// changes no statistic, and with σ floored for noise-free data it is still ≪ 1e-9 absolute.
 const STEP_TOLERANCE: f64 = 1e-8;
+/// Relative rounding of a cost summed over many samples: steps predicting less than this
+/// fraction of the cost cannot be told from rounding (matters at N ≳ 10⁶).
+const ROUNDING_TOLERANCE: f64 = 1e-13;
+/// A step of at most 1e-2 σ that fails to lower the cost ends the iteration.
+const REJECTED_STEP_TOLERANCE: f64 = 1e-4;
 /// Damping beyond which no descent direction exists (the problem is singular there).
 const MAX_DAMPING: f64 = 1e10;
 
@@ -349,7 +355,7 @@ pub(crate) fn levenberg_marquardt(
         // The step's length in σ units (Mahalanobis): once it is a small fraction of the
         // parameters' own uncertainty, further steps only chase rounding.
         let predicted = (delta.transpose() * sums.normal * delta)[(0, 0)];
-        if predicted < STEP_TOLERANCE {
+        if predicted < STEP_TOLERANCE.max(ROUNDING_TOLERANCE * sums.cost) {
             break;
         }
         let mut trial = p.to_array();
@@ -365,6 +371,10 @@ pub(crate) fn levenberg_marquardt(
                 mu = (mu * 0.1).max(1e-12);
                 continue;
             }
+        }
+        // A rejected step this short means the cost difference is down to rounding.
+        if predicted < REJECTED_STEP_TOLERANCE {
+            break;
         }
         mu *= 10.0;
         if mu > MAX_DAMPING {

@@ -47,6 +47,19 @@ impl RobustLoss {
         }
     }
 
+    /// The curvature used in the Gauss–Newton matrix: `ρ''(z)` for Huber (1 inside, 0 beyond:
+    /// Newton's step, quadratic convergence, where the IRLS weight `c/|z|` converges only
+    /// linearly), the IRLS weight otherwise (Tukey's `ρ''` can be negative).
+    #[inline]
+    pub fn curvature(self, z: f64) -> f64 {
+        match self {
+            RobustLoss::Huber { c } => {
+                if z.abs() <= c { 1.0 } else { 0.0 }
+            }
+            _ => self.weight(z),
+        }
+    }
+
     /// The loss `ρ(z)` (`z²/2` for least squares).
     #[inline]
     pub fn rho(self, z: f64) -> f64 {
