@@ -6,11 +6,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use adsim_core::calib::ellipsoid::QuadricScatter;
-use adsim_core::calib::{calibrate, CalibrationParams, Input, Magnitudes, Options, Sigmas};
+use adsim_core::calib::{CalibrationParams, Input, Magnitudes, Options, Sigmas, calibrate};
 use adsim_core::math::Vector3;
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use rand::rngs::StdRng;
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use rand::SeedableRng;
+use rand::rngs::StdRng;
 use rand_distr::{Distribution, Normal};
 use std::hint::black_box;
 
@@ -25,9 +25,18 @@ fn samples(n: usize) -> Vec<[f64; 3]> {
     let noise = Normal::new(0.0, 10.0).unwrap();
     (0..n)
         .map(|_| {
-            let d = Vector3::new(unit.sample(&mut rng), unit.sample(&mut rng), unit.sample(&mut rng)).normalize();
+            let d = Vector3::new(
+                unit.sample(&mut rng),
+                unit.sample(&mut rng),
+                unit.sample(&mut rng),
+            )
+            .normalize();
             let m = truth.distort(&(23_045.0 * d));
-            [m.x + noise.sample(&mut rng), m.y + noise.sample(&mut rng), m.z + noise.sample(&mut rng)]
+            [
+                m.x + noise.sample(&mut rng),
+                m.y + noise.sample(&mut rng),
+                m.z + noise.sample(&mut rng),
+            ]
         })
         .collect()
 }
@@ -52,7 +61,11 @@ fn bench(c: &mut Criterion) {
         let mut scratch = vec![0.0; n];
         group.bench_with_input(BenchmarkId::new("full_pipeline", n), &data, |b, data| {
             b.iter(|| {
-                let input = Input { samples: data, reference: Magnitudes::Constant(23_045.0), sigma: Sigmas::Constant(10.0) };
+                let input = Input {
+                    samples: data,
+                    reference: Magnitudes::Constant(23_045.0),
+                    sigma: Sigmas::Constant(10.0),
+                };
                 black_box(calibrate(&input, &Options::default(), &mut scratch).unwrap())
             })
         });

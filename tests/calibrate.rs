@@ -1,4 +1,5 @@
 //! `adsim calibrate`: CSV in, tables and cal.json out, clear failures.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use adsim_core::calib::CalibrationParams;
 use adsim_core::math::Vector3;
@@ -7,7 +8,7 @@ use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 
-use crate::util::{test_dir, Adsim};
+use crate::util::{Adsim, test_dir};
 
 fn truth_mg() -> CalibrationParams {
     CalibrationParams {
@@ -30,7 +31,12 @@ fn write_csv(path: &std::path::Path, n: usize, tilt_deg: f64, sigma: f64, seed: 
         let (roll, pitch) = (rng.random_range(-t..=t), rng.random_range(-t..=t));
         let r = adsim_core::math::UnitQuaternion::from_euler_angles(roll, pitch, yaw);
         let m = truth_mg().distort(&(r.inverse() * h_ned));
-        text.push_str(&format!("{},{},{}\n", m.x + noise.sample(&mut rng), m.y + noise.sample(&mut rng), m.z + noise.sample(&mut rng)));
+        text.push_str(&format!(
+            "{},{},{}\n",
+            m.x + noise.sample(&mut rng),
+            m.y + noise.sample(&mut rng),
+            m.z + noise.sample(&mut rng)
+        ));
     }
     std::fs::write(path, text).unwrap();
 }
@@ -41,10 +47,26 @@ fn table_coverage_gives_a_full_calibration_file() {
     let csv = dir.join("mag.csv");
     write_csv(&csv, 3000, 60.0, 0.1, 1);
     let cal = dir.join("cal.json");
-    let common = ["calibrate", csv.to_str().unwrap(), "--unit", "mG", "--reference-magnitude", "230.4", "--sigma", "0.1"];
+    let common = [
+        "calibrate",
+        csv.to_str().unwrap(),
+        "--unit",
+        "mG",
+        "--reference-magnitude",
+        "230.4",
+        "--sigma",
+        "0.1",
+    ];
     let text = Adsim::new(common.iter().copied().chain(["-o", cal.to_str().unwrap()])).ok();
     assert!(text.contains("model full"), "{text}");
-    for row in ["bias x (mG)", "scale z", "λ (deg)", "Cramér–Rao", "all nine parameters observable", "before"] {
+    for row in [
+        "bias x (mG)",
+        "scale z",
+        "λ (deg)",
+        "Cramér–Rao",
+        "all nine parameters observable",
+        "before",
+    ] {
         assert!(text.contains(row), "{row} missing:\n{text}");
     }
     let file = CalFile::load(&cal).unwrap();
@@ -55,7 +77,13 @@ fn table_coverage_gives_a_full_calibration_file() {
     let p = m.params().to_array();
     let sd = [m.bias_std, m.scale_std, m.misalignment_std_rad].concat();
     for i in 0..9 {
-        assert!((p[i] - t[i]).abs() < 3.0 * sd[i], "parameter {i}: {} vs {} (σ {})", p[i], t[i], sd[i]);
+        assert!(
+            (p[i] - t[i]).abs() < 3.0 * sd[i],
+            "parameter {i}: {} vs {} (σ {})",
+            p[i],
+            t[i],
+            sd[i]
+        );
     }
     // nT conversion for the data streams.
     assert!((m.params_nt_or_mps2().bias.x - 100.0 * p[0]).abs() < 1e-9);
@@ -64,7 +92,10 @@ fn table_coverage_gives_a_full_calibration_file() {
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["version"], 1);
     assert_eq!(v["magnetometer"]["covariance"].as_array().unwrap().len(), 9);
-    assert_eq!(v["magnetometer"]["estimated"]["misalignment"], serde_json::json!([true, true, true]));
+    assert_eq!(
+        v["magnetometer"]["estimated"]["misalignment"],
+        serde_json::json!([true, true, true])
+    );
 }
 
 #[test]
@@ -86,29 +117,62 @@ fn flat_road_is_planar_and_says_what_it_cannot_see() {
     ])
     .ok();
     assert!(text.contains("model planar"), "{text}");
-    assert!(text.contains("unobservable:") && text.contains("scale z"), "{text}");
+    assert!(
+        text.contains("unobservable:") && text.contains("scale z"),
+        "{text}"
+    );
     assert!(text.contains("held"), "{text}");
     // Forcing the full model is refused, naming the unobservable combinations.
-    let err = Adsim::new(["calibrate", csv.to_str().unwrap(), "--unit", "mG", "--reference-magnitude", "230.4", "--model", "full"])
-        .fails(1);
-    assert!(err.contains("do not support the full model") && err.contains("↔"), "{err}");
+    let err = Adsim::new([
+        "calibrate",
+        csv.to_str().unwrap(),
+        "--unit",
+        "mG",
+        "--reference-magnitude",
+        "230.4",
+        "--model",
+        "full",
+    ])
+    .fails(1);
+    assert!(
+        err.contains("do not support the full model") && err.contains("↔"),
+        "{err}"
+    );
 }
 
 #[test]
 fn unusable_input_fails_clearly() {
     let dir = test_dir("calibrate_errors");
     let missing = dir.join("nope.csv");
-    let err = Adsim::new(["calibrate", missing.to_str().unwrap(), "--reference-magnitude", "1"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        missing.to_str().unwrap(),
+        "--reference-magnitude",
+        "1",
+    ])
+    .fails(1);
     assert!(err.contains("nope.csv"), "{err}");
 
     let few = dir.join("few.csv");
     write_csv(&few, 10, 60.0, 0.1, 3);
-    let err = Adsim::new(["calibrate", few.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        few.to_str().unwrap(),
+        "--reference-magnitude",
+        "230",
+    ])
+    .fails(1);
     assert!(err.contains("too few") && err.contains("few.csv"), "{err}");
 
     let bad = dir.join("bad.csv");
     std::fs::write(&bad, "x,y,z\n1,2,3\n4,five,6\n").unwrap();
-    let err = Adsim::new(["calibrate", bad.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        bad.to_str().unwrap(),
+        "--reference-magnitude",
+        "230",
+    ])
+    .fails(1);
     assert!(err.contains("line 3") && err.contains("five"), "{err}");
 
     let nan = dir.join("nan.csv");
@@ -116,19 +180,49 @@ fn unusable_input_fails_clearly() {
     let mut t = std::fs::read_to_string(&nan).unwrap();
     t.push_str("NaN,1,2\n");
     std::fs::write(&nan, t).unwrap();
-    let err = Adsim::new(["calibrate", nan.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        nan.to_str().unwrap(),
+        "--reference-magnitude",
+        "230",
+    ])
+    .fails(1);
     assert!(err.contains("not finite"), "{err}");
 
     let header = dir.join("header.csv");
     std::fs::write(&header, "a,b,c\n1,2,3\n").unwrap();
-    let err = Adsim::new(["calibrate", header.to_str().unwrap(), "--reference-magnitude", "230"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        header.to_str().unwrap(),
+        "--reference-magnitude",
+        "230",
+    ])
+    .fails(1);
     assert!(err.contains("x, y, z"), "{err}");
 
     let ok = dir.join("ok.csv");
     write_csv(&ok, 200, 60.0, 0.1, 5);
-    let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--unit", "furlong", "--reference-magnitude", "1"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        ok.to_str().unwrap(),
+        "--unit",
+        "furlong",
+        "--reference-magnitude",
+        "1",
+    ])
+    .fails(1);
     assert!(err.contains("furlong"), "{err}");
-    let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--sensor", "accel", "--unit", "mG", "--reference-magnitude", "1"]).fails(1);
+    let err = Adsim::new([
+        "calibrate",
+        ok.to_str().unwrap(),
+        "--sensor",
+        "accel",
+        "--unit",
+        "mG",
+        "--reference-magnitude",
+        "1",
+    ])
+    .fails(1);
     assert!(err.contains("not a unit"), "{err}");
     let err = Adsim::new(["calibrate", ok.to_str().unwrap()]).fails(1);
     assert!(err.contains("reference magnitude"), "{err}");

@@ -18,7 +18,7 @@ pub struct Cli {
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
     /// Calibrate a magnetometer or accelerometer from a CSV of raw samples.
-    Calibrate(cmd::calibrate::Args),
+    Calibrate(Box<cmd::calibrate::Args>),
     #[doc(hidden)]
     #[command(hide = true)]
     Version(cmd::version::Args),

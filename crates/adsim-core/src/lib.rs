@@ -33,6 +33,6 @@
 #[cfg(not(any(feature = "std", feature = "libm")))]
 compile_error!("adsim-core needs the `std` or the `libm` feature");
 
+pub mod calib;
 pub mod float;
 pub mod math;
-pub mod calib;

@@ -1,13 +1,13 @@
 //! Calibration solver against its own algebra (noise-free round trip), the Cramér–Rao bound
 //! (Monte Carlo, with an independent finite-difference Fisher matrix), and the coverage cases of
 //! docs/calibration.md §2.4. The synthetic-data generator is local to this file.
-#![allow(clippy::unwrap_used, clippy::expect_used)]
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::result_large_err)]
 
-use adsim_core::calib::accel::{detect_static, static_poses, Pose, StaticDetector};
+use adsim_core::calib::accel::{Pose, StaticDetector, detect_static, static_poses};
 use adsim_core::calib::alignment::mag_to_accel_alignment;
 use adsim_core::calib::{
-    calibrate, CalibError, Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice, Options,
-    Param, ReferenceSigma, RobustLoss, Sigmas,
+    CalibError, Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
+    Options, Param, ReferenceSigma, RobustLoss, Sigmas, calibrate,
 };
 use adsim_core::math::{Matrix3, Vector3};
 use nalgebra::{Rotation3, SMatrix};
@@ -49,7 +49,11 @@ fn uniform_direction(rng: &mut StdRng) -> Vector3<f64> {
 
 fn noisy(rng: &mut StdRng, v: Vector3<f64>, sigma: f64) -> [f64; 3] {
     let n = Normal::new(0.0, sigma).unwrap();
-    [v.x + n.sample(rng), v.y + n.sample(rng), v.z + n.sample(rng)]
+    [
+        v.x + n.sample(rng),
+        v.y + n.sample(rng),
+        v.z + n.sample(rng),
+    ]
 }
 
 /// Field in the body of a vehicle with random yaw and roll/pitch uniform in ±tilt.
@@ -57,7 +61,10 @@ fn body_field(rng: &mut StdRng, h: f64, inclination: f64, tilt_rad: f64) -> Vect
     let h_ned = Vector3::new(h * inclination.cos(), 0.0, h * inclination.sin());
     let yaw = rng.random_range(0.0..std::f64::consts::TAU);
     let (roll, pitch) = if tilt_rad > 0.0 {
-        (rng.random_range(-tilt_rad..tilt_rad), rng.random_range(-tilt_rad..tilt_rad))
+        (
+            rng.random_range(-tilt_rad..tilt_rad),
+            rng.random_range(-tilt_rad..tilt_rad),
+        )
     } else {
         (0.0, 0.0)
     };
@@ -83,9 +90,22 @@ fn within_sigmas(cal: &Calibration, truth: &CalibrationParams, k: f64, which: &[
     }
 }
 
-fn run(samples: &[[f64; 3]], reference: Magnitudes<'_>, sigma: Sigmas<'_>, options: &Options) -> Result<Calibration, CalibError> {
+fn run(
+    samples: &[[f64; 3]],
+    reference: Magnitudes<'_>,
+    sigma: Sigmas<'_>,
+    options: &Options,
+) -> Result<Calibration, CalibError> {
     let mut scratch = vec![0.0; samples.len()];
-    calibrate(&Input { samples, reference, sigma }, options, &mut scratch)
+    calibrate(
+        &Input {
+            samples,
+            reference,
+            sigma,
+        },
+        options,
+        &mut scratch,
+    )
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -123,12 +143,21 @@ fn noise_free_round_trip_of_the_docs_vector() {
         })
         .collect();
     for robust in [RobustLoss::None, RobustLoss::HUBER, RobustLoss::TUKEY] {
-        let options = Options { robust, ..Options::default() };
+        let options = Options {
+            robust,
+            ..Options::default()
+        };
         let cal = run(&samples, Magnitudes::Constant(h), Sigmas::Unknown, &options).unwrap();
         assert_eq!(cal.model, Model::Full);
         let (e, t) = (cal.params.to_array(), truth.to_array());
         for i in 0..9 {
-            assert!((e[i] - t[i]).abs() < TOLERANCE, "{robust:?} {}: {} vs {}", Param::ALL[i], e[i], t[i]);
+            assert!(
+                (e[i] - t[i]).abs() < TOLERANCE,
+                "{robust:?} {}: {} vs {}",
+                Param::ALL[i],
+                e[i],
+                t[i]
+            );
         }
         assert!(cal.residual_after.max_abs < 1e-9);
         assert!(cal.residual_before.max_abs > 10.0);
@@ -190,19 +219,35 @@ fn monte_carlo_meets_the_cramer_rao_bound_and_is_consistent() {
     let sigma = 0.01 * h;
     let mut rng = StdRng::seed_from_u64(20081);
     // The bound at the truth for uniform coverage, from many directions scaled to N.
-    let big: Vec<Vector3<f64>> = (0..100_000).map(|_| h * uniform_direction(&mut rng)).collect();
+    let big: Vec<Vector3<f64>> = (0..100_000)
+        .map(|_| h * uniform_direction(&mut rng))
+        .collect();
     let f = fisher_fd(&truth, &big, sigma) * (N as f64 / big.len() as f64);
     let crb = f.try_inverse().unwrap();
     // Sanity: the docs' closed forms for near-identity uniform coverage.
     let docs_bias = sigma * (3.0 / N as f64).sqrt();
-    assert!((crb[(0, 0)].sqrt() / docs_bias - 1.0).abs() < 0.1, "{} vs {docs_bias}", crb[(0, 0)].sqrt());
+    assert!(
+        (crb[(0, 0)].sqrt() / docs_bias - 1.0).abs() < 0.1,
+        "{} vs {docs_bias}",
+        crb[(0, 0)].sqrt()
+    );
     let mut sq = [0.0; 9];
     let mut nees = 0.0;
     let t = truth.to_array();
     for _ in 0..TRIALS {
-        let samples: Vec<[f64; 3]> =
-            (0..N).map(|_| { let d = uniform_direction(&mut rng); noisy(&mut rng, truth.distort(&(h * d)), sigma) }).collect();
-        let cal = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &Options::default()).unwrap();
+        let samples: Vec<[f64; 3]> = (0..N)
+            .map(|_| {
+                let d = uniform_direction(&mut rng);
+                noisy(&mut rng, truth.distort(&(h * d)), sigma)
+            })
+            .collect();
+        let cal = run(
+            &samples,
+            Magnitudes::Constant(h),
+            Sigmas::Constant(sigma),
+            &Options::default(),
+        )
+        .unwrap();
         assert_eq!(cal.model, Model::Full);
         let e = cal.params.to_array();
         let err = SMatrix::<f64, 9, 1>::from_fn(|i, _| e[i] - t[i]);
@@ -215,11 +260,18 @@ fn monte_carlo_meets_the_cramer_rao_bound_and_is_consistent() {
         let rms = (sq[i] / TRIALS as f64).sqrt();
         let bound = crb[(i, i)].sqrt();
         eprintln!("{}: rms/CRB = {:.3}", Param::ALL[i], rms / bound);
-        assert!((rms / bound - 1.0).abs() <= RMS_BAND, "{}: rms {rms:e} vs CRB {bound:e}", Param::ALL[i]);
+        assert!(
+            (rms / bound - 1.0).abs() <= RMS_BAND,
+            "{}: rms {rms:e} vs CRB {bound:e}",
+            Param::ALL[i]
+        );
     }
     let mean_nees = nees / TRIALS as f64;
     eprintln!("mean NEES {mean_nees:.3}");
-    assert!((mean_nees / 9.0 - 1.0).abs() <= NEES_BAND, "mean NEES {mean_nees} (expected 9)");
+    assert!(
+        (mean_nees / 9.0 - 1.0).abs() <= NEES_BAND,
+        "mean NEES {mean_nees} (expected 9)"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -233,17 +285,35 @@ fn air_bearing_table_coverage_estimates_all_nine() {
     let mut rng = StdRng::seed_from_u64(2300);
     let samples: Vec<[f64; 3]> = (0..N)
         .map(|_| {
-            let h = body_field(&mut rng, H_INPE_NT, INCLINATION_INPE_RAD, 30f64.to_radians());
+            let h = body_field(
+                &mut rng,
+                H_INPE_NT,
+                INCLINATION_INPE_RAD,
+                30f64.to_radians(),
+            );
             noisy(&mut rng, truth.distort(&h), SIGMA_NT)
         })
         .collect();
-    let options = Options { inclination_rad: Some(INCLINATION_INPE_RAD), ..Options::default() };
-    let cal = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(SIGMA_NT), &options).unwrap();
+    let options = Options {
+        inclination_rad: Some(INCLINATION_INPE_RAD),
+        ..Options::default()
+    };
+    let cal = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(SIGMA_NT),
+        &options,
+    )
+    .unwrap();
     assert_eq!(cal.model, Model::Full, "{cal:#?}");
     assert_eq!(cal.held_because, HeldReason::None);
     within_sigmas(&cal, &truth, 3.0, &[true; 9]);
     assert_eq!(cal.observability.rank, 9);
-    assert!(cal.observability.direction_spread[0] > 0.01, "{:?}", cal.observability.direction_spread);
+    assert!(
+        cal.observability.direction_spread[0] > 0.01,
+        "{:?}",
+        cal.observability.direction_spread
+    );
     assert!(cal.residual_after.std < 1.5 * SIGMA_NT);
 }
 
@@ -271,14 +341,31 @@ fn flat_road_names_the_unobservable_and_stays_honest() {
     let truth = flat_road_truth();
     let mut rng = StdRng::seed_from_u64(542);
     let samples = flat_road(&mut rng, &truth, N, SIGMA_NT);
-    let options = Options { inclination_rad: Some(INCLINATION_INPE_RAD), ..Options::default() };
-    let cal = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(SIGMA_NT), &options).unwrap();
+    let options = Options {
+        inclination_rad: Some(INCLINATION_INPE_RAD),
+        ..Options::default()
+    };
+    let cal = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(SIGMA_NT),
+        &options,
+    )
+    .unwrap();
     assert_eq!(cal.model, Model::Planar, "{cal:#?}");
     assert_eq!(cal.held_because, HeldReason::NotSupported);
-    let names: Vec<String> = cal.observability.unobservable().map(|c| c.to_string()).collect();
+    let names: Vec<String> = cal
+        .observability
+        .unobservable()
+        .map(|c| c.to_string())
+        .collect();
     eprintln!("flat road: {names:?}\n{cal:#?}");
     assert!(names.len() >= 3, "{names:?}");
-    assert!(cal.observability.direction_spread[0] < 1e-3, "{:?}", cal.observability.direction_spread);
+    assert!(
+        cal.observability.direction_spread[0] < 1e-3,
+        "{:?}",
+        cal.observability.direction_spread
+    );
     let all = names.join("; ");
     for p in ["bias z", "scale z", "λ", "φ"] {
         assert!(all.contains(p), "{p} missing from {all}");
@@ -289,22 +376,49 @@ fn flat_road_names_the_unobservable_and_stays_honest() {
     assert!(!cal.estimated[Param::Lambda.index()]);
 
     // Without the inclination: bias only, with the consider covariance of held scales/angles.
-    let cal = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(SIGMA_NT), &Options::default()).unwrap();
+    let cal = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(SIGMA_NT),
+        &Options::default(),
+    )
+    .unwrap();
     assert_eq!(cal.model, Model::Bias, "{cal:#?}");
     assert!(cal.mirror_ambiguous);
     within_sigmas(&cal, &truth, 3.0, &cal.estimated);
 
     // Asked for the full model, it refuses and says why.
-    let options = Options { model: ModelChoice::Fixed(Model::Full), ..Options::default() };
-    let err = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(SIGMA_NT), &options).unwrap_err();
+    let options = Options {
+        model: ModelChoice::Fixed(Model::Full),
+        ..Options::default()
+    };
+    let err = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(SIGMA_NT),
+        &options,
+    )
+    .unwrap_err();
     let msg = err.to_string();
-    assert!(matches!(err, CalibError::NotObservable { model: Model::Full, .. }), "{msg}");
+    assert!(
+        matches!(
+            err,
+            CalibError::NotObservable {
+                model: Model::Full,
+                ..
+            }
+        ),
+        "{msg}"
+    );
     assert!(msg.contains("bias z") || msg.contains("scale z"), "{msg}");
 }
 
 #[test]
 fn bias_only_picks_the_mirror_solution_from_the_inclination() {
-    let truth = CalibrationParams { bias: Vector3::new(500.0, -300.0, 9000.0), ..CalibrationParams::IDENTITY };
+    let truth = CalibrationParams {
+        bias: Vector3::new(500.0, -300.0, 9000.0),
+        ..CalibrationParams::IDENTITY
+    };
     let mut rng = StdRng::seed_from_u64(7);
     let samples = flat_road(&mut rng, &truth, 2000, 10.0);
     let options = Options {
@@ -312,20 +426,46 @@ fn bias_only_picks_the_mirror_solution_from_the_inclination() {
         inclination_rad: Some(INCLINATION_INPE_RAD),
         ..Options::default()
     };
-    let cal = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(10.0), &options).unwrap();
+    let cal = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(10.0),
+        &options,
+    )
+    .unwrap();
     assert!(!cal.mirror_ambiguous);
     within_sigmas(&cal, &truth, 3.0, &cal.estimated);
     // The wrong sign gives the mirror, 2·m̄_z − o_z away.
-    let options = Options { inclination_rad: Some(-INCLINATION_INPE_RAD), ..options };
-    let wrong = run(&samples, Magnitudes::Constant(H_INPE_NT), Sigmas::Constant(10.0), &options).unwrap();
+    let options = Options {
+        inclination_rad: Some(-INCLINATION_INPE_RAD),
+        ..options
+    };
+    let wrong = run(
+        &samples,
+        Magnitudes::Constant(H_INPE_NT),
+        Sigmas::Constant(10.0),
+        &options,
+    )
+    .unwrap();
     assert!((wrong.params.bias.z - truth.bias.z).abs() > 0.5 * H_INPE_NT);
 }
 
 // ---------------------------------------------------------------------------------------------
 // Robustness and the reference
 
-fn uniform_samples(rng: &mut StdRng, truth: &CalibrationParams, n: usize, h: f64, sigma: f64) -> Vec<[f64; 3]> {
-    (0..n).map(|_| { let d = uniform_direction(rng); noisy(rng, truth.distort(&(h * d)), sigma) }).collect()
+fn uniform_samples(
+    rng: &mut StdRng,
+    truth: &CalibrationParams,
+    n: usize,
+    h: f64,
+    sigma: f64,
+) -> Vec<[f64; 3]> {
+    (0..n)
+        .map(|_| {
+            let d = uniform_direction(rng);
+            noisy(rng, truth.distort(&(h * d)), sigma)
+        })
+        .collect()
 }
 
 #[test]
@@ -346,16 +486,44 @@ fn three_percent_gross_outliers_do_not_bias_it() {
         }
     }
     for robust in [RobustLoss::HUBER, RobustLoss::TUKEY] {
-        let options = Options { robust, ..Options::default() };
-        let cal = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &options).unwrap();
+        let options = Options {
+            robust,
+            ..Options::default()
+        };
+        let cal = run(
+            &samples,
+            Magnitudes::Constant(h),
+            Sigmas::Constant(sigma),
+            &options,
+        )
+        .unwrap();
         assert_eq!(cal.model, Model::Full);
         within_sigmas(&cal, &truth, 3.0, &[true; 9]);
-        assert!(cal.outliers >= n_out * 9 / 10, "{robust:?}: {} outliers flagged of {n_out}", cal.outliers);
+        assert!(
+            cal.outliers >= n_out * 9 / 10,
+            "{robust:?}: {} outliers flagged of {n_out}",
+            cal.outliers
+        );
     }
     // Least squares is visibly pulled.
-    let options = Options { robust: RobustLoss::None, ..Options::default() };
-    let ls = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &options).unwrap();
-    let robust = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &Options::default()).unwrap();
+    let options = Options {
+        robust: RobustLoss::None,
+        ..Options::default()
+    };
+    let ls = run(
+        &samples,
+        Magnitudes::Constant(h),
+        Sigmas::Constant(sigma),
+        &options,
+    )
+    .unwrap();
+    let robust = run(
+        &samples,
+        Magnitudes::Constant(h),
+        Sigmas::Constant(sigma),
+        &Options::default(),
+    )
+    .unwrap();
     assert!(ls.residual_after.std > robust.residual_after.std * 0.99);
 }
 
@@ -365,10 +533,23 @@ fn per_sample_reference_varying_thirty_percent() {
     let truth = docs_truth();
     let sigma = 0.5;
     let mut rng = StdRng::seed_from_u64(30);
-    let hk: Vec<f64> = (0..N).map(|k| 230.0 * (1.0 + 0.3 * (k as f64 * 6.0 * std::f64::consts::PI / N as f64).sin())).collect();
-    let samples: Vec<[f64; 3]> =
-        hk.iter().map(|&h| { let d = uniform_direction(&mut rng); noisy(&mut rng, truth.distort(&(h * d)), sigma) }).collect();
-    let cal = run(&samples, Magnitudes::PerSample(&hk), Sigmas::Constant(sigma), &Options::default()).unwrap();
+    let hk: Vec<f64> = (0..N)
+        .map(|k| 230.0 * (1.0 + 0.3 * (k as f64 * 6.0 * std::f64::consts::PI / N as f64).sin()))
+        .collect();
+    let samples: Vec<[f64; 3]> = hk
+        .iter()
+        .map(|&h| {
+            let d = uniform_direction(&mut rng);
+            noisy(&mut rng, truth.distort(&(h * d)), sigma)
+        })
+        .collect();
+    let cal = run(
+        &samples,
+        Magnitudes::PerSample(&hk),
+        Sigmas::Constant(sigma),
+        &Options::default(),
+    )
+    .unwrap();
     assert_eq!(cal.model, Model::Full);
     within_sigmas(&cal, &truth, 3.0, &[true; 9]);
     assert!(cal.residual_after.std < 1.5 * sigma);
@@ -378,11 +559,23 @@ fn per_sample_reference_varying_thirty_percent() {
 fn origin_near_the_surface_and_beyond() {
     let h = 230.0;
     let sigma = 0.5;
-    for (seed, bias) in [(1u64, Vector3::new(0.9 * h, 0.3 * h, -0.2 * h)), (2, Vector3::new(-2.0 * h, 1.5 * h, 2.5 * h))] {
-        let truth = CalibrationParams { bias, ..docs_truth() };
+    for (seed, bias) in [
+        (1u64, Vector3::new(0.9 * h, 0.3 * h, -0.2 * h)),
+        (2, Vector3::new(-2.0 * h, 1.5 * h, 2.5 * h)),
+    ] {
+        let truth = CalibrationParams {
+            bias,
+            ..docs_truth()
+        };
         let mut rng = StdRng::seed_from_u64(seed);
         let samples = uniform_samples(&mut rng, &truth, 2000, h, sigma);
-        let cal = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &Options::default()).unwrap();
+        let cal = run(
+            &samples,
+            Magnitudes::Constant(h),
+            Sigmas::Constant(sigma),
+            &Options::default(),
+        )
+        .unwrap();
         assert_eq!(cal.model, Model::Full);
         within_sigmas(&cal, &truth, 3.0, &[true; 9]);
     }
@@ -394,21 +587,50 @@ fn reference_sigma_is_one_shared_term() {
     let (h, sigma) = (230.0, 0.5);
     let mut rng = StdRng::seed_from_u64(4);
     let samples = uniform_samples(&mut rng, &truth, 5000, h, sigma);
-    let plain = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &Options::default()).unwrap();
-    let options = Options { reference_sigma: ReferenceSigma::Relative(0.01), ..Options::default() };
-    let cal = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &options).unwrap();
+    let plain = run(
+        &samples,
+        Magnitudes::Constant(h),
+        Sigmas::Constant(sigma),
+        &Options::default(),
+    )
+    .unwrap();
+    let options = Options {
+        reference_sigma: ReferenceSigma::Relative(0.01),
+        ..Options::default()
+    };
+    let cal = run(
+        &samples,
+        Magnitudes::Constant(h),
+        Sigmas::Constant(sigma),
+        &options,
+    )
+    .unwrap();
     // A 1 % error of H is a 1 % error of every scale factor, fully correlated, not averaged away.
     for i in 3..6 {
         let expected = (plain.std[i].powi(2) + (0.01 * truth.to_array()[i]).powi(2)).sqrt();
-        assert!((cal.std[i] / expected - 1.0).abs() < 0.05, "{}: {} vs {expected}", Param::ALL[i], cal.std[i]);
+        assert!(
+            (cal.std[i] / expected - 1.0).abs() < 0.05,
+            "{}: {} vs {expected}",
+            Param::ALL[i],
+            cal.std[i]
+        );
     }
     let corr = cal.covariance[(3, 4)] / (cal.std[3] * cal.std[4]);
     assert!(corr > 0.9, "scale x/y correlation {corr}");
     // Bias and angles do not depend on H.
     assert!((cal.std[0] / plain.std[0] - 1.0).abs() < 0.05);
     // Absolute: 2.3 mG is the same 1 %.
-    let options = Options { reference_sigma: ReferenceSigma::Absolute(2.3), ..Options::default() };
-    let abs = run(&samples, Magnitudes::Constant(h), Sigmas::Constant(sigma), &options).unwrap();
+    let options = Options {
+        reference_sigma: ReferenceSigma::Absolute(2.3),
+        ..Options::default()
+    };
+    let abs = run(
+        &samples,
+        Magnitudes::Constant(h),
+        Sigmas::Constant(sigma),
+        &options,
+    )
+    .unwrap();
     assert!((abs.std[3] / cal.std[3] - 1.0).abs() < 0.05);
 }
 
@@ -442,32 +664,66 @@ fn six_pose_static_accelerometer() {
     let (mut accel, mut rate) = (Vec::new(), Vec::new());
     for (i, dir) in poses.iter().enumerate() {
         for _ in 0..POSE_SAMPLES {
-            accel.push(noisy(&mut rng, truth.distort(&(G_SITE_MPS2 * dir)), SIGMA_MPS2));
-            rate.push([gyro_noise.sample(&mut rng), gyro_noise.sample(&mut rng), gyro_noise.sample(&mut rng)]);
+            accel.push(noisy(
+                &mut rng,
+                truth.distort(&(G_SITE_MPS2 * dir)),
+                SIGMA_MPS2,
+            ));
+            rate.push([
+                gyro_noise.sample(&mut rng),
+                gyro_noise.sample(&mut rng),
+                gyro_noise.sample(&mut rng),
+            ]);
         }
         if i + 1 < poses.len() {
             let next = poses[i + 1];
             for k in 0..MOVE_SAMPLES {
                 let t = (k as f64 + 0.5) / MOVE_SAMPLES as f64;
-                let dir_t = (dir * (1.0 - t) + next * t + Vector3::new(0.3, 0.2, 0.1) * (t * std::f64::consts::PI).sin())
-                    .normalize();
-                accel.push(noisy(&mut rng, truth.distort(&(G_SITE_MPS2 * dir_t)) + Vector3::new(0.5, -0.3, 0.2), SIGMA_MPS2));
+                let dir_t = (dir * (1.0 - t)
+                    + next * t
+                    + Vector3::new(0.3, 0.2, 0.1) * (t * std::f64::consts::PI).sin())
+                .normalize();
+                accel.push(noisy(
+                    &mut rng,
+                    truth.distort(&(G_SITE_MPS2 * dir_t)) + Vector3::new(0.5, -0.3, 0.2),
+                    SIGMA_MPS2,
+                ));
                 rate.push([1.0, 0.5, -0.2]);
             }
         }
     }
     let mut is_static = vec![false; accel.len()];
     let count = detect_static(&rate, &accel, &StaticDetector::default(), &mut is_static).unwrap();
-    assert!(count > 5 * POSE_SAMPLES && count <= 6 * POSE_SAMPLES, "{count}");
+    assert!(
+        count > 5 * POSE_SAMPLES && count <= 6 * POSE_SAMPLES,
+        "{count}"
+    );
     let mut found = [Pose::default(); 10];
     let n_poses = static_poses(&accel, &is_static, 50, &mut found);
     assert_eq!(n_poses, 6);
-    let static_samples: Vec<[f64; 3]> = accel.iter().zip(&is_static).filter(|(_, s)| **s).map(|(a, _)| *a).collect();
-    let options = Options { inclination_rad: Some(-std::f64::consts::FRAC_PI_2), ..Options::default() };
-    let cal = run(&static_samples, Magnitudes::Constant(G_SITE_MPS2), Sigmas::Constant(SIGMA_MPS2), &options).unwrap();
+    let static_samples: Vec<[f64; 3]> = accel
+        .iter()
+        .zip(&is_static)
+        .filter(|(_, s)| **s)
+        .map(|(a, _)| *a)
+        .collect();
+    let options = Options {
+        inclination_rad: Some(-std::f64::consts::FRAC_PI_2),
+        ..Options::default()
+    };
+    let cal = run(
+        &static_samples,
+        Magnitudes::Constant(G_SITE_MPS2),
+        Sigmas::Constant(SIGMA_MPS2),
+        &options,
+    )
+    .unwrap();
     assert_eq!(cal.model, Model::Scale, "{cal:#?}");
     within_sigmas(&cal, &truth, 3.0, &cal.estimated);
-    assert!(cal.bias_std().x < 0.005 && cal.scale_std().x < 0.001, "{cal:#?}");
+    assert!(
+        cal.bias_std().x < 0.005 && cal.scale_std().x < 0.001,
+        "{cal:#?}"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -476,13 +732,19 @@ fn six_pose_static_accelerometer() {
 #[test]
 fn alignment_from_the_dot_product_invariant() {
     let mut rng = StdRng::seed_from_u64(12);
-    let h_ned = Vector3::new(H_INPE_NT * INCLINATION_INPE_RAD.cos(), 0.0, H_INPE_NT * INCLINATION_INPE_RAD.sin());
+    let h_ned = Vector3::new(
+        H_INPE_NT * INCLINATION_INPE_RAD.cos(),
+        0.0,
+        H_INPE_NT * INCLINATION_INPE_RAD.sin(),
+    );
     let f_ned = Vector3::new(0.0, 0.0, -G_SITE_MPS2);
     let truth = Rotation3::from_scaled_axis(Vector3::new(0.01, -0.02, 0.015));
     let (mut mags, mut accs) = (Vec::new(), Vec::new());
     let (sm, sf) = (5.0, 0.002); // pose averages
     for _ in 0..12 {
-        let body_from_ned = Rotation3::from_scaled_axis(std::f64::consts::PI * uniform_direction(&mut rng) * rng.random::<f64>());
+        let body_from_ned = Rotation3::from_scaled_axis(
+            std::f64::consts::PI * uniform_direction(&mut rng) * rng.random::<f64>(),
+        );
         let f_acc = body_from_ned * f_ned; // accelerometer frame = body
         let m_mag = truth.inverse() * (body_from_ned * h_ned);
         accs.push(noisy(&mut rng, f_acc, sf));
@@ -492,11 +754,17 @@ fn alignment_from_the_dot_product_invariant() {
     let a = mag_to_accel_alignment(&mags, &accs, Some(sigma_dot)).unwrap();
     let err = (Rotation3::from_matrix_unchecked(a.accel_from_mag) * truth.inverse()).scaled_axis();
     let nees = (err.transpose() * a.covariance_rad2.try_inverse().unwrap() * err)[(0, 0)];
-    assert!(nees < 16.27, "NEES {nees} beyond the 99.9 % χ²(3) point; err {err:?}");
+    assert!(
+        nees < 16.27,
+        "NEES {nees} beyond the 99.9 % χ²(3) point; err {err:?}"
+    );
     assert!((a.dot - h_ned.dot(&f_ned)).abs() < 4.0 * a.dot_std);
     assert!(a.covariance_rad2[(0, 0)].sqrt() < 0.01);
     // Too few poses.
-    assert!(matches!(mag_to_accel_alignment(&mags[..4], &accs[..4], None), Err(CalibError::TooFewSamples { .. })));
+    assert!(matches!(
+        mag_to_accel_alignment(&mags[..4], &accs[..4], None),
+        Err(CalibError::TooFewSamples { .. })
+    ));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -510,32 +778,76 @@ fn unusable_data_gets_a_typed_error() {
     let h = Magnitudes::Constant(230.0);
     let s = Sigmas::Constant(0.5);
     let o = Options::default();
-    assert!(matches!(run(&good[..20], h, s, &o), Err(CalibError::TooFewSamples { got: 20, .. })));
+    assert!(matches!(
+        run(&good[..20], h, s, &o),
+        Err(CalibError::TooFewSamples { got: 20, .. })
+    ));
     let mut nan = good.clone();
     nan[17][1] = f64::NAN;
-    assert_eq!(run(&nan, h, s, &o).unwrap_err(), CalibError::NonFinite { index: 17 });
-    assert!(matches!(run(&good, Magnitudes::Constant(-1.0), s, &o), Err(CalibError::InvalidReference { index: 0 })));
-    assert!(matches!(run(&good, h, Sigmas::Constant(0.0), &o), Err(CalibError::InvalidSigma { index: 0 })));
+    assert_eq!(
+        run(&nan, h, s, &o).unwrap_err(),
+        CalibError::NonFinite { index: 17 }
+    );
+    assert!(matches!(
+        run(&good, Magnitudes::Constant(-1.0), s, &o),
+        Err(CalibError::InvalidReference { index: 0 })
+    ));
+    assert!(matches!(
+        run(&good, h, Sigmas::Constant(0.0), &o),
+        Err(CalibError::InvalidSigma { index: 0 })
+    ));
     let short = vec![230.0; 10];
-    assert!(matches!(run(&good, Magnitudes::PerSample(&short), s, &o), Err(CalibError::LengthMismatch { .. })));
+    assert!(matches!(
+        run(&good, Magnitudes::PerSample(&short), s, &o),
+        Err(CalibError::LengthMismatch { .. })
+    ));
     let same = vec![[1.0, 2.0, 3.0]; 200];
-    assert!(matches!(run(&same, h, s, &o), Err(CalibError::Degenerate { .. })));
+    assert!(matches!(
+        run(&same, h, s, &o),
+        Err(CalibError::Degenerate { .. })
+    ));
     let mut scratch = vec![0.0; 10];
-    let input = Input { samples: &good, reference: h, sigma: s };
-    assert!(matches!(calibrate(&input, &o, &mut scratch), Err(CalibError::ScratchTooSmall { .. })));
+    let input = Input {
+        samples: &good,
+        reference: h,
+        sigma: s,
+    };
+    assert!(matches!(
+        calibrate(&input, &o, &mut scratch),
+        Err(CalibError::ScratchTooSmall { .. })
+    ));
     // Coplanar: a circle in the x–y plane through the origin cannot give a full calibration.
-    let circle: Vec<[f64; 3]> = (0..300).map(|k| {
-        let a = k as f64 * 0.05;
-        [230.0 * a.cos(), 230.0 * a.sin(), 0.0]
-    }).collect();
-    let o_full = Options { model: ModelChoice::Fixed(Model::Full), ..Options::default() };
+    let circle: Vec<[f64; 3]> = (0..300)
+        .map(|k| {
+            let a = k as f64 * 0.05;
+            [230.0 * a.cos(), 230.0 * a.sin(), 0.0]
+        })
+        .collect();
+    let o_full = Options {
+        model: ModelChoice::Fixed(Model::Full),
+        ..Options::default()
+    };
     let err = run(&circle, h, s, &o_full).unwrap_err();
-    assert!(matches!(err, CalibError::NotObservable { .. } | CalibError::Degenerate { .. }), "{err}");
+    assert!(
+        matches!(
+            err,
+            CalibError::NotObservable { .. } | CalibError::Degenerate { .. }
+        ),
+        "{err}"
+    );
     // One direction only: nothing is observable.
-    let line: Vec<[f64; 3]> = (0..300).map(|k| [230.0 + (k % 7) as f64, 0.0, 0.0]).collect();
+    let line: Vec<[f64; 3]> = (0..300)
+        .map(|k| [230.0 + (k % 7) as f64, 0.0, 0.0])
+        .collect();
     assert!(run(&line, h, s, &o).is_err());
-    let o_planar = Options { model: ModelChoice::Fixed(Model::Planar), ..Options::default() };
-    assert_eq!(run(&good, h, s, &o_planar).unwrap_err(), CalibError::PlanarNeedsInclination);
+    let o_planar = Options {
+        model: ModelChoice::Fixed(Model::Planar),
+        ..Options::default()
+    };
+    assert_eq!(
+        run(&good, h, s, &o_planar).unwrap_err(),
+        CalibError::PlanarNeedsInclination
+    );
 }
 
 /// The closed form alone (no refinement) recovers the docs' vector from noise-free data.
@@ -563,6 +875,12 @@ fn linear_step_and_closed_form_alone_are_exact() {
     let p = extract(&q.fit().unwrap(), h).unwrap();
     let (e, t) = (p.to_array(), truth.to_array());
     for i in 0..9 {
-        assert!((e[i] - t[i]).abs() < TOLERANCE, "{}: {} vs {}", Param::ALL[i], e[i], t[i]);
+        assert!(
+            (e[i] - t[i]).abs() < TOLERANCE,
+            "{}: {} vs {}",
+            Param::ALL[i],
+            e[i],
+            t[i]
+        );
     }
 }

@@ -194,7 +194,10 @@ impl Unit {
 
     /// True for nT, uT, mG, G.
     pub const fn is_magnetic(self) -> bool {
-        matches!(self, Unit::NanoTesla | Unit::MicroTesla | Unit::MilliGauss | Unit::Gauss)
+        matches!(
+            self,
+            Unit::NanoTesla | Unit::MicroTesla | Unit::MilliGauss | Unit::Gauss
+        )
     }
 }
 
@@ -244,11 +247,23 @@ impl fmt::Display for CalFileError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             CalFileError::Io { path, source } => write!(f, "{}: {source}", path.display()),
-            CalFileError::Parse { path, source } => write!(f, "{}: not a valid calibration file: {source}", path.display()),
+            CalFileError::Parse { path, source } => write!(
+                f,
+                "{}: not a valid calibration file: {source}",
+                path.display()
+            ),
             CalFileError::Version { path, found } => {
-                write!(f, "{}: calibration file version {found} is not supported (this adsim reads version {VERSION})", path.display())
+                write!(
+                    f,
+                    "{}: calibration file version {found} is not supported (this adsim reads version {VERSION})",
+                    path.display()
+                )
             }
-            CalFileError::Invalid { path, field, reason } => write!(f, "{}: field `{field}`: {reason}", path.display()),
+            CalFileError::Invalid {
+                path,
+                field,
+                reason,
+            } => write!(f, "{}: field `{field}`: {reason}", path.display()),
         }
     }
 }
@@ -266,12 +281,19 @@ impl std::error::Error for CalFileError {
 impl CalFile {
     /// An empty version-1 file.
     pub fn new() -> CalFile {
-        CalFile { version: VERSION, magnetometer: None, accelerometer: None }
+        CalFile {
+            version: VERSION,
+            magnetometer: None,
+            accelerometer: None,
+        }
     }
 
     /// Reads and validates `path`.
     pub fn load(path: &Path) -> Result<CalFile, CalFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| CalFileError::Io { path: path.to_path_buf(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| CalFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
         CalFile::from_json(&text, path)
     }
 
@@ -281,13 +303,26 @@ impl CalFile {
         struct VersionOnly {
             version: u32,
         }
-        let v: VersionOnly = serde_json::from_str(text).map_err(|source| CalFileError::Parse { path: path.to_path_buf(), source })?;
+        let v: VersionOnly = serde_json::from_str(text).map_err(|source| CalFileError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
         if v.version != VERSION {
-            return Err(CalFileError::Version { path: path.to_path_buf(), found: v.version });
+            return Err(CalFileError::Version {
+                path: path.to_path_buf(),
+                found: v.version,
+            });
         }
-        let file: CalFile = serde_json::from_str(text).map_err(|source| CalFileError::Parse { path: path.to_path_buf(), source })?;
+        let file: CalFile = serde_json::from_str(text).map_err(|source| CalFileError::Parse {
+            path: path.to_path_buf(),
+            source,
+        })?;
         file.validate().map_err(|e| match e {
-            CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid { path: path.to_path_buf(), field, reason },
+            CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                reason,
+            },
             other => other,
         })?;
         Ok(file)
@@ -296,11 +331,18 @@ impl CalFile {
     /// Writes `path` (pretty JSON, trailing newline).
     pub fn save(&self, path: &Path) -> Result<(), CalFileError> {
         self.validate().map_err(|e| match e {
-            CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid { path: path.to_path_buf(), field, reason },
+            CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid {
+                path: path.to_path_buf(),
+                field,
+                reason,
+            },
             other => other,
         })?;
         let text = self.to_json();
-        std::fs::write(path, text).map_err(|source| CalFileError::Io { path: path.to_path_buf(), source })
+        std::fs::write(path, text).map_err(|source| CalFileError::Io {
+            path: path.to_path_buf(),
+            source,
+        })
     }
 
     /// Pretty JSON with a trailing newline.
@@ -314,11 +356,15 @@ impl CalFile {
     /// Checks every field's value (not only its type).
     pub fn validate(&self) -> Result<(), CalFileError> {
         if self.version != VERSION {
-            return Err(CalFileError::Version { path: PathBuf::new(), found: self.version });
+            return Err(CalFileError::Version {
+                path: PathBuf::new(),
+                found: self.version,
+            });
         }
-        for (name, sensor, magnetic) in
-            [("magnetometer", &self.magnetometer, true), ("accelerometer", &self.accelerometer, false)]
-        {
+        for (name, sensor, magnetic) in [
+            ("magnetometer", &self.magnetometer, true),
+            ("accelerometer", &self.accelerometer, false),
+        ] {
             if let Some(s) = sensor {
                 s.validate(name, magnetic)?;
             }
@@ -334,18 +380,29 @@ impl Default for CalFile {
 }
 
 fn invalid(field: String, reason: impl Into<String>) -> CalFileError {
-    CalFileError::Invalid { path: PathBuf::new(), field, reason: reason.into() }
+    CalFileError::Invalid {
+        path: PathBuf::new(),
+        field,
+        reason: reason.into(),
+    }
 }
 
 impl SensorCalibration {
     fn validate(&self, sensor: &str, magnetic: bool) -> Result<(), CalFileError> {
         let f = |name: &str| format!("{sensor}.{name}");
         if Model::from_name(&self.model).is_none() {
-            return Err(invalid(f("model"), format!("`{}` is not one of full, scale, bias, planar", self.model)));
+            return Err(invalid(
+                f("model"),
+                format!("`{}` is not one of full, scale, bias, planar", self.model),
+            ));
         }
-        let unit = Unit::from_name(&self.unit).ok_or_else(|| invalid(f("unit"), format!("unknown unit `{}`", self.unit)))?;
+        let unit = Unit::from_name(&self.unit)
+            .ok_or_else(|| invalid(f("unit"), format!("unknown unit `{}`", self.unit)))?;
         if unit.is_magnetic() != magnetic {
-            return Err(invalid(f("unit"), format!("`{}` is not a unit of the {sensor}", self.unit)));
+            return Err(invalid(
+                f("unit"),
+                format!("`{}` is not a unit of the {sensor}", self.unit),
+            ));
         }
         for (name, v) in [
             ("bias", &self.bias),
@@ -356,14 +413,27 @@ impl SensorCalibration {
             ("misalignment_std_rad", &self.misalignment_std_rad),
         ] {
             if let Some(i) = v.iter().position(|x| !x.is_finite()) {
-                return Err(invalid(format!("{sensor}.{name}[{i}]"), "not a finite number"));
+                return Err(invalid(
+                    format!("{sensor}.{name}[{i}]"),
+                    "not a finite number",
+                ));
             }
         }
         if let Some(i) = self.scale.iter().position(|s| *s <= 0.0) {
-            return Err(invalid(format!("{sensor}.scale[{i}]"), "scale factors must be positive"));
+            return Err(invalid(
+                format!("{sensor}.scale[{i}]"),
+                "scale factors must be positive",
+            ));
         }
-        if let Some(i) = self.misalignment_rad.iter().position(|a| a.abs() >= std::f64::consts::FRAC_PI_2) {
-            return Err(invalid(format!("{sensor}.misalignment_rad[{i}]"), "angles must be within ±π/2"));
+        if let Some(i) = self
+            .misalignment_rad
+            .iter()
+            .position(|a| a.abs() >= std::f64::consts::FRAC_PI_2)
+        {
+            return Err(invalid(
+                format!("{sensor}.misalignment_rad[{i}]"),
+                "angles must be within ±π/2",
+            ));
         }
         if self.covariance.len() != 9 || self.covariance.iter().any(|r| r.len() != 9) {
             return Err(invalid(f("covariance"), "must be a 9×9 array of rows"));
@@ -427,11 +497,20 @@ impl SensorCalibration {
     }
 
     /// From a solver result whose data were in `unit`, against `reference`.
-    pub fn from_calibration(cal: &Calibration, unit: Unit, reference: Reference) -> SensorCalibration {
+    pub fn from_calibration(
+        cal: &Calibration,
+        unit: Unit,
+        reference: Reference,
+    ) -> SensorCalibration {
         let p = cal.params.to_array();
         let e = cal.estimated;
         let three = |a: &[f64], o: usize| [a[o], a[o + 1], a[o + 2]];
-        let res = |r: &ResidualStats| Residuals { mean: r.mean, std: r.std, max_abs: r.max_abs, samples: r.samples };
+        let res = |r: &ResidualStats| Residuals {
+            mean: r.mean,
+            std: r.std,
+            max_abs: r.max_abs,
+            samples: r.samples,
+        };
         SensorCalibration {
             model: cal.model.name().to_string(),
             unit: unit.name().to_string(),
@@ -441,7 +520,11 @@ impl SensorCalibration {
             scale_std: three(&cal.std, 3),
             misalignment_rad: three(&p, 6),
             misalignment_std_rad: three(&cal.std, 6),
-            estimated: Estimated { bias: [e[0], e[1], e[2]], scale: [e[3], e[4], e[5]], misalignment: [e[6], e[7], e[8]] },
+            estimated: Estimated {
+                bias: [e[0], e[1], e[2]],
+                scale: [e[3], e[4], e[5]],
+                misalignment: [e[6], e[7], e[8]],
+            },
             covariance: cal.covariance_rows().iter().map(|r| r.to_vec()).collect(),
             residual_before: res(&cal.residual_before),
             residual_after: res(&cal.residual_after),
@@ -455,7 +538,11 @@ impl SensorCalibration {
                 HeldReason::NotSupported => "not-supported",
             }
             .to_string(),
-            unobservable: cal.observability.unobservable().map(|c| c.to_string()).collect(),
+            unobservable: cal
+                .observability
+                .unobservable()
+                .map(|c| c.to_string())
+                .collect(),
         }
     }
 }
@@ -481,10 +568,24 @@ mod tests {
             scale_std: [1e-5, 1e-5, 1e-5],
             misalignment_rad: [0.0, 0.0, 0.0],
             misalignment_std_rad: [0.02, 0.02, 0.02],
-            estimated: Estimated { bias: [true; 3], scale: [true; 3], misalignment: [false; 3] },
+            estimated: Estimated {
+                bias: [true; 3],
+                scale: [true; 3],
+                misalignment: [false; 3],
+            },
             covariance: cov,
-            residual_before: Residuals { mean: 1.0 / 3.0, std: 2.5, max_abs: 9.75, samples: 1000 },
-            residual_after: Residuals { mean: 1e-17, std: 0.1, max_abs: 0.5, samples: 1000 },
+            residual_before: Residuals {
+                mean: 1.0 / 3.0,
+                std: 2.5,
+                max_abs: 9.75,
+                samples: 1000,
+            },
+            residual_after: Residuals {
+                mean: 1e-17,
+                std: 0.1,
+                max_abs: 0.5,
+                samples: 1000,
+            },
             reference: Reference {
                 magnitude: 230.4,
                 source: "constant".into(),
@@ -505,7 +606,11 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("adsim-calfile-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("cal.json");
-        let file = CalFile { version: 1, magnetometer: Some(sample()), accelerometer: None };
+        let file = CalFile {
+            version: 1,
+            magnetometer: Some(sample()),
+            accelerometer: None,
+        };
         file.save(&path).unwrap();
         let back = CalFile::load(&path).unwrap();
         assert_eq!(back, file);
@@ -518,27 +623,45 @@ mod tests {
     #[test]
     fn errors_name_the_file_and_the_field() {
         let path = Path::new("some/cal.json");
-        let file = CalFile { version: 1, magnetometer: Some(sample()), accelerometer: None };
+        let file = CalFile {
+            version: 1,
+            magnetometer: Some(sample()),
+            accelerometer: None,
+        };
         let json = file.to_json();
         let v2 = json.replacen("\"version\": 1", "\"version\": 2", 1);
         let e = CalFile::from_json(&v2, path).unwrap_err().to_string();
-        assert!(e.contains("some/cal.json") && e.contains("version 2"), "{e}");
+        assert!(
+            e.contains("some/cal.json") && e.contains("version 2"),
+            "{e}"
+        );
         let missing = json.replacen("\"bias_std\"", "\"bias_sd\"", 1);
         let e = CalFile::from_json(&missing, path).unwrap_err().to_string();
         assert!(e.contains("some/cal.json") && e.contains("bias_std"), "{e}");
         let mut bad = file.clone();
         bad.magnetometer.as_mut().unwrap().covariance.pop();
-        let e = CalFile::from_json(&bad.to_json(), path).unwrap_err().to_string();
+        let e = CalFile::from_json(&bad.to_json(), path)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("magnetometer.covariance"), "{e}");
         let mut bad = file.clone();
         bad.magnetometer.as_mut().unwrap().unit = "m/s2".into();
-        let e = CalFile::from_json(&bad.to_json(), path).unwrap_err().to_string();
+        let e = CalFile::from_json(&bad.to_json(), path)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("magnetometer.unit"), "{e}");
         let mut bad = file;
         bad.magnetometer.as_mut().unwrap().scale[1] = -1.0;
-        let e = CalFile::from_json(&bad.to_json(), path).unwrap_err().to_string();
+        let e = CalFile::from_json(&bad.to_json(), path)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("magnetometer.scale[1]"), "{e}");
-        assert!(CalFile::from_json("{", path).unwrap_err().to_string().contains("some/cal.json"));
+        assert!(
+            CalFile::from_json("{", path)
+                .unwrap_err()
+                .to_string()
+                .contains("some/cal.json")
+        );
     }
 
     #[test]

@@ -25,6 +25,6 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
-pub mod decode;
 #[cfg(feature = "std")]
 pub mod calfile;
+pub mod decode;

@@ -7,14 +7,18 @@
 //! ([`read_csv`]) from solving ([`solve`]) and reporting ([`report_text`],
 //! [`to_sensor_calibration`]) so other inputs (recorded runs) can reuse the rest.
 
+// `!(x > 0.0)` is deliberate: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use adsim_core::calib::{
-    calibrate, Calibration, Input, Magnitudes, Model, ModelChoice, Options, Param, ReferenceSigma, RobustLoss, Sigmas,
+    Calibration, Input, Magnitudes, Model, ModelChoice, Options, Param, ReferenceSigma, RobustLoss,
+    Sigmas, calibrate,
 };
 use adsim_io::calfile::{CalFile, Reference, SensorCalibration, Unit};
-use anyhow::{bail, Context as _};
+use anyhow::{Context as _, bail};
 
 /// Which sensor the samples are from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -125,18 +129,30 @@ pub struct Samples {
 /// Reads the CSV of `path`: header row naming `x`, `y`, `z` and optionally `reference`,
 /// `sigma` (any order, other columns ignored); `#` lines and blank lines skipped.
 pub fn read_csv(path: &Path) -> anyhow::Result<Samples> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     parse_csv(&text).with_context(|| format!("{}", path.display()))
 }
 
 /// [`read_csv`] on text.
 pub fn parse_csv(text: &str) -> anyhow::Result<Samples> {
-    let mut lines = text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-    let Some((_, header)) = lines.next() else { bail!("empty file: expected a header row with x,y,z") };
-    let names: Vec<String> = header.split(',').map(|s| s.trim().to_ascii_lowercase()).collect();
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+    let Some((_, header)) = lines.next() else {
+        bail!("empty file: expected a header row with x,y,z")
+    };
+    let names: Vec<String> = header
+        .split(',')
+        .map(|s| s.trim().to_ascii_lowercase())
+        .collect();
     let col = |n: &str| names.iter().position(|c| c == n);
     let (Some(ix), Some(iy), Some(iz)) = (col("x"), col("y"), col("z")) else {
-        bail!("line 1: header must name columns x, y, z (found: {})", header.trim());
+        bail!(
+            "line 1: header must name columns x, y, z (found: {})",
+            header.trim()
+        );
     };
     let (iref, isig) = (col("reference"), col("sigma"));
     let mut out = Samples {
@@ -147,10 +163,18 @@ pub fn parse_csv(text: &str) -> anyhow::Result<Samples> {
     for (lineno, line) in lines {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         let get = |i: usize, name: &str| -> anyhow::Result<f64> {
-            let s = fields.get(i).with_context(|| format!("line {}: missing column `{name}`", lineno + 1))?;
-            s.parse::<f64>().with_context(|| format!("line {}: column `{name}`: `{s}` is not a number", lineno + 1))
+            let s = fields
+                .get(i)
+                .with_context(|| format!("line {}: missing column `{name}`", lineno + 1))?;
+            s.parse::<f64>().with_context(|| {
+                format!(
+                    "line {}: column `{name}`: `{s}` is not a number",
+                    lineno + 1
+                )
+            })
         };
-        out.samples.push([get(ix, "x")?, get(iy, "y")?, get(iz, "z")?]);
+        out.samples
+            .push([get(ix, "x")?, get(iy, "y")?, get(iz, "z")?]);
         if let (Some(i), Some(v)) = (iref, out.reference.as_mut()) {
             v.push(get(i, "reference")?);
         }
@@ -203,7 +227,11 @@ pub fn solve(samples: &Samples, settings: &Settings) -> anyhow::Result<Solved> {
         (None, Some(h)) => Magnitudes::Constant(h),
         (None, None) => bail!(
             "no reference magnitude: give --reference-magnitude, a `reference` column, or --lat/--lon/--height{}",
-            if settings.sensor == Sensor::Mag { "/--time" } else { "" }
+            if settings.sensor == Sensor::Mag {
+                "/--time"
+            } else {
+                ""
+            }
         ),
     };
     let sigma = match (&samples.sigma, settings.sigma) {
@@ -219,9 +247,17 @@ pub fn solve(samples: &Samples, settings: &Settings) -> anyhow::Result<Solved> {
         ..Options::default()
     };
     let mut scratch = vec![0.0; samples.samples.len()];
-    let input = Input { samples: &samples.samples, reference, sigma };
-    let calibration = calibrate(&input, &options, &mut scratch).map_err(|e| anyhow::anyhow!("calibration failed: {e}"))?;
-    Ok(Solved { calibration, settings: settings.clone() })
+    let input = Input {
+        samples: &samples.samples,
+        reference,
+        sigma,
+    };
+    let calibration = calibrate(&input, &options, &mut scratch)
+        .map_err(|e| anyhow::anyhow!("calibration failed: {e}"))?;
+    Ok(Solved {
+        calibration,
+        settings: settings.clone(),
+    })
 }
 
 /// The `cal.json` entry of a solved calibration.
@@ -253,10 +289,20 @@ pub fn report_text(solved: &Solved) -> String {
         Sensor::Mag => "Magnetometer",
         Sensor::Accel => "Accelerometer",
     };
-    let _ = writeln!(o, "{sensor} calibration: model {} ({} samples, unit {u}, reference {:.6} {u})", c.model, c.samples, c.reference_mean);
+    let _ = writeln!(
+        o,
+        "{sensor} calibration: model {} ({} samples, unit {u}, reference {:.6} {u})",
+        c.model, c.samples, c.reference_mean
+    );
     let _ = writeln!(o);
-    let _ = writeln!(o, "| parameter      | value          | σ            | status    |");
-    let _ = writeln!(o, "| -------------- | -------------- | ------------ | --------- |");
+    let _ = writeln!(
+        o,
+        "| parameter      | value          | σ            | status    |"
+    );
+    let _ = writeln!(
+        o,
+        "| -------------- | -------------- | ------------ | --------- |"
+    );
     let p = c.params.to_array();
     for (i, param) in Param::ALL.iter().enumerate() {
         let (label, v, sd) = if i < 3 {
@@ -264,7 +310,11 @@ pub fn report_text(solved: &Solved) -> String {
         } else if i < 6 {
             (param.to_string(), p[i], c.std[i])
         } else {
-            (format!("{param} (deg)"), p[i].to_degrees(), c.std[i].to_degrees())
+            (
+                format!("{param} (deg)"),
+                p[i].to_degrees(),
+                c.std[i].to_degrees(),
+            )
         };
         let status = if c.estimated[i] { "estimated" } else { "held" };
         let _ = writeln!(o, "| {label:<14} | {v:>14.6} | {sd:>12.6} | {status:<9} |");
@@ -272,26 +322,46 @@ pub fn report_text(solved: &Solved) -> String {
     let _ = writeln!(o);
     if c.estimated.iter().any(|e| !e) {
         let why = match c.held_because {
-            adsim_core::calib::HeldReason::NotSupported => "the data do not determine them (auto model selection)",
+            adsim_core::calib::HeldReason::NotSupported => {
+                "the data do not determine them (auto model selection)"
+            }
             adsim_core::calib::HeldReason::NotInModel => "not in the requested model",
             adsim_core::calib::HeldReason::None => "",
         };
-        let _ = writeln!(o, "Held parameters are at their nominal values, with their prior σ carried into the others' σ: {why}.");
+        let _ = writeln!(
+            o,
+            "Held parameters are at their nominal values, with their prior σ carried into the others' σ: {why}."
+        );
     }
     if c.mirror_ambiguous {
-        let _ = writeln!(o, "Warning: yaw-only data; the sign of the vertical bias was guessed (give --inclination-deg or IGRF position/time).");
+        let _ = writeln!(
+            o,
+            "Warning: yaw-only data; the sign of the vertical bias was guessed (give --inclination-deg or IGRF position/time)."
+        );
     }
     let ob = &c.observability;
     let _ = writeln!(o, "Observability (full model at the solution):");
-    let _ = writeln!(o, "  Fisher matrix rank {}/9, condition {:.3e}", ob.rank, ob.condition);
+    let _ = writeln!(
+        o,
+        "  Fisher matrix rank {}/9, condition {:.3e}",
+        ob.rank, ob.condition
+    );
     let _ = write!(o, "  Cramér–Rao σ:");
     for (i, param) in Param::ALL.iter().enumerate() {
-        let v = if i >= 6 { ob.crb_std[i].to_degrees() } else { ob.crb_std[i] };
+        let v = if i >= 6 {
+            ob.crb_std[i].to_degrees()
+        } else {
+            ob.crb_std[i]
+        };
         let _ = write!(o, " {param} {v:.3e}{}", if i >= 6 { "°" } else { "" });
     }
     let _ = writeln!(o);
     let d = ob.direction_spread;
-    let _ = writeln!(o, "  direction spread (eigenvalues of the direction covariance; 1/3 each for a full sphere, ≈ 0 for yaw only): {:.4} {:.4} {:.4}", d[0], d[1], d[2]);
+    let _ = writeln!(
+        o,
+        "  direction spread (eigenvalues of the direction covariance; 1/3 each for a full sphere, ≈ 0 for yaw only): {:.4} {:.4} {:.4}",
+        d[0], d[1], d[2]
+    );
     if ob.unobservable_len == 0 {
         let _ = writeln!(o, "  all nine parameters observable");
     } else {
@@ -300,7 +370,11 @@ pub fn report_text(solved: &Solved) -> String {
     }
     let _ = writeln!(o, "Residual ‖h‖ − H ({u}):");
     for (label, r) in [("before", &c.residual_before), ("after", &c.residual_after)] {
-        let _ = writeln!(o, "  {label:<6} mean {:>12.6}  std {:>12.6}  max {:>12.6}", r.mean, r.std, r.max_abs);
+        let _ = writeln!(
+            o,
+            "  {label:<6} mean {:>12.6}  std {:>12.6}  max {:>12.6}",
+            r.mean, r.std, r.max_abs
+        );
     }
     let _ = writeln!(
         o,
@@ -316,11 +390,17 @@ fn parse_reference_sigma(s: &str) -> anyhow::Result<ReferenceSigma> {
         Some(p) => (p.trim(), true),
         None => (t, false),
     };
-    let x: f64 = v.parse().with_context(|| format!("--reference-sigma: `{s}` is not a number or a percentage"))?;
+    let x: f64 = v
+        .parse()
+        .with_context(|| format!("--reference-sigma: `{s}` is not a number or a percentage"))?;
     if !(x >= 0.0) || !x.is_finite() {
         bail!("--reference-sigma: must be finite and non-negative, got `{s}`");
     }
-    Ok(if relative { ReferenceSigma::Relative(x / 100.0) } else { ReferenceSigma::Absolute(x) })
+    Ok(if relative {
+        ReferenceSigma::Relative(x / 100.0)
+    } else {
+        ReferenceSigma::Absolute(x)
+    })
 }
 
 /// Turns the arguments into [`Settings`] (without touching the samples).
@@ -329,11 +409,16 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
         Sensor::Mag => "nT".into(),
         Sensor::Accel => "m/s2".into(),
     });
-    let unit = Unit::from_name(&unit_name).with_context(|| format!("--unit: unknown unit `{unit_name}` (nT, uT, mG, G, m/s2, g)"))?;
+    let unit = Unit::from_name(&unit_name)
+        .with_context(|| format!("--unit: unknown unit `{unit_name}` (nT, uT, mG, G, m/s2, g)"))?;
     if unit.is_magnetic() != (args.sensor == Sensor::Mag) {
-        bail!("--unit {unit_name} is not a unit of the {:?} sensor", args.sensor);
+        bail!(
+            "--unit {unit_name} is not a unit of the {:?} sensor",
+            args.sensor
+        );
     }
-    let position = args.lat.is_some() || args.lon.is_some() || args.height.is_some() || args.time.is_some();
+    let position =
+        args.lat.is_some() || args.lon.is_some() || args.height.is_some() || args.time.is_some();
     if position && args.reference_magnitude.is_some() {
         bail!("give either --reference-magnitude or --lat/--lon/--height/--time, not both");
     }
@@ -342,30 +427,38 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
             "--lat/--lon/--height/--time: the IGRF/gravity reference model is not in this build yet; give --reference-magnitude (and --inclination-deg)"
         );
     }
-    if let Some(h) = args.reference_magnitude {
-        if !(h > 0.0) || !h.is_finite() {
-            bail!("--reference-magnitude must be finite and positive, got {h}");
-        }
+    if let Some(h) = args.reference_magnitude
+        && (!(h > 0.0) || !h.is_finite())
+    {
+        bail!("--reference-magnitude must be finite and positive, got {h}");
     }
-    if let Some(s) = args.sigma {
-        if !(s > 0.0) || !s.is_finite() {
-            bail!("--sigma must be finite and positive, got {s}");
-        }
+    if let Some(s) = args.sigma
+        && (!(s > 0.0) || !s.is_finite())
+    {
+        bail!("--sigma must be finite and positive, got {s}");
     }
-    if let Some(i) = args.inclination_deg {
-        if !(i.abs() <= 90.0) {
-            bail!("--inclination-deg must be within ±90, got {i}");
-        }
+    if let Some(i) = args.inclination_deg
+        && !(i.abs() <= 90.0)
+    {
+        bail!("--inclination-deg must be within ±90, got {i}");
     }
-    let inclination_rad = args.inclination_deg.map(f64::to_radians).or(match args.sensor {
-        Sensor::Accel => Some(-std::f64::consts::FRAC_PI_2),
-        Sensor::Mag => None,
-    });
+    let inclination_rad = args
+        .inclination_deg
+        .map(f64::to_radians)
+        .or(match args.sensor {
+            Sensor::Accel => Some(-std::f64::consts::FRAC_PI_2),
+            Sensor::Mag => None,
+        });
     Ok(Settings {
         sensor: args.sensor,
         unit,
         reference_magnitude: args.reference_magnitude,
-        reference_source: if args.reference_magnitude.is_some() { "constant" } else { "per-sample" }.into(),
+        reference_source: if args.reference_magnitude.is_some() {
+            "constant"
+        } else {
+            "per-sample"
+        }
+        .into(),
         reference_sigma: match &args.reference_sigma {
             Some(s) => parse_reference_sigma(s)?,
             None => ReferenceSigma::None,
@@ -392,13 +485,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let settings = settings_from_args(&args)?;
     let samples = read_csv(&args.file)?;
     if samples.reference.is_some() && settings.reference_magnitude.is_some() {
-        eprintln!("adsim: note: the CSV's `reference` column is used; --reference-magnitude ignored");
+        eprintln!(
+            "adsim: note: the CSV's `reference` column is used; --reference-magnitude ignored"
+        );
     }
-    eprintln!("adsim: calibrating {} samples from {}", samples.samples.len(), args.file.display());
+    eprintln!(
+        "adsim: calibrating {} samples from {}",
+        samples.samples.len(),
+        args.file.display()
+    );
     let solved = solve(&samples, &settings).with_context(|| format!("{}", args.file.display()))?;
     let entry = to_sensor_calibration(&solved);
     let mut file = match &args.output {
-        Some(path) if path.exists() => CalFile::load(path).with_context(|| format!("updating {}", path.display()))?,
+        Some(path) if path.exists() => {
+            CalFile::load(path).with_context(|| format!("updating {}", path.display()))?
+        }
         _ => CalFile::new(),
     };
     match settings.sensor {
@@ -410,7 +511,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Format::Json => print!("{}", file.to_json()),
     }
     if let Some(path) = &args.output {
-        file.save(path).with_context(|| format!("writing {}", path.display()))?;
+        file.save(path)
+            .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("adsim: wrote {}", path.display());
     }
     Ok(())

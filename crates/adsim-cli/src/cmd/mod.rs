@@ -8,7 +8,7 @@ pub mod version;
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Calibrate(args) => calibrate::run(args),
+        Command::Calibrate(args) => calibrate::run(*args),
         Command::Version(args) => version::run(args),
     }
 }

@@ -34,7 +34,11 @@ pub struct StaticDetector {
 impl Default for StaticDetector {
     /// One second at 20 Hz (the IMU400 rate of the experiment), 0.01 rad/s (0.6°/s), 0.05 m/s².
     fn default() -> Self {
-        StaticDetector { window: 20, max_rate_rps: 0.01, max_accel_std_mps2: 0.05 }
+        StaticDetector {
+            window: 20,
+            max_rate_rps: 0.01,
+            max_accel_std_mps2: 0.05,
+        }
     }
 }
 
@@ -49,13 +53,22 @@ pub fn detect_static(
 ) -> Result<usize, CalibError> {
     let n = accel_mps2.len();
     if !rate_rps.is_empty() && rate_rps.len() != n {
-        return Err(CalibError::LengthMismatch { what: "rates", got: rate_rps.len(), expected: n });
+        return Err(CalibError::LengthMismatch {
+            what: "rates",
+            got: rate_rps.len(),
+            expected: n,
+        });
     }
     if out.len() < n {
-        return Err(CalibError::ScratchTooSmall { got: out.len(), need: n });
+        return Err(CalibError::ScratchTooSmall {
+            got: out.len(),
+            need: n,
+        });
     }
     if config.window < 3 || !(config.max_rate_rps >= 0.0) || !(config.max_accel_std_mps2 >= 0.0) {
-        return Err(CalibError::InvalidOption { what: "static detector: window ≥ 3 and thresholds ≥ 0" });
+        return Err(CalibError::InvalidOption {
+            what: "static detector: window ≥ 3 and thresholds ≥ 0",
+        });
     }
     let half = config.window / 2;
     let mut count = 0;
@@ -73,7 +86,11 @@ pub fn detect_static(
         if ok {
             for axis in 0..3 {
                 let mean = accel_mps2[lo..hi].iter().map(|f| f[axis]).sum::<f64>() / len;
-                let var = accel_mps2[lo..hi].iter().map(|f| (f[axis] - mean) * (f[axis] - mean)).sum::<f64>() / (len - 1.0);
+                let var = accel_mps2[lo..hi]
+                    .iter()
+                    .map(|f| (f[axis] - mean) * (f[axis] - mean))
+                    .sum::<f64>()
+                    / (len - 1.0);
                 if !(float::sqrt(var) <= config.max_accel_std_mps2) {
                     ok = false;
                     break;
@@ -112,7 +129,12 @@ impl Pose {
 
 /// Groups runs of at least `min_len` static samples into poses, written to `out`; returns how
 /// many were found (at most `out.len()`; further runs are ignored).
-pub fn static_poses(accel_mps2: &[[f64; 3]], is_static: &[bool], min_len: usize, out: &mut [Pose]) -> usize {
+pub fn static_poses(
+    accel_mps2: &[[f64; 3]],
+    is_static: &[bool],
+    min_len: usize,
+    out: &mut [Pose],
+) -> usize {
     let n = accel_mps2.len().min(is_static.len());
     let mut found = 0;
     let mut k = 0;
@@ -128,10 +150,18 @@ pub fn static_poses(accel_mps2: &[[f64; 3]], is_static: &[bool], min_len: usize,
         if k - start >= min_len.max(2) {
             let run = &accel_mps2[start..k];
             let len = run.len() as f64;
-            let mut pose = Pose { start, end: k, ..Pose::default() };
+            let mut pose = Pose {
+                start,
+                end: k,
+                ..Pose::default()
+            };
             for axis in 0..3 {
                 let mean = run.iter().map(|f| f[axis]).sum::<f64>() / len;
-                let var = run.iter().map(|f| (f[axis] - mean) * (f[axis] - mean)).sum::<f64>() / (len - 1.0);
+                let var = run
+                    .iter()
+                    .map(|f| (f[axis] - mean) * (f[axis] - mean))
+                    .sum::<f64>()
+                    / (len - 1.0);
                 pose.mean[axis] = mean;
                 pose.std[axis] = float::sqrt(var);
             }

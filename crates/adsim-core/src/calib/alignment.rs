@@ -30,10 +30,18 @@ pub struct Alignment {
 /// Estimates `accel_from_mag` from calibrated pose averages `mag[i]`, `accel[i]` (at least 5
 /// poses in varied orientations). `sigma_dot`: σ of each `f_i·m_i` if known (otherwise the
 /// residual scatter is used).
-pub fn mag_to_accel_alignment(mag: &[[f64; 3]], accel: &[[f64; 3]], sigma_dot: Option<f64>) -> Result<Alignment, CalibError> {
+pub fn mag_to_accel_alignment(
+    mag: &[[f64; 3]],
+    accel: &[[f64; 3]],
+    sigma_dot: Option<f64>,
+) -> Result<Alignment, CalibError> {
     let n = mag.len();
     if accel.len() != n {
-        return Err(CalibError::LengthMismatch { what: "accelerometer poses", got: accel.len(), expected: n });
+        return Err(CalibError::LengthMismatch {
+            what: "accelerometer poses",
+            got: accel.len(),
+            expected: n,
+        });
     }
     if n < 5 {
         return Err(CalibError::TooFewSamples { got: n, need: 5 });
@@ -43,10 +51,12 @@ pub fn mag_to_accel_alignment(mag: &[[f64; 3]], accel: &[[f64; 3]], sigma_dot: O
             return Err(CalibError::NonFinite { index: i });
         }
     }
-    if let Some(s) = sigma_dot {
-        if !(s > 0.0) || !s.is_finite() {
-            return Err(CalibError::InvalidOption { what: "sigma_dot must be finite and positive" });
-        }
+    if let Some(s) = sigma_dot
+        && (!(s > 0.0) || !s.is_finite())
+    {
+        return Err(CalibError::InvalidOption {
+            what: "sigma_dot must be finite and positive",
+        });
     }
     let mut r = Rotation3::identity();
     let mut d = mag.iter().zip(accel).map(|(m, f)| dot(m, f)).sum::<f64>() / n as f64;
@@ -78,9 +88,13 @@ pub fn mag_to_accel_alignment(mag: &[[f64; 3]], accel: &[[f64; 3]], sigma_dot: O
         })?;
         let l = chol.l_dirty();
         if (0..4).any(|i| l[(i, i)] * l[(i, i)] < 1e-10) {
-            return Err(CalibError::Degenerate { what: "alignment: poses too similar (the cross products m×f do not span 3-D)" });
+            return Err(CalibError::Degenerate {
+                what: "alignment: poses too similar (the cross products m×f do not span 3-D)",
+            });
         }
-        let step = chol.solve(&rhs.component_mul(&dscale)).component_mul(&dscale);
+        let step = chol
+            .solve(&rhs.component_mul(&dscale))
+            .component_mul(&dscale);
         let delta = Vector3::new(step[0], step[1], step[2]);
         r = Rotation3::from_scaled_axis(delta) * r;
         d += step[3];
@@ -93,7 +107,9 @@ pub fn mag_to_accel_alignment(mag: &[[f64; 3]], accel: &[[f64; 3]], sigma_dot: O
         Some(s) => s * s,
         None => ss / dof,
     };
-    let inv = normal.try_inverse().ok_or(CalibError::Degenerate { what: "alignment: singular normal matrix" })? * s2;
+    let inv = normal.try_inverse().ok_or(CalibError::Degenerate {
+        what: "alignment: singular normal matrix",
+    })? * s2;
     let cov = inv.fixed_view::<3, 3>(0, 0).into_owned();
     Ok(Alignment {
         accel_from_mag: *r.matrix(),

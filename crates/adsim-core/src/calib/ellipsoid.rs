@@ -38,7 +38,11 @@ impl QuadricScatter {
     pub fn new(centre: [f64; 3], radius: f64) -> Self {
         QuadricScatter {
             centre,
-            inv_radius: if radius > 0.0 && radius.is_finite() { 1.0 / radius } else { 1.0 },
+            inv_radius: if radius > 0.0 && radius.is_finite() {
+                1.0 / radius
+            } else {
+                1.0
+            },
             sum: [[0.0; 10]; 10],
             weight_sum: 0.0,
             count: 0,
@@ -51,7 +55,8 @@ impl QuadricScatter {
         let x = (sample[0] - self.centre[0]) * self.inv_radius;
         let y = (sample[1] - self.centre[1]) * self.inv_radius;
         let z = (sample[2] - self.centre[2]) * self.inv_radius;
-        if !(x.is_finite() && y.is_finite() && z.is_finite() && weight.is_finite()) || weight < 0.0 {
+        if !(x.is_finite() && y.is_finite() && z.is_finite() && weight.is_finite()) || weight < 0.0
+        {
             return;
         }
         let phi = [x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, 1.0];
@@ -75,13 +80,20 @@ impl QuadricScatter {
     /// columns. Errors if the 9×9 normal matrix is singular (too few or coplanar samples).
     pub fn fit(&self) -> Result<Quadric, CalibError> {
         if self.count < 9 || self.weight_sum <= 0.0 {
-            return Err(CalibError::TooFewSamples { got: self.count, need: 9 });
+            return Err(CalibError::TooFewSamples {
+                got: self.count,
+                need: 9,
+            });
         }
         let mut normal = SMatrix::<f64, 9, 9>::zeros();
         let mut rhs = SVector::<f64, 9>::zeros();
         for i in 0..9 {
             for j in 0..9 {
-                let (a, b) = if i <= j { (i + 1, j + 1) } else { (j + 1, i + 1) };
+                let (a, b) = if i <= j {
+                    (i + 1, j + 1)
+                } else {
+                    (j + 1, i + 1)
+                };
                 normal[(i, j)] = self.sum[a][b] / self.weight_sum;
             }
             rhs[i] = -self.sum[0][i + 1] / self.weight_sum;
@@ -91,7 +103,9 @@ impl QuadricScatter {
         for (i, di) in d.iter_mut().enumerate() {
             let v = normal[(i, i)];
             if !(v > 0.0) || !v.is_finite() {
-                return Err(CalibError::Degenerate { what: "linear ellipsoid fit: a quadric column is identically zero" });
+                return Err(CalibError::Degenerate {
+                    what: "linear ellipsoid fit: a quadric column is identically zero",
+                });
             }
             *di = 1.0 / crate::float::sqrt(v);
         }
@@ -121,7 +135,11 @@ impl QuadricScatter {
         for i in 0..9 {
             coefficients[i + 1] = theta[i] * d[i];
         }
-        Ok(Quadric { coefficients, centre: self.centre, radius: 1.0 / self.inv_radius })
+        Ok(Quadric {
+            coefficients,
+            centre: self.centre,
+            radius: 1.0 / self.inv_radius,
+        })
     }
 }
 

@@ -3,9 +3,9 @@
 
 use nalgebra::{Cholesky, Matrix3, Vector3};
 
+use super::CalibError;
 use super::ellipsoid::Quadric;
 use super::model::CalibrationParams;
-use super::CalibError;
 use crate::float;
 
 /// Extracts bias, scale factors and angles from a fitted quadric, for reference magnitude

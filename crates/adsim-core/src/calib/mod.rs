@@ -43,6 +43,13 @@
 //! assert!((cal.params.bias - truth.bias).norm() < 1e-6);
 //! ```
 
+// `!(x > 0.0)` is deliberate throughout: it also rejects NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+// Numerical kernels index several parallel arrays with one index.
+#![allow(clippy::needless_range_loop)]
+// `CalibError::NotObservable` carries the observability report (no allocator to box it in).
+#![allow(clippy::result_large_err, clippy::large_enum_variant)]
+
 pub mod accel;
 pub mod alignment;
 pub mod ellipsoid;
@@ -62,7 +69,7 @@ pub use self::observability::{Combination, Observability};
 pub use self::robust::RobustLoss;
 
 use self::ellipsoid::QuadricScatter;
-use self::refine::{Mat10, Problem, ResidualKind, Weighting, NP, REF};
+use self::refine::{Mat10, NP, Problem, REF, ResidualKind, Weighting};
 use crate::float;
 
 /// Reference magnitudes `H_k` (data unit): one constant or one per sample.
@@ -160,7 +167,12 @@ pub struct Priors {
 
 impl Default for Priors {
     fn default() -> Self {
-        Priors { nominal: CalibrationParams::IDENTITY, bias_std: None, scale_std: 0.02, misalignment_std_rad: 0.02 }
+        Priors {
+            nominal: CalibrationParams::IDENTITY,
+            bias_std: None,
+            scale_std: 0.02,
+            misalignment_std_rad: 0.02,
+        }
     }
 }
 
@@ -374,17 +386,37 @@ pub enum CalibError {
 impl fmt::Display for CalibError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CalibError::TooFewSamples { got, need } => write!(f, "too few usable samples: {got}, need at least {need}"),
+            CalibError::TooFewSamples { got, need } => {
+                write!(f, "too few usable samples: {got}, need at least {need}")
+            }
             CalibError::NonFinite { index } => write!(f, "sample {index} is not finite"),
-            CalibError::InvalidReference { index } => write!(f, "reference magnitude of sample {index} is not finite and positive"),
-            CalibError::InvalidSigma { index } => write!(f, "sigma of sample {index} is not finite and positive"),
-            CalibError::LengthMismatch { what, got, expected } => write!(f, "{what} has {got} entries, the samples {expected}"),
+            CalibError::InvalidReference { index } => write!(
+                f,
+                "reference magnitude of sample {index} is not finite and positive"
+            ),
+            CalibError::InvalidSigma { index } => {
+                write!(f, "sigma of sample {index} is not finite and positive")
+            }
+            CalibError::LengthMismatch {
+                what,
+                got,
+                expected,
+            } => write!(f, "{what} has {got} entries, the samples {expected}"),
             CalibError::InvalidOption { what } => write!(f, "invalid option: {what}"),
-            CalibError::ScratchTooSmall { got, need } => write!(f, "scratch buffer has {got} entries, need {need}"),
+            CalibError::ScratchTooSmall { got, need } => {
+                write!(f, "scratch buffer has {got} entries, need {need}")
+            }
             CalibError::Degenerate { what } => write!(f, "degenerate data: {what}"),
-            CalibError::NotAnEllipsoid => f.write_str("the samples do not lie on an ellipsoid (fitted quadric is not positive definite)"),
-            CalibError::NoConvergence => f.write_str("the refinement did not converge to a valid calibration"),
-            CalibError::NotObservable { model, observability } => {
+            CalibError::NotAnEllipsoid => f.write_str(
+                "the samples do not lie on an ellipsoid (fitted quadric is not positive definite)",
+            ),
+            CalibError::NoConvergence => {
+                f.write_str("the refinement did not converge to a valid calibration")
+            }
+            CalibError::NotObservable {
+                model,
+                observability,
+            } => {
                 write!(f, "the data do not support the {model} model")?;
                 let mut first = true;
                 for c in observability.unobservable() {
@@ -394,7 +426,9 @@ impl fmt::Display for CalibError {
                 }
                 Ok(())
             }
-            CalibError::PlanarNeedsInclination => f.write_str("the planar model needs the inclination of the reference field"),
+            CalibError::PlanarNeedsInclination => {
+                f.write_str("the planar model needs the inclination of the reference field")
+            }
         }
     }
 }
@@ -417,38 +451,58 @@ struct Survey {
 
 fn survey(input: &Input<'_>, options: &Options) -> Result<Survey, CalibError> {
     let n = input.samples.len();
-    if let Magnitudes::PerSample(h) = input.reference {
-        if h.len() != n {
-            return Err(CalibError::LengthMismatch { what: "reference magnitudes", got: h.len(), expected: n });
-        }
+    if let Magnitudes::PerSample(h) = input.reference
+        && h.len() != n
+    {
+        return Err(CalibError::LengthMismatch {
+            what: "reference magnitudes",
+            got: h.len(),
+            expected: n,
+        });
     }
-    if let Sigmas::PerSample(s) = input.sigma {
-        if s.len() != n {
-            return Err(CalibError::LengthMismatch { what: "sigmas", got: s.len(), expected: n });
-        }
+    if let Sigmas::PerSample(s) = input.sigma
+        && s.len() != n
+    {
+        return Err(CalibError::LengthMismatch {
+            what: "sigmas",
+            got: s.len(),
+            expected: n,
+        });
     }
     if !(options.support_ratio > 0.0) || !options.support_ratio.is_finite() {
-        return Err(CalibError::InvalidOption { what: "support_ratio must be finite and positive" });
+        return Err(CalibError::InvalidOption {
+            what: "support_ratio must be finite and positive",
+        });
     }
     let pr = &options.priors;
-    if !(pr.scale_std > 0.0 && pr.misalignment_std_rad > 0.0) || !pr.nominal.is_valid() {
-        return Err(CalibError::InvalidOption { what: "priors: nominal values must be valid and prior sigmas positive" });
+    if !(pr.scale_std > 0.0 && pr.misalignment_std_rad > 0.0 && pr.nominal.is_valid()) {
+        return Err(CalibError::InvalidOption {
+            what: "priors: nominal values must be valid and prior sigmas positive",
+        });
     }
-    if let Some(b) = pr.bias_std {
-        if !(b > 0.0) || !b.is_finite() {
-            return Err(CalibError::InvalidOption { what: "priors: bias_std must be finite and positive" });
-        }
+    if let Some(b) = pr.bias_std
+        && (!(b > 0.0) || !b.is_finite())
+    {
+        return Err(CalibError::InvalidOption {
+            what: "priors: bias_std must be finite and positive",
+        });
     }
     match options.reference_sigma {
-        ReferenceSigma::Relative(s) | ReferenceSigma::Absolute(s) if !(s >= 0.0) || !s.is_finite() => {
-            return Err(CalibError::InvalidOption { what: "reference sigma must be finite and non-negative" });
+        ReferenceSigma::Relative(s) | ReferenceSigma::Absolute(s)
+            if !(s >= 0.0) || !s.is_finite() =>
+        {
+            return Err(CalibError::InvalidOption {
+                what: "reference sigma must be finite and non-negative",
+            });
         }
         _ => {}
     }
-    if let Some(i) = options.inclination_rad {
-        if !i.is_finite() || i.abs() > core::f64::consts::FRAC_PI_2 {
-            return Err(CalibError::InvalidOption { what: "inclination must be within ±90°" });
-        }
+    if let Some(i) = options.inclination_rad
+        && (!i.is_finite() || i.abs() > core::f64::consts::FRAC_PI_2)
+    {
+        return Err(CalibError::InvalidOption {
+            what: "inclination must be within ±90°",
+        });
     }
     let need = options.min_samples.max(10);
     if n < need {
@@ -494,13 +548,20 @@ fn survey(input: &Input<'_>, options: &Options) -> Result<Survey, CalibError> {
     let rms_radius = float::sqrt(cov.trace());
     let h_bar = float::sqrt(h2 / nf);
     if !(rms_radius > 1e-9 * h_bar) {
-        return Err(CalibError::Degenerate { what: "all samples are (nearly) the same vector" });
+        return Err(CalibError::Degenerate {
+            what: "all samples are (nearly) the same vector",
+        });
     }
     Ok(Survey {
         mean,
         rms_radius,
         h_bar,
-        before: ResidualStats { mean: acc_mean, std: float::sqrt(acc_m2 / (nf - 1.0)), max_abs, samples: n },
+        before: ResidualStats {
+            mean: acc_mean,
+            std: float::sqrt(acc_m2 / (nf - 1.0)),
+            max_abs,
+            samples: n,
+        },
         cov,
     })
 }
@@ -543,17 +604,28 @@ impl Context<'_, '_> {
     }
 
     fn subset_problem(&self, kind: ResidualKind) -> Problem<'_> {
-        Problem { stride: self.stride, ..self.problem(kind) }
+        Problem {
+            stride: self.stride,
+            ..self.problem(kind)
+        }
     }
 
     fn noise_bias_factor(&self) -> f64 {
-        if self.options.correct_noise_bias { 1.0 } else { 0.0 }
+        if self.options.correct_noise_bias {
+            1.0
+        } else {
+            0.0
+        }
     }
 
     /// Scale floor: never treat the data as a million times cleaner than declared; with unknown
     /// σ (unit weights in data units), never below 1e-9 of the field.
     fn scale_floor(&self) -> f64 {
-        if self.input.sigma.is_known() { 1e-6 } else { 1e-9 * self.h_bar }
+        if self.input.sigma.is_known() {
+            1e-6
+        } else {
+            1e-9 * self.h_bar
+        }
     }
 
     /// Robust rounds of Levenberg–Marquardt on `estimated`, then the final variance factor and
@@ -574,7 +646,9 @@ impl Context<'_, '_> {
         let nb = self.noise_bias_factor();
         let rounds: &[RobustLoss] = match robust {
             // With σ unknown, the second round uses the σ estimated at the first's solution.
-            RobustLoss::None if !self.input.sigma.is_known() || self.stride > 1 => &[RobustLoss::None, RobustLoss::None],
+            RobustLoss::None if !self.input.sigma.is_known() || self.stride > 1 => {
+                &[RobustLoss::None, RobustLoss::None]
+            }
             RobustLoss::None => &[RobustLoss::None],
             RobustLoss::Huber { .. } => &[robust, robust],
             RobustLoss::Tukey { .. } => &[RobustLoss::HUBER, robust],
@@ -583,22 +657,46 @@ impl Context<'_, '_> {
         let mut scale = 1.0;
         for (round, &loss) in rounds.iter().enumerate() {
             // All rounds but the last run on the subset; the last polishes on all samples.
-            let problem = if round + 1 < rounds.len() { &sub_problem } else { &full_problem };
+            let problem = if round + 1 < rounds.len() {
+                &sub_problem
+            } else {
+                &full_problem
+            };
             scale = if loss.is_robust() {
                 problem.robust_scale(&params, 0.0, scratch)?.max(floor)
             } else if self.input.sigma.is_known() {
                 1.0
             } else {
-                let sums = problem.pass(&params, &[false; NP], &Weighting { loss, scale: 1.0, noise_bias_sigma: 0.0, newton: false });
+                let sums = problem.pass(
+                    &params,
+                    &[false; NP],
+                    &Weighting {
+                        loss,
+                        scale: 1.0,
+                        noise_bias_sigma: 0.0,
+                        newton: false,
+                    },
+                );
                 float::sqrt(sums.chi2 / sums.used.saturating_sub(n_est).max(1) as f64).max(floor)
             };
             let w = Weighting {
                 loss,
                 scale,
-                noise_bias_sigma: nb * if self.input.sigma.is_known() { 1.0 } else { scale },
+                noise_bias_sigma: nb
+                    * if self.input.sigma.is_known() {
+                        1.0
+                    } else {
+                        scale
+                    },
                 newton: true,
             };
-            let r = refine::levenberg_marquardt(problem, params, estimated, &w, self.options.max_iterations)?;
+            let r = refine::levenberg_marquardt(
+                problem,
+                params,
+                estimated,
+                &w,
+                self.options.max_iterations,
+            )?;
             params = r.params;
             iterations += r.iterations;
         }
@@ -607,14 +705,32 @@ impl Context<'_, '_> {
         if final_loss.is_robust() {
             scale = full_problem.robust_scale(&params, 0.0, scratch)?.max(floor);
         } else {
-            let sums = full_problem.pass(&params, &[false; NP], &Weighting { loss: RobustLoss::None, scale: 1.0, noise_bias_sigma: nb_sigma(scale), newton: false });
+            let sums = full_problem.pass(
+                &params,
+                &[false; NP],
+                &Weighting {
+                    loss: RobustLoss::None,
+                    scale: 1.0,
+                    noise_bias_sigma: nb_sigma(scale),
+                    newton: false,
+                },
+            );
             let dof = sums.used.saturating_sub(n_est).max(1) as f64;
             scale = float::sqrt(sums.chi2 / dof).max(floor);
         }
         if self.input.sigma.is_known() {
             scale = scale.max(1.0);
         }
-        let sums = full_problem.pass(&params, &[true; NP], &Weighting { loss: final_loss, scale, noise_bias_sigma: nb_sigma(scale), newton: false });
+        let sums = full_problem.pass(
+            &params,
+            &[true; NP],
+            &Weighting {
+                loss: final_loss,
+                scale,
+                noise_bias_sigma: nb_sigma(scale),
+                newton: false,
+            },
+        );
         Ok((params, scale * scale, sums, iterations))
     }
 
@@ -636,10 +752,17 @@ impl Context<'_, '_> {
         let Some(inv) = sigma::inverse_block(information, &mask) else {
             return false;
         };
-        (0..9).all(|i| !estimated[i] || float::sqrt(inv[(i, i)]) <= self.options.support_ratio * self.prior_std[i])
+        (0..9).all(|i| {
+            !estimated[i]
+                || float::sqrt(inv[(i, i)]) <= self.options.support_ratio * self.prior_std[i]
+        })
     }
 
-    fn with_nominal_held(&self, start: &CalibrationParams, estimated: &[bool; 9]) -> CalibrationParams {
+    fn with_nominal_held(
+        &self,
+        start: &CalibrationParams,
+        estimated: &[bool; 9],
+    ) -> CalibrationParams {
         let mut p = start.to_array();
         let nominal = self.options.priors.nominal.to_array();
         for i in 0..9 {
@@ -650,17 +773,29 @@ impl Context<'_, '_> {
         CalibrationParams::from_array(p)
     }
 
-    fn fit(&self, model: Model, start: &CalibrationParams, scratch: &mut [f64]) -> Result<Fitted, CalibError> {
+    fn fit(
+        &self,
+        model: Model,
+        start: &CalibrationParams,
+        scratch: &mut [f64],
+    ) -> Result<Fitted, CalibError> {
         match model {
             Model::Planar => self.fit_planar(start, scratch),
             _ => {
                 let estimated = model.estimated();
                 let start = self.with_nominal_held(start, &estimated);
-                let (params, vf, sums, iterations) = self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
+                let (params, vf, sums, iterations) =
+                    self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
                 let mut mask = [false; NP];
                 mask[..9].copy_from_slice(&estimated);
-                let joint = sigma::consider_covariance(&sums.normal, &mask, &self.held_covariance(&estimated))
-                    .ok_or(CalibError::Degenerate { what: "covariance: information matrix singular" })?;
+                let joint = sigma::consider_covariance(
+                    &sums.normal,
+                    &mask,
+                    &self.held_covariance(&estimated),
+                )
+                .ok_or(CalibError::Degenerate {
+                    what: "covariance: information matrix singular",
+                })?;
                 Ok(Fitted {
                     params,
                     estimated,
@@ -679,21 +814,40 @@ impl Context<'_, '_> {
 
     /// The planar model: the horizontal ellipse (x0, y0, a, b, ρ) against `H_k cos I`, then the
     /// vertical bias from the 3-axis residual with c, φ, λ held, every error carried along.
-    fn fit_planar(&self, start: &CalibrationParams, scratch: &mut [f64]) -> Result<Fitted, CalibError> {
-        let incl = self.options.inclination_rad.ok_or(CalibError::PlanarNeedsInclination)?;
+    fn fit_planar(
+        &self,
+        start: &CalibrationParams,
+        scratch: &mut [f64],
+    ) -> Result<Fitted, CalibError> {
+        let incl = self
+            .options
+            .inclination_rad
+            .ok_or(CalibError::PlanarNeedsInclination)?;
         let (sin_i, cos_i) = float::sin_cos(incl);
         if cos_i < 0.05 {
-            return Err(CalibError::InvalidOption { what: "planar model: the reference is (nearly) vertical" });
+            return Err(CalibError::InvalidOption {
+                what: "planar model: the reference is (nearly) vertical",
+            });
         }
         let planar_est = [true, true, false, true, true, false, true, false, false];
         let start = self.with_nominal_held(start, &Model::Planar.estimated());
-        let (p1, vf1, sums1, it1) = self.refine(ResidualKind::Planar { cos_inclination: cos_i }, start, &planar_est, scratch)?;
+        let (p1, vf1, sums1, it1) = self.refine(
+            ResidualKind::Planar {
+                cos_inclination: cos_i,
+            },
+            start,
+            &planar_est,
+            scratch,
+        )?;
         let mut mask1 = [false; NP];
         mask1[..9].copy_from_slice(&planar_est);
         let mut held1 = self.held_covariance(&planar_est);
         held1[(2, 2)] = 0.0; // bias z does not enter the horizontal residual
-        let joint1 = sigma::consider_covariance(&sums1.normal, &mask1, &held1)
-            .ok_or(CalibError::Degenerate { what: "planar covariance: information matrix singular" })?;
+        let joint1 = sigma::consider_covariance(&sums1.normal, &mask1, &held1).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: information matrix singular",
+            },
+        )?;
         let supported = self.supported(&sums1.normal, &planar_est);
         // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
         let z_est = [false, false, true, false, false, false, false, false, false];
@@ -706,8 +860,11 @@ impl Context<'_, '_> {
             held2[(2, j)] = 0.0;
             held2[(j, 2)] = 0.0;
         }
-        let joint = sigma::consider_covariance(&sums2.normal, &mask2, &held2)
-            .ok_or(CalibError::Degenerate { what: "planar covariance: vertical bias undetermined" })?;
+        let joint = sigma::consider_covariance(&sums2.normal, &mask2, &held2).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: vertical bias undetermined",
+            },
+        )?;
         let _ = vf2;
         Ok(Fitted {
             params: p2,
@@ -726,7 +883,12 @@ impl Context<'_, '_> {
 
 /// Bias z such that `m_z − o_z = c·(… + cos φ cos λ·h_z)` with `h_z = sign·√(H² − h_x² − h_y²)`,
 /// averaged over the samples (the mirror rule of docs §2.4); other parameters from `p`.
-fn vertical_bias_start(input: &Input<'_>, p: &CalibrationParams, sign: f64, h_bar: f64) -> CalibrationParams {
+fn vertical_bias_start(
+    input: &Input<'_>,
+    p: &CalibrationParams,
+    sign: f64,
+    h_bar: f64,
+) -> CalibrationParams {
     let shape = model::Shape::new(p);
     let n = input.samples.len();
     let mut sum = 0.0;
@@ -745,7 +907,11 @@ fn vertical_bias_start(input: &Input<'_>, p: &CalibrationParams, sign: f64, h_ba
 
 /// The starting point when the closed form is unusable: nominal shape, bias at the centroid,
 /// the vertical bias by the mirror rule when the data are planar, refined bias-only.
-fn fallback_start(ctx: &Context<'_, '_>, sv: &Survey, scratch: &mut [f64]) -> (CalibrationParams, bool) {
+fn fallback_start(
+    ctx: &Context<'_, '_>,
+    sv: &Survey,
+    scratch: &mut [f64],
+) -> (CalibrationParams, bool) {
     let options = ctx.options;
     let mut ambiguous = false;
     let mut p = options.priors.nominal;
@@ -755,7 +921,10 @@ fn fallback_start(ctx: &Context<'_, '_>, sv: &Survey, scratch: &mut [f64]) -> (C
         .eigenvalues
         .iter()
         .enumerate()
-        .fold((0, f64::INFINITY), |a, (i, &l)| if l < a.1 { (i, l) } else { a });
+        .fold(
+            (0, f64::INFINITY),
+            |a, (i, &l)| if l < a.1 { (i, l) } else { a },
+        );
     let vertical = eig.eigenvectors.column(imin)[2].abs();
     if lmin < PLANAR_SPREAD * sv.cov.trace() && vertical > 0.9 {
         let sign = match options.inclination_rad {
@@ -806,11 +975,18 @@ fn direction_spread(input: &Input<'_>, p: &CalibrationParams) -> [f64; 3] {
 
 /// Calibrates `input`: see the module documentation for the pipeline. `scratch` must hold at
 /// least [`scratch_len`]`(N)` values when the robust loss is on (it is overwritten).
-pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> Result<Calibration, CalibError> {
+pub fn calibrate(
+    input: &Input<'_>,
+    options: &Options,
+    scratch: &mut [f64],
+) -> Result<Calibration, CalibError> {
     let sv = survey(input, options)?;
     let n = input.samples.len();
     if options.robust.is_robust() && scratch.len() < n {
-        return Err(CalibError::ScratchTooSmall { got: scratch.len(), need: n });
+        return Err(CalibError::ScratchTooSmall {
+            got: scratch.len(),
+            need: n,
+        });
     }
     let h_bar = sv.h_bar;
     let pr = &options.priors;
@@ -827,7 +1003,13 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
         pr.misalignment_std_rad,
     ];
     let stride = n.div_ceil(SUBSET_SAMPLES).max(1);
-    let ctx = Context { input, options, stride, h_bar, prior_std };
+    let ctx = Context {
+        input,
+        options,
+        stride,
+        h_bar,
+        prior_std,
+    };
 
     // Linear step on the quadric, in constant memory.
     let mut scatter = QuadricScatter::new(sv.mean, sv.rms_radius);
@@ -835,22 +1017,42 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
         let s = input.sigma.get(k);
         scatter.accumulate(m, 1.0 / (s * s));
     }
-    let linear = scatter.fit().and_then(|q| extract::extract(&q, h_bar)).ok().filter(CalibrationParams::is_valid);
+    let linear = scatter
+        .fit()
+        .and_then(|q| extract::extract(&q, h_bar))
+        .ok()
+        .filter(CalibrationParams::is_valid);
 
     // Starting point: the closed form, unless it is not an ellipsoid or the full model is not
     // even nearly determined at it (poses, yaw-only data): then the nominal shape at the
     // centroid, with the mirror rule for the vertical bias of planar data.
-    let screen_at = |p: &CalibrationParams, scratch: &mut [f64]| -> Result<refine::PassSums, CalibError> {
-        let problem = ctx.subset_problem(ResidualKind::Full3);
-        let mut scale = if options.robust.is_robust() { problem.robust_scale(p, 0.0, scratch)?.max(ctx.scale_floor()) } else { 1.0 };
-        if input.sigma.is_known() {
-            scale = scale.max(1.0);
-        }
-        let mut sums = problem.pass(p, &[true; NP], &Weighting { loss: RobustLoss::None, scale, noise_bias_sigma: 0.0, newton: false });
-        // The subset's information, scaled up to all samples.
-        sums.normal *= ctx.stride as f64;
-        Ok(sums)
-    };
+    let screen_at =
+        |p: &CalibrationParams, scratch: &mut [f64]| -> Result<refine::PassSums, CalibError> {
+            let problem = ctx.subset_problem(ResidualKind::Full3);
+            let mut scale = if options.robust.is_robust() {
+                problem
+                    .robust_scale(p, 0.0, scratch)?
+                    .max(ctx.scale_floor())
+            } else {
+                1.0
+            };
+            if input.sigma.is_known() {
+                scale = scale.max(1.0);
+            }
+            let mut sums = problem.pass(
+                p,
+                &[true; NP],
+                &Weighting {
+                    loss: RobustLoss::None,
+                    scale,
+                    noise_bias_sigma: 0.0,
+                    newton: false,
+                },
+            );
+            // The subset's information, scaled up to all samples.
+            sums.normal *= ctx.stride as f64;
+            Ok(sums)
+        };
     let mut mirror_ambiguous = false;
     let mut start_and_screen = None;
     if let Some(p) = linear {
@@ -900,7 +1102,11 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
                 break;
             }
             Ok(_) => {}
-            Err(e @ (CalibError::ScratchTooSmall { .. } | CalibError::PlanarNeedsInclination | CalibError::InvalidOption { .. })) => {
+            Err(
+                e @ (CalibError::ScratchTooSmall { .. }
+                | CalibError::PlanarNeedsInclination
+                | CalibError::InvalidOption { .. }),
+            ) => {
                 return Err(e);
             }
             Err(_) => {}
@@ -915,14 +1121,37 @@ pub fn calibrate(input: &Input<'_>, options: &Options, scratch: &mut [f64]) -> R
     };
     let Some((model, fitted)) = chosen else {
         let spread = direction_spread(input, &start);
-        let observability = observability::analyse(&screen.normal, h_bar, &prior_dimensionless, options.support_ratio, spread);
-        if linear.is_none() && matches!(options.model, ModelChoice::Fixed(Model::Full | Model::Scale)) && observability.rank < 3 {
-            return Err(CalibError::Degenerate { what: "samples coplanar or too few directions" });
+        let observability = observability::analyse(
+            &screen.normal,
+            h_bar,
+            &prior_dimensionless,
+            options.support_ratio,
+            spread,
+        );
+        if linear.is_none()
+            && matches!(
+                options.model,
+                ModelChoice::Fixed(Model::Full | Model::Scale)
+            )
+            && observability.rank < 3
+        {
+            return Err(CalibError::Degenerate {
+                what: "samples coplanar or too few directions",
+            });
         }
-        return Err(CalibError::NotObservable { model: last_refused, observability });
+        return Err(CalibError::NotObservable {
+            model: last_refused,
+            observability,
+        });
     };
     let spread = direction_spread(input, &fitted.params);
-    let observability = observability::analyse(&fitted.information3, h_bar, &prior_dimensionless, options.support_ratio, spread);
+    let observability = observability::analyse(
+        &fitted.information3,
+        h_bar,
+        &prior_dimensionless,
+        options.support_ratio,
+        spread,
+    );
     let mut covariance = SMatrix::<f64, 9, 9>::zeros();
     let mut std = [0.0; 9];
     for i in 0..9 {

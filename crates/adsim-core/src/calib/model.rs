@@ -181,7 +181,9 @@ impl CalibrationParams {
             && p[3] > 0.0
             && p[4] > 0.0
             && p[5] > 0.0
-            && p[6..9].iter().all(|a| a.abs() < core::f64::consts::FRAC_PI_2)
+            && p[6..9]
+                .iter()
+                .all(|a| a.abs() < core::f64::consts::FRAC_PI_2)
     }
 
     /// `T` of docs/calibration.md §1.1 (rows: unit directions of the sensor axes).
@@ -267,7 +269,17 @@ impl Shape {
             s.z * t[(2, 0)], s.z * t[(2, 1)], s.z * t[(2, 2)],
         );
         let inv_diag = [1.0 / l[(0, 0)], 1.0 / l[(1, 1)], 1.0 / l[(2, 2)]];
-        Shape { l, t, sin_rho, cos_rho, sin_phi, cos_phi, sin_lambda, cos_lambda, inv_diag }
+        Shape {
+            l,
+            t,
+            sin_rho,
+            cos_rho,
+            sin_phi,
+            cos_phi,
+            sin_lambda,
+            cos_lambda,
+            inv_diag,
+        }
     }
 
     /// `L⁻¹·d` by forward substitution.

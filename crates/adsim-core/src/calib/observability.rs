@@ -70,7 +70,10 @@ pub struct Observability {
 impl Observability {
     /// The unobservable combinations.
     pub fn unobservable(&self) -> impl Iterator<Item = &Combination> {
-        self.unobservable.iter().take(self.unobservable_len).flatten()
+        self.unobservable
+            .iter()
+            .take(self.unobservable_len)
+            .flatten()
     }
 }
 
@@ -110,10 +113,18 @@ pub(crate) fn analyse(
     }
     let eig = SymmetricEigen::new(f);
     let lmax = eig.eigenvalues.iter().copied().fold(0.0f64, f64::max);
-    let lmin = eig.eigenvalues.iter().copied().fold(f64::INFINITY, f64::min);
+    let lmin = eig
+        .eigenvalues
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
     let tiny = lmax * RANK_TOLERANCE;
     let rank = eig.eigenvalues.iter().filter(|&&l| l > tiny).count();
-    let condition = if lmin > tiny && lmin > 0.0 { lmax / lmin } else { f64::INFINITY };
+    let condition = if lmin > tiny && lmin > 0.0 {
+        lmax / lmin
+    } else {
+        f64::INFINITY
+    };
     let mut var = [0.0f64; 9];
     // Order eigenpairs by ascending eigenvalue so the worst combinations come first.
     let mut order = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
@@ -129,19 +140,27 @@ pub(crate) fn analyse(
                 var[i] = f64::INFINITY;
             }
         }
-        let std = if l > tiny { 1.0 / float::sqrt(l) } else { f64::INFINITY };
-        let prior = float::sqrt((0..9).map(|i| v[i] * v[i] * prior_dimensionless[i] * prior_dimensionless[i]).sum::<f64>());
+        let std = if l > tiny {
+            1.0 / float::sqrt(l)
+        } else {
+            f64::INFINITY
+        };
+        let prior = float::sqrt(
+            (0..9)
+                .map(|i| v[i] * v[i] * prior_dimensionless[i] * prior_dimensionless[i])
+                .sum::<f64>(),
+        );
         if std > support_ratio * prior && unobservable_len < 9 {
             let mut idx = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
             idx.sort_unstable_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()));
             let mut terms = [(Param::BiasX, 0.0); 3];
             let mut len = 0;
             for &i in idx.iter().take(3) {
-                if len == 0 || v[i].abs() >= NAMED_COMPONENT {
-                    if let Some(p) = Param::from_index(i) {
-                        terms[len] = (p, v[i]);
-                        len += 1;
-                    }
+                if (len == 0 || v[i].abs() >= NAMED_COMPONENT)
+                    && let Some(p) = Param::from_index(i)
+                {
+                    terms[len] = (p, v[i]);
+                    len += 1;
                 }
             }
             unobservable[unobservable_len] = Some(Combination { terms, len, std });
@@ -151,5 +170,12 @@ pub(crate) fn analyse(
     for i in 0..9 {
         crb_std[i] = float::sqrt(var[i]) * d(i);
     }
-    Observability { condition, rank, crb_std, unobservable, unobservable_len, direction_spread }
+    Observability {
+        condition,
+        rank,
+        crb_std,
+        unobservable,
+        unobservable_len,
+        direction_spread,
+    }
 }

@@ -6,7 +6,7 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::model::{CalibrationParams, Shape};
-use super::robust::{mad_sigma, RobustLoss};
+use super::robust::{RobustLoss, mad_sigma};
 use super::{CalibError, Magnitudes, ReferenceSigma, ResidualStats, Sigmas};
 use crate::float;
 
@@ -21,7 +21,9 @@ pub(crate) type Vec10 = SVector<f64, NP>;
 pub(crate) enum ResidualKind {
     Full3,
     /// `H_h,k = H_k·cos I`.
-    Planar { cos_inclination: f64 },
+    Planar {
+        cos_inclination: f64,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -79,7 +81,14 @@ struct Sample {
 
 impl Problem<'_> {
     #[inline]
-    fn evaluate(&self, k: usize, p: &[f64; 9], shape: &Shape, noise_bias_sigma: f64, want_jac: bool) -> Option<Sample> {
+    fn evaluate(
+        &self,
+        k: usize,
+        p: &[f64; 9],
+        shape: &Shape,
+        noise_bias_sigma: f64,
+        want_jac: bool,
+    ) -> Option<Sample> {
         let m = self.samples[k];
         let big_h = self.reference.get(k);
         let sigma = self.sigma.get(k);
@@ -97,7 +106,11 @@ impl Problem<'_> {
                 let wn = float::sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
                 let sigma_eff = sigma * wn;
                 let e = noise_bias_sigma * sigma_eff;
-                let target = if e > 0.0 { float::sqrt(big_h * big_h + 2.0 * e * e) } else { big_h };
+                let target = if e > 0.0 {
+                    float::sqrt(big_h * big_h + 2.0 * e * e)
+                } else {
+                    big_h
+                };
                 let r = n - target;
                 if want_jac {
                     let (b, c) = (p[4], p[5]);
@@ -111,7 +124,10 @@ impl Problem<'_> {
                             + shape.sin_phi * shape.cos_lambda * h[1]
                             + shape.cos_phi * shape.cos_lambda * h[2]);
                     jac[6] = -w[1] * b * (shape.cos_rho * h[0] - shape.sin_rho * h[1]);
-                    jac[7] = -w[2] * c * shape.cos_lambda * (shape.cos_phi * h[1] - shape.sin_phi * h[2]);
+                    jac[7] = -w[2]
+                        * c
+                        * shape.cos_lambda
+                        * (shape.cos_phi * h[1] - shape.sin_phi * h[2]);
                     jac[8] = -w[2]
                         * c
                         * (shape.cos_lambda * h[0]
@@ -139,7 +155,11 @@ impl Problem<'_> {
                 let sigma_eff = sigma * float::hypot(w0, w1);
                 let hh = big_h * cos_inclination;
                 let e = noise_bias_sigma * sigma_eff;
-                let target = if e > 0.0 { float::sqrt(hh * hh + e * e) } else { hh };
+                let target = if e > 0.0 {
+                    float::sqrt(hh * hh + e * e)
+                } else {
+                    hh
+                };
                 let r = n - target;
                 if want_jac {
                     jac[0] = -w0;
@@ -158,7 +178,12 @@ impl Problem<'_> {
     }
 
     /// One pass: residuals, cost and (for the `columns` set) the weighted normal equations.
-    pub fn pass(&self, params: &CalibrationParams, columns: &[bool; NP], weighting: &Weighting) -> PassSums {
+    pub fn pass(
+        &self,
+        params: &CalibrationParams,
+        columns: &[bool; NP],
+        weighting: &Weighting,
+    ) -> PassSums {
         let p = params.to_array();
         let shape = Shape::new(params);
         let want_jac = columns.iter().any(|c| *c);
@@ -171,7 +196,8 @@ impl Problem<'_> {
         let mut acc = StatsAcc::default();
         let inv_s = 1.0 / weighting.scale;
         for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
-            let Some(smp) = self.evaluate(k, &p, &shape, weighting.noise_bias_sigma, want_jac) else {
+            let Some(smp) = self.evaluate(k, &p, &shape, weighting.noise_bias_sigma, want_jac)
+            else {
                 continue;
             };
             used += 1;
@@ -186,7 +212,11 @@ impl Problem<'_> {
             if want_jac {
                 let inv = inv_s / smp.sigma_eff;
                 let omega = weighting.loss.weight(z) * inv * inv;
-                let curv = if weighting.newton { weighting.loss.curvature(z) * inv * inv } else { omega };
+                let curv = if weighting.newton {
+                    weighting.loss.curvature(z) * inv * inv
+                } else {
+                    omega
+                };
                 let or = omega * smp.r;
                 let j = &smp.jac;
                 for i in 0..NP {
@@ -223,10 +253,18 @@ impl Problem<'_> {
 
     /// The MAD scale of the standardised residuals `r/σ_eff` at `params`, using `scratch`
     /// (length ≥ number of samples).
-    pub fn robust_scale(&self, params: &CalibrationParams, noise_bias_sigma: f64, scratch: &mut [f64]) -> Result<f64, CalibError> {
+    pub fn robust_scale(
+        &self,
+        params: &CalibrationParams,
+        noise_bias_sigma: f64,
+        scratch: &mut [f64],
+    ) -> Result<f64, CalibError> {
         let n = self.samples.len();
         if scratch.len() < n {
-            return Err(CalibError::ScratchTooSmall { got: scratch.len(), need: n });
+            return Err(CalibError::ScratchTooSmall {
+                got: scratch.len(),
+                need: n,
+            });
         }
         let p = params.to_array();
         let shape = Shape::new(params);
@@ -261,7 +299,11 @@ impl StatsAcc {
     fn finish(&self) -> ResidualStats {
         ResidualStats {
             mean: self.mean,
-            std: if self.n > 1 { float::sqrt(self.m2 / (self.n - 1) as f64) } else { 0.0 },
+            std: if self.n > 1 {
+                float::sqrt(self.m2 / (self.n - 1) as f64)
+            } else {
+                0.0
+            },
             max_abs: self.max_abs,
             samples: self.n,
         }
@@ -339,7 +381,10 @@ pub(crate) fn levenberg_marquardt(
     let mut p = start;
     let mut sums = problem.pass(&p, &columns, weighting);
     if sums.used < estimated.iter().filter(|e| **e).count() {
-        return Err(CalibError::TooFewSamples { got: sums.used, need: 9 });
+        return Err(CalibError::TooFewSamples {
+            got: sums.used,
+            need: 9,
+        });
     }
     let mut mu = 1e-6;
     let mut iterations = 0;
@@ -348,7 +393,9 @@ pub(crate) fn levenberg_marquardt(
         let Some(delta) = damped_step(&sums, &columns, mu) else {
             mu *= 10.0;
             if mu > MAX_DAMPING {
-                return Err(CalibError::Degenerate { what: "refinement: normal matrix singular" });
+                return Err(CalibError::Degenerate {
+                    what: "refinement: normal matrix singular",
+                });
             }
             continue;
         };
@@ -365,7 +412,9 @@ pub(crate) fn levenberg_marquardt(
         let trial = CalibrationParams::from_array(trial);
         if trial.is_valid() {
             let new_sums = problem.pass(&trial, &columns, weighting);
-            if new_sums.used == sums.used && new_sums.cost <= sums.cost * (1.0 + 1e-14) + f64::MIN_POSITIVE {
+            if new_sums.used == sums.used
+                && new_sums.cost <= sums.cost * (1.0 + 1e-14) + f64::MIN_POSITIVE
+            {
                 p = trial;
                 sums = new_sums;
                 mu = (mu * 0.1).max(1e-12);
@@ -384,5 +433,8 @@ pub(crate) fn levenberg_marquardt(
     if !p.is_valid() {
         return Err(CalibError::NoConvergence);
     }
-    Ok(LmResult { params: p, iterations })
+    Ok(LmResult {
+        params: p,
+        iterations,
+    })
 }

@@ -54,7 +54,11 @@ impl RobustLoss {
     pub fn curvature(self, z: f64) -> f64 {
         match self {
             RobustLoss::Huber { c } => {
-                if z.abs() <= c { 1.0 } else { 0.0 }
+                if z.abs() <= c {
+                    1.0
+                } else {
+                    0.0
+                }
             }
             _ => self.weight(z),
         }
@@ -67,7 +71,11 @@ impl RobustLoss {
             RobustLoss::None => 0.5 * z * z,
             RobustLoss::Huber { c } => {
                 let a = z.abs();
-                if a <= c { 0.5 * z * z } else { c * a - 0.5 * c * c }
+                if a <= c {
+                    0.5 * z * z
+                } else {
+                    c * a - 0.5 * c * c
+                }
             }
             RobustLoss::Tukey { c } => {
                 let t = z / c;

@@ -42,7 +42,11 @@ pub(crate) fn inverse_block(information: &Mat10, estimated: &[bool; NP]) -> Opti
     let mut inv = chol.inverse();
     for i in 0..NP {
         for j in 0..NP {
-            inv[(i, j)] = if estimated[i] && estimated[j] { inv[(i, j)] * d[i] * d[j] } else { 0.0 };
+            inv[(i, j)] = if estimated[i] && estimated[j] {
+                inv[(i, j)] * d[i] * d[j]
+            } else {
+                0.0
+            };
         }
     }
     Some(inv)
@@ -55,7 +59,11 @@ const MIN_PIVOT: f64 = 1e-13;
 /// The joint covariance of all ten (nine parameters and the reference error): estimated ones
 /// from `information` (already including the variance factor), held ones with `held`
 /// (zero on the estimated rows and columns), consider terms between them.
-pub(crate) fn consider_covariance(information: &Mat10, estimated: &[bool; NP], held: &Mat10) -> Option<Mat10> {
+pub(crate) fn consider_covariance(
+    information: &Mat10,
+    estimated: &[bool; NP],
+    held: &Mat10,
+) -> Option<Mat10> {
     let inv = inverse_block(information, estimated)?;
     // T = I_H − B on the held columns.
     let mut t = Mat10::zeros();
