@@ -229,3 +229,39 @@ fn unusable_input_fails_clearly() {
     let err = Adsim::new(["calibrate", ok.to_str().unwrap(), "--model", "nine"]).fails(2);
     assert!(err.contains("nine"), "{err}");
 }
+
+#[test]
+fn reference_from_igrf_at_the_inpe_site() {
+    let dir = test_dir("calibrate_igrf");
+    let csv = dir.join("mag.csv");
+    write_csv(&csv, 3000, 60.0, 0.1, 6);
+    // The generator's 230.4 mG is the INPE field to ~0.1 %; the IGRF reference must give a
+    // calibration whose scale factors are within that of the truth.
+    let json = Adsim::new([
+        "calibrate",
+        csv.to_str().unwrap(),
+        "--unit",
+        "mG",
+        "--lat",
+        "-23.20845",
+        "--lon",
+        "-45.8576",
+        "--height",
+        "609",
+        "--time",
+        "2008-06-01",
+        "--format",
+        "json",
+    ])
+    .ok();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let m = &v["magnetometer"];
+    assert_eq!(m["reference"]["source"], "igrf");
+    let h = m["reference"]["magnitude"].as_f64().unwrap();
+    assert!((h / 230.4 - 1.0).abs() < 0.02, "IGRF total {h} mG");
+    let scale_x = m["scale"][0].as_f64().unwrap();
+    assert!(
+        (scale_x / (1.03 * 230.4 / h) - 1.0).abs() < 1e-3,
+        "{scale_x}"
+    );
+}

@@ -6,5 +6,8 @@ mod util;
 // The command line itself: usage errors, version.
 mod cli;
 
+// `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
+mod field;
+
 // adsim calibrate: CSV to cal.json.
 mod calibrate;

@@ -17,9 +17,10 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// IGRF-14 geomagnetic field at a position and time.
+    Field(cmd::field::Args),
+    /// WGS-84 normal gravity at a latitude and height.
+    Gravity(cmd::gravity::Args),
     /// Calibrate a magnetometer or accelerometer from a CSV of raw samples.
     Calibrate(Box<cmd::calibrate::Args>),
-    #[doc(hidden)]
-    #[command(hide = true)]
-    Version(cmd::version::Args),
 }

@@ -422,10 +422,46 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
     if position && args.reference_magnitude.is_some() {
         bail!("give either --reference-magnitude or --lat/--lon/--height/--time, not both");
     }
+    // Reference from the position: IGRF-14 total intensity and inclination (magnetometer) or
+    // WGS-84 normal gravity (accelerometer), converted to --unit.
+    let mut reference_magnitude = args.reference_magnitude;
+    let mut reference_source = if args.reference_magnitude.is_some() {
+        "constant"
+    } else {
+        "per-sample"
+    };
+    let mut position_inclination = None;
     if position {
-        bail!(
-            "--lat/--lon/--height/--time: the IGRF/gravity reference model is not in this build yet; give --reference-magnitude (and --inclination-deg)"
-        );
+        let (Some(lat), Some(height)) = (args.lat, args.height) else {
+            bail!(
+                "a reference from the position needs --lat and --height (and --lon, --time for IGRF)"
+            );
+        };
+        match args.sensor {
+            Sensor::Mag => {
+                let (Some(lon), Some(time)) = (args.lon, args.time.as_deref()) else {
+                    bail!("the IGRF reference needs --lat, --lon, --height and --time");
+                };
+                let year = adsim_core::time::parse_time(time)
+                    .map_err(|e| anyhow::anyhow!("--time `{time}`: {e}"))?;
+                let pos = adsim_core::geomag::Geodetic {
+                    lat_deg: lat,
+                    lon_deg: lon,
+                    height_m: height,
+                };
+                let f = adsim_core::geomag::igrf(&pos, year)
+                    .map_err(|e| anyhow::anyhow!("IGRF at --lat/--lon/--height/--time: {e}"))?;
+                reference_magnitude = Some(f.total_nt / unit.to_base());
+                position_inclination = Some(f.inclination_rad);
+                reference_source = "igrf";
+            }
+            Sensor::Accel => {
+                let g = adsim_core::geomag::normal_gravity_mps2(lat, height)
+                    .map_err(|e| anyhow::anyhow!("gravity at --lat/--height: {e}"))?;
+                reference_magnitude = Some(g / unit.to_base());
+                reference_source = "gravity";
+            }
+        }
     }
     if let Some(h) = args.reference_magnitude
         && (!(h > 0.0) || !h.is_finite())
@@ -445,6 +481,7 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
     let inclination_rad = args
         .inclination_deg
         .map(f64::to_radians)
+        .or(position_inclination)
         .or(match args.sensor {
             Sensor::Accel => Some(-std::f64::consts::FRAC_PI_2),
             Sensor::Mag => None,
@@ -452,13 +489,8 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
     Ok(Settings {
         sensor: args.sensor,
         unit,
-        reference_magnitude: args.reference_magnitude,
-        reference_source: if args.reference_magnitude.is_some() {
-            "constant"
-        } else {
-            "per-sample"
-        }
-        .into(),
+        reference_magnitude,
+        reference_source: reference_source.into(),
         reference_sigma: match &args.reference_sigma {
             Some(s) => parse_reference_sigma(s)?,
             None => ReferenceSigma::None,

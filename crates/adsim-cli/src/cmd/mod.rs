@@ -3,12 +3,14 @@
 use crate::cli::Command;
 
 pub mod calibrate;
-pub mod version;
+pub mod field;
+pub mod gravity;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Field(args) => field::run(args),
+        Command::Gravity(args) => gravity::run(args),
         Command::Calibrate(args) => calibrate::run(*args),
-        Command::Version(args) => version::run(args),
     }
 }
