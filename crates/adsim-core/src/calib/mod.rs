@@ -37,7 +37,8 @@
 //!         [m.x, m.y, m.z]
 //!     })
 //!     .collect();
-//! let input = Input { samples: &samples, reference: Magnitudes::Constant(23_000.0), sigma: Sigmas::Constant(1.0) };
+//! // Noise-free data: σ unknown (it is estimated from the residuals, here ≈ 0).
+//! let input = Input { samples: &samples, reference: Magnitudes::Constant(23_000.0), sigma: Sigmas::Unknown };
 //! let mut scratch = vec![0.0; samples.len()];
 //! let cal = calibrate(&input, &Options::default(), &mut scratch).unwrap();
 //! assert!((cal.params.bias - truth.bias).norm() < 1e-6);
