@@ -11,3 +11,5 @@ mod field;
 
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

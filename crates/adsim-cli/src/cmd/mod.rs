@@ -3,6 +3,7 @@
 use crate::cli::Command;
 
 pub mod decode;
+pub mod calibrate;
 pub mod field;
 pub mod gravity;
 
@@ -12,5 +13,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
+        Command::Calibrate(args) => calibrate::run(*args),
     }
 }
