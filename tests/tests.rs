@@ -10,3 +10,8 @@ mod cli;
 mod pipeline;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
+
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

@@ -25,6 +25,8 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+#[cfg(feature = "std")]
+pub mod calfile;
 pub mod decode;
 #[cfg(feature = "sim")]
 pub mod sim;
@@ -36,3 +38,7 @@ pub mod pipeline;
 pub mod record;
 #[cfg(feature = "sim")]
 pub mod offline;
+pub mod hmr2300;
+mod ring;
+pub mod testing;
+pub mod xbow;

@@ -190,12 +190,14 @@ impl PreparedCalibration {
     /// From a cal.json entry (converted to nT or m/s²).
     pub fn from_sensor(sensor: &'static str, s: &SensorCalibration) -> Result<Self, PipelineError> {
         let params = s.params_nt_or_mps2();
-        let covariance =
-            s.covariance_matrix_nt_or_mps2()
-                .map_err(|e| PipelineError::Calibration {
-                    sensor,
-                    reason: e.to_string(),
-                })?;
+        if s.covariance.len() != 9 || s.covariance.iter().any(|r| r.len() != 9) {
+            return Err(PipelineError::Calibration {
+                sensor,
+                reason: "covariance is not 9×9".into(),
+            });
+        }
+        let rows = s.covariance_nt_or_mps2();
+        let covariance = SMatrix::<f64, 9, 9>::from_fn(|i, j| rows[i][j]);
         let ok = params.to_array().iter().all(|v| v.is_finite())
             && covariance.iter().all(|v| v.is_finite());
         if !ok {
@@ -443,7 +445,7 @@ impl EpochSolver {
                         .iter()
                         .map(|n| {
                             let i = if *n == "x" { 0 } else { 1 };
-                            format!("{n} ±{:.4} g", a.bias_std[i] / 9.806_65)
+                            format!("{n} ±{:.4} g", a.bias_std[i] * a.unit().map_or(1.0, crate::calfile::Unit::to_base) / 9.806_65)
                         })
                         .collect();
                     out.push(format!(

@@ -12,7 +12,7 @@ use adsim_core::calib::{
 };
 use adsim_core::calib::{CalibrationParams, HeldReason, Observability, ResidualStats};
 use adsim_core::math::{SMatrix, Vector3};
-use adsim_io::calfile::CalFile;
+use adsim_io::calfile::{CalFile, Reference, SensorCalibration, Unit};
 use adsim_io::offline::{
     CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector,
     accelerometer_data, is_level_only, level_accel_bias, load_run, magnetometer_data,
@@ -170,7 +170,7 @@ pub fn calibrate_run(
     let accel_options = Options {
         model: opts.accel_model,
         // Normal gravity vs the local gravity: anomalies of tens of mGal.
-        reference_sigma: ReferenceSigma::Absolute(5e-4),
+        reference_sigma: ReferenceSigma::Absolute(ACCEL_REFERENCE_SIGMA_MPS2),
         inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
         priors: Priors {
             bias_std: Some(opts.accel_bias_prior_mps2),
@@ -249,7 +249,11 @@ pub fn calibrate_run(
             accel.as_ref().err().map_or("", String::as_str)
         );
     }
-    let file = cal_file(mag.as_ref().ok(), accel.as_ref().ok());
+    let file = cal_file(
+        mag.as_ref().ok(),
+        accel.as_ref().ok(),
+        process.reference_sigma_nt,
+    );
     Ok(RunCalibration {
         file,
         mag,
@@ -260,25 +264,33 @@ pub fn calibrate_run(
     })
 }
 
-fn cal_file(mag: Option<&SensorResult>, accel: Option<&SensorResult>) -> CalFile {
-    CalFile {
-        magnetometer: mag.map(|m| {
-            adsim_io::calfile::SensorCalibration::from_calibration(
-                &m.calibration,
-                "nT",
-                "IGRF-14 along the path (latest usable fix)",
-            )
-        }),
-        accelerometer: accel.map(|a| {
-            adsim_io::calfile::SensorCalibration::from_calibration(
-                &a.calibration,
-                "m/s2",
-                "WGS-84 normal gravity, static intervals",
-            )
-        }),
-        ..CalFile::default()
-    }
+fn cal_file(
+    mag: Option<&SensorResult>,
+    accel: Option<&SensorResult>,
+    mag_reference_sigma_nt: f64,
+) -> CalFile {
+    let reference =
+        |r: &SensorResult, source: &str, sigma: f64, inclination_deg: Option<f64>| Reference {
+            magnitude: r.calibration.reference_mean,
+            source: source.to_string(),
+            sigma,
+            sigma_kind: "absolute".to_string(),
+            inclination_deg,
+        };
+    let mut file = CalFile::new();
+    file.magnetometer = mag.map(|m| {
+        let r = reference(m, "igrf", mag_reference_sigma_nt, None);
+        SensorCalibration::from_calibration(&m.calibration, Unit::NanoTesla, r)
+    });
+    file.accelerometer = accel.map(|a| {
+        let r = reference(a, "gravity", ACCEL_REFERENCE_SIGMA_MPS2, Some(-90.0));
+        SensorCalibration::from_calibration(&a.calibration, Unit::MetrePerSecond2, r)
+    });
+    file
 }
+
+/// Normal gravity vs the local gravity: anomalies of tens of mGal.
+const ACCEL_REFERENCE_SIGMA_MPS2: f64 = 5e-4;
 
 /// Largest tilt spread (deg) for which the planar magnetometer model is accepted.
 const PLANAR_MAX_TILT_DEG: f64 = 0.1;
@@ -560,15 +572,47 @@ pub fn print(r: &RunCalibration, out: &mut dyn Write) -> std::io::Result<()> {
 }
 
 /// `adsim calibrate RUN.mcap [-o cal.json]`: the branch the calibrate command takes for runs.
-pub fn run(path: &Path, output: Option<&Path>, process: &ProcessArgs) -> anyhow::Result<()> {
-    let r = calibrate_run(path, process, &RunCalOptions::default())?;
-    if let Some(o) = output {
+/// Of the calibrate options it uses `--site` (or `--lat/--lon/--height`), `--sigma` (the
+/// magnetometer's noise, nT), `--reference-sigma` (field minus IGRF, nT), `--format` and `-o`.
+pub fn run_from_args(args: &super::calibrate::Args) -> anyhow::Result<()> {
+    let mut process = ProcessArgs::default();
+    process.site = match (args.site, args.lat, args.lon, args.height) {
+        (Some(s), ..) => Some(s),
+        (None, Some(lat), Some(lon), Some(h)) => Some(
+            crate::runargs::parse_site(&format!("{lat},{lon},{h}")).map_err(anyhow::Error::msg)?,
+        ),
+        (None, None, None, None) => None,
+        _ => bail!("give the site as --site LAT,LON,HEIGHT (or all of --lat, --lon, --height)"),
+    };
+    if let Some(s) = args.sigma {
+        if !(s.is_finite() && s > 0.0) {
+            bail!("--sigma must be a noise σ > 0 nT, got {s}");
+        }
+        process.mag_noise_nt = s;
+    }
+    if let Some(r) = &args.reference_sigma {
+        process.reference_sigma_nt = r
+            .trim()
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .with_context(|| {
+                format!("--reference-sigma `{r}`: for a run give the field-minus-IGRF σ in nT")
+            })?;
+    }
+    let r = calibrate_run(&args.file, &process, &RunCalOptions::default())?;
+    if let Some(o) = &args.output {
         r.file
             .save(o)
             .with_context(|| format!("writing {}", o.display()))?;
         eprintln!("wrote {}", o.display());
     }
-    let stdout = std::io::stdout();
-    print(&r, &mut stdout.lock())?;
+    match args.format {
+        super::calibrate::Format::Json => print!("{}", r.file.to_json()),
+        super::calibrate::Format::Text => {
+            let stdout = std::io::stdout();
+            print(&r, &mut stdout.lock())?;
+        }
+    }
     Ok(())
 }

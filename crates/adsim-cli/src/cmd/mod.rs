@@ -7,6 +7,8 @@ pub mod attitude;
 pub mod import;
 pub mod demo;
 pub mod calibrate_run;
+pub mod decode;
+pub mod calibrate;
 pub mod field;
 pub mod gravity;
 
@@ -19,5 +21,7 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Demo(args) => demo::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
+        Command::Decode(args) => decode::run(args),
+        Command::Calibrate(args) => calibrate::run(*args),
     }
 }
