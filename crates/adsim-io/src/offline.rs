@@ -573,3 +573,123 @@ pub fn level_accel_bias(
         dot_residual_rms: rms,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use adsim_core::calib::CalibrationParams;
+    use adsim_core::geomag::Geodetic;
+    use adsim_core::math::Vector3;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// A level sensor turning slowly through `turns` full yaw circles, at rest: IGRF field,
+    /// gravity, an accelerometer bias, noise.
+    fn level_run(bias: [f64; 3], turns: f64) -> RunSamples {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let t0: i64 = 1_317_219_255_000_000_000;
+        let mut aligner = Aligner::new(AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        });
+        let (r, _) = aligner.reference_now(t0).unwrap();
+        let b = Vector3::from(r.mag_in_ned_nt);
+        let g = r.gravity_mps2;
+        let mut rng = StdRng::seed_from_u64(9);
+        let n_mag = Normal::new(0.0, 7.0).unwrap();
+        let n_acc = Normal::new(0.0, 0.0098).unwrap();
+        let mut samples = Vec::new();
+        let duration_s = 120.0;
+        for k in 0..(duration_s * 50.0) as i64 {
+            let t = k as f64 / 50.0;
+            let yaw = turns * 2.0 * core::f64::consts::PI * t / duration_s;
+            let q = adsim_core::math::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+            let m = q.inverse() * b;
+            samples.push(Sample::Mag(
+                t0 + (t * 1e9) as i64,
+                [0, 1, 2].map(|i| m[i] + n_mag.sample(&mut rng)),
+            ));
+            if k % 5 == 2 {
+                let f = q.inverse() * Vector3::new(0.0, 0.0, -g);
+                let f = [0, 1, 2].map(|i| f[i] + bias[i] + n_acc.sample(&mut rng));
+                samples.push(Sample::Imu(
+                    t0 + (t * 1e9) as i64 + 1_000_000,
+                    f,
+                    [0.0, 0.0, 0.1],
+                ));
+            }
+        }
+        RunSamples {
+            samples,
+            ..RunSamples::default()
+        }
+    }
+
+    #[test]
+    fn level_accelerometer_bias_from_the_dot_product_over_a_full_turn() {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let align = AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        };
+        let bias = [0.3503, -0.1962, -0.0322];
+        let run = level_run(bias, 1.0);
+        // Every sample is a static level pose (rate is ignored by this detector).
+        let det = StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        };
+        let statics = accelerometer_data(&run, &align, &det);
+        assert!(is_level_only(&statics, 10.0));
+        let opts = LevelAccelOptions::default();
+        let lb =
+            level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
+        assert!(lb.horizontal_estimated && lb.heading_coverage > 0.95);
+        for i in 0..3 {
+            let z = (lb.bias[i] - bias[i]) / lb.covariance[(i, i)].sqrt();
+            assert!(
+                z.abs() < 3.0,
+                "axis {i}: {} vs {} ({z:.2}σ)",
+                lb.bias[i],
+                bias[i]
+            );
+        }
+        // The horizontal σ is the alignment allowance (g · 0.3°), not the prior.
+        assert!(lb.covariance[(0, 0)].sqrt() < 0.06);
+    }
+
+    #[test]
+    fn without_heading_change_the_horizontal_bias_stays_at_its_prior() {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let align = AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        };
+        let run = level_run([0.3, -0.2, 0.0], 0.0);
+        let det = StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        };
+        let statics = accelerometer_data(&run, &align, &det);
+        let opts = LevelAccelOptions::default();
+        let lb =
+            level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
+        assert!(!lb.horizontal_estimated);
+        // Only the small along-gravity part of the bias has a horizontal component.
+        assert!(lb.bias[0].abs() < 0.01, "{}", lb.bias[0]);
+        assert!((lb.covariance[(0, 0)].sqrt() - opts.prior_sigma_mps2).abs() < 1e-12);
+    }
+}
