@@ -457,7 +457,7 @@ impl EpochSolver {
                     let held_shape = a.estimated.scale.iter().chain(&a.estimated.misalignment).filter(|e| !**e).count();
                     if held_shape > 0 {
                         out.push(format!(
-                            "roll/pitch limited by the accelerometer: {held_shape} of its 6 scale-factor and non-orthogonality parameters are not observable from this run (too few distinct static poses; a flat road gives one) and are held at their prior, carried into the σ"
+                            "roll/pitch limited by the accelerometer: {held_shape} of its 6 scale-factor and non-orthogonality parameters are not determined by this run's static poses (a flat road gives one pose; a ±30° table cannot turn the sensor over) and are held at their prior, carried into the σ"
                         ));
                     }
                 }
