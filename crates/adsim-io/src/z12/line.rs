@@ -207,7 +207,7 @@ impl Framer {
                     if b == b'$' {
                         self.begin(off);
                     } else {
-                        self.after_cr = false;
+                        self.after_cr = b == b'\r';
                     }
                 } else {
                     self.state = State::Skip(at, n + 1);
@@ -313,11 +313,21 @@ impl Framer {
                     self.line_failed(err);
                 }
             }
-            State::Binary(_) => {
-                self.out.push_back(Framed::Dropped(Z12Error::Truncated {
-                    at: self.start,
-                    bytes: self.len,
-                }));
+            State::Binary(record) => {
+                // Cut short: maybe not binary at all. Read it again as ASCII, then finish.
+                let n = self.len;
+                let mut copy = [0u8; MAX_SENTENCE_LEN];
+                copy[..n].copy_from_slice(&self.buf[..n]);
+                let start = self.start;
+                self.len = 0;
+                self.state = State::Idle;
+                self.replay = Some(record);
+                self.no_binary = true;
+                for (i, &c) in copy[..n].iter().enumerate() {
+                    self.step(c, start + i as u64);
+                }
+                self.finish();
+                return;
             }
             State::Skip(at, bytes) => self.line_failed(Z12Error::TooLong { at, bytes }),
         }

@@ -368,3 +368,123 @@ impl Decoder for Z12Decoder {
         &self.stats
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::decode::DecodeErrorKind;
+
+    fn one(bytes: &[u8]) -> (Vec<Sentence>, Vec<Z12Error>) {
+        let mut d = Z12Decoder::new();
+        let (mut ok, mut err) = (Vec::new(), Vec::new());
+        for item in d.feed(bytes) {
+            match item {
+                Ok(s) => ok.push(s),
+                Err(e) => err.push(e),
+            }
+        }
+        d.finish();
+        while let Some(item) = d.poll() {
+            match item {
+                Ok(s) => ok.push(s),
+                Err(e) => err.push(e),
+            }
+        }
+        (ok, err)
+    }
+
+    #[test]
+    fn five_field_pos_is_the_reference_position() {
+        let line = line::frame_line("PASHR,POS,3722.3622300,N,12159.8274100,W,+00012.34");
+        let (ok, err) = one(line.as_bytes());
+        assert!(err.is_empty(), "{err:?}");
+        let Sentence::PashrRefPos(r) = &ok[0] else { panic!("{ok:?}") };
+        assert!((r.lat_deg - (37.0 + 22.36223 / 60.0)).abs() < 1e-12);
+        assert!((r.lon_deg + (121.0 + 59.82741 / 60.0)).abs() < 1e-12);
+        assert_eq!(r.altitude_m, 12.34);
+    }
+
+    #[test]
+    fn sentences_over_102_characters_are_read() {
+        let mut body = String::from("PASHR,SAT,12");
+        for prn in 1..=12 {
+            body.push_str(&format!(",{prn:02},{:03},{:02},50.5,U", prn * 20, prn * 5));
+        }
+        let sat = line::frame_line(&body);
+        assert!(sat.len() > 150);
+        let gga = line::frame_line(
+            "GPGGA,193221.0000,2037.727920000,N,08704.084780000,W,1,04,1.70,-30.40000000000,M,-13.9000000000,M,0000,0000",
+        );
+        assert!(gga.len() > 104);
+        let (ok, err) = one(format!("{sat}{gga}").as_bytes());
+        assert!(err.is_empty(), "{err:?}");
+        let Sentence::PashrSat(s) = &ok[0] else { panic!() };
+        assert_eq!(s.len(), 12);
+        assert_eq!((s[11].prn, s[11].azimuth_deg, s[11].elevation_deg, s[11].snr), (12, 240.0, 60.0, 50.5));
+        let Sentence::Gga(g) = &ok[1] else { panic!() };
+        assert_eq!(g.time_ms, Some(70_341_000));
+        assert_eq!((g.altitude_msl_m, g.geoid_separation_m), (Some(-30.4), Some(-13.9)));
+    }
+
+    #[test]
+    fn the_nmea_crate_refuses_an_empty_vdop_and_we_do_not() {
+        let line = "$GPGSA,A,2,02,10,28,,,,,,,,,,02.2,02.2,*14";
+        assert!(::nmea::parse_str(line).is_err());
+        let (ok, err) = one(format!("{line}\r\n").as_bytes());
+        assert!(err.is_empty());
+        assert!(matches!(&ok[0], Sentence::Gsa(g) if g.vdop.is_none() && g.pdop == Some(2.2)));
+    }
+
+    #[test]
+    fn bad_lines_get_their_own_error_kinds() {
+        let good = "$GPZDA,183531.00,23,12,2007,00,00*6C\r\n";
+        let cases: [(&str, DecodeErrorKind); 6] = [
+            ("$GPZDA,183531.00,23,12,2007,00,00*6D\r\n", DecodeErrorKind::Checksum),
+            ("$GPZDA,183531.00,23,12,2007,00,00\r\n", DecodeErrorKind::Framing),
+            ("$GPZDA,1835", DecodeErrorKind::Framing),
+            ("$PASHR,204132.000,010.51,T,+00.39,-00.79,-00.84,0.151,0.075,0.555,1,0*03\r\n", DecodeErrorKind::Unsupported),
+            ("PASHR,SAT,02,28,139,38,46,U", DecodeErrorKind::Range),
+            ("GPGGA,256161.00,2037.76012,N,08704.07373,W,1,03,2.2,072.35,M,-13.9,M,,", DecodeErrorKind::Range),
+        ];
+        for (bad, kind) in cases {
+            // Bodies without `$` get a correct checksum: their fault is in a field.
+            let bad = if bad.starts_with('$') {
+                bad.to_string()
+            } else {
+                line::frame_line(bad)
+            };
+            let (ok, err) = one(format!("{bad}{good}").as_bytes());
+            assert_eq!(ok.len(), 1, "{bad}: {ok:?} {err:?}");
+            assert_eq!(err.len(), 1, "{bad}: {err:?}");
+            assert_eq!(err[0].kind(), kind, "{bad}: {}", err[0]);
+            assert_eq!(err[0].at(), 0);
+        }
+        let long = format!("${}\r\n{good}", "A".repeat(400));
+        let (ok, err) = one(long.as_bytes());
+        assert_eq!((ok.len(), err.len()), (1, 1));
+        assert_eq!(err[0].kind(), DecodeErrorKind::BufferFull);
+        assert_eq!(err[0].bytes(), 402);
+    }
+
+    #[test]
+    fn an_ascii_pbn_reply_is_not_taken_for_binary() {
+        let ascii = line::frame_line(
+            "PASHR,PBN,66944000,????,305000.1,-6000000.2,2233000.3,0.0,0.00,0.00,0.00,0.0,219",
+        );
+        let (ok, err) = one(format!("{ascii}$PASHR,ACK*3D\r\n").as_bytes());
+        assert!(err.is_empty(), "{err:?}");
+        assert_eq!(ok.len(), 2);
+        assert_eq!(ok[0].type_name(), "PASHR,PBN");
+        assert!(matches!(ok[0], Sentence::Other { .. }));
+        assert_eq!(ok[1], Sentence::Ack);
+    }
+
+    #[test]
+    fn a_false_binary_header_loses_nothing_after_it() {
+        let (ok, err) = one(b"$PASHR,MCA,\x01\x02$PASHR,ACK*3D\r\n$PASHR,NAK*30\r\n");
+        assert_eq!(ok, vec![Sentence::Ack, Sentence::Nak]);
+        assert_eq!(err.len(), 1);
+        assert!(matches!(err[0], Z12Error::BinaryLength { record: "MCA", bytes: 13, .. }), "{err:?}");
+    }
+}
