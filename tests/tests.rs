@@ -5,3 +5,5 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+// `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
+mod decode_z12;

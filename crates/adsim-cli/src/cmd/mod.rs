@@ -3,6 +3,8 @@
 use crate::cli::Command;
 
 pub mod version;
+// The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
+pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {

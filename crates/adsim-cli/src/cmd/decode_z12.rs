@@ -1,0 +1,200 @@
+//! The Ashtech Z-12 path of `adsim decode --device z12`: a raw capture → one row per fix on
+//! stdout (CSV or JSON lines), a summary on stderr (sentences by type, bytes dropped, errors
+//! by kind, fixes usable).
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+use adsim_io::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
+use adsim_io::z12::fix::civil_from_days;
+use adsim_io::z12::{FixTracker, GpsFix, Sentence, Z12Decoder, Z12Error};
+use anyhow::Context;
+
+/// The CSV header (the columns, then the NED velocity).
+pub const CSV_HEADER: &str =
+    "time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable,vel_n_mps,vel_e_mps,vel_d_mps";
+
+/// What one decode did, for the summary.
+#[derive(Debug, Default)]
+pub struct Summary {
+    /// Decoder accounting.
+    pub stats: DecodeStats,
+    /// Sentences by type name.
+    pub sentences: BTreeMap<String, u64>,
+    /// Fixes written.
+    pub fixes: u64,
+    /// Of which usable.
+    pub usable: u64,
+    /// The first few errors, as text.
+    pub first_errors: Vec<String>,
+}
+
+/// `2007-12-23T19:32:21.00Z`, or the time of day alone (`19:32:21.00`) when no date was sent.
+pub fn time_utc(fix: &GpsFix) -> String {
+    let (date, ms) = match (fix.time_unix_ns, fix.time_of_day_ms) {
+        (Some(ns), _) => {
+            let ms = ns.div_euclid(1_000_000);
+            (
+                Some(civil_from_days(ms.div_euclid(86_400_000))),
+                ms.rem_euclid(86_400_000) as u32,
+            )
+        }
+        (None, Some(ms)) => (None, ms),
+        (None, None) => return String::new(),
+    };
+    let (h, m, s, cs) = (
+        ms / 3_600_000,
+        ms / 60_000 % 60,
+        ms / 1000 % 60,
+        ms % 1000 / 10,
+    );
+    match date {
+        Some(d) => format!(
+            "{:04}-{:02}-{:02}T{h:02}:{m:02}:{s:02}.{cs:02}Z",
+            d.year, d.month, d.day
+        ),
+        None => format!("{h:02}:{m:02}:{s:02}.{cs:02}"),
+    }
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| x.to_string())
+}
+
+fn csv_row(fix: &GpsFix) -> String {
+    let v = fix.velocity_ned_mps;
+    format!(
+        "{},{:.9},{:.9},{:.3},{},{},{},{},{},{},{},{}",
+        time_utc(fix),
+        fix.lat_deg,
+        fix.lon_deg,
+        fix.height_m,
+        opt(fix.pdop),
+        opt(fix.hdop),
+        opt(fix.vdop),
+        fix.satellites.map_or(String::new(), |n| n.to_string()),
+        fix.usable,
+        opt(v.map(|v| v[0])),
+        opt(v.map(|v| v[1])),
+        opt(v.map(|v| v[2])),
+    )
+}
+
+fn json_row(fix: &GpsFix) -> anyhow::Result<String> {
+    let mut value = serde_json::to_value(fix)?;
+    if let Some(obj) = value.as_object_mut() {
+        obj.insert("time_utc".into(), serde_json::Value::String(time_utc(fix)));
+    }
+    Ok(serde_json::to_string(&value)?)
+}
+
+fn write_fix(
+    fix: &GpsFix,
+    summary: &mut Summary,
+    jsonl: bool,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    summary.fixes += 1;
+    summary.usable += u64::from(fix.usable);
+    if jsonl {
+        writeln!(out, "{}", json_row(fix)?)?;
+    } else {
+        writeln!(out, "{}", csv_row(fix))?;
+    }
+    Ok(())
+}
+
+fn handle(
+    item: Result<Sentence, Z12Error>,
+    tracker: &mut FixTracker,
+    summary: &mut Summary,
+    jsonl: bool,
+    out: &mut dyn Write,
+) -> anyhow::Result<()> {
+    match item {
+        Ok(sentence) => {
+            *summary.sentences.entry(sentence.type_name()).or_default() += 1;
+            if let Some(fix) = tracker.update(&sentence) {
+                write_fix(&fix, summary, jsonl, out)?;
+            }
+        }
+        Err(e) => {
+            if summary.first_errors.len() < 5 {
+                summary.first_errors.push(format!("{e} ({})", e.kind()));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Decodes `bytes` (in 64 KiB chunks, as a port would deliver them), writing one row per fix
+/// to `out`.
+pub fn decode_to(
+    bytes: &[u8],
+    jsonl: bool,
+    pdop_limit: f64,
+    out: &mut dyn Write,
+) -> anyhow::Result<Summary> {
+    let mut decoder = Z12Decoder::new();
+    let mut tracker = FixTracker::new(pdop_limit);
+    let mut summary = Summary::default();
+    if !jsonl {
+        writeln!(out, "{CSV_HEADER}")?;
+    }
+    for chunk in bytes.chunks(64 * 1024) {
+        for item in decoder.feed(chunk) {
+            handle(item, &mut tracker, &mut summary, jsonl, out)?;
+        }
+    }
+    decoder.finish();
+    while let Some(item) = decoder.poll() {
+        handle(item, &mut tracker, &mut summary, jsonl, out)?;
+    }
+    if let Some(fix) = tracker.finish() {
+        write_fix(&fix, &mut summary, jsonl, out)?;
+    }
+    summary.stats = *decoder.stats();
+    Ok(summary)
+}
+
+/// The summary for stderr.
+pub fn summary_text(path: &Path, s: &Summary) -> String {
+    let st = &s.stats;
+    let sentences: Vec<String> = s.sentences.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    let errors: Vec<String> = DecodeErrorKind::ALL
+        .iter()
+        .filter(|k| st.errors_of(**k) > 0)
+        .map(|k| format!("{k} {}", st.errors_of(*k)))
+        .collect();
+    let mut text = format!(
+        "{}: z12: {} bytes, {} sentences ({}), {} bytes dropped, errors: {}; {} fixes, {} usable\n",
+        path.display(),
+        st.bytes_in,
+        st.frames,
+        sentences.join(", "),
+        st.dropped_bytes,
+        if errors.is_empty() {
+            "none".to_string()
+        } else {
+            errors.join(", ")
+        },
+        s.fixes,
+        s.usable
+    );
+    for e in &s.first_errors {
+        text.push_str(&format!("  {e}\n"));
+    }
+    text
+}
+
+/// `adsim decode --device z12 FILE`: rows on stdout, summary on stderr.
+pub fn run(path: &Path, jsonl: bool, pdop_limit: f64) -> anyhow::Result<()> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let summary = decode_to(&bytes, jsonl, pdop_limit, &mut out)?;
+    out.flush()?;
+    eprint!("{}", summary_text(path, &summary));
+    Ok(())
+}
