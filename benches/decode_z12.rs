@@ -9,7 +9,10 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use std::hint::black_box;
 
 fn capture(name: &str) -> Vec<u8> {
-    let path = format!("{}/crates/adsim-io/tests/data/z12/{name}", env!("CARGO_MANIFEST_DIR"));
+    let path = format!(
+        "{}/crates/adsim-io/tests/data/z12/{name}",
+        env!("CARGO_MANIFEST_DIR")
+    );
     std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"))
 }
 

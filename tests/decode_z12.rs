@@ -1,5 +1,6 @@
 //! `adsim decode --device z12`: the AC12 capture to fixes, CSV and JSON lines, with gpsd's
 //! values (ac12.log.chk) as the reference.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use crate::util::Adsim;
 
@@ -12,7 +13,9 @@ const LATLON_TOL_DEG: f64 = 2e-6;
 fn csv_has_one_row_per_fix_with_gpsd_values() {
     let out = Adsim::new(["decode", "--device", "z12", AC12]).ok();
     let lines: Vec<&str> = out.lines().collect();
-    assert!(lines[0].starts_with("time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable"));
+    assert!(
+        lines[0].starts_with("time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable")
+    );
     assert_eq!(lines.len(), 1 + 7, "{out}");
     // gpsd: 2007-12-23T19:32:21Z, lat 20.628798333, lon -87.068080000, altHAE -44.3,
     // pdop 3.4, hdop 1.7, vdop 3.0, uSat 4.
@@ -26,11 +29,22 @@ fn csv_has_one_row_per_fix_with_gpsd_values() {
 
 #[test]
 fn jsonl_and_the_summary_on_stderr() {
-    let out = Adsim::new(["decode", "--device", "z12", AC12_BINARY, "--format", "jsonl"]).output();
+    let out = Adsim::new([
+        "decode",
+        "--device",
+        "z12",
+        AC12_BINARY,
+        "--format",
+        "jsonl",
+    ])
+    .output();
     assert!(out.status.success());
     let stdout = String::from_utf8(out.stdout).unwrap();
     let stderr = String::from_utf8(out.stderr).unwrap();
-    let fixes: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let fixes: Vec<serde_json::Value> = stdout
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     assert_eq!(fixes.len(), 5, "{stdout}");
     let first = &fixes[0];
     assert_eq!(first["time_utc"], "2007-12-23T18:35:30.00Z");
@@ -40,7 +54,14 @@ fn jsonl_and_the_summary_on_stderr() {
     assert_eq!(first["usable"], true);
     // The PBN record gives a 3-D velocity.
     assert_eq!(first["velocity_down_known"], true);
-    for expected in ["PASHR,PBN 4", "PASHR,MCA 12", "PASHR,POS 5", "GGA 5", "framing 3", "5 fixes, 5 usable"] {
+    for expected in [
+        "PASHR,PBN 4",
+        "PASHR,MCA 12",
+        "PASHR,POS 5",
+        "GGA 5",
+        "framing 3",
+        "5 fixes, 5 usable",
+    ] {
         assert!(stderr.contains(expected), "{expected:?} not in {stderr}");
     }
 }

@@ -21,7 +21,10 @@ fn fix_strategy() -> impl Strategy<Value = GpsFix> {
         (-89.9f64..89.9, -179.9f64..179.9, -100.0f64..8000.0),
         (T0_NS / 10_000_000..T1_NS / 10_000_000),
         (0.5f64..30.0, 0.5f64..20.0, 0.5f64..20.0),
-        (0u8..=12, prop_oneof![Just(0u8), Just(1), Just(2), Just(4), Just(5)]),
+        (
+            0u8..=12,
+            prop_oneof![Just(0u8), Just(1), Just(2), Just(4), Just(5)],
+        ),
         proptest::option::of((-30.0f64..30.0, -30.0f64..30.0, -5.0f64..5.0)),
     )
         .prop_map(|((lat, lon, h), t_cs, (p, hd, v), (sats, q), vel)| {
@@ -39,8 +42,13 @@ fn fix_strategy() -> impl Strategy<Value = GpsFix> {
 
 /// One encoded item of a stream.
 fn item_strategy() -> impl Strategy<Value = Vec<u8>> {
-    (fix_strategy(), 0u8..8, -60.0f64..60.0, proptest::collection::vec(1u8..=32, 0..12)).prop_map(
-        |(fix, which, sep, prns)| match which {
+    (
+        fix_strategy(),
+        0u8..8,
+        -60.0f64..60.0,
+        proptest::collection::vec(1u8..=32, 0..12),
+    )
+        .prop_map(|(fix, which, sep, prns)| match which {
             0 => encode_gga(&fix, sep).into_bytes(),
             1 => encode_gsa_with_prns(&fix, &prns).into_bytes(),
             2 => encode_rmc(&fix).into_bytes(),
@@ -49,11 +57,20 @@ fn item_strategy() -> impl Strategy<Value = Vec<u8>> {
             5 => {
                 let v = fix.velocity_ned_mps.unwrap_or([0.1, -0.2, 0.3]);
                 Pbn {
-                    time_of_week_ms: (fix.time_unix_ns.unwrap() / 1_000_000).rem_euclid(604_800_000) as u32,
+                    time_of_week_ms: (fix.time_unix_ns.unwrap() / 1_000_000).rem_euclid(604_800_000)
+                        as u32,
                     site: "ADSM".into(),
-                    position_ecef_m: adsim_io::z12::pbn::ecef_from_geodetic(fix.lat_deg, fix.lon_deg, fix.height_m),
+                    position_ecef_m: adsim_io::z12::pbn::ecef_from_geodetic(
+                        fix.lat_deg,
+                        fix.lon_deg,
+                        fix.height_m,
+                    ),
                     clock_offset_m: 12.5,
-                    velocity_ecef_mps: adsim_io::z12::pbn::ecef_from_ned(fix.lat_deg, fix.lon_deg, v),
+                    velocity_ecef_mps: adsim_io::z12::pbn::ecef_from_ned(
+                        fix.lat_deg,
+                        fix.lon_deg,
+                        v,
+                    ),
                     clock_drift_mps: -0.25,
                     pdop: (fix.pdop.unwrap() * 100.0).round() / 100.0,
                 }
@@ -62,8 +79,7 @@ fn item_strategy() -> impl Strategy<Value = Vec<u8>> {
             }
             6 => b"$PASHR,ACK*3D\r\n".to_vec(),
             _ => b"$PASHR,NAK*30\r\n".to_vec(),
-        },
-    )
+        })
 }
 
 /// Garbage that cannot form a sentence or a binary header (no `*`, no `,`) but has `$`, CR,
@@ -91,13 +107,12 @@ fn decode_all(bytes: &[u8], cuts: &[usize]) -> (Vec<Sentence>, Z12Decoder) {
     points.sort_unstable();
     points.push(bytes.len());
     for p in points {
-        for item in d.feed(&bytes[start..p]) {
-            if let Ok(s) = item {
-                out.push(s);
-            }
-        }
+        out.extend(d.feed(&bytes[start..p]).flatten());
         let st = d.stats();
-        assert_eq!(st.bytes_in, st.frame_bytes + st.dropped_bytes + d.pending() as u64);
+        assert_eq!(
+            st.bytes_in,
+            st.frame_bytes + st.dropped_bytes + d.pending() as u64
+        );
         start = p;
     }
     d.finish();
@@ -111,7 +126,12 @@ fn decode_all(bytes: &[u8], cuts: &[usize]) -> (Vec<Sentence>, Z12Decoder) {
 
 fn decode_alone(bytes: &[u8]) -> Sentence {
     let (mut v, d) = decode_all(bytes, &[]);
-    assert_eq!(d.stats().total_errors(), 0, "{:?}", String::from_utf8_lossy(bytes));
+    assert_eq!(
+        d.stats().total_errors(),
+        0,
+        "{:?}",
+        String::from_utf8_lossy(bytes)
+    );
     assert_eq!(v.len(), 1);
     v.remove(0)
 }

@@ -81,7 +81,8 @@ fn time_ns(iso: &str) -> i64 {
     // 2007-12-23T19:32:21.000Z
     let p = |a: usize, b: usize| iso[a..b].parse::<i64>().unwrap();
     let days = days_from_civil(p(0, 4) as i32, p(5, 7) as u32, p(8, 10) as u32);
-    let ms = (p(11, 13) * 3600 + p(14, 16) * 60) * 1000 + (iso[17..23].parse::<f64>().unwrap() * 1000.0).round() as i64;
+    let ms = (p(11, 13) * 3600 + p(14, 16) * 60) * 1000
+        + (iso[17..23].parse::<f64>().unwrap() * 1000.0).round() as i64;
     (days * 86_400_000 + ms) * 1_000_000
 }
 
@@ -111,9 +112,18 @@ fn check_against_chk(log: &str) -> usize {
             num(line, "lon").unwrap(),
             num(line, "altHAE").unwrap(),
         );
-        assert!((fix.lat_deg - lat).abs() < LATLON_TOL_DEG, "{log} {line}: {fix:?}");
-        assert!((fix.lon_deg - lon).abs() < LATLON_TOL_DEG, "{log} {line}: {fix:?}");
-        assert!((fix.height_m - h).abs() < HEIGHT_TOL_M, "{log} {line}: {fix:?}");
+        assert!(
+            (fix.lat_deg - lat).abs() < LATLON_TOL_DEG,
+            "{log} {line}: {fix:?}"
+        );
+        assert!(
+            (fix.lon_deg - lon).abs() < LATLON_TOL_DEG,
+            "{log} {line}: {fix:?}"
+        );
+        assert!(
+            (fix.height_m - h).abs() < HEIGHT_TOL_M,
+            "{log} {line}: {fix:?}"
+        );
         let sky = lines[i + 1..]
             .iter()
             .find(|l| l.starts_with("{\"class\":\"SKY\""))
@@ -121,7 +131,11 @@ fn check_against_chk(log: &str) -> usize {
         for (key, ours) in [("pdop", fix.pdop), ("hdop", fix.hdop), ("vdop", fix.vdop)] {
             assert_eq!(ours, num(sky, key), "{log} {key}: {sky} vs {fix:?}");
         }
-        assert_eq!(fix.satellites.map(f64::from), num(sky, "uSat"), "{log} {sky}");
+        assert_eq!(
+            fix.satellites.map(f64::from),
+            num(sky, "uSat"),
+            "{log} {sky}"
+        );
         assert!(fix.usable, "{fix:?}");
         matched += 1;
     }
@@ -152,7 +166,10 @@ fn ac12_decodes_every_sentence_and_only_the_header_is_dropped() {
     let fixes = fixes(&d.sentences);
     assert_eq!(fixes.len(), 7);
     // Times from each sentence's own UTC: GGA 193221.00 on RMC's date 23/12/07.
-    assert_eq!(fixes[0].time_unix_ns, Some(time_ns("2007-12-23T19:32:21.000Z")));
+    assert_eq!(
+        fixes[0].time_unix_ns,
+        Some(time_ns("2007-12-23T19:32:21.000Z"))
+    );
     assert_eq!(fixes[0].height_m, -30.40 + -13.9);
     assert_eq!(fixes[0].fix_dimension, Some(3));
 }
@@ -173,11 +190,18 @@ fn ac12_binary_decodes_pashr_and_binary_records() {
     // checksum) in its text.
     let first = bytes.windows(6).position(|w| w == b"$GPZDA").unwrap();
     assert_eq!(d.errors.len(), 3, "{:?}", d.errors);
-    assert!(matches!(d.errors[1], Z12Error::MissingChecksum { bytes: 7, .. }));
+    assert!(matches!(
+        d.errors[1],
+        Z12Error::MissingChecksum { bytes: 7, .. }
+    ));
     assert_eq!(d.errors.iter().map(|e| e.bytes()).sum::<usize>(), first);
     assert_eq!(d.decoder.stats().errors_of(DecodeErrorKind::Framing), 3);
     for chunk in [2, 7, 64, 1000] {
-        assert_eq!(decode(&bytes, chunk).sentences, d.sentences, "chunk {chunk}");
+        assert_eq!(
+            decode(&bytes, chunk).sentences,
+            d.sentences,
+            "chunk {chunk}"
+        );
     }
     // The 2-D GSA with an empty VDOP: the nmea crate refuses it, our parser does not.
     let gsa = d
@@ -188,7 +212,10 @@ fn ac12_binary_decodes_pashr_and_binary_records() {
             _ => None,
         })
         .unwrap();
-    assert_eq!((gsa.fix_dimension, gsa.pdop, gsa.hdop, gsa.vdop), (2, Some(2.2), Some(2.2), None));
+    assert_eq!(
+        (gsa.fix_dimension, gsa.pdop, gsa.hdop, gsa.vdop),
+        (2, Some(2.2), Some(2.2), None)
+    );
     assert_eq!(gsa.prns, vec![2, 10, 28]);
     let pos = d
         .sentences
@@ -200,7 +227,10 @@ fn ac12_binary_decodes_pashr_and_binary_records() {
         .unwrap();
     assert_eq!(pos.altitude_m, Some(58.48));
     assert_eq!(pos.firmware, "BQ00");
-    assert_eq!((pos.pdop, pos.hdop, pos.vdop, pos.tdop), (Some(2.2), Some(2.2), Some(0.0), Some(1.0)));
+    assert_eq!(
+        (pos.pdop, pos.hdop, pos.vdop, pos.tdop),
+        (Some(2.2), Some(2.2), Some(0.0), Some(1.0))
+    );
     let sat = d
         .sentences
         .iter()
@@ -210,7 +240,16 @@ fn ac12_binary_decodes_pashr_and_binary_records() {
         })
         .unwrap();
     // Azimuth before elevation: PRN 28 at az 139, el 38 (GSV: 28,38,139,46).
-    assert_eq!((sat[0].prn, sat[0].azimuth_deg, sat[0].elevation_deg, sat[0].snr, sat[0].used), (28, 139.0, 38.0, 46.0, true));
+    assert_eq!(
+        (
+            sat[0].prn,
+            sat[0].azimuth_deg,
+            sat[0].elevation_deg,
+            sat[0].snr,
+            sat[0].used
+        ),
+        (28, 139.0, 38.0, 46.0, true)
+    );
 }
 
 /// PBN position within this of the same epoch's GGA (GGA has 5-decimal minutes: 8e-8°).
@@ -283,11 +322,27 @@ fn rst39_oxts_pashr_is_rejected_not_misread() {
         .iter()
         .filter(|e| matches!(e, Z12Error::NotAshtech { .. }))
         .count();
-    assert_eq!(rejected, oxts_lines, "{:?}", &d.errors[..5.min(d.errors.len())]);
-    assert_eq!(d.decoder.stats().errors_of(DecodeErrorKind::Unsupported), oxts_lines as u64);
-    assert!(d.sentences.iter().all(|s| !s.type_name().starts_with("PASHR")));
+    assert_eq!(
+        rejected,
+        oxts_lines,
+        "{:?}",
+        &d.errors[..5.min(d.errors.len())]
+    );
+    assert_eq!(
+        d.decoder.stats().errors_of(DecodeErrorKind::Unsupported),
+        oxts_lines as u64
+    );
+    assert!(
+        d.sentences
+            .iter()
+            .all(|s| !s.type_name().starts_with("PASHR"))
+    );
     // The rest of the stream still decodes: GGA and RMC with their positions.
-    let gga = d.sentences.iter().filter(|s| matches!(s, Sentence::Gga(_))).count();
+    let gga = d
+        .sentences
+        .iter()
+        .filter(|s| matches!(s, Sentence::Gga(_)))
+        .count();
     assert_eq!(gga, 40);
     let other_errors: Vec<_> = d
         .errors

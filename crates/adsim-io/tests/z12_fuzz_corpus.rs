@@ -16,7 +16,10 @@ fn run(data: &[u8], chunk: usize) -> Vec<Sentence> {
             out.push(s);
         }
         let st = d.stats();
-        assert_eq!(st.bytes_in, st.frame_bytes + st.dropped_bytes + d.pending() as u64);
+        assert_eq!(
+            st.bytes_in,
+            st.frame_bytes + st.dropped_bytes + d.pending() as u64
+        );
     }
     d.finish();
     while let Some(item) = d.poll() {
@@ -67,12 +70,21 @@ fn seed_corpus_replays_cleanly() {
 
 #[test]
 fn replies_seed_holds_ack_nak_and_rid() {
-    let data = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fuzz/corpus/z12/replies.nmea")).unwrap();
-    let replies: Vec<Reply> = run(&data, 1).iter().filter_map(Reply::from_sentence).collect();
+    let data = std::fs::read(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../fuzz/corpus/z12/replies.nmea"
+    ))
+    .unwrap();
+    let replies: Vec<Reply> = run(&data, 1)
+        .iter()
+        .filter_map(Reply::from_sentence)
+        .collect();
     assert_eq!(replies.len(), 3);
     assert_eq!(replies[0], Reply::Ack);
     assert_eq!(replies[1], Reply::Nak);
-    let Reply::Rid(rid) = &replies[2] else { panic!("{replies:?}") };
+    let Reply::Rid(rid) = &replies[2] else {
+        panic!("{replies:?}")
+    };
     assert_eq!(rid.receiver_type, "ZX");
     assert_eq!(rid.fields, ["ZX", "00", "BQ00", "UC00"]);
 }

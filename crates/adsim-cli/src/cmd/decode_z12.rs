@@ -12,8 +12,7 @@ use adsim_io::z12::{FixTracker, GpsFix, Sentence, Z12Decoder, Z12Error};
 use anyhow::Context;
 
 /// The CSV header (the columns, then the NED velocity).
-pub const CSV_HEADER: &str =
-    "time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable,vel_n_mps,vel_e_mps,vel_d_mps";
+pub const CSV_HEADER: &str = "time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable,vel_n_mps,vel_e_mps,vel_d_mps";
 
 /// What one decode did, for the summary.
 #[derive(Debug, Default)]
@@ -161,7 +160,11 @@ pub fn decode_to(
 /// The summary for stderr.
 pub fn summary_text(path: &Path, s: &Summary) -> String {
     let st = &s.stats;
-    let sentences: Vec<String> = s.sentences.iter().map(|(k, n)| format!("{k} {n}")).collect();
+    let sentences: Vec<String> = s
+        .sentences
+        .iter()
+        .map(|(k, n)| format!("{k} {n}"))
+        .collect();
     let errors: Vec<String> = DecodeErrorKind::ALL
         .iter()
         .filter(|k| st.errors_of(**k) > 0)

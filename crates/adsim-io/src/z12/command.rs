@@ -23,10 +23,15 @@ pub enum CommandError {
 impl fmt::Display for CommandError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            CommandError::Message(m) => write!(f, "message {m:?} is not a 3-letter NMEA/PASHR name"),
+            CommandError::Message(m) => {
+                write!(f, "message {m:?} is not a 3-letter NMEA/PASHR name")
+            }
             CommandError::Port(p) => write!(f, "port {p:?} is not A, B, C or D"),
             CommandError::Period(s) => {
-                write!(f, "output period {s} s is not 0.5 to 999.5 s in 0.5 s steps")
+                write!(
+                    f,
+                    "output period {s} s is not 0.5 to 999.5 s in 0.5 s steps"
+                )
             }
         }
     }
@@ -35,7 +40,11 @@ impl fmt::Display for CommandError {
 impl std::error::Error for CommandError {}
 
 fn check_message(sentence: &str) -> Result<(), CommandError> {
-    if sentence.len() == 3 && sentence.bytes().all(|c| c.is_ascii_uppercase() || c.is_ascii_digit()) {
+    if sentence.len() == 3
+        && sentence
+            .bytes()
+            .all(|c| c.is_ascii_uppercase() || c.is_ascii_digit())
+    {
         Ok(())
     } else {
         Err(CommandError::Message(sentence.to_string()))
@@ -64,7 +73,7 @@ pub fn nme_period(seconds: f64) -> Result<String, CommandError> {
     if !(1.0..=1999.0).contains(&halves) || halves.fract() != 0.0 {
         return Err(CommandError::Period(seconds));
     }
-    if halves as u32 % 2 == 0 {
+    if (halves as u32).is_multiple_of(2) {
         Ok(format!("$PASHS,NME,PER,{}\r\n", halves as u32 / 2))
     } else {
         Ok(format!("$PASHS,NME,PER,{seconds:.1}\r\n"))
@@ -139,7 +148,10 @@ mod tests {
     #[test]
     fn commands_are_the_manual_text() {
         assert_eq!(nme_on("GGA", 'A', true).unwrap(), "$PASHS,NME,GGA,A,ON\r\n");
-        assert_eq!(nme_on("POS", 'B', false).unwrap(), "$PASHS,NME,POS,B,OFF\r\n");
+        assert_eq!(
+            nme_on("POS", 'B', false).unwrap(),
+            "$PASHS,NME,POS,B,OFF\r\n"
+        );
         assert_eq!(nme_period(1.0).unwrap(), "$PASHS,NME,PER,1\r\n");
         assert_eq!(nme_period(0.5).unwrap(), "$PASHS,NME,PER,0.5\r\n");
         assert_eq!(query_rid(), "$PASHQ,RID\r\n");

@@ -12,8 +12,10 @@ const DAY_MS: i64 = 86_400_000;
 pub const FIRMWARE_ID: &str = "ADS0";
 
 fn time_of_day_ms(fix: &GpsFix) -> Option<u32> {
-    fix.time_of_day_ms
-        .or_else(|| fix.time_unix_ns.map(|t| t.div_euclid(1_000_000).rem_euclid(DAY_MS) as u32))
+    fix.time_of_day_ms.or_else(|| {
+        fix.time_unix_ns
+            .map(|t| t.div_euclid(1_000_000).rem_euclid(DAY_MS) as u32)
+    })
 }
 
 /// `hhmmss.ss` (rounded to 10 ms).

@@ -161,10 +161,16 @@ impl fmt::Display for Z12Error {
                 write!(f, "sentence at byte {at} cut short after {bytes} bytes")
             }
             Z12Error::MissingChecksum { at, bytes } => {
-                write!(f, "sentence at byte {at} ({bytes} bytes) has no *hh checksum")
+                write!(
+                    f,
+                    "sentence at byte {at} ({bytes} bytes) has no *hh checksum"
+                )
             }
             Z12Error::NotAscii { at, bytes } => {
-                write!(f, "sentence at byte {at} ({bytes} bytes) is not printable ASCII")
+                write!(
+                    f,
+                    "sentence at byte {at} ({bytes} bytes) is not printable ASCII"
+                )
             }
             Z12Error::Checksum {
                 at,

@@ -158,10 +158,10 @@ struct Epoch {
 
 impl Epoch {
     fn set_position(&mut self, lat: Option<f64>, lon: Option<f64>, rank: u8) {
-        if let (Some(lat), Some(lon)) = (lat, lon) {
-            if self.position.is_none_or(|(_, _, r)| rank < r) {
-                self.position = Some((lat, lon, rank));
-            }
+        if let (Some(lat), Some(lon)) = (lat, lon)
+            && self.position.is_none_or(|(_, _, r)| rank < r)
+        {
+            self.position = Some((lat, lon, rank));
         }
     }
 }
@@ -227,10 +227,10 @@ impl FixTracker {
             _ => None,
         };
         let mut out = None;
-        if let (Some(t), Some(open)) = (time, self.epoch.time_ms) {
-            if t != open {
-                out = self.close();
-            }
+        if let (Some(t), Some(open)) = (time, self.epoch.time_ms)
+            && t != open
+        {
+            out = self.close();
         }
         let e = &mut self.epoch;
         if e.time_ms.is_none() {
@@ -270,10 +270,10 @@ impl FixTracker {
                 }
             }
             Sentence::Zda(z) => {
-                if let (Some(d), Some(t)) = (z.date, z.time_ms) {
-                    if e.date.is_none() {
-                        e.date = Some((d, t));
-                    }
+                if let (Some(d), Some(t)) = (z.date, z.time_ms)
+                    && e.date.is_none()
+                {
+                    e.date = Some((d, t));
                 }
             }
             Sentence::PashrPos(p) => {
@@ -395,9 +395,20 @@ mod tests {
 
     #[test]
     fn date_follows_midnight() {
-        let d = Date { year: 2007, month: 12, day: 31 };
+        let d = Date {
+            year: 2007,
+            month: 12,
+            day: 31,
+        };
         let next = date_for(d, 86_399_000, 1_000);
-        assert_eq!(next, Date { year: 2008, month: 1, day: 1 });
+        assert_eq!(
+            next,
+            Date {
+                year: 2008,
+                month: 1,
+                day: 1
+            }
+        );
         assert_eq!(date_for(next, 1_000, 86_399_000), d);
     }
 }

@@ -122,7 +122,8 @@ impl Framer {
 
     fn flush_garbage(&mut self) {
         if let Some((at, bytes)) = self.garbage.take() {
-            self.out.push_back(Framed::Dropped(Z12Error::Garbage { at, bytes }));
+            self.out
+                .push_back(Framed::Dropped(Z12Error::Garbage { at, bytes }));
         }
     }
 
@@ -190,10 +191,10 @@ impl Framer {
                     self.buf[self.len] = b;
                     self.len += 1;
                     if self.len == 11 {
-                        if let Some(record) = BinaryRecord::from_header(&self.buf[..11]) {
-                            if !self.no_binary {
-                                self.state = State::Binary(record);
-                            }
+                        if let Some(record) = BinaryRecord::from_header(&self.buf[..11])
+                            && !self.no_binary
+                        {
+                            self.state = State::Binary(record);
                         }
                         self.no_binary = false;
                     }
@@ -236,9 +237,7 @@ impl Framer {
                         Ok(())
                     } else {
                         let found = u16::from(payload[payload.len() - 1]);
-                        let computed = payload[..payload.len() - 1]
-                            .iter()
-                            .fold(0u8, |a, &c| a ^ c);
+                        let computed = payload[..payload.len() - 1].iter().fold(0u8, |a, &c| a ^ c);
                         Err((u16::from(computed), found))
                     }
                 }
@@ -264,13 +263,14 @@ impl Framer {
                 }
                 Err((computed, found)) if !looks_ascii(payload) => {
                     // Right length, right terminator, wrong sum: a corrupted record.
-                    self.out.push_back(Framed::Dropped(Z12Error::BinaryChecksum {
-                        at: self.start,
-                        bytes: n,
-                        record: record.name(),
-                        computed,
-                        found,
-                    }));
+                    self.out
+                        .push_back(Framed::Dropped(Z12Error::BinaryChecksum {
+                            at: self.start,
+                            bytes: n,
+                            record: record.name(),
+                            computed,
+                            found,
+                        }));
                     self.len = 0;
                     self.state = State::Idle;
                     return;
@@ -425,14 +425,18 @@ pub(crate) mod field {
         if s.len() < 6 || !s.as_bytes()[..6].iter().all(u8::is_ascii_digit) {
             return Err(bad());
         }
-        let num = |a: usize| u32::from(s.as_bytes()[a] - b'0') * 10 + u32::from(s.as_bytes()[a + 1] - b'0');
+        let num = |a: usize| {
+            u32::from(s.as_bytes()[a] - b'0') * 10 + u32::from(s.as_bytes()[a + 1] - b'0')
+        };
         let (h, m) = (num(0), num(2));
         let sec: f64 = s[4..].parse().map_err(|_| bad())?;
         // 60 allows a leap second.
         if h > 23 || m > 59 || !(0.0..61.0).contains(&sec) {
             return Err(bad());
         }
-        Ok(Some((h * 3600 + m * 60) * 1000 + (sec * 1000.0).round() as u32))
+        Ok(Some(
+            (h * 3600 + m * 60) * 1000 + (sec * 1000.0).round() as u32,
+        ))
     }
 
     /// `ddmm.mmmm` / `dddmm.mmmm` with hemisphere → signed degrees.
@@ -442,7 +446,12 @@ pub(crate) mod field {
             return Ok(None);
         }
         let deg_digits = if lon { 3 } else { 2 };
-        let bad = || format!("{what} {value:?},{hemi:?} is not d{}mm.mmm,H", "d".repeat(deg_digits - 1));
+        let bad = || {
+            format!(
+                "{what} {value:?},{hemi:?} is not d{}mm.mmm,H",
+                "d".repeat(deg_digits - 1)
+            )
+        };
         let dot = value.find('.').unwrap_or(value.len());
         if dot < deg_digits + 2 || !value.as_bytes()[..dot].iter().all(u8::is_ascii_digit) {
             return Err(bad());
@@ -471,7 +480,9 @@ pub(crate) mod field {
         if s.len() != 6 || !s.bytes().all(|c| c.is_ascii_digit()) {
             return Err(bad());
         }
-        let num = |a: usize| u32::from(s.as_bytes()[a] - b'0') * 10 + u32::from(s.as_bytes()[a + 1] - b'0');
+        let num = |a: usize| {
+            u32::from(s.as_bytes()[a] - b'0') * 10 + u32::from(s.as_bytes()[a + 1] - b'0')
+        };
         let (day, month, yy) = (num(0), num(2), num(4));
         let year = if yy >= 80 { 1900 + yy } else { 2000 + yy } as i32;
         date(year, month, day).map(Some).ok_or_else(bad)

@@ -399,7 +399,9 @@ mod tests {
         let line = line::frame_line("PASHR,POS,3722.3622300,N,12159.8274100,W,+00012.34");
         let (ok, err) = one(line.as_bytes());
         assert!(err.is_empty(), "{err:?}");
-        let Sentence::PashrRefPos(r) = &ok[0] else { panic!("{ok:?}") };
+        let Sentence::PashrRefPos(r) = &ok[0] else {
+            panic!("{ok:?}")
+        };
         assert!((r.lat_deg - (37.0 + 22.36223 / 60.0)).abs() < 1e-12);
         assert!((r.lon_deg + (121.0 + 59.82741 / 60.0)).abs() < 1e-12);
         assert_eq!(r.altitude_m, 12.34);
@@ -419,12 +421,20 @@ mod tests {
         assert!(gga.len() > 104);
         let (ok, err) = one(format!("{sat}{gga}").as_bytes());
         assert!(err.is_empty(), "{err:?}");
-        let Sentence::PashrSat(s) = &ok[0] else { panic!() };
+        let Sentence::PashrSat(s) = &ok[0] else {
+            panic!()
+        };
         assert_eq!(s.len(), 12);
-        assert_eq!((s[11].prn, s[11].azimuth_deg, s[11].elevation_deg, s[11].snr), (12, 240.0, 60.0, 50.5));
+        assert_eq!(
+            (s[11].prn, s[11].azimuth_deg, s[11].elevation_deg, s[11].snr),
+            (12, 240.0, 60.0, 50.5)
+        );
         let Sentence::Gga(g) = &ok[1] else { panic!() };
         assert_eq!(g.time_ms, Some(70_341_000));
-        assert_eq!((g.altitude_msl_m, g.geoid_separation_m), (Some(-30.4), Some(-13.9)));
+        assert_eq!(
+            (g.altitude_msl_m, g.geoid_separation_m),
+            (Some(-30.4), Some(-13.9))
+        );
     }
 
     #[test]
@@ -440,12 +450,24 @@ mod tests {
     fn bad_lines_get_their_own_error_kinds() {
         let good = "$GPZDA,183531.00,23,12,2007,00,00*6C\r\n";
         let cases: [(&str, DecodeErrorKind); 6] = [
-            ("$GPZDA,183531.00,23,12,2007,00,00*6D\r\n", DecodeErrorKind::Checksum),
-            ("$GPZDA,183531.00,23,12,2007,00,00\r\n", DecodeErrorKind::Framing),
+            (
+                "$GPZDA,183531.00,23,12,2007,00,00*6D\r\n",
+                DecodeErrorKind::Checksum,
+            ),
+            (
+                "$GPZDA,183531.00,23,12,2007,00,00\r\n",
+                DecodeErrorKind::Framing,
+            ),
             ("$GPZDA,1835", DecodeErrorKind::Framing),
-            ("$PASHR,204132.000,010.51,T,+00.39,-00.79,-00.84,0.151,0.075,0.555,1,0*03\r\n", DecodeErrorKind::Unsupported),
+            (
+                "$PASHR,204132.000,010.51,T,+00.39,-00.79,-00.84,0.151,0.075,0.555,1,0*03\r\n",
+                DecodeErrorKind::Unsupported,
+            ),
             ("PASHR,SAT,02,28,139,38,46,U", DecodeErrorKind::Range),
-            ("GPGGA,256161.00,2037.76012,N,08704.07373,W,1,03,2.2,072.35,M,-13.9,M,,", DecodeErrorKind::Range),
+            (
+                "GPGGA,256161.00,2037.76012,N,08704.07373,W,1,03,2.2,072.35,M,-13.9,M,,",
+                DecodeErrorKind::Range,
+            ),
         ];
         for (bad, kind) in cases {
             // Bodies without `$` get a correct checksum: their fault is in a field.
@@ -485,6 +507,16 @@ mod tests {
         let (ok, err) = one(b"$PASHR,MCA,\x01\x02$PASHR,ACK*3D\r\n$PASHR,NAK*30\r\n");
         assert_eq!(ok, vec![Sentence::Ack, Sentence::Nak]);
         assert_eq!(err.len(), 1);
-        assert!(matches!(err[0], Z12Error::BinaryLength { record: "MCA", bytes: 13, .. }), "{err:?}");
+        assert!(
+            matches!(
+                err[0],
+                Z12Error::BinaryLength {
+                    record: "MCA",
+                    bytes: 13,
+                    ..
+                }
+            ),
+            "{err:?}"
+        );
     }
 }

@@ -70,7 +70,11 @@ pub(crate) fn parse_standard(
         Ok(ParseResult::RMC(r)) => Ok(Sentence::Rmc(Rmc {
             time_ms: time_ms(r.fix_time),
             date: date(r.fix_date),
-            valid: matches!(r.status_of_fix, nmea::sentences::rmc::RmcStatusOfFix::Autonomous | nmea::sentences::rmc::RmcStatusOfFix::Differential),
+            valid: matches!(
+                r.status_of_fix,
+                nmea::sentences::rmc::RmcStatusOfFix::Autonomous
+                    | nmea::sentences::rmc::RmcStatusOfFix::Differential
+            ),
             lat_deg: r.lat,
             lon_deg: r.lon,
             speed_knots: widen_opt(r.speed_over_ground),
@@ -82,7 +86,9 @@ pub(crate) fn parse_standard(
         })),
         Ok(ParseResult::ZDA(z)) => {
             let d = match (z.year, z.month, z.day) {
-                (Some(y), Some(m), Some(d)) => field::date(i32::from(y), u32::from(m), u32::from(d)),
+                (Some(y), Some(m), Some(d)) => {
+                    field::date(i32::from(y), u32::from(m), u32::from(d))
+                }
                 _ => None,
             };
             Ok(Sentence::Zda(Zda {
@@ -165,7 +171,8 @@ fn own_gsa(d: &[&str]) -> Result<Sentence, String> {
     };
     let fix_dimension = field::uint_opt(d[1], "fix type", 3)?
         .filter(|&v| v >= 1)
-        .ok_or_else(|| format!("fix type {:?} is not 1, 2 or 3", d[1]))? as u8;
+        .ok_or_else(|| format!("fix type {:?} is not 1, 2 or 3", d[1]))?
+        as u8;
     let mut prns = Vec::new();
     for p in &d[2..14] {
         if let Some(v) = field::uint_opt(p, "PRN", 255)? {

@@ -153,7 +153,9 @@ impl Pbn {
         }
         let r = position_ecef_m.iter().map(|v| v * v).sum::<f64>().sqrt();
         if r > 1.0e8 {
-            return Err(format!("ECEF position radius {r:.0} m is not near the Earth"));
+            return Err(format!(
+                "ECEF position radius {r:.0} m is not near the Earth"
+            ));
         }
         Ok(Pbn {
             time_of_week_ms,
@@ -280,7 +282,11 @@ mod tests {
 
     #[test]
     fn geodetic_round_trip_and_ned_rotation_is_orthogonal() {
-        for &(lat, lon, h) in &[(-23.2, -45.86, 609.2), (89.9, 10.0, -50.0), (0.0, 179.0, 1e4)] {
+        for &(lat, lon, h) in &[
+            (-23.2, -45.86, 609.2),
+            (89.9, 10.0, -50.0),
+            (0.0, 179.0, 1e4),
+        ] {
             let (la, lo, hh) = geodetic_from_ecef(ecef_from_geodetic(lat, lon, h));
             assert!((la - lat).abs() < 1e-9 && (lo - lon).abs() < 1e-9 && (hh - h).abs() < 1e-4);
             let v = [1.0, -2.0, 3.0];
