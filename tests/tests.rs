@@ -5,5 +5,9 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
+mod field;
+
 // `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
 mod decode_z12;

@@ -2,13 +2,15 @@
 
 use crate::cli::Command;
 
-pub mod version;
+pub mod field;
+pub mod gravity;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
 pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
-        Command::Version(args) => version::run(args),
+        Command::Field(args) => field::run(args),
+        Command::Gravity(args) => gravity::run(args),
     }
 }
