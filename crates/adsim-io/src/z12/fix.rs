@@ -411,4 +411,18 @@ mod tests {
         );
         assert_eq!(date_for(next, 1_000, 86_399_000), d);
     }
+
+    #[test]
+    fn gps_fix_round_trips_through_json() {
+        let mut fix = GpsFix::at(-23.20844975, -45.86138141, 609.222, Some(1_000_000_000_000_000_000));
+        fix.velocity_ned_mps = Some([0.5, -0.25, 0.0]);
+        let json = serde_json::to_string(&fix).unwrap();
+        assert!(json.contains("\"lat_deg\":-23.20844975"), "{json}");
+        let back: GpsFix = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, fix);
+        // Files written before the optional fields existed still load.
+        let minimal = r#"{"time_unix_ns":null,"lat_deg":1.0,"lon_deg":2.0,"height_m":3.0,"pdop":null,"hdop":null,"vdop":null,"satellites":null,"velocity_ned_mps":null,"usable":false}"#;
+        let old: GpsFix = serde_json::from_str(minimal).unwrap();
+        assert_eq!((old.quality, old.time_of_day_ms), (0, None));
+    }
 }

@@ -13,9 +13,36 @@ use nmea::ParseResult;
 use super::line::field;
 use super::{Date, Gga, Gsa, Gsv, Rmc, SatelliteInView, Sentence, Vtg, Zda};
 
-/// The decimal value an `f32` was parsed from.
+/// A small stack buffer for formatting one number without allocating.
+struct NumBuf {
+    bytes: [u8; 64],
+    len: usize,
+}
+
+impl core::fmt::Write for NumBuf {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        let end = self.len + s.len();
+        let slot = self.bytes.get_mut(self.len..end).ok_or(core::fmt::Error)?;
+        slot.copy_from_slice(s.as_bytes());
+        self.len = end;
+        Ok(())
+    }
+}
+
+/// The decimal value an `f32` was parsed from (its shortest round-trip form, read as f64).
 fn widen(x: f32) -> f64 {
-    format!("{x}").parse().unwrap_or(f64::from(x))
+    use core::fmt::Write as _;
+    let mut buf = NumBuf {
+        bytes: [0; 64],
+        len: 0,
+    };
+    if write!(buf, "{x}").is_ok()
+        && let Ok(text) = core::str::from_utf8(&buf.bytes[..buf.len])
+        && let Ok(v) = text.parse()
+    {
+        return v;
+    }
+    f64::from(x)
 }
 
 fn widen_opt(x: Option<f32>) -> Option<f64> {
