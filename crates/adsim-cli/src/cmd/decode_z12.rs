@@ -61,6 +61,11 @@ fn opt(v: Option<f64>) -> String {
     v.map_or(String::new(), |x| x.to_string())
 }
 
+/// A velocity component to the millimetre per second.
+fn mps(v: Option<f64>) -> String {
+    v.map_or(String::new(), |x| format!("{x:.3}"))
+}
+
 fn csv_row(fix: &GpsFix) -> String {
     let v = fix.velocity_ned_mps;
     format!(
@@ -74,9 +79,9 @@ fn csv_row(fix: &GpsFix) -> String {
         opt(fix.vdop),
         fix.satellites.map_or(String::new(), |n| n.to_string()),
         fix.usable,
-        opt(v.map(|v| v[0])),
-        opt(v.map(|v| v[1])),
-        opt(v.map(|v| v[2])),
+        mps(v.map(|v| v[0])),
+        mps(v.map(|v| v[1])),
+        mps(v.map(|v| v[2])),
     )
 }
 
