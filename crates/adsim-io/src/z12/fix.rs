@@ -414,7 +414,12 @@ mod tests {
 
     #[test]
     fn gps_fix_round_trips_through_json() {
-        let mut fix = GpsFix::at(-23.20844975, -45.86138141, 609.222, Some(1_000_000_000_000_000_000));
+        let mut fix = GpsFix::at(
+            -23.20844975,
+            -45.86138141,
+            609.222,
+            Some(1_000_000_000_000_000_000),
+        );
         fix.velocity_ned_mps = Some([0.5, -0.25, 0.0]);
         let json = serde_json::to_string(&fix).unwrap();
         assert!(json.contains("\"lat_deg\":-23.20844975"), "{json}");
