@@ -1,0 +1,276 @@
+//! QUEST (Shuster & Oh 1981) with the robust characteristic equation of Cheng & Shuster (2007)
+//! and Shuster's method of sequential rotations.
+//!
+//! 1. `λ_max` is the largest root of `f(λ) = det(λI − K)`. For two observations it is exact in
+//!    closed form (Shuster & Oh): `λ² = a₁² + a₂² + 2a₁a₂ cos(θ_b − θ_r)`, no iteration. For
+//!    more, Newton–Raphson starts at `λ₀ = Σ aᵢ`, above the root, where `f` is increasing and
+//!    convex, so it descends monotonically; iterations are bounded. The slope `f′` and the
+//!    value far from the root come from the quartic in Cheng & Shuster's partially factored
+//!    form `f(λ) = (λ² − a)(λ² − b) − c(λ − σ) − d` (expanded, its `λ⁴`-sized terms cancel).
+//!    Near the root the value comes from a pivoted elimination of `λI − K` instead: with
+//!    weights differing by `1/g` even the factored form is only good to an absolute `ε` (the
+//!    coefficient `c` is `O(g)` but carries the rounding of `O(1)` products), which cost the
+//!    attitude a factor `1/g²` in our tests (1e-6 rad at a ratio of 10⁶); elimination keeps
+//!    `λ_max` to rounding, and the attitude to `ε/g` like the q-method.
+//! 2. The quaternion is the fourth column of `adj(λI − K)`: `(adj(M) z, det M)` with
+//!    `M = (λ + σ)I − S` (the Rodrigues form without the division). It vanishes when the
+//!    rotation is near 180° (scalar part → 0). Since `adj(λ_max I − K) = f′(λ_max) q̄q̄ᵀ`, the
+//!    scalar part is known before solving: `q₄² = det M / f′(λ_max)`. When `q₄² < ¼` the
+//!    reference frame is rotated by 180° about the axis `k` that maximises the new scalar part
+//!    (`det M` in that frame, which is `f′ q_k²`), solved there, and rotated back. The chosen
+//!    frame always has `|q₄| ≥ ½`, so no attitude is less accurate than another.
+
+use super::covariance;
+use super::wahba::{self, Profile};
+use super::{AttitudeError, AttitudeSolution, Observation, canonical, hamilton_from_shuster};
+use crate::math::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3};
+
+/// Newton iterations allowed. From `λ₀` the iteration at worst halves its distance to a nearly
+/// double root each step until it is within the eigenvalue gap, so `log2(λ₀ / gap)` plus a few
+/// quadratic steps: under 60 for any gap the degeneracy test below lets through.
+pub const MAX_NEWTON_ITERATIONS: u32 = 100;
+
+/// Convergence: a Newton step this small (relative to `λ₀`) leaves `λ_max` at rounding level.
+const NEWTON_STEP_TOLERANCE: f64 = 4.0 * f64::EPSILON;
+
+/// `f′(λ_max)` is the product of the three gaps from `λ_max` to the other eigenvalues of `K`
+/// (relative to `λ₀³`). Below this the largest eigenvalue is repeated to rounding and the
+/// attitude is not determined.
+const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
+
+/// The quartic `f(λ) = det(λI − K)` in Shuster's coefficients.
+#[derive(Clone, Copy, Debug)]
+struct Characteristic {
+    a: f64,
+    b: f64,
+    c: f64,
+    d: f64,
+    sigma: f64,
+}
+
+impl Characteristic {
+    fn new(bm: &Matrix3<f64>) -> Self {
+        let s = bm + bm.transpose();
+        let sigma = bm.trace();
+        let z = wahba::z_vector(bm);
+        let kappa = s[(0, 0)] * s[(1, 1)] - s[(0, 1)] * s[(0, 1)] + s[(0, 0)] * s[(2, 2)]
+            - s[(0, 2)] * s[(0, 2)]
+            + s[(1, 1)] * s[(2, 2)]
+            - s[(1, 2)] * s[(1, 2)];
+        let delta = wahba::det_sym(&s);
+        let sz = s * z;
+        Self {
+            a: sigma * sigma - kappa,
+            b: sigma * sigma + z.norm_squared(),
+            c: delta + z.dot(&sz),
+            d: sz.norm_squared(),
+            sigma,
+        }
+    }
+
+    /// `(f(λ), f′(λ))`, factored (Cheng & Shuster): never expand `(λ² − a)(λ² − b)`.
+    #[inline]
+    fn eval(&self, lambda: f64) -> (f64, f64) {
+        let l2 = lambda * lambda;
+        let u = l2 - self.a;
+        let v = l2 - self.b;
+        let f = u * v - self.c * (lambda - self.sigma) - self.d;
+        let fp = 2.0 * lambda * (u + v) - self.c;
+        (f, fp)
+    }
+}
+
+/// `det(λI − K)` by Gaussian elimination with partial pivoting. Near `λ_max` the matrix has a
+/// tiny singular value (the distance to the root) and, for very unequal weights, a small one
+/// (the eigenvalue gap `g`); elimination is backward stable, so the value's error is about
+/// `ε·g`, and the root's `ε`. The quartic's coefficients cannot do that: `c = det S + zᵀSz`
+/// vanishes for a single observation, and is `O(g)` with an absolute error `ε` when the
+/// weights differ by `1/g`, which costs `λ_max` (and the attitude) a factor `1/g` of accuracy.
+fn characteristic_determinant(k: &Matrix4<f64>, lambda: f64) -> f64 {
+    let mut m = [[0.0_f64; 4]; 4];
+    for (i, row) in m.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            *x = -k[(i, j)];
+        }
+        row[i] += lambda;
+    }
+    let mut det = 1.0;
+    for col in 0..4 {
+        let mut pivot = col;
+        for r in col + 1..4 {
+            if m[r][col].abs() > m[pivot][col].abs() {
+                pivot = r;
+            }
+        }
+        if m[pivot][col] == 0.0 {
+            return 0.0;
+        }
+        if pivot != col {
+            m.swap(pivot, col);
+            det = -det;
+        }
+        let p = m[col][col];
+        det *= p;
+        let (top, bottom) = m.split_at_mut(col + 1);
+        let pivot_row = &top[col];
+        for row in bottom.iter_mut() {
+            let factor = row[col] / p;
+            for (x, y) in row.iter_mut().zip(pivot_row.iter()).skip(col + 1) {
+                *x -= factor * y;
+            }
+        }
+    }
+    det
+}
+
+/// The largest root of the characteristic equation, with the slope there and the number of
+/// Newton steps taken (0 for two observations, whose `λ_max` is exact in closed form).
+fn lambda_max(p: &Profile, n: usize) -> Result<(f64, f64, u32), AttitudeError> {
+    let degenerate = DEGENERATE_SLOPE * p.lambda0 * p.lambda0 * p.lambda0;
+    if n == 2 {
+        let (lambda, fp) = p.pair.lambda_max_and_slope();
+        if fp.is_nan() || fp <= degenerate {
+            return Err(AttitudeError::IndeterminateAttitude);
+        }
+        return Ok((lambda, fp, 0));
+    }
+    let ch = Characteristic::new(&p.b);
+    let k = wahba::davenport_matrix(&p.b);
+    let mut lambda = p.lambda0;
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < MAX_NEWTON_ITERATIONS {
+        let (f_quartic, fp) = ch.eval(lambda);
+        if fp.is_nan() || fp <= degenerate {
+            break;
+        }
+        // Far from the root the factored quartic is accurate enough and cheaper.
+        let f = if f_quartic.abs() > 1e-3 * fp * p.lambda0 {
+            f_quartic
+        } else {
+            characteristic_determinant(&k, lambda)
+        };
+        let step = f / fp;
+        iterations += 1;
+        if !step.is_finite() {
+            return Err(AttitudeError::NoConvergence);
+        }
+        // From above the root the iteration descends; a non-positive step is rounding.
+        if step <= NEWTON_STEP_TOLERANCE * p.lambda0 {
+            if step > 0.0 {
+                lambda -= step;
+            }
+            converged = true;
+            break;
+        }
+        lambda -= step;
+    }
+    let (_, fp) = ch.eval(lambda);
+    if fp.is_nan() || fp <= degenerate {
+        return Err(AttitudeError::IndeterminateAttitude);
+    }
+    if !converged {
+        return Err(AttitudeError::NoConvergence);
+    }
+    Ok((lambda, fp, iterations))
+}
+
+/// `B` in the reference frame rotated by 180° about axis `k` (`r′ = T_k r`, `T_k = 2e_ke_kᵀ − I`):
+/// `B T_k`, i.e. the columns other than `k` negated.
+#[inline]
+fn rotated_profile(b: &Matrix3<f64>, k: usize) -> Matrix3<f64> {
+    let mut out = -b;
+    out.set_column(k, &b.column(k));
+    out
+}
+
+/// `M = (λ + tr B)I − (B + Bᵀ)`, whose determinant is `f′ q₄²` at `λ_max`.
+#[inline]
+fn rodrigues_matrix(b: &Matrix3<f64>, lambda: f64) -> Matrix3<f64> {
+    let mut m = -(b + b.transpose());
+    let shift = lambda + b.trace();
+    for i in 0..3 {
+        m[(i, i)] += shift;
+    }
+    m
+}
+
+/// `adj(λI − K)_kk` for `k` in x, y, z: the principal minor of `λI − K` without row and column
+/// `k`, which is `f′ q_k²` at `λ_max` and equals `det M` in the frame rotated by 180° about `k`.
+#[inline]
+fn principal_minor(m: &Matrix3<f64>, z: &Vector3<f64>, lambda_minus_sigma: f64, k: usize) -> f64 {
+    let (i, j) = match k {
+        0 => (1, 2),
+        1 => (0, 2),
+        _ => (0, 1),
+    };
+    let (mii, mij, mjj) = (m[(i, i)], m[(i, j)], m[(j, j)]);
+    let (zi, zj) = (z[i], z[j]);
+    lambda_minus_sigma * (mii * mjj - mij * mij)
+        - (zi * zi * mjj - 2.0 * zi * zj * mij + zj * zj * mii)
+}
+
+/// The attitude quaternion `ned_from_body`, choosing the best-conditioned frame.
+fn quaternion(
+    b: &Matrix3<f64>,
+    lambda: f64,
+    slope: f64,
+) -> Result<UnitQuaternion<f64>, AttitudeError> {
+    let m = rodrigues_matrix(b, lambda);
+    let gamma = wahba::det_sym(&m);
+    // q₄² = γ / f′: keep the unrotated frame if |q₄| ≥ ½.
+    if gamma >= 0.25 * slope {
+        let x = wahba::adjugate_sym(&m) * wahba::z_vector(b);
+        let q = hamilton_from_shuster([x.x, x.y, x.z, gamma])
+            .ok_or(AttitudeError::IndeterminateAttitude)?;
+        return Ok(canonical(q));
+    }
+    let z = wahba::z_vector(b);
+    let lambda_minus_sigma = lambda - b.trace();
+    let mut best = (0, principal_minor(&m, &z, lambda_minus_sigma, 0));
+    for k in 1..3 {
+        let g = principal_minor(&m, &z, lambda_minus_sigma, k);
+        if g > best.1 {
+            best.1 = g;
+            best.0 = k;
+        }
+    }
+    if best.1 <= gamma {
+        // Only when all four are rounding noise, i.e. a degenerate λ_max.
+        let x = wahba::adjugate_sym(&m) * z;
+        let q = hamilton_from_shuster([x.x, x.y, x.z, gamma])
+            .ok_or(AttitudeError::IndeterminateAttitude)?;
+        return Ok(canonical(q));
+    }
+    let k = best.0;
+    let bk = rotated_profile(b, k);
+    let mk = rodrigues_matrix(&bk, lambda);
+    let x = wahba::adjugate_sym(&mk) * wahba::z_vector(&bk);
+    let q_frame = hamilton_from_shuster([x.x, x.y, x.z, wahba::det_sym(&mk)])
+        .ok_or(AttitudeError::IndeterminateAttitude)?;
+    // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign.
+    let mut axis = Vector3::zeros();
+    axis[k] = 1.0;
+    let flip = UnitQuaternion::new_unchecked(Quaternion::from_parts(0.0, axis));
+    Ok(canonical(flip * q_frame))
+}
+
+/// QUEST for two or more weighted vector observations: the optimal attitude (Wahba's problem),
+/// `λ_max`, the loss and the covariance of the attitude error.
+///
+/// Errors: fewer than two observations, a zero or non-finite vector, a non-positive or
+/// non-finite weight or σ, all body (or all reference) vectors parallel, or an attitude that the
+/// data do not determine ([`AttitudeError::IndeterminateAttitude`]). Never panics, never
+/// allocates.
+pub fn quest(observations: &[Observation]) -> Result<AttitudeSolution, AttitudeError> {
+    let p = wahba::profile(observations)?;
+    let (lambda, slope, iterations) = lambda_max(&p, observations.len())?;
+    let q = quaternion(&p.b, lambda, slope)?;
+    Ok(AttitudeSolution {
+        ned_from_body: q,
+        lambda_max: lambda * p.weight_scale,
+        loss: (p.lambda0 - lambda).max(0.0) * p.weight_scale,
+        covariance_rad2: covariance::from_profile(&p)?,
+        iterations,
+    })
+}
