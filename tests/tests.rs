@@ -9,5 +9,8 @@ mod cli;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;
+
 // `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
 mod decode_z12;

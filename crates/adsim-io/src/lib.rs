@@ -26,5 +26,9 @@
 #![deny(missing_docs)]
 
 pub mod decode;
+pub mod hmr2300;
+mod ring;
+pub mod testing;
+pub mod xbow;
 #[cfg(feature = "std")]
 pub mod z12;

@@ -1,15 +1,13 @@
-//! The Ashtech Z-12 path of `adsim decode --device z12`: a raw capture → one row per fix on
-//! stdout (CSV or JSON lines), a summary on stderr (sentences by type, bytes dropped, errors
-//! by kind, fixes usable).
+//! The Ashtech Z-12 path of `adsim decode --device z12` (called by `decode`): a raw capture →
+//! one row per fix (CSV or JSON lines), and the counts for the summary on stderr (sentences by
+//! type, fixes usable; `decode` adds bytes dropped and errors by kind).
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::path::Path;
 
-use adsim_io::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
+use adsim_io::decode::{DecodeStats, Decoder, ProtocolError};
 use adsim_io::z12::fix::civil_from_days;
 use adsim_io::z12::{FixTracker, GpsFix, Sentence, Z12Decoder, Z12Error};
-use anyhow::Context;
 
 /// The CSV header (the columns, then the NED velocity).
 pub const CSV_HEADER: &str = "time_utc,lat_deg,lon_deg,height_m,pdop,hdop,vdop,satellites,usable,vel_n_mps,vel_e_mps,vel_d_mps";
@@ -25,8 +23,6 @@ pub struct Summary {
     pub fixes: u64,
     /// Of which usable.
     pub usable: u64,
-    /// The first few errors, as text.
-    pub first_errors: Vec<String>,
 }
 
 /// `2007-12-23T19:32:21.00Z`, or the time of day alone (`19:32:21.00`) when no date was sent.
@@ -115,6 +111,7 @@ fn handle(
     summary: &mut Summary,
     jsonl: bool,
     out: &mut dyn Write,
+    show_errors: bool,
 ) -> anyhow::Result<()> {
     match item {
         Ok(sentence) => {
@@ -124,8 +121,8 @@ fn handle(
             }
         }
         Err(e) => {
-            if summary.first_errors.len() < 5 {
-                summary.first_errors.push(format!("{e} ({})", e.kind()));
+            if show_errors {
+                eprintln!("{e} ({})", e.kind());
             }
         }
     }
@@ -139,6 +136,7 @@ pub fn decode_to(
     jsonl: bool,
     pdop_limit: f64,
     out: &mut dyn Write,
+    show_errors: bool,
 ) -> anyhow::Result<Summary> {
     let mut decoder = Z12Decoder::new();
     let mut tracker = FixTracker::new(pdop_limit);
@@ -148,12 +146,12 @@ pub fn decode_to(
     }
     for chunk in bytes.chunks(64 * 1024) {
         for item in decoder.feed(chunk) {
-            handle(item, &mut tracker, &mut summary, jsonl, out)?;
+            handle(item, &mut tracker, &mut summary, jsonl, out, show_errors)?;
         }
     }
     decoder.finish();
     while let Some(item) = decoder.poll() {
-        handle(item, &mut tracker, &mut summary, jsonl, out)?;
+        handle(item, &mut tracker, &mut summary, jsonl, out, show_errors)?;
     }
     if let Some(fix) = tracker.finish() {
         write_fix(&fix, &mut summary, jsonl, out)?;
@@ -162,47 +160,21 @@ pub fn decode_to(
     Ok(summary)
 }
 
-/// The summary for stderr.
-pub fn summary_text(path: &Path, s: &Summary) -> String {
-    let st = &s.stats;
+/// The Z-12 part of the summary line: sentences by type, fixes and how many are usable.
+pub fn summary_extra(s: &Summary) -> String {
     let sentences: Vec<String> = s
         .sentences
         .iter()
         .map(|(k, n)| format!("{k} {n}"))
         .collect();
-    let errors: Vec<String> = DecodeErrorKind::ALL
-        .iter()
-        .filter(|k| st.errors_of(**k) > 0)
-        .map(|k| format!("{k} {}", st.errors_of(*k)))
-        .collect();
-    let mut text = format!(
-        "{}: z12: {} bytes, {} sentences ({}), {} bytes dropped, errors: {}; {} fixes, {} usable\n",
-        path.display(),
-        st.bytes_in,
-        st.frames,
-        sentences.join(", "),
-        st.dropped_bytes,
-        if errors.is_empty() {
+    format!(
+        "; sentences: {}; {} fixes, {} usable",
+        if sentences.is_empty() {
             "none".to_string()
         } else {
-            errors.join(", ")
+            sentences.join(", ")
         },
         s.fixes,
         s.usable
-    );
-    for e in &s.first_errors {
-        text.push_str(&format!("  {e}\n"));
-    }
-    text
-}
-
-/// `adsim decode --device z12 FILE`: rows on stdout, summary on stderr.
-pub fn run(path: &Path, jsonl: bool, pdop_limit: f64) -> anyhow::Result<()> {
-    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    let stdout = std::io::stdout();
-    let mut out = std::io::BufWriter::new(stdout.lock());
-    let summary = decode_to(&bytes, jsonl, pdop_limit, &mut out)?;
-    out.flush()?;
-    eprint!("{}", summary_text(path, &summary));
-    Ok(())
+    )
 }

@@ -2,6 +2,7 @@
 
 use crate::cli::Command;
 
+pub mod decode;
 pub mod field;
 pub mod gravity;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
@@ -12,5 +13,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
+        Command::Decode(args) => decode::run(args),
     }
 }
