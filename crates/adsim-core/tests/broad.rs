@@ -77,7 +77,8 @@ const GRAVITY_MAGNITUDE_REL_TOL: f64 = 0.01;
 /// Dip of the lab's raw field vs IGRF-14. Indoors (the measured |B| is 42–44 µT against IGRF's
 /// 49.8 µT) building steel bends the field: ~3°, the 12 % magnitude deficit as an angle; and the
 /// raw magnetometer's hard-iron bias, ~1–2 µT before calibration, tilts a single pose's field by
-/// up to ~2.5° more. (Measured: 1.1°, 0.9°, 3.9°; the translation trial is elsewhere in the room.)
+/// up to ~2.5° more. (Measured: 1.1°, 0.9°, 3.9°; the translation trial rests 0.39 m away from
+/// the rotation trials' common resting place, by `opt_pos`, in a different part of the room's field.)
 const DIP_VS_IGRF_MAX_DEG: f64 = 5.5;
 
 /// One sample: body (FRD) vectors and the optical truth in NED.
