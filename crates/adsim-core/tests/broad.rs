@@ -86,6 +86,8 @@ const DIP_VS_IGRF_MAX_DEG: f64 = 5.5;
 struct Sample {
     acc_body_mps2: Vector3<f64>,
     mag_body_nt: Vector3<f64>,
+    /// |ω| (rad/s).
+    rate_rps: f64,
     /// `opt_quat` as given (IMU w.r.t. ENU), `None` where the optical system lost the body.
     opt_enu_from_imu: Option<UnitQuaternion<f64>>,
     /// Ground truth `ned_from_body`.
@@ -141,6 +143,7 @@ fn load(name: &'static str) -> Trial {
             Sample {
                 acc_body_mps2: c * acc_imu,
                 mag_body_nt: c * mag_imu,
+                rate_rps: Vector3::new(r[7], r[8], r[9]).norm(),
                 opt_enu_from_imu: opt,
                 truth: opt.as_ref().map(ned_from_body),
                 movement: r[14] > 0.5,
@@ -493,6 +496,9 @@ const TRANSLATION_DEGRADATION_MIN_RATIO: f64 = 3.0;
 /// what we would call an inconsistent covariance.
 const NEES_MIN: f64 = 1.5;
 const NEES_MAX: f64 = 6.0;
+/// "Near-static" inside the motion, for the log: slower than this and within this of g.
+const NEAR_STATIC_RATE_RPS: f64 = 0.2;
+const NEAR_STATIC_F_MPS2: f64 = 0.2;
 
 /// BROAD's reference numbers (total / heading / inclination RMSE, deg; TAGP parameters, gyro
 /// aided) from its `example_code/out/*.json`, for the log.
@@ -692,5 +698,31 @@ fn quest_covariance_is_consistent_with_static_noise() {
             "{}: NEES {nees}",
             t.name
         );
+        // For the log: near-static moments inside the motion (|ω| and |f| − g small), where the
+        // errors are not de-meaned: the systematic errors of moving through the room's field
+        // are then part of the error, and the noise-only σ understates them.
+        let g = gravity_mps2();
+        let (mut sum, mut count) = (0.0, 0usize);
+        for (k, s) in t.samples.iter().enumerate() {
+            let (true, Some(q_true)) = (s.movement, s.truth) else {
+                continue;
+            };
+            if s.rate_rps > NEAR_STATIC_RATE_RPS
+                || (s.acc_body_mps2.norm() - g).abs() > NEAR_STATIC_F_MPS2
+            {
+                continue;
+            }
+            let obs = observations(&s.acc_body_mps2, &mag[k], &fit, sigma_acc, sigma_mag);
+            let sol = quest(&obs).unwrap();
+            let e = attitude_error_rad(&q_true, &sol.ned_from_body);
+            sum += (e.transpose() * sol.covariance_rad2.try_inverse().unwrap() * e)[(0, 0)];
+            count += 1;
+        }
+        log(&format!(
+            "{}: near-static movement samples (|w| < {NEAR_STATIC_RATE_RPS} rad/s, ||f| - g| < \
+             {NEAR_STATIC_F_MPS2} m/s^2): {count}, NEES {:.1} (noise-only σ; 3 if that were all)",
+            t.name,
+            sum / count as f64
+        ));
     }
 }
