@@ -34,6 +34,7 @@
 compile_error!("adsim-core needs the `std` or the `libm` feature");
 
 pub mod attitude;
+pub mod calib;
 pub mod float;
 pub mod geomag;
 pub mod math;
