@@ -39,6 +39,10 @@ use std::io::Write;
 use std::sync::OnceLock;
 
 use adsim_core::attitude::{Observation, attitude_error_rad, quest};
+use adsim_core::calib::{
+    self, Calibration, CalibrationParams, Input, Magnitudes, Model, ModelChoice, Options, Sigmas,
+    calibrate,
+};
 use adsim_core::geomag::{Geodetic, igrf, normal_gravity_mps2};
 use adsim_core::math::{Matrix3, Quaternion, UnitQuaternion, Vector3, quat_from_wxyz};
 
@@ -85,6 +89,8 @@ const DIP_VS_IGRF_MAX_DEG: f64 = 5.5;
 #[derive(Clone, Copy, Debug)]
 struct Sample {
     acc_body_mps2: Vector3<f64>,
+    /// The magnetometer in its own (IMU) frame, where a calibration applies.
+    mag_imu_nt: [f64; 3],
     mag_body_nt: Vector3<f64>,
     /// |ω| (rad/s).
     rate_rps: f64,
@@ -142,6 +148,7 @@ fn load(name: &'static str) -> Trial {
             };
             Sample {
                 acc_body_mps2: c * acc_imu,
+                mag_imu_nt: [r[4], r[5], r[6]],
                 mag_body_nt: c * mag_imu,
                 rate_rps: Vector3::new(r[7], r[8], r[9]).norm(),
                 opt_enu_from_imu: opt,
@@ -724,5 +731,132 @@ fn quest_covariance_is_consistent_with_static_noise() {
             t.name,
             sum / count as f64
         ));
+    }
+}
+
+/// The calibrated field, in the body frame: the calibration applies in the sensor frame, then `C`.
+fn calibrated_mag(trial: &Trial, params: &CalibrationParams) -> Vec<Vector3<f64>> {
+    let c = c_matrix();
+    trial
+        .samples
+        .iter()
+        .map(|s| c * params.correct(&Vector3::from(s.mag_imu_nt)))
+        .collect()
+}
+
+/// Full 9-parameter ellipsoid calibration of a trial's magnetometer (all its samples) against
+/// a constant reference magnitude: the data's mean |m| (only directions reach QUEST, so the
+/// absolute scale is immaterial; IGRF's 49.8 µT would only rescale the result by 1.14).
+fn calibrate_trial(trial: &Trial, model: ModelChoice) -> Result<Calibration, calib::CalibError> {
+    let samples: Vec<[f64; 3]> = trial.samples.iter().map(|s| s.mag_imu_nt).collect();
+    let mean_nt = samples
+        .iter()
+        .map(|m| Vector3::from(*m).norm())
+        .sum::<f64>()
+        / samples.len() as f64;
+    let input = Input {
+        samples: &samples,
+        reference: Magnitudes::Constant(mean_nt),
+        sigma: Sigmas::Unknown,
+    };
+    let options = Options {
+        model,
+        ..Options::default()
+    };
+    let mut scratch = vec![0.0; calib::scratch_len(samples.len())];
+    calibrate(&input, &options, &mut scratch)
+}
+
+fn log_calibration(label: &str, cal: &Calibration) {
+    let p = &cal.params;
+    log(&format!(
+        "{label}: model {:?}, bias ({:.0}, {:.0}, {:.0}) ± ({:.0}, {:.0}, {:.0}) nT, scale ({:.4}, \
+         {:.4}, {:.4}), misalignment ({:.2}, {:.2}, {:.2}) deg, observability rank {} condition \
+         {:.1e}, radial residual std {:.0} -> {:.0} nT, outliers {}/{}",
+        cal.model,
+        p.bias.x,
+        p.bias.y,
+        p.bias.z,
+        cal.std[0],
+        cal.std[1],
+        cal.std[2],
+        p.scale.x,
+        p.scale.y,
+        p.scale.z,
+        p.misalignment_rad.x.to_degrees(),
+        p.misalignment_rad.y.to_degrees(),
+        p.misalignment_rad.z.to_degrees(),
+        cal.observability.rank,
+        cal.observability.condition,
+        cal.residual_before.std,
+        cal.residual_after.std,
+        cal.outliers,
+        cal.samples,
+    ));
+}
+
+#[test]
+fn calibrated_magnetometer_beats_raw() {
+    // The slow rotation trial covers the sphere of orientations: all nine parameters must be
+    // observable, and the solver's own model choice must be the full model.
+    let slow = trial(SLOW_ROTATION);
+    let cal = calibrate_trial(slow, ModelChoice::Fixed(Model::Full)).unwrap();
+    log_calibration("magnetometer calibration on the slow rotation trial", &cal);
+    let auto = calibrate_trial(slow, ModelChoice::Auto).unwrap();
+    assert_eq!(
+        auto.model,
+        Model::Full,
+        "auto model on the slow rotation trial"
+    );
+    assert_eq!(cal.observability.rank, 9);
+    assert!(cal.residual_after.std < cal.residual_before.std);
+    // Self-calibrations, for the log: the fast rotation trial also observes all nine; the
+    // translation trial (no rotation) must be refused or reduced.
+    for t in &trials()[1..] {
+        match calibrate_trial(t, ModelChoice::Auto) {
+            Ok(c) => log_calibration(&format!("  self-calibration of {} (auto)", t.name), &c),
+            Err(e) => log(&format!("  self-calibration of {}: {e}", t.name)),
+        }
+    }
+    assert!(
+        !matches!(calibrate_trial(trial(FAST_TRANSLATION), ModelChoice::Auto), Ok(c) if c.model == Model::Full),
+        "the translation trial hardly rotates: a full calibration must not be claimed"
+    );
+    // The slow trial's calibration, applied to all three (same IMU): the field direction vs the
+    // truth (a quantity the calibration never saw) must improve everywhere, and on the slow
+    // trial QUEST's three RMSEs must not get worse. (On the other two QUEST's errors are the
+    // accelerometer's, tens of degrees, and the magnetometer's gain is lost in them.)
+    for t in trials() {
+        let raw = raw_mag(t);
+        let raw_fit = static_fit(&t.samples, &raw, &static_runs(&t.samples));
+        let mag = calibrated_mag(t, &cal.params);
+        let fit = static_fit(&t.samples, &mag, &static_runs(&t.samples));
+        let r = quest_rmse(t, &mag, &fit);
+        let raw_rmse = result(t.name).raw;
+        let dir_raw = mag_direction_rmse_deg(t, &raw, &raw_fit);
+        let dir_cal = mag_direction_rmse_deg(t, &mag, &fit);
+        log(&format!(
+            "  {:<34} QUEST acc+mag calibrated {r} (raw {raw_rmse}); mag direction error {dir_cal:.2} \
+             deg (raw {dir_raw:.2}); dip {:.2} deg",
+            t.name,
+            fit.dip_deg(),
+        ));
+        assert!(
+            dir_cal < dir_raw,
+            "{}: field direction error {dir_cal} vs raw {dir_raw}",
+            t.name
+        );
+        if t.name == SLOW_ROTATION {
+            assert!(r.total_deg <= raw_rmse.total_deg, "{r} vs {raw_rmse}");
+            assert!(r.heading_deg <= raw_rmse.heading_deg, "{r} vs {raw_rmse}");
+            assert!(
+                r.inclination_deg <= raw_rmse.inclination_deg,
+                "{r} vs {raw_rmse}"
+            );
+            assert!(
+                r.inclination_deg < SLOW_INCLINATION_MAX_DEG
+                    && r.heading_deg < SLOW_HEADING_MAX_DEG
+            );
+        }
     }
 }
