@@ -91,6 +91,7 @@ struct Sample {
     acc_body_mps2: Vector3<f64>,
     /// The magnetometer in its own (IMU) frame, where a calibration applies.
     mag_imu_nt: [f64; 3],
+
     mag_body_nt: Vector3<f64>,
     /// |ω| (rad/s).
     rate_rps: f64,
@@ -814,7 +815,16 @@ fn calibrated_magnetometer_beats_raw() {
     // translation trial (no rotation) must be refused or reduced.
     for t in &trials()[1..] {
         match calibrate_trial(t, ModelChoice::Auto) {
-            Ok(c) => log_calibration(&format!("  self-calibration of {} (auto)", t.name), &c),
+            Ok(c) => {
+                log_calibration(&format!("  self-calibration of {} (auto)", t.name), &c);
+                let mag = calibrated_mag(t, &c.params);
+                let fit = static_fit(&t.samples, &mag, &static_runs(&t.samples));
+                log(&format!(
+                    "    its field direction error vs truth: {:.2} deg; QUEST {}",
+                    mag_direction_rmse_deg(t, &mag, &fit),
+                    quest_rmse(t, &mag, &fit)
+                ));
+            }
             Err(e) => log(&format!("  self-calibration of {}: {e}", t.name)),
         }
     }
