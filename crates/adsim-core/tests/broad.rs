@@ -836,6 +836,9 @@ fn calibrated_magnetometer_beats_raw() {
     // truth (a quantity the calibration never saw) must improve everywhere, and on the slow
     // trial QUEST's three RMSEs must not get worse. (On the other two QUEST's errors are the
     // accelerometer's, tens of degrees, and the magnetometer's gain is lost in them.)
+    // The gains are small in RMS but consistent: the squared direction error drops by 0.5–0.7 deg²
+    // in each trial (2.35 → 2.23°, 6.30 → 6.26°, 3.89 → 3.80°), i.e. the same ≈ 0.7° RMS
+    // systematic is removed from all three, on top of ~0.8–1° of per-sample noise it cannot touch.
     for t in trials() {
         let raw = raw_mag(t);
         let raw_fit = static_fit(&t.samples, &raw, &static_runs(&t.samples));
