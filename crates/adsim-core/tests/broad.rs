@@ -748,7 +748,11 @@ fn calibrated_mag(trial: &Trial, params: &CalibrationParams) -> Vec<Vector3<f64>
 /// Full 9-parameter ellipsoid calibration of a trial's magnetometer (all its samples) against
 /// a constant reference magnitude: the data's mean |m| (only directions reach QUEST, so the
 /// absolute scale is immaterial; IGRF's 49.8 µT would only rescale the result by 1.14).
-fn calibrate_trial(trial: &Trial, model: ModelChoice) -> Result<Calibration, calib::CalibError> {
+/// (The error is boxed: `CalibError` carries an observability report.)
+fn calibrate_trial(
+    trial: &Trial,
+    model: ModelChoice,
+) -> Result<Calibration, Box<calib::CalibError>> {
     let samples: Vec<[f64; 3]> = trial.samples.iter().map(|s| s.mag_imu_nt).collect();
     let mean_nt = samples
         .iter()
@@ -765,7 +769,7 @@ fn calibrate_trial(trial: &Trial, model: ModelChoice) -> Result<Calibration, cal
         ..Options::default()
     };
     let mut scratch = vec![0.0; calib::scratch_len(samples.len())];
-    calibrate(&input, &options, &mut scratch)
+    calibrate(&input, &options, &mut scratch).map_err(Box::new)
 }
 
 fn log_calibration(label: &str, cal: &Calibration) {
