@@ -16,7 +16,7 @@
 //!     C = [0 1 0; 1 0 0; 0 0 −1]      (det +1: 180° about (x + y)/√2; C = Cᵀ = C⁻¹)
 //! ```
 //!
-//! maps ENU to NED (n = e_y… i.e. north = ENU y, east = ENU x, down = −ENU up) and, used as the
+//! maps ENU to NED (north = ENU y, east = ENU x, down = −ENU up) and, used as the
 //! body alignment, the IMU axes to an FRD body (forward = IMU y, right = IMU x, down = −IMU z).
 //! Then `v_ned = C R(q_opt) Cᵀ v_body`, i.e. `q_ned_from_body = q_C ⊗ q_opt ⊗ q_C⁻¹` with
 //! `q_C = (0, √½, √½, 0)`, and body vectors are `C · (IMU vector)`. BROAD's earth-frame error
