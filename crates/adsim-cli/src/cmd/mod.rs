@@ -2,8 +2,8 @@
 
 use crate::cli::Command;
 
-pub mod decode;
 pub mod calibrate;
+pub mod decode;
 pub mod field;
 pub mod gravity;
 
