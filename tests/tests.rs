@@ -14,3 +14,5 @@ mod decode;
 
 // `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
 mod decode_z12;
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

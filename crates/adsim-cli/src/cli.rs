@@ -23,4 +23,6 @@ pub enum Command {
     Gravity(cmd::gravity::Args),
     /// Decode a raw device capture to CSV or JSON lines.
     Decode(cmd::decode::Args),
+    /// Calibrate a magnetometer or accelerometer from a CSV of raw samples.
+    Calibrate(Box<cmd::calibrate::Args>),
 }

@@ -25,6 +25,8 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+#[cfg(feature = "std")]
+pub mod calfile;
 pub mod decode;
 pub mod hmr2300;
 mod ring;
