@@ -62,6 +62,9 @@ pub struct Args {
     /// at rest read (0, 0, -g).
     #[arg(long, default_value_t = ImuConfig::default().accel_sign, allow_hyphen_values = true)]
     pub accel_sign: f64,
+    /// Z-12: fixes with PDOP at or above this are marked unusable.
+    #[arg(long, default_value_t = adsim_io::z12::fix::DEFAULT_PDOP_LIMIT)]
+    pub pdop_limit: f64,
     /// Also print every decode error on stderr.
     #[arg(long)]
     pub show_errors: bool,
@@ -316,6 +319,16 @@ fn decode_imu400(args: &Args, bytes: &[u8], out: &mut impl Write) -> anyhow::Res
 }
 
 /// Ashtech Z-12: filled in by the Z-12 decoder's author.
-fn decode_z12(_args: &Args, _bytes: &[u8], _out: &mut impl Write) -> anyhow::Result<()> {
-    anyhow::bail!("z12 decoding not built in this version")
+/// Z-12: one row per fix (the epoch's sentences merged), summary with sentences by type.
+fn decode_z12(args: &Args, bytes: &[u8], out: &mut impl Write) -> anyhow::Result<()> {
+    let counts = super::decode_z12::decode_to(
+        bytes,
+        args.format == Format::Jsonl,
+        args.pdop_limit,
+        out,
+        args.show_errors,
+    )?;
+    let extra = super::decode_z12::summary_extra(&counts);
+    summary("z12", &args.file, &counts.stats, &extra);
+    Ok(())
 }
