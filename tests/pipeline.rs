@@ -1,5 +1,6 @@
 //! The offline pipeline end to end through the CLI: simulate → calibrate → attitude, on seeded
 //! street and table runs, against the runs' truth.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::Path;
 

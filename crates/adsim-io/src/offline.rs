@@ -654,13 +654,12 @@ mod tests {
         let lb =
             level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
         assert!(lb.horizontal_estimated && lb.heading_coverage > 0.95);
-        for i in 0..3 {
-            let z = (lb.bias[i] - bias[i]) / lb.covariance[(i, i)].sqrt();
+        for (i, truth) in bias.iter().enumerate() {
+            let z = (lb.bias[i] - truth) / lb.covariance[(i, i)].sqrt();
             assert!(
                 z.abs() < 3.0,
-                "axis {i}: {} vs {} ({z:.2}σ)",
-                lb.bias[i],
-                bias[i]
+                "axis {i}: {} vs {truth} ({z:.2}σ)",
+                lb.bias[i]
             );
         }
         // The horizontal σ is the alignment allowance (g · 0.3°), not the prior.

@@ -575,14 +575,17 @@ pub fn print(r: &RunCalibration, out: &mut dyn Write) -> std::io::Result<()> {
 /// Of the calibrate options it uses `--site` (or `--lat/--lon/--height`), `--sigma` (the
 /// magnetometer's noise, nT), `--reference-sigma` (field minus IGRF, nT), `--format` and `-o`.
 pub fn run_from_args(args: &super::calibrate::Args) -> anyhow::Result<()> {
-    let mut process = ProcessArgs::default();
-    process.site = match (args.site, args.lat, args.lon, args.height) {
+    let site = match (args.site, args.lat, args.lon, args.height) {
         (Some(s), ..) => Some(s),
         (None, Some(lat), Some(lon), Some(h)) => Some(
             crate::runargs::parse_site(&format!("{lat},{lon},{h}")).map_err(anyhow::Error::msg)?,
         ),
         (None, None, None, None) => None,
         _ => bail!("give the site as --site LAT,LON,HEIGHT (or all of --lat, --lon, --height)"),
+    };
+    let mut process = ProcessArgs {
+        site,
+        ..ProcessArgs::default()
     };
     if let Some(s) = args.sigma {
         if !(s.is_finite() && s > 0.0) {
