@@ -26,3 +26,5 @@
 #![deny(missing_docs)]
 
 pub mod decode;
+#[cfg(feature = "mcap")]
+pub mod run;

@@ -1,0 +1,492 @@
+//! [`RunReader`]: streams a run in bounded memory, up to a truncation.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use base64::Engine as _;
+use serde::de::DeserializeOwned;
+
+use super::channel::{AttitudeKind, Device, TopicKind};
+use super::schema::{
+    AttitudeMessage, FrameTransform, ImuMessage, LocationFix, Log, LogLevel, MagMessage,
+    RawBytesJson,
+};
+use super::{GpsFix, RunError};
+
+const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+const READ_BUFFER_BYTES: usize = 1 << 16;
+
+/// One message of a run, decoded by topic.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub enum RunMessage {
+    /// Bytes read from a device.
+    Raw {
+        /// The device.
+        device: Device,
+        /// Host receive time of the read's last byte, ns since the Unix epoch.
+        log_time_ns: i64,
+        /// The bytes.
+        bytes: Vec<u8>,
+    },
+    /// Bytes sent to a device.
+    Tx {
+        /// The device.
+        device: Device,
+        /// Host time of the write, ns.
+        log_time_ns: i64,
+        /// The bytes.
+        bytes: Vec<u8>,
+    },
+    /// `/mag`.
+    Mag {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The sample.
+        msg: MagMessage,
+    },
+    /// `/imu`.
+    Imu {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The sample.
+        msg: ImuMessage,
+    },
+    /// `/gps/fix`.
+    Fix {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The fix's UTC time (or the log time), ns.
+        publish_time_ns: i64,
+        /// The fix.
+        fix: GpsFix,
+    },
+    /// `/gps/location`.
+    Location {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The Foxglove location.
+        location: LocationFix,
+    },
+    /// `/attitude/…`.
+    Attitude {
+        /// Which channel.
+        kind: AttitudeKind,
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The solution.
+        msg: AttitudeMessage,
+    },
+    /// `/tf`.
+    Transform {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The transform.
+        transform: FrameTransform,
+    },
+    /// `/log`.
+    Log {
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// Severity.
+        level: LogLevel,
+        /// Who logged it.
+        name: String,
+        /// The text.
+        message: String,
+    },
+    /// `/truth/<topic_suffix>`.
+    Truth {
+        /// The part after `/truth/`.
+        topic_suffix: String,
+        /// Log time, ns.
+        log_time_ns: i64,
+        /// The payload.
+        value: serde_json::Value,
+    },
+    /// A topic adsim does not know (kept, never an error).
+    Other {
+        /// Its topic.
+        topic: String,
+        /// Log time, ns.
+        log_time_ns: i64,
+    },
+}
+
+impl RunMessage {
+    /// The log time of any message, ns.
+    pub fn log_time_ns(&self) -> i64 {
+        match self {
+            RunMessage::Raw { log_time_ns, .. }
+            | RunMessage::Tx { log_time_ns, .. }
+            | RunMessage::Mag { log_time_ns, .. }
+            | RunMessage::Imu { log_time_ns, .. }
+            | RunMessage::Fix { log_time_ns, .. }
+            | RunMessage::Location { log_time_ns, .. }
+            | RunMessage::Attitude { log_time_ns, .. }
+            | RunMessage::Transform { log_time_ns, .. }
+            | RunMessage::Log { log_time_ns, .. }
+            | RunMessage::Truth { log_time_ns, .. }
+            | RunMessage::Other { log_time_ns, .. } => *log_time_ns,
+        }
+    }
+}
+
+/// A message as stored: topic, schema, times and payload bytes, not yet decoded.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RawMessage {
+    /// The topic.
+    pub topic: String,
+    /// The schema name, if the channel has one.
+    pub schema_name: Option<String>,
+    /// The message encoding (`json` for adsim's channels).
+    pub message_encoding: String,
+    /// Log time, ns since the Unix epoch.
+    pub log_time_ns: i64,
+    /// Publish time, ns since the Unix epoch.
+    pub publish_time_ns: i64,
+    /// The payload.
+    pub data: Vec<u8>,
+}
+
+impl RawMessage {
+    /// Decodes the payload by topic. Unknown topics give [`RunMessage::Other`].
+    pub fn decode(&self) -> Result<RunMessage, RunError> {
+        let kind = TopicKind::of(&self.topic);
+        let t = self.log_time_ns;
+        if kind != TopicKind::Other && self.message_encoding != "json" {
+            return Err(self.bad(format!(
+                "message encoding {:?}, expected \"json\"",
+                self.message_encoding
+            )));
+        }
+        Ok(match kind {
+            TopicKind::Raw(device) => RunMessage::Raw {
+                device,
+                log_time_ns: t,
+                bytes: self.bytes()?,
+            },
+            TopicKind::Tx(device) => RunMessage::Tx {
+                device,
+                log_time_ns: t,
+                bytes: self.bytes()?,
+            },
+            TopicKind::Mag => RunMessage::Mag {
+                log_time_ns: t,
+                msg: self.json()?,
+            },
+            TopicKind::Imu => RunMessage::Imu {
+                log_time_ns: t,
+                msg: self.json()?,
+            },
+            TopicKind::Fix => RunMessage::Fix {
+                log_time_ns: t,
+                publish_time_ns: self.publish_time_ns,
+                fix: self.json()?,
+            },
+            TopicKind::Location => RunMessage::Location {
+                log_time_ns: t,
+                location: self.json()?,
+            },
+            TopicKind::Attitude(kind) => RunMessage::Attitude {
+                kind,
+                log_time_ns: t,
+                msg: self.json()?,
+            },
+            TopicKind::Transform => RunMessage::Transform {
+                log_time_ns: t,
+                transform: self.json()?,
+            },
+            TopicKind::Log => {
+                let log: Log = self.json()?;
+                RunMessage::Log {
+                    log_time_ns: t,
+                    level: log.level,
+                    name: log.name,
+                    message: log.message,
+                }
+            }
+            TopicKind::Truth(topic_suffix) => RunMessage::Truth {
+                topic_suffix,
+                log_time_ns: t,
+                value: self.json()?,
+            },
+            TopicKind::Other => RunMessage::Other {
+                topic: self.topic.clone(),
+                log_time_ns: t,
+            },
+        })
+    }
+
+    /// The bytes of a `…/raw` or `…/tx` message.
+    pub fn bytes(&self) -> Result<Vec<u8>, RunError> {
+        let raw: RawBytesJson = self.json()?;
+        base64::engine::general_purpose::STANDARD
+            .decode(raw.data.as_bytes())
+            .map_err(|e| self.bad(format!("base64: {e}")))
+    }
+
+    fn json<T: DeserializeOwned>(&self) -> Result<T, RunError> {
+        serde_json::from_slice(&self.data).map_err(|e| self.bad(format!("JSON: {e}")))
+    }
+
+    fn bad(&self, reason: String) -> RunError {
+        RunError::BadMessage {
+            topic: self.topic.clone(),
+            log_time_ns: self.log_time_ns,
+            reason,
+        }
+    }
+}
+
+/// A metadata record of a run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RunMetadata {
+    /// Its name.
+    pub name: String,
+    /// Its entries.
+    pub entries: BTreeMap<String, String>,
+}
+
+/// An attachment of a run.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RunAttachment {
+    /// Its name (`cal.json`).
+    pub name: String,
+    /// Its media type.
+    pub media_type: String,
+    /// Its log time, ns.
+    pub log_time_ns: i64,
+    /// Its content.
+    pub data: Vec<u8>,
+}
+
+impl RunAttachment {
+    /// The content parsed as JSON.
+    pub fn json(&self) -> Result<serde_json::Value, RunError> {
+        serde_json::from_slice(&self.data).map_err(|e| RunError::BadMessage {
+            topic: format!("attachment {}", self.name),
+            log_time_ns: self.log_time_ns,
+            reason: format!("JSON: {e}"),
+        })
+    }
+}
+
+/// Counts the bytes pulled from the file, for progress and truncation reports.
+struct CountingReader<R> {
+    inner: R,
+    count: Arc<AtomicU64>,
+}
+
+impl<R: Read> Read for CountingReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.count.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
+
+/// Streams the messages of a run in file order (log-time order for adsim's own files), in
+/// memory bounded by the largest chunk. As an iterator it yields `Ok(message)` for each
+/// message and `Err(RunError::BadMessage)` for each payload that does not decode, then goes on;
+/// it ends at the end of the file or at the first point the file cannot be read past, which
+/// [`RunReader::truncated`] then describes.
+pub struct RunReader {
+    inner: mcap::io::MessageReader<CountingReader<BufReader<File>>>,
+    path: PathBuf,
+    file_len: u64,
+    bytes_read: Arc<AtomicU64>,
+    messages: u64,
+    truncated: Option<String>,
+    done: bool,
+}
+
+impl RunReader {
+    /// Opens a run; fails if the file cannot be opened or is not MCAP.
+    pub fn open(path: &Path) -> Result<RunReader, RunError> {
+        let io_err = |source| RunError::Io {
+            path: path.display().to_string(),
+            source,
+        };
+        let mut file = File::open(path).map_err(io_err)?;
+        let file_len = file.metadata().map_err(io_err)?.len();
+        let mut magic = [0u8; 8];
+        let mut got = 0;
+        while got < magic.len() {
+            match file.read(&mut magic[got..]).map_err(io_err)? {
+                0 => break,
+                n => got += n,
+            }
+        }
+        if &magic[..got] != MCAP_MAGIC {
+            return Err(RunError::NotMcap {
+                path: path.display().to_string(),
+            });
+        }
+        let file = File::open(path).map_err(io_err)?;
+        let bytes_read = Arc::new(AtomicU64::new(0));
+        let source = CountingReader {
+            inner: BufReader::with_capacity(READ_BUFFER_BYTES, file),
+            count: Arc::clone(&bytes_read),
+        };
+        Ok(RunReader {
+            inner: mcap::io::MessageReader::new(source),
+            path: path.to_path_buf(),
+            file_len,
+            bytes_read,
+            messages: 0,
+            truncated: None,
+            done: false,
+        })
+    }
+
+    /// The next message as stored, without decoding its payload. `None` at the end (see
+    /// [`RunReader::truncated`]); an error only for a time that does not fit an `i64`.
+    pub fn next_raw(&mut self) -> Option<Result<RawMessage, RunError>> {
+        if self.done {
+            return None;
+        }
+        match self.inner.next() {
+            None => {
+                self.done = true;
+                None
+            }
+            Some(Err(err)) => {
+                self.done = true;
+                self.truncated = Some(format!(
+                    "{}: stopped after {} messages, near byte {} of {}: {err}",
+                    self.path.display(),
+                    self.messages,
+                    self.bytes_read().min(self.file_len),
+                    self.file_len
+                ));
+                None
+            }
+            Some(Ok(m)) => {
+                self.messages += 1;
+                let topic = m.channel.topic.clone();
+                let times = (i64::try_from(m.log_time), i64::try_from(m.publish_time));
+                let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
+                    return Some(Err(RunError::BadMessage {
+                        topic,
+                        log_time_ns: i64::MAX,
+                        reason: format!("time {} ns does not fit an i64", m.log_time),
+                    }));
+                };
+                Some(Ok(RawMessage {
+                    topic,
+                    schema_name: m.channel.schema.as_ref().map(|s| s.name.clone()),
+                    message_encoding: m.channel.message_encoding.clone(),
+                    log_time_ns,
+                    publish_time_ns,
+                    data: m.data.into_owned(),
+                }))
+            }
+        }
+    }
+
+    /// After the iteration: how it ended, if not at a clean end of file (a cut, a killed
+    /// writer, a corrupt record). `None` while reading or after a clean end.
+    pub fn truncated(&self) -> Option<String> {
+        self.truncated.clone()
+    }
+
+    /// Messages read so far.
+    pub fn messages_read(&self) -> u64 {
+        self.messages
+    }
+
+    /// Bytes of the file read so far (for progress).
+    pub fn bytes_read(&self) -> u64 {
+        self.bytes_read.load(Ordering::Relaxed)
+    }
+
+    /// The file's size in bytes.
+    pub fn file_len(&self) -> u64 {
+        self.file_len
+    }
+
+    /// The metadata records of a run, in file order (up to a truncation).
+    pub fn metadata(path: &Path) -> Result<Vec<RunMetadata>, RunError> {
+        let mut out = Vec::new();
+        scan_records(path, |record| {
+            if let mcap::records::Record::Metadata(m) = record {
+                out.push(RunMetadata {
+                    name: m.name,
+                    entries: m.metadata,
+                });
+            }
+        })?;
+        Ok(out)
+    }
+
+    /// The attachments of a run, in file order (up to a truncation).
+    pub fn attachments(path: &Path) -> Result<Vec<RunAttachment>, RunError> {
+        let mut out = Vec::new();
+        scan_records(path, |record| {
+            if let mcap::records::Record::Attachment { header, data, .. } = record {
+                out.push(RunAttachment {
+                    name: header.name,
+                    media_type: header.media_type,
+                    log_time_ns: i64::try_from(header.log_time).unwrap_or(i64::MAX),
+                    data: data.into_owned(),
+                });
+            }
+        })?;
+        Ok(out)
+    }
+}
+
+impl Iterator for RunReader {
+    type Item = Result<RunMessage, RunError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        Some(self.next_raw()?.and_then(|raw| raw.decode()))
+    }
+}
+
+/// Walks the top-level records of a file (chunks are skipped, not decompressed), up to the end
+/// or the first unreadable point.
+fn scan_records(
+    path: &Path,
+    mut each: impl FnMut(mcap::records::Record<'_>),
+) -> Result<(), RunError> {
+    let io_err = |source| RunError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut file = BufReader::with_capacity(READ_BUFFER_BYTES, File::open(path).map_err(io_err)?);
+    let options = mcap::sans_io::LinearReaderOptions::default().with_emit_chunks(true);
+    let mut reader = mcap::sans_io::LinearReader::new_with_options(options);
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
+                let n = loop {
+                    match file.read(reader.insert(need)) {
+                        Ok(n) => break n,
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => return Err(io_err(e)),
+                    }
+                };
+                reader.notify_read(n);
+            }
+            Ok(mcap::sans_io::LinearReadEvent::Record { data, opcode }) => {
+                let wanted = opcode == mcap::records::op::METADATA
+                    || opcode == mcap::records::op::ATTACHMENT;
+                if !wanted {
+                    continue;
+                }
+                if let Ok(record) = mcap::parse_record(opcode, data) {
+                    each(record);
+                }
+            }
+            // A cut file: what was read is what there is.
+            Err(_) => break,
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,261 @@
+//! [`regenerate_decoded`]: re-decodes a run's raw channels with the current decoders.
+//!
+//! The output run holds the input's raw and tx channels, truth, `/log` (less the old decode
+//! errors, which are regenerated), metadata and attachments, and freshly decoded `/mag`, `/imu`,
+//! `/gps/fix` and `/gps/location`. Attitude and `/tf` are not copied: they depend on the decoded
+//! channels and are recomputed by the attitude pipeline.
+
+use std::path::Path;
+
+use super::channel::Device;
+use super::schema::{ImuMessage, LogLevel, MagMessage};
+use super::{GpsFix, RunError, RunMessage, RunReader, RunWriter};
+use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
+
+/// What a raw decoder makes of the bytes.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Decoded {
+    /// A magnetometer sample, written to `/mag`.
+    Mag(MagMessage),
+    /// An IMU sample, written to `/imu`.
+    Imu(ImuMessage),
+    /// A GPS fix, written to `/gps/fix` and `/gps/location`.
+    Fix {
+        /// The fix's UTC time, ns (`None`: the log time is used).
+        publish_time_ns: Option<i64>,
+        /// The fix.
+        fix: GpsFix,
+    },
+    /// Bytes dropped, written to `/log` as a decode warning.
+    Error {
+        /// The shared kind.
+        kind: DecodeErrorKind,
+        /// The protocol's description.
+        detail: String,
+    },
+}
+
+/// A decoder that turns one device's raw byte chunks into run messages.
+pub trait RawDecoder {
+    /// The device whose `…/raw` channel it reads.
+    fn device(&self) -> Device;
+    /// Decodes one chunk (one raw message), appending what completes to `out`.
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>);
+}
+
+/// A [`RawDecoder`] from a protocol [`Decoder`] and a function from its frames to messages
+/// (`None`: a frame that makes no message, e.g. a GPS sentence inside an epoch).
+pub struct FrameDecoder<D, F> {
+    device: Device,
+    decoder: D,
+    convert: F,
+}
+
+impl<D, F> FrameDecoder<D, F>
+where
+    D: Decoder,
+    F: FnMut(D::Frame) -> Option<Decoded>,
+{
+    /// Wraps `decoder` for `device`.
+    pub fn new(device: Device, decoder: D, convert: F) -> Self {
+        FrameDecoder {
+            device,
+            decoder,
+            convert,
+        }
+    }
+
+    /// The wrapped decoder (its statistics).
+    pub fn decoder(&self) -> &D {
+        &self.decoder
+    }
+}
+
+impl<D, F> RawDecoder for FrameDecoder<D, F>
+where
+    D: Decoder,
+    F: FnMut(D::Frame) -> Option<Decoded>,
+{
+    fn device(&self) -> Device {
+        self.device
+    }
+
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>) {
+        for item in self.decoder.feed(bytes) {
+            match item {
+                Ok(frame) => {
+                    if let Some(d) = (self.convert)(frame) {
+                        out.push(d);
+                    }
+                }
+                Err(e) => out.push(Decoded::Error {
+                    kind: e.kind(),
+                    detail: e.to_string(),
+                }),
+            }
+        }
+    }
+}
+
+/// Options of [`regenerate_decoded`].
+#[derive(Clone, Debug, Default)]
+#[non_exhaustive]
+pub struct RegenerateOptions {}
+
+/// What [`regenerate_decoded`] did.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct RegenerateSummary {
+    /// Raw and tx messages copied.
+    pub raw_messages: u64,
+    /// Decoded messages written (`/mag`, `/imu`, `/gps/fix`).
+    pub decoded_messages: u64,
+    /// Decode errors written to `/log`.
+    pub decode_errors: u64,
+    /// Messages copied unchanged (truth, other `/log` entries).
+    pub copied_messages: u64,
+    /// Messages dropped (old decoded channels, attitude, `/tf`, unknown topics).
+    pub dropped_messages: u64,
+    /// Bad messages of the input, skipped.
+    pub bad_messages: u64,
+    /// How the input ended, if it was cut.
+    pub truncated: Option<String>,
+}
+
+/// Re-decodes the raw channels of `input` with adsim's device decoders into a new run at
+/// `output`.
+///
+/// The device decoders (HMR2300, IMU400, Z-12) are wired here as they land on main; until then
+/// use [`regenerate_decoded_with`] and your own [`RawDecoder`]s.
+pub fn regenerate_decoded(
+    input: &Path,
+    output: &Path,
+    options: RegenerateOptions,
+) -> Result<RegenerateSummary, RunError> {
+    let RegenerateOptions {} = options;
+    let mut decoders: Vec<Box<dyn RawDecoder>> = Vec::new();
+    regenerate_decoded_with(input, output, &mut decoders)
+}
+
+/// [`regenerate_decoded`] with the given decoders (one per device; a device without a decoder
+/// keeps its raw channel only).
+pub fn regenerate_decoded_with(
+    input: &Path,
+    output: &Path,
+    decoders: &mut [Box<dyn RawDecoder>],
+) -> Result<RegenerateSummary, RunError> {
+    let mut summary = RegenerateSummary::default();
+    let metadata = RunReader::metadata(input)?;
+    let attachments = RunReader::attachments(input)?;
+    let mut reader = RunReader::open(input)?;
+    let mut writer = RunWriter::create(output)?;
+    for m in &metadata {
+        writer.put_metadata(&m.name, &m.entries)?;
+    }
+    for a in &attachments {
+        match a.json() {
+            Ok(value) => writer.attach_json(&a.name, a.log_time_ns, &value)?,
+            Err(_) => summary.dropped_messages += 1,
+        }
+    }
+    let mut decoded = Vec::new();
+    let mut noted = false;
+    while let Some(item) = reader.next_raw() {
+        let raw = match item {
+            Ok(raw) => raw,
+            Err(_) => {
+                summary.bad_messages += 1;
+                continue;
+            }
+        };
+        let message = match raw.decode() {
+            Ok(m) => m,
+            Err(_) => {
+                summary.bad_messages += 1;
+                continue;
+            }
+        };
+        if !noted {
+            noted = true;
+            let note = format!(
+                "decoded channels regenerated from the raw channels of {}",
+                input.display()
+            );
+            writer.write_log(message.log_time_ns(), LogLevel::Info, "regenerate", &note)?;
+        }
+        match message {
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
+                writer.write_raw(device, log_time_ns, &bytes)?;
+                summary.raw_messages += 1;
+                let Some(dec) = decoders.iter_mut().find(|d| d.device() == device) else {
+                    continue;
+                };
+                decoded.clear();
+                dec.decode(&bytes, &mut decoded);
+                for d in decoded.drain(..) {
+                    write_decoded(&mut writer, device, log_time_ns, d, &mut summary)?;
+                }
+            }
+            RunMessage::Tx {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
+                writer.write_tx(device, log_time_ns, &bytes)?;
+                summary.raw_messages += 1;
+            }
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => {
+                writer.write_truth_json(&topic_suffix, log_time_ns, &value)?;
+                summary.copied_messages += 1;
+            }
+            RunMessage::Log {
+                log_time_ns,
+                level,
+                name,
+                message,
+            } => {
+                if Device::ALL.iter().any(|d| d.decode_log_name() == name) {
+                    summary.dropped_messages += 1;
+                } else {
+                    writer.write_log(log_time_ns, level, &name, &message)?;
+                    summary.copied_messages += 1;
+                }
+            }
+            _ => summary.dropped_messages += 1,
+        }
+    }
+    summary.truncated = reader.truncated();
+    writer.finish()?;
+    Ok(summary)
+}
+
+fn write_decoded(
+    writer: &mut RunWriter,
+    device: Device,
+    log_time_ns: i64,
+    d: Decoded,
+    summary: &mut RegenerateSummary,
+) -> Result<(), RunError> {
+    match d {
+        Decoded::Mag(m) => writer.write_mag(log_time_ns, &m)?,
+        Decoded::Imu(m) => writer.write_imu(log_time_ns, &m)?,
+        Decoded::Fix {
+            publish_time_ns,
+            fix,
+        } => writer.write_fix(log_time_ns, publish_time_ns.unwrap_or(log_time_ns), &fix)?,
+        Decoded::Error { kind, detail } => {
+            writer.write_decode_error(device, log_time_ns, kind, &detail)?;
+            summary.decode_errors += 1;
+            return Ok(());
+        }
+    }
+    summary.decoded_messages += 1;
+    Ok(())
+}

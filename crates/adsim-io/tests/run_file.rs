@@ -1,0 +1,444 @@
+//! The MCAP run file: round trip of every channel, truncation, the crash-loss bound, streaming.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use adsim_io::run::schema::{FrameTransform, Quaternion};
+use adsim_io::run::{
+    AttitudeFlags, AttitudeKind, AttitudeMessage, Device, FLUSH_INTERVAL_NS, GpsFix, ImuMessage,
+    LogLevel, MagMessage, RunError, RunMessage, RunReader, RunWriter,
+};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// 2026-12-12T00:00:00Z, a plausible run start.
+const T0_NS: i64 = 1_765_497_600_000_000_000;
+const MS: i64 = 1_000_000;
+
+fn dir(name: &str) -> PathBuf {
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("run_file").join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn mag(i: i64) -> MagMessage {
+    let c = (i % 30_000) as i16;
+    MagMessage {
+        field_nt: [f64::from(c) * 100.0 / 15.0, -2.5e3, 1.0e4 + i as f64],
+        counts: [c, -375, 1500],
+        saturated: i % 7 == 0,
+    }
+}
+
+fn imu(i: i64) -> ImuMessage {
+    ImuMessage {
+        rate_rps: [1e-3 * i as f64, -0.02, 0.5],
+        specific_force_mps2: [0.1, -0.2, -9.79],
+        temperature_c: if i % 5 == 0 { f64::NAN } else { 24.5 },
+        counter: (i % 65_536) as u16,
+    }
+}
+
+fn fix(i: i64, with_dops: bool) -> GpsFix {
+    GpsFix {
+        time_unix_ns: Some(T0_NS + i * 1_000 * MS),
+        lat_deg: -23.20844975,
+        lon_deg: -45.86138141,
+        height_m: 609.222,
+        pdop: with_dops.then_some(2.5),
+        hdop: with_dops.then_some(1.4),
+        vdop: with_dops.then_some(2.0),
+        satellites: Some(7),
+        velocity_ned_mps: with_dops.then_some([0.3, -0.1, 0.01]),
+        usable: with_dops,
+    }
+}
+
+fn attitude(i: i64) -> AttitudeMessage {
+    let a = 0.01 * i as f64;
+    let (s, c) = (a / 2.0).sin_cos();
+    AttitudeMessage {
+        quaternion_wxyz: [c, 0.0, 0.0, s],
+        roll_deg: 0.5,
+        pitch_deg: -1.0,
+        heading_deg: a.to_degrees(),
+        roll_std_deg: 0.1,
+        pitch_std_deg: 0.1,
+        heading_std_deg: 0.8,
+        covariance_rad2: [3e-6, 0.0, 0.0, 0.0, 3e-6, 0.0, 0.0, 0.0, 2e-4],
+        loss: 1e-4,
+        flags: AttitudeFlags {
+            no_fix: i == 0,
+            ..AttitudeFlags::default()
+        },
+    }
+}
+
+/// Messages equal, NaN counting as equal to NaN.
+fn same(a: &RunMessage, b: &RunMessage) -> bool {
+    format!("{a:?}") == format!("{b:?}")
+}
+
+/// Writes one of every channel, `n` rounds 20 ms apart, and returns what a reader must yield
+/// (besides `/tf` and `/gps/location`, which the writer derives).
+fn write_every_channel(path: &Path, n: i64) -> Vec<RunMessage> {
+    let mut w = RunWriter::create(path).unwrap();
+    let mut expected = Vec::new();
+    let mut meta = BTreeMap::new();
+    meta.insert("port".to_string(), "/dev/ttyUSB0".to_string());
+    meta.insert("baud".to_string(), "19200".to_string());
+    w.put_metadata("device.mag", &meta).unwrap();
+    w.attach_json("cal.json", T0_NS, &serde_json::json!({"version": 1}))
+        .unwrap();
+    for i in 0..n {
+        let t = T0_NS + i * 20 * MS;
+        for (k, d) in Device::ALL.into_iter().enumerate() {
+            // Every byte value, in reads of varying length, including the empty read.
+            let bytes: Vec<u8> = (0..(i as usize * 7 + k) % 300).map(|b| b as u8).collect();
+            w.write_raw(d, t, &bytes).unwrap();
+            expected.push(RunMessage::Raw {
+                device: d,
+                log_time_ns: t,
+                bytes: bytes.clone(),
+            });
+            w.write_tx(d, t, &bytes[..bytes.len().min(5)]).unwrap();
+            expected.push(RunMessage::Tx {
+                device: d,
+                log_time_ns: t,
+                bytes: bytes[..bytes.len().min(5)].to_vec(),
+            });
+        }
+        w.write_mag(t, &mag(i)).unwrap();
+        expected.push(RunMessage::Mag {
+            log_time_ns: t,
+            msg: mag(i),
+        });
+        w.write_imu(t, &imu(i)).unwrap();
+        expected.push(RunMessage::Imu {
+            log_time_ns: t,
+            msg: imu(i),
+        });
+        let f = fix(i, i % 2 == 0);
+        let publish = f.time_unix_ns.unwrap();
+        w.write_fix(t, publish, &f).unwrap();
+        expected.push(RunMessage::Fix {
+            log_time_ns: t,
+            publish_time_ns: publish,
+            fix: f,
+        });
+        for kind in [AttitudeKind::Uncalibrated, AttitudeKind::Calibrated] {
+            w.write_attitude(kind, t, &attitude(i)).unwrap();
+            expected.push(RunMessage::Attitude {
+                kind,
+                log_time_ns: t,
+                msg: attitude(i),
+            });
+        }
+        w.write_log(t, LogLevel::Warning, "decode/mag", "checksum: bad frame")
+            .unwrap();
+        expected.push(RunMessage::Log {
+            log_time_ns: t,
+            level: LogLevel::Warning,
+            name: "decode/mag".into(),
+            message: "checksum: bad frame".into(),
+        });
+        let v = serde_json::json!({"quaternion_wxyz": [1.0, 0.0, 0.0, 0.0], "i": i});
+        w.write_truth_json("attitude", t, &v).unwrap();
+        expected.push(RunMessage::Truth {
+            topic_suffix: "attitude".into(),
+            log_time_ns: t,
+            value: v,
+        });
+    }
+    w.finish().unwrap();
+    expected
+}
+
+#[test]
+fn every_channel_round_trips() {
+    let path = dir("round_trip").join("run.mcap");
+    let expected = write_every_channel(&path, 120);
+    let mut reader = RunReader::open(&path).unwrap();
+    let mut got = Vec::new();
+    let mut transforms = Vec::new();
+    let mut locations = Vec::new();
+    for m in reader.by_ref() {
+        match m.unwrap() {
+            RunMessage::Transform {
+                log_time_ns,
+                transform,
+            } => transforms.push((log_time_ns, transform)),
+            RunMessage::Location {
+                log_time_ns,
+                location,
+            } => locations.push((log_time_ns, location)),
+            other => got.push(other),
+        }
+    }
+    assert_eq!(reader.truncated(), None);
+    assert_eq!(got.len(), expected.len());
+    for (g, e) in got.iter().zip(&expected) {
+        assert!(same(g, e), "got {g:?}\nexpected {e:?}");
+    }
+
+    // One ned → body per calibrated attitude, rotation = q in x, y, z, w order.
+    let body: Vec<&FrameTransform> = transforms
+        .iter()
+        .map(|(_, t)| t)
+        .filter(|t| t.parent_frame_id == "ned" && t.child_frame_id == "body")
+        .collect();
+    assert_eq!(body.len(), 120);
+    let q = attitude(37).quaternion_wxyz;
+    assert_eq!(body[37].rotation, Quaternion::from_wxyz(q));
+    assert_eq!(body[37].rotation.w, q[0]);
+    // The static world → ned: at the start and about once a second (120 × 20 ms = 2.4 s).
+    let statics: Vec<i64> = transforms
+        .iter()
+        .filter(|(_, t)| t.parent_frame_id == "world" && t.child_frame_id == "ned")
+        .map(|(t, _)| *t)
+        .collect();
+    assert_eq!(statics.first(), Some(&T0_NS));
+    assert_eq!(statics.len(), 3, "{statics:?}");
+    // world is z-up (ENU): NED's north is world y, east is world x, down is world −z.
+    let r = transforms
+        .iter()
+        .find(|(_, t)| t.parent_frame_id == "world")
+        .unwrap()
+        .1
+        .rotation;
+    let rotate = |v: [f64; 3]| {
+        let (qv, w) = ([r.x, r.y, r.z], r.w);
+        let cross = |a: [f64; 3], b: [f64; 3]| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
+        let t = cross(qv, v).map(|x| 2.0 * x);
+        let c = cross(qv, t);
+        [0, 1, 2].map(|i| v[i] + w * t[i] + c[i])
+    };
+    let close = |a: [f64; 3], b: [f64; 3]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-12);
+    assert!(close(rotate([1.0, 0.0, 0.0]), [0.0, 1.0, 0.0]));
+    assert!(close(rotate([0.0, 1.0, 0.0]), [1.0, 0.0, 0.0]));
+    assert!(close(rotate([0.0, 0.0, 1.0]), [0.0, 0.0, -1.0]));
+
+    // /gps/location: one per fix, 9 covariance entries, DOP-based where DOPs are known.
+    assert_eq!(locations.len(), 120);
+    let (_, with) = &locations[0];
+    assert_eq!(with.position_covariance_type, 1);
+    assert!(with.position_covariance[8] > 0.0);
+    assert_eq!(with.timestamp.to_unix_ns(), T0_NS);
+    let v = with.velocity.unwrap();
+    assert_eq!((v.x, v.y, v.z), (-0.1, 0.3, -0.01), "ENU from NED");
+    assert_eq!(locations[1].1.position_covariance_type, 0);
+
+    let meta = RunReader::metadata(&path).unwrap();
+    assert_eq!(meta.len(), 1);
+    assert_eq!(meta[0].name, "device.mag");
+    assert_eq!(meta[0].entries["baud"], "19200");
+    let att = RunReader::attachments(&path).unwrap();
+    assert_eq!(att.len(), 1);
+    assert_eq!(att[0].name, "cal.json");
+    assert_eq!(att[0].json().unwrap()["version"], 1);
+}
+
+/// Writes a foreign channel and a bad payload with the `mcap` crate itself.
+#[test]
+fn unknown_topics_are_other_and_bad_json_is_an_item() {
+    let path = dir("foreign").join("run.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+        let mut w = mcap::Writer::new(file).unwrap();
+        let s = w.add_schema("adsim.Imu", "jsonschema", b"{}").unwrap();
+        let imu_ch = w.add_channel(s, "/imu", "json", &BTreeMap::new()).unwrap();
+        let cam = w.add_channel(0, "/camera", "raw", &BTreeMap::new()).unwrap();
+        let put = |w: &mut mcap::Writer<_>, ch, t: i64, data: &[u8]| {
+            let h = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: 0,
+                log_time: t as u64,
+                publish_time: t as u64,
+            };
+            w.write_to_known_channel(&h, data).unwrap();
+        };
+        put(&mut w, cam, T0_NS, b"\x00\x01");
+        put(&mut w, imu_ch, T0_NS + 1, b"{not json");
+        let good = serde_json::to_vec(&imu(3)).unwrap();
+        put(&mut w, imu_ch, T0_NS + 2, &good);
+        w.finish().unwrap();
+    }
+    let mut reader = RunReader::open(&path).unwrap();
+    let items: Vec<_> = reader.by_ref().collect();
+    assert_eq!(items.len(), 3);
+    assert!(matches!(&items[0], Ok(RunMessage::Other { topic, log_time_ns }) if topic == "/camera" && *log_time_ns == T0_NS));
+    match &items[1] {
+        Err(RunError::BadMessage {
+            topic, log_time_ns, ..
+        }) => {
+            assert_eq!(topic, "/imu");
+            assert_eq!(*log_time_ns, T0_NS + 1);
+        }
+        other => panic!("{other:?}"),
+    }
+    let msg = items[1].as_ref().unwrap_err().to_string();
+    assert!(msg.contains("/imu") && msg.contains(&(T0_NS + 1).to_string()), "{msg}");
+    assert!(matches!(&items[2], Ok(RunMessage::Imu { msg, .. }) if msg.counter == 3));
+    assert_eq!(reader.truncated(), None);
+}
+
+#[test]
+fn not_an_mcap_file_is_an_error() {
+    let d = dir("not_mcap");
+    for (name, content) in [("empty.mcap", &b""[..]), ("text.mcap", b"hello world, not mcap")] {
+        let p = d.join(name);
+        std::fs::write(&p, content).unwrap();
+        let err = RunReader::open(&p).err().expect("must fail");
+        assert!(matches!(err, RunError::NotMcap { .. }), "{err}");
+    }
+    let err = RunReader::open(&d.join("missing.mcap")).err().unwrap();
+    assert!(err.to_string().contains("missing.mcap"), "{err}");
+}
+
+fn read_all(path: &Path) -> (Vec<RunMessage>, Option<String>) {
+    let mut reader = RunReader::open(path).unwrap();
+    let got: Vec<RunMessage> = reader.by_ref().map(|m| m.unwrap()).collect();
+    (got, reader.truncated())
+}
+
+#[test]
+fn a_cut_file_reads_up_to_the_cut_and_says_so() {
+    let d = dir("truncated");
+    let path = d.join("full.mcap");
+    write_every_channel(&path, 400);
+    let bytes = std::fs::read(&path).unwrap();
+    let (full, end) = read_all(&path);
+    assert_eq!(end, None);
+    let mut rng = StdRng::seed_from_u64(5);
+    let mut longest = 0;
+    for k in 0..25 {
+        let cut = rng.random_range(8..bytes.len() - 1);
+        let p = d.join(format!("cut{k}.mcap"));
+        std::fs::write(&p, &bytes[..cut]).unwrap();
+        let (got, truncated) = read_all(&p);
+        let why = truncated.unwrap_or_else(|| panic!("cut at {cut} not reported"));
+        assert!(why.contains("stopped after"), "{why}");
+        assert!(got.len() <= full.len());
+        for (g, e) in got.iter().zip(&full) {
+            assert!(same(g, e), "cut at {cut}: {g:?} vs {e:?}");
+        }
+        // Flushes every second of log time: at most about one second (50 rounds) plus one
+        // chunk's worth can be lost before the cut.
+        if cut > bytes.len() * 3 / 4 {
+            longest = longest.max(got.len());
+        }
+        let meta = RunReader::metadata(&p).unwrap();
+        assert!(meta.len() <= 1);
+    }
+    assert!(longest > full.len() / 2, "{longest} of {}", full.len());
+}
+
+#[test]
+fn a_killed_writer_loses_at_most_about_a_second() {
+    let d = dir("killed");
+    let path = d.join("live.mcap");
+    let mut w = RunWriter::create(&path).unwrap();
+    let mut checked = 0;
+    // 100 Hz for 10 s of log time, written as fast as possible (so the wall clock never
+    // triggers a flush: the log-time rule alone must keep the promise).
+    for i in 0..1000 {
+        let t = T0_NS + i * 10 * MS;
+        w.write_imu(t, &imu(i)).unwrap();
+        if i % 97 == 50 {
+            // What a SIGKILL now would leave: the bytes in the file, no summary.
+            let snapshot = d.join(format!("snap{i}.mcap"));
+            std::fs::copy(&path, &snapshot).unwrap();
+            let (got, truncated) = read_all(&snapshot);
+            assert!(truncated.is_some(), "a file without its summary is cut");
+            let times: Vec<i64> = got
+                .iter()
+                .filter(|m| matches!(m, RunMessage::Imu { .. }))
+                .map(RunMessage::log_time_ns)
+                .collect();
+            let expected: Vec<i64> = (0..=i)
+                .map(|j| T0_NS + j * 10 * MS)
+                .filter(|&tj| tj <= t - FLUSH_INTERVAL_NS)
+                .collect();
+            assert!(
+                times.len() >= expected.len() && times[..expected.len()] == expected[..],
+                "after {i}: {} readable, {} expected",
+                times.len(),
+                expected.len()
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked >= 10);
+    w.finish().unwrap();
+    let (got, truncated) = read_all(&path);
+    let imus = got.iter().filter(|m| matches!(m, RunMessage::Imu { .. })).count();
+    assert_eq!((imus, truncated), (1000, None));
+}
+
+#[test]
+fn reading_streams_a_large_run() {
+    let path = dir("large").join("large.mcap");
+    let mut w = RunWriter::create(&path).unwrap();
+    let n = 200_000;
+    let mut rng = StdRng::seed_from_u64(1);
+    for i in 0..n {
+        let t = T0_NS + i * 5 * MS;
+        // Random bytes do not compress: the file is as large as the data.
+        let bytes: Vec<u8> = (0..28).map(|_| rng.random()).collect();
+        w.write_raw(Device::Mag, t, &bytes).unwrap();
+    }
+    w.finish().unwrap();
+    let mut reader = RunReader::open(&path).unwrap();
+    let first = reader.next().unwrap().unwrap();
+    assert_eq!(first.log_time_ns(), T0_NS);
+    // After the first message only the first chunk or so has been pulled from the file.
+    assert!(
+        reader.bytes_read() * 20 < reader.file_len(),
+        "{} of {} bytes read for one message",
+        reader.bytes_read(),
+        reader.file_len()
+    );
+    let mut count = 1;
+    let mut last = T0_NS;
+    for m in reader.by_ref() {
+        let m = m.unwrap();
+        assert!(m.log_time_ns() >= last);
+        last = m.log_time_ns();
+        count += 1;
+    }
+    // + the static transforms, one per second of log time.
+    assert_eq!(count, n + n * 5 / 1000);
+    assert_eq!(reader.truncated(), None);
+}
+
+#[test]
+fn bad_inputs_to_the_writer_are_errors() {
+    let path = dir("writer_errors").join("run.mcap");
+    let mut w = RunWriter::create(&path).unwrap();
+    assert!(matches!(
+        w.write_imu(-1, &imu(0)),
+        Err(RunError::NegativeTime { t_ns: -1 })
+    ));
+    for bad in ["", "/x", "x/", "a//b"] {
+        assert!(
+            matches!(
+                w.write_truth_json(bad, T0_NS, &serde_json::json!({})),
+                Err(RunError::BadTopic { .. })
+            ),
+            "{bad:?}"
+        );
+    }
+    w.finish().unwrap();
+    let err = RunWriter::create(Path::new("/nonexistent-dir/x.mcap"))
+        .err()
+        .unwrap();
+    assert!(err.to_string().contains("/nonexistent-dir/x.mcap"), "{err}");
+}
