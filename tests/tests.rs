@@ -5,3 +5,6 @@ mod util;
 
 // The command line itself: usage errors, version.
 mod cli;
+
+// `adsim info` / `adsim export` on run files.
+mod run_info;

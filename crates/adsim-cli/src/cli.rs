@@ -17,6 +17,10 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// What a run holds: channels, rates, duration, gaps, decode errors, truncation.
+    Info(cmd::info::Args),
+    /// One channel of a run as CSV or JSON lines.
+    Export(cmd::export::Args),
     #[doc(hidden)]
     #[command(hide = true)]
     Version(cmd::version::Args),

@@ -4,7 +4,9 @@
 //! first; adsim's boundary order is `(w, x, y, z)`: convert with [`quat_to_wxyz`] and
 //! [`quat_from_wxyz`], nowhere else.
 
-pub use nalgebra::{Matrix3, Matrix4, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3, Vector4};
+pub use nalgebra::{
+    Matrix3, Matrix4, Quaternion, SMatrix, SVector, UnitQuaternion, Vector3, Vector4,
+};
 
 /// `(w, x, y, z)` of a unit quaternion.
 #[inline]

@@ -17,7 +17,9 @@ const T0_NS: i64 = 1_765_497_600_000_000_000;
 const MS: i64 = 1_000_000;
 
 fn dir(name: &str) -> PathBuf {
-    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("run_file").join(name);
+    let d = PathBuf::from(env!("CARGO_TARGET_TMPDIR"))
+        .join("run_file")
+        .join(name);
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
@@ -255,7 +257,9 @@ fn unknown_topics_are_other_and_bad_json_is_an_item() {
         let mut w = mcap::Writer::new(file).unwrap();
         let s = w.add_schema("adsim.Imu", "jsonschema", b"{}").unwrap();
         let imu_ch = w.add_channel(s, "/imu", "json", &BTreeMap::new()).unwrap();
-        let cam = w.add_channel(0, "/camera", "raw", &BTreeMap::new()).unwrap();
+        let cam = w
+            .add_channel(0, "/camera", "raw", &BTreeMap::new())
+            .unwrap();
         let put = |w: &mut mcap::Writer<_>, ch, t: i64, data: &[u8]| {
             let h = mcap::records::MessageHeader {
                 channel_id: ch,
@@ -274,7 +278,9 @@ fn unknown_topics_are_other_and_bad_json_is_an_item() {
     let mut reader = RunReader::open(&path).unwrap();
     let items: Vec<_> = reader.by_ref().collect();
     assert_eq!(items.len(), 3);
-    assert!(matches!(&items[0], Ok(RunMessage::Other { topic, log_time_ns }) if topic == "/camera" && *log_time_ns == T0_NS));
+    assert!(
+        matches!(&items[0], Ok(RunMessage::Other { topic, log_time_ns }) if topic == "/camera" && *log_time_ns == T0_NS)
+    );
     match &items[1] {
         Err(RunError::BadMessage {
             topic, log_time_ns, ..
@@ -285,7 +291,10 @@ fn unknown_topics_are_other_and_bad_json_is_an_item() {
         other => panic!("{other:?}"),
     }
     let msg = items[1].as_ref().unwrap_err().to_string();
-    assert!(msg.contains("/imu") && msg.contains(&(T0_NS + 1).to_string()), "{msg}");
+    assert!(
+        msg.contains("/imu") && msg.contains(&(T0_NS + 1).to_string()),
+        "{msg}"
+    );
     assert!(matches!(&items[2], Ok(RunMessage::Imu { msg, .. }) if msg.counter == 3));
     assert_eq!(reader.truncated(), None);
 }
@@ -293,7 +302,10 @@ fn unknown_topics_are_other_and_bad_json_is_an_item() {
 #[test]
 fn not_an_mcap_file_is_an_error() {
     let d = dir("not_mcap");
-    for (name, content) in [("empty.mcap", &b""[..]), ("text.mcap", b"hello world, not mcap")] {
+    for (name, content) in [
+        ("empty.mcap", &b""[..]),
+        ("text.mcap", b"hello world, not mcap"),
+    ] {
         let p = d.join(name);
         std::fs::write(&p, content).unwrap();
         let err = RunReader::open(&p).err().expect("must fail");
@@ -379,7 +391,10 @@ fn a_killed_writer_loses_at_most_about_a_second() {
     assert!(checked >= 10);
     w.finish().unwrap();
     let (got, truncated) = read_all(&path);
-    let imus = got.iter().filter(|m| matches!(m, RunMessage::Imu { .. })).count();
+    let imus = got
+        .iter()
+        .filter(|m| matches!(m, RunMessage::Imu { .. }))
+        .count();
     assert_eq!((imus, truncated), (1000, None));
 }
 

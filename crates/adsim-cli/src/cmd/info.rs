@@ -1,0 +1,244 @@
+//! `adsim info run.mcap`: what a run holds — channels with message counts and rates, duration,
+//! gaps, decode errors (from `/log`) and whether the file was cut.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::PathBuf;
+
+use adsim_io::run::{RawMessage, RunMessage, RunReader, topic};
+use anyhow::Context;
+
+use crate::output::Progress;
+
+/// Arguments of `adsim info`.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// The run file (.mcap).
+    pub run: PathBuf,
+    /// Print the report as one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Gaps listed per channel (the largest first).
+    #[arg(long, default_value_t = 5)]
+    pub max_gaps: usize,
+}
+
+/// A gap is a spacing longer than this many nominal periods of the channel's mean rate.
+const GAP_PERIODS: f64 = 2.0;
+
+#[derive(Default)]
+struct ChannelStats {
+    schema: String,
+    count: u64,
+    first_ns: i64,
+    last_ns: i64,
+    prev_ns: Option<i64>,
+    /// All spacings, ns: needed once the mean rate is known (8 bytes per message).
+    spacings_ns: Vec<i64>,
+    bad: u64,
+}
+
+struct Gap {
+    at_ns: i64,
+    length_ns: i64,
+}
+
+/// Prints the report.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let path = &args.run;
+    let mut reader =
+        RunReader::open(path).with_context(|| format!("opening run {}", path.display()))?;
+    let mut channels: BTreeMap<String, ChannelStats> = BTreeMap::new();
+    let mut decode_errors: BTreeMap<(String, String), u64> = BTreeMap::new();
+    let mut progress = Progress::new("reading", reader.file_len());
+    while let Some(item) = reader.next_raw() {
+        let raw = match item {
+            Ok(raw) => raw,
+            Err(e) => {
+                eprintln!("adsim info: {e}");
+                continue;
+            }
+        };
+        let c = channels
+            .entry(raw.topic.clone())
+            .or_insert_with(|| ChannelStats {
+                schema: raw.schema_name.clone().unwrap_or_default(),
+                first_ns: raw.log_time_ns,
+                ..ChannelStats::default()
+            });
+        c.count += 1;
+        if let Some(p) = c.prev_ns {
+            c.spacings_ns.push(raw.log_time_ns - p);
+        }
+        c.prev_ns = Some(raw.log_time_ns);
+        c.first_ns = c.first_ns.min(raw.log_time_ns);
+        c.last_ns = c.last_ns.max(raw.log_time_ns);
+        if raw.topic == topic::LOG {
+            count_decode_error(&raw, &mut decode_errors, c);
+        }
+        progress.tick(reader.bytes_read());
+    }
+    progress.done();
+
+    let truncated = reader.truncated();
+    let start = channels.values().map(|c| c.first_ns).min();
+    let end = channels.values().map(|c| c.last_ns).max();
+    let mut report = Vec::new();
+    for (name, c) in &channels {
+        let span_s = (c.last_ns - c.first_ns) as f64 * 1e-9;
+        let rate_hz = if c.count > 1 && span_s > 0.0 {
+            (c.count - 1) as f64 / span_s
+        } else {
+            f64::NAN
+        };
+        let mut gaps = Vec::new();
+        if rate_hz.is_finite() {
+            let limit_ns = GAP_PERIODS / rate_hz * 1e9;
+            let mut t = c.first_ns;
+            for &dt in &c.spacings_ns {
+                if dt as f64 > limit_ns {
+                    gaps.push(Gap {
+                        at_ns: t,
+                        length_ns: dt,
+                    });
+                }
+                t += dt;
+            }
+        }
+        report.push((name, c, rate_hz, gaps));
+    }
+
+    if args.json {
+        let chans: Vec<serde_json::Value> = report
+            .iter()
+            .map(|(name, c, rate, gaps)| {
+                let mut largest: Vec<&Gap> = gaps.iter().collect();
+                largest.sort_by_key(|g| std::cmp::Reverse(g.length_ns));
+                serde_json::json!({
+                    "topic": name,
+                    "schema": c.schema,
+                    "messages": c.count,
+                    "bad_messages": c.bad,
+                    "first_log_time_ns": c.first_ns,
+                    "last_log_time_ns": c.last_ns,
+                    "rate_hz": rate.is_finite().then_some(*rate),
+                    "gaps": gaps.len(),
+                    "largest_gaps": largest.iter().take(args.max_gaps).map(|g| serde_json::json!({
+                        "log_time_ns": g.at_ns, "length_s": g.length_ns as f64 * 1e-9})).collect::<Vec<_>>(),
+                })
+            })
+            .collect();
+        let errors: Vec<serde_json::Value> = decode_errors
+            .iter()
+            .map(|((name, kind), n)| serde_json::json!({"name": name, "kind": kind, "count": n}))
+            .collect();
+        let out = serde_json::json!({
+            "file": path.display().to_string(),
+            "bytes": reader.file_len(),
+            "messages": reader.messages_read(),
+            "start_log_time_ns": start,
+            "end_log_time_ns": end,
+            "duration_s": start.zip(end).map(|(s, e)| (e - s) as f64 * 1e-9),
+            "channels": chans,
+            "decode_errors": errors,
+            "truncated": truncated,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+        return Ok(());
+    }
+
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "file      {} ({} bytes)",
+        path.display(),
+        reader.file_len()
+    )?;
+    writeln!(out, "messages  {}", reader.messages_read())?;
+    if let (Some(s), Some(e)) = (start, end) {
+        writeln!(
+            out,
+            "time      {:.3} s .. {:.3} s since the Unix epoch (log time)",
+            s as f64 * 1e-9,
+            e as f64 * 1e-9
+        )?;
+        writeln!(out, "duration  {:.3} s", (e - s) as f64 * 1e-9)?;
+    }
+    writeln!(out)?;
+    writeln!(
+        out,
+        "{:<26} {:<24} {:>9} {:>9} {:>6}",
+        "topic", "schema", "messages", "rate_hz", "gaps"
+    )?;
+    for (name, c, rate, gaps) in &report {
+        let rate = if rate.is_finite() {
+            format!("{rate:.2}")
+        } else {
+            "-".into()
+        };
+        writeln!(
+            out,
+            "{:<26} {:<24} {:>9} {:>9} {:>6}",
+            name,
+            c.schema,
+            c.count,
+            rate,
+            gaps.len()
+        )?;
+    }
+    let any_gaps = report.iter().any(|r| !r.3.is_empty());
+    if any_gaps {
+        writeln!(
+            out,
+            "\ngaps (spacing > {GAP_PERIODS} periods of the channel's mean rate), largest first:"
+        )?;
+        for (name, _, _, gaps) in &report {
+            let mut largest: Vec<&Gap> = gaps.iter().collect();
+            largest.sort_by_key(|g| std::cmp::Reverse(g.length_ns));
+            for g in largest.iter().take(args.max_gaps) {
+                let at = start.map_or(0.0, |s| (g.at_ns - s) as f64 * 1e-9);
+                writeln!(
+                    out,
+                    "  {name:<24} {:>9.3} s long at +{at:.3} s",
+                    g.length_ns as f64 * 1e-9
+                )?;
+            }
+        }
+    }
+    writeln!(out)?;
+    if decode_errors.is_empty() {
+        writeln!(out, "decode errors: none in /log")?;
+    } else {
+        writeln!(out, "decode errors (from /log):")?;
+        for ((name, kind), n) in &decode_errors {
+            writeln!(out, "  {name:<12} {kind:<12} {n}")?;
+        }
+    }
+    let bad: u64 = channels.values().map(|c| c.bad).sum();
+    if bad > 0 {
+        writeln!(out, "bad /log messages: {bad}")?;
+    }
+    match &truncated {
+        None => writeln!(out, "end: complete (the file ends cleanly)")?,
+        Some(why) => writeln!(out, "end: TRUNCATED: {why}")?,
+    }
+    Ok(())
+}
+
+fn count_decode_error(
+    raw: &RawMessage,
+    errors: &mut BTreeMap<(String, String), u64>,
+    c: &mut ChannelStats,
+) {
+    match raw.decode() {
+        Ok(RunMessage::Log { name, message, .. }) if name.starts_with("decode/") => {
+            let kind = message
+                .split_once(':')
+                .map_or("other", |(k, _)| k.trim())
+                .to_owned();
+            *errors.entry((name, kind)).or_default() += 1;
+        }
+        Ok(_) => {}
+        Err(_) => c.bad += 1,
+    }
+}
