@@ -457,3 +457,132 @@ fn bad_inputs_to_the_writer_are_errors() {
         .unwrap();
     assert!(err.to_string().contains("/nonexistent-dir/x.mcap"), "{err}");
 }
+
+/// A line protocol `x,y,z\n` of counts, for the regeneration plumbing (the device decoders
+/// are tested in their own modules).
+struct CountsLines {
+    line: Vec<u8>,
+}
+
+impl adsim_io::run::RawDecoder for CountsLines {
+    fn device(&self) -> Device {
+        Device::Mag
+    }
+
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<adsim_io::run::Decoded>) {
+        for &b in bytes {
+            if b != b'\n' {
+                self.line.push(b);
+                continue;
+            }
+            let text = String::from_utf8_lossy(&self.line).to_string();
+            self.line.clear();
+            let counts: Vec<i16> = text.split(',').filter_map(|s| s.parse().ok()).collect();
+            out.push(match counts[..] {
+                [x, y, z] => adsim_io::run::Decoded::Mag(MagMessage {
+                    field_nt: [x, y, z].map(|c| f64::from(c) * 1e5 / 15_000.0),
+                    counts: [x, y, z],
+                    saturated: false,
+                }),
+                _ => adsim_io::run::Decoded::Error {
+                    kind: adsim_io::decode::DecodeErrorKind::Framing,
+                    detail: format!("bad line {text:?}"),
+                },
+            });
+        }
+    }
+}
+
+#[test]
+fn regeneration_redecodes_raw_and_keeps_the_rest() {
+    let d = dir("regenerate");
+    let input = d.join("old.mcap");
+    let mut w = RunWriter::create(&input).unwrap();
+    let mut meta = BTreeMap::new();
+    meta.insert("baud".to_string(), "9600".to_string());
+    w.put_metadata("device.mag", &meta).unwrap();
+    w.attach_json("cal.json", T0_NS, &serde_json::json!({"version": 1}))
+        .unwrap();
+    w.write_tx(Device::Mag, T0_NS, b"*99C\r").unwrap();
+    // Lines split across reads, one garbage line.
+    let chunks: [&[u8]; 4] = [b"150,-3", b"00,45\n1,2,", b"3\ngarbage\n", b"7,8,9\n"];
+    for (i, c) in chunks.iter().enumerate() {
+        let t = T0_NS + i as i64 * 10 * MS;
+        w.write_raw(Device::Mag, t, c).unwrap();
+        w.write_mag(t, &mag(99)).unwrap(); // what an old, wrong decoder made of it
+        w.write_attitude(AttitudeKind::Calibrated, t, &attitude(1))
+            .unwrap();
+        w.write_log(t, LogLevel::Warning, "decode/mag", "checksum: stale")
+            .unwrap();
+    }
+    w.write_log(T0_NS + 50 * MS, LogLevel::Info, "live", "stopped")
+        .unwrap();
+    w.write_truth_json("field", T0_NS + 50 * MS, &serde_json::json!({"x": 1}))
+        .unwrap();
+    w.finish().unwrap();
+
+    let output = d.join("new.mcap");
+    let mut decoders: Vec<Box<dyn adsim_io::run::RawDecoder>> =
+        vec![Box::new(CountsLines { line: Vec::new() })];
+    let summary = adsim_io::run::regenerate_decoded_with(&input, &output, &mut decoders).unwrap();
+    assert_eq!(summary.raw_messages, 5);
+    assert_eq!(summary.decoded_messages, 3);
+    assert_eq!(summary.decode_errors, 1);
+    assert_eq!(summary.truncated, None);
+
+    let (got, truncated) = read_all(&output);
+    assert_eq!(truncated, None);
+    let raws: Vec<Vec<u8>> = got
+        .iter()
+        .filter_map(|m| match m {
+            RunMessage::Raw { bytes, .. } => Some(bytes.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        raws,
+        chunks.map(<[u8]>::to_vec).to_vec(),
+        "raw copied byte for byte"
+    );
+    let mags: Vec<(i64, [i16; 3])> = got
+        .iter()
+        .filter_map(|m| match m {
+            RunMessage::Mag { log_time_ns, msg } => Some((*log_time_ns, msg.counts)),
+            _ => None,
+        })
+        .collect();
+    // Each sample carries the log time of the read that completed it.
+    assert_eq!(
+        mags,
+        vec![
+            (T0_NS + 10 * MS, [150, -300, 45]),
+            (T0_NS + 20 * MS, [1, 2, 3]),
+            (T0_NS + 30 * MS, [7, 8, 9])
+        ]
+    );
+    let logs: Vec<(String, String)> = got
+        .iter()
+        .filter_map(|m| match m {
+            RunMessage::Log { name, message, .. } => Some((name.clone(), message.clone())),
+            _ => None,
+        })
+        .collect();
+    assert!(logs.iter().all(|(_, m)| m != "checksum: stale"), "{logs:?}");
+    assert!(logs.contains(&("decode/mag".into(), "framing: bad line \"garbage\"".into())));
+    assert!(logs.contains(&("live".into(), "stopped".into())));
+    assert!(!got.iter().any(|m| matches!(m, RunMessage::Attitude { .. })));
+    assert!(
+        got.iter().any(
+            |m| matches!(m, RunMessage::Truth { topic_suffix, .. } if topic_suffix == "field")
+        )
+    );
+    assert!(got.iter().any(|m| matches!(m, RunMessage::Tx { .. })));
+    assert_eq!(
+        RunReader::metadata(&output).unwrap()[0].entries["baud"],
+        "9600"
+    );
+    assert_eq!(RunReader::attachments(&output).unwrap()[0].name, "cal.json");
+    // Log times stay in order.
+    let times: Vec<i64> = got.iter().map(RunMessage::log_time_ns).collect();
+    assert!(times.windows(2).all(|w| w[0] <= w[1]), "{times:?}");
+}
