@@ -91,3 +91,15 @@ pub enum RunError {
         path: String,
     },
 }
+
+#[cfg(test)]
+mod tests {
+    /// The Python bindings keep readers and writers in `Mutex`es inside `#[pyclass]`es.
+    #[test]
+    fn reader_and_writer_are_send() {
+        fn send<T: Send>() {}
+        send::<super::RunReader>();
+        send::<super::RunWriter>();
+        send::<super::RunMessage>();
+    }
+}

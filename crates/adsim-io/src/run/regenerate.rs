@@ -41,6 +41,11 @@ pub trait RawDecoder {
     fn device(&self) -> Device;
     /// Decodes one chunk (one raw message), appending what completes to `out`.
     fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>);
+    /// End of the run: delivers what is still held (a last frame without its terminator), or
+    /// reports it as dropped. The default holds nothing back.
+    fn finish(&mut self, out: &mut Vec<Decoded>) {
+        let _ = out;
+    }
 }
 
 /// A [`RawDecoder`] from a protocol [`Decoder`] and a function from its frames to messages
@@ -159,6 +164,7 @@ pub fn regenerate_decoded_with(
     }
     let mut decoded = Vec::new();
     let mut noted = false;
+    let mut last_raw_ns = std::collections::BTreeMap::new();
     while let Some(item) = reader.next_raw() {
         let raw = match item {
             Ok(raw) => raw,
@@ -190,6 +196,7 @@ pub fn regenerate_decoded_with(
             } => {
                 writer.write_raw(device, log_time_ns, &bytes)?;
                 summary.raw_messages += 1;
+                last_raw_ns.insert(device, log_time_ns);
                 let Some(dec) = decoders.iter_mut().find(|d| d.device() == device) else {
                     continue;
                 };
@@ -229,6 +236,16 @@ pub fn regenerate_decoded_with(
                 }
             }
             _ => summary.dropped_messages += 1,
+        }
+    }
+    for dec in decoders.iter_mut() {
+        let Some(t) = last_raw_ns.get(&dec.device()).copied() else {
+            continue;
+        };
+        decoded.clear();
+        dec.finish(&mut decoded);
+        for d in decoded.drain(..) {
+            write_decoded(&mut writer, dec.device(), t, d, &mut summary)?;
         }
     }
     summary.truncated = reader.truncated();
