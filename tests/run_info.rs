@@ -63,10 +63,17 @@ fn info_lists_channels_rates_gaps_and_decode_errors() {
     assert_eq!(cols[4], "1", "one gap: {out}");
     assert!(out.contains("1.050 s long at +4.950 s"), "{out}");
     assert!(out.contains("duration  9.950 s"), "{out}");
+    assert!(out.contains("start     2025-12-12T00:00:00.000Z"), "{out}");
     assert!(out.contains("decode/imu   checksum     3"), "{out}");
     assert!(out.contains("end: complete"), "{out}");
 
-    let json = Adsim::new(["info".as_ref(), run.as_os_str(), "--json".as_ref()]).ok();
+    let json = Adsim::new([
+        "info".as_ref(),
+        run.as_os_str(),
+        "--format".as_ref(),
+        "json".as_ref(),
+    ])
+    .ok();
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["truncated"], serde_json::Value::Null);
     assert_eq!(v["decode_errors"][0]["count"], 3);

@@ -21,7 +21,8 @@ pub enum Command {
     Info(cmd::info::Args),
     /// One channel of a run as CSV or JSON lines.
     Export(cmd::export::Args),
-    #[doc(hidden)]
-    #[command(hide = true)]
-    Version(cmd::version::Args),
+    /// IGRF-14 geomagnetic field at a position and time.
+    Field(cmd::field::Args),
+    /// WGS-84 normal gravity at a latitude and height.
+    Gravity(cmd::gravity::Args),
 }

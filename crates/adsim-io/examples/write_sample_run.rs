@@ -13,7 +13,7 @@ use adsim_io::run::{
     RunError, RunWriter,
 };
 
-/// 2026-12-12T14:15:00Z.
+/// 2025-12-12T14:15:00Z.
 const T0_NS: i64 = 1_765_548_900_000_000_000;
 const MAG_PERIOD_NS: i64 = 20_000_000;
 const DURATION_NS: i64 = 5_000_000_000;

@@ -12,7 +12,7 @@ use adsim_io::run::{
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
-/// 2026-12-12T00:00:00Z, a plausible run start.
+/// 2025-12-12T00:00:00Z, a plausible run start.
 const T0_NS: i64 = 1_765_497_600_000_000_000;
 const MS: i64 = 1_000_000;
 

@@ -8,16 +8,16 @@ use std::path::PathBuf;
 use adsim_io::run::{RawMessage, RunMessage, RunReader, topic};
 use anyhow::Context;
 
-use crate::output::Progress;
+use crate::output::{Format, Progress, print_json};
 
 /// Arguments of `adsim info`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// The run file (.mcap).
     pub run: PathBuf,
-    /// Print the report as one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
+    /// Output format.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
     /// Gaps listed per channel (the largest first).
     #[arg(long, default_value_t = 5)]
     pub max_gaps: usize,
@@ -108,7 +108,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         report.push((name, c, rate_hz, gaps));
     }
 
-    if args.json {
+    if args.format == Format::Json {
         let chans: Vec<serde_json::Value> = report
             .iter()
             .map(|(name, c, rate, gaps)| {
@@ -143,8 +143,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "decode_errors": errors,
             "truncated": truncated,
         });
-        println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
+        return print_json(&out);
     }
 
     let mut out = std::io::stdout().lock();
@@ -156,12 +155,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     writeln!(out, "messages  {}", reader.messages_read())?;
     if let (Some(s), Some(e)) = (start, end) {
-        writeln!(
-            out,
-            "time      {:.3} s .. {:.3} s since the Unix epoch (log time)",
-            s as f64 * 1e-9,
-            e as f64 * 1e-9
-        )?;
+        writeln!(out, "start     {} (log time)", iso(s))?;
+        writeln!(out, "end       {}", iso(e))?;
         writeln!(out, "duration  {:.3} s", (e - s) as f64 * 1e-9)?;
     }
     writeln!(out)?;
@@ -241,4 +236,10 @@ fn count_decode_error(
         Ok(_) => {}
         Err(_) => c.bad += 1,
     }
+}
+
+/// `2026-12-12T14:15:00.000Z`.
+fn iso(t_ns: i64) -> String {
+    let (y, mo, d, h, mi, s) = adsim_core::time::civil_from_unix_ns(t_ns);
+    format!("{y:04}-{mo:02}-{d:02}T{h:02}:{mi:02}:{s:06.3}Z")
 }
