@@ -351,6 +351,21 @@ fn a_cut_file_reads_up_to_the_cut_and_says_so() {
         assert!(meta.len() <= 1);
     }
     assert!(longest > full.len() / 2, "{longest} of {}", full.len());
+
+    // Damaged bytes (not a cut): the reader stops or reports items, and never panics.
+    for k in 0..25 {
+        let mut damaged = bytes.clone();
+        for _ in 0..=k % 3 {
+            let at = rng.random_range(8..bytes.len());
+            damaged[at] ^= 1 << rng.random_range(0..8);
+        }
+        let p = d.join(format!("damaged{k}.mcap"));
+        std::fs::write(&p, &damaged).unwrap();
+        let mut reader = RunReader::open(&p).unwrap();
+        let n = reader.by_ref().count();
+        assert!(n <= full.len() + 10);
+        let _ = RunReader::metadata(&p).unwrap();
+    }
 }
 
 #[test]

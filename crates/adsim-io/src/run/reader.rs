@@ -19,6 +19,15 @@ use super::{GpsFix, RunError};
 
 const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 const READ_BUFFER_BYTES: usize = 1 << 16;
+/// No record of a run comes near this; a damaged length field must not make the reader try
+/// to allocate it.
+const RECORD_LENGTH_LIMIT_BYTES: usize = 256 << 20;
+
+fn reader_options() -> mcap::sans_io::LinearReaderOptions {
+    mcap::sans_io::LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(RECORD_LENGTH_LIMIT_BYTES)
+}
 
 /// One message of a run, decoded by topic.
 #[derive(Clone, Debug, PartialEq)]
@@ -334,7 +343,7 @@ impl RunReader {
             count: Arc::clone(&bytes_read),
         };
         Ok(RunReader {
-            inner: mcap::io::MessageReader::new(source),
+            inner: mcap::io::MessageReader::new_with_options(source, reader_options()),
             path: path.to_path_buf(),
             file_len,
             bytes_read,
@@ -460,7 +469,7 @@ fn scan_records(
         source,
     };
     let mut file = BufReader::with_capacity(READ_BUFFER_BYTES, File::open(path).map_err(io_err)?);
-    let options = mcap::sans_io::LinearReaderOptions::default().with_emit_chunks(true);
+    let options = reader_options().with_emit_chunks(true);
     let mut reader = mcap::sans_io::LinearReader::new_with_options(options);
     while let Some(event) = reader.next_event() {
         match event {
