@@ -11,3 +11,6 @@ mod field;
 
 // `adsim info` / `adsim export` on run files.
 mod run_info;
+
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;

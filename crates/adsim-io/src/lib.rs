@@ -26,5 +26,12 @@
 #![deny(missing_docs)]
 
 pub mod decode;
+<<<<<<< HEAD
 #[cfg(feature = "mcap")]
 pub mod run;
+=======
+pub mod hmr2300;
+mod ring;
+pub mod testing;
+pub mod xbow;
+>>>>>>> main

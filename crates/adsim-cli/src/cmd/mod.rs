@@ -3,6 +3,7 @@
 use crate::cli::Command;
 
 pub mod export;
+pub mod decode;
 pub mod field;
 pub mod gravity;
 pub mod info;
@@ -14,5 +15,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Export(args) => export::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
+        Command::Decode(args) => decode::run(args),
     }
 }
