@@ -26,12 +26,9 @@
 #![deny(missing_docs)]
 
 pub mod decode;
-<<<<<<< HEAD
-#[cfg(feature = "mcap")]
-pub mod run;
-=======
 pub mod hmr2300;
 mod ring;
+#[cfg(feature = "mcap")]
+pub mod run;
 pub mod testing;
 pub mod xbow;
->>>>>>> main

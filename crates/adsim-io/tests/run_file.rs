@@ -601,3 +601,92 @@ fn regeneration_redecodes_raw_and_keeps_the_rest() {
     let times: Vec<i64> = got.iter().map(RunMessage::log_time_ns).collect();
     assert!(times.windows(2).all(|w| w[0] <= w[1]), "{times:?}");
 }
+
+#[test]
+fn regeneration_with_the_device_decoders() {
+    use adsim_io::hmr2300::{MagSample, encode_ascii};
+    use adsim_io::xbow::{ImuConfig, ImuPacket, encode_packet};
+
+    let d = dir("regenerate_devices");
+    let input = d.join("old.mcap");
+    let mut rng = StdRng::seed_from_u64(12);
+    let mut mag_stream = Vec::new();
+    let mut samples = Vec::new();
+    for _ in 0..60 {
+        let s = MagSample {
+            counts: [0; 3].map(|_| rng.random_range(-20_000..20_000)),
+        };
+        samples.push(s);
+        mag_stream.extend_from_slice(&encode_ascii(&s));
+    }
+    let mut imu_stream = Vec::new();
+    let mut packets = Vec::new();
+    for i in 0..30u16 {
+        let p = ImuPacket {
+            rate_raw: [0; 3].map(|_| rng.random_range(-3000..3000)),
+            accel_raw: [0; 3].map(|_| rng.random_range(-3000..3000)),
+            temp_raw: 1500,
+            counter: 60_000 - i,
+        };
+        packets.push(p);
+        imu_stream.extend_from_slice(&encode_packet(&p));
+        if i == 10 {
+            imu_stream.extend_from_slice(b"\x13\x37junk"); // bytes the decoder must drop
+        }
+    }
+    let mut w = RunWriter::create(&input).unwrap();
+    // Reads of random sizes, as a port gives them.
+    let mut t = T0_NS;
+    for stream in [(Device::Mag, &mag_stream), (Device::Imu, &imu_stream)] {
+        let mut rest = &stream.1[..];
+        while !rest.is_empty() {
+            let n = rng.random_range(1..=40).min(rest.len());
+            w.write_raw(stream.0, t, &rest[..n]).unwrap();
+            rest = &rest[n..];
+            t += MS;
+        }
+    }
+    w.finish().unwrap();
+
+    let output = d.join("new.mcap");
+    let summary = adsim_io::run::regenerate_decoded(
+        &input,
+        &output,
+        adsim_io::run::RegenerateOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(summary.decoded_messages, 90, "{summary:?}");
+    assert!(summary.decode_errors >= 1, "{summary:?}");
+    let (got, _) = read_all(&output);
+    let mags: Vec<MagMessage> = got
+        .iter()
+        .filter_map(|m| match m {
+            RunMessage::Mag { msg, .. } => Some(*msg),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(mags.len(), 60);
+    for (m, s) in mags.iter().zip(&samples) {
+        assert_eq!(m.counts, s.counts);
+        assert_eq!(m.field_nt, s.field_in_sensor_nt());
+    }
+    let config = ImuConfig::default();
+    let imus: Vec<ImuMessage> = got
+        .iter()
+        .filter_map(|m| match m {
+            RunMessage::Imu { msg, .. } => Some(*msg),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(imus.len(), 30);
+    for (m, p) in imus.iter().zip(&packets) {
+        let s = config.to_sample(p);
+        assert_eq!(m.rate_rps, s.rate_rps);
+        assert_eq!(m.specific_force_mps2, s.specific_force_mps2);
+        assert_eq!(m.counter, p.counter);
+    }
+    assert!(
+        got.iter()
+            .any(|m| matches!(m, RunMessage::Log { name, .. } if name == "decode/imu"))
+    );
+}

@@ -2,8 +2,8 @@
 
 use crate::cli::Command;
 
-pub mod export;
 pub mod decode;
+pub mod export;
 pub mod field;
 pub mod gravity;
 pub mod info;

@@ -24,8 +24,8 @@ mod writer;
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
 pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader};
 pub use regenerate::{
-    Decoded, FrameDecoder, RawDecoder, RegenerateOptions, RegenerateSummary, regenerate_decoded,
-    regenerate_decoded_with,
+    Decoded, FrameDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder, RegenerateOptions,
+    RegenerateSummary, regenerate_decoded, regenerate_decoded_with,
 };
 pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,

@@ -102,10 +102,102 @@ where
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// adsim's device decoders
+
+/// `/mag` from an HMR2300 frame.
+impl From<&crate::hmr2300::MagFrame> for MagMessage {
+    fn from(f: &crate::hmr2300::MagFrame) -> MagMessage {
+        MagMessage {
+            field_nt: f.sample.field_in_sensor_nt(),
+            counts: f.sample.counts,
+            saturated: f.saturated,
+        }
+    }
+}
+
+/// `/imu` from an IMU400 sample (see [`crate::xbow::ImuConfig::to_sample`]).
+impl From<&crate::xbow::ImuSample> for ImuMessage {
+    fn from(s: &crate::xbow::ImuSample) -> ImuMessage {
+        ImuMessage {
+            rate_rps: s.rate_rps,
+            specific_force_mps2: s.specific_force_mps2,
+            temperature_c: s.temperature_c,
+            counter: s.counter,
+        }
+    }
+}
+
+fn push<F, E: ProtocolError>(
+    item: Result<F, E>,
+    out: &mut Vec<Decoded>,
+    mut convert: impl FnMut(F) -> Option<Decoded>,
+) {
+    match item {
+        Ok(frame) => out.extend(convert(frame)),
+        Err(e) => out.push(Decoded::Error {
+            kind: e.kind(),
+            detail: e.to_string(),
+        }),
+    }
+}
+
+/// The HMR2300 decoder as a [`RawDecoder`] of `/mag/raw`.
+pub struct MagRawDecoder(pub crate::hmr2300::Hmr2300Decoder);
+
+impl RawDecoder for MagRawDecoder {
+    fn device(&self) -> Device {
+        Device::Mag
+    }
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>) {
+        for item in self.0.feed(bytes) {
+            push(item, out, |f| Some(Decoded::Mag(MagMessage::from(&f))));
+        }
+    }
+    fn finish(&mut self, out: &mut Vec<Decoded>) {
+        for item in self.0.finish() {
+            push(item, out, |f| Some(Decoded::Mag(MagMessage::from(&f))));
+        }
+    }
+}
+
+/// The IMU400 decoder and its scaling as a [`RawDecoder`] of `/imu/raw`.
+pub struct ImuRawDecoder {
+    /// The decoder.
+    pub decoder: crate::xbow::Imu400Decoder,
+    /// The scaling (mode, ranges, accelerometer sign).
+    pub config: crate::xbow::ImuConfig,
+}
+
+impl RawDecoder for ImuRawDecoder {
+    fn device(&self) -> Device {
+        Device::Imu
+    }
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>) {
+        let config = self.config;
+        for item in self.decoder.feed(bytes) {
+            push(item, out, |p| {
+                Some(Decoded::Imu(ImuMessage::from(&config.to_sample(&p))))
+            });
+        }
+    }
+    fn finish(&mut self, out: &mut Vec<Decoded>) {
+        let config = self.config;
+        for item in self.decoder.finish() {
+            push(item, out, |p| {
+                Some(Decoded::Imu(ImuMessage::from(&config.to_sample(&p))))
+            });
+        }
+    }
+}
+
 /// Options of [`regenerate_decoded`].
 #[derive(Clone, Debug, Default)]
 #[non_exhaustive]
-pub struct RegenerateOptions {}
+pub struct RegenerateOptions {
+    /// The IMU's scaling (mode, ranges, accelerometer sign); the default is DESIGN.md's.
+    pub imu: crate::xbow::ImuConfig,
+}
 
 /// What [`regenerate_decoded`] did.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -129,15 +221,22 @@ pub struct RegenerateSummary {
 /// Re-decodes the raw channels of `input` with adsim's device decoders into a new run at
 /// `output`.
 ///
-/// The device decoders (HMR2300, IMU400, Z-12) are wired here as they land on main; until then
-/// use [`regenerate_decoded_with`] and your own [`RawDecoder`]s.
+/// Decoders: HMR2300 ([`MagRawDecoder`], ASCII or binary detected from the bytes) and IMU400
+/// ([`ImuRawDecoder`] with `options.imu`). `/gps/raw` is copied, not yet re-decoded: the
+/// Z-12 decoder is wired here once it is on main.
 pub fn regenerate_decoded(
     input: &Path,
     output: &Path,
     options: RegenerateOptions,
 ) -> Result<RegenerateSummary, RunError> {
-    let RegenerateOptions {} = options;
-    let mut decoders: Vec<Box<dyn RawDecoder>> = Vec::new();
+    let RegenerateOptions { imu } = options;
+    let mut decoders: Vec<Box<dyn RawDecoder>> = vec![
+        Box::new(MagRawDecoder(crate::hmr2300::Hmr2300Decoder::new())),
+        Box::new(ImuRawDecoder {
+            decoder: crate::xbow::Imu400Decoder::new(),
+            config: imu,
+        }),
+    ];
     regenerate_decoded_with(input, output, &mut decoders)
 }
 
