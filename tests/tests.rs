@@ -14,3 +14,5 @@ mod run_info;
 
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

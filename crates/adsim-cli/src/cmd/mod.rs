@@ -2,6 +2,7 @@
 
 use crate::cli::Command;
 
+pub mod calibrate;
 pub mod decode;
 pub mod export;
 pub mod field;
@@ -16,5 +17,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
+        Command::Calibrate(args) => calibrate::run(*args),
     }
 }
