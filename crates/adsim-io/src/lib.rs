@@ -34,3 +34,5 @@ mod ring;
 pub mod run;
 pub mod testing;
 pub mod xbow;
+#[cfg(feature = "std")]
+pub mod z12;
