@@ -96,16 +96,13 @@ fn write(path: &std::path::Path) -> Result<(), RunError> {
                 b"$GPGGA,141500.00,2312.5070,S,04551.6829,W,1,07,1.4,613.9,M,-5.6,M,,*4F\r\n",
             )?;
             let fix = GpsFix {
-                time_unix_ns: Some(t),
-                lat_deg: -23.20844975,
-                lon_deg: -45.86138141,
-                height_m: 609.222,
                 pdop: Some(2.4),
                 hdop: Some(1.4),
                 vdop: Some(1.9),
                 satellites: Some(7),
                 velocity_ned_mps: Some([0.0, 0.0, 0.0]),
                 usable: true,
+                ..GpsFix::at(-23.20844975, -45.86138141, 609.222, Some(t))
             };
             w.write_fix(t, t, &fix)?;
         }

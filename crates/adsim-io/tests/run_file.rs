@@ -45,16 +45,18 @@ fn imu(i: i64) -> ImuMessage {
 
 fn fix(i: i64, with_dops: bool) -> GpsFix {
     GpsFix {
-        time_unix_ns: Some(T0_NS + i * 1_000 * MS),
-        lat_deg: -23.20844975,
-        lon_deg: -45.86138141,
-        height_m: 609.222,
         pdop: with_dops.then_some(2.5),
         hdop: with_dops.then_some(1.4),
         vdop: with_dops.then_some(2.0),
         satellites: Some(7),
         velocity_ned_mps: with_dops.then_some([0.3, -0.1, 0.01]),
         usable: with_dops,
+        ..GpsFix::at(
+            -23.20844975,
+            -45.86138141,
+            609.222,
+            Some(T0_NS + i * 1_000 * MS),
+        )
     }
 }
 
@@ -128,7 +130,7 @@ fn write_every_channel(path: &Path, n: i64) -> Vec<RunMessage> {
         expected.push(RunMessage::Fix {
             log_time_ns: t,
             publish_time_ns: publish,
-            fix: f,
+            fix: f.clone(),
         });
         for kind in [AttitudeKind::Uncalibrated, AttitudeKind::Calibrated] {
             w.write_attitude(kind, t, &attitude(i)).unwrap();
@@ -634,10 +636,20 @@ fn regeneration_with_the_device_decoders() {
             imu_stream.extend_from_slice(b"\x13\x37junk"); // bytes the decoder must drop
         }
     }
+    let mut gps_stream = Vec::new();
+    for k in 0..4 {
+        let f = GpsFix::at(-23.2, -45.86, 610.0, Some(T0_NS + k * 1_000 * MS));
+        gps_stream.extend_from_slice(adsim_io::z12::encode_gga(&f, -5.6).as_bytes());
+        gps_stream.extend_from_slice(adsim_io::z12::encode_gsa(&f).as_bytes());
+    }
     let mut w = RunWriter::create(&input).unwrap();
     // Reads of random sizes, as a port gives them.
     let mut t = T0_NS;
-    for stream in [(Device::Mag, &mag_stream), (Device::Imu, &imu_stream)] {
+    for stream in [
+        (Device::Mag, &mag_stream),
+        (Device::Imu, &imu_stream),
+        (Device::Gps, &gps_stream),
+    ] {
         let mut rest = &stream.1[..];
         while !rest.is_empty() {
             let n = rng.random_range(1..=40).min(rest.len());
@@ -655,7 +667,27 @@ fn regeneration_with_the_device_decoders() {
         adsim_io::run::RegenerateOptions::default(),
     )
     .unwrap();
-    assert_eq!(summary.decoded_messages, 90, "{summary:?}");
+    let fixes: Vec<GpsFix> = {
+        let (got, _) = read_all(&output);
+        got.into_iter()
+            .filter_map(|m| match m {
+                RunMessage::Fix { fix, .. } => Some(fix),
+                _ => None,
+            })
+            .collect()
+    };
+    assert!(fixes.len() >= 3, "{fixes:?}");
+    for f in &fixes {
+        assert!(
+            (f.lat_deg + 23.2).abs() < 1e-6 && (f.lon_deg + 45.86).abs() < 1e-6,
+            "{f:?}"
+        );
+    }
+    assert_eq!(
+        summary.decoded_messages,
+        90 + fixes.len() as u64,
+        "{summary:?}"
+    );
     assert!(summary.decode_errors >= 1, "{summary:?}");
     let (got, _) = read_all(&output);
     let mags: Vec<MagMessage> = got

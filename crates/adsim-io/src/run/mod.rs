@@ -24,17 +24,16 @@ mod writer;
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
 pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader};
 pub use regenerate::{
-    Decoded, FrameDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder, RegenerateOptions,
-    RegenerateSummary, regenerate_decoded, regenerate_decoded_with,
+    Decoded, FrameDecoder, GpsRawDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder,
+    RegenerateOptions, RegenerateSummary, regenerate_decoded, regenerate_decoded_with,
 };
 pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
 pub use writer::{FLUSH_INTERVAL_NS, RunWriter};
 
-/// The GPS fix type of the run API. Until `adsim_io::z12::GpsFix` is on main this is the
-/// run file's own [`FixMessage`], with the contract's field names; switching is this one line.
-pub type GpsFix = FixMessage;
+/// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
+pub use crate::z12::GpsFix;
 
 /// What went wrong with a run file.
 #[derive(Debug, thiserror::Error)]

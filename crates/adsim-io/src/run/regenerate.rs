@@ -191,12 +191,57 @@ impl RawDecoder for ImuRawDecoder {
     }
 }
 
+/// The Z-12 decoder and fix tracker as a [`RawDecoder`] of `/gps/raw`.
+pub struct GpsRawDecoder {
+    /// The decoder.
+    pub decoder: crate::z12::Z12Decoder,
+    /// Merges an epoch's sentences into a fix.
+    pub tracker: crate::z12::FixTracker,
+}
+
+impl GpsRawDecoder {
+    fn take(
+        &mut self,
+        item: Result<crate::z12::Sentence, crate::z12::Z12Error>,
+        out: &mut Vec<Decoded>,
+    ) {
+        let tracker = &mut self.tracker;
+        push(item, out, |s| {
+            tracker.update(&s).map(|fix| Decoded::Fix {
+                publish_time_ns: fix.time_unix_ns,
+                fix,
+            })
+        });
+    }
+}
+
+impl RawDecoder for GpsRawDecoder {
+    fn device(&self) -> Device {
+        Device::Gps
+    }
+    fn decode(&mut self, bytes: &[u8], out: &mut Vec<Decoded>) {
+        let mut items = Vec::new();
+        items.extend(self.decoder.feed(bytes));
+        for item in items {
+            self.take(item, out);
+        }
+    }
+    fn finish(&mut self, out: &mut Vec<Decoded>) {
+        self.decoder.finish();
+        while let Some(item) = self.decoder.poll() {
+            self.take(item, out);
+        }
+    }
+}
+
 /// Options of [`regenerate_decoded`].
 #[derive(Clone, Debug, Default)]
 #[non_exhaustive]
 pub struct RegenerateOptions {
     /// The IMU's scaling (mode, ranges, accelerometer sign); the default is DESIGN.md's.
     pub imu: crate::xbow::ImuConfig,
+    /// Fixes with PDOP at or above this are not usable (DESIGN.md: 5).
+    pub pdop_limit: Option<f64>,
 }
 
 /// What [`regenerate_decoded`] did.
@@ -222,19 +267,25 @@ pub struct RegenerateSummary {
 /// `output`.
 ///
 /// Decoders: HMR2300 ([`MagRawDecoder`], ASCII or binary detected from the bytes) and IMU400
-/// ([`ImuRawDecoder`] with `options.imu`). `/gps/raw` is copied, not yet re-decoded: the
-/// Z-12 decoder is wired here once it is on main.
+/// ([`ImuRawDecoder`] with `options.imu`) and Z-12 ([`GpsRawDecoder`]: sentences merged into
+/// fixes by the fix tracker).
 pub fn regenerate_decoded(
     input: &Path,
     output: &Path,
     options: RegenerateOptions,
 ) -> Result<RegenerateSummary, RunError> {
-    let RegenerateOptions { imu } = options;
+    let RegenerateOptions { imu, pdop_limit } = options;
     let mut decoders: Vec<Box<dyn RawDecoder>> = vec![
         Box::new(MagRawDecoder(crate::hmr2300::Hmr2300Decoder::new())),
         Box::new(ImuRawDecoder {
             decoder: crate::xbow::Imu400Decoder::new(),
             config: imu,
+        }),
+        Box::new(GpsRawDecoder {
+            decoder: crate::z12::Z12Decoder::new(),
+            tracker: crate::z12::FixTracker::new(
+                pdop_limit.unwrap_or(crate::z12::fix::DEFAULT_PDOP_LIMIT),
+            ),
         }),
     ];
     regenerate_decoded_with(input, output, &mut decoders)

@@ -105,34 +105,8 @@ pub struct ImuMessage {
     pub counter: u16,
 }
 
-/// `/gps/fix`: the merged GPS fix. Its fields are those of the contract's
-/// `adsim_io::z12::GpsFix`, so the two convert field by field.
-#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct FixMessage {
-    /// The fix's UTC time, ns since the Unix epoch, where the receiver gave a date.
-    pub time_unix_ns: Option<i64>,
-    /// Latitude, degrees north (WGS-84).
-    #[serde(deserialize_with = "de_f64")]
-    pub lat_deg: f64,
-    /// Longitude, degrees east (WGS-84).
-    #[serde(deserialize_with = "de_f64")]
-    pub lon_deg: f64,
-    /// Ellipsoidal height, m (WGS-84).
-    #[serde(deserialize_with = "de_f64")]
-    pub height_m: f64,
-    /// Position dilution of precision.
-    pub pdop: Option<f64>,
-    /// Horizontal dilution of precision.
-    pub hdop: Option<f64>,
-    /// Vertical dilution of precision.
-    pub vdop: Option<f64>,
-    /// Satellites used in the fix.
-    pub satellites: Option<u8>,
-    /// Velocity, north/east/down, m/s.
-    pub velocity_ned_mps: Option<[f64; 3]>,
-    /// Usable as a reference position (a valid fix with PDOP below the limit).
-    pub usable: bool,
-}
+/// `/gps/fix`: the merged GPS fix (the Z-12 tracker's [`crate::z12::GpsFix`]).
+pub type FixMessage = crate::z12::GpsFix;
 
 /// The flags of an attitude solution. Missing flags read as `false`, so flags can be added.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
