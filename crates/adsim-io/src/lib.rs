@@ -30,6 +30,8 @@ pub mod calfile;
 pub mod decode;
 pub mod hmr2300;
 mod ring;
+#[cfg(feature = "mcap")]
+pub mod run;
 pub mod testing;
 pub mod xbow;
 #[cfg(feature = "std")]

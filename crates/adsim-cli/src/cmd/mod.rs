@@ -4,14 +4,18 @@ use crate::cli::Command;
 
 pub mod calibrate;
 pub mod decode;
+pub mod export;
 pub mod field;
 pub mod gravity;
+pub mod info;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
 pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Info(args) => info::run(args),
+        Command::Export(args) => export::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
