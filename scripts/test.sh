@@ -23,7 +23,7 @@ step "adsim-core for thumbv7em-none-eabihf (no_std, no allocator)"
 cargo build -p adsim-core --no-default-features --features libm --target thumbv7em-none-eabihf --locked
 
 step "benches compile"
-cargo bench --no-run --locked >/dev/null
+cargo bench --no-run --profile opt-test --locked >/dev/null
 
 for extra in scripts/test.d/*.sh; do
   [ -e "$extra" ] || continue
