@@ -11,6 +11,9 @@ mod pipeline;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 
+// `adsim info` / `adsim export` on run files.
+mod run_info;
+
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
 

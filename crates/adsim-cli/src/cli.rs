@@ -25,6 +25,10 @@ pub enum Command {
     Import(cmd::import::Args),
     /// The main job on the sample street run: calibrate, then attitude.
     Demo(cmd::demo::Args),
+    /// What a run holds: channels, rates, duration, gaps, decode errors, truncation.
+    Info(cmd::info::Args),
+    /// One channel of a run as CSV or JSON lines.
+    Export(cmd::export::Args),
     /// IGRF-14 geomagnetic field at a position and time.
     Field(cmd::field::Args),
     /// WGS-84 normal gravity at a latitude and height.

@@ -40,6 +40,8 @@ pub mod record;
 pub mod offline;
 pub mod hmr2300;
 mod ring;
+#[cfg(feature = "mcap")]
+pub mod run;
 pub mod testing;
 pub mod xbow;
 #[cfg(feature = "std")]

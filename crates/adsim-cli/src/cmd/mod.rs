@@ -2,15 +2,17 @@
 
 use crate::cli::Command;
 
-pub mod simulate;
 pub mod attitude;
-pub mod import;
-pub mod demo;
-pub mod calibrate_run;
 pub mod calibrate;
+pub mod calibrate_run;
 pub mod decode;
+pub mod demo;
+pub mod export;
 pub mod field;
 pub mod gravity;
+pub mod import;
+pub mod info;
+pub mod simulate;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
 pub mod decode_z12;
 
@@ -21,6 +23,8 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Attitude(args) => attitude::run(args),
         Command::Import(args) => import::run(args),
         Command::Demo(args) => demo::run(args),
+        Command::Info(args) => info::run(args),
+        Command::Export(args) => export::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
