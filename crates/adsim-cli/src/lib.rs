@@ -10,8 +10,8 @@
 
 pub mod cli;
 pub mod cmd;
-pub mod runargs;
 pub mod output;
+pub mod runargs;
 
 use std::process::ExitCode;
 

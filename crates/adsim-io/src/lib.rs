@@ -26,22 +26,22 @@
 #![deny(missing_docs)]
 
 #[cfg(feature = "std")]
+pub mod align;
+#[cfg(feature = "std")]
 pub mod calfile;
 pub mod decode;
+pub mod hmr2300;
 #[cfg(feature = "sim")]
-pub mod sim;
-#[cfg(feature = "std")]
-pub mod align;
+pub mod offline;
 #[cfg(feature = "std")]
 pub mod pipeline;
 #[cfg(feature = "mcap")]
 pub mod record;
-#[cfg(feature = "sim")]
-pub mod offline;
-pub mod hmr2300;
 mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
+#[cfg(feature = "sim")]
+pub mod sim;
 pub mod testing;
 pub mod xbow;
 #[cfg(feature = "std")]

@@ -518,7 +518,11 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
 
 /// Runs `adsim calibrate`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.file.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")) {
+    if args
+        .file
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    {
         return super::calibrate_run::run_from_args(&args);
     }
     let settings = settings_from_args(&args)?;
