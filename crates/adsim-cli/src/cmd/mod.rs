@@ -2,18 +2,27 @@
 
 use crate::cli::Command;
 
+pub mod attitude;
 pub mod calibrate;
+pub mod calibrate_run;
 pub mod decode;
+pub mod demo;
 pub mod export;
 pub mod field;
 pub mod gravity;
+pub mod import;
 pub mod info;
+pub mod simulate;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
 pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Simulate(args) => simulate::run(args),
+        Command::Attitude(args) => attitude::run(args),
+        Command::Import(args) => import::run(args),
+        Command::Demo(args) => demo::run(args),
         Command::Info(args) => info::run(args),
         Command::Export(args) => export::run(args),
         Command::Field(args) => field::run(args),
