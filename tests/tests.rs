@@ -21,3 +21,6 @@ mod decode;
 mod decode_z12;
 // adsim calibrate: CSV to cal.json.
 mod calibrate;
+
+// `adsim demo` on data/sample-street.mcap.
+mod demo;

@@ -47,3 +47,8 @@ pub use geomag::{
     Geodetic, GeomagError, MagneticField, igrf, normal_gravity_mps2, specific_force_at_rest_in_ned,
 };
 pub use time::{TimeParseError, parse_time};
+
+/// The README's example, compiled and run as a doctest.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+pub struct ReadmeDoctests;
