@@ -9,13 +9,14 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::CalibError;
+use super::kernel::SymSum10;
 
 /// The streaming accumulator of the linear step.
 #[derive(Clone, Copy, Debug)]
 pub struct QuadricScatter {
     centre: [f64; 3],
     inv_radius: f64,
-    sum: [[f64; 10]; 10],
+    sum: SymSum10,
     weight_sum: f64,
     count: usize,
 }
@@ -43,7 +44,7 @@ impl QuadricScatter {
             } else {
                 1.0
             },
-            sum: [[0.0; 10]; 10],
+            sum: SymSum10::new(),
             weight_sum: 0.0,
             count: 0,
         }
@@ -60,13 +61,7 @@ impl QuadricScatter {
             return;
         }
         let phi = [x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, 1.0];
-        for i in 0..10 {
-            let wi = weight * phi[i];
-            let row = &mut self.sum[i];
-            for j in i..10 {
-                row[j] += wi * phi[j];
-            }
-        }
+        self.sum.add(weight, &phi);
         self.weight_sum += weight;
         self.count += 1;
     }
@@ -94,9 +89,9 @@ impl QuadricScatter {
                 } else {
                     (j + 1, i + 1)
                 };
-                normal[(i, j)] = self.sum[a][b] / self.weight_sum;
+                normal[(i, j)] = self.sum.get(a, b) / self.weight_sum;
             }
-            rhs[i] = -self.sum[0][i + 1] / self.weight_sum;
+            rhs[i] = -self.sum.get(0, i + 1) / self.weight_sum;
         }
         // Equilibrate so the pivot test below is scale free.
         let mut d = [0.0; 9];

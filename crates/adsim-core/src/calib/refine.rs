@@ -5,6 +5,7 @@
 
 use nalgebra::{Cholesky, SMatrix, SVector};
 
+use super::kernel::SymSum10;
 use super::model::{CalibrationParams, Shape};
 use super::robust::{RobustLoss, mad_sigma};
 use super::{CalibError, Magnitudes, ReferenceSigma, ResidualStats, Sigmas};
@@ -80,7 +81,8 @@ struct Sample {
 }
 
 impl Problem<'_> {
-    #[inline]
+    // Inlined into each pass so the sample never goes through memory.
+    #[inline(always)]
     fn evaluate(
         &self,
         k: usize,
@@ -187,9 +189,8 @@ impl Problem<'_> {
         let p = params.to_array();
         let shape = Shape::new(params);
         let want_jac = columns.iter().any(|c| *c);
-        // The full 10×10 upper triangle with constant loop bounds (the compiler unrolls and
-        // vectorises it); columns not asked for are dropped afterwards.
-        let mut normal = [[0.0f64; NP]; NP];
+        // The full 10×10 upper triangle (columns not asked for are dropped afterwards).
+        let mut normal = SymSum10::new();
         let mut grad = [0.0f64; NP];
         let (mut cost, mut chi2) = (0.0, 0.0);
         let (mut used, mut outliers) = (0usize, 0usize);
@@ -221,19 +222,16 @@ impl Problem<'_> {
                 let j = &smp.jac;
                 for i in 0..NP {
                     grad[i] += or * j[i];
-                    let oji = curv * j[i];
-                    for c in i..NP {
-                        normal[i][c] += oji * j[c];
-                    }
                 }
+                normal.add(curv, j);
             }
         }
         let mut n = Mat10::zeros();
         for i in 0..NP {
             for j in i..NP {
                 if columns[i] && columns[j] {
-                    n[(i, j)] = normal[i][j];
-                    n[(j, i)] = normal[i][j];
+                    n[(i, j)] = normal.get(i, j);
+                    n[(j, i)] = normal.get(i, j);
                 }
             }
             if !columns[i] {
