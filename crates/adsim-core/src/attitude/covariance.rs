@@ -36,13 +36,17 @@ pub(crate) fn from_profile(p: &Profile) -> Result<Matrix3<f64>, AttitudeError> {
         sym(2, 2),
     );
     let inv_det = 1.0 / det;
-    let cov = Matrix3::new(p00, p01, p02, p01, p11, p12, p02, p12, p22) * (inv_det * inv_det);
-    if !cov.iter().all(|x| x.is_finite()) {
+    let c = inv_det * inv_det;
+    // The six distinct entries, scaled and checked once each (the matrix is symmetric).
+    let unique = [p00 * c, p01 * c, p02 * c, p11 * c, p12 * c, p22 * c];
+    if !unique.iter().all(|x| x.is_finite()) {
         return Err(AttitudeError::ParallelObservations);
     }
     // Scaled twice rather than by σ_max² so that a σ near f64::MAX gives ∞ where the
     // normalised covariance is non-zero and 0 where it is zero, never 0 × ∞ = NaN.
-    Ok(cov * p.sigma_scale * p.sigma_scale)
+    let s = p.sigma_scale;
+    let [q00, q01, q02, q11, q12, q22] = unique.map(|x| x * s * s);
+    Ok(Matrix3::new(q00, q01, q02, q01, q11, q12, q02, q12, q22))
 }
 
 /// The covariance of `δθ` (body frame, rad²) that [`quest`](super::quest) reports, computed

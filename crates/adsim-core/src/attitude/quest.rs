@@ -245,14 +245,27 @@ fn quaternion(
     let k = best.0;
     let bk = rotated_profile(b, k);
     let mk = rodrigues_matrix(&bk, lambda);
-    let x = wahba::adjugate_sym(&mk) * wahba::z_vector(&bk);
-    let q_frame = hamilton_from_shuster([x.x, x.y, x.z, wahba::det_sym(&mk)])
+    let adj = wahba::adjugate_sym(&mk);
+    let x = adj * wahba::z_vector(&bk);
+    let q_frame = hamilton_from_shuster([x.x, x.y, x.z, det_from_adjugate(&mk, &adj)])
         .ok_or(AttitudeError::IndeterminateAttitude)?;
-    // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign.
-    let mut axis = Vector3::zeros();
-    axis[k] = 1.0;
-    let flip = UnitQuaternion::new_unchecked(Quaternion::from_parts(0.0, axis));
-    Ok(canonical(flip * q_frame))
+    // R(q′) = T_k R(q), so q = (0, e_k) ⊗ q′ up to sign: (−v_k, w e_k + e_k × v), a signed
+    // permutation of q′ = (w, v), written out rather than multiplied.
+    let (w, v) = (q_frame.w, q_frame.imag());
+    let q = match k {
+        0 => Quaternion::new(-v.x, w, -v.z, v.y),
+        1 => Quaternion::new(-v.y, v.z, w, -v.x),
+        _ => Quaternion::new(-v.z, -v.y, v.x, w),
+    };
+    Ok(canonical(UnitQuaternion::new_unchecked(q)))
+}
+
+/// `det M` from its first row and adjugate, `m₀₀c₀₀ + m₀₁c₀₁ + m₀₂c₀₂`: the same products and
+/// sums as [`wahba::det_sym`] (its subtractions are these additions of negated cofactors), so
+/// the same value to the bit, without recomputing the cofactors.
+#[inline]
+fn det_from_adjugate(m: &Matrix3<f64>, adj: &Matrix3<f64>) -> f64 {
+    m[(0, 0)] * adj[(0, 0)] + m[(0, 1)] * adj[(1, 0)] + m[(0, 2)] * adj[(2, 0)]
 }
 
 /// QUEST for two or more weighted vector observations: the optimal attitude (Wahba's problem),
