@@ -9,7 +9,13 @@ mod cli;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 
+// `adsim info` / `adsim export` on run files.
+mod run_info;
+
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+
+// `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
+mod decode_z12;
 // adsim calibrate: CSV to cal.json.
 mod calibrate;

@@ -30,5 +30,9 @@ pub mod calfile;
 pub mod decode;
 pub mod hmr2300;
 mod ring;
+#[cfg(feature = "mcap")]
+pub mod run;
 pub mod testing;
 pub mod xbow;
+#[cfg(feature = "std")]
+pub mod z12;
