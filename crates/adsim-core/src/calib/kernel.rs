@@ -76,8 +76,16 @@ mod tests {
         }
         for i in 0..10 {
             for j in i..10 {
-                assert_eq!(s.get(i, j).to_bits(), reference[i][j].to_bits(), "({i},{j})");
-                assert_eq!(s.get(j, i).to_bits(), reference[i][j].to_bits(), "({j},{i})");
+                assert_eq!(
+                    s.get(i, j).to_bits(),
+                    reference[i][j].to_bits(),
+                    "({i},{j})"
+                );
+                assert_eq!(
+                    s.get(j, i).to_bits(),
+                    reference[i][j].to_bits(),
+                    "({j},{i})"
+                );
             }
         }
     }
