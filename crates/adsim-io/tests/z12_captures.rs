@@ -274,7 +274,7 @@ fn pbn_layout_is_confirmed_by_the_gga_of_the_same_epoch() {
                 _ => None,
             })
             .unwrap_or_else(|| panic!("no GGA at PBN time {t} ms"));
-        let (lat, lon, h) = p.geodetic();
+        let (lat, lon, h) = p.geodetic().expect("finite PBN position");
         let gga_h = gga.altitude_msl_m.unwrap() + gga.geoid_separation_m.unwrap();
         eprintln!(
             "PBN tow {} ms = UTC {t} ms: dlat {:.2e} deg, dlon {:.2e} deg, dh {:.3} m, PDOP {}",
@@ -290,7 +290,12 @@ fn pbn_layout_is_confirmed_by_the_gga_of_the_same_epoch() {
         assert_eq!(p.pdop, 2.19);
         assert_eq!(p.site, "????");
         // A receiver at rest: velocity of millimetres per second.
-        assert!(p.velocity_ned_mps().iter().all(|v| v.abs() < 0.05));
+        assert!(
+            p.velocity_ned_mps()
+                .expect("finite PBN position")
+                .iter()
+                .all(|v| v.abs() < 0.05)
+        );
         matched += 1;
     }
     assert_eq!(matched, 4);

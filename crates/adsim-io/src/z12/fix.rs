@@ -296,11 +296,12 @@ impl FixTracker {
             }
             Sentence::Pbn(p) => {
                 e.any = true;
-                let (lat, lon, h) = p.geodetic();
-                e.set_position(Some(lat), Some(lon), 2);
-                e.pbn_height_m = Some(h);
+                if let Some((lat, lon, h)) = p.geodetic() {
+                    e.set_position(Some(lat), Some(lon), 2);
+                    e.pbn_height_m = Some(h);
+                    e.pbn_velocity = p.velocity_ned_mps();
+                }
                 e.pbn_pdop = Some(p.pdop);
-                e.pbn_velocity = Some(p.velocity_ned_mps());
                 e.pbn_seen = true;
             }
             _ => {}

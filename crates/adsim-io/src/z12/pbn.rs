@@ -22,6 +22,8 @@
 //! `$PASHR,MCA,` + 37 bytes + CR LF (50 bytes) is a raw measurement record; it is checked (its
 //! last payload byte is the XOR of the 36 before, as the AC12 capture confirms) and skipped.
 
+use adsim_core::geomag::{self, Geodetic};
+use adsim_core::math::Vector3;
 use serde::{Deserialize, Serialize};
 
 /// Bytes of a binary `$PASHR,PBN` record, header and CR LF included.
@@ -197,15 +199,16 @@ impl Pbn {
         out
     }
 
-    /// The position as WGS-84 geodetic (lat °, lon °, ellipsoidal height m).
-    pub fn geodetic(&self) -> (f64, f64, f64) {
+    /// The position as WGS-84 geodetic (lat °, lon °, ellipsoidal height m); `None` when the
+    /// record's ECEF position is not finite.
+    pub fn geodetic(&self) -> Option<(f64, f64, f64)> {
         geodetic_from_ecef(self.position_ecef_m)
     }
 
     /// The velocity rotated into the local NED frame at the record's position, m/s.
-    pub fn velocity_ned_mps(&self) -> [f64; 3] {
-        let (lat, lon, _) = self.geodetic();
-        ned_from_ecef(lat, lon, self.velocity_ecef_mps)
+    pub fn velocity_ned_mps(&self) -> Option<[f64; 3]> {
+        let (lat, lon, _) = self.geodetic()?;
+        Some(ned_from_ecef(lat, lon, self.velocity_ecef_mps))
     }
 
     /// UTC milliseconds of the day, given GPS − UTC in seconds.
@@ -215,64 +218,32 @@ impl Pbn {
     }
 }
 
-const WGS84_A_M: f64 = 6_378_137.0;
-const WGS84_F: f64 = 1.0 / 298.257_223_563;
-
-/// WGS-84 ECEF → (lat °, lon °, ellipsoidal height m), Bowring's iteration (converges to
-/// sub-millimetre in a few steps anywhere near the Earth's surface).
-pub fn geodetic_from_ecef(ecef_m: [f64; 3]) -> (f64, f64, f64) {
-    let [x, y, z] = ecef_m;
-    let e2 = WGS84_F * (2.0 - WGS84_F);
-    let p = x.hypot(y);
-    let lon = y.atan2(x);
-    let mut lat = z.atan2(p * (1.0 - e2));
-    let mut h = 0.0;
-    for _ in 0..8 {
-        let s = lat.sin();
-        let n = WGS84_A_M / (1.0 - e2 * s * s).sqrt();
-        h = if lat.cos().abs() > 1e-10 {
-            p / lat.cos() - n
-        } else {
-            z.abs() - n * (1.0 - e2)
-        };
-        lat = z.atan2(p * (1.0 - e2 * n / (n + h)));
-    }
-    (lat.to_degrees(), lon.to_degrees(), h)
+/// WGS-84 ECEF (m) → (lat °, lon °, ellipsoidal height m); `None` for a non-finite position.
+/// Delegates to [`adsim_core::geomag::geodetic_from_ecef`].
+pub fn geodetic_from_ecef(ecef_m: [f64; 3]) -> Option<(f64, f64, f64)> {
+    let g = geomag::geodetic_from_ecef(&Vector3::from(ecef_m)).ok()?;
+    Some((g.lat_deg, g.lon_deg, g.height_m))
 }
 
 /// WGS-84 (lat °, lon °, ellipsoidal height m) → ECEF m.
+/// Delegates to [`adsim_core::geomag::ecef_from_geodetic`].
 pub fn ecef_from_geodetic(lat_deg: f64, lon_deg: f64, height_m: f64) -> [f64; 3] {
-    let e2 = WGS84_F * (2.0 - WGS84_F);
-    let (sl, cl) = lat_deg.to_radians().sin_cos();
-    let (so, co) = lon_deg.to_radians().sin_cos();
-    let n = WGS84_A_M / (1.0 - e2 * sl * sl).sqrt();
-    [
-        (n + height_m) * cl * co,
-        (n + height_m) * cl * so,
-        (n * (1.0 - e2) + height_m) * sl,
-    ]
+    geomag::ecef_from_geodetic(&Geodetic {
+        lat_deg,
+        lon_deg,
+        height_m,
+    })
+    .into()
 }
 
 /// Rotates an ECEF vector into NED at (lat °, lon °).
 pub fn ned_from_ecef(lat_deg: f64, lon_deg: f64, v: [f64; 3]) -> [f64; 3] {
-    let (sl, cl) = lat_deg.to_radians().sin_cos();
-    let (so, co) = lon_deg.to_radians().sin_cos();
-    [
-        -sl * co * v[0] - sl * so * v[1] + cl * v[2],
-        -so * v[0] + co * v[1],
-        -cl * co * v[0] - cl * so * v[1] - sl * v[2],
-    ]
+    (geomag::ned_from_ecef(lat_deg, lon_deg) * Vector3::from(v)).into()
 }
 
 /// Rotates a NED vector into ECEF at (lat °, lon °).
 pub fn ecef_from_ned(lat_deg: f64, lon_deg: f64, v: [f64; 3]) -> [f64; 3] {
-    let (sl, cl) = lat_deg.to_radians().sin_cos();
-    let (so, co) = lon_deg.to_radians().sin_cos();
-    [
-        -sl * co * v[0] - so * v[1] - cl * co * v[2],
-        -sl * so * v[0] + co * v[1] - cl * so * v[2],
-        cl * v[0] - sl * v[2],
-    ]
+    (geomag::ned_from_ecef(lat_deg, lon_deg).transpose() * Vector3::from(v)).into()
 }
 
 #[cfg(test)]
@@ -287,7 +258,7 @@ mod tests {
             (89.9, 10.0, -50.0),
             (0.0, 179.0, 1e4),
         ] {
-            let (la, lo, hh) = geodetic_from_ecef(ecef_from_geodetic(lat, lon, h));
+            let (la, lo, hh) = geodetic_from_ecef(ecef_from_geodetic(lat, lon, h)).unwrap();
             assert!((la - lat).abs() < 1e-9 && (lo - lon).abs() < 1e-9 && (hh - h).abs() < 1e-4);
             let v = [1.0, -2.0, 3.0];
             let back = ecef_from_ned(lat, lon, ned_from_ecef(lat, lon, v));
