@@ -1,0 +1,140 @@
+"""adsim's Python API against its Python peers, on the same data, in one run.
+
+- QUEST on N epochs of (accelerometer, magnetometer) pairs: ``adsim.quest`` (one batched call)
+  against ``ahrs.filters.QUEST`` (a per-sample Python loop inside the package) and a loop of
+  scipy's ``Rotation.align_vectors`` (one Wahba problem per call).
+- The IGRF-14 field at M positions: ``adsim.igrf`` against ``ppigrf.igrf``.
+
+Run (from the repo root, with adsim installed into .venv):
+
+    .venv/bin/python benches/python_peers.py            # N = 100 000 epochs
+    .venv/bin/python benches/python_peers.py --n 20000  # quicker
+
+On machines where OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE are set (see the environment notes), a
+current numpy is slowed by them: unset both in the benchmark command alone, e.g.
+``env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE .venv/bin/python benches/python_peers.py``.
+Timings are wall-clock best-of-repeats; the ratios, not the absolute numbers, are the point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import time
+from typing import Callable
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+import adsim
+
+
+def best_of(fn: Callable[[], object], repeats: int) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def quest_problems(n: int, seed: int = 2011):
+    """N attitudes at the INPE site; body vectors with the paper's noise levels."""
+    rng = np.random.default_rng(seed)
+    mag_ned = np.array([17414.16, -6674.96, -13536.75])
+    # ahrs' QUEST uses +z as the gravity reference; use the same pair for every solver
+    references = np.stack([np.array([0.0, 0.0, 1.0]), mag_ned / np.linalg.norm(mag_ned)])
+    truth = Rotation.random(n, random_state=rng)
+    acc = truth.inv().apply(references[0]) + 0.01 * rng.normal(size=(n, 3))
+    mag = truth.inv().apply(references[1]) + 5.0 / 300.0 * rng.normal(size=(n, 3))
+    return references, acc, mag
+
+
+def bench_quest(n: int) -> None:
+    from ahrs.filters import QUEST
+
+    references, acc, mag = quest_problems(n)
+    weights = np.array([0.375, 0.625])  # accelerometer, magnetometer (the paper's)
+    body = np.stack([acc, mag], axis=1)
+
+    t_adsim = best_of(lambda: adsim.quest(body, references, weights=weights), repeats=5)
+    result = adsim.quest(body, references, weights=weights)
+
+    n_ahrs = n
+    t_ahrs = best_of(
+        lambda: QUEST(acc=acc[:n_ahrs], mag=mag[:n_ahrs], weights=weights, magnetic_dip=references[1]),
+        repeats=1,
+    )
+    q_ahrs = QUEST(acc=acc[:200], mag=mag[:200], weights=weights, magnetic_dip=references[1]).Q
+
+    acc_u = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+    mag_u = mag / np.linalg.norm(mag, axis=1, keepdims=True)
+
+    def scipy_loop() -> list[Rotation]:
+        return [
+            Rotation.align_vectors(references, np.stack([acc_u[i], mag_u[i]]), weights=weights)[0]
+            for i in range(n)
+        ]
+
+    t_scipy = best_of(scipy_loop, repeats=1)
+
+    # the three agree on the solution (ahrs returns the same four numbers as adsim's q: the
+    # quaternion of Shuster's attitude matrix A, reordered scalar-first)
+    r_adsim = Rotation.from_quat(result.q[:200][:, [1, 2, 3, 0]])
+    r_ahrs = Rotation.from_quat(q_ahrs[:, [1, 2, 3, 0]])
+    r_scipy = Rotation.concatenate(scipy_loop_subset(references, acc_u[:200], mag_u[:200], weights))
+    d_ahrs = np.degrees((r_adsim.inv() * r_ahrs).magnitude().max())
+    d_scipy = np.degrees((r_adsim.inv() * r_scipy).magnitude().max())
+
+    per = lambda t: t / n * 1e6  # noqa: E731
+    print(f"QUEST, {n} epochs (2 observations each)")
+    print(f"  adsim.quest (batched, with covariance) {t_adsim * 1e3:10.2f} ms  {per(t_adsim):8.3f} us/epoch")
+    print(f"  ahrs QUEST                             {t_ahrs * 1e3:10.2f} ms  {per(t_ahrs):8.3f} us/epoch"
+          f"  ratio {t_ahrs / t_adsim:8.1f}x")
+    print(f"  scipy align_vectors loop               {t_scipy * 1e3:10.2f} ms  {per(t_scipy):8.3f} us/epoch"
+          f"  ratio {t_scipy / t_adsim:8.1f}x")
+    print(f"  max difference to adsim on 200 epochs: ahrs {d_ahrs:.2e} deg, scipy {d_scipy:.2e} deg")
+
+
+def scipy_loop_subset(references, acc_u, mag_u, weights) -> list[Rotation]:
+    return [
+        Rotation.align_vectors(references, np.stack([acc_u[i], mag_u[i]]), weights=weights)[0]
+        for i in range(len(acc_u))
+    ]
+
+
+def bench_igrf(m: int) -> None:
+    import ppigrf
+
+    rng = np.random.default_rng(14)
+    lat = rng.uniform(-89.0, 89.0, m)
+    lon = rng.uniform(-180.0, 180.0, m)
+    height_km = rng.uniform(0.0, 2.0, m)
+    when = dt.datetime(2011, 6, 1)
+
+    t_adsim = best_of(lambda: adsim.igrf(lat, lon, height_km * 1000.0, when), repeats=3)
+    t_ppigrf = best_of(lambda: ppigrf.igrf(lon, lat, height_km, when), repeats=3)
+    field = adsim.igrf(lat, lon, height_km * 1000.0, when)
+    be, bn, bu = ppigrf.igrf(lon, lat, height_km, when)
+    diff = np.max(np.abs(field - np.stack([bn.ravel(), be.ravel(), -bu.ravel()], axis=1)))
+    print(f"IGRF-14, {m} positions at one time")
+    print(f"  adsim.igrf   {t_adsim * 1e3:10.2f} ms  {t_adsim / m * 1e6:8.3f} us/point")
+    print(f"  ppigrf.igrf  {t_ppigrf * 1e3:10.2f} ms  {t_ppigrf / m * 1e6:8.3f} us/point"
+          f"  ratio {t_ppigrf / t_adsim:8.1f}x   (max |difference| {diff:.3f} nT)")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=100_000, help="QUEST epochs (default 100000)")
+    parser.add_argument("--m", type=int, default=20_000, help="IGRF positions (default 20000)")
+    args = parser.parse_args()
+    blas = {k: os.environ[k] for k in ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE") if k in os.environ}
+    print(f"adsim {adsim.__version__} ({adsim.build_profile}), numpy {np.__version__}, "
+          f"OpenBLAS env: {blas or 'unset'}")
+    bench_quest(args.n)
+    bench_igrf(args.m)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,358 @@
+//! `adsim.quest`, `adsim.euler`, `adsim.quaternion_from_euler`, `adsim.euler_covariance`,
+//! `adsim.attitude_error`: batches of epochs over `adsim_core::attitude`.
+
+use adsim_core::attitude::{self as core_attitude, Euler, Observation};
+use adsim_core::math::{Matrix3, Vector3, quat_from_wxyz, quat_to_wxyz};
+use pyo3::prelude::*;
+
+use crate::convert::{FloatArg, shape_error, shape_str, to_numpy};
+use crate::detach::Detach;
+use crate::error::{BindError, BindResult, Exc};
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyQuestResult>()?;
+    m.add_function(wrap_pyfunction!(quest, m)?)?;
+    m.add_function(wrap_pyfunction!(euler, m)?)?;
+    m.add_function(wrap_pyfunction!(quaternion_from_euler, m)?)?;
+    m.add_function(wrap_pyfunction!(euler_covariance, m)?)?;
+    m.add_function(wrap_pyfunction!(attitude_error, m)?)?;
+    Ok(())
+}
+
+/// The result of [`quest`]: one attitude per epoch.
+#[pyclass(name = "QuestResult", module = "adsim", frozen)]
+pub(crate) struct PyQuestResult {
+    /// (N, 4) float64: w, x, y, z of `ned_from_body`, w ≥ 0.
+    #[pyo3(get)]
+    q: Py<PyAny>,
+    /// (N,) float64: Wahba loss at the solution.
+    #[pyo3(get)]
+    loss: Py<PyAny>,
+    /// (N, 3, 3) float64: covariance of the body-frame attitude error δθ, rad².
+    #[pyo3(get)]
+    covariance: Py<PyAny>,
+    /// (N,) float64: the largest eigenvalue λmax of Davenport's K matrix.
+    #[pyo3(get)]
+    lambda_max: Py<PyAny>,
+    /// (N,) uint32: Newton iterations used.
+    #[pyo3(get)]
+    iterations: Py<PyAny>,
+}
+
+#[pymethods]
+impl PyQuestResult {
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let shape = self.q.bind(py).getattr("shape")?.repr()?.to_string();
+        Ok(format!("QuestResult(q.shape={shape})"))
+    }
+}
+
+/// The observations argument: body and reference vectors for N epochs of k observations.
+struct Problem<'a> {
+    epochs: usize,
+    k: usize,
+    single: bool,
+    body: &'a [[f64; 3]],
+    /// Length N·k, or k when the same references serve every epoch.
+    reference: &'a [[f64; 3]],
+    weight: PerObs<'a>,
+    sigma: PerObs<'a>,
+}
+
+/// A per-observation parameter: one value, one per observation (k), or one per epoch and
+/// observation (N·k). `Derived` computes it from the other parameter.
+#[derive(Copy, Clone)]
+enum PerObs<'a> {
+    All(f64),
+    PerObservation(&'a [f64]),
+    PerEpoch(&'a [f64]),
+}
+
+impl PerObs<'_> {
+    #[inline]
+    fn get(&self, epoch: usize, obs: usize, k: usize) -> f64 {
+        match self {
+            PerObs::All(v) => *v,
+            PerObs::PerObservation(v) => v[obs],
+            PerObs::PerEpoch(v) => v[epoch * k + obs],
+        }
+    }
+}
+
+fn per_obs<'a>(arg: &'a FloatArg<'_>, epochs: usize, k: usize, single: bool) -> BindResult<PerObs<'a>> {
+    let values = arg.as_slice()?;
+    match arg.shape() {
+        [] => Ok(PerObs::All(values[0])),
+        [n] if *n == k => Ok(PerObs::PerObservation(values)),
+        [n, m] if !single && *n == epochs && *m == k => Ok(PerObs::PerEpoch(values)),
+        other => Err(shape_error(
+            arg.name(),
+            &if single { format!("() or ({k},)") } else { format!("(), ({k},) or ({epochs}, {k})") },
+            other,
+        )),
+    }
+}
+
+/// Solves Wahba's problem with QUEST for each epoch.
+///
+/// See `python/adsim/_adsim.pyi` for the full docstring.
+#[pyfunction]
+#[pyo3(signature = (body, reference, weights = None, sigma = None))]
+fn quest(
+    py: Python<'_>,
+    body: &Bound<'_, PyAny>,
+    reference: &Bound<'_, PyAny>,
+    weights: Option<&Bound<'_, PyAny>>,
+    sigma: Option<&Bound<'_, PyAny>>,
+) -> PyResult<PyQuestResult> {
+    let body = FloatArg::extract(body, "body", "(N, k, 3) or (k, 3)")?;
+    let reference = FloatArg::extract(reference, "reference", "(N, k, 3) or (k, 3)")?;
+    let (epochs, k, single) = match body.shape() {
+        [n, k, 3] => (*n, *k, false),
+        [k, 3] => (1, *k, true),
+        other => return Err(shape_error("body", "(N, k, 3) or (k, 3)", other).into()),
+    };
+    let reference_ok = reference.shape() == body.shape() || reference.shape() == [k, 3];
+    if !reference_ok {
+        let expected = if single { format!("({k}, 3)") } else { format!("({epochs}, {k}, 3) or ({k}, 3)") };
+        return Err(shape_error("reference", &expected, reference.shape()).into());
+    }
+    let weights = weights.map(|w| FloatArg::extract(w, "weights", "(k,) or (N, k)")).transpose()?;
+    let sigma = sigma.map(|s| FloatArg::extract(s, "sigma", "(k,) or (N, k)")).transpose()?;
+    let weight = weights.as_ref().map(|w| per_obs(w, epochs, k, single)).transpose()?;
+    let sigma_rad = sigma.as_ref().map(|s| per_obs(s, epochs, k, single)).transpose()?;
+    let problem = Problem {
+        epochs,
+        k,
+        single,
+        body: body.as_vec3s("(N, k, 3)")?,
+        reference: reference.as_vec3s("(N, k, 3)")?,
+        weight: weight.unwrap_or(PerObs::All(f64::NAN)),
+        sigma: sigma_rad.unwrap_or(PerObs::All(f64::NAN)),
+    };
+    let (has_weights, has_sigma) = (weights.is_some(), sigma.is_some());
+    let out = py.detached(|| solve_all(&problem, has_weights, has_sigma))?;
+    let (n, single) = (problem.epochs, problem.single);
+    let lead: &[usize] = if single { &[] } else { &[n] };
+    let shape = |tail: &[usize]| [lead, tail].concat();
+    Ok(PyQuestResult {
+        q: to_numpy(py, &shape(&[4]), out.q)?.unbind(),
+        loss: to_numpy(py, &shape(&[]), out.loss)?.unbind(),
+        covariance: to_numpy(py, &shape(&[3, 3]), out.covariance)?.unbind(),
+        lambda_max: to_numpy(py, &shape(&[]), out.lambda_max)?.unbind(),
+        iterations: crate::convert::array_of(py, &shape(&[]), out.iterations)?.unbind(),
+    })
+}
+
+struct QuestOut {
+    q: Vec<f64>,
+    loss: Vec<f64>,
+    covariance: Vec<f64>,
+    lambda_max: Vec<f64>,
+    iterations: Vec<u32>,
+}
+
+/// The weight and σ of one observation, from whichever the caller gave: σ defaults to
+/// `weight^-1/2`, the weight to `σ^-2` (the optimal weight), both to 1.
+#[inline]
+fn weight_and_sigma(p: &Problem<'_>, n: usize, i: usize, has_weights: bool, has_sigma: bool) -> (f64, f64) {
+    match (has_weights, has_sigma) {
+        (true, true) => (p.weight.get(n, i, p.k), p.sigma.get(n, i, p.k)),
+        (true, false) => {
+            let w = p.weight.get(n, i, p.k);
+            (w, 1.0 / w.sqrt())
+        }
+        (false, true) => {
+            let s = p.sigma.get(n, i, p.k);
+            (1.0 / (s * s), s)
+        }
+        (false, false) => (1.0, 1.0),
+    }
+}
+
+fn solve_all(p: &Problem<'_>, has_weights: bool, has_sigma: bool) -> BindResult<QuestOut> {
+    let n = p.epochs;
+    let mut out = QuestOut {
+        q: Vec::with_capacity(4 * n),
+        loss: Vec::with_capacity(n),
+        covariance: Vec::with_capacity(9 * n),
+        lambda_max: Vec::with_capacity(n),
+        iterations: Vec::with_capacity(n),
+    };
+    let shared_reference = p.reference.len() == p.k && n > 1;
+    let mut observations: Vec<Observation> = Vec::with_capacity(p.k);
+    for epoch in 0..n {
+        observations.clear();
+        for i in 0..p.k {
+            let (weight, sigma_rad) = weight_and_sigma(p, epoch, i, has_weights, has_sigma);
+            let r = if shared_reference { p.reference[i] } else { p.reference[epoch * p.k + i] };
+            observations.push(Observation {
+                body: Vector3::from(p.body[epoch * p.k + i]),
+                reference: Vector3::from(r),
+                weight,
+                sigma_rad,
+            });
+        }
+        let solution = core_attitude::quest(&observations).map_err(|e| {
+            let at = if p.single { String::new() } else { format!("epoch {epoch}: ") };
+            BindError::adsim(Exc::Attitude, format!("{at}{e}"))
+        })?;
+        out.q.extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
+        out.loss.push(solution.loss);
+        out.covariance.extend(row_major(&solution.covariance_rad2));
+        out.lambda_max.push(solution.lambda_max);
+        out.iterations.push(solution.iterations);
+    }
+    Ok(out)
+}
+
+fn row_major(m: &Matrix3<f64>) -> [f64; 9] {
+    let mut out = [0.0; 9];
+    for r in 0..3 {
+        for c in 0..3 {
+            out[3 * r + c] = m[(r, c)];
+        }
+    }
+    out
+}
+
+fn matrix_from_row_major(v: &[f64]) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| v[3 * r + c])
+}
+
+/// (N, 4) or (4,) quaternion rows of `q`, and whether it was a single quaternion.
+fn quaternion_rows<'a>(q: &'a FloatArg<'_>) -> BindResult<(&'a [[f64; 4]], bool)> {
+    let single = match q.shape() {
+        [_, 4] => false,
+        [4] => true,
+        other => return Err(shape_error(q.name(), "(N, 4) or (4,)", other)),
+    };
+    Ok((q.as_vec4s("(N, 4) or (4,)")?, single))
+}
+
+/// Unit quaternions from (w, x, y, z) rows; zero or non-finite rows are an error.
+fn quaternions(name: &str, rows: &[[f64; 4]]) -> BindResult<Vec<adsim_core::math::UnitQuaternion<f64>>> {
+    rows.iter()
+        .enumerate()
+        .map(|(i, &wxyz)| {
+            quat_from_wxyz(wxyz).ok_or_else(|| {
+                BindError::value(format!("{name}[{i}]: quaternion is zero or not finite: {wxyz:?}"))
+            })
+        })
+        .collect()
+}
+
+/// Euler angles (3-2-1: roll, pitch, heading) of `ned_from_body` quaternions.
+#[pyfunction]
+#[pyo3(signature = (q, degrees = false))]
+fn euler<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, degrees: bool) -> PyResult<Bound<'py, PyAny>> {
+    let q = FloatArg::extract(q, "q", "(N, 4) or (4,)")?;
+    let n_shape = q.shape().to_vec();
+    let (rows, _) = quaternion_rows(&q)?;
+    let out = py.detached(|| {
+        let quats = quaternions("q", rows)?;
+        let scale = if degrees { 180.0 / std::f64::consts::PI } else { 1.0 };
+        Ok(quats
+            .iter()
+            .flat_map(|q| {
+                let e = core_attitude::euler_from_quaternion(q);
+                [e.roll_rad * scale, e.pitch_rad * scale, e.heading_rad * scale]
+            })
+            .collect::<Vec<f64>>())
+    })?;
+    let mut shape = n_shape;
+    if let Some(last) = shape.last_mut() {
+        *last = 3;
+    }
+    to_numpy(py, &shape, out)
+}
+
+/// Quaternions (w, x, y, z; `ned_from_body`, w ≥ 0) from Euler angles (roll, pitch, heading).
+#[pyfunction]
+#[pyo3(signature = (angles, degrees = false))]
+fn quaternion_from_euler<'py>(
+    py: Python<'py>,
+    angles: &Bound<'py, PyAny>,
+    degrees: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let angles = FloatArg::extract(angles, "angles", "(N, 3) or (3,)")?;
+    let (rows, single) = angles.as_vec3_rows(true)?;
+    let out = py.detached(|| {
+        let scale = if degrees { std::f64::consts::PI / 180.0 } else { 1.0 };
+        rows.iter()
+            .enumerate()
+            .map(|(i, &[roll, pitch, heading])| {
+                if !(roll.is_finite() && pitch.is_finite() && heading.is_finite()) {
+                    return Err(BindError::value(format!("angles[{i}]: not finite")));
+                }
+                let e = Euler {
+                    roll_rad: roll * scale,
+                    pitch_rad: pitch * scale,
+                    heading_rad: heading * scale,
+                };
+                Ok(quat_to_wxyz(&core_attitude::quaternion_from_euler(&e)))
+            })
+            .collect::<BindResult<Vec<[f64; 4]>>>()
+    })?;
+    let shape: Vec<usize> = if single { vec![4] } else { vec![rows.len(), 4] };
+    to_numpy(py, &shape, out.into_iter().flatten().collect())
+}
+
+/// Covariance of (roll, pitch, heading), rad², from the attitude covariance of δθ.
+#[pyfunction]
+fn euler_covariance<'py>(
+    py: Python<'py>,
+    q: &Bound<'py, PyAny>,
+    covariance: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let q = FloatArg::extract(q, "q", "(N, 4) or (4,)")?;
+    let cov = FloatArg::extract(covariance, "covariance", "(N, 3, 3) or (3, 3)")?;
+    let out_shape = cov.shape().to_vec();
+    let (rows, single) = quaternion_rows(&q)?;
+    let expected: Vec<usize> = if single { vec![3, 3] } else { vec![rows.len(), 3, 3] };
+    if cov.shape() != expected.as_slice() {
+        return Err(shape_error("covariance", &shape_str(&expected), cov.shape()).into());
+    }
+    let values = cov.as_slice()?;
+    let out = py.detached(|| {
+        let quats = quaternions("q", rows)?;
+        Ok(quats
+            .iter()
+            .zip(values.chunks_exact(9))
+            .flat_map(|(q, c)| row_major(&core_attitude::euler_covariance(q, &matrix_from_row_major(c))))
+            .collect::<Vec<f64>>())
+    })?;
+    to_numpy(py, &out_shape, out)
+}
+
+/// The body-frame attitude error δθ (rad) with `q_true = q_est ⊗ δq(δθ)`.
+#[pyfunction]
+fn attitude_error<'py>(
+    py: Python<'py>,
+    q_true: &Bound<'py, PyAny>,
+    q_est: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let q_true = FloatArg::extract(q_true, "q_true", "(N, 4) or (4,)")?;
+    let q_est = FloatArg::extract(q_est, "q_est", "(N, 4) or (4,)")?;
+    if q_true.shape() != q_est.shape() {
+        return Err(shape_error("q_est", &shape_str(q_true.shape()), q_est.shape()).into());
+    }
+    let mut shape = q_true.shape().to_vec();
+    let (true_rows, _) = quaternion_rows(&q_true)?;
+    let (est_rows, _) = quaternion_rows(&q_est)?;
+    let out = py.detached(|| {
+        let t = quaternions("q_true", true_rows)?;
+        let e = quaternions("q_est", est_rows)?;
+        Ok(t.iter()
+            .zip(&e)
+            .flat_map(|(t, e)| {
+                let d = core_attitude::attitude_error_rad(t, e);
+                [d.x, d.y, d.z]
+            })
+            .collect::<Vec<f64>>())
+    })?;
+    if let Some(last) = shape.last_mut() {
+        *last = 3;
+    }
+    to_numpy(py, &shape, out)
+}
