@@ -290,7 +290,7 @@ fn decimal_year_of_object(item: &Bound<'_, PyAny>) -> PyResult<f64> {
     if let Ok(bytes) = item.extract::<Vec<u8>>()
         && let Ok(text) = std::str::from_utf8(&bytes)
     {
-        return adsim_core::time::parse_time(&text)
+        return adsim_core::time::parse_time(text)
             .map_err(|e| BindError::value(format!("cannot parse {text:?}: {e}")).into());
     }
     if let Ok(year) = item.extract::<f64>() {

@@ -16,6 +16,7 @@ pub(crate) mod detach;
 pub(crate) mod error;
 
 pub(crate) mod attitude;
+pub(crate) mod calib;
 pub(crate) mod geomag;
 
 /// Cargo's version in PEP 440 form (`0.1.0-alpha.1` → `0.1.0a1`).
@@ -46,7 +47,7 @@ mod _adsim {
         // --- reference models: IGRF-14, WGS-84 gravity
         geomag::register(m)?;
         // --- calibration and cal.json
-        // --- device decoders and run files
+        calib::register(m)?;
         Ok(())
     }
 }
