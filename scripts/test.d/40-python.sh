@@ -14,6 +14,10 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 # from the package index at build time; maturin builds the cdylib in CARGO_TARGET_DIR.
 "$PY" -m pip install -q --no-build-isolation --force-reinstall --no-deps ./crates/adsim-py
 
+# The tests compare with the CLI (`adsim simulate`, `export`, `attitude`): the same release build.
+cargo build -q --release --locked -p adsim
+export ADSIM_BIN="$CARGO_TARGET_DIR/release/adsim"
+
 report=$(mktemp)
 trap 'rm -f "$report"' EXIT
 set +e

@@ -82,6 +82,10 @@ impl PyCalibration {
         PyCalibration { inner, sensor }
     }
 
+    pub(crate) fn sensor_name(&self) -> &'static str {
+        self.sensor.name()
+    }
+
     /// The file's unit in nT or m/s² (1 for nT and m/s²).
     fn to_base(&self) -> f64 {
         self.inner.unit().map_or(1.0, Unit::to_base)

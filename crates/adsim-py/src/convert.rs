@@ -209,11 +209,6 @@ pub(crate) fn array_of<'py, T: numpy::Element>(
     Ok(PyArrayDyn::from_owned_array(py, array).into_any())
 }
 
-/// Flattens (N, 3) rows into a `Vec` of 3N floats.
-pub(crate) fn flatten3(rows: &[[f64; 3]]) -> Vec<f64> {
-    rows.iter().flatten().copied().collect()
-}
-
 /// Times as decimal years, from `numpy.datetime64` arrays (any unit), `datetime`/`date`
 /// objects (naive ones are UTC; aware ones are converted to UTC), ISO 8601 strings, or decimal
 /// years (floats or ints). Returns the values and the input's shape.

@@ -155,13 +155,6 @@ impl BindError {
     pub(crate) fn adsim(exc: Exc, message: impl Display) -> Self {
         BindError::Adsim(exc, message.to_string())
     }
-
-    pub(crate) fn io(path: &Path, source: std::io::Error) -> Self {
-        BindError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
-    }
 }
 
 impl From<PyErr> for BindError {

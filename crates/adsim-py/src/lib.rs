@@ -18,6 +18,7 @@ pub(crate) mod error;
 pub(crate) mod attitude;
 pub(crate) mod calib;
 pub(crate) mod geomag;
+pub(crate) mod io;
 
 /// Cargo's version in PEP 440 form (`0.1.0-alpha.1` → `0.1.0a1`).
 fn pep440_version() -> String {
@@ -48,6 +49,8 @@ mod _adsim {
         geomag::register(m)?;
         // --- calibration and cal.json
         calib::register(m)?;
+        // --- device decoders and run files
+        io::register(m)?;
         Ok(())
     }
 }

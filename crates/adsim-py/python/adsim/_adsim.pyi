@@ -35,12 +35,27 @@ __all__ = [
     "attitude_error",
     "igrf",
     "gravity",
+    "Calibration",
+    "CalibrationFile",
+    "calibrate",
+    "load_calibration",
+    "save_calibration",
+    "Hmr2300Decoder",
+    "Imu400Decoder",
+    "Z12Decoder",
+    "Channel",
+    "Run",
+    "read_run",
+    "RunAttitude",
+    "attitude",
+    "calibration_data",
 ]
 
 __version__: str
 build_profile: str
 
 _Float = npt.NDArray[np.float64]
+_Path = Union[str, "os.PathLike[str]"]
 _ArrayLike = npt.ArrayLike
 _Time = Union[
     float,
@@ -265,4 +280,460 @@ def gravity(lat_deg: _ArrayLike, height_m: _ArrayLike) -> Any:
     ------
     GeomagError
         A latitude outside [-90, 90] or a non-finite input.
+    """
+
+# --- calibration ------------------------------------------------------------------------------
+
+@final
+class Calibration:
+    """One sensor's calibration, h = T^-1 S^-1 (m - o), in the sensor frame (before the
+    sensor-to-body alignment). Model and parameters of docs/calibration.md s1.1.
+
+    The array properties are in nT (magnetometer) or m/s^2 (accelerometer), whatever unit the
+    calibration file uses (``unit``).
+    """
+
+    @property
+    def sensor(self) -> Literal["mag", "accel"]:
+        """Which sensor."""
+    @property
+    def model(self) -> str:
+        """"full", "scale", "bias" or "planar"."""
+    @property
+    def unit(self) -> str:
+        """The unit of the calibration file ("nT", "uT", "mG", "G", "m/s2", "g")."""
+    @property
+    def bias(self) -> _Float:
+        """(3,) float64: bias o, nT or m/s^2."""
+    @property
+    def bias_std(self) -> _Float:
+        """(3,) float64: standard deviation of the bias, nT or m/s^2."""
+    @property
+    def scale(self) -> _Float:
+        """(3,) float64: scale factors (a, b, c)."""
+    @property
+    def scale_std(self) -> _Float:
+        """(3,) float64: their standard deviations."""
+    @property
+    def misalignment(self) -> _Float:
+        """(3,) float64: non-orthogonality angles (rho, phi, lambda), rad."""
+    @property
+    def misalignment_std(self) -> _Float:
+        """(3,) float64: their standard deviations, rad."""
+    @property
+    def estimated(self) -> dict[str, npt.NDArray[np.bool_]]:
+        """Which parameters were estimated (the others were held at nominal values):
+        {"bias": (3,), "scale": (3,), "misalignment": (3,)} bool arrays."""
+    @property
+    def covariance(self) -> _Float:
+        """(9, 9) float64: joint covariance in the order bias xyz (nT or m/s^2), scale xyz,
+        rho phi lambda (rad), including the consider terms of held parameters."""
+    @property
+    def residual_before(self) -> dict[str, float]:
+        """Radial residual |m| - H of the raw data: mean, std, max_abs (nT or m/s^2), samples."""
+    @property
+    def residual_after(self) -> dict[str, float]:
+        """Radial residual |h| - H after calibration."""
+    @property
+    def reference_magnitude(self) -> float:
+        """Mean reference magnitude sqrt(mean H^2), nT or m/s^2."""
+    @property
+    def samples(self) -> int:
+        """Samples used."""
+    @property
+    def outliers(self) -> int:
+        """Samples beyond 3 robust sigma at the solution."""
+    @property
+    def held_because(self) -> str:
+        """Why parameters were held: "none", "not-in-model" or "not-supported"."""
+    @property
+    def unobservable(self) -> list[str]:
+        """Parameter combinations the data could not determine."""
+    def apply(self, samples: _ArrayLike) -> _Float:
+        """Correct raw samples.
+
+        Parameters
+        ----------
+        samples : array_like, shape (N, 3) or (3,)
+            Raw measurements in the sensor frame, nT or m/s^2.
+
+        Returns
+        -------
+        ndarray, float64, same shape
+            h = T^-1 S^-1 (m - o).
+        """
+    def to_json(self) -> str:
+        """This sensor's object of cal.json, as JSON text."""
+
+@final
+class CalibrationFile:
+    """A cal.json: a magnetometer and/or an accelerometer calibration (either may be None)."""
+
+    def __new__(
+        cls,
+        magnetometer: Optional[Calibration] = None,
+        accelerometer: Optional[Calibration] = None,
+    ) -> "CalibrationFile": ...
+    @property
+    def version(self) -> int:
+        """Format version (1)."""
+    @property
+    def magnetometer(self) -> Optional[Calibration]:
+        """The magnetometer's calibration."""
+    @property
+    def accelerometer(self) -> Optional[Calibration]:
+        """The accelerometer's calibration."""
+    def save(self, path: _Path) -> None:
+        """Write the file (pretty JSON; every number reads back to the same float64)."""
+    def to_json(self) -> str:
+        """The file's JSON text."""
+
+def calibrate(
+    samples: _ArrayLike,
+    reference: _ArrayLike,
+    sigma: Optional[_ArrayLike] = None,
+    model: Literal["auto", "full", "scale", "bias", "planar"] = "auto",
+    sensor: Literal["mag", "accel"] = "mag",
+    *,
+    reference_sigma: Optional[float] = None,
+    inclination_deg: Optional[float] = None,
+    robust: bool = True,
+) -> Calibration:
+    """Attitude-independent ellipsoid calibration (Foster & Elkaim; maximum likelihood).
+
+    Parameters
+    ----------
+    samples : array_like, shape (N, 3)
+        Raw measurements, sensor frame: nT (magnetometer) or m/s^2 (accelerometer, static
+        samples).
+    reference : float or array_like, shape (N,)
+        Reference magnitude H: |IGRF| (nT) or local gravity (m/s^2), one for all or one per
+        sample.
+    sigma : float or array_like, shape (N,), optional
+        Per-axis noise of the samples (same unit). Default: estimated from the residuals.
+    model : str
+        "auto" picks the largest model the data determine (full, scale, planar, bias) and holds
+        the rest at nominal values, carrying their prior sigma into the covariance.
+    sensor : str
+        "mag" or "accel".
+    reference_sigma : float, optional
+        Shared uncertainty of the reference magnitude itself (e.g. 150 nT for IGRF versus the
+        local field), carried into the covariance.
+    inclination_deg : float, optional
+        Inclination of the reference below the horizontal (IGRF's for a magnetometer; -90 for an
+        accelerometer, the default there): needed by the planar model and to resolve the mirror
+        solution of yaw-only data.
+    robust : bool
+        Huber-weighted refinement (outliers down-weighted).
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    CalibrationError
+        Too few or degenerate samples, non-finite values, no convergence, or a fixed model the
+        data cannot determine.
+    ValueError
+        Wrong shapes, or an unknown model or sensor name.
+    TypeError
+        Non-real dtypes.
+    """
+
+def load_calibration(path: _Path) -> CalibrationFile:
+    """Read a cal.json (as written by ``adsim calibrate`` or :func:`save_calibration`).
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError, OSError
+        The file cannot be read.
+    CalibrationError
+        Not a valid calibration file (the message names the file and the field).
+    """
+
+def save_calibration(
+    path: _Path,
+    magnetometer: Optional[Calibration] = None,
+    accelerometer: Optional[Calibration] = None,
+) -> None:
+    """Write a cal.json with either or both sensors (the CLI and the logger read it).
+
+    Raises
+    ------
+    ValueError
+        Neither calibration given, or a calibration given for the other sensor.
+    OSError
+        The file cannot be written.
+    """
+
+# --- device decoders --------------------------------------------------------------------------
+
+_Frames = dict[str, Any]
+
+@final
+class Hmr2300Decoder:
+    """Streaming decoder of Honeywell HMR2300 output (ASCII or binary, detected from the
+    bytes). Feed it chunks as read from the port, cut anywhere."""
+
+    def __new__(cls) -> "Hmr2300Decoder": ...
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``counts`` (M, 3) int16, ``field_nt`` (M, 3) float64 (sensor frame, 15000 counts
+            per gauss), ``saturated`` (M,) bool, and ``errors``: a list of (kind, message) for
+            the byte stretches dropped (kinds: framing, checksum, length, range, saturation,
+            unsupported, buffer_full).
+        """
+    def finish(self) -> _Frames:
+        """End of input: deliver or drop what is held (same dict as :meth:`feed`)."""
+    @property
+    def format(self) -> Optional[str]:
+        """"ascii" or "binary" once detected."""
+    @property
+    def pending(self) -> int:
+        """Bytes held, waiting for the rest of a frame."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+@final
+class Imu400Decoder:
+    """Streaming decoder of Crossbow IMU400-family packets (0xFF header, 18 bytes)."""
+
+    def __new__(
+        cls,
+        mode: Literal["scaled", "voltage"] = "scaled",
+        accel_range_g: Optional[float] = None,
+        rate_range_dps: Optional[float] = None,
+        accel_sign: Optional[float] = None,
+    ) -> "Imu400Decoder":
+        """``accel_range_g``, ``rate_range_dps`` (the unit's GR and RR) and ``accel_sign``
+        (+1 or -1 so a level unit at rest reads (0, 0, -g)) default to the IMU400CD's."""
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``rate_raw``, ``accel_raw`` (M, 3) int16, ``temp_raw``, ``counter`` (M,) uint16;
+            in scaled mode ``rate_rps``, ``specific_force_mps2`` (M, 3) and ``temperature_c``
+            (M,); in voltage mode ``gyro_v``, ``accel_v`` (M, 3) and ``temp_v`` (M,), volts;
+            and ``errors``: (kind, message) pairs.
+        """
+    def finish(self) -> _Frames:
+        """End of input: deliver or drop what is held."""
+    @property
+    def pending(self) -> int:
+        """Bytes held, waiting for the rest of a packet."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+@final
+class Z12Decoder:
+    """Streaming decoder of Ashtech Z-12 output (NMEA GGA/GSA/RMC/VTG/ZDA/GSV, $PASHR),
+    merging each epoch's sentences into a fix; fixes with PDOP >= ``pdop_limit`` are marked
+    not usable."""
+
+    def __new__(cls, pdop_limit: Optional[float] = None) -> "Z12Decoder":
+        """``pdop_limit`` defaults to 5 (the experiment's)."""
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``sentences``: the type of each sentence decoded; ``fixes``: one dict per completed
+            epoch (time_unix_ns, lat_deg, lon_deg, height_m (ellipsoidal), pdop, hdop, vdop,
+            satellites, velocity_ned_mps, usable, ...); ``errors``: (kind, message) pairs.
+        """
+    def finish(self) -> _Frames:
+        """End of input: the last line and the last epoch's fix."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+# --- run files --------------------------------------------------------------------------------
+
+@final
+class Channel:
+    """One channel of a run: named numpy columns of equal length N, in file order.
+
+    Columns are attributes (``run.mag.field_nt``) and items (``run.mag["field_nt"]``);
+    ``keys()`` lists them. ``log_time_ns`` (int64, ns since the Unix epoch, UTC) is the host
+    receive time of each message.
+    """
+
+    @property
+    def topic(self) -> str:
+        """The MCAP topic (or "epochs", "uncalibrated", "calibrated")."""
+    def keys(self) -> list[str]:
+        """Column names."""
+    def __len__(self) -> int: ...
+    def __getattr__(self, name: str) -> npt.NDArray[Any]: ...
+    def __getitem__(self, name: str, /) -> npt.NDArray[Any]: ...
+    def to_pandas(self) -> Any:
+        """A pandas DataFrame indexed by the log time (UTC, named "time"); (N, k) columns
+        become ``name_x/y/z`` (``q_w/x/y/z``, ``euler_deg_roll/pitch/heading``) or
+        ``name_0..``. Needs pandas."""
+
+@final
+class Run:
+    """A run file read into memory (see :func:`read_run`)."""
+
+    @property
+    def path(self) -> str:
+        """The file."""
+    @property
+    def mag(self) -> Channel:
+        """``/mag``: log_time_ns; field_nt (N, 3) float64 (sensor frame, uncalibrated); counts
+        (N, 3) int16; saturated (N,) bool."""
+    @property
+    def imu(self) -> Channel:
+        """``/imu``: log_time_ns; rate_rps, specific_force_mps2 (N, 3); temperature_c (N,);
+        counter (N,) uint16."""
+    @property
+    def gps(self) -> Channel:
+        """``/gps/fix``: log_time_ns, publish_time_ns (the fix's UTC time); lat_deg, lon_deg,
+        height_m (WGS-84 ellipsoidal); pdop, hdop, vdop, satellites (NaN where absent);
+        velocity_ned_mps (N, 3); usable (N,) bool."""
+    @property
+    def attitude_uncalibrated(self) -> Channel:
+        """``/attitude/uncalibrated``: log_time_ns; q (N, 4) w, x, y, z; euler_deg,
+        euler_std_deg (N, 3) roll, pitch, heading; covariance (N, 3, 3) rad^2; loss;
+        no_fix, stale_fix, reconstructed_time, degenerate_geometry (N,) bool."""
+    @property
+    def attitude_calibrated(self) -> Channel:
+        """``/attitude/calibrated``: as :attr:`attitude_uncalibrated`."""
+    @property
+    def log(self) -> list[tuple[int, str, str, str]]:
+        """``/log``: (log_time_ns, level, name, message)."""
+    @property
+    def truth(self) -> dict[str, list[tuple[int, Any]]]:
+        """``/truth/<suffix>`` of simulated runs: suffix -> [(log_time_ns, value)]."""
+    @property
+    def raw(self) -> dict[str, tuple[npt.NDArray[np.int64], list[bytes]]]:
+        """``/<device>/raw``: device ("mag", "imu", "gps") -> (log_time_ns, chunks as read)."""
+    @property
+    def tx(self) -> dict[str, tuple[npt.NDArray[np.int64], list[bytes]]]:
+        """``/<device>/tx``: bytes sent to each device, as :attr:`raw`."""
+    @property
+    def bad_messages(self) -> list[str]:
+        """Messages whose payload did not decode (skipped)."""
+    @property
+    def truncated(self) -> Optional[str]:
+        """How the file ended if it was cut (a killed logger); the messages before the cut are
+        all there. None for a clean file."""
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """MCAP metadata records (clean files only)."""
+    @property
+    def attachments(self) -> dict[str, bytes]:
+        """Attachments by name, e.g. "config.json", "cal.json" (clean files only)."""
+    def to_pandas(self) -> dict[str, Any]:
+        """The five channels as pandas DataFrames, by attribute name. Needs pandas."""
+
+def read_run(path: _Path) -> Run:
+    """Read a run file (MCAP, as written by ``adsim live`` or ``adsim simulate``).
+
+    A file cut short (a killed logger) reads up to the cut: :attr:`Run.truncated` says where.
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError, OSError
+        The file cannot be opened.
+    RunFileError
+        Not an MCAP file, or unreadable MCAP.
+    """
+
+@final
+class RunAttitude:
+    """The attitude of every aligned epoch of a run (see :func:`attitude`)."""
+
+    @property
+    def epochs(self) -> Channel:
+        """The aligned inputs: log_time_ns (the epoch = the IMU sample's receive time); mag_nt,
+        accel_mps2, rate_rps (N, 3), sensor frame, uncalibrated; mag_reference_ned_nt (N, 3)
+        (IGRF-14); gravity_mps2; lat_deg, lon_deg, height_m of the reference; flags
+        no_usable_fix, site_reference, stale_fix, reconstructed_time."""
+    @property
+    def uncalibrated(self) -> Channel:
+        """QUEST on the raw vectors: log_time_ns; q (N, 4); euler_deg, euler_std_deg (N, 3)
+        roll, pitch, heading; covariance (N, 3, 3) rad^2; loss; valid (rows are NaN where
+        QUEST failed)."""
+    @property
+    def calibrated(self) -> Optional[Channel]:
+        """QUEST on the calibrated vectors, as :attr:`uncalibrated` (None without a
+        calibration)."""
+    @property
+    def uncalibrated_errors(self) -> list[Optional[str]]:
+        """Why each epoch's uncalibrated solution failed (None where it did not)."""
+    @property
+    def calibrated_errors(self) -> list[Optional[str]]:
+        """Why each epoch's calibrated solution failed."""
+    @property
+    def align_stats(self) -> dict[str, int]:
+        """The aligner's counters: epochs, epochs_without_usable_fix, dropped samples by cause,
+        fixes, usable_fixes, ..."""
+    @property
+    def truncated(self) -> Optional[str]:
+        """How the run file ended if it was cut."""
+    def __len__(self) -> int: ...
+
+def attitude(
+    run: Union[Run, _Path],
+    calibration: Union[CalibrationFile, Calibration, _Path, None] = None,
+    *,
+    site: Optional[tuple[float, float, float]] = None,
+    pdop_limit: Optional[float] = None,
+    mag_weight: Optional[float] = None,
+    accel_weight: Optional[float] = None,
+    mag_noise_nt: Optional[float] = None,
+    accel_noise_mps2: Optional[float] = None,
+    accel_dynamic_mps2: Optional[float] = None,
+    reference_sigma_nt: Optional[float] = None,
+) -> RunAttitude:
+    """The attitude of a run, epoch by epoch: the same epochs and numbers as
+    ``adsim attitude`` (the same causal aligner and pipeline, in Rust).
+
+    Parameters
+    ----------
+    run : Run or path
+        The run file.
+    calibration : CalibrationFile, Calibration, path to a cal.json, or None
+        With one, the calibrated solution is computed too.
+    site : (lat_deg, lon_deg, height_m), optional
+        Reference position while the run has no usable GPS fix.
+    pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
+    accel_dynamic_mps2, reference_sigma_nt : float, optional
+        As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
+        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+
+    Raises
+    ------
+    RunFileError
+        No magnetometer or IMU samples in the run.
+    ValueError
+        Invalid options or calibration.
+    """
+
+def calibration_data(
+    run: Union[Run, _Path],
+    sensor: Literal["mag", "accel"] = "mag",
+    *,
+    site: Optional[tuple[float, float, float]] = None,
+    pdop_limit: Optional[float] = None,
+) -> tuple[_Float, _Float]:
+    """The calibration data ``adsim calibrate`` takes from a run.
+
+    Returns
+    -------
+    samples : ndarray, float64, shape (N, 3)
+        Magnetometer samples (nT), or accelerometer samples on static intervals (m/s^2).
+    reference : ndarray, float64, shape (N,)
+        |IGRF-14| at the latest usable fix (nT), or WGS-84 normal gravity (m/s^2).
     """

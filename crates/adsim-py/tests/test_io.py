@@ -1,0 +1,202 @@
+"""Run files and device decoders: adsim.read_run against what `adsim export` writes for the same
+simulated run, adsim.attitude against `adsim attitude`, decoders against the run's decoded
+channels, and the errors (missing, truncated, foreign files; bad bytes)."""
+
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import adsim
+from conftest import run_cli
+
+# `adsim attitude -o x.csv` prints angles with 5 decimals
+CSV_DEG = 0.5e-5 + 1e-9
+
+
+def export(cli: Path, run: Path, topic: str) -> dict[str, np.ndarray]:
+    text = run_cli(cli, "export", run, "--topic", topic, "--format", "csv")
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert rows, topic
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0]:
+        values = [r[key] for r in rows]
+        if key.endswith("_ns"):
+            out[key] = np.array([int(v) for v in values], dtype=np.int64)
+        elif values[0] in ("true", "false"):
+            out[key] = np.array([v == "true" for v in values])
+        else:
+            out[key] = np.array([float(v) if v != "" else np.nan for v in values])
+    return out
+
+
+def columns(table: dict[str, np.ndarray], name: str, n: int) -> np.ndarray:
+    return np.stack([table[f"{name}[{i}]"] for i in range(n)], axis=1)
+
+
+def test_read_run_matches_cli_export(adsim_cli: Path, table_run: Path) -> None:
+    run = adsim.read_run(table_run)
+    assert run.truncated is None
+    assert run.bad_messages == []
+    mag = export(adsim_cli, table_run, "/mag")
+    assert len(run.mag) == len(mag["log_time_ns"]) > 1000
+    assert np.array_equal(run.mag.log_time_ns, mag["log_time_ns"])
+    # the CLI prints the shortest decimal that reads back as the same float64: exact equality
+    assert np.array_equal(run.mag.field_nt, columns(mag, "field_nt", 3))
+    assert np.array_equal(run.mag.counts, columns(mag, "counts", 3))
+    assert run.mag.counts.dtype == np.int16
+    imu = export(adsim_cli, table_run, "/imu")
+    assert np.array_equal(run.imu.log_time_ns, imu["log_time_ns"])
+    assert np.array_equal(run.imu.specific_force_mps2, columns(imu, "specific_force_mps2", 3))
+    assert np.array_equal(run.imu.rate_rps, columns(imu, "rate_rps", 3))
+    assert np.array_equal(run.imu.temperature_c, imu["temperature_c"])
+    assert np.array_equal(run.imu.counter, imu["counter"].astype(np.uint16))
+    gps = export(adsim_cli, table_run, "/gps/fix")
+    assert np.array_equal(run.gps.log_time_ns, gps["log_time_ns"])
+    assert np.array_equal(run.gps.publish_time_ns, gps["publish_time_ns"])
+    for name in ["lat_deg", "lon_deg", "height_m", "pdop"]:
+        assert np.array_equal(run.gps[name], gps[name], equal_nan=True), name
+    assert np.array_equal(run.gps.usable, gps["usable"])
+
+
+def test_run_extras_and_pandas(table_run: Path) -> None:
+    run = adsim.read_run(table_run)
+    assert set(run.raw) == {"mag", "imu", "gps"}
+    times, chunks = run.raw["mag"]
+    assert times.dtype == np.int64 and len(times) == len(chunks) > 0
+    assert all(isinstance(c, bytes) for c in chunks)
+    assert "calibration" in run.truth
+    assert "truth_calibration.json" in run.attachments
+    assert "run" in run.metadata
+    assert "field_nt" in run.mag.keys()
+    with pytest.raises(AttributeError, match="no column"):
+        run.mag.nonexistent
+    pd = pytest.importorskip("pandas")
+    frames = run.to_pandas()
+    mag = frames["mag"]
+    assert isinstance(mag, pd.DataFrame)
+    assert len(mag) == len(run.mag)
+    assert list(mag.columns[:4]) == ["log_time_ns", "field_nt_x", "field_nt_y", "field_nt_z"]
+    assert str(mag.index.tz) == "UTC"
+    assert mag.index[0].value == run.mag.log_time_ns[0]
+    assert len(frames["attitude_calibrated"]) == 0  # a simulated run has no attitude channels
+
+
+def test_decoders_reproduce_the_decoded_channels_from_raw_bytes(table_run: Path) -> None:
+    run = adsim.read_run(table_run)
+    mag = adsim.Hmr2300Decoder()
+    counts = [mag.feed(chunk)["counts"] for chunk in run.raw["mag"][1]]
+    counts.append(mag.finish()["counts"])
+    assert np.array_equal(np.concatenate(counts), run.mag.counts)
+    assert mag.format == "ascii"
+    assert mag.stats["frames"] == len(run.mag)
+    imu = adsim.Imu400Decoder()
+    force = [imu.feed(chunk)["specific_force_mps2"] for chunk in run.raw["imu"][1]]
+    assert np.array_equal(np.concatenate(force), run.imu.specific_force_mps2)
+    gps = adsim.Z12Decoder()
+    # the logger emits a fix when the next epoch's first sentence arrives, so a run has no fix
+    # for its last epoch; finish() would add it
+    fixes = [f for chunk in run.raw["gps"][1] for f in gps.feed(chunk)["fixes"]]
+    assert len(fixes) == len(run.gps)
+    assert np.array_equal([f["lat_deg"] for f in fixes], run.gps.lat_deg)
+    assert np.array_equal([f["usable"] for f in fixes], run.gps.usable)
+    assert len(gps.finish()["fixes"]) == 1
+
+
+def test_decoders_report_bad_bytes_as_items_and_cut_anywhere(table_run: Path) -> None:
+    stream = b"".join(adsim.read_run(table_run).raw["mag"][1])[:400]
+    data = stream[:150] + b"\x00\xffgarbage\xfe" + stream[150:]
+    whole = adsim.Hmr2300Decoder().feed(data)
+    clean = adsim.Hmr2300Decoder().feed(stream)
+    assert whole["errors"], "garbage must be reported"
+    kind, message = whole["errors"][0]
+    assert kind in {"framing", "length", "range", "checksum"} and message
+    # at most the frame the garbage landed in is lost
+    assert len(clean["counts"]) - 1 <= len(whole["counts"]) <= len(clean["counts"])
+    one_by_one = adsim.Hmr2300Decoder()
+    parts = [one_by_one.feed(data[i : i + 1]) for i in range(len(data))]
+    assert np.array_equal(np.concatenate([p["counts"] for p in parts]), whole["counts"])
+    assert sum(len(p["errors"]) for p in parts) == len(whole["errors"])
+    assert one_by_one.stats["bytes_in"] == len(data)
+    with pytest.raises(TypeError, match="bytes"):
+        adsim.Hmr2300Decoder().feed("text")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="mode"):
+        adsim.Imu400Decoder(mode="raw")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="pdop_limit"):
+        adsim.Z12Decoder(pdop_limit=-1.0)
+    imu = adsim.Imu400Decoder()
+    junk = imu.feed(bytearray(range(256)) * 2)
+    assert junk["rate_raw"].shape == (0, 3)
+    # a run of garbage is one error item, reported when it ends (here: at the end of input)
+    assert junk["errors"] + imu.finish()["errors"]
+    assert imu.stats["frames"] == 0
+
+
+def test_attitude_matches_the_cli(adsim_cli: Path, table_run: Path, tmp_path: Path) -> None:
+    samples, reference = adsim.calibration_data(table_run)
+    assert samples.shape == (len(reference), 3)
+    cal = adsim.calibrate(samples, reference)
+    truth = adsim.read_run(table_run).truth["calibration"][0][1]["magnetometer"]
+    # 40 s of table data: the bias to within a few tens of nT of the simulator's truth
+    assert np.all(np.abs(cal.bias - truth["bias"]) < 5 * cal.bias_std + 50.0)
+    cal_path = tmp_path / "cal.json"
+    adsim.save_calibration(cal_path, magnetometer=cal)
+    out = tmp_path / "attitude.csv"
+    run_cli(adsim_cli, "attitude", table_run, "--cal", cal_path, "-o", out)
+    with out.open() as f:
+        rows = list(csv.DictReader(f))
+    result = adsim.attitude(adsim.read_run(table_run), cal_path)
+    assert len(result) == len(rows) > 100
+    assert np.array_equal(result.epochs.log_time_ns, [int(r["t_ns"]) for r in rows])
+    assert np.array_equal(result.uncalibrated.log_time_ns, result.epochs.log_time_ns)
+    for prefix, solution in [("", result.uncalibrated), ("cal_", result.calibrated)]:
+        assert solution is not None
+        cli = np.array([[float(r[f"{prefix}{a}_deg"]) for a in ("roll", "pitch", "heading")] for r in rows])
+        cli_std = np.array([[float(r[f"{prefix}{a}_std_deg"]) for a in ("roll", "pitch", "heading")] for r in rows])
+        assert np.max(np.abs(solution.euler_deg - cli)) <= CSV_DEG
+        assert np.max(np.abs(solution.euler_std_deg - cli_std)) <= CSV_DEG
+        assert np.all(solution.valid)
+        # the quaternion and the Euler angles agree with adsim.euler
+        assert np.allclose(adsim.euler(solution.q, degrees=True), solution.euler_deg, atol=1e-9)
+    # a Calibration object works as the calibration argument too
+    same = adsim.attitude(table_run, cal)
+    assert same.calibrated is not None and result.calibrated is not None
+    assert np.array_equal(same.calibrated.q, result.calibrated.q)
+    without = adsim.attitude(table_run)
+    assert without.calibrated is None
+    assert np.array_equal(without.uncalibrated.q, result.uncalibrated.q)
+
+
+def test_truncated_run_reads_up_to_the_cut(table_run: Path, tmp_path: Path) -> None:
+    full = adsim.read_run(table_run)
+    data = table_run.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    run = adsim.read_run(cut)
+    assert run.truncated is not None and "cut.mcap" in run.truncated
+    assert 0 < len(run.mag) < len(full.mag)
+    n = len(run.mag)
+    assert np.array_equal(run.mag.log_time_ns, full.mag.log_time_ns[:n])
+    assert np.array_equal(run.mag.field_nt, full.mag.field_nt[:n])
+    header_only = tmp_path / "header.mcap"
+    header_only.write_bytes(data[:20])
+    assert len(adsim.read_run(header_only).mag) == 0
+
+
+def test_run_file_errors(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError):
+        adsim.read_run(tmp_path / "missing.mcap")
+    foreign = tmp_path / "notes.mcap"
+    foreign.write_text("not an MCAP file")
+    with pytest.raises(adsim.RunFileError, match="not an MCAP"):
+        adsim.read_run(foreign)
+    with pytest.raises(OSError):
+        adsim.read_run(tmp_path)
+    with pytest.raises(FileNotFoundError):
+        adsim.attitude(tmp_path / "missing.mcap")
+    with pytest.raises(TypeError):
+        adsim.attitude(42)  # type: ignore[arg-type]
