@@ -58,7 +58,9 @@ def bench_quest(n: int) -> None:
     weights = np.array([0.375, 0.625])  # accelerometer, magnetometer (the paper's)
     body = np.stack([acc, mag], axis=1)
 
-    t_adsim = best_of(lambda: adsim.quest(body, references, weights=weights), repeats=5)
+    cores = os.cpu_count() or 1
+    t_adsim = best_of(lambda: adsim.quest(body, references, weights=weights, threads=cores), repeats=5)
+    t_adsim_1 = best_of(lambda: adsim.quest(body, references, weights=weights, threads=1), repeats=5)
     result = adsim.quest(body, references, weights=weights)
 
     n_ahrs = n
@@ -87,13 +89,17 @@ def bench_quest(n: int) -> None:
     d_ahrs = np.degrees((r_adsim.inv() * r_ahrs).magnitude().max())
     d_scipy = np.degrees((r_adsim.inv() * r_scipy).magnitude().max())
 
-    per = lambda t: t / n * 1e6  # noqa: E731
+    def row(label: str, t: float, ratio: str = "") -> None:
+        print(f"  {label:<40} {t * 1e3:10.2f} ms {t / n * 1e6:9.3f} us/epoch  {ratio}")
+
+    def ratios(t: float) -> str:
+        return f"ratio {t / t_adsim_1:7.1f}x (1 thread), {t / t_adsim:7.1f}x ({cores} threads)"
+
     print(f"QUEST, {n} epochs (2 observations each)")
-    print(f"  adsim.quest (batched, with covariance) {t_adsim * 1e3:10.2f} ms  {per(t_adsim):8.3f} us/epoch")
-    print(f"  ahrs QUEST                             {t_ahrs * 1e3:10.2f} ms  {per(t_ahrs):8.3f} us/epoch"
-          f"  ratio {t_ahrs / t_adsim:8.1f}x")
-    print(f"  scipy align_vectors loop               {t_scipy * 1e3:10.2f} ms  {per(t_scipy):8.3f} us/epoch"
-          f"  ratio {t_scipy / t_adsim:8.1f}x")
+    row("adsim.quest, with covariance, 1 thread", t_adsim_1)
+    row(f"adsim.quest, with covariance, {cores} threads", t_adsim)
+    row("ahrs QUEST", t_ahrs, ratios(t_ahrs))
+    row("scipy align_vectors loop", t_scipy, ratios(t_scipy))
     print(f"  max difference to adsim on 200 epochs: ahrs {d_ahrs:.2e} deg, scipy {d_scipy:.2e} deg")
 
 

@@ -97,14 +97,21 @@ fn per_obs<'a>(arg: &'a FloatArg<'_>, epochs: usize, k: usize, single: bool) -> 
 ///
 /// See `python/adsim/_adsim.pyi` for the full docstring.
 #[pyfunction]
-#[pyo3(signature = (body, reference, weights = None, sigma = None))]
+#[pyo3(signature = (body, reference, weights = None, sigma = None, *, threads = None))]
 fn quest(
     py: Python<'_>,
     body: &Bound<'_, PyAny>,
     reference: &Bound<'_, PyAny>,
     weights: Option<&Bound<'_, PyAny>>,
     sigma: Option<&Bound<'_, PyAny>>,
+    threads: Option<usize>,
 ) -> PyResult<PyQuestResult> {
+    let threads = match threads {
+        Some(0) => return Err(BindError::value("threads: must be at least 1").into()),
+        Some(t) => t,
+        // one thread unless asked: on a shared machine more threads were measured slower
+        None => 1,
+    };
     let body = FloatArg::extract(body, "body", "(N, k, 3) or (k, 3)")?;
     let reference = FloatArg::extract(reference, "reference", "(N, k, 3) or (k, 3)")?;
     let (epochs, k, single) = match body.shape() {
@@ -131,7 +138,7 @@ fn quest(
         sigma: sigma_rad.unwrap_or(PerObs::All(f64::NAN)),
     };
     let (has_weights, has_sigma) = (weights.is_some(), sigma.is_some());
-    let out = py.detached(|| solve_all(&problem, has_weights, has_sigma))?;
+    let out = py.detached(|| solve_all(&problem, has_weights, has_sigma, threads))?;
     let (n, single) = (problem.epochs, problem.single);
     let lead: &[usize] = if single { &[] } else { &[n] };
     let shape = |tail: &[usize]| [lead, tail].concat();
@@ -170,18 +177,65 @@ fn weight_and_sigma(p: &Problem<'_>, n: usize, i: usize, has_weights: bool, has_
     }
 }
 
-fn solve_all(p: &Problem<'_>, has_weights: bool, has_sigma: bool) -> BindResult<QuestOut> {
+/// Below this many epochs per thread, splitting costs more than it saves.
+const MIN_EPOCHS_PER_THREAD: usize = 4096;
+
+/// Solves every epoch, split over `threads` OS threads in contiguous blocks (epochs are
+/// independent, so the numbers do not depend on the split). The error reported is the one of
+/// the earliest failing epoch.
+fn solve_all(p: &Problem<'_>, has_weights: bool, has_sigma: bool, threads: usize) -> BindResult<QuestOut> {
     let n = p.epochs;
-    let mut out = QuestOut {
-        q: Vec::with_capacity(4 * n),
-        loss: Vec::with_capacity(n),
-        covariance: Vec::with_capacity(9 * n),
-        lambda_max: Vec::with_capacity(n),
-        iterations: Vec::with_capacity(n),
-    };
-    let shared_reference = p.reference.len() == p.k && n > 1;
+    let threads = threads.clamp(1, (n / MIN_EPOCHS_PER_THREAD).max(1));
+    if threads == 1 {
+        return solve_range(p, 0..n, has_weights, has_sigma);
+    }
+    let block = n.div_ceil(threads);
+    let parts: Vec<BindResult<QuestOut>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..threads)
+            .map(|t| {
+                let range = (t * block).min(n)..((t + 1) * block).min(n);
+                scope.spawn(move || solve_range(p, range, has_weights, has_sigma))
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_else(|_| Err(BindError::value("internal error: a QUEST worker thread panicked"))))
+            .collect()
+    });
+    let mut out = QuestOut::with_capacity(n);
+    for part in parts {
+        let part = part?;
+        out.q.extend(part.q);
+        out.loss.extend(part.loss);
+        out.covariance.extend(part.covariance);
+        out.lambda_max.extend(part.lambda_max);
+        out.iterations.extend(part.iterations);
+    }
+    Ok(out)
+}
+
+impl QuestOut {
+    fn with_capacity(n: usize) -> Self {
+        QuestOut {
+            q: Vec::with_capacity(4 * n),
+            loss: Vec::with_capacity(n),
+            covariance: Vec::with_capacity(9 * n),
+            lambda_max: Vec::with_capacity(n),
+            iterations: Vec::with_capacity(n),
+        }
+    }
+}
+
+fn solve_range(
+    p: &Problem<'_>,
+    epochs: std::ops::Range<usize>,
+    has_weights: bool,
+    has_sigma: bool,
+) -> BindResult<QuestOut> {
+    let mut out = QuestOut::with_capacity(epochs.len());
+    let shared_reference = p.reference.len() == p.k && p.epochs > 1;
     let mut observations: Vec<Observation> = Vec::with_capacity(p.k);
-    for epoch in 0..n {
+    for epoch in epochs {
         observations.clear();
         for i in 0..p.k {
             let (weight, sigma_rad) = weight_and_sigma(p, epoch, i, has_weights, has_sigma);

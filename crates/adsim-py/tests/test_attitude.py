@@ -227,3 +227,20 @@ def test_euler_bad_input() -> None:
         adsim.euler(np.zeros(4))
     with pytest.raises(ValueError, match="not finite"):
         adsim.quaternion_from_euler([np.nan, 0.0, 0.0])
+
+
+def test_quest_threads_do_not_change_the_numbers_or_the_error() -> None:
+    rng = np.random.default_rng(99)
+    n = 20000
+    body = rng.normal(size=(n, 2, 3))
+    reference = np.array([[0.0, 0.0, 1.0], [0.6, 0.2, 0.7]])
+    one = adsim.quest(body, reference, weights=[0.375, 0.625], threads=1)
+    many = adsim.quest(body, reference, weights=[0.375, 0.625], threads=4)
+    for name in ["q", "loss", "covariance", "lambda_max", "iterations"]:
+        assert np.array_equal(getattr(one, name), getattr(many, name)), name
+    body[15000, 0] = np.nan
+    body[17000, 1] = 0.0
+    with pytest.raises(adsim.AttitudeError, match="epoch 15000"):
+        adsim.quest(body, reference, threads=4)
+    with pytest.raises(ValueError, match="threads"):
+        adsim.quest(body, reference, threads=0)

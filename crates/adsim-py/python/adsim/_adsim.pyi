@@ -119,6 +119,8 @@ def quest(
     reference: _ArrayLike,
     weights: Optional[_ArrayLike] = None,
     sigma: Optional[_ArrayLike] = None,
+    *,
+    threads: Optional[int] = None,
 ) -> QuestResult:
     """Solve Wahba's problem with QUEST, for every epoch, with the attitude covariance.
 
@@ -138,6 +140,9 @@ def quest(
         Default: weights**-0.5, i.e. the weights are taken as inverse variances in rad^-2.
         The covariance is the general one, valid for any weights:
         P = F^-1 (sum a_i^2 sigma_i^2 (I - b_i b_i^T)) F^-1, F = sum a_i (I - b_i b_i^T).
+    threads : int, optional
+        OS threads for large batches (default 1; each thread takes a block of at least 4096
+        epochs). The GIL is released either way; the results do not depend on it.
 
     Returns
     -------
