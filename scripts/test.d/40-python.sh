@@ -9,6 +9,8 @@ cd "$(dirname "$0")/../.."
 PY=.venv/bin/python
 [ -x "$PY" ] || bash scripts/setup.sh
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
+# maturin (the build backend) is a console script of the venv
+export PATH="$PWD/.venv/bin:$PATH"
 
 # No build isolation: the venv already has maturin (requirements-dev.txt), so nothing is fetched
 # from the package index at build time; maturin builds the cdylib in CARGO_TARGET_DIR.

@@ -79,7 +79,12 @@ impl PerObs<'_> {
     }
 }
 
-fn per_obs<'a>(arg: &'a FloatArg<'_>, epochs: usize, k: usize, single: bool) -> BindResult<PerObs<'a>> {
+fn per_obs<'a>(
+    arg: &'a FloatArg<'_>,
+    epochs: usize,
+    k: usize,
+    single: bool,
+) -> BindResult<PerObs<'a>> {
     let values = arg.as_slice()?;
     match arg.shape() {
         [] => Ok(PerObs::All(values[0])),
@@ -87,7 +92,11 @@ fn per_obs<'a>(arg: &'a FloatArg<'_>, epochs: usize, k: usize, single: bool) -> 
         [n, m] if !single && *n == epochs && *m == k => Ok(PerObs::PerEpoch(values)),
         other => Err(shape_error(
             arg.name(),
-            &if single { format!("() or ({k},)") } else { format!("(), ({k},) or ({epochs}, {k})") },
+            &if single {
+                format!("() or ({k},)")
+            } else {
+                format!("(), ({k},) or ({epochs}, {k})")
+            },
             other,
         )),
     }
@@ -121,13 +130,27 @@ fn quest(
     };
     let reference_ok = reference.shape() == body.shape() || reference.shape() == [k, 3];
     if !reference_ok {
-        let expected = if single { format!("({k}, 3)") } else { format!("({epochs}, {k}, 3) or ({k}, 3)") };
+        let expected = if single {
+            format!("({k}, 3)")
+        } else {
+            format!("({epochs}, {k}, 3) or ({k}, 3)")
+        };
         return Err(shape_error("reference", &expected, reference.shape()).into());
     }
-    let weights = weights.map(|w| FloatArg::extract(w, "weights", "(k,) or (N, k)")).transpose()?;
-    let sigma = sigma.map(|s| FloatArg::extract(s, "sigma", "(k,) or (N, k)")).transpose()?;
-    let weight = weights.as_ref().map(|w| per_obs(w, epochs, k, single)).transpose()?;
-    let sigma_rad = sigma.as_ref().map(|s| per_obs(s, epochs, k, single)).transpose()?;
+    let weights = weights
+        .map(|w| FloatArg::extract(w, "weights", "(k,) or (N, k)"))
+        .transpose()?;
+    let sigma = sigma
+        .map(|s| FloatArg::extract(s, "sigma", "(k,) or (N, k)"))
+        .transpose()?;
+    let weight = weights
+        .as_ref()
+        .map(|w| per_obs(w, epochs, k, single))
+        .transpose()?;
+    let sigma_rad = sigma
+        .as_ref()
+        .map(|s| per_obs(s, epochs, k, single))
+        .transpose()?;
     let problem = Problem {
         epochs,
         k,
@@ -162,7 +185,13 @@ struct QuestOut {
 /// The weight and σ of one observation, from whichever the caller gave: σ defaults to
 /// `weight^-1/2`, the weight to `σ^-2` (the optimal weight), both to 1.
 #[inline]
-fn weight_and_sigma(p: &Problem<'_>, n: usize, i: usize, has_weights: bool, has_sigma: bool) -> (f64, f64) {
+fn weight_and_sigma(
+    p: &Problem<'_>,
+    n: usize,
+    i: usize,
+    has_weights: bool,
+    has_sigma: bool,
+) -> (f64, f64) {
     match (has_weights, has_sigma) {
         (true, true) => (p.weight.get(n, i, p.k), p.sigma.get(n, i, p.k)),
         (true, false) => {
@@ -183,7 +212,12 @@ const MIN_EPOCHS_PER_THREAD: usize = 4096;
 /// Solves every epoch, split over `threads` OS threads in contiguous blocks (epochs are
 /// independent, so the numbers do not depend on the split). The error reported is the one of
 /// the earliest failing epoch.
-fn solve_all(p: &Problem<'_>, has_weights: bool, has_sigma: bool, threads: usize) -> BindResult<QuestOut> {
+fn solve_all(
+    p: &Problem<'_>,
+    has_weights: bool,
+    has_sigma: bool,
+    threads: usize,
+) -> BindResult<QuestOut> {
     let n = p.epochs;
     let threads = threads.clamp(1, (n / MIN_EPOCHS_PER_THREAD).max(1));
     if threads == 1 {
@@ -199,7 +233,13 @@ fn solve_all(p: &Problem<'_>, has_weights: bool, has_sigma: bool, threads: usize
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err(BindError::value("internal error: a QUEST worker thread panicked"))))
+            .map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    Err(BindError::value(
+                        "internal error: a QUEST worker thread panicked",
+                    ))
+                })
+            })
             .collect()
     });
     let mut out = QuestOut::with_capacity(n);
@@ -239,7 +279,11 @@ fn solve_range(
         observations.clear();
         for i in 0..p.k {
             let (weight, sigma_rad) = weight_and_sigma(p, epoch, i, has_weights, has_sigma);
-            let r = if shared_reference { p.reference[i] } else { p.reference[epoch * p.k + i] };
+            let r = if shared_reference {
+                p.reference[i]
+            } else {
+                p.reference[epoch * p.k + i]
+            };
             observations.push(Observation {
                 body: Vector3::from(p.body[epoch * p.k + i]),
                 reference: Vector3::from(r),
@@ -248,10 +292,15 @@ fn solve_range(
             });
         }
         let solution = core_attitude::quest(&observations).map_err(|e| {
-            let at = if p.single { String::new() } else { format!("epoch {epoch}: ") };
+            let at = if p.single {
+                String::new()
+            } else {
+                format!("epoch {epoch}: ")
+            };
             BindError::adsim(Exc::Attitude, format!("{at}{e}"))
         })?;
-        out.q.extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
+        out.q
+            .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
         out.loss.push(solution.loss);
         out.covariance.extend(row_major(&solution.covariance_rad2));
         out.lambda_max.push(solution.lambda_max);
@@ -285,12 +334,17 @@ fn quaternion_rows<'a>(q: &'a FloatArg<'_>) -> BindResult<(&'a [[f64; 4]], bool)
 }
 
 /// Unit quaternions from (w, x, y, z) rows; zero or non-finite rows are an error.
-fn quaternions(name: &str, rows: &[[f64; 4]]) -> BindResult<Vec<adsim_core::math::UnitQuaternion<f64>>> {
+fn quaternions(
+    name: &str,
+    rows: &[[f64; 4]],
+) -> BindResult<Vec<adsim_core::math::UnitQuaternion<f64>>> {
     rows.iter()
         .enumerate()
         .map(|(i, &wxyz)| {
             quat_from_wxyz(wxyz).ok_or_else(|| {
-                BindError::value(format!("{name}[{i}]: quaternion is zero or not finite: {wxyz:?}"))
+                BindError::value(format!(
+                    "{name}[{i}]: quaternion is zero or not finite: {wxyz:?}"
+                ))
             })
         })
         .collect()
@@ -299,18 +353,30 @@ fn quaternions(name: &str, rows: &[[f64; 4]]) -> BindResult<Vec<adsim_core::math
 /// Euler angles (3-2-1: roll, pitch, heading) of `ned_from_body` quaternions.
 #[pyfunction]
 #[pyo3(signature = (q, degrees = false))]
-fn euler<'py>(py: Python<'py>, q: &Bound<'py, PyAny>, degrees: bool) -> PyResult<Bound<'py, PyAny>> {
+fn euler<'py>(
+    py: Python<'py>,
+    q: &Bound<'py, PyAny>,
+    degrees: bool,
+) -> PyResult<Bound<'py, PyAny>> {
     let q = FloatArg::extract(q, "q", "(N, 4) or (4,)")?;
     let n_shape = q.shape().to_vec();
     let (rows, _) = quaternion_rows(&q)?;
     let out = py.detached(|| {
         let quats = quaternions("q", rows)?;
-        let scale = if degrees { 180.0 / std::f64::consts::PI } else { 1.0 };
+        let scale = if degrees {
+            180.0 / std::f64::consts::PI
+        } else {
+            1.0
+        };
         Ok(quats
             .iter()
             .flat_map(|q| {
                 let e = core_attitude::euler_from_quaternion(q);
-                [e.roll_rad * scale, e.pitch_rad * scale, e.heading_rad * scale]
+                [
+                    e.roll_rad * scale,
+                    e.pitch_rad * scale,
+                    e.heading_rad * scale,
+                ]
             })
             .collect::<Vec<f64>>())
     })?;
@@ -332,7 +398,11 @@ fn quaternion_from_euler<'py>(
     let angles = FloatArg::extract(angles, "angles", "(N, 3) or (3,)")?;
     let (rows, single) = angles.as_vec3_rows(true)?;
     let out = py.detached(|| {
-        let scale = if degrees { std::f64::consts::PI / 180.0 } else { 1.0 };
+        let scale = if degrees {
+            std::f64::consts::PI / 180.0
+        } else {
+            1.0
+        };
         rows.iter()
             .enumerate()
             .map(|(i, &[roll, pitch, heading])| {
@@ -363,7 +433,11 @@ fn euler_covariance<'py>(
     let cov = FloatArg::extract(covariance, "covariance", "(N, 3, 3) or (3, 3)")?;
     let out_shape = cov.shape().to_vec();
     let (rows, single) = quaternion_rows(&q)?;
-    let expected: Vec<usize> = if single { vec![3, 3] } else { vec![rows.len(), 3, 3] };
+    let expected: Vec<usize> = if single {
+        vec![3, 3]
+    } else {
+        vec![rows.len(), 3, 3]
+    };
     if cov.shape() != expected.as_slice() {
         return Err(shape_error("covariance", &shape_str(&expected), cov.shape()).into());
     }
@@ -373,7 +447,12 @@ fn euler_covariance<'py>(
         Ok(quats
             .iter()
             .zip(values.chunks_exact(9))
-            .flat_map(|(q, c)| row_major(&core_attitude::euler_covariance(q, &matrix_from_row_major(c))))
+            .flat_map(|(q, c)| {
+                row_major(&core_attitude::euler_covariance(
+                    q,
+                    &matrix_from_row_major(c),
+                ))
+            })
             .collect::<Vec<f64>>())
     })?;
     to_numpy(py, &out_shape, out)

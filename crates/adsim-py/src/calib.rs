@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 
 use adsim_core::calib::{
-    self as core_calib, Magnitudes, ModelChoice, Model, Options, ReferenceSigma, RobustLoss, Sigmas,
+    self as core_calib, Magnitudes, Model, ModelChoice, Options, ReferenceSigma, RobustLoss, Sigmas,
 };
 use adsim_core::math::Vector3;
 use adsim_io::calfile::{CalFile, CalFileError, Reference, SensorCalibration, Unit};
@@ -226,7 +226,11 @@ impl PyCalibration {
     }
 
     /// Corrects raw samples: h = T⁻¹ S⁻¹ (m − o), (N, 3) or (3,) in, same shape out.
-    fn apply<'py>(&self, py: Python<'py>, samples: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    fn apply<'py>(
+        &self,
+        py: Python<'py>,
+        samples: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let arg = FloatArg::extract(samples, "samples", "(N, 3) or (3,)")?;
         let (rows, single) = arg.as_vec3_rows(true)?;
         let params = self.inner.params_nt_or_mps2();
@@ -282,7 +286,9 @@ impl PyCalibrationFile {
         magnetometer: Option<PyRef<'_, PyCalibration>>,
         accelerometer: Option<PyRef<'_, PyCalibration>>,
     ) -> PyResult<Self> {
-        Ok(PyCalibrationFile { inner: cal_file(magnetometer.as_deref(), accelerometer.as_deref())? })
+        Ok(PyCalibrationFile {
+            inner: cal_file(magnetometer.as_deref(), accelerometer.as_deref())?,
+        })
     }
 
     /// Format version.
@@ -323,8 +329,16 @@ impl PyCalibrationFile {
     fn __repr__(&self) -> String {
         format!(
             "CalibrationFile(magnetometer={}, accelerometer={})",
-            if self.inner.magnetometer.is_some() { "..." } else { "None" },
-            if self.inner.accelerometer.is_some() { "..." } else { "None" }
+            if self.inner.magnetometer.is_some() {
+                "..."
+            } else {
+                "None"
+            },
+            if self.inner.accelerometer.is_some() {
+                "..."
+            } else {
+                "None"
+            }
         )
     }
 }
@@ -333,13 +347,17 @@ fn cal_file(mag: Option<&PyCalibration>, accel: Option<&PyCalibration>) -> BindR
     let mut file = CalFile::new();
     if let Some(m) = mag {
         if m.sensor != Sensor::Mag {
-            return Err(BindError::value("magnetometer: this is an accelerometer calibration"));
+            return Err(BindError::value(
+                "magnetometer: this is an accelerometer calibration",
+            ));
         }
         file.magnetometer = Some(m.inner.clone());
     }
     if let Some(a) = accel {
         if a.sensor != Sensor::Accel {
-            return Err(BindError::value("accelerometer: this is a magnetometer calibration"));
+            return Err(BindError::value(
+                "accelerometer: this is a magnetometer calibration",
+            ));
         }
         file.accelerometer = Some(a.inner.clone());
     }
@@ -363,7 +381,10 @@ fn save_calibration(
     accelerometer: Option<PyRef<'_, PyCalibration>>,
 ) -> PyResult<()> {
     if magnetometer.is_none() && accelerometer.is_none() {
-        return Err(BindError::value("save_calibration: give a magnetometer and/or an accelerometer calibration").into());
+        return Err(BindError::value(
+            "save_calibration: give a magnetometer and/or an accelerometer calibration",
+        )
+        .into());
     }
     let file = cal_file(magnetometer.as_deref(), accelerometer.as_deref())?;
     py.detached(|| file.save(&path).map_err(BindError::from))
@@ -408,12 +429,19 @@ fn calibrate(
     let n = rows.len();
     let reference = FloatArg::extract(reference, "reference", "() or (N,)")?;
     let reference = scalar_or_per_sample(&reference, n)?;
-    let sigma = sigma.map(|s| FloatArg::extract(s, "sigma", "() or (N,)")).transpose()?;
-    let sigma = sigma.as_ref().map(|s| scalar_or_per_sample(s, n)).transpose()?;
+    let sigma = sigma
+        .map(|s| FloatArg::extract(s, "sigma", "() or (N,)"))
+        .transpose()?;
+    let sigma = sigma
+        .as_ref()
+        .map(|s| scalar_or_per_sample(s, n))
+        .transpose()?;
     if let Some(s) = reference_sigma
         && !(s.is_finite() && s >= 0.0)
     {
-        return Err(BindError::value(format!("reference_sigma: must be finite and >= 0, got {s}")).into());
+        return Err(
+            BindError::value(format!("reference_sigma: must be finite and >= 0, got {s}")).into(),
+        );
     }
     let inclination_rad = match (inclination_deg, sensor) {
         (Some(d), _) => Some(d.to_radians()),
@@ -427,7 +455,11 @@ fn calibrate(
             Some(s) if s > 0.0 => ReferenceSigma::Absolute(s),
             _ => ReferenceSigma::None,
         },
-        robust: if robust { RobustLoss::HUBER } else { RobustLoss::None },
+        robust: if robust {
+            RobustLoss::HUBER
+        } else {
+            RobustLoss::None
+        },
         inclination_rad,
         ..Options::default()
     };
@@ -449,13 +481,26 @@ fn calibrate(
             .map_err(|e| BindError::adsim(Exc::Calibration, e))?;
         let reference = Reference {
             magnitude: cal.reference_mean,
-            source: if reference.is_ok() { "constant" } else { "per-sample" }.to_string(),
+            source: if reference.is_ok() {
+                "constant"
+            } else {
+                "per-sample"
+            }
+            .to_string(),
             sigma: reference_sigma.unwrap_or(0.0),
-            sigma_kind: if matches!(options.reference_sigma, ReferenceSigma::None) { "none" } else { "absolute" }
-                .to_string(),
+            sigma_kind: if matches!(options.reference_sigma, ReferenceSigma::None) {
+                "none"
+            } else {
+                "absolute"
+            }
+            .to_string(),
             inclination_deg: inclination_rad.map(f64::to_degrees),
         };
-        Ok(SensorCalibration::from_calibration(&cal, sensor.base_unit(), reference))
+        Ok(SensorCalibration::from_calibration(
+            &cal,
+            sensor.base_unit(),
+            reference,
+        ))
     })?;
     Ok(PyCalibration::from_file_entry(inner, sensor))
 }

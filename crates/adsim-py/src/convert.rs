@@ -103,7 +103,11 @@ impl<'py> FloatArg<'py> {
 
     /// (N, 3) (or (3,) when `allow_single`): the vectors, and whether the input was one vector.
     pub(crate) fn as_vec3_rows(&self, allow_single: bool) -> BindResult<(&[[f64; 3]], bool)> {
-        let expected = if allow_single { "(N, 3) or (3,)" } else { "(N, 3)" };
+        let expected = if allow_single {
+            "(N, 3) or (3,)"
+        } else {
+            "(N, 3)"
+        };
         match self.shape() {
             [_, 3] => Ok((self.as_vec3s(expected)?, false)),
             [3] if allow_single => Ok((self.as_vec3s(expected)?, true)),
@@ -159,7 +163,9 @@ pub(crate) struct Broadcastable<'a> {
 /// Broadcasts scalar-or-array arguments to one shape, numpy-style but restricted to "a scalar
 /// (or one element) or the common shape". Returns the common shape (`()` when all are scalars)
 /// and one [`PerItem`] per argument.
-pub(crate) fn broadcast<'a>(args: &[Broadcastable<'a>]) -> BindResult<(Vec<usize>, Vec<PerItem<'a>>)> {
+pub(crate) fn broadcast<'a>(
+    args: &[Broadcastable<'a>],
+) -> BindResult<(Vec<usize>, Vec<PerItem<'a>>)> {
     let is_scalar = |a: &Broadcastable<'_>| a.values.len() == 1 && a.shape.len() <= 1;
     let mut common: Option<&[usize]> = None;
     for arg in args.iter().filter(|a| !is_scalar(a)) {
@@ -184,7 +190,13 @@ pub(crate) fn broadcast<'a>(args: &[Broadcastable<'a>]) -> BindResult<(Vec<usize
     };
     let per = args
         .iter()
-        .map(|a| if is_scalar(a) { PerItem::All(a.values[0]) } else { PerItem::Each(a.values) })
+        .map(|a| {
+            if is_scalar(a) {
+                PerItem::All(a.values[0])
+            } else {
+                PerItem::Each(a.values)
+            }
+        })
         .collect();
     Ok((shape, per))
 }
@@ -233,13 +245,17 @@ pub(crate) fn decimal_years(obj: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, Vec<u
                 .call_method1(intern!(py, "ascontiguousarray"), (ns,))?
                 .cast_into::<PyArrayDyn<i64>>()?;
             let ns = ns.readonly();
-            let ns = ns.as_slice().map_err(|e| BindError::value(format!("time: {e}")))?;
+            let ns = ns
+                .as_slice()
+                .map_err(|e| BindError::value(format!("time: {e}")))?;
             let years = ns
                 .iter()
                 .enumerate()
                 .map(|(i, &t)| {
                     if t == i64::MIN {
-                        Err(BindError::value(format!("time: NaT (not a time) at index {i}")))
+                        Err(BindError::value(format!(
+                            "time: NaT (not a time) at index {i}"
+                        )))
                     } else {
                         Ok(adsim_core::time::decimal_year_from_unix_ns(t))
                     }
@@ -302,7 +318,9 @@ fn decimal_year_of_object(item: &Bound<'_, PyAny>) -> PyResult<f64> {
     }
     let mut naive_utc = item.clone();
     if item.hasattr(intern!(py, "tzinfo"))? && !item.getattr(intern!(py, "tzinfo"))?.is_none() {
-        let utc = datetime.getattr(intern!(py, "timezone"))?.getattr(intern!(py, "utc"))?;
+        let utc = datetime
+            .getattr(intern!(py, "timezone"))?
+            .getattr(intern!(py, "utc"))?;
         let kwargs = PyDict::new(py);
         kwargs.set_item("tzinfo", py.None())?;
         naive_utc = item

@@ -92,26 +92,25 @@ impl Exc {
     /// The class object, created on first use with `type(name, bases, ns)`: pyo3's
     /// `create_exception!` takes one base, and these need two.
     pub(crate) fn type_object(self, py: Python<'_>) -> PyResult<Bound<'_, PyType>> {
-        let ty = self.cell().get_or_try_init(py, || -> PyResult<Py<PyType>> {
-            let bases = match self {
-                Exc::Adsim => PyTuple::new(py, [py.get_type::<PyException>()])?,
-                _ => PyTuple::new(
-                    py,
-                    [
-                        Exc::Adsim.type_object(py)?,
-                        py.get_type::<PyValueError>(),
-                    ],
-                )?,
-            };
-            let ns = PyDict::new(py);
-            ns.set_item("__module__", "adsim")?;
-            ns.set_item("__doc__", self.doc())?;
-            let created = py
-                .get_type::<PyType>()
-                .call1((self.name(), bases, ns))?
-                .cast_into::<PyType>()?;
-            Ok(created.unbind())
-        })?;
+        let ty = self
+            .cell()
+            .get_or_try_init(py, || -> PyResult<Py<PyType>> {
+                let bases = match self {
+                    Exc::Adsim => PyTuple::new(py, [py.get_type::<PyException>()])?,
+                    _ => PyTuple::new(
+                        py,
+                        [Exc::Adsim.type_object(py)?, py.get_type::<PyValueError>()],
+                    )?,
+                };
+                let ns = PyDict::new(py);
+                ns.set_item("__module__", "adsim")?;
+                ns.set_item("__doc__", self.doc())?;
+                let created = py
+                    .get_type::<PyType>()
+                    .call1((self.name(), bases, ns))?
+                    .cast_into::<PyType>()?;
+                Ok(created.unbind())
+            })?;
         Ok(ty.bind(py).clone())
     }
 

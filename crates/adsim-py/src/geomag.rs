@@ -14,7 +14,11 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 }
 
 fn at(shape: &[usize], i: usize) -> String {
-    if shape.is_empty() { String::new() } else { format!("[{i}]") }
+    if shape.is_empty() {
+        String::new()
+    } else {
+        format!("[{i}]")
+    }
 }
 
 /// The IGRF-14 main field in NED, nT.
@@ -31,10 +35,26 @@ fn igrf<'py>(
     let height = FloatArg::extract(height_m, "height_m", "() or (N,)")?;
     let (years, years_shape) = decimal_years(time)?;
     let (shape, per) = broadcast(&[
-        Broadcastable { name: "lat_deg", shape: lat.shape(), values: lat.as_slice()? },
-        Broadcastable { name: "lon_deg", shape: lon.shape(), values: lon.as_slice()? },
-        Broadcastable { name: "height_m", shape: height.shape(), values: height.as_slice()? },
-        Broadcastable { name: "time", shape: &years_shape, values: &years },
+        Broadcastable {
+            name: "lat_deg",
+            shape: lat.shape(),
+            values: lat.as_slice()?,
+        },
+        Broadcastable {
+            name: "lon_deg",
+            shape: lon.shape(),
+            values: lon.as_slice()?,
+        },
+        Broadcastable {
+            name: "height_m",
+            shape: height.shape(),
+            values: height.as_slice()?,
+        },
+        Broadcastable {
+            name: "time",
+            shape: &years_shape,
+            values: &years,
+        },
     ])?;
     let n: usize = shape.iter().product();
     let out = py.detached(|| {
@@ -45,8 +65,9 @@ fn igrf<'py>(
                 lon_deg: per[1].get(i),
                 height_m: per[2].get(i),
             };
-            let field = core_geomag::igrf(&position, per[3].get(i))
-                .map_err(|e| BindError::adsim(Exc::Geomag, format!("igrf{}: {e}", at(&shape, i))))?;
+            let field = core_geomag::igrf(&position, per[3].get(i)).map_err(|e| {
+                BindError::adsim(Exc::Geomag, format!("igrf{}: {e}", at(&shape, i)))
+            })?;
             out.extend_from_slice(field.in_ned_nt.as_slice());
         }
         Ok(out)
@@ -66,8 +87,16 @@ fn gravity<'py>(
     let lat = FloatArg::extract(lat_deg, "lat_deg", "() or (N,)")?;
     let height = FloatArg::extract(height_m, "height_m", "() or (N,)")?;
     let (shape, per) = broadcast(&[
-        Broadcastable { name: "lat_deg", shape: lat.shape(), values: lat.as_slice()? },
-        Broadcastable { name: "height_m", shape: height.shape(), values: height.as_slice()? },
+        Broadcastable {
+            name: "lat_deg",
+            shape: lat.shape(),
+            values: lat.as_slice()?,
+        },
+        Broadcastable {
+            name: "height_m",
+            shape: height.shape(),
+            values: height.as_slice()?,
+        },
     ])?;
     let n: usize = shape.iter().product();
     let out = py.detached(|| {

@@ -37,7 +37,10 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 impl From<RunError> for BindError {
     fn from(e: RunError) -> Self {
         match e {
-            RunError::Io { path, source } => BindError::Io { path: PathBuf::from(path), source },
+            RunError::Io { path, source } => BindError::Io {
+                path: PathBuf::from(path),
+                source,
+            },
             other => BindError::adsim(Exc::RunFile, other),
         }
     }
@@ -91,15 +94,43 @@ pub(crate) struct PyHmr2300Decoder {
     inner: Hmr2300Decoder,
 }
 
-fn mag_frames<'py>(py: Python<'py>, frames: Vec<MagFrame>, errors: ErrorItems) -> PyResult<Bound<'py, PyDict>> {
+fn mag_frames<'py>(
+    py: Python<'py>,
+    frames: Vec<MagFrame>,
+    errors: ErrorItems,
+) -> PyResult<Bound<'py, PyDict>> {
     let n = frames.len();
     let d = PyDict::new(py);
-    d.set_item("counts", array_of(py, &[n, 3], frames.iter().flat_map(|f| f.sample.counts).collect::<Vec<i16>>())?)?;
+    d.set_item(
+        "counts",
+        array_of(
+            py,
+            &[n, 3],
+            frames
+                .iter()
+                .flat_map(|f| f.sample.counts)
+                .collect::<Vec<i16>>(),
+        )?,
+    )?;
     d.set_item(
         "field_nt",
-        to_numpy(py, &[n, 3], frames.iter().flat_map(|f| f.sample.field_in_sensor_nt()).collect())?,
+        to_numpy(
+            py,
+            &[n, 3],
+            frames
+                .iter()
+                .flat_map(|f| f.sample.field_in_sensor_nt())
+                .collect(),
+        )?,
     )?;
-    d.set_item("saturated", array_of(py, &[n], frames.iter().map(|f| f.saturated).collect::<Vec<bool>>())?)?;
+    d.set_item(
+        "saturated",
+        array_of(
+            py,
+            &[n],
+            frames.iter().map(|f| f.saturated).collect::<Vec<bool>>(),
+        )?,
+    )?;
     d.set_item("errors", errors_list(py, errors)?)?;
     Ok(d)
 }
@@ -108,11 +139,17 @@ fn mag_frames<'py>(py: Python<'py>, frames: Vec<MagFrame>, errors: ErrorItems) -
 impl PyHmr2300Decoder {
     #[new]
     fn new() -> Self {
-        PyHmr2300Decoder { inner: Hmr2300Decoder::new() }
+        PyHmr2300Decoder {
+            inner: Hmr2300Decoder::new(),
+        }
     }
 
     /// Feeds a chunk; returns the frames completed and the errors met.
-    fn feed<'py>(&mut self, py: Python<'py>, data: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    fn feed<'py>(
+        &mut self,
+        py: Python<'py>,
+        data: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let data = bytes_of(data)?;
         let decoder = &mut self.inner;
         let (frames, errors) = py.detached(|| {
@@ -169,28 +206,90 @@ pub(crate) struct PyImu400Decoder {
 }
 
 impl PyImu400Decoder {
-    fn packets<'py>(&self, py: Python<'py>, packets: Vec<ImuPacket>, errors: ErrorItems) -> PyResult<Bound<'py, PyDict>> {
+    fn packets<'py>(
+        &self,
+        py: Python<'py>,
+        packets: Vec<ImuPacket>,
+        errors: ErrorItems,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let n = packets.len();
         let d = PyDict::new(py);
-        d.set_item("rate_raw", array_of(py, &[n, 3], packets.iter().flat_map(|p| p.rate_raw).collect::<Vec<i16>>())?)?;
-        d.set_item("accel_raw", array_of(py, &[n, 3], packets.iter().flat_map(|p| p.accel_raw).collect::<Vec<i16>>())?)?;
-        d.set_item("temp_raw", array_of(py, &[n], packets.iter().map(|p| p.temp_raw).collect::<Vec<u16>>())?)?;
-        d.set_item("counter", array_of(py, &[n], packets.iter().map(|p| p.counter).collect::<Vec<u16>>())?)?;
+        d.set_item(
+            "rate_raw",
+            array_of(
+                py,
+                &[n, 3],
+                packets
+                    .iter()
+                    .flat_map(|p| p.rate_raw)
+                    .collect::<Vec<i16>>(),
+            )?,
+        )?;
+        d.set_item(
+            "accel_raw",
+            array_of(
+                py,
+                &[n, 3],
+                packets
+                    .iter()
+                    .flat_map(|p| p.accel_raw)
+                    .collect::<Vec<i16>>(),
+            )?,
+        )?;
+        d.set_item(
+            "temp_raw",
+            array_of(
+                py,
+                &[n],
+                packets.iter().map(|p| p.temp_raw).collect::<Vec<u16>>(),
+            )?,
+        )?;
+        d.set_item(
+            "counter",
+            array_of(
+                py,
+                &[n],
+                packets.iter().map(|p| p.counter).collect::<Vec<u16>>(),
+            )?,
+        )?;
         match self.config.mode {
             ImuMode::Scaled => {
                 let samples: Vec<_> = packets.iter().map(|p| self.config.to_sample(p)).collect();
-                d.set_item("rate_rps", to_numpy(py, &[n, 3], samples.iter().flat_map(|s| s.rate_rps).collect())?)?;
+                d.set_item(
+                    "rate_rps",
+                    to_numpy(
+                        py,
+                        &[n, 3],
+                        samples.iter().flat_map(|s| s.rate_rps).collect(),
+                    )?,
+                )?;
                 d.set_item(
                     "specific_force_mps2",
-                    to_numpy(py, &[n, 3], samples.iter().flat_map(|s| s.specific_force_mps2).collect())?,
+                    to_numpy(
+                        py,
+                        &[n, 3],
+                        samples.iter().flat_map(|s| s.specific_force_mps2).collect(),
+                    )?,
                 )?;
-                d.set_item("temperature_c", to_numpy(py, &[n], samples.iter().map(|s| s.temperature_c).collect())?)?;
+                d.set_item(
+                    "temperature_c",
+                    to_numpy(py, &[n], samples.iter().map(|s| s.temperature_c).collect())?,
+                )?;
             }
             ImuMode::Voltage => {
                 let volts: Vec<_> = packets.iter().map(|p| self.config.to_voltages(p)).collect();
-                d.set_item("gyro_v", to_numpy(py, &[n, 3], volts.iter().flat_map(|v| v.gyro_v).collect())?)?;
-                d.set_item("accel_v", to_numpy(py, &[n, 3], volts.iter().flat_map(|v| v.accel_v).collect())?)?;
-                d.set_item("temp_v", to_numpy(py, &[n], volts.iter().map(|v| v.temp_v).collect())?)?;
+                d.set_item(
+                    "gyro_v",
+                    to_numpy(py, &[n, 3], volts.iter().flat_map(|v| v.gyro_v).collect())?,
+                )?;
+                d.set_item(
+                    "accel_v",
+                    to_numpy(py, &[n, 3], volts.iter().flat_map(|v| v.accel_v).collect())?,
+                )?;
+                d.set_item(
+                    "temp_v",
+                    to_numpy(py, &[n], volts.iter().map(|v| v.temp_v).collect())?,
+                )?;
             }
         }
         d.set_item("errors", errors_list(py, errors)?)?;
@@ -202,27 +301,44 @@ impl PyImu400Decoder {
 impl PyImu400Decoder {
     #[new]
     #[pyo3(signature = (mode = "scaled", accel_range_g = None, rate_range_dps = None, accel_sign = None))]
-    fn new(mode: &str, accel_range_g: Option<f64>, rate_range_dps: Option<f64>, accel_sign: Option<f64>) -> PyResult<Self> {
+    fn new(
+        mode: &str,
+        accel_range_g: Option<f64>,
+        rate_range_dps: Option<f64>,
+        accel_sign: Option<f64>,
+    ) -> PyResult<Self> {
         let defaults = ImuConfig::default();
         let config = ImuConfig {
             mode: match mode {
                 "scaled" => ImuMode::Scaled,
                 "voltage" => ImuMode::Voltage,
                 other => {
-                    return Err(BindError::value(format!("mode: expected \"scaled\" or \"voltage\", got {other:?}")).into());
+                    return Err(BindError::value(format!(
+                        "mode: expected \"scaled\" or \"voltage\", got {other:?}"
+                    ))
+                    .into());
                 }
             },
             accel_range_g: accel_range_g.unwrap_or(defaults.accel_range_g),
             rate_range_dps: rate_range_dps.unwrap_or(defaults.rate_range_dps),
             accel_sign: accel_sign.unwrap_or(defaults.accel_sign),
         };
-        config.validate().map_err(|e| BindError::value(format!("IMU configuration: {e}")))?;
-        Ok(PyImu400Decoder { inner: Imu400Decoder::new(), config })
+        config
+            .validate()
+            .map_err(|e| BindError::value(format!("IMU configuration: {e}")))?;
+        Ok(PyImu400Decoder {
+            inner: Imu400Decoder::new(),
+            config,
+        })
     }
 
     /// Feeds a chunk; returns the packets completed (raw words and, in scaled mode, rad/s,
     /// m/s² and °C; in voltage mode volts) and the errors met.
-    fn feed<'py>(&mut self, py: Python<'py>, data: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    fn feed<'py>(
+        &mut self,
+        py: Python<'py>,
+        data: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let data = bytes_of(data)?;
         let decoder = &mut self.inner;
         let (packets, errors) = py.detached(|| {
@@ -289,17 +405,28 @@ impl PyZ12Decoder {
     fn new(pdop_limit: Option<f64>) -> PyResult<Self> {
         let pdop_limit = pdop_limit.unwrap_or(adsim_io::align::DEFAULT_PDOP_LIMIT);
         if !(pdop_limit.is_finite() && pdop_limit > 0.0) {
-            return Err(BindError::value(format!("pdop_limit: must be finite and > 0, got {pdop_limit}")).into());
+            return Err(BindError::value(format!(
+                "pdop_limit: must be finite and > 0, got {pdop_limit}"
+            ))
+            .into());
         }
-        Ok(PyZ12Decoder { inner: Z12Decoder::new(), tracker: FixTracker::new(pdop_limit) })
+        Ok(PyZ12Decoder {
+            inner: Z12Decoder::new(),
+            tracker: FixTracker::new(pdop_limit),
+        })
     }
 
     /// Feeds a chunk; returns {"sentences": type names, "fixes": fix dicts, "errors": [...]}.
-    fn feed<'py>(&mut self, py: Python<'py>, data: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    fn feed<'py>(
+        &mut self,
+        py: Python<'py>,
+        data: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyDict>> {
         let data = bytes_of(data)?;
         let (decoder, tracker) = (&mut self.inner, &mut self.tracker);
         let (sentences, fixes, errors) = py.detached(|| {
-            let (mut sentences, mut fixes, mut errors) = (Vec::new(), Vec::new(), ErrorItems::new());
+            let (mut sentences, mut fixes, mut errors) =
+                (Vec::new(), Vec::new(), ErrorItems::new());
             for item in decoder.feed(&data) {
                 match item {
                     Ok(s) => {
@@ -407,7 +534,11 @@ impl PyChannel {
         for (name, values) in cols.bools {
             columns.push((name.to_string(), array_of(py, &[len], values)?.unbind()));
         }
-        Ok(PyChannel { topic: topic.to_string(), len, columns })
+        Ok(PyChannel {
+            topic: topic.to_string(),
+            len,
+            columns,
+        })
     }
 }
 
@@ -457,7 +588,12 @@ impl PyChannel {
     }
 
     fn __repr__(&self) -> String {
-        format!("Channel({:?}, {} messages, columns: {})", self.topic, self.len, self.keys().join(", "))
+        format!(
+            "Channel({:?}, {} messages, columns: {})",
+            self.topic,
+            self.len,
+            self.keys().join(", ")
+        )
     }
 
     /// A pandas DataFrame indexed by the log time (UTC); (N, k) columns become `name_0..` (or
@@ -473,7 +609,11 @@ impl PyChannel {
                 let kwargs = PyDict::new(py);
                 kwargs.set_item("unit", "ns")?;
                 kwargs.set_item("utc", true)?;
-                index = Some(pandas.call_method(intern!(py, "to_datetime"), (array,), Some(&kwargs))?);
+                index = Some(pandas.call_method(
+                    intern!(py, "to_datetime"),
+                    (array,),
+                    Some(&kwargs),
+                )?);
                 data.set_item(name, array)?;
                 continue;
             }
@@ -481,29 +621,28 @@ impl PyChannel {
                 data.set_item(name, array)?;
                 continue;
             }
-            let width: usize = array.getattr(intern!(py, "shape"))?.get_item(1)?.extract()?;
-            let suffixes: Vec<String> = match (name.as_str(), width) {
-                ("q", 4) => ["w", "x", "y", "z"].map(String::from).to_vec(),
-                ("euler_deg" | "euler_std_deg", 3) => ["roll", "pitch", "heading"].map(String::from).to_vec(),
-                (_, 3) if ndim == 2 => ["x", "y", "z"].map(String::from).to_vec(),
-                _ => (0..width).map(|i| i.to_string()).collect(),
-            };
             let shape: Vec<usize> = array.getattr(intern!(py, "shape"))?.extract()?;
-            let cols: usize = shape[1..].iter().product();
-            let flat = if ndim > 2 {
-                array.call_method1(intern!(py, "reshape"), ((self.len, cols),))?
-            } else {
-                array.clone()
+            let cols: usize = shape.iter().skip(1).product();
+            let names: Vec<String> = match (name.as_str(), shape.as_slice()) {
+                ("q", [_, 4]) => ["w", "x", "y", "z"].map(String::from).to_vec(),
+                ("euler_deg" | "euler_std_deg", [_, 3]) => {
+                    ["roll", "pitch", "heading"].map(String::from).to_vec()
+                }
+                (_, [_, 3]) => ["x", "y", "z"].map(String::from).to_vec(),
+                _ => (0..cols).map(|i| i.to_string()).collect(),
             };
-            for j in 0..cols {
-                let label = if ndim == 2 { format!("{name}_{}", suffixes[j]) } else { format!("{name}_{j}") };
+            let flat = array.call_method1(intern!(py, "reshape"), ((self.len, cols),))?;
+            for (j, suffix) in names.iter().enumerate() {
                 let column = flat.get_item((pyo3::types::PySlice::full(py), j))?;
-                data.set_item(label, column)?;
+                data.set_item(format!("{name}_{suffix}"), column)?;
             }
         }
         let kwargs = PyDict::new(py);
         if let Some(index) = index {
-            kwargs.set_item("index", index.call_method1(intern!(py, "rename"), ("time",))?)?;
+            kwargs.set_item(
+                "index",
+                index.call_method1(intern!(py, "rename"), ("time",))?,
+            )?;
         }
         pandas.call_method(intern!(py, "DataFrame"), (data,), Some(&kwargs))
     }
@@ -548,7 +687,15 @@ fn gps_cols() -> Cols {
     let mut c = Cols::default();
     c.i("log_time_ns");
     c.i("publish_time_ns");
-    for name in ["lat_deg", "lon_deg", "height_m", "pdop", "hdop", "vdop", "satellites"] {
+    for name in [
+        "lat_deg",
+        "lon_deg",
+        "height_m",
+        "pdop",
+        "hdop",
+        "vdop",
+        "satellites",
+    ] {
         c.f(name, &[]);
     }
     c.f("velocity_ned_mps", &[3]);
@@ -564,7 +711,12 @@ fn attitude_cols() -> Cols {
     c.f("euler_std_deg", &[3]);
     c.f("covariance", &[3, 3]);
     c.f("loss", &[]);
-    for name in ["no_fix", "stale_fix", "reconstructed_time", "degenerate_geometry"] {
+    for name in [
+        "no_fix",
+        "stale_fix",
+        "reconstructed_time",
+        "degenerate_geometry",
+    ] {
         c.b(name);
     }
     c
@@ -617,7 +769,11 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 c.f64s[2].2.push(msg.temperature_c);
                 c.u16s[0].1.push(msg.counter);
             }
-            RunMessage::Fix { log_time_ns, publish_time_ns, fix } => {
+            RunMessage::Fix {
+                log_time_ns,
+                publish_time_ns,
+                fix,
+            } => {
                 let (n, c) = &mut data.gps;
                 *n += 1;
                 c.i64s[0].1.push(log_time_ns);
@@ -634,10 +790,16 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 for (col, v) in c.f64s.iter_mut().zip(values) {
                     col.2.push(v);
                 }
-                c.f64s[7].2.extend(fix.velocity_ned_mps.unwrap_or([f64::NAN; 3]));
+                c.f64s[7]
+                    .2
+                    .extend(fix.velocity_ned_mps.unwrap_or([f64::NAN; 3]));
                 c.bools[0].1.push(fix.usable);
             }
-            RunMessage::Attitude { kind, log_time_ns, msg } => {
+            RunMessage::Attitude {
+                kind,
+                log_time_ns,
+                msg,
+            } => {
                 let (n, c) = &mut data.attitude[match kind {
                     AttitudeKind::Uncalibrated => 0,
                     AttitudeKind::Calibrated => 1,
@@ -645,27 +807,61 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 *n += 1;
                 c.i64s[0].1.push(log_time_ns);
                 c.f64s[0].2.extend(msg.quaternion_wxyz);
-                c.f64s[1].2.extend([msg.roll_deg, msg.pitch_deg, msg.heading_deg]);
-                c.f64s[2].2.extend([msg.roll_std_deg, msg.pitch_std_deg, msg.heading_std_deg]);
+                c.f64s[1]
+                    .2
+                    .extend([msg.roll_deg, msg.pitch_deg, msg.heading_deg]);
+                c.f64s[2]
+                    .2
+                    .extend([msg.roll_std_deg, msg.pitch_std_deg, msg.heading_std_deg]);
                 c.f64s[3].2.extend(msg.covariance_rad2);
                 c.f64s[4].2.push(msg.loss);
                 let f = &msg.flags;
-                for (col, v) in c.bools.iter_mut().zip([f.no_fix, f.stale_fix, f.reconstructed_time, f.degenerate_geometry]) {
+                for (col, v) in c.bools.iter_mut().zip([
+                    f.no_fix,
+                    f.stale_fix,
+                    f.reconstructed_time,
+                    f.degenerate_geometry,
+                ]) {
                     col.1.push(v);
                 }
             }
-            RunMessage::Log { log_time_ns, level, name, message } => {
-                data.log.push((log_time_ns, format!("{level:?}").to_lowercase(), name, message));
+            RunMessage::Log {
+                log_time_ns,
+                level,
+                name,
+                message,
+            } => {
+                data.log.push((
+                    log_time_ns,
+                    format!("{level:?}").to_lowercase(),
+                    name,
+                    message,
+                ));
             }
-            RunMessage::Truth { topic_suffix, log_time_ns, value } => {
-                data.truth.entry(topic_suffix).or_default().push((log_time_ns, value.to_string()));
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => {
+                data.truth
+                    .entry(topic_suffix)
+                    .or_default()
+                    .push((log_time_ns, value.to_string()));
             }
-            RunMessage::Raw { device, log_time_ns, bytes } => {
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
                 let e = data.raw.entry(device_name(device)).or_default();
                 e.0.push(log_time_ns);
                 e.1.push(bytes);
             }
-            RunMessage::Tx { device, log_time_ns, bytes } => {
+            RunMessage::Tx {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
                 let e = data.tx.entry(device_name(device)).or_default();
                 e.0.push(log_time_ns);
                 e.1.push(bytes);
@@ -676,7 +872,10 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
     data.truncated = reader.truncated();
     if data.truncated.is_none() {
         // the summary section (metadata, attachments) exists only in a cleanly finished file
-        data.metadata = RunReader::metadata(path)?.into_iter().map(|m| (m.name, m.entries)).collect();
+        data.metadata = RunReader::metadata(path)?
+            .into_iter()
+            .map(|m| (m.name, m.entries))
+            .collect();
         data.attachments = RunReader::attachments(path)?
             .into_iter()
             .map(|a| (a.name, a.media_type, a.data))
@@ -749,7 +948,11 @@ impl PyRun {
             self.gps.get().len,
             self.attitude_uncalibrated.get().len,
             self.attitude_calibrated.get().len,
-            if self.truncated.is_some() { ", truncated" } else { "" }
+            if self.truncated.is_some() {
+                ", truncated"
+            } else {
+                ""
+            }
         )
     }
 
@@ -830,7 +1033,9 @@ fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
 
 use adsim_core::geomag::Geodetic;
 use adsim_io::calfile::CalFile;
-use adsim_io::offline::{RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data, replay};
+use adsim_io::offline::{
+    RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data, replay,
+};
 use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
 
 use crate::calib::{PyCalibration, PyCalibrationFile};
@@ -841,14 +1046,25 @@ fn run_path(run: &Bound<'_, PyAny>) -> PyResult<PathBuf> {
         return Ok(r.get().path.clone());
     }
     run.extract::<PathBuf>().map_err(|_| {
-        BindError::type_(format!("run: expected a Run or a path, got {}", run.get_type().name().map(|n| n.to_string()).unwrap_or_default()))
-            .into()
+        BindError::type_(format!(
+            "run: expected a Run or a path, got {}",
+            run.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+        .into()
     })
 }
 
 /// The calibration argument: a `CalibrationFile`, a `Calibration`, a path to a cal.json, or None.
-fn calibration_arg(py: Python<'_>, calibration: Option<&Bound<'_, PyAny>>) -> PyResult<Option<CalFile>> {
-    let Some(c) = calibration else { return Ok(None) };
+fn calibration_arg(
+    py: Python<'_>,
+    calibration: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Option<CalFile>> {
+    let Some(c) = calibration else {
+        return Ok(None);
+    };
     if c.is_none() {
         return Ok(None);
     }
@@ -868,7 +1084,10 @@ fn calibration_arg(py: Python<'_>, calibration: Option<&Bound<'_, PyAny>>) -> Py
         let file = py.detached(|| CalFile::load(&path).map_err(BindError::from))?;
         return Ok(Some(file));
     }
-    Err(BindError::type_("calibration: expected a CalibrationFile, a Calibration, a path or None").into())
+    Err(
+        BindError::type_("calibration: expected a CalibrationFile, a Calibration, a path or None")
+            .into(),
+    )
 }
 
 /// The processing options of `adsim attitude` (`ProcessArgs`); None keeps the pipeline's default.
@@ -894,7 +1113,11 @@ impl Process {
                     self.site
                 )));
             }
-            c.align.site = Some(Geodetic { lat_deg, lon_deg, height_m });
+            c.align.site = Some(Geodetic {
+                lat_deg,
+                lon_deg,
+                height_m,
+            });
         }
         if let Some(p) = self.pdop_limit {
             c.align.pdop_limit = p;
@@ -930,7 +1153,11 @@ fn load_samples(path: &std::path::Path) -> BindResult<RunSamples> {
             format!(
                 "{}: no decoded {} samples: nothing to align",
                 path.display(),
-                if run.counts[0] == 0 { "magnetometer (/mag)" } else { "IMU (/imu)" }
+                if run.counts[0] == 0 {
+                    "magnetometer (/mag)"
+                } else {
+                    "IMU (/imu)"
+                }
             ),
         ));
     }
@@ -960,7 +1187,9 @@ fn solution_channel(
                 c.f64s[0].2.extend(e.quaternion_wxyz());
                 c.f64s[1].2.extend(e.euler_deg());
                 c.f64s[2].2.extend(e.euler_std_rad.map(f64::to_degrees));
-                c.f64s[3].2.extend((0..9).map(|k| e.covariance_rad2[(k / 3, k % 3)]));
+                c.f64s[3]
+                    .2
+                    .extend((0..9).map(|k| e.covariance_rad2[(k / 3, k % 3)]));
                 c.f64s[4].2.push(e.loss);
                 c.bools[0].1.push(true);
                 errors.push(None);
@@ -1016,7 +1245,11 @@ impl PyRunAttitude {
         format!(
             "RunAttitude({} epochs, calibrated: {})",
             self.epochs.get().len,
-            if self.calibrated.is_some() { "yes" } else { "no" }
+            if self.calibrated.is_some() {
+                "yes"
+            } else {
+                "no"
+            }
         )
     }
 }
@@ -1054,8 +1287,8 @@ fn attitude(
     let config = process.config(cal)?;
     let (samples, outputs, stats) = py.detached(|| {
         let samples = load_samples(&path)?;
-        let (outputs, stats) =
-            replay(&samples, config).map_err(|e| BindError::value(format!("attitude pipeline: {e}")))?;
+        let (outputs, stats) = replay(&samples, config)
+            .map_err(|e| BindError::value(format!("attitude pipeline: {e}")))?;
         Ok((samples, outputs, stats))
     })?;
     let n = outputs.len();
@@ -1067,7 +1300,12 @@ fn attitude(
     for name in ["gravity_mps2", "lat_deg", "lon_deg", "height_m"] {
         e.f(name, &[]);
     }
-    for name in ["no_usable_fix", "site_reference", "stale_fix", "reconstructed_time"] {
+    for name in [
+        "no_usable_fix",
+        "site_reference",
+        "stale_fix",
+        "reconstructed_time",
+    ] {
         e.b(name);
     }
     for o in &outputs {
@@ -1082,17 +1320,25 @@ fn attitude(
         e.f64s[6].2.push(ep.reference.position.lon_deg);
         e.f64s[7].2.push(ep.reference.position.height_m);
         let f = &ep.flags;
-        for (col, v) in e.bools.iter_mut().zip([f.no_usable_fix, f.site_reference, f.stale_fix, f.reconstructed_time]) {
+        for (col, v) in e.bools.iter_mut().zip([
+            f.no_usable_fix,
+            f.site_reference,
+            f.stale_fix,
+            f.reconstructed_time,
+        ]) {
             col.1.push(v);
         }
     }
     let epochs = Py::new(py, PyChannel::from_cols(py, "epochs", n, e)?)?;
-    let (uncalibrated, uncalibrated_errors) = solution_channel(py, "uncalibrated", &outputs, |o| {
-        Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
-    })?;
+    let (uncalibrated, uncalibrated_errors) =
+        solution_channel(py, "uncalibrated", &outputs, |o| {
+            Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
+        })?;
     let (calibrated, calibrated_errors) = if has_cal {
         let (ch, errs) = solution_channel(py, "calibrated", &outputs, |o| {
-            o.calibrated.as_ref().map(|r| r.as_ref().map_err(|e| e.to_string()))
+            o.calibrated
+                .as_ref()
+                .map(|r| r.as_ref().map_err(|e| e.to_string()))
         })?;
         (Some(ch), errs)
     } else {
@@ -1140,9 +1386,19 @@ fn calibration_data<'py>(
     let accel = match sensor {
         "mag" | "magnetometer" => false,
         "accel" | "accelerometer" => true,
-        other => return Err(BindError::value(format!("sensor: expected \"mag\" or \"accel\", got {other:?}")).into()),
+        other => {
+            return Err(BindError::value(format!(
+                "sensor: expected \"mag\" or \"accel\", got {other:?}"
+            ))
+            .into());
+        }
     };
-    let config = Process { site, pdop_limit, ..Process::default() }.config(None)?;
+    let config = Process {
+        site,
+        pdop_limit,
+        ..Process::default()
+    }
+    .config(None)?;
     let data = py.detached(|| {
         let samples = load_samples(&path)?;
         Ok(if accel {
@@ -1153,7 +1409,11 @@ fn calibration_data<'py>(
     })?;
     let n = data.samples.len();
     Ok((
-        to_numpy(py, &[n, 3], data.samples.iter().flatten().copied().collect())?,
+        to_numpy(
+            py,
+            &[n, 3],
+            data.samples.iter().flatten().copied().collect(),
+        )?,
         to_numpy(py, &[n], data.reference)?,
     ))
 }

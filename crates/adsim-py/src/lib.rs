@@ -39,7 +39,11 @@ mod _adsim {
         m.add("__version__", pep440_version())?;
         m.add(
             "build_profile",
-            if cfg!(debug_assertions) { "debug" } else { "release" },
+            if cfg!(debug_assertions) {
+                "debug"
+            } else {
+                "release"
+            },
         )?;
         // --- exceptions
         error::register(m)?;
