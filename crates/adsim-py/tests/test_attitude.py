@@ -244,3 +244,28 @@ def test_quest_threads_do_not_change_the_numbers_or_the_error() -> None:
         adsim.quest(body, reference, threads=4)
     with pytest.raises(ValueError, match="threads"):
         adsim.quest(body, reference, threads=0)
+
+
+def test_quest_releases_the_gil() -> None:
+    import threading
+    import time
+
+    rng = np.random.default_rng(5)
+    body = rng.normal(size=(400_000, 2, 3))
+    reference = np.array([[0.0, 0.0, 1.0], [0.6, 0.2, 0.7]])
+    span: list[float] = []
+
+    def work() -> None:
+        start = time.perf_counter()
+        adsim.quest(body, reference)
+        span.extend([start, time.perf_counter()])
+
+    ticks: list[float] = []
+    worker = threading.Thread(target=work)
+    worker.start()
+    while worker.is_alive():
+        ticks.append(time.perf_counter())
+    worker.join()
+    inside = [t for t in ticks if span[0] < t < span[1]]
+    # with the GIL held during the call, this thread could not run at all inside it
+    assert len(inside) > 100, (len(inside), span[1] - span[0])

@@ -200,3 +200,28 @@ def test_calibrate_errors(tmp_path: Path) -> None:
     mag = adsim.calibrate(m, FIELD_NT, model="bias")
     with pytest.raises(ValueError, match="accelerometer"):
         adsim.save_calibration(tmp_path / "x.json", accelerometer=mag)
+
+
+def test_same_calibration_as_the_cli_and_its_file_round_trips(adsim_cli: Path, tmp_path: Path) -> None:
+    from conftest import run_cli
+
+    _, m = synthetic(1500, seed=9)
+    data = tmp_path / "mag.csv"
+    with data.open("w") as f:
+        f.write("x,y,z\n")
+        for row in m:
+            f.write(",".join(repr(float(v)) for v in row) + "\n")
+    cli_file = tmp_path / "cli.json"
+    run_cli(adsim_cli, "calibrate", data, "--reference-magnitude", repr(FIELD_NT), "--sigma", "7",
+            "--model", "full", "-o", cli_file)
+    loaded = adsim.load_calibration(cli_file)
+    cli = loaded.magnetometer
+    assert cli is not None
+    py = adsim.calibrate(m, FIELD_NT, sigma=NOISE_NT, model="full")
+    # the same solver on the same numbers
+    for name in ["bias", "scale", "misalignment", "bias_std", "scale_std", "misalignment_std"]:
+        assert np.allclose(getattr(py, name), getattr(cli, name), rtol=1e-12, atol=0), name
+    # a file the CLI wrote comes back byte for byte
+    again = tmp_path / "again.json"
+    loaded.save(again)
+    assert again.read_bytes() == cli_file.read_bytes()

@@ -13,6 +13,7 @@ are used without a copy. A wrong shape raises ``ValueError``, a non-real dtype `
 
 import datetime
 import os
+import pathlib
 from typing import Any, Literal, Optional, Sequence, Union, final
 
 import numpy as np
@@ -591,7 +592,7 @@ class Run:
     """A run file read into memory (see :func:`read_run`)."""
 
     @property
-    def path(self) -> str:
+    def path(self) -> "pathlib.Path":
         """The file."""
     @property
     def mag(self) -> Channel:
