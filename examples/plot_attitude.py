@@ -26,6 +26,19 @@ import adsim  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 AXES = ("roll", "pitch", "heading")
+# static accelerometer samples must point in directions at least this far apart (deg) for the
+# ellipsoid fit against |g| to determine a 3-D bias
+MIN_ACCEL_TILT_DEG = 20.0
+
+
+def spread_deg(samples: np.ndarray) -> float:
+    """The largest angle between a sample's direction and the mean direction."""
+    if len(samples) == 0:
+        return 0.0
+    u = samples / np.linalg.norm(samples, axis=1, keepdims=True)
+    mean = u.mean(axis=0)
+    mean /= np.linalg.norm(mean)
+    return float(np.degrees(np.arccos(np.clip(u @ mean, -1.0, 1.0)).max()))
 
 
 def calibrate(run: adsim.Run) -> adsim.CalibrationFile:
@@ -41,11 +54,18 @@ def calibrate(run: adsim.Run) -> adsim.CalibrationFile:
                           inclination_deg=inclination_deg, model="bias")
     accel = None
     accel_samples, gravity = adsim.calibration_data(run, "accel")
-    try:
-        accel = adsim.calibrate(accel_samples, gravity, sigma=0.0098, model="bias", sensor="accel")
-    except adsim.CalibrationError as e:
-        # a towed trailer is rarely still: the static-interval detector may find too little
-        print(f"accelerometer not calibrated ({len(accel_samples)} static samples): {e}", file=sys.stderr)
+    tilt_deg = spread_deg(accel_samples)
+    if tilt_deg < MIN_ACCEL_TILT_DEG:
+        # level-only static data (a road): the magnitude |f - o| = g cannot locate the bias off
+        # the vertical; `adsim calibrate RUN` uses the dot-product invariant with the calibrated
+        # magnetometer for that, which these bindings do not expose
+        print(f"accelerometer not calibrated: {len(accel_samples)} static samples within "
+              f"{tilt_deg:.1f} deg of one direction", file=sys.stderr)
+    else:
+        try:
+            accel = adsim.calibrate(accel_samples, gravity, sigma=0.0098, sensor="accel")
+        except adsim.CalibrationError as e:
+            print(f"accelerometer not calibrated: {e}", file=sys.stderr)
     return adsim.CalibrationFile(magnetometer=mag, accelerometer=accel)
 
 

@@ -200,3 +200,24 @@ def test_run_file_errors(tmp_path: Path) -> None:
         adsim.attitude(tmp_path / "missing.mcap")
     with pytest.raises(TypeError):
         adsim.attitude(42)  # type: ignore[arg-type]
+
+
+def test_example_plot_attitude_runs_and_writes_a_png(adsim_cli: Path, tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    run = tmp_path / "street.mcap"
+    run_cli(adsim_cli, "simulate", "--scenario", "street", "--seed", "2", "--duration", "300", "-o", run)
+    png = tmp_path / "attitude.png"
+    done = subprocess.run([sys.executable, str(REPO / "examples" / "plot_attitude.py"), str(run), "-o", str(png)],
+                          capture_output=True, text=True, check=False)
+    assert done.returncode == 0, done.stderr
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # the paper's Figure 6: raw minus calibrated within +-10 degrees
+    for line in done.stdout.splitlines():
+        if line.startswith("raw - calibrated"):
+            low, high = (float(v) for v in line.split(":")[1].replace("deg", "").split(".."))
+            assert -10.0 < low <= high < 10.0, line
