@@ -269,3 +269,16 @@ def test_quest_releases_the_gil() -> None:
     inside = [t for t in ticks if span[0] < t < span[1]]
     # with the GIL held during the call, this thread could not run at all inside it
     assert len(inside) > 100, (len(inside), span[1] - span[0])
+
+
+def test_quest_extreme_values_give_a_result_or_an_attitude_error() -> None:
+    rng = np.random.default_rng(77)
+    specials = np.array([0.0, -0.0, 1e-308, 5e-324, 1e308, -1e308, np.inf, -np.inf, np.nan, 1.0, -1.0])
+    for _ in range(300):
+        body = rng.choice(specials, size=(2, 3))
+        reference = rng.choice(specials, size=(2, 3))
+        try:
+            result = adsim.quest(body, reference)
+        except adsim.AttitudeError:
+            continue
+        assert np.all(np.isfinite(result.q)) and abs(np.linalg.norm(result.q) - 1) < 1e-12

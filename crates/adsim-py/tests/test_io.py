@@ -221,3 +221,17 @@ def test_example_plot_attitude_runs_and_writes_a_png(adsim_cli: Path, tmp_path: 
         if line.startswith("raw - calibrated"):
             low, high = (float(v) for v in line.split(":")[1].replace("deg", "").split(".."))
             assert -10.0 < low <= high < 10.0, line
+
+
+def test_decoders_survive_random_bytes() -> None:
+    rng = np.random.default_rng(123)
+    data = rng.integers(0, 256, size=200_000, dtype=np.uint8).tobytes()
+    # sprinkle frame starts and line ends so the decoders get past their first state
+    data = data.replace(b"\x00", b"\xff").replace(b"\x01", b"\r").replace(b"\x02", b"$")
+    for decoder in [adsim.Hmr2300Decoder(), adsim.Imu400Decoder(), adsim.Z12Decoder()]:
+        out = decoder.feed(data)
+        out_end = decoder.finish()
+        stats = decoder.stats
+        assert stats["bytes_in"] == len(data)
+        assert sum(stats["errors"].values()) >= 1
+        assert isinstance(out["errors"], list) and isinstance(out_end["errors"], list)
