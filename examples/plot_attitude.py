@@ -49,9 +49,11 @@ def calibrate(run: adsim.Run) -> adsim.CalibrationFile:
     lat, lon, height = (run.gps[k][usable][0] for k in ("lat_deg", "lon_deg", "height_m"))
     field = adsim.igrf(lat, lon, height, np.datetime64(int(run.gps.log_time_ns[usable][0]), "ns"))
     inclination_deg = float(np.degrees(np.arctan2(field[2], np.hypot(field[0], field[1]))))
-    # IGRF differs from the local field by 100-300 nT: one shared reference uncertainty
+    # IGRF differs from the local field by 100-300 nT: one shared reference uncertainty. On a
+    # road the sensor stays level, so |h| sees only c*B_z + z0: the vertical bias and scale are
+    # confounded, and the prior on the held scale factors (0.5 %) decides how well z0 is known.
     mag = adsim.calibrate(mag_samples, mag_reference, sigma=7.0, reference_sigma=150.0,
-                          inclination_deg=inclination_deg, model="bias")
+                          inclination_deg=inclination_deg, model="bias", scale_prior_std=0.005)
     accel = None
     accel_samples, gravity = adsim.calibration_data(run, "accel")
     tilt_deg = spread_deg(accel_samples)

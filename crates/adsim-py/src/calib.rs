@@ -7,7 +7,8 @@
 use std::path::PathBuf;
 
 use adsim_core::calib::{
-    self as core_calib, Magnitudes, Model, ModelChoice, Options, ReferenceSigma, RobustLoss, Sigmas,
+    self as core_calib, Magnitudes, Model, ModelChoice, Options, Priors, ReferenceSigma,
+    RobustLoss, Sigmas,
 };
 use adsim_core::math::Vector3;
 use adsim_io::calfile::{CalFile, CalFileError, Reference, SensorCalibration, Unit};
@@ -402,7 +403,7 @@ fn scalar_or_per_sample<'a>(arg: &'a FloatArg<'_>, n: usize) -> BindResult<Resul
 
 /// Attitude-independent calibration of a magnetometer or an accelerometer.
 #[pyfunction]
-#[pyo3(signature = (samples, reference, sigma = None, model = "auto", sensor = "mag", *, reference_sigma = None, inclination_deg = None, robust = true))]
+#[pyo3(signature = (samples, reference, sigma = None, model = "auto", sensor = "mag", *, reference_sigma = None, inclination_deg = None, robust = true, bias_prior_std = None, scale_prior_std = None, misalignment_prior_std = None, support_ratio = None))]
 #[allow(clippy::too_many_arguments)]
 fn calibrate(
     py: Python<'_>,
@@ -414,7 +415,25 @@ fn calibrate(
     reference_sigma: Option<f64>,
     inclination_deg: Option<f64>,
     robust: bool,
+    bias_prior_std: Option<f64>,
+    scale_prior_std: Option<f64>,
+    misalignment_prior_std: Option<f64>,
+    support_ratio: Option<f64>,
 ) -> PyResult<PyCalibration> {
+    for (name, value) in [
+        ("bias_prior_std", bias_prior_std),
+        ("scale_prior_std", scale_prior_std),
+        ("misalignment_prior_std", misalignment_prior_std),
+        ("support_ratio", support_ratio),
+    ] {
+        if let Some(v) = value
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(
+                BindError::value(format!("{name}: must be finite and > 0, got {v}")).into(),
+            );
+        }
+    }
     let sensor = Sensor::parse(sensor)?;
     let model = match model {
         "auto" => ModelChoice::Auto,
@@ -449,8 +468,18 @@ fn calibrate(
         (None, Sensor::Accel) => Some(-std::f64::consts::FRAC_PI_2),
         (None, Sensor::Mag) => None,
     };
+    let defaults = Options::default();
+    let priors = Priors {
+        bias_std: bias_prior_std.or(defaults.priors.bias_std),
+        scale_std: scale_prior_std.unwrap_or(defaults.priors.scale_std),
+        misalignment_std_rad: misalignment_prior_std
+            .unwrap_or(defaults.priors.misalignment_std_rad),
+        ..defaults.priors
+    };
     let options = Options {
         model,
+        priors,
+        support_ratio: support_ratio.unwrap_or(defaults.support_ratio),
         reference_sigma: match reference_sigma {
             Some(s) if s > 0.0 => ReferenceSigma::Absolute(s),
             _ => ReferenceSigma::None,

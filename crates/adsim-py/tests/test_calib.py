@@ -225,3 +225,15 @@ def test_same_calibration_as_the_cli_and_its_file_round_trips(adsim_cli: Path, t
     again = tmp_path / "again.json"
     loaded.save(again)
     assert again.read_bytes() == cli_file.read_bytes()
+
+
+def test_priors_of_held_parameters_enter_the_covariance() -> None:
+    _, m = synthetic(2000, seed=10)
+    loose = adsim.calibrate(m, FIELD_NT, sigma=NOISE_NT, model="bias", scale_prior_std=0.02)
+    tight = adsim.calibrate(m, FIELD_NT, sigma=NOISE_NT, model="bias", scale_prior_std=0.002)
+    # the held scale factors' prior is a consider term of the bias: a tighter prior, a smaller sigma
+    assert np.all(tight.bias_std < loose.bias_std)
+    assert np.allclose(loose.scale_std, 0.02) and np.allclose(tight.scale_std, 0.002)
+    for bad in [dict(scale_prior_std=0.0), dict(bias_prior_std=-1.0), dict(support_ratio=np.nan)]:
+        with pytest.raises(ValueError):
+            adsim.calibrate(m, FIELD_NT, **bad)  # type: ignore[arg-type]

@@ -210,7 +210,8 @@ def test_example_plot_attitude_runs_and_writes_a_png(adsim_cli: Path, tmp_path: 
     from conftest import REPO
 
     run = tmp_path / "street.mcap"
-    run_cli(adsim_cli, "simulate", "--scenario", "street", "--seed", "2", "--duration", "300", "-o", run)
+    # the whole 630 s street path: the two 180° turns are what makes the horizontal bias seen
+    run_cli(adsim_cli, "simulate", "--scenario", "street", "--seed", "2", "-o", run)
     png = tmp_path / "attitude.png"
     done = subprocess.run([sys.executable, str(REPO / "examples" / "plot_attitude.py"), str(run), "-o", str(png)],
                           capture_output=True, text=True, check=False)

@@ -404,6 +404,10 @@ def calibrate(
     reference_sigma: Optional[float] = None,
     inclination_deg: Optional[float] = None,
     robust: bool = True,
+    bias_prior_std: Optional[float] = None,
+    scale_prior_std: Optional[float] = None,
+    misalignment_prior_std: Optional[float] = None,
+    support_ratio: Optional[float] = None,
 ) -> Calibration:
     """Attitude-independent ellipsoid calibration (Foster & Elkaim; maximum likelihood).
 
@@ -431,6 +435,13 @@ def calibrate(
         solution of yaw-only data.
     robust : bool
         Huber-weighted refinement (outliers down-weighted).
+    bias_prior_std, scale_prior_std, misalignment_prior_std : float, optional
+        Prior standard deviations of the parameters (bias in the data unit, default 10 % of H;
+        scale factors, default 0.02; angles in rad, default 0.02). Held parameters stay at
+        their nominal values with this sigma, carried into the covariance.
+    support_ratio : float, optional
+        A parameter counts as determined by the data when its Cramer-Rao sigma is at most
+        this fraction of its prior sigma (default 0.5); ``model="auto"`` uses it.
 
     Returns
     -------
