@@ -11,5 +11,8 @@ mod field;
 
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+
+// `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
+mod decode_z12;
 // adsim calibrate: CSV to cal.json.
 mod calibrate;

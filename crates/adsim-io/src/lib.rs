@@ -32,3 +32,5 @@ pub mod hmr2300;
 mod ring;
 pub mod testing;
 pub mod xbow;
+#[cfg(feature = "std")]
+pub mod z12;

@@ -6,6 +6,8 @@ pub mod calibrate;
 pub mod decode;
 pub mod field;
 pub mod gravity;
+// The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
+pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
