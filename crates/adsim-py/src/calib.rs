@@ -259,7 +259,7 @@ impl PyCalibration {
         let unit = self.sensor.base_unit().name();
         format!(
             "Calibration(sensor={:?}, model={:?}, bias=[{:.4}, {:.4}, {:.4}] {unit}, scale=[{:.6}, {:.6}, {:.6}], samples={})",
-            self.sensor.name(),
+            self.sensor_name(),
             self.inner.model,
             self.inner.bias[0] * k,
             self.inner.bias[1] * k,

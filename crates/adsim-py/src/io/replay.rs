@@ -1,0 +1,405 @@
+//! The attitude of a run through `adsim_io`'s aligner and pipeline, as `adsim attitude` computes
+//! it, and the calibration data `adsim calibrate` takes from a run.
+
+use std::path::PathBuf;
+
+use adsim_core::geomag::Geodetic;
+use adsim_io::calfile::CalFile;
+use adsim_io::offline::{
+    RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data, replay,
+};
+use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
+
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use super::run::{Cols, PyChannel, PyRun};
+use crate::calib::{PyCalibration, PyCalibrationFile};
+use crate::convert::to_numpy;
+use crate::detach::Detach;
+use crate::error::{BindError, BindResult, Exc};
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyRunAttitude>()?;
+    m.add_function(wrap_pyfunction!(attitude, m)?)?;
+    m.add_function(wrap_pyfunction!(calibration_data, m)?)?;
+    Ok(())
+}
+
+/// The run argument: a `Run` or a path.
+fn run_path(run: &Bound<'_, PyAny>) -> PyResult<PathBuf> {
+    if let Ok(r) = run.cast::<PyRun>() {
+        return Ok(r.get().path.clone());
+    }
+    run.extract::<PathBuf>().map_err(|_| {
+        BindError::type_(format!(
+            "run: expected a Run or a path, got {}",
+            run.get_type()
+                .name()
+                .map(|n| n.to_string())
+                .unwrap_or_default()
+        ))
+        .into()
+    })
+}
+
+/// The calibration argument: a `CalibrationFile`, a `Calibration`, a path to a cal.json, or None.
+fn calibration_arg(
+    py: Python<'_>,
+    calibration: Option<&Bound<'_, PyAny>>,
+) -> PyResult<Option<CalFile>> {
+    let Some(c) = calibration else {
+        return Ok(None);
+    };
+    if c.is_none() {
+        return Ok(None);
+    }
+    if let Ok(f) = c.cast::<PyCalibrationFile>() {
+        return Ok(Some(f.get().inner.clone()));
+    }
+    if let Ok(one) = c.cast::<PyCalibration>() {
+        let one = one.get();
+        let mut file = CalFile::new();
+        match one.sensor_name() {
+            "mag" => file.magnetometer = Some(one.inner.clone()),
+            _ => file.accelerometer = Some(one.inner.clone()),
+        }
+        return Ok(Some(file));
+    }
+    if let Ok(path) = c.extract::<PathBuf>() {
+        let file = py.detached(|| CalFile::load(&path).map_err(BindError::from))?;
+        return Ok(Some(file));
+    }
+    Err(
+        BindError::type_("calibration: expected a CalibrationFile, a Calibration, a path or None")
+            .into(),
+    )
+}
+
+/// The processing options of `adsim attitude` (`ProcessArgs`); None keeps the pipeline's default.
+#[derive(Clone, Default)]
+struct Process {
+    site: Option<[f64; 3]>,
+    pdop_limit: Option<f64>,
+    mag_weight: Option<f64>,
+    accel_weight: Option<f64>,
+    mag_noise_nt: Option<f64>,
+    accel_noise_mps2: Option<f64>,
+    accel_dynamic_mps2: Option<f64>,
+    reference_sigma_nt: Option<f64>,
+}
+
+impl Process {
+    fn config(&self, calibration: Option<CalFile>) -> BindResult<PipelineConfig> {
+        let mut c = PipelineConfig::default();
+        if let Some([lat_deg, lon_deg, height_m]) = self.site {
+            if !(lat_deg.abs() <= 90.0 && lon_deg.is_finite() && height_m.is_finite()) {
+                return Err(BindError::value(format!(
+                    "site: latitude must be in [-90, 90] and longitude, height finite, got {:?}",
+                    self.site
+                )));
+            }
+            c.align.site = Some(Geodetic {
+                lat_deg,
+                lon_deg,
+                height_m,
+            });
+        }
+        if let Some(p) = self.pdop_limit {
+            c.align.pdop_limit = p;
+        }
+        if let Some(w) = self.mag_weight {
+            c.weights.mag = w;
+        }
+        if let Some(w) = self.accel_weight {
+            c.weights.accel = w;
+        }
+        if let Some(s) = self.mag_noise_nt {
+            c.noise.mag_nt = s;
+        }
+        if let Some(s) = self.accel_noise_mps2 {
+            c.noise.accel_mps2 = s;
+        }
+        if let Some(s) = self.accel_dynamic_mps2 {
+            c.noise.accel_dynamic_mps2 = s;
+        }
+        if let Some(s) = self.reference_sigma_nt {
+            c.reference_sigma.mag_nt = s;
+        }
+        c.calibration = calibration;
+        Ok(c)
+    }
+}
+
+fn load_samples(path: &std::path::Path) -> BindResult<RunSamples> {
+    let run = load_run(path)?;
+    if run.counts[0] == 0 || run.counts[1] == 0 {
+        return Err(BindError::adsim(
+            Exc::RunFile,
+            format!(
+                "{}: no decoded {} samples: nothing to align",
+                path.display(),
+                if run.counts[0] == 0 {
+                    "magnetometer (/mag)"
+                } else {
+                    "IMU (/imu)"
+                }
+            ),
+        ));
+    }
+    Ok(run)
+}
+
+fn solution_channel(
+    py: Python<'_>,
+    topic: &str,
+    outputs: &[AttitudeOutput],
+    pick: impl Fn(&AttitudeOutput) -> Option<Result<&AttitudeEstimate, String>>,
+) -> PyResult<(Py<PyChannel>, Vec<Option<String>>)> {
+    let n = outputs.len();
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.f("q", &[4]);
+    c.f("euler_deg", &[3]);
+    c.f("euler_std_deg", &[3]);
+    c.f("covariance", &[3, 3]);
+    c.f("loss", &[]);
+    c.b("valid");
+    let mut errors = Vec::with_capacity(n);
+    for o in outputs {
+        c.i64s[0].1.push(o.epoch.t_ns);
+        match pick(o) {
+            Some(Ok(e)) => {
+                c.f64s[0].2.extend(e.quaternion_wxyz());
+                c.f64s[1].2.extend(e.euler_deg());
+                c.f64s[2].2.extend(e.euler_std_rad.map(f64::to_degrees));
+                c.f64s[3]
+                    .2
+                    .extend((0..9).map(|k| e.covariance_rad2[(k / 3, k % 3)]));
+                c.f64s[4].2.push(e.loss);
+                c.bools[0].1.push(true);
+                errors.push(None);
+            }
+            other => {
+                for (col, width) in c.f64s.iter_mut().zip([4, 3, 3, 9, 1]) {
+                    col.2.extend(std::iter::repeat_n(f64::NAN, width));
+                }
+                c.bools[0].1.push(false);
+                errors.push(other.and_then(Result::err));
+            }
+        }
+    }
+    Ok((Py::new(py, PyChannel::from_cols(py, topic, n, c)?)?, errors))
+}
+
+/// The attitude of every aligned epoch of a run, raw and calibrated (see `attitude`).
+#[pyclass(name = "RunAttitude", module = "adsim", frozen)]
+pub(crate) struct PyRunAttitude {
+    /// Epoch inputs: log_time_ns (the IMU sample's), mag_nt, accel_mps2, rate_rps (N, 3), sensor
+    /// frame, uncalibrated; mag_reference_ned_nt (N, 3); gravity_mps2; lat_deg, lon_deg, height_m
+    /// of the reference; flags no_usable_fix, site_reference, stale_fix, reconstructed_time.
+    #[pyo3(get)]
+    epochs: Py<PyChannel>,
+    /// QUEST on the raw vectors: log_time_ns, q (N, 4), euler_deg, euler_std_deg (N, 3),
+    /// covariance (N, 3, 3) rad², loss, valid (NaN rows where QUEST failed).
+    #[pyo3(get)]
+    uncalibrated: Py<PyChannel>,
+    /// QUEST on the calibrated vectors (None without a calibration).
+    #[pyo3(get)]
+    calibrated: Option<Py<PyChannel>>,
+    /// Why an epoch's uncalibrated solution failed (None where it did not).
+    #[pyo3(get)]
+    uncalibrated_errors: Vec<Option<String>>,
+    /// Why an epoch's calibrated solution failed.
+    #[pyo3(get)]
+    calibrated_errors: Vec<Option<String>>,
+    /// The aligner's counters (epochs, dropped samples, fixes, ...).
+    #[pyo3(get)]
+    align_stats: Py<PyDict>,
+    /// How the run file ended if it was cut.
+    #[pyo3(get)]
+    truncated: Option<String>,
+}
+
+#[pymethods]
+impl PyRunAttitude {
+    fn __len__(&self) -> usize {
+        self.epochs.get().len
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "RunAttitude({} epochs, calibrated: {})",
+            self.epochs.get().len,
+            if self.calibrated.is_some() {
+                "yes"
+            } else {
+                "no"
+            }
+        )
+    }
+}
+
+/// The attitude of a run, epoch by epoch, exactly as `adsim attitude` computes it.
+#[pyfunction]
+#[pyo3(signature = (run, calibration = None, *, site = None, pdop_limit = None, mag_weight = None, accel_weight = None, mag_noise_nt = None, accel_noise_mps2 = None, accel_dynamic_mps2 = None, reference_sigma_nt = None))]
+#[allow(clippy::too_many_arguments)]
+fn attitude(
+    py: Python<'_>,
+    run: &Bound<'_, PyAny>,
+    calibration: Option<&Bound<'_, PyAny>>,
+    site: Option<[f64; 3]>,
+    pdop_limit: Option<f64>,
+    mag_weight: Option<f64>,
+    accel_weight: Option<f64>,
+    mag_noise_nt: Option<f64>,
+    accel_noise_mps2: Option<f64>,
+    accel_dynamic_mps2: Option<f64>,
+    reference_sigma_nt: Option<f64>,
+) -> PyResult<PyRunAttitude> {
+    let path = run_path(run)?;
+    let cal = calibration_arg(py, calibration)?;
+    let has_cal = cal.is_some();
+    let process = Process {
+        site,
+        pdop_limit,
+        mag_weight,
+        accel_weight,
+        mag_noise_nt,
+        accel_noise_mps2,
+        accel_dynamic_mps2,
+        reference_sigma_nt,
+    };
+    let config = process.config(cal)?;
+    let (samples, outputs, stats) = py.detached(|| {
+        let samples = load_samples(&path)?;
+        let (outputs, stats) = replay(&samples, config)
+            .map_err(|e| BindError::value(format!("attitude pipeline: {e}")))?;
+        Ok((samples, outputs, stats))
+    })?;
+    let n = outputs.len();
+    let mut e = Cols::default();
+    e.i("log_time_ns");
+    for name in ["mag_nt", "accel_mps2", "rate_rps", "mag_reference_ned_nt"] {
+        e.f(name, &[3]);
+    }
+    for name in ["gravity_mps2", "lat_deg", "lon_deg", "height_m"] {
+        e.f(name, &[]);
+    }
+    for name in [
+        "no_usable_fix",
+        "site_reference",
+        "stale_fix",
+        "reconstructed_time",
+    ] {
+        e.b(name);
+    }
+    for o in &outputs {
+        let ep = &o.epoch;
+        e.i64s[0].1.push(ep.t_ns);
+        e.f64s[0].2.extend(ep.mag_nt);
+        e.f64s[1].2.extend(ep.accel_mps2);
+        e.f64s[2].2.extend(ep.rate_rps);
+        e.f64s[3].2.extend(ep.reference.mag_in_ned_nt);
+        e.f64s[4].2.push(ep.reference.gravity_mps2);
+        e.f64s[5].2.push(ep.reference.position.lat_deg);
+        e.f64s[6].2.push(ep.reference.position.lon_deg);
+        e.f64s[7].2.push(ep.reference.position.height_m);
+        let f = &ep.flags;
+        for (col, v) in e.bools.iter_mut().zip([
+            f.no_usable_fix,
+            f.site_reference,
+            f.stale_fix,
+            f.reconstructed_time,
+        ]) {
+            col.1.push(v);
+        }
+    }
+    let epochs = Py::new(py, PyChannel::from_cols(py, "epochs", n, e)?)?;
+    let (uncalibrated, uncalibrated_errors) =
+        solution_channel(py, "uncalibrated", &outputs, |o| {
+            Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
+        })?;
+    let (calibrated, calibrated_errors) = if has_cal {
+        let (ch, errs) = solution_channel(py, "calibrated", &outputs, |o| {
+            o.calibrated
+                .as_ref()
+                .map(|r| r.as_ref().map_err(|e| e.to_string()))
+        })?;
+        (Some(ch), errs)
+    } else {
+        (None, Vec::new())
+    };
+    let align_stats = PyDict::new(py);
+    for (k, v) in [
+        ("epochs", stats.epochs),
+        ("epochs_without_usable_fix", stats.epochs_without_usable_fix),
+        ("dropped_before_first_mag", stats.dropped_before_first_mag),
+        ("dropped_mag_gap", stats.dropped_mag_gap),
+        ("dropped_no_reference", stats.dropped_no_reference),
+        ("dropped_overflow", stats.dropped_overflow),
+        ("mag_out_of_order", stats.mag_out_of_order),
+        ("fixes", stats.fixes),
+        ("usable_fixes", stats.usable_fixes),
+        ("reference_errors", stats.reference_errors),
+    ] {
+        align_stats.set_item(k, v)?;
+    }
+    Ok(PyRunAttitude {
+        epochs,
+        uncalibrated,
+        calibrated,
+        uncalibrated_errors,
+        calibrated_errors,
+        align_stats: align_stats.unbind(),
+        truncated: samples.truncated,
+    })
+}
+
+/// The calibration data `adsim calibrate` takes from a run: samples and per-sample reference
+/// magnitude (|IGRF| at the latest usable fix for the magnetometer; normal gravity on static
+/// intervals for the accelerometer).
+#[pyfunction]
+#[pyo3(signature = (run, sensor = "mag", *, site = None, pdop_limit = None))]
+fn calibration_data<'py>(
+    py: Python<'py>,
+    run: &Bound<'py, PyAny>,
+    sensor: &str,
+    site: Option<[f64; 3]>,
+    pdop_limit: Option<f64>,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+    let path = run_path(run)?;
+    let accel = match sensor {
+        "mag" | "magnetometer" => false,
+        "accel" | "accelerometer" => true,
+        other => {
+            return Err(BindError::value(format!(
+                "sensor: expected \"mag\" or \"accel\", got {other:?}"
+            ))
+            .into());
+        }
+    };
+    let config = Process {
+        site,
+        pdop_limit,
+        ..Process::default()
+    }
+    .config(None)?;
+    let data = py.detached(|| {
+        let samples = load_samples(&path)?;
+        Ok(if accel {
+            accelerometer_data(&samples, &config.align, &StaticDetector::default())
+        } else {
+            magnetometer_data(&samples, &config.align)
+        })
+    })?;
+    let n = data.samples.len();
+    Ok((
+        to_numpy(
+            py,
+            &[n, 3],
+            data.samples.iter().flatten().copied().collect(),
+        )?,
+        to_numpy(py, &[n], data.reference)?,
+    ))
+}

@@ -1,0 +1,590 @@
+//! Run files (MCAP) as numpy arrays: read once, in file order, with the GIL released, into one
+//! set of columns per channel.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use adsim_io::run::{AttitudeKind, Device, RunError, RunMessage, RunReader};
+use pyo3::intern;
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyList};
+
+use crate::convert::{array_of, to_numpy};
+use crate::detach::Detach;
+use crate::error::{BindError, BindResult, Exc};
+
+pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<PyChannel>()?;
+    m.add_class::<PyRun>()?;
+    m.add_function(wrap_pyfunction!(read_run, m)?)?;
+    Ok(())
+}
+
+impl From<RunError> for BindError {
+    fn from(e: RunError) -> Self {
+        match e {
+            RunError::Io { path, source } => BindError::Io {
+                path: PathBuf::from(path),
+                source,
+            },
+            other => BindError::adsim(Exc::RunFile, other),
+        }
+    }
+}
+
+// --- run files ----------------------------------------------------------------------------------
+
+/// Typed columns of one channel, filled without the GIL.
+#[derive(Default)]
+pub(super) struct Cols {
+    /// (name, trailing shape, values).
+    pub(super) f64s: Vec<(&'static str, Vec<usize>, Vec<f64>)>,
+    pub(super) i64s: Vec<(&'static str, Vec<i64>)>,
+    pub(super) i16s: Vec<(&'static str, Vec<usize>, Vec<i16>)>,
+    pub(super) u16s: Vec<(&'static str, Vec<u16>)>,
+    pub(super) bools: Vec<(&'static str, Vec<bool>)>,
+}
+
+impl Cols {
+    pub(super) fn f(&mut self, name: &'static str, tail: &[usize]) -> usize {
+        self.f64s.push((name, tail.to_vec(), Vec::new()));
+        self.f64s.len() - 1
+    }
+    pub(super) fn i(&mut self, name: &'static str) -> usize {
+        self.i64s.push((name, Vec::new()));
+        self.i64s.len() - 1
+    }
+    pub(super) fn b(&mut self, name: &'static str) -> usize {
+        self.bools.push((name, Vec::new()));
+        self.bools.len() - 1
+    }
+}
+
+/// One channel of a run: named numpy columns, all of the same length, in file order.
+#[pyclass(name = "Channel", module = "adsim", frozen)]
+pub(crate) struct PyChannel {
+    topic: String,
+    pub(super) len: usize,
+    /// (name, array), in a fixed order: time columns first.
+    columns: Vec<(String, Py<PyAny>)>,
+}
+
+impl PyChannel {
+    pub(super) fn from_cols(
+        py: Python<'_>,
+        topic: &str,
+        len: usize,
+        cols: Cols,
+    ) -> PyResult<PyChannel> {
+        let mut columns: Vec<(String, Py<PyAny>)> = Vec::new();
+        for (name, values) in cols.i64s {
+            columns.push((name.to_string(), array_of(py, &[len], values)?.unbind()));
+        }
+        for (name, tail, values) in cols.f64s {
+            let shape = [&[len][..], &tail].concat();
+            columns.push((name.to_string(), to_numpy(py, &shape, values)?.unbind()));
+        }
+        for (name, tail, values) in cols.i16s {
+            let shape = [&[len][..], &tail].concat();
+            columns.push((name.to_string(), array_of(py, &shape, values)?.unbind()));
+        }
+        for (name, values) in cols.u16s {
+            columns.push((name.to_string(), array_of(py, &[len], values)?.unbind()));
+        }
+        for (name, values) in cols.bools {
+            columns.push((name.to_string(), array_of(py, &[len], values)?.unbind()));
+        }
+        Ok(PyChannel {
+            topic: topic.to_string(),
+            len,
+            columns,
+        })
+    }
+}
+
+#[pymethods]
+impl PyChannel {
+    /// The MCAP topic.
+    #[getter]
+    fn topic(&self) -> &str {
+        &self.topic
+    }
+
+    /// Column names.
+    fn keys(&self) -> Vec<String> {
+        self.columns.iter().map(|(n, _)| n.clone()).collect()
+    }
+
+    fn __len__(&self) -> usize {
+        self.len
+    }
+
+    fn __getattr__(&self, py: Python<'_>, name: &str) -> PyResult<Py<PyAny>> {
+        self.columns
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, a)| a.clone_ref(py))
+            .ok_or_else(|| {
+                pyo3::exceptions::PyAttributeError::new_err(format!(
+                    "channel {} has no column {name:?} (columns: {})",
+                    self.topic,
+                    self.keys().join(", ")
+                ))
+            })
+    }
+
+    fn __getitem__(&self, py: Python<'_>, name: &str) -> PyResult<Py<PyAny>> {
+        self.columns
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, a)| a.clone_ref(py))
+            .ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))
+    }
+
+    fn __dir__(&self) -> Vec<String> {
+        let mut names = self.keys();
+        names.extend(["topic", "keys", "to_pandas"].map(String::from));
+        names
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Channel({:?}, {} messages, columns: {})",
+            self.topic,
+            self.len,
+            self.keys().join(", ")
+        )
+    }
+
+    /// A pandas DataFrame indexed by the log time (UTC); (N, k) columns become `name_0..` (or
+    /// `name_x/y/z`, `q_w/x/y/z` where that is what they are). Needs pandas.
+    fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let pandas = py.import(intern!(py, "pandas"))?;
+        let data = PyDict::new(py);
+        let mut index = None;
+        for (name, array) in &self.columns {
+            let array = array.bind(py);
+            let ndim: usize = array.getattr(intern!(py, "ndim"))?.extract()?;
+            if name == "log_time_ns" {
+                let kwargs = PyDict::new(py);
+                kwargs.set_item("unit", "ns")?;
+                kwargs.set_item("utc", true)?;
+                index = Some(pandas.call_method(
+                    intern!(py, "to_datetime"),
+                    (array,),
+                    Some(&kwargs),
+                )?);
+                data.set_item(name, array)?;
+                continue;
+            }
+            if ndim == 1 {
+                data.set_item(name, array)?;
+                continue;
+            }
+            let shape: Vec<usize> = array.getattr(intern!(py, "shape"))?.extract()?;
+            let cols: usize = shape.iter().skip(1).product();
+            let names: Vec<String> = match (name.as_str(), shape.as_slice()) {
+                ("q", [_, 4]) => ["w", "x", "y", "z"].map(String::from).to_vec(),
+                ("euler_deg" | "euler_std_deg", [_, 3]) => {
+                    ["roll", "pitch", "heading"].map(String::from).to_vec()
+                }
+                (_, [_, 3]) => ["x", "y", "z"].map(String::from).to_vec(),
+                _ => (0..cols).map(|i| i.to_string()).collect(),
+            };
+            let flat = array.call_method1(intern!(py, "reshape"), ((self.len, cols),))?;
+            for (j, suffix) in names.iter().enumerate() {
+                let column = flat.get_item((pyo3::types::PySlice::full(py), j))?;
+                data.set_item(format!("{name}_{suffix}"), column)?;
+            }
+        }
+        let kwargs = PyDict::new(py);
+        if let Some(index) = index {
+            kwargs.set_item(
+                "index",
+                index.call_method1(intern!(py, "rename"), ("time",))?,
+            )?;
+        }
+        pandas.call_method(intern!(py, "DataFrame"), (data,), Some(&kwargs))
+    }
+}
+
+/// Everything read from a run file, before it becomes Python objects.
+struct RunData {
+    mag: (usize, Cols),
+    imu: (usize, Cols),
+    gps: (usize, Cols),
+    attitude: [(usize, Cols); 2],
+    log: Vec<(i64, String, String, String)>,
+    truth: BTreeMap<String, Vec<(i64, String)>>,
+    raw: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
+    tx: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
+    bad_messages: Vec<String>,
+    truncated: Option<String>,
+    metadata: Vec<(String, BTreeMap<String, String>)>,
+    attachments: Vec<(String, String, Vec<u8>)>,
+}
+
+fn mag_cols() -> Cols {
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.f("field_nt", &[3]);
+    c.i16s.push(("counts", vec![3], Vec::new()));
+    c.b("saturated");
+    c
+}
+
+fn imu_cols() -> Cols {
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.f("rate_rps", &[3]);
+    c.f("specific_force_mps2", &[3]);
+    c.f("temperature_c", &[]);
+    c.u16s.push(("counter", Vec::new()));
+    c
+}
+
+fn gps_cols() -> Cols {
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.i("publish_time_ns");
+    for name in [
+        "lat_deg",
+        "lon_deg",
+        "height_m",
+        "pdop",
+        "hdop",
+        "vdop",
+        "satellites",
+    ] {
+        c.f(name, &[]);
+    }
+    c.f("velocity_ned_mps", &[3]);
+    c.b("usable");
+    c
+}
+
+fn attitude_cols() -> Cols {
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.f("q", &[4]);
+    c.f("euler_deg", &[3]);
+    c.f("euler_std_deg", &[3]);
+    c.f("covariance", &[3, 3]);
+    c.f("loss", &[]);
+    for name in [
+        "no_fix",
+        "stale_fix",
+        "reconstructed_time",
+        "degenerate_geometry",
+    ] {
+        c.b(name);
+    }
+    c
+}
+
+fn opt(v: Option<f64>) -> f64 {
+    v.unwrap_or(f64::NAN)
+}
+
+fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
+    let mut data = RunData {
+        mag: (0, mag_cols()),
+        imu: (0, imu_cols()),
+        gps: (0, gps_cols()),
+        attitude: [(0, attitude_cols()), (0, attitude_cols())],
+        log: Vec::new(),
+        truth: BTreeMap::new(),
+        raw: BTreeMap::new(),
+        tx: BTreeMap::new(),
+        bad_messages: Vec::new(),
+        truncated: None,
+        metadata: Vec::new(),
+        attachments: Vec::new(),
+    };
+    let mut reader = RunReader::open(path)?;
+    for item in reader.by_ref() {
+        let message = match item {
+            Ok(m) => m,
+            Err(e @ RunError::BadMessage { .. }) => {
+                data.bad_messages.push(e.to_string());
+                continue;
+            }
+            Err(e) => return Err(e.into()),
+        };
+        match message {
+            RunMessage::Mag { log_time_ns, msg } => {
+                let (n, c) = &mut data.mag;
+                *n += 1;
+                c.i64s[0].1.push(log_time_ns);
+                c.f64s[0].2.extend(msg.field_nt);
+                c.i16s[0].2.extend(msg.counts);
+                c.bools[0].1.push(msg.saturated);
+            }
+            RunMessage::Imu { log_time_ns, msg } => {
+                let (n, c) = &mut data.imu;
+                *n += 1;
+                c.i64s[0].1.push(log_time_ns);
+                c.f64s[0].2.extend(msg.rate_rps);
+                c.f64s[1].2.extend(msg.specific_force_mps2);
+                c.f64s[2].2.push(msg.temperature_c);
+                c.u16s[0].1.push(msg.counter);
+            }
+            RunMessage::Fix {
+                log_time_ns,
+                publish_time_ns,
+                fix,
+            } => {
+                let (n, c) = &mut data.gps;
+                *n += 1;
+                c.i64s[0].1.push(log_time_ns);
+                c.i64s[1].1.push(publish_time_ns);
+                let values = [
+                    fix.lat_deg,
+                    fix.lon_deg,
+                    fix.height_m,
+                    opt(fix.pdop),
+                    opt(fix.hdop),
+                    opt(fix.vdop),
+                    fix.satellites.map_or(f64::NAN, f64::from),
+                ];
+                for (col, v) in c.f64s.iter_mut().zip(values) {
+                    col.2.push(v);
+                }
+                c.f64s[7]
+                    .2
+                    .extend(fix.velocity_ned_mps.unwrap_or([f64::NAN; 3]));
+                c.bools[0].1.push(fix.usable);
+            }
+            RunMessage::Attitude {
+                kind,
+                log_time_ns,
+                msg,
+            } => {
+                let (n, c) = &mut data.attitude[match kind {
+                    AttitudeKind::Uncalibrated => 0,
+                    AttitudeKind::Calibrated => 1,
+                }];
+                *n += 1;
+                c.i64s[0].1.push(log_time_ns);
+                c.f64s[0].2.extend(msg.quaternion_wxyz);
+                c.f64s[1]
+                    .2
+                    .extend([msg.roll_deg, msg.pitch_deg, msg.heading_deg]);
+                c.f64s[2]
+                    .2
+                    .extend([msg.roll_std_deg, msg.pitch_std_deg, msg.heading_std_deg]);
+                c.f64s[3].2.extend(msg.covariance_rad2);
+                c.f64s[4].2.push(msg.loss);
+                let f = &msg.flags;
+                for (col, v) in c.bools.iter_mut().zip([
+                    f.no_fix,
+                    f.stale_fix,
+                    f.reconstructed_time,
+                    f.degenerate_geometry,
+                ]) {
+                    col.1.push(v);
+                }
+            }
+            RunMessage::Log {
+                log_time_ns,
+                level,
+                name,
+                message,
+            } => {
+                data.log.push((
+                    log_time_ns,
+                    format!("{level:?}").to_lowercase(),
+                    name,
+                    message,
+                ));
+            }
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => {
+                data.truth
+                    .entry(topic_suffix)
+                    .or_default()
+                    .push((log_time_ns, value.to_string()));
+            }
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
+                let e = data.raw.entry(device_name(device)).or_default();
+                e.0.push(log_time_ns);
+                e.1.push(bytes);
+            }
+            RunMessage::Tx {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
+                let e = data.tx.entry(device_name(device)).or_default();
+                e.0.push(log_time_ns);
+                e.1.push(bytes);
+            }
+            _ => {}
+        }
+    }
+    data.truncated = reader.truncated();
+    if data.truncated.is_none() {
+        // the summary section (metadata, attachments) exists only in a cleanly finished file
+        data.metadata = RunReader::metadata(path)?
+            .into_iter()
+            .map(|m| (m.name, m.entries))
+            .collect();
+        data.attachments = RunReader::attachments(path)?
+            .into_iter()
+            .map(|a| (a.name, a.media_type, a.data))
+            .collect();
+    }
+    Ok(data)
+}
+
+fn device_name(device: Device) -> &'static str {
+    device.name()
+}
+
+/// A run file read into memory: one [`PyChannel`] per decoded channel.
+#[pyclass(name = "Run", module = "adsim", frozen)]
+pub(crate) struct PyRun {
+    /// The file.
+    #[pyo3(get)]
+    pub(super) path: PathBuf,
+    /// `/mag`: log_time_ns, field_nt (N, 3), counts (N, 3) int16, saturated.
+    #[pyo3(get)]
+    mag: Py<PyChannel>,
+    /// `/imu`: log_time_ns, rate_rps (N, 3), specific_force_mps2 (N, 3), temperature_c, counter.
+    #[pyo3(get)]
+    imu: Py<PyChannel>,
+    /// `/gps/fix`: log_time_ns, publish_time_ns, lat_deg, lon_deg, height_m, pdop, hdop, vdop,
+    /// satellites (NaN where absent), velocity_ned_mps (N, 3), usable.
+    #[pyo3(get)]
+    gps: Py<PyChannel>,
+    /// `/attitude/uncalibrated`: log_time_ns, q (N, 4), euler_deg, euler_std_deg (N, 3),
+    /// covariance (N, 3, 3) rad², loss, flags.
+    #[pyo3(get)]
+    attitude_uncalibrated: Py<PyChannel>,
+    /// `/attitude/calibrated`: as `attitude_uncalibrated`.
+    #[pyo3(get)]
+    attitude_calibrated: Py<PyChannel>,
+    /// `/log`: (log_time_ns, level, name, message) tuples.
+    #[pyo3(get)]
+    log: Py<PyList>,
+    /// `/truth/<suffix>` (simulated runs): suffix → list of (log_time_ns, value).
+    #[pyo3(get)]
+    truth: Py<PyDict>,
+    /// `/<device>/raw`: device → (log_time_ns int64 array, list of bytes).
+    #[pyo3(get)]
+    raw: Py<PyDict>,
+    /// `/<device>/tx`: bytes sent to each device, as `raw`.
+    #[pyo3(get)]
+    tx: Py<PyDict>,
+    /// Messages whose payload did not decode (skipped), as messages.
+    #[pyo3(get)]
+    bad_messages: Vec<String>,
+    /// How the file ended if it was cut (a killed logger), else None.
+    #[pyo3(get)]
+    truncated: Option<String>,
+    /// MCAP metadata records: name → {key: value} (clean files only).
+    #[pyo3(get)]
+    metadata: Py<PyDict>,
+    /// Attachments: name → bytes (e.g. "config.json", "cal.json") (clean files only).
+    #[pyo3(get)]
+    attachments: Py<PyDict>,
+}
+
+#[pymethods]
+impl PyRun {
+    fn __repr__(&self) -> String {
+        format!(
+            "Run({:?}: mag {}, imu {}, gps {}, attitude {}/{}{})",
+            self.path.display().to_string(),
+            self.mag.get().len,
+            self.imu.get().len,
+            self.gps.get().len,
+            self.attitude_uncalibrated.get().len,
+            self.attitude_calibrated.get().len,
+            if self.truncated.is_some() {
+                ", truncated"
+            } else {
+                ""
+            }
+        )
+    }
+
+    /// The channels as pandas DataFrames: {"mag": ..., "imu": ..., "gps": ...,
+    /// "attitude_uncalibrated": ..., "attitude_calibrated": ...}. Needs pandas.
+    fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        for (name, ch) in [
+            ("mag", &self.mag),
+            ("imu", &self.imu),
+            ("gps", &self.gps),
+            ("attitude_uncalibrated", &self.attitude_uncalibrated),
+            ("attitude_calibrated", &self.attitude_calibrated),
+        ] {
+            d.set_item(name, ch.get().to_pandas(py)?)?;
+        }
+        Ok(d)
+    }
+}
+
+fn bytes_channels<'py>(
+    py: Python<'py>,
+    channels: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    for (device, (times, chunks)) in channels {
+        let n = times.len();
+        let list = PyList::new(py, chunks.iter().map(|c| PyBytes::new(py, c)))?;
+        d.set_item(device, (array_of(py, &[n], times)?, list))?;
+    }
+    Ok(d)
+}
+
+/// Reads a run file.
+#[pyfunction]
+fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
+    let data = py.detached(|| read_run_data(&path))?;
+    let json = py.import(intern!(py, "json"))?;
+    let channel = |(n, cols): (usize, Cols), topic: &str| -> PyResult<Py<PyChannel>> {
+        Py::new(py, PyChannel::from_cols(py, topic, n, cols)?)
+    };
+    let [att_uncal, att_cal] = data.attitude;
+    let truth = PyDict::new(py);
+    for (suffix, items) in data.truth {
+        let list = PyList::empty(py);
+        for (t, text) in items {
+            list.append((t, json.call_method1(intern!(py, "loads"), (text,))?))?;
+        }
+        truth.set_item(suffix, list)?;
+    }
+    let metadata = PyDict::new(py);
+    for (name, entries) in data.metadata {
+        metadata.set_item(name, entries)?;
+    }
+    let attachments = PyDict::new(py);
+    for (name, _media_type, bytes) in data.attachments {
+        attachments.set_item(name, PyBytes::new(py, &bytes))?;
+    }
+    Ok(PyRun {
+        path: path.clone(),
+        mag: channel(data.mag, "/mag")?,
+        imu: channel(data.imu, "/imu")?,
+        gps: channel(data.gps, "/gps/fix")?,
+        attitude_uncalibrated: channel(att_uncal, "/attitude/uncalibrated")?,
+        attitude_calibrated: channel(att_cal, "/attitude/calibrated")?,
+        log: PyList::new(py, data.log)?.unbind(),
+        truth: truth.unbind(),
+        raw: bytes_channels(py, data.raw)?.unbind(),
+        tx: bytes_channels(py, data.tx)?.unbind(),
+        bad_messages: data.bad_messages,
+        truncated: data.truncated,
+        metadata: metadata.unbind(),
+        attachments: attachments.unbind(),
+    })
+}
