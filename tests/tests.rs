@@ -6,8 +6,13 @@ mod util;
 // The command line itself: usage errors, version.
 mod cli;
 
+// The offline pipeline end to end: simulate, calibrate, attitude against the truth.
+mod pipeline;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
+
+// `adsim info` / `adsim export` on run files.
+mod run_info;
 
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
@@ -16,3 +21,6 @@ mod decode;
 mod decode_z12;
 // adsim calibrate: CSV to cal.json.
 mod calibrate;
+
+// `adsim demo` on data/sample-street.mcap.
+mod demo;

@@ -11,6 +11,7 @@
 pub mod cli;
 pub mod cmd;
 pub mod output;
+pub mod runargs;
 
 use std::process::ExitCode;
 

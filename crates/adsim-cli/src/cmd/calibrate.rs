@@ -67,8 +67,12 @@ pub enum RobustArg {
 /// Arguments of `adsim calibrate`.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// CSV of raw samples: header with x,y,z [,reference] [,sigma].
+    /// CSV of raw samples: header with x,y,z [,reference] [,sigma]. Or a run file (`.mcap`):
+    /// both sensors, against IGRF along the path and gravity on static intervals.
     pub file: PathBuf,
+    /// Run files only: reference position while the run has no usable GPS fix, LAT,LON,HEIGHT.
+    #[arg(long, value_parser = crate::runargs::parse_site, allow_hyphen_values = true)]
+    pub site: Option<adsim_core::geomag::Geodetic>,
     /// The sensor.
     #[arg(long, value_enum, default_value_t = Sensor::Mag)]
     pub sensor: Sensor,
@@ -514,6 +518,13 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
 
 /// Runs `adsim calibrate`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if args
+        .file
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    {
+        return super::calibrate_run::run_from_args(&args);
+    }
     let settings = settings_from_args(&args)?;
     let samples = read_csv(&args.file)?;
     if samples.reference.is_some() && settings.reference_magnitude.is_some() {
