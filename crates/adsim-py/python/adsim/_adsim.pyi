@@ -1,0 +1,756 @@
+"""adsim's extension module: attitude, reference models, calibration, device decoders, run files.
+
+Conventions everywhere: NED reference frame, FRD body frame; quaternions are Hamilton,
+scalar first (w, x, y, z), unit norm, w >= 0, and describe ``ned_from_body``
+(v_ned = R(q) v_body); Euler angles are aerospace 3-2-1 (roll, pitch, heading) with
+R(q) = Rz(heading) Ry(pitch) Rx(roll). Units: nT, m/s^2, rad/s, rad (degrees only where a name
+ends in ``_deg`` or ``degrees=True``), positions in degrees and metres (WGS-84 ellipsoidal
+height), times in ns since the Unix epoch (UTC).
+
+Array arguments accept anything numpy converts to a real array; C-contiguous float64 arrays
+are used without a copy. A wrong shape raises ``ValueError``, a non-real dtype ``TypeError``.
+"""
+
+import datetime
+import os
+import pathlib
+from typing import Any, Literal, Optional, Sequence, Union, final
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "__version__",
+    "build_profile",
+    "AdsimError",
+    "AttitudeError",
+    "GeomagError",
+    "CalibrationError",
+    "DecodeError",
+    "RunFileError",
+    "QuestResult",
+    "quest",
+    "euler",
+    "quaternion_from_euler",
+    "euler_covariance",
+    "attitude_error",
+    "igrf",
+    "gravity",
+    "Calibration",
+    "CalibrationFile",
+    "calibrate",
+    "load_calibration",
+    "save_calibration",
+    "Hmr2300Decoder",
+    "Imu400Decoder",
+    "Z12Decoder",
+    "Channel",
+    "Run",
+    "read_run",
+    "RunAttitude",
+    "attitude",
+    "calibration_data",
+]
+
+__version__: str
+build_profile: str
+
+_Float = npt.NDArray[np.float64]
+_Path = Union[str, "os.PathLike[str]"]
+_ArrayLike = npt.ArrayLike
+_Time = Union[
+    float,
+    str,
+    datetime.date,
+    np.datetime64,
+    npt.NDArray[Any],
+    Sequence[Union[float, str, datetime.date, np.datetime64]],
+]
+
+# --- exceptions -------------------------------------------------------------------------------
+
+class AdsimError(Exception):
+    """Base class of the exceptions raised by adsim."""
+
+class AttitudeError(AdsimError, ValueError):
+    """An attitude problem without a solution: too few or parallel observations, zero or
+    non-finite vectors, non-positive weights or sigmas."""
+
+class GeomagError(AdsimError, ValueError):
+    """A position or time outside the IGRF-14 / WGS-84 models (e.g. a date outside 1900-2030, a
+    latitude beyond +-90 deg, a non-finite input)."""
+
+class CalibrationError(AdsimError, ValueError):
+    """The calibration solver failed (too few or degenerate samples, no convergence), or a
+    calibration file is malformed."""
+
+class DecodeError(AdsimError, ValueError):
+    """Bytes that do not follow the device protocol."""
+
+class RunFileError(AdsimError, ValueError):
+    """A file that is not a readable adsim MCAP run."""
+
+# --- attitude ---------------------------------------------------------------------------------
+
+@final
+class QuestResult:
+    """The QUEST solution of every epoch (see :func:`quest`).
+
+    For an unbatched problem ((k, 3) input) the leading N axis is absent.
+    """
+
+    @property
+    def q(self) -> _Float:
+        """(N, 4) float64: w, x, y, z of ``ned_from_body``, w >= 0."""
+    @property
+    def loss(self) -> _Float:
+        """(N,) float64: Wahba's loss at the solution, in the units of the weights."""
+    @property
+    def covariance(self) -> _Float:
+        """(N, 3, 3) float64: covariance of the body-frame attitude error angle, rad^2."""
+    @property
+    def lambda_max(self) -> _Float:
+        """(N,) float64: largest eigenvalue of Davenport's K matrix."""
+    @property
+    def iterations(self) -> npt.NDArray[np.uint32]:
+        """(N,) uint32: Newton iterations on the characteristic equation."""
+
+def quest(
+    body: _ArrayLike,
+    reference: _ArrayLike,
+    weights: Optional[_ArrayLike] = None,
+    sigma: Optional[_ArrayLike] = None,
+    *,
+    threads: Optional[int] = None,
+) -> QuestResult:
+    """Solve Wahba's problem with QUEST, for every epoch, with the attitude covariance.
+
+    Parameters
+    ----------
+    body : array_like, shape (N, k, 3) or (k, 3)
+        k >= 2 observed directions per epoch in the body frame (any length: normalised inside;
+        e.g. magnetometer in nT and accelerometer in m/s^2).
+    reference : array_like, shape (N, k, 3) or (k, 3)
+        The same k directions in NED (e.g. the IGRF field and (0, 0, -g)). A (k, 3) array is
+        shared by every epoch.
+    weights : array_like, shape (), (k,) or (N, k), optional
+        Positive QUEST weights a_i (they need not sum to 1). Default: sigma**-2 (the optimal
+        weights) when ``sigma`` is given, else 1.
+    sigma : array_like, shape (), (k,) or (N, k), optional
+        Angular standard deviation of each observation, rad (Shuster's measurement model).
+        Default: weights**-0.5, i.e. the weights are taken as inverse variances in rad^-2.
+        The covariance is the general one, valid for any weights:
+        P = F^-1 (sum a_i^2 sigma_i^2 (I - b_i b_i^T)) F^-1, F = sum a_i (I - b_i b_i^T).
+    threads : int, optional
+        OS threads for large batches (default 1; each thread takes a block of at least 4096
+        epochs). The GIL is released either way; the results do not depend on it.
+
+    Returns
+    -------
+    QuestResult
+        ``q`` (N, 4), ``loss`` (N,), ``covariance`` (N, 3, 3) rad^2, ``lambda_max`` (N,),
+        ``iterations`` (N,).
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes.
+    TypeError
+        Non-real dtypes.
+    AttitudeError
+        An epoch without a solution (fewer than 2 observations, zero or non-finite vectors,
+        all vectors parallel, non-positive weights or sigmas); the message names the epoch.
+    """
+
+def euler(q: _ArrayLike, degrees: bool = False) -> _Float:
+    """Euler angles (aerospace 3-2-1) of ``ned_from_body`` quaternions.
+
+    Parameters
+    ----------
+    q : array_like, shape (N, 4) or (4,)
+        w, x, y, z (normalised inside).
+    degrees : bool
+        Angles in degrees instead of radians.
+
+    Returns
+    -------
+    ndarray, float64, shape (N, 3) or (3,)
+        Roll in (-180, 180], pitch in [-90, 90], heading in [0, 360) clockwise from true north.
+
+    Raises
+    ------
+    ValueError
+        Wrong shape, or a zero or non-finite quaternion.
+    """
+
+def quaternion_from_euler(angles: _ArrayLike, degrees: bool = False) -> _Float:
+    """Quaternions from Euler angles (aerospace 3-2-1).
+
+    Parameters
+    ----------
+    angles : array_like, shape (N, 3) or (3,)
+        Roll, pitch, heading.
+    degrees : bool
+        Angles in degrees instead of radians.
+
+    Returns
+    -------
+    ndarray, float64, shape (N, 4) or (4,)
+        w, x, y, z of ``ned_from_body``, w >= 0.
+    """
+
+def euler_covariance(q: _ArrayLike, covariance: _ArrayLike) -> _Float:
+    """Covariance of (roll, pitch, heading) from the attitude covariance.
+
+    Parameters
+    ----------
+    q : array_like, shape (N, 4) or (4,)
+        The attitudes (w, x, y, z, ``ned_from_body``).
+    covariance : array_like, shape (N, 3, 3) or (3, 3)
+        Covariance of the body-frame error angle, rad^2 (``QuestResult.covariance``).
+
+    Returns
+    -------
+    ndarray, float64, shape (N, 3, 3) or (3, 3)
+        Covariance of (roll, pitch, heading), rad^2 (first order).
+    """
+
+def attitude_error(q_true: _ArrayLike, q_est: _ArrayLike) -> _Float:
+    """Body-frame error angle between two attitudes: ``q_true = q_est * dq(dtheta)``.
+
+    Parameters
+    ----------
+    q_true, q_est : array_like, shape (N, 4) or (4,)
+        w, x, y, z of ``ned_from_body``.
+
+    Returns
+    -------
+    ndarray, float64, shape (N, 3) or (3,)
+        The rotation vector dtheta, rad, in the body frame.
+    """
+
+# --- reference models -------------------------------------------------------------------------
+
+def igrf(lat_deg: _ArrayLike, lon_deg: _ArrayLike, height_m: _ArrayLike, time: _Time) -> _Float:
+    """The IGRF-14 main geomagnetic field in local geodetic NED.
+
+    Each argument is a scalar or an array; all arrays must have the same shape (N,) (scalars
+    are broadcast).
+
+    Parameters
+    ----------
+    lat_deg : array_like
+        Geodetic (WGS-84) latitude, degrees, in [-90, 90].
+    lon_deg : array_like
+        East longitude, degrees.
+    height_m : array_like
+        WGS-84 ellipsoidal height, m (GPS height, not above mean sea level).
+    time : float, str, datetime, numpy.datetime64 or array of these
+        Decimal years (2011.5), ISO 8601 strings, ``datetime``/``date`` objects (naive ones are
+        UTC, aware ones are converted to UTC) or ``numpy.datetime64`` of any unit.
+        IGRF-14 covers 1900-2030.
+
+    Returns
+    -------
+    ndarray, float64, shape (N, 3) or (3,)
+        North, east, down components, nT.
+
+    Raises
+    ------
+    GeomagError
+        A time or latitude outside the model, or a non-finite input; the message names the
+        element.
+    ValueError
+        Shapes that do not broadcast, a NaT or an unparsable time string.
+    TypeError
+        Non-real arguments, or times of an unsupported type.
+    """
+
+def gravity(lat_deg: _ArrayLike, height_m: _ArrayLike) -> Any:
+    """WGS-84 normal gravity (Somigliana, second-order height correction).
+
+    Parameters
+    ----------
+    lat_deg : array_like
+        Geodetic latitude, degrees.
+    height_m : array_like
+        Ellipsoidal height, m (valid near the surface).
+
+    Returns
+    -------
+    float or ndarray, float64, shape (N,)
+        The magnitude g, m/s^2; a float when both arguments are scalars. A level accelerometer
+        at rest reads the specific force (0, 0, -g) in NED.
+
+    Raises
+    ------
+    GeomagError
+        A latitude outside [-90, 90] or a non-finite input.
+    """
+
+# --- calibration ------------------------------------------------------------------------------
+
+@final
+class Calibration:
+    """One sensor's calibration, h = T^-1 S^-1 (m - o), in the sensor frame (before the
+    sensor-to-body alignment). Model and parameters of docs/calibration.md s1.1.
+
+    The array properties are in nT (magnetometer) or m/s^2 (accelerometer), whatever unit the
+    calibration file uses (``unit``).
+    """
+
+    @property
+    def sensor(self) -> Literal["mag", "accel"]:
+        """Which sensor."""
+    @property
+    def model(self) -> str:
+        """"full", "scale", "bias" or "planar"."""
+    @property
+    def unit(self) -> str:
+        """The unit of the calibration file ("nT", "uT", "mG", "G", "m/s2", "g")."""
+    @property
+    def bias(self) -> _Float:
+        """(3,) float64: bias o, nT or m/s^2."""
+    @property
+    def bias_std(self) -> _Float:
+        """(3,) float64: standard deviation of the bias, nT or m/s^2."""
+    @property
+    def scale(self) -> _Float:
+        """(3,) float64: scale factors (a, b, c)."""
+    @property
+    def scale_std(self) -> _Float:
+        """(3,) float64: their standard deviations."""
+    @property
+    def misalignment(self) -> _Float:
+        """(3,) float64: non-orthogonality angles (rho, phi, lambda), rad."""
+    @property
+    def misalignment_std(self) -> _Float:
+        """(3,) float64: their standard deviations, rad."""
+    @property
+    def estimated(self) -> dict[str, npt.NDArray[np.bool_]]:
+        """Which parameters were estimated (the others were held at nominal values):
+        {"bias": (3,), "scale": (3,), "misalignment": (3,)} bool arrays."""
+    @property
+    def covariance(self) -> _Float:
+        """(9, 9) float64: joint covariance in the order bias xyz (nT or m/s^2), scale xyz,
+        rho phi lambda (rad), including the consider terms of held parameters."""
+    @property
+    def residual_before(self) -> dict[str, float]:
+        """Radial residual |m| - H of the raw data: mean, std, max_abs (nT or m/s^2), samples."""
+    @property
+    def residual_after(self) -> dict[str, float]:
+        """Radial residual |h| - H after calibration."""
+    @property
+    def reference_magnitude(self) -> float:
+        """Mean reference magnitude sqrt(mean H^2), nT or m/s^2."""
+    @property
+    def samples(self) -> int:
+        """Samples used."""
+    @property
+    def outliers(self) -> int:
+        """Samples beyond 3 robust sigma at the solution."""
+    @property
+    def held_because(self) -> str:
+        """Why parameters were held: "none", "not-in-model" or "not-supported"."""
+    @property
+    def unobservable(self) -> list[str]:
+        """Parameter combinations the data could not determine."""
+    def apply(self, samples: _ArrayLike) -> _Float:
+        """Correct raw samples.
+
+        Parameters
+        ----------
+        samples : array_like, shape (N, 3) or (3,)
+            Raw measurements in the sensor frame, nT or m/s^2.
+
+        Returns
+        -------
+        ndarray, float64, same shape
+            h = T^-1 S^-1 (m - o).
+        """
+    def to_json(self) -> str:
+        """This sensor's object of cal.json, as JSON text."""
+
+@final
+class CalibrationFile:
+    """A cal.json: a magnetometer and/or an accelerometer calibration (either may be None)."""
+
+    def __new__(
+        cls,
+        magnetometer: Optional[Calibration] = None,
+        accelerometer: Optional[Calibration] = None,
+    ) -> "CalibrationFile": ...
+    @property
+    def version(self) -> int:
+        """Format version (1)."""
+    @property
+    def magnetometer(self) -> Optional[Calibration]:
+        """The magnetometer's calibration."""
+    @property
+    def accelerometer(self) -> Optional[Calibration]:
+        """The accelerometer's calibration."""
+    def save(self, path: _Path) -> None:
+        """Write the file (pretty JSON; every number reads back to the same float64)."""
+    def to_json(self) -> str:
+        """The file's JSON text."""
+
+def calibrate(
+    samples: _ArrayLike,
+    reference: _ArrayLike,
+    sigma: Optional[_ArrayLike] = None,
+    model: Literal["auto", "full", "scale", "bias", "planar"] = "auto",
+    sensor: Literal["mag", "accel"] = "mag",
+    *,
+    reference_sigma: Optional[float] = None,
+    inclination_deg: Optional[float] = None,
+    robust: bool = True,
+    bias_prior_std: Optional[float] = None,
+    scale_prior_std: Optional[float] = None,
+    misalignment_prior_std: Optional[float] = None,
+    support_ratio: Optional[float] = None,
+) -> Calibration:
+    """Attitude-independent ellipsoid calibration (Foster & Elkaim; maximum likelihood).
+
+    Parameters
+    ----------
+    samples : array_like, shape (N, 3)
+        Raw measurements, sensor frame: nT (magnetometer) or m/s^2 (accelerometer, static
+        samples).
+    reference : float or array_like, shape (N,)
+        Reference magnitude H: |IGRF| (nT) or local gravity (m/s^2), one for all or one per
+        sample.
+    sigma : float or array_like, shape (N,), optional
+        Per-axis noise of the samples (same unit). Default: estimated from the residuals.
+    model : str
+        "auto" picks the largest model the data determine (full, scale, planar, bias) and holds
+        the rest at nominal values, carrying their prior sigma into the covariance.
+    sensor : str
+        "mag" or "accel".
+    reference_sigma : float, optional
+        Shared uncertainty of the reference magnitude itself (e.g. 150 nT for IGRF versus the
+        local field), carried into the covariance.
+    inclination_deg : float, optional
+        Inclination of the reference below the horizontal (IGRF's for a magnetometer; -90 for an
+        accelerometer, the default there): needed by the planar model and to resolve the mirror
+        solution of yaw-only data.
+    robust : bool
+        Huber-weighted refinement (outliers down-weighted).
+    bias_prior_std, scale_prior_std, misalignment_prior_std : float, optional
+        Prior standard deviations of the parameters (bias in the data unit, default 10 % of H;
+        scale factors, default 0.02; angles in rad, default 0.02). Held parameters stay at
+        their nominal values with this sigma, carried into the covariance.
+    support_ratio : float, optional
+        A parameter counts as determined by the data when its Cramer-Rao sigma is at most
+        this fraction of its prior sigma (default 0.5); ``model="auto"`` uses it.
+
+    Returns
+    -------
+    Calibration
+
+    Raises
+    ------
+    CalibrationError
+        Too few or degenerate samples, non-finite values, no convergence, or a fixed model the
+        data cannot determine.
+    ValueError
+        Wrong shapes, or an unknown model or sensor name.
+    TypeError
+        Non-real dtypes.
+    """
+
+def load_calibration(path: _Path) -> CalibrationFile:
+    """Read a cal.json (as written by ``adsim calibrate`` or :func:`save_calibration`).
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError, OSError
+        The file cannot be read.
+    CalibrationError
+        Not a valid calibration file (the message names the file and the field).
+    """
+
+def save_calibration(
+    path: _Path,
+    magnetometer: Optional[Calibration] = None,
+    accelerometer: Optional[Calibration] = None,
+) -> None:
+    """Write a cal.json with either or both sensors (the CLI and the logger read it).
+
+    Raises
+    ------
+    ValueError
+        Neither calibration given, or a calibration given for the other sensor.
+    OSError
+        The file cannot be written.
+    """
+
+# --- device decoders --------------------------------------------------------------------------
+
+_Frames = dict[str, Any]
+
+@final
+class Hmr2300Decoder:
+    """Streaming decoder of Honeywell HMR2300 output (ASCII or binary, detected from the
+    bytes). Feed it chunks as read from the port, cut anywhere."""
+
+    def __new__(cls) -> "Hmr2300Decoder": ...
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``counts`` (M, 3) int16, ``field_nt`` (M, 3) float64 (sensor frame, 15000 counts
+            per gauss), ``saturated`` (M,) bool, and ``errors``: a list of (kind, message) for
+            the byte stretches dropped (kinds: framing, checksum, length, range, saturation,
+            unsupported, buffer_full).
+        """
+    def finish(self) -> _Frames:
+        """End of input: deliver or drop what is held (same dict as :meth:`feed`)."""
+    @property
+    def format(self) -> Optional[str]:
+        """"ascii" or "binary" once detected."""
+    @property
+    def pending(self) -> int:
+        """Bytes held, waiting for the rest of a frame."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+@final
+class Imu400Decoder:
+    """Streaming decoder of Crossbow IMU400-family packets (0xFF header, 18 bytes)."""
+
+    def __new__(
+        cls,
+        mode: Literal["scaled", "voltage"] = "scaled",
+        accel_range_g: Optional[float] = None,
+        rate_range_dps: Optional[float] = None,
+        accel_sign: Optional[float] = None,
+    ) -> "Imu400Decoder":
+        """``accel_range_g``, ``rate_range_dps`` (the unit's GR and RR) and ``accel_sign``
+        (+1 or -1 so a level unit at rest reads (0, 0, -g)) default to the IMU400CD's."""
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``rate_raw``, ``accel_raw`` (M, 3) int16, ``temp_raw``, ``counter`` (M,) uint16;
+            in scaled mode ``rate_rps``, ``specific_force_mps2`` (M, 3) and ``temperature_c``
+            (M,); in voltage mode ``gyro_v``, ``accel_v`` (M, 3) and ``temp_v`` (M,), volts;
+            and ``errors``: (kind, message) pairs.
+        """
+    def finish(self) -> _Frames:
+        """End of input: deliver or drop what is held."""
+    @property
+    def pending(self) -> int:
+        """Bytes held, waiting for the rest of a packet."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+@final
+class Z12Decoder:
+    """Streaming decoder of Ashtech Z-12 output (NMEA GGA/GSA/RMC/VTG/ZDA/GSV, $PASHR),
+    merging each epoch's sentences into a fix; fixes with PDOP >= ``pdop_limit`` are marked
+    not usable."""
+
+    def __new__(cls, pdop_limit: Optional[float] = None) -> "Z12Decoder":
+        """``pdop_limit`` defaults to 5 (the experiment's)."""
+    def feed(self, data: Union[bytes, bytearray]) -> _Frames:
+        """Decode a chunk.
+
+        Returns
+        -------
+        dict
+            ``sentences``: the type of each sentence decoded; ``fixes``: one dict per completed
+            epoch (time_unix_ns, lat_deg, lon_deg, height_m (ellipsoidal), pdop, hdop, vdop,
+            satellites, velocity_ned_mps, usable, ...); ``errors``: (kind, message) pairs.
+        """
+    def finish(self) -> _Frames:
+        """End of input: the last line and the last epoch's fix."""
+    @property
+    def stats(self) -> dict[str, Any]:
+        """bytes_in, frame_bytes, dropped_bytes, frames, and errors (counts by kind)."""
+
+# --- run files --------------------------------------------------------------------------------
+
+@final
+class Channel:
+    """One channel of a run: named numpy columns of equal length N, in file order.
+
+    Columns are attributes (``run.mag.field_nt``) and items (``run.mag["field_nt"]``);
+    ``keys()`` lists them. ``log_time_ns`` (int64, ns since the Unix epoch, UTC) is the host
+    receive time of each message.
+    """
+
+    @property
+    def topic(self) -> str:
+        """The MCAP topic (or "epochs", "uncalibrated", "calibrated")."""
+    def keys(self) -> list[str]:
+        """Column names."""
+    def __len__(self) -> int: ...
+    def __getattr__(self, name: str) -> npt.NDArray[Any]: ...
+    def __getitem__(self, name: str, /) -> npt.NDArray[Any]: ...
+    def to_pandas(self) -> Any:
+        """A pandas DataFrame indexed by the log time (UTC, named "time"); (N, k) columns
+        become ``name_x/y/z`` (``q_w/x/y/z``, ``euler_deg_roll/pitch/heading``) or
+        ``name_0..``. Needs pandas."""
+
+@final
+class Run:
+    """A run file read into memory (see :func:`read_run`)."""
+
+    @property
+    def path(self) -> "pathlib.Path":
+        """The file."""
+    @property
+    def mag(self) -> Channel:
+        """``/mag``: log_time_ns; field_nt (N, 3) float64 (sensor frame, uncalibrated); counts
+        (N, 3) int16; saturated (N,) bool."""
+    @property
+    def imu(self) -> Channel:
+        """``/imu``: log_time_ns; rate_rps, specific_force_mps2 (N, 3); temperature_c (N,);
+        counter (N,) uint16."""
+    @property
+    def gps(self) -> Channel:
+        """``/gps/fix``: log_time_ns, publish_time_ns (the fix's UTC time); lat_deg, lon_deg,
+        height_m (WGS-84 ellipsoidal); pdop, hdop, vdop, satellites (NaN where absent);
+        velocity_ned_mps (N, 3); usable (N,) bool."""
+    @property
+    def attitude_uncalibrated(self) -> Channel:
+        """``/attitude/uncalibrated``: log_time_ns; q (N, 4) w, x, y, z; euler_deg,
+        euler_std_deg (N, 3) roll, pitch, heading; covariance (N, 3, 3) rad^2; loss;
+        no_fix, stale_fix, reconstructed_time, degenerate_geometry (N,) bool."""
+    @property
+    def attitude_calibrated(self) -> Channel:
+        """``/attitude/calibrated``: as :attr:`attitude_uncalibrated`."""
+    @property
+    def log(self) -> list[tuple[int, str, str, str]]:
+        """``/log``: (log_time_ns, level, name, message)."""
+    @property
+    def truth(self) -> dict[str, list[tuple[int, Any]]]:
+        """``/truth/<suffix>`` of simulated runs: suffix -> [(log_time_ns, value)]."""
+    @property
+    def raw(self) -> dict[str, tuple[npt.NDArray[np.int64], list[bytes]]]:
+        """``/<device>/raw``: device ("mag", "imu", "gps") -> (log_time_ns, chunks as read)."""
+    @property
+    def tx(self) -> dict[str, tuple[npt.NDArray[np.int64], list[bytes]]]:
+        """``/<device>/tx``: bytes sent to each device, as :attr:`raw`."""
+    @property
+    def bad_messages(self) -> list[str]:
+        """Messages whose payload did not decode (skipped)."""
+    @property
+    def truncated(self) -> Optional[str]:
+        """How the file ended if it was cut (a killed logger); the messages before the cut are
+        all there. None for a clean file."""
+    @property
+    def metadata(self) -> dict[str, dict[str, str]]:
+        """MCAP metadata records (clean files only)."""
+    @property
+    def attachments(self) -> dict[str, bytes]:
+        """Attachments by name, e.g. "config.json", "cal.json" (clean files only)."""
+    def to_pandas(self) -> dict[str, Any]:
+        """The five channels as pandas DataFrames, by attribute name. Needs pandas."""
+
+def read_run(path: _Path) -> Run:
+    """Read a run file (MCAP, as written by ``adsim live`` or ``adsim simulate``).
+
+    A file cut short (a killed logger) reads up to the cut: :attr:`Run.truncated` says where.
+
+    Raises
+    ------
+    FileNotFoundError, PermissionError, OSError
+        The file cannot be opened.
+    RunFileError
+        Not an MCAP file, or unreadable MCAP.
+    """
+
+@final
+class RunAttitude:
+    """The attitude of every aligned epoch of a run (see :func:`attitude`)."""
+
+    @property
+    def epochs(self) -> Channel:
+        """The aligned inputs: log_time_ns (the epoch = the IMU sample's receive time); mag_nt,
+        accel_mps2, rate_rps (N, 3), sensor frame, uncalibrated; mag_reference_ned_nt (N, 3)
+        (IGRF-14); gravity_mps2; lat_deg, lon_deg, height_m of the reference; flags
+        no_usable_fix, site_reference, stale_fix, reconstructed_time."""
+    @property
+    def uncalibrated(self) -> Channel:
+        """QUEST on the raw vectors: log_time_ns; q (N, 4); euler_deg, euler_std_deg (N, 3)
+        roll, pitch, heading; covariance (N, 3, 3) rad^2; loss; valid (rows are NaN where
+        QUEST failed)."""
+    @property
+    def calibrated(self) -> Optional[Channel]:
+        """QUEST on the calibrated vectors, as :attr:`uncalibrated` (None without a
+        calibration)."""
+    @property
+    def uncalibrated_errors(self) -> list[Optional[str]]:
+        """Why each epoch's uncalibrated solution failed (None where it did not)."""
+    @property
+    def calibrated_errors(self) -> list[Optional[str]]:
+        """Why each epoch's calibrated solution failed."""
+    @property
+    def align_stats(self) -> dict[str, int]:
+        """The aligner's counters: epochs, epochs_without_usable_fix, dropped samples by cause,
+        fixes, usable_fixes, ..."""
+    @property
+    def truncated(self) -> Optional[str]:
+        """How the run file ended if it was cut."""
+    def __len__(self) -> int: ...
+
+def attitude(
+    run: Union[Run, _Path],
+    calibration: Union[CalibrationFile, Calibration, _Path, None] = None,
+    *,
+    site: Optional[tuple[float, float, float]] = None,
+    pdop_limit: Optional[float] = None,
+    mag_weight: Optional[float] = None,
+    accel_weight: Optional[float] = None,
+    mag_noise_nt: Optional[float] = None,
+    accel_noise_mps2: Optional[float] = None,
+    accel_dynamic_mps2: Optional[float] = None,
+    reference_sigma_nt: Optional[float] = None,
+) -> RunAttitude:
+    """The attitude of a run, epoch by epoch: the same epochs and numbers as
+    ``adsim attitude`` (the same causal aligner and pipeline, in Rust).
+
+    Parameters
+    ----------
+    run : Run or path
+        The run file.
+    calibration : CalibrationFile, Calibration, path to a cal.json, or None
+        With one, the calibrated solution is computed too.
+    site : (lat_deg, lon_deg, height_m), optional
+        Reference position while the run has no usable GPS fix.
+    pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
+    accel_dynamic_mps2, reference_sigma_nt : float, optional
+        As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
+        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+
+    Raises
+    ------
+    RunFileError
+        No magnetometer or IMU samples in the run.
+    ValueError
+        Invalid options or calibration.
+    """
+
+def calibration_data(
+    run: Union[Run, _Path],
+    sensor: Literal["mag", "accel"] = "mag",
+    *,
+    site: Optional[tuple[float, float, float]] = None,
+    pdop_limit: Optional[float] = None,
+) -> tuple[_Float, _Float]:
+    """The calibration data ``adsim calibrate`` takes from a run.
+
+    Returns
+    -------
+    samples : ndarray, float64, shape (N, 3)
+        Magnetometer samples (nT), or accelerometer samples on static intervals (m/s^2).
+    reference : ndarray, float64, shape (N,)
+        |IGRF-14| at the latest usable fix (nT), or WGS-84 normal gravity (m/s^2).
+    """
