@@ -884,3 +884,104 @@ fn linear_step_and_closed_form_alone_are_exact() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// One static pose (a level vehicle at rest): |f − o| = g observes only the bias along f
+
+/// How far from the truth a returned bias may be, in its own σ, before it counts as "a wrong
+/// answer with a confident σ".
+const SINGLE_POSE_MAX_SIGMAS: f64 = 4.0;
+
+/// The default support threshold of the bias: `support_ratio` 0.5 × prior σ (10 % of g).
+const UNSUPPORTED_BIAS_STD_MPS2: f64 = 0.5 * 0.1 * G_SITE_MPS2;
+
+fn single_pose_samples(seed: u64, n: usize) -> Vec<[f64; 3]> {
+    const SIGMA_MPS2: f64 = 0.01 * 9.80665; // 0.01 g
+    let mut rng = StdRng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| noisy(&mut rng, Vector3::new(0.0, 0.0, -G_SITE_MPS2), SIGMA_MPS2))
+        .collect()
+}
+
+/// Before the fix, non-robust runs returned e.g. bias (3.3, 3.9, −1.4) m/s² ± 0.36: a point on
+/// the sphere of centres, "determined" by the curvature the noise alone gives the Fisher matrix.
+#[test]
+fn single_static_pose_refuses_the_unobservable_bias() {
+    const SIGMA_MPS2: f64 = 0.01 * 9.80665;
+    let mut failures = Vec::new();
+    for (seed, n) in [(11u64, 1000usize), (12, 200), (13, 10_000)] {
+        let samples = single_pose_samples(seed, n);
+        for sigma in [Sigmas::Constant(SIGMA_MPS2), Sigmas::Unknown] {
+            for inclination in [None, Some(-std::f64::consts::FRAC_PI_2)] {
+                for (model, robust) in [
+                    (ModelChoice::Fixed(Model::Bias), RobustLoss::HUBER),
+                    (ModelChoice::Fixed(Model::Bias), RobustLoss::None),
+                    (ModelChoice::Auto, RobustLoss::HUBER),
+                    (ModelChoice::Auto, RobustLoss::None),
+                ] {
+                    let options = Options {
+                        model,
+                        robust,
+                        inclination_rad: inclination,
+                        ..Options::default()
+                    };
+                    let case = format!("n {n} {sigma:?} {inclination:?} {model:?} {robust:?}");
+                    let res = std::panic::catch_unwind(|| {
+                        check_single_pose(&samples, sigma, &options, &case);
+                    });
+                    if res.is_err() {
+                        failures.push(case);
+                    }
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "failed cases: {failures:#?}");
+}
+
+fn check_single_pose(samples: &[[f64; 3]], sigma: Sigmas<'_>, options: &Options, case: &str) {
+    match run(samples, Magnitudes::Constant(G_SITE_MPS2), sigma, options) {
+        Ok(cal) => {
+            // Whatever is returned must be honest about the truth (zero bias).
+            for i in 0..3 {
+                if cal.estimated[i] {
+                    assert!(
+                        cal.params.to_array()[i].abs() <= SINGLE_POSE_MAX_SIGMAS * cal.std[i],
+                        "{case}: {} wrong with a confident σ\n{cal:#?}",
+                        Param::ALL[i]
+                    );
+                }
+            }
+            panic!("{case}: one pose cannot support any model: {cal:#?}");
+        }
+        Err(
+            ref e @ CalibError::NotObservable {
+                model: refused,
+                ref observability,
+            },
+        ) => {
+            if options.model == ModelChoice::Fixed(Model::Bias) {
+                assert_eq!(refused, Model::Bias, "{case}");
+            }
+            let msg = e.to_string();
+            // Two bias combinations (perpendicular to the measured direction at the refused
+            // solution, which is anywhere on the sphere of centres) are unobservable, and the
+            // report names them.
+            assert!(observability.unobservable_len >= 2, "{case}: {msg}");
+            assert!(
+                observability.unobservable().all(|c| c
+                    .terms()
+                    .iter()
+                    .all(|(p, _)| matches!(p, Param::BiasX | Param::BiasY | Param::BiasZ))),
+                "{case}: {msg}"
+            );
+            assert!(msg.contains("unobservable: bias"), "{case}: {msg}");
+            let unsupported = observability.crb_std[..3]
+                .iter()
+                .filter(|s| **s > UNSUPPORTED_BIAS_STD_MPS2)
+                .count();
+            assert!(unsupported >= 2, "{case}: {observability:#?}");
+        }
+        Err(e) => panic!("{case}: {e} {e:?}"),
+    }
+}

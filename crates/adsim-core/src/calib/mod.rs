@@ -677,6 +677,7 @@ impl Context<'_, '_> {
                         scale: 1.0,
                         noise_bias_sigma: 0.0,
                         newton: false,
+                        noise_information: false,
                     },
                 );
                 float::sqrt(sums.chi2 / sums.used.saturating_sub(n_est).max(1) as f64).max(floor)
@@ -691,6 +692,7 @@ impl Context<'_, '_> {
                         scale
                     },
                 newton: true,
+                noise_information: false,
             };
             let r = refine::levenberg_marquardt(
                 problem,
@@ -715,6 +717,7 @@ impl Context<'_, '_> {
                     scale: 1.0,
                     noise_bias_sigma: nb_sigma(scale),
                     newton: false,
+                    noise_information: false,
                 },
             );
             let dof = sums.used.saturating_sub(n_est).max(1) as f64;
@@ -731,6 +734,7 @@ impl Context<'_, '_> {
                 scale,
                 noise_bias_sigma: nb_sigma(scale),
                 newton: false,
+                noise_information: true,
             },
         );
         Ok((params, scale * scale, sums, iterations))
@@ -798,17 +802,18 @@ impl Context<'_, '_> {
                 .ok_or(CalibError::Degenerate {
                     what: "covariance: information matrix singular",
                 })?;
+                let honest = sums.honest_information();
                 Ok(Fitted {
                     params,
                     estimated,
                     joint,
-                    information3: sums.normal,
+                    information3: honest,
                     after: sums.stats,
                     used: sums.used,
                     outliers: sums.outliers,
                     variance_factor: vf,
                     iterations,
-                    supported: self.supported(&sums.normal, &estimated),
+                    supported: self.supported(&honest, &estimated),
                 })
             }
         }
@@ -826,7 +831,7 @@ impl Context<'_, '_> {
             .inclination_rad
             .ok_or(CalibError::PlanarNeedsInclination)?;
         let (sin_i, cos_i) = float::sin_cos(incl);
-        if cos_i < 0.05 {
+        if cos_i < PLANAR_MIN_COS_INCLINATION {
             return Err(CalibError::InvalidOption {
                 what: "planar model: the reference is (nearly) vertical",
             });
@@ -850,7 +855,7 @@ impl Context<'_, '_> {
                 what: "planar covariance: information matrix singular",
             },
         )?;
-        let supported = self.supported(&sums1.normal, &planar_est);
+        let supported = self.supported(&sums1.honest_information(), &planar_est);
         // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
         let z_est = [false, false, true, false, false, false, false, false, false];
         let p_start = vertical_bias_start(self.input, &p1, sin_i.signum(), self.h_bar);
@@ -872,7 +877,7 @@ impl Context<'_, '_> {
             params: p2,
             estimated: Model::Planar.estimated(),
             joint,
-            information3: sums2.normal,
+            information3: sums2.honest_information(),
             after: sums2.stats,
             used: sums1.used,
             outliers: sums1.outliers,
@@ -941,7 +946,22 @@ fn fallback_start(
     }
     match ctx.refine(ResidualKind::Full3, p, &Model::Bias.estimated(), scratch) {
         Ok((q, ..)) => (q, ambiguous),
-        Err(_) => (p, ambiguous),
+        // The centroid is no calibration of data that do not surround it (one static pose:
+        // every |h| ≈ 0); the nominal bias is at least at the right distance from the samples.
+        Err(_) => {
+            let mut nominal = options.priors.nominal;
+            nominal.scale = p.scale;
+            nominal.misalignment_rad = p.misalignment_rad;
+            match ctx.refine(
+                ResidualKind::Full3,
+                nominal,
+                &Model::Bias.estimated(),
+                scratch,
+            ) {
+                Ok((q, ..)) => (q, ambiguous),
+                Err(_) => (nominal, ambiguous),
+            }
+        }
     }
 }
 
@@ -1049,10 +1069,14 @@ pub fn calibrate(
                     scale,
                     noise_bias_sigma: 0.0,
                     newton: false,
+                    noise_information: true,
                 },
             );
             // The subset's information, scaled up to all samples.
             sums.normal *= ctx.stride as f64;
+            sums.noise_normal *= ctx.stride as f64;
+            // Screening judges observability: only the geometry's information counts.
+            sums.normal = sums.honest_information();
             Ok(sums)
         };
     let mut mirror_ambiguous = false;
@@ -1074,7 +1098,11 @@ pub fn calibrate(
 
     let candidates: &[Model] = match options.model {
         ModelChoice::Auto => {
-            if options.inclination_rad.is_some() {
+            // A (nearly) vertical reference (an accelerometer) has no horizontal ellipse.
+            if options
+                .inclination_rad
+                .is_some_and(|i| float::cos(i) >= PLANAR_MIN_COS_INCLINATION)
+            {
                 &[Model::Full, Model::Scale, Model::Planar, Model::Bias]
             } else {
                 &[Model::Full, Model::Scale, Model::Bias]
@@ -1088,6 +1116,8 @@ pub fn calibrate(
         },
     };
     let mut last_refused = Model::Bias;
+    // The last model fitted but not supported: its solution is where its refusal is judged.
+    let mut refused_fit: Option<(Model, Fitted)> = None;
     let mut chosen: Option<(Model, Fitted)> = None;
     for &model in candidates {
         last_refused = model;
@@ -1103,7 +1133,7 @@ pub fn calibrate(
                 chosen = Some((model, f));
                 break;
             }
-            Ok(_) => {}
+            Ok(f) => refused_fit = Some((model, f)),
             Err(
                 e @ (CalibError::ScratchTooSmall { .. }
                 | CalibError::PlanarNeedsInclination
@@ -1122,13 +1152,23 @@ pub fn calibrate(
         p
     };
     let Some((model, fitted)) = chosen else {
-        let spread = direction_spread(input, &start);
+        let (info, at) = match &refused_fit {
+            Some((m, f)) if *m == last_refused => (f.information3, f.params),
+            _ => (screen.normal, start),
+        };
+        let spread = direction_spread(input, &at);
+        // The report of the refused model: its own parameters, the others held.
+        let mut held = last_refused.estimated();
+        for h in held.iter_mut() {
+            *h = !*h;
+        }
         let observability = observability::analyse(
-            &screen.normal,
+            &info,
             h_bar,
             &prior_dimensionless,
             options.support_ratio,
             spread,
+            &held,
         );
         if linear.is_none()
             && matches!(
@@ -1153,6 +1193,7 @@ pub fn calibrate(
         &prior_dimensionless,
         options.support_ratio,
         spread,
+        &[false; 9],
     );
     let mut covariance = SMatrix::<f64, 9, 9>::zeros();
     let mut std = [0.0; 9];
@@ -1191,6 +1232,9 @@ pub fn calibrate(
 /// Screening and all refinement rounds but the last use at most about this many samples
 /// (evenly strided); the last round and the covariance use all of them.
 const SUBSET_SAMPLES: usize = 50_000;
+
+/// The planar model needs a horizontal reference component of at least this fraction of `H`.
+const PLANAR_MIN_COS_INCLINATION: f64 = 0.05;
 
 /// Data whose smallest spread is below this fraction of the total are treated as planar when
 /// choosing a starting point (±2° tilt gives ≈ 1e-3; ±30° gives ≈ 0.1).

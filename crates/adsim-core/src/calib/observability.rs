@@ -83,19 +83,37 @@ const RANK_TOLERANCE: f64 = 1e-12;
 const NAMED_COMPONENT: f64 = 0.25;
 
 /// Builds the report from the 9×9 block of the information matrix (inverse covariance),
-/// the mean reference `h_bar`, the dimensionless prior σ and the support ratio.
+/// the mean reference `h_bar`, the dimensionless prior σ and the support ratio. Parameters
+/// marked `held` are taken as known (the report of a refused smaller model: its combinations
+/// only); their `crb_std` is their prior σ.
 pub(crate) fn analyse(
     information: &Mat10,
     h_bar: f64,
     prior_dimensionless: &[f64; 9],
     support_ratio: f64,
     direction_spread: [f64; 3],
+    held: &[bool; 9],
 ) -> Observability {
     let mut f = SMatrix::<f64, 9, 9>::zeros();
     let d = |i: usize| if i < 3 { h_bar } else { 1.0 };
     for i in 0..9 {
         for j in 0..9 {
-            f[(i, j)] = information[(i, j)] * d(i) * d(j);
+            if !held[i] && !held[j] {
+                f[(i, j)] = information[(i, j)] * d(i) * d(j);
+            }
+        }
+    }
+    // A held parameter is known: as well determined as the best-determined direction, so that
+    // it neither counts towards the rank deficit nor mixes into the named combinations.
+    let known = (0..9)
+        .filter(|&i| !held[i])
+        .map(|i| f[(i, i)])
+        .filter(|v| v.is_finite())
+        .fold(0.0f64, f64::max)
+        .max(1.0);
+    for i in 0..9 {
+        if held[i] {
+            f[(i, i)] = known;
         }
     }
     let mut crb_std = [f64::INFINITY; 9];
@@ -150,7 +168,8 @@ pub(crate) fn analyse(
                 .map(|i| v[i] * v[i] * prior_dimensionless[i] * prior_dimensionless[i])
                 .sum::<f64>(),
         );
-        if std > support_ratio * prior && unobservable_len < 9 {
+        let held_weight: f64 = (0..9).filter(|&i| held[i]).map(|i| v[i] * v[i]).sum();
+        if held_weight < 0.5 && std > support_ratio * prior && unobservable_len < 9 {
             let mut idx = [0usize, 1, 2, 3, 4, 5, 6, 7, 8];
             idx.sort_unstable_by(|&a, &b| v[b].abs().total_cmp(&v[a].abs()));
             let mut terms = [(Param::BiasX, 0.0); 3];
@@ -168,7 +187,11 @@ pub(crate) fn analyse(
         }
     }
     for i in 0..9 {
-        crb_std[i] = float::sqrt(var[i]) * d(i);
+        crb_std[i] = if held[i] {
+            prior_dimensionless[i] * d(i)
+        } else {
+            float::sqrt(var[i]) * d(i)
+        };
     }
     Observability {
         condition,

@@ -43,6 +43,10 @@ pub(crate) struct Problem<'a> {
 pub(crate) struct PassSums {
     /// `Σ ω J Jᵀ` over the requested columns (cost units: `ω = w(z)/(σ_eff s)²`).
     pub normal: Mat10,
+    /// `Σ ω σ_m² Σ_i (∂J/∂m_i)(∂J/∂m_i)ᵀ`: the part of `normal` that the measurement noise
+    /// alone contributes in expectation, because `J` is evaluated at noisy samples (only when
+    /// [`Weighting::noise_information`] is set; zero otherwise). See [`PassSums::honest_information`].
+    pub noise_normal: Mat10,
     /// `Σ ω r J`.
     pub gradient: Vec10,
     /// `Σ ρ(z)`.
@@ -61,6 +65,49 @@ pub(crate) struct PassSums {
 /// normal data).
 pub(crate) const OUTLIER_Z: f64 = 3.0;
 
+/// Relative step of the central differences of the Jacobian in the measured axes (the Jacobian
+/// is smooth at the scale of the field; truncation and rounding both stay ≲ 1e-8).
+const NOISE_FD_STEP: f64 = 1e-5;
+
+/// The noise part is removed with this many standard deviations of its own sampling
+/// fluctuation to spare (a χ²₁ sum: relative σ √(2/N)), so that a sum of noise alone never
+/// counts as information.
+const NOISE_MARGIN_SIGMAS: f64 = 3.0;
+
+impl PassSums {
+    /// The information the data's geometry carries: `normal` minus its noise-only part
+    /// ([`PassSums::noise_normal`], with a margin for its fluctuation), projected onto the
+    /// positive semi-definite cone. At a single static pose the noisy directions scatter by
+    /// σ/H around the true one, which alone gives `normal` a spurious curvature `N/H²` in the
+    /// perpendicular bias: σ ≈ H/√N, "observed" for large N though nothing is.
+    pub fn honest_information(&self) -> Mat10 {
+        let margin = 1.0 + NOISE_MARGIN_SIGMAS * float::sqrt(2.0 / self.used.max(1) as f64);
+        // Clamped in the Jacobi-scaled (unit diagonal) frame, so that units do not matter.
+        let mut scale = Vec10::zeros();
+        for i in 0..NP {
+            let d = self.normal[(i, i)];
+            scale[i] = if d > 0.0 && d.is_finite() {
+                1.0 / float::sqrt(d)
+            } else {
+                1.0
+            };
+        }
+        let dm = Mat10::from_diagonal(&scale);
+        let m = dm * (self.normal - self.noise_normal * margin) * dm;
+        let m = (m + m.transpose()) * 0.5;
+        if m.iter().any(|v| !v.is_finite()) {
+            return self.normal;
+        }
+        let eig = nalgebra::SymmetricEigen::new(m);
+        let mut d = eig.eigenvalues;
+        for v in d.iter_mut() {
+            *v = v.max(0.0);
+        }
+        let inv = Mat10::from_diagonal(&scale.map(|s| 1.0 / s));
+        inv * (eig.eigenvectors * Mat10::from_diagonal(&d) * eig.eigenvectors.transpose()) * inv
+    }
+}
+
 /// Per-pass settings.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Weighting {
@@ -72,6 +119,9 @@ pub(crate) struct Weighting {
     /// Normal matrix from the loss curvature (Newton, for iterating) rather than the IRLS
     /// weights (for the covariance).
     pub newton: bool,
+    /// Also accumulate [`PassSums::noise_normal`] (six extra residual evaluations per sample:
+    /// only for the information matrices that judge observability).
+    pub noise_information: bool,
 }
 
 struct Sample {
@@ -86,12 +136,12 @@ impl Problem<'_> {
     fn evaluate(
         &self,
         k: usize,
+        m: [f64; 3],
         p: &[f64; 9],
         shape: &Shape,
         noise_bias_sigma: f64,
         want_jac: bool,
     ) -> Option<Sample> {
-        let m = self.samples[k];
         let big_h = self.reference.get(k);
         let sigma = self.sigma.get(k);
         let mut jac = [0.0; NP];
@@ -191,13 +241,15 @@ impl Problem<'_> {
         let want_jac = columns.iter().any(|c| *c);
         // The full 10×10 upper triangle (columns not asked for are dropped afterwards).
         let mut normal = SymSum10::new();
+        let mut noise = SymSum10::new();
         let mut grad = [0.0f64; NP];
         let (mut cost, mut chi2) = (0.0, 0.0);
         let (mut used, mut outliers) = (0usize, 0usize);
         let mut acc = StatsAcc::default();
         let inv_s = 1.0 / weighting.scale;
         for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
-            let Some(smp) = self.evaluate(k, &p, &shape, weighting.noise_bias_sigma, want_jac)
+            let m = self.samples[k];
+            let Some(smp) = self.evaluate(k, m, &p, &shape, weighting.noise_bias_sigma, want_jac)
             else {
                 continue;
             };
@@ -224,14 +276,40 @@ impl Problem<'_> {
                     grad[i] += or * j[i];
                 }
                 normal.add(curv, j);
+                if weighting.noise_information {
+                    // Central differences of the Jacobian row in each measured axis.
+                    let sigma_m = self.sigma.get(k) * weighting.scale;
+                    let step = NOISE_FD_STEP
+                        * (float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+                            + self.reference.get(k));
+                    for axis in 0..3 {
+                        let (mut mp, mut mm) = (m, m);
+                        mp[axis] += step;
+                        mm[axis] -= step;
+                        let (Some(a), Some(b)) = (
+                            self.evaluate(k, mp, &p, &shape, weighting.noise_bias_sigma, true),
+                            self.evaluate(k, mm, &p, &shape, weighting.noise_bias_sigma, true),
+                        ) else {
+                            continue;
+                        };
+                        let mut d = [0.0; NP];
+                        for i in 0..NP {
+                            d[i] = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                        }
+                        noise.add(omega * sigma_m * sigma_m, &d);
+                    }
+                }
             }
         }
         let mut n = Mat10::zeros();
+        let mut nn = Mat10::zeros();
         for i in 0..NP {
             for j in i..NP {
                 if columns[i] && columns[j] {
                     n[(i, j)] = normal.get(i, j);
                     n[(j, i)] = normal.get(i, j);
+                    nn[(i, j)] = noise.get(i, j);
+                    nn[(j, i)] = noise.get(i, j);
                 }
             }
             if !columns[i] {
@@ -240,6 +318,7 @@ impl Problem<'_> {
         }
         PassSums {
             normal: n,
+            noise_normal: nn,
             gradient: Vec10::from(grad),
             cost,
             chi2,
@@ -268,7 +347,8 @@ impl Problem<'_> {
         let shape = Shape::new(params);
         let mut used = 0;
         for k in (0..n).step_by(self.stride.max(1)) {
-            if let Some(s) = self.evaluate(k, &p, &shape, noise_bias_sigma, false) {
+            if let Some(s) = self.evaluate(k, self.samples[k], &p, &shape, noise_bias_sigma, false)
+            {
                 scratch[used] = s.r / s.sigma_eff;
                 used += 1;
             }
