@@ -985,3 +985,44 @@ fn check_single_pose(samples: &[[f64; 3]], sigma: Sigmas<'_>, options: &Options,
         Err(e) => panic!("{case}: {e} {e:?}"),
     }
 }
+
+/// A lax support ratio (0.9: a parameter counts as determined at 90 % of its prior σ) must still
+/// not turn a flat road into a "full" calibration with an absurd scale factor (reported: full
+/// with scale z 0.27; not reproduced here, where ±2° of tilt over 20 000 samples does
+/// determine the full model at that ratio, within its σ).
+#[test]
+fn flat_road_with_a_lax_support_ratio_stays_honest() {
+    const N: usize = 5000;
+    const SIGMA_NT: f64 = 10.0;
+    let truth = flat_road_truth();
+    let mut failures = Vec::new();
+    for (seed, n, robust) in [
+        (542u64, N, RobustLoss::HUBER),
+        (543, N, RobustLoss::None),
+        (544, 4 * N, RobustLoss::None),
+        (545, 4 * N, RobustLoss::TUKEY),
+        (546, 300, RobustLoss::None),
+    ] {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let samples = flat_road(&mut rng, &truth, n, SIGMA_NT);
+        for inclination in [Some(INCLINATION_INPE_RAD), None] {
+            for sigma in [Sigmas::Constant(SIGMA_NT), Sigmas::Unknown] {
+                let options = Options {
+                    inclination_rad: inclination,
+                    support_ratio: 0.9,
+                    robust,
+                    ..Options::default()
+                };
+                let cal = run(&samples, Magnitudes::Constant(H_INPE_NT), sigma, &options).unwrap();
+                let case = format!("seed {seed} {inclination:?} {sigma:?}: {:?}", cal.model);
+                let res = std::panic::catch_unwind(|| {
+                    within_sigmas(&cal, &truth, 4.0, &cal.estimated);
+                });
+                if res.is_err() || (cal.params.scale - Vector3::repeat(1.0)).amax() > 0.1 {
+                    failures.push(case);
+                }
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
