@@ -26,3 +26,5 @@
 #![deny(missing_docs)]
 
 pub mod decode;
+#[cfg(feature = "serial")]
+pub mod serial;
