@@ -17,6 +17,12 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     // Each subcommand adds its variant here: `Name(cmd::name::Args)`.
+    /// Log the serial devices live: detect, set up, decode, attitude, record to a run file.
+    Live(cmd::live::Args),
+    /// Emulated HMR2300, IMU400 and Z-12 on pseudo-terminals, playing a simulated run.
+    Emulate(cmd::emulate::Args),
+    /// Play a run's raw device bytes back through pseudo-terminals.
+    Replay(cmd::replay::Args),
     /// IGRF-14 geomagnetic field at a position and time.
     Field(cmd::field::Args),
     /// WGS-84 normal gravity at a latitude and height.

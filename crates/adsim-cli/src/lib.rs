@@ -10,6 +10,7 @@
 
 pub mod cli;
 pub mod cmd;
+pub mod live;
 pub mod output;
 
 use std::process::ExitCode;

@@ -2,12 +2,19 @@
 
 use crate::cli::Command;
 
+pub mod emulate;
+pub mod live;
+pub mod replay;
+
 pub mod field;
 pub mod gravity;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Live(args) => live::run(args),
+        Command::Emulate(args) => emulate::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
     }

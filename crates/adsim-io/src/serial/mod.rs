@@ -63,8 +63,9 @@ pub struct PortOptions {
     pub read_timeout: Duration,
     /// Wait between attempts to open the path again (default 500 ms).
     pub reopen_interval: Duration,
-    /// Bytes sent after every (re)open, one item at a time (default none).
-    pub setup: Vec<Vec<u8>>,
+    /// Steps run after every (re)open, one at a time (default none): a device that lost power
+    /// comes back in its power-up state and needs its set-up again.
+    pub setup: Vec<SetupStep>,
     /// Wait after each set-up item (default 50 ms: the HMR2300 answers in ~2 ms, and its
     /// datasheet asks for up to 20 ms between commands).
     pub setup_gap: Duration,
@@ -86,6 +87,15 @@ impl Default for PortOptions {
             buffer_bytes: 4096,
         }
     }
+}
+
+/// One step of a set-up sequence.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum SetupStep {
+    /// Write these bytes.
+    Send(Vec<u8>),
+    /// Switch the port to this baud rate (after telling the device to switch).
+    SetBaud(u32),
 }
 
 /// What the owner asks a worker to do.
@@ -431,10 +441,14 @@ impl Runner {
         if let Some(at) = self.next_setup
             && now >= at
         {
-            if let Some(item) = self.options.setup.get(self.setup_index).cloned() {
-                self.write(&item);
-                self.setup_index += 1;
+            match self.options.setup.get(self.setup_index).cloned() {
+                Some(SetupStep::Send(bytes)) => self.write(&bytes),
+                Some(SetupStep::SetBaud(baud)) => {
+                    let _ = self.apply(PortCommand::SetBaud(baud));
+                }
+                None => {}
             }
+            self.setup_index += 1;
             if self.setup_index >= self.options.setup.len() {
                 self.next_setup = None;
                 if self.serial.is_some() {
@@ -558,7 +572,7 @@ mod tests {
         let path = slave.name().unwrap();
         let (tx, rx) = channel();
         let options = PortOptions {
-            setup: vec![b"ab".to_vec(), b"c".to_vec()],
+            setup: vec![SetupStep::Send(b"ab".to_vec()), SetupStep::SetBaud(19_200), SetupStep::Send(b"c".to_vec())],
             setup_gap: Duration::from_millis(5),
             poll: Some((b"G".to_vec(), Duration::from_millis(10))),
             ..PortOptions::default()

@@ -1,0 +1,314 @@
+//! The `adsim live --config file.toml` file: ports, baud rates, device ranges, sensor-to-body
+//! alignments, QUEST weights, noise and the reference site. Every field has a default (the
+//! experiment's, DESIGN.md "Device defaults"); command-line options override the file.
+//!
+//! ```toml
+//! output = "run.mcap"          # default: adsim-live-YYYYmmddTHHMMSSZ.mcap
+//! cal = "cal.json"
+//! [mag]                         # Honeywell HMR2300
+//! port = "/dev/ttyUSB0"
+//! baud = 19200                  # 9600 or 19200
+//! rate_hz = 50                  # the datasheet's table: ASCII at 9600 baud stops at 30
+//! format = "ascii"              # or "binary"
+//! device_id = 0
+//! alignment_deg = [0, 0, 0]     # sensor-to-body: roll, pitch, yaw (3-2-1), degrees
+//! [imu]                         # Crossbow IMU400
+//! port = "/dev/ttyUSB1"
+//! baud = 38400
+//! poll_hz = 20
+//! accel_range_g = 2
+//! rate_range_dps = 200
+//! accel_sign = -1               # see adsim_io::xbow::ACCEL_SIGN_DEFAULT
+//! alignment_deg = [0, 0, 0]
+//! [gps]                         # Ashtech Z-12
+//! port = "/dev/ttyUSB2"
+//! baud = 9600
+//! receiver_port = "A"           # the receiver's own port the host is wired to
+//! pdop_limit = 5
+//! [attitude]
+//! mag_weight = 0.625
+//! accel_weight = 0.375
+//! mag_noise_nt = 7
+//! accel_noise_mps2 = 0.0098
+//! accel_dynamic_mps2 = 0.05
+//! reference_sigma_nt = 150
+//! [site]                        # reference position until a fix with PDOP < 5 arrives
+//! lat_deg = -23.2084
+//! lon_deg = -45.8614
+//! height_m = 609
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use adsim_core::geomag::Geodetic;
+use adsim_core::math::UnitQuaternion;
+use adsim_io::hmr2300::{Hmr2300Config, OutputFormat};
+use adsim_io::pipeline::{AttitudeWeights, ReferenceSigma, SensorNoise};
+use adsim_io::xbow::{ImuConfig, ImuMode};
+use anyhow::{Context, bail};
+use serde::{Deserialize, Serialize};
+
+/// The whole file.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LiveConfig {
+    /// The run file to write.
+    pub output: Option<PathBuf>,
+    /// The calibration for the calibrated attitude.
+    pub cal: Option<PathBuf>,
+    /// The magnetometer.
+    pub mag: MagSection,
+    /// The IMU.
+    pub imu: ImuSection,
+    /// The GPS receiver.
+    pub gps: GpsSection,
+    /// QUEST weights and noise.
+    pub attitude: AttitudeSection,
+    /// Reference site.
+    pub site: Option<SiteSection>,
+}
+
+/// `[mag]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct MagSection {
+    /// Port path.
+    pub port: Option<String>,
+    /// Baud rate.
+    pub baud: u32,
+    /// Samples per second.
+    pub rate_hz: u16,
+    /// `ascii` or `binary`.
+    pub format: String,
+    /// Device ID 00–98 (99: all units).
+    pub device_id: u8,
+    /// Sensor-to-body alignment: roll, pitch, yaw (3-2-1) in degrees.
+    pub alignment_deg: [f64; 3],
+}
+
+impl Default for MagSection {
+    fn default() -> Self {
+        let d = Hmr2300Config::default();
+        MagSection {
+            port: None,
+            baud: d.baud,
+            rate_hz: d.rate_hz,
+            format: "ascii".into(),
+            device_id: d.device_id,
+            alignment_deg: [0.0; 3],
+        }
+    }
+}
+
+/// `[imu]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ImuSection {
+    /// Port path.
+    pub port: Option<String>,
+    /// Baud rate.
+    pub baud: u32,
+    /// Poll rate (`G`), Hz.
+    pub poll_hz: f64,
+    /// Accelerometer range, g.
+    pub accel_range_g: f64,
+    /// Rate range, °/s.
+    pub rate_range_dps: f64,
+    /// Sign of the acceleration words.
+    pub accel_sign: f64,
+    /// Sensor-to-body alignment: roll, pitch, yaw (3-2-1) in degrees.
+    pub alignment_deg: [f64; 3],
+}
+
+impl Default for ImuSection {
+    fn default() -> Self {
+        let d = ImuConfig::default();
+        ImuSection {
+            port: None,
+            baud: adsim_io::sim::IMU_BAUD,
+            poll_hz: adsim_io::sim::IMU_RATE_HZ,
+            accel_range_g: d.accel_range_g,
+            rate_range_dps: d.rate_range_dps,
+            accel_sign: d.accel_sign,
+            alignment_deg: [0.0; 3],
+        }
+    }
+}
+
+/// `[gps]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GpsSection {
+    /// Port path.
+    pub port: Option<String>,
+    /// Baud rate.
+    pub baud: u32,
+    /// The receiver's port letter (A–D) the host is wired to.
+    pub receiver_port: char,
+    /// Fixes with PDOP at or above this are not used.
+    pub pdop_limit: f64,
+}
+
+impl Default for GpsSection {
+    fn default() -> Self {
+        GpsSection { port: None, baud: adsim_io::sim::GPS_BAUD, receiver_port: 'A', pdop_limit: adsim_io::align::DEFAULT_PDOP_LIMIT }
+    }
+}
+
+/// `[attitude]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AttitudeSection {
+    /// QUEST weight of the magnetometer.
+    pub mag_weight: f64,
+    /// QUEST weight of the accelerometer.
+    pub accel_weight: f64,
+    /// Magnetometer noise per axis, nT.
+    pub mag_noise_nt: f64,
+    /// Accelerometer noise per axis, m/s².
+    pub accel_noise_mps2: f64,
+    /// Non-gravitational acceleration allowance, m/s².
+    pub accel_dynamic_mps2: f64,
+    /// Local field minus IGRF per axis, nT.
+    pub reference_sigma_nt: f64,
+}
+
+impl Default for AttitudeSection {
+    fn default() -> Self {
+        let w = AttitudeWeights::default();
+        let n = SensorNoise::default();
+        AttitudeSection {
+            mag_weight: w.mag,
+            accel_weight: w.accel,
+            mag_noise_nt: n.mag_nt,
+            accel_noise_mps2: n.accel_mps2,
+            accel_dynamic_mps2: n.accel_dynamic_mps2,
+            reference_sigma_nt: ReferenceSigma::default().mag_nt,
+        }
+    }
+}
+
+/// `[site]`.
+#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SiteSection {
+    /// Latitude, degrees.
+    pub lat_deg: f64,
+    /// Longitude, degrees.
+    pub lon_deg: f64,
+    /// Height above the WGS-84 ellipsoid, m.
+    pub height_m: f64,
+}
+
+impl LiveConfig {
+    /// Reads and checks a file.
+    pub fn load(path: &Path) -> anyhow::Result<LiveConfig> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let c: LiveConfig = toml::from_str(&text).with_context(|| format!("{}: not a valid adsim live configuration", path.display()))?;
+        c.check().with_context(|| format!("{}", path.display()))?;
+        Ok(c)
+    }
+
+    /// Checks values the types do not.
+    pub fn check(&self) -> anyhow::Result<()> {
+        self.mag_config()?.validate().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?;
+        self.imu_config().validate().map_err(|e| anyhow::anyhow!("[imu]: {e}"))?;
+        if !(self.imu.poll_hz.is_finite() && self.imu.poll_hz > 0.0 && self.imu.poll_hz <= 200.0) {
+            bail!("[imu] poll_hz must be in (0, 200], got {}", self.imu.poll_hz);
+        }
+        if !matches!(self.gps.receiver_port, 'A'..='D') {
+            bail!("[gps] receiver_port must be A, B, C or D, got {}", self.gps.receiver_port);
+        }
+        for (name, b) in [("mag", self.mag.baud), ("imu", self.imu.baud), ("gps", self.gps.baud)] {
+            if b == 0 {
+                bail!("[{name}] baud must be positive");
+            }
+        }
+        for (name, a) in [("mag", self.mag.alignment_deg), ("imu", self.imu.alignment_deg)] {
+            if a.iter().any(|x| !x.is_finite()) {
+                bail!("[{name}] alignment_deg must be finite, got {a:?}");
+            }
+        }
+        if let Some(s) = &self.site
+            && (!(-90.0..=90.0).contains(&s.lat_deg) || !s.lon_deg.is_finite() || !s.height_m.is_finite())
+        {
+            bail!("[site] out of range: {s:?}");
+        }
+        Ok(())
+    }
+
+    /// The HMR2300 set-up.
+    pub fn mag_config(&self) -> anyhow::Result<Hmr2300Config> {
+        let format = match self.mag.format.to_ascii_lowercase().as_str() {
+            "ascii" => OutputFormat::Ascii,
+            "binary" => OutputFormat::Binary,
+            f => bail!("[mag] format must be ascii or binary, got `{f}`"),
+        };
+        Ok(Hmr2300Config {
+            baud: self.mag.baud,
+            rate_hz: self.mag.rate_hz,
+            format,
+            device_id: self.mag.device_id,
+            ..Hmr2300Config::default()
+        })
+    }
+
+    /// The IMU400 scaling.
+    pub fn imu_config(&self) -> ImuConfig {
+        ImuConfig {
+            mode: ImuMode::Scaled,
+            accel_range_g: self.imu.accel_range_g,
+            rate_range_dps: self.imu.rate_range_dps,
+            accel_sign: self.imu.accel_sign,
+        }
+    }
+
+    /// The site, if any.
+    pub fn site(&self) -> Option<Geodetic> {
+        self.site.map(|s| Geodetic { lat_deg: s.lat_deg, lon_deg: s.lon_deg, height_m: s.height_m })
+    }
+}
+
+/// A sensor-to-body rotation from roll, pitch, yaw (3-2-1, degrees): R = Rz·Ry·Rx.
+pub fn body_from_sensor(alignment_deg: [f64; 3]) -> UnitQuaternion<f64> {
+    let [r, p, y] = alignment_deg.map(f64::to_radians);
+    UnitQuaternion::from_euler_angles(r, p, y)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    #[test]
+    fn an_empty_file_is_the_experiment() {
+        let c: LiveConfig = toml::from_str("").unwrap();
+        assert_eq!(c, LiveConfig::default());
+        let m = c.mag_config().unwrap();
+        assert_eq!((m.baud, m.rate_hz, m.format), (19_200, 50, OutputFormat::Ascii));
+        assert_eq!(c.imu.baud, 38_400);
+        assert_eq!(c.imu.poll_hz, 20.0);
+        c.check().unwrap();
+    }
+
+    #[test]
+    fn the_datasheet_rate_table_is_enforced() {
+        let c: LiveConfig = toml::from_str("[mag]\nbaud = 9600\nrate_hz = 50\n").unwrap();
+        let e = c.check().unwrap_err().to_string();
+        assert!(e.contains("[mag]"), "{e}");
+        let c: LiveConfig = toml::from_str("[mag]\nbaud = 9600\nrate_hz = 30\n").unwrap();
+        c.check().unwrap();
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        assert!(toml::from_str::<LiveConfig>("[mag]\nbaudrate = 9600\n").is_err());
+    }
+
+    #[test]
+    fn alignment_is_3_2_1() {
+        let q = body_from_sensor([0.0, 0.0, 90.0]);
+        let v = q * adsim_core::math::Vector3::new(1.0, 0.0, 0.0);
+        assert!((v - adsim_core::math::Vector3::new(0.0, 1.0, 0.0)).norm() < 1e-12);
+    }
+}
