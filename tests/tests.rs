@@ -8,3 +8,6 @@ mod cli;
 
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
+
+// `adsim live` on emulated devices over pseudo-terminals: bytes, attitude, faults, signals, detection.
+mod live_pty;

@@ -42,6 +42,10 @@ pub struct Args {
     /// Insert a few garbage bytes after this fraction of frames (0..1).
     #[arg(long, default_value_t = 0.0)]
     pub garbage: f64,
+    /// On Ctrl-C or at the end, fall silent but keep the ports open this many seconds, so a
+    /// logger reads everything that was sent.
+    #[arg(long, default_value_t = 0.0)]
+    pub linger: f64,
 }
 
 fn parse_scenario(s: &str) -> Result<Scenario, String> {
@@ -50,6 +54,9 @@ fn parse_scenario(s: &str) -> Result<Scenario, String> {
 
 /// Runs `adsim emulate`: prints `DEVICE PATH [LINK]` per device on stdout, then plays.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if !(args.linger.is_finite() && args.linger >= 0.0) {
+        anyhow::bail!("--linger must be a non-negative number of seconds, got {}", args.linger);
+    }
     if !(0.0..=1.0).contains(&args.garbage) {
         anyhow::bail!("--garbage must be a fraction in [0, 1], got {}", args.garbage);
     }
@@ -72,6 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         record_dir: args.record,
         unplug: args.unplug,
         garbage: args.garbage,
+        linger_s: args.linger,
     };
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;

@@ -45,7 +45,7 @@ impl Default for DetectTiming {
 }
 
 /// Baud rates listened at, in order.
-pub const LISTEN_BAUDS: [u32; 3] = [19_200, 38_400, 9_600];
+pub const LISTEN_BAUDS: [u32; 3] = [9_600, 19_200, 38_400];
 /// Frames needed to recognise a stream.
 const MIN_MAG_FRAMES: u64 = 3;
 const MIN_IMU_FRAMES: u64 = 3;

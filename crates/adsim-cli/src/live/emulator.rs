@@ -103,6 +103,9 @@ pub struct EmulatorOptions {
     pub unplug: Vec<Unplug>,
     /// Garbage bytes inserted between frames, per frame (0..1).
     pub garbage: f64,
+    /// After a stop (signal or end of the scenario), keep the ports open, silent, reading
+    /// what the host sends, for this long (wall seconds): the host can read everything sent.
+    pub linger_s: f64,
 }
 
 /// The world shared by the device threads.
@@ -358,6 +361,9 @@ fn device_loop(world: &World, options: &EmulatorOptions, mut link: Link, mut mod
             }
             continue;
         }
+        if world.ended() {
+            break;
+        }
         out.clear();
         model.output(world, &mut out);
         if options.garbage > 0.0 && garbage_rng.random_bool(options.garbage.min(1.0)) {
@@ -366,6 +372,12 @@ fn device_loop(world: &World, options: &EmulatorOptions, mut link: Link, mut mod
         }
         if !out.is_empty() {
             link.send(world, &out).with_context(|| format!("writing {}", link.path))?;
+        }
+    }
+    let linger_end = Instant::now() + Duration::from_secs_f64(options.linger_s.max(0.0));
+    while Instant::now() < linger_end {
+        if link.receive(linger_end, &mut buf).is_err() {
+            break;
         }
     }
     Ok(())
@@ -737,6 +749,7 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, stop: Arc<Atomic
         record_dir: None,
         unplug: Vec::new(),
         garbage: 0.0,
+        linger_s: 0.0,
     };
     if let Some(dir) = link_dir {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
