@@ -11,3 +11,5 @@ mod field;
 
 // `adsim live` on emulated devices over pseudo-terminals: bytes, attitude, faults, signals, detection.
 mod live_pty;
+// `adsim decode` on HMR2300 and IMU400 captures.
+mod decode;

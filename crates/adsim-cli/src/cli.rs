@@ -27,4 +27,6 @@ pub enum Command {
     Field(cmd::field::Args),
     /// WGS-84 normal gravity at a latitude and height.
     Gravity(cmd::gravity::Args),
+    /// Decode a raw device capture to CSV or JSON lines.
+    Decode(cmd::decode::Args),
 }

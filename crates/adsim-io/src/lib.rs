@@ -28,3 +28,7 @@
 pub mod decode;
 #[cfg(feature = "serial")]
 pub mod serial;
+pub mod hmr2300;
+mod ring;
+pub mod testing;
+pub mod xbow;

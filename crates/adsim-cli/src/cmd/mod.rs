@@ -6,6 +6,7 @@ pub mod emulate;
 pub mod live;
 pub mod replay;
 
+pub mod decode;
 pub mod field;
 pub mod gravity;
 
@@ -17,5 +18,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
+        Command::Decode(args) => decode::run(args),
     }
 }
