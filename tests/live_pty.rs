@@ -352,3 +352,39 @@ fn listen_only_sends_nothing_and_needs_roles() {
     assert!(run.tx.iter().all(Vec::is_empty), "listen-only wrote to a device");
     assert!(!run.raw[2].is_empty(), "the GPS streams on its own");
 }
+
+#[test]
+fn replay_plays_a_run_back_byte_for_byte() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("live_replay");
+    let sim = dir.join("sim.mcap");
+    Adsim::new(["simulate", "--scenario", "street", "--seed", "4", "--duration", "8", "-o", sim.to_str().unwrap()]).ok();
+    let original = read_run(&sim);
+    let mut cmd = Command::new(adsim_bin());
+    cmd.args(["replay", sim.to_str().unwrap(), "--speed", "4", "--linger", "4", "--link"])
+        .arg(dir.join("ports"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null());
+    let mut child = cmd.spawn().unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    for _ in 0..3 {
+        lines.next().unwrap().unwrap();
+    }
+    let replayer = Proc { child, name: "adsim replay" };
+    let mut args = roles(&dir);
+    args.extend(["--listen-only".into(), "--site".into(), "-23.2,-45.86,610".into(), "-o".into(), "run.mcap".into()]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    // 8 s at 4x, then the linger.
+    let (st, _, _) = replayer.wait(Duration::from_secs(20));
+    assert!(st.success());
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let run = read_run(&dir.join("run.mcap"));
+    for (i, d) in ["mag", "imu", "gps"].iter().enumerate() {
+        assert!(!original.raw[i].is_empty());
+        assert!(run.raw[i] == original.raw[i], "{d}: {} bytes replayed and logged, {} in the original", run.raw[i].len(), original.raw[i].len());
+    }
+    assert!(run.attitude.len() > 50, "{}", run.attitude.len());
+}

@@ -20,13 +20,19 @@ pub struct Args {
     /// Make symlinks DIR/mag, DIR/imu, DIR/gps to the ptys.
     #[arg(long, value_name = "DIR")]
     pub link: Option<PathBuf>,
+    /// At the end, keep the ports open this many seconds so a logger reads the last bytes.
+    #[arg(long, default_value_t = 0.0)]
+    pub linger: f64,
 }
 
 /// Runs `adsim replay`: prints `DEVICE PATH [LINK]` per device on stdout, then plays.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
-    let n = emulator::replay(&args.run, args.speed, args.link.as_deref(), stop)?;
+    if !(args.linger.is_finite() && args.linger >= 0.0) {
+        anyhow::bail!("--linger must be a non-negative number of seconds, got {}", args.linger);
+    }
+    let n = emulator::replay(&args.run, args.speed, args.link.as_deref(), args.linger, stop)?;
     eprintln!("replayed {n} bytes");
     Ok(())
 }

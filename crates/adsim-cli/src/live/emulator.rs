@@ -437,7 +437,16 @@ impl Hmr2300Model {
     }
 
     fn command(&mut self, world: &World, line: &[u8], out: &mut Vec<u8>) {
-        let text = String::from_utf8_lossy(line).trim().to_ascii_uppercase();
+        // The unit's commands are ASCII; anything else is answered as it would be.
+        let Ok(text) = std::str::from_utf8(line) else {
+            out.extend_from_slice(b"Re-enter\r");
+            return;
+        };
+        let text = text.trim().to_ascii_uppercase();
+        if !text.is_ascii() {
+            out.extend_from_slice(b"Re-enter\r");
+            return;
+        }
         let Some(rest) = text.strip_prefix('*') else {
             out.extend_from_slice(b"Re-enter\r");
             return;
@@ -447,7 +456,10 @@ impl Hmr2300Model {
             return; // another unit's address
         }
         let protected = |c: &str| {
-            matches!(c, "A" | "B" | "ZN" | "ZF" | "VN" | "VF" | "TN" | "TF" | "D" | "SP") || c.starts_with("R=") || c.starts_with("ID=") && c.len() > 3 || c.starts_with("!BR=")
+            matches!(c, "A" | "B" | "ZN" | "ZF" | "VN" | "VF" | "TN" | "TF" | "D" | "SP")
+                || c.starts_with("R=")
+                || (c.starts_with("ID=") && c.len() > 3)
+                || c.starts_with("!BR=")
         };
         if protected(cmd) && !self.write_enabled {
             out.extend_from_slice(b"WE OFF\r");
@@ -490,7 +502,7 @@ impl Hmr2300Model {
             "!BR=S" => out.extend_from_slice(b"OK\rBAUD= 9600\r"),
             "F" => out.extend_from_slice(b"S/W vers: 2.10\r"),
             "#" => out.extend_from_slice(b"SER# 1234\r"),
-            c if c.starts_with("R=") => match c[2..].parse::<u16>() {
+            c if c.starts_with("R=") => match c.get(2..).unwrap_or("").parse::<u16>() {
                 Ok(r) if [10, 20, 25, 30, 40, 50, 60, 100, 123, 154].contains(&r) => {
                     self.rate_sps = r;
                     out.extend_from_slice(b"OK\r");
@@ -721,7 +733,7 @@ impl DeviceModel for Z12Model {
 
 /// Plays a recorded run's raw bytes back through ptys, with the original timing divided by
 /// `speed`; what the host sends is read and dropped (so its writes never block).
-pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, stop: Arc<AtomicBool>) -> anyhow::Result<u64> {
+pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, stop: Arc<AtomicBool>) -> anyhow::Result<u64> {
     use adsim_io::run::{RunMessage, RunReader};
     if !(speed.is_finite() && speed > 0.0) {
         bail!("--speed must be a positive number, got {speed}");
@@ -791,6 +803,14 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, stop: Arc<Atomic
         if let Some(l) = links.get_mut(device_index(device)).and_then(Option::as_mut) {
             l.master.write_all(&bytes).with_context(|| format!("writing {}", l.path))?;
             written += bytes.len() as u64;
+        }
+    }
+    // Keep the ports open (reading what the host sends) so the host can read the last bytes.
+    let linger_end = Instant::now() + Duration::from_secs_f64(linger_s.max(0.0));
+    while Instant::now() < linger_end && !stop.load(Ordering::Relaxed) {
+        for l in links.iter_mut().flatten() {
+            l.master.set_timeout(Duration::from_millis(20)).map_err(std::io::Error::from)?;
+            let _ = l.master.read(&mut buf);
         }
     }
     Ok(written)
