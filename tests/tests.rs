@@ -13,3 +13,5 @@ mod field;
 mod live_pty;
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+// adsim calibrate: CSV to cal.json.
+mod calibrate;

@@ -25,6 +25,8 @@
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+#[cfg(feature = "std")]
+pub mod calfile;
 pub mod decode;
 #[cfg(feature = "serial")]
 pub mod serial;

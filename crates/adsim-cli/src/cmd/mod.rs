@@ -6,6 +6,7 @@ pub mod emulate;
 pub mod live;
 pub mod replay;
 
+pub mod calibrate;
 pub mod decode;
 pub mod field;
 pub mod gravity;
@@ -19,5 +20,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
+        Command::Calibrate(args) => calibrate::run(*args),
     }
 }
