@@ -17,8 +17,13 @@ cd "$(dirname "$0")/.."
 speed=${1:-10}
 epoch_s=${2:-60}
 memory_sim_s=${3:-3600}
-cargo build --release -p adsim --locked >&2
-bin="${CARGO_TARGET_DIR:-target}/release/adsim"
+# ADSIM_BIN: measure that binary (e.g. the static musl build) instead of building one.
+if [ -n "${ADSIM_BIN:-}" ]; then
+  bin=$ADSIM_BIN
+else
+  cargo build --release -p adsim --locked >&2
+  bin="${CARGO_TARGET_DIR:-target}/release/adsim"
+fi
 work=$(mktemp -d)
 pids=()
 cleanup() { for p in "${pids[@]}"; do kill "$p" 2>/dev/null || true; done; rm -rf "$work"; }

@@ -31,7 +31,11 @@ struct Proc {
 
 impl Proc {
     fn signal(&self, sig: &str) {
-        let ok = Command::new("kill").arg(format!("-{sig}")).arg(self.child.id().to_string()).status().unwrap();
+        let ok = Command::new("kill")
+            .arg(format!("-{sig}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap();
         assert!(ok.success(), "kill -{sig} {}", self.name);
     }
 
@@ -83,7 +87,11 @@ fn emulate(dir: &Path, extra: &[&str]) -> Proc {
     let mut child = cmd.spawn().unwrap();
     let stdout = child.stdout.take().unwrap();
     let mut lines = BufReader::new(stdout).lines();
-    let want = extra.iter().position(|a| *a == "--only").and_then(|i| extra.get(i + 1)).map_or(3, |l| l.split(',').count());
+    let want = extra
+        .iter()
+        .position(|a| *a == "--only")
+        .and_then(|i| extra.get(i + 1))
+        .map_or(3, |l| l.split(',').count());
     let mut seen = 0;
     while seen < want {
         match lines.next() {
@@ -94,7 +102,10 @@ fn emulate(dir: &Path, extra: &[&str]) -> Proc {
     }
     // Keep draining stdout (re-announcements after --unplug) so the emulator never blocks.
     std::thread::spawn(move || for _ in lines {});
-    Proc { child, name: "adsim emulate" }
+    Proc {
+        child,
+        name: "adsim emulate",
+    }
 }
 
 fn live(dir: &Path, args: &[&str]) -> Proc {
@@ -106,7 +117,10 @@ fn live(dir: &Path, args: &[&str]) -> Proc {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    Proc { child, name: "adsim live" }
+    Proc {
+        child,
+        name: "adsim live",
+    }
 }
 
 fn port(dir: &Path, d: &str) -> String {
@@ -114,15 +128,39 @@ fn port(dir: &Path, d: &str) -> String {
 }
 
 fn roles(dir: &Path) -> Vec<String> {
-    vec!["--mag".into(), port(dir, "mag"), "--imu".into(), port(dir, "imu"), "--gps".into(), port(dir, "gps")]
+    vec![
+        "--mag".into(),
+        port(dir, "mag"),
+        "--imu".into(),
+        port(dir, "imu"),
+        "--gps".into(),
+        port(dir, "gps"),
+    ]
 }
 
 /// A calibration of the emulated world (seed 3): simulate a table run, calibrate it.
 fn calibration(dir: &Path) -> PathBuf {
     let sim = dir.join("sim.mcap");
     let cal = dir.join("cal.json");
-    Adsim::new(["simulate", "--scenario", "table", "--seed", "3", "--duration", "120", "-o", sim.to_str().unwrap()]).ok();
-    Adsim::new(["calibrate", sim.to_str().unwrap(), "-o", cal.to_str().unwrap()]).ok();
+    Adsim::new([
+        "simulate",
+        "--scenario",
+        "table",
+        "--seed",
+        "3",
+        "--duration",
+        "120",
+        "-o",
+        sim.to_str().unwrap(),
+    ])
+    .ok();
+    Adsim::new([
+        "calibrate",
+        sim.to_str().unwrap(),
+        "-o",
+        cal.to_str().unwrap(),
+    ])
+    .ok();
     cal
 }
 
@@ -153,15 +191,25 @@ fn read_run(path: &Path) -> Run {
         let Ok(m) = m else { break };
         run.last_ns = run.last_ns.max(m.log_time_ns());
         match m {
-            RunMessage::Raw { device, log_time_ns, bytes } => {
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => {
                 run.raw[di(device)].extend_from_slice(&bytes);
                 run.raw_times[di(device)].push(log_time_ns);
             }
             RunMessage::Tx { device, bytes, .. } => run.tx[di(device)].extend_from_slice(&bytes),
             RunMessage::Imu { log_time_ns, .. } => run.imu_times.push(log_time_ns),
-            RunMessage::Attitude { kind, log_time_ns, msg } => {
-                run.attitude.push((kind, log_time_ns, [msg.roll_deg, msg.pitch_deg, msg.heading_deg]))
-            }
+            RunMessage::Attitude {
+                kind,
+                log_time_ns,
+                msg,
+            } => run.attitude.push((
+                kind,
+                log_time_ns,
+                [msg.roll_deg, msg.pitch_deg, msg.heading_deg],
+            )),
             RunMessage::Log { message, .. } => run.logs.push(message),
             _ => {}
         }
@@ -181,7 +229,12 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
     let cal = calibration(&dir);
     let emu = emulate(&dir, &["--speed", "2", "--linger", "5"]);
     let mut args = roles(&dir);
-    args.extend(["--cal".into(), cal.to_string_lossy().into_owned(), "-o".into(), "run.mcap".into()]);
+    args.extend([
+        "--cal".into(),
+        cal.to_string_lossy().into_owned(),
+        "-o".into(),
+        "run.mcap".into(),
+    ]);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
     std::thread::sleep(Duration::from_secs(6));
@@ -200,60 +253,119 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
     for (i, d) in ["mag", "imu", "gps"].iter().enumerate() {
         let sent = read(&dir, &format!("{d}.out"));
         assert!(!sent.is_empty(), "{d}: the emulator sent nothing\n{err}");
-        assert_eq!(run.raw[i].len(), sent.len(), "{d}: raw bytes in the file vs written to the port");
-        assert!(run.raw[i] == sent, "{d}: raw bytes differ from what was written to the port");
+        assert_eq!(
+            run.raw[i].len(),
+            sent.len(),
+            "{d}: raw bytes in the file vs written to the port"
+        );
+        assert!(
+            run.raw[i] == sent,
+            "{d}: raw bytes differ from what was written to the port"
+        );
         let received = read(&dir, &format!("{d}.in"));
-        assert!(run.tx[i].starts_with(&received), "{d}: /tx must hold what the device received, in order");
-        assert!(!received.is_empty(), "{d}: nothing sent to the device (set-up)");
+        assert!(
+            run.tx[i].starts_with(&received),
+            "{d}: /tx must hold what the device received, in order"
+        );
+        assert!(
+            !received.is_empty(),
+            "{d}: nothing sent to the device (set-up)"
+        );
     }
     // The set-up sequences went out: HMR2300 continuous, IMU400 scaled, Z-12 NMEA on.
     let tx = |i: usize| String::from_utf8_lossy(&run.tx[i]).into_owned();
-    assert!(tx(0).contains("*00C\r") && tx(0).contains("*00R=50\r"), "{}", tx(0));
+    assert!(
+        tx(0).contains("*00C\r") && tx(0).contains("*00R=50\r"),
+        "{}",
+        tx(0)
+    );
     assert!(tx(1).starts_with("GRcP"), "{}", tx(1));
     assert!(tx(2).contains("$PASHS,NME,GGA,A,ON"), "{}", tx(2));
 
     // Attitude at the IMU poll rate.
-    let unc: Vec<i64> = run.attitude.iter().filter(|a| a.0 == AttitudeKind::Uncalibrated).map(|a| a.1).collect();
+    let unc: Vec<i64> = run
+        .attitude
+        .iter()
+        .filter(|a| a.0 == AttitudeKind::Uncalibrated)
+        .map(|a| a.1)
+        .collect();
     assert!(unc.len() > 50, "{} attitudes\n{err}", unc.len());
     let span_s = (unc[unc.len() - 1] - unc[0]) as f64 / 1e9;
     let rate = (unc.len() - 1) as f64 / span_s;
-    assert!((rate - 20.0).abs() < 20.0 * RATE_TOLERANCE, "attitude at {rate:.2} Hz, expected 20");
+    assert!(
+        (rate - 20.0).abs() < 20.0 * RATE_TOLERANCE,
+        "attitude at {rate:.2} Hz, expected 20"
+    );
 
     // The calibrated attitude is what `adsim attitude` computes from the same file.
     let csv = dir.join("att.csv");
-    Adsim::new(["attitude", dir.join("run.mcap").to_str().unwrap(), "--cal", cal.to_str().unwrap(), "-o", csv.to_str().unwrap()]).ok();
+    Adsim::new([
+        "attitude",
+        dir.join("run.mcap").to_str().unwrap(),
+        "--cal",
+        cal.to_str().unwrap(),
+        "-o",
+        csv.to_str().unwrap(),
+    ])
+    .ok();
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut offline = std::collections::BTreeMap::new();
     for line in text.lines().skip(1) {
         let c: Vec<&str> = line.split(',').collect();
-        if let (Ok(t), Ok(r), Ok(p), Ok(h)) = (c[0].parse::<i64>(), c[8].parse::<f64>(), c[9].parse::<f64>(), c[10].parse::<f64>()) {
+        if let (Ok(t), Ok(r), Ok(p), Ok(h)) = (
+            c[0].parse::<i64>(),
+            c[8].parse::<f64>(),
+            c[9].parse::<f64>(),
+            c[10].parse::<f64>(),
+        ) {
             offline.insert(t, [r, p, h]);
         }
     }
-    let cal_live: Vec<_> = run.attitude.iter().filter(|a| a.0 == AttitudeKind::Calibrated).collect();
+    let cal_live: Vec<_> = run
+        .attitude
+        .iter()
+        .filter(|a| a.0 == AttitudeKind::Calibrated)
+        .collect();
     assert!(cal_live.len() > 50);
     let mut matched = 0;
     for (_, t, e) in &cal_live {
-        let o = offline.get(t).unwrap_or_else(|| panic!("epoch {t} of the live run is missing offline"));
+        let o = offline
+            .get(t)
+            .unwrap_or_else(|| panic!("epoch {t} of the live run is missing offline"));
         for k in 0..3 {
             let mut d = (e[k] - o[k]).abs();
             if k == 2 {
                 d = d.min(360.0 - d);
             }
-            assert!(d < CSV_ANGLE_TOLERANCE_DEG, "epoch {t}: live {e:?} vs offline {o:?}");
+            assert!(
+                d < CSV_ANGLE_TOLERANCE_DEG,
+                "epoch {t}: live {e:?} vs offline {o:?}"
+            );
         }
         matched += 1;
     }
-    assert_eq!(matched, offline.len(), "offline has epochs the live run did not write");
+    assert_eq!(
+        matched,
+        offline.len(),
+        "offline has epochs the live run did not write"
+    );
 }
 
 #[test]
 fn an_unplugged_device_comes_back_and_the_others_go_on() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("live_unplug");
-    let emu = emulate(&dir, &["--speed", "2", "--unplug", "imu:2.5:1.5", "--linger", "5"]);
+    let emu = emulate(
+        &dir,
+        &["--speed", "2", "--unplug", "imu:2.5:1.5", "--linger", "5"],
+    );
     let mut args = roles(&dir);
-    args.extend(["--site".into(), "-23.2,-45.86,610".into(), "-o".into(), "run.mcap".into()]);
+    args.extend([
+        "--site".into(),
+        "-23.2,-45.86,610".into(),
+        "-o".into(),
+        "run.mcap".into(),
+    ]);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
     std::thread::sleep(Duration::from_secs(7));
@@ -265,9 +377,18 @@ fn an_unplugged_device_comes_back_and_the_others_go_on() {
     let run = read_run(&dir.join("run.mcap"));
     assert_eq!(run.truncated, None, "SIGTERM must leave a complete file");
     let log = run.logs.join("\n");
-    assert!(log.contains("IMU400 IMU") && log.contains("disconnected"), "the unplug is logged:\n{log}");
-    assert!(log.contains("reopened after"), "the return is logged:\n{log}");
-    assert!(err.contains("disconnected") && err.contains("reopened"), "and shown on stderr:\n{err}");
+    assert!(
+        log.contains("IMU400 IMU") && log.contains("disconnected"),
+        "the unplug is logged:\n{log}"
+    );
+    assert!(
+        log.contains("reopened after"),
+        "the return is logged:\n{log}"
+    );
+    assert!(
+        err.contains("disconnected") && err.contains("reopened"),
+        "and shown on stderr:\n{err}"
+    );
     // The IMU has a gap of about the unplug (1.5 s) and samples after it.
     let gap = run.imu_times.windows(2).map(|w| w[1] - w[0]).max().unwrap() as f64 / 1e9;
     assert!(gap > 1.2, "IMU gap {gap} s");
@@ -277,11 +398,25 @@ fn an_unplugged_device_comes_back_and_the_others_go_on() {
         .find(|w| (w[1] - w[0]) as f64 / 1e9 == gap)
         .map(|w| (w[0], w[1]))
         .unwrap();
-    assert!(run.imu_times.iter().filter(|&&t| t > gap_end).count() > 20, "IMU samples after it comes back");
+    assert!(
+        run.imu_times.iter().filter(|&&t| t > gap_end).count() > 20,
+        "IMU samples after it comes back"
+    );
     // The magnetometer went on reading through the gap, without a hole.
-    let mag_in_gap = run.raw_times[0].iter().filter(|&&t| t > gap_start && t < gap_end).count();
-    assert!(mag_in_gap as f64 > 0.5 * 50.0 * gap, "{mag_in_gap} magnetometer reads during the {gap} s IMU gap");
-    let mag_gap = run.raw_times[0].windows(2).map(|w| w[1] - w[0]).max().unwrap() as f64 / 1e9;
+    let mag_in_gap = run.raw_times[0]
+        .iter()
+        .filter(|&&t| t > gap_start && t < gap_end)
+        .count();
+    assert!(
+        mag_in_gap as f64 > 0.5 * 50.0 * gap,
+        "{mag_in_gap} magnetometer reads during the {gap} s IMU gap"
+    );
+    let mag_gap = run.raw_times[0]
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .max()
+        .unwrap() as f64
+        / 1e9;
     assert!(mag_gap < 0.5, "magnetometer gap {mag_gap} s");
     // Its bytes are still all there.
     assert!(run.raw[0] == read(&dir, "mag.out"));
@@ -295,16 +430,27 @@ fn sigkill_leaves_a_file_readable_up_to_the_last_second() {
     let dir = test_dir("live_sigkill");
     let _emu = emulate(&dir, &["--speed", "2"]);
     let mut args = roles(&dir);
-    args.extend(["--site".into(), "-23.2,-45.86,610".into(), "-o".into(), "run.mcap".into()]);
+    args.extend([
+        "--site".into(),
+        "-23.2,-45.86,610".into(),
+        "-o".into(),
+        "run.mcap".into(),
+    ]);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
     std::thread::sleep(Duration::from_millis(4500));
-    let killed_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as i64;
+    let killed_ns = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64;
     logger.signal("KILL");
     let (st, _, _) = logger.wait(Duration::from_secs(5));
     assert!(!st.success());
     let run = read_run(&dir.join("run.mcap"));
-    assert!(run.truncated.is_some(), "a killed logger cannot have written the summary");
+    assert!(
+        run.truncated.is_some(),
+        "a killed logger cannot have written the summary"
+    );
     let lost_s = (killed_ns - run.last_ns) as f64 / 1e9;
     // The promise: flushed at least once a second. Allow the reader's own chunking slack.
     assert!(lost_s < 1.5, "the file ends {lost_s:.2} s before the kill");
@@ -321,14 +467,44 @@ fn detection_finds_each_device_and_names_a_port_that_carries_nothing() {
     let silent = slave.name().unwrap();
     // Out of order, so the detector cannot go by position.
     let (g, i, m) = (port(&dir, "gps"), port(&dir, "imu"), port(&dir, "mag"));
-    let logger = live(&dir, &[&i, &silent, &g, &m, "--duration", "6", "--site", "-23.2,-45.86,610", "-o", "run.mcap"]);
+    let logger = live(
+        &dir,
+        &[
+            &i,
+            &silent,
+            &g,
+            &m,
+            "--duration",
+            "6",
+            "--site",
+            "-23.2,-45.86,610",
+            "-o",
+            "run.mcap",
+        ],
+    );
     let (st, out, err) = logger.wait(Duration::from_secs(40));
     drop(emu);
     assert!(st.success(), "{st}\n{out}\n{err}");
-    assert!(err.contains(&format!("detect: {m}: HMR2300 magnetometer (answered *99ID=")), "{err}");
-    assert!(err.contains(&format!("detect: {i}: IMU400 IMU (answered R with H and G with a packet")), "{err}");
-    assert!(err.contains(&format!("detect: {g}: Z-12 GPS (heard")), "{err}");
-    assert!(err.contains(&format!("detect: {silent}: no known device")), "{err}");
+    assert!(
+        err.contains(&format!(
+            "detect: {m}: HMR2300 magnetometer (answered *99ID="
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "detect: {i}: IMU400 IMU (answered R with H and G with a packet"
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("detect: {g}: Z-12 GPS (heard")),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!("detect: {silent}: no known device")),
+        "{err}"
+    );
     let run = read_run(&dir.join("run.mcap"));
     let log = run.logs.join("\n");
     assert!(log.contains(&format!("{silent}: no known device")), "{log}");
@@ -344,12 +520,26 @@ fn listen_only_sends_nothing_and_needs_roles() {
     let dir = test_dir("live_listen_only");
     let emu = emulate(&dir, &["--speed", "1", "--only", "gps"]);
     let g = port(&dir, "gps");
-    let logger = live(&dir, &["--gps", &g, "--listen-only", "--duration", "3", "-o", "run.mcap"]);
+    let logger = live(
+        &dir,
+        &[
+            "--gps",
+            &g,
+            "--listen-only",
+            "--duration",
+            "3",
+            "-o",
+            "run.mcap",
+        ],
+    );
     let (st, out, err) = logger.wait(Duration::from_secs(20));
     drop(emu);
     assert!(st.success(), "{st}\n{out}\n{err}");
     let run = read_run(&dir.join("run.mcap"));
-    assert!(run.tx.iter().all(Vec::is_empty), "listen-only wrote to a device");
+    assert!(
+        run.tx.iter().all(Vec::is_empty),
+        "listen-only wrote to a device"
+    );
     assert!(!run.raw[2].is_empty(), "the GPS streams on its own");
 }
 
@@ -358,21 +548,49 @@ fn replay_plays_a_run_back_byte_for_byte() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("live_replay");
     let sim = dir.join("sim.mcap");
-    Adsim::new(["simulate", "--scenario", "street", "--seed", "4", "--duration", "8", "-o", sim.to_str().unwrap()]).ok();
+    Adsim::new([
+        "simulate",
+        "--scenario",
+        "street",
+        "--seed",
+        "4",
+        "--duration",
+        "8",
+        "-o",
+        sim.to_str().unwrap(),
+    ])
+    .ok();
     let original = read_run(&sim);
     let mut cmd = Command::new(adsim_bin());
-    cmd.args(["replay", sim.to_str().unwrap(), "--speed", "4", "--linger", "4", "--link"])
-        .arg(dir.join("ports"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null());
+    cmd.args([
+        "replay",
+        sim.to_str().unwrap(),
+        "--speed",
+        "4",
+        "--linger",
+        "4",
+        "--link",
+    ])
+    .arg(dir.join("ports"))
+    .stdout(Stdio::piped())
+    .stderr(Stdio::null());
     let mut child = cmd.spawn().unwrap();
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     for _ in 0..3 {
         lines.next().unwrap().unwrap();
     }
-    let replayer = Proc { child, name: "adsim replay" };
+    let replayer = Proc {
+        child,
+        name: "adsim replay",
+    };
     let mut args = roles(&dir);
-    args.extend(["--listen-only".into(), "--site".into(), "-23.2,-45.86,610".into(), "-o".into(), "run.mcap".into()]);
+    args.extend([
+        "--listen-only".into(),
+        "--site".into(),
+        "-23.2,-45.86,610".into(),
+        "-o".into(),
+        "run.mcap".into(),
+    ]);
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
     // 8 s at 4x, then the linger.
@@ -384,7 +602,12 @@ fn replay_plays_a_run_back_byte_for_byte() {
     let run = read_run(&dir.join("run.mcap"));
     for (i, d) in ["mag", "imu", "gps"].iter().enumerate() {
         assert!(!original.raw[i].is_empty());
-        assert!(run.raw[i] == original.raw[i], "{d}: {} bytes replayed and logged, {} in the original", run.raw[i].len(), original.raw[i].len());
+        assert!(
+            run.raw[i] == original.raw[i],
+            "{d}: {} bytes replayed and logged, {} in the original",
+            run.raw[i].len(),
+            original.raw[i].len()
+        );
     }
     assert!(run.attitude.len() > 50, "{}", run.attitude.len());
 }

@@ -49,16 +49,23 @@ pub struct Args {
 }
 
 fn parse_scenario(s: &str) -> Result<Scenario, String> {
-    Scenario::from_name(s).ok_or_else(|| format!("unknown scenario `{s}`: expected street or table"))
+    Scenario::from_name(s)
+        .ok_or_else(|| format!("unknown scenario `{s}`: expected street or table"))
 }
 
 /// Runs `adsim emulate`: prints `DEVICE PATH [LINK]` per device on stdout, then plays.
 pub fn run(args: Args) -> anyhow::Result<()> {
     if !(args.linger.is_finite() && args.linger >= 0.0) {
-        anyhow::bail!("--linger must be a non-negative number of seconds, got {}", args.linger);
+        anyhow::bail!(
+            "--linger must be a non-negative number of seconds, got {}",
+            args.linger
+        );
     }
     if !(0.0..=1.0).contains(&args.garbage) {
-        anyhow::bail!("--garbage must be a fraction in [0, 1], got {}", args.garbage);
+        anyhow::bail!(
+            "--garbage must be a fraction in [0, 1], got {}",
+            args.garbage
+        );
     }
     let devices = if args.only.is_empty() {
         [true; 3]

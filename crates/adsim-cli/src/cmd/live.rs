@@ -16,10 +16,14 @@ use std::sync::mpsc::{RecvTimeoutError, channel};
 use std::time::{Duration, Instant};
 
 use adsim_io::calfile::CalFile;
-use adsim_io::pipeline::{AttitudeOutput, Pipeline, PipelineConfig, ReferenceSigma, SensorNoise, AttitudeWeights};
+use adsim_io::pipeline::{
+    AttitudeOutput, AttitudeWeights, Pipeline, PipelineConfig, ReferenceSigma, SensorNoise,
+};
 use adsim_io::record::{Recorded, Recorder};
 use adsim_io::run::{AttitudeKind, Device, LogLevel, RunWriter};
-use adsim_io::serial::{PortEvent, PortOpener, PortOptions, PortWorker, SetupStep, SystemOpener, now_unix_ns};
+use adsim_io::serial::{
+    PortEvent, PortOpener, PortOptions, PortWorker, SetupStep, SystemOpener, now_unix_ns,
+};
 use adsim_io::xbow::{Command as ImuCommand, setup_commands as imu_setup};
 use anyhow::{Context, bail};
 
@@ -89,7 +93,9 @@ fn split_port(spec: &str) -> anyhow::Result<(String, Option<u32>)> {
         && !baud.is_empty()
         && baud.bytes().all(|b| b.is_ascii_digit())
     {
-        let b: u32 = baud.parse().with_context(|| format!("`{spec}`: bad baud rate"))?;
+        let b: u32 = baud
+            .parse()
+            .with_context(|| format!("`{spec}`: bad baud rate"))?;
         if b == 0 {
             bail!("`{spec}`: the baud rate must be positive");
         }
@@ -100,7 +106,10 @@ fn split_port(spec: &str) -> anyhow::Result<(String, Option<u32>)> {
 
 fn default_output() -> PathBuf {
     let (y, mo, d, h, mi, s) = adsim_core::time::civil_from_unix_ns(now_unix_ns());
-    PathBuf::from(format!("adsim-live-{y:04}{mo:02}{d:02}T{h:02}{mi:02}{:02}Z.mcap", s.floor() as u32))
+    PathBuf::from(format!(
+        "adsim-live-{y:04}{mo:02}{d:02}T{h:02}{mi:02}{:02}Z.mcap",
+        s.floor() as u32
+    ))
 }
 
 struct Role {
@@ -127,7 +136,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     // Command line over file.
     let mut explicit: Vec<(Device, String, Option<u32>)> = Vec::new();
-    for (device, spec) in [(Device::Mag, &args.mag), (Device::Imu, &args.imu), (Device::Gps, &args.gps)] {
+    for (device, spec) in [
+        (Device::Mag, &args.mag),
+        (Device::Imu, &args.imu),
+        (Device::Gps, &args.gps),
+    ] {
         let from_file = match device {
             Device::Mag => config.mag.port.clone(),
             Device::Imu => config.imu.port.clone(),
@@ -164,7 +177,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         config.imu.poll_hz = v;
     }
     if let Some(s) = args.site {
-        config.site = Some(crate::live::config::SiteSection { lat_deg: s.lat_deg, lon_deg: s.lon_deg, height_m: s.height_m });
+        config.site = Some(crate::live::config::SiteSection {
+            lat_deg: s.lat_deg,
+            lon_deg: s.lon_deg,
+            height_m: s.height_m,
+        });
     }
     if let Some(o) = &args.output {
         config.output = Some(o.clone());
@@ -182,7 +199,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--silent-after must be a positive number of seconds");
     }
     if args.listen_only && !args.ports.is_empty() {
-        bail!("--listen-only sends nothing, so it cannot probe: give each port's role with --mag/--imu/--gps instead of {:?}", args.ports);
+        bail!(
+            "--listen-only sends nothing, so it cannot probe: give each port's role with --mag/--imu/--gps instead of {:?}",
+            args.ports
+        );
     }
     if explicit.is_empty() && args.ports.is_empty() {
         bail!("no ports: give PORT... to detect, or --mag/--imu/--gps PORT[:BAUD]");
@@ -194,7 +214,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let cal = match &config.cal {
-        Some(p) => Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?),
+        Some(p) => {
+            Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?)
+        }
         None => None,
     };
 
@@ -218,12 +240,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("--detect-listen must be a positive number of seconds");
         }
         eprintln!("detecting the devices on {}", args.ports.join(", "));
-        let timing = DetectTiming { listen: Duration::from_secs_f64(args.detect_listen), ..DetectTiming::default() };
+        let timing = DetectTiming {
+            listen: Duration::from_secs_f64(args.detect_listen),
+            ..DetectTiming::default()
+        };
         for f in detect_all(opener.as_ref(), &args.ports, timing) {
             match f.detection {
                 Some(d) => {
                     if let Some(r) = roles.iter().find(|r| r.device == d.device) {
-                        let msg = format!("{}: also a {} ({}), already on {}: port not used", f.path, long_name(d.device), d.how, r.path);
+                        let msg = format!(
+                            "{}: also a {} ({}), already on {}: port not used",
+                            f.path,
+                            long_name(d.device),
+                            d.how,
+                            r.path
+                        );
                         eprintln!("detect: {msg}");
                         early_log.push((LogLevel::Warning, msg));
                         continue;
@@ -231,7 +262,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     let msg = format!("{}: {} ({})", f.path, long_name(d.device), d.how);
                     eprintln!("detect: {msg}");
                     early_log.push((LogLevel::Info, msg));
-                    roles.push(Role { device: d.device, path: f.path, baud: d.baud, how: d.how });
+                    roles.push(Role {
+                        device: d.device,
+                        path: f.path,
+                        baud: d.baud,
+                        how: d.how,
+                    });
                 }
                 None => {
                     let msg = format!("{}: no known device ({})", f.path, f.notes.join("; "));
@@ -253,13 +289,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             pdop_limit: config.gps.pdop_limit,
             ..adsim_io::align::AlignConfig::default()
         },
-        weights: AttitudeWeights { mag: config.attitude.mag_weight, accel: config.attitude.accel_weight },
+        weights: AttitudeWeights {
+            mag: config.attitude.mag_weight,
+            accel: config.attitude.accel_weight,
+        },
         noise: SensorNoise {
             mag_nt: config.attitude.mag_noise_nt,
             accel_mps2: config.attitude.accel_noise_mps2,
             accel_dynamic_mps2: config.attitude.accel_dynamic_mps2,
         },
-        reference_sigma: ReferenceSigma { mag_nt: config.attitude.reference_sigma_nt, ..ReferenceSigma::default() },
+        reference_sigma: ReferenceSigma {
+            mag_nt: config.attitude.reference_sigma_nt,
+            ..ReferenceSigma::default()
+        },
         calibration: cal.clone(),
         mag_body_from_sensor: body_from_sensor(config.mag.alignment_deg),
         accel_body_from_sensor: body_from_sensor(config.imu.alignment_deg),
@@ -268,25 +310,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     // The run file.
     let output = config.output.clone().unwrap_or_else(default_output);
-    let writer = RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
+    let writer =
+        RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
     let mut rec = Recorder::new(writer, config.imu_config(), config.gps.pdop_limit);
     let t0 = now_unix_ns();
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim live".to_string());
     meta.insert("version".to_string(), env!("CARGO_PKG_VERSION").to_string());
     for r in &roles {
-        meta.insert(format!("{}_port", device_name(r.device)), format!("{} at {} baud ({})", r.path, r.baud, r.how));
+        meta.insert(
+            format!("{}_port", device_name(r.device)),
+            format!("{} at {} baud ({})", r.path, r.baud, r.how),
+        );
     }
     meta.insert("listen_only".to_string(), args.listen_only.to_string());
     rec.put_metadata("run", &meta).context("writing metadata")?;
     let config_json = serde_json::to_value(&config).context("configuration as JSON")?;
-    rec.writer().attach_json("config.json", t0, &config_json).context("attaching config.json")?;
+    rec.writer()
+        .attach_json("config.json", t0, &config_json)
+        .context("attaching config.json")?;
     if let Some(c) = &cal {
         let v = serde_json::to_value(c).context("calibration as JSON")?;
-        rec.writer().attach_json("cal.json", t0, &v).context("attaching cal.json")?;
+        rec.writer()
+            .attach_json("cal.json", t0, &v)
+            .context("attaching cal.json")?;
     }
     for (level, msg) in &early_log {
-        rec.writer().write_log(t0, *level, "adsim.live.detect", msg)?;
+        rec.writer()
+            .write_log(t0, *level, "adsim.live.detect", msg)?;
     }
     eprintln!("recording to {}", output.display());
 
@@ -296,30 +347,58 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let mut workers = Vec::new();
     let mut port_device = Vec::new();
     for (i, r) in roles.iter().enumerate() {
-        let mut options = PortOptions { baud: r.baud, ..PortOptions::default() };
+        let mut options = PortOptions {
+            baud: r.baud,
+            ..PortOptions::default()
+        };
         if !args.listen_only {
             match r.device {
                 Device::Mag => {
                     if r.baud != mag_config.baud {
                         // Found at another baud: switch the unit, then the port.
-                        for c in mag_config.baud_commands().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?.as_slice() {
-                            options.setup.push(SetupStep::Send(c.encode().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?.as_bytes().to_vec()));
+                        for c in mag_config
+                            .baud_commands()
+                            .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?
+                            .as_slice()
+                        {
+                            options.setup.push(SetupStep::Send(
+                                c.encode()
+                                    .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?
+                                    .as_bytes()
+                                    .to_vec(),
+                            ));
                         }
                         options.setup.push(SetupStep::SetBaud(mag_config.baud));
                     }
-                    for c in mag_config.setup_commands().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?.as_slice() {
-                        options.setup.push(SetupStep::Send(c.encode().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?.as_bytes().to_vec()));
+                    for c in mag_config
+                        .setup_commands()
+                        .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?
+                        .as_slice()
+                    {
+                        options.setup.push(SetupStep::Send(
+                            c.encode()
+                                .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?
+                                .as_bytes()
+                                .to_vec(),
+                        ));
                     }
                 }
                 Device::Imu => {
                     for c in imu_setup(config.imu_config().mode, true) {
                         options.setup.push(SetupStep::Send(vec![c.byte()]));
                     }
-                    options.poll = Some((vec![ImuCommand::GetPacket.byte()], Duration::from_secs_f64(1.0 / config.imu.poll_hz)));
+                    options.poll = Some((
+                        vec![ImuCommand::GetPacket.byte()],
+                        Duration::from_secs_f64(1.0 / config.imu.poll_hz),
+                    ));
                 }
                 Device::Gps => {
-                    let lines = adsim_io::z12::command::default_setup(config.gps.receiver_port).map_err(|e| anyhow::anyhow!("[gps]: {e}"))?;
-                    options.setup = lines.into_iter().map(|l| SetupStep::Send(l.into_bytes())).collect();
+                    let lines = adsim_io::z12::command::default_setup(config.gps.receiver_port)
+                        .map_err(|e| anyhow::anyhow!("[gps]: {e}"))?;
+                    options.setup = lines
+                        .into_iter()
+                        .map(|l| SetupStep::Send(l.into_bytes()))
+                        .collect();
                 }
             }
         }
@@ -360,13 +439,35 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 if matches!(e, PortEvent::Closed { .. }) {
                     closed += 1;
                 }
-                handle_event(e, &port_device, &roles, &mut rec, &mut pipeline, &mut states, &mut status, &mut latencies_us, args.latency_report, &mut attitudes)?;
+                handle_event(
+                    e,
+                    &port_device,
+                    &roles,
+                    &mut rec,
+                    &mut pipeline,
+                    &mut states,
+                    &mut status,
+                    &mut latencies_us,
+                    args.latency_report,
+                    &mut attitudes,
+                )?;
                 // Drain what is queued before the housekeeping.
                 while let Ok(e) = events.try_recv() {
                     if matches!(e, PortEvent::Closed { .. }) {
                         closed += 1;
                     }
-                    handle_event(e, &port_device, &roles, &mut rec, &mut pipeline, &mut states, &mut status, &mut latencies_us, args.latency_report, &mut attitudes)?;
+                    handle_event(
+                        e,
+                        &port_device,
+                        &roles,
+                        &mut rec,
+                        &mut pipeline,
+                        &mut states,
+                        &mut status,
+                        &mut latencies_us,
+                        args.latency_report,
+                        &mut attitudes,
+                    )?;
                 }
             }
             Err(RecvTimeoutError::Timeout) => {}
@@ -387,7 +488,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 let since = s.last_data.unwrap_or(started);
                 if now.duration_since(since) >= silent_after {
                     s.silent_since = Some(since);
-                    let msg = format!("{} on {}: silent for {:.1} s", long_name(r.device), r.path, now.duration_since(since).as_secs_f64());
+                    let msg = format!(
+                        "{} on {}: silent for {:.1} s",
+                        long_name(r.device),
+                        r.path,
+                        now.duration_since(since).as_secs_f64()
+                    );
                     event_log(&mut rec, &mut status, LogLevel::Warning, &msg)?;
                 }
             }
@@ -401,12 +507,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     eprintln!("stopping ({stop_reason})");
     drop(workers);
     while let Ok(e) = events.try_recv() {
-        handle_event(e, &port_device, &roles, &mut rec, &mut pipeline, &mut states, &mut status, &mut latencies_us, args.latency_report, &mut attitudes)?;
+        handle_event(
+            e,
+            &port_device,
+            &roles,
+            &mut rec,
+            &mut pipeline,
+            &mut states,
+            &mut status,
+            &mut latencies_us,
+            args.latency_report,
+            &mut attitudes,
+        )?;
     }
     let t_end = now_unix_ns();
-    rec.writer().write_log(t_end, LogLevel::Info, "adsim.live", &format!("run ended: {stop_reason}"))?;
+    rec.writer().write_log(
+        t_end,
+        LogLevel::Info,
+        "adsim.live",
+        &format!("run ended: {stop_reason}"),
+    )?;
     let stats = rec.stats().clone();
-    rec.finish().with_context(|| format!("finishing {}", output.display()))?;
+    rec.finish()
+        .with_context(|| format!("finishing {}", output.display()))?;
 
     let wall = started.elapsed().as_secs_f64();
     println!("run        {}", output.display());
@@ -423,15 +546,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.path
         );
     }
-    println!("attitude   {} uncalibrated, {} calibrated", attitudes[0], attitudes[1]);
+    println!(
+        "attitude   {} uncalibrated, {} calibrated",
+        attitudes[0], attitudes[1]
+    );
     if args.latency_report {
         let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
         let mut v = latencies_us;
         v.sort_by(f32::total_cmp);
-        println!("latency    {} epochs: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs (last byte read → attitude written)",
-            v.len(), percentile(&v, 0.5), percentile(&v, 0.99), v.last().copied().unwrap_or(0.0));
+        println!(
+            "latency    {} epochs: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs (last byte read → attitude written)",
+            v.len(),
+            percentile(&v, 0.5),
+            percentile(&v, 0.99),
+            v.last().copied().unwrap_or(0.0)
+        );
         if let Some(c) = cpu {
-            println!("cpu        {c:.2} s in {wall:.1} s = {:.2} % of one core", 100.0 * c / wall.max(1e-9));
+            println!(
+                "cpu        {c:.2} s in {wall:.1} s = {:.2} % of one core",
+                100.0 * c / wall.max(1e-9)
+            );
         }
         if let Some(kib) = peak_rss_kib() {
             println!("memory     peak RSS {kib} KiB");
@@ -448,10 +582,17 @@ fn long_name(d: Device) -> &'static str {
     }
 }
 
-fn event_log(rec: &mut Recorder, status: &mut Status, level: LogLevel, msg: &str) -> anyhow::Result<()> {
+fn event_log(
+    rec: &mut Recorder,
+    status: &mut Status,
+    level: LogLevel,
+    msg: &str,
+) -> anyhow::Result<()> {
     status.clear();
     eprintln!("{msg}");
-    rec.writer().write_log(now_unix_ns(), level, "adsim.live", msg).context("writing /log")?;
+    rec.writer()
+        .write_log(now_unix_ns(), level, "adsim.live", msg)
+        .context("writing /log")?;
     Ok(())
 }
 
@@ -468,22 +609,37 @@ fn handle_event(
     keep_latency: bool,
     attitudes: &mut [u64; 2],
 ) -> anyhow::Result<()> {
-    let Some(&device) = port_device.get(e.port()) else { return Ok(()) };
+    let Some(&device) = port_device.get(e.port()) else {
+        return Ok(());
+    };
     let path = roles.get(e.port()).map(|r| r.path.as_str()).unwrap_or("?");
     let state = &mut states[device_index(device)];
     match e {
         PortEvent::Data { t_ns, bytes, .. } => {
             state.last_data = Some(Instant::now());
             if let Some(since) = state.silent_since.take() {
-                let msg = format!("{} on {path}: data again after {:.1} s", long_name(device), since.elapsed().as_secs_f64());
+                let msg = format!(
+                    "{} on {path}: data again after {:.1} s",
+                    long_name(device),
+                    since.elapsed().as_secs_f64()
+                );
                 event_log(rec, status, LogLevel::Info, &msg)?;
             }
-            let decoded: Vec<Recorded> = rec.rx(device, t_ns, &bytes).context("writing the run file")?.to_vec();
+            let decoded: Vec<Recorded> = rec
+                .rx(device, t_ns, &bytes)
+                .context("writing the run file")?
+                .to_vec();
             let mut outputs: Vec<AttitudeOutput> = Vec::new();
             for d in decoded {
                 match d {
-                    Recorded::Mag { t_ns, msg } => outputs.extend(pipeline.push_mag(t_ns, msg.field_nt)),
-                    Recorded::Imu { t_ns, msg } => outputs.extend(pipeline.push_imu(t_ns, msg.specific_force_mps2, msg.rate_rps)),
+                    Recorded::Mag { t_ns, msg } => {
+                        outputs.extend(pipeline.push_mag(t_ns, msg.field_nt))
+                    }
+                    Recorded::Imu { t_ns, msg } => outputs.extend(pipeline.push_imu(
+                        t_ns,
+                        msg.specific_force_mps2,
+                        msg.rate_rps,
+                    )),
                     Recorded::Fix { t_ns, fix } => {
                         status.fix(&fix);
                         pipeline.push_fix(t_ns, &fix);
@@ -495,11 +651,19 @@ fn handle_event(
             }
             for o in &outputs {
                 if let Ok(est) = &o.uncalibrated {
-                    rec.writer().write_attitude(AttitudeKind::Uncalibrated, o.epoch.t_ns, &est.to_message(&o.epoch.flags))?;
+                    rec.writer().write_attitude(
+                        AttitudeKind::Uncalibrated,
+                        o.epoch.t_ns,
+                        &est.to_message(&o.epoch.flags),
+                    )?;
                     attitudes[0] += 1;
                 }
                 if let Some(Ok(est)) = &o.calibrated {
-                    rec.writer().write_attitude(AttitudeKind::Calibrated, o.epoch.t_ns, &est.to_message(&o.epoch.flags))?;
+                    rec.writer().write_attitude(
+                        AttitudeKind::Calibrated,
+                        o.epoch.t_ns,
+                        &est.to_message(&o.epoch.flags),
+                    )?;
                     attitudes[1] += 1;
                 }
                 status.attitude(o);
@@ -509,21 +673,31 @@ fn handle_event(
                 latencies_us.extend(std::iter::repeat_n(us as f32, outputs.len()));
             }
         }
-        PortEvent::Sent { t_ns, bytes, .. } => rec.tx(device, t_ns, &bytes).context("writing the run file")?,
+        PortEvent::Sent { t_ns, bytes, .. } => rec
+            .tx(device, t_ns, &bytes)
+            .context("writing the run file")?,
         PortEvent::Opened { reopen, .. } => {
             state.connected = true;
             state.last_data = Some(Instant::now());
             if reopen {
-                let gap = state.disconnected_at.take().map(|t| t.elapsed().as_secs_f64()).unwrap_or(0.0);
+                let gap = state
+                    .disconnected_at
+                    .take()
+                    .map(|t| t.elapsed().as_secs_f64())
+                    .unwrap_or(0.0);
                 let msg = format!("{} on {path}: reopened after {gap:.1} s", long_name(device));
                 event_log(rec, status, LogLevel::Info, &msg)?;
             } else {
                 let msg = format!("{} on {path}: opened", long_name(device));
-                rec.writer().write_log(now_unix_ns(), LogLevel::Info, "adsim.live", &msg)?;
+                rec.writer()
+                    .write_log(now_unix_ns(), LogLevel::Info, "adsim.live", &msg)?;
             }
         }
         PortEvent::OpenFailed { error, .. } => {
-            let msg = format!("{} on {path}: cannot open: {error} (retrying)", long_name(device));
+            let msg = format!(
+                "{} on {path}: cannot open: {error} (retrying)",
+                long_name(device)
+            );
             event_log(rec, status, LogLevel::Error, &msg)?;
         }
         PortEvent::Disconnected { error, .. } => {
@@ -531,12 +705,16 @@ fn handle_event(
             state.silent_since = None;
             state.disconnected_at = Some(Instant::now());
             status.disconnected(device);
-            let msg = format!("{} on {path}: disconnected: {error} (reopening)", long_name(device));
+            let msg = format!(
+                "{} on {path}: disconnected: {error} (reopening)",
+                long_name(device)
+            );
             event_log(rec, status, LogLevel::Error, &msg)?;
         }
         PortEvent::SetupDone { .. } => {
             let msg = format!("{} on {path}: set-up sent", long_name(device));
-            rec.writer().write_log(now_unix_ns(), LogLevel::Info, "adsim.live", &msg)?;
+            rec.writer()
+                .write_log(now_unix_ns(), LogLevel::Info, "adsim.live", &msg)?;
         }
         PortEvent::Closed { .. } => {}
     }

@@ -30,9 +30,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
     if !(args.linger.is_finite() && args.linger >= 0.0) {
-        anyhow::bail!("--linger must be a non-negative number of seconds, got {}", args.linger);
+        anyhow::bail!(
+            "--linger must be a non-negative number of seconds, got {}",
+            args.linger
+        );
     }
-    let n = emulator::replay(&args.run, args.speed, args.link.as_deref(), args.linger, stop)?;
+    let n = emulator::replay(
+        &args.run,
+        args.speed,
+        args.link.as_deref(),
+        args.linger,
+        stop,
+    )?;
     eprintln!("replayed {n} bytes");
     Ok(())
 }

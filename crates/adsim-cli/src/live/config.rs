@@ -151,7 +151,12 @@ pub struct GpsSection {
 
 impl Default for GpsSection {
     fn default() -> Self {
-        GpsSection { port: None, baud: adsim_io::sim::GPS_BAUD, receiver_port: 'A', pdop_limit: adsim_io::align::DEFAULT_PDOP_LIMIT }
+        GpsSection {
+            port: None,
+            baud: adsim_io::sim::GPS_BAUD,
+            receiver_port: 'A',
+            pdop_limit: adsim_io::align::DEFAULT_PDOP_LIMIT,
+        }
     }
 }
 
@@ -203,34 +208,55 @@ pub struct SiteSection {
 impl LiveConfig {
     /// Reads and checks a file.
     pub fn load(path: &Path) -> anyhow::Result<LiveConfig> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let c: LiveConfig = toml::from_str(&text).with_context(|| format!("{}: not a valid adsim live configuration", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let c: LiveConfig = toml::from_str(&text)
+            .with_context(|| format!("{}: not a valid adsim live configuration", path.display()))?;
         c.check().with_context(|| format!("{}", path.display()))?;
         Ok(c)
     }
 
     /// Checks values the types do not.
     pub fn check(&self) -> anyhow::Result<()> {
-        self.mag_config()?.validate().map_err(|e| anyhow::anyhow!("[mag]: {e}"))?;
-        self.imu_config().validate().map_err(|e| anyhow::anyhow!("[imu]: {e}"))?;
+        self.mag_config()?
+            .validate()
+            .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?;
+        self.imu_config()
+            .validate()
+            .map_err(|e| anyhow::anyhow!("[imu]: {e}"))?;
         if !(self.imu.poll_hz.is_finite() && self.imu.poll_hz > 0.0 && self.imu.poll_hz <= 200.0) {
-            bail!("[imu] poll_hz must be in (0, 200], got {}", self.imu.poll_hz);
+            bail!(
+                "[imu] poll_hz must be in (0, 200], got {}",
+                self.imu.poll_hz
+            );
         }
         if !matches!(self.gps.receiver_port, 'A'..='D') {
-            bail!("[gps] receiver_port must be A, B, C or D, got {}", self.gps.receiver_port);
+            bail!(
+                "[gps] receiver_port must be A, B, C or D, got {}",
+                self.gps.receiver_port
+            );
         }
-        for (name, b) in [("mag", self.mag.baud), ("imu", self.imu.baud), ("gps", self.gps.baud)] {
+        for (name, b) in [
+            ("mag", self.mag.baud),
+            ("imu", self.imu.baud),
+            ("gps", self.gps.baud),
+        ] {
             if b == 0 {
                 bail!("[{name}] baud must be positive");
             }
         }
-        for (name, a) in [("mag", self.mag.alignment_deg), ("imu", self.imu.alignment_deg)] {
+        for (name, a) in [
+            ("mag", self.mag.alignment_deg),
+            ("imu", self.imu.alignment_deg),
+        ] {
             if a.iter().any(|x| !x.is_finite()) {
                 bail!("[{name}] alignment_deg must be finite, got {a:?}");
             }
         }
         if let Some(s) = &self.site
-            && (!(-90.0..=90.0).contains(&s.lat_deg) || !s.lon_deg.is_finite() || !s.height_m.is_finite())
+            && (!(-90.0..=90.0).contains(&s.lat_deg)
+                || !s.lon_deg.is_finite()
+                || !s.height_m.is_finite())
         {
             bail!("[site] out of range: {s:?}");
         }
@@ -265,7 +291,11 @@ impl LiveConfig {
 
     /// The site, if any.
     pub fn site(&self) -> Option<Geodetic> {
-        self.site.map(|s| Geodetic { lat_deg: s.lat_deg, lon_deg: s.lon_deg, height_m: s.height_m })
+        self.site.map(|s| Geodetic {
+            lat_deg: s.lat_deg,
+            lon_deg: s.lon_deg,
+            height_m: s.height_m,
+        })
     }
 }
 
@@ -285,7 +315,10 @@ mod tests {
         let c: LiveConfig = toml::from_str("").unwrap();
         assert_eq!(c, LiveConfig::default());
         let m = c.mag_config().unwrap();
-        assert_eq!((m.baud, m.rate_hz, m.format), (19_200, 50, OutputFormat::Ascii));
+        assert_eq!(
+            (m.baud, m.rate_hz, m.format),
+            (19_200, 50, OutputFormat::Ascii)
+        );
         assert_eq!(c.imu.baud, 38_400);
         assert_eq!(c.imu.poll_hz, 20.0);
         c.check().unwrap();

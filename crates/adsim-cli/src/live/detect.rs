@@ -40,7 +40,10 @@ pub struct DetectTiming {
 
 impl Default for DetectTiming {
     fn default() -> Self {
-        DetectTiming { listen: Duration::from_millis(1300), answer: Duration::from_millis(400) }
+        DetectTiming {
+            listen: Duration::from_millis(1300),
+            answer: Duration::from_millis(400),
+        }
     }
 }
 
@@ -85,11 +88,17 @@ impl Votes {
 }
 
 fn open(opener: &dyn PortOpener, path: &str, baud: u32) -> Result<Box<dyn SerialPort>, String> {
-    opener.open(path, baud, Duration::from_millis(50)).map_err(|e| format!("cannot open {path} at {baud} baud: {e}"))
+    opener
+        .open(path, baud, Duration::from_millis(50))
+        .map_err(|e| format!("cannot open {path} at {baud} baud: {e}"))
 }
 
 /// Listens on `path` at each of [`LISTEN_BAUDS`]. `Err` when the port cannot be opened at all.
-pub fn listen_for_streams(opener: &dyn PortOpener, path: &str, timing: DetectTiming) -> Result<Option<Detection>, String> {
+pub fn listen_for_streams(
+    opener: &dyn PortOpener,
+    path: &str,
+    timing: DetectTiming,
+) -> Result<Option<Detection>, String> {
     let mut last_err = None;
     let mut opened = false;
     for baud in LISTEN_BAUDS {
@@ -103,10 +112,14 @@ pub fn listen_for_streams(opener: &dyn PortOpener, path: &str, timing: DetectTim
         opened = true;
         let mut votes = Votes::default();
         let mut found = None;
-        let r = listen(port.as_mut(), Instant::now() + timing.listen, &mut |chunk| {
-            found = votes.feed(chunk);
-            found.is_some()
-        });
+        let r = listen(
+            port.as_mut(),
+            Instant::now() + timing.listen,
+            &mut |chunk| {
+                found = votes.feed(chunk);
+                found.is_some()
+            },
+        );
         if let Err(e) = r {
             return Err(format!("{path}: {e}"));
         }
@@ -116,7 +129,11 @@ pub fn listen_for_streams(opener: &dyn PortOpener, path: &str, timing: DetectTim
                 Device::Imu => format!("{} IMU400 packets", votes.n[1]),
                 Device::Gps => format!("{} Z-12 sentences", votes.n[2]),
             };
-            return Ok(Some(Detection { device, baud, how: format!("heard {what} at {baud} baud") }));
+            return Ok(Some(Detection {
+                device,
+                baud,
+                how: format!("heard {what} at {baud} baud"),
+            }));
         }
     }
     match (opened, last_err) {
@@ -126,11 +143,19 @@ pub fn listen_for_streams(opener: &dyn PortOpener, path: &str, timing: DetectTim
 }
 
 /// Sends `probe` at `baud` and collects the answer for `wait`; stops early when `done` says so.
-fn ask(opener: &dyn PortOpener, path: &str, baud: u32, probe: &[u8], wait: Duration, done: &mut dyn FnMut(&[u8]) -> bool) -> Result<Vec<u8>, String> {
+fn ask(
+    opener: &dyn PortOpener,
+    path: &str,
+    baud: u32,
+    probe: &[u8],
+    wait: Duration,
+    done: &mut dyn FnMut(&[u8]) -> bool,
+) -> Result<Vec<u8>, String> {
     let mut port = open(opener, path, baud)?;
     // Drop what is pending (an old stream, our own earlier probes' answers).
     let _ = port.clear(serialport::ClearBuffer::Input);
-    port.write_all(probe).map_err(|e| format!("{path}: writing a probe: {e}"))?;
+    port.write_all(probe)
+        .map_err(|e| format!("{path}: writing a probe: {e}"))?;
     let _ = port.flush();
     let mut got = Vec::new();
     listen(port.as_mut(), Instant::now() + wait, &mut |chunk| {
@@ -142,21 +167,41 @@ fn ask(opener: &dyn PortOpener, path: &str, baud: u32, probe: &[u8], wait: Durat
 }
 
 /// The HMR2300 probe: `*99ID=` at 19 200 then 9600 baud, answered `ID= nn`.
-pub fn probe_hmr2300(opener: &dyn PortOpener, path: &str, timing: DetectTiming) -> Result<Option<Detection>, String> {
+pub fn probe_hmr2300(
+    opener: &dyn PortOpener,
+    path: &str,
+    timing: DetectTiming,
+) -> Result<Option<Detection>, String> {
     for baud in [19_200, 9_600] {
-        let got = ask(opener, path, baud, b"*99ID=\r", timing.answer, &mut |g| contains(g, b"ID=") && g.ends_with(b"\r"))?;
+        let got = ask(opener, path, baud, b"*99ID=\r", timing.answer, &mut |g| {
+            contains(g, b"ID=") && g.ends_with(b"\r")
+        })?;
         if let Some(i) = find(&got, b"ID=") {
-            let id: String = got[i + 3..].iter().take_while(|&&b| b != b'\r').map(|&b| b as char).collect();
-            return Ok(Some(Detection { device: Device::Mag, baud, how: format!("answered *99ID= with ID={id} at {baud} baud") }));
+            let id: String = got[i + 3..]
+                .iter()
+                .take_while(|&&b| b != b'\r')
+                .map(|&b| b as char)
+                .collect();
+            return Ok(Some(Detection {
+                device: Device::Mag,
+                baud,
+                how: format!("answered *99ID= with ID={id} at {baud} baud"),
+            }));
         }
     }
     Ok(None)
 }
 
 /// The IMU400 probe: `R` at 38 400 baud, answered `H`; then `G` should give one valid packet.
-pub fn probe_imu400(opener: &dyn PortOpener, path: &str, timing: DetectTiming) -> Result<Option<Detection>, String> {
+pub fn probe_imu400(
+    opener: &dyn PortOpener,
+    path: &str,
+    timing: DetectTiming,
+) -> Result<Option<Detection>, String> {
     let baud = 38_400;
-    let got = ask(opener, path, baud, b"R", timing.answer, &mut |g| g.contains(&b'H'))?;
+    let got = ask(opener, path, baud, b"R", timing.answer, &mut |g| {
+        g.contains(&b'H')
+    })?;
     if !got.contains(&b'H') {
         return Ok(None);
     }
@@ -166,22 +211,47 @@ pub fn probe_imu400(opener: &dyn PortOpener, path: &str, timing: DetectTiming) -
         packets = decoder.feed(g).filter(Result::is_ok).count();
         packets > 0
     })?;
-    let how = if packets > 0 { "answered R with H and G with a packet" } else { "answered R with H (no packet to G)" };
-    Ok(Some(Detection { device: Device::Imu, baud, how: format!("{how} at {baud} baud") }))
+    let how = if packets > 0 {
+        "answered R with H and G with a packet"
+    } else {
+        "answered R with H (no packet to G)"
+    };
+    Ok(Some(Detection {
+        device: Device::Imu,
+        baud,
+        how: format!("{how} at {baud} baud"),
+    }))
 }
 
 /// The Z-12 probe: `$PASHQ,RID` at 9600 then 19 200 baud, answered `$PASHR,RID`.
-pub fn probe_z12(opener: &dyn PortOpener, path: &str, timing: DetectTiming) -> Result<Option<Detection>, String> {
+pub fn probe_z12(
+    opener: &dyn PortOpener,
+    path: &str,
+    timing: DetectTiming,
+) -> Result<Option<Detection>, String> {
     for baud in [9_600, 19_200] {
         let mut decoder = Z12Decoder::new();
         let mut rid = false;
-        let _ = ask(opener, path, baud, b"$PASHQ,RID\r\n", timing.answer * 3, &mut |g| {
-            decoder = Z12Decoder::new();
-            rid = decoder.feed(g).any(|s| matches!(s, Ok(Sentence::PashrRid(_))));
-            rid
-        })?;
+        let _ = ask(
+            opener,
+            path,
+            baud,
+            b"$PASHQ,RID\r\n",
+            timing.answer * 3,
+            &mut |g| {
+                decoder = Z12Decoder::new();
+                rid = decoder
+                    .feed(g)
+                    .any(|s| matches!(s, Ok(Sentence::PashrRid(_))));
+                rid
+            },
+        )?;
         if rid {
-            return Ok(Some(Detection { device: Device::Gps, baud, how: format!("answered $PASHQ,RID at {baud} baud") }));
+            return Ok(Some(Detection {
+                device: Device::Gps,
+                baud,
+                how: format!("answered $PASHQ,RID at {baud} baud"),
+            }));
         }
     }
     Ok(None)
@@ -208,18 +278,34 @@ pub struct PortFinding {
 
 /// Detects the devices on `paths`: all ports listened to in parallel, then each probe in turn
 /// on the ports still unknown (in parallel across ports).
-pub fn detect_all(opener: &dyn PortOpener, paths: &[String], timing: DetectTiming) -> Vec<PortFinding> {
-    let mut findings: Vec<PortFinding> = paths.iter().map(|p| PortFinding { path: p.clone(), detection: None, notes: Vec::new() }).collect();
+pub fn detect_all(
+    opener: &dyn PortOpener,
+    paths: &[String],
+    timing: DetectTiming,
+) -> Vec<PortFinding> {
+    let mut findings: Vec<PortFinding> = paths
+        .iter()
+        .map(|p| PortFinding {
+            path: p.clone(),
+            detection: None,
+            notes: Vec::new(),
+        })
+        .collect();
     let mut usable = vec![true; paths.len()];
     type Step = fn(&dyn PortOpener, &str, DetectTiming) -> Result<Option<Detection>, String>;
     let steps: [(Step, &str); 4] = [
-        (listen_for_streams, "no known stream at 9600, 19200 or 38400 baud"),
+        (
+            listen_for_streams,
+            "no known stream at 9600, 19200 or 38400 baud",
+        ),
         (probe_hmr2300, "no answer to *99ID="),
         (probe_imu400, "no answer to R"),
         (probe_z12, "no answer to $PASHQ,RID"),
     ];
     for (step, miss) in steps {
-        let todo: Vec<usize> = (0..paths.len()).filter(|&i| usable[i] && findings[i].detection.is_none()).collect();
+        let todo: Vec<usize> = (0..paths.len())
+            .filter(|&i| usable[i] && findings[i].detection.is_none())
+            .collect();
         if todo.is_empty() {
             break;
         }
@@ -233,7 +319,13 @@ pub fn detect_all(opener: &dyn PortOpener, paths: &[String], timing: DetectTimin
                 .collect();
             handles
                 .into_iter()
-                .map(|(i, h)| (i, h.join().unwrap_or_else(|_| Err("detection thread failed".into()))))
+                .map(|(i, h)| {
+                    (
+                        i,
+                        h.join()
+                            .unwrap_or_else(|_| Err("detection thread failed".into())),
+                    )
+                })
                 .collect()
         });
         for (i, r) in results {

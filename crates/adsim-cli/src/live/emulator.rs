@@ -52,13 +52,21 @@ pub struct Unplug {
 pub fn parse_unplug(s: &str) -> Result<Unplug, String> {
     let parts: Vec<&str> = s.split(':').collect();
     let [d, at, dur] = parts.as_slice() else {
-        return Err(format!("expected DEVICE:AT_S:FOR_S (e.g. imu:3:1.5), got `{s}`"));
+        return Err(format!(
+            "expected DEVICE:AT_S:FOR_S (e.g. imu:3:1.5), got `{s}`"
+        ));
     };
     let device = parse_device(d)?;
     let num = |v: &str| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0);
     match (num(at), num(dur)) {
-        (Some(at_s), Some(for_s)) => Ok(Unplug { device, at_s, for_s }),
-        _ => Err(format!("`{s}`: AT_S and FOR_S must be non-negative numbers of seconds")),
+        (Some(at_s), Some(for_s)) => Ok(Unplug {
+            device,
+            at_s,
+            for_s,
+        }),
+        _ => Err(format!(
+            "`{s}`: AT_S and FOR_S must be non-negative numbers of seconds"
+        )),
     }
 }
 
@@ -161,7 +169,8 @@ fn open_link(device: Device, baud: u32, options: &EmulatorOptions) -> anyhow::Re
         let link = dir.join(name);
         let tmp = dir.join(format!(".{name}.tmp"));
         let _ = std::fs::remove_file(&tmp);
-        std::os::unix::fs::symlink(&path, &tmp).with_context(|| format!("creating {}", tmp.display()))?;
+        std::os::unix::fs::symlink(&path, &tmp)
+            .with_context(|| format!("creating {}", tmp.display()))?;
         std::fs::rename(&tmp, &link).with_context(|| format!("creating {}", link.display()))?;
     }
     let append = |ext: &str| -> anyhow::Result<Option<File>> {
@@ -180,7 +189,16 @@ fn open_link(device: Device, baud: u32, options: &EmulatorOptions) -> anyhow::Re
     };
     let out = append("out")?;
     let inp = append("in")?;
-    Ok(Link { device, master, _slave: slave, path, baud, line_free: Instant::now(), out, inp })
+    Ok(Link {
+        device,
+        master,
+        _slave: slave,
+        path,
+        baud,
+        line_free: Instant::now(),
+        out,
+        inp,
+    })
 }
 
 fn announce(link: &Link, options: &EmulatorOptions) {
@@ -213,8 +231,12 @@ impl Link {
 
     /// Reads what the host sent, waiting at most until `until`.
     fn receive(&mut self, until: Instant, buf: &mut [u8]) -> std::io::Result<usize> {
-        let wait = until.saturating_duration_since(Instant::now()).max(Duration::from_micros(200));
-        self.master.set_timeout(wait.min(Duration::from_millis(100))).map_err(std::io::Error::from)?;
+        let wait = until
+            .saturating_duration_since(Instant::now())
+            .max(Duration::from_micros(200));
+        self.master
+            .set_timeout(wait.min(Duration::from_millis(100)))
+            .map_err(std::io::Error::from)?;
         match self.master.read(buf) {
             Ok(n) => {
                 if let (Some(f), Some(b)) = (self.inp.as_mut(), buf.get(..n)) {
@@ -249,11 +271,16 @@ pub fn run(options: &EmulatorOptions, stop: Arc<AtomicBool>) -> anyhow::Result<(
         Scenario::Street => Trajectory::street(options.seed),
         Scenario::Table => Trajectory::table(options.seed),
     };
-    let duration_s = options.duration_s.unwrap_or_else(|| trajectory.natural_duration_s());
+    let duration_s = options
+        .duration_s
+        .unwrap_or_else(|| trajectory.natural_duration_s());
     if !(duration_s.is_finite() && duration_s > 0.0) {
         bail!("--duration must be a positive number of seconds, got {duration_s}");
     }
-    for dir in [&options.link_dir, &options.record_dir].into_iter().flatten() {
+    for dir in [&options.link_dir, &options.record_dir]
+        .into_iter()
+        .flatten()
+    {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let start_unix_ns = now_unix_ns();
@@ -270,7 +297,10 @@ pub fn run(options: &EmulatorOptions, stop: Arc<AtomicBool>) -> anyhow::Result<(
         scenario: options.scenario,
     });
     let mut links = Vec::new();
-    for (i, device) in [Device::Mag, Device::Imu, Device::Gps].into_iter().enumerate() {
+    for (i, device) in [Device::Mag, Device::Imu, Device::Gps]
+        .into_iter()
+        .enumerate()
+    {
         if options.devices.get(i).copied().unwrap_or(false) {
             let baud = match device {
                 Device::Mag => MAG_BAUD,
@@ -323,9 +353,19 @@ pub fn run(options: &EmulatorOptions, stop: Arc<AtomicBool>) -> anyhow::Result<(
     }
 }
 
-fn device_loop(world: &World, options: &EmulatorOptions, mut link: Link, mut model: Box<dyn DeviceModel>) -> anyhow::Result<()> {
+fn device_loop(
+    world: &World,
+    options: &EmulatorOptions,
+    mut link: Link,
+    mut model: Box<dyn DeviceModel>,
+) -> anyhow::Result<()> {
     model.power_up();
-    let mut unplugs: Vec<Unplug> = options.unplug.iter().copied().filter(|u| u.device == link.device).collect();
+    let mut unplugs: Vec<Unplug> = options
+        .unplug
+        .iter()
+        .copied()
+        .filter(|u| u.device == link.device)
+        .collect();
     unplugs.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     let mut unplugs = unplugs.into_iter().peekable();
     let mut buf = [0u8; 512];
@@ -351,12 +391,15 @@ fn device_loop(world: &World, options: &EmulatorOptions, mut link: Link, mut mod
             None => Instant::now() + Duration::from_millis(50),
         };
         if Instant::now() < next_wall {
-            let n = link.receive(next_wall, &mut buf).with_context(|| format!("reading {}", link.path))?;
+            let n = link
+                .receive(next_wall, &mut buf)
+                .with_context(|| format!("reading {}", link.path))?;
             if n > 0 {
                 out.clear();
                 model.receive(world, buf.get(..n).unwrap_or_default(), &mut out);
                 if !out.is_empty() {
-                    link.send(world, &out).with_context(|| format!("writing {}", link.path))?;
+                    link.send(world, &out)
+                        .with_context(|| format!("writing {}", link.path))?;
                 }
             }
             continue;
@@ -371,7 +414,8 @@ fn device_loop(world: &World, options: &EmulatorOptions, mut link: Link, mut mod
             out.extend((0..n).map(|_| garbage_rng.random::<u8>()));
         }
         if !out.is_empty() {
-            link.send(world, &out).with_context(|| format!("writing {}", link.path))?;
+            link.send(world, &out)
+                .with_context(|| format!("writing {}", link.path))?;
         }
     }
     let linger_end = Instant::now() + Duration::from_secs_f64(options.linger_s.max(0.0));
@@ -412,23 +456,37 @@ impl Hmr2300Model {
 
     fn sample(&mut self, world: &World, t_s: f64) -> Vec<u8> {
         let s = world.trajectory.state(t_s);
-        let key = ((s.lat_deg * 1e4).round() as i64, (s.lon_deg * 1e4).round() as i64);
+        let key = (
+            (s.lat_deg * 1e4).round() as i64,
+            (s.lon_deg * 1e4).round() as i64,
+        );
         let model = match self.field_cache {
             Some((k, f)) if k == key => f,
             _ => {
-                let f = igrf(&Geodetic { lat_deg: s.lat_deg, lon_deg: s.lon_deg, height_m: s.height_m }, world.decimal_year)
-                    .map(|f| f.in_ned_nt)
-                    .unwrap_or_else(|_| Vector3::zeros());
+                let f = igrf(
+                    &Geodetic {
+                        lat_deg: s.lat_deg,
+                        lon_deg: s.lon_deg,
+                        height_m: s.height_m,
+                    },
+                    world.decimal_year,
+                )
+                .map(|f| f.in_ned_nt)
+                .unwrap_or_else(|_| Vector3::zeros());
                 self.field_cache = Some((key, f));
                 f
             }
         };
-        let [n, e] = local_offset_m(world.trajectory.origin(), [s.lat_deg, s.lon_deg, s.height_m]);
+        let [n, e] = local_offset_m(
+            world.trajectory.origin(),
+            [s.lat_deg, s.lon_deg, s.height_m],
+        );
         let field_ned = model + world.truth.anomaly_ned_nt(n, e);
         let field_body = s.ned_from_body.inverse() * field_ned;
         let measured = world.truth.magnetometer.params().distort(&field_body);
         let sigma = world.truth.mag_noise_nt;
-        let noisy = [0, 1, 2].map(|i| measured[i] + sigma * self.rng.sample::<f64, _>(StandardNormal));
+        let noisy =
+            [0, 1, 2].map(|i| measured[i] + sigma * self.rng.sample::<f64, _>(StandardNormal));
         let sample = MagSample::from_field_nt(noisy);
         match self.format {
             OutputFormat::Ascii => encode_ascii(&sample).to_vec(),
@@ -456,8 +514,10 @@ impl Hmr2300Model {
             return; // another unit's address
         }
         let protected = |c: &str| {
-            matches!(c, "A" | "B" | "ZN" | "ZF" | "VN" | "VF" | "TN" | "TF" | "D" | "SP")
-                || c.starts_with("R=")
+            matches!(
+                c,
+                "A" | "B" | "ZN" | "ZF" | "VN" | "VF" | "TN" | "TF" | "D" | "SP"
+            ) || c.starts_with("R=")
                 || (c.starts_with("ID=") && c.len() > 3)
                 || c.starts_with("!BR=")
         };
@@ -577,12 +637,23 @@ impl Imu400Model {
         let mut rng = StdRng::seed_from_u64(seed ^ 0x696d_75);
         let temperature0_c = rng.random_range(28.0..33.0);
         let counter = rng.random();
-        Imu400Model { mode: ImuMode::Voltage, continuous: false, next_packet_s: 0.0, counter, rng, temperature0_c }
+        Imu400Model {
+            mode: ImuMode::Voltage,
+            continuous: false,
+            next_packet_s: 0.0,
+            counter,
+            rng,
+            temperature0_c,
+        }
     }
 
     fn packet(&mut self, world: &World, t_s: f64) -> [u8; 18] {
         let s = world.trajectory.state(t_s);
-        let f_meas = world.truth.accelerometer.params().distort(&s.specific_force_in_body_mps2);
+        let f_meas = world
+            .truth
+            .accelerometer
+            .params()
+            .distort(&s.specific_force_in_body_mps2);
         let rate = s.rate_in_body_rps + Vector3::from(world.truth.gyro_bias_rps);
         self.counter = self.counter.wrapping_sub(1);
         let (sa, sg) = (world.truth.accel_noise_mps2, world.truth.gyro_noise_rps);
@@ -595,7 +666,10 @@ impl Imu400Model {
         };
         // Voltage mode (the power-up state) sends ADC words; this emulation sends the scaled
         // words in both modes: `adsim live` switches to scaled mode first.
-        let config = ImuConfig { mode: self.mode, ..ImuConfig::default() };
+        let config = ImuConfig {
+            mode: self.mode,
+            ..ImuConfig::default()
+        };
         encode_packet(&config.to_packet(&sample))
     }
 }
@@ -713,7 +787,11 @@ impl DeviceModel for Z12Model {
         let s = world.trajectory.state(t_s);
         let (pdop, hdop, vdop, sats) = self.dops.at(t_s);
         let mut z = || self.rng.sample::<f64, _>(StandardNormal);
-        let (dn, de, dh) = (GPS_UERE_M * hdop * z(), GPS_UERE_M * hdop * z(), GPS_UERE_M * vdop * z());
+        let (dn, de, dh) = (
+            GPS_UERE_M * hdop * z(),
+            GPS_UERE_M * hdop * z(),
+            GPS_UERE_M * vdop * z(),
+        );
         let lat = s.lat_deg + (dn / 6_371_000.0).to_degrees();
         let lon = s.lon_deg + (de / (6_371_000.0 * s.lat_deg.to_radians().cos())).to_degrees();
         let t_ns = world.start_unix_ns + (t_s * 1e9).round() as i64;
@@ -733,7 +811,13 @@ impl DeviceModel for Z12Model {
 
 /// Plays a recorded run's raw bytes back through ptys, with the original timing divided by
 /// `speed`; what the host sends is read and dropped (so its writes never block).
-pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, stop: Arc<AtomicBool>) -> anyhow::Result<u64> {
+pub fn replay(
+    path: &Path,
+    speed: f64,
+    link_dir: Option<&Path>,
+    linger_s: f64,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<u64> {
     use adsim_io::run::{RunMessage, RunReader};
     if !(speed.is_finite() && speed > 0.0) {
         bail!("--speed must be a positive number, got {speed}");
@@ -743,13 +827,21 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, s
     let mut first_ns = None;
     let reader = RunReader::open(path).with_context(|| format!("reading {}", path.display()))?;
     for m in reader {
-        if let Ok(RunMessage::Raw { device, log_time_ns, .. }) = m {
+        if let Ok(RunMessage::Raw {
+            device,
+            log_time_ns,
+            ..
+        }) = m
+        {
             present[device_index(device)] = true;
             first_ns.get_or_insert(log_time_ns);
         }
     }
     let Some(first_ns) = first_ns else {
-        bail!("{}: no raw device bytes (/mag/raw, /imu/raw, /gps/raw) to replay", path.display());
+        bail!(
+            "{}: no raw device bytes (/mag/raw, /imu/raw, /gps/raw) to replay",
+            path.display()
+        );
     };
     let options = EmulatorOptions {
         scenario: Scenario::Street,
@@ -767,7 +859,10 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, s
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
     let mut links: [Option<Link>; 3] = [None, None, None];
-    for (i, device) in [Device::Mag, Device::Imu, Device::Gps].into_iter().enumerate() {
+    for (i, device) in [Device::Mag, Device::Imu, Device::Gps]
+        .into_iter()
+        .enumerate()
+    {
         if present[i] {
             let link = open_link(device, 0, &options)?;
             announce(&link, &options);
@@ -783,13 +878,23 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, s
         if stop.load(Ordering::Relaxed) {
             break;
         }
-        let Ok(RunMessage::Raw { device, log_time_ns, bytes }) = m else { continue };
-        let due = start + Duration::from_secs_f64(((log_time_ns - first_ns) as f64 / 1e9 / speed).max(0.0));
+        let Ok(RunMessage::Raw {
+            device,
+            log_time_ns,
+            bytes,
+        }) = m
+        else {
+            continue;
+        };
+        let due = start
+            + Duration::from_secs_f64(((log_time_ns - first_ns) as f64 / 1e9 / speed).max(0.0));
         // Drain what the host sends while waiting.
         while Instant::now() < due {
             let mut idle = true;
             for l in links.iter_mut().flatten() {
-                l.master.set_timeout(Duration::from_millis(1)).map_err(std::io::Error::from)?;
+                l.master
+                    .set_timeout(Duration::from_millis(1))
+                    .map_err(std::io::Error::from)?;
                 if let Ok(n) = l.master.read(&mut buf)
                     && n > 0
                 {
@@ -797,11 +902,16 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, s
                 }
             }
             if idle {
-                std::thread::sleep(due.saturating_duration_since(Instant::now()).min(Duration::from_millis(5)));
+                std::thread::sleep(
+                    due.saturating_duration_since(Instant::now())
+                        .min(Duration::from_millis(5)),
+                );
             }
         }
         if let Some(l) = links.get_mut(device_index(device)).and_then(Option::as_mut) {
-            l.master.write_all(&bytes).with_context(|| format!("writing {}", l.path))?;
+            l.master
+                .write_all(&bytes)
+                .with_context(|| format!("writing {}", l.path))?;
             written += bytes.len() as u64;
         }
     }
@@ -809,7 +919,9 @@ pub fn replay(path: &Path, speed: f64, link_dir: Option<&Path>, linger_s: f64, s
     let linger_end = Instant::now() + Duration::from_secs_f64(linger_s.max(0.0));
     while Instant::now() < linger_end && !stop.load(Ordering::Relaxed) {
         for l in links.iter_mut().flatten() {
-            l.master.set_timeout(Duration::from_millis(20)).map_err(std::io::Error::from)?;
+            l.master
+                .set_timeout(Duration::from_millis(20))
+                .map_err(std::io::Error::from)?;
             let _ = l.master.read(&mut buf);
         }
     }

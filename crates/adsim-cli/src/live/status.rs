@@ -66,7 +66,11 @@ impl Status {
 
     /// Redraws when due.
     pub fn tick(&mut self, stats: &RecordStats, _pipeline: &Pipeline) {
-        let period = if self.tty { Duration::from_millis(200) } else { Duration::from_secs(1) };
+        let period = if self.tty {
+            Duration::from_millis(200)
+        } else {
+            Duration::from_secs(1)
+        };
         let dt = self.last_draw.elapsed();
         if dt < period {
             return;
@@ -100,7 +104,12 @@ impl Status {
             Some((cal, e, sd)) => format!(
                 "{} roll {:6.2}±{:.2} pitch {:6.2}±{:.2} heading {:6.2}±{:.2}°",
                 if cal { "cal" } else { "raw" },
-                e[0], sd[0], e[1], sd[1], e[2], sd[2]
+                e[0],
+                sd[0],
+                e[1],
+                sd[1],
+                e[2],
+                sd[2]
             ),
             None => "attitude —".to_string(),
         };
@@ -109,7 +118,12 @@ impl Status {
             if self.down[i] {
                 s.push_str(&format!(" | {} DOWN", device_name(*d)));
             } else {
-                s.push_str(&format!(" | {} {:.1} Hz err {}", device_name(*d), self.rates_hz[i], self.last_errors[i]));
+                s.push_str(&format!(
+                    " | {} {:.1} Hz err {}",
+                    device_name(*d),
+                    self.rates_hz[i],
+                    self.last_errors[i]
+                ));
             }
             if *d == Device::Gps {
                 match self.fix {
@@ -162,5 +176,7 @@ pub fn cpu_seconds() -> Option<f64> {
 /// Peak resident memory (KiB), from /proc/self/status `VmHWM` (Linux).
 pub fn peak_rss_kib() -> Option<u64> {
     let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    text.lines().find_map(|l| l.strip_prefix("VmHWM:")).and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    text.lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
 }

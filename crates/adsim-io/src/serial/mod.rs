@@ -201,7 +201,11 @@ pub struct SpawnError {
 
 impl fmt::Display for SpawnError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(f, "starting the reader thread of {}: {}", self.path, self.source)
+        write!(
+            f,
+            "starting the reader thread of {}: {}",
+            self.path, self.source
+        )
     }
 }
 
@@ -247,8 +251,15 @@ impl PortWorker {
         let thread = std::thread::Builder::new()
             .name(format!("port {path}"))
             .spawn(move || run.run())
-            .map_err(|source| SpawnError { path: path.to_string(), source })?;
-        Ok(PortWorker { path: path.to_string(), commands: tx, thread: Some(thread) })
+            .map_err(|source| SpawnError {
+                path: path.to_string(),
+                source,
+            })?;
+        Ok(PortWorker {
+            path: path.to_string(),
+            commands: tx,
+            thread: Some(thread),
+        })
     }
 
     /// The path.
@@ -353,14 +364,25 @@ impl Runner {
     }
 
     fn try_open(&mut self) {
-        match self.opener.open(&self.path, self.options.baud, self.options.read_timeout) {
+        match self
+            .opener
+            .open(&self.path, self.options.baud, self.options.read_timeout)
+        {
             Ok(s) => {
                 self.serial = Some(s);
                 self.failure_reported = false;
-                self.emit(PortEvent::Opened { port: self.port, t_ns: now_unix_ns(), reopen: self.opened_before });
+                self.emit(PortEvent::Opened {
+                    port: self.port,
+                    t_ns: now_unix_ns(),
+                    reopen: self.opened_before,
+                });
                 self.opened_before = true;
                 self.setup_index = 0;
-                self.next_setup = if self.options.setup.is_empty() { None } else { Some(Instant::now()) };
+                self.next_setup = if self.options.setup.is_empty() {
+                    None
+                } else {
+                    Some(Instant::now())
+                };
                 self.next_poll = match (&self.options.poll, self.next_setup) {
                     (Some(_), None) => Some(Instant::now()),
                     _ => None,
@@ -369,7 +391,11 @@ impl Runner {
             Err(e) => {
                 if !self.failure_reported {
                     self.failure_reported = true;
-                    self.emit(PortEvent::OpenFailed { port: self.port, t_ns: now_unix_ns(), error: e.to_string() });
+                    self.emit(PortEvent::OpenFailed {
+                        port: self.port,
+                        t_ns: now_unix_ns(),
+                        error: e.to_string(),
+                    });
                 }
             }
         }
@@ -417,12 +443,18 @@ impl Runner {
     }
 
     fn write(&mut self, bytes: &[u8]) {
-        let Some(s) = self.serial.as_mut() else { return };
+        let Some(s) = self.serial.as_mut() else {
+            return;
+        };
         let result = s.write_all(bytes).and_then(|()| s.flush());
         let t_ns = now_unix_ns();
         match result {
             Ok(()) => {
-                self.emit(PortEvent::Sent { port: self.port, t_ns, bytes: bytes.to_vec() });
+                self.emit(PortEvent::Sent {
+                    port: self.port,
+                    t_ns,
+                    bytes: bytes.to_vec(),
+                });
             }
             Err(e) => self.fail(format!("write: {e}")),
         }
@@ -432,7 +464,11 @@ impl Runner {
         self.serial = None;
         self.next_setup = None;
         self.next_poll = None;
-        self.emit(PortEvent::Disconnected { port: self.port, t_ns: now_unix_ns(), error });
+        self.emit(PortEvent::Disconnected {
+            port: self.port,
+            t_ns: now_unix_ns(),
+            error,
+        });
     }
 
     /// Sends the set-up items and polls that are due; sets the read timeout to the next one.
@@ -452,7 +488,10 @@ impl Runner {
             if self.setup_index >= self.options.setup.len() {
                 self.next_setup = None;
                 if self.serial.is_some() {
-                    self.emit(PortEvent::SetupDone { port: self.port, t_ns: now_unix_ns() });
+                    self.emit(PortEvent::SetupDone {
+                        port: self.port,
+                        t_ns: now_unix_ns(),
+                    });
                     if self.options.poll.is_some() {
                         self.next_poll = Some(now + self.options.setup_gap);
                     }
@@ -486,7 +525,9 @@ impl Runner {
 
     /// One read. False when the port failed (and was closed).
     fn read_once(&mut self) -> bool {
-        let Some(s) = self.serial.as_mut() else { return false };
+        let Some(s) = self.serial.as_mut() else {
+            return false;
+        };
         match s.read(&mut self.buf) {
             Ok(0) => {
                 self.fail("end of file".to_string());
@@ -495,10 +536,19 @@ impl Runner {
             Ok(n) => {
                 let t_ns = now_unix_ns();
                 let bytes = self.buf.get(..n).map(<[u8]>::to_vec).unwrap_or_default();
-                self.emit(PortEvent::Data { port: self.port, t_ns, bytes });
+                self.emit(PortEvent::Data {
+                    port: self.port,
+                    t_ns,
+                    bytes,
+                });
                 true
             }
-            Err(e) if e.kind() == io::ErrorKind::TimedOut || e.kind() == io::ErrorKind::Interrupted => true,
+            Err(e)
+                if e.kind() == io::ErrorKind::TimedOut
+                    || e.kind() == io::ErrorKind::Interrupted =>
+            {
+                true
+            }
             Err(e) if e.kind() == io::ErrorKind::WouldBlock => true,
             Err(e) => {
                 self.fail(format!("read: {e}"));
@@ -510,7 +560,11 @@ impl Runner {
 
 /// Reads from an open port until `deadline`, calling `sink` with each chunk; a timeout is no
 /// data. Used by detection, which listens before any worker runs.
-pub fn listen(port: &mut dyn SerialPort, deadline: Instant, sink: &mut dyn FnMut(&[u8]) -> bool) -> io::Result<()> {
+pub fn listen(
+    port: &mut dyn SerialPort,
+    deadline: Instant,
+    sink: &mut dyn FnMut(&[u8]) -> bool,
+) -> io::Result<()> {
     let mut buf = [0u8; 1024];
     loop {
         let now = Instant::now();
@@ -527,7 +581,13 @@ pub fn listen(port: &mut dyn SerialPort, deadline: Instant, sink: &mut dyn FnMut
                     return Ok(());
                 }
             }
-            Err(e) if matches!(e.kind(), io::ErrorKind::TimedOut | io::ErrorKind::Interrupted | io::ErrorKind::WouldBlock) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
+                        | io::ErrorKind::WouldBlock
+                ) => {}
             Err(e) => return Err(e),
         }
     }
@@ -543,7 +603,11 @@ mod tests {
     // TTYPort::pair is not thread-safe.
     static PTY: Mutex<()> = Mutex::new(());
 
-    fn collect(rx: &Receiver<PortEvent>, until: impl Fn(&[PortEvent]) -> bool, wait: Duration) -> Vec<PortEvent> {
+    fn collect(
+        rx: &Receiver<PortEvent>,
+        until: impl Fn(&[PortEvent]) -> bool,
+        wait: Duration,
+    ) -> Vec<PortEvent> {
         let end = Instant::now() + wait;
         let mut got = Vec::new();
         while Instant::now() < end && !until(&got) {
@@ -572,7 +636,11 @@ mod tests {
         let path = slave.name().unwrap();
         let (tx, rx) = channel();
         let options = PortOptions {
-            setup: vec![SetupStep::Send(b"ab".to_vec()), SetupStep::SetBaud(19_200), SetupStep::Send(b"c".to_vec())],
+            setup: vec![
+                SetupStep::Send(b"ab".to_vec()),
+                SetupStep::SetBaud(19_200),
+                SetupStep::Send(b"c".to_vec()),
+            ],
             setup_gap: Duration::from_millis(5),
             poll: Some((b"G".to_vec(), Duration::from_millis(10))),
             ..PortOptions::default()
@@ -585,7 +653,14 @@ mod tests {
         }
         let got = collect(&rx, |g| data(g).len() >= sent.len(), Duration::from_secs(5));
         assert_eq!(data(&got), sent);
-        assert!(matches!(got.first(), Some(PortEvent::Opened { port: 3, reopen: false, .. })));
+        assert!(matches!(
+            got.first(),
+            Some(PortEvent::Opened {
+                port: 3,
+                reopen: false,
+                ..
+            })
+        ));
         // The device side sees the set-up, then polls.
         master.set_timeout(Duration::from_millis(200)).unwrap();
         let mut seen = Vec::new();
@@ -606,7 +681,12 @@ mod tests {
     }
 
     impl PortOpener for Flaky {
-        fn open(&self, path: &str, baud: u32, timeout: Duration) -> io::Result<Box<dyn SerialPort>> {
+        fn open(
+            &self,
+            path: &str,
+            baud: u32,
+            timeout: Duration,
+        ) -> io::Result<Box<dyn SerialPort>> {
             let mut f = self.fail.lock().unwrap();
             if *f > 0 {
                 *f -= 1;
@@ -622,11 +702,26 @@ mod tests {
         let (mut master, slave) = TTYPort::pair().unwrap();
         let path = slave.name().unwrap();
         let (tx, rx) = channel();
-        let opener = Arc::new(Flaky { inner: SystemOpener, fail: Mutex::new(3) });
-        let options = PortOptions { reopen_interval: Duration::from_millis(10), ..PortOptions::default() };
+        let opener = Arc::new(Flaky {
+            inner: SystemOpener,
+            fail: Mutex::new(3),
+        });
+        let options = PortOptions {
+            reopen_interval: Duration::from_millis(10),
+            ..PortOptions::default()
+        };
         let worker = PortWorker::spawn(0, &path, opener, options, tx).unwrap();
-        let got = collect(&rx, |g| g.iter().any(|e| matches!(e, PortEvent::Opened { .. })), Duration::from_secs(3));
-        assert_eq!(got.iter().filter(|e| matches!(e, PortEvent::OpenFailed { .. })).count(), 1);
+        let got = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::Opened { .. })),
+            Duration::from_secs(3),
+        );
+        assert_eq!(
+            got.iter()
+                .filter(|e| matches!(e, PortEvent::OpenFailed { .. }))
+                .count(),
+            1
+        );
         master.write_all(b"hello").unwrap();
         let got = collect(&rx, |g| data(g).len() >= 5, Duration::from_secs(3));
         assert_eq!(data(&got), b"hello");
@@ -639,7 +734,10 @@ mod tests {
         let (master, slave) = TTYPort::pair().unwrap();
         let path = slave.name().unwrap();
         let (tx, rx) = channel();
-        let options = PortOptions { reopen_interval: Duration::from_millis(10), ..PortOptions::default() };
+        let options = PortOptions {
+            reopen_interval: Duration::from_millis(10),
+            ..PortOptions::default()
+        };
         let worker = PortWorker::spawn(1, &path, Arc::new(SystemOpener), options, tx).unwrap();
         let _ = collect(&rx, |g| !g.is_empty(), Duration::from_secs(3));
         drop(master);
@@ -649,9 +747,20 @@ mod tests {
             |g| g.iter().any(|e| matches!(e, PortEvent::OpenFailed { .. })),
             Duration::from_secs(3),
         );
-        assert!(got.iter().any(|e| matches!(e, PortEvent::Disconnected { port: 1, .. })), "{got:?}");
+        assert!(
+            got.iter()
+                .any(|e| matches!(e, PortEvent::Disconnected { port: 1, .. })),
+            "{got:?}"
+        );
         worker.close();
-        let rest = collect(&rx, |g| g.iter().any(|e| matches!(e, PortEvent::Closed { .. })), Duration::from_secs(3));
-        assert!(rest.iter().any(|e| matches!(e, PortEvent::Closed { port: 1 })));
+        let rest = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::Closed { .. })),
+            Duration::from_secs(3),
+        );
+        assert!(
+            rest.iter()
+                .any(|e| matches!(e, PortEvent::Closed { port: 1 }))
+        );
     }
 }
