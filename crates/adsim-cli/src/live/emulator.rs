@@ -449,7 +449,7 @@ impl Hmr2300Model {
             write_enabled: false,
             line: Vec::new(),
             next_sample_s: 0.0,
-            rng: StdRng::seed_from_u64(seed ^ 0x6d61_67),
+            rng: StdRng::seed_from_u64(seed ^ 0x006d_6167),
             field_cache: None,
         }
     }
@@ -634,7 +634,7 @@ struct Imu400Model {
 
 impl Imu400Model {
     fn new(seed: u64) -> Self {
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x696d_75);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0069_6d75);
         let temperature0_c = rng.random_range(28.0..33.0);
         let counter = rng.random();
         Imu400Model {
