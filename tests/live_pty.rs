@@ -611,3 +611,50 @@ fn replay_plays_a_run_back_byte_for_byte() {
     }
     assert!(run.attitude.len() > 50, "{}", run.attitude.len());
 }
+
+#[test]
+fn the_config_file_gives_ports_and_options_and_sighup_ends_the_run_cleanly() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("live_config");
+    // A combination the HMR2300 datasheet forbids is refused, naming the section.
+    let bad = dir.join("bad.toml");
+    std::fs::write(&bad, "[mag]\nbaud = 9600\nrate_hz = 50\n").unwrap();
+    let err = Adsim::new([
+        "live",
+        "--config",
+        bad.to_str().unwrap(),
+        "--mag",
+        "/dev/null",
+    ])
+    .fails(1);
+    assert!(err.contains("[mag]") && err.contains("bad.toml"), "{err}");
+    let typo = dir.join("typo.toml");
+    std::fs::write(&typo, "[gps]\nbaudrate = 9600\n").unwrap();
+    let err = Adsim::new(["live", "--config", typo.to_str().unwrap()]).fails(1);
+    assert!(err.contains("typo.toml"), "{err}");
+
+    let emu = emulate(&dir, &["--speed", "1", "--only", "gps"]);
+    let good = dir.join("table.toml");
+    std::fs::write(
+        &good,
+        format!("output = \"from-config.mcap\"\n[gps]\nport = \"{}\"\npdop_limit = 4\n[site]\nlat_deg = -23.2\nlon_deg = -45.86\nheight_m = 610\n", port(&dir, "gps")),
+    )
+    .unwrap();
+    let logger = live(&dir, &["--config", good.to_str().unwrap(), "--listen-only"]);
+    std::thread::sleep(Duration::from_secs(3));
+    logger.signal("HUP");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let run = read_run(&dir.join("from-config.mcap"));
+    assert_eq!(run.truncated, None, "SIGHUP must leave a complete file");
+    assert!(!run.raw[2].is_empty());
+    let att = RunReader::attachments(&dir.join("from-config.mcap")).unwrap();
+    let config = att
+        .iter()
+        .find(|a| a.name == "config.json")
+        .expect("config.json attached")
+        .json()
+        .unwrap();
+    assert_eq!(config["gps"]["pdop_limit"], 4.0);
+}
