@@ -11,7 +11,13 @@ mod field;
 
 // `adsim live` on emulated devices over pseudo-terminals: bytes, attitude, faults, signals, detection.
 mod live_pty;
+// `adsim info` / `adsim export` on run files.
+mod run_info;
+
 // `adsim decode` on HMR2300 and IMU400 captures.
 mod decode;
+
+// `adsim decode --device z12`: the AC12 capture to fixes (CSV, JSON lines, summary).
+mod decode_z12;
 // adsim calibrate: CSV to cal.json.
 mod calibrate;

@@ -23,6 +23,10 @@ pub enum Command {
     Emulate(cmd::emulate::Args),
     /// Play a run's raw device bytes back through pseudo-terminals.
     Replay(cmd::replay::Args),
+    /// What a run holds: channels, rates, duration, gaps, decode errors, truncation.
+    Info(cmd::info::Args),
+    /// One channel of a run as CSV or JSON lines.
+    Export(cmd::export::Args),
     /// IGRF-14 geomagnetic field at a position and time.
     Field(cmd::field::Args),
     /// WGS-84 normal gravity at a latitude and height.

@@ -32,5 +32,9 @@ pub mod decode;
 pub mod serial;
 pub mod hmr2300;
 mod ring;
+#[cfg(feature = "mcap")]
+pub mod run;
 pub mod testing;
 pub mod xbow;
+#[cfg(feature = "std")]
+pub mod z12;

@@ -8,8 +8,12 @@ pub mod replay;
 
 pub mod calibrate;
 pub mod decode;
+pub mod export;
 pub mod field;
 pub mod gravity;
+pub mod info;
+// The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
+pub mod decode_z12;
 
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
@@ -17,6 +21,8 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Live(args) => live::run(args),
         Command::Emulate(args) => emulate::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Info(args) => info::run(args),
+        Command::Export(args) => export::run(args),
         Command::Field(args) => field::run(args),
         Command::Gravity(args) => gravity::run(args),
         Command::Decode(args) => decode::run(args),
