@@ -28,12 +28,12 @@
 #[cfg(feature = "std")]
 pub mod calfile;
 pub mod decode;
-#[cfg(feature = "serial")]
-pub mod serial;
 pub mod hmr2300;
 mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
+#[cfg(feature = "serial")]
+pub mod serial;
 pub mod testing;
 pub mod xbow;
 #[cfg(feature = "std")]
