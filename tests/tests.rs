@@ -6,6 +6,8 @@ mod util;
 // The command line itself: usage errors, version.
 mod cli;
 
+// The offline pipeline end to end: simulate, calibrate, attitude against the truth.
+mod pipeline;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 

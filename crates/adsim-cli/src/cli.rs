@@ -23,6 +23,14 @@ pub enum Command {
     Emulate(cmd::emulate::Args),
     /// Play a run's raw device bytes back through pseudo-terminals.
     Replay(cmd::replay::Args),
+    /// Simulate a run (street or air-bearing table), recorded as the live logger records.
+    Simulate(cmd::simulate::Args),
+    /// QUEST attitude per epoch of a run, uncalibrated and calibrated, with σ.
+    Attitude(cmd::attitude::Args),
+    /// Import raw captures (bare, or host-timestamped) into a run file.
+    Import(cmd::import::Args),
+    /// The main job on the sample street run: calibrate, then attitude.
+    Demo(cmd::demo::Args),
     /// What a run holds: channels, rates, duration, gaps, decode errors, truncation.
     Info(cmd::info::Args),
     /// One channel of a run as CSV or JSON lines.

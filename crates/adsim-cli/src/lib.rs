@@ -12,6 +12,7 @@ pub mod cli;
 pub mod cmd;
 pub mod live;
 pub mod output;
+pub mod runargs;
 
 use std::process::ExitCode;
 

@@ -1,0 +1,694 @@
+//! Offline processing of a recorded run: load its decoded streams in file order, select the
+//! calibration data (magnetometer against IGRF along the path, accelerometer against gravity on
+//! static intervals), replay it through the [`Pipeline`], and score the result against the
+//! run's truth where it has one.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use adsim_core::attitude::attitude_error_rad;
+pub use adsim_core::calib::accel::StaticDetector;
+use adsim_core::calib::accel::detect_static;
+use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
+
+use crate::align::{AlignConfig, AlignStats, Aligner};
+use crate::pipeline::{AttitudeEstimate, AttitudeOutput, Pipeline, PipelineConfig, PipelineError};
+use crate::run::{RunError, RunMessage, RunReader};
+use crate::sim::Truth;
+use crate::z12::GpsFix;
+
+/// One decoded sample of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Sample {
+    /// `/mag`: receive time, field (nT, sensor frame).
+    Mag(i64, [f64; 3]),
+    /// `/imu`: receive time, specific force (m/s²), rate (rad/s).
+    Imu(i64, [f64; 3], [f64; 3]),
+    /// `/gps/fix`: receive time, fix.
+    Fix(i64, GpsFix),
+}
+
+/// The decoded streams of a run, in file order, plus its truth.
+#[derive(Clone, Debug, Default)]
+pub struct RunSamples {
+    /// Samples in file (= arrival) order.
+    pub samples: Vec<Sample>,
+    /// True attitude at each IMU sample, keyed by the IMU sample's receive time (simulated runs).
+    pub truth_attitude: BTreeMap<i64, UnitQuaternion<f64>>,
+    /// The `truth_calibration.json` attachment (simulated runs).
+    pub truth: Option<Truth>,
+    /// Run metadata (`run` record).
+    pub metadata: BTreeMap<String, String>,
+    /// How the file ended, if it was cut.
+    pub truncated: Option<String>,
+    /// Messages that did not decode (skipped).
+    pub bad_messages: u64,
+    /// Counts of magnetometer, IMU and GPS samples.
+    pub counts: [usize; 3],
+}
+
+impl RunSamples {
+    /// True when the run's times were reconstructed from nominal rates (imported bare captures).
+    pub fn reconstructed_time(&self) -> bool {
+        self.metadata
+            .get("reconstructed_time")
+            .is_some_and(|v| v == "true")
+    }
+}
+
+/// Reads a run's decoded channels, truth, metadata and attachments.
+pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
+    let mut out = RunSamples::default();
+    let mut reader = RunReader::open(path)?;
+    for item in reader.by_ref() {
+        match item {
+            Ok(RunMessage::Mag { log_time_ns, msg }) => {
+                out.counts[0] += 1;
+                out.samples.push(Sample::Mag(log_time_ns, msg.field_nt));
+            }
+            Ok(RunMessage::Imu { log_time_ns, msg }) => {
+                out.counts[1] += 1;
+                out.samples.push(Sample::Imu(
+                    log_time_ns,
+                    msg.specific_force_mps2,
+                    msg.rate_rps,
+                ));
+            }
+            Ok(RunMessage::Fix {
+                log_time_ns, fix, ..
+            }) => {
+                out.counts[2] += 1;
+                out.samples.push(Sample::Fix(log_time_ns, fix));
+            }
+            Ok(RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            }) if topic_suffix == "attitude" => {
+                let q = value
+                    .get("quaternion_wxyz")
+                    .and_then(|v| serde_json::from_value::<[f64; 4]>(v.clone()).ok());
+                if let Some(q) = q.and_then(quat_from_wxyz) {
+                    out.truth_attitude.insert(log_time_ns, q);
+                }
+            }
+            Ok(_) => {}
+            Err(_) => out.bad_messages += 1,
+        }
+    }
+    out.truncated = reader.truncated();
+    // Metadata and attachments: a cut file may have lost them; that is not an error here.
+    if let Ok(meta) = RunReader::metadata(path) {
+        for m in meta.into_iter().filter(|m| m.name == "run") {
+            out.metadata.extend(m.entries);
+        }
+    }
+    if let Ok(atts) = RunReader::attachments(path) {
+        out.truth = atts
+            .iter()
+            .find(|a| a.name == "truth_calibration.json")
+            .and_then(|a| a.json().ok())
+            .and_then(|v| serde_json::from_value(v).ok());
+    }
+    Ok(out)
+}
+
+/// Calibration data of one sensor: samples (sensor frame), per-sample reference magnitude.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CalibrationData {
+    /// Samples (nT or m/s²).
+    pub samples: Vec<[f64; 3]>,
+    /// Reference magnitude at each sample.
+    pub reference: Vec<f64>,
+    /// Samples whose reference came from the configured site (no usable fix yet).
+    pub from_site: usize,
+    /// Samples whose reference came from an older fix while the latest was unusable.
+    pub without_current_fix: usize,
+    /// Samples left out (no reference yet).
+    pub skipped: usize,
+    /// Static intervals used (accelerometer only).
+    pub intervals: usize,
+}
+
+/// The magnetometer's calibration data: every `/mag` sample with |IGRF| at the latest usable
+/// fix (the same reference logic as the aligner; per-sample magnitude along the path).
+pub fn magnetometer_data(run: &RunSamples, align: &AlignConfig) -> CalibrationData {
+    let mut aligner = Aligner::new(align.clone());
+    let mut d = CalibrationData::default();
+    for s in &run.samples {
+        match s {
+            Sample::Fix(t, fix) => aligner.push_fix(*t, fix),
+            Sample::Mag(t, m) => match aligner.reference_now(*t) {
+                Some((r, flags)) => {
+                    let b = r.mag_in_ned_nt;
+                    d.samples.push(*m);
+                    d.reference
+                        .push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
+                    d.from_site += usize::from(flags.site_reference);
+                    d.without_current_fix +=
+                        usize::from(flags.no_usable_fix && !flags.site_reference);
+                }
+                None => d.skipped += 1,
+            },
+            Sample::Imu(..) => {}
+        }
+    }
+    d
+}
+
+/// The accelerometer's calibration data: IMU samples inside static windows (the core's
+/// detector: small rate and small accelerometer spread), with the WGS-84 normal gravity at the
+/// latest usable fix as reference magnitude.
+pub fn accelerometer_data(
+    run: &RunSamples,
+    align: &AlignConfig,
+    detector: &StaticDetector,
+) -> CalibrationData {
+    let mut aligner = Aligner::new(align.clone());
+    let mut accel = Vec::new();
+    let mut rate = Vec::new();
+    let mut refs = Vec::new();
+    for s in &run.samples {
+        match s {
+            Sample::Fix(t, fix) => aligner.push_fix(*t, fix),
+            Sample::Imu(t, f, w) => {
+                accel.push(*f);
+                rate.push(*w);
+                refs.push(aligner.reference_now(*t));
+            }
+            Sample::Mag(..) => {}
+        }
+    }
+    let mut is_static = vec![false; accel.len()];
+    let mut d = CalibrationData::default();
+    if detect_static(&rate, &accel, detector, &mut is_static).is_err() {
+        return d;
+    }
+    let mut previous = false;
+    for ((f, r), &st) in accel.iter().zip(&refs).zip(&is_static) {
+        if st && !previous {
+            d.intervals += 1;
+        }
+        previous = st;
+        if !st {
+            continue;
+        }
+        match r {
+            Some((r, flags)) => {
+                d.samples.push(*f);
+                d.reference.push(r.gravity_mps2);
+                d.from_site += usize::from(flags.site_reference);
+                d.without_current_fix += usize::from(flags.no_usable_fix && !flags.site_reference);
+            }
+            None => d.skipped += 1,
+        }
+    }
+    d
+}
+
+/// Replays a run through a pipeline: all attitude outputs, in order, and the aligner's counts.
+pub fn replay(
+    run: &RunSamples,
+    mut config: PipelineConfig,
+) -> Result<(Vec<AttitudeOutput>, AlignStats), PipelineError> {
+    config.align.reconstructed_time |= run.reconstructed_time();
+    let mut p = Pipeline::new(config)?;
+    let mut out = Vec::new();
+    for s in &run.samples {
+        let o = match s {
+            Sample::Mag(t, m) => p.push_mag(*t, *m),
+            Sample::Imu(t, f, w) => p.push_imu(*t, *f, *w),
+            Sample::Fix(t, fix) => {
+                p.push_fix(*t, fix);
+                None
+            }
+        };
+        out.extend(o);
+        while let Some(o) = p.pop_output() {
+            out.push(o);
+        }
+    }
+    Ok((out, p.aligner().stats()))
+}
+
+/// Error statistics of one angle (degrees).
+#[derive(Copy, Clone, Debug, PartialEq, Default)]
+pub struct AngleStats {
+    /// Root mean square of the error.
+    pub rms_deg: f64,
+    /// Smallest (most negative) error.
+    pub min_deg: f64,
+    /// Largest error.
+    pub max_deg: f64,
+    /// Mean reported σ.
+    pub mean_std_deg: f64,
+    /// Fraction of epochs with |error| ≤ 3σ.
+    pub within_3sigma: f64,
+}
+
+/// Scores of one attitude solution against the truth.
+#[derive(Copy, Clone, Debug, PartialEq, Default)]
+pub struct SolutionScore {
+    /// Roll, pitch, heading error statistics (estimate − truth).
+    pub angles: [AngleStats; 3],
+    /// Mean NEES of the attitude error (3 for an honest covariance).
+    pub nees_mean: f64,
+    /// Fraction of epochs with NEES below the χ²₃ 99 % point (11.34).
+    pub nees_within_99: f64,
+    /// Epochs scored.
+    pub epochs: usize,
+}
+
+/// χ²₃ 99 % point.
+pub const CHI2_3DOF_99: f64 = 11.345;
+
+/// Scores of both solutions; `None` without truth or without matching epochs.
+#[derive(Copy, Clone, Debug, PartialEq, Default)]
+pub struct Evaluation {
+    /// Uncalibrated.
+    pub uncalibrated: SolutionScore,
+    /// Calibrated (when computed).
+    pub calibrated: Option<SolutionScore>,
+}
+
+fn wrap_deg(d: f64) -> f64 {
+    (d + 180.0).rem_euclid(360.0) - 180.0
+}
+
+/// Errors (deg) of an estimate against the truth: roll, pitch, heading (wrapped to ±180°).
+pub fn euler_errors_deg(est: &AttitudeEstimate, q_true: &UnitQuaternion<f64>) -> [f64; 3] {
+    let t = adsim_core::attitude::euler_from_quaternion(q_true);
+    let e = est.euler;
+    [
+        wrap_deg((e.roll_rad - t.roll_rad).to_degrees()),
+        (e.pitch_rad - t.pitch_rad).to_degrees(),
+        wrap_deg((e.heading_rad - t.heading_rad).to_degrees()),
+    ]
+}
+
+fn score(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
+    let n = pairs.len();
+    if n == 0 {
+        return SolutionScore::default();
+    }
+    let mut angles = [AngleStats {
+        min_deg: f64::INFINITY,
+        max_deg: f64::NEG_INFINITY,
+        ..AngleStats::default()
+    }; 3];
+    let mut nees_sum = 0.0;
+    let mut nees_n = 0usize;
+    let mut nees_ok = 0usize;
+    for (est, q) in pairs {
+        let err = euler_errors_deg(est, q);
+        for i in 0..3 {
+            let a = &mut angles[i];
+            let s = est.euler_std_rad[i].to_degrees();
+            a.rms_deg += err[i] * err[i];
+            a.min_deg = a.min_deg.min(err[i]);
+            a.max_deg = a.max_deg.max(err[i]);
+            a.mean_std_deg += s;
+            a.within_3sigma += f64::from(u8::from(err[i].abs() <= 3.0 * s));
+        }
+        if let Some(v) = est.nees(q)
+            && v.is_finite()
+        {
+            nees_sum += v;
+            nees_n += 1;
+            nees_ok += usize::from(v <= CHI2_3DOF_99);
+        }
+    }
+    for a in &mut angles {
+        a.rms_deg = (a.rms_deg / n as f64).sqrt();
+        a.mean_std_deg /= n as f64;
+        a.within_3sigma /= n as f64;
+    }
+    SolutionScore {
+        angles,
+        nees_mean: if nees_n > 0 {
+            nees_sum / nees_n as f64
+        } else {
+            f64::NAN
+        },
+        nees_within_99: if nees_n > 0 {
+            nees_ok as f64 / nees_n as f64
+        } else {
+            f64::NAN
+        },
+        epochs: n,
+    }
+}
+
+/// Scores the outputs against the truth attitude at the same epoch times.
+pub fn evaluate(
+    outputs: &[AttitudeOutput],
+    truth: &BTreeMap<i64, UnitQuaternion<f64>>,
+) -> Option<Evaluation> {
+    if truth.is_empty() {
+        return None;
+    }
+    let mut unc = Vec::new();
+    let mut cal = Vec::new();
+    let mut any_cal = false;
+    for o in outputs {
+        let Some(q) = truth.get(&o.epoch.t_ns) else {
+            continue;
+        };
+        if let Ok(e) = &o.uncalibrated {
+            unc.push((e, q));
+        }
+        if let Some(c) = &o.calibrated {
+            any_cal = true;
+            if let Ok(e) = c {
+                cal.push((e, q));
+            }
+        }
+    }
+    if unc.is_empty() {
+        return None;
+    }
+    Some(Evaluation {
+        uncalibrated: score(&unc),
+        calibrated: any_cal.then(|| score(&cal)),
+    })
+}
+
+/// The body-frame attitude error of an estimate (rad), for callers that want the vector.
+pub fn attitude_error(est: &AttitudeEstimate, q_true: &UnitQuaternion<f64>) -> [f64; 3] {
+    attitude_error_rad(q_true, &est.ned_from_body).into()
+}
+
+/// Accelerometer bias from level-only data (a car on a flat road): the component along gravity
+/// from the magnitude, the horizontal components from the magnetometer–accelerometer
+/// dot-product invariant `h·f = B_ned·f_ned = −g·B_down`, which holds whatever the heading. Over a
+/// run whose headings go round the circle (the turns), `h·b` varies with heading and the
+/// horizontal bias becomes observable; the magnitude alone can never see it.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct LevelAccelBias {
+    /// Bias estimate (m/s², sensor frame).
+    pub bias: [f64; 3],
+    /// Its covariance (m/s²)².
+    pub covariance: adsim_core::math::Matrix3<f64>,
+    /// True when the horizontal components were determined (σ below the prior).
+    pub horizontal_estimated: bool,
+    /// Static samples used for the vertical component.
+    pub static_samples: usize,
+    /// Quasi-static samples used for the dot-product fit.
+    pub dot_samples: usize,
+    /// Fraction of the heading circle covered by the dot-product samples (0..=1).
+    pub heading_coverage: f64,
+    /// RMS of the dot-product residual (nT·m/s²).
+    pub dot_residual_rms: f64,
+}
+
+/// Options of [`level_accel_bias`].
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct LevelAccelOptions {
+    /// Quasi-static detector for the dot-product samples (no rate limit: turning in place is
+    /// allowed, accelerating is not).
+    pub detector: StaticDetector,
+    /// σ of the rotation between the magnetometer and accelerometer frames (rad): the
+    /// invariant assumes the two are aligned; a misalignment δ biases the horizontal bias by
+    /// about g·δ. Default 0.3° (mounting; the sensors' own non-orthogonality is ≤ 0.2°).
+    pub alignment_sigma_rad: f64,
+    /// Prior σ of a held horizontal bias component (m/s²).
+    pub prior_sigma_mps2: f64,
+    /// Scale σ of the held z scale factor (its error enters the vertical bias as g·σ).
+    pub scale_sigma: f64,
+    /// Accelerometer noise per axis (m/s²).
+    pub noise_mps2: f64,
+}
+
+impl Default for LevelAccelOptions {
+    fn default() -> Self {
+        LevelAccelOptions {
+            detector: StaticDetector {
+                window: 20,
+                max_rate_rps: f64::INFINITY,
+                max_accel_std_mps2: 0.05,
+            },
+            alignment_sigma_rad: 0.3_f64.to_radians(),
+            prior_sigma_mps2: 0.05 * 9.806_65,
+            scale_sigma: 0.02,
+            noise_mps2: 0.0098,
+        }
+    }
+}
+
+/// True when the static specific-force directions all lie within `max_deg` of their mean: the
+/// data observe only the component of the bias along gravity (level-only).
+pub fn is_level_only(data: &CalibrationData, max_deg: f64) -> bool {
+    let mut mean = adsim_core::math::Vector3::zeros();
+    for s in &data.samples {
+        let v = adsim_core::math::Vector3::from(*s);
+        if v.norm() > 0.0 {
+            mean += v.normalize();
+        }
+    }
+    if mean.norm() == 0.0 {
+        return false;
+    }
+    let mean = mean.normalize();
+    let cos_max = max_deg.to_radians().cos();
+    data.samples.iter().all(|s| {
+        let v = adsim_core::math::Vector3::from(*s);
+        v.norm() > 0.0 && v.normalize().dot(&mean) >= cos_max
+    })
+}
+
+/// Estimates the accelerometer bias of a level-only run (see [`LevelAccelBias`]).
+/// `mag_params` is the magnetometer calibration (nT) used to correct the field; `statics` the
+/// static accelerometer data (for the vertical component).
+pub fn level_accel_bias(
+    run: &RunSamples,
+    align: &AlignConfig,
+    mag_params: &adsim_core::calib::CalibrationParams,
+    statics: &CalibrationData,
+    options: &LevelAccelOptions,
+) -> Option<LevelAccelBias> {
+    use adsim_core::math::{Matrix3, Vector3};
+    if statics.samples.is_empty() {
+        return None;
+    }
+    // Vertical: along the mean static direction, |f| − g.
+    let n_s = statics.samples.len();
+    let mut mean_dir = Vector3::zeros();
+    let mut excess = 0.0;
+    for (s, g) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s);
+        mean_dir += v / v.norm().max(1e-12);
+        excess += v.norm() - g;
+    }
+    let along = mean_dir.normalize();
+    let b_along = excess / n_s as f64;
+    let g_mean = statics.reference.iter().sum::<f64>() / n_s as f64;
+    // Aligned epochs of the run.
+    let mut aligner = Aligner::new(align.clone());
+    let mut epochs = Vec::new();
+    for s in &run.samples {
+        let e = match s {
+            Sample::Mag(t, m) => aligner.push_mag(*t, *m),
+            Sample::Imu(t, f, w) => {
+                aligner.push_imu(*t, *f, *w);
+                None
+            }
+            Sample::Fix(t, fix) => {
+                aligner.push_fix(*t, fix);
+                None
+            }
+        };
+        epochs.extend(e);
+        while let Some(e) = aligner.pop_epoch() {
+            epochs.push(e);
+        }
+    }
+    let accel: Vec<[f64; 3]> = epochs.iter().map(|e| e.accel_mps2).collect();
+    let mut quiet = vec![false; accel.len()];
+    let ok = detect_static(&[], &accel, &options.detector, &mut quiet).is_ok();
+    // Normal equations of [h_x, h_y, −1]·[b_x, b_y, k] = h·f − h_z·b_z (k = g·B_down).
+    let mut ata = Matrix3::zeros();
+    let mut atb = Vector3::zeros();
+    let mut rows = Vec::new();
+    let mut bins = [false; 36];
+    for (e, &q) in epochs.iter().zip(&quiet) {
+        if !ok || !q {
+            continue;
+        }
+        let h = mag_params.correct(&Vector3::from(e.mag_nt));
+        let f = Vector3::from(e.accel_mps2);
+        // The bias along the static specific force is known; the part across it is not.
+        let hz = h.dot(&along);
+        let a = Vector3::new(h.x - hz * along.x, h.y - hz * along.y, -1.0);
+        let y = h.dot(&f) - hz * b_along;
+        ata += a * a.transpose();
+        atb += a * y;
+        rows.push((a, y));
+        let az = h.y.atan2(h.x).rem_euclid(2.0 * core::f64::consts::PI);
+        bins[((az / (2.0 * core::f64::consts::PI) * 36.0) as usize).min(35)] = true;
+    }
+    let n_d = rows.len();
+    let coverage = bins.iter().filter(|b| **b).count() as f64 / 36.0;
+    let mut bias = along * b_along;
+    let mut cov = Matrix3::zeros();
+    let var_along = (options.noise_mps2.powi(2) * options.detector.window as f64 / n_s as f64)
+        + (options.scale_sigma * g_mean).powi(2)
+        + 5e-4_f64.powi(2);
+    let prior = options.prior_sigma_mps2.powi(2);
+    let mut horizontal_estimated = false;
+    let mut rms = f64::NAN;
+    if n_d > 3 * options.detector.window
+        && let Some(inv) = ata.try_inverse()
+    {
+        let x = inv * atb;
+        let rss: f64 = rows.iter().map(|(a, y)| (a.dot(&x) - y).powi(2)).sum();
+        rms = (rss / n_d as f64).sqrt();
+        // Residuals are correlated over about one detector window: inflate by its length.
+        let s2 = rss / (n_d as f64 - 3.0).max(1.0) * options.detector.window as f64;
+        let cxy = inv * s2;
+        let align_var = (options.alignment_sigma_rad * g_mean).powi(2);
+        let var_x = cxy[(0, 0)] + align_var;
+        let var_y = cxy[(1, 1)] + align_var;
+        if var_x.max(var_y) < prior / 4.0 {
+            horizontal_estimated = true;
+            // The fit's x/y are in the sensor frame's x–y plane (level: `along` ≈ −z).
+            bias = Vector3::new(x[0], x[1], 0.0) + along * b_along;
+            cov[(0, 0)] = var_x;
+            cov[(1, 1)] = var_y;
+            cov[(0, 1)] = cxy[(0, 1)];
+            cov[(1, 0)] = cxy[(1, 0)];
+        }
+    }
+    if !horizontal_estimated {
+        cov[(0, 0)] = prior;
+        cov[(1, 1)] = prior;
+    }
+    cov[(2, 2)] = var_along;
+    Some(LevelAccelBias {
+        bias: bias.into(),
+        covariance: cov,
+        horizontal_estimated,
+        static_samples: n_s,
+        dot_samples: n_d,
+        heading_coverage: coverage,
+        dot_residual_rms: rms,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use adsim_core::calib::CalibrationParams;
+    use adsim_core::geomag::Geodetic;
+    use adsim_core::math::Vector3;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// A level sensor turning slowly through `turns` full yaw circles, at rest: IGRF field,
+    /// gravity, an accelerometer bias, noise.
+    fn level_run(bias: [f64; 3], turns: f64) -> RunSamples {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let t0: i64 = 1_317_219_255_000_000_000;
+        let mut aligner = Aligner::new(AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        });
+        let (r, _) = aligner.reference_now(t0).unwrap();
+        let b = Vector3::from(r.mag_in_ned_nt);
+        let g = r.gravity_mps2;
+        let mut rng = StdRng::seed_from_u64(9);
+        let n_mag = Normal::new(0.0, 7.0).unwrap();
+        let n_acc = Normal::new(0.0, 0.0098).unwrap();
+        let mut samples = Vec::new();
+        let duration_s = 120.0;
+        for k in 0..(duration_s * 50.0) as i64 {
+            let t = k as f64 / 50.0;
+            let yaw = turns * 2.0 * core::f64::consts::PI * t / duration_s;
+            let q = adsim_core::math::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw);
+            let m = q.inverse() * b;
+            samples.push(Sample::Mag(
+                t0 + (t * 1e9) as i64,
+                [0, 1, 2].map(|i| m[i] + n_mag.sample(&mut rng)),
+            ));
+            if k % 5 == 2 {
+                let f = q.inverse() * Vector3::new(0.0, 0.0, -g);
+                let f = [0, 1, 2].map(|i| f[i] + bias[i] + n_acc.sample(&mut rng));
+                samples.push(Sample::Imu(
+                    t0 + (t * 1e9) as i64 + 1_000_000,
+                    f,
+                    [0.0, 0.0, 0.1],
+                ));
+            }
+        }
+        RunSamples {
+            samples,
+            ..RunSamples::default()
+        }
+    }
+
+    #[test]
+    fn level_accelerometer_bias_from_the_dot_product_over_a_full_turn() {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let align = AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        };
+        let bias = [0.3503, -0.1962, -0.0322];
+        let run = level_run(bias, 1.0);
+        // Every sample is a static level pose (rate is ignored by this detector).
+        let det = StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        };
+        let statics = accelerometer_data(&run, &align, &det);
+        assert!(is_level_only(&statics, 10.0));
+        let opts = LevelAccelOptions::default();
+        let lb =
+            level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
+        assert!(lb.horizontal_estimated && lb.heading_coverage > 0.95);
+        for (i, truth) in bias.iter().enumerate() {
+            let z = (lb.bias[i] - truth) / lb.covariance[(i, i)].sqrt();
+            assert!(
+                z.abs() < 3.0,
+                "axis {i}: {} vs {truth} ({z:.2}σ)",
+                lb.bias[i]
+            );
+        }
+        // The horizontal σ is the alignment allowance (g · 0.3°), not the prior.
+        assert!(lb.covariance[(0, 0)].sqrt() < 0.06);
+    }
+
+    #[test]
+    fn without_heading_change_the_horizontal_bias_stays_at_its_prior() {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let align = AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        };
+        let run = level_run([0.3, -0.2, 0.0], 0.0);
+        let det = StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        };
+        let statics = accelerometer_data(&run, &align, &det);
+        let opts = LevelAccelOptions::default();
+        let lb =
+            level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
+        assert!(!lb.horizontal_estimated);
+        // Only the small along-gravity part of the bias has a horizontal component.
+        assert!(lb.bias[0].abs() < 0.01, "{}", lb.bias[0]);
+        assert!((lb.covariance[(0, 0)].sqrt() - opts.prior_sigma_mps2).abs() < 1e-12);
+    }
+}
