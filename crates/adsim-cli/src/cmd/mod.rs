@@ -2,6 +2,10 @@
 
 use crate::cli::Command;
 
+pub mod emulate;
+pub mod live;
+pub mod replay;
+
 pub mod attitude;
 pub mod calibrate;
 pub mod calibrate_run;
@@ -19,6 +23,9 @@ pub mod decode_z12;
 /// Dispatches a parsed command.
 pub fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Live(args) => live::run(args),
+        Command::Emulate(args) => emulate::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Simulate(args) => simulate::run(args),
         Command::Attitude(args) => attitude::run(args),
         Command::Import(args) => import::run(args),
