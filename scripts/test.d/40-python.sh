@@ -16,9 +16,9 @@ export PATH="$PWD/.venv/bin:$PATH"
 # from the package index at build time; maturin builds the cdylib in CARGO_TARGET_DIR.
 "$PY" -m pip install -q --no-build-isolation --force-reinstall --no-deps ./crates/adsim-py
 
-# The tests compare with the CLI (`adsim simulate`, `export`, `attitude`): the same release build.
-cargo build -q --release --locked -p adsim
-export ADSIM_BIN="$CARGO_TARGET_DIR/release/adsim"
+# The tests compare with the CLI (`adsim simulate`, `export`, `attitude`): the binary the Rust tests built.
+cargo build -q --profile opt-test --locked -p adsim
+export ADSIM_BIN="$CARGO_TARGET_DIR/opt-test/adsim"
 
 report=$(mktemp)
 trap 'rm -f "$report"' EXIT
