@@ -11,6 +11,8 @@ mod pipeline;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 
+// `adsim live` on emulated devices over pseudo-terminals: bytes, attitude, faults, signals, detection.
+mod live_pty;
 // `adsim info` / `adsim export` on run files.
 mod run_info;
 
