@@ -41,6 +41,8 @@ mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
 #[cfg(feature = "sim")]
+pub mod runcal;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod testing;
 pub mod xbow;

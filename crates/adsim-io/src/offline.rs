@@ -17,6 +17,10 @@ use crate::run::{RunError, RunMessage, RunReader};
 use crate::sim::Truth;
 use crate::z12::GpsFix;
 
+pub use crate::runcal::{
+    RunCalError, RunCalOptions, RunCalibration, SensorResult, calibrate_run, calibrate_run_file,
+};
+
 /// One decoded sample of a run.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Sample {

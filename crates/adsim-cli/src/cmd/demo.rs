@@ -39,11 +39,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!(
         "== 1. calibration (magnetometer against IGRF along the path, accelerometer against gravity on static intervals)"
     );
-    let cal = calibrate_run::calibrate_run(
-        &args.run,
-        &process,
-        &calibrate_run::RunCalOptions::default(),
-    )?;
+    let cal = calibrate_run::calibrate_run(&args.run, &process)?;
     let stdout = std::io::stdout();
     calibrate_run::print(&cal, &mut stdout.lock())?;
     if let Some(p) = &args.cal_output {
