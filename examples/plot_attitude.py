@@ -5,8 +5,8 @@ their difference (raw minus calibrated).
     .venv/bin/python examples/plot_attitude.py [RUN.mcap] [-o attitude.png]
 
 RUN defaults to data/sample-street.mcap (`adsim simulate -o run.mcap` makes another). The
-magnetometer is calibrated against |IGRF-14| at each sample's GPS position, the accelerometer
-against WGS-84 gravity on static intervals; the attitude is QUEST with the paper's weights
+calibration is `adsim.calibrate_run`, the one `adsim calibrate RUN.mcap` does (magnetometer against
+|IGRF-14| at each sample's GPS position, accelerometer against WGS-84 gravity on static intervals); the attitude is QUEST with the paper's weights
 (0.625 magnetometer / 0.375 accelerometer), epoch by epoch, exactly as `adsim attitude`.
 """
 
@@ -26,49 +26,17 @@ import adsim  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 AXES = ("roll", "pitch", "heading")
-# static accelerometer samples must point in directions at least this far apart (deg) for the
-# ellipsoid fit against |g| to determine a 3-D bias
-MIN_ACCEL_TILT_DEG = 20.0
-
-
-def spread_deg(samples: np.ndarray) -> float:
-    """The largest angle between a sample's direction and the mean direction."""
-    if len(samples) == 0:
-        return 0.0
-    u = samples / np.linalg.norm(samples, axis=1, keepdims=True)
-    mean = u.mean(axis=0)
-    mean /= np.linalg.norm(mean)
-    return float(np.degrees(np.arccos(np.clip(u @ mean, -1.0, 1.0)).max()))
 
 
 def calibrate(run: adsim.Run) -> adsim.CalibrationFile:
-    mag_samples, mag_reference = adsim.calibration_data(run, "mag")
-    # the IGRF inclination at the run's first usable fix: it resolves the mirror solution of
-    # yaw-only (road) data and feeds the planar model
-    usable = run.gps.usable
-    lat, lon, height = (run.gps[k][usable][0] for k in ("lat_deg", "lon_deg", "height_m"))
-    field = adsim.igrf(lat, lon, height, np.datetime64(int(run.gps.log_time_ns[usable][0]), "ns"))
-    inclination_deg = float(np.degrees(np.arctan2(field[2], np.hypot(field[0], field[1]))))
-    # IGRF differs from the local field by 100-300 nT: one shared reference uncertainty. On a
-    # road the sensor stays level, so |h| sees only c*B_z + z0: the vertical bias and scale are
-    # confounded, and the prior on the held scale factors (0.5 %) decides how well z0 is known.
-    mag = adsim.calibrate(mag_samples, mag_reference, sigma=7.0, reference_sigma=150.0,
-                          inclination_deg=inclination_deg, model="bias", scale_prior_std=0.005)
-    accel = None
-    accel_samples, gravity = adsim.calibration_data(run, "accel")
-    tilt_deg = spread_deg(accel_samples)
-    if tilt_deg < MIN_ACCEL_TILT_DEG:
-        # level-only static data (a road): the magnitude |f - o| = g cannot locate the bias off
-        # the vertical; `adsim calibrate RUN` uses the dot-product invariant with the calibrated
-        # magnetometer for that, which these bindings do not expose
-        print(f"accelerometer not calibrated: {len(accel_samples)} static samples within "
-              f"{tilt_deg:.1f} deg of one direction", file=sys.stderr)
-    else:
-        try:
-            accel = adsim.calibrate(accel_samples, gravity, sigma=0.0098, sensor="accel")
-        except adsim.CalibrationError as e:
-            print(f"accelerometer not calibrated: {e}", file=sys.stderr)
-    return adsim.CalibrationFile(magnetometer=mag, accelerometer=accel)
+    # the same calibration as `adsim calibrate RUN.mcap`: magnetometer against |IGRF| per sample
+    # (the planar model rejected when the accelerometer shows tilt), accelerometer against
+    # gravity on static intervals, or on a level road its bias from the magnetometer-
+    # accelerometer dot product
+    calibration, notes = adsim.calibrate_run(run)
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return calibration
 
 
 def wrap_deg(a: np.ndarray) -> np.ndarray:

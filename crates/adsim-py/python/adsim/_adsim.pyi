@@ -49,6 +49,7 @@ __all__ = [
     "read_run",
     "RunAttitude",
     "attitude",
+    "calibrate_run",
     "calibration_data",
 ]
 
@@ -736,6 +737,50 @@ def attitude(
         No magnetometer or IMU samples in the run.
     ValueError
         Invalid options or calibration.
+    """
+
+def calibrate_run(
+    run: Union[Run, _Path],
+    *,
+    site: Optional[tuple[float, float, float]] = None,
+    pdop_limit: Optional[float] = None,
+    mag_noise_nt: Optional[float] = None,
+    accel_noise_mps2: Optional[float] = None,
+    reference_sigma_nt: Optional[float] = None,
+) -> tuple[CalibrationFile, list[str]]:
+    """Calibrates both sensors of a run exactly as ``adsim calibrate RUN.mcap`` does.
+
+    Magnetometer against |IGRF-14| per sample along the path (the planar model rejected when the
+    accelerometer shows tilt), accelerometer against WGS-84 gravity on static intervals (full ->
+    scale -> bias), or on level-only data its bias along gravity from the magnitude and the
+    horizontal bias from the magnetometer-accelerometer dot product.
+
+    Parameters
+    ----------
+    site : (lat_deg, lon_deg, height_m), optional
+        Reference position while the run has no usable GPS fix.
+    pdop_limit : float, optional
+        Fixes with PDOP at or above this are not used.
+    mag_noise_nt, accel_noise_mps2 : float, optional
+        Sensor noise per axis (nT, m/s^2).
+    reference_sigma_nt : float, optional
+        Local field minus IGRF (nT).
+
+    Returns
+    -------
+    calibration : CalibrationFile
+        What ``adsim calibrate RUN.mcap -o cal.json`` writes.
+    notes : list of str
+        How each sensor was obtained where not by the ellipsoid solver alone, prefixed by the
+        sensor ("magnetometer: planar model rejected: ...", "accelerometer: level-only data ...",
+        "accelerometer: not calibrated: ...").
+
+    Raises
+    ------
+    RunFileError
+        Not a readable run.
+    CalibrationError
+        No reference field (no usable fix and no site), or neither sensor could be calibrated.
     """
 
 def calibration_data(

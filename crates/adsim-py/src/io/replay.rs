@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use adsim_core::geomag::Geodetic;
 use adsim_io::calfile::CalFile;
 use adsim_io::offline::{
-    RunSamples, StaticDetector, accelerometer_data, load_run, magnetometer_data, replay,
+    RunCalError, RunCalOptions, RunSamples, StaticDetector, accelerometer_data, calibrate_run_file,
+    load_run, magnetometer_data, replay,
 };
 use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
 
@@ -23,6 +24,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyRunAttitude>()?;
     m.add_function(wrap_pyfunction!(attitude, m)?)?;
     m.add_function(wrap_pyfunction!(calibration_data, m)?)?;
+    m.add_function(wrap_pyfunction!(calibrate_run, m)?)?;
     Ok(())
 }
 
@@ -402,4 +404,71 @@ fn calibration_data<'py>(
         )?,
         to_numpy(py, &[n], data.reference)?,
     ))
+}
+
+/// Calibrates both sensors of a run as `adsim calibrate RUN.mcap` does (adsim_io's
+/// `calibrate_run`): returns the `CalibrationFile` and the notes on how each sensor was obtained
+/// ("magnetometer: planar model rejected: ...", "accelerometer: level-only data ...", and
+/// "...: not calibrated: ..." for a sensor the run could not calibrate).
+#[pyfunction]
+#[pyo3(signature = (run, *, site = None, pdop_limit = None, mag_noise_nt = None, accel_noise_mps2 = None, reference_sigma_nt = None))]
+fn calibrate_run(
+    py: Python<'_>,
+    run: &Bound<'_, PyAny>,
+    site: Option<[f64; 3]>,
+    pdop_limit: Option<f64>,
+    mag_noise_nt: Option<f64>,
+    accel_noise_mps2: Option<f64>,
+    reference_sigma_nt: Option<f64>,
+) -> PyResult<(PyCalibrationFile, Vec<String>)> {
+    let path = run_path(run)?;
+    for (name, v) in [
+        ("mag_noise_nt", mag_noise_nt),
+        ("accel_noise_mps2", accel_noise_mps2),
+    ] {
+        if let Some(v) = v
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(
+                BindError::value(format!("{name}: must be finite and > 0, got {v}")).into(),
+            );
+        }
+    }
+    if let Some(v) = reference_sigma_nt
+        && !(v.is_finite() && v >= 0.0)
+    {
+        return Err(BindError::value(format!(
+            "reference_sigma_nt: must be finite and >= 0, got {v}"
+        ))
+        .into());
+    }
+    let config = Process {
+        site,
+        pdop_limit,
+        mag_noise_nt,
+        accel_noise_mps2,
+        reference_sigma_nt,
+        ..Process::default()
+    }
+    .config(None)?;
+    let options = RunCalOptions {
+        align: config.align,
+        mag_noise_nt: config.noise.mag_nt,
+        accel_noise_mps2: config.noise.accel_mps2,
+        reference_sigma_nt: config.reference_sigma.mag_nt,
+        ..RunCalOptions::default()
+    };
+    let r = py.detached(|| {
+        calibrate_run_file(&path, &options).map_err(|e| match e {
+            RunCalError::Read { source, .. } => BindError::from(source),
+            other => BindError::adsim(Exc::Calibration, format!("{}: {other}", path.display())),
+        })
+    })?;
+    let mut notes = r.notes();
+    for (name, s) in [("magnetometer", &r.mag), ("accelerometer", &r.accel)] {
+        if let Err(e) = s {
+            notes.push(format!("{name}: not calibrated: {e}"));
+        }
+    }
+    Ok((PyCalibrationFile { inner: r.file }, notes))
 }
