@@ -40,6 +40,8 @@ pub mod record;
 mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
+#[cfg(feature = "serial")]
+pub mod serial;
 #[cfg(feature = "sim")]
 pub mod runcal;
 #[cfg(feature = "sim")]
