@@ -40,10 +40,10 @@ pub mod record;
 mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
-#[cfg(feature = "serial")]
-pub mod serial;
 #[cfg(feature = "sim")]
 pub mod runcal;
+#[cfg(feature = "serial")]
+pub mod serial;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod testing;
