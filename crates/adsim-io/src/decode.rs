@@ -171,3 +171,23 @@ impl<D: Decoder> Iterator for Feed<'_, D> {
         }
     }
 }
+
+/// Drains what a decoder still holds: the iterator of the protocols' `finish()` (end of stream).
+pub struct Drain<'a, D: Decoder> {
+    decoder: &'a mut D,
+}
+
+impl<'a, D: Decoder> Drain<'a, D> {
+    /// Drains `decoder` through [`Decoder::poll`].
+    pub fn new(decoder: &'a mut D) -> Self {
+        Drain { decoder }
+    }
+}
+
+impl<D: Decoder> Iterator for Drain<'_, D> {
+    type Item = Result<D::Frame, D::Error>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.decoder.poll()
+    }
+}

@@ -12,7 +12,7 @@
 //! of the `BINARY ON` reply.
 
 use super::{Hmr2300Error, MagFrame, MagSample, OutputFormat};
-use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, ProtocolError};
+use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, Drain, ProtocolError};
 use crate::ring::Ring;
 
 /// Bytes of an ASCII sample line, CR included.
@@ -124,7 +124,7 @@ impl Hmr2300Decoder {
     /// to its end. Bytes pushed afterwards start a new stretch of stream.
     pub fn finish(&mut self) -> Finish<'_> {
         self.eof = true;
-        Finish { decoder: self }
+        Drain::new(self)
     }
 
     fn process(&mut self) {
@@ -354,17 +354,7 @@ impl Decoder for Hmr2300Decoder {
 }
 
 /// The iterator of [`Hmr2300Decoder::finish`].
-pub struct Finish<'a> {
-    decoder: &'a mut Hmr2300Decoder,
-}
-
-impl Iterator for Finish<'_> {
-    type Item = Item;
-
-    fn next(&mut self) -> Option<Item> {
-        self.decoder.poll()
-    }
-}
+pub type Finish<'a> = Drain<'a, Hmr2300Decoder>;
 
 fn ascii_char_ok(i: usize, c: u8) -> bool {
     if i == ASCII_FRAME_LEN - 1 {

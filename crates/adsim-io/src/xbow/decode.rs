@@ -10,7 +10,7 @@
 //! shown as garbage.
 
 use super::{HEADER, ImuPacket, PACKET_LEN, XbowError, checksum};
-use crate::decode::{DecodeStats, Decoder, ProtocolError};
+use crate::decode::{DecodeStats, Decoder, Drain, ProtocolError};
 use crate::ring::Ring;
 
 /// Packet lengths of related models that the decoder recognises and reports.
@@ -88,7 +88,7 @@ impl Imu400Decoder {
     /// [`XbowError::Truncated`] for the rest. Run it to its end.
     pub fn finish(&mut self) -> Finish<'_> {
         self.eof = true;
-        Finish { decoder: self }
+        Drain::new(self)
     }
 
     fn process(&mut self) {
@@ -323,17 +323,7 @@ impl Decoder for Imu400Decoder {
 }
 
 /// The iterator of [`Imu400Decoder::finish`].
-pub struct Finish<'a> {
-    decoder: &'a mut Imu400Decoder,
-}
-
-impl Iterator for Finish<'_> {
-    type Item = Item;
-
-    fn next(&mut self) -> Option<Item> {
-        self.decoder.poll()
-    }
-}
+pub type Finish<'a> = Drain<'a, Imu400Decoder>;
 
 /// What the time counter says about one packet.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
