@@ -22,6 +22,9 @@ cargo test --profile opt-test --locked
 step "adsim-core for thumbv7em-none-eabihf (no_std, no allocator)"
 cargo build -p adsim-core --no-default-features --features libm --target thumbv7em-none-eabihf --locked
 
+step "adsim-io decoders for thumbv7em-none-eabihf (no_std)"
+cargo build -p adsim-io --no-default-features --features adsim-core/libm --target thumbv7em-none-eabihf --locked
+
 step "benches compile"
 cargo bench --no-run --profile opt-test --locked >/dev/null
 
