@@ -435,24 +435,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             break;
         }
         match events.recv_timeout(Duration::from_millis(50)) {
-            Ok(e) => {
-                if matches!(e, PortEvent::Closed { .. }) {
-                    closed += 1;
-                }
-                handle_event(
-                    e,
-                    &port_device,
-                    &roles,
-                    &mut rec,
-                    &mut pipeline,
-                    &mut states,
-                    &mut status,
-                    &mut latencies_us,
-                    args.latency_report,
-                    &mut attitudes,
-                )?;
-                // Drain what is queued before the housekeeping.
-                while let Ok(e) = events.try_recv() {
+            Ok(first) => {
+                // The first event, then what is queued behind it, before the housekeeping.
+                for e in std::iter::once(first).chain(events.try_iter()) {
                     if matches!(e, PortEvent::Closed { .. }) {
                         closed += 1;
                     }
