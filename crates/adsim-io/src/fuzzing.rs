@@ -5,14 +5,14 @@
 
 use std::io::Write;
 
-use crate::align::{AlignConfig, Aligner};
-use crate::calfile::CalFile;
-use crate::decode::Decoder;
-use crate::run::RunReader;
-use crate::z12::{
+use crate::engine::align::{AlignConfig, Aligner};
+use crate::engine::calfile::CalFile;
+use crate::protocol::decode::Decoder;
+use crate::protocol::z12::{
     FixTracker, GpsFix, Z12Decoder, encode::encode_zda, encode_gga, encode_gsa, encode_pashr_pos,
     encode_rmc, parse_line,
 };
+use crate::run::RunReader;
 use adsim_core::attitude::{self, Observation};
 use adsim_core::calib::{Input, Magnitudes, Options, Sigmas, calibrate};
 use adsim_core::math::Vector3;

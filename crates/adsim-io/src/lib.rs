@@ -10,6 +10,19 @@
 //!
 //! Conventions (frames, units, time) are those of `adsim-core`.
 //!
+//! ## Rooms
+//!
+//! | module | what | may use |
+//! | --- | --- | --- |
+//! | [`protocol`] | the device grammars, host and device side (`no_std`) | `adsim-core` only |
+//! | `run` | the MCAP run file: channels, schemas, reader, writer, recovery, recording decoded streams, the truth record | `protocol` |
+//! | `engine` | alignment, attitude pipeline, calibration files, whole-run jobs | `protocol`, `run`, `serial` |
+//! | `sim` | the simulator, trajectories, device models, the emulator | `protocol`, `run` |
+//! | `serial` | serial ports | nothing of this crate |
+//!
+//! `scripts/check-rooms.py` (CI) fails on an import through a door not in this table. The old
+//! top-level paths (`adsim_io::hmr2300`, `adsim_io::offline`, …) remain as aliases.
+//!
 //! ## Using a decoder
 //!
 //! Create it, [`decode::Decoder::feed`] it every chunk read from a port, and run the returned
@@ -18,37 +31,39 @@
 //!
 //! ## Adding a protocol
 //!
-//! A module `<proto>/` with `decode.rs` (a [`decode::Decoder`]), `encode.rs` (frame → bytes),
+//! A module `protocol/<proto>/` with `decode.rs` (a [`decode::Decoder`]), `encode.rs` (frame → bytes),
 //! `command.rs` and an error enum implementing [`decode::ProtocolError`]; a property test and a
 //! fuzz target.
 #![cfg_attr(not(feature = "std"), no_std)]
 #![forbid(unsafe_code)]
 #![deny(missing_docs)]
 
+pub mod protocol;
+
 #[cfg(feature = "std")]
-pub mod align;
-#[cfg(feature = "std")]
-pub mod calfile;
-pub mod decode;
+pub mod engine;
 #[cfg(feature = "sim")]
 pub mod fuzzing;
-pub mod hmr2300;
-#[cfg(feature = "sim")]
-pub mod offline;
-#[cfg(feature = "std")]
-pub mod pipeline;
-#[cfg(feature = "mcap")]
-pub mod record;
-mod ring;
 #[cfg(feature = "mcap")]
 pub mod run;
-#[cfg(feature = "sim")]
-pub mod runcal;
 #[cfg(feature = "serial")]
 pub mod serial;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod testing;
-pub mod xbow;
+
+// The paths before the rooms (issue 12): code outside the crate keeps compiling unchanged.
 #[cfg(feature = "std")]
-pub mod z12;
+#[doc(hidden)]
+pub use engine::{align, calfile, pipeline};
+#[cfg(feature = "mcap")]
+#[doc(hidden)]
+pub use engine::{offline, runcal};
+#[cfg(feature = "std")]
+#[doc(hidden)]
+pub use protocol::z12;
+#[doc(hidden)]
+pub use protocol::{decode, hmr2300, xbow};
+#[cfg(feature = "mcap")]
+#[doc(hidden)]
+pub use run::record;

@@ -2,9 +2,9 @@
 //! property tests: they feed a decoder arbitrary bytes and report the first broken invariant
 //! instead of panicking, so the caller decides how to fail.
 
-use crate::decode::{DecodeStats, Decoder};
-use crate::hmr2300::{self, Hmr2300Decoder, MagSample};
-use crate::xbow::{self, Imu400Decoder, ImuPacket};
+use crate::protocol::decode::{DecodeStats, Decoder};
+use crate::protocol::hmr2300::{self, Hmr2300Decoder, MagSample};
+use crate::protocol::xbow::{self, Imu400Decoder, ImuPacket};
 
 /// A broken decoder invariant.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -204,8 +204,8 @@ fn finish_checks(stats: &DecodeStats, pending: usize, yielded: &Counts) -> Resul
             counted: stats.frames,
         });
     }
-    let counted =
-        stats.total_errors() - stats.errors_of(crate::decode::DecodeErrorKind::Saturation);
+    let counted = stats.total_errors()
+        - stats.errors_of(crate::protocol::decode::DecodeErrorKind::Saturation);
     if counted != yielded.errors {
         return Err(Violation::ErrorCount {
             yielded: yielded.errors,

@@ -17,9 +17,11 @@
 
 mod channel;
 mod reader;
+pub mod record;
 mod recover;
 mod regenerate;
 pub mod schema;
+pub mod truth;
 mod writer;
 
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
@@ -32,10 +34,11 @@ pub use regenerate::{
 pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
+pub use truth::{Truth, TruthSensor, TruthSource};
 pub use writer::{FLUSH_INTERVAL_NS, RunWriter};
 
 /// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
-pub use crate::z12::GpsFix;
+pub use crate::protocol::z12::GpsFix;
 
 /// What went wrong with a run file.
 #[derive(Debug, thiserror::Error)]

@@ -10,7 +10,7 @@ use std::path::Path;
 use super::channel::Device;
 use super::schema::{ImuMessage, LogLevel, MagMessage};
 use super::{GpsFix, RunError, RunMessage, RunReader, RunWriter};
-use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
+use crate::protocol::decode::{DecodeErrorKind, Decoder, ProtocolError};
 
 /// What a raw decoder makes of the bytes.
 #[derive(Clone, Debug, PartialEq)]
@@ -106,8 +106,8 @@ where
 // adsim's device decoders
 
 /// `/mag` from an HMR2300 frame.
-impl From<&crate::hmr2300::MagFrame> for MagMessage {
-    fn from(f: &crate::hmr2300::MagFrame) -> MagMessage {
+impl From<&crate::protocol::hmr2300::MagFrame> for MagMessage {
+    fn from(f: &crate::protocol::hmr2300::MagFrame) -> MagMessage {
         MagMessage {
             field_nt: f.sample.field_in_sensor_nt(),
             counts: f.sample.counts,
@@ -116,9 +116,9 @@ impl From<&crate::hmr2300::MagFrame> for MagMessage {
     }
 }
 
-/// `/imu` from an IMU400 sample (see [`crate::xbow::ImuConfig::to_sample`]).
-impl From<&crate::xbow::ImuSample> for ImuMessage {
-    fn from(s: &crate::xbow::ImuSample) -> ImuMessage {
+/// `/imu` from an IMU400 sample (see [`crate::protocol::xbow::ImuConfig::to_sample`]).
+impl From<&crate::protocol::xbow::ImuSample> for ImuMessage {
+    fn from(s: &crate::protocol::xbow::ImuSample) -> ImuMessage {
         ImuMessage {
             rate_rps: s.rate_rps,
             specific_force_mps2: s.specific_force_mps2,
@@ -143,7 +143,7 @@ fn push<F, E: ProtocolError>(
 }
 
 /// The HMR2300 decoder as a [`RawDecoder`] of `/mag/raw`.
-pub struct MagRawDecoder(pub crate::hmr2300::Hmr2300Decoder);
+pub struct MagRawDecoder(pub crate::protocol::hmr2300::Hmr2300Decoder);
 
 impl RawDecoder for MagRawDecoder {
     fn device(&self) -> Device {
@@ -164,9 +164,9 @@ impl RawDecoder for MagRawDecoder {
 /// The IMU400 decoder and its scaling as a [`RawDecoder`] of `/imu/raw`.
 pub struct ImuRawDecoder {
     /// The decoder.
-    pub decoder: crate::xbow::Imu400Decoder,
+    pub decoder: crate::protocol::xbow::Imu400Decoder,
     /// The scaling (mode, ranges, accelerometer sign).
-    pub config: crate::xbow::ImuConfig,
+    pub config: crate::protocol::xbow::ImuConfig,
 }
 
 impl RawDecoder for ImuRawDecoder {
@@ -194,15 +194,15 @@ impl RawDecoder for ImuRawDecoder {
 /// The Z-12 decoder and fix tracker as a [`RawDecoder`] of `/gps/raw`.
 pub struct GpsRawDecoder {
     /// The decoder.
-    pub decoder: crate::z12::Z12Decoder,
+    pub decoder: crate::protocol::z12::Z12Decoder,
     /// Merges an epoch's sentences into a fix.
-    pub tracker: crate::z12::FixTracker,
+    pub tracker: crate::protocol::z12::FixTracker,
 }
 
 impl GpsRawDecoder {
     fn take(
         &mut self,
-        item: Result<crate::z12::Sentence, crate::z12::Z12Error>,
+        item: Result<crate::protocol::z12::Sentence, crate::protocol::z12::Z12Error>,
         out: &mut Vec<Decoded>,
     ) {
         let tracker = &mut self.tracker;
@@ -239,7 +239,7 @@ impl RawDecoder for GpsRawDecoder {
 #[non_exhaustive]
 pub struct RegenerateOptions {
     /// The IMU's scaling (mode, ranges, accelerometer sign); the default is DESIGN.md's.
-    pub imu: crate::xbow::ImuConfig,
+    pub imu: crate::protocol::xbow::ImuConfig,
     /// Fixes with PDOP at or above this are not usable (DESIGN.md: 5).
     pub pdop_limit: Option<f64>,
 }
@@ -276,15 +276,17 @@ pub fn regenerate_decoded(
 ) -> Result<RegenerateSummary, RunError> {
     let RegenerateOptions { imu, pdop_limit } = options;
     let mut decoders: Vec<Box<dyn RawDecoder>> = vec![
-        Box::new(MagRawDecoder(crate::hmr2300::Hmr2300Decoder::new())),
+        Box::new(MagRawDecoder(
+            crate::protocol::hmr2300::Hmr2300Decoder::new(),
+        )),
         Box::new(ImuRawDecoder {
-            decoder: crate::xbow::Imu400Decoder::new(),
+            decoder: crate::protocol::xbow::Imu400Decoder::new(),
             config: imu,
         }),
         Box::new(GpsRawDecoder {
-            decoder: crate::z12::Z12Decoder::new(),
-            tracker: crate::z12::FixTracker::new(
-                pdop_limit.unwrap_or(crate::z12::fix::DEFAULT_PDOP_LIMIT),
+            decoder: crate::protocol::z12::Z12Decoder::new(),
+            tracker: crate::protocol::z12::FixTracker::new(
+                pdop_limit.unwrap_or(crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT),
             ),
         }),
     ];

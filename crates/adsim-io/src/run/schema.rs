@@ -105,8 +105,8 @@ pub struct ImuMessage {
     pub counter: u16,
 }
 
-/// `/gps/fix`: the merged GPS fix (the Z-12 tracker's [`crate::z12::GpsFix`]).
-pub type FixMessage = crate::z12::GpsFix;
+/// `/gps/fix`: the merged GPS fix (the Z-12 tracker's [`crate::protocol::z12::GpsFix`]).
+pub type FixMessage = crate::protocol::z12::GpsFix;
 
 /// The flags of an attitude solution. Missing flags read as `false`, so flags can be added.
 #[derive(Copy, Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]

@@ -194,7 +194,7 @@ impl RunWriter {
         &mut self,
         device: Device,
         log_time_ns: i64,
-        kind: crate::decode::DecodeErrorKind,
+        kind: crate::protocol::decode::DecodeErrorKind,
         detail: &str,
     ) -> Result<(), RunError> {
         let message = format!("{}: {detail}", kind.name());

@@ -6,7 +6,7 @@
 //! are emulated byte for byte with the project's own encoders (HMR2300 ASCII lines at 50 Hz,
 //! IMU400 scaled packets polled with `G` at 20 Hz, Z-12 GGA + GSA + `$PASHR,POS` at 1 Hz), paced
 //! at their baud rates and read in chunks as a host's serial reads deliver them; the chunks go
-//! through [`crate::record::Recorder`], the live logger's path. The truth goes to `/truth/…`
+//! through [`crate::run::record::Recorder`], the live logger's path. The truth goes to `/truth/…`
 //! and to the `truth_calibration.json` attachment.
 //!
 //! **Design decision:** the simulator writes the *bytes*, not the samples: decoding, time
@@ -31,11 +31,11 @@ use rand::{Rng, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
 use serde_json::json;
 
-use crate::hmr2300::{Hmr2300Config, MagSample, encode_ascii};
-use crate::record::{RecordStats, Recorder};
+use crate::protocol::hmr2300::{Hmr2300Config, MagSample, encode_ascii};
+use crate::protocol::xbow::{Command as ImuCommand, ImuConfig, ImuSample, encode_packet};
+use crate::protocol::z12::{GpsFix, encode_gga, encode_gsa, encode_pashr_pos};
+use crate::run::record::{RecordStats, Recorder};
 use crate::run::{Device, RunError, RunWriter};
-use crate::xbow::{Command as ImuCommand, ImuConfig, ImuSample, encode_packet};
-use crate::z12::{GpsFix, encode_gga, encode_gsa, encode_pashr_pos};
 
 use serial::{Chunk, Frame, chunk_frames};
 use trajectory::{Trajectory, local_offset_m, street_times};
@@ -326,7 +326,7 @@ pub fn simulate(
         }
         Err(e) => return Err(SimError::Device(e.to_string())),
     }
-    for (k, c) in crate::xbow::setup_commands(imu_config.mode, true)
+    for (k, c) in crate::protocol::xbow::setup_commands(imu_config.mode, true)
         .iter()
         .enumerate()
     {
@@ -486,7 +486,11 @@ pub fn simulate(
     items.sort_by_key(Item::t_ns);
 
     let writer = RunWriter::create(out)?;
-    let mut rec = Recorder::new(writer, imu_config, crate::align::DEFAULT_PDOP_LIMIT);
+    let mut rec = Recorder::new(
+        writer,
+        imu_config,
+        crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT,
+    );
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim simulate".to_string());
     meta.insert("scenario".to_string(), options.scenario.name().to_string());
@@ -515,7 +519,7 @@ pub fn simulate(
         "magnetometer": mag_config,
         "imu": imu_config,
         "imu_poll_hz": IMU_RATE_HZ,
-        "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": crate::align::DEFAULT_PDOP_LIMIT},
+        "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT},
     });
     rec.writer().attach_json("config.json", t0, &config_json)?;
     rec.writer()

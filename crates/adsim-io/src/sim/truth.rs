@@ -41,11 +41,12 @@
 
 use core::f64::consts::PI;
 
-use adsim_core::calib::{CalibrationParams, prior};
+use adsim_core::calib::prior;
 use adsim_core::math::Vector3;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
-use serde::{Deserialize, Serialize};
+
+pub use crate::run::truth::{CalibrationSpread, DrawnFrom, Truth, TruthSensor, TruthSource};
 
 /// 1 mG in nT.
 pub const NT_PER_MG: f64 = 100.0;
@@ -67,19 +68,6 @@ pub const MAX_MISALIGNMENT_DEG: f64 = 0.2;
 /// Drawn truths are Gaussian, truncated at this many σ.
 pub const DRAW_TRUNCATION_SIGMAS: f64 = 3.0;
 
-/// The datasheet-class 1σ spread of one sensor's calibration, around the identity.
-#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct CalibrationSpread {
-    /// σ of each bias component (nT or m/s²), around 0.
-    pub bias_std: f64,
-    /// σ of each scale factor, around 1.
-    pub scale_std: f64,
-    /// σ of each non-orthogonality angle (rad), around 0.
-    pub misalignment_std_rad: f64,
-    /// The Gaussians are truncated at this many σ.
-    pub truncated_at_sigmas: f64,
-}
-
 /// HMR2300 on its platform (nT): the solver's prior ([`prior::HMR2300`]), so the truth is drawn
 /// from the same class the calibration assumes; see the module docs for the sources.
 pub const HMR2300_SPREAD: CalibrationSpread = CalibrationSpread {
@@ -97,57 +85,6 @@ pub const IMU400_ACCEL_SPREAD: CalibrationSpread = CalibrationSpread {
     truncated_at_sigmas: DRAW_TRUNCATION_SIGMAS,
 };
 
-/// The spreads a drawn truth came from.
-#[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DrawnFrom {
-    /// The HMR2300's (nT).
-    pub magnetometer: CalibrationSpread,
-    /// The IMU400 accelerometer's (m/s²).
-    pub accelerometer: CalibrationSpread,
-}
-
-/// Where a run's true calibration comes from.
-#[derive(Copy, Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum TruthSource {
-    /// The paper's Tables 1 and 2 (the default of seed 0).
-    Paper,
-    /// Drawn from the datasheet-class spreads (the default of every other seed).
-    Drawn,
-}
-
-impl TruthSource {
-    /// The default for a seed: the paper's values for seed 0, drawn for every other.
-    pub fn for_seed(seed: u64) -> TruthSource {
-        if seed == 0 {
-            TruthSource::Paper
-        } else {
-            TruthSource::Drawn
-        }
-    }
-
-    /// `paper` or `drawn`.
-    pub fn name(self) -> &'static str {
-        match self {
-            TruthSource::Paper => "paper",
-            TruthSource::Drawn => "drawn",
-        }
-    }
-
-    /// From its name.
-    pub fn from_name(s: &str) -> Option<TruthSource> {
-        match s {
-            "paper" => Some(TruthSource::Paper),
-            "drawn" => Some(TruthSource::Drawn),
-            _ => None,
-        }
-    }
-}
-
-fn paper_source() -> TruthSource {
-    TruthSource::Paper
-}
-
 /// HMR2300 noise per axis (nT): its < 70 µG resolution.
 pub const MAG_NOISE_NT: f64 = 7.0;
 /// IMU400-class accelerometer noise per axis (m/s²): 1 mg.
@@ -158,58 +95,6 @@ pub const GYRO_NOISE_RPS: f64 = 0.05 * PI / 180.0;
 pub const GPS_UERE_M: f64 = 2.0;
 /// Geoid height (EGM96) near INPE, São José dos Campos (m): GGA carries MSL altitude.
 pub const GEOID_SEPARATION_M: f64 = -5.5;
-
-/// One sensor's true calibration, in the form of a cal.json entry (units nT or m/s²).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TruthSensor {
-    /// `nT` or `m/s2`.
-    pub unit: String,
-    /// Bias o.
-    pub bias: [f64; 3],
-    /// Scale factors a, b, c.
-    pub scale: [f64; 3],
-    /// Non-orthogonality ρ, φ, λ (rad).
-    pub misalignment_rad: [f64; 3],
-}
-
-impl TruthSensor {
-    /// As core calibration parameters.
-    pub fn params(&self) -> CalibrationParams {
-        CalibrationParams {
-            bias: Vector3::from(self.bias),
-            scale: Vector3::from(self.scale),
-            misalignment_rad: Vector3::from(self.misalignment_rad),
-        }
-    }
-}
-
-/// Everything true about a simulated run that is not in the streams: the
-/// `truth_calibration.json` attachment.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Truth {
-    /// The magnetometer: m = S·T·h + o.
-    pub magnetometer: TruthSensor,
-    /// The accelerometer.
-    pub accelerometer: TruthSensor,
-    /// Gyro bias (rad/s).
-    pub gyro_bias_rps: [f64; 3],
-    /// The constant part of the local field minus IGRF (nT, NED).
-    pub field_anomaly_ned_nt: [f64; 3],
-    /// Amplitude of the part of the anomaly that varies along the path (nT).
-    pub field_anomaly_ripple_nt: f64,
-    /// Noise σ per axis.
-    pub mag_noise_nt: f64,
-    /// Accelerometer noise σ per axis.
-    pub accel_noise_mps2: f64,
-    /// Rate noise σ per axis.
-    pub gyro_noise_rps: f64,
-    /// Where the two calibrations come from (runs written before the draw existed: the paper).
-    #[serde(default = "paper_source")]
-    pub source: TruthSource,
-    /// For drawn calibrations: the spreads they were drawn from.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub drawn_from: Option<DrawnFrom>,
-}
 
 impl Truth {
     /// The truth of a seed: the paper's calibration for seed 0, a drawn one for every other

@@ -26,7 +26,7 @@
 
 use std::collections::VecDeque;
 
-use crate::decode::{DecodeStats, Decoder, ProtocolError};
+use crate::protocol::decode::{DecodeStats, Decoder, ProtocolError};
 
 pub mod command;
 pub mod encode;
@@ -373,7 +373,7 @@ impl Decoder for Z12Decoder {
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
-    use crate::decode::DecodeErrorKind;
+    use crate::protocol::decode::DecodeErrorKind;
 
     fn one(bytes: &[u8]) -> (Vec<Sentence>, Vec<Z12Error>) {
         let mut d = Z12Decoder::new();

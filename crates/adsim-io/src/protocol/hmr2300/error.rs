@@ -3,7 +3,7 @@
 use core::fmt;
 
 use super::OutputFormat;
-use crate::decode::{DecodeErrorKind, ProtocolError};
+use crate::protocol::decode::{DecodeErrorKind, ProtocolError};
 
 /// What went wrong with HMR2300 bytes, a command or a configuration. `at_byte` is the offset
 /// in the decoded stream (bytes pushed since the decoder was created) where the dropped bytes

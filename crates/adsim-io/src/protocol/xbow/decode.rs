@@ -10,8 +10,8 @@
 //! shown as garbage.
 
 use super::{HEADER, ImuPacket, PACKET_LEN, XbowError, checksum};
-use crate::decode::{DecodeStats, Decoder, Drain, ProtocolError};
-use crate::ring::Ring;
+use crate::protocol::decode::{DecodeStats, Decoder, Drain, ProtocolError};
+use crate::protocol::ring::Ring;
 
 /// Packet lengths of related models that the decoder recognises and reports.
 pub const ALTERNATE_PACKET_LENS: [usize; 3] = [22, 24, 30];
@@ -362,7 +362,7 @@ impl Decoder for Imu400Decoder {
         if self.len == BUF_LEN {
             if self.overflow == 0 {
                 self.stats
-                    .count_error(crate::decode::DecodeErrorKind::BufferFull);
+                    .count_error(crate::protocol::decode::DecodeErrorKind::BufferFull);
             }
             self.overflow = self.overflow.saturating_add(1);
             self.stats.dropped_bytes += 1;

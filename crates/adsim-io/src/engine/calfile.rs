@@ -80,8 +80,8 @@ pub struct SelfCheckRecord {
     pub problems: Vec<String>,
 }
 
-impl From<&crate::runcal::SelfCheck> for SelfCheckRecord {
-    fn from(c: &crate::runcal::SelfCheck) -> Self {
+impl From<&crate::engine::runcal::SelfCheck> for SelfCheckRecord {
+    fn from(c: &crate::engine::runcal::SelfCheck) -> Self {
         SelfCheckRecord {
             passed: c.passed(),
             mag_residual_rms_before: c.mag_residual_rms_before,

@@ -2,7 +2,7 @@
 
 use core::fmt;
 
-use crate::decode::{DecodeErrorKind, ProtocolError};
+use crate::protocol::decode::{DecodeErrorKind, ProtocolError};
 
 /// One dropped stretch of bytes or one rejected sentence. `at` is the stream offset (bytes
 /// pushed before it) of its first byte.

@@ -1,7 +1,7 @@
 //! Words → SI units ([XB-VG700] Appendix B, docs/protocols.md §2.4).
 
 use super::{ImuPacket, XbowError};
-use crate::hmr2300::round_to_i16;
+use crate::protocol::hmr2300::round_to_i16;
 
 /// The divisor of the scale formulas: 2¹⁵ − 1, as the manual and [XB-gav] use (the int16 full
 /// scale is 1.5 × the nominal range).

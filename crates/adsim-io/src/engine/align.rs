@@ -16,11 +16,11 @@ use std::collections::VecDeque;
 use adsim_core::geomag::{Geodetic, igrf, normal_gravity_mps2};
 use adsim_core::time::decimal_year_from_unix_ns;
 
-use crate::z12::GpsFix;
+use crate::protocol::z12::GpsFix;
 
 /// Default PDOP limit: fixes with PDOP ≥ 5 are not used (as in the experiment). Defined once,
 /// with the fix tracker that applies it.
-pub use crate::z12::fix::DEFAULT_PDOP_LIMIT;
+pub use crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT;
 /// Default longest magnetometer interval interpolated over: 5 samples at 50 Hz. Beyond it the
 /// field at the epoch is not known well enough and the epoch is dropped (counted).
 pub const DEFAULT_MAX_MAG_GAP_NS: i64 = 100_000_000;

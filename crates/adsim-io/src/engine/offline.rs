@@ -11,13 +11,15 @@ pub use adsim_core::calib::accel::StaticDetector;
 use adsim_core::calib::accel::detect_static;
 use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
 
-use crate::align::{AlignConfig, AlignStats, Aligner};
-use crate::pipeline::{AttitudeEstimate, AttitudeOutput, Pipeline, PipelineConfig, PipelineError};
+use crate::engine::align::{AlignConfig, AlignStats, Aligner};
+use crate::engine::pipeline::{
+    AttitudeEstimate, AttitudeOutput, Pipeline, PipelineConfig, PipelineError,
+};
+use crate::protocol::z12::GpsFix;
+use crate::run::truth::Truth;
 use crate::run::{RunError, RunMessage, RunReader};
-use crate::sim::Truth;
-use crate::z12::GpsFix;
 
-pub use crate::runcal::{
+pub use crate::engine::runcal::{
     RunCalError, RunCalOptions, RunCalibration, SensorResult, calibrate_run, calibrate_run_file,
 };
 

@@ -13,16 +13,16 @@ use adsim_core::calib::{
 };
 use adsim_core::math::{SMatrix, Vector3};
 
-use crate::align::{AlignConfig, Aligner};
-use crate::calfile::{CalFile, Reference, SensorCalibration, Unit};
-use crate::offline::{
+use crate::engine::align::{AlignConfig, Aligner};
+use crate::engine::calfile::{CalFile, Reference, SensorCalibration, Unit};
+use crate::engine::offline::{
     CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector,
     accelerometer_data, is_level_only, level_accel_bias, load_run, magnetometer_data,
 };
-use crate::pipeline::{ReferenceSigma as PipelineReferenceSigma, SensorNoise};
+use crate::engine::pipeline::{ReferenceSigma as PipelineReferenceSigma, SensorNoise};
 use crate::run::RunError;
-use crate::sim::Truth;
-use crate::sim::truth::TruthSensor;
+use crate::run::truth::Truth;
+use crate::run::truth::TruthSensor;
 
 /// Options of the run calibration.
 #[derive(Clone, Debug)]
@@ -148,12 +148,12 @@ fn dip_angles(
     let mut epochs = Vec::new();
     for s in &run.samples {
         let e = match s {
-            crate::offline::Sample::Mag(t, m) => aligner.push_mag(*t, *m),
-            crate::offline::Sample::Imu(t, f, w) => {
+            crate::engine::offline::Sample::Mag(t, m) => aligner.push_mag(*t, *m),
+            crate::engine::offline::Sample::Imu(t, f, w) => {
                 aligner.push_imu(*t, *f, *w);
                 None
             }
-            crate::offline::Sample::Fix(t, fix) => {
+            crate::engine::offline::Sample::Fix(t, fix) => {
                 aligner.push_fix(*t, fix);
                 None
             }
@@ -517,7 +517,7 @@ pub fn calibrate_run(
         accel.as_ref().ok(),
         opts.reference_sigma_nt,
     );
-    file.self_check = Some(crate::calfile::SelfCheckRecord::from(&check));
+    file.self_check = Some(crate::engine::calfile::SelfCheckRecord::from(&check));
     let truth_comparison = run.truth.as_ref().map(|t| TruthComparison {
         magnetometer: mag
             .as_ref()
@@ -634,12 +634,12 @@ fn solve_accel(
 fn mean_inclination(run: &RunSamples, align: &AlignConfig) -> Option<f64> {
     let mut aligner = Aligner::new(align.clone());
     for s in &run.samples {
-        if let crate::offline::Sample::Fix(t, f) = s {
+        if let crate::engine::offline::Sample::Fix(t, f) = s {
             aligner.push_fix(*t, f);
         }
     }
     let t = run.samples.iter().rev().find_map(|s| match s {
-        crate::offline::Sample::Mag(t, _) => Some(*t),
+        crate::engine::offline::Sample::Mag(t, _) => Some(*t),
         _ => None,
     })?;
     let (r, _) = aligner.reference_now(t)?;
@@ -684,7 +684,7 @@ fn tilt_spread_deg(run: &RunSamples) -> f64 {
         .samples
         .iter()
         .filter_map(|s| match s {
-            crate::offline::Sample::Imu(_, f, _) => {
+            crate::engine::offline::Sample::Imu(_, f, _) => {
                 let v = Vector3::from(*f);
                 (v.norm() > 0.0).then(|| v.normalize())
             }

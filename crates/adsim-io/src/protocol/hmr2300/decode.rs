@@ -12,8 +12,8 @@
 //! of the `BINARY ON` reply.
 
 use super::{Hmr2300Error, MagFrame, MagSample, OutputFormat};
-use crate::decode::{DecodeErrorKind, DecodeStats, Decoder, Drain, ProtocolError};
-use crate::ring::Ring;
+use crate::protocol::decode::{DecodeErrorKind, DecodeStats, Decoder, Drain, ProtocolError};
+use crate::protocol::ring::Ring;
 
 /// Bytes of an ASCII sample line, CR included.
 pub const ASCII_FRAME_LEN: usize = 28;
@@ -44,7 +44,7 @@ struct Run {
 }
 
 /// Push-style HMR2300 decoder: ASCII or binary, recognised from the bytes (see the module
-/// docs of [`crate::hmr2300`]).
+/// docs of [`crate::protocol::hmr2300`]).
 ///
 /// A LF directly after an ASCII line (a terminal program saving CR as CR LF) is taken as part
 /// of the line's terminator and counted in the frame bytes. At the end of a stream call

@@ -2,7 +2,7 @@
 
 use core::fmt;
 
-use crate::decode::{DecodeErrorKind, ProtocolError};
+use crate::protocol::decode::{DecodeErrorKind, ProtocolError};
 
 /// What went wrong with Crossbow bytes. `at_byte` is the stream offset (bytes pushed since the
 /// decoder was created) where the dropped bytes began.

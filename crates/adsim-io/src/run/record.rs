@@ -4,14 +4,14 @@
 
 use std::collections::BTreeMap;
 
-use crate::decode::{DecodeErrorKind, Decoder, ProtocolError};
-use crate::hmr2300::Hmr2300Decoder;
+use crate::protocol::decode::{DecodeErrorKind, Decoder, ProtocolError};
+use crate::protocol::hmr2300::Hmr2300Decoder;
+use crate::protocol::xbow::{Imu400Decoder, ImuConfig};
+use crate::protocol::z12::{Date, FixTracker, GpsFix, Z12Decoder};
 use crate::run::{Device, ImuMessage, MagMessage, RunError, RunWriter};
-use crate::xbow::{Imu400Decoder, ImuConfig};
-use crate::z12::{Date, FixTracker, GpsFix, Z12Decoder};
 use adsim_core::time::civil_from_unix_ns;
 
-/// A decoded item, as written, for callers that also feed a [`crate::pipeline::Pipeline`].
+/// A decoded item, as written, for callers that also feed an attitude pipeline (`engine::pipeline`).
 #[derive(Clone, Debug, PartialEq)]
 pub enum Recorded {
     /// A magnetometer sample.

@@ -22,9 +22,9 @@ use adsim_core::attitude::{
 use adsim_core::calib::CalibrationParams;
 use adsim_core::math::{Matrix3, SMatrix, UnitQuaternion, Vector3, quat_to_wxyz};
 
-use crate::align::{AlignConfig, Aligner, Epoch, EpochFlags};
-use crate::calfile::{CalFile, SensorCalibration};
-use crate::z12::GpsFix;
+use crate::engine::align::{AlignConfig, Aligner, Epoch, EpochFlags};
+use crate::engine::calfile::{CalFile, SensorCalibration};
+use crate::protocol::z12::GpsFix;
 
 /// QUEST weights of the two observations (only their ratio matters).
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -450,7 +450,7 @@ impl EpochSolver {
                         .iter()
                         .map(|n| {
                             let i = if *n == "x" { 0 } else { 1 };
-                            format!("{n} ±{:.4} g", a.bias_std[i] * a.unit().map_or(1.0, crate::calfile::Unit::to_base) / adsim_core::geomag::STANDARD_GRAVITY_MPS2)
+                            format!("{n} ±{:.4} g", a.bias_std[i] * a.unit().map_or(1.0, crate::engine::calfile::Unit::to_base) / adsim_core::geomag::STANDARD_GRAVITY_MPS2)
                         })
                         .collect();
                     out.push(format!(
@@ -668,7 +668,7 @@ pub fn flag_names(flags: &EpochFlags) -> Vec<&'static str> {
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
-    use crate::align::ReferenceVectors;
+    use crate::engine::align::ReferenceVectors;
     use adsim_core::attitude::quest;
     use adsim_core::geomag::Geodetic;
     use rand::{Rng, SeedableRng, rngs::StdRng};
