@@ -17,6 +17,7 @@ pub(crate) mod error;
 
 pub(crate) mod attitude;
 pub(crate) mod calib;
+pub(crate) mod emulator;
 pub(crate) mod geomag;
 pub(crate) mod io;
 pub(crate) mod track;
@@ -58,6 +59,8 @@ mod _adsim {
         io::register(m)?;
         // --- gyro-aided attitude: filter and smoother
         track::register(m)?;
+        // --- emulated devices on pseudo-terminals
+        emulator::register(m)?;
         Ok(())
     }
 }

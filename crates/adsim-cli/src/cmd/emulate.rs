@@ -1,14 +1,17 @@
 //! `adsim emulate`: an HMR2300, an IMU400 and a Z-12 on pseudo-terminals, playing a simulated
-//! run, so `adsim live` can be tried without hardware.
+//! run, so `adsim live` can be tried without hardware. The devices are the library's
+//! (`adsim_io::sim::emulator`, over the simulator's device models).
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
 use adsim_io::sim::Scenario;
+use adsim_io::sim::emulator::{
+    Emulator, EmulatorEvent, EmulatorOptions, EventSink, Unplug, parse_device,
+};
 use anyhow::Context;
-
-use crate::live::emulator::{self, EmulatorOptions, Unplug, parse_unplug};
 
 /// Arguments of `adsim emulate`.
 #[derive(Debug, clap::Args)]
@@ -27,7 +30,7 @@ pub struct Args {
     #[arg(long)]
     pub duration: Option<f64>,
     /// Emulate only these devices (comma-separated: mag,imu,gps).
-    #[arg(long, value_delimiter = ',', value_parser = emulator::parse_device)]
+    #[arg(long, value_delimiter = ',', value_parser = parse_device)]
     pub only: Vec<adsim_io::run::Device>,
     /// Make symlinks DIR/mag, DIR/imu, DIR/gps to the ptys (kept pointing at the device when
     /// it is re-created after --unplug).
@@ -37,7 +40,7 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
     /// Unplug a device: DEVICE:AT_S:FOR_S (wall seconds), e.g. imu:3:1.5. Repeatable.
-    #[arg(long, value_parser = parse_unplug)]
+    #[arg(long, value_parser = Unplug::parse)]
     pub unplug: Vec<Unplug>,
     /// Insert a few garbage bytes after this fraction of frames (0..1).
     #[arg(long, default_value_t = 0.0)]
@@ -53,20 +56,22 @@ fn parse_scenario(s: &str) -> Result<Scenario, String> {
         .ok_or_else(|| format!("unknown scenario `{s}`: expected street, table or table-slew"))
 }
 
+/// Port announcements (`DEVICE PATH [LINK]`) on stdout, at once; notes on stderr.
+pub(crate) fn print_events() -> EventSink {
+    Arc::new(|e: &EmulatorEvent| {
+        if e.is_port() {
+            let mut out = std::io::stdout().lock();
+            // A closed stdout (the reader went away) must not stop the devices.
+            let _ = writeln!(out, "{e}");
+            let _ = out.flush();
+        } else {
+            eprintln!("{e}");
+        }
+    })
+}
+
 /// Runs `adsim emulate`: prints `DEVICE PATH [LINK]` per device on stdout, then plays.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if !(args.linger.is_finite() && args.linger >= 0.0) {
-        anyhow::bail!(
-            "--linger must be a non-negative number of seconds, got {}",
-            args.linger
-        );
-    }
-    if !(0.0..=1.0).contains(&args.garbage) {
-        anyhow::bail!(
-            "--garbage must be a fraction in [0, 1], got {}",
-            args.garbage
-        );
-    }
     let devices = if args.only.is_empty() {
         [true; 3]
     } else {
@@ -90,5 +95,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
-    emulator::run(&options, stop)
+    let emulator = Emulator::start(&options, stop, print_events()).map_err(with_flag_hint)?;
+    emulator.wait()?;
+    Ok(())
+}
+
+/// The library names options by their field; the command line calls them `--name`.
+pub(crate) fn with_flag_hint(e: adsim_io::sim::emulator::EmulatorError) -> anyhow::Error {
+    match e {
+        adsim_io::sim::emulator::EmulatorError::InvalidOption { name, must, value } => {
+            anyhow::anyhow!("--{name} must be {must}, got {value}")
+        }
+        e => e.into(),
+    }
 }

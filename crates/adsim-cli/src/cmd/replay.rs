@@ -1,13 +1,15 @@
 //! `adsim replay`: a recorded run's raw device bytes played back through pseudo-terminals with
-//! the original timing, so `adsim live` can be re-run on a recording.
+//! the original timing, so `adsim live` can be re-run on a recording
+//! (`adsim_io::sim::emulator::replay`).
 
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
+use adsim_io::sim::emulator;
 use anyhow::Context;
 
-use crate::live::emulator;
+use super::emulate::{print_events, with_flag_hint};
 
 /// Arguments of `adsim replay`.
 #[derive(Debug, clap::Args)]
@@ -29,19 +31,15 @@ pub struct Args {
 pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
-    if !(args.linger.is_finite() && args.linger >= 0.0) {
-        anyhow::bail!(
-            "--linger must be a non-negative number of seconds, got {}",
-            args.linger
-        );
-    }
     let n = emulator::replay(
         &args.run,
         args.speed,
         args.link.as_deref(),
         args.linger,
         stop,
-    )?;
+        print_events(),
+    )
+    .map_err(with_flag_hint)?;
     eprintln!("replayed {n} bytes");
     Ok(())
 }

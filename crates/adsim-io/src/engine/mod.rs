@@ -1,5 +1,5 @@
-//! Processing: time alignment, the attitude pipeline, calibration files and the whole-run jobs
-//! (attitude of a run, calibrating a run).
+//! Processing: time alignment, the attitude pipeline, calibration files, the whole-run jobs
+//! (attitude of a run, calibrating a run) and device detection on ports.
 //!
 //! **Room rule** (`scripts/check-rooms.py`): the engine may use [`crate::protocol`],
 //! [`crate::run`] and [`crate::serial`], never the simulator (`crate::sim`): calibrating a real
@@ -7,6 +7,8 @@
 
 pub mod align;
 pub mod calfile;
+#[cfg(all(feature = "serial", feature = "mcap"))]
+pub mod detect;
 #[cfg(feature = "mcap")]
 pub mod offline;
 pub mod pipeline;

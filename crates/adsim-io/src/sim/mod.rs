@@ -16,6 +16,9 @@
 //! our sources) from 51 270 s GPS time of day; GPS − UTC was 15 s in 2011, so the run starts at
 //! 14:14:15 UTC. The host clock is UTC.
 
+pub mod device;
+#[cfg(all(feature = "serial", unix))]
+pub mod emulator;
 pub mod serial;
 pub mod trajectory;
 pub mod truth;
@@ -24,21 +27,23 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::Path;
 
-use adsim_core::geomag::{Geodetic, igrf};
-use adsim_core::math::{Vector3, quat_to_wxyz};
+use adsim_core::math::quat_to_wxyz;
 use adsim_core::time::{decimal_year_from_unix_ns, unix_ns_from_civil};
 use rand::{Rng, SeedableRng, rngs::StdRng};
-use rand_distr::{Distribution, Normal};
 use serde_json::json;
 
-use crate::protocol::hmr2300::{Hmr2300Config, MagSample, encode_ascii};
-use crate::protocol::xbow::{Command as ImuCommand, ImuConfig, ImuSample, encode_packet};
-use crate::protocol::z12::{GpsFix, encode_gga, encode_gsa, encode_pashr_pos};
+use crate::protocol::hmr2300::{Hmr2300Config, encode_ascii};
+use crate::protocol::xbow::{Command as ImuCommand, ImuConfig, encode_packet};
+use crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT;
 use crate::run::record::{RecordStats, Recorder};
 use crate::run::{Device, RunError, RunWriter};
 
+use device::hmr2300::Hmr2300Physics;
+use device::imu400::{Imu400Physics, POLL_TO_SAMPLE_S};
+use device::z12::{OutputSet, Z12Physics, encode_epoch};
+use device::{DeviceError, World};
 use serial::{Chunk, Frame, chunk_frames};
-use trajectory::{Trajectory, local_offset_m, street_times};
+use trajectory::{Trajectory, street_times};
 pub use truth::{Truth, TruthSource};
 
 /// The date of the simulated runs (year, month, day).
@@ -200,6 +205,15 @@ impl From<RunError> for SimError {
     }
 }
 
+impl From<DeviceError> for SimError {
+    fn from(e: DeviceError) -> Self {
+        match e {
+            DeviceError::Reference(e) => SimError::Reference(e.to_string()),
+            e => SimError::Device(e.to_string()),
+        }
+    }
+}
+
 /// Truth emitted when a frame has been read.
 #[derive(Clone, Debug)]
 enum TruthItem {
@@ -278,35 +292,20 @@ pub fn simulate(
         .unwrap_or_else(|| TruthSource::for_seed(options.seed));
     let truth = Truth::with_source(options.seed, truth_source);
     let t0 = start_unix_ns();
-    let origin = trajectory.origin();
-    let year = decimal_year_from_unix_ns(t0);
-    let mag_cal = truth.magnetometer.params();
-    let accel_cal = truth.accelerometer.params();
     let imu_config = ImuConfig::default();
     let mag_config = Hmr2300Config::default();
+    let world = World {
+        trajectory,
+        truth,
+        start_unix_ns: t0,
+        decimal_year: decimal_year_from_unix_ns(t0),
+        duration_s,
+    };
 
     let mut rng_mag = StdRng::seed_from_u64(options.seed ^ 0x006d_6167);
     let mut rng_imu = StdRng::seed_from_u64(options.seed ^ 0x0069_6d75);
     let mut rng_gps = StdRng::seed_from_u64(options.seed ^ 0x0067_7073);
-    let unit = |s: f64| Normal::new(0.0, s).map_err(|e| SimError::Device(e.to_string()));
-    let mag_noise = unit(truth.mag_noise_nt)?;
-    let accel_noise = unit(truth.accel_noise_mps2)?;
-    let gyro_noise = unit(truth.gyro_noise_rps)?;
-
-    // The true field: IGRF plus the anomaly. IGRF changes by well under a nanotesla over 10 m,
-    // so it is evaluated on a ~10 m grid of positions.
-    let igrf_at = |lat: f64, lon: f64, h: f64| -> Result<Vector3<f64>, SimError> {
-        igrf(
-            &Geodetic {
-                lat_deg: lat,
-                lon_deg: lon,
-                height_m: h,
-            },
-            year,
-        )
-        .map(|f| f.in_ned_nt)
-        .map_err(|e| SimError::Reference(e.to_string()))
-    };
+    let mut mag = Hmr2300Physics::new(&world)?;
 
     let mut items: Vec<Item> = Vec::new();
     let mut frames = [0u64; 3];
@@ -339,7 +338,6 @@ pub fn simulate(
 
     // Magnetometer: continuous 50 Hz on its own clock (+20 ppm), line sent 1 ms after sampling.
     let mut mag_frames = Vec::new();
-    let mut field_cache: Option<((f64, f64), Vector3<f64>)> = None;
     let period = 1.0 / MAG_RATE_HZ * (1.0 + 20e-6);
     let mut k = 0u64;
     loop {
@@ -347,32 +345,16 @@ pub fn simulate(
         if t_s >= duration_s {
             break;
         }
-        let s = trajectory.state(t_s);
-        // Re-evaluate IGRF every ~10 m.
-        let key = ((s.lat_deg * 1e4).round(), (s.lon_deg * 1e4).round());
-        let model = match field_cache {
-            Some((k0, f)) if k0 == key => f,
-            _ => {
-                let f = igrf_at(s.lat_deg, s.lon_deg, s.height_m)?;
-                field_cache = Some((key, f));
-                f
-            }
-        };
-        let [n, e] = local_offset_m(origin, [s.lat_deg, s.lon_deg, s.height_m]);
-        let field_ned = model + truth.anomaly_ned_nt(n, e);
-        let field_body = s.ned_from_body.inverse() * field_ned;
-        let measured = mag_cal.distort(&field_body);
-        let noisy = [0, 1, 2].map(|i| measured[i] + mag_noise.sample(&mut rng_mag));
-        let sample = MagSample::from_field_nt(noisy);
+        let reading = mag.read(&world, t_s, &mut rng_mag)?;
         let sample_ns = t0 + ns(t_s);
         mag_frames.push(Frame {
             t_start_ns: sample_ns + 1_000_000,
-            bytes: encode_ascii(&sample).to_vec(),
+            bytes: encode_ascii(&reading.sample).to_vec(),
             // The true field at 10 Hz: it changes slowly, and 50 Hz would double the file.
             payload: k.is_multiple_of(5).then(|| TruthItem::Field {
                 sample_ns,
-                field_ned_nt: field_ned.into(),
-                field_body_nt: field_body.into(),
+                field_ned_nt: reading.field_ned_nt.into(),
+                field_body_nt: reading.field_body_nt.into(),
             }),
         });
         k += 1;
@@ -383,8 +365,7 @@ pub fn simulate(
 
     // IMU: polled with `G` at 20 Hz by the host (a little jitter); samples ~1 ms after the poll.
     let mut imu_frames = Vec::new();
-    let temp0 = rng_imu.random_range(28.0..33.0);
-    let mut counter: u16 = rng_imu.random();
+    let mut imu = Imu400Physics::new(&world, &mut rng_imu)?;
     let mut k = 0u64;
     loop {
         let poll_s = 0.010 + k as f64 / IMU_RATE_HZ + rng_imu.random_range(0.0..0.002);
@@ -397,19 +378,10 @@ pub fn simulate(
             poll_ns,
             vec![ImuCommand::GetPacket.byte()],
         ));
-        let t_s = poll_s + 0.001;
-        let s = trajectory.state(t_s);
-        let f_true = s.specific_force_in_body_mps2;
-        let f_meas = accel_cal.distort(&f_true);
-        let rate = s.rate_in_body_rps + Vector3::from(truth.gyro_bias_rps);
-        counter = counter.wrapping_sub(1);
-        let sample = ImuSample {
-            rate_rps: [0, 1, 2].map(|i| rate[i] + gyro_noise.sample(&mut rng_imu)),
-            specific_force_mps2: [0, 1, 2].map(|i| f_meas[i] + accel_noise.sample(&mut rng_imu)),
-            temperature_c: temp0 + 1.5 * (t_s / duration_s),
-            counter,
-        };
-        let packet = imu_config.to_packet(&sample);
+        let t_s = poll_s + POLL_TO_SAMPLE_S;
+        let reading = imu.read(&world, t_s, &mut rng_imu);
+        let s = reading.state;
+        let packet = imu_config.to_packet(&reading.sample);
         let sample_ns = t0 + ns(t_s);
         imu_frames.push(Frame {
             t_start_ns: poll_ns + 1_000_000,
@@ -419,7 +391,7 @@ pub fn simulate(
                 q_wxyz: quat_to_wxyz(&s.ned_from_body),
                 euler_deg: euler_deg(&s.ned_from_body),
                 rate_rps: s.rate_in_body_rps.into(),
-                specific_force_mps2: f_true.into(),
+                specific_force_mps2: s.specific_force_in_body_mps2.into(),
             }),
         });
         k += 1;
@@ -431,8 +403,7 @@ pub fn simulate(
     // GPS: one epoch a second at whole UTC seconds, sentences starting 120 ms later.
     let mut high_pdop = 0;
     if options.gps {
-        let windows = options.scenario.bad_pdop_windows();
-        let dops = truth::DopSchedule::seeded(options.seed, duration_s, windows);
+        let gps = Z12Physics::new(&world, options.seed, options.scenario.bad_pdop_windows());
         let mut gps_frames = Vec::new();
         let first = (t0 as f64 / 1e9).ceil() as i64;
         let mut sec = first;
@@ -441,38 +412,20 @@ pub fn simulate(
             if t_s >= duration_s {
                 break;
             }
-            let s = trajectory.state(t_s);
-            let (pdop, hdop, vdop, sats) = dops.at(t_s);
-            if pdop >= 5.0 {
+            let reading = gps.read(&world, t_s, sec * 1_000_000_000, &mut rng_gps);
+            if !reading.fix.usable {
                 high_pdop += 1;
             }
-            let sigma_h = truth::GPS_UERE_M * hdop;
-            let sigma_v = truth::GPS_UERE_M * vdop;
-            let dn = Normal::new(0.0, sigma_h).map_or(0.0, |d| d.sample(&mut rng_gps));
-            let de = Normal::new(0.0, sigma_h).map_or(0.0, |d| d.sample(&mut rng_gps));
-            let dh = Normal::new(0.0, sigma_v).map_or(0.0, |d| d.sample(&mut rng_gps));
-            let lat = s.lat_deg + (dn / 6_371_000.0).to_degrees();
-            let lon = s.lon_deg + (de / (6_371_000.0 * s.lat_deg.to_radians().cos())).to_degrees();
-            let mut fix = GpsFix::at(lat, lon, s.height_m + dh, Some(sec * 1_000_000_000));
-            fix.pdop = Some(pdop);
-            fix.hdop = Some(hdop);
-            fix.vdop = Some(vdop);
-            fix.satellites = Some(sats);
-            fix.velocity_ned_mps = Some(s.velocity_ned_mps.into());
-            fix.geoid_separation_m = Some(truth::GEOID_SEPARATION_M);
-            fix.usable = pdop < 5.0;
-            let mut text = encode_gga(&fix, truth::GEOID_SEPARATION_M);
-            text.push_str(&encode_gsa(&fix));
-            text.push_str(&encode_pashr_pos(&fix));
+            let s = reading.state;
             gps_frames.push(Frame {
                 t_start_ns: sec * 1_000_000_000 + 120_000_000,
-                bytes: text.into_bytes(),
+                bytes: encode_epoch(&reading.fix, OutputSet::ALL).into_bytes(),
                 payload: Some(TruthItem::Position {
                     sample_ns: sec * 1_000_000_000,
                     lat_deg: s.lat_deg,
                     lon_deg: s.lon_deg,
                     height_m: s.height_m,
-                    pdop,
+                    pdop: reading.pdop,
                 }),
             });
             sec += 1;
@@ -486,11 +439,7 @@ pub fn simulate(
     items.sort_by_key(Item::t_ns);
 
     let writer = RunWriter::create(out)?;
-    let mut rec = Recorder::new(
-        writer,
-        imu_config,
-        crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT,
-    );
+    let mut rec = Recorder::new(writer, imu_config, DEFAULT_PDOP_LIMIT);
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim simulate".to_string());
     meta.insert("scenario".to_string(), options.scenario.name().to_string());
@@ -512,6 +461,7 @@ pub fn simulate(
         },
     );
     rec.put_metadata("run", &meta)?;
+    let truth = world.truth;
     let truth_json = serde_json::to_value(&truth).map_err(|e| SimError::Device(e.to_string()))?;
     rec.writer()
         .attach_json("truth_calibration.json", t0, &truth_json)?;
@@ -519,7 +469,7 @@ pub fn simulate(
         "magnetometer": mag_config,
         "imu": imu_config,
         "imu_poll_hz": IMU_RATE_HZ,
-        "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": crate::protocol::z12::fix::DEFAULT_PDOP_LIMIT},
+        "gps": {"baud": GPS_BAUD, "sentences": ["GGA", "GSA", "PASHR,POS"], "period_s": 1, "pdop_limit": DEFAULT_PDOP_LIMIT},
     });
     rec.writer().attach_json("config.json", t0, &config_json)?;
     rec.writer()

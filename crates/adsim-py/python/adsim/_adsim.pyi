@@ -53,6 +53,7 @@ __all__ = [
     "calibration_data",
     "Track",
     "track",
+    "Emulator",
 ]
 
 __version__: str
@@ -874,3 +875,82 @@ def track(
         ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
             negative or non-finite noise parameter, a zero or non-finite ``mag_reference``.
     """
+
+# --- emulated devices -------------------------------------------------------------------------
+
+@final
+class Emulator:
+    """Emulated devices on pseudo-terminals: an HMR2300, an IMU400 and a Z-12 playing a simulated
+    run, as ``adsim emulate`` does, for testing code that talks to the devices without hardware.
+
+    The devices start when the object is made and answer on their ports as the real units do
+    (same power-up states, commands and replies as the logger expects; the physics of
+    ``adsim simulate`` for the same scenario and seed). Stop them with :meth:`stop`, or use the
+    object as a context manager.
+    """
+
+    def __new__(
+        cls,
+        scenario: Literal["street", "table", "table-slew"] = "table",
+        *,
+        seed: int = 1,
+        speed: float = 1.0,
+        duration: Optional[float] = None,
+        devices: Sequence[Literal["mag", "imu", "gps"]] = ...,
+        link_dir: Optional[_Path] = None,
+        record_dir: Optional[_Path] = None,
+        garbage: float = 0.0,
+    ) -> "Emulator":
+        """Start the emulated devices.
+
+        Parameters
+        ----------
+        scenario : {"street", "table", "table-slew"}
+            What the emulated vehicle does.
+        seed : int
+            Seed of the world and the noise (the world of ``adsim simulate --seed``).
+        speed : float
+            Simulated seconds per wall second; the links speed up too.
+        duration : float, optional
+            Stop after this many simulated seconds (default: the scenario's length).
+        devices : sequence of {"mag", "imu", "gps"}
+            Which devices to emulate (default: all three).
+        link_dir : path, optional
+            Make symlinks ``link_dir/mag``, ``imu``, ``gps`` to the ports.
+        record_dir : path, optional
+            Record every byte sent (``<dev>.out``) and received (``<dev>.in``).
+        garbage : float
+            Insert a few garbage bytes after this fraction of frames (0..1).
+
+        Raises
+        ------
+        ValueError
+            An unknown scenario or device, or an option out of range.
+        OSError
+            The pseudo-terminals or the directories could not be made.
+        """
+    @property
+    def paths(self) -> dict[str, str]:
+        """The pseudo-terminal of each running device, by name (``"mag"``, ``"imu"``,
+        ``"gps"``). Open it as a serial port (any baud rate: a pseudo-terminal has none).
+        Empty once stopped."""
+    @property
+    def running(self) -> bool:
+        """Whether any device is still running (False after :meth:`stop` or the end of the
+        scenario)."""
+    @property
+    def log(self) -> list[str]:
+        """What the devices reported (e.g. output dropped because nobody read a port)."""
+    def stop(self) -> None:
+        """Stop the devices and wait for them (the GIL is released meanwhile). Calling it again
+        does nothing.
+
+        Raises
+        ------
+        AdsimError
+            A device failed while running (the message says which and why).
+        OSError
+            A port could not be read or written.
+        """
+    def __enter__(self) -> "Emulator": ...
+    def __exit__(self, *args: object) -> bool: ...

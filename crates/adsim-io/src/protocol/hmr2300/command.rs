@@ -514,6 +514,17 @@ pub struct ShortText {
 }
 
 impl ShortText {
+    /// Reply text of up to 24 bytes; `None` if longer.
+    pub fn new(text: &str) -> Option<ShortText> {
+        let b = text.as_bytes();
+        let mut bytes = [0u8; 24];
+        bytes.get_mut(..b.len())?.copy_from_slice(b);
+        Some(ShortText {
+            bytes,
+            len: b.len(),
+        })
+    }
+
     /// The text (lossy: non-UTF-8 gives "").
     pub fn as_str(&self) -> &str {
         core::str::from_utf8(&self.bytes[..self.len]).unwrap_or("")

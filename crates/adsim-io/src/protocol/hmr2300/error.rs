@@ -99,6 +99,11 @@ pub enum Hmr2300Error {
     },
     /// A documented reply whose value field does not parse (`ID= x`, `BAUD= 12`).
     BadReplyValue,
+    /// A command line (device side) that is no command of the unit.
+    UnknownCommand {
+        /// Its length.
+        len: usize,
+    },
 }
 
 impl ProtocolError for Hmr2300Error {
@@ -117,7 +122,9 @@ impl ProtocolError for Hmr2300Error {
             Hmr2300Error::Overflow { .. } | Hmr2300Error::CommandBufferTooSmall { .. } => {
                 DecodeErrorKind::BufferFull
             }
-            Hmr2300Error::UnknownReply { .. } => DecodeErrorKind::Unsupported,
+            Hmr2300Error::UnknownReply { .. } | Hmr2300Error::UnknownCommand { .. } => {
+                DecodeErrorKind::Unsupported
+            }
             Hmr2300Error::Implausible { .. } => DecodeErrorKind::Implausible,
         }
     }
@@ -188,6 +195,12 @@ impl fmt::Display for Hmr2300Error {
                 write!(f, "HMR2300: reply of {len} bytes is not a documented reply")
             }
             Hmr2300Error::BadReplyValue => f.write_str("HMR2300: reply value does not parse"),
+            Hmr2300Error::UnknownCommand { len } => {
+                write!(
+                    f,
+                    "HMR2300: command of {len} bytes is not a command of the unit"
+                )
+            }
         }
     }
 }

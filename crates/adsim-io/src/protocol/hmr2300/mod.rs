@@ -22,6 +22,7 @@
 
 mod command;
 mod decode;
+mod device;
 mod encode;
 mod error;
 
@@ -34,6 +35,7 @@ pub use decode::Finish;
 pub use decode::{
     ASCII_FRAME_LEN, BINARY_CONFIRM_FRAMES, BINARY_FRAME_LEN, Hmr2300Decoder, MAX_FIELD_JUMP_COUNTS,
 };
+pub use device::{MAX_COMMAND_LEN, ReplyBytes, parse_command};
 pub use encode::{encode_ascii, encode_binary};
 pub use error::Hmr2300Error;
 

@@ -8,15 +8,22 @@
 //! then `$PASHQ,RID` (Z-12, answered `$PASHR,RID`). The order matters: the Z-12 query holds
 //! `P`, `S` and `R`, which are IMU400 commands, so the IMU400 must be known before it is sent;
 //! the HMR2300 ignores bare letters, and the IMU400 has no command among `*99ID=`.
+//!
+//! The probes are the protocol modules' commands ([`Hmr2300Command::ReadDeviceId`],
+//! [`ImuCommand::Ping`], [`z12::command::query_rid`]) and their answers are read with the same
+//! parsers the logger uses ([`parse_reply`], [`ImuCommand::ack`], the Z-12 decoder): the
+//! emulated devices answer with the same types (the simulator is not used here).
 
 use std::time::{Duration, Instant};
 
-use adsim_io::decode::Decoder;
-use adsim_io::hmr2300::Hmr2300Decoder;
-use adsim_io::run::Device;
-use adsim_io::serial::{PortOpener, SerialPort, listen};
-use adsim_io::xbow::Imu400Decoder;
-use adsim_io::z12::{Sentence, Z12Decoder};
+use crate::protocol::decode::Decoder;
+use crate::protocol::hmr2300::{
+    Command as Hmr2300Command, GLOBAL_ID, Hmr2300Decoder, Reply as Hmr2300Reply, parse_reply,
+};
+use crate::protocol::xbow::{Command as ImuCommand, Imu400Decoder};
+use crate::protocol::z12::{self, Sentence, Z12Decoder};
+use crate::run::Device;
+use crate::serial::{PortOpener, SerialPort, listen};
 
 /// What was found on a port.
 #[derive(Clone, Debug, PartialEq)]
@@ -166,26 +173,43 @@ fn ask(
     Ok(got)
 }
 
+/// The device ID in the first complete (CR-ended) `ID= nn` reply line of `got`, if any.
+fn device_id_reply(got: &[u8]) -> Option<u8> {
+    let complete = got
+        .iter()
+        .rposition(|&b| b == b'\r')
+        .map_or(&[][..], |i| &got[..i]);
+    complete
+        .split(|&b| b == b'\r')
+        .find_map(|line| match parse_reply(line) {
+            Ok(Hmr2300Reply::DeviceId(id)) => Some(id),
+            _ => None,
+        })
+}
+
 /// The HMR2300 probe: `*99ID=` at 19 200 then 9600 baud, answered `ID= nn`.
 pub fn probe_hmr2300(
     opener: &dyn PortOpener,
     path: &str,
     timing: DetectTiming,
 ) -> Result<Option<Detection>, String> {
+    let probe = Hmr2300Command::ReadDeviceId
+        .encode(GLOBAL_ID)
+        .map_err(|e| format!("{path}: {e}"))?;
     for baud in [19_200, 9_600] {
-        let got = ask(opener, path, baud, b"*99ID=\r", timing.answer, &mut |g| {
-            contains(g, b"ID=") && g.ends_with(b"\r")
-        })?;
-        if let Some(i) = find(&got, b"ID=") {
-            let id: String = got[i + 3..]
-                .iter()
-                .take_while(|&&b| b != b'\r')
-                .map(|&b| b as char)
-                .collect();
+        let got = ask(
+            opener,
+            path,
+            baud,
+            probe.as_bytes(),
+            timing.answer,
+            &mut |g| device_id_reply(g).is_some(),
+        )?;
+        if let Some(id) = device_id_reply(&got) {
             return Ok(Some(Detection {
                 device: Device::Mag,
                 baud,
-                how: format!("answered *99ID= with ID={id} at {baud} baud"),
+                how: format!("answered *99ID= with ID={id:02} at {baud} baud"),
             }));
         }
     }
@@ -199,18 +223,35 @@ pub fn probe_imu400(
     timing: DetectTiming,
 ) -> Result<Option<Detection>, String> {
     let baud = 38_400;
-    let got = ask(opener, path, baud, b"R", timing.answer, &mut |g| {
-        g.contains(&b'H')
-    })?;
-    if !got.contains(&b'H') {
+    let ping = ImuCommand::Ping;
+    let Some(ack) = ping.ack() else {
+        return Ok(None);
+    };
+    let got = ask(
+        opener,
+        path,
+        baud,
+        &[ping.byte()],
+        timing.answer,
+        &mut |g| g.contains(&ack),
+    )?;
+    if !got.contains(&ack) {
         return Ok(None);
     }
     let mut decoder = Imu400Decoder::new();
     let mut packets = 0;
-    let _ = ask(opener, path, baud, b"G", timing.answer, &mut |g| {
-        packets = decoder.feed(g).filter(Result::is_ok).count();
-        packets > 0
-    })?;
+    // A unit that acknowledges R but sends no packet is still an IMU400: the count says which.
+    let _ = ask(
+        opener,
+        path,
+        baud,
+        &[ImuCommand::GetPacket.byte()],
+        timing.answer,
+        &mut |g| {
+            packets = decoder.feed(g).filter(Result::is_ok).count();
+            packets > 0
+        },
+    )?;
     let how = if packets > 0 {
         "answered R with H and G with a packet"
     } else {
@@ -229,20 +270,24 @@ pub fn probe_z12(
     path: &str,
     timing: DetectTiming,
 ) -> Result<Option<Detection>, String> {
+    let probe = z12::command::query_rid();
     for baud in [9_600, 19_200] {
         let mut decoder = Z12Decoder::new();
         let mut rid = false;
+        // Whether it answered is in `rid`; the bytes themselves are not needed.
         let _ = ask(
             opener,
             path,
             baud,
-            b"$PASHQ,RID\r\n",
+            probe.as_bytes(),
             timing.answer * 3,
             &mut |g| {
                 decoder = Z12Decoder::new();
-                rid = decoder
-                    .feed(g)
-                    .any(|s| matches!(s, Ok(Sentence::PashrRid(_))));
+                rid = decoder.feed(g).any(|s| {
+                    s.ok()
+                        .and_then(|s| z12::command::Reply::from_sentence(&s))
+                        .is_some_and(|r| matches!(r, z12::command::Reply::Rid(_)))
+                });
                 rid
             },
         )?;
@@ -255,14 +300,6 @@ pub fn probe_z12(
         }
     }
     Ok(None)
-}
-
-fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    hay.windows(needle.len()).position(|w| w == needle)
-}
-
-fn contains(hay: &[u8], needle: &[u8]) -> bool {
-    find(hay, needle).is_some()
 }
 
 /// The outcome for one port.
