@@ -163,11 +163,12 @@ proptest! {
     #[test]
     fn hmr2300_device_parse_takes_any_bytes(bytes in prop::collection::vec(any::<u8>(), 0..16)) {
         // Whatever the device accepts is a command the host could have written.
-        if let Ok(c) = parse_command(&bytes) {
-            if c.command != Command::Escape && !c.command.is_global() {
-                let again = c.command.encode(c.device_id).unwrap();
-                prop_assert_eq!(parse_command(again.as_bytes()).unwrap(), c);
-            }
+        if let Ok(c) = parse_command(&bytes)
+            && c.command != Command::Escape
+            && !c.command.is_global()
+        {
+            let again = c.command.encode(c.device_id).unwrap();
+            prop_assert_eq!(parse_command(again.as_bytes()).unwrap(), c);
         }
     }
 

@@ -543,14 +543,16 @@ impl Emulator {
         };
         // The field model must cover the host's date: say so now, not from a device thread.
         let [lat_deg, lon_deg, height_m] = world.trajectory.origin();
-        if let Err(e) = igrf(
-            &Geodetic {
-                lat_deg,
-                lon_deg,
-                height_m,
-            },
-            world.decimal_year,
-        ) {
+        if options.devices[Device::Mag.index()]
+            && let Err(e) = igrf(
+                &Geodetic {
+                    lat_deg,
+                    lon_deg,
+                    height_m,
+                },
+                world.decimal_year,
+            )
+        {
             return Err(EmulatorError::Device {
                 device: Device::Mag,
                 source: DeviceError::Reference(e),
