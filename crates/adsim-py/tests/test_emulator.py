@@ -10,6 +10,8 @@ import os
 import select
 import sys
 import time
+from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,7 +33,7 @@ class Port:
     def write(self, data: bytes) -> None:
         os.write(self.fd, data)
 
-    def read_until(self, done, timeout: float = 3.0) -> bytes:
+    def read_until(self, done: Callable[[bytes], bool], timeout: float = 3.0) -> bytes:
         got = b""
         end = time.monotonic() + timeout
         while not done(got):
@@ -47,7 +49,7 @@ class Port:
         os.close(self.fd)
 
 
-def test_the_emulated_devices_answer_with_the_protocols_of_the_decoders(tmp_path) -> None:
+def test_the_emulated_devices_answer_with_the_protocols_of_the_decoders(tmp_path: Path) -> None:
     with adsim.Emulator("table", seed=3, speed=1.0, record_dir=tmp_path) as emu:
         assert emu.running
         paths = emu.paths
