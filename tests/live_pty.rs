@@ -17,7 +17,7 @@ use serialport::SerialPort;
 
 use crate::util::{Adsim, test_dir};
 
-static SERIAL: Mutex<()> = Mutex::new(());
+pub(crate) static SERIAL: Mutex<()> = Mutex::new(());
 
 /// Attitude rate: the IMU is polled at 20 Hz; a loaded 2-core CI machine may drop a few polls.
 const RATE_TOLERANCE: f64 = 0.15;

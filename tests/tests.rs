@@ -33,3 +33,7 @@ mod calib_sweep;
 mod report;
 // `adsim recover`: truncated run files made whole again.
 mod recover;
+// `adsim live --foxglove` and `adsim foxglove`: a real WebSocket viewer, rates, a vanished viewer.
+mod foxglove;
+// Progress bars on stderr: on a terminal only, never with --quiet or a pipe.
+mod progress;

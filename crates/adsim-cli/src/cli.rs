@@ -8,6 +8,10 @@ use crate::cmd;
 #[derive(Debug, Parser)]
 #[command(name = "adsim", version, about, long_about = None)]
 pub struct Cli {
+    /// No progress bars on stderr (they are drawn only when stderr is a terminal anyway);
+    /// warnings and errors are still printed.
+    #[arg(short, long, global = true)]
+    pub quiet: bool,
     /// The subcommand.
     #[command(subcommand)]
     pub command: Command,
@@ -45,6 +49,8 @@ pub enum Command {
     Calibrate(Box<cmd::calibrate::Args>),
     /// One self-contained HTML report of a run: path, attitude, calibration, GPS, data health.
     Report(cmd::report::Args),
+    /// Serve a recorded run to Foxglove over WebSocket, at its recorded pace.
+    Foxglove(cmd::foxglove::Args),
     /// Rebuild a complete, indexed run file from a truncated one (killed logger, power loss).
     Recover(cmd::recover::Args),
 }

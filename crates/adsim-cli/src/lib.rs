@@ -12,6 +12,7 @@ pub mod cli;
 pub mod cmd;
 pub mod live;
 pub mod output;
+pub mod progress;
 pub mod runargs;
 
 use std::process::ExitCode;
@@ -21,6 +22,7 @@ use clap::Parser;
 /// Parses the command line, runs the subcommand, reports any error once.
 pub fn main() -> ExitCode {
     let cli = cli::Cli::parse();
+    let _progress = progress::install(cli.quiet);
     match cmd::run(cli.command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) => {

@@ -15,8 +15,6 @@ use anyhow::{Context, bail};
 use base64::Engine as _;
 use serde_json::Value;
 
-use crate::output::Progress;
-
 /// Output format.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
@@ -75,7 +73,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let mut out = BufWriter::new(sink);
     let mut reader = open(&args)?;
-    let mut progress = Progress::new("exporting", reader.file_len());
     let mut rows = 0u64;
     if let Some(cols) = &columns {
         let header: Vec<String> = ["log_time_ns", "publish_time_ns"]
@@ -86,7 +83,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_csv_row(&mut out, header.iter().map(String::as_str))?;
     }
     while let Some(item) = reader.next_raw() {
-        progress.tick(reader.bytes_read());
         let Some(raw) = keep(item, &args.topic) else {
             continue;
         };
@@ -121,7 +117,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         rows += 1;
     }
-    progress.done();
     out.flush()?;
     if rows == 0 {
         bail!(
@@ -192,11 +187,9 @@ fn payload(raw: &RawMessage, bytes: Bytes) -> Option<Value> {
 /// The union of the flattened columns of every message on the topic.
 fn scan_columns(args: &Args) -> anyhow::Result<Vec<String>> {
     let mut reader = open(args)?;
-    let mut progress = Progress::new("scanning", reader.file_len());
     let mut leaves = BTreeSet::new();
     let mut nulls = BTreeSet::new();
     while let Some(item) = reader.next_raw() {
-        progress.tick(reader.bytes_read());
         let Some(raw) = keep(item, &args.topic) else {
             continue;
         };
@@ -213,7 +206,6 @@ fn scan_columns(args: &Args) -> anyhow::Result<Vec<String>> {
             }
         }
     }
-    progress.done();
     // A field that is null in some messages and an array or object in others is its elements.
     for n in nulls {
         let nested = leaves

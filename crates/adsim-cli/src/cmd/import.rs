@@ -251,7 +251,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         meta.insert("imu_rate_hz".into(), args.imu_rate.to_string());
     }
     rec.put_metadata("run", &meta)?;
+    let mut progress = crate::progress::Counter::new("importing reads", reads.len() as u64);
     for (t, device, tx, bytes) in &reads {
+        progress.inc();
         if *tx {
             rec.tx(*device, *t, bytes)?;
         } else {

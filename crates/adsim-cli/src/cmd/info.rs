@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use adsim_io::run::{Device, RawMessage, RunMessage, RunReader, topic};
 use anyhow::Context;
 
-use crate::output::{Format, Progress, print_json};
+use crate::output::{Format, print_json};
 
 /// Arguments of `adsim info`.
 #[derive(Debug, clap::Args)]
@@ -81,7 +81,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         RunReader::open(path).with_context(|| format!("opening run {}", path.display()))?;
     let mut channels: BTreeMap<String, ChannelStats> = BTreeMap::new();
     let mut decode_errors: BTreeMap<(String, String), u64> = BTreeMap::new();
-    let mut progress = Progress::new("reading", reader.file_len());
     while let Some(item) = reader.next_raw() {
         let raw = match item {
             Ok(raw) => raw,
@@ -107,9 +106,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         if raw.topic == topic::LOG {
             count_decode_error(&raw, &mut decode_errors, c);
         }
-        progress.tick(reader.bytes_read());
     }
-    progress.done();
 
     let truncated = reader.truncated();
     let start = channels.values().map(|c| c.first_ns).min();

@@ -90,6 +90,10 @@ pub struct Args {
     /// max), CPU time and peak memory.
     #[arg(long)]
     pub latency_report: bool,
+    /// Also serve the run live to Foxglove over WebSocket at HOST:PORT (or PORT on
+    /// 127.0.0.1), e.g. 127.0.0.1:8765; a slow or absent viewer never delays the recording.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
 }
 
 fn split_port(spec: &str) -> anyhow::Result<(String, Option<u32>)> {
@@ -466,6 +470,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let writer =
         RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
     let mut rec = Recorder::new(writer, config.imu_config(), config.gps.pdop_limit);
+    // --- foxglove hook (issue 13 item 3): every message written is offered to the viewers.
+    // At the merge it moves onto the live session's message tap (FoxgloveServer::tap).
+    let foxglove = match &args.foxglove {
+        Some(addr) => Some(crate::cmd::foxglove::LiveServer::start(addr, rec.writer())?),
+        None => None,
+    };
+    // --- end of the foxglove hook.
     let t0 = now_unix_ns();
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim live".to_string());
@@ -630,6 +641,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "attitude   {} uncalibrated, {} calibrated",
         attitudes[0], attitudes[1]
     );
+    if let Some(f) = &foxglove {
+        println!("foxglove   {}", f.summary()); // foxglove hook
+    }
     if args.latency_report {
         let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
         let mut v = latencies_us;

@@ -21,6 +21,8 @@ pub mod simulate;
 pub mod report;
 // `adsim recover`: a truncated run file made whole again.
 pub mod recover;
+// `adsim foxglove`: a recorded run served over the Foxglove WebSocket protocol.
+pub mod foxglove;
 // The Ashtech Z-12 path of `adsim decode` (rows and summary), called by `decode`.
 pub mod decode_z12;
 
@@ -42,5 +44,6 @@ pub fn run(command: Command) -> anyhow::Result<()> {
         Command::Calibrate(args) => calibrate::run(*args),
         Command::Report(args) => report::run(args),
         Command::Recover(args) => recover::run(args),
+        Command::Foxglove(args) => foxglove::run(args),
     }
 }

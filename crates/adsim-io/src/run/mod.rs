@@ -23,7 +23,9 @@ pub mod schema;
 mod writer;
 
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
-pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader};
+pub use reader::{
+    ProgressFn, RawMessage, ReadProgress, RunAttachment, RunMessage, RunMetadata, RunReader,
+};
 pub use recover::{RecoverSummary, recover};
 pub use regenerate::{
     Decoded, FrameDecoder, GpsRawDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder,
@@ -32,7 +34,7 @@ pub use regenerate::{
 pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
-pub use writer::{FLUSH_INTERVAL_NS, RunWriter};
+pub use writer::{FLUSH_INTERVAL_NS, RunWriter, WriteTap};
 
 /// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
 pub use crate::z12::GpsFix;

@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, RwLock};
 
 use base64::Engine as _;
 use serde::de::DeserializeOwned;
@@ -285,6 +285,34 @@ impl RunAttachment {
     }
 }
 
+/// How far the reading of one run file is, for a progress display.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ReadProgress<'a> {
+    /// The file.
+    pub path: &'a Path,
+    /// Tells readers apart: unique per [`RunReader::open`] in the process (one file read twice
+    /// is two passes).
+    pub reader_id: u64,
+    /// Bytes of the file read so far.
+    pub bytes_read: u64,
+    /// The file's size in bytes.
+    pub file_len: u64,
+    /// The reader is done: at the end of the file, at a cut, or dropped.
+    pub finished: bool,
+}
+
+/// A progress callback of [`RunReader`]: called as the file is read, from the reading thread.
+pub type ProgressFn = Arc<dyn Fn(&ReadProgress<'_>) + Send + Sync>;
+
+/// The process-wide observer: called for every reader opened after it is set.
+static PROGRESS_OBSERVER: RwLock<Option<ProgressFn>> = RwLock::new(None);
+
+/// Serial of the next reader (for [`ReadProgress::reader_id`]).
+static NEXT_READER_ID: AtomicU64 = AtomicU64::new(1);
+
+/// Progress is reported at most every this many bytes (and at the end): cheap per message.
+const PROGRESS_STEP_BYTES: u64 = 256 << 10;
+
 /// Counts the bytes pulled from the file, for progress and truncation reports.
 struct CountingReader<R> {
     inner: R,
@@ -312,6 +340,10 @@ pub struct RunReader {
     messages: u64,
     truncated: Option<String>,
     done: bool,
+    reader_id: u64,
+    progress: Vec<ProgressFn>,
+    next_progress_at: u64,
+    progress_finished: bool,
 }
 
 impl RunReader {
@@ -342,6 +374,10 @@ impl RunReader {
             inner: BufReader::with_capacity(READ_BUFFER_BYTES, file),
             count: Arc::clone(&bytes_read),
         };
+        let observer = PROGRESS_OBSERVER
+            .read()
+            .map(|o| o.clone())
+            .unwrap_or_else(|poisoned| poisoned.into_inner().clone());
         Ok(RunReader {
             inner: mcap::io::MessageReader::new_with_options(source, reader_options()),
             path: path.to_path_buf(),
@@ -350,7 +386,50 @@ impl RunReader {
             messages: 0,
             truncated: None,
             done: false,
+            reader_id: NEXT_READER_ID.fetch_add(1, Ordering::Relaxed),
+            progress: observer.into_iter().collect(),
+            next_progress_at: 0,
+            progress_finished: false,
         })
+    }
+
+    /// Also calls `f` as this file is read: with the bytes read at most every 256 KiB, and once
+    /// with [`ReadProgress::finished`] at the end (or when the reader is dropped).
+    pub fn with_progress(mut self, f: ProgressFn) -> RunReader {
+        self.progress.push(f);
+        self
+    }
+
+    /// Sets (or with `None` clears) the process-wide progress observer: every reader opened
+    /// afterwards reports to it as [`RunReader::with_progress`] would. This is how a command
+    /// line shows progress for runs read deep inside library calls (calibration, replay).
+    pub fn set_progress_observer(f: Option<ProgressFn>) {
+        match PROGRESS_OBSERVER.write() {
+            Ok(mut o) => *o = f,
+            Err(poisoned) => *poisoned.into_inner() = f,
+        }
+    }
+
+    fn report_progress(&mut self, finished: bool) {
+        if self.progress.is_empty() || self.progress_finished {
+            return;
+        }
+        let bytes_read = self.bytes_read().min(self.file_len);
+        if !finished && bytes_read < self.next_progress_at {
+            return;
+        }
+        self.next_progress_at = bytes_read.saturating_add(PROGRESS_STEP_BYTES);
+        self.progress_finished = finished;
+        let p = ReadProgress {
+            path: &self.path,
+            reader_id: self.reader_id,
+            bytes_read,
+            file_len: self.file_len,
+            finished,
+        };
+        for f in &self.progress {
+            f(&p);
+        }
     }
 
     /// The next message as stored, without decoding its payload. `None` at the end (see
@@ -359,7 +438,9 @@ impl RunReader {
         if self.done {
             return None;
         }
-        match self.inner.next() {
+        let next = self.inner.next();
+        self.report_progress(!matches!(next, Some(Ok(_))));
+        match next {
             None => {
                 self.done = true;
                 None
@@ -447,6 +528,12 @@ impl RunReader {
             }
         })?;
         Ok(out)
+    }
+}
+
+impl Drop for RunReader {
+    fn drop(&mut self) {
+        self.report_progress(true);
     }
 }
 

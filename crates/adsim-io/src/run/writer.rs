@@ -40,6 +40,11 @@ const WORLD_FROM_NED: Quaternion = Quaternion {
     w: 0.0,
 };
 
+/// Called after each message is written, with its topic, log time (ns, ≥ 0) and payload as
+/// stored: a live viewer's feed ([`RunWriter::set_tap`]). It runs on the writing thread, so it
+/// must not block (hand the message on with a `try_send`).
+pub type WriteTap = Box<dyn FnMut(&str, i64, &[u8]) + Send>;
+
 struct ChannelState {
     id: u16,
     sequence: u32,
@@ -55,6 +60,7 @@ pub struct RunWriter {
     last_flush_wall: Instant,
     last_static_tf_ns: Option<i64>,
     dirty: bool,
+    tap: Option<WriteTap>,
 }
 
 impl RunWriter {
@@ -85,7 +91,13 @@ impl RunWriter {
             last_flush_wall: Instant::now(),
             last_static_tf_ns: None,
             dirty: false,
+            tap: None,
         })
+    }
+
+    /// Sets (or with `None` removes) the tap that sees every message written from now on.
+    pub fn set_tap(&mut self, tap: Option<WriteTap>) {
+        self.tap = tap;
     }
 
     /// The file being written.
@@ -340,6 +352,9 @@ impl RunWriter {
         self.mcap_mut()?
             .write_to_known_channel(&header, &data)
             .map_err(|source| RunError::Mcap { path, source })?;
+        if let Some(tap) = self.tap.as_mut() {
+            tap(topic, log_time_ns, &data);
+        }
         self.dirty = true;
         self.flush_if_due(log_time_ns)
     }

@@ -15,7 +15,6 @@ mod html;
 mod svg;
 
 use std::collections::BTreeMap;
-use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -39,10 +38,6 @@ pub struct Args {
     /// Also write every figure as an SVG file into this directory.
     #[arg(long)]
     pub figures: Option<PathBuf>,
-    /// No progress on stderr (it is shown only when stderr is a terminal anyway); warnings and
-    /// errors still are.
-    #[arg(short, long)]
-    pub quiet: bool,
     /// Reference, weights and noise.
     #[command(flatten)]
     pub process: ProcessArgs,
@@ -55,7 +50,8 @@ const EMBED_COLUMNS: usize = 20_000;
 /// Runs `adsim report`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let progress = !args.quiet && std::io::stderr().is_terminal();
+    // `adsim --quiet` (global) or stderr not a terminal: nothing.
+    let progress = crate::progress::enabled();
     let say = |m: &str| {
         if progress {
             eprintln!("{m}");
