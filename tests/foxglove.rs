@@ -345,3 +345,82 @@ fn a_recorded_run_is_served_at_its_pace_times_the_speed() {
     v.close();
     server.signal("INT");
 }
+
+/// Every topic and message path the shipped layout names is one the run file has, with a field
+/// its schema declares (`/attitude/filtered` has the `adsim.Attitude` shape of the other two).
+#[test]
+fn the_shipped_layout_names_only_channels_and_fields_of_the_run_file() {
+    use adsim_io::run::TopicKind;
+    let text = std::fs::read_to_string(project_root().join("data/foxglove-layout.json")).unwrap();
+    let layout: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let configs = layout["configById"].as_object().unwrap();
+    // Every panel of the tree has a configuration, and every configuration is in the tree.
+    fn leaves(node: &serde_json::Value, out: &mut Vec<String>) {
+        match node {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Object(o) => {
+                leaves(&o["first"], out);
+                leaves(&o["second"], out);
+            }
+            other => panic!("bad layout node {other}"),
+        }
+    }
+    let mut panels = Vec::new();
+    leaves(&layout["layout"], &mut panels);
+    let mut ids: Vec<&String> = configs.keys().collect();
+    ids.sort();
+    panels.sort();
+    assert_eq!(panels.iter().collect::<Vec<_>>(), ids);
+
+    let schema_of = |topic: &str| -> serde_json::Value {
+        let def = if topic == "/attitude/filtered" {
+            schema::ATTITUDE
+        } else {
+            TopicKind::of(topic)
+                .schema()
+                .unwrap_or_else(|| panic!("{topic} is not a channel of a run"))
+        };
+        serde_json::from_str(def.json).unwrap()
+    };
+    let mut paths = 0;
+    let mut topics = Vec::new();
+    for (id, c) in configs {
+        if id.starts_with("Plot!") {
+            for p in c["paths"].as_array().unwrap() {
+                let value = p["value"].as_str().unwrap();
+                let (topic, field) = value.split_once('.').unwrap();
+                let s = schema_of(topic);
+                assert!(
+                    s["properties"].get(field).is_some(),
+                    "{id}: {value}: {field} is not a field of {}",
+                    s["title"]
+                );
+                topics.push(topic.to_owned());
+                paths += 1;
+            }
+        } else if id.starts_with("map!") {
+            let t = c["followTopic"].as_str().unwrap();
+            assert_eq!(schema_of(t)["title"], "foxglove.LocationFix");
+            topics.push(t.to_owned());
+        } else if id.starts_with("RawMessages!") {
+            topics.push(c["topicPath"].as_str().unwrap().to_owned());
+        } else if id.starts_with("RosOut!") {
+            let t = c["topicToRender"].as_str().unwrap();
+            assert_eq!(schema_of(t)["title"], "foxglove.Log");
+            topics.push(t.to_owned());
+        } else if id.starts_with("3D!") {
+            assert_eq!(c["followTf"], "world");
+            for f in c["transforms"].as_object().unwrap().keys() {
+                let frame = f.strip_prefix("frame:").unwrap();
+                assert!(["world", "ned", "body"].contains(&frame), "{f}");
+            }
+        } else {
+            panic!("unexpected panel {id}");
+        }
+    }
+    for t in &topics {
+        schema_of(t);
+    }
+    // Roll, pitch, heading × uncalibrated, calibrated, filtered; six σ; PDOP and satellites.
+    assert_eq!(paths, 9 + 6 + 2);
+}

@@ -119,7 +119,7 @@ impl Viewer {
                 Err(e) => return Err(e.to_string()),
             };
             match m {
-                Message::Text(t) => return Ok(parse_text(t.as_str())?),
+                Message::Text(t) => return parse_text(t.as_str()),
                 Message::Binary(b) => {
                     let (subscription_id, log_time_ns, payload) = parse_message_data(&b)
                         .ok_or_else(|| format!("not a message-data frame: {} bytes", b.len()))?;

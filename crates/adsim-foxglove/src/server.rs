@@ -481,11 +481,13 @@ impl Hub {
                                 s.id, s.channel_id
                             );
                             v.status(StatusLevel::Error, &msg);
-                        } else if v.subs.contains_key(&s.id) {
+                        } else if let std::collections::btree_map::Entry::Vacant(e) =
+                            v.subs.entry(s.id)
+                        {
+                            e.insert(s.channel_id);
+                        } else {
                             let msg = format!("subscription id {} is already in use", s.id);
                             v.status(StatusLevel::Error, &msg);
-                        } else {
-                            v.subs.insert(s.id, s.channel_id);
                         }
                     }
                 }
