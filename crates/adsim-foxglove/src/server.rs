@@ -121,6 +121,7 @@ struct Shared {
     viewers: AtomicUsize,
     viewers_seen: AtomicU64,
     subscriptions: AtomicUsize,
+    accepted: AtomicU64,
     received: AtomicU64,
     sent: AtomicU64,
     dropped_slow_viewer: AtomicU64,
@@ -150,7 +151,10 @@ impl Publisher {
     /// [`Publisher::publish`] of a message already owned.
     pub fn publish_owned(&self, message: TapMessage) -> bool {
         match self.tx.try_send(message) {
-            Ok(()) => true,
+            Ok(()) => {
+                self.shared.accepted.fetch_add(1, Ordering::Relaxed);
+                true
+            }
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 self.shared.dropped_tap_full.fetch_add(1, Ordering::Relaxed);
                 false
@@ -273,6 +277,23 @@ impl FoxgloveServer {
     /// [`Publisher::publish`] on this server.
     pub fn publish(&self, topic: &str, log_time_ns: u64, data: &[u8]) -> bool {
         self.publisher.publish(topic, log_time_ns, data)
+    }
+
+    /// Waits (up to `timeout`) until the hub has taken every message published so far and
+    /// queued it to the viewers, so that [`FoxgloveServer::stats`] counts them all. Returns
+    /// whether it got there.
+    pub fn settle(&self, timeout: Duration) -> bool {
+        let end = Instant::now() + timeout;
+        loop {
+            let accepted = self.shared.accepted.load(Ordering::Relaxed);
+            if self.shared.received.load(Ordering::Relaxed) >= accepted {
+                return true;
+            }
+            if Instant::now() >= end {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
     }
 
     /// The counters now.
@@ -417,7 +438,12 @@ impl Hub {
     }
 
     fn message(&mut self, m: TapMessage) {
+        self.fan_out(&m);
+        // Counted once it is in the viewers' queues (what `settle` waits for).
         self.shared.received.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn fan_out(&mut self, m: &TapMessage) {
         let Some(channel) = self.channel_of(&m.topic) else {
             self.shared.unknown_topic.fetch_add(1, Ordering::Relaxed);
             return;

@@ -101,8 +101,9 @@ impl LiveServer {
         Ok(LiveServer { server })
     }
 
-    /// One line for the end of the run.
+    /// One line for the end of the run (after the last messages reached the viewers' queues).
     pub fn summary(&self) -> String {
+        self.server.settle(Duration::from_millis(500));
         summary(self.server.local_addr(), &self.server.stats())
     }
 }
@@ -199,6 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     // Let the last frames reach the viewers before the server closes.
+    server.settle(Duration::from_millis(500));
     std::thread::sleep(Duration::from_millis(300));
     println!("run        {}", args.run.display());
     println!(
