@@ -424,3 +424,23 @@ fn the_shipped_layout_names_only_channels_and_fields_of_the_run_file() {
     // Roll, pitch, heading × uncalibrated, calibrated, filtered; six σ; PDOP and satellites.
     assert_eq!(paths, 9 + 6 + 2);
 }
+
+#[test]
+fn live_with_a_busy_foxglove_address_fails_before_it_opens_a_port_or_a_file() {
+    let dir = test_dir("foxglove_busy");
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = busy.local_addr().unwrap().to_string();
+    let out = adsim()
+        .args(["live", "--mag", "/dev/null-no-such-port", "-o", "run.mcap"])
+        .args(["--foxglove", &addr])
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("listening on {addr} for Foxglove")),
+        "{err}"
+    );
+    assert!(!dir.join("run.mcap").exists(), "no run file may be left");
+}

@@ -86,19 +86,23 @@ pub struct LiveServer {
 }
 
 impl LiveServer {
-    /// Listens on `addr` and taps `writer`.
-    pub fn start(addr: &str, writer: &mut RunWriter) -> anyhow::Result<LiveServer> {
+    /// Listens on `addr`.
+    pub fn bind(addr: &str) -> anyhow::Result<LiveServer> {
         // Channels are advertised as they first appear in the run.
         let server = bind(addr, "adsim live", Vec::new())?;
-        let publisher = server.publisher();
-        writer.set_tap(Some(Box::new(move |topic, t_ns, data| {
-            publisher.publish(topic, u64::try_from(t_ns).unwrap_or(0), data);
-        })));
         eprintln!(
             "foxglove: serving the run live on ws://{} (Foxglove: Open connection → Foxglove WebSocket)",
             server.local_addr()
         );
         Ok(LiveServer { server })
+    }
+
+    /// Offers every message `writer` writes from now on to the viewers.
+    pub fn tap(&self, writer: &mut RunWriter) {
+        let publisher = self.server.publisher();
+        writer.set_tap(Some(Box::new(move |topic, t_ns, data| {
+            publisher.publish(topic, u64::try_from(t_ns).unwrap_or(0), data);
+        })));
     }
 
     /// One line for the end of the run (after the last messages reached the viewers' queues).

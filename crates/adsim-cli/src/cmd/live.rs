@@ -230,6 +230,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("port {p} given twice");
         }
     }
+    // --- foxglove hook (issue 13 item 3): listen before any port or file is opened, so a busy
+    // address fails the command cleanly; at the merge it moves onto the live session's tap.
+    let foxglove = (args.foxglove.as_deref())
+        .map(crate::cmd::foxglove::LiveServer::bind)
+        .transpose()?;
+    // --- end of the foxglove hook.
     let cal = match &config.cal {
         Some(p) => {
             Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?)
@@ -470,13 +476,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let writer =
         RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
     let mut rec = Recorder::new(writer, config.imu_config(), config.gps.pdop_limit);
-    // --- foxglove hook (issue 13 item 3): every message written is offered to the viewers.
-    // At the merge it moves onto the live session's message tap (FoxgloveServer::tap).
-    let foxglove = match &args.foxglove {
-        Some(addr) => Some(crate::cmd::foxglove::LiveServer::start(addr, rec.writer())?),
-        None => None,
-    };
-    // --- end of the foxglove hook.
+    if let Some(f) = &foxglove {
+        f.tap(rec.writer()); // foxglove hook: every message written is offered to the viewers
+    }
     let t0 = now_unix_ns();
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim live".to_string());
