@@ -90,6 +90,10 @@ pub struct Args {
     /// max), CPU time and peak memory.
     #[arg(long)]
     pub latency_report: bool,
+    /// Also serve the run live to Foxglove over WebSocket at HOST:PORT (or PORT on
+    /// 127.0.0.1), e.g. 127.0.0.1:8765; a slow or absent viewer never delays the recording.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
 }
 
 fn split_port(spec: &str) -> anyhow::Result<(String, Option<u32>)> {
@@ -226,6 +230,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             bail!("port {p} given twice");
         }
     }
+    // --- foxglove hook (issue 13 item 3): listen before any port or file is opened, so a busy
+    // address fails the command cleanly; at the merge it moves onto the live session's tap.
+    let foxglove = (args.foxglove.as_deref())
+        .map(crate::cmd::foxglove::LiveServer::bind)
+        .transpose()?;
+    // --- end of the foxglove hook.
     let cal = match &config.cal {
         Some(p) => {
             Some(CalFile::load(p).with_context(|| format!("reading calibration {}", p.display()))?)
@@ -466,6 +476,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let writer =
         RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
     let mut rec = Recorder::new(writer, config.imu_config(), config.gps.pdop_limit);
+    if let Some(f) = &foxglove {
+        f.tap(rec.writer()); // foxglove hook: every message written is offered to the viewers
+    }
     let t0 = now_unix_ns();
     let mut meta = BTreeMap::new();
     meta.insert("source".to_string(), "adsim live".to_string());
@@ -630,6 +643,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "attitude   {} uncalibrated, {} calibrated",
         attitudes[0], attitudes[1]
     );
+    if let Some(f) = &foxglove {
+        println!("foxglove   {}", f.summary()); // foxglove hook
+    }
     if args.latency_report {
         let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
         let mut v = latencies_us;

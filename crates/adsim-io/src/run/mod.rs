@@ -25,7 +25,9 @@ pub mod truth;
 mod writer;
 
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
-pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader};
+pub use reader::{
+    ProgressFn, RawMessage, ReadProgress, RunAttachment, RunMessage, RunMetadata, RunReader,
+};
 pub use recover::{RecoverSummary, recover};
 pub use regenerate::{
     Decoded, FrameDecoder, GpsRawDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder,
@@ -35,7 +37,7 @@ pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
 pub use truth::{Truth, TruthSensor, TruthSource};
-pub use writer::{FLUSH_INTERVAL_NS, RunWriter};
+pub use writer::{FLUSH_INTERVAL_NS, RunWriter, WriteTap};
 
 /// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
 pub use crate::protocol::z12::GpsFix;
