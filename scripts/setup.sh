@@ -34,6 +34,8 @@ command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 # qemu-user runs the board's aarch64/armv7 binaries in CI (scripts/test.d/55-arm.sh).
 command -v qemu-aarch64 >/dev/null 2>&1 && command -v qemu-arm >/dev/null 2>&1 || need_apt+=(qemu-user)
 command -v file >/dev/null 2>&1 || need_apt+=(file)
+# libfaketime steps the host clock under `adsim live` in the fault tests (tests/faults.rs).
+[ -e /usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1 ] || [ "$(uname -m)" != x86_64 ] || need_apt+=(faketime)
 if [ ${#need_apt[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
   log "apt-get install ${need_apt[*]}"

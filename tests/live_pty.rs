@@ -17,20 +17,20 @@ use serialport::SerialPort;
 
 use crate::util::{Adsim, test_dir};
 
-static SERIAL: Mutex<()> = Mutex::new(());
+pub(crate) static SERIAL: Mutex<()> = Mutex::new(());
 
 /// Attitude rate: the IMU is polled at 20 Hz; a loaded 2-core CI machine may drop a few polls.
 const RATE_TOLERANCE: f64 = 0.15;
 /// `adsim attitude -o x.csv` prints angles with 5 decimals.
 const CSV_ANGLE_TOLERANCE_DEG: f64 = 2e-5;
 
-struct Proc {
-    child: Child,
-    name: &'static str,
+pub(crate) struct Proc {
+    pub(crate) child: Child,
+    pub(crate) name: &'static str,
 }
 
 impl Proc {
-    fn signal(&self, sig: &str) {
+    pub(crate) fn signal(&self, sig: &str) {
         let ok = Command::new("kill")
             .arg(format!("-{sig}"))
             .arg(self.child.id().to_string())
@@ -39,7 +39,7 @@ impl Proc {
         assert!(ok.success(), "kill -{sig} {}", self.name);
     }
 
-    fn wait(mut self, limit: Duration) -> (std::process::ExitStatus, String, String) {
+    pub(crate) fn wait(mut self, limit: Duration) -> (std::process::ExitStatus, String, String) {
         let end = Instant::now() + limit;
         loop {
             if let Some(st) = self.child.try_wait().unwrap() {
@@ -75,7 +75,7 @@ fn adsim_bin() -> &'static str {
 }
 
 /// Starts `adsim emulate` with links and recording in `dir`; returns when the ports exist.
-fn emulate(dir: &Path, extra: &[&str]) -> Proc {
+pub(crate) fn emulate(dir: &Path, extra: &[&str]) -> Proc {
     let mut cmd = Command::new(adsim_bin());
     cmd.args(["emulate", "--scenario", "table", "--seed", "3", "--link"])
         .arg(dir.join("ports"))
@@ -108,7 +108,7 @@ fn emulate(dir: &Path, extra: &[&str]) -> Proc {
     }
 }
 
-fn live(dir: &Path, args: &[&str]) -> Proc {
+pub(crate) fn live(dir: &Path, args: &[&str]) -> Proc {
     let child = Command::new(adsim_bin())
         .arg("live")
         .args(args)
@@ -127,7 +127,7 @@ fn port(dir: &Path, d: &str) -> String {
     dir.join("ports").join(d).to_string_lossy().into_owned()
 }
 
-fn roles(dir: &Path) -> Vec<String> {
+pub(crate) fn roles(dir: &Path) -> Vec<String> {
     vec![
         "--mag".into(),
         port(dir, "mag"),
@@ -165,22 +165,22 @@ fn calibration(dir: &Path) -> PathBuf {
 }
 
 #[derive(Default)]
-struct Run {
-    raw: [Vec<u8>; 3],
-    tx: [Vec<u8>; 3],
-    raw_times: [Vec<i64>; 3],
-    imu_times: Vec<i64>,
-    attitude: Vec<(AttitudeKind, i64, [f64; 3])>,
-    logs: Vec<String>,
-    truncated: Option<String>,
-    last_ns: i64,
+pub(crate) struct Run {
+    pub(crate) raw: [Vec<u8>; 3],
+    pub(crate) tx: [Vec<u8>; 3],
+    pub(crate) raw_times: [Vec<i64>; 3],
+    pub(crate) imu_times: Vec<i64>,
+    pub(crate) attitude: Vec<(AttitudeKind, i64, [f64; 3])>,
+    pub(crate) logs: Vec<String>,
+    pub(crate) truncated: Option<String>,
+    pub(crate) last_ns: i64,
 }
 
 fn di(d: Device) -> usize {
     d.index()
 }
 
-fn read_run(path: &Path) -> Run {
+pub(crate) fn read_run(path: &Path) -> Run {
     let mut run = Run::default();
     let mut reader = RunReader::open(path).unwrap();
     for m in reader.by_ref() {

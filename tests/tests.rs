@@ -33,3 +33,5 @@ mod calib_sweep;
 mod report;
 // `adsim recover`: truncated run files made whole again.
 mod recover;
+// Faults on the table over ptys: line noise, a full disk, host clock steps, SIGKILL at random.
+mod faults;

@@ -463,8 +463,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     // The run file.
     let output = config.output.clone().unwrap_or_else(default_output);
-    let writer =
+    let mut writer =
         RunWriter::create(&output).with_context(|| format!("creating {}", output.display()))?;
+    // A full disk or a pulled USB stick stops the recording, not the attitude.
+    writer.keep_going_on_storage_failure();
+    let mut storage_failure_reported = false;
     let mut rec = Recorder::new(writer, config.imu_config(), config.gps.pdop_limit);
     let t0 = now_unix_ns();
     let mut meta = BTreeMap::new();
@@ -578,7 +581,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 }
             }
         }
+        if let Some(step_ns) = adsim_io::serial::take_clock_step() {
+            let msg = format!(
+                "host clock stepped {} by {:.3} s; the run's stamps stay on the monotonic clock",
+                if step_ns > 0 { "forwards" } else { "backwards" },
+                step_ns.unsigned_abs() as f64 / 1e9
+            );
+            event_log(&mut rec, &mut status, LogLevel::Warning, &msg)?;
+        }
         rec.writer().poll_flush().context("flushing the run file")?;
+        if !storage_failure_reported && let Some((reason, _)) = rec.writer().storage_failure() {
+            storage_failure_reported = true;
+            status.clear();
+            eprintln!(
+                "recording stopped: {reason}; attitude goes on (the file reads back up to here; `adsim recover` makes it whole)"
+            );
+        }
         status.tick(rec.stats(), &pipeline);
     }
 
@@ -608,8 +626,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         &format!("run ended: {stop_reason}"),
     )?;
     let stats = rec.stats().clone();
-    rec.finish()
-        .with_context(|| format!("finishing {}", output.display()))?;
+    // The summary is printed even when the file could not be finished; the error comes after it.
+    let finished = rec
+        .finish()
+        .with_context(|| format!("finishing {}", output.display()));
 
     let wall = started.elapsed().as_secs_f64();
     println!("run        {}", output.display());
@@ -651,7 +671,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             println!("memory     peak RSS {kib} KiB");
         }
     }
-    Ok(())
+    finished.map(|_| ())
 }
 
 fn long_name(d: Device) -> &'static str {

@@ -91,6 +91,22 @@ pub enum RunError {
         /// The file.
         path: String,
     },
+    /// Writing the file failed mid-run (disk full, storage removed) and the writer went on
+    /// without it ([`RunWriter::keep_going_on_storage_failure`]): the file reads back up to the
+    /// last chunk written before the failure; it has no summary.
+    #[error(
+        "{path}: recording stopped at log time {failed_at_ns} ns: {reason}; {lost_messages} messages after it were not recorded (the file reads back up to the failure)"
+    )]
+    StorageFailed {
+        /// The file.
+        path: String,
+        /// The first error, as the OS or the MCAP layer said it.
+        reason: String,
+        /// Log time of the first message that could not be written, ns since the Unix epoch.
+        failed_at_ns: i64,
+        /// Messages given to the writer after the failure.
+        lost_messages: u64,
+    },
 }
 
 #[cfg(test)]
@@ -102,5 +118,50 @@ mod tests {
         send::<super::RunReader>();
         send::<super::RunWriter>();
         send::<super::RunMessage>();
+    }
+
+    /// `/dev/full` fails every write with ENOSPC: a full disk from the first byte.
+    #[test]
+    fn a_writer_told_to_keep_going_survives_a_full_disk_and_says_so_at_finish() {
+        use super::{Device, LogLevel, RunError, RunWriter};
+        let full = std::path::Path::new("/dev/full");
+        if !full.exists() {
+            return;
+        }
+        let mut w = RunWriter::create(full).expect("/dev/full opens");
+        w.keep_going_on_storage_failure();
+        let t0 = 1_700_000_000_000_000_000i64;
+        // Enough messages, over more than a second of log time, to force chunk flushes.
+        for i in 0..5000i64 {
+            let t = t0 + i * 1_000_000;
+            w.write_raw(Device::Mag, t, b"+  1234 -  5678 + 9012\r")
+                .expect("a kept-going write never fails");
+            w.write_log(t, LogLevel::Info, "test", "line").expect("nor a log");
+        }
+        w.flush().expect("nor a flush");
+        let (reason, at) = w.storage_failure().expect("the failure is kept");
+        assert!(reason.contains("No space left"), "{reason}");
+        assert!(at >= t0);
+        assert!(w.lost_messages() > 0);
+        match w.finish() {
+            Err(RunError::StorageFailed { lost_messages, .. }) => assert!(lost_messages > 0),
+            other => panic!("finish after a storage failure: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_writer_not_told_to_keep_going_fails_on_a_full_disk() {
+        use super::{Device, RunWriter};
+        let full = std::path::Path::new("/dev/full");
+        if !full.exists() {
+            return;
+        }
+        let mut w = RunWriter::create(full).expect("/dev/full opens");
+        let t0 = 1_700_000_000_000_000_000i64;
+        let failed = (0..5000i64)
+            .map(|i| w.write_raw(Device::Mag, t0 + i * 1_000_000, b"+  1234 -  5678\r"))
+            .any(|r| r.is_err())
+            || w.flush().is_err();
+        assert!(failed, "an offline writer reports the full disk");
     }
 }

@@ -55,6 +55,10 @@ pub struct RunWriter {
     last_flush_wall: Instant,
     last_static_tf_ns: Option<i64>,
     dirty: bool,
+    keep_going: bool,
+    failure: Option<(String, i64)>,
+    lost_messages: u64,
+    last_log_ns: i64,
 }
 
 impl RunWriter {
@@ -85,6 +89,10 @@ impl RunWriter {
             last_flush_wall: Instant::now(),
             last_static_tf_ns: None,
             dirty: false,
+            keep_going: false,
+            failure: None,
+            lost_messages: 0,
+            last_log_ns: 0,
         })
     }
 
@@ -272,13 +280,62 @@ impl RunWriter {
     /// Closes the current chunk and flushes it to the file: everything written so far survives
     /// a crash.
     pub fn flush(&mut self) -> Result<(), RunError> {
+        if self.failure.is_some() {
+            return Ok(());
+        }
         let path = self.path.display().to_string();
-        self.mcap_mut()?
+        let flushed = self
+            .mcap_mut()?
             .flush()
-            .map_err(|source| RunError::Mcap { path, source })?;
+            .map_err(|source| RunError::Mcap { path, source });
+        self.survive(flushed, self.last_log_ns)?;
         self.last_flush_wall = Instant::now();
         self.dirty = false;
         Ok(())
+    }
+
+    /// From now on a failure to write the file (disk full, storage removed) does not fail the
+    /// writes: the first one is kept ([`RunWriter::storage_failure`]), every later message is
+    /// counted as lost and dropped, and [`RunWriter::finish`] returns
+    /// [`RunError::StorageFailed`]. For a live logger, whose attitude must go on when the disk
+    /// does not; offline writers leave it off and fail at once.
+    pub fn keep_going_on_storage_failure(&mut self) {
+        self.keep_going = true;
+    }
+
+    /// The first storage failure, if writing has failed: (what the OS said, the log time of the
+    /// first message lost, ns).
+    pub fn storage_failure(&self) -> Option<(&str, i64)> {
+        self.failure.as_ref().map(|(r, t)| (r.as_str(), *t))
+    }
+
+    /// Messages given to the writer since the storage failure (not in the file).
+    pub fn lost_messages(&self) -> u64 {
+        self.lost_messages
+    }
+
+    /// An I/O or MCAP error while keeping going: remembered, and the write counts as lost.
+    fn survive(&mut self, result: Result<(), RunError>, log_time_ns: i64) -> Result<(), RunError> {
+        match result {
+            Err(e @ (RunError::Io { .. } | RunError::Mcap { .. })) if self.keep_going => {
+                if self.failure.is_none() {
+                    // The MCAP error's message hides the OS's ("No space left on device").
+                    let mut reason = e.to_string();
+                    let mut source = std::error::Error::source(&e);
+                    while let Some(s) = source {
+                        let said = s.to_string();
+                        if !reason.contains(&said) {
+                            reason = format!("{reason}: {said}");
+                        }
+                        source = s.source();
+                    }
+                    self.failure = Some((reason, log_time_ns));
+                }
+                self.lost_messages += 1;
+                Ok(())
+            }
+            other => other,
+        }
     }
 
     /// Flushes if something is pending and the last flush is a second old (wall clock).
@@ -295,6 +352,14 @@ impl RunWriter {
     /// Writes the summary (indexes, statistics) and closes the file.
     pub fn finish(mut self) -> Result<(), RunError> {
         let path = self.path.display().to_string();
+        if let Some((reason, failed_at_ns)) = self.failure.take() {
+            return Err(RunError::StorageFailed {
+                path,
+                reason,
+                failed_at_ns,
+                lost_messages: self.lost_messages,
+            });
+        }
         let Some(mut mcap) = self.mcap.take() else {
             return Err(RunError::Finished { path });
         };
@@ -319,17 +384,29 @@ impl RunWriter {
         publish_time_ns: i64,
         value: &T,
     ) -> Result<(), RunError> {
+        if self.failure.is_some() {
+            self.lost_messages += 1;
+            return Ok(());
+        }
+        self.last_log_ns = log_time_ns;
         let log_time = unsigned(log_time_ns)?;
         let publish_time = unsigned(publish_time_ns)?;
         if topic != topic::TF {
             self.static_tf_if_due(log_time_ns)?;
+            if self.failure.is_some() {
+                self.lost_messages += 1;
+                return Ok(());
+            }
         }
         let data = serde_json::to_vec(value).map_err(|e| RunError::BadMessage {
             topic: topic.to_owned(),
             log_time_ns,
             reason: e.to_string(),
         })?;
-        let (channel_id, sequence) = self.channel(topic)?;
+        let (channel_id, sequence) = match self.channel(topic) {
+            Ok(c) => c,
+            Err(e) => return self.survive(Err(e), log_time_ns),
+        };
         let path = self.path.display().to_string();
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -337,9 +414,14 @@ impl RunWriter {
             log_time,
             publish_time,
         };
-        self.mcap_mut()?
+        let written = self
+            .mcap_mut()?
             .write_to_known_channel(&header, &data)
-            .map_err(|source| RunError::Mcap { path, source })?;
+            .map_err(|source| RunError::Mcap { path, source });
+        self.survive(written, log_time_ns)?;
+        if self.failure.is_some() {
+            return Ok(());
+        }
         self.dirty = true;
         self.flush_if_due(log_time_ns)
     }

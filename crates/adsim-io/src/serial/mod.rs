@@ -28,11 +28,49 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 pub use serialport::SerialPort;
 
-/// Host time now, ns since the Unix epoch (UTC).
+/// Host time now, ns since the Unix epoch (UTC), as the run's clock: the wall clock read once
+/// (at the first call in the process) plus the monotonic time elapsed since.
+///
+/// Why not the wall clock at every call: NTP or a user may step it during a run, and stamps
+/// that jump back or forth would break every rate, gap and alignment computed from them. A
+/// step is detected by [`take_clock_step`] and logged instead; the stamps stay monotonic.
 pub fn now_unix_ns() -> i64 {
+    let (anchor, wall_ns) = clock_anchor();
+    let elapsed = i64::try_from(anchor.elapsed().as_nanos()).unwrap_or(i64::MAX);
+    wall_ns.saturating_add(elapsed)
+}
+
+/// The wall clock, ns since the Unix epoch, as the OS says now (0 before 1970).
+pub fn wall_clock_unix_ns() -> i64 {
     match SystemTime::now().duration_since(UNIX_EPOCH) {
         Ok(d) => i64::try_from(d.as_nanos()).unwrap_or(i64::MAX),
         Err(_) => 0,
+    }
+}
+
+/// A wall-clock step smaller than this is drift or scheduling noise, not a step.
+pub const CLOCK_STEP_THRESHOLD_NS: i64 = 1_000_000_000;
+
+fn clock_anchor() -> (Instant, i64) {
+    static ANCHOR: std::sync::OnceLock<(Instant, i64)> = std::sync::OnceLock::new();
+    *ANCHOR.get_or_init(|| (Instant::now(), wall_clock_unix_ns()))
+}
+
+/// How far the wall clock has moved against the run's clock ([`now_unix_ns`]) since the last
+/// step reported, if by more than [`CLOCK_STEP_THRESHOLD_NS`]: `Some(+x)` when it stepped
+/// forwards by x ns, `Some(-x)` backwards. Call it now and then (the live session does, once a
+/// second) and log what it returns; each step is reported once.
+pub fn take_clock_step() -> Option<i64> {
+    use std::sync::atomic::{AtomicI64, Ordering};
+    static REPORTED_OFFSET_NS: AtomicI64 = AtomicI64::new(0);
+    let offset = wall_clock_unix_ns().saturating_sub(now_unix_ns());
+    let reported = REPORTED_OFFSET_NS.load(Ordering::Relaxed);
+    let step = offset.saturating_sub(reported);
+    if step.saturating_abs() > CLOCK_STEP_THRESHOLD_NS {
+        REPORTED_OFFSET_NS.store(offset, Ordering::Relaxed);
+        Some(step)
+    } else {
+        None
     }
 }
 

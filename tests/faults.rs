@@ -1,0 +1,339 @@
+//! Faults on the table, over pseudo-terminals with the emulator: line noise on every port, the
+//! disk filling up, the host clock stepping, and SIGKILL at random moments. Each checks that
+//! the run file stays readable, the other devices keep going and the event lands in `/log`.
+//! Serialised with the other pty tests (`live_pty::SERIAL`).
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+
+use adsim_io::run::{RunMessage, RunReader};
+use rand::{Rng, SeedableRng, rngs::StdRng};
+
+use crate::live_pty::{SERIAL, emulate, live, read_run, roles};
+use crate::util::test_dir;
+
+fn unix_ns() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_nanos() as i64
+}
+
+fn live_args(dir: &Path, output: &str) -> Vec<String> {
+    let mut args = roles(dir);
+    args.extend([
+        "--site".into(),
+        "-23.2,-45.86,610".into(),
+        "-o".into(),
+        output.into(),
+    ]);
+    args
+}
+
+/// `attitude   N uncalibrated, …` of the logger's closing summary.
+fn attitude_epochs(stdout: &str) -> usize {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("attitude"))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no attitude count in the summary:\n{stdout}"))
+}
+
+#[test]
+fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_noise");
+    // About one chunk in ten carries a burst of 1-11 random bytes, on every port.
+    let emu = emulate(&dir, &["--speed", "1", "--garbage", "0.1", "--linger", "5"]);
+    let args = live_args(&dir, "run.mcap");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    let seconds = 6.0;
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let run = read_run(&dir.join("run.mcap"));
+    assert_eq!(run.truncated, None, "SIGINT leaves a complete file");
+    // Every byte the devices sent while the logger listened is in the run, noise included.
+    for (i, name) in ["mag", "imu", "gps"].iter().enumerate() {
+        let sent = std::fs::read(dir.join("rec").join(format!("{name}.out"))).unwrap();
+        let got = &run.raw[i];
+        assert!(got.len() > 64, "{name}: {} bytes logged", got.len());
+        let at = sent
+            .windows(64)
+            .position(|w| w == &got[..64])
+            .unwrap_or_else(|| panic!("{name}: the logged bytes are not what the device sent"));
+        assert!(
+            sent.len() >= at + got.len() && sent[at..at + got.len()] == got[..],
+            "{name}: the logged bytes differ from what the device sent"
+        );
+    }
+    // The noise is counted as decode errors on each device, and attitude went on at its rate.
+    for line in out
+        .lines()
+        .filter(|l| l.starts_with("mag ") || l.starts_with("imu "))
+    {
+        let errors: u64 = line
+            .split(", ")
+            .find(|p| p.contains("decode errors"))
+            .and_then(|p| p.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no decode error count in {line:?}"));
+        assert!(errors > 0, "noise not counted: {line}");
+    }
+    let epochs = attitude_epochs(&out);
+    assert!(
+        epochs as f64 > 0.7 * 20.0 * (seconds - 1.5),
+        "{epochs} attitude epochs in {seconds} s of noise:\n{out}\n{err}"
+    );
+}
+
+/// A small file system for the run: a tmpfs of `kib` KiB mounted at `dir`, unmounted on drop.
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    fn mount(dir: &Path, kib: u32) -> Option<SmallDisk> {
+        std::fs::create_dir_all(dir).unwrap();
+        let ok = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir)
+            .status()
+            .is_ok_and(|s| s.success());
+        ok.then(|| SmallDisk(dir.to_path_buf()))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_is_reported_attitude_goes_on_and_what_was_written_stays_readable() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_disk_full");
+    let Some(disk) = SmallDisk::mount(&dir.join("small"), 192) else {
+        // Mounting needs root (CI runs as root); say so loudly rather than pass quietly.
+        if std::env::var_os("CI").is_some() {
+            panic!("cannot mount a tmpfs for the disk-full test");
+        }
+        eprintln!("SKIPPED: mounting a tmpfs needs root");
+        return;
+    };
+    let emu = emulate(&dir, &["--speed", "2", "--linger", "5"]);
+    let args = live_args(&dir, "small/run.mcap");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    // The run grows ~25 KiB/s at 2x: full after about 8 s; keep going 5 s past it.
+    let seconds = 14.0;
+    std::thread::sleep(Duration::from_secs_f64(seconds));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(15));
+    drop(emu);
+    let said = err.to_lowercase();
+    assert!(
+        said.contains("no space") || said.contains("disk full") || said.contains("full"),
+        "the logger says the disk is full:\n{err}"
+    );
+    // Attitude went on after recording stopped: the whole session's epochs, not the file's.
+    let epochs = attitude_epochs(&out);
+    assert!(
+        epochs as f64 > 0.7 * 40.0 * (seconds - 2.0),
+        "{epochs} attitude epochs in {seconds} s at 2x ({st}):\n{out}\n{err}"
+    );
+    // What was written reads back: messages up to near the fill, then a clean end.
+    let mut reader = RunReader::open(&dir.join("small/run.mcap")).expect("the run file opens");
+    let mut n = 0usize;
+    let mut errors = 0usize;
+    for m in reader.by_ref() {
+        match m {
+            Ok(_) => n += 1,
+            Err(_) => errors += 1,
+        }
+    }
+    assert!(n > 1000, "only {n} messages read back");
+    assert!(errors <= 1, "{errors} bad messages in what was written");
+    drop(disk);
+}
+
+/// libfaketime (Debian's `faketime`, installed by scripts/setup.sh), if present.
+fn libfaketime() -> Option<&'static str> {
+    [
+        "/usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1",
+        "/usr/lib/aarch64-linux-gnu/faketime/libfaketime.so.1",
+        "/usr/lib/faketime/libfaketime.so.1",
+    ]
+    .into_iter()
+    .find(|p| Path::new(p).exists())
+}
+
+#[test]
+fn host_clock_steps_are_logged_and_the_stamps_stay_monotonic() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(lib) = libfaketime() else {
+        if std::env::var_os("CI").is_some() {
+            panic!("libfaketime is missing: scripts/setup.sh installs Debian's faketime");
+        }
+        eprintln!("SKIPPED: libfaketime not installed");
+        return;
+    };
+    let dir = test_dir("fault_clock_step");
+    let emu = emulate(&dir, &["--speed", "1", "--linger", "5"]);
+    let offset_file = dir.join("faketime");
+    std::fs::write(&offset_file, "+0\n").unwrap();
+    let args = live_args(&dir, "run.mcap");
+    // The wall clock only, as NTP steps it: the monotonic clock is left alone.
+    let child = Command::new(env!("CARGO_BIN_EXE_adsim"))
+        .arg("live")
+        .args(&args)
+        .current_dir(&dir)
+        .env("LD_PRELOAD", lib)
+        .env("FAKETIME_TIMESTAMP_FILE", &offset_file)
+        .env("FAKETIME_NO_CACHE", "1")
+        .env("FAKETIME_DONT_FAKE_MONOTONIC", "1")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let logger = crate::live_pty::Proc {
+        child,
+        name: "adsim live (faketime)",
+    };
+    std::thread::sleep(Duration::from_secs(3));
+    std::fs::write(&offset_file, "-40\n").unwrap(); // NTP steps the clock back 40 s
+    std::thread::sleep(Duration::from_secs(3));
+    std::fs::write(&offset_file, "+20\n").unwrap(); // and forwards, 60 s later than that
+    std::thread::sleep(Duration::from_secs(3));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let mut reader = RunReader::open(&dir.join("run.mcap")).unwrap();
+    let mut last_raw = [i64::MIN; 3];
+    let mut logs = Vec::new();
+    let mut first = i64::MAX;
+    let mut last = i64::MIN;
+    for m in reader.by_ref() {
+        let m = m.unwrap();
+        first = first.min(m.log_time_ns());
+        last = last.max(m.log_time_ns());
+        match m {
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                ..
+            } => {
+                let i = device.index();
+                assert!(
+                    log_time_ns >= last_raw[i],
+                    "{device:?} stamps went backwards by {} ms",
+                    (last_raw[i] - log_time_ns) / 1_000_000
+                );
+                last_raw[i] = log_time_ns;
+            }
+            RunMessage::Log { message, .. } => logs.push(message),
+            _ => {}
+        }
+    }
+    assert_eq!(reader.truncated(), None);
+    let log = logs.join("\n");
+    assert!(
+        log.contains("clock stepped backwards by 40"),
+        "the backward step is logged:\n{log}"
+    );
+    assert!(
+        log.contains("clock stepped forwards by 60"),
+        "the forward step is logged:\n{log}"
+    );
+    // The run spans the real 9 s, not 9 - 40 + 60.
+    let span_s = (last - first) as f64 / 1e9;
+    assert!(span_s < 15.0, "the run spans {span_s:.1} s");
+    assert!(attitude_epochs(&out) > 100, "{out}");
+}
+
+#[test]
+fn sigkill_at_random_moments_leaves_every_file_readable_up_to_a_second_before() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_sigkill");
+    // ADSIM_KILLS=100 for the full campaign (scripts/faults.sh); a bounded number in CI.
+    let kills: usize = std::env::var("ADSIM_KILLS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(8);
+    let seed: u64 = std::env::var("ADSIM_KILL_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| unix_ns() as u64);
+    eprintln!("sigkill campaign: {kills} kills, ADSIM_KILL_SEED={seed}");
+    let mut rng = StdRng::seed_from_u64(seed);
+    let _emu = emulate(&dir, &["--speed", "2"]);
+    let mut worst_s = 0.0f64;
+    for k in 0..kills {
+        let name = format!("run{k}.mcap");
+        let args = live_args(&dir, &name);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let started = unix_ns();
+        let logger = live(&dir, &args);
+        let wait_s = rng.random_range(0.2..4.0);
+        std::thread::sleep(Duration::from_secs_f64(wait_s));
+        let killed = unix_ns();
+        logger.signal("KILL");
+        let (st, _, _) = logger.wait(Duration::from_secs(5));
+        assert!(!st.success());
+        let path = dir.join(&name);
+        let alive_s = (killed - started) as f64 / 1e9;
+        let Ok(mut reader) = RunReader::open(&path) else {
+            // Killed before its first flush: nothing to lose beyond that first second.
+            assert!(
+                alive_s < 1.5,
+                "kill {k} after {alive_s:.2} s (seed {seed}): the file does not open"
+            );
+            continue;
+        };
+        let mut last = i64::MIN;
+        for m in reader.by_ref() {
+            let Ok(m) = m else { break };
+            last = last.max(m.log_time_ns());
+        }
+        let lost_s = if last == i64::MIN {
+            alive_s
+        } else {
+            (killed - last) as f64 / 1e9
+        };
+        assert!(
+            lost_s < 1.5 || alive_s < 1.5,
+            "kill {k} after {alive_s:.2} s (seed {seed}): the file ends {lost_s:.2} s before it"
+        );
+        if alive_s >= 1.5 {
+            worst_s = worst_s.max(lost_s);
+        }
+        // `adsim recover` makes each one whole.
+        let fixed = dir.join(format!("fixed{k}.mcap"));
+        let rec = Command::new(env!("CARGO_BIN_EXE_adsim"))
+            .arg("recover")
+            .arg(&path)
+            .arg("-o")
+            .arg(&fixed)
+            .output()
+            .unwrap();
+        if last != i64::MIN {
+            assert!(
+                rec.status.success(),
+                "recover of kill {k}: {}",
+                String::from_utf8_lossy(&rec.stderr)
+            );
+            let run = read_run(&fixed);
+            assert_eq!(run.truncated, None, "recovered kill {k} is complete");
+        }
+        let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_file(&fixed);
+    }
+    eprintln!("sigkill campaign: worst loss {worst_s:.2} s over {kills} kills");
+}
