@@ -77,7 +77,8 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
     // The noise is counted as decode errors on each device, and attitude went on at its rate.
     for line in out
         .lines()
-        .filter(|l| l.starts_with("mag ") || l.starts_with("imu "))
+        // The emulated IMU is polled: its replies carry no noise (the streaming ports do).
+        .filter(|l| l.starts_with("mag ") || l.starts_with("gps "))
     {
         let errors: u64 = line
             .split(", ")
@@ -99,6 +100,12 @@ struct SmallDisk(std::path::PathBuf);
 
 impl SmallDisk {
     fn mount(dir: &Path, kib: u32) -> Option<SmallDisk> {
+        // A mount left by an interrupted earlier run would stack under this one.
+        let _ = Command::new("umount")
+            .arg("-l")
+            .arg(dir)
+            .stderr(std::process::Stdio::null())
+            .status();
         std::fs::create_dir_all(dir).unwrap();
         let ok = Command::new("mount")
             .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
@@ -137,15 +144,19 @@ fn a_full_disk_is_reported_attitude_goes_on_and_what_was_written_stays_readable(
     logger.signal("INT");
     let (st, out, err) = logger.wait(Duration::from_secs(15));
     drop(emu);
-    let said = err.to_lowercase();
     assert!(
-        said.contains("no space") || said.contains("disk full") || said.contains("full"),
+        err.contains("recording stopped") && err.contains("No space left on device"),
         "the logger says the disk is full:\n{err}"
+    );
+    assert!(
+        !st.success(),
+        "a run that could not be finished is not a success"
     );
     // Attitude went on after recording stopped: the whole session's epochs, not the file's.
     let epochs = attitude_epochs(&out);
     assert!(
-        epochs as f64 > 0.7 * 40.0 * (seconds - 2.0),
+        // The IMU is polled at 20 Hz whatever the emulator's speed.
+        epochs as f64 > 0.7 * 20.0 * (seconds - 2.0),
         "{epochs} attitude epochs in {seconds} s at 2x ({st}):\n{out}\n{err}"
     );
     // What was written reads back: messages up to near the fill, then a clean end.
@@ -160,6 +171,7 @@ fn a_full_disk_is_reported_attitude_goes_on_and_what_was_written_stays_readable(
     }
     assert!(n > 1000, "only {n} messages read back");
     assert!(errors <= 1, "{errors} bad messages in what was written");
+    drop(reader);
     drop(disk);
 }
 

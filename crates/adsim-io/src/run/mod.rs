@@ -136,7 +136,8 @@ mod tests {
             let t = t0 + i * 1_000_000;
             w.write_raw(Device::Mag, t, b"+  1234 -  5678 + 9012\r")
                 .expect("a kept-going write never fails");
-            w.write_log(t, LogLevel::Info, "test", "line").expect("nor a log");
+            w.write_log(t, LogLevel::Info, "test", "line")
+                .expect("nor a log");
         }
         w.flush().expect("nor a flush");
         let (reason, at) = w.storage_failure().expect("the failure is kept");
