@@ -43,7 +43,7 @@ impl<'py> FloatArg<'py> {
         }
         let py = obj.py();
         let numpy = py.import(intern!(py, "numpy"))?;
-        let array = numpy.call_method1(intern!(py, "asarray"), (obj,))?;
+        let array = asarray_named(&numpy, obj, name, expected)?;
         let untyped = array.cast::<PyUntypedArray>()?;
         let kind = untyped.dtype().kind();
         if !matches!(kind, b'b' | b'i' | b'u' | b'f') {
@@ -224,6 +224,30 @@ pub(crate) fn array_of<'py, T: numpy::Element>(
 /// Times as decimal years, from `numpy.datetime64` arrays (any unit), `datetime`/`date`
 /// objects (naive ones are UTC; aware ones are converted to UTC), ISO 8601 strings, or decimal
 /// years (floats or ints). Returns the values and the input's shape.
+/// `numpy.asarray(obj)`. numpy's own message (a ragged list, an object it cannot convert) does
+/// not say which argument it was about: this says it, keeping numpy's exception type.
+fn asarray_named<'py>(
+    numpy: &Bound<'py, PyModule>,
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+    expected: &str,
+) -> PyResult<Bound<'py, PyAny>> {
+    let py = obj.py();
+    numpy
+        .call_method1(intern!(py, "asarray"), (obj,))
+        .map_err(|e| {
+            let message = format!(
+                "{name}: expected a real array of shape {expected}: {}",
+                e.value(py)
+            );
+            if e.is_instance_of::<pyo3::exceptions::PyTypeError>(py) {
+                PyErr::from(BindError::type_(message))
+            } else {
+                PyErr::from(BindError::value(message))
+            }
+        })
+}
+
 pub(crate) fn decimal_years(obj: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, Vec<usize>)> {
     let py = obj.py();
     if let Ok(s) = obj.cast::<PyString>() {
@@ -233,7 +257,7 @@ pub(crate) fn decimal_years(obj: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, Vec<u
         return Ok((vec![year], Vec::new()));
     }
     let numpy = py.import(intern!(py, "numpy"))?;
-    let array = numpy.call_method1(intern!(py, "asarray"), (obj,))?;
+    let array = asarray_named(&numpy, obj, "time", "(N,)")?;
     let untyped = array.cast::<PyUntypedArray>()?;
     let shape = untyped.shape().to_vec();
     match untyped.dtype().kind() {

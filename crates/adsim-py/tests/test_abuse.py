@@ -382,8 +382,7 @@ def test_decoders_any_bytes(chunks: list[bytes], which: int) -> None:
         assert kind == "ok", frames
     kind, frames = outcome(decoder.finish)
     assert kind == "ok", frames
-    stats = decoder.stats()
-    assert isinstance(stats, dict)
+    assert isinstance(decoder.stats, dict)
 
 
 @ABUSE
