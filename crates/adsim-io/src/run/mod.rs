@@ -110,6 +110,7 @@ pub enum RunError {
 }
 
 #[cfg(test)]
+#[allow(clippy::expect_used, clippy::panic)]
 mod tests {
     /// The Python bindings keep readers and writers in `Mutex`es inside `#[pyclass]`es.
     #[test]
