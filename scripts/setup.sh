@@ -36,6 +36,8 @@ command -v qemu-aarch64 >/dev/null 2>&1 && command -v qemu-arm >/dev/null 2>&1 |
 command -v file >/dev/null 2>&1 || need_apt+=(file)
 # script(1) gives tests/progress.rs a terminal (util-linux; essential on Debian, so rarely missing).
 command -v script >/dev/null 2>&1 || need_apt+=(bsdutils)
+# libfaketime steps the host clock under `adsim live` in the fault tests (tests/faults.rs).
+[ -e /usr/lib/x86_64-linux-gnu/faketime/libfaketime.so.1 ] || [ "$(uname -m)" != x86_64 ] || need_apt+=(faketime)
 if [ ${#need_apt[@]} -gt 0 ]; then
   SUDO=""; [ "$(id -u)" -eq 0 ] || SUDO="sudo"
   log "apt-get install ${need_apt[*]}"

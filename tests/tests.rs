@@ -37,3 +37,5 @@ mod recover;
 mod foxglove;
 // Progress bars on stderr: on a terminal only, never with --quiet or a pipe.
 mod progress;
+// Faults on the table over ptys: line noise, a full disk, host clock steps, SIGKILL at random.
+mod faults;
