@@ -54,15 +54,17 @@ pub struct FilterConfig {
     pub accel_correlation_time_s: f64,
     /// The same for the magnetometer (the field's spatial inhomogeneity as the sensor moves).
     pub mag_correlation_time_s: f64,
-    /// Time constant (s) of the low-pass of the specific force in an almost-inertial frame (the
-    /// gyro-only strapdown attitude since initialisation), as VQF does: the vehicle's velocity is
+    /// Time constant (s) of the second-order Butterworth low-pass (cutoff `√2/(2πτ)`, as VQF's
+    /// `tauAcc`) of the specific force in an almost-inertial frame (the gyro-only strapdown
+    /// attitude since initialisation), as VQF does: the vehicle's velocity is
     /// bounded, so its linear acceleration averages out there while gravity does not. The
     /// update uses the low-passed vector brought back to the body frame. 0: the raw samples.
     pub accel_lowpass_time_constant_s: f64,
     /// Magnitude of gravity (m/s²) the accelerometer is compared with.
     pub gravity_mps2: f64,
     /// Distance (m) of the accelerometer from the rotation axis assumed for the centripetal
-    /// term `|ω|² r` of the adaptive accelerometer σ.
+    /// term `|ω|² r` of the adaptive accelerometer σ; used for the raw samples only
+    /// (`accel_lowpass_time_constant_s` = 0), the low-pass removes it.
     pub lever_arm_m: f64,
     /// Gate (χ², 2 degrees of freedom) on a vector update's normalised innovation. 13.8 is the
     /// 99.9 % point.

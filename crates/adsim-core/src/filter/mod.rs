@@ -17,15 +17,24 @@
 //!   rate sample closing the interval): `q ← q ⊗ exp(½(ω − b̂)Δt)` exactly;
 //!   `Φ = [[R(Δq)ᵀ, −Δt I], [0, I]]`; process noise from the angle random walk, the bias's rate
 //!   random walk (`σ_rrw = B/√T` from the bias instability `B`) and the scale-factor error.
+//! - Gravity is the specific force low-passed (second-order Butterworth, time constant `τ`,
+//!   coefficients from the actual sample intervals) in an almost-inertial frame, the gyro-only
+//!   strapdown attitude, as VQF does: a bounded velocity makes the linear acceleration average
+//!   out there, gravity does not (see `lowpass.rs` for why second order).
 //! - Vector updates (gravity, and the field when a reference is given): the measured unit
 //!   vector against `R(q̂)ᵀ r`, innovation in the plane perpendicular to the prediction
 //!   (2 degrees of freedom), `H = [[b̂×], 0]` there.
 //! - Heading update (no reference field, or a disturbed dip): the azimuth of the field's
 //!   horizontal component in NED against the reference azimuth (magnetic north when no
-//!   reference is given); `H = [uᵀ, 0]`, `u = R(q̂)ᵀ e_down`, and the gain is restricted to `u`
-//!   (Joseph form), so a magnetometer never moves roll or pitch, nor the bias across `u`.
+//!   reference is given). Its sensitivity to the error is `u = R(q̂)ᵀ e_down` plus the tilt's
+//!   share: a tilt error about the field's horizontal direction turns the horizontal projection
+//!   by `tan(dip)` times that error (2.6× at the BROAD site), so the innovation's variance takes
+//!   the tilt covariance in, and heading updates weigh less while the tilt is uncertain. The
+//!   gain is restricted to `u` (Joseph form), so a magnetometer never moves roll or pitch, nor
+//!   the bias across `u`.
 //! - Gating: the normalised innovation squared against χ² (2 or 1 d.o.f.); rejections counted.
-//!   The accelerometer's σ grows with `||f| − g|` and with the centripetal `|ω|² r`; the
+//!   The accelerometer's σ grows with `||f| − g|` and (raw samples only) with the centripetal
+//!   `|ω|² r`; the
 //!   magnetometer's with the departure of `|m|` and of the dip from the reference (or from their
 //!   running estimates), beyond the tolerances it is rejected as disturbed.
 //! - Correlated errors: an update's variance is multiplied by `max(1, τ/Δt)`, `Δt` the time
@@ -42,6 +51,7 @@
 //! Nothing here allocates or panics; non-finite input is an error and leaves the state alone.
 
 mod config;
+mod lowpass;
 mod smoother;
 
 pub use config::*;
@@ -54,6 +64,7 @@ use crate::attitude::{
 };
 use crate::float;
 use crate::math::{Matrix3, SMatrix, UnitQuaternion, Vector3};
+use lowpass::Lowpass2;
 
 /// 6×6 matrix of the error state `(δθ, δb)`.
 pub type Matrix6 = SMatrix<f64, 6, 6>;
@@ -248,6 +259,8 @@ pub struct Mekf {
     initialised: bool,
     t_s: Option<f64>,
     rate_rps: Vector3<f64>,
+    /// Length (s) of the last gyro interval propagated over.
+    last_gyro_dt_s: f64,
     pending_accel: Option<(f64, Vector3<f64>)>,
     pending_mag: Option<(f64, Vector3<f64>)>,
     last_accel_t_s: Option<f64>,
@@ -261,7 +274,9 @@ pub struct Mekf {
     last_specific_force: Option<Vector3<f64>>,
     deferred: [Option<(Sensor, f64, Vector3<f64>)>; DEFERRED_MAX],
     inertial_from_body: UnitQuaternion<f64>,
-    accel_lowpass_inertial: Option<(f64, Vector3<f64>)>,
+    accel_lowpass: Lowpass2,
+    /// Time of the last sample through `accel_lowpass`.
+    accel_lowpass_t_s: Option<f64>,
     transition_f11: Matrix3<f64>,
     transition_f12: Matrix3<f64>,
     last_reinit: Option<(f64, Reinit)>,
@@ -311,6 +326,7 @@ impl Mekf {
             initialised: false,
             t_s: None,
             rate_rps: Vector3::zeros(),
+            last_gyro_dt_s: 0.0,
             pending_accel: None,
             pending_mag: None,
             last_accel_t_s: None,
@@ -324,7 +340,8 @@ impl Mekf {
             last_specific_force: None,
             deferred: [None; DEFERRED_MAX],
             inertial_from_body: UnitQuaternion::identity(),
-            accel_lowpass_inertial: None,
+            accel_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
+            accel_lowpass_t_s: None,
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
             last_reinit: None,
@@ -463,6 +480,7 @@ impl Mekf {
             return Ok(false);
         }
         let t_now = self.t_s.unwrap_or(t_s);
+        self.last_gyro_dt_s = dt;
         self.integrate(t_s - t_now);
         self.t_s = Some(t_s);
         Ok(true)
@@ -622,11 +640,16 @@ impl Mekf {
         if !self.at_rest {
             return;
         }
-        // Zero-rate update: the gyro reading is the bias plus the noise of one sample (the
-        // random walk over a nominal 10 ms sample), plus a tenth of the rest threshold for the
-        // motion the detector cannot see.
-        let r = c.angle_random_walk_rad_per_sqrt_s * c.angle_random_walk_rad_per_sqrt_s / 0.01
-            + (0.1 * c.rest_rate_rps) * (0.1 * c.rest_rate_rps);
+        // Zero-rate update: the gyro reading is the bias plus the white noise of one sample
+        // over its own interval, `ARW²/Δt` (so the bias learnt per second of rest does not
+        // depend on the gyro's rate), plus a tenth of the rest threshold for the motion the
+        // detector cannot see. (Treating that motion as correlated over the detector's window
+        // made the bias less certain after rest; on the real BROAD trials that let it drift
+        // during the motion that followed, 1.18° against 1.35–1.47° total error on trial 15.)
+        let dt = self.last_gyro_dt_s.max(1e-6);
+        let unseen = 0.1 * c.rest_rate_rps;
+        let r = c.angle_random_walk_rad_per_sqrt_s * c.angle_random_walk_rad_per_sqrt_s / dt
+            + unseen * unseen;
         let pht = self.p.fixed_view::<6, 3>(0, 3).into_owned();
         let mut s = self.p.fixed_view::<3, 3>(3, 3).into_owned();
         for i in 0..3 {
@@ -698,17 +721,15 @@ impl Mekf {
         Outcome::Accepted { nis }
     }
 
-    /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`.
-    fn heading_update(&mut self, nu: f64, r: f64) -> Outcome {
-        let u = self
-            .q
-            .to_rotation_matrix()
-            .into_inner()
-            .transpose()
-            .column(2)
-            .into_owned();
-        let g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * u;
-        let s = u.dot(&g.fixed_rows::<3>(0)) + r;
+    /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`,
+    /// sensitivity `h` of the innovation to the body-frame error `δθ` (its component along the
+    /// body's down axis `u` is 1; the rest is the tilt's share). The innovation's variance takes
+    /// the whole of `h`, the gain only its `u` part: a magnetometer never moves roll or pitch,
+    /// nor the bias across `u` (Joseph form, valid for any gain).
+    fn heading_update(&mut self, nu: f64, r: f64, h: &Vector3<f64>) -> Outcome {
+        let u = self.down_in_body();
+        let g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * h;
+        let s = h.dot(&g.fixed_rows::<3>(0)) + r;
         if s.is_nan() || s <= 0.0 || !s.is_finite() {
             self.counts.skipped += 1;
             return Outcome::Skipped;
@@ -717,15 +738,25 @@ impl Mekf {
         if nis.is_nan() || nis > self.config.gate_chi2_heading {
             return Outcome::Rejected { nis };
         }
-        let k = g / s;
-        let ka = u * u.dot(&k.fixed_rows::<3>(0));
-        let kb = u * u.dot(&k.fixed_rows::<3>(3));
+        let ka = u * (u.dot(&g.fixed_rows::<3>(0)) / s);
+        let kb = u * (u.dot(&g.fixed_rows::<3>(3)) / s);
         let kr = Vector6::new(ka.x, ka.y, ka.z, kb.x, kb.y, kb.z);
         self.apply_correction(&(kr * nu));
         let kg = kr * g.transpose();
         self.p += -kg - kg.transpose() + kr * kr.transpose() * s;
         self.p = (self.p + self.p.transpose()) * 0.5;
         Outcome::Accepted { nis }
+    }
+
+    /// The NED down axis in the body frame, `R(q̂)ᵀ e_down` (the third row of `R(q̂)`).
+    fn down_in_body(&self) -> Vector3<f64> {
+        let q = self.q.quaternion();
+        let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+        Vector3::new(
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        )
     }
 
     fn correlation_scale(last: Option<f64>, t_s: f64, tau_s: f64) -> f64 {
@@ -767,14 +798,9 @@ impl Mekf {
         let tau = c.accel_lowpass_time_constant_s;
         let f = if tau > 0.0 {
             let f_inertial = self.inertial_from_body * specific_force_mps2;
-            let lp = match self.accel_lowpass_inertial {
-                Some((t0, lp)) => {
-                    let dt = (t_s - t0).max(0.0);
-                    lp + (f_inertial - lp) * (dt / (tau + dt))
-                }
-                None => f_inertial,
-            };
-            self.accel_lowpass_inertial = Some((t_s, lp));
+            let dt = self.accel_lowpass_t_s.map_or(0.0, |t0| (t_s - t0).max(0.0));
+            self.accel_lowpass_t_s = Some(t_s);
+            let lp = self.accel_lowpass.update(f_inertial, dt);
             self.inertial_from_body.inverse() * lp
         } else {
             specific_force_mps2
@@ -794,7 +820,14 @@ impl Mekf {
             .into_owned();
         let w = self.rate_rps - self.bias;
         let dev = 2.0 * (n_used - c.gravity_mps2) / c.gravity_mps2;
-        let centripetal = w.norm_squared() * c.lever_arm_m / c.gravity_mps2;
+        // the centripetal acceleration of a sensor off the rotation axis is a linear
+        // acceleration like any other: the low-pass in the inertial frame removes it, the raw
+        // sample carries it
+        let centripetal = if tau > 0.0 {
+            0.0
+        } else {
+            w.norm_squared() * c.lever_arm_m / c.gravity_mps2
+        };
         let r = (c.accel_sigma_rad * c.accel_sigma_rad + dev * dev + centripetal * centripetal)
             * Self::correlation_scale(
                 self.last_accel_t_s,
@@ -871,7 +904,12 @@ impl Mekf {
         } else {
             let cos_dip = horizontal / n;
             let nu = wrap_pi(azimuth_ref - float::atan2(m_ned.y, m_ned.x));
-            self.heading_update(nu, var / (cos_dip * cos_dip))
+            // the azimuth of the horizontal projection depends on the tilt as well: a tilt error
+            // about the field's horizontal direction turns it by tan(dip) times that error
+            let h2 = horizontal * horizontal;
+            let h_ned = Vector3::new(-m_ned.z * m_ned.x / h2, -m_ned.z * m_ned.y / h2, 1.0);
+            let h_body = rot.transpose() * h_ned;
+            self.heading_update(nu, var / (cos_dip * cos_dip), &h_body)
         };
         match outcome {
             Outcome::Accepted { .. } => {
@@ -974,7 +1012,8 @@ impl Mekf {
     fn start(&mut self, t_s: f64, q: UnitQuaternion<f64>, attitude_cov: Matrix3<f64>) {
         self.q = q;
         self.inertial_from_body = UnitQuaternion::identity();
-        self.accel_lowpass_inertial = None;
+        self.accel_lowpass.reset();
+        self.accel_lowpass_t_s = None;
         let bias_block = self.p.fixed_view::<3, 3>(3, 3).into_owned();
         self.p = Matrix6::zeros();
         self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&attitude_cov);
