@@ -5,8 +5,8 @@
 //! reads +g upwards at rest, i.e. `(0, 0, −g)` in NED: the same quantity and sign as adsim's own
 //! devices after their decoder's `accel_sign` (DESIGN.md), so it goes to the filter unchanged.
 
-use adsim_core::filter::{FilterConfig, Mekf, StepRecord, smooth};
-use adsim_core::math::{Vector3, quat_to_wxyz};
+use adsim_core::filter::{FilterConfig, FilterError, Matrix6, Mekf, StepRecord, smooth};
+use adsim_core::math::{UnitQuaternion, Vector3, quat_to_wxyz};
 use pyo3::prelude::*;
 
 use crate::convert::{FloatArg, shape_error, to_numpy};
@@ -82,21 +82,6 @@ fn run(
     let mut mekf = Mekf::new(config, mag_reference)
         .map_err(|e| BindError::value(format!("mag_reference: {e}")))?;
     let n = inputs.t.len();
-    let mut records: Vec<StepRecord> = Vec::with_capacity(n);
-    for i in 0..n {
-        let r = mekf
-            .step(
-                inputs.t[i],
-                vec3(&inputs.gyro[i]),
-                vec3(&inputs.accel[i]),
-                vec3(&inputs.mag[i]),
-            )
-            .map_err(|e| BindError::value(format!("row {i}: {e}")))?;
-        records.push(r);
-    }
-    if smoother {
-        smooth(&mut records);
-    }
     let mut out = TrackOut {
         q: Vec::with_capacity(4 * n),
         covariance: Vec::with_capacity(9 * n),
@@ -104,24 +89,63 @@ fn run(
         rejected_accel: Vec::with_capacity(n),
         rejected_mag: Vec::with_capacity(n),
     };
+    let row = |i: usize| {
+        (
+            inputs.t[i],
+            vec3(&inputs.gyro[i]),
+            vec3(&inputs.accel[i]),
+            vec3(&inputs.mag[i]),
+        )
+    };
+    let err = |i: usize, e: FilterError| BindError::value(format!("row {i}: {e}"));
+    if !smoother {
+        // the filter alone: no smoother records (about 1 kB a row), the estimate straight out
+        for i in 0..n {
+            let (t, g, f, m) = row(i);
+            let flags = mekf.advance(t, g, f, m).map_err(|e| err(i, e))?;
+            match mekf.state() {
+                Some(s) => out.push(&s.ned_from_body, &s.covariance, &s.gyro_bias_rps),
+                None => out.push_missing(),
+            }
+            out.rejected_accel.push(flags.rejected_accel);
+            out.rejected_mag.push(flags.rejected_mag);
+        }
+        return Ok(out);
+    }
+    let mut records: Vec<StepRecord> = Vec::with_capacity(n);
+    for i in 0..n {
+        let (t, g, f, m) = row(i);
+        records.push(mekf.step(t, g, f, m).map_err(|e| err(i, e))?);
+    }
+    smooth(&mut records);
     for r in &records {
         if r.initialised {
-            out.q.extend(quat_to_wxyz(&r.ned_from_body));
-            for i in 0..3 {
-                for j in 0..3 {
-                    out.covariance.push(r.covariance[(i, j)]);
-                }
-            }
-            out.gyro_bias.extend(r.gyro_bias_rps.iter());
+            out.push(&r.ned_from_body, &r.covariance, &r.gyro_bias_rps);
         } else {
-            out.q.extend([f64::NAN; 4]);
-            out.covariance.extend([f64::NAN; 9]);
-            out.gyro_bias.extend([f64::NAN; 3]);
+            out.push_missing();
         }
         out.rejected_accel.push(r.rejected_accel);
         out.rejected_mag.push(r.rejected_mag);
     }
     Ok(out)
+}
+
+impl TrackOut {
+    fn push(&mut self, q: &UnitQuaternion<f64>, p: &Matrix6, bias: &Vector3<f64>) {
+        self.q.extend(quat_to_wxyz(q));
+        for i in 0..3 {
+            for j in 0..3 {
+                self.covariance.push(p[(i, j)]);
+            }
+        }
+        self.gyro_bias.extend(bias.iter());
+    }
+
+    fn push_missing(&mut self) {
+        self.q.extend([f64::NAN; 4]);
+        self.covariance.extend([f64::NAN; 9]);
+        self.gyro_bias.extend([f64::NAN; 3]);
+    }
 }
 
 fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {

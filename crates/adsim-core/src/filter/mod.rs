@@ -209,6 +209,15 @@ pub struct FilterCounts {
     pub mag_resets: u64,
 }
 
+/// What the samples of one row did (see [`Mekf::advance`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StepFlags {
+    /// The accelerometer sample was gated out.
+    pub rejected_accel: bool,
+    /// The magnetometer sample was gated out or judged disturbed.
+    pub rejected_mag: bool,
+}
+
 /// The filter's estimate.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FilterState {
@@ -279,6 +288,9 @@ pub struct Mekf {
     accel_lowpass_t_s: Option<f64>,
     transition_f11: Matrix3<f64>,
     transition_f12: Matrix3<f64>,
+    /// Whether [`Mekf::transition`] is wanted (set by [`Mekf::reset_transition`]): the filter
+    /// alone does not pay for the smoother's bookkeeping.
+    transition_wanted: bool,
     last_reinit: Option<(f64, Reinit)>,
     counts: FilterCounts,
 }
@@ -292,6 +304,21 @@ fn wrap_pi(a: f64) -> f64 {
         x += two_pi;
     }
     x
+}
+
+/// `δq(θ)`, the rotation by the vector `θ` (rad), as [`error_quaternion`] but without the sine
+/// and cosine for the small angles of a propagation or a correction step: their series to the
+/// sixth order, whose remainder below 0.1 rad is under 1e-15.
+fn small_rotation(theta: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let a2 = theta.norm_squared();
+    if a2 >= 0.01 {
+        return error_quaternion(theta);
+    }
+    let x = a2 * 0.25; // (a/2)²
+    // cos(a/2) and sin(a/2)/a
+    let c = 1.0 - x * (0.5 - x * (1.0 / 24.0 - x * (1.0 / 720.0)));
+    let s = 0.5 * (1.0 - x * (1.0 / 6.0 - x * (1.0 / 120.0 - x * (1.0 / 5040.0))));
+    UnitQuaternion::new_unchecked(crate::math::Quaternion::from_parts(c, theta * s))
 }
 
 fn finite(v: &Vector3<f64>) -> bool {
@@ -344,6 +371,7 @@ impl Mekf {
             accel_lowpass_t_s: None,
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
+            transition_wanted: false,
             last_reinit: None,
             counts: FilterCounts::default(),
         })
@@ -392,7 +420,8 @@ impl Mekf {
         })
     }
 
-    /// The error-state transition accumulated since the last [`Mekf::reset_transition`].
+    /// The error-state transition accumulated since the last [`Mekf::reset_transition`] (the
+    /// accumulation starts with the first call of it; [`Mekf::step`] makes it).
     pub fn transition(&self) -> Matrix6 {
         let mut phi = Matrix6::identity();
         phi.fixed_view_mut::<3, 3>(0, 0)
@@ -406,6 +435,7 @@ impl Mekf {
     pub fn reset_transition(&mut self) {
         self.transition_f11 = Matrix3::identity();
         self.transition_f12 = Matrix3::zeros();
+        self.transition_wanted = true;
     }
 
     fn lose_attitude(&mut self, t_s: f64, why: Reinit) {
@@ -492,7 +522,7 @@ impl Mekf {
         }
         let c = &self.config;
         let w = self.rate_rps - self.bias;
-        let dq = error_quaternion(&(w * dt));
+        let dq = small_rotation(&(w * dt));
         self.q = UnitQuaternion::new_normalize(self.q.into_inner() * dq.into_inner());
         self.inertial_from_body =
             UnitQuaternion::new_normalize(self.inertial_from_body.into_inner() * dq.into_inner());
@@ -524,8 +554,10 @@ impl Mekf {
             .fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&b_new.transpose());
         self.p.fixed_view_mut::<3, 3>(3, 3).copy_from(&c_new);
-        self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
-        self.transition_f11 = phi11 * self.transition_f11;
+        if self.transition_wanted {
+            self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
+            self.transition_f11 = phi11 * self.transition_f11;
+        }
     }
 
     /// A measurement after the last gyro sample waits for the gyro sample whose interval covers
@@ -669,7 +701,7 @@ impl Mekf {
     fn apply_correction(&mut self, dx: &Vector6) {
         let dtheta = Vector3::new(dx[0], dx[1], dx[2]);
         self.q = UnitQuaternion::new_normalize(
-            self.q.into_inner() * error_quaternion(&dtheta).into_inner(),
+            self.q.into_inner() * small_rotation(&dtheta).into_inner(),
         );
         self.bias += Vector3::new(dx[3], dx[4], dx[5]);
     }
@@ -811,13 +843,7 @@ impl Mekf {
             return Ok(Outcome::Skipped);
         }
         let b = f / n_used;
-        let b_hat = -self
-            .q
-            .to_rotation_matrix()
-            .into_inner()
-            .transpose()
-            .column(2)
-            .into_owned();
+        let b_hat = -self.down_in_body();
         let w = self.rate_rps - self.bias;
         let dev = 2.0 * (n_used - c.gravity_mps2) / c.gravity_mps2;
         // the centripetal acceleration of a sensor off the rotation axis is a linear
@@ -1029,6 +1055,64 @@ impl Mekf {
         }
     }
 
+    /// One row of a recording, for the filter alone: as [`Mekf::step`] (the same estimates,
+    /// counts and errors) without the smoother's record; the estimate is [`Mekf::state`].
+    pub fn advance(
+        &mut self,
+        t_s: f64,
+        gyro_rps: Option<Vector3<f64>>,
+        specific_force_mps2: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepFlags, FilterError> {
+        if !t_s.is_finite() {
+            return Err(FilterError::NonFiniteInput {
+                sensor: Sensor::Gyro,
+            });
+        }
+        if self.gyro_row(t_s, gyro_rps)? {
+            self.rest_update(t_s);
+        }
+        self.vector_rows(t_s, specific_force_mps2, mag)
+    }
+
+    /// The gyro sample of a row (non-finite: skipped); `true` if it propagated.
+    fn gyro_row(&mut self, t_s: f64, gyro_rps: Option<Vector3<f64>>) -> Result<bool, FilterError> {
+        match gyro_rps.filter(finite) {
+            Some(w) => self.propagate_only(t_s, w),
+            None => {
+                if gyro_rps.is_some() {
+                    self.counts.skipped += 1;
+                }
+                Ok(false)
+            }
+        }
+    }
+
+    /// The accelerometer and magnetometer samples of a row (non-finite: skipped).
+    fn vector_rows(
+        &mut self,
+        t_s: f64,
+        specific_force_mps2: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepFlags, FilterError> {
+        let mut flags = StepFlags::default();
+        if let Some(f) = specific_force_mps2 {
+            match self.update_accel(t_s, f) {
+                Ok(o) => flags.rejected_accel = o.is_rejected(),
+                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        if let Some(m) = mag {
+            match self.update_mag(t_s, m) {
+                Ok(o) => flags.rejected_mag = o.is_rejected(),
+                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(flags)
+    }
+
     /// One row of a recording: the gyro, accelerometer and magnetometer samples at `t_s`
     /// (`None` or any non-finite component: no sample of that sensor). Propagates, applies the
     /// updates, and returns the record the smoother needs. Non-finite samples are counted as
@@ -1047,15 +1131,7 @@ impl Mekf {
         }
         let was_initialised = self.initialised;
         self.reset_transition();
-        let mut propagated = false;
-        match gyro_rps.filter(finite) {
-            Some(w) => propagated = self.propagate_only(t_s, w)?,
-            None => {
-                if gyro_rps.is_some() {
-                    self.counts.skipped += 1;
-                }
-            }
-        }
+        let propagated = self.gyro_row(t_s, gyro_rps)?;
         // the prior is the pure propagation: the rest update is a measurement, after it
         let prior = self.state();
         let linked = was_initialised && self.initialised;
@@ -1063,22 +1139,10 @@ impl Mekf {
         if propagated {
             self.rest_update(t_s);
         }
-        let mut rejected_accel = false;
-        let mut rejected_mag = false;
-        if let Some(f) = specific_force_mps2 {
-            match self.update_accel(t_s, f) {
-                Ok(o) => rejected_accel = o.is_rejected(),
-                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
-                Err(e) => return Err(e),
-            }
-        }
-        if let Some(m) = mag {
-            match self.update_mag(t_s, m) {
-                Ok(o) => rejected_mag = o.is_rejected(),
-                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
-                Err(e) => return Err(e),
-            }
-        }
+        let StepFlags {
+            rejected_accel,
+            rejected_mag,
+        } = self.vector_rows(t_s, specific_force_mps2, mag)?;
         let post = self.state();
         Ok(StepRecord::new(
             t_s,
