@@ -195,6 +195,9 @@ pub struct FilterCounts {
     pub mag_accepted: u64,
     /// Magnetometer updates gated out or disturbed.
     pub mag_rejected: u64,
+    /// Low-passed accelerometer updates beyond the gate, down-weighted instead of rejected
+    /// (a sustained acceleration).
+    pub accel_downweighted: u64,
     /// Samples not used (see [`Outcome::Skipped`]).
     pub skipped: u64,
     /// Bias updates from the rest detector.
@@ -707,13 +710,16 @@ impl Mekf {
     }
 
     /// A vector update: measured unit vector `b` against the predicted `b_hat`, variance `r`
-    /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.).
+    /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.). `robust`: an innovation
+    /// beyond the gate is not rejected but down-weighted, its variance scaled by `nis / gate`
+    /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
     fn vector_update(
         &mut self,
         b: &Vector3<f64>,
         b_hat: &Vector3<f64>,
         r: f64,
         gate: f64,
+        robust: bool,
     ) -> Outcome {
         let axis = if b_hat.x.abs() < 0.57 {
             Vector3::x()
@@ -729,28 +735,44 @@ impl Mekf {
         let pa = self.p.fixed_view::<6, 3>(0, 0);
         let g0: Vector6 = pa * h[0];
         let g1: Vector6 = pa * h[1];
-        let s00 = h[0].dot(&g0.fixed_rows::<3>(0)) + r;
+        let p00 = h[0].dot(&g0.fixed_rows::<3>(0));
         let s01 = h[0].dot(&g1.fixed_rows::<3>(0));
-        let s11 = h[1].dot(&g1.fixed_rows::<3>(0)) + r;
-        let det = s00 * s11 - s01 * s01;
-        if det.is_nan() || det <= 0.0 || !det.is_finite() {
-            self.counts.skipped += 1;
-            return Outcome::Skipped;
+        let p11 = h[1].dot(&g1.fixed_rows::<3>(0));
+        let mut r = r;
+        let mut nis_first = None;
+        loop {
+            let (s00, s11) = (p00 + r, p11 + r);
+            let det = s00 * s11 - s01 * s01;
+            if det.is_nan() || det <= 0.0 || !det.is_finite() {
+                self.counts.skipped += 1;
+                return Outcome::Skipped;
+            }
+            let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+            let y0 = i00 * nu[0] + i01 * nu[1];
+            let y1 = i01 * nu[0] + i11 * nu[1];
+            let nis = nu[0] * y0 + nu[1] * y1;
+            if nis.is_nan() {
+                return Outcome::Rejected { nis };
+            }
+            if nis > gate && nis_first.is_none() {
+                if !robust {
+                    return Outcome::Rejected { nis };
+                }
+                nis_first = Some(nis);
+                self.counts.accel_downweighted += 1;
+                r *= nis / gate;
+                continue;
+            }
+            let k0 = g0 * i00 + g1 * i01;
+            let k1 = g0 * i01 + g1 * i11;
+            let dx = g0 * y0 + g1 * y1;
+            self.apply_correction(&dx);
+            self.p -= k0 * g0.transpose() + k1 * g1.transpose();
+            self.p = (self.p + self.p.transpose()) * 0.5;
+            return Outcome::Accepted {
+                nis: nis_first.unwrap_or(nis),
+            };
         }
-        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
-        let y0 = i00 * nu[0] + i01 * nu[1];
-        let y1 = i01 * nu[0] + i11 * nu[1];
-        let nis = nu[0] * y0 + nu[1] * y1;
-        if nis.is_nan() || nis > gate {
-            return Outcome::Rejected { nis };
-        }
-        let k0 = g0 * i00 + g1 * i01;
-        let k1 = g0 * i01 + g1 * i11;
-        let dx = g0 * y0 + g1 * y1;
-        self.apply_correction(&dx);
-        self.p -= k0 * g0.transpose() + k1 * g1.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        Outcome::Accepted { nis }
     }
 
     /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`,
@@ -861,7 +883,9 @@ impl Mekf {
                 c.accel_correlation_time_s.max(tau),
             );
         self.last_accel_t_s = Some(t_s);
-        let outcome = self.vector_update(&b, &b_hat, r, c.gate_chi2_vector);
+        // the low-passed vector's large errors are sustained accelerations, not spikes:
+        // down-weighted (a rejection would hold the attitude on the gyro alone for as long)
+        let outcome = self.vector_update(&b, &b_hat, r, c.gate_chi2_vector, tau > 0.0);
         if outcome.is_rejected() {
             self.counts.accel_rejected += 1;
             let plausible = ((n - c.gravity_mps2) / c.gravity_mps2).abs() < 0.1;
@@ -926,7 +950,7 @@ impl Mekf {
         } else if let (Some(r), true) = (self.mag_reference, dd.abs() <= 1.0) {
             let b = field / n;
             let b_hat = rot.transpose() * (r / norm_ref);
-            self.vector_update(&b, &b_hat, var, c.gate_chi2_vector)
+            self.vector_update(&b, &b_hat, var, c.gate_chi2_vector, false)
         } else {
             let cos_dip = horizontal / n;
             let nu = wrap_pi(azimuth_ref - float::atan2(m_ned.y, m_ned.x));
