@@ -68,25 +68,34 @@ pub enum Scenario {
     /// The table slewing and spinning without pause (up to 30°/s), the sensor head off the
     /// rotation axis: centripetal acceleration on the accelerometer (`table-slew`).
     TableSlew,
+    /// A car round a block with realistic braking and cornering (up to 0.3 g), stopping once
+    /// a lap (`street-dynamic`).
+    StreetDynamic,
 }
 
 impl Scenario {
     /// Every scenario.
-    pub const ALL: [Scenario; 3] = [Scenario::Street, Scenario::Table, Scenario::TableSlew];
+    pub const ALL: [Scenario; 4] = [
+        Scenario::Street,
+        Scenario::Table,
+        Scenario::TableSlew,
+        Scenario::StreetDynamic,
+    ];
 
-    /// `street`, `table` or `table-slew`.
+    /// `street`, `table`, `table-slew` or `street-dynamic`.
     pub fn name(self) -> &'static str {
         match self {
             Scenario::Street => "street",
             Scenario::Table => "table",
             Scenario::TableSlew => "table-slew",
+            Scenario::StreetDynamic => "street-dynamic",
         }
     }
 
     /// How many windows of bad GPS geometry (PDOP ≥ 5) a run of it has.
     pub fn bad_pdop_windows(self) -> usize {
         match self {
-            Scenario::Street => 3,
+            Scenario::Street | Scenario::StreetDynamic => 3,
             Scenario::Table | Scenario::TableSlew => 1,
         }
     }
@@ -97,6 +106,7 @@ impl Scenario {
             "street" => Some(Scenario::Street),
             "table" => Some(Scenario::Table),
             "table-slew" => Some(Scenario::TableSlew),
+            "street-dynamic" => Some(Scenario::StreetDynamic),
             _ => None,
         }
     }

@@ -125,7 +125,52 @@ enum Kind {
     Street(Street),
     Table(Table),
     TableSlew(TableSlew),
+    StreetDynamic(StreetDynamic),
 }
+
+/// A car driven round a block with realistic braking and cornering (`street-dynamic`): four
+/// 200 m straights joined by quarter circles of 12 m radius taken at 5 m/s (2.1 m/s² lateral,
+/// 24°/s of yaw), 12 m/s (43 km/h) on the straights, braking and accelerating at up to 3 m/s²,
+/// and a stop of [`DYNAMIC_STOP_S`] mid-way along the first straight each lap (the run starts
+/// there). The body pitches nose-down under braking and rolls out of the turns (a car's
+/// suspension: [`DYNAMIC_PITCH_PER_ACCEL`], [`DYNAMIC_ROLL_PER_ACCEL`]). The accelerometer
+/// sees up to 0.3 g of linear acceleration, the case for the filter's gating and its low-pass
+/// in the inertial frame; the path is flat.
+#[derive(Clone, Debug)]
+struct StreetDynamic {
+    phases: Vec<DrivePhase>,
+    lap_s: f64,
+}
+
+/// One phase of a lap: the speed going smoothly from `v0` to `v1` over `duration_s` on a
+/// path of constant curvature (0: straight; `1/R` turning right).
+#[derive(Clone, Copy, Debug)]
+struct DrivePhase {
+    start_s: f64,
+    duration_s: f64,
+    v0: f64,
+    v1: f64,
+    curvature: f64,
+    /// Heading (rad) and position (north, east, m) at the phase's start.
+    heading0: f64,
+    north0: f64,
+    east0: f64,
+}
+
+/// Street-dynamic: straight length (m), corner radius (m), speeds (m/s) and the stop (s).
+const DYNAMIC_STRAIGHT_M: f64 = 200.0;
+const DYNAMIC_CORNER_R_M: f64 = 12.0;
+const DYNAMIC_CRUISE_MPS: f64 = 12.0;
+const DYNAMIC_CORNER_MPS: f64 = 5.0;
+/// Length of the stop each lap (s).
+pub const DYNAMIC_STOP_S: f64 = 8.0;
+/// Laps in the scenario's natural length.
+const DYNAMIC_LAPS: f64 = 3.0;
+/// Body pitch per unit of longitudinal acceleration (rad per m/s²; nose down when braking),
+/// about 5°/g, and roll per unit of lateral acceleration (out of the turn), about 6°/g.
+pub const DYNAMIC_PITCH_PER_ACCEL: f64 = 0.009;
+/// See [`DYNAMIC_PITCH_PER_ACCEL`].
+pub const DYNAMIC_ROLL_PER_ACCEL: f64 = 0.011;
 
 /// The air-bearing table slewing and spinning without pause: yaw rate up to 27°/s (a slow
 /// drift plus back-and-forth slews), tilts sweeping within ±20° in roll and pitch, the total body
@@ -280,6 +325,14 @@ impl Trajectory {
         t
     }
 
+    /// A car round a block with realistic braking and cornering (see `StreetDynamic`); the
+    /// seed sets the block's orientation and the vibration.
+    pub fn street_dynamic(seed: u64) -> Trajectory {
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x0044_594e_414d_4943);
+        let d = StreetDynamic::new(rng.random_range(0.0..2.0 * PI));
+        Self::with(Kind::StreetDynamic(d), SOUTHEAST_GATE, &mut rng, 1.0)
+    }
+
     /// The trajectory of a scenario.
     pub fn for_scenario(scenario: crate::sim::Scenario, seed: u64) -> Trajectory {
         use crate::sim::Scenario;
@@ -287,6 +340,7 @@ impl Trajectory {
             Scenario::Street => Trajectory::street(seed),
             Scenario::Table => Trajectory::table(seed),
             Scenario::TableSlew => Trajectory::table_slew(seed),
+            Scenario::StreetDynamic => Trajectory::street_dynamic(seed),
         }
     }
 
@@ -312,6 +366,7 @@ impl Trajectory {
             Kind::Street(_) => street_times::END_GPS_SOD - street_times::START_GPS_SOD,
             Kind::Table(t) => t.poses.len() as f64 * (TABLE_STILL_S + TABLE_SPIN_S + TABLE_MOVE_S),
             Kind::TableSlew(_) => 300.0,
+            Kind::StreetDynamic(d) => DYNAMIC_LAPS * d.lap_s,
         }
     }
 
@@ -376,6 +431,7 @@ impl Trajectory {
             Kind::Street(s) => s.pose(t_s, self.origin[2]),
             Kind::Table(t) => t.pose(t_s, self.origin[2]),
             Kind::TableSlew(t) => t.pose(t_s, self.origin[2]),
+            Kind::StreetDynamic(d) => d.pose(t_s, self.origin[2]),
         }
     }
 }
@@ -551,6 +607,132 @@ impl TableSlew {
             accel_ned_mps2: Vector3::zeros(),
             vibration: 1.0,
             at_rest: false,
+        }
+    }
+}
+
+/// Distance covered over `u` (s) of a smooth speed change `v0 → v1` lasting `duration` (s):
+/// `∫ v0 + (v1 − v0)·step(τ/T) dτ`, with `step` = [`smooth_step`].
+fn smooth_distance(v0: f64, v1: f64, duration: f64, u: f64) -> f64 {
+    let u = u.clamp(0.0, duration);
+    let ramp = if duration > 0.0 {
+        0.5 * (u - duration / PI * (PI * u / duration).sin())
+    } else {
+        0.0
+    };
+    v0 * u + (v1 - v0) * ramp
+}
+
+impl StreetDynamic {
+    fn new(initial_heading_rad: f64) -> StreetDynamic {
+        let (vc, vk) = (DYNAMIC_CRUISE_MPS, DYNAMIC_CORNER_MPS);
+        // speed changes at a peak of about 3 m/s² (smooth_step's peak is Δv·π/2T)
+        let change_s = |dv: f64| (dv.abs() * PI / (2.0 * 3.0)).max(0.5);
+        let dist = |v0: f64, v1: f64| 0.5 * (v0 + v1) * change_s(v1 - v0);
+        let corner_s = PI / 2.0 * DYNAMIC_CORNER_R_M / vk;
+        // (duration, v0, v1, curvature)
+        let mut plan: Vec<(f64, f64, f64, f64)> = Vec::new();
+        let straight = |plan: &mut Vec<(f64, f64, f64, f64)>, len: f64, va: f64, vb: f64| {
+            let cruise_m = len - dist(va, vc) - dist(vc, vb);
+            plan.push((change_s(vc - va), va, vc, 0.0));
+            plan.push((cruise_m.max(0.0) / vc, vc, vc, 0.0));
+            plan.push((change_s(vb - vc), vc, vb, 0.0));
+        };
+        let half = DYNAMIC_STRAIGHT_M / 2.0;
+        plan.push((DYNAMIC_STOP_S, 0.0, 0.0, 0.0));
+        straight(&mut plan, half, 0.0, vk);
+        plan.push((corner_s, vk, vk, 1.0 / DYNAMIC_CORNER_R_M));
+        for _ in 0..3 {
+            straight(&mut plan, DYNAMIC_STRAIGHT_M, vk, vk);
+            plan.push((corner_s, vk, vk, 1.0 / DYNAMIC_CORNER_R_M));
+        }
+        straight(&mut plan, half, vk, 0.0);
+        let mut phases = Vec::with_capacity(plan.len());
+        let (mut t, mut heading, mut north, mut east) = (0.0, initial_heading_rad, 0.0, 0.0);
+        for (duration_s, v0, v1, curvature) in plan {
+            let p = DrivePhase {
+                start_s: t,
+                duration_s,
+                v0,
+                v1,
+                curvature,
+                heading0: heading,
+                north0: north,
+                east0: east,
+            };
+            let (n, e, h) = p.position(duration_s);
+            (north, east, heading) = (n, e, h);
+            t += duration_s;
+            phases.push(p);
+        }
+        StreetDynamic { phases, lap_s: t }
+    }
+
+    fn pose(&self, t_s: f64, height_m: f64) -> Pose {
+        let t = t_s.rem_euclid(self.lap_s);
+        let i = self
+            .phases
+            .partition_point(|p| p.start_s <= t)
+            .saturating_sub(1);
+        let Some(p) = self.phases.get(i) else {
+            return TableSlew::still(height_m);
+        };
+        let u = t - p.start_s;
+        let (north_m, east_m, heading) = p.position(u);
+        let (step, dstep, _) = smooth_step(u / p.duration_s);
+        let v = p.v0 + (p.v1 - p.v0) * step;
+        let a_t = (p.v1 - p.v0) * dstep / p.duration_s;
+        let a_lat = v * v * p.curvature;
+        let (sh, ch) = heading.sin_cos();
+        let forward = Vector3::new(ch, sh, 0.0);
+        let right = Vector3::new(-sh, ch, 0.0);
+        Pose {
+            roll_rad: -DYNAMIC_ROLL_PER_ACCEL * a_lat,
+            pitch_rad: DYNAMIC_PITCH_PER_ACCEL * a_t,
+            heading_rad: heading.rem_euclid(2.0 * PI),
+            north_m,
+            east_m,
+            height_m,
+            velocity_ned_mps: forward * v,
+            accel_ned_mps2: forward * a_t + right * a_lat,
+            vibration: v / DYNAMIC_CRUISE_MPS,
+            at_rest: v == 0.0,
+        }
+    }
+}
+
+impl DrivePhase {
+    /// North, east (m) and heading (rad) `u` seconds into the phase.
+    fn position(&self, u: f64) -> (f64, f64, f64) {
+        let s = smooth_distance(self.v0, self.v1, self.duration_s, u);
+        let (sh0, ch0) = self.heading0.sin_cos();
+        if self.curvature == 0.0 {
+            return (self.north0 + s * ch0, self.east0 + s * sh0, self.heading0);
+        }
+        let heading = self.heading0 + self.curvature * s;
+        let (sh, ch) = heading.sin_cos();
+        (
+            self.north0 + (sh - sh0) / self.curvature,
+            self.east0 + (ch0 - ch) / self.curvature,
+            heading,
+        )
+    }
+}
+
+impl TableSlew {
+    /// A pose at rest at the origin (a fallback that cannot occur: a lap has phases).
+    fn still(height_m: f64) -> Pose {
+        Pose {
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            heading_rad: 0.0,
+            north_m: 0.0,
+            east_m: 0.0,
+            height_m,
+            velocity_ned_mps: Vector3::zeros(),
+            accel_ned_mps2: Vector3::zeros(),
+            vibration: 0.0,
+            at_rest: true,
         }
     }
 }
@@ -766,5 +948,69 @@ mod tests {
         // WGS-84 normal gravity on the ellipsoid: 9.7803253359 at the equator, 9.8321849378 at the poles.
         assert!((gravity_mps2(0.0, 0.0) - 9.780_325_335_9).abs() < 1e-9);
         assert!((gravity_mps2(90.0, 0.0) - 9.832_184_937_8).abs() < 1e-8);
+    }
+
+    #[test]
+    fn street_dynamic_brakes_corners_and_closes_its_lap() {
+        let tr = Trajectory::street_dynamic(5);
+        let Kind::StreetDynamic(d) = &tr.kind else {
+            panic!("not street-dynamic")
+        };
+        // the lap closes: back at the stop, at rest, facing as it started
+        let (n, e, h) = d.phases.last().map(|p| p.position(p.duration_s)).unwrap();
+        let h0 = d.phases[0].heading0;
+        assert!(n.hypot(e) < 1e-6, "lap ends {n} m, {e} m from its start");
+        assert!(((h - h0) - 2.0 * PI).abs() < 1e-9);
+        assert!(tr.state(1.0).at_rest && tr.state(d.lap_s + 1.0).at_rest);
+        let (mut max_long, mut max_lat, mut max_rate, mut max_speed) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        let mut t = 0.0;
+        let mut last = tr.state(0.0);
+        while t < tr.natural_duration_s() {
+            t += 0.05;
+            let s = tr.state(t);
+            let p = d.pose(t, 0.0);
+            let fwd = Vector3::new(p.heading_rad.cos(), p.heading_rad.sin(), 0.0);
+            max_long = max_long.max(p.accel_ned_mps2.dot(&fwd).abs());
+            max_lat = max_lat.max((p.accel_ned_mps2 - fwd * p.accel_ned_mps2.dot(&fwd)).norm());
+            max_rate = max_rate.max(s.rate_in_body_rps.z.abs());
+            max_speed = max_speed.max(s.speed_mps);
+            // continuous motion (no jumps between phases or laps)
+            assert!(
+                (s.speed_mps - last.speed_mps).abs() < 0.2,
+                "speed jumps at {t}"
+            );
+            assert!(
+                last.ned_from_body.angle_to(&s.ned_from_body) < 0.05,
+                "attitude jumps at {t}"
+            );
+            last = s;
+        }
+        assert!(
+            (max_long - 3.0).abs() < 0.05,
+            "longitudinal {max_long} m/s²"
+        );
+        assert!(
+            (max_lat - 25.0 / 12.0).abs() < 0.05,
+            "lateral {max_lat} m/s²"
+        );
+        assert!(
+            (max_rate - 5.0 / 12.0).abs() < 0.03,
+            "yaw rate {max_rate} rad/s"
+        );
+        assert!((max_speed - 12.0).abs() < 0.2, "speed {max_speed} m/s");
+        // the accelerometer sees the braking: |f| departs from g by up to 0.3 g
+        let dev = (0..2000)
+            .map(|k| {
+                let s = tr.state(k as f64 * 0.1);
+                (s.specific_force_in_body_mps2.norm() - 9.78).abs()
+            })
+            .fold(0.0, f64::max);
+        assert!(dev > 0.3, "{dev}");
+        // and the rate and specific force agree with the attitude (as every trajectory)
+        let s0 = tr.state(100.0);
+        let s1 = tr.state(100.01);
+        let w = (s0.ned_from_body.inverse() * s1.ned_from_body).scaled_axis() / 0.01;
+        assert!((w - s0.rate_in_body_rps).norm() < 0.01);
     }
 }
