@@ -17,15 +17,24 @@
 //!   rate sample closing the interval): `q ← q ⊗ exp(½(ω − b̂)Δt)` exactly;
 //!   `Φ = [[R(Δq)ᵀ, −Δt I], [0, I]]`; process noise from the angle random walk, the bias's rate
 //!   random walk (`σ_rrw = B/√T` from the bias instability `B`) and the scale-factor error.
+//! - Gravity is the specific force low-passed (second-order Butterworth, time constant `τ`,
+//!   coefficients from the actual sample intervals) in an almost-inertial frame, the gyro-only
+//!   strapdown attitude, as VQF does: a bounded velocity makes the linear acceleration average
+//!   out there, gravity does not (see `lowpass.rs` for why second order).
 //! - Vector updates (gravity, and the field when a reference is given): the measured unit
 //!   vector against `R(q̂)ᵀ r`, innovation in the plane perpendicular to the prediction
 //!   (2 degrees of freedom), `H = [[b̂×], 0]` there.
 //! - Heading update (no reference field, or a disturbed dip): the azimuth of the field's
 //!   horizontal component in NED against the reference azimuth (magnetic north when no
-//!   reference is given); `H = [uᵀ, 0]`, `u = R(q̂)ᵀ e_down`, and the gain is restricted to `u`
-//!   (Joseph form), so a magnetometer never moves roll or pitch, nor the bias across `u`.
+//!   reference is given). Its sensitivity to the error is `u = R(q̂)ᵀ e_down` plus the tilt's
+//!   share: a tilt error about the field's horizontal direction turns the horizontal projection
+//!   by `tan(dip)` times that error (2.6× at the BROAD site), so the innovation's variance takes
+//!   the tilt covariance in, and heading updates weigh less while the tilt is uncertain. The
+//!   gain is restricted to `u` (Joseph form), so a magnetometer never moves roll or pitch, nor
+//!   the bias across `u`.
 //! - Gating: the normalised innovation squared against χ² (2 or 1 d.o.f.); rejections counted.
-//!   The accelerometer's σ grows with `||f| − g|` and with the centripetal `|ω|² r`; the
+//!   The accelerometer's σ grows with `||f| − g|` and (raw samples only) with the centripetal
+//!   `|ω|² r`; the
 //!   magnetometer's with the departure of `|m|` and of the dip from the reference (or from their
 //!   running estimates), beyond the tolerances it is rejected as disturbed.
 //! - Correlated errors: an update's variance is multiplied by `max(1, τ/Δt)`, `Δt` the time
@@ -42,6 +51,7 @@
 //! Nothing here allocates or panics; non-finite input is an error and leaves the state alone.
 
 mod config;
+mod lowpass;
 mod smoother;
 
 pub use config::*;
@@ -54,6 +64,7 @@ use crate::attitude::{
 };
 use crate::float;
 use crate::math::{Matrix3, SMatrix, UnitQuaternion, Vector3};
+use lowpass::Lowpass2;
 
 /// 6×6 matrix of the error state `(δθ, δb)`.
 pub type Matrix6 = SMatrix<f64, 6, 6>;
@@ -184,6 +195,9 @@ pub struct FilterCounts {
     pub mag_accepted: u64,
     /// Magnetometer updates gated out or disturbed.
     pub mag_rejected: u64,
+    /// Low-passed accelerometer updates beyond the gate, down-weighted instead of rejected
+    /// (a sustained acceleration).
+    pub accel_downweighted: u64,
     /// Samples not used (see [`Outcome::Skipped`]).
     pub skipped: u64,
     /// Bias updates from the rest detector.
@@ -196,6 +210,15 @@ pub struct FilterCounts {
     pub reinit_divergence: u64,
     /// Heading covariance resets after a long magnetometer rejection.
     pub mag_resets: u64,
+}
+
+/// What the samples of one row did (see [`Mekf::advance`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StepFlags {
+    /// The accelerometer sample was gated out.
+    pub rejected_accel: bool,
+    /// The magnetometer sample was gated out or judged disturbed.
+    pub rejected_mag: bool,
 }
 
 /// The filter's estimate.
@@ -248,6 +271,8 @@ pub struct Mekf {
     initialised: bool,
     t_s: Option<f64>,
     rate_rps: Vector3<f64>,
+    /// Length (s) of the last gyro interval propagated over.
+    last_gyro_dt_s: f64,
     pending_accel: Option<(f64, Vector3<f64>)>,
     pending_mag: Option<(f64, Vector3<f64>)>,
     last_accel_t_s: Option<f64>,
@@ -261,9 +286,14 @@ pub struct Mekf {
     last_specific_force: Option<Vector3<f64>>,
     deferred: [Option<(Sensor, f64, Vector3<f64>)>; DEFERRED_MAX],
     inertial_from_body: UnitQuaternion<f64>,
-    accel_lowpass_inertial: Option<(f64, Vector3<f64>)>,
+    accel_lowpass: Lowpass2,
+    /// Time of the last sample through `accel_lowpass`.
+    accel_lowpass_t_s: Option<f64>,
     transition_f11: Matrix3<f64>,
     transition_f12: Matrix3<f64>,
+    /// Whether [`Mekf::transition`] is wanted (set by [`Mekf::reset_transition`]): the filter
+    /// alone does not pay for the smoother's bookkeeping.
+    transition_wanted: bool,
     last_reinit: Option<(f64, Reinit)>,
     counts: FilterCounts,
 }
@@ -277,6 +307,21 @@ fn wrap_pi(a: f64) -> f64 {
         x += two_pi;
     }
     x
+}
+
+/// `δq(θ)`, the rotation by the vector `θ` (rad), as [`error_quaternion`] but without the sine
+/// and cosine for the small angles of a propagation or a correction step: their series to the
+/// sixth order, whose remainder below 0.1 rad is under 1e-15.
+fn small_rotation(theta: &Vector3<f64>) -> UnitQuaternion<f64> {
+    let a2 = theta.norm_squared();
+    if a2 >= 0.01 {
+        return error_quaternion(theta);
+    }
+    let x = a2 * 0.25; // (a/2)²
+    // cos(a/2) and sin(a/2)/a
+    let c = 1.0 - x * (0.5 - x * (1.0 / 24.0 - x * (1.0 / 720.0)));
+    let s = 0.5 * (1.0 - x * (1.0 / 6.0 - x * (1.0 / 120.0 - x * (1.0 / 5040.0))));
+    UnitQuaternion::new_unchecked(crate::math::Quaternion::from_parts(c, theta * s))
 }
 
 fn finite(v: &Vector3<f64>) -> bool {
@@ -311,6 +356,7 @@ impl Mekf {
             initialised: false,
             t_s: None,
             rate_rps: Vector3::zeros(),
+            last_gyro_dt_s: 0.0,
             pending_accel: None,
             pending_mag: None,
             last_accel_t_s: None,
@@ -324,9 +370,11 @@ impl Mekf {
             last_specific_force: None,
             deferred: [None; DEFERRED_MAX],
             inertial_from_body: UnitQuaternion::identity(),
-            accel_lowpass_inertial: None,
+            accel_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
+            accel_lowpass_t_s: None,
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
+            transition_wanted: false,
             last_reinit: None,
             counts: FilterCounts::default(),
         })
@@ -375,7 +423,8 @@ impl Mekf {
         })
     }
 
-    /// The error-state transition accumulated since the last [`Mekf::reset_transition`].
+    /// The error-state transition accumulated since the last [`Mekf::reset_transition`] (the
+    /// accumulation starts with the first call of it; [`Mekf::step`] makes it).
     pub fn transition(&self) -> Matrix6 {
         let mut phi = Matrix6::identity();
         phi.fixed_view_mut::<3, 3>(0, 0)
@@ -389,6 +438,7 @@ impl Mekf {
     pub fn reset_transition(&mut self) {
         self.transition_f11 = Matrix3::identity();
         self.transition_f12 = Matrix3::zeros();
+        self.transition_wanted = true;
     }
 
     fn lose_attitude(&mut self, t_s: f64, why: Reinit) {
@@ -463,6 +513,7 @@ impl Mekf {
             return Ok(false);
         }
         let t_now = self.t_s.unwrap_or(t_s);
+        self.last_gyro_dt_s = dt;
         self.integrate(t_s - t_now);
         self.t_s = Some(t_s);
         Ok(true)
@@ -474,7 +525,7 @@ impl Mekf {
         }
         let c = &self.config;
         let w = self.rate_rps - self.bias;
-        let dq = error_quaternion(&(w * dt));
+        let dq = small_rotation(&(w * dt));
         self.q = UnitQuaternion::new_normalize(self.q.into_inner() * dq.into_inner());
         self.inertial_from_body =
             UnitQuaternion::new_normalize(self.inertial_from_body.into_inner() * dq.into_inner());
@@ -506,8 +557,10 @@ impl Mekf {
             .fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&b_new.transpose());
         self.p.fixed_view_mut::<3, 3>(3, 3).copy_from(&c_new);
-        self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
-        self.transition_f11 = phi11 * self.transition_f11;
+        if self.transition_wanted {
+            self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
+            self.transition_f11 = phi11 * self.transition_f11;
+        }
     }
 
     /// A measurement after the last gyro sample waits for the gyro sample whose interval covers
@@ -622,11 +675,16 @@ impl Mekf {
         if !self.at_rest {
             return;
         }
-        // Zero-rate update: the gyro reading is the bias plus the noise of one sample (the
-        // random walk over a nominal 10 ms sample), plus a tenth of the rest threshold for the
-        // motion the detector cannot see.
-        let r = c.angle_random_walk_rad_per_sqrt_s * c.angle_random_walk_rad_per_sqrt_s / 0.01
-            + (0.1 * c.rest_rate_rps) * (0.1 * c.rest_rate_rps);
+        // Zero-rate update: the gyro reading is the bias plus the white noise of one sample
+        // over its own interval, `ARW²/Δt` (so the bias learnt per second of rest does not
+        // depend on the gyro's rate), plus a tenth of the rest threshold for the motion the
+        // detector cannot see. (Treating that motion as correlated over the detector's window
+        // made the bias less certain after rest; on the real BROAD trials that let it drift
+        // during the motion that followed, 1.18° against 1.35–1.47° total error on trial 15.)
+        let dt = self.last_gyro_dt_s.max(1e-6);
+        let unseen = 0.1 * c.rest_rate_rps;
+        let r = c.angle_random_walk_rad_per_sqrt_s * c.angle_random_walk_rad_per_sqrt_s / dt
+            + unseen * unseen;
         let pht = self.p.fixed_view::<6, 3>(0, 3).into_owned();
         let mut s = self.p.fixed_view::<3, 3>(3, 3).into_owned();
         for i in 0..3 {
@@ -646,19 +704,22 @@ impl Mekf {
     fn apply_correction(&mut self, dx: &Vector6) {
         let dtheta = Vector3::new(dx[0], dx[1], dx[2]);
         self.q = UnitQuaternion::new_normalize(
-            self.q.into_inner() * error_quaternion(&dtheta).into_inner(),
+            self.q.into_inner() * small_rotation(&dtheta).into_inner(),
         );
         self.bias += Vector3::new(dx[3], dx[4], dx[5]);
     }
 
     /// A vector update: measured unit vector `b` against the predicted `b_hat`, variance `r`
-    /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.).
+    /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.). `robust`: an innovation
+    /// beyond the gate is not rejected but down-weighted, its variance scaled by `nis / gate`
+    /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
     fn vector_update(
         &mut self,
         b: &Vector3<f64>,
         b_hat: &Vector3<f64>,
         r: f64,
         gate: f64,
+        robust: bool,
     ) -> Outcome {
         let axis = if b_hat.x.abs() < 0.57 {
             Vector3::x()
@@ -674,41 +735,55 @@ impl Mekf {
         let pa = self.p.fixed_view::<6, 3>(0, 0);
         let g0: Vector6 = pa * h[0];
         let g1: Vector6 = pa * h[1];
-        let s00 = h[0].dot(&g0.fixed_rows::<3>(0)) + r;
+        let p00 = h[0].dot(&g0.fixed_rows::<3>(0));
         let s01 = h[0].dot(&g1.fixed_rows::<3>(0));
-        let s11 = h[1].dot(&g1.fixed_rows::<3>(0)) + r;
-        let det = s00 * s11 - s01 * s01;
-        if det.is_nan() || det <= 0.0 || !det.is_finite() {
-            self.counts.skipped += 1;
-            return Outcome::Skipped;
+        let p11 = h[1].dot(&g1.fixed_rows::<3>(0));
+        let mut r = r;
+        let mut nis_first = None;
+        loop {
+            let (s00, s11) = (p00 + r, p11 + r);
+            let det = s00 * s11 - s01 * s01;
+            if det.is_nan() || det <= 0.0 || !det.is_finite() {
+                self.counts.skipped += 1;
+                return Outcome::Skipped;
+            }
+            let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
+            let y0 = i00 * nu[0] + i01 * nu[1];
+            let y1 = i01 * nu[0] + i11 * nu[1];
+            let nis = nu[0] * y0 + nu[1] * y1;
+            if nis.is_nan() {
+                return Outcome::Rejected { nis };
+            }
+            if nis > gate && nis_first.is_none() {
+                if !robust {
+                    return Outcome::Rejected { nis };
+                }
+                nis_first = Some(nis);
+                self.counts.accel_downweighted += 1;
+                r *= nis / gate;
+                continue;
+            }
+            let k0 = g0 * i00 + g1 * i01;
+            let k1 = g0 * i01 + g1 * i11;
+            let dx = g0 * y0 + g1 * y1;
+            self.apply_correction(&dx);
+            self.p -= k0 * g0.transpose() + k1 * g1.transpose();
+            self.p = (self.p + self.p.transpose()) * 0.5;
+            return Outcome::Accepted {
+                nis: nis_first.unwrap_or(nis),
+            };
         }
-        let (i00, i01, i11) = (s11 / det, -s01 / det, s00 / det);
-        let y0 = i00 * nu[0] + i01 * nu[1];
-        let y1 = i01 * nu[0] + i11 * nu[1];
-        let nis = nu[0] * y0 + nu[1] * y1;
-        if nis.is_nan() || nis > gate {
-            return Outcome::Rejected { nis };
-        }
-        let k0 = g0 * i00 + g1 * i01;
-        let k1 = g0 * i01 + g1 * i11;
-        let dx = g0 * y0 + g1 * y1;
-        self.apply_correction(&dx);
-        self.p -= k0 * g0.transpose() + k1 * g1.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-        Outcome::Accepted { nis }
     }
 
-    /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`.
-    fn heading_update(&mut self, nu: f64, r: f64) -> Outcome {
-        let u = self
-            .q
-            .to_rotation_matrix()
-            .into_inner()
-            .transpose()
-            .column(2)
-            .into_owned();
-        let g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * u;
-        let s = u.dot(&g.fixed_rows::<3>(0)) + r;
+    /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`,
+    /// sensitivity `h` of the innovation to the body-frame error `δθ` (its component along the
+    /// body's down axis `u` is 1; the rest is the tilt's share). The innovation's variance takes
+    /// the whole of `h`, the gain only its `u` part: a magnetometer never moves roll or pitch,
+    /// nor the bias across `u` (Joseph form, valid for any gain).
+    fn heading_update(&mut self, nu: f64, r: f64, h: &Vector3<f64>) -> Outcome {
+        let u = self.down_in_body();
+        let g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * h;
+        let s = h.dot(&g.fixed_rows::<3>(0)) + r;
         if s.is_nan() || s <= 0.0 || !s.is_finite() {
             self.counts.skipped += 1;
             return Outcome::Skipped;
@@ -717,15 +792,25 @@ impl Mekf {
         if nis.is_nan() || nis > self.config.gate_chi2_heading {
             return Outcome::Rejected { nis };
         }
-        let k = g / s;
-        let ka = u * u.dot(&k.fixed_rows::<3>(0));
-        let kb = u * u.dot(&k.fixed_rows::<3>(3));
+        let ka = u * (u.dot(&g.fixed_rows::<3>(0)) / s);
+        let kb = u * (u.dot(&g.fixed_rows::<3>(3)) / s);
         let kr = Vector6::new(ka.x, ka.y, ka.z, kb.x, kb.y, kb.z);
         self.apply_correction(&(kr * nu));
         let kg = kr * g.transpose();
         self.p += -kg - kg.transpose() + kr * kr.transpose() * s;
         self.p = (self.p + self.p.transpose()) * 0.5;
         Outcome::Accepted { nis }
+    }
+
+    /// The NED down axis in the body frame, `R(q̂)ᵀ e_down` (the third row of `R(q̂)`).
+    fn down_in_body(&self) -> Vector3<f64> {
+        let q = self.q.quaternion();
+        let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+        Vector3::new(
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        )
     }
 
     fn correlation_scale(last: Option<f64>, t_s: f64, tau_s: f64) -> f64 {
@@ -767,14 +852,9 @@ impl Mekf {
         let tau = c.accel_lowpass_time_constant_s;
         let f = if tau > 0.0 {
             let f_inertial = self.inertial_from_body * specific_force_mps2;
-            let lp = match self.accel_lowpass_inertial {
-                Some((t0, lp)) => {
-                    let dt = (t_s - t0).max(0.0);
-                    lp + (f_inertial - lp) * (dt / (tau + dt))
-                }
-                None => f_inertial,
-            };
-            self.accel_lowpass_inertial = Some((t_s, lp));
+            let dt = self.accel_lowpass_t_s.map_or(0.0, |t0| (t_s - t0).max(0.0));
+            self.accel_lowpass_t_s = Some(t_s);
+            let lp = self.accel_lowpass.update(f_inertial, dt);
             self.inertial_from_body.inverse() * lp
         } else {
             specific_force_mps2
@@ -785,16 +865,17 @@ impl Mekf {
             return Ok(Outcome::Skipped);
         }
         let b = f / n_used;
-        let b_hat = -self
-            .q
-            .to_rotation_matrix()
-            .into_inner()
-            .transpose()
-            .column(2)
-            .into_owned();
+        let b_hat = -self.down_in_body();
         let w = self.rate_rps - self.bias;
         let dev = 2.0 * (n_used - c.gravity_mps2) / c.gravity_mps2;
-        let centripetal = w.norm_squared() * c.lever_arm_m / c.gravity_mps2;
+        // the centripetal acceleration of a sensor off the rotation axis is a linear
+        // acceleration like any other: the low-pass in the inertial frame removes it, the raw
+        // sample carries it
+        let centripetal = if tau > 0.0 {
+            0.0
+        } else {
+            w.norm_squared() * c.lever_arm_m / c.gravity_mps2
+        };
         let r = (c.accel_sigma_rad * c.accel_sigma_rad + dev * dev + centripetal * centripetal)
             * Self::correlation_scale(
                 self.last_accel_t_s,
@@ -802,7 +883,9 @@ impl Mekf {
                 c.accel_correlation_time_s.max(tau),
             );
         self.last_accel_t_s = Some(t_s);
-        let outcome = self.vector_update(&b, &b_hat, r, c.gate_chi2_vector);
+        // the low-passed vector's large errors are sustained accelerations, not spikes:
+        // down-weighted (a rejection would hold the attitude on the gyro alone for as long)
+        let outcome = self.vector_update(&b, &b_hat, r, c.gate_chi2_vector, tau > 0.0);
         if outcome.is_rejected() {
             self.counts.accel_rejected += 1;
             let plausible = ((n - c.gravity_mps2) / c.gravity_mps2).abs() < 0.1;
@@ -867,11 +950,16 @@ impl Mekf {
         } else if let (Some(r), true) = (self.mag_reference, dd.abs() <= 1.0) {
             let b = field / n;
             let b_hat = rot.transpose() * (r / norm_ref);
-            self.vector_update(&b, &b_hat, var, c.gate_chi2_vector)
+            self.vector_update(&b, &b_hat, var, c.gate_chi2_vector, false)
         } else {
             let cos_dip = horizontal / n;
             let nu = wrap_pi(azimuth_ref - float::atan2(m_ned.y, m_ned.x));
-            self.heading_update(nu, var / (cos_dip * cos_dip))
+            // the azimuth of the horizontal projection depends on the tilt as well: a tilt error
+            // about the field's horizontal direction turns it by tan(dip) times that error
+            let h2 = horizontal * horizontal;
+            let h_ned = Vector3::new(-m_ned.z * m_ned.x / h2, -m_ned.z * m_ned.y / h2, 1.0);
+            let h_body = rot.transpose() * h_ned;
+            self.heading_update(nu, var / (cos_dip * cos_dip), &h_body)
         };
         match outcome {
             Outcome::Accepted { .. } => {
@@ -974,7 +1062,8 @@ impl Mekf {
     fn start(&mut self, t_s: f64, q: UnitQuaternion<f64>, attitude_cov: Matrix3<f64>) {
         self.q = q;
         self.inertial_from_body = UnitQuaternion::identity();
-        self.accel_lowpass_inertial = None;
+        self.accel_lowpass.reset();
+        self.accel_lowpass_t_s = None;
         let bias_block = self.p.fixed_view::<3, 3>(3, 3).into_owned();
         self.p = Matrix6::zeros();
         self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&attitude_cov);
@@ -988,6 +1077,64 @@ impl Mekf {
         if self.t_s.is_none_or(|t| t < t_s) {
             self.t_s = Some(t_s);
         }
+    }
+
+    /// One row of a recording, for the filter alone: as [`Mekf::step`] (the same estimates,
+    /// counts and errors) without the smoother's record; the estimate is [`Mekf::state`].
+    pub fn advance(
+        &mut self,
+        t_s: f64,
+        gyro_rps: Option<Vector3<f64>>,
+        specific_force_mps2: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepFlags, FilterError> {
+        if !t_s.is_finite() {
+            return Err(FilterError::NonFiniteInput {
+                sensor: Sensor::Gyro,
+            });
+        }
+        if self.gyro_row(t_s, gyro_rps)? {
+            self.rest_update(t_s);
+        }
+        self.vector_rows(t_s, specific_force_mps2, mag)
+    }
+
+    /// The gyro sample of a row (non-finite: skipped); `true` if it propagated.
+    fn gyro_row(&mut self, t_s: f64, gyro_rps: Option<Vector3<f64>>) -> Result<bool, FilterError> {
+        match gyro_rps.filter(finite) {
+            Some(w) => self.propagate_only(t_s, w),
+            None => {
+                if gyro_rps.is_some() {
+                    self.counts.skipped += 1;
+                }
+                Ok(false)
+            }
+        }
+    }
+
+    /// The accelerometer and magnetometer samples of a row (non-finite: skipped).
+    fn vector_rows(
+        &mut self,
+        t_s: f64,
+        specific_force_mps2: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepFlags, FilterError> {
+        let mut flags = StepFlags::default();
+        if let Some(f) = specific_force_mps2 {
+            match self.update_accel(t_s, f) {
+                Ok(o) => flags.rejected_accel = o.is_rejected(),
+                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        if let Some(m) = mag {
+            match self.update_mag(t_s, m) {
+                Ok(o) => flags.rejected_mag = o.is_rejected(),
+                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(flags)
     }
 
     /// One row of a recording: the gyro, accelerometer and magnetometer samples at `t_s`
@@ -1008,15 +1155,7 @@ impl Mekf {
         }
         let was_initialised = self.initialised;
         self.reset_transition();
-        let mut propagated = false;
-        match gyro_rps.filter(finite) {
-            Some(w) => propagated = self.propagate_only(t_s, w)?,
-            None => {
-                if gyro_rps.is_some() {
-                    self.counts.skipped += 1;
-                }
-            }
-        }
+        let propagated = self.gyro_row(t_s, gyro_rps)?;
         // the prior is the pure propagation: the rest update is a measurement, after it
         let prior = self.state();
         let linked = was_initialised && self.initialised;
@@ -1024,22 +1163,10 @@ impl Mekf {
         if propagated {
             self.rest_update(t_s);
         }
-        let mut rejected_accel = false;
-        let mut rejected_mag = false;
-        if let Some(f) = specific_force_mps2 {
-            match self.update_accel(t_s, f) {
-                Ok(o) => rejected_accel = o.is_rejected(),
-                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
-                Err(e) => return Err(e),
-            }
-        }
-        if let Some(m) = mag {
-            match self.update_mag(t_s, m) {
-                Ok(o) => rejected_mag = o.is_rejected(),
-                Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
-                Err(e) => return Err(e),
-            }
-        }
+        let StepFlags {
+            rejected_accel,
+            rejected_mag,
+        } = self.vector_rows(t_s, specific_force_mps2, mag)?;
         let post = self.state();
         Ok(StepRecord::new(
             t_s,
