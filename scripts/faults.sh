@@ -10,4 +10,4 @@ cd "$(dirname "$0")/.."
 kills=${1:-100}
 seed=${2:-$(date +%s)}
 ADSIM_KILLS=$kills ADSIM_KILL_SEED=$seed cargo test --profile opt-test --locked --test integration \
-  faults:: -- --test-threads 1 --nocapture 2>&1 | grep -E '^test |sigkill campaign|test result|panicked|SKIPPED'
+  faults:: -- --test-threads 1 --nocapture 2>&1 | grep -E -A3 '^test |sigkill campaign|test result|panicked|SKIPPED'
