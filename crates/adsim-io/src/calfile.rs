@@ -241,7 +241,7 @@ impl Unit {
             Unit::MilliGauss => 100.0,
             Unit::Gauss => 1e5,
             Unit::MetrePerSecond2 => 1.0,
-            Unit::StandardGravity => 9.80665,
+            Unit::StandardGravity => adsim_core::geomag::STANDARD_GRAVITY_MPS2,
         }
     }
 

@@ -47,6 +47,16 @@ pub struct RunSamples {
     pub truncated: Option<String>,
     /// Messages that did not decode (skipped).
     pub bad_messages: u64,
+    /// Of those, messages of the decoded channels (`/mag`, `/imu`, `/gps/fix`) or of the
+    /// truth: each is a sample or a truth value missing.
+    pub bad_samples: u64,
+    /// The first of `bad_samples`' errors.
+    pub first_bad_sample: Option<String>,
+    /// Size of the file (bytes).
+    pub file_len: u64,
+    /// Bytes not read when reading stopped (0 for a complete file; for a cut file, the part
+    /// after the last readable record).
+    pub unread_bytes: u64,
     /// Counts of magnetometer, IMU and GPS samples.
     pub counts: [usize; 3],
 }
@@ -106,10 +116,30 @@ pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
                 }
             }
             Ok(_) => {}
-            Err(_) => out.bad_messages += 1,
+            Err(e) => {
+                out.bad_messages += 1;
+                let sample = match &e {
+                    RunError::BadMessage { topic, .. } => {
+                        [
+                            crate::run::topic::MAG,
+                            crate::run::topic::IMU,
+                            crate::run::topic::GPS_FIX,
+                        ]
+                        .contains(&topic.as_str())
+                            || topic.starts_with(crate::run::topic::TRUTH_PREFIX)
+                    }
+                    _ => true,
+                };
+                if sample {
+                    out.bad_samples += 1;
+                    out.first_bad_sample.get_or_insert_with(|| e.to_string());
+                }
+            }
         }
     }
     out.truncated = reader.truncated();
+    out.file_len = reader.file_len();
+    out.unread_bytes = reader.file_len().saturating_sub(reader.bytes_read());
     // Metadata and attachments: a cut file may have lost them; that is not an error here.
     if let Ok(meta) = RunReader::metadata(path) {
         for m in meta.into_iter().filter(|m| m.name == "run") {
@@ -302,7 +332,8 @@ pub fn euler_errors_deg(est: &AttitudeEstimate, q_true: &UnitQuaternion<f64>) ->
     ]
 }
 
-fn score(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
+/// Scores estimates paired with the true attitude at their epochs.
+pub fn score_estimates(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
     let n = pairs.len();
     if n == 0 {
         return SolutionScore::default();
@@ -384,8 +415,8 @@ pub fn evaluate(
         return None;
     }
     Some(Evaluation {
-        uncalibrated: score(&unc),
-        calibrated: any_cal.then(|| score(&cal)),
+        uncalibrated: score_estimates(&unc),
+        calibrated: any_cal.then(|| score_estimates(&cal)),
     })
 }
 
@@ -444,7 +475,7 @@ impl Default for LevelAccelOptions {
                 max_accel_std_mps2: 0.05,
             },
             alignment_sigma_rad: 0.3_f64.to_radians(),
-            prior_sigma_mps2: 0.05 * 9.806_65,
+            prior_sigma_mps2: 0.05 * adsim_core::geomag::STANDARD_GRAVITY_MPS2,
             scale_sigma: 0.02,
             noise_mps2: 0.0098,
         }

@@ -17,9 +17,10 @@ use std::collections::VecDeque;
 use std::fmt;
 
 use adsim_core::attitude::{
-    AttitudeError, Euler, Observation, euler_covariance, euler_from_quaternion, quest_pair,
+    AttitudeError, Euler, FullObservation, euler_covariance, euler_from_quaternion, quest_full,
 };
 use adsim_core::calib::CalibrationParams;
+use adsim_core::calib::propagate::correct_with_covariance;
 use adsim_core::math::{Matrix3, SMatrix, UnitQuaternion, Vector3, quat_to_wxyz};
 
 use crate::align::{AlignConfig, Aligner, Epoch, EpochFlags};
@@ -214,89 +215,22 @@ impl PreparedCalibration {
         Ok(PreparedCalibration { params, covariance })
     }
 
-    /// The corrected vector and its covariance from the parameter covariance (first order,
-    /// central differences of `correct`) plus the measurement noise `noise_sigma` per axis
-    /// (mapped through the inverse of the calibration's linear part).
+    /// The corrected vector and its covariance from the parameter covariance (first order)
+    /// plus the measurement noise `noise_sigma` per axis (mapped through the inverse of the
+    /// calibration's linear part): [`adsim_core::calib::propagate::correct_with_covariance`].
     pub fn correct_with_covariance(
         &self,
         measured: &Vector3<f64>,
         noise_sigma: f64,
     ) -> (Vector3<f64>, Matrix3<f64>) {
-        let h = self.params.correct(measured);
-        let p0 = self.params.to_array();
-        let magnitude = measured.norm().max(1.0);
-        let mut jac = SMatrix::<f64, 3, 9>::zeros();
-        for j in 0..9 {
-            let step = if j < 3 {
-                1e-6 * magnitude
-            } else {
-                1e-7 * p0[j].abs().max(1.0)
-            };
-            let mut plus = p0;
-            let mut minus = p0;
-            plus[j] += step;
-            minus[j] -= step;
-            let d = (CalibrationParams::from_array(plus).correct(measured)
-                - CalibrationParams::from_array(minus).correct(measured))
-                / (2.0 * step);
-            jac.set_column(j, &d);
-        }
-        // ∂h/∂m = −∂h/∂bias (h depends on m − o only).
-        let dh_dm = -jac.fixed_view::<3, 3>(0, 0).into_owned();
-        let cov = jac * self.covariance * jac.transpose()
-            + dh_dm * dh_dm.transpose() * (noise_sigma * noise_sigma);
-        (h, (cov + cov.transpose()) * 0.5)
+        correct_with_covariance(&self.params, &self.covariance, measured, noise_sigma)
     }
 }
 
-/// A vector observation with its full error covariances.
-#[derive(Copy, Clone, Debug)]
-struct FullObservation {
-    body: Vector3<f64>,
-    body_cov: Matrix3<f64>,
-    reference: Vector3<f64>,
-    reference_cov: Matrix3<f64>,
-    weight: f64,
-}
-
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
-
-/// Covariance of a unit direction from the covariance of the vector.
-fn direction_cov(v: &Vector3<f64>, cov: &Matrix3<f64>) -> Matrix3<f64> {
-    let n = v.norm();
-    let u = v / n;
-    let proj = Matrix3::identity() - u * u.transpose();
-    proj * cov * proj / (n * n)
-}
-
-/// QUEST on two observations and the full-model covariance.
+/// QUEST on two observations and the full-model covariance ([`quest_full`]).
 fn solve(obs: &[FullObservation; 2]) -> Result<AttitudeEstimate, AttitudeError> {
-    let quest_obs = obs.map(|o| {
-        let cb = direction_cov(&o.body, &o.body_cov);
-        let cr = direction_cov(&o.reference, &o.reference_cov);
-        // QUEST's isotropic σ (for its loss normalisation only): the mean perpendicular variance.
-        let sigma = ((cb.trace() + cr.trace()) / 2.0).sqrt().max(1e-9);
-        Observation::new(o.body, o.reference, o.weight, sigma)
-    });
-    let sol = quest_pair(&quest_obs)?;
-    let body_from_ned = sol.ned_from_body.inverse();
-    let mut f = Matrix3::zeros();
-    let mut s = Matrix3::zeros();
-    for o in obs {
-        let b = o.body.normalize();
-        let cb = direction_cov(&o.body, &o.body_cov);
-        // A reference error δr appears in the body frame as −A δr.
-        let a = body_from_ned.to_rotation_matrix().into_inner();
-        let cr = a * direction_cov(&o.reference, &o.reference_cov) * a.transpose();
-        let bx = skew(&b);
-        f += (Matrix3::identity() - b * b.transpose()) * o.weight;
-        s += bx * (cb + cr) * bx.transpose() * (o.weight * o.weight);
-    }
-    let f_inv = f.try_inverse().ok_or(AttitudeError::ParallelObservations)?;
-    let p = f_inv * s * f_inv;
-    let p = (p + p.transpose()) * 0.5;
+    let sol = quest_full(obs)?;
+    let p = sol.covariance_rad2;
     let e_cov = euler_covariance(&sol.ned_from_body, &p);
     Ok(AttitudeEstimate {
         ned_from_body: sol.ned_from_body,
@@ -363,6 +297,26 @@ impl EpochSolver {
         })
     }
 
+    /// The sensor noise model.
+    pub fn noise(&self) -> SensorNoise {
+        self.noise
+    }
+
+    /// The reference uncertainty.
+    pub fn reference_sigma(&self) -> ReferenceSigma {
+        self.reference_sigma
+    }
+
+    /// The magnetometer calibration in use, if any.
+    pub fn mag_calibration(&self) -> Option<&PreparedCalibration> {
+        self.mag_cal.as_ref()
+    }
+
+    /// The accelerometer calibration in use, if any.
+    pub fn accel_calibration(&self) -> Option<&PreparedCalibration> {
+        self.accel_cal.as_ref()
+    }
+
     /// True when a calibration is configured (so calibrated solutions are computed).
     pub fn has_calibration(&self) -> bool {
         self.has_calibration
@@ -387,6 +341,27 @@ impl EpochSolver {
         mag_cal: Option<&PreparedCalibration>,
         accel_cal: Option<&PreparedCalibration>,
     ) -> Result<AttitudeEstimate, AttitudeError> {
+        solve(&self.observations_with(epoch, mag_cal, accel_cal))
+    }
+
+    /// The epoch's two observations (magnetometer, accelerometer), body frame, with their full
+    /// covariances: the calibrated vectors when a calibration is configured (the parameter
+    /// covariance carried into them), the raw ones otherwise. The QUEST solutions and the
+    /// gyro-aided filter (`engine::filtered`) take their vectors and σ from here.
+    pub fn observations(&self, epoch: &Epoch) -> [FullObservation; 2] {
+        if self.has_calibration {
+            self.observations_with(epoch, self.mag_cal.as_ref(), self.accel_cal.as_ref())
+        } else {
+            self.observations_with(epoch, None, None)
+        }
+    }
+
+    fn observations_with(
+        &self,
+        epoch: &Epoch,
+        mag_cal: Option<&PreparedCalibration>,
+        accel_cal: Option<&PreparedCalibration>,
+    ) -> [FullObservation; 2] {
         let m = Vector3::from(epoch.mag_nt);
         let f = Vector3::from(epoch.accel_mps2);
         let n = self.noise;
@@ -409,7 +384,7 @@ impl EpochSolver {
             .into_inner();
         let r = &epoch.reference;
         let g = r.gravity_mps2;
-        let obs = [
+        [
             FullObservation {
                 body: rm * m_s,
                 body_cov: rm * m_cov * rm.transpose(),
@@ -424,8 +399,7 @@ impl EpochSolver {
                 reference_cov: Matrix3::identity() * (self.reference_sigma.gravity_rad * g).powi(2),
                 weight: self.weights.accel,
             },
-        ];
-        solve(&obs)
+        ]
     }
 
     /// Statements about what limits the calibrated attitude, from the calibration's estimated
@@ -669,7 +643,7 @@ mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
     use crate::align::ReferenceVectors;
-    use adsim_core::attitude::quest;
+    use adsim_core::attitude::{Observation, quest};
     use adsim_core::geomag::Geodetic;
     use rand::{Rng, SeedableRng, rngs::StdRng};
     use rand_distr::{Distribution, StandardNormal};

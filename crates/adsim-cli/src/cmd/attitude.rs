@@ -1,19 +1,41 @@
-//! `adsim attitude`: QUEST per aligned epoch of a run, uncalibrated and calibrated side by side,
-//! with σ; with truth in the run, the error statistics of both.
+//! `adsim attitude`: the attitude of a run — QUEST per aligned epoch, uncalibrated and
+//! calibrated side by side, and the gyro-aided filter (or smoother) when the run has rates —
+//! with σ; with truth in the run, the error statistics of each. The computation is the
+//! library's run job ([`adsim_io::engine::attitude`]); this parses arguments and prints.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use adsim_io::calfile::CalFile;
-use adsim_io::offline::{
-    Evaluation, RunSamples, SolutionScore, euler_errors_deg, evaluate, load_run, replay,
+use adsim_io::engine::attitude::{
+    AttitudeJob, AttitudeJobError, Estimator, RunAttitude, attitude_of_run,
 };
-use adsim_io::pipeline::{AttitudeOutput, EpochSolver, PipelineConfig, flag_names};
-use adsim_io::run::{AttitudeKind, RunMessage, RunReader, RunWriter};
-use anyhow::{Context, bail};
+use adsim_io::offline::SolutionScore;
+use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
+use anyhow::Context;
 
 use crate::runargs::ProcessArgs;
+
+/// `--estimator`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum EstimatorArg {
+    /// QUEST per epoch only (uncalibrated and calibrated).
+    Quest,
+    /// Also the gyro-aided filter (causal, as `adsim live`).
+    Filter,
+    /// Also the filter followed by the RTS smoother (post-processed).
+    Smoother,
+}
+
+impl From<EstimatorArg> for Estimator {
+    fn from(e: EstimatorArg) -> Estimator {
+        match e {
+            EstimatorArg::Quest => Estimator::Quest,
+            EstimatorArg::Filter => Estimator::Filter,
+            EstimatorArg::Smoother => Estimator::Smoother,
+        }
+    }
+}
 
 /// Arguments of `adsim attitude`.
 #[derive(Debug, clap::Args)]
@@ -27,83 +49,109 @@ pub struct Args {
     /// `/attitude/…` and `/tf`).
     #[arg(short, long)]
     pub output: Option<PathBuf>,
+    /// Attitude estimator added to QUEST [default: filter when the run has angular rates and
+    /// --cal is given, else quest].
+    #[arg(long, value_enum)]
+    pub estimator: Option<EstimatorArg>,
     /// Reference, weights and noise.
     #[command(flatten)]
     pub process: ProcessArgs,
 }
 
-/// What `attitude` computed.
-pub struct AttitudeReport {
-    /// The run.
-    pub run: RunSamples,
-    /// Every epoch's output.
-    pub outputs: Vec<AttitudeOutput>,
-    /// Aligner counts.
-    pub align: adsim_io::align::AlignStats,
-    /// Scores against the truth.
-    pub evaluation: Option<Evaluation>,
-    /// What limits the calibrated attitude.
-    pub limitations: Vec<String>,
-}
-
-/// Loads, replays and scores a run.
+/// Computes the attitude of a run, with progress on stderr and the CLI's hints on errors.
 pub fn compute(
     run_path: &Path,
     cal: Option<CalFile>,
     process: &ProcessArgs,
-) -> anyhow::Result<AttitudeReport> {
+    estimator: Option<Estimator>,
+) -> anyhow::Result<RunAttitude> {
     eprintln!("reading {}", run_path.display());
-    let run = load_run(run_path).with_context(|| format!("reading run {}", run_path.display()))?;
-    if let Some(t) = &run.truncated {
+    let job = AttitudeJob {
+        pipeline: PipelineConfig {
+            calibration: cal,
+            ..process.pipeline()
+        },
+        estimator,
+        ..AttitudeJob::default()
+    };
+    let r = attitude_of_run(run_path, &job).map_err(with_hint)?;
+    if let Some(t) = &r.truncated {
         eprintln!("warning: {t}; using the messages before the cut");
     }
-    if run.counts[0] == 0 || run.counts[1] == 0 {
-        bail!(
-            "{}: no decoded {} samples: nothing to align",
-            run_path.display(),
-            if run.counts[0] == 0 {
-                "magnetometer (/mag)"
-            } else {
-                "IMU (/imu)"
-            }
-        );
-    }
-    let config = PipelineConfig {
-        calibration: cal,
-        ..process.pipeline()
-    };
-    let solver = EpochSolver::new(&config).context("pipeline configuration")?;
-    let limitations = solver.limitations(config.calibration.as_ref());
     eprintln!(
-        "aligning and solving {} mag / {} imu / {} gps samples",
-        run.counts[0], run.counts[1], run.counts[2]
+        "aligned and solved {} mag / {} imu / {} gps samples ({})",
+        r.run.counts[0],
+        r.run.counts[1],
+        r.run.counts[2],
+        r.estimator.name()
     );
-    let (outputs, align) = replay(&run, config).context("attitude pipeline")?;
-    if outputs.is_empty() {
-        if align.dropped_no_reference > 0 {
-            bail!(
-                "{}: no usable GPS fix (PDOP < {}) in the run and no --site: the reference field is unknown; give --site LAT,LON,HEIGHT",
-                run_path.display(),
-                process.pdop_limit
-            );
+    Ok(r)
+}
+
+/// The library error with what the user can do about it, in CLI terms.
+fn with_hint(e: AttitudeJobError) -> anyhow::Error {
+    let hint = match &e {
+        AttitudeJobError::NoReference { .. } => Some("give --site LAT,LON,HEIGHT"),
+        AttitudeJobError::Unreadable { .. } => {
+            Some("`adsim recover RUN -o fixed.mcap` keeps what can be read")
         }
-        bail!(
-            "{}: no epoch could be aligned ({align:?})",
-            run_path.display()
-        );
+        AttitudeJobError::NoRates { .. } => Some("use --estimator quest"),
+        AttitudeJobError::NoCalibration { .. } => {
+            Some("give --cal cal.json (`adsim calibrate RUN -o cal.json`) or use --estimator quest")
+        }
+        _ => None,
+    };
+    match hint {
+        Some(h) => anyhow::anyhow!("{e}; {h}"),
+        None => anyhow::Error::new(e),
     }
-    let evaluation = evaluate(&outputs, &run.truth_attitude);
-    Ok(AttitudeReport {
-        run,
-        outputs,
-        align,
-        evaluation,
-        limitations,
-    })
+}
+
+fn sigma_row(e: &AttitudeEstimate) -> [f64; 6] {
+    let d = e.euler_deg();
+    let s = e.euler_std_rad.map(f64::to_degrees);
+    [d[0], d[1], d[2], s[0], s[1], s[2]]
+}
+
+fn mean6<'a>(rows: impl Iterator<Item = &'a AttitudeEstimate>) -> ([f64; 6], usize) {
+    let v: Vec<[f64; 6]> = rows.map(sigma_row).collect();
+    let n = v.len().max(1) as f64;
+    let mut m = [0.0; 6];
+    for x in &v {
+        for i in 0..6 {
+            m[i] += x[i] / n;
+        }
+    }
+    (m, v.len())
+}
+
+fn score_table(out: &mut dyn Write, name: &str, s: &SolutionScore) -> std::io::Result<()> {
+    for (i, angle) in ["roll", "pitch", "heading"].iter().enumerate() {
+        let a = &s.angles[i];
+        writeln!(
+            out,
+            "  {:<14} {:<7} {:8.3} {:8.3} {:8.3} {:8.3} {:7.1}%",
+            if i == 0 { name } else { "" },
+            angle,
+            a.rms_deg,
+            a.min_deg,
+            a.max_deg,
+            a.mean_std_deg,
+            100.0 * a.within_3sigma
+        )?;
+    }
+    writeln!(
+        out,
+        "  {:<14} NEES mean {:.2} (3 if σ is honest), {:.1}% below the χ²₃ 99% point, {} epochs",
+        "",
+        s.nees_mean,
+        100.0 * s.nees_within_99,
+        s.epochs
+    )
 }
 
 /// Prints the summary tables to stdout.
-pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<()> {
+pub fn print_report(r: &RunAttitude, out: &mut dyn Write) -> std::io::Result<()> {
     let a = &r.align;
     writeln!(
         out,
@@ -141,24 +189,15 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
             a.dropped_overflow
         )?;
     }
-    // Mean and σ of the solutions.
-    let mean = |pick: &dyn Fn(&AttitudeOutput) -> Option<[f64; 6]>| {
-        let v: Vec<[f64; 6]> = r.outputs.iter().filter_map(pick).collect();
-        let n = v.len().max(1) as f64;
-        let mut m = [0.0; 6];
-        for x in &v {
-            for i in 0..6 {
-                m[i] += x[i] / n;
-            }
-        }
-        (m, v.len())
+    let filtered_name = match r.estimator {
+        Estimator::Smoother => "smoothed",
+        _ => "filtered",
     };
-    let row = |e: &adsim_io::pipeline::AttitudeEstimate| {
-        let d = e.euler_deg();
-        let s = e.euler_std_rad.map(f64::to_degrees);
-        [d[0], d[1], d[2], s[0], s[1], s[2]]
-    };
-    let (mu, nu) = mean(&|o| o.uncalibrated.as_ref().ok().map(row));
+    let (mu, nu) = mean6(
+        r.outputs
+            .iter()
+            .filter_map(|o| o.uncalibrated.as_ref().ok()),
+    );
     writeln!(out)?;
     writeln!(out, "mean sigma (deg)       roll    pitch  heading")?;
     writeln!(
@@ -167,11 +206,19 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
         mu[3], mu[4], mu[5]
     )?;
     if r.outputs.iter().any(|o| o.calibrated.is_some()) {
-        let (mc, nc) = mean(&|o| o.calibrated.as_ref().and_then(|c| c.as_ref().ok()).map(row));
+        let (mc, nc) = mean6(r.outputs.iter().filter_map(calibrated));
         writeln!(
             out,
             "  calibrated        {:7.3}  {:7.3}  {:7.3}   ({nc} epochs)",
             mc[3], mc[4], mc[5]
+        )?;
+    }
+    if let Some(f) = &r.filtered {
+        let (mf, nf) = mean6(f.iter().filter_map(|e| e.estimate.as_ref()));
+        writeln!(
+            out,
+            "  {filtered_name:<16}  {:7.3}  {:7.3}  {:7.3}   ({nf} epochs)",
+            mf[3], mf[4], mf[5]
         )?;
     }
     if let Some(ev) = &r.evaluation {
@@ -181,36 +228,41 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
             out,
             "                  angle      rms      min      max   mean σ  |e|<=3σ"
         )?;
-        let mut table = |name: &str, s: &SolutionScore| -> std::io::Result<()> {
-            for (i, angle) in ["roll", "pitch", "heading"].iter().enumerate() {
-                let a = &s.angles[i];
-                writeln!(
-                    out,
-                    "  {:<14} {:<7} {:8.3} {:8.3} {:8.3} {:8.3} {:7.1}%",
-                    if i == 0 { name } else { "" },
-                    angle,
-                    a.rms_deg,
-                    a.min_deg,
-                    a.max_deg,
-                    a.mean_std_deg,
-                    100.0 * a.within_3sigma
-                )?;
-            }
-            writeln!(
-                out,
-                "  {:<14} NEES mean {:.2} (3 if σ is honest), {:.1}% below the χ²₃ 99% point, {} epochs",
-                "",
-                s.nees_mean,
-                100.0 * s.nees_within_99,
-                s.epochs
-            )
-        };
-        table("uncalibrated", &ev.uncalibrated)?;
+        score_table(out, "uncalibrated", &ev.uncalibrated)?;
         if let Some(c) = &ev.calibrated {
-            table("calibrated", c)?;
+            score_table(out, "calibrated", c)?;
             let ratio = ev.uncalibrated.angles[2].rms_deg / c.angles[2].rms_deg.max(1e-12);
             writeln!(out, "  heading rms: calibrated is {ratio:.1}x smaller")?;
         }
+        if let Some(fs) = &r.filtered_score {
+            score_table(out, filtered_name, fs)?;
+            let quest = ev.calibrated.as_ref().unwrap_or(&ev.uncalibrated);
+            let ratio = total_rms(quest) / total_rms(fs).max(1e-12);
+            writeln!(
+                out,
+                "  attitude rms: {filtered_name} is {ratio:.1}x smaller than QUEST {}",
+                if ev.calibrated.is_some() {
+                    "calibrated"
+                } else {
+                    "uncalibrated"
+                }
+            )?;
+        }
+    }
+    if let (Some(c), Some(s)) = (&r.filter_counts, &r.filter_sigmas) {
+        writeln!(
+            out,
+            "filter        σ mag {:.3}° accel {:.3}°; rejected accel {} of {}, mag {} of {}; re-initialised {} (gap {}, divergence {})",
+            s.mag_rad.to_degrees(),
+            s.accel_rad.to_degrees(),
+            c.accel_rejected,
+            c.accel_accepted + c.accel_rejected,
+            c.mag_rejected,
+            c.mag_accepted + c.mag_rejected,
+            c.reinit_gap + c.reinit_divergence,
+            c.reinit_gap,
+            c.reinit_divergence
+        )?;
     }
     for l in &r.limitations {
         writeln!(out, "note: {l}")?;
@@ -218,198 +270,31 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
     Ok(())
 }
 
-fn write_csv(r: &AttitudeReport, path: &Path) -> anyhow::Result<()> {
-    let f = File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = BufWriter::new(f);
-    let truth = !r.run.truth_attitude.is_empty();
-    write!(
-        w,
-        "t_ns,flags,roll_deg,pitch_deg,heading_deg,roll_std_deg,pitch_std_deg,heading_std_deg,cal_roll_deg,cal_pitch_deg,cal_heading_deg,cal_roll_std_deg,cal_pitch_std_deg,cal_heading_std_deg"
-    )?;
-    if truth {
-        write!(
-            w,
-            ",true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg"
-        )?;
-    }
-    writeln!(w)?;
-    let cells = |e: Option<&adsim_io::pipeline::AttitudeEstimate>| -> String {
-        match e {
-            Some(e) => {
-                let d = e.euler_deg();
-                let s = e.euler_std_rad.map(f64::to_degrees);
-                format!(
-                    "{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
-                    d[0], d[1], d[2], s[0], s[1], s[2]
-                )
-            }
-            None => ",,,,,".into(),
-        }
-    };
-    for o in &r.outputs {
-        let u = o.uncalibrated.as_ref().ok();
-        let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
-        write!(
-            w,
-            "{},{},{},{}",
-            o.epoch.t_ns,
-            flag_names(&o.epoch.flags).join("|"),
-            cells(u),
-            cells(c)
-        )?;
-        if truth {
-            match r.run.truth_attitude.get(&o.epoch.t_ns) {
-                Some(q) => {
-                    let t = adsim_core::attitude::euler_from_quaternion(q);
-                    let h = t.heading_rad.to_degrees().rem_euclid(360.0);
-                    write!(
-                        w,
-                        ",{:.5},{:.5},{:.5}",
-                        t.roll_rad.to_degrees(),
-                        t.pitch_rad.to_degrees(),
-                        h
-                    )?;
-                    for e in [u, c] {
-                        match e {
-                            Some(e) => {
-                                let d = euler_errors_deg(e, q);
-                                write!(w, ",{:.5},{:.5},{:.5}", d[0], d[1], d[2])?;
-                            }
-                            None => write!(w, ",,,")?,
-                        }
-                    }
-                }
-                None => write!(w, ",,,,,,,,,")?,
-            }
-        }
-        writeln!(w)?;
-    }
-    w.flush()
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
+fn calibrated(o: &AttitudeOutput) -> Option<&AttitudeEstimate> {
+    o.calibrated.as_ref().and_then(|c| c.as_ref().ok())
 }
 
-fn write_mcap(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Result<()> {
-    if input.canonicalize().ok() == path.canonicalize().ok() {
-        bail!("{}: the output must not be the input run", path.display());
-    }
-    let mut w = RunWriter::create(path).with_context(|| format!("creating {}", path.display()))?;
-    // What cannot be read from the input is said, not silently left out of the copy.
-    let warn = |what: &str, e: &dyn std::fmt::Display| {
+/// Root of the summed squared rms of roll, pitch and heading (deg).
+pub fn total_rms(s: &SolutionScore) -> f64 {
+    s.angles
+        .iter()
+        .map(|a| a.rms_deg * a.rms_deg)
+        .sum::<f64>()
+        .sqrt()
+}
+
+/// Writes the attitude history to `path` (.csv or .mcap), saying on stderr what of the input
+/// could not be copied.
+pub fn write_output(r: &RunAttitude, input: &Path, path: &Path) -> anyhow::Result<()> {
+    let notes = adsim_io::engine::attitude::write_output(r, input, path)?;
+    for n in &notes.not_copied {
         eprintln!(
-            "adsim attitude: {}: {what} not copied to {}: {e}",
+            "adsim attitude: {}: not copied to {}: {n}",
             input.display(),
             path.display()
         );
-    };
-    match RunReader::metadata(input) {
-        Ok(metadata) => {
-            for m in metadata {
-                w.put_metadata(&m.name, &m.entries)?;
-            }
-        }
-        Err(e) => warn("metadata", &e),
     }
-    match RunReader::attachments(input) {
-        Ok(attachments) => {
-            for a in attachments {
-                match a.json() {
-                    Ok(v) => w.attach_json(&a.name, a.log_time_ns, &v)?,
-                    Err(e) => warn(&format!("attachment {}", a.name), &e),
-                }
-            }
-        }
-        Err(e) => warn("attachments", &e),
-    }
-    let mut outputs = r.outputs.iter().peekable();
-    let write_until = |w: &mut RunWriter,
-                       t: i64,
-                       outputs: &mut std::iter::Peekable<std::slice::Iter<'_, AttitudeOutput>>|
-     -> anyhow::Result<()> {
-        while let Some(o) = outputs.next_if(|o| o.epoch.t_ns <= t) {
-            if let Ok(e) = &o.uncalibrated {
-                w.write_attitude(
-                    AttitudeKind::Uncalibrated,
-                    o.epoch.t_ns,
-                    &e.to_message(&o.epoch.flags),
-                )?;
-            }
-            if let Some(Ok(e)) = &o.calibrated {
-                w.write_attitude(
-                    AttitudeKind::Calibrated,
-                    o.epoch.t_ns,
-                    &e.to_message(&o.epoch.flags),
-                )?;
-            }
-        }
-        Ok(())
-    };
-    let mut reader =
-        RunReader::open(input).with_context(|| format!("reading {}", input.display()))?;
-    let mut unreadable = 0u64;
-    let mut first_error = None;
-    for m in reader.by_ref() {
-        let m = match m {
-            Ok(m) => m,
-            Err(e) => {
-                unreadable += 1;
-                first_error.get_or_insert_with(|| e.to_string());
-                continue;
-            }
-        };
-        write_until(&mut w, m.log_time_ns(), &mut outputs)?;
-        match m {
-            RunMessage::Raw {
-                device,
-                log_time_ns,
-                bytes,
-            } => w.write_raw(device, log_time_ns, &bytes)?,
-            RunMessage::Tx {
-                device,
-                log_time_ns,
-                bytes,
-            } => w.write_tx(device, log_time_ns, &bytes)?,
-            RunMessage::Mag { log_time_ns, msg } => w.write_mag(log_time_ns, &msg)?,
-            RunMessage::Imu { log_time_ns, msg } => w.write_imu(log_time_ns, &msg)?,
-            RunMessage::Fix {
-                log_time_ns,
-                publish_time_ns,
-                fix,
-            } => w.write_fix(log_time_ns, publish_time_ns, &fix)?,
-            RunMessage::Log {
-                log_time_ns,
-                level,
-                name,
-                message,
-            } => w.write_log(log_time_ns, level, &name, &message)?,
-            RunMessage::Truth {
-                topic_suffix,
-                log_time_ns,
-                value,
-            } => w.write_truth_json(&topic_suffix, log_time_ns, &value)?,
-            // Old attitude, /tf and /gps/location are regenerated.
-            _ => {}
-        }
-    }
-    if let Some(e) = first_error {
-        warn(&format!("{unreadable} unreadable messages"), &e);
-    }
-    if let Some(why) = reader.truncated() {
-        warn("the part after the cut", &why);
-    }
-    write_until(&mut w, i64::MAX, &mut outputs)?;
-    w.finish()
-        .with_context(|| format!("finishing {}", path.display()))?;
     Ok(())
-}
-
-/// Writes the attitude history to `path` (.csv or .mcap).
-pub fn write_output(r: &AttitudeReport, input: &Path, path: &Path) -> anyhow::Result<()> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("csv") => write_csv(r, path),
-        Some("mcap") => write_mcap(r, input, path),
-        _ => bail!("{}: output must end in .csv or .mcap", path.display()),
-    }
 }
 
 /// Runs `adsim attitude`.
@@ -420,7 +305,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let report = compute(&args.run, cal, &args.process)?;
+    let report = compute(
+        &args.run,
+        cal,
+        &args.process,
+        args.estimator.map(Into::into),
+    )?;
     if let Some(o) = &args.output {
         write_output(&report, &args.run, o)?;
         eprintln!("wrote {}", o.display());

@@ -1,13 +1,11 @@
 //! `adsim info run.mcap`: what a run holds — channels with message counts and rates, duration,
-//! gaps (silences longer than a channel's sample period plus the host's receive jitter; `/log`
-//! and the bytes sent to the devices have no period and show `-`), decode errors (from `/log`)
-//! and whether the file was cut.
+//! gaps, decode errors (from `/log`) and whether the file was cut. The summary is the library's
+//! run job ([`adsim_io::engine::info`]); this prints it.
 
-use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::PathBuf;
 
-use adsim_io::run::{Device, RawMessage, RunMessage, RunReader, topic};
+use adsim_io::engine::info::{DEFAULT_RECEIVE_JITTER_S, InfoOptions, summarize_with};
 use anyhow::Context;
 
 use crate::output::{Format, Progress, print_json};
@@ -26,46 +24,8 @@ pub struct Args {
     /// Host receive jitter, seconds: a silence longer than a channel's sample period plus this
     /// is a gap. Reads are late by a USB adapter's latency timer (16 ms) plus scheduling, and
     /// now and then a stall of tens of ms; a busy board may need more.
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = DEFAULT_RECEIVE_JITTER_S)]
     pub receive_jitter: f64,
-}
-
-/// The sample period a channel's silences are judged by, s: its own mean period for sampled
-/// channels; the device's sample period for its raw bytes (a burst of reads per sample, as the
-/// Z-12's once-a-second sentences, is not a series of gaps); none for `/log` and the bytes sent
-/// to the devices (events and commands, with no period).
-fn judged_period_s(name: &str, rates: &BTreeMap<&str, f64>) -> Option<f64> {
-    if name == topic::LOG || name.ends_with("/tx") {
-        return None;
-    }
-    let sampled = match Device::ALL.into_iter().find(|d| d.raw_topic() == name) {
-        Some(Device::Mag) => topic::MAG,
-        Some(Device::Imu) => topic::IMU,
-        Some(Device::Gps) => topic::GPS_FIX,
-        None => name,
-    };
-    rates
-        .get(sampled)
-        .copied()
-        .filter(|r| r.is_finite() && *r > 0.0)
-        .map(|r| 1.0 / r)
-}
-
-#[derive(Default)]
-struct ChannelStats {
-    schema: String,
-    count: u64,
-    first_ns: i64,
-    last_ns: i64,
-    prev_ns: Option<i64>,
-    /// All spacings, ns: needed once the mean rate is known (8 bytes per message).
-    spacings_ns: Vec<i64>,
-    bad: u64,
-}
-
-struct Gap {
-    at_ns: i64,
-    length_ns: i64,
 }
 
 /// Prints the report.
@@ -77,127 +37,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             args.receive_jitter
         );
     }
-    let mut reader =
-        RunReader::open(path).with_context(|| format!("opening run {}", path.display()))?;
-    let mut channels: BTreeMap<String, ChannelStats> = BTreeMap::new();
-    let mut decode_errors: BTreeMap<(String, String), u64> = BTreeMap::new();
-    let mut progress = Progress::new("reading", reader.file_len());
-    while let Some(item) = reader.next_raw() {
-        let raw = match item {
-            Ok(raw) => raw,
-            Err(e) => {
-                eprintln!("adsim info: {e}");
-                continue;
-            }
-        };
-        let c = channels
-            .entry(raw.topic.clone())
-            .or_insert_with(|| ChannelStats {
-                schema: raw.schema_name.clone().unwrap_or_default(),
-                first_ns: raw.log_time_ns,
-                ..ChannelStats::default()
-            });
-        c.count += 1;
-        if let Some(p) = c.prev_ns {
-            c.spacings_ns.push(raw.log_time_ns - p);
-        }
-        c.prev_ns = Some(raw.log_time_ns);
-        c.first_ns = c.first_ns.min(raw.log_time_ns);
-        c.last_ns = c.last_ns.max(raw.log_time_ns);
-        if raw.topic == topic::LOG {
-            count_decode_error(&raw, &mut decode_errors, c);
-        }
-        progress.tick(reader.bytes_read());
-    }
+    let total = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    let mut progress = Progress::new("reading", total);
+    let options = InfoOptions {
+        receive_jitter_s: args.receive_jitter,
+    };
+    let s = summarize_with(path, &options, &mut |_, bytes| progress.tick(bytes))
+        .with_context(|| format!("summarising run {}", path.display()))?;
     progress.done();
-
-    let truncated = reader.truncated();
-    let start = channels.values().map(|c| c.first_ns).min();
-    let end = channels.values().map(|c| c.last_ns).max();
-    let rates: BTreeMap<&str, f64> = channels
-        .iter()
-        .map(|(name, c)| {
-            let span_s = (c.last_ns - c.first_ns) as f64 * 1e-9;
-            let rate_hz = if c.count > 1 && span_s > 0.0 {
-                (c.count - 1) as f64 / span_s
-            } else {
-                f64::NAN
-            };
-            (name.as_str(), rate_hz)
-        })
-        .collect();
-    let mut report = Vec::new();
-    for (name, c) in &channels {
-        let rate_hz = rates.get(name.as_str()).copied().unwrap_or(f64::NAN);
-        let mut gaps = Vec::new();
-        let limit_s = judged_period_s(name, &rates).map(|p| p + args.receive_jitter);
-        if let Some(limit_s) = limit_s {
-            let limit_ns = limit_s * 1e9;
-            let mut t = c.first_ns;
-            for &dt in &c.spacings_ns {
-                if dt as f64 > limit_ns {
-                    gaps.push(Gap {
-                        at_ns: t,
-                        length_ns: dt,
-                    });
-                }
-                t += dt;
-            }
-        }
-        report.push((name, c, rate_hz, gaps, limit_s));
+    for e in &s.read_errors {
+        eprintln!("adsim info: {e}");
     }
-
     if args.format == Format::Json {
-        let chans: Vec<serde_json::Value> = report
-            .iter()
-            .map(|(name, c, rate, gaps, limit_s)| {
-                let mut largest: Vec<&Gap> = gaps.iter().collect();
-                largest.sort_by_key(|g| std::cmp::Reverse(g.length_ns));
-                serde_json::json!({
-                    "topic": name,
-                    "schema": c.schema,
-                    "messages": c.count,
-                    "bad_messages": c.bad,
-                    "first_log_time_ns": c.first_ns,
-                    "last_log_time_ns": c.last_ns,
-                    "rate_hz": rate.is_finite().then_some(*rate),
-                    "gaps": gaps.len(),
-                    "gap_limit_s": limit_s,
-                    "largest_gaps": largest.iter().take(args.max_gaps).map(|g| serde_json::json!({
-                        "log_time_ns": g.at_ns, "length_s": g.length_ns as f64 * 1e-9})).collect::<Vec<_>>(),
-                })
-            })
-            .collect();
-        let errors: Vec<serde_json::Value> = decode_errors
-            .iter()
-            .map(|((name, kind), n)| serde_json::json!({"name": name, "kind": kind, "count": n}))
-            .collect();
-        let out = serde_json::json!({
-            "file": path.display().to_string(),
-            "bytes": reader.file_len(),
-            "messages": reader.messages_read(),
-            "start_log_time_ns": start,
-            "end_log_time_ns": end,
-            "duration_s": start.zip(end).map(|(s, e)| (e - s) as f64 * 1e-9),
-            "channels": chans,
-            "decode_errors": errors,
-            "truncated": truncated,
-        });
-        return print_json(&out);
+        return print_json(&s.to_json(args.max_gaps));
     }
 
     let mut out = std::io::stdout().lock();
-    writeln!(
-        out,
-        "file      {} ({} bytes)",
-        path.display(),
-        reader.file_len()
-    )?;
-    writeln!(out, "messages  {}", reader.messages_read())?;
-    if let (Some(s), Some(e)) = (start, end) {
-        writeln!(out, "start     {} (log time)", iso(s))?;
+    writeln!(out, "file      {} ({} bytes)", path.display(), s.bytes)?;
+    writeln!(out, "messages  {}", s.messages)?;
+    let start = s.start_log_time_ns;
+    if let (Some(st), Some(e)) = (start, s.end_log_time_ns) {
+        writeln!(out, "start     {} (log time)", iso(st))?;
         writeln!(out, "end       {}", iso(e))?;
-        writeln!(out, "duration  {:.3} s", (e - s) as f64 * 1e-9)?;
+        writeln!(out, "duration  {:.3} s", (e - st) as f64 * 1e-9)?;
     }
     writeln!(out)?;
     writeln!(
@@ -205,56 +67,50 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{:<26} {:<24} {:>9} {:>9} {:>6}",
         "topic", "schema", "messages", "rate_hz", "gaps"
     )?;
-    for (name, c, rate, gaps, limit_s) in &report {
-        let gaps = match limit_s {
-            Some(_) => gaps.len().to_string(),
+    for c in &s.channels {
+        let gaps = match c.gap_limit_s {
+            Some(_) => c.gaps.len().to_string(),
             None => "-".to_string(),
         };
-        let rate = if rate.is_finite() {
-            format!("{rate:.2}")
-        } else {
-            "-".into()
-        };
+        let rate = c.rate_hz.map_or_else(|| "-".into(), |r| format!("{r:.2}"));
         writeln!(
             out,
             "{:<26} {:<24} {:>9} {:>9} {:>6}",
-            name, c.schema, c.count, rate, gaps
+            c.topic, c.schema, c.messages, rate, gaps
         )?;
     }
-    let any_gaps = report.iter().any(|r| !r.3.is_empty());
-    if any_gaps {
+    if s.channels.iter().any(|c| !c.gaps.is_empty()) {
         writeln!(
             out,
             "\ngaps (silences longer than the sample period + {:.3} s receive jitter), largest first:",
-            args.receive_jitter
+            s.receive_jitter_s
         )?;
-        for (name, _, _, gaps, _) in &report {
-            let mut largest: Vec<&Gap> = gaps.iter().collect();
-            largest.sort_by_key(|g| std::cmp::Reverse(g.length_ns));
-            for g in largest.iter().take(args.max_gaps) {
-                let at = start.map_or(0.0, |s| (g.at_ns - s) as f64 * 1e-9);
+        for c in &s.channels {
+            for g in c.largest_gaps().iter().take(args.max_gaps) {
+                let at = start.map_or(0.0, |st| (g.at_ns - st) as f64 * 1e-9);
                 writeln!(
                     out,
-                    "  {name:<24} {:>9.3} s long at +{at:.3} s",
+                    "  {:<24} {:>9.3} s long at +{at:.3} s",
+                    c.topic,
                     g.length_ns as f64 * 1e-9
                 )?;
             }
         }
     }
     writeln!(out)?;
-    if decode_errors.is_empty() {
+    if s.decode_errors.is_empty() {
         writeln!(out, "decode errors: none in /log")?;
     } else {
         writeln!(out, "decode errors (from /log):")?;
-        for ((name, kind), n) in &decode_errors {
-            writeln!(out, "  {name:<12} {kind:<12} {n}")?;
+        for e in &s.decode_errors {
+            writeln!(out, "  {:<12} {:<12} {}", e.name, e.kind, e.count)?;
         }
     }
-    let bad: u64 = channels.values().map(|c| c.bad).sum();
+    let bad: u64 = s.channels.iter().map(|c| c.bad_messages).sum();
     if bad > 0 {
         writeln!(out, "bad /log messages: {bad}")?;
     }
-    match &truncated {
+    match &s.truncated {
         None => writeln!(out, "end: complete (the file ends cleanly)")?,
         Some(why) => {
             writeln!(out, "end: TRUNCATED: {why}")?;
@@ -266,24 +122,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-fn count_decode_error(
-    raw: &RawMessage,
-    errors: &mut BTreeMap<(String, String), u64>,
-    c: &mut ChannelStats,
-) {
-    match raw.decode() {
-        Ok(RunMessage::Log { name, message, .. }) if name.starts_with("decode/") => {
-            let kind = message
-                .split_once(':')
-                .map_or("other", |(k, _)| k.trim())
-                .to_owned();
-            *errors.entry((name, kind)).or_default() += 1;
-        }
-        Ok(_) => {}
-        Err(_) => c.bad += 1,
-    }
 }
 
 /// `2026-12-12T14:15:00.000Z`.

@@ -41,6 +41,7 @@
 mod covariance;
 mod error;
 mod euler;
+mod full;
 mod qmethod;
 mod quest;
 mod two_observation;
@@ -49,6 +50,7 @@ mod wahba;
 pub use covariance::quest_covariance;
 pub use error::AttitudeError;
 pub use euler::{Euler, euler_covariance, euler_from_quaternion, quaternion_from_euler};
+pub use full::{FullObservation, FullSolution, direction_covariance, quest_full, skew};
 pub use qmethod::q_method;
 pub use quest::{MAX_NEWTON_ITERATIONS, quest, quest_batch, quest_general, quest_pair};
 pub use two_observation::two_observation;

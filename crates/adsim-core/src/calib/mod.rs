@@ -59,6 +59,7 @@ mod kernel;
 pub mod model;
 pub mod observability;
 pub mod prior;
+pub mod propagate;
 pub mod refine;
 pub mod robust;
 pub mod sigma;

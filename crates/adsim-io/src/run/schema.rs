@@ -120,9 +120,13 @@ pub struct AttitudeFlags {
     pub reconstructed_time: bool,
     /// The observations are nearly parallel: the attitude about their common axis is weak.
     pub degenerate_geometry: bool,
+    /// `/attitude/filtered`: the epoch's accelerometer update was gated out (χ² or divergence).
+    pub accel_rejected: bool,
+    /// `/attitude/filtered`: the epoch's magnetometer update was gated out or judged disturbed.
+    pub mag_rejected: bool,
 }
 
-/// `/attitude/uncalibrated`, `/attitude/calibrated`: one attitude epoch.
+/// `/attitude/uncalibrated`, `/attitude/calibrated`, `/attitude/filtered`: one attitude epoch.
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AttitudeMessage {
     /// `ned_from_body`, Hamilton, scalar first (w, x, y, z), w ≥ 0.

@@ -54,6 +54,8 @@ pub struct RunWriter {
     last_flush_log_ns: Option<i64>,
     last_flush_wall: Instant,
     last_static_tf_ns: Option<i64>,
+    /// A filtered attitude was written: `/tf` follows it from then on.
+    tf_from_filtered: bool,
     dirty: bool,
 }
 
@@ -84,6 +86,7 @@ impl RunWriter {
             last_flush_log_ns: None,
             last_flush_wall: Instant::now(),
             last_static_tf_ns: None,
+            tf_from_filtered: false,
             dirty: false,
         })
     }
@@ -143,8 +146,10 @@ impl RunWriter {
         self.write_json(topic::GPS_LOCATION, log_time_ns, publish_time_ns, &location)
     }
 
-    /// An attitude epoch: `/attitude/uncalibrated` or `/attitude/calibrated`. The calibrated
-    /// one is also written to `/tf` as the ned → body transform.
+    /// An attitude epoch: `/attitude/uncalibrated`, `/attitude/calibrated` or
+    /// `/attitude/filtered`. `/tf` gets the ned → body transform of the calibrated one until the
+    /// first filtered one is written, and of the filtered ones from then on (write an epoch's
+    /// filtered attitude before its calibrated one).
     pub fn write_attitude(
         &mut self,
         kind: AttitudeKind,
@@ -152,7 +157,13 @@ impl RunWriter {
         a: &AttitudeMessage,
     ) -> Result<(), RunError> {
         self.write_json(kind.topic(), log_time_ns, log_time_ns, a)?;
-        if kind == AttitudeKind::Calibrated {
+        self.tf_from_filtered |= kind == AttitudeKind::Filtered;
+        let drives_tf = match kind {
+            AttitudeKind::Uncalibrated => false,
+            AttitudeKind::Calibrated => !self.tf_from_filtered,
+            AttitudeKind::Filtered => true,
+        };
+        if drives_tf {
             let tf = FrameTransform {
                 timestamp: Timestamp::from_unix_ns(log_time_ns),
                 parent_frame_id: frame::NED.into(),

@@ -218,7 +218,7 @@ struct RunData {
     mag: (usize, Cols),
     imu: (usize, Cols),
     gps: (usize, Cols),
-    attitude: [(usize, Cols); 2],
+    attitude: [(usize, Cols); 3],
     log: Vec<(i64, String, String, String)>,
     truth: BTreeMap<String, Vec<(i64, String)>>,
     raw: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
@@ -281,6 +281,8 @@ fn attitude_cols() -> Cols {
         "stale_fix",
         "reconstructed_time",
         "degenerate_geometry",
+        "accel_rejected",
+        "mag_rejected",
     ] {
         c.b(name);
     }
@@ -296,7 +298,11 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
         mag: (0, mag_cols()),
         imu: (0, imu_cols()),
         gps: (0, gps_cols()),
-        attitude: [(0, attitude_cols()), (0, attitude_cols())],
+        attitude: [
+            (0, attitude_cols()),
+            (0, attitude_cols()),
+            (0, attitude_cols()),
+        ],
         log: Vec::new(),
         truth: BTreeMap::new(),
         raw: BTreeMap::new(),
@@ -368,6 +374,7 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 let (n, c) = &mut data.attitude[match kind {
                     AttitudeKind::Uncalibrated => 0,
                     AttitudeKind::Calibrated => 1,
+                    AttitudeKind::Filtered => 2,
                 }];
                 *n += 1;
                 c.i64s[0].1.push(log_time_ns);
@@ -386,6 +393,8 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                     f.stale_fix,
                     f.reconstructed_time,
                     f.degenerate_geometry,
+                    f.accel_rejected,
+                    f.mag_rejected,
                 ]) {
                     col.1.push(v);
                 }
@@ -474,12 +483,18 @@ pub(crate) struct PyRun {
     gps: Py<PyChannel>,
     /// ``/attitude/uncalibrated``: log_time_ns; q (N, 4) w, x, y, z; euler_deg,
     /// euler_std_deg (N, 3) roll, pitch, heading; covariance (N, 3, 3) rad^2; loss;
-    /// no_fix, stale_fix, reconstructed_time, degenerate_geometry (N,) bool.
+    /// no_fix, stale_fix, reconstructed_time, degenerate_geometry, accel_rejected,
+    /// mag_rejected (N,) bool (the last two: the filter's gating, false elsewhere).
     #[pyo3(get)]
     attitude_uncalibrated: Py<PyChannel>,
     /// ``/attitude/calibrated``: as :attr:`attitude_uncalibrated`.
     #[pyo3(get)]
     attitude_calibrated: Py<PyChannel>,
+    /// ``/attitude/filtered``: the gyro-aided filter's attitude, as
+    /// :attr:`attitude_uncalibrated` (loss is NaN; accel_rejected, mag_rejected: the epoch's
+    /// update was gated out).
+    #[pyo3(get)]
+    attitude_filtered: Py<PyChannel>,
     /// ``/log``: (log_time_ns, level, name, message).
     #[pyo3(get)]
     log: Py<PyList>,
@@ -589,7 +604,7 @@ fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
     let channel = |(n, cols): (usize, Cols), topic: &str| -> PyResult<Py<PyChannel>> {
         Py::new(py, PyChannel::from_cols(py, topic, n, cols)?)
     };
-    let [att_uncal, att_cal] = data.attitude;
+    let [att_uncal, att_cal, att_filt] = data.attitude;
     let truth = PyDict::new(py);
     for (suffix, items) in data.truth {
         let list = PyList::empty(py);
@@ -613,6 +628,7 @@ fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
         gps: channel(data.gps, "/gps/fix")?,
         attitude_uncalibrated: channel(att_uncal, "/attitude/uncalibrated")?,
         attitude_calibrated: channel(att_cal, "/attitude/calibrated")?,
+        attitude_filtered: channel(att_filt, "/attitude/filtered")?,
         log: PyList::new(py, data.log)?.unbind(),
         truth: truth.unbind(),
         raw: bytes_channels(py, data.raw)?.unbind(),

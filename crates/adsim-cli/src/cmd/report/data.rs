@@ -11,19 +11,20 @@ use adsim_core::calib::CalibrationParams;
 use adsim_core::geomag::{Geodetic, ecef_from_geodetic, ned_from_ecef};
 use adsim_core::math::{Matrix3, Vector3};
 use adsim_io::calfile::{CalFile, SensorCalibration};
+use adsim_io::engine::info::{InfoOptions, summarize_with};
 use adsim_io::offline::{
     CalibrationData, Evaluation, RunSamples, Sample, accelerometer_data, evaluate,
     magnetometer_data, replay,
 };
 use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
-use adsim_io::run::{AttitudeMessage, RunMessage, RunReader, topic};
+use adsim_io::run::{AttitudeMessage, RawMessage, topic};
 use adsim_io::runcal::RunCalOptions;
 use adsim_io::sim::Truth;
 use adsim_io::sim::truth::{MPS2_PER_G, NT_PER_MG};
 use anyhow::Context;
 
 /// The `/attitude/filtered` topic (written by the gyro-aided filter when the run has one).
-pub const ATTITUDE_FILTERED: &str = "/attitude/filtered";
+pub const ATTITUDE_FILTERED: &str = topic::ATTITUDE_FILTERED;
 
 /// Series sharing one time axis (seconds since the run's start); NaN = no value.
 #[derive(Clone, Debug, Default)]
@@ -159,10 +160,6 @@ pub struct ReportData {
     pub health: Health,
     pub has_truth: bool,
 }
-
-/// A gap is a spacing longer than this many nominal periods of the channel's mean rate
-/// (as `adsim info` counts them).
-const GAP_PERIODS: f64 = 2.0;
 
 /// The run's calibration for the report: a cal.json, or the run calibrated on the spot.
 pub enum CalSource {
@@ -804,44 +801,15 @@ struct RawPass {
     filtered: Option<Group>,
 }
 
-#[derive(Default)]
-struct ChannelStats {
-    schema: String,
-    count: u64,
-    first_ns: i64,
-    last_ns: i64,
-    prev_ns: Option<i64>,
-    spacings_ns: Vec<i64>,
-    bad: u64,
-}
-
-/// Per-topic counts, rates and gaps, decode errors from `/log`, messages per second of the
-/// decoded channels, and `/attitude/filtered` when the run has it.
+/// Per-topic counts, rates and gaps, decode errors from `/log` (the library's run summary,
+/// as `adsim info` prints it), messages per second of the decoded channels, and
+/// `/attitude/filtered` when the run has it — one pass over the records.
 fn raw_pass(path: &Path, start_ns: i64) -> anyhow::Result<RawPass> {
-    let mut reader =
-        RunReader::open(path).with_context(|| format!("opening run {}", path.display()))?;
-    let mut channels: BTreeMap<String, ChannelStats> = BTreeMap::new();
-    let mut errors: BTreeMap<(String, String), u64> = BTreeMap::new();
     let mut per_second: BTreeMap<&'static str, Vec<f64>> = BTreeMap::new();
     let mut filt = Group::default();
     let mut filt_v: [Vec<f64>; 9] = Default::default();
-    while let Some(item) = reader.next_raw() {
-        let Ok(raw) = item else { continue };
-        let c = channels
-            .entry(raw.topic.clone())
-            .or_insert_with(|| ChannelStats {
-                schema: raw.schema_name.clone().unwrap_or_default(),
-                first_ns: raw.log_time_ns,
-                last_ns: raw.log_time_ns,
-                ..ChannelStats::default()
-            });
-        c.count += 1;
-        if let Some(p) = c.prev_ns {
-            c.spacings_ns.push(raw.log_time_ns - p);
-        }
-        c.prev_ns = Some(raw.log_time_ns);
-        c.first_ns = c.first_ns.min(raw.log_time_ns);
-        c.last_ns = c.last_ns.max(raw.log_time_ns);
+    let mut bad_filtered = 0u64;
+    let mut visit = |raw: &RawMessage, _: u64| {
         let key = match raw.topic.as_str() {
             topic::MAG => Some("mag"),
             topic::IMU => Some("imu"),
@@ -859,19 +827,7 @@ fn raw_pass(path: &Path, start_ns: i64) -> anyhow::Result<RawPass> {
                 v[sec] += 1.0;
             }
         }
-        if raw.topic == topic::LOG {
-            match raw.decode() {
-                Ok(RunMessage::Log { name, message, .. }) if name.starts_with("decode/") => {
-                    let kind = message
-                        .split_once(':')
-                        .map_or("other", |(k, _)| k.trim())
-                        .to_owned();
-                    *errors.entry((name, kind)).or_default() += 1;
-                }
-                Ok(_) => {}
-                Err(_) => c.bad += 1,
-            }
-        } else if raw.topic == ATTITUDE_FILTERED {
+        if raw.topic == ATTITUDE_FILTERED {
             match serde_json::from_slice::<AttitudeMessage>(&raw.data) {
                 Ok(m) => {
                     filt.t_s.push((raw.log_time_ns - start_ns) as f64 * 1e-9);
@@ -891,47 +847,40 @@ fn raw_pass(path: &Path, start_ns: i64) -> anyhow::Result<RawPass> {
                         s.push(v);
                     }
                 }
-                Err(_) => c.bad += 1,
+                Err(_) => bad_filtered += 1,
             }
         }
-    }
+    };
+    let summary = summarize_with(path, &InfoOptions::default(), &mut visit)
+        .with_context(|| format!("summarising run {}", path.display()))?;
     let mut health = Health {
-        truncated: reader.truncated(),
-        file_bytes: reader.file_len(),
-        messages: reader.messages_read(),
-        decode_errors: errors.into_iter().map(|((n, k), c)| (n, k, c)).collect(),
+        truncated: summary.truncated.clone(),
+        file_bytes: summary.bytes,
+        messages: summary.messages,
+        decode_errors: summary
+            .decode_errors
+            .iter()
+            .map(|e| (e.name.clone(), e.kind.clone(), e.count))
+            .collect(),
         ..Health::default()
     };
-    for (name, c) in &channels {
-        let span_s = (c.last_ns - c.first_ns) as f64 * 1e-9;
-        let rate_hz = if c.count > 1 && span_s > 0.0 {
-            (c.count - 1) as f64 / span_s
-        } else {
-            f64::NAN
-        };
-        let mut th = TopicHealth {
-            topic: name.clone(),
+    for c in &summary.channels {
+        let largest = c.largest_gaps().first().copied();
+        health.topics.push(TopicHealth {
+            topic: c.topic.clone(),
             schema: c.schema.clone(),
-            messages: c.count,
-            rate_hz,
-            bad: c.bad,
-            ..TopicHealth::default()
-        };
-        if rate_hz.is_finite() {
-            let limit_ns = GAP_PERIODS / rate_hz * 1e9;
-            let mut t = c.first_ns;
-            for &dt in &c.spacings_ns {
-                if dt as f64 > limit_ns {
-                    th.gaps += 1;
-                    if dt as f64 * 1e-9 > th.largest_gap_s {
-                        th.largest_gap_s = dt as f64 * 1e-9;
-                        th.largest_gap_at_s = (t - start_ns) as f64 * 1e-9;
-                    }
-                }
-                t += dt;
-            }
-        }
-        health.topics.push(th);
+            messages: c.messages,
+            rate_hz: c.rate_hz.unwrap_or(f64::NAN),
+            gaps: c.gaps.len(),
+            largest_gap_s: largest.map_or(0.0, |g| g.length_ns as f64 * 1e-9),
+            largest_gap_at_s: largest.map_or(0.0, |g| (g.at_ns - start_ns) as f64 * 1e-9),
+            bad: c.bad_messages
+                + if c.topic == ATTITUDE_FILTERED {
+                    bad_filtered
+                } else {
+                    0
+                },
+        });
     }
     let seconds = per_second.values().map(Vec::len).max().unwrap_or(0);
     let mut rates = Group {

@@ -1,0 +1,646 @@
+//! The attitude of a recorded run, and copying a run with its attitude added: the run jobs
+//! behind `adsim attitude`, `adsim demo` and `adsim.attitude`.
+//!
+//! [`attitude_of_run`] loads the run's decoded streams, replays them through the causal
+//! [`Pipeline`](crate::pipeline::Pipeline) (QUEST uncalibrated and calibrated per aligned epoch)
+//! and, for the gyro-aided estimators, through [`FilteredAttitude`] (and the RTS smoother), and
+//! scores every solution against the run's truth where it has one. [`write_csv`] writes one row
+//! per epoch; [`copy_with_attitude`] writes the run again with `/attitude/…` and `/tf`
+//! regenerated.
+//!
+//! **Read errors are errors.** A message of the decoded channels that does not decode, or a
+//! file that cannot be read past a point well before its end (a corrupt record), would silently
+//! cost epochs: both are [`AttitudeJobError`]s. A file cut at its end (a killed logger loses at
+//! most its last, unfinished chunk) is read up to the cut and said in
+//! [`RunAttitude::truncated`].
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, smooth};
+use adsim_core::math::UnitQuaternion;
+
+use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
+use crate::align::AlignStats;
+use crate::offline::{
+    Evaluation, RunSamples, Sample, SolutionScore, euler_errors_deg, evaluate, load_run, replay,
+    score_estimates,
+};
+use crate::pipeline::{
+    AttitudeEstimate, AttitudeOutput, EpochSolver, PipelineConfig, PipelineError, flag_names,
+};
+use crate::run::{AttitudeKind, RunError, RunMessage, RunReader, RunWriter};
+
+/// Which attitude estimator a run's attitude is computed with (the QUEST solutions are always
+/// computed; the others add the filtered attitude).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Estimator {
+    /// QUEST per epoch only.
+    Quest,
+    /// The gyro-aided MEKF, causal (what a live session gives).
+    Filter,
+    /// The MEKF followed by the Rauch–Tung–Striebel smoother (post-processed).
+    Smoother,
+}
+
+impl Estimator {
+    /// Its name: `quest`, `filter`, `smoother`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Estimator::Quest => "quest",
+            Estimator::Filter => "filter",
+            Estimator::Smoother => "smoother",
+        }
+    }
+
+    /// From its name.
+    pub fn from_name(name: &str) -> Option<Estimator> {
+        [Estimator::Quest, Estimator::Filter, Estimator::Smoother]
+            .into_iter()
+            .find(|e| e.name() == name)
+    }
+}
+
+/// What to compute.
+#[derive(Clone, Debug, Default)]
+pub struct AttitudeJob {
+    /// Aligner, QUEST weights, noise, reference σ and calibration.
+    pub pipeline: PipelineConfig,
+    /// The estimator; `None`: the filter when the run has angular rates and a calibration is
+    /// given (the filter fuses calibrated sensors), QUEST otherwise.
+    pub estimator: Option<Estimator>,
+    /// The gyro-aided filter's configuration (its vector σ and gravity are set from the
+    /// pipeline, see [`FilteredAttitude`]).
+    pub filter: FilterConfig,
+}
+
+/// Why the attitude of a run could not be computed or written.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AttitudeJobError {
+    /// The run file could not be opened or read.
+    #[error("reading run {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: RunError,
+    },
+    /// Messages of the decoded channels did not decode: their epochs would be missing.
+    #[error(
+        "{path}: {count} messages of the decoded channels could not be read (first: {first}); their epochs would be silently missing"
+    )]
+    BadMessages {
+        /// The file.
+        path: PathBuf,
+        /// How many.
+        count: u64,
+        /// The first one's error.
+        first: String,
+    },
+    /// The file cannot be read past a point well before its end (a corrupt record, not a cut).
+    #[error(
+        "{path}: unreadable after byte {at_byte} of {file_len} ({reason}): the rest of the run would be silently missing"
+    )]
+    Unreadable {
+        /// The file.
+        path: PathBuf,
+        /// Where reading stopped.
+        at_byte: u64,
+        /// The file's size.
+        file_len: u64,
+        /// The reader's account.
+        reason: String,
+    },
+    /// No decoded samples of a sensor.
+    #[error("{path}: no decoded {sensor} samples: nothing to align")]
+    NoSamples {
+        /// The file.
+        path: PathBuf,
+        /// `magnetometer (/mag)` or `IMU (/imu)`.
+        sensor: &'static str,
+    },
+    /// The pipeline's configuration is invalid.
+    #[error("attitude pipeline: {0}")]
+    Pipeline(#[from] PipelineError),
+    /// No reference field: no usable fix and no site configured.
+    #[error(
+        "{path}: no usable GPS fix (PDOP < {pdop_limit}) in the run and no site configured: the reference field is unknown"
+    )]
+    NoReference {
+        /// The file.
+        path: PathBuf,
+        /// The PDOP limit in force.
+        pdop_limit: f64,
+    },
+    /// No epoch could be aligned.
+    #[error("{path}: no epoch could be aligned ({stats:?})")]
+    NoEpochs {
+        /// The file.
+        path: PathBuf,
+        /// The aligner's counters.
+        stats: AlignStats,
+    },
+    /// A gyro-aided estimator was asked for on a run without angular rates.
+    #[error(
+        "{path}: the run has no angular rates (all /imu rates are zero): the {estimator} estimator needs the gyro"
+    )]
+    NoRates {
+        /// The file.
+        path: PathBuf,
+        /// The estimator asked for.
+        estimator: &'static str,
+    },
+    /// A gyro-aided estimator was asked for without a calibration: the filter fuses calibrated
+    /// sensors (a raw magnetometer's hard-iron bias is thousands of nT: its field is rejected
+    /// as disturbed and heading drifts with the gyro).
+    #[error("the {estimator} estimator needs a calibration: it fuses calibrated sensors")]
+    NoCalibration {
+        /// The estimator asked for.
+        estimator: &'static str,
+    },
+    /// The filter refused its configuration or an epoch.
+    #[error("gyro-aided filter: {0}")]
+    Filter(#[from] FilterError),
+    /// The output's extension is neither `.csv` nor `.mcap`.
+    #[error("{0}: output must end in .csv or .mcap")]
+    OutputKind(PathBuf),
+    /// The output is the input.
+    #[error("{0}: the output must not be the input run")]
+    SameFile(PathBuf),
+    /// Writing the CSV.
+    #[error("writing {path}: {source}")]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// Writing the run copy.
+    #[error("writing {path}: {source}")]
+    WriteRun {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: RunError,
+    },
+}
+
+/// A cut within this many bytes of the end is a killed writer's unfinished last chunk (the
+/// writer's chunks are at most 1 MiB before compression); reading that stops earlier met a
+/// corrupt record.
+const CUT_TAIL_BYTES: u64 = 2 << 20;
+
+/// The attitude of a run.
+#[derive(Clone, Debug)]
+pub struct RunAttitude {
+    /// The file.
+    pub path: PathBuf,
+    /// The decoded streams and truth.
+    pub run: RunSamples,
+    /// Every epoch's QUEST solutions, in order.
+    pub outputs: Vec<AttitudeOutput>,
+    /// The filtered (or smoothed) attitude of every epoch, one per output; `None` for
+    /// [`Estimator::Quest`].
+    pub filtered: Option<Vec<FilteredEpoch>>,
+    /// The estimator used.
+    pub estimator: Estimator,
+    /// The aligner's counters.
+    pub align: AlignStats,
+    /// Scores of the QUEST solutions against the truth.
+    pub evaluation: Option<Evaluation>,
+    /// Score of the filtered attitude against the truth.
+    pub filtered_score: Option<SolutionScore>,
+    /// The filter's counters.
+    pub filter_counts: Option<FilterCounts>,
+    /// The σ given to the filter's vector updates.
+    pub filter_sigmas: Option<FilterSigmas>,
+    /// What limits the calibrated attitude.
+    pub limitations: Vec<String>,
+    /// How the file ended if it was cut at its end (the messages before the cut are used).
+    pub truncated: Option<String>,
+}
+
+impl RunAttitude {
+    /// The filtered epoch of output `i`, if any.
+    pub fn filtered_at(&self, i: usize) -> Option<&FilteredEpoch> {
+        self.filtered.as_ref().and_then(|f| f.get(i))
+    }
+}
+
+/// True when some IMU sample has a non-zero angular rate.
+pub fn has_rates(run: &RunSamples) -> bool {
+    run.samples
+        .iter()
+        .any(|s| matches!(s, Sample::Imu(_, _, w) if w.iter().any(|x| x.is_finite() && *x != 0.0)))
+}
+
+/// Reads a run for its attitude: [`load_run`] with read errors made errors (see the module
+/// documentation).
+pub fn load_run_checked(path: &Path) -> Result<RunSamples, AttitudeJobError> {
+    let run = load_run(path).map_err(|source| AttitudeJobError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if run.bad_samples > 0 {
+        return Err(AttitudeJobError::BadMessages {
+            path: path.to_path_buf(),
+            count: run.bad_samples,
+            first: run.first_bad_sample.clone().unwrap_or_default(),
+        });
+    }
+    if run.truncated.is_some() && run.unread_bytes > CUT_TAIL_BYTES {
+        return Err(AttitudeJobError::Unreadable {
+            path: path.to_path_buf(),
+            at_byte: run.file_len - run.unread_bytes,
+            file_len: run.file_len,
+            reason: run.truncated.clone().unwrap_or_default(),
+        });
+    }
+    for (i, sensor) in [(0, "magnetometer (/mag)"), (1, "IMU (/imu)")] {
+        if run.counts[i] == 0 {
+            return Err(AttitudeJobError::NoSamples {
+                path: path.to_path_buf(),
+                sensor,
+            });
+        }
+    }
+    Ok(run)
+}
+
+/// The filtered attitude of every output (in order), smoothed for [`Estimator::Smoother`].
+pub fn filter_outputs(
+    outputs: &[AttitudeOutput],
+    pipeline: &PipelineConfig,
+    filter: FilterConfig,
+    smoothed: bool,
+) -> Result<(Vec<FilteredEpoch>, FilterCounts, Option<FilterSigmas>), AttitudeJobError> {
+    let mut f = FilteredAttitude::new(pipeline, filter)?;
+    let mut epochs = Vec::with_capacity(outputs.len());
+    for o in outputs {
+        epochs.push(f.push(&o.epoch)?);
+    }
+    if smoothed {
+        let mut records: Vec<_> = epochs.iter().map(|e| e.record).collect();
+        smooth(&mut records);
+        for (e, r) in epochs.iter_mut().zip(records) {
+            *e = e.with_record(r);
+        }
+    }
+    Ok((epochs, f.counts(), f.sigmas()))
+}
+
+/// Computes the attitude of the run at `path` (see the module documentation).
+pub fn attitude_of_run(path: &Path, job: &AttitudeJob) -> Result<RunAttitude, AttitudeJobError> {
+    let run = load_run_checked(path)?;
+    attitude_of_samples(path, run, job)
+}
+
+/// [`attitude_of_run`] on streams already read.
+pub fn attitude_of_samples(
+    path: &Path,
+    run: RunSamples,
+    job: &AttitudeJob,
+) -> Result<RunAttitude, AttitudeJobError> {
+    let calibrated = job.pipeline.calibration.is_some();
+    let estimator = match job.estimator {
+        Some(e) => e,
+        None if calibrated && has_rates(&run) => Estimator::Filter,
+        None => Estimator::Quest,
+    };
+    if estimator != Estimator::Quest && !calibrated {
+        return Err(AttitudeJobError::NoCalibration {
+            estimator: estimator.name(),
+        });
+    }
+    if estimator != Estimator::Quest && !has_rates(&run) {
+        return Err(AttitudeJobError::NoRates {
+            path: path.to_path_buf(),
+            estimator: estimator.name(),
+        });
+    }
+    let solver = EpochSolver::new(&job.pipeline)?;
+    let limitations = solver.limitations(job.pipeline.calibration.as_ref());
+    let (outputs, align) = replay(&run, job.pipeline.clone())?;
+    if outputs.is_empty() {
+        if align.dropped_no_reference > 0 {
+            return Err(AttitudeJobError::NoReference {
+                path: path.to_path_buf(),
+                pdop_limit: job.pipeline.align.pdop_limit,
+            });
+        }
+        return Err(AttitudeJobError::NoEpochs {
+            path: path.to_path_buf(),
+            stats: align,
+        });
+    }
+    let evaluation = evaluate(&outputs, &run.truth_attitude);
+    let (filtered, filter_counts, filter_sigmas) = match estimator {
+        Estimator::Quest => (None, None, None),
+        e => {
+            let (f, counts, sigmas) = filter_outputs(
+                &outputs,
+                &job.pipeline,
+                job.filter,
+                e == Estimator::Smoother,
+            )?;
+            (Some(f), Some(counts), sigmas)
+        }
+    };
+    let filtered_score = filtered.as_ref().and_then(|f| {
+        let pairs: Vec<(&AttitudeEstimate, &UnitQuaternion<f64>)> = f
+            .iter()
+            .filter_map(|e| Some((e.estimate.as_ref()?, run.truth_attitude.get(&e.t_ns)?)))
+            .collect();
+        (!pairs.is_empty()).then(|| score_estimates(&pairs))
+    });
+    let truncated = run.truncated.clone();
+    Ok(RunAttitude {
+        path: path.to_path_buf(),
+        run,
+        outputs,
+        filtered,
+        estimator,
+        align,
+        evaluation,
+        filtered_score,
+        filter_counts,
+        filter_sigmas,
+        limitations,
+        truncated,
+    })
+}
+
+fn csv_cells(e: Option<&AttitudeEstimate>) -> String {
+    match e {
+        Some(e) => {
+            let d = e.euler_deg();
+            let s = e.euler_std_rad.map(f64::to_degrees);
+            format!(
+                "{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
+                d[0], d[1], d[2], s[0], s[1], s[2]
+            )
+        }
+        None => ",,,,,".into(),
+    }
+}
+
+/// The CSV's `filt_…` columns, after all the others.
+const FILTERED_COLUMNS: &str = ",filt_roll_deg,filt_pitch_deg,filt_heading_deg,filt_roll_std_deg,filt_pitch_std_deg,filt_heading_std_deg,filt_qw,filt_qx,filt_qy,filt_qz,filt_gyro_bias_x_rps,filt_gyro_bias_y_rps,filt_gyro_bias_z_rps,filt_accel_rejected,filt_mag_rejected";
+
+/// Writes one row per epoch: time, flags, the uncalibrated and calibrated Euler angles with σ,
+/// with truth their errors, and with a filtered attitude its `filt_…` columns (Euler angles
+/// and σ, quaternion w x y z, gyro bias, gating flags 0/1; and with truth `filt_err_…`).
+pub fn write_csv(r: &RunAttitude, path: &Path) -> Result<(), AttitudeJobError> {
+    let werr = |source| AttitudeJobError::Write {
+        path: path.to_path_buf(),
+        source,
+    };
+    let f = File::create(path).map_err(werr)?;
+    let mut w = BufWriter::new(f);
+    write_csv_to(r, &mut w).map_err(werr)?;
+    w.flush().map_err(werr)
+}
+
+fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
+    let truth = !r.run.truth_attitude.is_empty();
+    write!(
+        w,
+        "t_ns,flags,roll_deg,pitch_deg,heading_deg,roll_std_deg,pitch_std_deg,heading_std_deg,cal_roll_deg,cal_pitch_deg,cal_heading_deg,cal_roll_std_deg,cal_pitch_std_deg,cal_heading_std_deg"
+    )?;
+    if truth {
+        write!(
+            w,
+            ",true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg"
+        )?;
+    }
+    if r.filtered.is_some() {
+        write!(w, "{FILTERED_COLUMNS}")?;
+        if truth {
+            write!(
+                w,
+                ",filt_err_roll_deg,filt_err_pitch_deg,filt_err_heading_deg"
+            )?;
+        }
+    }
+    writeln!(w)?;
+    for (i, o) in r.outputs.iter().enumerate() {
+        let u = o.uncalibrated.as_ref().ok();
+        let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
+        write!(
+            w,
+            "{},{},{},{}",
+            o.epoch.t_ns,
+            flag_names(&o.epoch.flags).join("|"),
+            csv_cells(u),
+            csv_cells(c)
+        )?;
+        let q_true = r.run.truth_attitude.get(&o.epoch.t_ns);
+        if truth {
+            match q_true {
+                Some(q) => {
+                    let t = adsim_core::attitude::euler_from_quaternion(q);
+                    let h = t.heading_rad.to_degrees().rem_euclid(360.0);
+                    write!(
+                        w,
+                        ",{:.5},{:.5},{:.5}",
+                        t.roll_rad.to_degrees(),
+                        t.pitch_rad.to_degrees(),
+                        h
+                    )?;
+                    for e in [u, c] {
+                        write_errors(w, e, q)?;
+                    }
+                }
+                None => write!(w, ",,,,,,,,,")?,
+            }
+        }
+        if let Some(fe) = r.filtered_at(i) {
+            let e = fe.estimate.as_ref();
+            write!(w, ",{}", csv_cells(e))?;
+            match e {
+                Some(e) => {
+                    let q = e.quaternion_wxyz();
+                    let b = fe.gyro_bias_rps;
+                    write!(
+                        w,
+                        ",{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9}",
+                        q[0], q[1], q[2], q[3], b[0], b[1], b[2]
+                    )?;
+                }
+                None => write!(w, ",,,,,,,")?,
+            }
+            write!(
+                w,
+                ",{},{}",
+                u8::from(fe.rejected_accel),
+                u8::from(fe.rejected_mag)
+            )?;
+            if truth {
+                match q_true {
+                    Some(q) => write_errors(w, e, q)?,
+                    None => write!(w, ",,,")?,
+                }
+            }
+        }
+        writeln!(w)?;
+    }
+    Ok(())
+}
+
+fn write_errors(
+    w: &mut dyn Write,
+    e: Option<&AttitudeEstimate>,
+    q: &UnitQuaternion<f64>,
+) -> std::io::Result<()> {
+    match e {
+        Some(e) => {
+            let d = euler_errors_deg(e, q);
+            write!(w, ",{:.5},{:.5},{:.5}", d[0], d[1], d[2])
+        }
+        None => write!(w, ",,,"),
+    }
+}
+
+/// What [`copy_with_attitude`] could not copy (said, not silently dropped).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct CopyNotes {
+    /// Parts of the input not copied, each with why.
+    pub not_copied: Vec<String>,
+}
+
+/// Writes the run at `input` again to `output` with its attitude: every message but the old
+/// `/attitude/…`, `/tf` and `/gps/location` (regenerated), metadata and attachments, and per
+/// epoch `/attitude/uncalibrated`, `/attitude/filtered` (when computed), `/attitude/calibrated`
+/// and `/tf` (following the filtered attitude when there is one).
+pub fn copy_with_attitude(
+    r: &RunAttitude,
+    input: &Path,
+    output: &Path,
+) -> Result<CopyNotes, AttitudeJobError> {
+    if let (Ok(a), Ok(b)) = (input.canonicalize(), output.canonicalize())
+        && a == b
+    {
+        return Err(AttitudeJobError::SameFile(output.to_path_buf()));
+    }
+    let read = |source| AttitudeJobError::Read {
+        path: input.to_path_buf(),
+        source,
+    };
+    let wr = |source| AttitudeJobError::WriteRun {
+        path: output.to_path_buf(),
+        source,
+    };
+    let mut notes = CopyNotes::default();
+    let mut w = RunWriter::create(output).map_err(wr)?;
+    match RunReader::metadata(input) {
+        Ok(metadata) => {
+            for m in metadata {
+                w.put_metadata(&m.name, &m.entries).map_err(wr)?;
+            }
+        }
+        Err(e) => notes.not_copied.push(format!("metadata: {e}")),
+    }
+    match RunReader::attachments(input) {
+        Ok(attachments) => {
+            for a in attachments {
+                match a.json() {
+                    Ok(v) => w.attach_json(&a.name, a.log_time_ns, &v).map_err(wr)?,
+                    Err(e) => notes.not_copied.push(format!("attachment {}: {e}", a.name)),
+                }
+            }
+        }
+        Err(e) => notes.not_copied.push(format!("attachments: {e}")),
+    }
+    let mut next = 0usize;
+    let mut write_until = |w: &mut RunWriter, t: i64| -> Result<(), RunError> {
+        while let Some(o) = r.outputs.get(next).filter(|o| o.epoch.t_ns <= t) {
+            let t = o.epoch.t_ns;
+            if let Ok(e) = &o.uncalibrated {
+                w.write_attitude(AttitudeKind::Uncalibrated, t, &e.to_message(&o.epoch.flags))?;
+            }
+            if let Some(m) = r.filtered_at(next).and_then(FilteredEpoch::to_message) {
+                w.write_attitude(AttitudeKind::Filtered, t, &m)?;
+            }
+            if let Some(Ok(e)) = &o.calibrated {
+                w.write_attitude(AttitudeKind::Calibrated, t, &e.to_message(&o.epoch.flags))?;
+            }
+            next += 1;
+        }
+        Ok(())
+    };
+    let mut reader = RunReader::open(input).map_err(read)?;
+    let mut unreadable = 0u64;
+    let mut first_error = None;
+    for m in reader.by_ref() {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                unreadable += 1;
+                first_error.get_or_insert_with(|| e.to_string());
+                continue;
+            }
+        };
+        write_until(&mut w, m.log_time_ns()).map_err(wr)?;
+        match m {
+            RunMessage::Raw {
+                device,
+                log_time_ns,
+                bytes,
+            } => w.write_raw(device, log_time_ns, &bytes),
+            RunMessage::Tx {
+                device,
+                log_time_ns,
+                bytes,
+            } => w.write_tx(device, log_time_ns, &bytes),
+            RunMessage::Mag { log_time_ns, msg } => w.write_mag(log_time_ns, &msg),
+            RunMessage::Imu { log_time_ns, msg } => w.write_imu(log_time_ns, &msg),
+            RunMessage::Fix {
+                log_time_ns,
+                publish_time_ns,
+                fix,
+            } => w.write_fix(log_time_ns, publish_time_ns, &fix),
+            RunMessage::Log {
+                log_time_ns,
+                level,
+                name,
+                message,
+            } => w.write_log(log_time_ns, level, &name, &message),
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => w.write_truth_json(&topic_suffix, log_time_ns, &value),
+            // Old attitude, /tf and /gps/location are regenerated.
+            _ => Ok(()),
+        }
+        .map_err(wr)?;
+    }
+    if let Some(e) = first_error {
+        notes
+            .not_copied
+            .push(format!("{unreadable} unreadable messages (first: {e})"));
+    }
+    if let Some(why) = reader.truncated() {
+        notes
+            .not_copied
+            .push(format!("the part after the cut: {why}"));
+    }
+    write_until(&mut w, i64::MAX).map_err(wr)?;
+    w.finish().map_err(wr)?;
+    Ok(notes)
+}
+
+/// Writes the attitude to `output`: `.csv` ([`write_csv`]) or `.mcap` ([`copy_with_attitude`]).
+pub fn write_output(
+    r: &RunAttitude,
+    input: &Path,
+    output: &Path,
+) -> Result<CopyNotes, AttitudeJobError> {
+    match output.extension().and_then(|e| e.to_str()) {
+        Some("csv") => write_csv(r, output).map(|()| CopyNotes::default()),
+        Some("mcap") => copy_with_attitude(r, input, output),
+        _ => Err(AttitudeJobError::OutputKind(output.to_path_buf())),
+    }
+}

@@ -1,0 +1,260 @@
+//! The gyro-aided attitude of aligned epochs: `adsim_core::filter`'s MEKF fed epoch by epoch
+//! with the same calibrated vectors the QUEST solutions use.
+//!
+//! [`FilteredAttitude`] is the one runner for offline (`adsim attitude`, `adsim.attitude`) and
+//! live use: push each [`Epoch`] the aligner closes, in order, and get a [`FilteredEpoch`]
+//! back. A live session calls it from the same place it solves QUEST:
+//!
+//! ```ignore
+//! let mut filtered = FilteredAttitude::new(&pipeline_config, FilterConfig::default())?;
+//! if let Some(out) = pipeline.push_mag(t, field) {
+//!     let f = filtered.push(&out.epoch)?;
+//!     if let Some(msg) = f.to_message() { writer.write_attitude(AttitudeKind::Filtered, f.t_ns, &msg)?; }
+//! }
+//! ```
+//!
+//! **Inputs.** Each epoch gives the filter one gyro sample (the IMU's rate, rotated into the
+//! body frame with the accelerometer's alignment: one IMU), one specific force and one field
+//! sample interpolated to the epoch, both from [`EpochSolver::observations`] — calibrated when a
+//! calibration is configured. The filter's clock is the epoch time relative to the first epoch.
+//!
+//! **Reference and σ.** The filter starts at the first epoch with that epoch's reference field
+//! (IGRF at the fix or site, nT) and gravity; the run's few hundred metres change neither
+//! measurably. The σ of its vector updates come from the calibrated sensors' σ including the
+//! calibration covariance ([`FilterSigmas::from_solver`]): for the magnetometer the sensor
+//! noise, the calibration's 9×9 covariance carried into the corrected field and the reference
+//! field's uncertainty; for the accelerometer the filter's own allowance for what its low-pass
+//! leaves of the vehicle's accelerations (the white noise is averaged away) plus the
+//! calibration's covariance carried into the corrected specific force (a bias does not average
+//! away). Both are the mean over the field (gravity) pointing along each sensor axis, so they do
+//! not depend on the attitude.
+
+use adsim_core::attitude::{direction_covariance, euler_covariance, euler_from_quaternion};
+use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, Mekf, Reinit, StepRecord};
+use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
+
+use crate::align::{Epoch, EpochFlags, ReferenceVectors};
+use crate::pipeline::{
+    AttitudeEstimate, EpochSolver, PipelineConfig, PipelineError, PreparedCalibration,
+};
+
+/// The direction σ (rad) given to the filter's vector updates.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct FilterSigmas {
+    /// Magnetic-field direction σ (`FilterConfig::mag_sigma_rad`).
+    pub mag_rad: f64,
+    /// Low-passed specific-force direction σ (`FilterConfig::accel_sigma_rad`).
+    pub accel_rad: f64,
+}
+
+/// Mean perpendicular variance (rad²) of the direction of a corrected vector of length
+/// `magnitude` pointing along each sensor axis (±x, ±y, ±z), with white noise `noise` per axis.
+fn mean_direction_variance(cal: Option<&PreparedCalibration>, magnitude: f64, noise: f64) -> f64 {
+    let mut sum = 0.0;
+    for axis in 0..3 {
+        for sign in [1.0, -1.0] {
+            let mut h = Vector3::zeros();
+            h[axis] = sign * magnitude;
+            let cov = match cal {
+                Some(c) => c.correct_with_covariance(&c.params.distort(&h), noise).1,
+                None => Matrix3::identity() * (noise * noise),
+            };
+            sum += direction_covariance(&h, &cov).trace() / 2.0;
+        }
+    }
+    sum / 6.0
+}
+
+impl FilterSigmas {
+    /// The σ for a solver's sensors and calibration at this reference (see the module
+    /// documentation); `filter` gives the accelerometer allowance of the low-passed force.
+    pub fn from_solver(
+        solver: &EpochSolver,
+        reference: &ReferenceVectors,
+        filter: &FilterConfig,
+    ) -> FilterSigmas {
+        let b = Vector3::from(reference.mag_in_ned_nt).norm();
+        let g = reference.gravity_mps2;
+        let noise = solver.noise();
+        let rs = solver.reference_sigma();
+        let mag_var = mean_direction_variance(solver.mag_calibration(), b, noise.mag_nt)
+            + (rs.mag_nt / b).powi(2);
+        let accel_var = filter.accel_sigma_rad.powi(2)
+            + solver
+                .accel_calibration()
+                .map_or(0.0, |c| mean_direction_variance(Some(c), g, 0.0))
+            + rs.gravity_rad.powi(2);
+        FilterSigmas {
+            mag_rad: mag_var.sqrt(),
+            accel_rad: accel_var.sqrt(),
+        }
+    }
+}
+
+/// The filter's output for one epoch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FilteredEpoch {
+    /// The epoch time (ns since the Unix epoch).
+    pub t_ns: i64,
+    /// The epoch's quality flags.
+    pub flags: EpochFlags,
+    /// The attitude with its covariance; `None` before the filter has initialised and after a
+    /// gap until it re-initialises. Its `loss` is NaN (there is no Wahba loss).
+    pub estimate: Option<AttitudeEstimate>,
+    /// Estimated gyro bias (rad/s, body frame), zero before initialisation.
+    pub gyro_bias_rps: [f64; 3],
+    /// The epoch's accelerometer update was gated out.
+    pub rejected_accel: bool,
+    /// The epoch's magnetometer update was gated out or judged disturbed.
+    pub rejected_mag: bool,
+    /// The filter re-initialised at this epoch, and why.
+    pub reinit: Option<Reinit>,
+    /// What the smoother needs (times in the filter's clock, s).
+    pub record: StepRecord,
+}
+
+/// An attitude estimate from a filter state (quaternion and 3×3 attitude covariance).
+pub fn estimate_from(q: &UnitQuaternion<f64>, p: &Matrix3<f64>) -> AttitudeEstimate {
+    let p = (p + p.transpose()) * 0.5;
+    let e_cov = euler_covariance(q, &p);
+    AttitudeEstimate {
+        ned_from_body: *q,
+        euler: euler_from_quaternion(q),
+        euler_std_rad: [0, 1, 2].map(|i| e_cov[(i, i)].max(0.0).sqrt()),
+        covariance_rad2: p,
+        loss: f64::NAN,
+    }
+}
+
+impl FilteredEpoch {
+    fn from_record(
+        t_ns: i64,
+        flags: EpochFlags,
+        record: StepRecord,
+        reinit: Option<Reinit>,
+    ) -> Self {
+        let estimate = record.initialised.then(|| {
+            estimate_from(
+                &record.ned_from_body,
+                &record.covariance.fixed_view::<3, 3>(0, 0).into_owned(),
+            )
+        });
+        FilteredEpoch {
+            t_ns,
+            flags,
+            estimate,
+            gyro_bias_rps: if record.initialised {
+                record.gyro_bias_rps.into()
+            } else {
+                [0.0; 3]
+            },
+            rejected_accel: record.rejected_accel,
+            rejected_mag: record.rejected_mag,
+            reinit,
+            record,
+        }
+    }
+
+    /// The same epoch after [`adsim_core::filter::smooth`] changed its record.
+    pub fn with_record(&self, record: StepRecord) -> Self {
+        FilteredEpoch::from_record(self.t_ns, self.flags, record, self.reinit)
+    }
+
+    /// The run file's `/attitude/filtered` message (`None` without an estimate): the attitude
+    /// message with the gating flags.
+    #[cfg(feature = "mcap")]
+    pub fn to_message(&self) -> Option<crate::run::AttitudeMessage> {
+        let mut m = self.estimate.as_ref()?.to_message(&self.flags);
+        m.flags.accel_rejected = self.rejected_accel;
+        m.flags.mag_rejected = self.rejected_mag;
+        Some(m)
+    }
+}
+
+/// The gyro-aided filter over aligned epochs (see the module documentation).
+#[derive(Clone, Debug)]
+pub struct FilteredAttitude {
+    solver: EpochSolver,
+    config: FilterConfig,
+    gyro_body_from_sensor: UnitQuaternion<f64>,
+    mekf: Option<Mekf>,
+    sigmas: Option<FilterSigmas>,
+    t0_ns: i64,
+    last_reinit: Option<(f64, Reinit)>,
+}
+
+impl FilteredAttitude {
+    /// A runner with the pipeline's calibration, noise and alignment and the filter's
+    /// configuration (its `mag_sigma_rad`, `accel_sigma_rad` and `gravity_mps2` are replaced at
+    /// the first epoch as the module documentation says).
+    pub fn new(pipeline: &PipelineConfig, filter: FilterConfig) -> Result<Self, PipelineError> {
+        Ok(FilteredAttitude {
+            solver: EpochSolver::new(pipeline)?,
+            config: filter,
+            gyro_body_from_sensor: pipeline.accel_body_from_sensor,
+            mekf: None,
+            sigmas: None,
+            t0_ns: 0,
+            last_reinit: None,
+        })
+    }
+
+    /// The filter, set up at the first epoch with its reference, gravity and σ.
+    fn start(&mut self, epoch: &Epoch) -> Result<Mekf, FilterError> {
+        let sigmas = FilterSigmas::from_solver(&self.solver, &epoch.reference, &self.config);
+        let config = FilterConfig {
+            mag_sigma_rad: sigmas.mag_rad,
+            accel_sigma_rad: sigmas.accel_rad,
+            gravity_mps2: epoch.reference.gravity_mps2,
+            ..self.config
+        };
+        let m = Mekf::new(config, Some(Vector3::from(epoch.reference.mag_in_ned_nt)))?;
+        self.sigmas = Some(sigmas);
+        self.t0_ns = epoch.t_ns;
+        Ok(m)
+    }
+
+    /// The σ in use (after the first epoch).
+    pub fn sigmas(&self) -> Option<FilterSigmas> {
+        self.sigmas
+    }
+
+    /// The filter's counters (rejections per sensor, re-initialisations, …).
+    pub fn counts(&self) -> FilterCounts {
+        self.mekf.as_ref().map(Mekf::counts).unwrap_or_default()
+    }
+
+    /// The filter's configuration in use (after the first epoch: with the σ and gravity set).
+    pub fn config(&self) -> FilterConfig {
+        self.mekf.as_ref().map_or(self.config, |m| *m.config())
+    }
+
+    /// The next epoch (in time order). Errors: an epoch before the previous one, or a filter
+    /// configuration the filter refuses (at the first epoch).
+    pub fn push(&mut self, epoch: &Epoch) -> Result<FilteredEpoch, FilterError> {
+        let mut mekf = match self.mekf.take() {
+            Some(m) => m,
+            None => self.start(epoch)?,
+        };
+        let t_s = (epoch.t_ns - self.t0_ns) as f64 * 1e-9;
+        let [mag, accel] = self.solver.observations(epoch);
+        let gyro = self.gyro_body_from_sensor * Vector3::from(epoch.rate_rps);
+        let stepped = mekf.step(t_s, Some(gyro), Some(accel.body), Some(mag.body));
+        let last = mekf.last_reinit();
+        self.mekf = Some(mekf);
+        let record = stepped?;
+        let reinit = match last {
+            r @ Some(_) if r != self.last_reinit => {
+                self.last_reinit = r;
+                r.map(|(_, why)| why)
+            }
+            _ => None,
+        };
+        Ok(FilteredEpoch::from_record(
+            epoch.t_ns,
+            epoch.flags,
+            record,
+            reinit,
+        ))
+    }
+}
