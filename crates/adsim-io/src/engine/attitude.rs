@@ -204,6 +204,8 @@ pub struct RunAttitude {
     /// The filtered (or smoothed) attitude of every epoch, one per output; `None` for
     /// [`Estimator::Quest`].
     pub filtered: Option<Vec<FilteredEpoch>>,
+    /// The filter's configuration (with the σ it was given) and reference field (NED, nT).
+    pub filter_setup: Option<(FilterConfig, [f64; 3])>,
     /// The estimator used.
     pub estimator: Estimator,
     /// The aligner's counters.
@@ -269,13 +271,28 @@ pub fn load_run_checked(path: &Path) -> Result<RunSamples, AttitudeJobError> {
     Ok(run)
 }
 
+/// The filter over a run's epochs.
+#[derive(Clone, Debug)]
+pub struct FilterRun {
+    /// One per output.
+    pub epochs: Vec<FilteredEpoch>,
+    /// The filter's counters.
+    pub counts: FilterCounts,
+    /// The σ of its vector updates.
+    pub sigmas: Option<FilterSigmas>,
+    /// Its configuration, with those σ.
+    pub config: FilterConfig,
+    /// The reference field (NED, nT) it was started with.
+    pub mag_reference_nt: Option<[f64; 3]>,
+}
+
 /// The filtered attitude of every output (in order), smoothed for [`Estimator::Smoother`].
 pub fn filter_outputs(
     outputs: &[AttitudeOutput],
     pipeline: &PipelineConfig,
     filter: FilterConfig,
     smoothed: bool,
-) -> Result<(Vec<FilteredEpoch>, FilterCounts, Option<FilterSigmas>), AttitudeJobError> {
+) -> Result<FilterRun, AttitudeJobError> {
     let mut f = FilteredAttitude::new(pipeline, filter)?;
     let mut epochs = Vec::with_capacity(outputs.len());
     for o in outputs {
@@ -288,7 +305,13 @@ pub fn filter_outputs(
             *e = e.with_record(r);
         }
     }
-    Ok((epochs, f.counts(), f.sigmas()))
+    Ok(FilterRun {
+        epochs,
+        counts: f.counts(),
+        sigmas: f.sigmas(),
+        config: f.config(),
+        mag_reference_nt: f.mag_reference_nt(),
+    })
 }
 
 /// Computes the attitude of the run at `path` (see the module documentation).
@@ -336,16 +359,17 @@ pub fn attitude_of_samples(
         });
     }
     let evaluation = evaluate(&outputs, &run.truth_attitude);
-    let (filtered, filter_counts, filter_sigmas) = match estimator {
-        Estimator::Quest => (None, None, None),
+    let (filtered, filter_counts, filter_sigmas, filter_setup) = match estimator {
+        Estimator::Quest => (None, None, None, None),
         e => {
-            let (f, counts, sigmas) = filter_outputs(
+            let f = filter_outputs(
                 &outputs,
                 &job.pipeline,
                 job.filter,
                 e == Estimator::Smoother,
             )?;
-            (Some(f), Some(counts), sigmas)
+            let setup = f.mag_reference_nt.map(|r| (f.config, r));
+            (Some(f.epochs), Some(f.counts), f.sigmas, setup)
         }
     };
     let filtered_score = filtered.as_ref().and_then(|f| {
@@ -361,6 +385,7 @@ pub fn attitude_of_samples(
         run,
         outputs,
         filtered,
+        filter_setup,
         estimator,
         align,
         evaluation,

@@ -19,8 +19,12 @@
 //! calibration is configured. The filter's clock is the epoch time relative to the first epoch.
 //!
 //! **Reference and σ.** The filter starts at the first epoch with that epoch's reference field
-//! (IGRF at the fix or site, nT) and gravity; the run's few hundred metres change neither
-//! measurably. The σ of its vector updates come from the calibrated sensors' σ including the
+//! (IGRF at the fix or site, nT); the run's few hundred metres do not change it measurably. The
+//! filter compares `|f|` with its configured gravity (`FilterConfig::gravity_mps2`, standard
+//! gravity by default): the specific force is given to it scaled by that over the epoch's
+//! WGS-84 gravity, so a level sensor at rest reads exactly the filter's g, and the inputs
+//! ([`FilterInput`]) replayed through `adsim_core::filter::Mekf::step` (or `adsim.track`) give
+//! the same attitude. The σ of its vector updates come from the calibrated sensors' σ including the
 //! calibration covariance ([`FilterSigmas::from_solver`]): for the magnetometer the sensor
 //! noise, the calibration's 9×9 covariance carried into the corrected field and the reference
 //! field's uncertainty; for the accelerometer the filter's own allowance for what its low-pass
@@ -91,6 +95,21 @@ impl FilterSigmas {
     }
 }
 
+/// What the filter was given for one epoch (body frame): replaying these through
+/// `Mekf::step` with [`FilteredAttitude::config`] and [`FilteredAttitude::mag_reference_nt`]
+/// reproduces the filtered attitude.
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct FilterInput {
+    /// The filter's clock: seconds since the first epoch.
+    pub t_s: f64,
+    /// Angular rate (rad/s).
+    pub gyro_rps: [f64; 3],
+    /// Specific force (m/s², scaled to the filter's gravity, see the module documentation).
+    pub accel_mps2: [f64; 3],
+    /// Magnetic field (nT), calibrated when a calibration is configured.
+    pub mag_nt: [f64; 3],
+}
+
 /// The filter's output for one epoch.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FilteredEpoch {
@@ -111,6 +130,8 @@ pub struct FilteredEpoch {
     pub reinit: Option<Reinit>,
     /// What the smoother needs (times in the filter's clock, s).
     pub record: StepRecord,
+    /// What the filter was given.
+    pub input: FilterInput,
 }
 
 /// An attitude estimate from a filter state (quaternion and 3×3 attitude covariance).
@@ -132,6 +153,7 @@ impl FilteredEpoch {
         flags: EpochFlags,
         record: StepRecord,
         reinit: Option<Reinit>,
+        input: FilterInput,
     ) -> Self {
         let estimate = record.initialised.then(|| {
             estimate_from(
@@ -152,12 +174,13 @@ impl FilteredEpoch {
             rejected_mag: record.rejected_mag,
             reinit,
             record,
+            input,
         }
     }
 
     /// The same epoch after [`adsim_core::filter::smooth`] changed its record.
     pub fn with_record(&self, record: StepRecord) -> Self {
-        FilteredEpoch::from_record(self.t_ns, self.flags, record, self.reinit)
+        FilteredEpoch::from_record(self.t_ns, self.flags, record, self.reinit, self.input)
     }
 
     /// The run file's `/attitude/filtered` message (`None` without an estimate): the attitude
@@ -179,14 +202,15 @@ pub struct FilteredAttitude {
     gyro_body_from_sensor: UnitQuaternion<f64>,
     mekf: Option<Mekf>,
     sigmas: Option<FilterSigmas>,
+    mag_reference_nt: Option<[f64; 3]>,
     t0_ns: i64,
     last_reinit: Option<(f64, Reinit)>,
 }
 
 impl FilteredAttitude {
     /// A runner with the pipeline's calibration, noise and alignment and the filter's
-    /// configuration (its `mag_sigma_rad`, `accel_sigma_rad` and `gravity_mps2` are replaced at
-    /// the first epoch as the module documentation says).
+    /// configuration (its `mag_sigma_rad` and `accel_sigma_rad` are replaced at the first epoch
+    /// as the module documentation says).
     pub fn new(pipeline: &PipelineConfig, filter: FilterConfig) -> Result<Self, PipelineError> {
         Ok(FilteredAttitude {
             solver: EpochSolver::new(pipeline)?,
@@ -194,6 +218,7 @@ impl FilteredAttitude {
             gyro_body_from_sensor: pipeline.accel_body_from_sensor,
             mekf: None,
             sigmas: None,
+            mag_reference_nt: None,
             t0_ns: 0,
             last_reinit: None,
         })
@@ -205,11 +230,11 @@ impl FilteredAttitude {
         let config = FilterConfig {
             mag_sigma_rad: sigmas.mag_rad,
             accel_sigma_rad: sigmas.accel_rad,
-            gravity_mps2: epoch.reference.gravity_mps2,
             ..self.config
         };
         let m = Mekf::new(config, Some(Vector3::from(epoch.reference.mag_in_ned_nt)))?;
         self.sigmas = Some(sigmas);
+        self.mag_reference_nt = Some(epoch.reference.mag_in_ned_nt);
         self.t0_ns = epoch.t_ns;
         Ok(m)
     }
@@ -224,7 +249,12 @@ impl FilteredAttitude {
         self.mekf.as_ref().map(Mekf::counts).unwrap_or_default()
     }
 
-    /// The filter's configuration in use (after the first epoch: with the σ and gravity set).
+    /// The reference field (NED, nT) the filter was started with (after the first epoch).
+    pub fn mag_reference_nt(&self) -> Option<[f64; 3]> {
+        self.mag_reference_nt
+    }
+
+    /// The filter's configuration in use (after the first epoch: with the σ set).
     pub fn config(&self) -> FilterConfig {
         self.mekf.as_ref().map_or(self.config, |m| *m.config())
     }
@@ -239,7 +269,14 @@ impl FilteredAttitude {
         let t_s = (epoch.t_ns - self.t0_ns) as f64 * 1e-9;
         let [mag, accel] = self.solver.observations(epoch);
         let gyro = self.gyro_body_from_sensor * Vector3::from(epoch.rate_rps);
-        let stepped = mekf.step(t_s, Some(gyro), Some(accel.body), Some(mag.body));
+        let f = accel.body * (mekf.config().gravity_mps2 / epoch.reference.gravity_mps2);
+        let input = FilterInput {
+            t_s,
+            gyro_rps: gyro.into(),
+            accel_mps2: f.into(),
+            mag_nt: mag.body.into(),
+        };
+        let stepped = mekf.step(t_s, Some(gyro), Some(f), Some(mag.body));
         let last = mekf.last_reinit();
         self.mekf = Some(mekf);
         let record = stepped?;
@@ -255,6 +292,7 @@ impl FilteredAttitude {
             epoch.flags,
             record,
             reinit,
+            input,
         ))
     }
 }

@@ -626,10 +626,16 @@ class Run:
     def attitude_uncalibrated(self) -> Channel:
         """``/attitude/uncalibrated``: log_time_ns; q (N, 4) w, x, y, z; euler_deg,
         euler_std_deg (N, 3) roll, pitch, heading; covariance (N, 3, 3) rad^2; loss;
-        no_fix, stale_fix, reconstructed_time, degenerate_geometry (N,) bool."""
+        no_fix, stale_fix, reconstructed_time, degenerate_geometry, accel_rejected,
+        mag_rejected (N,) bool (the last two: the filter's gating, false elsewhere)."""
     @property
     def attitude_calibrated(self) -> Channel:
         """``/attitude/calibrated``: as :attr:`attitude_uncalibrated`."""
+    @property
+    def attitude_filtered(self) -> Channel:
+        """``/attitude/filtered``: the gyro-aided filter's attitude, as
+        :attr:`attitude_uncalibrated` (loss is NaN; accel_rejected, mag_rejected: the epoch's
+        update was gated out)."""
     @property
     def log(self) -> list[tuple[int, str, str, str]]:
         """``/log``: (log_time_ns, level, name, message)."""
@@ -703,6 +709,25 @@ class RunAttitude:
     @property
     def truncated(self) -> Optional[str]:
         """How the run file ended if it was cut."""
+    @property
+    def estimator(self) -> str:
+        """The estimator used: "quest", "filter" or "smoother"."""
+    @property
+    def filtered(self) -> Optional[Channel]:
+        """The gyro-aided filter's (or smoother's) attitude of every epoch, None for the quest
+        estimator: log_time_ns; q (N, 4); euler_deg, euler_std_deg (N, 3); covariance
+        (N, 3, 3) rad^2; gyro_bias_rps (N, 3); rejected_accel, rejected_mag (N,) bool (the
+        epoch's update was gated out); valid (rows are NaN before the filter has initialised)."""
+    @property
+    def filter_inputs(self) -> Optional[Channel]:
+        """What the filter was given, body frame: t_s (seconds since the first epoch);
+        gyro_rps, accel_mps2 (scaled to the filter's gravity), mag_nt (calibrated) (N, 3).
+        With :attr:`filter_setup`, :func:`track` on these gives :attr:`filtered` again."""
+    @property
+    def filter_setup(self) -> Optional[dict[str, Any]]:
+        """The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
+        accel_sigma (rad, from the calibrated sensors' sigma including the calibration
+        covariance), gyro_noise, gyro_bias_instability; None for the quest estimator."""
     def __len__(self) -> int: ...
 
 def attitude(
@@ -717,9 +742,10 @@ def attitude(
     accel_noise_mps2: Optional[float] = None,
     accel_dynamic_mps2: Optional[float] = None,
     reference_sigma_nt: Optional[float] = None,
+    estimator: Optional[Literal["quest", "filter", "smoother"]] = None,
 ) -> RunAttitude:
     """The attitude of a run, epoch by epoch: the same epochs and numbers as
-    ``adsim attitude`` (the same causal aligner and pipeline, in Rust).
+    ``adsim attitude`` (the same library job, aligner and pipeline, in Rust).
 
     Parameters
     ----------
@@ -733,13 +759,56 @@ def attitude(
     accel_dynamic_mps2, reference_sigma_nt : float, optional
         As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
         0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+    estimator : {"quest", "filter", "smoother"}, optional
+        As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
+        (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
+        calibration is given and the run has angular rates, else "quest".
 
     Raises
     ------
+    FileNotFoundError, OSError
+        The file cannot be opened.
     RunFileError
-        No magnetometer or IMU samples in the run.
+        No magnetometer or IMU samples in the run, samples that do not decode, a file unreadable
+        well before its end, or no epoch aligned (no usable fix and no ``site``).
     ValueError
-        Invalid options or calibration.
+        Invalid options or calibration; a gyro-aided estimator without a calibration or on a run
+        without angular rates.
+    """
+
+def info(run: Union[Run, _Path], *, receive_jitter: float = 0.1, max_gaps: int = 5) -> dict[str, Any]:
+    """What a run file holds, as ``adsim info --format json`` prints it.
+
+    Parameters
+    ----------
+    run : Run or path
+        The run file.
+    receive_jitter : float, optional
+        Host receive jitter, s: a silence longer than a channel's sample period plus this is a
+        gap (default 0.1). ``/log`` and the bytes sent to the devices have no period: their
+        ``gap_limit_s`` is None and they have no gaps.
+    max_gaps : int, optional
+        Gaps listed per channel in ``largest_gaps``, the largest first (default 5).
+
+    Returns
+    -------
+    dict
+        ``file``, ``bytes``, ``messages``, ``start_log_time_ns``, ``end_log_time_ns``,
+        ``duration_s``; ``channels``: a list of dicts with ``topic``, ``schema``,
+        ``messages``, ``bad_messages``, ``first_log_time_ns``, ``last_log_time_ns``,
+        ``rate_hz`` (None with fewer than two messages), ``gaps`` (count), ``gap_limit_s``,
+        ``largest_gaps`` (``log_time_ns``, ``length_s``); ``decode_errors``: ``name``,
+        ``kind``, ``count`` from ``/log``; ``read_errors``: messages that could not be read;
+        ``truncated``: how the file ended if it was cut, else None.
+
+    Raises
+    ------
+    FileNotFoundError, OSError
+        The file cannot be opened.
+    RunFileError
+        Not an MCAP file.
+    ValueError
+        A negative or non-finite ``receive_jitter``.
     """
 
 def calibrate_run(

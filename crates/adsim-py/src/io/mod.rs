@@ -5,6 +5,7 @@
 //! `feed` returns the frames it completed as arrays and the errors it met as items (never as an
 //! exception: a bad byte stretch is data about the link).
 
+mod info;
 mod replay;
 mod run;
 
@@ -26,6 +27,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyZ12Decoder>()?;
     run::register(m)?;
     replay::register(m)?;
+    info::register(m)?;
     Ok(())
 }
 

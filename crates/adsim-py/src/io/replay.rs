@@ -5,9 +5,11 @@ use std::path::PathBuf;
 
 use adsim_core::geomag::Geodetic;
 use adsim_io::calfile::CalFile;
+use adsim_io::engine::attitude::{AttitudeJob, AttitudeJobError, Estimator, attitude_of_run};
+use adsim_io::engine::filtered::FilteredEpoch;
 use adsim_io::offline::{
     RunCalError, RunCalOptions, RunSamples, StaticDetector, accelerometer_data, calibrate_run_file,
-    load_run, magnetometer_data, replay,
+    load_run, magnetometer_data,
 };
 use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
 
@@ -29,7 +31,7 @@ pub(crate) fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
 }
 
 /// The run argument: a `Run` or a path.
-fn run_path(run: &Bound<'_, PyAny>) -> PyResult<PathBuf> {
+pub(super) fn run_path(run: &Bound<'_, PyAny>) -> PyResult<PathBuf> {
     if let Ok(r) = run.cast::<PyRun>() {
         return Ok(r.get().path.clone());
     }
@@ -225,6 +227,25 @@ pub(crate) struct PyRunAttitude {
     /// How the run file ended if it was cut.
     #[pyo3(get)]
     truncated: Option<String>,
+    /// The estimator used: "quest", "filter" or "smoother".
+    #[pyo3(get)]
+    estimator: String,
+    /// The gyro-aided filter's (or smoother's) attitude of every epoch, None for the quest
+    /// estimator: log_time_ns; q (N, 4); euler_deg, euler_std_deg (N, 3); covariance
+    /// (N, 3, 3) rad^2; gyro_bias_rps (N, 3); rejected_accel, rejected_mag (N,) bool (the
+    /// epoch's update was gated out); valid (rows are NaN before the filter has initialised).
+    #[pyo3(get)]
+    filtered: Option<Py<PyChannel>>,
+    /// What the filter was given, body frame: t_s (seconds since the first epoch);
+    /// gyro_rps, accel_mps2 (scaled to the filter's gravity), mag_nt (calibrated) (N, 3).
+    /// With :attr:`filter_setup`, :func:`track` on these gives :attr:`filtered` again.
+    #[pyo3(get)]
+    filter_inputs: Option<Py<PyChannel>>,
+    /// The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
+    /// accel_sigma (rad, from the calibrated sensors' sigma including the calibration
+    /// covariance), gyro_noise, gyro_bias_instability; None for the quest estimator.
+    #[pyo3(get)]
+    filter_setup: Option<Py<PyDict>>,
 }
 
 #[pymethods]
@@ -247,7 +268,7 @@ impl PyRunAttitude {
 }
 
 /// The attitude of a run, epoch by epoch: the same epochs and numbers as
-/// ``adsim attitude`` (the same causal aligner and pipeline, in Rust).
+/// ``adsim attitude`` (the same library job, aligner and pipeline, in Rust).
 ///
 /// Parameters
 /// ----------
@@ -261,15 +282,23 @@ impl PyRunAttitude {
 /// accel_dynamic_mps2, reference_sigma_nt : float, optional
 ///     As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
 ///     0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+/// estimator : {"quest", "filter", "smoother"}, optional
+///     As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
+///     (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
+///     calibration is given and the run has angular rates, else "quest".
 ///
 /// Raises
 /// ------
+/// FileNotFoundError, OSError
+///     The file cannot be opened.
 /// RunFileError
-///     No magnetometer or IMU samples in the run.
+///     No magnetometer or IMU samples in the run, samples that do not decode, a file unreadable
+///     well before its end, or no epoch aligned (no usable fix and no ``site``).
 /// ValueError
-///     Invalid options or calibration.
+///     Invalid options or calibration; a gyro-aided estimator without a calibration or on a run
+///     without angular rates.
 #[pyfunction]
-#[pyo3(signature = (run, calibration = None, *, site = None, pdop_limit = None, mag_weight = None, accel_weight = None, mag_noise_nt = None, accel_noise_mps2 = None, accel_dynamic_mps2 = None, reference_sigma_nt = None))]
+#[pyo3(signature = (run, calibration = None, *, site = None, pdop_limit = None, mag_weight = None, accel_weight = None, mag_noise_nt = None, accel_noise_mps2 = None, accel_dynamic_mps2 = None, reference_sigma_nt = None, estimator = None))]
 #[allow(clippy::too_many_arguments)]
 fn attitude(
     py: Python<'_>,
@@ -283,8 +312,17 @@ fn attitude(
     accel_noise_mps2: Option<f64>,
     accel_dynamic_mps2: Option<f64>,
     reference_sigma_nt: Option<f64>,
+    estimator: Option<&str>,
 ) -> PyResult<PyRunAttitude> {
     let path = run_path(run)?;
+    let estimator = match estimator {
+        None => None,
+        Some(name) => Some(Estimator::from_name(name).ok_or_else(|| {
+            BindError::value(format!(
+                "estimator: expected \"quest\", \"filter\" or \"smoother\", got {name:?}"
+            ))
+        })?),
+    };
     let cal = calibration_arg(py, calibration)?;
     let has_cal = cal.is_some();
     let process = Process {
@@ -297,13 +335,14 @@ fn attitude(
         accel_dynamic_mps2,
         reference_sigma_nt,
     };
-    let config = process.config(cal)?;
-    let (samples, outputs, stats) = py.detached(|| {
-        let samples = load_samples(&path)?;
-        let (outputs, stats) = replay(&samples, config)
-            .map_err(|e| BindError::value(format!("attitude pipeline: {e}")))?;
-        Ok((samples, outputs, stats))
-    })?;
+    let job = AttitudeJob {
+        pipeline: process.config(cal)?,
+        estimator,
+        ..AttitudeJob::default()
+    };
+    let result = py.detached(|| attitude_of_run(&path, &job).map_err(job_error))?;
+    let outputs = &result.outputs;
+    let stats = result.align;
     let n = outputs.len();
     let mut e = Cols::default();
     e.i("log_time_ns");
@@ -321,7 +360,7 @@ fn attitude(
     ] {
         e.b(name);
     }
-    for o in &outputs {
+    for o in outputs {
         let ep = &o.epoch;
         e.i64s[0].1.push(ep.t_ns);
         e.f64s[0].2.extend(ep.mag_nt);
@@ -343,12 +382,11 @@ fn attitude(
         }
     }
     let epochs = Py::new(py, PyChannel::from_cols(py, "epochs", n, e)?)?;
-    let (uncalibrated, uncalibrated_errors) =
-        solution_channel(py, "uncalibrated", &outputs, |o| {
-            Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
-        })?;
+    let (uncalibrated, uncalibrated_errors) = solution_channel(py, "uncalibrated", outputs, |o| {
+        Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
+    })?;
     let (calibrated, calibrated_errors) = if has_cal {
-        let (ch, errs) = solution_channel(py, "calibrated", &outputs, |o| {
+        let (ch, errs) = solution_channel(py, "calibrated", outputs, |o| {
             o.calibrated
                 .as_ref()
                 .map(|r| r.as_ref().map_err(|e| e.to_string()))
@@ -372,6 +410,25 @@ fn attitude(
     ] {
         align_stats.set_item(k, v)?;
     }
+    let (filtered, filter_inputs) = match &result.filtered {
+        Some(f) => {
+            let (a, b) = filtered_channels(py, f)?;
+            (Some(a), Some(b))
+        }
+        None => (None, None),
+    };
+    let filter_setup = match &result.filter_setup {
+        Some((config, reference)) => {
+            let d = PyDict::new(py);
+            d.set_item("mag_reference", to_numpy(py, &[3], reference.to_vec())?)?;
+            d.set_item("mag_sigma", config.mag_sigma_rad)?;
+            d.set_item("accel_sigma", config.accel_sigma_rad)?;
+            d.set_item("gyro_noise", config.angle_random_walk_rad_per_sqrt_s)?;
+            d.set_item("gyro_bias_instability", config.bias_instability_rps)?;
+            Some(d.unbind())
+        }
+        None => None,
+    };
     Ok(PyRunAttitude {
         epochs,
         uncalibrated,
@@ -379,8 +436,78 @@ fn attitude(
         uncalibrated_errors,
         calibrated_errors,
         align_stats: align_stats.unbind(),
-        truncated: samples.truncated,
+        truncated: result.truncated.clone(),
+        estimator: result.estimator.name().to_owned(),
+        filtered,
+        filter_inputs,
+        filter_setup,
     })
+}
+
+/// The library job's errors as Python exceptions.
+fn job_error(e: AttitudeJobError) -> BindError {
+    match e {
+        AttitudeJobError::Read { source, .. } => BindError::from(source),
+        e @ (AttitudeJobError::BadMessages { .. }
+        | AttitudeJobError::Unreadable { .. }
+        | AttitudeJobError::NoSamples { .. }
+        | AttitudeJobError::NoReference { .. }
+        | AttitudeJobError::NoEpochs { .. }) => BindError::adsim(Exc::RunFile, e),
+        e => BindError::value(e.to_string()),
+    }
+}
+
+/// The filtered attitude and the filter's inputs as channels.
+fn filtered_channels(
+    py: Python<'_>,
+    f: &[FilteredEpoch],
+) -> PyResult<(Py<PyChannel>, Py<PyChannel>)> {
+    let n = f.len();
+    let mut c = Cols::default();
+    c.i("log_time_ns");
+    c.f("q", &[4]);
+    c.f("euler_deg", &[3]);
+    c.f("euler_std_deg", &[3]);
+    c.f("covariance", &[3, 3]);
+    c.f("gyro_bias_rps", &[3]);
+    c.b("rejected_accel");
+    c.b("rejected_mag");
+    c.b("valid");
+    let mut inp = Cols::default();
+    inp.f("t_s", &[]);
+    inp.f("gyro_rps", &[3]);
+    inp.f("accel_mps2", &[3]);
+    inp.f("mag_nt", &[3]);
+    for e in f {
+        c.i64s[0].1.push(e.t_ns);
+        match &e.estimate {
+            Some(est) => {
+                c.f64s[0].2.extend(est.quaternion_wxyz());
+                c.f64s[1].2.extend(est.euler_deg());
+                c.f64s[2].2.extend(est.euler_std_rad.map(f64::to_degrees));
+                c.f64s[3]
+                    .2
+                    .extend((0..9).map(|k| est.covariance_rad2[(k / 3, k % 3)]));
+                c.f64s[4].2.extend(e.gyro_bias_rps);
+            }
+            None => {
+                for (col, width) in c.f64s.iter_mut().zip([4, 3, 3, 9, 3]) {
+                    col.2.extend(std::iter::repeat_n(f64::NAN, width));
+                }
+            }
+        }
+        c.bools[0].1.push(e.rejected_accel);
+        c.bools[1].1.push(e.rejected_mag);
+        c.bools[2].1.push(e.estimate.is_some());
+        inp.f64s[0].2.push(e.input.t_s);
+        inp.f64s[1].2.extend(e.input.gyro_rps);
+        inp.f64s[2].2.extend(e.input.accel_mps2);
+        inp.f64s[3].2.extend(e.input.mag_nt);
+    }
+    Ok((
+        Py::new(py, PyChannel::from_cols(py, "filtered", n, c)?)?,
+        Py::new(py, PyChannel::from_cols(py, "filter_inputs", n, inp)?)?,
+    ))
 }
 
 /// The calibration data ``adsim calibrate`` takes from a run.
