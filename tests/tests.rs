@@ -8,6 +8,8 @@ mod cli;
 
 // The offline pipeline end to end: simulate, calibrate, attitude against the truth.
 mod pipeline;
+// `adsim attitude` as the library run job: the gyro-aided estimator, CSV columns, run copy, read errors.
+mod attitude_jobs;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
 mod field;
 

@@ -188,9 +188,26 @@ pub enum AttitudeJobError {
 }
 
 /// A cut within this many bytes of the end is a killed writer's unfinished last chunk (the
-/// writer's chunks are at most 1 MiB before compression); reading that stops earlier met a
-/// corrupt record.
-const CUT_TAIL_BYTES: u64 = 2 << 20;
+/// writer's chunks are at most 1 MiB before compression, and it flushes once a second); reading
+/// that stops earlier met a corrupt record.
+const CUT_TAIL_BYTES: u64 = 1 << 20;
+
+/// The MCAP magic, which ends a file the writer finished.
+const MCAP_MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// True when the file ends with the MCAP magic: the writer finished it, so a stop before its
+/// end is a corrupt record, not a cut.
+fn ends_with_magic(path: &Path) -> bool {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut tail = [0u8; 8];
+    File::open(path)
+        .and_then(|mut f| {
+            f.seek(SeekFrom::End(-8))?;
+            f.read_exact(&mut tail)
+        })
+        .is_ok()
+        && &tail == MCAP_MAGIC
+}
 
 /// The attitude of a run.
 #[derive(Clone, Debug)]
@@ -252,7 +269,7 @@ pub fn load_run_checked(path: &Path) -> Result<RunSamples, AttitudeJobError> {
             first: run.first_bad_sample.clone().unwrap_or_default(),
         });
     }
-    if run.truncated.is_some() && run.unread_bytes > CUT_TAIL_BYTES {
+    if run.truncated.is_some() && (run.unread_bytes > CUT_TAIL_BYTES || ends_with_magic(path)) {
         return Err(AttitudeJobError::Unreadable {
             path: path.to_path_buf(),
             at_byte: run.file_len - run.unread_bytes,

@@ -1,0 +1,270 @@
+//! `adsim attitude` as the library run job: the gyro-aided estimator on simulated runs with
+//! truth, the CSV's columns (the existing ones unchanged, `filt_…` after them), the run copy's
+//! `/attitude/filtered` and `/tf`, `adsim info` on it, and read errors that are errors.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+
+use adsim_io::run::{AttitudeKind, RunMessage, RunReader};
+
+use crate::util::{Adsim, test_dir};
+
+/// The CSV header `adsim attitude -o` wrote before the filter (scripts rely on it): with truth.
+const QUEST_COLUMNS: &str = "t_ns,flags,roll_deg,pitch_deg,heading_deg,roll_std_deg,pitch_std_deg,heading_std_deg,cal_roll_deg,cal_pitch_deg,cal_heading_deg,cal_roll_std_deg,cal_pitch_std_deg,cal_heading_std_deg,true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg";
+
+/// A simulated run and its calibration (`adsim calibrate RUN`).
+fn run_and_cal(dir: &Path, args: &[&str]) -> (PathBuf, PathBuf) {
+    let run = dir.join("run.mcap");
+    let cal = dir.join("cal.json");
+    let mut a: Vec<String> = vec!["simulate".into(), "-o".into(), run.display().to_string()];
+    a.extend(args.iter().map(|s| s.to_string()));
+    Adsim::new(a).ok();
+    Adsim::new([
+        "calibrate".as_ref(),
+        run.as_os_str(),
+        "-o".as_ref(),
+        cal.as_os_str(),
+    ])
+    .ok();
+    (run, cal)
+}
+
+/// Total rms (deg, √(roll² + pitch² + heading²)) of a solution's rows in the error table.
+fn total_rms(out: &str, solution: &str) -> f64 {
+    let lines: Vec<&str> = out
+        .lines()
+        .skip_while(|l| !l.starts_with("error against truth"))
+        .collect();
+    let at = lines
+        .iter()
+        .position(|l| l.trim_start().starts_with(solution))
+        .unwrap_or_else(|| panic!("no {solution} rows in\n{out}"));
+    (0..3)
+        .map(|k| {
+            let rms: f64 = lines[at + k]
+                .split_whitespace()
+                .filter_map(|w| w.parse().ok())
+                .next()
+                .unwrap();
+            rms * rms
+        })
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn attitude(run: &Path, cal: &Path, extra: &[&str]) -> String {
+    let mut a: Vec<String> = vec![
+        "attitude".into(),
+        run.display().to_string(),
+        "--cal".into(),
+        cal.display().to_string(),
+    ];
+    a.extend(extra.iter().map(|s| s.to_string()));
+    Adsim::new(a).ok()
+}
+
+#[test]
+fn filter_and_smoother_beat_quest_on_the_slewing_table() {
+    // The whole table-slew programme (slews and spins up to 30°/s, sensor head off the axis):
+    // QUEST sees the centripetal acceleration; the filter propagates with the gyro.
+    let dir = test_dir("jobs_slew");
+    let (run, cal) = run_and_cal(&dir, &["--scenario", "table-slew", "--seed", "7"]);
+    let filtered = attitude(&run, &cal, &[]);
+    let quest = total_rms(&filtered, "calibrated");
+    let filt = total_rms(&filtered, "filtered");
+    assert!(
+        filt < quest,
+        "filtered {filt:.3}° vs QUEST {quest:.3}°\n{filtered}"
+    );
+    let smoothed = attitude(&run, &cal, &["--estimator", "smoother"]);
+    let smooth = total_rms(&smoothed, "smoothed");
+    assert!(
+        smooth < filt,
+        "smoothed {smooth:.3}° vs filtered {filt:.3}°\n{smoothed}"
+    );
+    // QUEST's own rows are those of `--estimator quest`, whatever the estimator.
+    let quest_only = attitude(&run, &cal, &["--estimator", "quest"]);
+    assert!(!quest_only.contains("filtered"), "{quest_only}");
+    for line in quest_only.lines() {
+        assert!(
+            filtered.lines().any(|l| l == line),
+            "{line:?} lost:\n{filtered}"
+        );
+    }
+}
+
+#[test]
+fn csv_keeps_its_columns_and_adds_the_filtered_ones_after() {
+    let dir = test_dir("jobs_csv");
+    let (run, cal) = run_and_cal(
+        &dir,
+        &[
+            "--scenario",
+            "table-slew",
+            "--seed",
+            "2",
+            "--duration",
+            "60",
+        ],
+    );
+    let q = dir.join("quest.csv");
+    let f = dir.join("filter.csv");
+    attitude(
+        &run,
+        &cal,
+        &["--estimator", "quest", "-o", q.to_str().unwrap()],
+    );
+    attitude(&run, &cal, &["-o", f.to_str().unwrap()]);
+    let q = std::fs::read_to_string(&q).unwrap();
+    let f = std::fs::read_to_string(&f).unwrap();
+    let (qh, fh) = (q.lines().next().unwrap(), f.lines().next().unwrap());
+    assert_eq!(qh, QUEST_COLUMNS);
+    let added: Vec<&str> = fh.strip_prefix(QUEST_COLUMNS).unwrap().split(',').collect();
+    assert_eq!(added[0], "", "{fh}");
+    assert!(added[1..].iter().all(|c| c.starts_with("filt_")), "{fh}");
+    for c in [
+        "filt_heading_deg",
+        "filt_qw",
+        "filt_mag_rejected",
+        "filt_err_heading_deg",
+    ] {
+        assert!(added.contains(&c), "{c} missing: {fh}");
+    }
+    let (qr, fr): (Vec<&str>, Vec<&str>) = (q.lines().collect(), f.lines().collect());
+    assert_eq!(qr.len(), fr.len());
+    assert!(qr.len() > 1000);
+    let n = QUEST_COLUMNS.split(',').count();
+    for (a, b) in qr.iter().zip(&fr).skip(1) {
+        let cells: Vec<&str> = b.split(',').collect();
+        assert_eq!(cells.len(), n + added.len() - 1, "{b}");
+        assert_eq!(cells[..n].join(","), *a);
+    }
+}
+
+#[test]
+fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
+    let dir = test_dir("jobs_copy");
+    let (run, cal) = run_and_cal(
+        &dir,
+        &[
+            "--scenario",
+            "table-slew",
+            "--seed",
+            "2",
+            "--duration",
+            "60",
+        ],
+    );
+    let out = dir.join("with-attitude.mcap");
+    attitude(&run, &cal, &["-o", out.to_str().unwrap()]);
+    let mut filtered = std::collections::BTreeMap::new();
+    let mut calibrated = 0usize;
+    let mut tf = Vec::new();
+    for m in RunReader::open(&out).unwrap() {
+        match m.unwrap() {
+            RunMessage::Attitude {
+                kind,
+                log_time_ns,
+                msg,
+            } => match kind {
+                AttitudeKind::Filtered => {
+                    filtered.insert(log_time_ns, msg.quaternion_wxyz);
+                }
+                AttitudeKind::Calibrated => calibrated += 1,
+                AttitudeKind::Uncalibrated => {}
+            },
+            RunMessage::Transform {
+                log_time_ns,
+                transform,
+            } => tf.push((log_time_ns, transform)),
+            _ => {}
+        }
+    }
+    assert!(
+        filtered.len() > 700 && filtered.len() <= calibrated,
+        "{}",
+        filtered.len()
+    );
+    // Every ned → body transform after the filter's first epoch is the filtered attitude (the
+    // calibrated one drives /tf until then).
+    let first = *filtered.keys().next().unwrap();
+    let mut followed = 0;
+    for (t, x) in &tf {
+        if x.child_frame_id != "body" || *t <= first {
+            continue;
+        }
+        let q = filtered
+            .get(t)
+            .unwrap_or_else(|| panic!("/tf at {t} without a filtered attitude"));
+        let r = &x.rotation;
+        let same = [r.w - q[0], r.x - q[1], r.y - q[2], r.z - q[3]]
+            .iter()
+            .all(|d| d.abs() < 1e-12);
+        assert!(same, "/tf at {t} is not the filtered attitude");
+        followed += 1;
+    }
+    assert_eq!(followed, filtered.len() - 1);
+    // `adsim info` lists the channel with one message per filtered epoch.
+    let info = Adsim::new(["info".as_ref(), out.as_os_str()]).ok();
+    let line = info
+        .lines()
+        .find(|l| l.starts_with("/attitude/filtered "))
+        .unwrap_or_else(|| panic!("{info}"));
+    let cols: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!(cols[1], "adsim.Attitude");
+    assert_eq!(cols[2], filtered.len().to_string());
+}
+
+#[test]
+fn a_corrupt_run_is_an_error_not_fewer_epochs() {
+    let dir = test_dir("jobs_corrupt");
+    let (run, cal) = run_and_cal(&dir, &["--seed", "5", "--duration", "120"]);
+    let bytes = std::fs::read(&run).unwrap();
+    // A record in the first third overwritten: reading cannot go past it.
+    let mut bad = bytes.clone();
+    let at = bytes.len() / 3;
+    for b in &mut bad[at..at + 4096] {
+        *b ^= 0x5a;
+    }
+    let corrupt = dir.join("corrupt.mcap");
+    std::fs::write(&corrupt, &bad).unwrap();
+    let err = Adsim::new([
+        "attitude".as_ref(),
+        corrupt.as_os_str(),
+        "--cal".as_ref(),
+        cal.as_os_str(),
+    ])
+    .fails(1);
+    assert!(err.contains("unreadable after byte"), "{err}");
+    assert!(err.contains("silently missing"), "{err}");
+    // A run cut at its end (a killed logger) is read up to the cut, and says so.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() - 20_000]).unwrap();
+    let out = Adsim::new([
+        "attitude".as_ref(),
+        cut.as_os_str(),
+        "--cal".as_ref(),
+        cal.as_os_str(),
+    ])
+    .output();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("using the messages before the cut"),
+        "{stderr}"
+    );
+    // Without a calibration the filter is not run by default, and asking for it is an error.
+    let plain = Adsim::new(["attitude".as_ref(), run.as_os_str()]).ok();
+    assert!(!plain.contains("filtered"), "{plain}");
+    let err = Adsim::new([
+        "attitude".as_ref(),
+        run.as_os_str(),
+        "--estimator".as_ref(),
+        "filter".as_ref(),
+    ])
+    .fails(1);
+    assert!(
+        err.contains("needs a calibration") && err.contains("--cal"),
+        "{err}"
+    );
+}
