@@ -157,9 +157,12 @@ fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
     );
     let out = dir.join("with-attitude.mcap");
     attitude(&run, &cal, &["-o", out.to_str().unwrap()]);
-    let mut filtered = std::collections::BTreeMap::new();
+    // In file order: once the filter has an attitude, every ned → body transform is the
+    // filtered attitude just written (the calibrated one drove /tf until then).
+    let mut filtered = 0usize;
     let mut calibrated = 0usize;
-    let mut tf = Vec::new();
+    let mut last_filtered: Option<(i64, [f64; 4])> = None;
+    let mut followed = 0usize;
     for m in RunReader::open(&out).unwrap() {
         match m.unwrap() {
             RunMessage::Attitude {
@@ -168,42 +171,33 @@ fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
                 msg,
             } => match kind {
                 AttitudeKind::Filtered => {
-                    filtered.insert(log_time_ns, msg.quaternion_wxyz);
+                    filtered += 1;
+                    last_filtered = Some((log_time_ns, msg.quaternion_wxyz));
                 }
                 AttitudeKind::Calibrated => calibrated += 1,
                 AttitudeKind::Uncalibrated => {}
             },
             RunMessage::Transform {
                 log_time_ns,
-                transform,
-            } => tf.push((log_time_ns, transform)),
+                transform: x,
+            } if x.child_frame_id == "body" => {
+                let Some((t, q)) = last_filtered else {
+                    continue;
+                };
+                assert_eq!(t, log_time_ns, "/tf without a filtered attitude");
+                let r = &x.rotation;
+                assert_eq!(
+                    [r.w, r.x, r.y, r.z],
+                    q,
+                    "/tf at {t} is not the filtered attitude"
+                );
+                followed += 1;
+            }
             _ => {}
         }
     }
-    assert!(
-        filtered.len() > 700 && filtered.len() <= calibrated,
-        "{}",
-        filtered.len()
-    );
-    // Every ned → body transform after the filter's first epoch is the filtered attitude (the
-    // calibrated one drives /tf until then).
-    let first = *filtered.keys().next().unwrap();
-    let mut followed = 0;
-    for (t, x) in &tf {
-        if x.child_frame_id != "body" || *t <= first {
-            continue;
-        }
-        let q = filtered
-            .get(t)
-            .unwrap_or_else(|| panic!("/tf at {t} without a filtered attitude"));
-        let r = &x.rotation;
-        let same = [r.w - q[0], r.x - q[1], r.y - q[2], r.z - q[3]]
-            .iter()
-            .all(|d| d.abs() < 1e-12);
-        assert!(same, "/tf at {t} is not the filtered attitude");
-        followed += 1;
-    }
-    assert_eq!(followed, filtered.len() - 1);
+    assert!(filtered > 700 && filtered <= calibrated, "{filtered}");
+    assert_eq!(followed, filtered);
     // `adsim info` lists the channel with one message per filtered epoch.
     let info = Adsim::new(["info".as_ref(), out.as_os_str()]).ok();
     let line = info
@@ -212,7 +206,7 @@ fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
         .unwrap_or_else(|| panic!("{info}"));
     let cols: Vec<&str> = line.split_whitespace().collect();
     assert_eq!(cols[1], "adsim.Attitude");
-    assert_eq!(cols[2], filtered.len().to_string());
+    assert_eq!(cols[2], filtered.to_string());
 }
 
 #[test]
