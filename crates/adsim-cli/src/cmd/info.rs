@@ -43,7 +43,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         receive_jitter_s: args.receive_jitter,
     };
     let s = summarize_with(path, &options, &mut |_, bytes| progress.tick(bytes))
-        .with_context(|| format!("summarising run {}", path.display()))?;
+        .with_context(|| format!("opening run {}", path.display()))?;
     progress.done();
     for e in &s.read_errors {
         eprintln!("adsim info: {e}");

@@ -79,8 +79,8 @@ pub struct AttitudeJob {
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum AttitudeJobError {
-    /// The run file could not be opened or read.
-    #[error("reading run {path}: {source}")]
+    /// The run file could not be opened or read (the message names the file).
+    #[error("reading run: {source}")]
     Read {
         /// The file.
         path: PathBuf,

@@ -39,8 +39,8 @@ pub enum InfoError {
     /// The receive jitter is negative or not finite.
     #[error("receive jitter must be a non-negative number of seconds, got {0}")]
     InvalidJitter(f64),
-    /// The file cannot be opened or is not MCAP.
-    #[error("opening run {path}: {source}")]
+    /// The file cannot be opened or is not MCAP (the message names the file).
+    #[error("{source}")]
     Open {
         /// The file.
         path: PathBuf,

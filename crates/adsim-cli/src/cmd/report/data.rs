@@ -852,7 +852,7 @@ fn raw_pass(path: &Path, start_ns: i64) -> anyhow::Result<RawPass> {
         }
     };
     let summary = summarize_with(path, &InfoOptions::default(), &mut visit)
-        .with_context(|| format!("summarising run {}", path.display()))?;
+        .with_context(|| format!("opening run {}", path.display()))?;
     let mut health = Health {
         truncated: summary.truncated.clone(),
         file_bytes: summary.bytes,
