@@ -296,3 +296,61 @@ impl FilteredAttitude {
         ))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use adsim_core::calib::CalibrationParams;
+    use adsim_core::geomag::Geodetic;
+    use adsim_core::math::SMatrix;
+
+    const B_NED: [f64; 3] = [17_180.0, -6_740.0, -13_500.0];
+
+    fn reference() -> ReferenceVectors {
+        ReferenceVectors {
+            mag_in_ned_nt: B_NED,
+            gravity_mps2: 9.787,
+            position: Geodetic {
+                lat_deg: -23.2,
+                lon_deg: -45.86,
+                height_m: 609.0,
+            },
+            from_fix: true,
+        }
+    }
+
+    #[test]
+    fn sigmas_without_a_calibration_are_the_noise_and_the_reference() {
+        let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
+        let f = FilterConfig::default();
+        let s = FilterSigmas::from_solver(&solver, &reference(), &f);
+        let b = Vector3::from(B_NED).norm();
+        // White noise σ per axis: σ²/|B|² per perpendicular axis of the direction.
+        let expected = (7.0_f64.powi(2) + 150.0_f64.powi(2)).sqrt() / b;
+        assert!((s.mag_rad - expected).abs() < 1e-12 * expected, "{s:?}");
+        let accel = f.accel_sigma_rad.hypot(5e-5);
+        assert!((s.accel_rad - accel).abs() < 1e-15, "{s:?}");
+    }
+
+    #[test]
+    fn the_calibration_covariance_raises_the_sigmas() {
+        let base = EpochSolver::new(&PipelineConfig::default()).unwrap();
+        let f = FilterConfig::default();
+        let without = FilterSigmas::from_solver(&base, &reference(), &f);
+        // A 500 nT σ on each bias axis: a direction σ of about 500/|B| on average.
+        let mut cov = SMatrix::<f64, 9, 9>::zeros();
+        for i in 0..3 {
+            cov[(i, i)] = 500.0 * 500.0;
+        }
+        let prepared = PreparedCalibration {
+            params: CalibrationParams::IDENTITY,
+            covariance: cov,
+        };
+        let b = Vector3::from(B_NED).norm();
+        let var = mean_direction_variance(Some(&prepared), b, 7.0);
+        let expected = ((500.0_f64.powi(2) + 49.0) / (b * b)).sqrt();
+        assert!((var.sqrt() - expected).abs() < 1e-6 * expected, "{} vs {expected}", var.sqrt());
+        assert!(var.sqrt() > without.mag_rad);
+    }
+}
