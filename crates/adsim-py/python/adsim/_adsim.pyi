@@ -49,6 +49,7 @@ __all__ = [
     "read_run",
     "RunAttitude",
     "attitude",
+    "info",
     "calibrate_run",
     "calibration_data",
     "Track",
