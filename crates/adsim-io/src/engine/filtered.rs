@@ -350,7 +350,11 @@ mod tests {
         let b = Vector3::from(B_NED).norm();
         let var = mean_direction_variance(Some(&prepared), b, 7.0);
         let expected = ((500.0_f64.powi(2) + 49.0) / (b * b)).sqrt();
-        assert!((var.sqrt() - expected).abs() < 1e-6 * expected, "{} vs {expected}", var.sqrt());
+        assert!(
+            (var.sqrt() - expected).abs() < 1e-6 * expected,
+            "{} vs {expected}",
+            var.sqrt()
+        );
         assert!(var.sqrt() > without.mag_rad);
     }
 }
