@@ -1,14 +1,26 @@
 //! Processing: time alignment, the attitude pipeline, calibration files, the whole-run jobs
-//! (attitude of a run, calibrating a run) and device detection on ports.
+//! and device detection on ports.
+//!
+//! - [`info`]: the summary of a run file (`adsim info`, `adsim.info`, the report's health).
+//! - [`filtered`]: the gyro-aided attitude of aligned epochs ([`filtered::FilteredAttitude`]),
+//!   offline and live alike.
+//! - [`attitude`]: the attitude of a run and copying a run with its attitude added
+//!   (`adsim attitude`, `adsim demo`, `adsim.attitude`).
 //!
 //! **Room rule** (`scripts/check-rooms.py`): the engine may use [`crate::protocol`],
 //! [`crate::run`] and [`crate::serial`], never the simulator (`crate::sim`): calibrating a real
 //! run must not compile or depend on the simulation.
 
 pub mod align;
+#[cfg(feature = "mcap")]
+pub mod attitude;
 pub mod calfile;
 #[cfg(all(feature = "serial", feature = "mcap"))]
 pub mod detect;
+#[cfg(feature = "mcap")]
+pub mod filtered;
+#[cfg(feature = "mcap")]
+pub mod info;
 #[cfg(feature = "mcap")]
 pub mod offline;
 pub mod pipeline;
