@@ -427,6 +427,13 @@ pub struct LevelAccelOptions {
     /// invariant assumes the two are aligned; a misalignment δ biases the horizontal bias by
     /// about g·δ. Default 0.3° (mounting; the sensors' own non-orthogonality is ≤ 0.2°).
     pub alignment_sigma_rad: f64,
+    /// σ of the calibrated magnetometer's z axis tilt toward its x and toward its y axis (rad):
+    /// its non-orthogonality angles λ and φ, held at their prior on a road. The invariant
+    /// cannot tell them from the horizontal bias: a tilt adds `−g·(λ, φ)` to the estimate of
+    /// `(b_x, b_y)` (the calibrated field's vertical part then has `λ·h_x + φ·h_y` in it, and
+    /// `h·f ≈ h_z·(−g)`), so roll and pitch are no better than φ and λ. Default: the HMR2300
+    /// prior (0.01 rad).
+    pub mag_tilt_sigma_rad: [f64; 2],
     /// Prior σ of a held horizontal bias component (m/s²).
     pub prior_sigma_mps2: f64,
     /// Scale σ of the held z scale factor (its error enters the vertical bias as g·σ).
@@ -444,6 +451,7 @@ impl Default for LevelAccelOptions {
                 max_accel_std_mps2: 0.05,
             },
             alignment_sigma_rad: 0.3_f64.to_radians(),
+            mag_tilt_sigma_rad: [adsim_core::calib::prior::HMR2300.misalignment_std_rad; 2],
             prior_sigma_mps2: 0.05 * 9.806_65,
             scale_sigma: 0.02,
             noise_mps2: 0.0098,
@@ -562,8 +570,9 @@ pub fn level_accel_bias(
         let s2 = rss / (n_d as f64 - 3.0).max(1.0) * options.detector.window as f64;
         let cxy = inv * s2;
         let align_var = (options.alignment_sigma_rad * g_mean).powi(2);
-        let var_x = cxy[(0, 0)] + align_var;
-        let var_y = cxy[(1, 1)] + align_var;
+        let [tilt_x, tilt_y] = options.mag_tilt_sigma_rad.map(|s| (s * g_mean).powi(2));
+        let var_x = cxy[(0, 0)] + align_var + tilt_x;
+        let var_y = cxy[(1, 1)] + align_var + tilt_y;
         if var_x.max(var_y) < prior / 4.0 {
             horizontal_estimated = true;
             // The fit's x/y are in the sensor frame's x–y plane (level: `along` ≈ −z).

@@ -466,7 +466,14 @@ pub fn calibrate_run(
         // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
         // comes from the dot-product invariant with the calibrated magnetometer.
         let mag_params = mag.as_ref().ok().map(|m| m.calibration.params);
+        // The magnetometer's z-axis tilt (λ toward x, φ toward y): its σ from the calibration
+        // (the prior when held, as on a road).
+        let mag_tilt_sigma_rad = mag.as_ref().ok().map_or(
+            [opts.mag_prior.misalignment_std_rad; 2],
+            |m| [m.calibration.std[8], m.calibration.std[7]],
+        );
         let lopts = LevelAccelOptions {
+            mag_tilt_sigma_rad,
             prior_sigma_mps2: opts.accel_bias_prior_mps2,
             noise_mps2: opts.accel_noise_mps2,
             scale_sigma: accel_prior.scale_std,
@@ -778,9 +785,11 @@ fn level_result(
     )];
     if h {
         notes.push(format!(
-            "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle (assumes the two frames aligned to ±{:.1}°, carried in σ)",
+            "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle; on a level road it cannot be told from the magnetometer's z-axis tilt (its non-orthogonality phi ±{:.2}°, lambda ±{:.2}°) nor from the two sensors' mounting (±{:.1}°): both carried in σ, which bounds roll and pitch",
             lb.dot_samples,
             100.0 * lb.heading_coverage,
+            o.mag_tilt_sigma_rad[1].to_degrees(),
+            o.mag_tilt_sigma_rad[0].to_degrees(),
             o.alignment_sigma_rad.to_degrees()
         ));
     } else {

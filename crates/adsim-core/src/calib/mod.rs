@@ -218,7 +218,7 @@ pub struct Options {
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
     /// and the prior, and each block's estimate predicts the next block's magnitudes within
-    /// its noise; the reported σ covers the blocks' scatter.
+    /// its noise ([`Stability::scatter_std`] reports their scatter).
     pub stability_blocks: usize,
 }
 
@@ -289,8 +289,11 @@ pub struct Stability {
     /// Largest ratio of the rms radial residual of a block predicted by its neighbour's
     /// estimate to the rms of the whole run's fit on that block.
     pub max_prediction_ratio: f64,
-    /// σ of each parameter that covers the blocks' scatter: the run's σ times the Birge ratio
-    /// of the blocks (their scatter in their own σ), when above 1 (0 when not estimated).
+    /// The run's σ of each parameter times the Birge ratio of the blocks (their scatter in
+    /// their own σ) when above 1 (0 when not estimated). A diagnostic: it is not applied to
+    /// [`Calibration::std`], whose time-correlated part comes from the score batches (the
+    /// blocks' scatter also carries the held parameters' errors, through their different
+    /// geometry, and those are in σ already as consider terms).
     pub scatter_std: [f64; 9],
     /// True when the chosen model passed (always true for the bias model, the last resort).
     pub passed: bool,
@@ -878,6 +881,62 @@ impl Context<'_, '_> {
         p
     }
 
+    /// The weighting of the last refinement pass at variance factor `vf` (see [`Self::refine`]).
+    fn final_weighting(&self, vf: f64) -> Weighting {
+        let scale = float::sqrt(vf);
+        Weighting {
+            loss: self.options.robust,
+            scale,
+            noise_bias_sigma: self.noise_bias_factor()
+                * if self.input.sigma.is_known() {
+                    1.0
+                } else {
+                    scale
+                },
+            newton: false,
+            noise_information: false,
+        }
+    }
+
+    /// σ factors for residuals correlated in time ([`sigma::correlated_inflation`]), from
+    /// [`SCORE_BATCHES`] consecutive batches of the samples; none when there are too few.
+    fn correlated_inflation(
+        &self,
+        kind: ResidualKind,
+        params: &CalibrationParams,
+        mask: &[bool; NP],
+        information: &Mat10,
+        data_information: &Mat10,
+        vf: f64,
+    ) -> [f64; NP] {
+        if self.input.samples.len() < SCORE_BATCHES * SCORE_BATCH_MIN_SAMPLES {
+            return sigma::NO_INFLATION;
+        }
+        let Some(a_inv) = sigma::inverse_block(information, mask) else {
+            return sigma::NO_INFLATION;
+        };
+        let mut data = Mat10::zeros();
+        for i in 0..NP {
+            for j in 0..NP {
+                if mask[i] && mask[j] {
+                    data[(i, j)] = data_information[(i, j)];
+                }
+            }
+        }
+        match self.problem(kind).score_scatter(
+            params,
+            mask,
+            &self.final_weighting(vf),
+            &a_inv,
+            SCORE_BATCHES,
+        ) {
+            Some((scatter, expected)) => {
+                sigma::correlated_inflation(&a_inv, &data, &scatter, &expected, mask)
+            }
+            None => sigma::NO_INFLATION,
+        }
+    }
+
     fn supported(&self, information: &Mat10, estimated: &[bool; 9]) -> bool {
         self.supported_with(information, estimated, 1.0)
     }
@@ -983,10 +1042,20 @@ impl Context<'_, '_> {
                     self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
                 let mut mask = [false; NP];
                 mask[..9].copy_from_slice(&estimated);
+                let information = self.with_prior(&sums.normal, &estimated);
+                let inflate = self.correlated_inflation(
+                    ResidualKind::Full3,
+                    &params,
+                    &mask,
+                    &information,
+                    &sums.normal,
+                    vf,
+                );
                 let joint = sigma::consider_covariance(
-                    &self.with_prior(&sums.normal, &estimated),
+                    &information,
                     &mask,
                     &self.held_covariance(&estimated),
+                    &inflate,
                 )
                 .ok_or(CalibError::Degenerate {
                     what: "covariance: information matrix singular",
@@ -1039,11 +1108,18 @@ impl Context<'_, '_> {
         mask1[..9].copy_from_slice(&planar_est);
         let mut held1 = self.held_covariance(&planar_est);
         held1[(2, 2)] = 0.0; // bias z does not enter the horizontal residual
-        let joint1 = sigma::consider_covariance(
-            &self.with_prior(&sums1.normal, &planar_est),
+        let information1 = self.with_prior(&sums1.normal, &planar_est);
+        let inflate1 = self.correlated_inflation(
+            ResidualKind::Planar {
+                cos_inclination: cos_i,
+            },
+            &p1,
             &mask1,
-            &held1,
-        )
+            &information1,
+            &sums1.normal,
+            vf1,
+        );
+        let joint1 = sigma::consider_covariance(&information1, &mask1, &held1, &inflate1)
         .ok_or(CalibError::Degenerate {
             what: "planar covariance: information matrix singular",
         })?;
@@ -1060,12 +1136,20 @@ impl Context<'_, '_> {
             held2[(2, j)] = 0.0;
             held2[(j, 2)] = 0.0;
         }
-        let joint =
-            sigma::consider_covariance(&self.with_prior(&sums2.normal, &z_est), &mask2, &held2)
-                .ok_or(CalibError::Degenerate {
-                    what: "planar covariance: vertical bias undetermined",
-                })?;
-        let _ = vf2;
+        let information2 = self.with_prior(&sums2.normal, &z_est);
+        let inflate2 = self.correlated_inflation(
+            ResidualKind::Full3,
+            &p2,
+            &mask2,
+            &information2,
+            &sums2.normal,
+            vf2,
+        );
+        let joint = sigma::consider_covariance(&information2, &mask2, &held2, &inflate2).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: vertical bias undetermined",
+            },
+        )?;
         Ok(Fitted {
             params: p2,
             estimated: Model::Planar.estimated(),
@@ -1512,23 +1596,13 @@ pub fn calibrate(
         spread,
         &[false; 9],
     );
-    // σ covers the blocks' scatter where it exceeds the formal σ (systematic errors that do not
-    // average out); correlations are kept.
-    let mut inflate = [1.0; 9];
-    for i in 0..9 {
-        let s = float::sqrt(fitted.joint[(i, i)].max(0.0));
-        if fitted.estimated[i] && stability.scatter_std[i] > s && s > 0.0 {
-            inflate[i] = stability.scatter_std[i] / s;
-        }
-    }
-    let mut covariance = SMatrix::<f64, 9, 9>::zeros();
-    let mut std = [0.0; 9];
-    for i in 0..9 {
-        for j in 0..9 {
-            covariance[(i, j)] = fitted.joint[(i, j)] * inflate[i] * inflate[j];
-        }
-        std[i] = float::sqrt(covariance[(i, i)].max(0.0));
-    }
+    // σ: the fit's covariance, its data part already scaled for residuals correlated in time
+    // (the score batches of `Context::fit`). The blocks' scatter is not applied on top: blocks
+    // differ in geometry, so their scatter also carries the held parameters' errors, which the
+    // covariance holds already as consider terms (scaling the whole covariance by it would
+    // also break the correlations through which those errors cancel at the run's own poses).
+    let covariance = SMatrix::<f64, 9, 9>::from_fn(|i, j| fitted.joint[(i, j)]);
+    let std: [f64; 9] = core::array::from_fn(|i| float::sqrt(covariance[(i, i)].max(0.0)));
     let held_because = if model == Model::Full {
         HeldReason::None
     } else if options.model == ModelChoice::Auto {
@@ -1712,6 +1786,16 @@ fn block_check(
         && st.max_prediction_ratio <= BLOCK_MAX_PREDICTION;
     st
 }
+
+/// Consecutive batches of the samples whose scores' scatter measures the residuals'
+/// correlation in time ([`sigma::correlated_inflation`]): 16 gives the ratio to about ±35 %,
+/// and batches of a sixteenth of the run (7.5 s of a 2-minute run, 225 s of an hour) are long
+/// next to the correlation of sensor noise, table motion within a pose and the field's ripple
+/// along a road.
+const SCORE_BATCHES: usize = 16;
+
+/// Fewest samples per batch for the correlation estimate (fewer: no inflation).
+const SCORE_BATCH_MIN_SAMPLES: usize = 20;
 
 /// Screening and all refinement rounds but the last use at most about this many samples
 /// (evenly strided); the last round and the covariance use all of them.

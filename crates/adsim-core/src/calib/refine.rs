@@ -328,6 +328,100 @@ impl Problem<'_> {
         }
     }
 
+    /// The scores' scatter over consecutive batches of samples (in their order: time, for a
+    /// run), for the covariance of residuals correlated in time (docs/calibration.md §1.5).
+    ///
+    /// With `ω_k`, `J_k` as in [`Problem::pass`] (the `estimated` columns only), each batch `b`
+    /// gives its score `G_b = Σ ω r J` and its information `F_b = Σ ω J Jᵀ`. Returns
+    /// `(S, E₀)`: `S = Σ (G_b − Ḡ)(G_b − Ḡ)ᵀ`, the batch-means estimate of the scores' long-run
+    /// covariance, and `E₀`, what `S` is in expectation when the residuals are independent:
+    /// `Σ F_b − 2 F_b A⁻¹ F_b + F_b A⁻¹ F A⁻¹ F_b` with `A⁻¹ = a_inv` the covariance of the
+    /// solution and `F = Σ F_b` (the fit absorbs part of each batch's score, more where a batch
+    /// alone determines a parameter, as one pose of a table does). `None` with fewer than
+    /// `batches / 2` batches.
+    pub fn score_scatter(
+        &self,
+        params: &CalibrationParams,
+        estimated: &[bool; NP],
+        weighting: &Weighting,
+        a_inv: &Mat10,
+        batches: usize,
+    ) -> Option<(Mat10, Mat10)> {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let n = self.samples.len();
+        let batch_len = n.div_ceil(batches.max(1)).max(1);
+        let inv_s = 1.0 / weighting.scale;
+        let mut s_sum = Mat10::zeros();
+        let mut g_sum = Vec10::zeros();
+        let mut f_total = Mat10::zeros();
+        let mut f_b = SymSum10::new();
+        let mut g_b = [0.0f64; NP];
+        let mut used_b = 0usize;
+        let mut e0 = Mat10::zeros();
+        let mut m = 0usize;
+        // Two sweeps: the expectation needs F before the batches' cross terms; F is the sum of
+        // the batches' F_b, so the first sweep accumulates it alone.
+        for sweep in 0..2 {
+            let mut batch_end = batch_len;
+            let stride = self.stride.max(1);
+            for k in (0..n).step_by(stride) {
+                let next = k + stride;
+                if let Some(smp) =
+                    self.evaluate(k, self.samples[k], &p, &shape, weighting.noise_bias_sigma, true)
+                {
+                    let z = smp.r / smp.sigma_eff * inv_s;
+                    let inv = inv_s / smp.sigma_eff;
+                    let omega = weighting.loss.weight(z) * inv * inv;
+                    let mut j = smp.jac;
+                    for i in 0..NP {
+                        if !estimated[i] {
+                            j[i] = 0.0;
+                        }
+                    }
+                    f_b.add(omega, &j);
+                    for i in 0..NP {
+                        g_b[i] += omega * smp.r * j[i];
+                    }
+                    used_b += 1;
+                }
+                if next >= batch_end || next >= n {
+                    while batch_end <= next {
+                        batch_end = batch_end.saturating_add(batch_len);
+                    }
+                    if used_b == 0 {
+                        continue;
+                    }
+                    let mut fb = Mat10::zeros();
+                    for i in 0..NP {
+                        for c in 0..NP {
+                            fb[(i, c)] = f_b.get(i, c);
+                        }
+                    }
+                    if sweep == 0 {
+                        f_total += fb;
+                    } else {
+                        let g = Vec10::from(g_b);
+                        s_sum += g * g.transpose();
+                        g_sum += g;
+                        let x = fb * a_inv;
+                        e0 += fb - 2.0 * x * fb + x * f_total * x.transpose();
+                        m += 1;
+                    }
+                    f_b = SymSum10::new();
+                    g_b = [0.0; NP];
+                    used_b = 0;
+                }
+            }
+        }
+        if 2 * m < batches || m < 2 {
+            return None;
+        }
+        s_sum -= g_sum * g_sum.transpose() / m as f64;
+        let sym = |a: Mat10| (a + a.transpose()) * 0.5;
+        Some((sym(s_sum), sym(e0)))
+    }
+
     /// The MAD scale of the standardised residuals `r/σ_eff` at `params`, using `scratch`
     /// (length ≥ number of samples).
     pub fn robust_scale(

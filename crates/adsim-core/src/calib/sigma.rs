@@ -58,11 +58,14 @@ const MIN_PIVOT: f64 = 1e-13;
 
 /// The joint covariance of all ten (nine parameters and the reference error): estimated ones
 /// from `information` (already including the variance factor), held ones with `held`
-/// (zero on the estimated rows and columns), consider terms between them.
+/// (zero on the estimated rows and columns), consider terms between them. `inflate` scales the
+/// estimated block's rows and columns (the errors that do not average out,
+/// [`correlated_inflation`]); the consider terms are the held parameters' own and are not scaled.
 pub(crate) fn consider_covariance(
     information: &Mat10,
     estimated: &[bool; NP],
     held: &Mat10,
+    inflate: &[f64; NP],
 ) -> Option<Mat10> {
     let inv = inverse_block(information, estimated)?;
     // T = I_H − B on the held columns.
@@ -85,6 +88,49 @@ pub(crate) fn consider_covariance(
             t[(i, j)] = -b;
         }
     }
-    let cov = inv + t * held * t.transpose();
+    let mut scaled = inv;
+    for i in 0..NP {
+        for j in 0..NP {
+            scaled[(i, j)] *= inflate[i] * inflate[j];
+        }
+    }
+    let cov = scaled + t * held * t.transpose();
     Some(0.5 * (cov + cov.transpose()))
+}
+
+/// No inflation.
+pub(crate) const NO_INFLATION: [f64; NP] = [1.0; NP];
+
+/// Per-parameter σ factors (≥ 1) for residuals correlated in time, from the batch scatter of
+/// the scores ([`super::refine::Problem::score_scatter`]): with `A⁻¹` the covariance of the
+/// solution (information `A = F + P`, data and MAP prior), the data's share `(A⁻¹FA⁻¹)ᵢᵢ` of
+/// each variance is multiplied by `κᵢ = (A⁻¹SA⁻¹)ᵢᵢ / (A⁻¹E₀A⁻¹)ᵢᵢ`, the ratio of the scores'
+/// observed scatter to the scatter independent residuals would give (floored at 1: the noise
+/// model is never made more optimistic); the prior's share stays. The factor is
+/// `√(new variance / (A⁻¹)ᵢᵢ)`.
+pub(crate) fn correlated_inflation(
+    a_inv: &Mat10,
+    data_information: &Mat10,
+    scatter: &Mat10,
+    expected: &Mat10,
+    estimated: &[bool; NP],
+) -> [f64; NP] {
+    let mut out = NO_INFLATION;
+    let vs = a_inv * scatter * a_inv;
+    let ve = a_inv * expected * a_inv;
+    let vd = a_inv * data_information * a_inv;
+    for i in 0..NP {
+        let base = a_inv[(i, i)];
+        if !estimated[i] || !(base > 0.0) || !(ve[(i, i)] > 0.0) {
+            continue;
+        }
+        let kappa = vs[(i, i)] / ve[(i, i)];
+        if !kappa.is_finite() || kappa <= 1.0 {
+            continue;
+        }
+        let data_share = vd[(i, i)].clamp(0.0, base);
+        let var = base + (kappa - 1.0) * data_share;
+        out[i] = float::sqrt(var / base);
+    }
+    out
 }
