@@ -60,9 +60,9 @@ fn table_coverage_gives_a_full_calibration_file() {
     let text = Adsim::new(common.iter().copied().chain(["-o", cal.to_str().unwrap()])).ok();
     assert!(text.contains("model full"), "{text}");
     for row in [
-        "bias x (mG)",
+        "value (mG)",
         "scale z",
-        "λ (deg)",
+        "lambda (deg)",
         "Cramér–Rao",
         "all nine parameters observable",
         "before",
@@ -264,4 +264,107 @@ fn reference_from_igrf_at_the_inpe_site() {
         (scale_x / (1.03 * 230.4 / h) - 1.0).abs() < 1e-3,
         "{scale_x}"
     );
+}
+
+/// One BROAD trial (tests/data/broad, real IMU data of a myon aktos-t in a lab at TU Berlin) as
+/// the decoded streams of a run: each row's magnetometer (nT) and accelerometer/gyro samples in
+/// the IMU's own frame, at the row's time.
+fn broad_run(name: &str) -> adsim_io::offline::RunSamples {
+    use adsim_io::offline::{RunSamples, Sample};
+    let path = format!("{}/tests/data/broad/{name}.f64", env!("CARGO_MANIFEST_DIR"));
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    assert_eq!(&bytes[..8], b"BROADF64", "{path}: magic");
+    let rows = u64::from_le_bytes(bytes[16..24].try_into().unwrap()) as usize;
+    assert_eq!(bytes.len(), 40 + rows * 15 * 8, "{path}: length");
+    let values: Vec<f64> = bytes[40..]
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    // 2020-01-01T00:00:00Z (BROAD was recorded before its 2021 publication).
+    let t0: i64 = 1_577_836_800_000_000_000;
+    let mut samples = Vec::new();
+    for r in values.chunks_exact(15) {
+        let t = t0 + (r[0] * 1e9) as i64;
+        samples.push(Sample::Mag(t, [r[4], r[5], r[6]]));
+        samples.push(Sample::Imu(
+            t + 1_000_000,
+            [r[1], r[2], r[3]],
+            [r[7], r[8], r[9]],
+        ));
+    }
+    RunSamples {
+        counts: [rows, rows, 0],
+        samples,
+        ..RunSamples::default()
+    }
+}
+
+/// Real data: the self-check does not reject the three BROAD trials' magnetometers. Indoors the
+/// field is not IGRF's (42–44 µT measured against 49.8 µT), so the local magnitude is given, as
+/// a lab user gives it (`--reference-magnitude`): here the median raw |m| of the trial.
+#[test]
+fn broad_trials_pass_the_self_check() {
+    use adsim_io::offline::{RunCalOptions, Sample, calibrate_run};
+    for name in [
+        "02_undisturbed_slow_rotation_B",
+        "07_undisturbed_fast_rotation_B",
+        "15_undisturbed_fast_translation_A",
+    ] {
+        let run = broad_run(name);
+        let mut norms: Vec<f64> = run
+            .samples
+            .iter()
+            .filter_map(|s| match s {
+                Sample::Mag(_, m) => Some(Vector3::from(*m).norm()),
+                _ => None,
+            })
+            .collect();
+        norms.sort_by(f64::total_cmp);
+        let opts = RunCalOptions {
+            align: adsim_io::align::AlignConfig {
+                site: Some(adsim_core::geomag::Geodetic {
+                    lat_deg: 52.512,
+                    lon_deg: 13.327,
+                    height_m: 80.0,
+                }),
+                ..adsim_io::align::AlignConfig::default()
+            },
+            // BROAD README: 0.8–1.05° per axis per sample at rest, ≈ 800 nT of 44 µT.
+            mag_noise_nt: 800.0,
+            reference_magnitude_nt: Some(norms[norms.len() / 2]),
+            ..RunCalOptions::default()
+        };
+        let r = calibrate_run(&run, &opts).unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mag = r
+            .mag
+            .as_ref()
+            .unwrap_or_else(|e| panic!("{name}: magnetometer not calibrated: {e}"));
+        let c = &mag.calibration;
+        let sc = &r.self_check;
+        eprintln!(
+            "{name}: mag model {}, |h| residual {:.0} -> {:.0} nT, dip std {:?} -> {:?} deg over {} epochs, blocks {:?}, problems {:?}",
+            c.model,
+            sc.mag_residual_rms_before.unwrap_or(f64::NAN),
+            sc.mag_residual_rms_after.unwrap_or(f64::NAN),
+            sc.dip_std_deg_before,
+            sc.dip_std_deg_after,
+            sc.dip_epochs,
+            sc.block_disagreement_sigmas,
+            sc.problems
+        );
+        let mag_problems: Vec<&String> = sc
+            .problems
+            .iter()
+            .filter(|p| !p.starts_with("accelerometer"))
+            .collect();
+        assert!(
+            mag_problems.is_empty(),
+            "{name}: the self-check rejects the magnetometer: {mag_problems:?}"
+        );
+        assert!(
+            sc.mag_residual_rms_after < sc.mag_residual_rms_before,
+            "{name}"
+        );
+        assert!(sc.dip_epochs >= 50, "{name}: {} dip epochs", sc.dip_epochs);
+    }
 }

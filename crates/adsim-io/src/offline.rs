@@ -423,9 +423,11 @@ pub struct LevelAccelOptions {
     /// Quasi-static detector for the dot-product samples (no rate limit: turning in place is
     /// allowed, accelerating is not).
     pub detector: StaticDetector,
-    /// σ of the rotation between the magnetometer and accelerometer frames (rad): the
-    /// invariant assumes the two are aligned; a misalignment δ biases the horizontal bias by
-    /// about g·δ. Default 0.3° (mounting; the sensors' own non-orthogonality is ≤ 0.2°).
+    /// σ of the rotation between the magnetometer and accelerometer frames beyond their
+    /// configured alignment (rad): the invariant assumes the two are aligned; a misalignment δ
+    /// biases the horizontal bias by about g·δ. Default 0: the configured alignment is taken as
+    /// exact, as the attitude pipeline takes it (the magnetometer's own axis tilt is
+    /// [`LevelAccelOptions::mag_tilt_sigma_rad`]).
     pub alignment_sigma_rad: f64,
     /// σ of the calibrated magnetometer's z axis tilt toward its x and toward its y axis (rad):
     /// its non-orthogonality angles λ and φ, held at their prior on a road. The invariant
@@ -450,7 +452,7 @@ impl Default for LevelAccelOptions {
                 max_rate_rps: f64::INFINITY,
                 max_accel_std_mps2: 0.05,
             },
-            alignment_sigma_rad: 0.3_f64.to_radians(),
+            alignment_sigma_rad: 0.0,
             mag_tilt_sigma_rad: [adsim_core::calib::prior::HMR2300.misalignment_std_rad; 2],
             prior_sigma_mps2: 0.05 * 9.806_65,
             scale_sigma: 0.02,
@@ -687,8 +689,10 @@ mod tests {
                 lb.bias[i]
             );
         }
-        // The horizontal σ is the alignment allowance (g · 0.3°), not the prior.
-        assert!(lb.covariance[(0, 0)].sqrt() < 0.06);
+        // The horizontal σ is the magnetometer's z-axis tilt allowance (g · 0.01 rad), not the
+        // accelerometer's prior (0.49 m/s²).
+        let sx = lb.covariance[(0, 0)].sqrt();
+        assert!(sx > 0.09 && sx < 0.11, "{sx}");
     }
 
     #[test]

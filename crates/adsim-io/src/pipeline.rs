@@ -461,8 +461,13 @@ impl EpochSolver {
                 } else {
                     let held_shape = a.estimated.scale.iter().chain(&a.estimated.misalignment).filter(|e| !**e).count();
                     if held_shape > 0 {
+                        let which = if held_shape == 6 {
+                            "its scale factors and non-orthogonality angles are".to_string()
+                        } else {
+                            format!("{held_shape} of its 6 scale factors and non-orthogonality angles are")
+                        };
                         out.push(format!(
-                            "roll/pitch limited by the accelerometer: {held_shape} of its 6 scale-factor and non-orthogonality parameters are not determined by this run's static poses (a flat road gives one pose; a ±30° table cannot turn the sensor over) and are held at their prior, carried into the σ"
+                            "roll/pitch limited by the accelerometer: {which} not determined by this run's static poses (a flat road gives one pose; a ±30° table cannot turn the sensor over) and are held at their prior, carried into the σ"
                         ));
                     }
                 }

@@ -35,6 +35,10 @@ pub struct RunCalOptions {
     pub accel_noise_mps2: f64,
     /// Local field minus IGRF, nT (the magnetometer's reference σ).
     pub reference_sigma_nt: f64,
+    /// The local field's magnitude, nT, where it is known to differ from |IGRF| (indoors, next
+    /// to steel: measured with a reference magnetometer): the magnetometer is calibrated
+    /// against it instead of |IGRF| along the path. `None` (default): |IGRF|.
+    pub reference_magnitude_nt: Option<f64>,
     /// Magnetometer model (default: what the data support).
     pub mag_model: ModelChoice,
     /// Accelerometer model (default: what the data support).
@@ -59,6 +63,7 @@ impl Default for RunCalOptions {
             mag_noise_nt: SensorNoise::default().mag_nt,
             accel_noise_mps2: SensorNoise::default().accel_mps2,
             reference_sigma_nt: PipelineReferenceSigma::default().mag_nt,
+            reference_magnitude_nt: None,
             mag_model: ModelChoice::Auto,
             accel_model: ModelChoice::Auto,
             accel_bias_prior_mps2: prior::IMU400_ACCEL.bias_std,
@@ -73,26 +78,11 @@ impl Default for RunCalOptions {
     }
 }
 
-/// The solver's options for a run: MAP with the sensor's prior, the support judged on the
-/// geometry as well as the sample count, and the block-split stability check.
+/// The solver's options for a run: [`SensorPrior::options`] (the same as for a CSV or
+/// Python).
 fn run_options(model: ModelChoice, p: &SensorPrior) -> Options {
-    Options {
-        model,
-        priors: p.priors(),
-        map_prior: true,
-        geometry_resolution: Some(GEOMETRY_RESOLUTION),
-        stability_blocks: STABILITY_BLOCKS,
-        ..Options::default()
-    }
+    p.options(model)
 }
-
-/// The relative error of the reference that does not average out over a run (field anomaly
-/// gradients, unmodelled motion and alignment: about 1e-3 of the field, over about a hundred
-/// independent stretches): the geometry must determine a parameter at this resolution.
-const GEOMETRY_RESOLUTION: f64 = 1e-4;
-
-/// Time blocks of the stability check.
-const STABILITY_BLOCKS: usize = 4;
 
 /// The self-check of a run's calibration against the run's own data (no truth needed).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -402,7 +392,10 @@ pub fn calibrate_run(
     opts: &RunCalOptions,
 ) -> Result<RunCalibration, RunCalError> {
     let align = opts.align.clone();
-    let mag_data = magnetometer_data(run, &align);
+    let mut mag_data = magnetometer_data(run, &align);
+    if let Some(h) = opts.reference_magnitude_nt {
+        mag_data.reference.iter_mut().for_each(|r| *r = h);
+    }
     let accel_data = accelerometer_data(run, &align, &opts.detector);
     if mag_data.samples.is_empty() && mag_data.skipped > 0 {
         return Err(RunCalError::NoReference {
@@ -468,10 +461,12 @@ pub fn calibrate_run(
         let mag_params = mag.as_ref().ok().map(|m| m.calibration.params);
         // The magnetometer's z-axis tilt (λ toward x, φ toward y): its σ from the calibration
         // (the prior when held, as on a road).
-        let mag_tilt_sigma_rad = mag.as_ref().ok().map_or(
-            [opts.mag_prior.misalignment_std_rad; 2],
-            |m| [m.calibration.std[8], m.calibration.std[7]],
-        );
+        let mag_tilt_sigma_rad = mag
+            .as_ref()
+            .ok()
+            .map_or([opts.mag_prior.misalignment_std_rad; 2], |m| {
+                [m.calibration.std[8], m.calibration.std[7]]
+            });
         let lopts = LevelAccelOptions {
             mag_tilt_sigma_rad,
             prior_sigma_mps2: opts.accel_bias_prior_mps2,
@@ -785,12 +780,11 @@ fn level_result(
     )];
     if h {
         notes.push(format!(
-            "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle; on a level road it cannot be told from the magnetometer's z-axis tilt (its non-orthogonality phi ±{:.2}°, lambda ±{:.2}°) nor from the two sensors' mounting (±{:.1}°): both carried in σ, which bounds roll and pitch",
+            "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle; on a level road it cannot be told from the magnetometer's z-axis tilt (its non-orthogonality phi ±{:.2}°, lambda ±{:.2}°, carried in σ): roll and pitch are no better than that",
             lb.dot_samples,
             100.0 * lb.heading_coverage,
             o.mag_tilt_sigma_rad[1].to_degrees(),
             o.mag_tilt_sigma_rad[0].to_degrees(),
-            o.alignment_sigma_rad.to_degrees()
         ));
     } else {
         notes.push(format!(

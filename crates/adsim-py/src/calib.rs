@@ -6,9 +6,9 @@
 
 use std::path::PathBuf;
 
+use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
-    self as core_calib, Magnitudes, Model, ModelChoice, Options, Priors, ReferenceSigma,
-    RobustLoss, Sigmas,
+    self as core_calib, Magnitudes, Model, ModelChoice, Options, ReferenceSigma, RobustLoss, Sigmas,
 };
 use adsim_core::math::Vector3;
 use adsim_io::calfile::{CalFile, CalFileError, Reference, SensorCalibration, Unit};
@@ -470,12 +470,20 @@ fn scalar_or_per_sample<'a>(arg: &'a FloatArg<'_>, n: usize) -> BindResult<Resul
 /// robust : bool
 ///     Huber-weighted refinement (outliers down-weighted).
 /// bias_prior_std, scale_prior_std, misalignment_prior_std : float, optional
-///     Prior standard deviations of the parameters (bias in the data unit, default 10 % of H;
-///     scale factors, default 0.02; angles in rad, default 0.02). Held parameters stay at
-///     their nominal values with this sigma, carried into the covariance.
+///     Prior standard deviations of the parameters (bias in the data unit; scale factors;
+///     angles in rad). Default: the sensor's datasheet class, as for ``adsim calibrate`` on a
+///     run (HMR2300: 5000 nT, 0.01, 0.01 rad; IMU400 accelerometer: 0.05 g, 0.01, 0.01 rad).
+///     Held parameters stay at their nominal values with this sigma, carried into the
+///     covariance.
 /// support_ratio : float, optional
 ///     A parameter counts as determined by the data when its Cramer-Rao sigma is at most
 ///     this fraction of its prior sigma (default 0.5); ``model="auto"`` uses it.
+/// map_prior : bool
+///     MAP estimate with the prior (default, as for runs): a result more than 5 prior sigma
+///     from nominal is refused. False: bare maximum likelihood.
+/// stability_blocks : int
+///     Consecutive time blocks (samples in time order) that must agree before ``"auto"``
+///     picks a model larger than bias (default 4, as for runs; 0 turns the check off).
 ///
 /// Returns
 /// -------
@@ -491,7 +499,7 @@ fn scalar_or_per_sample<'a>(arg: &'a FloatArg<'_>, n: usize) -> BindResult<Resul
 /// TypeError
 ///     Non-real dtypes.
 #[pyfunction]
-#[pyo3(signature = (samples, reference, sigma = None, model = "auto", sensor = "mag", *, reference_sigma = None, inclination_deg = None, robust = true, bias_prior_std = None, scale_prior_std = None, misalignment_prior_std = None, support_ratio = None))]
+#[pyo3(signature = (samples, reference, sigma = None, model = "auto", sensor = "mag", *, reference_sigma = None, inclination_deg = None, robust = true, bias_prior_std = None, scale_prior_std = None, misalignment_prior_std = None, support_ratio = None, map_prior = true, stability_blocks = 4))]
 #[allow(clippy::too_many_arguments)]
 fn calibrate(
     py: Python<'_>,
@@ -507,6 +515,8 @@ fn calibrate(
     scale_prior_std: Option<f64>,
     misalignment_prior_std: Option<f64>,
     support_ratio: Option<f64>,
+    map_prior: bool,
+    stability_blocks: usize,
 ) -> PyResult<PyCalibration> {
     for (name, value) in [
         ("bias_prior_std", bias_prior_std),
@@ -556,17 +566,22 @@ fn calibrate(
         (None, Sensor::Accel) => Some(-std::f64::consts::FRAC_PI_2),
         (None, Sensor::Mag) => None,
     };
-    let defaults = Options::default();
-    let priors = Priors {
-        bias_std: bias_prior_std.or(defaults.priors.bias_std),
-        scale_std: scale_prior_std.unwrap_or(defaults.priors.scale_std),
-        misalignment_std_rad: misalignment_prior_std
-            .unwrap_or(defaults.priors.misalignment_std_rad),
-        ..defaults.priors
+    // The same solver options as `adsim calibrate` on a run: the sensor's datasheet prior
+    // (MAP), the geometry test and the time blocks, with the keywords' overrides.
+    let class = match sensor {
+        Sensor::Mag => prior::HMR2300,
+        Sensor::Accel => prior::IMU400_ACCEL,
     };
+    let class = SensorPrior {
+        bias_std: bias_prior_std.unwrap_or(class.bias_std),
+        scale_std: scale_prior_std.unwrap_or(class.scale_std),
+        misalignment_std_rad: misalignment_prior_std.unwrap_or(class.misalignment_std_rad),
+        ..class
+    };
+    let defaults = class.options(model);
     let options = Options {
-        model,
-        priors,
+        map_prior,
+        stability_blocks,
         support_ratio: support_ratio.unwrap_or(defaults.support_ratio),
         reference_sigma: match reference_sigma {
             Some(s) if s > 0.0 => ReferenceSigma::Absolute(s),
@@ -578,7 +593,7 @@ fn calibrate(
             RobustLoss::None
         },
         inclination_rad,
-        ..Options::default()
+        ..defaults
     };
     let inner = py.detached(|| {
         let input = core_calib::Input {

@@ -159,19 +159,46 @@ pub fn print_report(r: &AttitudeReport, out: &mut dyn Write) -> std::io::Result<
         [d[0], d[1], d[2], s[0], s[1], s[2]]
     };
     let (mu, nu) = mean(&|o| o.uncalibrated.as_ref().ok().map(row));
+    // With a truth, the NEES beside each σ says which σ is honest (3 when it is).
+    let nees = |calibrated: bool| {
+        r.evaluation
+            .as_ref()
+            .and_then(|ev| {
+                if calibrated {
+                    ev.calibrated.as_ref()
+                } else {
+                    Some(&ev.uncalibrated)
+                }
+            })
+            .map_or(String::new(), |s| format!("  NEES {:7.2}", s.nees_mean))
+    };
     writeln!(out)?;
-    writeln!(out, "mean sigma (deg)       roll    pitch  heading")?;
     writeln!(
         out,
-        "  uncalibrated      {:7.3}  {:7.3}  {:7.3}   ({nu} epochs)",
-        mu[3], mu[4], mu[5]
+        "mean sigma (deg)       roll    pitch  heading{}",
+        if r.evaluation.is_some() {
+            "   (NEES: 3 if the sigma is honest)"
+        } else {
+            ""
+        }
+    )?;
+    writeln!(
+        out,
+        "  uncalibrated      {:7.3}  {:7.3}  {:7.3}{}   ({nu} epochs)",
+        mu[3],
+        mu[4],
+        mu[5],
+        nees(false)
     )?;
     if r.outputs.iter().any(|o| o.calibrated.is_some()) {
         let (mc, nc) = mean(&|o| o.calibrated.as_ref().and_then(|c| c.as_ref().ok()).map(row));
         writeln!(
             out,
-            "  calibrated        {:7.3}  {:7.3}  {:7.3}   ({nc} epochs)",
-            mc[3], mc[4], mc[5]
+            "  calibrated        {:7.3}  {:7.3}  {:7.3}{}   ({nc} epochs)",
+            mc[3],
+            mc[4],
+            mc[5],
+            nees(true)
         )?;
     }
     if let Some(ev) = &r.evaluation {

@@ -13,6 +13,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
+use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
     Calibration, Input, Magnitudes, Model, ModelChoice, Options, Param, ReferenceSigma, RobustLoss,
     Sigmas, calibrate,
@@ -103,7 +104,8 @@ pub struct Args {
     /// Default nT or m/s2.
     #[arg(long)]
     pub unit: Option<String>,
-    /// Reference magnitude H, in --unit (unless the CSV has a `reference` column).
+    /// Reference magnitude H, in --unit (unless the CSV has a `reference` column). Run files:
+    /// the local field in nT where it differs from |IGRF| (indoors).
     #[arg(long)]
     pub reference_magnitude: Option<f64>,
     /// Latitude, degrees (reference from IGRF / WGS-84 gravity).
@@ -148,22 +150,22 @@ pub struct Args {
     /// `--model` is the magnetometer's.
     #[arg(long, value_enum, default_value_t = ModelArg::Auto)]
     pub accel_model: ModelArg,
-    /// Run files: prior σ of the magnetometer bias, nT (default HMR2300: 5000).
+    /// Prior σ of the magnetometer bias, nT (default HMR2300: 5000).
     #[arg(long)]
     pub mag_bias_prior: Option<f64>,
-    /// Run files: prior σ of the magnetometer scale factors (default HMR2300: 0.01).
+    /// Prior σ of the magnetometer scale factors (default HMR2300: 0.01).
     #[arg(long)]
     pub mag_scale_prior: Option<f64>,
-    /// Run files: prior σ of the magnetometer non-orthogonality, rad (default 0.01).
+    /// Prior σ of the magnetometer non-orthogonality, rad (default 0.01).
     #[arg(long)]
     pub mag_misalignment_prior: Option<f64>,
-    /// Run files: prior σ of the accelerometer bias, m/s² (default IMU400: 0.05 g).
+    /// Prior σ of the accelerometer bias, m/s² (default IMU400: 0.05 g).
     #[arg(long)]
     pub accel_bias_prior: Option<f64>,
-    /// Run files: prior σ of the accelerometer scale factors (default IMU400: 0.01).
+    /// Prior σ of the accelerometer scale factors (default IMU400: 0.01).
     #[arg(long)]
     pub accel_scale_prior: Option<f64>,
-    /// Run files: prior σ of the accelerometer non-orthogonality, rad (default 0.01).
+    /// Prior σ of the accelerometer non-orthogonality, rad (default 0.01).
     #[arg(long)]
     pub accel_misalignment_prior: Option<f64>,
 }
@@ -262,6 +264,9 @@ pub struct Settings {
     pub model: ModelChoice,
     /// Robust loss.
     pub robust: RobustLoss,
+    /// The sensor's prior, bias σ in the base unit (nT, m/s²): the datasheet class of the
+    /// sensor (HMR2300, IMU400) with the `--*-prior` overrides, as for run files.
+    pub prior: SensorPrior,
 }
 
 /// A solved calibration with what is needed to report it.
@@ -292,12 +297,17 @@ pub fn solve(samples: &Samples, settings: &Settings) -> anyhow::Result<Solved> {
         (None, Some(s)) => Sigmas::Constant(s),
         (None, None) => Sigmas::Unknown,
     };
+    // The same solver options as a run's (MAP with the sensor's prior, geometry and time-block
+    // checks); the prior's bias σ in the data's unit.
+    let data_prior = SensorPrior {
+        bias_std: settings.prior.bias_std / settings.unit.to_base(),
+        ..settings.prior
+    };
     let options = Options {
-        model: settings.model,
         reference_sigma: settings.reference_sigma,
         robust: settings.robust,
         inclination_rad: settings.inclination_rad,
-        ..Options::default()
+        ..data_prior.options(settings.model)
     };
     let mut scratch = vec![0.0; samples.samples.len()];
     let input = Input {
@@ -331,6 +341,76 @@ pub fn to_sensor_calibration(solved: &Solved) -> SensorCalibration {
     SensorCalibration::from_calibration(&solved.calibration, s.unit, reference)
 }
 
+/// Names of the nine parameters in the text tables.
+const NAMES: [&str; 9] = [
+    "bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda",
+];
+
+/// The parameter table of `adsim calibrate` (CSV and run files alike): one row per parameter,
+/// value and σ in `unit` (angles in degrees), optionally again in the paper's unit
+/// (`(name, data units per paper unit)`) and against a truth (`(value, err/σ)` per row, angles
+/// in rad), then the status. Fixed-width columns, two-space indent.
+pub fn parameter_table(
+    c: &Calibration,
+    unit: &str,
+    paper: Option<(&str, f64)>,
+    truth: Option<&[(f64, f64); 9]>,
+) -> String {
+    let mut o = String::new();
+    let _ = write!(
+        o,
+        "  {:<12} {:>14} {:>12}",
+        "parameter",
+        format!("value ({unit})"),
+        "sigma"
+    );
+    if let Some((paper_unit, _)) = paper {
+        let _ = write!(o, " {:>14} {:>12}", format!("({paper_unit})"), "sigma");
+    }
+    if truth.is_some() {
+        let _ = write!(o, " {:>14} {:>9}", "truth", "err/sigma");
+    }
+    let _ = writeln!(o, "  status");
+    let p = c.params.to_array();
+    for i in 0..9 {
+        let angle = i >= 6;
+        let deg = |v: f64| if angle { v.to_degrees() } else { v };
+        let label = if angle {
+            format!("{} (deg)", NAMES[i])
+        } else {
+            NAMES[i].to_string()
+        };
+        let _ = write!(
+            o,
+            "  {label:<12} {:>14.5} {:>12.5}",
+            deg(p[i]),
+            deg(c.std[i])
+        );
+        if let Some((_, per)) = paper {
+            let per = if i < 3 { per } else { 1.0 };
+            let _ = write!(
+                o,
+                " {:>14.5} {:>12.5}",
+                deg(p[i]) / per,
+                deg(c.std[i]) / per
+            );
+        }
+        if let Some(t) = truth {
+            let _ = write!(o, " {:>14.5} {:>9.2}", deg(t[i].0), t[i].1);
+        }
+        let _ = writeln!(
+            o,
+            "  {}",
+            if c.estimated[i] {
+                "estimated"
+            } else {
+                "held (prior sigma)"
+            }
+        );
+    }
+    o
+}
+
 /// The human-readable report: the paper's Tables 1/2 layout (value ± σ), then observability and
 /// residual statistics.
 pub fn report_text(solved: &Solved) -> String {
@@ -348,30 +428,7 @@ pub fn report_text(solved: &Solved) -> String {
         c.model, c.samples, c.reference_mean
     );
     let _ = writeln!(o);
-    let _ = writeln!(
-        o,
-        "| parameter      | value          | σ            | status    |"
-    );
-    let _ = writeln!(
-        o,
-        "| -------------- | -------------- | ------------ | --------- |"
-    );
-    let p = c.params.to_array();
-    for (i, param) in Param::ALL.iter().enumerate() {
-        let (label, v, sd) = if i < 3 {
-            (format!("{param} ({u})"), p[i], c.std[i])
-        } else if i < 6 {
-            (param.to_string(), p[i], c.std[i])
-        } else {
-            (
-                format!("{param} (deg)"),
-                p[i].to_degrees(),
-                c.std[i].to_degrees(),
-            )
-        };
-        let status = if c.estimated[i] { "estimated" } else { "held" };
-        let _ = writeln!(o, "| {label:<14} | {v:>14.6} | {sd:>12.6} | {status:<9} |");
-    }
+    o.push_str(&parameter_table(c, u, None, None));
     let _ = writeln!(o);
     if c.estimated.iter().any(|e| !e) {
         let why = match c.held_because {
@@ -562,7 +619,53 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
             RobustArg::Tukey => RobustLoss::TUKEY,
             RobustArg::None => RobustLoss::None,
         },
+        prior: sensor_prior(args)?,
     })
+}
+
+/// The sensor's datasheet-class prior with the `--mag-*-prior` / `--accel-*-prior` overrides
+/// (bias in nT or m/s²).
+fn sensor_prior(args: &Args) -> anyhow::Result<SensorPrior> {
+    let (mut p, [bias, scale, misalignment], names) = match args.sensor {
+        Sensor::Mag => (
+            prior::HMR2300,
+            [
+                args.mag_bias_prior,
+                args.mag_scale_prior,
+                args.mag_misalignment_prior,
+            ],
+            [
+                "--mag-bias-prior",
+                "--mag-scale-prior",
+                "--mag-misalignment-prior",
+            ],
+        ),
+        Sensor::Accel => (
+            prior::IMU400_ACCEL,
+            [
+                args.accel_bias_prior,
+                args.accel_scale_prior,
+                args.accel_misalignment_prior,
+            ],
+            [
+                "--accel-bias-prior",
+                "--accel-scale-prior",
+                "--accel-misalignment-prior",
+            ],
+        ),
+    };
+    for (k, v) in [bias, scale, misalignment].into_iter().enumerate() {
+        let Some(v) = v else { continue };
+        if !(v.is_finite() && v > 0.0) {
+            bail!("{} must be a σ > 0, got {v}", names[k]);
+        }
+        match k {
+            0 => p.bias_std = v,
+            1 => p.scale_std = v,
+            _ => p.misalignment_std_rad = v,
+        }
+    }
+    Ok(p)
 }
 
 /// Runs `adsim calibrate`.

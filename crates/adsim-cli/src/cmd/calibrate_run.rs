@@ -44,10 +44,6 @@ pub fn calibrate_run_with(path: &Path, opts: &RunCalOptions) -> anyhow::Result<R
     Ok(r)
 }
 
-const NAMES: [&str; 9] = [
-    "bias x", "bias y", "bias z", "scale x", "scale y", "scale z", "rho", "phi", "lambda",
-];
-
 fn table(
     out: &mut dyn Write,
     title: &str,
@@ -84,66 +80,17 @@ fn table(
             r.data.without_current_fix
         )?;
     }
-    let p = c.params.to_array();
+    let truth = truth.map(|t| core::array::from_fn(|i| (t[i].truth, t[i].err_sigma)));
     write!(
         out,
-        "  {:<9} {:>14} {:>12} {:>14} {:>12}",
-        "parameter",
-        format!("value ({unit})"),
-        "sigma",
-        format!("({paper_unit})"),
-        "sigma"
+        "{}",
+        super::calibrate::parameter_table(
+            c,
+            unit,
+            Some((paper_unit, per_paper_unit)),
+            truth.as_ref()
+        )
     )?;
-    if truth.is_some() {
-        write!(out, " {:>14} {:>8}", "truth", "err/sigma")?;
-    }
-    writeln!(out, "  status")?;
-    for i in 0..9 {
-        let (v, s, pv, ps) = if i < 3 {
-            (
-                p[i],
-                c.std[i],
-                p[i] / per_paper_unit,
-                c.std[i] / per_paper_unit,
-            )
-        } else if i < 6 {
-            (p[i], c.std[i], p[i], c.std[i])
-        } else {
-            (
-                p[i].to_degrees(),
-                c.std[i].to_degrees(),
-                p[i].to_degrees(),
-                c.std[i].to_degrees(),
-            )
-        };
-        let label = if i >= 6 {
-            format!("{} (deg)", NAMES[i])
-        } else {
-            NAMES[i].to_string()
-        };
-        write!(
-            out,
-            "  {:<9} {:>14.5} {:>12.5} {:>14.5} {:>12.5}",
-            label, v, s, pv, ps
-        )?;
-        if let Some(t) = truth {
-            let tv = if i >= 6 {
-                t[i].truth.to_degrees()
-            } else {
-                t[i].truth
-            };
-            write!(out, " {:>14.5} {:>8.2}", tv, t[i].err_sigma)?;
-        }
-        writeln!(
-            out,
-            "  {}",
-            if c.estimated[i] {
-                "estimated"
-            } else {
-                "held (prior sigma)"
-            }
-        )?;
-    }
     for n in &r.notes {
         writeln!(out, "  note: {n}")?;
     }
@@ -280,7 +227,9 @@ fn positive(name: &str, v: Option<f64>) -> anyhow::Result<Option<f64>> {
 
 /// `adsim calibrate RUN.mcap [-o cal.json]`: the branch the calibrate command takes for runs.
 /// Of the calibrate options it uses `--site` (or `--lat/--lon/--height`), `--sigma` (the
-/// magnetometer's noise, nT), `--reference-sigma` (field minus IGRF, nT), `--format` and `-o`.
+/// magnetometer's noise, nT), `--reference-sigma` (field minus IGRF, nT),
+/// `--reference-magnitude` (the local field in nT, indoors, instead of |IGRF|), the models and
+/// priors, `--force`, `--format` and `-o`.
 pub fn run_from_args(args: &super::calibrate::Args) -> anyhow::Result<()> {
     let site = match (args.site, args.lat, args.lon, args.height) {
         (Some(s), ..) => Some(s),
@@ -311,6 +260,12 @@ pub fn run_from_args(args: &super::calibrate::Args) -> anyhow::Result<()> {
             })?;
     }
     let mut opts = options(&process);
+    if let Some(h) = args.reference_magnitude {
+        if !(h.is_finite() && h > 0.0) {
+            bail!("--reference-magnitude must be a field magnitude > 0 nT, got {h}");
+        }
+        opts.reference_magnitude_nt = Some(h);
+    }
     opts.mag_model = model_choice(args.model);
     opts.accel_model = model_choice(args.accel_model);
     if let Some(v) = positive("--mag-bias-prior", args.mag_bias_prior)? {

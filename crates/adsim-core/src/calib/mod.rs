@@ -375,6 +375,12 @@ impl fmt::Display for Refusal {
             ),
             Refusal::Unstable {
                 disagreement_sigmas,
+                ..
+            } if disagreement_sigmas.is_infinite() => f.write_str(
+                "fewer than half of its time blocks determine it on their own (only part of the run supports it)",
+            ),
+            Refusal::Unstable {
+                disagreement_sigmas,
                 prediction_ratio,
             } => write!(
                 f,
@@ -550,6 +556,15 @@ impl fmt::Display for CalibError {
                 "the {model} model gives {} = {value:.6}, {prior_sigmas:.1} prior sigma from nominal: physically implausible for the sensor, refused (check the data, or widen the prior if the sensor really is that far off)",
                 param.name()
             ),
+            CalibError::Unstable { model, stability }
+                if 2 * stability.fitted < stability.blocks =>
+            {
+                write!(
+                    f,
+                    "the {model} model is not stable over the run: only {} of its {} time blocks determine it on their own",
+                    stability.fitted, stability.blocks
+                )
+            }
             CalibError::Unstable { model, stability } => write!(
                 f,
                 "the {model} model is not stable over the run: its {} time blocks disagree by {:.1} sigma (a block's estimate predicts its neighbour's magnitudes {:.2}x worse than the fit)",
@@ -1119,10 +1134,11 @@ impl Context<'_, '_> {
             &sums1.normal,
             vf1,
         );
-        let joint1 = sigma::consider_covariance(&information1, &mask1, &held1, &inflate1)
-        .ok_or(CalibError::Degenerate {
-            what: "planar covariance: information matrix singular",
-        })?;
+        let joint1 = sigma::consider_covariance(&information1, &mask1, &held1, &inflate1).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: information matrix singular",
+            },
+        )?;
         let supported =
             self.supported_fit(&sums1.honest_information(), &planar_est, sums1.used, vf1);
         // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
@@ -1516,7 +1532,12 @@ pub fn calibrate(
                 }
                 if !st.passed {
                     refuse(Refusal::Unstable {
-                        disagreement_sigmas: st.max_disagreement_sigmas,
+                        // Infinite: too few blocks determine the model (see its Display).
+                        disagreement_sigmas: if 2 * st.fitted < st.blocks {
+                            f64::INFINITY
+                        } else {
+                            st.max_disagreement_sigmas
+                        },
                         prediction_ratio: st.max_prediction_ratio,
                     });
                     hard_refusal = Some(CalibError::Unstable {

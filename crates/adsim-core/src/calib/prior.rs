@@ -16,8 +16,8 @@
 //! Every value is a 1σ of a zero-mean (bias) or unit-mean (scale) Gaussian; nominal values are
 //! the identity calibration. Users override them (CLI flags, Python keywords, `Priors`).
 
-use super::Priors;
 use super::model::CalibrationParams;
+use super::{ModelChoice, Options, Priors};
 
 /// Standard gravity g₀, m/s² (for priors quoted in g).
 const G0_MPS2: f64 = crate::geomag::STANDARD_GRAVITY_MPS2;
@@ -71,6 +71,32 @@ impl SensorPrior {
             bias_std: Some(self.bias_std),
             scale_std: self.scale_std,
             misalignment_std_rad: self.misalignment_std_rad,
+        }
+    }
+}
+
+/// The relative error of the reference that does not average out over a run (field anomaly
+/// gradients, unmodelled motion and alignment: about 1e-3 of the field, over about a hundred
+/// independent stretches): the geometry must determine a parameter at this resolution
+/// ([`Options::geometry_resolution`]).
+pub const GEOMETRY_RESOLUTION: f64 = 1e-4;
+
+/// Time blocks of the stability check ([`Options::stability_blocks`]).
+pub const STABILITY_BLOCKS: usize = 4;
+
+impl SensorPrior {
+    /// The solver's options for data of this sensor, the same for a run, a CSV and Python: MAP
+    /// with this prior, the support judged on the geometry as well as on the sample count, and
+    /// the block-split stability check (the samples must be in time order). The caller sets
+    /// the reference, its σ, the inclination and the robust loss.
+    pub fn options(&self, model: ModelChoice) -> Options {
+        Options {
+            model,
+            priors: self.priors(),
+            map_prior: true,
+            geometry_resolution: Some(GEOMETRY_RESOLUTION),
+            stability_blocks: STABILITY_BLOCKS,
+            ..Options::default()
         }
     }
 }

@@ -367,9 +367,14 @@ impl Problem<'_> {
             let stride = self.stride.max(1);
             for k in (0..n).step_by(stride) {
                 let next = k + stride;
-                if let Some(smp) =
-                    self.evaluate(k, self.samples[k], &p, &shape, weighting.noise_bias_sigma, true)
-                {
+                if let Some(smp) = self.evaluate(
+                    k,
+                    self.samples[k],
+                    &p,
+                    &shape,
+                    weighting.noise_bias_sigma,
+                    true,
+                ) {
                     let z = smp.r / smp.sigma_eff * inv_s;
                     let inv = inv_s / smp.sigma_eff;
                     let omega = weighting.loss.weight(z) * inv * inv;

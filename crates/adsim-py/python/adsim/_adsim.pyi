@@ -412,6 +412,8 @@ def calibrate(
     scale_prior_std: Optional[float] = None,
     misalignment_prior_std: Optional[float] = None,
     support_ratio: Optional[float] = None,
+    map_prior: bool = True,
+    stability_blocks: int = 4,
 ) -> Calibration:
     """Attitude-independent ellipsoid calibration (Foster & Elkaim; maximum likelihood).
 
@@ -440,12 +442,20 @@ def calibrate(
     robust : bool
         Huber-weighted refinement (outliers down-weighted).
     bias_prior_std, scale_prior_std, misalignment_prior_std : float, optional
-        Prior standard deviations of the parameters (bias in the data unit, default 10 % of H;
-        scale factors, default 0.02; angles in rad, default 0.02). Held parameters stay at
-        their nominal values with this sigma, carried into the covariance.
+        Prior standard deviations of the parameters (bias in the data unit; scale factors;
+        angles in rad). Default: the sensor's datasheet class, as for ``adsim calibrate`` on a
+        run (HMR2300: 5000 nT, 0.01, 0.01 rad; IMU400 accelerometer: 0.05 g, 0.01, 0.01 rad).
+        Held parameters stay at their nominal values with this sigma, carried into the
+        covariance.
     support_ratio : float, optional
         A parameter counts as determined by the data when its Cramer-Rao sigma is at most
         this fraction of its prior sigma (default 0.5); ``model="auto"`` uses it.
+    map_prior : bool
+        MAP estimate with the prior (default, as for runs): a result more than 5 prior sigma
+        from nominal is refused. False: bare maximum likelihood.
+    stability_blocks : int
+        Consecutive time blocks (samples in time order) that must agree before ``"auto"``
+        picks a model larger than bias (default 4, as for runs; 0 turns the check off).
 
     Returns
     -------
