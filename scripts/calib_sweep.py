@@ -260,6 +260,26 @@ def print_table(rows: list[Row]) -> None:
               f"{100 * r.worst_scale:5.1f}% {r.split or '-':>6}  {r.verdict()}")
 
 
+def print_summary(rows: list[Row]) -> None:
+    """Per scenario and duration, over the seeds (uncut runs): mean heading rms before/after, the
+    NEES mean across seeds (3 when the attitude sigma is honest: one seed's NEES says little,
+    the seeds' mean says whether sigma is calibrated), the worst fraction within 3 sigma, passes."""
+    groups: dict[tuple[str, float], list[Row]] = {}
+    for r in rows:
+        if "cut" not in r.label:
+            groups.setdefault((r.scenario, r.duration_s), []).append(r)
+    print(f"\n{'scenario':8} {'dur_s':>5} {'seeds':>5} {'heading rms before → after':>27} {'NEES mean':>9} {'min in3σ':>8}  pass")
+    for (scenario, duration), rs in groups.items():
+        ok = [r for r in rs if math.isfinite(r.nees)]
+        mean = lambda xs: float(np.mean(xs)) if xs else math.nan  # noqa: E731
+        hb = mean([r.heading_before for r in ok])
+        ha = mean([r.heading_after for r in ok])
+        nees = mean([r.nees for r in ok])
+        w = min((r.within_3sigma for r in ok), default=math.nan)
+        passed = sum(1 for r in rs if not r.failures)
+        print(f"{scenario:8} {duration:5g} {len(rs):5d} {hb:12.2f} → {ha:5.2f}{'':8} {nees:9.2f} {w:8.2f}  {passed}/{len(rs)}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--adsim", default="target/release/adsim", help="the adsim binary")
@@ -289,6 +309,7 @@ def main() -> int:
                 print(f"  {c[0]} {c[1]:g} s {r.label}: {r.verdict()}", file=sys.stderr)
                 rows.append(r)
     print_table(rows)
+    print_summary(rows)
     failed = sum(1 for r in rows if r.failures)
     print(f"\n{len(rows) - failed} of {len(rows)} runs pass")
     return 1 if failed else 0

@@ -1752,12 +1752,10 @@ fn block_check(
         st.max_disagreement_sigmas = f64::INFINITY;
         return st;
     }
-    let mf = m as f64;
     for i in 0..9 {
         if !fitted.estimated[i] {
             continue;
         }
-        let mean = (0..k).filter(|b| ok[*b]).map(|b| est[b][i]).sum::<f64>() / mf;
         // Birge ratio: the blocks' scatter in their own σ. Beyond 1, errors that do not
         // average out (systematic, time-correlated) are present: the run's σ is scaled by it.
         // Only blocks whose geometry resembles the whole run's count (σ at most what a k-th
@@ -1785,8 +1783,19 @@ fn block_check(
         };
         st.scatter_std[i] = s_full * birge.max(1.0);
         let share = ctx.options.support_ratio * ctx.prior_std[i];
+        // Each block against the blocks' mean weighted by their σ: a block that barely
+        // determines a parameter neither drags the mean nor counts as a disagreement of the
+        // well-determined ones (the plain mean made one poorly determined block look like a
+        // disagreement of all the others).
+        let wz = |b: usize| 1.0 / (sd[b][i] * sd[b][i] + share * share);
+        let wsum: f64 = (0..k).filter(|b| ok[*b]).map(wz).sum();
+        let wmean = (0..k)
+            .filter(|b| ok[*b])
+            .map(|b| wz(b) * est[b][i])
+            .sum::<f64>()
+            / wsum;
         for b in (0..k).filter(|b| ok[*b]) {
-            let z = (est[b][i] - mean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
+            let z = (est[b][i] - wmean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
     }
