@@ -219,7 +219,7 @@ pub struct Options {
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
     /// and the prior, and each block's estimate predicts the next block's magnitudes within
-    /// its noise; the reported σ covers the blocks' scatter.
+    /// its noise ([`Stability::scatter_std`] reports their scatter).
     pub stability_blocks: usize,
 }
 
@@ -290,8 +290,11 @@ pub struct Stability {
     /// Largest ratio of the rms radial residual of a block predicted by its neighbour's
     /// estimate to the rms of the whole run's fit on that block.
     pub max_prediction_ratio: f64,
-    /// σ of each parameter that covers the blocks' scatter: the run's σ times the Birge ratio
-    /// of the blocks (their scatter in their own σ), when above 1 (0 when not estimated).
+    /// The run's σ of each parameter times the Birge ratio of the blocks (their scatter in
+    /// their own σ) when above 1 (0 when not estimated). A diagnostic: it is not applied to
+    /// [`Calibration::std`], whose time-correlated part comes from the score batches (the
+    /// blocks' scatter also carries the held parameters' errors, through their different
+    /// geometry, and those are in σ already as consider terms).
     pub scatter_std: [f64; 9],
     /// True when the chosen model passed (always true for the bias model, the last resort).
     pub passed: bool,
@@ -370,6 +373,12 @@ impl fmt::Display for Refusal {
                 f,
                 "{} came out {prior_sigmas:.1} prior sigma from nominal (physically implausible)",
                 param.name()
+            ),
+            Refusal::Unstable {
+                disagreement_sigmas,
+                ..
+            } if disagreement_sigmas.is_infinite() => f.write_str(
+                "fewer than half of its time blocks determine it on their own (only part of the run supports it)",
             ),
             Refusal::Unstable {
                 disagreement_sigmas,
@@ -548,6 +557,15 @@ impl fmt::Display for CalibError {
                 "the {model} model gives {} = {value:.6}, {prior_sigmas:.1} prior sigma from nominal: physically implausible for the sensor, refused (check the data, or widen the prior if the sensor really is that far off)",
                 param.name()
             ),
+            CalibError::Unstable { model, stability }
+                if 2 * stability.fitted < stability.blocks =>
+            {
+                write!(
+                    f,
+                    "the {model} model is not stable over the run: only {} of its {} time blocks determine it on their own",
+                    stability.fitted, stability.blocks
+                )
+            }
             CalibError::Unstable { model, stability } => write!(
                 f,
                 "the {model} model is not stable over the run: its {} time blocks disagree by {:.1} sigma (a block's estimate predicts its neighbour's magnitudes {:.2}x worse than the fit)",
@@ -879,6 +897,62 @@ impl Context<'_, '_> {
         p
     }
 
+    /// The weighting of the last refinement pass at variance factor `vf` (see [`Self::refine`]).
+    fn final_weighting(&self, vf: f64) -> Weighting {
+        let scale = float::sqrt(vf);
+        Weighting {
+            loss: self.options.robust,
+            scale,
+            noise_bias_sigma: self.noise_bias_factor()
+                * if self.input.sigma.is_known() {
+                    1.0
+                } else {
+                    scale
+                },
+            newton: false,
+            noise_information: false,
+        }
+    }
+
+    /// σ factors for residuals correlated in time ([`sigma::correlated_inflation`]), from
+    /// [`SCORE_BATCHES`] consecutive batches of the samples; none when there are too few.
+    fn correlated_inflation(
+        &self,
+        kind: ResidualKind,
+        params: &CalibrationParams,
+        mask: &[bool; NP],
+        information: &Mat10,
+        data_information: &Mat10,
+        vf: f64,
+    ) -> [f64; NP] {
+        if self.input.samples.len() < SCORE_BATCHES * SCORE_BATCH_MIN_SAMPLES {
+            return sigma::NO_INFLATION;
+        }
+        let Some(a_inv) = sigma::inverse_block(information, mask) else {
+            return sigma::NO_INFLATION;
+        };
+        let mut data = Mat10::zeros();
+        for i in 0..NP {
+            for j in 0..NP {
+                if mask[i] && mask[j] {
+                    data[(i, j)] = data_information[(i, j)];
+                }
+            }
+        }
+        match self.problem(kind).score_scatter(
+            params,
+            mask,
+            &self.final_weighting(vf),
+            &a_inv,
+            SCORE_BATCHES,
+        ) {
+            Some((scatter, expected)) => {
+                sigma::correlated_inflation(&a_inv, &data, &scatter, &expected, mask)
+            }
+            None => sigma::NO_INFLATION,
+        }
+    }
+
     fn supported(&self, information: &Mat10, estimated: &[bool; 9]) -> bool {
         self.supported_with(information, estimated, 1.0)
     }
@@ -984,10 +1058,20 @@ impl Context<'_, '_> {
                     self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
                 let mut mask = [false; NP];
                 mask[..9].copy_from_slice(&estimated);
+                let information = self.with_prior(&sums.normal, &estimated);
+                let inflate = self.correlated_inflation(
+                    ResidualKind::Full3,
+                    &params,
+                    &mask,
+                    &information,
+                    &sums.normal,
+                    vf,
+                );
                 let joint = sigma::consider_covariance(
-                    &self.with_prior(&sums.normal, &estimated),
+                    &information,
                     &mask,
                     &self.held_covariance(&estimated),
+                    &inflate,
                 )
                 .ok_or(CalibError::Degenerate {
                     what: "covariance: information matrix singular",
@@ -1040,14 +1124,22 @@ impl Context<'_, '_> {
         mask1[..9].copy_from_slice(&planar_est);
         let mut held1 = self.held_covariance(&planar_est);
         held1[(2, 2)] = 0.0; // bias z does not enter the horizontal residual
-        let joint1 = sigma::consider_covariance(
-            &self.with_prior(&sums1.normal, &planar_est),
+        let information1 = self.with_prior(&sums1.normal, &planar_est);
+        let inflate1 = self.correlated_inflation(
+            ResidualKind::Planar {
+                cos_inclination: cos_i,
+            },
+            &p1,
             &mask1,
-            &held1,
-        )
-        .ok_or(CalibError::Degenerate {
-            what: "planar covariance: information matrix singular",
-        })?;
+            &information1,
+            &sums1.normal,
+            vf1,
+        );
+        let joint1 = sigma::consider_covariance(&information1, &mask1, &held1, &inflate1).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: information matrix singular",
+            },
+        )?;
         let supported =
             self.supported_fit(&sums1.honest_information(), &planar_est, sums1.used, vf1);
         // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
@@ -1061,12 +1153,20 @@ impl Context<'_, '_> {
             held2[(2, j)] = 0.0;
             held2[(j, 2)] = 0.0;
         }
-        let joint =
-            sigma::consider_covariance(&self.with_prior(&sums2.normal, &z_est), &mask2, &held2)
-                .ok_or(CalibError::Degenerate {
-                    what: "planar covariance: vertical bias undetermined",
-                })?;
-        let _ = vf2;
+        let information2 = self.with_prior(&sums2.normal, &z_est);
+        let inflate2 = self.correlated_inflation(
+            ResidualKind::Full3,
+            &p2,
+            &mask2,
+            &information2,
+            &sums2.normal,
+            vf2,
+        );
+        let joint = sigma::consider_covariance(&information2, &mask2, &held2, &inflate2).ok_or(
+            CalibError::Degenerate {
+                what: "planar covariance: vertical bias undetermined",
+            },
+        )?;
         Ok(Fitted {
             params: p2,
             estimated: Model::Planar.estimated(),
@@ -1433,7 +1533,12 @@ pub fn calibrate(
                 }
                 if !st.passed {
                     refuse(Refusal::Unstable {
-                        disagreement_sigmas: st.max_disagreement_sigmas,
+                        // Infinite: too few blocks determine the model (see its Display).
+                        disagreement_sigmas: if 2 * st.fitted < st.blocks {
+                            f64::INFINITY
+                        } else {
+                            st.max_disagreement_sigmas
+                        },
                         prediction_ratio: st.max_prediction_ratio,
                     });
                     hard_refusal = Some(CalibError::Unstable {
@@ -1513,23 +1618,13 @@ pub fn calibrate(
         spread,
         &[false; 9],
     );
-    // σ covers the blocks' scatter where it exceeds the formal σ (systematic errors that do not
-    // average out); correlations are kept.
-    let mut inflate = [1.0; 9];
-    for i in 0..9 {
-        let s = float::sqrt(fitted.joint[(i, i)].max(0.0));
-        if fitted.estimated[i] && stability.scatter_std[i] > s && s > 0.0 {
-            inflate[i] = stability.scatter_std[i] / s;
-        }
-    }
-    let mut covariance = SMatrix::<f64, 9, 9>::zeros();
-    let mut std = [0.0; 9];
-    for i in 0..9 {
-        for j in 0..9 {
-            covariance[(i, j)] = fitted.joint[(i, j)] * inflate[i] * inflate[j];
-        }
-        std[i] = float::sqrt(covariance[(i, i)].max(0.0));
-    }
+    // σ: the fit's covariance, its data part already scaled for residuals correlated in time
+    // (the score batches of `Context::fit`). The blocks' scatter is not applied on top: blocks
+    // differ in geometry, so their scatter also carries the held parameters' errors, which the
+    // covariance holds already as consider terms (scaling the whole covariance by it would
+    // also break the correlations through which those errors cancel at the run's own poses).
+    let covariance = SMatrix::<f64, 9, 9>::from_fn(|i, j| fitted.joint[(i, j)]);
+    let std: [f64; 9] = core::array::from_fn(|i| float::sqrt(covariance[(i, i)].max(0.0)));
     let held_because = if model == Model::Full {
         HeldReason::None
     } else if options.model == ModelChoice::Auto {
@@ -1658,12 +1753,10 @@ fn block_check(
         st.max_disagreement_sigmas = f64::INFINITY;
         return st;
     }
-    let mf = m as f64;
     for i in 0..9 {
         if !fitted.estimated[i] {
             continue;
         }
-        let mean = (0..k).filter(|b| ok[*b]).map(|b| est[b][i]).sum::<f64>() / mf;
         // Birge ratio: the blocks' scatter in their own σ. Beyond 1, errors that do not
         // average out (systematic, time-correlated) are present: the run's σ is scaled by it.
         // Only blocks whose geometry resembles the whole run's count (σ at most what a k-th
@@ -1691,8 +1784,19 @@ fn block_check(
         };
         st.scatter_std[i] = s_full * birge.max(1.0);
         let share = ctx.options.support_ratio * ctx.prior_std[i];
+        // Each block against the blocks' mean weighted by their σ: a block that barely
+        // determines a parameter neither drags the mean nor counts as a disagreement of the
+        // well-determined ones (the plain mean made one poorly determined block look like a
+        // disagreement of all the others).
+        let wz = |b: usize| 1.0 / (sd[b][i] * sd[b][i] + share * share);
+        let wsum: f64 = (0..k).filter(|b| ok[*b]).map(wz).sum();
+        let wmean = (0..k)
+            .filter(|b| ok[*b])
+            .map(|b| wz(b) * est[b][i])
+            .sum::<f64>()
+            / wsum;
         for b in (0..k).filter(|b| ok[*b]) {
-            let z = (est[b][i] - mean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
+            let z = (est[b][i] - wmean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
     }
@@ -1713,6 +1817,16 @@ fn block_check(
         && st.max_prediction_ratio <= BLOCK_MAX_PREDICTION;
     st
 }
+
+/// Consecutive batches of the samples whose scores' scatter measures the residuals'
+/// correlation in time ([`sigma::correlated_inflation`]): 16 gives the ratio to about ±35 %,
+/// and batches of a sixteenth of the run (7.5 s of a 2-minute run, 225 s of an hour) are long
+/// next to the correlation of sensor noise, table motion within a pose and the field's ripple
+/// along a road.
+const SCORE_BATCHES: usize = 16;
+
+/// Fewest samples per batch for the correlation estimate (fewer: no inflation).
+const SCORE_BATCH_MIN_SAMPLES: usize = 20;
 
 /// Screening and all refinement rounds but the last use at most about this many samples
 /// (evenly strided); the last round and the covariance use all of them.
