@@ -30,6 +30,8 @@ pub mod align;
 #[cfg(feature = "std")]
 pub mod calfile;
 pub mod decode;
+#[cfg(feature = "std")]
+pub mod engine;
 #[cfg(feature = "sim")]
 pub mod fuzzing;
 pub mod hmr2300;

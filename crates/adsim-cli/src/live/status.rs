@@ -1,11 +1,11 @@
-//! The live status line on stderr: attitude ± σ, each device's rate and error count, fix and
-//! PDOP. Redrawn in place at most 5 times a second on a terminal; a plain line every second
+//! The live status line on stderr: attitude ± σ (the filter's when it runs, else calibrated,
+//! else raw QUEST), each device's rate and error count, fix and PDOP. Redrawn in place at most 5 times a second on a terminal; a plain line every second
 //! otherwise (a log file or a pipe).
 
 use std::io::Write;
 use std::time::{Duration, Instant};
 
-use adsim_io::pipeline::{AttitudeOutput, Pipeline};
+use adsim_io::engine::session::LiveEpoch;
 use adsim_io::record::RecordStats;
 use adsim_io::run::Device;
 use adsim_io::z12::GpsFix;
@@ -18,7 +18,7 @@ pub struct Status {
     last_counts: [u64; 3],
     last_errors: [u64; 3],
     rates_hz: [f64; 3],
-    attitude: Option<(bool, [f64; 3], [f64; 3])>,
+    attitude: Option<(&'static str, [f64; 3], [f64; 3])>,
     fix: Option<(bool, Option<f64>, Option<u8>)>,
     drawn: bool,
     down: [bool; 3],
@@ -42,13 +42,18 @@ impl Status {
     }
 
     /// The latest attitude.
-    pub fn attitude(&mut self, o: &AttitudeOutput) {
+    pub fn attitude(&mut self, e: &LiveEpoch) {
+        if let Some(f) = &e.filtered {
+            self.attitude = Some(("filt", f.euler_deg(), f.euler_std_rad.map(f64::to_degrees)));
+            return;
+        }
+        let o = &e.output;
         let pick = match &o.calibrated {
-            Some(Ok(c)) => Some((true, c)),
-            _ => o.uncalibrated.as_ref().ok().map(|u| (false, u)),
+            Some(Ok(c)) => Some(("cal", c)),
+            _ => o.uncalibrated.as_ref().ok().map(|u| ("raw", u)),
         };
-        if let Some((cal, e)) = pick {
-            self.attitude = Some((cal, e.euler_deg(), e.euler_std_rad.map(f64::to_degrees)));
+        if let Some((what, e)) = pick {
+            self.attitude = Some((what, e.euler_deg(), e.euler_std_rad.map(f64::to_degrees)));
         }
     }
 
@@ -68,7 +73,7 @@ impl Status {
     }
 
     /// Redraws when due.
-    pub fn tick(&mut self, stats: &RecordStats, _pipeline: &Pipeline) {
+    pub fn tick(&mut self, stats: &RecordStats) {
         let period = if self.tty {
             Duration::from_millis(200)
         } else {
@@ -101,15 +106,9 @@ impl Status {
 
     fn line(&self) -> String {
         let mut s = match self.attitude {
-            Some((cal, e, sd)) => format!(
-                "{} roll {:6.2}±{:.2} pitch {:6.2}±{:.2} heading {:6.2}±{:.2}°",
-                if cal { "cal" } else { "raw" },
-                e[0],
-                sd[0],
-                e[1],
-                sd[1],
-                e[2],
-                sd[2]
+            Some((what, e, sd)) => format!(
+                "{what} roll {:6.2}±{:.2} pitch {:6.2}±{:.2} heading {:6.2}±{:.2}°",
+                e[0], sd[0], e[1], sd[1], e[2], sd[2]
             ),
             None => "attitude —".to_string(),
         };

@@ -68,8 +68,11 @@ impl Device {
 pub enum AttitudeKind {
     /// From the uncalibrated sensors, `/attitude/uncalibrated`.
     Uncalibrated,
-    /// With the calibration applied, `/attitude/calibrated` (also drives `/tf`).
+    /// With the calibration applied, `/attitude/calibrated` (drives `/tf` until a filtered
+    /// attitude is written).
     Calibrated,
+    /// The gyro-aided filter's, `/attitude/filtered` (drives `/tf` once written).
+    Filtered,
 }
 
 impl AttitudeKind {
@@ -78,6 +81,7 @@ impl AttitudeKind {
         match self {
             AttitudeKind::Uncalibrated => topic::ATTITUDE_UNCALIBRATED,
             AttitudeKind::Calibrated => topic::ATTITUDE_CALIBRATED,
+            AttitudeKind::Filtered => topic::ATTITUDE_FILTERED,
         }
     }
 }
@@ -108,6 +112,8 @@ pub mod topic {
     pub const ATTITUDE_UNCALIBRATED: &str = "/attitude/uncalibrated";
     /// Attitude with the calibration applied.
     pub const ATTITUDE_CALIBRATED: &str = "/attitude/calibrated";
+    /// Attitude of the gyro-aided filter.
+    pub const ATTITUDE_FILTERED: &str = "/attitude/filtered";
     /// Frame transforms (world → ned static, ned → body).
     pub const TF: &str = "/tf";
     /// Events and warnings.
@@ -173,6 +179,7 @@ impl TopicKind {
             topic::GPS_LOCATION => TopicKind::Location,
             topic::ATTITUDE_UNCALIBRATED => TopicKind::Attitude(AttitudeKind::Uncalibrated),
             topic::ATTITUDE_CALIBRATED => TopicKind::Attitude(AttitudeKind::Calibrated),
+            topic::ATTITUDE_FILTERED => TopicKind::Attitude(AttitudeKind::Filtered),
             topic::TF => TopicKind::Transform,
             topic::LOG => TopicKind::Log,
             t => match t.strip_prefix(topic::TRUTH_PREFIX) {

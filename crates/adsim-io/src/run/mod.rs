@@ -32,7 +32,7 @@ pub use regenerate::{
 pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
-pub use writer::{FLUSH_INTERVAL_NS, RunWriter};
+pub use writer::{FLUSH_INTERVAL_NS, MessageTap, RunWriter};
 
 /// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
 pub use crate::z12::GpsFix;

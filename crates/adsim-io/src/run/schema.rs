@@ -120,9 +120,21 @@ pub struct AttitudeFlags {
     pub reconstructed_time: bool,
     /// The observations are nearly parallel: the attitude about their common axis is weak.
     pub degenerate_geometry: bool,
+    /// `/attitude/filtered` only: this epoch's accelerometer update was gated out (χ², or the
+    /// specific force far from g). Written only when true.
+    #[serde(skip_serializing_if = "is_false")]
+    pub rejected_accel: bool,
+    /// `/attitude/filtered` only: this epoch's magnetometer update was gated out or judged
+    /// disturbed (|m| or the dip far from the reference). Written only when true.
+    #[serde(skip_serializing_if = "is_false")]
+    pub rejected_mag: bool,
 }
 
-/// `/attitude/uncalibrated`, `/attitude/calibrated`: one attitude epoch.
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
+/// `/attitude/uncalibrated`, `/attitude/calibrated`, `/attitude/filtered`: one attitude epoch.
 #[derive(Copy, Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct AttitudeMessage {
     /// `ned_from_body`, Hamilton, scalar first (w, x, y, z), w ≥ 0.

@@ -40,6 +40,12 @@ const WORLD_FROM_NED: Quaternion = Quaternion {
     w: 0.0,
 };
 
+/// Sees every message written to the run, after it is written: its topic, log time (ns) and
+/// the message bytes (JSON, the channel's schema: [`super::TopicKind::schema`]). It runs on the
+/// writer's thread, so it must not block (a live viewer hands the message to a bounded queue
+/// and drops it when the queue is full).
+pub type MessageTap = Box<dyn FnMut(&str, u64, &[u8]) + Send>;
+
 struct ChannelState {
     id: u16,
     sequence: u32,
@@ -55,6 +61,9 @@ pub struct RunWriter {
     last_flush_wall: Instant,
     last_static_tf_ns: Option<i64>,
     dirty: bool,
+    tap: Option<MessageTap>,
+    /// A filtered attitude was written: `/tf` follows it from then on.
+    tf_from_filtered: bool,
 }
 
 impl RunWriter {
@@ -85,7 +94,14 @@ impl RunWriter {
             last_flush_wall: Instant::now(),
             last_static_tf_ns: None,
             dirty: false,
+            tap: None,
+            tf_from_filtered: false,
         })
+    }
+
+    /// Installs (or removes) a tap that sees every message written from now on.
+    pub fn set_tap(&mut self, tap: Option<MessageTap>) {
+        self.tap = tap;
     }
 
     /// The file being written.
@@ -143,8 +159,9 @@ impl RunWriter {
         self.write_json(topic::GPS_LOCATION, log_time_ns, publish_time_ns, &location)
     }
 
-    /// An attitude epoch: `/attitude/uncalibrated` or `/attitude/calibrated`. The calibrated
-    /// one is also written to `/tf` as the ned → body transform.
+    /// An attitude epoch: `/attitude/uncalibrated`, `/attitude/calibrated` or
+    /// `/attitude/filtered`. The filtered one is also written to `/tf` as the ned → body
+    /// transform; the calibrated one is until the first filtered one.
     pub fn write_attitude(
         &mut self,
         kind: AttitudeKind,
@@ -152,7 +169,15 @@ impl RunWriter {
         a: &AttitudeMessage,
     ) -> Result<(), RunError> {
         self.write_json(kind.topic(), log_time_ns, log_time_ns, a)?;
-        if kind == AttitudeKind::Calibrated {
+        if kind == AttitudeKind::Filtered {
+            self.tf_from_filtered = true;
+        }
+        let drives_tf = match kind {
+            AttitudeKind::Filtered => true,
+            AttitudeKind::Calibrated => !self.tf_from_filtered,
+            AttitudeKind::Uncalibrated => false,
+        };
+        if drives_tf {
             let tf = FrameTransform {
                 timestamp: Timestamp::from_unix_ns(log_time_ns),
                 parent_frame_id: frame::NED.into(),
@@ -340,6 +365,9 @@ impl RunWriter {
         self.mcap_mut()?
             .write_to_known_channel(&header, &data)
             .map_err(|source| RunError::Mcap { path, source })?;
+        if let Some(tap) = self.tap.as_mut() {
+            tap(topic, log_time, &data);
+        }
         self.dirty = true;
         self.flush_if_due(log_time_ns)
     }

@@ -368,6 +368,8 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 let (n, c) = &mut data.attitude[match kind {
                     AttitudeKind::Uncalibrated => 0,
                     AttitudeKind::Calibrated => 1,
+                    // Not a channel of `Run` yet (the offline filter's work adds it).
+                    AttitudeKind::Filtered => continue,
                 }];
                 *n += 1;
                 c.i64s[0].1.push(log_time_ns);

@@ -1,6 +1,8 @@
-//! The `adsim live --config file.toml` file: ports, baud rates, device ranges, sensor-to-body
-//! alignments, QUEST weights, noise and the reference site. Every field has a default (the
-//! experiment's, DESIGN.md "Device defaults"); command-line options override the file.
+//! The live session's configuration file (TOML; `adsim live --config file.toml`): ports, baud
+//! rates, device ranges, sensor-to-body alignments, QUEST weights, noise and the reference site.
+//! Every field has a default (the experiment's, DESIGN.md "Device defaults"); a driver (the
+//! command line, Python) overrides fields after loading. Errors are [`ConfigError`]s naming the
+//! file and the `[section]`.
 //!
 //! ```toml
 //! output = "run.mcap"          # default: adsim-live-YYYYmmddTHHMMSSZ.mcap
@@ -18,7 +20,7 @@
 //! poll_hz = 20
 //! accel_range_g = 2
 //! rate_range_dps = 200
-//! accel_sign = -1               # see adsim_io::xbow::ACCEL_SIGN_DEFAULT
+//! accel_sign = -1               # see crate::xbow::ACCEL_SIGN_DEFAULT
 //! alignment_deg = [0, 0, 0]
 //! [gps]                         # Ashtech Z-12
 //! port = "/dev/ttyUSB2"
@@ -38,15 +40,92 @@
 //! height_m = 609
 //! ```
 
+use std::fmt;
 use std::path::{Path, PathBuf};
 
 use adsim_core::geomag::Geodetic;
 use adsim_core::math::UnitQuaternion;
-use adsim_io::hmr2300::{Hmr2300Config, OutputFormat};
-use adsim_io::pipeline::{AttitudeWeights, ReferenceSigma, SensorNoise};
-use adsim_io::xbow::{ImuConfig, ImuMode};
-use anyhow::{Context, bail};
 use serde::{Deserialize, Serialize};
+
+use crate::hmr2300::{Hmr2300Config, OutputFormat};
+use crate::pipeline::{AttitudeWeights, ReferenceSigma, SensorNoise};
+use crate::xbow::{ImuConfig, ImuMode};
+
+/// What is wrong with a configuration.
+#[derive(Debug)]
+#[non_exhaustive]
+pub enum ConfigError {
+    /// The file could not be read.
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The file is not TOML of this shape (a typo in a key, a wrong type).
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (line, column, key).
+        message: String,
+    },
+    /// The device's own check refused the settings of `[section]` (the HMR2300's rate table,
+    /// the IMU400's ranges).
+    Device {
+        /// The section (`mag`, `imu`).
+        section: &'static str,
+        /// The device's message.
+        reason: String,
+    },
+    /// A value out of its range, in `[section]`.
+    Invalid {
+        /// The section (`mag`, `imu`, `gps`, `site`).
+        section: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A value of this file is out of its range.
+    InFile {
+        /// The file.
+        path: PathBuf,
+        /// The error.
+        error: Box<ConfigError>,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ConfigError::Read { path, .. } => write!(f, "reading {}", path.display()),
+            ConfigError::Parse { path, message } => write!(
+                f,
+                "{}: not a valid adsim live configuration: {message}",
+                path.display()
+            ),
+            ConfigError::Device { section, reason } => write!(f, "[{section}]: {reason}"),
+            ConfigError::Invalid { section, reason } => write!(f, "[{section}] {reason}"),
+            ConfigError::InFile { path, .. } => write!(f, "{}", path.display()),
+        }
+    }
+}
+
+/// The cause is the [`source`](std::error::Error::source), not repeated in the message.
+impl std::error::Error for ConfigError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            ConfigError::Read { source, .. } => Some(source),
+            ConfigError::InFile { error, .. } => Some(error.as_ref()),
+            _ => None,
+        }
+    }
+}
+
+fn invalid(section: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        section,
+        reason: reason.into(),
+    }
+}
 
 /// The whole file.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -125,8 +204,8 @@ impl Default for ImuSection {
         let d = ImuConfig::default();
         ImuSection {
             port: None,
-            baud: adsim_io::sim::IMU_BAUD,
-            poll_hz: adsim_io::sim::IMU_RATE_HZ,
+            baud: crate::sim::IMU_BAUD,
+            poll_hz: crate::sim::IMU_RATE_HZ,
             accel_range_g: d.accel_range_g,
             rate_range_dps: d.rate_range_dps,
             accel_sign: d.accel_sign,
@@ -153,9 +232,9 @@ impl Default for GpsSection {
     fn default() -> Self {
         GpsSection {
             port: None,
-            baud: adsim_io::sim::GPS_BAUD,
+            baud: crate::sim::GPS_BAUD,
             receiver_port: 'A',
-            pdop_limit: adsim_io::align::DEFAULT_PDOP_LIMIT,
+            pdop_limit: crate::align::DEFAULT_PDOP_LIMIT,
         }
     }
 }
@@ -207,34 +286,50 @@ pub struct SiteSection {
 
 impl LiveConfig {
     /// Reads and checks a file.
-    pub fn load(path: &Path) -> anyhow::Result<LiveConfig> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let c: LiveConfig = toml::from_str(&text)
-            .with_context(|| format!("{}: not a valid adsim live configuration", path.display()))?;
-        c.check().with_context(|| format!("{}", path.display()))?;
+    pub fn load(path: &Path) -> Result<LiveConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let c: LiveConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        c.check().map_err(|e| ConfigError::InFile {
+            path: path.to_path_buf(),
+            error: Box::new(e),
+        })?;
         Ok(c)
     }
 
     /// Checks values the types do not.
-    pub fn check(&self) -> anyhow::Result<()> {
+    pub fn check(&self) -> Result<(), ConfigError> {
         self.mag_config()?
             .validate()
-            .map_err(|e| anyhow::anyhow!("[mag]: {e}"))?;
+            .map_err(|e| ConfigError::Device {
+                section: "mag",
+                reason: e.to_string(),
+            })?;
         self.imu_config()
             .validate()
-            .map_err(|e| anyhow::anyhow!("[imu]: {e}"))?;
+            .map_err(|e| ConfigError::Device {
+                section: "imu",
+                reason: e.to_string(),
+            })?;
         if !(self.imu.poll_hz.is_finite() && self.imu.poll_hz > 0.0 && self.imu.poll_hz <= 200.0) {
-            bail!(
-                "[imu] poll_hz must be in (0, 200], got {}",
-                self.imu.poll_hz
-            );
+            return Err(invalid(
+                "imu",
+                format!("poll_hz must be in (0, 200], got {}", self.imu.poll_hz),
+            ));
         }
         if !matches!(self.gps.receiver_port, 'A'..='D') {
-            bail!(
-                "[gps] receiver_port must be A, B, C or D, got {}",
-                self.gps.receiver_port
-            );
+            return Err(invalid(
+                "gps",
+                format!(
+                    "receiver_port must be A, B, C or D, got {}",
+                    self.gps.receiver_port
+                ),
+            ));
         }
         for (name, b) in [
             ("mag", self.mag.baud),
@@ -242,7 +337,7 @@ impl LiveConfig {
             ("gps", self.gps.baud),
         ] {
             if b == 0 {
-                bail!("[{name}] baud must be positive");
+                return Err(invalid(name, "baud must be positive"));
             }
         }
         for (name, a) in [
@@ -250,7 +345,10 @@ impl LiveConfig {
             ("imu", self.imu.alignment_deg),
         ] {
             if a.iter().any(|x| !x.is_finite()) {
-                bail!("[{name}] alignment_deg must be finite, got {a:?}");
+                return Err(invalid(
+                    name,
+                    format!("alignment_deg must be finite, got {a:?}"),
+                ));
             }
         }
         if let Some(s) = &self.site
@@ -258,17 +356,22 @@ impl LiveConfig {
                 || !s.lon_deg.is_finite()
                 || !s.height_m.is_finite())
         {
-            bail!("[site] out of range: {s:?}");
+            return Err(invalid("site", format!("out of range: {s:?}")));
         }
         Ok(())
     }
 
     /// The HMR2300 set-up.
-    pub fn mag_config(&self) -> anyhow::Result<Hmr2300Config> {
+    pub fn mag_config(&self) -> Result<Hmr2300Config, ConfigError> {
         let format = match self.mag.format.to_ascii_lowercase().as_str() {
             "ascii" => OutputFormat::Ascii,
             "binary" => OutputFormat::Binary,
-            f => bail!("[mag] format must be ascii or binary, got `{f}`"),
+            f => {
+                return Err(invalid(
+                    "mag",
+                    format!("format must be ascii or binary, got `{f}`"),
+                ));
+            }
         };
         Ok(Hmr2300Config {
             baud: self.mag.baud,
