@@ -19,6 +19,7 @@ pub(crate) mod attitude;
 pub(crate) mod calib;
 pub(crate) mod geomag;
 pub(crate) mod io;
+pub(crate) mod live;
 pub(crate) mod track;
 
 /// Cargo's version in PEP 440 form (`0.1.0-alpha.1` → `0.1.0a1`).
@@ -58,6 +59,8 @@ mod _adsim {
         io::register(m)?;
         // --- gyro-aided attitude: filter and smoother
         track::register(m)?;
+        // --- the live session: ports, recording, attitude while it records
+        live::register(m)?;
         Ok(())
     }
 }

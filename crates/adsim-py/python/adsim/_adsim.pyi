@@ -53,6 +53,10 @@ __all__ = [
     "calibration_data",
     "Track",
     "track",
+    "LiveAttitude",
+    "LiveEpoch",
+    "LiveSession",
+    "live",
 ]
 
 __version__: str
@@ -873,4 +877,146 @@ def track(
     Raises:
         ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
             negative or non-finite noise parameter, a zero or non-finite ``mag_reference``.
+    """
+
+# --- the live session ----------------------------------------------------------------------------
+
+@final
+class LiveAttitude:
+    """One attitude solution of a live epoch (QUEST uncalibrated or calibrated, or the filter)."""
+
+    @property
+    def q(self) -> _Float:
+        """(4,) float64: w, x, y, z of ``ned_from_body``, w >= 0."""
+    @property
+    def roll_deg(self) -> float:
+        """Roll, degrees, (-180, 180]."""
+    @property
+    def pitch_deg(self) -> float:
+        """Pitch, degrees, [-90, 90]."""
+    @property
+    def heading_deg(self) -> float:
+        """Heading, degrees, [0, 360) clockwise from true north."""
+    @property
+    def std_deg(self) -> _Float:
+        """(3,) float64: 1-sigma of roll, pitch, heading, degrees."""
+    @property
+    def covariance(self) -> _Float:
+        """(3, 3) float64: covariance of the body-frame attitude error angle, rad^2."""
+    @property
+    def rejected_accel(self) -> bool:
+        """Filtered only: this epoch's accelerometer update was gated out (False otherwise)."""
+    @property
+    def rejected_mag(self) -> bool:
+        """Filtered only: this epoch's magnetometer update was gated out or judged disturbed."""
+
+@final
+class LiveEpoch:
+    """One epoch of a live session: the IMU sample's time and the attitude solutions."""
+
+    @property
+    def t_ns(self) -> int:
+        """Epoch time: the IMU sample's receive time, ns since the Unix epoch (UTC)."""
+    @property
+    def t(self) -> float:
+        """Epoch time, seconds since the Unix epoch (UTC)."""
+    @property
+    def uncalibrated(self) -> Optional[LiveAttitude]:
+        """QUEST from the uncalibrated sensors (None where it has no solution)."""
+    @property
+    def calibrated(self) -> Optional[LiveAttitude]:
+        """QUEST from the calibrated sensors (None without a calibration)."""
+    @property
+    def filtered(self) -> Optional[LiveAttitude]:
+        """The gyro-aided filter (None until it has initialised, or with ``filter=False``)."""
+    @property
+    def flags(self) -> list[str]:
+        """Conditions of the epoch: ``no_usable_fix``, ``site_reference``, ``stale_fix``."""
+    @property
+    def best(self) -> Optional[LiveAttitude]:
+        """The best solution there is: filtered, else calibrated, else uncalibrated (or None)."""
+
+@final
+class LiveSession:
+    """A running live session (see :func:`live`).
+
+    Iterating gives a :class:`LiveEpoch` per epoch (the IMU's rate) until the session ends;
+    each wait releases the GIL and lets Ctrl-C through. The session records on its own thread,
+    so a slow loop never stalls the recording: when more than ``buffer`` events wait, the oldest
+    are dropped (counted in ``status["events_dropped"]``) and the loop sees the latest epochs.
+    Used as a context manager it stops on exit.
+    """
+
+    @property
+    def output(self) -> "pathlib.Path":
+        """The run file being written."""
+    @property
+    def status(self) -> dict[str, Any]:
+        """Counters now: raw_bytes, decoded, decode_errors (per device), attitudes (per solution),
+        events_dropped, and the filter's gating counts."""
+    @property
+    def log(self) -> list[str]:
+        """The session's log lines so far (device events, warnings), the last 1000."""
+    def next(self, timeout: Optional[float] = None) -> Optional[LiveEpoch]:
+        """The next epoch, waiting up to ``timeout`` seconds (None: until there is one); None when
+        the time is up or the session has ended."""
+    def __iter__(self) -> "LiveSession": ...
+    def __next__(self) -> LiveEpoch: ...
+    def stop(self) -> dict[str, Any]:
+        """Ends the session: the ports are closed, what was read is recorded, the run file is
+        finished. Returns the summary (output, reason, duration_s and the final counters).
+        Calling it again returns the same summary."""
+    def __enter__(self) -> "LiveSession": ...
+    def __exit__(self, *_args: object) -> bool: ...
+
+def live(
+    mag: Optional[_Path] = None,
+    imu: Optional[_Path] = None,
+    gps: Optional[_Path] = None,
+    *,
+    output: _Path,
+    calibration: Optional[Union[CalibrationFile, _Path]] = None,
+    config: Optional[_Path] = None,
+    site: Optional[Sequence[float]] = None,
+    listen_only: bool = False,
+    filter: bool = True,
+    open_timeout: float = 10.0,
+    buffer: int = 4096,
+) -> LiveSession:
+    """Starts a live session and waits (without the GIL) until it records.
+
+    The same session as ``adsim live`` (``adsim_io::engine::session``): it opens the ports,
+    sets the devices up (HMR2300 continuous, IMU400 polled at 20 Hz, Z-12 NMEA) unless
+    ``listen_only``, and records everything to ``output`` while it computes QUEST attitude
+    (uncalibrated, and calibrated with ``calibration``) and the gyro-aided filter
+    (``/attitude/filtered``) at every epoch.
+
+    Example::
+
+        with adsim.live(mag="/dev/ttyUSB0", imu="/dev/ttyUSB1", output="run.mcap") as s:
+            for epoch in s:
+                print(epoch.best.heading_deg)
+
+    Args:
+        mag, imu, gps: the port of each device (any path: /dev/ttyUSB0, /dev/pts/3); a device
+            left out is not used (or comes from ``config``).
+        output: the run file to write.
+        calibration: a :class:`CalibrationFile` or the path of a cal.json.
+        config: an ``adsim live`` configuration file (TOML: baud rates, ranges, alignments,
+            weights, site); the arguments given here win.
+        site: (lat_deg, lon_deg, height_m): the reference position until a usable fix arrives
+            (without it the first epochs wait for a fix).
+        listen_only: send nothing to the devices (no set-up, no polls).
+        filter: run the gyro-aided filter (``LiveEpoch.filtered``, ``/attitude/filtered``).
+        open_timeout: seconds for every port to open; a port not open by then raises and no
+            run is written.
+        buffer: events kept for a slow loop before the oldest are dropped.
+
+    Returns:
+        :class:`LiveSession`, recording.
+
+    Raises:
+        ValueError: no port, a port given twice, a bad configuration or calibration.
+        AdsimError: a port not open within ``open_timeout`` (no run written), a run file that
+            cannot be created or written.
     """
