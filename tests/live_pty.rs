@@ -12,7 +12,10 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use adsim_io::run::{AttitudeKind, Device, RunMessage, RunReader};
+use adsim_io::engine::filtered::{FilteredAttitude, FilteredSettings};
+use adsim_io::engine::session::{LiveSession, PortRole, SessionConfig, SessionEvent};
+use adsim_io::run::{AttitudeKind, Device, RunMessage, RunReader, frame};
+use adsim_io::serial::SystemOpener;
 use serialport::SerialPort;
 
 use crate::util::{Adsim, test_dir};
@@ -172,6 +175,8 @@ struct Run {
     imu_times: Vec<i64>,
     attitude: Vec<(AttitudeKind, i64, [f64; 3])>,
     logs: Vec<String>,
+    /// Log times of the ned → body transforms of `/tf`.
+    body_tf_times: Vec<i64>,
     truncated: Option<String>,
     last_ns: i64,
 }
@@ -207,6 +212,10 @@ fn read_run(path: &Path) -> Run {
                 [msg.roll_deg, msg.pitch_deg, msg.heading_deg],
             )),
             RunMessage::Log { message, .. } => run.logs.push(message),
+            RunMessage::Transform {
+                log_time_ns,
+                transform,
+            } if transform.child_frame_id == frame::BODY => run.body_tf_times.push(log_time_ns),
             _ => {}
         }
     }
@@ -384,6 +393,131 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
         offline.len(),
         "offline has epochs the live run did not write"
     );
+
+    // The live filter is the offline one: engine::filtered over the epochs the offline
+    // pipeline computes from the same file gives every /attitude/filtered message, exactly.
+    let calfile = adsim_io::calfile::CalFile::load(&cal).unwrap();
+    let samples = adsim_io::offline::load_run(&dir.join("run.mcap")).unwrap();
+    let config = adsim_io::pipeline::PipelineConfig {
+        calibration: Some(calfile.clone()),
+        ..Default::default()
+    };
+    let (outputs, _) = adsim_io::offline::replay(&samples, config).unwrap();
+    let mut filter = FilteredAttitude::new(FilteredSettings {
+        calibration: Some(calfile),
+        ..FilteredSettings::default()
+    })
+    .unwrap();
+    let offline_filtered: std::collections::BTreeMap<i64, [f64; 3]> = outputs
+        .iter()
+        .filter_map(|o| filter.push_epoch(&o.epoch))
+        .map(|f| (f.t_ns, f.euler_deg()))
+        .collect();
+    let live_filtered: Vec<_> = run
+        .attitude
+        .iter()
+        .filter(|a| a.0 == AttitudeKind::Filtered)
+        .collect();
+    assert!(live_filtered.len() > 50, "{}", live_filtered.len());
+    assert_eq!(live_filtered.len(), offline_filtered.len());
+    for (_, t, e) in &live_filtered {
+        let o = offline_filtered[t];
+        for k in 0..3 {
+            assert!(
+                (e[k] - o[k]).abs() < 1e-9,
+                "epoch {t}: live {e:?} vs offline {o:?}"
+            );
+        }
+    }
+    // /tf follows the filtered attitude once there is one (the calibrated epoch written just
+    // before the first filtered one, at the same time, still drove it).
+    let first_filtered = live_filtered[0].1;
+    let tf_after: Vec<i64> = run
+        .body_tf_times
+        .iter()
+        .copied()
+        .filter(|&t| t > first_filtered)
+        .collect();
+    let filtered_times: Vec<i64> = live_filtered[1..].iter().map(|a| a.1).collect();
+    assert_eq!(tf_after, filtered_times);
+}
+
+/// The session from the library, in-process: epochs with the filter while it records, and a
+/// message tap nobody reads for a while fills, drops and counts, without stalling the logger.
+#[test]
+fn the_library_session_hands_out_epochs_and_a_full_tap_never_stalls_it() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("live_library_session");
+    let emu = emulate(&dir, &["--speed", "2"]);
+    let ports = [Device::Mag, Device::Imu, Device::Gps]
+        .into_iter()
+        .map(|device| PortRole {
+            device,
+            path: port(&dir, device.name()),
+        })
+        .collect();
+    let mut config = SessionConfig::new(ports, dir.join("lib.mcap"));
+    config.file.site = Some(adsim_io::engine::session_config::SiteSection {
+        lat_deg: -23.2,
+        lon_deg: -45.86,
+        height_m: 610.0,
+    });
+    let (tap, tapped) = std::sync::mpsc::sync_channel(64);
+    config.tap = Some(tap);
+    let mut session = LiveSession::start(config, std::sync::Arc::new(SystemOpener), None).unwrap();
+    let mut epochs = 0;
+    let mut filtered = 0;
+    let mut recording = false;
+    let end = Instant::now() + Duration::from_secs(20);
+    while filtered < 60 && Instant::now() < end {
+        match session.next_event(Duration::from_millis(100)).unwrap() {
+            Some(SessionEvent::Recording { path, ports }) => {
+                assert_eq!(path, dir.join("lib.mcap"));
+                assert_eq!(ports.len(), 3);
+                recording = true;
+            }
+            Some(SessionEvent::Epoch(e)) => {
+                epochs += 1;
+                filtered += usize::from(e.filtered.is_some());
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        recording && filtered >= 60,
+        "{epochs} epochs, {filtered} filtered"
+    );
+    let status = session.status();
+    assert!(
+        status.tap_dropped > 0,
+        "the tap (64) was never read: {status:?}"
+    );
+    let summary = session.stop("test done").unwrap();
+    drop(emu);
+    let got: Vec<_> = tapped.try_iter().collect();
+    assert_eq!(got.len(), 64);
+    assert!(got.iter().all(|m| !m.data.is_empty() && m.log_time_ns > 0));
+    assert!(summary.status.tap_dropped >= status.tap_dropped);
+    assert!(summary.status.attitudes[2] >= 60);
+    assert_eq!(summary.reason, "test done");
+    // What the tap saw first is what the run holds first.
+    let run = read_run(&dir.join("lib.mcap"));
+    assert_eq!(run.truncated, None);
+    assert!(
+        run.attitude
+            .iter()
+            .filter(|a| a.0 == AttitudeKind::Filtered)
+            .count()
+            >= 60
+    );
+    let first = &got[0];
+    let reader_first = RunReader::open(&dir.join("lib.mcap"))
+        .unwrap()
+        .next_raw()
+        .unwrap()
+        .unwrap();
+    assert_eq!(first.topic, reader_first.topic);
+    assert_eq!(first.data, reader_first.data);
 }
 
 #[test]

@@ -21,10 +21,11 @@ pytestmark = pytest.mark.skipif(
 SITE = (-23.2, -45.86, 610.0)
 
 
-def start_emulator(cli: Path, ports: Path) -> subprocess.Popen[str]:
-    """``adsim emulate`` with links in ``ports``; returns once the three ports exist."""
+def start_emulator(cli: Path, ports: Path) -> tuple[subprocess.Popen[str], threading.Thread]:
+    """``adsim emulate`` with links in ``ports``; returns once the three ports exist. At 1x: the
+    logger stamps with host time, so only then are the gyro rates those of the host's clock."""
     proc = subprocess.Popen(
-        [str(cli), "emulate", "--scenario", "table", "--seed", "3", "--speed", "2", "--link", str(ports)],
+        [str(cli), "emulate", "--scenario", "table", "--seed", "3", "--speed", "1", "--link", str(ports)],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -40,17 +41,21 @@ def start_emulator(cli: Path, ports: Path) -> subprocess.Popen[str]:
             seen += 1
     assert seen == 3, "the emulator did not announce its three ports"
     out = proc.stdout
-    threading.Thread(target=lambda: [None for _ in out], daemon=True).start()
-    return proc
+    drain = threading.Thread(target=lambda: [None for _ in out], daemon=True)
+    drain.start()
+    return proc, drain
 
 
 @pytest.fixture()
 def emulated(adsim_cli: Path, tmp_path: Path):
     ports = tmp_path / "ports"
-    proc = start_emulator(adsim_cli, ports)
+    proc, drain = start_emulator(adsim_cli, ports)
     yield ports
     proc.terminate()
     proc.wait(timeout=10)
+    drain.join(timeout=10)
+    assert proc.stdout is not None
+    proc.stdout.close()
 
 
 def wrap180(a: np.ndarray) -> np.ndarray:
