@@ -103,10 +103,10 @@ def test_live_gives_epochs_while_it_records_and_the_run_holds_them(
         done.set()
         t.join()
 
-    # Epochs at the IMU poll rate (20 Hz), in order.
+    # Epochs at the IMU poll rate (20 Hz), in order (two packets of one read share its time).
     t_ns = np.array([e.t_ns for e in epochs])
     dt = np.diff(t_ns) / 1e9
-    assert (dt > 0).all()
+    assert (dt >= 0).all()
     assert abs(np.median(dt) - 0.05) < 0.01, np.median(dt)
     assert epochs[0].t == pytest.approx(t_ns[0] * 1e-9)
 

@@ -224,7 +224,7 @@ impl FilteredAttitude {
         }
     }
 
-    /// Times the filter was started afresh because an epoch's time was not after the previous
+    /// Times the filter was started afresh because an epoch's time was before the previous
     /// one's (the host clock stepped back).
     pub fn restarts(&self) -> u64 {
         self.restarts
@@ -233,10 +233,12 @@ impl FilteredAttitude {
     /// One epoch: propagate with its rate, update with its specific force and field. `None`
     /// until the filter has initialised (it needs an accelerometer and a magnetometer sample),
     /// and after a gyro gap until it re-initialises. Never fails: non-finite samples are
-    /// skipped (counted), and an epoch earlier than the previous one restarts the filter.
+    /// skipped (counted), and an epoch earlier than the previous one restarts the filter; two
+    /// epochs at the same time (two IMU packets in one read) are a zero-length gyro interval.
     pub fn push_epoch(&mut self, epoch: &Epoch) -> Option<FilteredEpoch> {
-        if self.last_t_ns.is_some_and(|last| epoch.t_ns <= last) {
-            // The clock went back (or an epoch repeated): start again from this epoch.
+        if self.last_t_ns.is_some_and(|last| epoch.t_ns < last) {
+            // The clock went back: start again from this epoch. (Equal times are two IMU
+            // packets of one read: a zero-length gyro interval.)
             self.counts_before_restarts = self.counts();
             self.mekf = None;
             self.restarts += 1;
