@@ -20,6 +20,7 @@ pub(crate) mod calib;
 pub(crate) mod emulator;
 pub(crate) mod geomag;
 pub(crate) mod io;
+pub(crate) mod live;
 pub(crate) mod track;
 
 /// Cargo's version in PEP 440 form (`0.1.0-alpha.1` → `0.1.0a1`).
@@ -61,6 +62,8 @@ mod _adsim {
         track::register(m)?;
         // --- emulated devices on pseudo-terminals
         emulator::register(m)?;
+        // --- the live session: ports, recording, attitude while it records
+        live::register(m)?;
         Ok(())
     }
 }

@@ -1,8 +1,8 @@
-//! The pieces of `adsim live`, `adsim emulate` and `adsim replay`: configuration file, status
-//! line, signal handling. Device detection is the library's (`adsim_io::engine::detect`), the
-//! emulated devices too (`adsim_io::sim::emulator`).
+//! The command line's own pieces of `adsim live`, `adsim emulate` and `adsim replay`: status
+//! line, signal handling. The live session and its configuration file are the library's
+//! (`adsim_io::engine::session`), device detection (`adsim_io::engine::detect`) and the emulated
+//! devices (`adsim_io::sim::emulator`) too.
 
-pub mod config;
 pub mod signals;
 pub mod status;
 

@@ -6,6 +6,9 @@
 //!   offline and live alike.
 //! - [`attitude`]: the attitude of a run and copying a run with its attitude added
 //!   (`adsim attitude`, `adsim demo`, `adsim.attitude`).
+//! - [`session`] (feature `live`): the live session: ports, detection, set-up, polling,
+//!   recording and attitude, handing out events to whoever drives it (`adsim live`, Python's
+//!   `adsim.live`), with its configuration in [`session_config`].
 //!
 //! **Room rule** (`scripts/check-rooms.py`): the engine may use [`crate::protocol`],
 //! [`crate::run`] and [`crate::serial`], never the simulator (`crate::sim`): calibrating a real
@@ -26,6 +29,10 @@ pub mod offline;
 pub mod pipeline;
 #[cfg(feature = "mcap")]
 pub mod runcal;
+#[cfg(feature = "live")]
+pub mod session;
+#[cfg(feature = "live")]
+pub mod session_config;
 
 /// Recording lives in the run room (`crate::run::record`): the simulator records through it too,
 /// and it needs only the protocols and the run file.

@@ -121,9 +121,17 @@ pub struct AttitudeFlags {
     /// The observations are nearly parallel: the attitude about their common axis is weak.
     pub degenerate_geometry: bool,
     /// `/attitude/filtered`: the epoch's accelerometer update was gated out (χ² or divergence).
+    /// Written only when true, so the QUEST channels' messages stay as they were.
+    #[serde(skip_serializing_if = "is_false")]
     pub accel_rejected: bool,
     /// `/attitude/filtered`: the epoch's magnetometer update was gated out or judged disturbed.
+    /// Written only when true.
+    #[serde(skip_serializing_if = "is_false")]
     pub mag_rejected: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 /// `/attitude/uncalibrated`, `/attitude/calibrated`, `/attitude/filtered`: one attitude epoch.

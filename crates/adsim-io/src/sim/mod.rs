@@ -53,13 +53,13 @@ pub const GPS_MINUS_UTC_S: f64 = 15.0;
 /// Baud rates: HMR2300 ASCII at 19 200, IMU400 at 38 400, Z-12 at 9600.
 pub const MAG_BAUD: u32 = 19_200;
 /// IMU baud.
-pub const IMU_BAUD: u32 = 38_400;
+pub const IMU_BAUD: u32 = crate::protocol::xbow::DEFAULT_BAUD;
 /// GPS baud.
-pub const GPS_BAUD: u32 = 9_600;
+pub const GPS_BAUD: u32 = crate::protocol::z12::DEFAULT_BAUD;
 /// Rates (Hz).
 pub const MAG_RATE_HZ: f64 = 50.0;
 /// IMU poll rate.
-pub const IMU_RATE_HZ: f64 = 20.0;
+pub const IMU_RATE_HZ: f64 = crate::protocol::xbow::DEFAULT_POLL_HZ;
 /// Shortest run accepted (s).
 pub const MIN_DURATION_S: f64 = 2.0;
 

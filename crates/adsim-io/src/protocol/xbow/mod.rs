@@ -64,3 +64,8 @@ pub struct ImuPacket {
     /// The free-running 16-bit time counter (counts down; tick unconfirmed).
     pub counter: u16,
 }
+
+/// The IMU400's baud rate as adsim sets it up (the paper's 38 400).
+pub const DEFAULT_BAUD: u32 = 38_400;
+/// The rate at which the logger polls the IMU400 in polled mode (the paper's 20 Hz).
+pub const DEFAULT_POLL_HZ: f64 = 20.0;

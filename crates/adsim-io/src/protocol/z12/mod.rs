@@ -520,3 +520,6 @@ mod tests {
         );
     }
 }
+
+/// The Z-12's serial baud rate as adsim uses it (9600).
+pub const DEFAULT_BAUD: u32 = 9_600;
