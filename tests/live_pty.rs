@@ -12,7 +12,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use adsim_io::engine::filtered::{FilteredAttitude, FilteredSettings};
+use adsim_io::engine::filtered::FilteredAttitude;
 use adsim_io::engine::session::{LiveSession, PortRole, SessionConfig, SessionEvent};
 use adsim_io::run::{AttitudeKind, Device, RunMessage, RunReader, frame};
 use adsim_io::serial::SystemOpener;
@@ -402,16 +402,13 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
         calibration: Some(calfile.clone()),
         ..Default::default()
     };
+    let mut filter =
+        FilteredAttitude::new(&config, adsim_core::filter::FilterConfig::default()).unwrap();
     let (outputs, _) = adsim_io::offline::replay(&samples, config).unwrap();
-    let mut filter = FilteredAttitude::new(FilteredSettings {
-        calibration: Some(calfile),
-        ..FilteredSettings::default()
-    })
-    .unwrap();
     let offline_filtered: std::collections::BTreeMap<i64, [f64; 3]> = outputs
         .iter()
-        .filter_map(|o| filter.push_epoch(&o.epoch))
-        .map(|f| (f.t_ns, f.euler_deg()))
+        .filter_map(|o| filter.push(&o.epoch).ok())
+        .filter_map(|f| f.estimate.map(|e| (f.t_ns, e.euler_deg())))
         .collect();
     let live_filtered: Vec<_> = run
         .attitude

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use adsim_core::math::{Matrix3, quat_to_wxyz};
+use adsim_core::math::Matrix3;
 use adsim_io::calfile::CalFile;
 use adsim_io::engine::filtered::FilteredEpoch;
 use adsim_io::engine::session::{
@@ -131,14 +131,10 @@ impl Solution {
         }
     }
 
-    fn filtered(f: &FilteredEpoch) -> Solution {
-        Solution {
-            q: quat_to_wxyz(&f.ned_from_body),
-            euler_deg: f.euler_deg(),
-            std_deg: f.euler_std_rad.map(f64::to_degrees),
-            covariance: cov_rows(&f.covariance_rad2),
-            rejected: [f.rejected_accel, f.rejected_mag],
-        }
+    fn filtered(f: &FilteredEpoch) -> Option<Solution> {
+        let mut s = Solution::quest(f.estimate.as_ref()?);
+        s.rejected = [f.rejected_accel, f.rejected_mag];
+        Some(s)
     }
 
     fn to_py(&self, py: Python<'_>) -> PyResult<Py<PyLiveAttitude>> {
@@ -216,8 +212,8 @@ fn epoch_to_py(py: Python<'_>, e: &LiveEpoch) -> PyResult<PyLiveEpoch> {
         Some(Ok(est)) => Some(Solution::quest(est).to_py(py)?),
         _ => None,
     };
-    let filtered = match &e.filtered {
-        Some(f) => Some(Solution::filtered(f).to_py(py)?),
+    let filtered = match e.filtered.as_ref().and_then(Solution::filtered) {
+        Some(f) => Some(f.to_py(py)?),
         None => None,
     };
     Ok(PyLiveEpoch {

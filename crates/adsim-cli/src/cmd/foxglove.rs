@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use adsim_foxglove::{ChannelSpec, FoxgloveServer, ServerOptions, Stats};
-use adsim_io::run::{RunReader, RunWriter, TopicKind, schema};
+use adsim_io::run::{RunReader, TopicKind, schema};
 use anyhow::{Context, bail};
 
 /// The default address: this machine only, Foxglove's usual port.
@@ -97,12 +97,19 @@ impl LiveServer {
         Ok(LiveServer { server })
     }
 
-    /// Offers every message `writer` writes from now on to the viewers.
-    pub fn tap(&self, writer: &mut RunWriter) {
+    /// The live session's message tap: a bounded queue whose messages a small thread hands to
+    /// the server (the session's and the server's message types are each their crate's own).
+    pub fn session_tap(
+        &self,
+    ) -> std::sync::mpsc::SyncSender<adsim_io::engine::session::TapMessage> {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<adsim_io::engine::session::TapMessage>(4096);
         let publisher = self.server.publisher();
-        writer.set_tap(Some(Box::new(move |topic, t_ns, data| {
-            publisher.publish(topic, u64::try_from(t_ns).unwrap_or(0), data);
-        })));
+        std::thread::spawn(move || {
+            for m in rx {
+                publisher.publish(&m.topic, m.log_time_ns, &m.data);
+            }
+        });
+        tx
     }
 
     /// One line for the end of the run (after the last messages reached the viewers' queues).

@@ -82,6 +82,10 @@ pub struct Args {
     /// max), CPU time and peak memory.
     #[arg(long)]
     pub latency_report: bool,
+    /// Also serve the run live to Foxglove over WebSocket at HOST:PORT (or PORT on
+    /// 127.0.0.1), e.g. 127.0.0.1:8765; a slow or absent viewer never delays the recording.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
 }
 
 fn split_port(spec: &str) -> anyhow::Result<(String, Option<u32>)> {
@@ -130,7 +134,14 @@ impl Detector for Detect {
 
 /// Runs `adsim live`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let config = session_config(&args)?;
+    let mut config = session_config(&args)?;
+    // Listen before any port or file is opened, so a busy address fails the command cleanly.
+    let foxglove = (args.foxglove.as_deref())
+        .map(crate::cmd::foxglove::LiveServer::bind)
+        .transpose()?;
+    if let Some(f) = &foxglove {
+        config.tap = Some(f.session_tap());
+    }
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
     let opener: Arc<dyn PortOpener> = Arc::new(SystemOpener);
@@ -191,7 +202,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         show(&e, status.as_mut());
     }
     print_summary(&summary, args.latency_report, cpu0);
-    Ok(())
+    if let Some(f) = &foxglove {
+        println!("foxglove   {}", f.summary());
+    }
+    match &summary.recording_failed {
+        Some(why) => Err(anyhow::anyhow!("{why}")),
+        None => Ok(()),
+    }
 }
 
 /// Shows an event: log lines on stderr (clearing the status line first), the rest into the

@@ -43,7 +43,7 @@ impl Status {
 
     /// The latest attitude.
     pub fn attitude(&mut self, e: &LiveEpoch) {
-        if let Some(f) = &e.filtered {
+        if let Some(f) = e.filtered.as_ref().and_then(|f| f.estimate.as_ref()) {
             self.attitude = Some(("filt", f.euler_deg(), f.euler_std_rad.map(f64::to_degrees)));
             return;
         }

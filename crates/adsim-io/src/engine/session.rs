@@ -55,12 +55,12 @@ use crate::engine::pipeline::{
     AttitudeOutput, AttitudeWeights, Pipeline, PipelineConfig, PipelineError, ReferenceSigma,
     SensorNoise,
 };
+use crate::protocol::xbow::{Command as ImuCommand, setup_commands as imu_setup};
 use crate::run::record::{RecordStats, Recorded, Recorder};
 use crate::run::{AttitudeKind, Device, LogLevel, RunError, RunWriter};
 use crate::serial::{
     PortEvent, PortOpener, PortOptions, PortWorker, SetupStep, SpawnError, now_unix_ns,
 };
-use crate::protocol::xbow::{Command as ImuCommand, setup_commands as imu_setup};
 
 /// A message written to the run, as offered to the [tap](self#the-message-tap).
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -820,7 +820,7 @@ fn run(
         writer.set_tap(Some(Box::new(move |topic, log_time_ns, data| {
             let m = TapMessage {
                 topic: topic.to_string(),
-                log_time_ns,
+                log_time_ns: u64::try_from(log_time_ns).unwrap_or(0),
                 data: data.to_vec(),
             };
             if let Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) = tap.try_send(m) {

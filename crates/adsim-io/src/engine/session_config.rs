@@ -47,8 +47,8 @@ use adsim_core::geomag::Geodetic;
 use adsim_core::math::UnitQuaternion;
 use serde::{Deserialize, Serialize};
 
-use crate::protocol::hmr2300::{Hmr2300Config, OutputFormat};
 use crate::engine::pipeline::{AttitudeWeights, ReferenceSigma, SensorNoise};
+use crate::protocol::hmr2300::{Hmr2300Config, OutputFormat};
 use crate::protocol::xbow::{ImuConfig, ImuMode};
 
 /// What is wrong with a configuration.

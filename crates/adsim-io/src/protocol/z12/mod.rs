@@ -369,6 +369,9 @@ impl Decoder for Z12Decoder {
     }
 }
 
+/// The Z-12's serial baud rate as adsim uses it (9600).
+pub const DEFAULT_BAUD: u32 = 9_600;
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -520,6 +523,3 @@ mod tests {
         );
     }
 }
-
-/// The Z-12's serial baud rate as adsim uses it (9600).
-pub const DEFAULT_BAUD: u32 = 9_600;
