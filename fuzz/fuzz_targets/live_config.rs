@@ -1,7 +1,7 @@
 //! The `adsim live --config` TOML: parsing and the checks of arbitrary text.
 #![no_main]
 
-use adsim_cli::live::config::LiveConfig;
+use adsim_io::engine::session_config::LiveConfig;
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
