@@ -13,7 +13,7 @@ use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
 
 use crate::align::{AlignConfig, AlignStats, Aligner};
 use crate::pipeline::{AttitudeEstimate, AttitudeOutput, Pipeline, PipelineConfig, PipelineError};
-use crate::run::{RunError, RunMessage, RunReader};
+use crate::run::{RunError, RunMessage, RunReader, TopicKind};
 use crate::sim::Truth;
 use crate::z12::GpsFix;
 
@@ -45,7 +45,8 @@ pub struct RunSamples {
     pub metadata: BTreeMap<String, String>,
     /// How the file ended, if it was cut.
     pub truncated: Option<String>,
-    /// Messages that did not decode (skipped).
+    /// Messages of the channels read here (`/mag`, `/imu`, `/gps/fix`, `/truth/…`) that did
+    /// not decode (skipped); the channels not read here are not decoded.
     pub bad_messages: u64,
     /// Counts of magnetometer, IMU and GPS samples.
     pub counts: [usize; 3],
@@ -60,13 +61,46 @@ impl RunSamples {
     }
 }
 
+/// The part of a `/truth/attitude` message [`load_run`] keeps.
+#[derive(serde::Deserialize)]
+struct TruthAttitude {
+    quaternion_wxyz: Option<[f64; 4]>,
+}
+
 /// Reads a run's decoded channels, truth, metadata and attachments.
 pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
     let mut out = RunSamples::default();
     let mut reader = RunReader::open(path)?;
     let mut truth_message: Option<Truth> = None;
-    for item in reader.by_ref() {
-        match item {
+    while let Some(item) = reader.next_stored() {
+        let stored = match item {
+            Ok(m) => m,
+            Err(_) => {
+                out.bad_messages += 1;
+                continue;
+            }
+        };
+        // Only the channels used here are decoded: the raw bytes, the other truth channels,
+        // transforms and locations are most of a run and are skipped undecoded.
+        match stored.kind() {
+            TopicKind::Mag | TopicKind::Imu | TopicKind::Fix => {}
+            TopicKind::Truth(suffix) if suffix == "calibration" => {}
+            TopicKind::Truth(suffix) if suffix == "attitude" => {
+                // The quaternion alone, without building the message's JSON tree; anything
+                // else (nulls, a missing field, bad JSON) takes the general decoding below.
+                if let Ok(TruthAttitude {
+                    quaternion_wxyz: Some(q),
+                }) = stored.json::<TruthAttitude>()
+                {
+                    if let Some(q) = quat_from_wxyz(q) {
+                        out.truth_attitude.insert(stored.log_time_ns(), q);
+                    }
+                    continue;
+                }
+            }
+            _ => continue,
+        }
+        match stored.decode() {
             Ok(RunMessage::Mag { log_time_ns, msg }) => {
                 out.counts[0] += 1;
                 out.samples.push(Sample::Mag(log_time_ns, msg.field_nt));

@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use adsim_io::run::schema::{FrameTransform, Quaternion};
 use adsim_io::run::{
     AttitudeFlags, AttitudeKind, AttitudeMessage, Device, FLUSH_INTERVAL_NS, GpsFix, ImuMessage,
-    LogLevel, MagMessage, RunError, RunMessage, RunReader, RunWriter,
+    LogLevel, MagMessage, RunError, RunMessage, RunReader, RunWriter, TopicKind,
 };
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -248,6 +248,81 @@ fn every_channel_round_trips() {
     assert_eq!(att.len(), 1);
     assert_eq!(att[0].name, "cal.json");
     assert_eq!(att[0].json().unwrap()["version"], 1);
+}
+
+/// The borrowed view of the reader (`next_stored`: channel classified once, payload not
+/// copied) gives what the owned message (`next_raw`) and the iterator give, message by message,
+/// and a payload parsed in part (`json`) is the same numbers as the whole message.
+#[test]
+fn the_stored_view_decodes_as_the_owned_message() {
+    let path = dir("stored_view").join("run.mcap");
+    write_every_channel(&path, 40);
+    let decoded: Vec<RunMessage> = RunReader::open(&path)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    let mut raw_reader = RunReader::open(&path).unwrap();
+    let mut reader = RunReader::open(&path).unwrap();
+    let mut n = 0;
+    let mut mags = 0;
+    while let Some(stored) = reader.next_stored() {
+        let stored = stored.unwrap();
+        let raw = raw_reader.next_raw().unwrap().unwrap();
+        assert_eq!(stored.to_raw(), raw);
+        assert_eq!(stored.topic(), raw.topic);
+        assert_eq!(*stored.kind(), TopicKind::of(&raw.topic));
+        assert_eq!(stored.log_time_ns(), raw.log_time_ns);
+        assert_eq!(stored.publish_time_ns(), raw.publish_time_ns);
+        assert_eq!(stored.data(), &raw.data[..]);
+        let (a, b) = (stored.decode().unwrap(), raw.decode().unwrap());
+        assert!(same(&a, &b), "{a:?}\n{b:?}");
+        assert!(same(&a, &decoded[n]), "{a:?}\n{:?}", decoded[n]);
+        if let RunMessage::Mag { msg, .. } = &a {
+            #[derive(serde::Deserialize)]
+            struct Field {
+                field_nt: [f64; 3],
+            }
+            assert_eq!(stored.json::<Field>().unwrap().field_nt, msg.field_nt);
+            mags += 1;
+        }
+        n += 1;
+    }
+    assert!(raw_reader.next_raw().is_none());
+    assert_eq!(n, decoded.len());
+    assert_eq!(mags, 40);
+    assert_eq!(reader.messages_read(), n as u64);
+    assert_eq!(reader.truncated(), None);
+}
+
+/// Arrays of the wrong length are refused with the length found, nulls read as NaN.
+#[test]
+fn a_vector_of_the_wrong_length_is_a_bad_message() {
+    let mut good = serde_json::to_value(imu(1)).unwrap();
+    good["rate_rps"] = serde_json::json!([null, 0.5, 1]);
+    let m: ImuMessage = serde_json::from_value(good.clone()).unwrap();
+    assert!(m.rate_rps[0].is_nan());
+    assert_eq!(&m.rate_rps[1..], &[0.5, 1.0]);
+    for (bad, len) in [
+        (serde_json::json!([0.1, 0.2]), 2),
+        (serde_json::json!([0.1, 0.2, 0.3, 0.4, null]), 5),
+        (serde_json::json!([]), 0),
+    ] {
+        let mut v = good.clone();
+        v["rate_rps"] = bad;
+        let text = serde_json::to_string(&v).unwrap();
+        let err = serde_json::from_str::<ImuMessage>(&text)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains(&format!(
+                "invalid length {len}, expected an array of 3 numbers"
+            )),
+            "{err}"
+        );
+    }
+    let mut v = good;
+    v["rate_rps"] = serde_json::json!([0.1, "x", 0.3]);
+    assert!(serde_json::from_value::<ImuMessage>(v).is_err());
 }
 
 /// Writes a foreign channel and a bad payload with the `mcap` crate itself.

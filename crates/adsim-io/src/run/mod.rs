@@ -23,7 +23,7 @@ pub mod schema;
 mod writer;
 
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
-pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader};
+pub use reader::{RawMessage, RunAttachment, RunMessage, RunMetadata, RunReader, StoredMessage};
 pub use recover::{RecoverSummary, recover};
 pub use regenerate::{
     Decoded, FrameDecoder, GpsRawDecoder, ImuRawDecoder, MagRawDecoder, RawDecoder,

@@ -7,13 +7,14 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use std::borrow::Cow;
+
 use base64::Engine as _;
-use serde::de::DeserializeOwned;
+use serde::Deserialize;
 
 use super::channel::{AttitudeKind, Device, TopicKind};
 use super::schema::{
     AttitudeMessage, FrameTransform, ImuMessage, LocationFix, Log, LogLevel, MagMessage,
-    RawBytesJson,
 };
 use super::{GpsFix, RunError};
 
@@ -165,9 +166,126 @@ pub struct RawMessage {
 impl RawMessage {
     /// Decodes the payload by topic. Unknown topics give [`RunMessage::Other`].
     pub fn decode(&self) -> Result<RunMessage, RunError> {
-        let kind = TopicKind::of(&self.topic);
+        Payload {
+            kind: &TopicKind::of(&self.topic),
+            topic: &self.topic,
+            message_encoding: &self.message_encoding,
+            log_time_ns: self.log_time_ns,
+            publish_time_ns: self.publish_time_ns,
+            data: &self.data,
+        }
+        .decode()
+    }
+
+    /// The bytes of a `…/raw` or `…/tx` message.
+    pub fn bytes(&self) -> Result<Vec<u8>, RunError> {
+        Payload {
+            kind: &TopicKind::Other,
+            topic: &self.topic,
+            message_encoding: &self.message_encoding,
+            log_time_ns: self.log_time_ns,
+            publish_time_ns: self.publish_time_ns,
+            data: &self.data,
+        }
+        .bytes()
+    }
+}
+
+/// A message of a run borrowed from the reader ([`RunReader::next_stored`]): its channel,
+/// classified once per channel rather than per message, its times, and the payload as stored,
+/// not yet decoded and not copied. Decode it, parse a part of it, or skip it.
+#[derive(Clone, Copy, Debug)]
+pub struct StoredMessage<'r> {
+    channel: &'r ChannelInfo,
+    log_time_ns: i64,
+    publish_time_ns: i64,
+    data: &'r [u8],
+}
+
+impl<'r> StoredMessage<'r> {
+    /// What its topic holds.
+    pub fn kind(&self) -> &'r TopicKind {
+        &self.channel.kind
+    }
+
+    /// Its topic.
+    pub fn topic(&self) -> &'r str {
+        &self.channel.topic
+    }
+
+    /// Log time, ns since the Unix epoch.
+    pub fn log_time_ns(&self) -> i64 {
+        self.log_time_ns
+    }
+
+    /// Publish time, ns since the Unix epoch.
+    pub fn publish_time_ns(&self) -> i64 {
+        self.publish_time_ns
+    }
+
+    /// The payload as stored (JSON for adsim's channels).
+    pub fn data(&self) -> &'r [u8] {
+        self.data
+    }
+
+    /// Decodes the payload by topic, as [`RawMessage::decode`].
+    pub fn decode(&self) -> Result<RunMessage, RunError> {
+        self.payload().decode()
+    }
+
+    /// Parses the JSON payload as `T` (which may borrow from it), for a caller that needs one
+    /// part of a message; errors as [`RunMessage`] decoding gives them.
+    pub fn json<T: Deserialize<'r>>(&self) -> Result<T, RunError> {
+        self.payload().json()
+    }
+
+    /// An owned copy, as [`RunReader::next_raw`] gives it.
+    pub fn to_raw(&self) -> RawMessage {
+        RawMessage {
+            topic: self.channel.topic.clone(),
+            schema_name: self.channel.schema_name.clone(),
+            message_encoding: self.channel.message_encoding.clone(),
+            log_time_ns: self.log_time_ns,
+            publish_time_ns: self.publish_time_ns,
+            data: self.data.to_vec(),
+        }
+    }
+
+    fn payload(&self) -> Payload<'r> {
+        Payload {
+            kind: &self.channel.kind,
+            topic: &self.channel.topic,
+            message_encoding: &self.channel.message_encoding,
+            log_time_ns: self.log_time_ns,
+            publish_time_ns: self.publish_time_ns,
+            data: self.data,
+        }
+    }
+}
+
+/// The payload of `adsim.RawBytes` as it lies in the message: the base64 text borrowed (JSON
+/// strings of base64 have no escapes, so nothing is copied before decoding).
+#[derive(Deserialize)]
+struct RawBytesRef<'a> {
+    #[serde(borrow)]
+    data: Cow<'a, str>,
+}
+
+/// One payload with what decoding it needs, borrowed from a [`RawMessage`] or the reader.
+struct Payload<'a> {
+    kind: &'a TopicKind,
+    topic: &'a str,
+    message_encoding: &'a str,
+    log_time_ns: i64,
+    publish_time_ns: i64,
+    data: &'a [u8],
+}
+
+impl<'a> Payload<'a> {
+    fn decode(&self) -> Result<RunMessage, RunError> {
+        let kind = self.kind;
         let t = self.log_time_ns;
-        if kind != TopicKind::Other && self.message_encoding != "json" {
+        if *kind != TopicKind::Other && self.message_encoding != "json" {
             return Err(self.bad(format!(
                 "message encoding {:?}, expected \"json\"",
                 self.message_encoding
@@ -175,12 +293,12 @@ impl RawMessage {
         }
         Ok(match kind {
             TopicKind::Raw(device) => RunMessage::Raw {
-                device,
+                device: *device,
                 log_time_ns: t,
                 bytes: self.bytes()?,
             },
             TopicKind::Tx(device) => RunMessage::Tx {
-                device,
+                device: *device,
                 log_time_ns: t,
                 bytes: self.bytes()?,
             },
@@ -202,7 +320,7 @@ impl RawMessage {
                 location: self.json()?,
             },
             TopicKind::Attitude(kind) => RunMessage::Attitude {
-                kind,
+                kind: *kind,
                 log_time_ns: t,
                 msg: self.json()?,
             },
@@ -220,34 +338,54 @@ impl RawMessage {
                 }
             }
             TopicKind::Truth(topic_suffix) => RunMessage::Truth {
-                topic_suffix,
+                topic_suffix: topic_suffix.clone(),
                 log_time_ns: t,
                 value: self.json()?,
             },
             TopicKind::Other => RunMessage::Other {
-                topic: self.topic.clone(),
+                topic: self.topic.to_owned(),
                 log_time_ns: t,
             },
         })
     }
 
-    /// The bytes of a `…/raw` or `…/tx` message.
-    pub fn bytes(&self) -> Result<Vec<u8>, RunError> {
-        let raw: RawBytesJson = self.json()?;
+    fn bytes(&self) -> Result<Vec<u8>, RunError> {
+        let raw: RawBytesRef<'_> = self.json()?;
         base64::engine::general_purpose::STANDARD
             .decode(raw.data.as_bytes())
             .map_err(|e| self.bad(format!("base64: {e}")))
     }
 
-    fn json<T: DeserializeOwned>(&self) -> Result<T, RunError> {
-        serde_json::from_slice(&self.data).map_err(|e| self.bad(format!("JSON: {e}")))
+    fn json<T: Deserialize<'a>>(&self) -> Result<T, RunError> {
+        serde_json::from_slice(self.data).map_err(|e| self.bad(format!("JSON: {e}")))
     }
 
     fn bad(&self, reason: String) -> RunError {
         RunError::BadMessage {
-            topic: self.topic.clone(),
+            topic: self.topic.to_owned(),
             log_time_ns: self.log_time_ns,
             reason,
+        }
+    }
+}
+
+/// What the reader keeps of a channel: its names and its classification, made once when the
+/// channel is first seen, so a message costs no string copy or topic comparison.
+#[derive(Debug)]
+pub(crate) struct ChannelInfo {
+    kind: TopicKind,
+    topic: String,
+    schema_name: Option<String>,
+    message_encoding: String,
+}
+
+impl ChannelInfo {
+    fn of(channel: &mcap::Channel<'_>) -> ChannelInfo {
+        ChannelInfo {
+            kind: TopicKind::of(&channel.topic),
+            topic: channel.topic.clone(),
+            schema_name: channel.schema.as_ref().map(|s| s.name.clone()),
+            message_encoding: channel.message_encoding.clone(),
         }
     }
 }
@@ -306,6 +444,10 @@ impl<R: Read> Read for CountingReader<R> {
 /// [`RunReader::truncated`] then describes.
 pub struct RunReader {
     inner: mcap::io::MessageReader<CountingReader<BufReader<File>>>,
+    /// The channels seen so far, by id (ids are dense from 1 in adsim's files).
+    channels: Vec<Option<Box<ChannelInfo>>>,
+    /// The message last handed out by [`RunReader::next_stored`], which borrows from it.
+    current: Option<mcap::Message<'static>>,
     path: PathBuf,
     file_len: u64,
     bytes_read: Arc<AtomicU64>,
@@ -344,6 +486,8 @@ impl RunReader {
         };
         Ok(RunReader {
             inner: mcap::io::MessageReader::new_with_options(source, reader_options()),
+            channels: Vec::new(),
+            current: None,
             path: path.to_path_buf(),
             file_len,
             bytes_read,
@@ -356,13 +500,20 @@ impl RunReader {
     /// The next message as stored, without decoding its payload. `None` at the end (see
     /// [`RunReader::truncated`]); an error only for a time that does not fit an `i64`.
     pub fn next_raw(&mut self) -> Option<Result<RawMessage, RunError>> {
+        Some(self.next_stored()?.map(|m| m.to_raw()))
+    }
+
+    /// The next message borrowed from the reader, its payload not decoded (nothing copied):
+    /// what [`RunReader::next_raw`] gives, for a caller that decodes only some channels or
+    /// parses only part of a message. Ends and errs as [`RunReader::next_raw`].
+    pub fn next_stored(&mut self) -> Option<Result<StoredMessage<'_>, RunError>> {
         if self.done {
             return None;
         }
-        match self.inner.next() {
+        let m = match self.inner.next() {
             None => {
                 self.done = true;
-                None
+                return None;
             }
             Some(Err(err)) => {
                 self.done = true;
@@ -373,29 +524,35 @@ impl RunReader {
                     self.bytes_read().min(self.file_len),
                     self.file_len
                 ));
-                None
+                return None;
             }
-            Some(Ok(m)) => {
-                self.messages += 1;
-                let topic = m.channel.topic.clone();
-                let times = (i64::try_from(m.log_time), i64::try_from(m.publish_time));
-                let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
-                    return Some(Err(RunError::BadMessage {
-                        topic,
-                        log_time_ns: i64::MAX,
-                        reason: format!("time {} ns does not fit an i64", m.log_time),
-                    }));
-                };
-                Some(Ok(RawMessage {
-                    topic,
-                    schema_name: m.channel.schema.as_ref().map(|s| s.name.clone()),
-                    message_encoding: m.channel.message_encoding.clone(),
-                    log_time_ns,
-                    publish_time_ns,
-                    data: m.data.into_owned(),
-                }))
-            }
+            Some(Ok(m)) => m,
+        };
+        self.messages += 1;
+        let times = (i64::try_from(m.log_time), i64::try_from(m.publish_time));
+        let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
+            return Some(Err(RunError::BadMessage {
+                topic: m.channel.topic.clone(),
+                log_time_ns: i64::MAX,
+                reason: format!("time {} ns does not fit an i64", m.log_time),
+            }));
+        };
+        // The MCAP reader refuses a channel redefined differently, so an id names one channel
+        // for the whole file and its classification is made once.
+        let id = usize::from(m.channel.id);
+        if self.channels.len() <= id {
+            self.channels.resize_with(id + 1, || None);
         }
+        let slot = &mut self.channels[id];
+        let channel: &ChannelInfo =
+            slot.get_or_insert_with(|| Box::new(ChannelInfo::of(&m.channel)));
+        let m = self.current.insert(m);
+        Some(Ok(StoredMessage {
+            channel,
+            log_time_ns,
+            publish_time_ns,
+            data: &m.data,
+        }))
     }
 
     /// After the iteration: how it ended, if not at a clean end of file (a cut, a killed
@@ -454,7 +611,7 @@ impl Iterator for RunReader {
     type Item = Result<RunMessage, RunError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        Some(self.next_raw()?.and_then(|raw| raw.decode()))
+        Some(self.next_stored()?.and_then(|m| m.decode()))
     }
 }
 

@@ -376,18 +376,35 @@ fn de_f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
 }
 
 fn de_f64_array<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
-    let v: Vec<Option<f64>> = Vec::deserialize(d)?;
-    if v.len() != N {
-        return Err(serde::de::Error::invalid_length(
-            v.len(),
-            &format!("an array of {N} numbers").as_str(),
-        ));
+    /// Reads the numbers straight into the array (no `Vec` per message); the errors are those
+    /// of reading a `Vec` first: "invalid length n, expected an array of N numbers".
+    struct Numbers<const N: usize>;
+    impl<'de, const N: usize> serde::de::Visitor<'de> for Numbers<N> {
+        type Value = [f64; N];
+
+        fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "an array of {N} numbers")
+        }
+
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<[f64; N], A::Error> {
+            let mut out = [f64::NAN; N];
+            for (i, o) in out.iter_mut().enumerate() {
+                match seq.next_element::<Option<f64>>()? {
+                    Some(x) => *o = x.unwrap_or(f64::NAN),
+                    None => return Err(serde::de::Error::invalid_length(i, &self)),
+                }
+            }
+            let mut len = N;
+            while seq.next_element::<Option<f64>>()?.is_some() {
+                len += 1;
+            }
+            if len != N {
+                return Err(serde::de::Error::invalid_length(len, &self));
+            }
+            Ok(out)
+        }
     }
-    let mut out = [f64::NAN; N];
-    for (o, x) in out.iter_mut().zip(v) {
-        *o = x.unwrap_or(f64::NAN);
-    }
-    Ok(out)
+    d.deserialize_seq(Numbers::<N>)
 }
 
 #[cfg(test)]
