@@ -500,13 +500,44 @@ impl RunReader {
     /// The next message as stored, without decoding its payload. `None` at the end (see
     /// [`RunReader::truncated`]); an error only for a time that does not fit an `i64`.
     pub fn next_raw(&mut self) -> Option<Result<RawMessage, RunError>> {
-        Some(self.next_stored()?.map(|m| m.to_raw()))
+        let (m, log_time_ns, publish_time_ns) = match self.advance()? {
+            Ok(next) => next,
+            Err(e) => return Some(Err(e)),
+        };
+        let channel = Self::channel_info(&mut self.channels, &m.channel);
+        Some(Ok(RawMessage {
+            topic: channel.topic.clone(),
+            schema_name: channel.schema_name.clone(),
+            message_encoding: channel.message_encoding.clone(),
+            log_time_ns,
+            publish_time_ns,
+            // The MCAP reader's own copy, moved.
+            data: m.data.into_owned(),
+        }))
     }
 
     /// The next message borrowed from the reader, its payload not decoded (nothing copied):
     /// what [`RunReader::next_raw`] gives, for a caller that decodes only some channels or
     /// parses only part of a message. Ends and errs as [`RunReader::next_raw`].
     pub fn next_stored(&mut self) -> Option<Result<StoredMessage<'_>, RunError>> {
+        let (m, log_time_ns, publish_time_ns) = match self.advance()? {
+            Ok(next) => next,
+            Err(e) => return Some(Err(e)),
+        };
+        let channel = Self::channel_info(&mut self.channels, &m.channel);
+        let m = self.current.insert(m);
+        Some(Ok(StoredMessage {
+            channel,
+            log_time_ns,
+            publish_time_ns,
+            data: &m.data,
+        }))
+    }
+
+    /// The next message of the MCAP reader with its times as `i64`; at the end or at a point
+    /// the file cannot be read past, `None` (and [`RunReader::truncated`] says why).
+    #[inline]
+    fn advance(&mut self) -> Option<Result<(mcap::Message<'static>, i64, i64), RunError>> {
         if self.done {
             return None;
         }
@@ -537,22 +568,22 @@ impl RunReader {
                 reason: format!("time {} ns does not fit an i64", m.log_time),
             }));
         };
-        // The MCAP reader refuses a channel redefined differently, so an id names one channel
-        // for the whole file and its classification is made once.
-        let id = usize::from(m.channel.id);
-        if self.channels.len() <= id {
-            self.channels.resize_with(id + 1, || None);
+        Some(Ok((m, log_time_ns, publish_time_ns)))
+    }
+
+    /// What the reader keeps of a message's channel, made when the channel is first seen. The
+    /// MCAP reader refuses a channel redefined differently, so an id names one channel for the
+    /// whole file.
+    #[inline]
+    fn channel_info<'c>(
+        channels: &'c mut Vec<Option<Box<ChannelInfo>>>,
+        channel: &mcap::Channel<'_>,
+    ) -> &'c ChannelInfo {
+        let id = usize::from(channel.id);
+        if channels.len() <= id {
+            channels.resize_with(id + 1, || None);
         }
-        let slot = &mut self.channels[id];
-        let channel: &ChannelInfo =
-            slot.get_or_insert_with(|| Box::new(ChannelInfo::of(&m.channel)));
-        let m = self.current.insert(m);
-        Some(Ok(StoredMessage {
-            channel,
-            log_time_ns,
-            publish_time_ns,
-            data: &m.data,
-        }))
+        channels[id].get_or_insert_with(|| Box::new(ChannelInfo::of(channel)))
     }
 
     /// After the iteration: how it ended, if not at a clean end of file (a cut, a killed
