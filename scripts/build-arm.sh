@@ -28,14 +28,23 @@ export ZIG_GLOBAL_CACHE_DIR="${ZIG_GLOBAL_CACHE_DIR:-${CARGO_TARGET_DIR:-$PWD/ta
 
 for target in "${targets[@]}"; do
   build_std=()
+  link=()
   libdir=$(rustc --print target-libdir --target "$target")
   if ! ls "$libdir"/libstd-*.rlib >/dev/null 2>&1; then
     echo "build-arm: no prebuilt std for $target: building it from rust-src" >&2
     build_std=(-Zbuild-std=std,panic_abort)
     export RUSTC_BOOTSTRAP=1
+    # musl's start files (crt1.o, crti.o, …) come with a prebuilt std only, in its
+    # `self-contained` folder; without one, the final link takes zig's own, which it builds
+    # for the target. Passed to the binary's link alone, so no dependency is rebuilt for it.
+    link=(--bin adsim -- -C link-self-contained=no)
   fi
   start=$(date +%s)
-  cargo zigbuild --locked --profile board --target "$target" -p adsim "${build_std[@]}"
+  if [ ${#link[@]} -gt 0 ]; then
+    cargo-zigbuild rustc --locked --profile board --target "$target" -p adsim "${build_std[@]}" "${link[@]}"
+  else
+    cargo zigbuild --locked --profile board --target "$target" -p adsim
+  fi
   bin="${CARGO_TARGET_DIR:-target}/$target/board/adsim"
   echo "build-arm: $target in $(( $(date +%s) - start )) s: $bin, $(stat -c %s "$bin") bytes; $(file -b "$bin")"
 done
