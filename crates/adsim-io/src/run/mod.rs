@@ -27,6 +27,7 @@ mod writer;
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
 pub use reader::{
     ProgressFn, RawMessage, ReadProgress, RunAttachment, RunMessage, RunMetadata, RunReader,
+    StoredMessage,
 };
 pub use recover::{RecoverSummary, recover};
 pub use regenerate::{
