@@ -134,7 +134,9 @@ fn check_rate(what: &str, rate: f64, want: f64) {
     );
 }
 
-fn attitudes_in_file(path: &Path) -> (BTreeMap<u64, [f64; 3]>, Option<String>) {
+/// The file's uncalibrated attitudes by log time (two epochs can share a stamp: two IMU packets
+/// read in one chunk).
+fn attitudes_in_file(path: &Path) -> (BTreeMap<u64, Vec<[f64; 3]>>, Option<String>) {
     let mut reader = RunReader::open(path).unwrap();
     let mut out = BTreeMap::new();
     for m in reader.by_ref() {
@@ -144,10 +146,9 @@ fn attitudes_in_file(path: &Path) -> (BTreeMap<u64, [f64; 3]>, Option<String>) {
             msg,
         }) = m
         {
-            out.insert(
-                log_time_ns as u64,
-                [msg.roll_deg, msg.pitch_deg, msg.heading_deg],
-            );
+            out.entry(log_time_ns as u64)
+                .or_insert_with(Vec::new)
+                .push([msg.roll_deg, msg.pitch_deg, msg.heading_deg]);
         }
     }
     (out, reader.truncated())
@@ -289,7 +290,10 @@ fn live_foxglove_serves_attitude_at_the_poll_rate_and_survives_a_vanished_viewer
             m["pitch_deg"].as_f64().unwrap(),
             m["heading_deg"].as_f64().unwrap(),
         ];
-        assert_eq!(&v, f, "epoch {t}");
+        assert!(
+            f.contains(&v),
+            "epoch {t}: the viewer got {v:?}, the file has {f:?}"
+        );
     }
 }
 
