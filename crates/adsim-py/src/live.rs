@@ -487,8 +487,8 @@ fn seconds(name: &'static str, v: f64) -> BindResult<Duration> {
 /// The same session as ``adsim live`` (``adsim_io::engine::session``): it opens the ports,
 /// sets the devices up (HMR2300 continuous, IMU400 polled at 20 Hz, Z-12 NMEA) unless
 /// ``listen_only``, and records everything to ``output`` while it computes QUEST attitude
-/// (uncalibrated, and calibrated with ``calibration``) and the gyro-aided filter
-/// (``/attitude/filtered``) at every epoch.
+/// (uncalibrated, and calibrated with ``calibration``) and, with a calibration, the gyro-aided
+/// filter (``/attitude/filtered``) at every epoch.
 ///
 /// Example::
 ///
@@ -510,6 +510,8 @@ fn seconds(name: &'static str, v: f64) -> BindResult<Duration> {
 ///     open_timeout: seconds for every port to open; a port not open by then raises and no
 ///         run is written.
 ///     buffer: events kept for a slow loop before the oldest are dropped.
+///     detect: ports whose device is not known: each is found by listening at each baud rate
+///         and then probing with each device's own commands, as ``adsim live PORT`` does.
 ///
 /// Returns:
 ///     :class:`LiveSession`, recording.
@@ -519,7 +521,7 @@ fn seconds(name: &'static str, v: f64) -> BindResult<Duration> {
 ///     AdsimError: a port not open within ``open_timeout`` (no run written), a run file that
 ///         cannot be created or written.
 #[pyfunction]
-#[pyo3(signature = (mag=None, imu=None, gps=None, *, output, calibration=None, config=None, site=None, listen_only=false, filter=true, open_timeout=10.0, buffer=4096))]
+#[pyo3(signature = (mag=None, imu=None, gps=None, *, output, calibration=None, config=None, site=None, listen_only=false, filter=true, open_timeout=10.0, buffer=4096, detect=Vec::new()))]
 #[allow(clippy::too_many_arguments)]
 fn live(
     py: Python<'_>,
@@ -534,6 +536,7 @@ fn live(
     filter: bool,
     open_timeout: f64,
     buffer: usize,
+    detect: Vec<PathBuf>,
 ) -> PyResult<PyLiveSession> {
     let calibration = calibration_arg(calibration)?;
     let mut file = match &config {
@@ -567,7 +570,19 @@ fn live(
     c.open_timeout = seconds("open_timeout", open_timeout)?;
     c.event_capacity = buffer;
     c.source = "adsim.live (Python)".into();
-    let session = LiveSession::start(c, std::sync::Arc::new(SystemOpener), None)
+    c.detect = detect
+        .iter()
+        .map(|p| p.to_string_lossy().into_owned())
+        .collect();
+    let detector: Option<std::sync::Arc<dyn adsim_io::engine::session::Detector>> =
+        if c.detect.is_empty() {
+            None
+        } else {
+            Some(std::sync::Arc::new(
+                adsim_io::engine::session::ProbeDetector,
+            ))
+        };
+    let session = LiveSession::start(c, std::sync::Arc::new(SystemOpener), detector)
         .map_err(|e| PyErr::from(session_error(&e)))?;
     let s = PyLiveSession {
         inner: Mutex::new(Inner {

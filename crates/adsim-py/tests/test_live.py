@@ -169,3 +169,26 @@ def test_bad_arguments_are_value_errors(tmp_path: Path) -> None:
         adsim.live(mag="/dev/null", imu="/dev/null", output=tmp_path / "x.mcap")
     with pytest.raises(ValueError, match="open_timeout"):
         adsim.live(mag="/dev/null", output=tmp_path / "x.mcap", open_timeout=0)
+
+
+def test_ports_given_without_a_role_are_detected(emulated: Path, tmp_path: Path) -> None:
+    out = tmp_path / "detected.mcap"
+    # The magnetometer and the IMU by probing (as ``adsim live PORT PORT``), the GPS by role.
+    with adsim.live(
+        gps=emulated / "gps",
+        detect=[emulated / "imu", emulated / "mag"],
+        output=out,
+        site=SITE,
+    ) as session:
+        epochs = []
+        for e in session:
+            epochs.append(e)
+            if len(epochs) >= 20:
+                break
+        summary = session.stop()
+    assert len(epochs) == 20
+    messages = [message for _t, _level, _name, message in adsim.read_run(out).log]
+    found = [m for m in messages if "HMR2300" in m or "IMU400" in m]
+    assert any(str(emulated / "mag") in m for m in found), messages
+    assert any(str(emulated / "imu") in m for m in found), messages
+    assert summary["decode_errors"] == {"mag": 0, "imu": 0, "gps": 0}

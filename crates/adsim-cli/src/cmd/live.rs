@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use adsim_io::calfile::CalFile;
 use adsim_io::engine::session::{
-    Detector, Finding, LiveSession, PortRole, SessionConfig, SessionError, SessionEvent,
+    LiveSession, PortRole, ProbeDetector, SessionConfig, SessionError, SessionEvent,
     SessionSummary, describe_not_open,
 };
 use adsim_io::engine::session_config::LiveConfig;
@@ -20,7 +20,6 @@ use adsim_io::run::Device;
 use adsim_io::serial::{PortOpener, SystemOpener, now_unix_ns};
 use anyhow::{Context, bail};
 
-use crate::live::detect::{DetectTiming, detect_all};
 use crate::live::status::{Status, cpu_seconds, peak_rss_kib, percentile};
 
 /// Arguments of `adsim live`.
@@ -113,25 +112,6 @@ fn default_output() -> PathBuf {
 }
 
 /// Detection by [`crate::live::detect`].
-struct Detect;
-
-impl Detector for Detect {
-    fn detect(&self, opener: &dyn PortOpener, paths: &[String], listen: Duration) -> Vec<Finding> {
-        let timing = DetectTiming {
-            listen,
-            ..DetectTiming::default()
-        };
-        detect_all(opener, paths, timing)
-            .into_iter()
-            .map(|f| Finding {
-                path: f.path,
-                device: f.detection.map(|d| (d.device, d.baud, d.how)),
-                notes: f.notes,
-            })
-            .collect()
-    }
-}
-
 /// Runs `adsim live`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut config = session_config(&args)?;
@@ -145,8 +125,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     crate::live::signals::install(Arc::clone(&stop)).context("installing the signal handler")?;
     let opener: Arc<dyn PortOpener> = Arc::new(SystemOpener);
-    let mut session =
-        LiveSession::start(config, opener, Some(Arc::new(Detect))).map_err(|e| hint(e, &args))?;
+    let mut session = LiveSession::start(config, opener, Some(Arc::new(ProbeDetector)))
+        .map_err(|e| hint(e, &args))?;
 
     let tty = std::io::stderr().is_terminal();
     let mut status: Option<Status> = None;

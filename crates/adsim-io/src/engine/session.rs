@@ -100,6 +100,29 @@ pub trait Detector: Send + Sync {
     fn detect(&self, opener: &dyn PortOpener, paths: &[String], listen: Duration) -> Vec<Finding>;
 }
 
+/// The detector of `adsim live` and Python's `adsim.live`: listens at each baud rate, then
+/// probes with each protocol's own commands and reads the answers with the logger's parsers
+/// ([`crate::engine::detect`]).
+#[derive(Copy, Clone, Debug, Default)]
+pub struct ProbeDetector;
+
+impl Detector for ProbeDetector {
+    fn detect(&self, opener: &dyn PortOpener, paths: &[String], listen: Duration) -> Vec<Finding> {
+        let timing = crate::engine::detect::DetectTiming {
+            listen,
+            ..crate::engine::detect::DetectTiming::default()
+        };
+        crate::engine::detect::detect_all(opener, paths, timing)
+            .into_iter()
+            .map(|f| Finding {
+                path: f.path,
+                device: f.detection.map(|d| (d.device, d.baud, d.how)),
+                notes: f.notes,
+            })
+            .collect()
+    }
+}
+
 /// Everything a session needs.
 #[derive(Clone, Debug)]
 pub struct SessionConfig {

@@ -1141,14 +1141,15 @@ def live(
     filter: bool = True,
     open_timeout: float = 10.0,
     buffer: int = 4096,
+    detect: Sequence[_Path] = (),
 ) -> LiveSession:
     """Starts a live session and waits (without the GIL) until it records.
 
     The same session as ``adsim live`` (``adsim_io::engine::session``): it opens the ports,
     sets the devices up (HMR2300 continuous, IMU400 polled at 20 Hz, Z-12 NMEA) unless
     ``listen_only``, and records everything to ``output`` while it computes QUEST attitude
-    (uncalibrated, and calibrated with ``calibration``) and the gyro-aided filter
-    (``/attitude/filtered``) at every epoch.
+    (uncalibrated, and calibrated with ``calibration``) and, with a calibration, the gyro-aided
+    filter (``/attitude/filtered``) at every epoch.
 
     Example::
 
@@ -1170,6 +1171,8 @@ def live(
         open_timeout: seconds for every port to open; a port not open by then raises and no
             run is written.
         buffer: events kept for a slow loop before the oldest are dropped.
+        detect: ports whose device is not known: each is found by listening at each baud rate
+            and then probing with each device's own commands, as ``adsim live PORT`` does.
 
     Returns:
         :class:`LiveSession`, recording.
