@@ -521,7 +521,7 @@ fn seconds(name: &'static str, v: f64) -> BindResult<Duration> {
 ///     AdsimError: a port not open within ``open_timeout`` (no run written), a run file that
 ///         cannot be created or written.
 #[pyfunction]
-#[pyo3(signature = (mag=None, imu=None, gps=None, *, output, calibration=None, config=None, site=None, listen_only=false, filter=true, open_timeout=10.0, buffer=4096, detect=Vec::new()))]
+#[pyo3(signature = (mag=None, imu=None, gps=None, *, output, calibration=None, config=None, site=None, listen_only=false, filter=true, open_timeout=10.0, buffer=4096, detect=None))]
 #[allow(clippy::too_many_arguments)]
 fn live(
     py: Python<'_>,
@@ -536,7 +536,7 @@ fn live(
     filter: bool,
     open_timeout: f64,
     buffer: usize,
-    detect: Vec<PathBuf>,
+    detect: Option<Vec<PathBuf>>,
 ) -> PyResult<PyLiveSession> {
     let calibration = calibration_arg(calibration)?;
     let mut file = match &config {
@@ -571,6 +571,7 @@ fn live(
     c.event_capacity = buffer;
     c.source = "adsim.live (Python)".into();
     c.detect = detect
+        .unwrap_or_default()
         .iter()
         .map(|p| p.to_string_lossy().into_owned())
         .collect();

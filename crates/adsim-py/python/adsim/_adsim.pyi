@@ -1141,7 +1141,7 @@ def live(
     filter: bool = True,
     open_timeout: float = 10.0,
     buffer: int = 4096,
-    detect: Sequence[_Path] = (),
+    detect: Optional[Sequence[_Path]] = None,
 ) -> LiveSession:
     """Starts a live session and waits (without the GIL) until it records.
 
