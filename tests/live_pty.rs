@@ -445,6 +445,7 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
 fn the_library_session_hands_out_epochs_and_a_full_tap_never_stalls_it() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("live_library_session");
+    let cal = calibration(&dir);
     let emu = emulate(&dir, &["--speed", "2"]);
     let ports = [Device::Mag, Device::Imu, Device::Gps]
         .into_iter()
@@ -459,6 +460,8 @@ fn the_library_session_hands_out_epochs_and_a_full_tap_never_stalls_it() {
         lon_deg: -45.86,
         height_m: 610.0,
     });
+    // The filter runs on calibrated sensors (as offline).
+    config.calibration = Some(adsim_io::calfile::CalFile::load(&cal).unwrap());
     let (tap, tapped) = std::sync::mpsc::sync_channel(64);
     config.tap = Some(tap);
     let mut session = LiveSession::start(config, std::sync::Arc::new(SystemOpener), None).unwrap();
