@@ -4,6 +4,8 @@
 # One shared target directory; every build step reuses it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# Tests that need the machine (root for a tmpfs, libfaketime, the CLI) fail rather than skip.
+export CI="${CI:-1}"
 start=$(date +%s)
 step() { printf '\n=== %s (%ss)\n' "$*" "$(( $(date +%s) - start ))" >&2; }
 

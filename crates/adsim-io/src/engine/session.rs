@@ -795,21 +795,22 @@ fn run(
     detector: Option<Arc<dyn Detector>>,
     shared: &Arc<Shared>,
 ) -> Result<SessionSummary, SessionError> {
+    // This session's stamps start from the wall clock as it is now (see `anchor_run_clock`).
+    crate::serial::anchor_run_clock();
     let mut early_log: Vec<(LogLevel, String)> = Vec::new();
     let mut roles = find_roles(&config, opener.as_ref(), detector, shared, &mut early_log)?;
     roles.sort_by_key(|r| r.device.index());
     let cal = config.calibration.clone();
-    let pipeline = Pipeline::new(pipeline_config(&config.file, cal.clone()))
-        .map_err(SessionError::Pipeline)?;
+    let attitude_config = pipeline_config(&config.file, cal.clone());
     // The filter runs on calibrated sensors, as offline (`engine::attitude`): on raw ones a
     // magnetometer bias of 10 µT has it reject the field and lose heading.
     let filtered = match (config.filter, &cal) {
-        (Some(filter), Some(_)) => Some(
-            FilteredAttitude::new(&pipeline_config(&config.file, cal.clone()), filter)
-                .map_err(SessionError::Pipeline)?,
-        ),
+        (Some(filter), Some(_)) => {
+            Some(FilteredAttitude::new(&attitude_config, filter).map_err(SessionError::Pipeline)?)
+        }
         _ => None,
     };
+    let pipeline = Pipeline::new(attitude_config).map_err(SessionError::Pipeline)?;
 
     // The ports.
     let (events_tx, events) = channel::<PortEvent>();

@@ -22,22 +22,46 @@
 
 use std::fmt;
 use std::io::{self, Read, Write};
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 pub use serialport::SerialPort;
 
-/// Host time now, ns since the Unix epoch (UTC), as the run's clock: the wall clock read once
-/// (at the first call in the process) plus the monotonic time elapsed since.
+/// Host time now, ns since the Unix epoch (UTC), as the run's clock: the wall clock read at the
+/// anchor ([`anchor_run_clock`]; the first call in the process anchors it too) plus the
+/// monotonic time elapsed since.
 ///
 /// Why not the wall clock at every call: NTP or a user may step it during a run, and stamps
 /// that jump back or forth would break every rate, gap and alignment computed from them. A
 /// step is detected by [`take_clock_step`] and logged instead; the stamps stay monotonic.
 pub fn now_unix_ns() -> i64 {
-    let (anchor, wall_ns) = clock_anchor();
-    let elapsed = i64::try_from(anchor.elapsed().as_nanos()).unwrap_or(i64::MAX);
-    wall_ns.saturating_add(elapsed)
+    let elapsed = monotonic_ns();
+    let mut offset = RUN_CLOCK_OFFSET_NS.load(Ordering::Relaxed);
+    if offset == UNANCHORED {
+        let first = wall_clock_unix_ns().saturating_sub(elapsed);
+        offset = match RUN_CLOCK_OFFSET_NS.compare_exchange(
+            UNANCHORED,
+            first,
+            Ordering::Relaxed,
+            Ordering::Relaxed,
+        ) {
+            Ok(_) => first,
+            Err(already) => already,
+        };
+    }
+    elapsed.saturating_add(offset)
+}
+
+/// Re-reads the wall clock into the run's clock ([`now_unix_ns`]) and forgets the steps
+/// reported so far. A live session calls it as it starts, so a session started after NTP set
+/// the clock (a board without a real-time clock; a long-lived Python process) stamps with the
+/// corrected time. Within a session the clock never jumps.
+pub fn anchor_run_clock() {
+    let offset = wall_clock_unix_ns().saturating_sub(monotonic_ns());
+    RUN_CLOCK_OFFSET_NS.store(offset, Ordering::Relaxed);
+    REPORTED_STEP_NS.store(0, Ordering::Relaxed);
 }
 
 /// The wall clock, ns since the Unix epoch, as the OS says now (0 before 1970).
@@ -51,23 +75,26 @@ pub fn wall_clock_unix_ns() -> i64 {
 /// A wall-clock step smaller than this is drift or scheduling noise, not a step.
 pub const CLOCK_STEP_THRESHOLD_NS: i64 = 1_000_000_000;
 
-fn clock_anchor() -> (Instant, i64) {
-    static ANCHOR: std::sync::OnceLock<(Instant, i64)> = std::sync::OnceLock::new();
-    *ANCHOR.get_or_init(|| (Instant::now(), wall_clock_unix_ns()))
+/// Run clock = monotonic ns since the process's first reading + this offset.
+static RUN_CLOCK_OFFSET_NS: AtomicI64 = AtomicI64::new(UNANCHORED);
+const UNANCHORED: i64 = i64::MIN;
+/// The wall clock's offset from the run's clock when a step was last reported.
+static REPORTED_STEP_NS: AtomicI64 = AtomicI64::new(0);
+
+fn monotonic_ns() -> i64 {
+    static BASE: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+    i64::try_from(BASE.get_or_init(Instant::now).elapsed().as_nanos()).unwrap_or(i64::MAX)
 }
 
-/// How far the wall clock has moved against the run's clock ([`now_unix_ns`]) since the last
-/// step reported, if by more than [`CLOCK_STEP_THRESHOLD_NS`]: `Some(+x)` when it stepped
-/// forwards by x ns, `Some(-x)` backwards. Call it now and then (the live session does, once a
-/// second) and log what it returns; each step is reported once.
+/// How far the wall clock has moved against the run's clock ([`now_unix_ns`]) since the
+/// anchor or the last step reported, if by more than [`CLOCK_STEP_THRESHOLD_NS`]: `Some(+x)`
+/// when it stepped forwards by x ns, `Some(-x)` backwards. Call it now and then (the live
+/// session does, once a second) and log what it returns; each step is reported once.
 pub fn take_clock_step() -> Option<i64> {
-    use std::sync::atomic::{AtomicI64, Ordering};
-    static REPORTED_OFFSET_NS: AtomicI64 = AtomicI64::new(0);
     let offset = wall_clock_unix_ns().saturating_sub(now_unix_ns());
-    let reported = REPORTED_OFFSET_NS.load(Ordering::Relaxed);
-    let step = offset.saturating_sub(reported);
+    let step = offset.saturating_sub(REPORTED_STEP_NS.load(Ordering::Relaxed));
     if step.saturating_abs() > CLOCK_STEP_THRESHOLD_NS {
-        REPORTED_OFFSET_NS.store(offset, Ordering::Relaxed);
+        REPORTED_STEP_NS.store(offset, Ordering::Relaxed);
         Some(step)
     } else {
         None
@@ -1058,5 +1085,24 @@ mod tests {
             rest.iter()
                 .any(|e| matches!(e, PortEvent::Closed { port: 1 }))
         );
+    }
+
+    #[test]
+    fn the_run_clock_starts_at_the_wall_clock_and_never_goes_back() {
+        anchor_run_clock();
+        let run = now_unix_ns();
+        let wall = wall_clock_unix_ns();
+        assert!(
+            (run - wall).abs() < 100_000_000,
+            "{} ms apart",
+            (run - wall) / 1_000_000
+        );
+        let mut last = run;
+        for _ in 0..1000 {
+            let t = now_unix_ns();
+            assert!(t >= last);
+            last = t;
+        }
+        assert_eq!(take_clock_step(), None, "no step without one");
     }
 }
