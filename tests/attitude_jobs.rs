@@ -4,6 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use adsim_io::run::{AttitudeKind, RunMessage, RunReader};
 
@@ -52,6 +53,28 @@ fn total_rms(out: &str, solution: &str) -> f64 {
         .sqrt()
 }
 
+/// The 60 s table-slew run (seed 2) and its calibration, simulated and calibrated once for the
+/// tests that share it; each test writes its outputs under its own names in the directory.
+fn slew_60s() -> (&'static Path, &'static Path, &'static Path) {
+    static FIXTURE: OnceLock<(PathBuf, PathBuf, PathBuf)> = OnceLock::new();
+    let (dir, run, cal) = FIXTURE.get_or_init(|| {
+        let dir = test_dir("jobs_slew_60s");
+        let (run, cal) = run_and_cal(
+            &dir,
+            &[
+                "--scenario",
+                "table-slew",
+                "--seed",
+                "2",
+                "--duration",
+                "60",
+            ],
+        );
+        (dir, run, cal)
+    });
+    (dir, run, cal)
+}
+
 fn attitude(run: &Path, cal: &Path, extra: &[&str]) -> String {
     let mut a: Vec<String> = vec![
         "attitude".into(),
@@ -95,18 +118,7 @@ fn filter_and_smoother_beat_quest_on_the_slewing_table() {
 
 #[test]
 fn csv_keeps_its_columns_and_adds_the_filtered_ones_after() {
-    let dir = test_dir("jobs_csv");
-    let (run, cal) = run_and_cal(
-        &dir,
-        &[
-            "--scenario",
-            "table-slew",
-            "--seed",
-            "2",
-            "--duration",
-            "60",
-        ],
-    );
+    let (dir, run, cal) = slew_60s();
     let q = dir.join("quest.csv");
     let f = dir.join("filter.csv");
     attitude(
@@ -143,18 +155,7 @@ fn csv_keeps_its_columns_and_adds_the_filtered_ones_after() {
 
 #[test]
 fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
-    let dir = test_dir("jobs_copy");
-    let (run, cal) = run_and_cal(
-        &dir,
-        &[
-            "--scenario",
-            "table-slew",
-            "--seed",
-            "2",
-            "--duration",
-            "60",
-        ],
-    );
+    let (dir, run, cal) = slew_60s();
     let out = dir.join("with-attitude.mcap");
     attitude(&run, &cal, &["-o", out.to_str().unwrap()]);
     // In file order: once the filter has an attitude, every ned → body transform is the
@@ -211,8 +212,7 @@ fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
 
 #[test]
 fn a_corrupt_run_is_an_error_not_fewer_epochs() {
-    let dir = test_dir("jobs_corrupt");
-    let (run, cal) = run_and_cal(&dir, &["--seed", "5", "--duration", "120"]);
+    let (dir, run, cal) = slew_60s();
     let bytes = std::fs::read(&run).unwrap();
     // A record in the first third overwritten: reading cannot go past it.
     let mut bad = bytes.clone();

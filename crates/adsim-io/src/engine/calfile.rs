@@ -371,19 +371,12 @@ impl CalFile {
             path: path.to_path_buf(),
             source,
         })?;
-        file.validate().map_err(|e| match e {
-            CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid {
-                path: path.to_path_buf(),
-                field,
-                reason,
-            },
-            other => other,
-        })?;
+        file.validate_at(path)?;
         Ok(file)
     }
 
-    /// Writes `path` (pretty JSON, trailing newline).
-    pub fn save(&self, path: &Path) -> Result<(), CalFileError> {
+    /// [`CalFile::validate`], its errors naming `path`.
+    fn validate_at(&self, path: &Path) -> Result<(), CalFileError> {
         self.validate().map_err(|e| match e {
             CalFileError::Invalid { field, reason, .. } => CalFileError::Invalid {
                 path: path.to_path_buf(),
@@ -391,7 +384,12 @@ impl CalFile {
                 reason,
             },
             other => other,
-        })?;
+        })
+    }
+
+    /// Writes `path` (pretty JSON, trailing newline).
+    pub fn save(&self, path: &Path) -> Result<(), CalFileError> {
+        self.validate_at(path)?;
         let text = self.to_json();
         std::fs::write(path, text).map_err(|source| CalFileError::Io {
             path: path.to_path_buf(),

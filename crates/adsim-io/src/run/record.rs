@@ -300,7 +300,7 @@ mod tests {
     const LINE: &[u8] = b"- 4,030    2,778    3,589  \r";
 
     fn recorder(name: &str) -> (Recorder, std::path::PathBuf) {
-        let dir = std::env::temp_dir().join(format!("adsim-record-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("adsim-record-{}-{name}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join(name);
         let w = RunWriter::create(&path).unwrap();
@@ -333,7 +333,7 @@ mod tests {
         }
         assert_eq!(rec.stats().decode_errors[0], 4);
         rec.finish().unwrap();
-        let _ = std::fs::remove_file(path);
+        let _ = std::fs::remove_dir_all(path.parent().unwrap());
     }
 
     #[test]
@@ -353,6 +353,6 @@ mod tests {
             .unwrap();
         assert_eq!(rec.stats().decode_errors[0], 1, "after the window");
         rec.finish().unwrap();
-        let _ = std::fs::remove_file(path);
+        let _ = std::fs::remove_dir_all(path.parent().unwrap());
     }
 }
