@@ -599,8 +599,6 @@ pub fn level_accel_bias(
     let mut quiet = vec![false; accel.len()];
     let ok = detect_static(&[], &accel, &options.detector, &mut quiet).is_ok();
     // Normal equations of [h_x, h_y, −1]·[b_x, b_y, k] = h·f − h_z·b_z (k = g·B_down).
-    let mut ata = Matrix3::zeros();
-    let mut atb = Vector3::zeros();
     let mut rows = Vec::new();
     let mut bins = [false; 36];
     for (e, &q) in epochs.iter().zip(&quiet) {
@@ -612,10 +610,7 @@ pub fn level_accel_bias(
         // The bias along the static specific force is known; the part across it is not.
         let hz = h.dot(&along);
         let a = Vector3::new(h.x - hz * along.x, h.y - hz * along.y, -1.0);
-        let y = h.dot(&f) - hz * b_along;
-        ata += a * a.transpose();
-        atb += a * y;
-        rows.push((a, y));
+        rows.push((a, h.dot(&f), hz));
         let az = h.y.atan2(h.x).rem_euclid(2.0 * core::f64::consts::PI);
         bins[((az / (2.0 * core::f64::consts::PI) * 36.0) as usize).min(35)] = true;
     }
@@ -629,11 +624,38 @@ pub fn level_accel_bias(
     let prior = options.prior_sigma_mps2.powi(2);
     let mut horizontal_estimated = false;
     let mut rms = f64::NAN;
+    let mut b_along = b_along;
+    let mut ata = Matrix3::zeros();
+    for (a, _, _) in &rows {
+        ata += a * a.transpose();
+    }
     if n_d > 3 * options.detector.window
         && let Some(inv) = ata.try_inverse()
     {
-        let x = inv * atb;
-        let rss: f64 = rows.iter().map(|(a, y)| (a.dot(&x) - y).powi(2)).sum();
+        // The magnitude sees a horizontal bias b_h at second order, |f| ≈ g + b_along +
+        // |b_h|²/(2g): a 0.9 m/s² horizontal bias reads as 0.04 m/s² along gravity. So the
+        // along-gravity bias is taken from |f − b_h| − g once b_h is known, and the invariant
+        // refitted with it (the second pass changes b_h by far less than its σ).
+        let mut x = Vector3::zeros();
+        for _pass in 0..2 {
+            let mut atb = Vector3::zeros();
+            for (a, hf, hz) in &rows {
+                atb += a * (hf - hz * b_along);
+            }
+            x = inv * atb;
+            let b_h = Vector3::new(x[0], x[1], 0.0);
+            b_along = statics
+                .samples
+                .iter()
+                .zip(&statics.reference)
+                .map(|(s, g)| (Vector3::from(*s) - b_h).norm() - g)
+                .sum::<f64>()
+                / n_s as f64;
+        }
+        let rss: f64 = rows
+            .iter()
+            .map(|(a, hf, hz)| (a.dot(&x) - (hf - hz * b_along)).powi(2))
+            .sum();
         rms = (rss / n_d as f64).sqrt();
         // Residuals are correlated over about one detector window: inflate by its length.
         let s2 = rss / (n_d as f64 - 3.0).max(1.0) * options.detector.window as f64;
