@@ -219,7 +219,10 @@ pub struct Options {
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
     /// and the prior, and each block's estimate predicts the next block's magnitudes within
-    /// its noise ([`Stability::scatter_std`] reports their scatter).
+    /// its noise ([`Stability::scatter_std`] reports their scatter). When fewer than half of
+    /// the blocks determine it because each is shorter than the run's cycle of directions,
+    /// fewer and longer blocks are tried, down to two halves ([`Stability::blocks`] says how
+    /// many were used).
     pub stability_blocks: usize,
 }
 
@@ -280,7 +283,8 @@ pub enum HeldReason {
 /// The block-split check of [`Options::stability_blocks`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Stability {
-    /// Blocks the samples were split into (0: not checked).
+    /// Blocks the samples were split into (0: not checked; fewer than
+    /// [`Options::stability_blocks`] when shorter blocks could not each hold the geometry).
     pub blocks: usize,
     /// Blocks whose fit succeeded and determined the model on their own (the voters).
     pub fitted: usize,
@@ -1698,13 +1702,43 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 }
 
 /// The block-split check of `model` ([`Options::stability_blocks`]).
+///
+/// The blocks must each hold the run's geometry: a table cycles through its poses in minutes,
+/// and a block shorter than a cycle sees only some of them, so whether a quarter of a run
+/// determines the model depends on how long the run is, not on what the run can determine.
+/// So when fewer than half of the configured blocks determine the model on their own, the
+/// run is split into fewer, longer blocks (down to two halves, each of which must determine
+/// it): the split is then into the shortest parts that each cover the geometry. The verdict
+/// (agreement and neighbour prediction) is that of the first split with enough voters; a
+/// split is never chosen because it agrees better.
 fn block_check(
     ctx: &Context<'_, '_>,
     model: Model,
     fitted: &Fitted,
     scratch: &mut [f64],
 ) -> Stability {
-    let k = ctx.options.stability_blocks;
+    let configured = ctx.options.stability_blocks;
+    let first = block_check_in(ctx, model, fitted, scratch, configured);
+    if configured < 2 || 2 * first.fitted >= configured {
+        return first;
+    }
+    for k in (2..configured).rev() {
+        let st = block_check_in(ctx, model, fitted, scratch, k);
+        if 2 * st.fitted >= k && st.fitted >= 2 {
+            return st;
+        }
+    }
+    first
+}
+
+/// The block-split check of `model` in `k` consecutive time blocks.
+fn block_check_in(
+    ctx: &Context<'_, '_>,
+    model: Model,
+    fitted: &Fitted,
+    scratch: &mut [f64],
+    k: usize,
+) -> Stability {
     let mut st = Stability {
         blocks: k,
         passed: true,
