@@ -299,14 +299,16 @@ fn broad_run(name: &str) -> adsim_io::offline::RunSamples {
     }
 }
 
-/// Real data: the self-check does not reject the BROAD rotation trials' magnetometers. Indoors
+/// Real data: the self-check does not reject the three BROAD trials' magnetometers. Indoors
 /// the field is not IGRF's (42–44 µT measured against 49.8 µT), so the local magnitude is given,
 /// as a lab user gives it (`--reference-magnitude`): here the median raw |m| of the trial.
 ///
-/// Open: the translation trial (15) is still rejected: its four time blocks' bias estimates
-/// disagree by about 10σ (the IMU is carried through the lab's non-uniform field with little
-/// rotation, so each block sees few directions). It is calibrated and printed here, not
-/// asserted, until that is understood.
+/// The translation trial (15) carries the IMU through the lab with little rotation, and the
+/// lab's field is not one magnitude along the path (the trial's |m| differs by 3 µT between its
+/// first and middle quarters): each time block's bias absorbs its own stretch of the field, so
+/// the blocks disagree by about 10 of their own σ. That scatter is an error that does not
+/// average out: carried into σ, it leaves the bias undetermined, and the calibration holds
+/// every parameter at its prior (the lesser model) instead of being refused.
 #[test]
 fn broad_trials_pass_the_self_check() {
     use adsim_io::offline::{RunCalOptions, Sample, calibrate_run};
@@ -365,12 +367,28 @@ fn broad_trials_pass_the_self_check() {
             .iter()
             .filter(|p| !p.starts_with("accelerometer"))
             .collect();
-        if name.starts_with("15_") {
-            continue;
-        }
         assert!(
             mag_problems.is_empty(),
             "{name}: the self-check rejects the magnetometer: {mag_problems:?}"
+        );
+        if name.starts_with("15_") {
+            assert!(
+                c.stability.scatter_in_sigma && !c.estimated.iter().any(|e| *e),
+                "{name}: the blocks' scatter should leave the bias undetermined: {:?}",
+                c.stability
+            );
+            // Held at the prior: σ is the prior's, not the blocks'.
+            assert!(
+                c.std[..3].iter().all(|s| *s >= 4000.0),
+                "{name}: {:?}",
+                c.std
+            );
+            continue;
+        }
+        assert!(
+            !c.stability.scatter_in_sigma,
+            "{name}: the rotation trial's blocks should agree: {:?}",
+            c.stability
         );
         assert!(
             sc.mag_residual_rms_after < sc.mag_residual_rms_before,

@@ -302,6 +302,15 @@ pub struct Stability {
     pub scatter_std: [f64; 9],
     /// True when the chosen model passed (always true for the bias model, the last resort).
     pub passed: bool,
+    /// The bias model's blocks disagreed beyond their σ (more than [`BLOCK_MAX_Z`]): an error
+    /// that does not average out is present (a reference field that changes along the path,
+    /// as when a sensor is carried through a lab's non-uniform field). Their scatter (the
+    /// Birge ratio, [`Stability::scatter_std`]) was carried into [`Calibration::std`]; where
+    /// the bias is then not determined (σ above the support ratio of its prior) nothing is
+    /// estimated and every parameter is held at its prior ([`Calibration::estimated`] all
+    /// false): the data support no model, so the lesser one, the nominal calibration with
+    /// the prior's σ, is the result, not a refusal.
+    pub scatter_in_sigma: bool,
 }
 
 /// The result of [`calibrate`].
@@ -1532,8 +1541,15 @@ pub fn calibrate(
                     continue;
                 }
                 let mut st = block_check(&ctx, model, &f, scratch);
+                let mut f = f;
                 if model == Model::Bias {
                     st.passed = true;
+                    if st.fitted >= 2
+                        && st.max_disagreement_sigmas.is_finite()
+                        && st.max_disagreement_sigmas > BLOCK_MAX_Z
+                    {
+                        carry_block_scatter(&ctx, &mut f, &mut st);
+                    }
                 }
                 if !st.passed {
                     refuse(Refusal::Unstable {
@@ -1666,6 +1682,72 @@ const BLOCK_MAX_Z: f64 = 4.0;
 /// A block's estimate may predict its neighbour's magnitudes this much worse (rms) than the
 /// whole run's fit does.
 const BLOCK_MAX_PREDICTION: f64 = 1.5;
+
+/// The bias model whose time blocks disagree: their scatter goes into σ (each bias row and
+/// column of the covariance scaled by its Birge ratio, which keeps the correlations); a bias
+/// then not determined (σ above `support_ratio ×` its prior) leaves nothing estimated: every
+/// parameter at nominal with its prior σ (see [`Stability::scatter_in_sigma`]).
+fn carry_block_scatter(ctx: &Context<'_, '_>, f: &mut Fitted, st: &mut Stability) {
+    st.scatter_in_sigma = true;
+    let mut determined = true;
+    for i in 0..3 {
+        if !f.estimated[i] {
+            continue;
+        }
+        let s = float::sqrt(f.joint[(i, i)].max(0.0));
+        let r = if s > 0.0 {
+            (st.scatter_std[i] / s).max(1.0)
+        } else {
+            1.0
+        };
+        for j in 0..NP {
+            f.joint[(i, j)] *= r;
+            f.joint[(j, i)] *= r;
+        }
+        if float::sqrt(f.joint[(i, i)].max(0.0)) > ctx.options.support_ratio * ctx.prior_std[i] {
+            determined = false;
+        }
+    }
+    if determined {
+        return;
+    }
+    let reference_var = f.joint[(REF, REF)];
+    f.params = ctx.options.priors.nominal;
+    f.estimated = [false; 9];
+    f.joint = Mat10::zeros();
+    for i in 0..9 {
+        f.joint[(i, i)] = ctx.prior_std[i] * ctx.prior_std[i];
+    }
+    f.joint[(REF, REF)] = reference_var;
+    f.after = residual_stats(ctx.input, &f.params);
+    f.outliers = 0;
+}
+
+/// Mean, standard deviation and largest magnitude of the radial residual of `input` under `p`.
+fn residual_stats(input: &Input<'_>, p: &CalibrationParams) -> ResidualStats {
+    let (mut n, mut mean, mut m2, mut max_abs) = (0usize, 0.0, 0.0, 0.0f64);
+    for (k, m) in input.samples.iter().enumerate() {
+        let r = p.correct(&Vector3::new(m[0], m[1], m[2])).norm() - input.reference.get(k);
+        if !r.is_finite() {
+            continue;
+        }
+        n += 1;
+        let delta = r - mean;
+        mean += delta / n as f64;
+        m2 += delta * (r - mean);
+        max_abs = max_abs.max(r.abs());
+    }
+    ResidualStats {
+        mean,
+        std: if n > 1 {
+            float::sqrt(m2 / (n as f64 - 1.0))
+        } else {
+            0.0
+        },
+        max_abs,
+        samples: n,
+    }
+}
 
 /// The samples `a..e` of `input`.
 fn sub_input<'a>(input: &Input<'a>, a: usize, e: usize) -> Input<'a> {

@@ -214,7 +214,15 @@ pub fn self_check(
                 "{name}: the magnitude residual does not clearly improve ({b:.4} -> {a:.4} {unit} rms)"
             ));
         }
-        if c.stability.blocks >= 2 && c.stability.fitted >= 2 {
+        // The blocks' disagreement judges the estimate against its σ. Where their scatter
+        // was carried into σ (the bias model, the last resort, under an error that does not
+        // average out) the written σ covers it; where nothing is estimated there is no
+        // estimate to judge.
+        if c.stability.blocks >= 2
+            && c.stability.fitted >= 2
+            && !c.stability.scatter_in_sigma
+            && c.estimated.iter().any(|e| *e)
+        {
             let d = c.stability.max_disagreement_sigmas;
             sc.block_disagreement_sigmas[i] = Some(d);
             if d.is_nan() || d > SELF_CHECK_MAX_DISAGREEMENT {
@@ -556,6 +564,13 @@ fn refusal_notes(c: &Calibration) -> Vec<String> {
             "stability: {} of {} time blocks determine the {} model on their own; largest disagreement {:.2} sigma, neighbour prediction {:.2}x",
             st.fitted, st.blocks, c.model, st.max_disagreement_sigmas, st.max_prediction_ratio
         ));
+    }
+    if st.scatter_in_sigma {
+        v.push(if c.estimated.iter().any(|e| *e) {
+            "the time blocks' bias estimates scatter beyond their σ (an error that does not average out, such as a reference field that changes along the path): that scatter is carried into σ".to_string()
+        } else {
+            "the time blocks' bias estimates scatter beyond their σ (an error that does not average out, such as a reference field that changes along the path), and with that scatter in σ the run does not determine the bias: nothing estimated, every parameter held at its prior (the data support no model)".to_string()
+        });
     }
     v
 }
