@@ -441,6 +441,43 @@ fn split_half_street_600_s() {
     split_half_case("street", 600, 1);
 }
 
+/// A table cycles through its twelve poses in 168 s: a quarter of the 190 s half of a 380 s
+/// run holds about three of them, too few to determine the full magnetometer model on its own,
+/// while the whole run's quarters (95 s) do. The block check then splits into fewer, longer
+/// blocks, so the half chooses what the run chooses (seed 5's first half chose bias before).
+#[test]
+fn split_half_table_380_s() {
+    split_half_case("table", 380, 5);
+}
+
+/// A 150 s table run is shorter than two pose cycles: its 75 s halves hold about five poses,
+/// of which the roll-only first three cannot determine the full model and the rest can. The
+/// half whose one part determines the model is judged by that part's estimate predicting the
+/// other part's magnitudes (held-out data), so the halves choose what the run chooses.
+#[test]
+fn split_half_table_150_s() {
+    split_half_case("table", 150, 1);
+}
+
+/// On a level road the magnitude sees a horizontal accelerometer bias only at second order
+/// (|b_h|²/2g); seed 6 draws 0.91 m/s² of it, which the along-gravity bias took in
+/// (0.04 m/s²), so the calibrated |f| residual doubled and the self-check refused the run. The
+/// along-gravity bias is now taken with the horizontal bias removed: written, and |f| − g
+/// improves.
+#[test]
+fn street_380_s_with_a_large_horizontal_accelerometer_bias_is_not_refused() {
+    let dir = test_dir("calib_sweep_street_380_6");
+    let run = simulate(&dir, "street", 380, 6);
+    let cal = calibrate(&run).unwrap_or_else(|e| panic!("{e}"));
+    let sc = &cal["self_check"];
+    let (before, after) = (
+        sc["accel_residual_rms_before"].as_f64().unwrap(),
+        sc["accel_residual_rms_after"].as_f64().unwrap(),
+    );
+    assert!(after < before, "|f| - g rms {before} -> {after}");
+    assert_eq!(sc["passed"], Value::Bool(true), "{sc}");
+}
+
 /// The halves really are halves: each holds about half the samples, the first from the start
 /// and the second from the middle (guards the split itself).
 #[test]

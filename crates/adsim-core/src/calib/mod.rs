@@ -1792,7 +1792,11 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// run is split into fewer, longer blocks (down to two halves, each of which must determine
 /// it): the split is then into the shortest parts that each cover the geometry. The verdict
 /// (agreement and neighbour prediction) is that of the first split with enough voters; a
-/// split is never chosen because it agrees better.
+/// split is never chosen because it agrees better. A run of which not even both halves
+/// determine the model is shorter than two cycles of its geometry: it keeps the model if one
+/// half's estimate predicts the other half's magnitudes (held-out) within the whole fit's
+/// residual times [`BLOCK_MAX_PREDICTION`], or if neither half determines it on its own (the
+/// whole run's geometry is needed), unchecked by blocks.
 fn block_check(
     ctx: &Context<'_, '_>,
     model: Model,
@@ -1804,11 +1808,28 @@ fn block_check(
     if configured < 2 || 2 * first.fitted >= configured {
         return first;
     }
+    let mut halves = first;
     for k in (2..configured).rev() {
         let st = block_check_in(ctx, model, fitted, scratch, k);
         if 2 * st.fitted >= k && st.fitted >= 2 {
             return st;
         }
+        halves = st;
+    }
+    // No split into parts that each determine the model: the run is shorter than two cycles
+    // of its geometry. With one half determining it, that half's estimate must predict the
+    // other half's magnitudes within the whole fit's residual (held-out data); with neither
+    // (the whole run's geometry is needed), the model stands on the whole run's geometry,
+    // unchecked by blocks. Either way, there is no second estimate to disagree with.
+    if halves.blocks == 2
+        && (halves.fitted == 0
+            || (halves.fitted == 1 && halves.max_prediction_ratio <= BLOCK_MAX_PREDICTION))
+    {
+        return Stability {
+            passed: true,
+            max_disagreement_sigmas: 0.0,
+            ..halves
+        };
     }
     first
 }
@@ -1864,6 +1885,19 @@ fn block_check_in(
     // At least half of the run's blocks must determine the model on their own: a model that
     // only a short stretch of the run supports changes when the run is cut.
     let enough = 2 * m >= k;
+    // Each voter's estimate predicts its neighbour's magnitudes (held-out data).
+    for b in (0..k).filter(|b| ok[*b]) {
+        let next = (b + 1) % k;
+        let (a, e) = (next * n / k, (next + 1) * n / k);
+        if a >= e {
+            continue;
+        }
+        let sub = sub_input(ctx.input, a, e);
+        let pb = CalibrationParams::from_array(est[b]);
+        let fit_rms = rms_residual(&sub, &fitted.params).max(1e-9 * ctx.h_bar);
+        let ratio = rms_residual(&sub, &pb) / fit_rms;
+        st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+    }
     if m < 2 {
         st.passed = false;
         st.max_disagreement_sigmas = f64::INFINITY;
@@ -1915,18 +1949,6 @@ fn block_check_in(
             let z = (est[b][i] - wmean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
-    }
-    for b in (0..k).filter(|b| ok[*b]) {
-        let next = (b + 1) % k;
-        let (a, e) = (next * n / k, (next + 1) * n / k);
-        if a >= e {
-            continue;
-        }
-        let sub = sub_input(ctx.input, a, e);
-        let pb = CalibrationParams::from_array(est[b]);
-        let fit_rms = rms_residual(&sub, &fitted.params).max(1e-9 * ctx.h_bar);
-        let ratio = rms_residual(&sub, &pb) / fit_rms;
-        st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
     }
     st.passed = enough
         && st.max_disagreement_sigmas <= BLOCK_MAX_Z

@@ -784,6 +784,50 @@ mod tests {
         assert!(sx > 0.09 && sx < 0.11, "{sx}");
     }
 
+    /// A large horizontal bias reads in the magnitude at second order (|b_h|²/2g = 0.043 m/s²
+    /// for 0.92 m/s²): the along-gravity bias must be taken with it removed, or the calibrated
+    /// |f| is worse than the raw one (street seed 6 was refused for that).
+    #[test]
+    fn a_large_horizontal_bias_does_not_leak_into_the_vertical_one() {
+        let site = Geodetic {
+            lat_deg: -23.2084,
+            lon_deg: -45.8614,
+            height_m: 609.0,
+        };
+        let align = AlignConfig {
+            site: Some(site),
+            ..AlignConfig::default()
+        };
+        let bias = [0.60, -0.70, -0.045];
+        let run = level_run(bias, 1.0);
+        let det = StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        };
+        let statics = accelerometer_data(&run, &align, &det);
+        let opts = LevelAccelOptions::default();
+        let lb =
+            level_accel_bias(&run, &align, &CalibrationParams::IDENTITY, &statics, &opts).unwrap();
+        assert!(lb.horizontal_estimated);
+        // No scale error in these data: the vertical bias is known to the noise's average.
+        assert!(
+            (lb.bias[2] - bias[2]).abs() < 0.003,
+            "vertical bias {} vs {}",
+            lb.bias[2],
+            bias[2]
+        );
+        let b = Vector3::from(lb.bias);
+        let n = statics.samples.len() as f64;
+        let mean_residual = statics
+            .samples
+            .iter()
+            .zip(&statics.reference)
+            .map(|(s, g)| (Vector3::from(*s) - b).norm() - g)
+            .sum::<f64>()
+            / n;
+        assert!(mean_residual.abs() < 0.003, "{mean_residual}");
+    }
+
     #[test]
     fn without_heading_change_the_horizontal_bias_stays_at_its_prior() {
         let site = Geodetic {

@@ -559,7 +559,19 @@ fn refusal_notes(c: &Calibration) -> Vec<String> {
         .map(|(m, r)| format!("{m} model not chosen: {r}"))
         .collect();
     let st = &c.stability;
-    if st.blocks >= 2 {
+    if st.blocks == 2 && st.fitted < 2 && c.model != Model::Bias {
+        v.push(if st.fitted == 0 {
+            format!(
+                "stability: neither half of the run determines the {} model on its own (the run is shorter than two cycles of its directions): chosen on the whole run's geometry, not checked by time blocks",
+                c.model
+            )
+        } else {
+            format!(
+                "stability: one half of the run determines the {} model on its own; its estimate predicts the other half's magnitudes within {:.2}x the fit's residual",
+                c.model, st.max_prediction_ratio
+            )
+        });
+    } else if st.blocks >= 2 {
         v.push(format!(
             "stability: {} of {} time blocks determine the {} model on their own; largest disagreement {:.2} sigma, neighbour prediction {:.2}x",
             st.fitted, st.blocks, c.model, st.max_disagreement_sigmas, st.max_prediction_ratio
