@@ -8,7 +8,12 @@ Criteria of every run (issue 10, "Tests"), each named in the verdict when it fai
   rms       calibrated roll, pitch and heading rms <= 1 deg
   x4        heading rms at least 4x smaller than uncalibrated
   3sigma    |error| <= 3 sigma on >= 90 % of the epochs (each angle)
-  sigma     mean sigma <= 3x the rms error (each angle)
+  sigma     mean sigma <= 3x the rms error (each angle). Per run this cannot always hold even
+            when sigma is honest: a calibrated run's error is mostly one constant draw e of
+            spread sigma, and |e| < sigma/3 happens in 26 % of draws (somewhat fewer where
+            per-epoch noise adds to the rms), so with three angles a third to a half of the
+            runs fail it by chance. Whether sigma is honest is the ensemble's NEES: the mean
+            over seeds, printed in the summary, is 3 for three angles.
   scale     every scale factor (both sensors) within 5 % of its truth
   4sigma    every estimated parameter within 4 sigma of its truth
   split     (uncut runs) the model and the held set of each sensor are the same for the run,
@@ -278,6 +283,14 @@ def print_summary(rows: list[Row]) -> None:
         w = min((r.within_3sigma for r in ok), default=math.nan)
         passed = sum(1 for r in rs if not r.failures)
         print(f"{scenario:8} {duration:5g} {len(rs):5d} {hb:12.2f} → {ha:5.2f}{'':8} {nees:9.2f} {w:8.2f}  {passed}/{len(rs)}")
+    for scenario in dict.fromkeys(r.scenario for r in rows):
+        rs = [r for r in rows if r.scenario == scenario and "cut" not in r.label and math.isfinite(r.nees)]
+        if rs:
+            # One seed's runs share one truth, so their errors are one draw: the mean of n
+            # seeds' NEES (3 angles) is 3 ± about sqrt(6/n) when sigma is honest.
+            n = len({r.label for r in rs})
+            print(f"{scenario:8} all durations: NEES mean {float(np.mean([r.nees for r in rs])):.2f} over "
+                  f"{len(rs)} runs of {n} seeds (3 ± {math.sqrt(6.0 / n):.2f} if sigma is honest)")
 
 
 def main() -> int:
