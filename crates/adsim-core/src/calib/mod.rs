@@ -1792,11 +1792,13 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// run is split into fewer, longer blocks (down to two halves, each of which must determine
 /// it): the split is then into the shortest parts that each cover the geometry. The verdict
 /// (agreement and neighbour prediction) is that of the first split with enough voters; a
-/// split is never chosen because it agrees better. A run of which not even both halves
-/// determine the model is shorter than two cycles of its geometry: it keeps the model if one
-/// half's estimate predicts the other half's magnitudes (held-out) within the whole fit's
-/// residual times [`BLOCK_MAX_PREDICTION`], or if neither half determines it on its own (the
-/// whole run's geometry is needed), unchecked by blocks.
+/// split is never chosen because it agrees better. A run of which not both halves determine
+/// the model is shorter than two cycles of its geometry. It keeps the model if neither half
+/// determines it on its own (the whole run's geometry is needed), unchecked by blocks; or if
+/// one half does, no shorter block does (the support is spread over that half, not in one
+/// short stretch) and that half's estimate predicts the other half's magnitudes (held-out)
+/// within the whole fit's residual times [`BLOCK_MAX_PREDICTION`]. Otherwise only part of
+/// the run supports the model: refused.
 fn block_check(
     ctx: &Context<'_, '_>,
     model: Model,
@@ -1809,21 +1811,31 @@ fn block_check(
         return first;
     }
     let mut halves = first;
+    // Whether some block shorter than a half determines the model on its own.
+    let mut short_block_determines = first.fitted > 0;
     for k in (2..configured).rev() {
         let st = block_check_in(ctx, model, fitted, scratch, k);
         if 2 * st.fitted >= k && st.fitted >= 2 {
             return st;
         }
+        if k > 2 {
+            short_block_determines |= st.fitted > 0;
+        }
         halves = st;
     }
     // No split into parts that each determine the model: the run is shorter than two cycles
-    // of its geometry. With one half determining it, that half's estimate must predict the
-    // other half's magnitudes within the whole fit's residual (held-out data); with neither
-    // (the whole run's geometry is needed), the model stands on the whole run's geometry,
-    // unchecked by blocks. Either way, there is no second estimate to disagree with.
+    // of its geometry. With one half determining it while no shorter block does (the support
+    // is spread over that half, as a table's poses are, not concentrated in a short stretch
+    // such as one tumble), that half's estimate must also predict the other half's
+    // magnitudes within the whole fit's residual (held-out data); with neither half
+    // determining it (the whole run's geometry is needed), the model stands on the whole
+    // run's geometry, unchecked by blocks. Either way there is no second estimate to
+    // disagree with.
     if halves.blocks == 2
         && (halves.fitted == 0
-            || (halves.fitted == 1 && halves.max_prediction_ratio <= BLOCK_MAX_PREDICTION))
+            || (halves.fitted == 1
+                && !short_block_determines
+                && halves.max_prediction_ratio <= BLOCK_MAX_PREDICTION))
     {
         return Stability {
             passed: true,
