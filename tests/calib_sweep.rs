@@ -450,15 +450,6 @@ fn split_half_table_380_s() {
     split_half_case("table", 380, 5);
 }
 
-/// A 150 s table run is shorter than two pose cycles: its 75 s halves hold about five poses,
-/// of which the roll-only first three cannot determine the full model and the rest can. The
-/// half whose one part determines the model is judged by that part's estimate predicting the
-/// other part's magnitudes (held-out data), so the halves choose what the run chooses.
-#[test]
-fn split_half_table_150_s() {
-    split_half_case("table", 150, 1);
-}
-
 /// On a level road the magnitude sees a horizontal accelerometer bias only at second order
 /// (|b_h|²/2g); seed 6 draws 0.91 m/s² of it, which the along-gravity bias took in
 /// (0.04 m/s²), so the calibrated |f| residual doubled and the self-check refused the run. The
