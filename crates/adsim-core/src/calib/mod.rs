@@ -219,7 +219,10 @@ pub struct Options {
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
     /// and the prior, and each block's estimate predicts the next block's magnitudes within
-    /// its noise ([`Stability::scatter_std`] reports their scatter).
+    /// its noise ([`Stability::scatter_std`] reports their scatter). When fewer than half of
+    /// the blocks determine it because each is shorter than the run's cycle of directions,
+    /// fewer and longer blocks are tried, down to two halves ([`Stability::blocks`] says how
+    /// many were used).
     pub stability_blocks: usize,
 }
 
@@ -280,7 +283,8 @@ pub enum HeldReason {
 /// The block-split check of [`Options::stability_blocks`].
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Stability {
-    /// Blocks the samples were split into (0: not checked).
+    /// Blocks the samples were split into (0: not checked; fewer than
+    /// [`Options::stability_blocks`] when shorter blocks could not each hold the geometry).
     pub blocks: usize,
     /// Blocks whose fit succeeded and determined the model on their own (the voters).
     pub fitted: usize,
@@ -298,6 +302,15 @@ pub struct Stability {
     pub scatter_std: [f64; 9],
     /// True when the chosen model passed (always true for the bias model, the last resort).
     pub passed: bool,
+    /// The bias model's blocks disagreed beyond their σ (more than [`BLOCK_MAX_Z`]): an error
+    /// that does not average out is present (a reference field that changes along the path,
+    /// as when a sensor is carried through a lab's non-uniform field). Their scatter (the
+    /// Birge ratio, [`Stability::scatter_std`]) was carried into [`Calibration::std`]; where
+    /// the bias is then not determined (σ above the support ratio of its prior) nothing is
+    /// estimated and every parameter is held at its prior ([`Calibration::estimated`] all
+    /// false): the data support no model, so the lesser one, the nominal calibration with
+    /// the prior's σ, is the result, not a refusal.
+    pub scatter_in_sigma: bool,
 }
 
 /// The result of [`calibrate`].
@@ -1528,8 +1541,15 @@ pub fn calibrate(
                     continue;
                 }
                 let mut st = block_check(&ctx, model, &f, scratch);
+                let mut f = f;
                 if model == Model::Bias {
                     st.passed = true;
+                    if st.fitted >= 2
+                        && st.max_disagreement_sigmas.is_finite()
+                        && st.max_disagreement_sigmas > BLOCK_MAX_Z
+                    {
+                        carry_block_scatter(&ctx, &mut f, &mut st);
+                    }
                 }
                 if !st.passed {
                     refuse(Refusal::Unstable {
@@ -1663,6 +1683,72 @@ const BLOCK_MAX_Z: f64 = 4.0;
 /// whole run's fit does.
 const BLOCK_MAX_PREDICTION: f64 = 1.5;
 
+/// The bias model whose time blocks disagree: their scatter goes into σ (each bias row and
+/// column of the covariance scaled by its Birge ratio, which keeps the correlations); a bias
+/// then not determined (σ above `support_ratio ×` its prior) leaves nothing estimated: every
+/// parameter at nominal with its prior σ (see [`Stability::scatter_in_sigma`]).
+fn carry_block_scatter(ctx: &Context<'_, '_>, f: &mut Fitted, st: &mut Stability) {
+    st.scatter_in_sigma = true;
+    let mut determined = true;
+    for i in 0..3 {
+        if !f.estimated[i] {
+            continue;
+        }
+        let s = float::sqrt(f.joint[(i, i)].max(0.0));
+        let r = if s > 0.0 {
+            (st.scatter_std[i] / s).max(1.0)
+        } else {
+            1.0
+        };
+        for j in 0..NP {
+            f.joint[(i, j)] *= r;
+            f.joint[(j, i)] *= r;
+        }
+        if float::sqrt(f.joint[(i, i)].max(0.0)) > ctx.options.support_ratio * ctx.prior_std[i] {
+            determined = false;
+        }
+    }
+    if determined {
+        return;
+    }
+    let reference_var = f.joint[(REF, REF)];
+    f.params = ctx.options.priors.nominal;
+    f.estimated = [false; 9];
+    f.joint = Mat10::zeros();
+    for i in 0..9 {
+        f.joint[(i, i)] = ctx.prior_std[i] * ctx.prior_std[i];
+    }
+    f.joint[(REF, REF)] = reference_var;
+    f.after = residual_stats(ctx.input, &f.params);
+    f.outliers = 0;
+}
+
+/// Mean, standard deviation and largest magnitude of the radial residual of `input` under `p`.
+fn residual_stats(input: &Input<'_>, p: &CalibrationParams) -> ResidualStats {
+    let (mut n, mut mean, mut m2, mut max_abs) = (0usize, 0.0, 0.0, 0.0f64);
+    for (k, m) in input.samples.iter().enumerate() {
+        let r = p.correct(&Vector3::new(m[0], m[1], m[2])).norm() - input.reference.get(k);
+        if !r.is_finite() {
+            continue;
+        }
+        n += 1;
+        let delta = r - mean;
+        mean += delta / n as f64;
+        m2 += delta * (r - mean);
+        max_abs = max_abs.max(r.abs());
+    }
+    ResidualStats {
+        mean,
+        std: if n > 1 {
+            float::sqrt(m2 / (n as f64 - 1.0))
+        } else {
+            0.0
+        },
+        max_abs,
+        samples: n,
+    }
+}
+
 /// The samples `a..e` of `input`.
 fn sub_input<'a>(input: &Input<'a>, a: usize, e: usize) -> Input<'a> {
     Input {
@@ -1698,13 +1784,76 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 }
 
 /// The block-split check of `model` ([`Options::stability_blocks`]).
+///
+/// The blocks must each hold the run's geometry: a table cycles through its poses in minutes,
+/// and a block shorter than a cycle sees only some of them, so whether a quarter of a run
+/// determines the model depends on how long the run is, not on what the run can determine.
+/// So when fewer than half of the configured blocks determine the model on their own, the
+/// run is split into fewer, longer blocks (down to two halves, each of which must determine
+/// it): the split is then into the shortest parts that each cover the geometry. The verdict
+/// (agreement and neighbour prediction) is that of the first split with enough voters; a
+/// split is never chosen because it agrees better. A run of which not both halves determine
+/// the model is shorter than two cycles of its geometry. It keeps the model if neither half
+/// determines it on its own (the whole run's geometry is needed), unchecked by blocks; or if
+/// one half does, no shorter block does (the support is spread over that half, not in one
+/// short stretch) and that half's estimate predicts the other half's magnitudes (held-out)
+/// within the whole fit's residual times [`BLOCK_MAX_PREDICTION`]. Otherwise only part of
+/// the run supports the model: refused.
 fn block_check(
     ctx: &Context<'_, '_>,
     model: Model,
     fitted: &Fitted,
     scratch: &mut [f64],
 ) -> Stability {
-    let k = ctx.options.stability_blocks;
+    let configured = ctx.options.stability_blocks;
+    let first = block_check_in(ctx, model, fitted, scratch, configured);
+    if configured < 2 || 2 * first.fitted >= configured {
+        return first;
+    }
+    let mut halves = first;
+    // Whether some block shorter than a half determines the model on its own.
+    let mut short_block_determines = first.fitted > 0;
+    for k in (2..configured).rev() {
+        let st = block_check_in(ctx, model, fitted, scratch, k);
+        if 2 * st.fitted >= k && st.fitted >= 2 {
+            return st;
+        }
+        if k > 2 {
+            short_block_determines |= st.fitted > 0;
+        }
+        halves = st;
+    }
+    // No split into parts that each determine the model: the run is shorter than two cycles
+    // of its geometry. With one half determining it while no shorter block does (the support
+    // is spread over that half, as a table's poses are, not concentrated in a short stretch
+    // such as one tumble), that half's estimate must also predict the other half's
+    // magnitudes within the whole fit's residual (held-out data); with neither half
+    // determining it (the whole run's geometry is needed), the model stands on the whole
+    // run's geometry, unchecked by blocks. Either way there is no second estimate to
+    // disagree with.
+    if halves.blocks == 2
+        && (halves.fitted == 0
+            || (halves.fitted == 1
+                && !short_block_determines
+                && halves.max_prediction_ratio <= BLOCK_MAX_PREDICTION))
+    {
+        return Stability {
+            passed: true,
+            max_disagreement_sigmas: 0.0,
+            ..halves
+        };
+    }
+    first
+}
+
+/// The block-split check of `model` in `k` consecutive time blocks.
+fn block_check_in(
+    ctx: &Context<'_, '_>,
+    model: Model,
+    fitted: &Fitted,
+    scratch: &mut [f64],
+    k: usize,
+) -> Stability {
     let mut st = Stability {
         blocks: k,
         passed: true,
@@ -1748,6 +1897,19 @@ fn block_check(
     // At least half of the run's blocks must determine the model on their own: a model that
     // only a short stretch of the run supports changes when the run is cut.
     let enough = 2 * m >= k;
+    // Each voter's estimate predicts its neighbour's magnitudes (held-out data).
+    for b in (0..k).filter(|b| ok[*b]) {
+        let next = (b + 1) % k;
+        let (a, e) = (next * n / k, (next + 1) * n / k);
+        if a >= e {
+            continue;
+        }
+        let sub = sub_input(ctx.input, a, e);
+        let pb = CalibrationParams::from_array(est[b]);
+        let fit_rms = rms_residual(&sub, &fitted.params).max(1e-9 * ctx.h_bar);
+        let ratio = rms_residual(&sub, &pb) / fit_rms;
+        st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+    }
     if m < 2 {
         st.passed = false;
         st.max_disagreement_sigmas = f64::INFINITY;
@@ -1799,18 +1961,6 @@ fn block_check(
             let z = (est[b][i] - wmean).abs() / float::sqrt(sd[b][i] * sd[b][i] + share * share);
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
-    }
-    for b in (0..k).filter(|b| ok[*b]) {
-        let next = (b + 1) % k;
-        let (a, e) = (next * n / k, (next + 1) * n / k);
-        if a >= e {
-            continue;
-        }
-        let sub = sub_input(ctx.input, a, e);
-        let pb = CalibrationParams::from_array(est[b]);
-        let fit_rms = rms_residual(&sub, &fitted.params).max(1e-9 * ctx.h_bar);
-        let ratio = rms_residual(&sub, &pb) / fit_rms;
-        st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
     }
     st.passed = enough
         && st.max_disagreement_sigmas <= BLOCK_MAX_Z
