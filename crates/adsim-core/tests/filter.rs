@@ -6,8 +6,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use adsim_core::attitude::attitude_error_rad;
-use adsim_core::filter::{FilterConfig, FilterError, Mekf, Outcome, Reinit, smooth};
-use adsim_core::math::{UnitQuaternion, Vector3};
+use adsim_core::filter::{
+    ConstantErrors, FilterConfig, FilterError, Matrix12, Mekf, Outcome, Reinit, smooth,
+};
+use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -63,6 +65,7 @@ fn matched_config() -> FilterConfig {
 type RateFn = fn(f64) -> Vector3<f64>;
 
 /// One simulated run: the truth at each filter output time, and the filter's estimates.
+#[derive(Clone)]
 struct Sim {
     truth: UnitQuaternion<f64>,
     bias: Vector3<f64>,
@@ -71,6 +74,13 @@ struct Sim {
     rate: RateFn,
     /// ∫ω dt since the last gyro sample (the gyro reports the mean rate of its interval).
     angle_since_gyro: Vector3<f64>,
+    /// Constant errors of the accelerometer's and the magnetometer's unit vectors (body):
+    /// what a calibration leaves, the same in every sample.
+    accel_offset: Vector3<f64>,
+    mag_offset: Vector3<f64>,
+    /// Constant errors proportional to the vector (scale and non-orthogonality): `u + G u`.
+    accel_gain: Matrix3<f64>,
+    mag_gain: Matrix3<f64>,
 }
 
 impl Sim {
@@ -84,6 +94,10 @@ impl Sim {
             t: 0.0,
             rate,
             angle_since_gyro: Vector3::zeros(),
+            accel_offset: Vector3::zeros(),
+            mag_offset: Vector3::zeros(),
+            accel_gain: Matrix3::zeros(),
+            mag_gain: Matrix3::zeros(),
         }
     }
 
@@ -116,11 +130,15 @@ impl Sim {
 
     fn accel(&mut self) -> Vector3<f64> {
         let f = self.truth.inverse() * Vector3::new(0.0, 0.0, -G);
+        let u = f.normalize();
+        let f = (u + self.accel_gain * u + self.accel_offset).normalize() * G;
         noisy(f, ACCEL_SIGMA_RAD, &mut self.rng)
     }
 
     fn mag(&mut self) -> Vector3<f64> {
         let m = self.truth.inverse() * Vector3::from(FIELD_NED);
+        let u = m.normalize();
+        let m = (u + self.mag_gain * u + self.mag_offset).normalize() * m.norm();
         noisy(m, MAG_SIGMA_RAD, &mut self.rng)
     }
 }
@@ -229,6 +247,119 @@ fn mean_nees_is_inside_the_99_percent_band_and_the_bias_converges() {
         bias_within_3_sigma >= RUNS - 2,
         "{bias_within_3_sigma}/{RUNS}"
     );
+}
+
+/// A draw of `N(0, diag(σ²))` in a frame rotated by `frame` (an anisotropic covariance).
+fn draw(rng: &mut StdRng, sigma: [f64; 3], frame: &UnitQuaternion<f64>) -> Vector3<f64> {
+    let n = normal3(rng);
+    frame * Vector3::new(n.x * sigma[0], n.y * sigma[1], n.z * sigma[2])
+}
+
+fn covariance(sigma: [f64; 3], frame: &UnitQuaternion<f64>) -> Matrix3<f64> {
+    let r = frame.to_rotation_matrix().into_inner();
+    let d = Matrix3::from_diagonal(&Vector3::new(
+        sigma[0] * sigma[0],
+        sigma[1] * sigma[1],
+        sigma[2] * sigma[2],
+    ));
+    r * d * r.transpose()
+}
+
+/// A sensor's `ψ` covariance: the offset's and i.i.d. entries of `G` with σ `gain_sigma`.
+fn psi_covariance(offset: Matrix3<f64>, gain_sigma: f64) -> Matrix12 {
+    let mut p = Matrix12::zeros();
+    p.fixed_view_mut::<3, 3>(0, 0).copy_from(&offset);
+    for i in 3..12 {
+        p[(i, i)] = gain_sigma * gain_sigma;
+    }
+    p
+}
+
+fn draw_gain(rng: &mut StdRng, sigma: f64) -> Matrix3<f64> {
+    Matrix3::from_fn(|_, _| {
+        let x: f64 = StandardNormal.sample(rng);
+        x * sigma
+    })
+}
+
+/// Constant errors of the vectors (a calibration's offsets and gains, a reference field's
+/// direction), each drawn once per run from its covariance and several times the white
+/// noise's σ: the filter carries them as consider states, so its σ covers the error however
+/// long it averages. Both update kinds of the magnetometer (vector; heading-only without a
+/// reference), on the tumbling body.
+#[test]
+fn constant_vector_errors_are_covered_by_the_sigma() {
+    let accel_sigma = [0.004, 0.008, 0.002];
+    let mag_sigma = [0.012, 0.006, 0.009];
+    let ref_sigma = [0.005, 0.005, 0.002];
+    let (accel_gain_sigma, mag_gain_sigma) = (0.003, 0.006);
+    let frame_a = UnitQuaternion::from_euler_angles(0.3, -0.5, 1.0);
+    let frame_m = UnitQuaternion::from_euler_angles(-0.7, 0.2, 0.4);
+    let constant = ConstantErrors {
+        accel: psi_covariance(covariance(accel_sigma, &frame_a), accel_gain_sigma),
+        mag: psi_covariance(covariance(mag_sigma, &frame_m), mag_gain_sigma),
+        mag_reference: covariance(ref_sigma, &UnitQuaternion::identity()),
+    };
+    for with_reference in [true, false] {
+        let (mut sum, mut untreated, mut count) = (0.0, 0.0, 0usize);
+        for seed in 0..RUNS as u64 {
+            let start = UnitQuaternion::from_euler_angles(0.1, -0.2, 2.0 + seed as f64);
+            let mut sim = Sim::new(100 + seed, start, tumble);
+            sim.accel_offset = draw(&mut sim.rng, accel_sigma, &frame_a);
+            sim.mag_offset = draw(&mut sim.rng, mag_sigma, &frame_m);
+            sim.accel_gain = draw_gain(&mut sim.rng, accel_gain_sigma);
+            sim.mag_gain = draw_gain(&mut sim.rng, mag_gain_sigma);
+            let ref_offset = draw(&mut sim.rng, ref_sigma, &UnitQuaternion::identity());
+            let truth_ref = Vector3::from(FIELD_NED);
+            let used_ref = (truth_ref.normalize() - ref_offset).normalize() * truth_ref.norm();
+            let reference = with_reference.then_some(used_ref);
+            // without a reference the heading is magnetic north of the true field
+            let declination = truth_ref.y.atan2(truth_ref.x);
+            let magnetic_from_true = UnitQuaternion::from_euler_angles(0.0, 0.0, -declination);
+            for (carried, total) in [(true, &mut sum), (false, &mut untreated)] {
+                let mut s = sim.clone();
+                let mut mekf = Mekf::new(matched_config(), reference).unwrap();
+                if carried {
+                    mekf = mekf.with_constant_errors(constant).unwrap();
+                }
+                let (mut a, mut n) = (0.0, 0usize);
+                run(
+                    &mut mekf,
+                    &mut s,
+                    120.0,
+                    |_, m| m,
+                    |f, s| {
+                        if s.t >= 20.0 && f.is_initialised() {
+                            let st = f.state().unwrap();
+                            let truth = if with_reference {
+                                s.truth
+                            } else {
+                                magnetic_from_true * s.truth
+                            };
+                            let e = attitude_error_rad(&truth, &st.ned_from_body);
+                            let p = st.attitude_covariance_rad2();
+                            a += e.dot(&(p.try_inverse().unwrap() * e));
+                            n += 1;
+                        }
+                    },
+                );
+                *total += a / n as f64;
+            }
+            count += 1;
+        }
+        let mean = sum / count as f64;
+        let mean_untreated = untreated / count as f64;
+        eprintln!(
+            "reference {with_reference}: mean NEES {mean:.3} with the consider states, \
+             {mean_untreated:.3} without (band {NEES_BAND:?})"
+        );
+        assert!(
+            mean > NEES_BAND.0 && mean < NEES_BAND.1,
+            "reference {with_reference}: NEES {mean}"
+        );
+        // the test can fail: without the consider states the same errors are not covered
+        assert!(mean_untreated > NEES_BAND.1, "{mean_untreated}");
+    }
 }
 
 #[test]

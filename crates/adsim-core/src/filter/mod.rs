@@ -51,10 +51,12 @@
 //! Nothing here allocates or panics; non-finite input is an error and leaves the state alone.
 
 mod config;
+mod consider;
 mod lowpass;
 mod smoother;
 
 pub use config::*;
+pub use consider::{ConstantErrors, Matrix12};
 pub use smoother::{StepRecord, smooth};
 
 use core::fmt;
@@ -69,6 +71,15 @@ use lowpass::Lowpass2;
 /// 6×6 matrix of the error state `(δθ, δb)`.
 pub type Matrix6 = SMatrix<f64, 6, 6>;
 type Vector6 = SMatrix<f64, 6, 1>;
+/// The consider states (Schmidt, see [`ConstantErrors`]): the constant errors `ψ` of the
+/// accelerometer (0..12) and of the magnetometer (12..24), and of the reference field's
+/// direction (NED, 24..27).
+const NC: usize = 27;
+type VectorC = SMatrix<f64, NC, 1>;
+type CrossCov = SMatrix<f64, 6, NC>;
+const C_ACCEL: usize = 0;
+const C_MAG: usize = 12;
+const C_REF: usize = 24;
 
 /// A sensor, in errors and counts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -268,6 +279,12 @@ pub struct Mekf {
     q: UnitQuaternion<f64>,
     bias: Vector3<f64>,
     p: Matrix6,
+    /// Cross-covariance of the error state with the consider states.
+    pxc: CrossCov,
+    /// Covariance of the consider states (constant).
+    constant: ConstantErrors,
+    /// Whether any consider covariance is non-zero (else their bookkeeping is skipped).
+    consider: bool,
     initialised: bool,
     t_s: Option<f64>,
     rate_rps: Vector3<f64>,
@@ -347,12 +364,16 @@ impl Mekf {
         for i in 3..6 {
             p[(i, i)] = b0;
         }
+
         Ok(Self {
             config,
             mag_reference: mag_reference_ned,
             q: UnitQuaternion::identity(),
             bias: Vector3::zeros(),
             p,
+            pxc: CrossCov::zeros(),
+            constant: ConstantErrors::default(),
+            consider: false,
             initialised: false,
             t_s: None,
             rate_rps: Vector3::zeros(),
@@ -383,6 +404,40 @@ impl Mekf {
     /// The configuration.
     pub fn config(&self) -> &FilterConfig {
         &self.config
+    }
+
+    /// The filter with these constant errors of its vector observations carried as consider
+    /// states (see [`ConstantErrors`]), so that its σ covers them. Before the first sample.
+    pub fn with_constant_errors(mut self, constant: ConstantErrors) -> Result<Self, FilterError> {
+        constant.validate()?;
+        let mut c = constant;
+        c.accel = (c.accel + c.accel.transpose()) * 0.5;
+        c.mag = (c.mag + c.mag.transpose()) * 0.5;
+        c.mag_reference = (c.mag_reference + c.mag_reference.transpose()) * 0.5;
+        if self.mag_reference.is_none() {
+            c.mag_reference = Matrix3::zeros();
+        }
+        self.consider = !c.is_zero();
+        self.constant = c;
+        self.pxc = CrossCov::zeros();
+        Ok(self)
+    }
+
+    /// The constant errors carried (zero unless [`Mekf::with_constant_errors`]).
+    pub fn constant_errors(&self) -> &ConstantErrors {
+        &self.constant
+    }
+
+    /// `P_cc · v` for the block-diagonal covariance of the consider states.
+    fn pcc_times(&self, v: &VectorC) -> VectorC {
+        let mut out = VectorC::zeros();
+        let a = self.constant.accel * v.fixed_rows::<12>(C_ACCEL);
+        let m = self.constant.mag * v.fixed_rows::<12>(C_MAG);
+        let r = self.constant.mag_reference * v.fixed_rows::<3>(C_REF);
+        out.fixed_rows_mut::<12>(C_ACCEL).copy_from(&a);
+        out.fixed_rows_mut::<12>(C_MAG).copy_from(&m);
+        out.fixed_rows_mut::<3>(C_REF).copy_from(&r);
+        out
     }
 
     /// Whether the filter has an attitude.
@@ -557,6 +612,14 @@ impl Mekf {
             .fixed_view_mut::<3, 3>(3, 0)
             .copy_from(&b_new.transpose());
         self.p.fixed_view_mut::<3, 3>(3, 3).copy_from(&c_new);
+        if self.consider {
+            // the consider states are constant: only the state's rows move, δθ ← Φ₁₁δθ − Δt δb
+            let top = self.pxc.fixed_view::<3, NC>(0, 0).into_owned();
+            let bottom = self.pxc.fixed_view::<3, NC>(3, 0).into_owned();
+            self.pxc
+                .fixed_view_mut::<3, NC>(0, 0)
+                .copy_from(&(phi11 * top - bottom * dt));
+        }
         if self.transition_wanted {
             self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
             self.transition_f11 = phi11 * self.transition_f11;
@@ -697,6 +760,10 @@ impl Mekf {
         let dx = k * w;
         self.apply_correction(&dx);
         self.p -= k * pht.transpose();
+        if self.consider {
+            let bottom = self.pxc.fixed_view::<3, NC>(3, 0).into_owned();
+            self.pxc -= k * bottom;
+        }
         self.p = (self.p + self.p.transpose()) * 0.5;
         self.counts.rest_updates += 1;
     }
@@ -713,6 +780,8 @@ impl Mekf {
     /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.). `robust`: an innovation
     /// beyond the gate is not rejected but down-weighted, its variance scaled by `nis / gate`
     /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
+    /// `body_block`: the consider states of this sensor's constant error (its `ψ`);
+    /// `ned_from_body`: with the reference's consider states (NED), the predicted rotation.
     fn vector_update(
         &mut self,
         b: &Vector3<f64>,
@@ -720,6 +789,8 @@ impl Mekf {
         r: f64,
         gate: f64,
         robust: bool,
+        body_block: usize,
+        ned_from_body: Option<&Matrix3<f64>>,
     ) -> Outcome {
         let axis = if b_hat.x.abs() < 0.57 {
             Vector3::x()
@@ -733,11 +804,36 @@ impl Mekf {
         let nu = [e1.dot(b), e2.dot(b)];
         let h = [-e2, e1];
         let pa = self.p.fixed_view::<6, 3>(0, 0);
-        let g0: Vector6 = pa * h[0];
-        let g1: Vector6 = pa * h[1];
-        let p00 = h[0].dot(&g0.fixed_rows::<3>(0));
-        let s01 = h[0].dot(&g1.fixed_rows::<3>(0));
-        let p11 = h[1].dot(&g1.fixed_rows::<3>(0));
+        let mut g0: Vector6 = pa * h[0];
+        let mut g1: Vector6 = pa * h[1];
+        let mut p00 = h[0].dot(&g0.fixed_rows::<3>(0));
+        let mut s01 = h[0].dot(&g1.fixed_rows::<3>(0));
+        let mut p11 = h[1].dot(&g1.fixed_rows::<3>(0));
+        // Schmidt: the innovation's sensitivity `hc` to the consider states, the state's and
+        // the consider states' covariance with the innovation (`g`, `mc`)
+        let mut mc = [VectorC::zeros(); 2];
+        if self.consider {
+            let mut hc = [VectorC::zeros(); 2];
+            for (i, e) in [e1, e2].iter().enumerate() {
+                hc[i]
+                    .fixed_rows_mut::<12>(body_block)
+                    .copy_from(&consider::sensitivity(e, b_hat));
+                if let Some(rot) = ned_from_body {
+                    hc[i].fixed_rows_mut::<3>(C_REF).copy_from(&(rot * e));
+                }
+            }
+            let top = self.pxc.fixed_view::<3, NC>(0, 0);
+            for i in 0..2 {
+                mc[i] = top.transpose() * h[i] + self.pcc_times(&hc[i]);
+            }
+            g0 += self.pxc * hc[0];
+            g1 += self.pxc * hc[1];
+            let ctop0 = top * hc[0];
+            let ctop1 = top * hc[1];
+            p00 += h[0].dot(&ctop0) + hc[0].dot(&mc[0]);
+            s01 += h[0].dot(&ctop1) + hc[0].dot(&mc[1]);
+            p11 += h[1].dot(&ctop1) + hc[1].dot(&mc[1]);
+        }
         let mut r = r;
         let mut nis_first = None;
         loop {
@@ -769,6 +865,9 @@ impl Mekf {
             self.apply_correction(&dx);
             self.p -= k0 * g0.transpose() + k1 * g1.transpose();
             self.p = (self.p + self.p.transpose()) * 0.5;
+            if self.consider {
+                self.pxc -= k0 * mc[0].transpose() + k1 * mc[1].transpose();
+            }
             return Outcome::Accepted {
                 nis: nis_first.unwrap_or(nis),
             };
@@ -777,13 +876,21 @@ impl Mekf {
 
     /// A heading update: innovation `nu` (rad) of the rotation about NED down, variance `r`,
     /// sensitivity `h` of the innovation to the body-frame error `δθ` (its component along the
-    /// body's down axis `u` is 1; the rest is the tilt's share). The innovation's variance takes
-    /// the whole of `h`, the gain only its `u` part: a magnetometer never moves roll or pitch,
-    /// nor the bias across `u` (Joseph form, valid for any gain).
-    fn heading_update(&mut self, nu: f64, r: f64, h: &Vector3<f64>) -> Outcome {
+    /// body's down axis `u` is 1; the rest is the tilt's share) and `hc` to the consider states.
+    /// The innovation's variance takes the whole of `h`, the gain only its `u` part: a
+    /// magnetometer never moves roll or pitch, nor the bias across `u` (Joseph form, valid for
+    /// any gain, with the consider states' terms).
+    fn heading_update(&mut self, nu: f64, r: f64, h: &Vector3<f64>, hc: &VectorC) -> Outcome {
         let u = self.down_in_body();
-        let g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * h;
-        let s = h.dot(&g.fixed_rows::<3>(0)) + r;
+        let mut g: Vector6 = self.p.fixed_view::<6, 3>(0, 0) * h;
+        let mut s = h.dot(&g.fixed_rows::<3>(0)) + r;
+        let mut mc = VectorC::zeros();
+        if self.consider {
+            let top = self.pxc.fixed_view::<3, NC>(0, 0);
+            mc = top.transpose() * h + self.pcc_times(hc);
+            g += self.pxc * hc;
+            s += h.dot(&(top * hc)) + hc.dot(&mc);
+        }
         if s.is_nan() || s <= 0.0 || !s.is_finite() {
             self.counts.skipped += 1;
             return Outcome::Skipped;
@@ -799,6 +906,9 @@ impl Mekf {
         let kg = kr * g.transpose();
         self.p += -kg - kg.transpose() + kr * kr.transpose() * s;
         self.p = (self.p + self.p.transpose()) * 0.5;
+        if self.consider {
+            self.pxc -= kr * mc.transpose();
+        }
         Outcome::Accepted { nis }
     }
 
@@ -885,7 +995,8 @@ impl Mekf {
         self.last_accel_t_s = Some(t_s);
         // the low-passed vector's large errors are sustained accelerations, not spikes:
         // down-weighted (a rejection would hold the attitude on the gyro alone for as long)
-        let outcome = self.vector_update(&b, &b_hat, r, c.gate_chi2_vector, tau > 0.0);
+        let outcome =
+            self.vector_update(&b, &b_hat, r, c.gate_chi2_vector, tau > 0.0, C_ACCEL, None);
         if outcome.is_rejected() {
             self.counts.accel_rejected += 1;
             let plausible = ((n - c.gravity_mps2) / c.gravity_mps2).abs() < 0.1;
@@ -950,7 +1061,15 @@ impl Mekf {
         } else if let (Some(r), true) = (self.mag_reference, dd.abs() <= 1.0) {
             let b = field / n;
             let b_hat = rot.transpose() * (r / norm_ref);
-            self.vector_update(&b, &b_hat, var, c.gate_chi2_vector, false)
+            self.vector_update(
+                &b,
+                &b_hat,
+                var,
+                c.gate_chi2_vector,
+                false,
+                C_MAG,
+                Some(&rot),
+            )
         } else {
             let cos_dip = horizontal / n;
             let nu = wrap_pi(azimuth_ref - float::atan2(m_ned.y, m_ned.x));
@@ -959,7 +1078,24 @@ impl Mekf {
             let h2 = horizontal * horizontal;
             let h_ned = Vector3::new(-m_ned.z * m_ned.x / h2, -m_ned.z * m_ned.y / h2, 1.0);
             let h_body = rot.transpose() * h_ned;
-            self.heading_update(nu, var / (cos_dip * cos_dip), &h_body)
+            // the consider states: the azimuth's gradient (−y, x, 0)/(x² + y²) of the measured
+            // field in NED (a constant error of the unit vector moves the field by |m| times
+            // it) and of the reference
+            let mut hc = VectorC::zeros();
+            if self.consider {
+                let a = Vector3::new(-m_ned.y, m_ned.x, 0.0) / h2;
+                let w = rot.transpose() * a * (-n);
+                hc.fixed_rows_mut::<12>(C_MAG)
+                    .copy_from(&consider::sensitivity(&w, &(field / n)));
+                if let Some(r) = self.mag_reference {
+                    let rh2 = r.x * r.x + r.y * r.y;
+                    if rh2 > 0.0 {
+                        let ar = Vector3::new(-r.y, r.x, 0.0) * (norm_ref / rh2);
+                        hc.fixed_rows_mut::<3>(C_REF).copy_from(&(-ar));
+                    }
+                }
+            }
+            self.heading_update(nu, var / (cos_dip * cos_dip), &h_body, &hc)
         };
         match outcome {
             Outcome::Accepted { .. } => {
@@ -1024,9 +1160,19 @@ impl Mekf {
                 Vector3::new(cos_dip, 0.0, sin_dip)
             }
         };
+        // the first attitude carries the constant errors too (taken as independent of the
+        // consider states: conservative, and forgotten as the updates build the correlation)
+        let accel_sigma = float::sqrt(
+            c.accel_sigma_rad * c.accel_sigma_rad + self.perpendicular_consider(C_ACCEL, &fb),
+        );
+        let mag_sigma = float::sqrt(
+            c.mag_sigma_rad * c.mag_sigma_rad
+                + self.perpendicular_consider(C_MAG, &mb)
+                + self.perpendicular_consider(C_REF, &reference.normalize()),
+        );
         let obs = [
-            Observation::optimal(fb, Vector3::new(0.0, 0.0, -1.0), c.accel_sigma_rad),
-            Observation::optimal(mb, reference, c.mag_sigma_rad),
+            Observation::optimal(fb, Vector3::new(0.0, 0.0, -1.0), accel_sigma),
+            Observation::optimal(mb, reference, mag_sigma),
         ];
         let Ok(sol) = quest(&obs) else {
             return Outcome::Pending;
@@ -1053,10 +1199,22 @@ impl Mekf {
             .transpose()
             .column(2)
             .into_owned();
-        let s = self.config.accel_sigma_rad;
-        let cov = Matrix3::identity() * (s * s)
+        let s2 = self.config.accel_sigma_rad * self.config.accel_sigma_rad
+            + self.perpendicular_consider(C_ACCEL, &f.normalize());
+        let cov = Matrix3::identity() * s2
             + u * u.transpose() * (NO_MAG_HEADING_SIGMA_RAD * NO_MAG_HEADING_SIGMA_RAD);
         self.start(t_s, q, cov);
+    }
+
+    /// The mean variance (rad²) per axis perpendicular to the unit vector `u` that a
+    /// consider block makes.
+    fn perpendicular_consider(&self, block: usize, u: &Vector3<f64>) -> f64 {
+        let m = match block {
+            C_ACCEL => ConstantErrors::unit_vector_covariance(&self.constant.accel, u),
+            C_MAG => ConstantErrors::unit_vector_covariance(&self.constant.mag, u),
+            _ => self.constant.mag_reference,
+        };
+        ((m.trace() - u.dot(&(m * u))) / 2.0).max(0.0)
     }
 
     fn start(&mut self, t_s: f64, q: UnitQuaternion<f64>, attitude_cov: Matrix3<f64>) {
@@ -1068,6 +1226,7 @@ impl Mekf {
         self.p = Matrix6::zeros();
         self.p.fixed_view_mut::<3, 3>(0, 0).copy_from(&attitude_cov);
         self.p.fixed_view_mut::<3, 3>(3, 3).copy_from(&bias_block);
+        self.pxc = CrossCov::zeros();
         self.initialised = true;
         self.pending_accel = None;
         self.pending_mag = None;

@@ -29,12 +29,28 @@
 //! noise, the calibration's 9×9 covariance carried into the corrected field and the reference
 //! field's uncertainty; for the accelerometer the filter's own allowance for what its low-pass
 //! leaves of the vehicle's accelerations (the white noise is averaged away) plus the
-//! calibration's covariance carried into the corrected specific force (a bias does not average
-//! away). Both are the mean over the field (gravity) pointing along each sensor axis, so they do
-//! not depend on the attitude.
+//! calibration's covariance carried into the corrected specific force. Each is split into what
+//! averages out over updates (the sensor's white noise, the low-pass's allowance) and what does
+//! not (the calibration's error, the reference field's error: the same in every sample). The
+//! filter carries the second as Schmidt consider states (`Mekf::with_constant_errors`: each
+//! sensor's error `h + G h + d` from its calibration covariance, the reference's direction
+//! error in NED), so its σ never shrinks below it however many updates it makes; without this
+//! a calibrated run's filter σ was 3–5× below its error (NEES 53–850 on the simulator's four
+//! scenarios). A sensor without a calibration has no constant error here: its datasheet-class
+//! prior (`adsim_core::calib::prior`, 2.9° for the IMU400 accelerometer's bias) would be the
+//! honest one, and made the slewing table's filter consistent (NEES 2.8) and twice as
+//! accurate, but on the braking street run, whose low-passed specific force carries seconds of
+//! sustained acceleration, it left the tilt to drift (11° against 4.6°); until that is
+//! understood an uncalibrated sensor stays as before.
+//! The white σ are the mean over the field (gravity) pointing along each sensor axis, so they
+//! do not depend on the attitude.
 
 use adsim_core::attitude::{direction_covariance, euler_covariance, euler_from_quaternion};
-use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, Mekf, Reinit, StepRecord};
+use adsim_core::calib::CalibrationParams;
+use adsim_core::filter::{
+    ConstantErrors, FilterConfig, FilterCounts, FilterError, Matrix12, Mekf, Reinit, StepRecord,
+};
+use adsim_core::math::SMatrix;
 use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::engine::align::{Epoch, EpochFlags, ReferenceVectors};
@@ -42,27 +58,102 @@ use crate::engine::pipeline::{
     AttitudeEstimate, EpochSolver, PipelineConfig, PipelineError, PreparedCalibration,
 };
 
-/// The direction σ (rad) given to the filter's vector updates.
+/// The direction σ (rad) given to the filter's vector updates: a white part, averaged over
+/// the updates, and the constant errors (covariances, rad²) the filter carries as consider
+/// states, never averaged.
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct FilterSigmas {
-    /// Magnetic-field direction σ (`FilterConfig::mag_sigma_rad`).
+    /// Magnetic-field direction σ, white and constant together (the mean per perpendicular
+    /// axis): what one epoch's field direction is worth.
     pub mag_rad: f64,
-    /// Low-passed specific-force direction σ (`FilterConfig::accel_sigma_rad`).
+    /// Low-passed specific-force direction σ, white and constant together.
     pub accel_rad: f64,
+    /// The white part of `mag_rad` (`FilterConfig::mag_sigma_rad`): the sensor's noise
+    /// through the calibration.
+    pub mag_white_rad: f64,
+    /// The white part of `accel_rad` (`FilterConfig::accel_sigma_rad`): the filter's allowance
+    /// for what its low-pass leaves of the vehicle's accelerations, and the vertical's
+    /// deflection.
+    pub accel_white_rad: f64,
+    /// The constant errors the filter carries as consider states
+    /// ([`Mekf::with_constant_errors`]): each calibrated sensor's calibration covariance
+    /// carried into the error of its unit vector (zero for a sensor without a calibration, see
+    /// the module documentation), and the reference field's σ as a direction error in NED.
+    pub constant: ConstantErrors,
+}
+
+/// The covariance of a sensor's constant error `ψ = (d/|h|, G)` (see
+/// `adsim_core::filter::ConstantErrors`) for a vector of length `magnitude`: the corrected
+/// vector with parameters off by `δp` is `h + G h + d` (the calibration model is affine in the
+/// measurement), so `ψ = J δp` with `J` by central differences of the correction, and its
+/// covariance is `J C Jᵀ`.
+fn constant_error_covariance(cal: &PreparedCalibration, magnitude: f64) -> Matrix12 {
+    let p0 = cal.params.to_array();
+    let origin = cal.params.distort(&Vector3::zeros());
+    let axes = [0, 1, 2].map(|k| {
+        let mut h = Vector3::zeros();
+        h[k] = magnitude;
+        cal.params.distort(&h)
+    });
+    let mut jac = SMatrix::<f64, 12, 9>::zeros();
+    for j in 0..9 {
+        let step = if j < 3 {
+            1e-6 * magnitude
+        } else {
+            1e-7 * p0[j].abs().max(1.0)
+        };
+        let (mut plus, mut minus) = (p0, p0);
+        plus[j] += step;
+        minus[j] -= step;
+        let (cp, cm) = (
+            CalibrationParams::from_array(plus),
+            CalibrationParams::from_array(minus),
+        );
+        let diff = |m: &Vector3<f64>| (cp.correct(m) - cm.correct(m)) / (2.0 * step);
+        let d = diff(&origin);
+        for r in 0..3 {
+            jac[(r, j)] = d[r] / magnitude;
+        }
+        for (k, m) in axes.iter().enumerate() {
+            let col = (diff(m) - d) / magnitude;
+            for r in 0..3 {
+                jac[(3 + 3 * r + k, j)] = col[r];
+            }
+        }
+    }
+    let c = jac * cal.covariance * jac.transpose();
+    (c + c.transpose()) * 0.5
+}
+
+/// Mean perpendicular variance (rad²) of the unit-vector error that a constant error of
+/// covariance `p` makes, over the vector along each sensor axis (±x, ±y, ±z).
+fn mean_constant_variance(p: &Matrix12) -> f64 {
+    let mut sum = 0.0;
+    for axis in 0..3 {
+        for sign in [1.0, -1.0] {
+            let mut u = Vector3::zeros();
+            u[axis] = sign;
+            let c = ConstantErrors::unit_vector_covariance(p, &u);
+            sum += (c.trace() - u.dot(&(c * u))) / 2.0;
+        }
+    }
+    sum / 6.0
 }
 
 /// Mean perpendicular variance (rad²) of the direction of a corrected vector of length
 /// `magnitude` pointing along each sensor axis (±x, ±y, ±z), with white noise `noise` per axis.
 fn mean_direction_variance(cal: Option<&PreparedCalibration>, magnitude: f64, noise: f64) -> f64 {
+    let Some(cal) = cal else {
+        return (noise / magnitude).powi(2);
+    };
     let mut sum = 0.0;
     for axis in 0..3 {
         for sign in [1.0, -1.0] {
             let mut h = Vector3::zeros();
             h[axis] = sign * magnitude;
-            let cov = match cal {
-                Some(c) => c.correct_with_covariance(&c.params.distort(&h), noise).1,
-                None => Matrix3::identity() * (noise * noise),
-            };
+            let cov = cal
+                .correct_with_covariance(&cal.params.distort(&h), noise)
+                .1;
             sum += direction_covariance(&h, &cov).trace() / 2.0;
         }
     }
@@ -81,16 +172,35 @@ impl FilterSigmas {
         let g = reference.gravity_mps2;
         let noise = solver.noise();
         let rs = solver.reference_sigma();
-        let mag_var = mean_direction_variance(solver.mag_calibration(), b, noise.mag_nt)
-            + (rs.mag_nt / b).powi(2);
-        let accel_var = filter.accel_sigma_rad.powi(2)
-            + solver
-                .accel_calibration()
-                .map_or(0.0, |c| mean_direction_variance(Some(c), g, 0.0))
-            + rs.gravity_rad.powi(2);
+        // the white part: the noise through the calibration's linear part (its inverse scale)
+        let mag_white_var = match solver.mag_calibration() {
+            Some(c) => {
+                let noiseless = PreparedCalibration {
+                    params: c.params,
+                    covariance: SMatrix::zeros(),
+                };
+                mean_direction_variance(Some(&noiseless), b, noise.mag_nt)
+            }
+            None => mean_direction_variance(None, b, noise.mag_nt),
+        };
+        let accel_white_var = filter.accel_sigma_rad.powi(2) + rs.gravity_rad.powi(2);
+        let mag_constant = solver
+            .mag_calibration()
+            .map_or(Matrix12::zeros(), |c| constant_error_covariance(c, b));
+        let accel_constant = solver
+            .accel_calibration()
+            .map_or(Matrix12::zeros(), |c| constant_error_covariance(c, g));
+        let reference_var = (rs.mag_nt / b).powi(2);
         FilterSigmas {
-            mag_rad: mag_var.sqrt(),
-            accel_rad: accel_var.sqrt(),
+            mag_rad: (mag_white_var + mean_constant_variance(&mag_constant) + reference_var).sqrt(),
+            accel_rad: (accel_white_var + mean_constant_variance(&accel_constant)).sqrt(),
+            mag_white_rad: mag_white_var.sqrt(),
+            accel_white_rad: accel_white_var.sqrt(),
+            constant: ConstantErrors {
+                accel: accel_constant,
+                mag: mag_constant,
+                mag_reference: Matrix3::identity() * reference_var,
+            },
         }
     }
 }
@@ -205,6 +315,8 @@ pub struct FilteredAttitude {
     mag_reference_nt: Option<[f64; 3]>,
     t0_ns: i64,
     last_reinit: Option<(f64, Reinit)>,
+    /// The previous epoch's rate (body) and time (filter clock, s).
+    previous_rate: Option<(f64, Vector3<f64>)>,
 }
 
 impl FilteredAttitude {
@@ -221,6 +333,7 @@ impl FilteredAttitude {
             mag_reference_nt: None,
             t0_ns: 0,
             last_reinit: None,
+            previous_rate: None,
         })
     }
 
@@ -228,11 +341,12 @@ impl FilteredAttitude {
     fn start(&mut self, epoch: &Epoch) -> Result<Mekf, FilterError> {
         let sigmas = FilterSigmas::from_solver(&self.solver, &epoch.reference, &self.config);
         let config = FilterConfig {
-            mag_sigma_rad: sigmas.mag_rad,
-            accel_sigma_rad: sigmas.accel_rad,
+            mag_sigma_rad: sigmas.mag_white_rad,
+            accel_sigma_rad: sigmas.accel_white_rad,
             ..self.config
         };
-        let m = Mekf::new(config, Some(Vector3::from(epoch.reference.mag_in_ned_nt)))?;
+        let m = Mekf::new(config, Some(Vector3::from(epoch.reference.mag_in_ned_nt)))?
+            .with_constant_errors(sigmas.constant)?;
         self.sigmas = Some(sigmas);
         self.mag_reference_nt = Some(epoch.reference.mag_in_ned_nt);
         self.t0_ns = epoch.t_ns;
@@ -268,7 +382,16 @@ impl FilteredAttitude {
         };
         let t_s = (epoch.t_ns - self.t0_ns) as f64 * 1e-9;
         let [mag, accel] = self.solver.observations(epoch);
-        let gyro = self.gyro_body_from_sensor * Vector3::from(epoch.rate_rps);
+        let rate = self.gyro_body_from_sensor * Vector3::from(epoch.rate_rps);
+        // The IMU's rate is a sample at its time, the filter wants the mean over the interval
+        // since the previous one: the trapezoid's. (The closing sample held over the interval
+        // lags the attitude by half an interval, 0.5° per 20 °/s of change at 20 Hz: more
+        // than the vectors' white noise, so the magnetometer was gated out during motion.)
+        let gyro = match self.previous_rate {
+            Some((t0, w0)) if t_s > t0 && t_s - t0 <= mekf.config().max_gap_s => (w0 + rate) * 0.5,
+            _ => rate,
+        };
+        self.previous_rate = Some((t_s, rate));
         let f = accel.body * (mekf.config().gravity_mps2 / epoch.reference.gravity_mps2);
         let input = FilterInput {
             t_s,
@@ -326,19 +449,23 @@ mod tests {
         let f = FilterConfig::default();
         let s = FilterSigmas::from_solver(&solver, &reference(), &f);
         let b = Vector3::from(B_NED).norm();
-        // White noise σ per axis: σ²/|B|² per perpendicular axis of the direction.
-        let expected = (7.0_f64.powi(2) + 150.0_f64.powi(2)).sqrt() / b;
-        assert!((s.mag_rad - expected).abs() < 1e-12 * expected, "{s:?}");
+        // White: σ/|B| per perpendicular axis; the reference's 150 nT is constant (NED).
+        assert!((s.mag_white_rad - 7.0 / b).abs() < 1e-12, "{s:?}");
+        let r = s.constant.mag_reference;
+        assert!((r[(0, 0)] - (150.0 / b).powi(2)).abs() < 1e-15, "{s:?}");
         let accel = f.accel_sigma_rad.hypot(5e-5);
+        assert!((s.accel_white_rad - accel).abs() < 1e-15, "{s:?}");
+        assert_eq!(s.constant.mag, Matrix12::zeros());
+        assert_eq!(s.constant.accel, Matrix12::zeros());
+        let total = (7.0_f64.powi(2) + 150.0_f64.powi(2)).sqrt() / b;
+        assert!((s.mag_rad - total).abs() < 1e-12 * total, "{s:?}");
         assert!((s.accel_rad - accel).abs() < 1e-15, "{s:?}");
     }
 
     #[test]
-    fn the_calibration_covariance_raises_the_sigmas() {
-        let base = EpochSolver::new(&PipelineConfig::default()).unwrap();
-        let f = FilterConfig::default();
-        let without = FilterSigmas::from_solver(&base, &reference(), &f);
-        // A 500 nT σ on each bias axis: a direction σ of about 500/|B| on average.
+    fn the_calibration_covariance_is_the_constant_part() {
+        // A 500 nT σ on each bias axis: a direction σ of about 500/|B| on average, all of it
+        // constant; the white noise adds to the total only.
         let mut cov = SMatrix::<f64, 9, 9>::zeros();
         for i in 0..3 {
             cov[(i, i)] = 500.0 * 500.0;
@@ -355,6 +482,27 @@ mod tests {
             "{} vs {expected}",
             var.sqrt()
         );
-        assert!(var.sqrt() > without.mag_rad);
+        let constant = constant_error_covariance(&prepared, b);
+        let c = mean_constant_variance(&constant).sqrt();
+        assert!((c - 500.0 / b).abs() < 1e-6 * c, "{c}");
+        // a bias error is all offset `d` (isotropic), no gain `G`
+        for i in 0..3 {
+            let d = constant[(i, i)];
+            assert!((d - (500.0 / b).powi(2)).abs() < 1e-6 * d, "{constant}");
+        }
+        assert!(
+            constant.fixed_view::<9, 9>(3, 3).abs().max() < 1e-12,
+            "{constant}"
+        );
+        // a scale-factor error on x: G₁₁ with its σ, nothing else
+        let mut cov = SMatrix::<f64, 9, 9>::zeros();
+        cov[(3, 3)] = 0.01 * 0.01;
+        let scale = PreparedCalibration {
+            params: CalibrationParams::IDENTITY,
+            covariance: cov,
+        };
+        let c = constant_error_covariance(&scale, b);
+        assert!((c[(3, 3)].sqrt() - 0.01).abs() < 1e-6, "{c}");
+        assert!((c.sum() - c[(3, 3)]).abs() < 1e-9, "{c}");
     }
 }
