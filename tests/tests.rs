@@ -8,6 +8,8 @@ mod cli;
 
 // The offline pipeline end to end: simulate, calibrate, attitude against the truth.
 mod pipeline;
+// The filter's σ on calibrated runs: Monte Carlo NEES over seeds and scenarios.
+mod filter_consistency;
 // `adsim attitude` as the library run job: the gyro-aided estimator, CSV columns, run copy, read errors.
 mod attitude_jobs;
 // `adsim field` and `adsim gravity`: IGRF-14 and WGS-84 reference values.
