@@ -12,9 +12,8 @@ pub struct Args {
     /// The run file to write (.mcap).
     #[arg(short, long)]
     pub output: PathBuf,
-    /// `street` (the paper's trailer run), `table` (air-bearing table, tilts up to ±30°) or
-    /// `table-slew` (the table slewing and spinning at up to 30°/s, sensor head off the axis).
-    #[arg(long, default_value = "street", value_parser = parse_scenario)]
+    /// The scenario (the possible values are every scenario the simulator has)
+    #[arg(long, default_value = "street", value_parser = ScenarioParser)]
     pub scenario: Scenario,
     /// Seed of every random choice. Seed 0 keeps the paper's calibration as the truth; every
     /// other seed draws the sensors' true biases, scale factors and non-orthogonality from
@@ -39,9 +38,38 @@ fn parse_truth(s: &str) -> Result<TruthSource, String> {
         .ok_or_else(|| format!("unknown truth `{s}` (expected paper or drawn)"))
 }
 
-fn parse_scenario(s: &str) -> Result<Scenario, String> {
-    Scenario::from_name(s)
-        .ok_or_else(|| format!("unknown scenario `{s}` (expected street, table or table-slew)"))
+/// Parses a scenario by name; its possible values (in the help and in the error for an unknown
+/// name) are [`Scenario::ALL`], the one list of scenarios, with their summaries.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ScenarioParser;
+
+impl clap::builder::TypedValueParser for ScenarioParser {
+    type Value = Scenario;
+
+    fn parse_ref(
+        &self,
+        cmd: &clap::Command,
+        arg: Option<&clap::Arg>,
+        value: &std::ffi::OsStr,
+    ) -> Result<Scenario, clap::Error> {
+        let names = Scenario::ALL.map(Scenario::name);
+        let parser = clap::builder::PossibleValuesParser::new(names);
+        let name = parser.parse_ref(cmd, arg, value)?;
+        Scenario::from_name(&name).ok_or_else(|| {
+            clap::Error::raw(
+                clap::error::ErrorKind::InvalidValue,
+                format!("unknown scenario `{name}`"),
+            )
+        })
+    }
+
+    fn possible_values(
+        &self,
+    ) -> Option<Box<dyn Iterator<Item = clap::builder::PossibleValue> + '_>> {
+        Some(Box::new(Scenario::ALL.into_iter().map(|s| {
+            clap::builder::PossibleValue::new(s.name()).help(s.summary())
+        })))
+    }
 }
 
 /// Runs the simulation.

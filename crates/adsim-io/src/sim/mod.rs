@@ -97,6 +97,20 @@ impl Scenario {
         }
     }
 
+    /// One line on what it is (for help texts).
+    pub fn summary(self) -> &'static str {
+        match self {
+            Scenario::Street => "the paper's trailer run to the main gate and back (630 s)",
+            Scenario::Table => "air-bearing table: free yaw, tilts up to ±30°, held poses (168 s)",
+            Scenario::TableSlew => {
+                "the table slewing and spinning at up to 30°/s, sensor head off the axis"
+            }
+            Scenario::StreetDynamic => {
+                "a car round a block, braking and cornering at up to 0.3 g, a stop each lap"
+            }
+        }
+    }
+
     /// How many windows of bad GPS geometry (PDOP ≥ 5) a run of it has.
     pub fn bad_pdop_windows(self) -> usize {
         match self {
