@@ -161,6 +161,34 @@ fn the_imu400_answers_its_single_byte_commands() {
     assert_eq!(d.next_output_s(), None);
 }
 
+/// `adsim emulate --speed N`: the host's clock runs N times slower than the simulation, so the
+/// rates it reads are N times the simulated ones (the same noise draws otherwise).
+#[test]
+fn the_imu400_rates_are_per_host_second_at_emulation_speed() {
+    let w = world(Scenario::TableSlew, 2);
+    let rate_at = |scale: f64| {
+        let mut d = Imu400Device::new(&w, 2).unwrap().with_time_scale(scale);
+        let mut out = Vec::new();
+        d.receive(&w, 0.0, b"c", &mut out).unwrap();
+        let mut packet = Vec::new();
+        d.receive(&w, 20.0, b"G", &mut packet).unwrap();
+        let decoded: Vec<_> = Imu400Decoder::new().feed(&packet).collect();
+        ImuConfig::default()
+            .to_sample(decoded[0].as_ref().unwrap())
+            .rate_rps
+    };
+    let (one, three) = (rate_at(1.0), rate_at(3.0));
+    let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    assert!(norm(one) > 0.05, "the table turns at 20 s: {one:?}");
+    for i in 0..3 {
+        // within the packet's resolution (about 0.005 °/s per count at the default range)
+        assert!(
+            (three[i] - 3.0 * one[i]).abs() < 1e-3,
+            "{three:?} vs 3 × {one:?}"
+        );
+    }
+}
+
 #[test]
 fn the_z12_acknowledges_the_loggers_setup_and_streams_what_is_on() {
     let w = world(Scenario::Street, 1);

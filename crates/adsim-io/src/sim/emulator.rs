@@ -583,7 +583,8 @@ impl Emulator {
                 ),
                 Device::Imu => Box::new(
                     Imu400Device::new(&world, options.seed)
-                        .map_err(|source| EmulatorError::Device { device, source })?,
+                        .map_err(|source| EmulatorError::Device { device, source })?
+                        .with_time_scale(options.speed),
                 ),
                 Device::Gps => Box::new(Z12Device::new(
                     &world,

@@ -89,6 +89,8 @@ pub struct Imu400Device {
     mode: ImuMode,
     continuous: bool,
     next_packet_s: f64,
+    /// Simulated seconds per second of the clock the host reads (the emulator's speed).
+    time_scale: f64,
 }
 
 impl Imu400Device {
@@ -102,7 +104,20 @@ impl Imu400Device {
             mode: ImuMode::Voltage,
             continuous: false,
             next_packet_s: 0.0,
+            time_scale: 1.0,
         })
+    }
+
+    /// The unit in a world that runs `time_scale` simulated seconds per second of the host's
+    /// clock (`adsim emulate --speed`): its rates are per host second, so that a logger
+    /// integrating them over its own clock turns the body as far as the magnetometer and the
+    /// accelerometer see it turn (angles do not scale, rates do). A value that is not finite
+    /// and positive leaves the rates as they are.
+    pub fn with_time_scale(mut self, time_scale: f64) -> Imu400Device {
+        if time_scale.is_finite() && time_scale > 0.0 {
+            self.time_scale = time_scale;
+        }
+        self
     }
 
     /// The mode the unit is in.
@@ -112,12 +127,14 @@ impl Imu400Device {
 
     fn packet(&mut self, world: &World, t_s: f64, out: &mut Vec<u8>) {
         let r = self.physics.read(world, t_s, &mut self.rng);
+        let mut sample = r.sample;
+        sample.rate_rps = sample.rate_rps.map(|w| w * self.time_scale);
         // The packet's words in the unit's mode, with the default ranges.
         let config = ImuConfig {
             mode: self.mode,
             ..ImuConfig::default()
         };
-        out.extend_from_slice(&encode_packet(&config.to_packet(&r.sample)));
+        out.extend_from_slice(&encode_packet(&config.to_packet(&sample)));
     }
 }
 
