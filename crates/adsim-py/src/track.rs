@@ -5,7 +5,10 @@
 //! reads +g upwards at rest, i.e. `(0, 0, −g)` in NED: the same quantity and sign as adsim's own
 //! devices after their decoder's `accel_sign` (DESIGN.md), so it goes to the filter unchanged.
 
-use adsim_core::filter::{FilterConfig, FilterError, Matrix6, Mekf, StepRecord, smooth};
+use adsim_core::filter::{
+    ConstantErrors, FilterConfig, FilterError, Matrix6, Matrix12, Mekf, StepRecord, smooth,
+};
+use adsim_core::math::Matrix3;
 use adsim_core::math::{UnitQuaternion, Vector3, quat_to_wxyz};
 use pyo3::prelude::*;
 
@@ -77,10 +80,13 @@ fn run(
     inputs: &Inputs<'_>,
     config: FilterConfig,
     mag_reference: Option<Vector3<f64>>,
+    constant: ConstantErrors,
     smoother: bool,
 ) -> BindResult<TrackOut> {
     let mut mekf = Mekf::new(config, mag_reference)
-        .map_err(|e| BindError::value(format!("mag_reference: {e}")))?;
+        .map_err(|e| BindError::value(format!("mag_reference: {e}")))?
+        .with_constant_errors(constant)
+        .map_err(|e| BindError::value(format!("{e} (not a covariance)")))?;
     let n = inputs.t.len();
     let mut out = TrackOut {
         q: Vec::with_capacity(4 * n),
@@ -148,6 +154,20 @@ impl TrackOut {
     }
 }
 
+/// An optional (N, N) float array, row by row.
+fn square<const N: usize>(
+    a: Option<&Bound<'_, PyAny>>,
+    name: &'static str,
+) -> BindResult<Option<Vec<f64>>> {
+    let Some(a) = a else { return Ok(None) };
+    let expected = format!("({N}, {N})");
+    let arr = FloatArg::extract(a, name, &expected)?;
+    match arr.shape() {
+        [r, c] if *r == N && *c == N => Ok(Some(arr.as_slice()?.to_vec())),
+        other => Err(shape_error(name, &expected, other)),
+    }
+}
+
 fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
     match v {
         Some(x) if !(x.is_finite() && x >= 0.0) => Err(BindError::value(format!(
@@ -181,15 +201,23 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 ///     gyro_bias_instability: bias instability, rad/s (default 0.01 deg/s over 100 s).
 ///     accel_sigma: direction sigma of the low-passed specific force, rad (default 0.0015).
 ///     mag_sigma: direction sigma of the magnetic field, rad (default 0.06).
+///     accel_constant_cov: (12, 12) covariance of the accelerometer's constant error, carried
+///         as Schmidt consider states so that the filter's sigma covers it: the corrected
+///         vector is ``h + G h + d`` (a calibration's error), the 12 values ``d/|h|`` and ``G``
+///         row by row, body frame. ``None``: none (the sigma then averages every error).
+///     mag_constant_cov: the same for the magnetometer.
+///     mag_reference_cov: (3, 3) covariance (rad^2, NED) of the reference field's direction
+///         error, with ``mag_reference`` only.
 ///
 /// Returns:
 ///     :class:`Track`.
 ///
 /// Raises:
 ///     ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
-///         negative or non-finite noise parameter, a zero or non-finite ``mag_reference``.
+///         negative or non-finite noise parameter, a zero or non-finite ``mag_reference``, a
+///         constant-error covariance that is not symmetric positive semi-definite.
 #[pyfunction]
-#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None))]
+#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None, accel_constant_cov = None, mag_constant_cov = None, mag_reference_cov = None))]
 #[allow(clippy::too_many_arguments)]
 fn track(
     py: Python<'_>,
@@ -203,6 +231,9 @@ fn track(
     gyro_bias_instability: Option<f64>,
     accel_sigma: Option<f64>,
     mag_sigma: Option<f64>,
+    accel_constant_cov: Option<&Bound<'_, PyAny>>,
+    mag_constant_cov: Option<&Bound<'_, PyAny>>,
+    mag_reference_cov: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyTrack> {
     let smoother = match mode {
         "filter" => false,
@@ -271,13 +302,21 @@ fn track(
     if let Some(v) = positive("mag_sigma", mag_sigma)? {
         config.mag_sigma_rad = v;
     }
+    let constant = ConstantErrors {
+        accel: square::<12>(accel_constant_cov, "accel_constant_cov")?
+            .map_or(Matrix12::zeros(), |v| Matrix12::from_row_slice(&v)),
+        mag: square::<12>(mag_constant_cov, "mag_constant_cov")?
+            .map_or(Matrix12::zeros(), |v| Matrix12::from_row_slice(&v)),
+        mag_reference: square::<3>(mag_reference_cov, "mag_reference_cov")?
+            .map_or(Matrix3::zeros(), |v| Matrix3::from_row_slice(&v)),
+    };
     let inputs = Inputs {
         t: times,
         gyro: gyro.as_vec3s("(N, 3)")?,
         accel: accel.as_vec3s("(N, 3)")?,
         mag: mag.as_vec3s("(N, 3)")?,
     };
-    let out = py.detached(|| run(&inputs, config, reference, smoother))?;
+    let out = py.detached(|| run(&inputs, config, reference, constant, smoother))?;
     Ok(PyTrack {
         q: to_numpy(py, &[n, 4], out.q)?.unbind(),
         covariance: to_numpy(py, &[n, 3, 3], out.covariance)?.unbind(),

@@ -84,6 +84,15 @@ def test_run_extras_and_pandas(table_run: Path) -> None:
     assert str(mag.index.tz) == "UTC"
     assert mag.index[0].value == run.mag.log_time_ns[0]
     assert len(frames["attitude_calibrated"]) == 0  # a simulated run has no attitude channels
+    assert len(frames["attitude_filtered"]) == 0
+    assert set(frames) == {
+        "mag",
+        "imu",
+        "gps",
+        "attitude_uncalibrated",
+        "attitude_calibrated",
+        "attitude_filtered",
+    }
 
 
 def test_decoders_reproduce_the_decoded_channels_from_raw_bytes(table_run: Path) -> None:

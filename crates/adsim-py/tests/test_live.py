@@ -136,11 +136,17 @@ def test_live_gives_epochs_while_it_records_and_the_run_holds_them(
     assert run.truncated is None
     assert len(run.mag) > 0 and len(run.imu) > 0
     unc = run.attitude_uncalibrated
-    by_t = dict(zip(unc.log_time_ns.tolist(), unc.euler_deg))
+    # two epochs can share a log time (two IMU packets in one read): each is one of the file's there
+    by_t: dict[int, list[np.ndarray]] = {}
+    for t_ns, euler in zip(unc.log_time_ns.tolist(), unc.euler_deg):
+        by_t.setdefault(t_ns, []).append(euler)
     for e in epochs:
         assert e.t_ns in by_t
-        np.testing.assert_allclose(
-            by_t[e.t_ns], [e.uncalibrated.roll_deg, e.uncalibrated.pitch_deg, e.uncalibrated.heading_deg]
+        handed = [e.uncalibrated.roll_deg, e.uncalibrated.pitch_deg, e.uncalibrated.heading_deg]
+        assert any(np.allclose(stored, handed, rtol=1e-7, atol=0) for stored in by_t[e.t_ns]), (
+            e.t_ns,
+            handed,
+            by_t[e.t_ns],
         )
     assert summary["attitudes"]["filtered"] >= len(filtered)
     assert summary["attitudes"]["calibrated"] == len(run.attitude_calibrated)

@@ -131,3 +131,25 @@ def test_bad_arguments_raise_value_error():
         adsim.track(t, gyro, accel, mag, mag_reference=[0.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="accel_sigma"):
         adsim.track(t, gyro, accel, mag, accel_sigma=-1.0)
+    with pytest.raises(ValueError, match="mag_constant_cov"):
+        adsim.track(t, gyro, accel, mag, mag_constant_cov=np.eye(3))
+    with pytest.raises(ValueError, match="constant_errors.accel"):
+        adsim.track(t, gyro, accel, mag, accel_constant_cov=-np.eye(12))
+
+
+def test_constant_errors_raise_the_sigma_not_the_error():
+    """A constant error of the field's direction carried as consider states: the sigma no longer
+    shrinks below it as the filter averages, as it does with the white noise alone."""
+    t, gyro, accel, mag, q_true = synthetic(seed=5, duration_s=60.0)
+    plain = adsim.track(t, gyro, accel, mag, mag_reference=FIELD_NED, mag_sigma=0.005)
+    cov = np.zeros((12, 12))
+    cov[:3, :3] = np.eye(3) * np.radians(1.0) ** 2  # a 1 deg constant offset of the unit vector
+    carried = adsim.track(
+        t, gyro, accel, mag, mag_reference=FIELD_NED, mag_sigma=0.005, mag_constant_cov=cov
+    )
+    late = t > 30
+    sd = lambda tr: np.degrees(np.sqrt(np.trace(tr.covariance[late], axis1=1, axis2=2))).mean()
+    assert sd(carried) > 1.5 * sd(plain), (sd(carried), sd(plain))
+    assert sd(carried) > 0.5
+    # the estimate itself stays as good: the data have no such offset
+    assert np.sqrt(np.mean(error_deg(carried.q[late], q_true[late]) ** 2)) < 1.0

@@ -678,7 +678,7 @@ class Run:
     def attachments(self) -> dict[str, bytes]:
         """Attachments by name, e.g. "config.json", "cal.json" (clean files only)."""
     def to_pandas(self) -> dict[str, Any]:
-        """The five channels as pandas DataFrames, by attribute name. Needs pandas."""
+        """The six channels as pandas DataFrames, by attribute name. Needs pandas."""
 
 def read_run(path: _Path) -> Run:
     """Read a run file (MCAP, as written by ``adsim live`` or ``adsim simulate``).
@@ -926,6 +926,9 @@ def track(
     gyro_bias_instability: Optional[float] = None,
     accel_sigma: Optional[float] = None,
     mag_sigma: Optional[float] = None,
+    accel_constant_cov: Optional[_ArrayLike] = None,
+    mag_constant_cov: Optional[_ArrayLike] = None,
+    mag_reference_cov: Optional[_ArrayLike] = None,
 ) -> Track:
     """Gyro-aided attitude: a multiplicative EKF over the gyro rates, or its RTS smoother.
 
@@ -951,13 +954,21 @@ def track(
         gyro_bias_instability: bias instability, rad/s (default 0.01 deg/s over 100 s).
         accel_sigma: direction sigma of the low-passed specific force, rad (default 0.0015).
         mag_sigma: direction sigma of the magnetic field, rad (default 0.06).
+        accel_constant_cov: (12, 12) covariance of the accelerometer's constant error, carried
+            as Schmidt consider states so that the filter's sigma covers it: the corrected
+            vector is ``h + G h + d`` (a calibration's error), the 12 values ``d/|h|`` and ``G``
+            row by row, body frame. ``None``: none (the sigma then averages every error).
+        mag_constant_cov: the same for the magnetometer.
+        mag_reference_cov: (3, 3) covariance (rad^2, NED) of the reference field's direction
+            error, with ``mag_reference`` only.
 
     Returns:
         :class:`Track`.
 
     Raises:
         ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
-            negative or non-finite noise parameter, a zero or non-finite ``mag_reference``.
+            negative or non-finite noise parameter, a zero or non-finite ``mag_reference``, a
+            constant-error covariance that is not symmetric positive semi-definite.
     """
 
 # --- emulated devices -------------------------------------------------------------------------

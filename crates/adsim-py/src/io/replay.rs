@@ -425,6 +425,17 @@ fn attitude(
             d.set_item("accel_sigma", config.accel_sigma_rad)?;
             d.set_item("gyro_noise", config.angle_random_walk_rad_per_sqrt_s)?;
             d.set_item("gyro_bias_instability", config.bias_instability_rps)?;
+            if let Some(c) = result.filter_sigmas.map(|s| s.constant) {
+                let rows = |m: &[f64]| m.to_vec();
+                let t12 = |m: adsim_core::filter::Matrix12| rows(m.transpose().as_slice());
+                d.set_item("accel_constant_cov", to_numpy(py, &[12, 12], t12(c.accel))?)?;
+                d.set_item("mag_constant_cov", to_numpy(py, &[12, 12], t12(c.mag))?)?;
+                let r = c.mag_reference.transpose();
+                d.set_item(
+                    "mag_reference_cov",
+                    to_numpy(py, &[3, 3], rows(r.as_slice()))?,
+                )?;
+            }
             Some(d.unbind())
         }
         None => None,

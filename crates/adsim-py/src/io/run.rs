@@ -541,7 +541,7 @@ impl PyRun {
         )
     }
 
-    /// The five channels as pandas DataFrames, by attribute name. Needs pandas.
+    /// The six channels as pandas DataFrames, by attribute name. Needs pandas.
     fn to_pandas<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = PyDict::new(py);
         for (name, ch) in [
@@ -550,6 +550,7 @@ impl PyRun {
             ("gps", &self.gps),
             ("attitude_uncalibrated", &self.attitude_uncalibrated),
             ("attitude_calibrated", &self.attitude_calibrated),
+            ("attitude_filtered", &self.attitude_filtered),
         ] {
             d.set_item(name, ch.get().to_pandas(py)?)?;
         }
