@@ -141,9 +141,11 @@ mod tests {
         let mut c = ConstantErrors::default();
         c.mag_reference[(2, 2)] = f64::NAN;
         assert!(c.validate().is_err());
-        let mut c = ConstantErrors::default();
-        c.mag_reference = Matrix3::identity() * 1e-4;
-        c.mag = Matrix12::identity() * 1e-6;
+        let c = ConstantErrors {
+            mag_reference: Matrix3::identity() * 1e-4,
+            mag: Matrix12::identity() * 1e-6,
+            ..ConstantErrors::default()
+        };
         assert!(c.validate().is_ok());
     }
 

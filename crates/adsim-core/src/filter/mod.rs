@@ -782,6 +782,7 @@ impl Mekf {
     /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
     /// `body_block`: the consider states of this sensor's constant error (its `ψ`);
     /// `ned_from_body`: with the reference's consider states (NED), the predicted rotation.
+    #[allow(clippy::too_many_arguments)] // one update, its measurement and its model
     fn vector_update(
         &mut self,
         b: &Vector3<f64>,
