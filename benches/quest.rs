@@ -2,13 +2,24 @@
 //! weights 0.625 / 0.375). Target: QUEST with two observations ≤ 150 ns.
 //!
 //! `cargo bench --bench quest -- --warm-up-time 1 --measurement-time 3`
+//!
+//! Instruction counts (deterministic, unlike wall time on a shared machine): with
+//! `ADSIM_CALLGRIND=pair|batch|general:N` the binary skips criterion and solves N epochs of
+//! 1024 distinct random problems in one `measured` call, which callgrind counts alone:
+//!
+//! ```text
+//! ADSIM_CALLGRIND=pair:100000 valgrind --tool=callgrind --toggle-collect='*measured*' \
+//!     --callgrind-out-file=/tmp/cg.out target/release/deps/quest-HASH
+//! callgrind_annotate /tmp/cg.out | head   # total / N = instructions per solve
+//! ```
 #![allow(clippy::unwrap_used)]
 
 use adsim_core::attitude::{
-    Euler, Observation, attitude_matrix, q_method, quaternion_from_euler, quest, two_observation,
+    AttitudeError, AttitudeSolution, Euler, Observation, attitude_matrix, q_method,
+    quaternion_from_euler, quest, quest_batch, quest_general, quest_pair, two_observation,
 };
 use adsim_core::math::Vector3;
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_group};
 use std::hint::black_box;
 
 fn problem() -> [Observation; 2] {
@@ -57,5 +68,81 @@ fn bench(c: &mut Criterion) {
     });
 }
 
+/// 1024 magnetometer + accelerometer problems at random attitudes (a fixed LCG, no rand in the
+/// measured part), with the paper's noise and weights.
+fn many_problems() -> Vec<[Observation; 2]> {
+    let mut state = 0x2545_f491_4f6c_dd1d_u64;
+    let mut uniform = || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mag_ned = Vector3::new(17_294.0, -6_295.0, -13_869.0);
+    let f_ned = Vector3::new(0.0, 0.0, -9.806_65);
+    (0..1024)
+        .map(|_| {
+            let e = Euler::from_degrees(
+                360.0 * uniform() - 180.0,
+                170.0 * uniform() - 85.0,
+                360.0 * uniform(),
+            );
+            let a = attitude_matrix(&quaternion_from_euler(&e));
+            let mut noise =
+                |s: f64| Vector3::new(uniform() - 0.5, uniform() - 0.5, uniform() - 0.5) * s;
+            let mag = a * mag_ned + noise(800.0);
+            let acc = a * f_ned + noise(0.05);
+            [
+                Observation::new(mag, mag_ned, 0.625, 500.0 / 23_000.0),
+                Observation::new(acc, f_ned, 0.375, 0.01),
+            ]
+        })
+        .collect()
+}
+
+/// The counted work of `ADSIM_CALLGRIND` (see the module documentation).
+#[inline(never)]
+fn measured(
+    what: &str,
+    epochs: &[[Observation; 2]],
+    out: &mut [Result<AttitudeSolution, AttitudeError>],
+) -> f64 {
+    match what {
+        "batch" => {
+            quest_batch(epochs, out);
+        }
+        "pair" => {
+            for (o, e) in out.iter_mut().zip(epochs) {
+                *o = quest_pair(black_box(e));
+            }
+        }
+        "general" => {
+            for (o, e) in out.iter_mut().zip(epochs) {
+                *o = quest_general(black_box(e));
+            }
+        }
+        _ => panic!("ADSIM_CALLGRIND: pair, batch or general"),
+    }
+    out.iter().map(|r| r.map_or(0.0, |s| s.lambda_max)).sum()
+}
+
+fn callgrind_mode(spec: &str) {
+    let (what, n) = spec.split_once(':').unwrap_or((spec, "100000"));
+    let n: usize = n.parse().unwrap();
+    let base = many_problems();
+    let epochs: Vec<[Observation; 2]> = (0..n).map(|i| base[i % base.len()]).collect();
+    let mut out = vec![Err(AttitudeError::NoConvergence); n];
+    let sum = measured(what, black_box(&epochs), &mut out);
+    println!("{what}: {n} epochs, Σλ = {sum}");
+}
+
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    if let Ok(spec) = std::env::var("ADSIM_CALLGRIND") {
+        callgrind_mode(&spec);
+        return;
+    }
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+}
