@@ -12,7 +12,8 @@
 //!
 //! which reduces to QUEST's for `Cᵢ = σᵢ² (I − bᵢbᵢᵀ)` (tested in `adsim-io`'s pipeline).
 
-use super::{AttitudeError, Observation, quest_pair};
+use super::quest::quest_pair_attitude;
+use super::{AttitudeError, Observation};
 use crate::math::{Matrix3, UnitQuaternion, Vector3};
 
 /// A vector observation with the full covariances of the measured and the reference vector
@@ -61,7 +62,7 @@ pub fn direction_covariance(v: &Vector3<f64>, cov: &Matrix3<f64>) -> Matrix3<f64
 /// QUEST itself is given, per observation, the isotropic σ of its mean perpendicular direction
 /// variance (it serves only its loss normalisation); the covariance is then the full model's.
 ///
-/// Errors: those of [`quest_pair`], and [`AttitudeError::ParallelObservations`] when `F` is
+/// Errors: those of [`quest_pair`](super::quest_pair), and [`AttitudeError::ParallelObservations`] when `F` is
 /// singular.
 pub fn quest_full(obs: &[FullObservation; 2]) -> Result<FullSolution, AttitudeError> {
     let quest_obs = obs.map(|o| {
@@ -70,7 +71,7 @@ pub fn quest_full(obs: &[FullObservation; 2]) -> Result<FullSolution, AttitudeEr
         let sigma = crate::float::sqrt((cb.trace() + cr.trace()) / 2.0).max(1e-9);
         Observation::new(o.body, o.reference, o.weight, sigma)
     });
-    let sol = quest_pair(&quest_obs)?;
+    let sol = quest_pair_attitude(&quest_obs)?;
     let body_from_ned = sol.ned_from_body.inverse();
     let a = body_from_ned.to_rotation_matrix().into_inner();
     let mut f = Matrix3::zeros();

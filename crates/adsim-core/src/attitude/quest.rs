@@ -286,14 +286,45 @@ pub fn quest(observations: &[Observation]) -> Result<AttitudeSolution, AttitudeE
 
 /// QUEST for exactly two observations (a magnetometer and an accelerometer): the same solution
 /// as [`quest_general`] to rounding, in straight-line scalar code: no loop over the
-/// observations, `λ_max` in closed form, products of reciprocals where the general path's
-/// rounding allows. Inputs outside the fast path's range (a squared norm beyond 1e±100, where the
-/// general path rescales) go to [`quest_general`], and so does an attitude within 120° of a half
-/// turn's frame change (`|q₄| < ½`, solved in a rotated frame); [`quest`] calls it for two.
+/// observations, `λ_max` in closed form, the covariance in closed form
+/// (`covariance::pair_closed_form`, the one [`quest_general`] uses for two), validity tested
+/// without branching. Inputs outside the fast path's range (a squared norm, weight² or σ²
+/// beyond 1e±100, where the general path rescales) and every error go to [`quest_general`],
+/// so errors are the general path's by construction; [`quest`] calls it for two.
 ///
 /// Errors and guarantees as for [`quest`].
 #[inline]
 pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, AttitudeError> {
+    match pair_kernel::<true>(observations) {
+        Some(s) => Ok(s),
+        None => quest_general(observations),
+    }
+}
+
+/// The attitude, `λ_max` and loss of [`quest_pair`] without the covariance (which is left
+/// zero), for callers that form their own ([`super::quest_full`]).
+#[inline]
+pub(crate) fn quest_pair_attitude(
+    observations: &[Observation; 2],
+) -> Result<AttitudeSolution, AttitudeError> {
+    match pair_kernel::<false>(observations) {
+        Some(s) => Ok(s),
+        None => quest_general(observations),
+    }
+}
+
+/// `lo ≤ x ≤ hi` for every `x` (false for NaN), without branching.
+#[inline(always)]
+fn all_within<const N: usize>(xs: [f64; N], lo: f64, hi: f64) -> bool {
+    xs.iter().fold(true, |ok, &x| ok & (x >= lo) & (x <= hi))
+}
+
+/// The two-observation kernel: `None` for anything but a regular problem (invalid or extreme
+/// input, parallel vectors, a degenerate `λ_max`), which the caller hands to the general path.
+#[inline(always)]
+fn pair_kernel<const COVARIANCE: bool>(
+    observations: &[Observation; 2],
+) -> Option<AttitudeSolution> {
     let [o0, o1] = observations;
     let (w0, w1, sg0, sg1) = (o0.weight, o1.weight, o0.sigma_rad, o1.sigma_rad);
     let (b0, r0, b1, r1) = (&o0.body, &o0.reference, &o1.body, &o1.reference);
@@ -303,28 +334,19 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
         b1.norm_squared(),
         r1.norm_squared(),
     );
-    const SAFE: core::ops::RangeInclusive<f64> = 1e-100..=1e100;
-    let fast = w0.is_finite()
-        && w0 > 0.0
-        && w1.is_finite()
-        && w1 > 0.0
-        && sg0.is_finite()
-        && sg0 > 0.0
-        && sg1.is_finite()
-        && sg1 > 0.0
-        && SAFE.contains(&nb0)
-        && SAFE.contains(&nr0)
-        && SAFE.contains(&nb1)
-        && SAFE.contains(&nr1);
+    // Squared norms as the general path leaves them (it rescales only outside this range);
+    // weights and σ so that their squares and products stay finite and normal.
+    let fast = all_within([nb0, nr0, nb1, nr1], 1e-100, 1e100)
+        & all_within([w0, w1, sg0, sg1], 1e-50, 1e50);
     if !fast {
-        return quest_general(observations);
+        return None;
     }
     let weight_scale = w0.max(w1);
     let sigma_scale = sg0.max(sg1);
     let inv_weight_scale = 1.0 / weight_scale;
     let inv_sigma_scale = 1.0 / sigma_scale;
-    // 1/(|bᵢ||rᵢ|) exactly as the general path forms it: one shared division would cost an
-    // ulp here, and the covariance of a poorly conditioned F magnifies an ulp past 1e-12.
+    // 1/(|bᵢ||rᵢ|) exactly as the general path forms it, so that B is the same to the bit:
+    // with weights 10⁶ apart an ulp of B moves the attitude by 1e-10 rad.
     let inv0 = 1.0 / float::sqrt(nb0 * nr0);
     let inv1 = 1.0 / float::sqrt(nb1 * nr1);
     let (inv0_2, inv1_2) = (inv0 * inv0, inv1 * inv1);
@@ -332,16 +354,11 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
     let (inv_nb0, inv_nr0) = (inv0_2 * nr0, inv0_2 * nb0);
     let (inv_nb1, inv_nr1) = (inv1_2 * nr1, inv1_2 * nb1);
     let (a0, a1) = (w0 * inv_weight_scale, w1 * inv_weight_scale);
-    let (t0, t1) = (sg0 * inv_sigma_scale, sg1 * inv_sigma_scale);
 
     let b_cross = b0.cross(b1);
     let r_cross = r0.cross(r1);
     let (cb2, cr2) = (b_cross.norm_squared(), r_cross.norm_squared());
     let min2 = super::PARALLEL_SIN_MIN * super::PARALLEL_SIN_MIN;
-    // Written so that NaN fails too.
-    if !(cb2 * inv_nb0 * inv_nb1 >= min2 && cr2 * inv_nr0 * inv_nr1 >= min2) {
-        return Err(AttitudeError::ParallelObservations);
-    }
 
     // λ_max in closed form (see `Pair::lambda_max_and_slope`).
     let norm = inv0 * inv1;
@@ -352,8 +369,12 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
     let slope = 8.0 * lambda * a0 * a1 * sin_sin;
     let lambda0 = a0 + a1;
     let degenerate = DEGENERATE_SLOPE * lambda0 * lambda0 * lambda0;
-    if slope.is_nan() || slope <= degenerate {
-        return Err(AttitudeError::IndeterminateAttitude);
+    // Not parallel in either frame, λ_max not repeated; written so that NaN fails too.
+    let regular = (cb2 * inv_nb0 * inv_nb1 >= min2)
+        & (cr2 * inv_nr0 * inv_nr1 >= min2)
+        & (slope > degenerate);
+    if !regular {
+        return None;
     }
 
     // B = Σ aᵢ bᵢrᵢᵀ / (|bᵢ||rᵢ|), entry by entry.
@@ -379,7 +400,7 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
     let gamma = m.det_from(&adj_m);
     let z = Vector3::new(b12 - b21, b20 - b02, b01 - b10);
     let ned_from_body = if gamma >= 0.25 * slope {
-        shuster_pair_quaternion(adj_m.mul(&z), gamma)?
+        shuster_pair_quaternion(adj_m.mul(&z), gamma).ok()?
     } else {
         // Frame rotated by 180° about the axis k with the largest principal minor of λI − K
         // (f′ q_k², see `principal_minor`): adj(λI − K)_kk from the cofactors of M already
@@ -395,7 +416,7 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
         let (k, best) = if g2 > best { (2, g2) } else { (k, best) };
         if best <= gamma {
             // Only when all four are rounding noise, i.e. a degenerate λ_max.
-            shuster_pair_quaternion(adj_m.mul(&z), gamma)?
+            shuster_pair_quaternion(adj_m.mul(&z), gamma).ok()?
         } else {
             // B T_k: the columns other than k negated.
             let (s0, s1, s2) = match k {
@@ -417,7 +438,7 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
             };
             let adj = mk.adjugate();
             let zk = Vector3::new(k12 - k21, k20 - k02, k01 - k10);
-            let q_frame = shuster_pair_quaternion(adj.mul(&zk), mk.det_from(&adj))?;
+            let q_frame = shuster_pair_quaternion(adj.mul(&zk), mk.det_from(&adj)).ok()?;
             // R(q′) = T_k R(q): q = (0, e_k) ⊗ q′ up to sign, a signed permutation.
             let (w, v) = (q_frame.w, q_frame.imag());
             let q = match k {
@@ -429,29 +450,18 @@ pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, A
         }
     };
 
-    // Covariance: F = λ₀I − Σ aᵢ b̂ᵢb̂ᵢᵀ, G = Σgᵢ I − Σ gᵢ b̂ᵢb̂ᵢᵀ, gᵢ = aᵢ²σᵢ² (normalised);
-    // P = adj F · G · adj F / det²F (see `covariance::from_profile`).
-    let (g0, g1) = (a0 * a0 * t0 * t0, a1 * a1 * t1 * t1);
-    let f = Sym3::shifted_outer(lambda0, b0, a0 * inv_nb0, b1, a1 * inv_nb1);
-    let g = Sym3::shifted_outer(g0 + g1, b0, g0 * inv_nb0, b1, g1 * inv_nb1);
-    let adj_f = f.adjugate();
-    let det_f = f.det_from(&adj_f);
-    if det_f.is_nan() || det_f <= 0.0 {
-        return Err(AttitudeError::ParallelObservations);
-    }
-    let inv_det = 1.0 / det_f;
-    let p = adj_f.sandwich(&g);
-    let c = inv_det * inv_det;
-    let unique = [p.xx * c, p.xy * c, p.xz * c, p.yy * c, p.yz * c, p.zz * c];
-    if !unique.iter().all(|x| x.is_finite()) {
-        return Err(AttitudeError::ParallelObservations);
-    }
-    let [q00, q01, q02, q11, q12, q22] = unique.map(|x| x * sigma_scale * sigma_scale);
-    Ok(AttitudeSolution {
+    let covariance_rad2 = if COVARIANCE {
+        let t = [sg0 * inv_sigma_scale, sg1 * inv_sigma_scale];
+        let unique = covariance::pair_closed_form(b0, b1, nb0, nb1, &b_cross, cb2, [a0, a1], t);
+        covariance::scaled_symmetric(unique, sigma_scale).ok()?
+    } else {
+        Matrix3::zeros()
+    };
+    Some(AttitudeSolution {
         ned_from_body,
         lambda_max: lambda * weight_scale,
         loss: (lambda0 - lambda).max(0.0) * weight_scale,
-        covariance_rad2: Matrix3::new(q00, q01, q02, q01, q11, q12, q02, q12, q22),
+        covariance_rad2,
         iterations: 0,
     })
 }
@@ -485,20 +495,6 @@ struct Sym3 {
 }
 
 impl Sym3 {
-    /// `t I − c₀ v₀v₀ᵀ − c₁ v₁v₁ᵀ`.
-    #[inline(always)]
-    fn shifted_outer(t: f64, v0: &Vector3<f64>, c0: f64, v1: &Vector3<f64>, c1: f64) -> Self {
-        let (p, q) = (v0 * c0, v1 * c1);
-        Self {
-            xx: t - (p.x * v0.x + q.x * v1.x),
-            xy: -(p.x * v0.y + q.x * v1.y),
-            xz: -(p.x * v0.z + q.x * v1.z),
-            yy: t - (p.y * v0.y + q.y * v1.y),
-            yz: -(p.y * v0.z + q.y * v1.z),
-            zz: t - (p.z * v0.z + q.z * v1.z),
-        }
-    }
-
     /// The adjugate (symmetric too), as [`wahba::adjugate_sym`].
     #[inline(always)]
     fn adjugate(&self) -> Self {
@@ -533,32 +529,6 @@ impl Sym3 {
             self.xy * v.x + self.yy * v.y + self.yz * v.z,
             self.xz * v.x + self.yz * v.y + self.zz * v.z,
         )
-    }
-
-    /// `S G S` for symmetric `S` (self) and `G`.
-    #[inline(always)]
-    fn sandwich(&self, g: &Self) -> Self {
-        let s = self;
-        // H = S G, row by row (not symmetric).
-        let h = |sx: f64, sy: f64, sz: f64| {
-            [
-                sx * g.xx + sy * g.xy + sz * g.xz,
-                sx * g.xy + sy * g.yy + sz * g.yz,
-                sx * g.xz + sy * g.yz + sz * g.zz,
-            ]
-        };
-        let h0 = h(s.xx, s.xy, s.xz);
-        let h1 = h(s.xy, s.yy, s.yz);
-        let h2 = h(s.xz, s.yz, s.zz);
-        let dot = |h: &[f64; 3], cx: f64, cy: f64, cz: f64| h[0] * cx + h[1] * cy + h[2] * cz;
-        Self {
-            xx: dot(&h0, s.xx, s.xy, s.xz),
-            xy: dot(&h0, s.xy, s.yy, s.yz),
-            xz: dot(&h0, s.xz, s.yz, s.zz),
-            yy: dot(&h1, s.xy, s.yy, s.yz),
-            yz: dot(&h1, s.xz, s.yz, s.zz),
-            zz: dot(&h2, s.xz, s.yz, s.zz),
-        }
     }
 }
 

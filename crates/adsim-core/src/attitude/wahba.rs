@@ -50,6 +50,8 @@ pub(crate) struct Pair {
     pub r: [Vector3<f64>; 2],
     pub inv: [f64; 2],
     pub a: [f64; 2],
+    /// The normalised σ (`σᵢ/σ_max`).
+    pub t: [f64; 2],
     /// `b₁ × b₂` and `r₁ × r₂` (of the vectors as stored).
     pub b_cross: Vector3<f64>,
     pub r_cross: Vector3<f64>,
@@ -90,6 +92,8 @@ pub(crate) struct Profile {
     pub sigma_scale: f64,
     /// The first two observations.
     pub pair: Pair,
+    /// Number of observations.
+    pub count: usize,
 }
 
 /// `Σ cᵢ vᵢvᵢᵀ` kept as its six distinct entries `[xx, xy, xz, yy, yz, zz]`.
@@ -157,6 +161,7 @@ pub(crate) fn profile(observations: &[Observation]) -> Result<Profile, AttitudeE
         r: [Vector3::zeros(); 2],
         inv: [0.0; 2],
         a: [0.0; 2],
+        t: [0.0; 2],
         b_cross: Vector3::zeros(),
         r_cross: Vector3::zeros(),
     };
@@ -177,6 +182,7 @@ pub(crate) fn profile(observations: &[Observation]) -> Result<Profile, AttitudeE
             pair.r[index] = ri;
             pair.inv[index] = inv;
             pair.a[index] = a;
+            pair.t[index] = s;
         }
         if index == 0 {
             first_inv_norm2 = (inv_nb, inv_nr);
@@ -209,6 +215,7 @@ pub(crate) fn profile(observations: &[Observation]) -> Result<Profile, AttitudeE
         weight_scale,
         sigma_scale,
         pair,
+        count: observations.len(),
     })
 }
 
