@@ -9,14 +9,14 @@
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use super::CalibError;
-use super::kernel::SymSum10;
+use super::kernel::Buffered;
 
 /// The streaming accumulator of the linear step.
 #[derive(Clone, Copy, Debug)]
 pub struct QuadricScatter {
     centre: [f64; 3],
     inv_radius: f64,
-    sum: SymSum10,
+    sum: Buffered,
     weight_sum: f64,
     count: usize,
 }
@@ -44,7 +44,7 @@ impl QuadricScatter {
             } else {
                 1.0
             },
-            sum: SymSum10::new(),
+            sum: Buffered::new(),
             weight_sum: 0.0,
             count: 0,
         }
@@ -82,6 +82,7 @@ impl QuadricScatter {
         }
         let mut normal = SMatrix::<f64, 9, 9>::zeros();
         let mut rhs = SVector::<f64, 9>::zeros();
+        let sum = self.sum.sum();
         for i in 0..9 {
             for j in 0..9 {
                 let (a, b) = if i <= j {
@@ -89,9 +90,9 @@ impl QuadricScatter {
                 } else {
                     (j + 1, i + 1)
                 };
-                normal[(i, j)] = self.sum.get(a, b) / self.weight_sum;
+                normal[(i, j)] = sum.get(a, b) / self.weight_sum;
             }
-            rhs[i] = -self.sum.get(0, i + 1) / self.weight_sum;
+            rhs[i] = -sum.get(0, i + 1) / self.weight_sum;
         }
         // Equilibrate so the pivot test below is scale free.
         let mut d = [0.0; 9];

@@ -43,6 +43,43 @@ impl SymSum10 {
         }
     }
 
+    /// `S += Σₛ wₛ·vₛvₛᵀ` over `K` vectors in one sweep: each entry still receives
+    /// `(wₛ·vₛᵢ)·vₛ_c` for `s = 0, 1, …` in that order, so the sums are those of `K` calls of
+    /// [`Self::add`] to the bit, with one load and store per pair instead of `K`.
+    #[inline(never)]
+    pub(crate) fn add_k<const K: usize>(&mut self, w: &[f64; K], v: &[[f64; 10]; K]) {
+        // Row by row with the row a constant, so that every index is known at compile time:
+        // no bounds checks, and each row's pairs unrolled.
+        macro_rules! row {
+            ($i:literal) => {{
+                let i: usize = $i;
+                let wi: [f64; K] = core::array::from_fn(|s| w[s] * v[s][i]);
+                let c0 = i & !1;
+                for k in 0..(10 - c0) / 2 {
+                    let c = c0 + 2 * k;
+                    let pair = &mut self.pairs[ROW_START[i] + k];
+                    let (mut p0, mut p1) = (pair[0], pair[1]);
+                    for s in 0..K {
+                        p0 += wi[s] * v[s][c];
+                        p1 += wi[s] * v[s][c + 1];
+                    }
+                    pair[0] = p0;
+                    pair[1] = p1;
+                }
+            }};
+        }
+        row!(0);
+        row!(1);
+        row!(2);
+        row!(3);
+        row!(4);
+        row!(5);
+        row!(6);
+        row!(7);
+        row!(8);
+        row!(9);
+    }
+
     /// Entry `(i, j)` (either order).
     #[inline]
     pub(crate) fn get(&self, i: usize, j: usize) -> f64 {
@@ -52,9 +89,100 @@ impl SymSum10 {
     }
 }
 
+/// Samples buffered per sweep of [`Buffered`]: four rank-one updates per load and store of
+/// each pair (the pairs' loads and stores were 2 of the 5 instructions per pair and sample).
+pub(crate) const BUFFER: usize = 4;
+
+/// A [`SymSum10`] fed [`BUFFER`] updates at a time through [`SymSum10::add_k`]: the same sums
+/// to the bit as one [`SymSum10::add`] per sample (each entry receives the same products in
+/// the same order), in fewer instructions.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Buffered {
+    sum: SymSum10,
+    w: [f64; BUFFER],
+    v: [[f64; 10]; BUFFER],
+    len: usize,
+}
+
+impl Buffered {
+    pub(crate) const fn new() -> Self {
+        Buffered {
+            sum: SymSum10::new(),
+            w: [0.0; BUFFER],
+            v: [[0.0; 10]; BUFFER],
+            len: 0,
+        }
+    }
+
+    /// `S += w·v vᵀ` (applied when the buffer fills or at [`Self::sum`]).
+    #[inline(always)]
+    pub(crate) fn add(&mut self, w: f64, v: &[f64; 10]) {
+        self.w[self.len] = w;
+        self.v[self.len] = *v;
+        self.len += 1;
+        if self.len == BUFFER {
+            self.sum.add_k(&self.w, &self.v);
+            self.len = 0;
+        }
+    }
+
+    /// The sum of every update so far.
+    pub(crate) fn sum(&self) -> SymSum10 {
+        let mut s = self.sum;
+        for k in 0..self.len {
+            s.add(self.w[k], &self.v[k]);
+        }
+        s
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn k_updates_in_one_sweep_are_k_updates_to_the_bit() {
+        let v = [
+            [1.5, -2.0, 0.25, 3.0, -0.5, 7.0, 1e-3, -1e3, 2.5, -1.0],
+            [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0],
+            [3.3, -1e-7, 2e5, 0.4, -0.5, 0.6, 1.7, 0.8, -9.9, 1.0],
+            [0.7, 0.1, -0.3, 1e9, 0.5, -2.6, 0.7, 0.8, 0.9, 1.0],
+        ];
+        let w = [0.7, 1.3, 1e-3, 2.0];
+        let mut one = SymSum10::new();
+        let mut k3 = SymSum10::new();
+        let mut k4 = SymSum10::new();
+        for _ in 0..3 {
+            for (w, v) in w.iter().zip(&v) {
+                one.add(*w, v);
+            }
+            k4.add_k(&w, &v);
+            k3.add_k(&[w[0], w[1], w[2]], &[v[0], v[1], v[2]]);
+            k3.add(w[3], &v[3]);
+        }
+        let mut buffered = Buffered::new();
+        for _ in 0..3 {
+            for (w, v) in w.iter().zip(&v).take(3) {
+                buffered.add(*w, v);
+            }
+            buffered.add(w[3], &v[3]);
+        }
+        let mut ten = SymSum10::new();
+        let mut ten_buffered = Buffered::new();
+        for (w, v) in w.iter().zip(&v).cycle().take(10) {
+            ten.add(*w, v);
+            ten_buffered.add(*w, v);
+        }
+        let (b, tb) = (buffered.sum(), ten_buffered.sum());
+        for i in 0..10 {
+            for j in 0..10 {
+                assert_eq!(one.get(i, j).to_bits(), b.get(i, j).to_bits(), "({i},{j})");
+                assert_eq!(ten.get(i, j).to_bits(), tb.get(i, j).to_bits(), "({i},{j})");
+                assert_eq!(one.get(i, j).to_bits(), k4.get(i, j).to_bits(), "({i},{j})");
+                assert_eq!(one.get(i, j).to_bits(), k3.get(i, j).to_bits(), "({i},{j})");
+            }
+        }
+    }
 
     #[test]
     fn matches_the_scalar_triangle_bit_for_bit() {

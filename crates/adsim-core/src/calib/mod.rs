@@ -944,6 +944,7 @@ impl Context<'_, '_> {
             mask,
             &self.final_weighting(vf),
             &a_inv,
+            &data,
             SCORE_BATCHES,
         ) {
             Some((scatter, expected)) => {

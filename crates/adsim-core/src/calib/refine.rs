@@ -5,7 +5,7 @@
 
 use nalgebra::{Cholesky, SMatrix, SVector};
 
-use super::kernel::SymSum10;
+use super::kernel::{Buffered, SymSum10};
 use super::model::{CalibrationParams, Shape};
 use super::robust::{RobustLoss, mad_sigma};
 use super::{CalibError, Magnitudes, ReferenceSigma, ResidualStats, Sigmas};
@@ -128,6 +128,12 @@ struct Sample {
     r: f64,
     sigma_eff: f64,
     jac: [f64; NP],
+    /// The 3-axis residual's intermediates (zero for the planar one): `h = L⁻¹(m − o)`,
+    /// `u = h/|h|`, `1/|h|`, `w = L⁻ᵀu`, for [`Problem::jacobian_derivative`].
+    h: [f64; 3],
+    u: [f64; 3],
+    inv_n: f64,
+    w: [f64; 3],
 }
 
 impl Problem<'_> {
@@ -189,7 +195,15 @@ impl Problem<'_> {
                         _ => -1.0,
                     };
                 }
-                Some(Sample { r, sigma_eff, jac })
+                Some(Sample {
+                    r,
+                    sigma_eff,
+                    jac,
+                    h,
+                    u,
+                    inv_n,
+                    w,
+                })
             }
             ResidualKind::Planar { cos_inclination } => {
                 let (a, b) = (p[3], p[4]);
@@ -224,9 +238,53 @@ impl Problem<'_> {
                         _ => -cos_inclination,
                     };
                 }
-                Some(Sample { r, sigma_eff, jac })
+                Some(Sample {
+                    r,
+                    sigma_eff,
+                    jac,
+                    h: [0.0; 3],
+                    u: [0.0; 3],
+                    inv_n: 0.0,
+                    w: [0.0; 3],
+                })
             }
         }
+    }
+
+    /// `∂J/∂m_a` of the 3-axis residual's Jacobian row at `smp`, analytically, for the
+    /// direction `dh = L⁻¹ e_a`: `du = (I − uuᵀ) dh / |h|`, `dw = L⁻ᵀ du`, and each entry of
+    /// `J` (a component of `w` times a linear form in `h`) by the product rule. The central
+    /// differences the planar residual still uses approximate this to `O(step²)`.
+    #[inline(always)]
+    fn jacobian_derivative(smp: &Sample, dh: &[f64; 3], p: &[f64; 9], shape: &Shape) -> [f64; NP] {
+        let (h, u, w) = (&smp.h, &smp.u, &smp.w);
+        let ud = u[0] * dh[0] + u[1] * dh[1] + u[2] * dh[2];
+        let du = [
+            (dh[0] - u[0] * ud) * smp.inv_n,
+            (dh[1] - u[1] * ud) * smp.inv_n,
+            (dh[2] - u[2] * ud) * smp.inv_n,
+        ];
+        let dw = shape.solve_upper_transposed(du);
+        let (b, c) = (p[4], p[5]);
+        let (sr, cr) = (shape.sin_rho, shape.cos_rho);
+        let (sp, cp) = (shape.sin_phi, shape.cos_phi);
+        let (sl, cl) = (shape.sin_lambda, shape.cos_lambda);
+        let x4 = |h: &[f64; 3]| sr * h[0] + cr * h[1];
+        let x5 = |h: &[f64; 3]| sl * h[0] + sp * cl * h[1] + cp * cl * h[2];
+        let x6 = |h: &[f64; 3]| b * (cr * h[0] - sr * h[1]);
+        let x7 = |h: &[f64; 3]| c * cl * (cp * h[1] - sp * h[2]);
+        let x8 = |h: &[f64; 3]| c * (cl * h[0] - sl * (sp * h[1] + cp * h[2]));
+        let mut d = [0.0; NP];
+        d[0] = -dw[0];
+        d[1] = -dw[1];
+        d[2] = -dw[2];
+        d[3] = -(dw[0] * h[0] + w[0] * dh[0]);
+        d[4] = -(dw[1] * x4(h) + w[1] * x4(dh));
+        d[5] = -(dw[2] * x5(h) + w[2] * x5(dh));
+        d[6] = -(dw[1] * x6(h) + w[1] * x6(dh));
+        d[7] = -(dw[2] * x7(h) + w[2] * x7(dh));
+        d[8] = -(dw[2] * x8(h) + w[2] * x8(dh));
+        d
     }
 
     /// One pass: residuals, cost and (for the `columns` set) the weighted normal equations.
@@ -240,13 +298,19 @@ impl Problem<'_> {
         let shape = Shape::new(params);
         let want_jac = columns.iter().any(|c| *c);
         // The full 10×10 upper triangle (columns not asked for are dropped afterwards).
-        let mut normal = SymSum10::new();
+        let mut normal = Buffered::new();
         let mut noise = SymSum10::new();
         let mut grad = [0.0f64; NP];
         let (mut cost, mut chi2) = (0.0, 0.0);
         let (mut used, mut outliers) = (0usize, 0usize);
         let mut acc = StatsAcc::default();
         let inv_s = 1.0 / weighting.scale;
+        // L⁻¹ e_a, the direction h moves in when m_a does (the 3-axis residual's noise part).
+        let dh = [
+            shape.solve_lower([1.0, 0.0, 0.0]),
+            shape.solve_lower([0.0, 1.0, 0.0]),
+            shape.solve_lower([0.0, 0.0, 1.0]),
+        ];
         for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
             let m = self.samples[k];
             let Some(smp) = self.evaluate(k, m, &p, &shape, weighting.noise_bias_sigma, want_jac)
@@ -277,30 +341,41 @@ impl Problem<'_> {
                 }
                 normal.add(curv, j);
                 if weighting.noise_information {
-                    // Central differences of the Jacobian row in each measured axis.
                     let sigma_m = self.sigma.get(k) * weighting.scale;
-                    let step = NOISE_FD_STEP
-                        * (float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
-                            + self.reference.get(k));
-                    for axis in 0..3 {
-                        let (mut mp, mut mm) = (m, m);
-                        mp[axis] += step;
-                        mm[axis] -= step;
-                        let (Some(a), Some(b)) = (
-                            self.evaluate(k, mp, &p, &shape, weighting.noise_bias_sigma, true),
-                            self.evaluate(k, mm, &p, &shape, weighting.noise_bias_sigma, true),
-                        ) else {
-                            continue;
-                        };
-                        let mut d = [0.0; NP];
-                        for i in 0..NP {
-                            d[i] = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                    let c = omega * sigma_m * sigma_m;
+                    if let ResidualKind::Full3 = self.kind {
+                        let d = [
+                            Self::jacobian_derivative(&smp, &dh[0], &p, &shape),
+                            Self::jacobian_derivative(&smp, &dh[1], &p, &shape),
+                            Self::jacobian_derivative(&smp, &dh[2], &p, &shape),
+                        ];
+                        noise.add_k(&[c; 3], &d);
+                    } else {
+                        // Central differences of the Jacobian row in each measured axis.
+                        let step = NOISE_FD_STEP
+                            * (float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+                                + self.reference.get(k));
+                        for axis in 0..3 {
+                            let (mut mp, mut mm) = (m, m);
+                            mp[axis] += step;
+                            mm[axis] -= step;
+                            let (Some(a), Some(b)) = (
+                                self.evaluate(k, mp, &p, &shape, weighting.noise_bias_sigma, true),
+                                self.evaluate(k, mm, &p, &shape, weighting.noise_bias_sigma, true),
+                            ) else {
+                                continue;
+                            };
+                            let mut d = [0.0; NP];
+                            for i in 0..NP {
+                                d[i] = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                            }
+                            noise.add(c, &d);
                         }
-                        noise.add(omega * sigma_m * sigma_m, &d);
                     }
                 }
             }
         }
+        let normal = normal.sum();
         let mut n = Mat10::zeros();
         let mut nn = Mat10::zeros();
         for i in 0..NP {
@@ -339,12 +414,17 @@ impl Problem<'_> {
     /// solution and `F = Σ F_b` (the fit absorbs part of each batch's score, more where a batch
     /// alone determines a parameter, as one pose of a table does). `None` with fewer than
     /// `batches / 2` batches.
+    ///
+    /// `information` is `F` itself, on the `estimated` columns: the data information of the
+    /// pass that found `params` with this weighting ([`Problem::pass`]), which is the sum of the
+    /// batches' `F_b` (to rounding), so one sweep over the samples suffices.
     pub fn score_scatter(
         &self,
         params: &CalibrationParams,
         estimated: &[bool; NP],
         weighting: &Weighting,
         a_inv: &Mat10,
+        information: &Mat10,
         batches: usize,
     ) -> Option<(Mat10, Mat10)> {
         let p = params.to_array();
@@ -354,69 +434,62 @@ impl Problem<'_> {
         let inv_s = 1.0 / weighting.scale;
         let mut s_sum = Mat10::zeros();
         let mut g_sum = Vec10::zeros();
-        let mut f_total = Mat10::zeros();
-        let mut f_b = SymSum10::new();
+        let f_total = information;
+        let mut f_b = Buffered::new();
         let mut g_b = [0.0f64; NP];
         let mut used_b = 0usize;
         let mut e0 = Mat10::zeros();
         let mut m = 0usize;
-        // Two sweeps: the expectation needs F before the batches' cross terms; F is the sum of
-        // the batches' F_b, so the first sweep accumulates it alone.
-        for sweep in 0..2 {
-            let mut batch_end = batch_len;
-            let stride = self.stride.max(1);
-            for k in (0..n).step_by(stride) {
-                let next = k + stride;
-                if let Some(smp) = self.evaluate(
-                    k,
-                    self.samples[k],
-                    &p,
-                    &shape,
-                    weighting.noise_bias_sigma,
-                    true,
-                ) {
-                    let z = smp.r / smp.sigma_eff * inv_s;
-                    let inv = inv_s / smp.sigma_eff;
-                    let omega = weighting.loss.weight(z) * inv * inv;
-                    let mut j = smp.jac;
-                    for i in 0..NP {
-                        if !estimated[i] {
-                            j[i] = 0.0;
-                        }
+        let mut batch_end = batch_len;
+        let stride = self.stride.max(1);
+        for k in (0..n).step_by(stride) {
+            let next = k + stride;
+            if let Some(smp) = self.evaluate(
+                k,
+                self.samples[k],
+                &p,
+                &shape,
+                weighting.noise_bias_sigma,
+                true,
+            ) {
+                let z = smp.r / smp.sigma_eff * inv_s;
+                let inv = inv_s / smp.sigma_eff;
+                let omega = weighting.loss.weight(z) * inv * inv;
+                let mut j = smp.jac;
+                for i in 0..NP {
+                    if !estimated[i] {
+                        j[i] = 0.0;
                     }
-                    f_b.add(omega, &j);
-                    for i in 0..NP {
-                        g_b[i] += omega * smp.r * j[i];
-                    }
-                    used_b += 1;
                 }
-                if next >= batch_end || next >= n {
-                    while batch_end <= next {
-                        batch_end = batch_end.saturating_add(batch_len);
-                    }
-                    if used_b == 0 {
-                        continue;
-                    }
-                    let mut fb = Mat10::zeros();
-                    for i in 0..NP {
-                        for c in 0..NP {
-                            fb[(i, c)] = f_b.get(i, c);
-                        }
-                    }
-                    if sweep == 0 {
-                        f_total += fb;
-                    } else {
-                        let g = Vec10::from(g_b);
-                        s_sum += g * g.transpose();
-                        g_sum += g;
-                        let x = fb * a_inv;
-                        e0 += fb - 2.0 * x * fb + x * f_total * x.transpose();
-                        m += 1;
-                    }
-                    f_b = SymSum10::new();
-                    g_b = [0.0; NP];
-                    used_b = 0;
+                f_b.add(omega, &j);
+                for i in 0..NP {
+                    g_b[i] += omega * smp.r * j[i];
                 }
+                used_b += 1;
+            }
+            if next >= batch_end || next >= n {
+                while batch_end <= next {
+                    batch_end = batch_end.saturating_add(batch_len);
+                }
+                if used_b == 0 {
+                    continue;
+                }
+                let sum = f_b.sum();
+                let mut fb = Mat10::zeros();
+                for i in 0..NP {
+                    for c in 0..NP {
+                        fb[(i, c)] = sum.get(i, c);
+                    }
+                }
+                let g = Vec10::from(g_b);
+                s_sum += g * g.transpose();
+                g_sum += g;
+                let x = fb * a_inv;
+                e0 += fb - 2.0 * x * fb + x * f_total * x.transpose();
+                m += 1;
+                f_b = Buffered::new();
+                g_b = [0.0; NP];
+                used_b = 0;
             }
         }
         if 2 * m < batches || m < 2 {
@@ -645,4 +718,60 @@ pub(crate) fn levenberg_marquardt(
         params: p,
         iterations,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// The analytic `∂J/∂m` of the 3-axis residual against central differences of `J`
+    /// (what the noise information used before), at skewed shapes and scattered samples.
+    #[test]
+    fn jacobian_derivative_matches_central_differences() {
+        let params = CalibrationParams {
+            bias: Vector3::new(-2593.0, 261.7, -3346.0),
+            scale: Vector3::new(1.05, 0.97, 1.02),
+            misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
+        };
+        let p = params.to_array();
+        let shape = Shape::new(&params);
+        let samples = [
+            [20_000.0, -8_000.0, 5_000.0],
+            [-3_000.0, 22_000.0, -9_000.0],
+            [1_000.0, 2_000.0, -24_000.0],
+        ];
+        let problem = Problem {
+            samples: &samples,
+            reference: Magnitudes::Constant(23_000.0),
+            sigma: Sigmas::Constant(10.0),
+            kind: ResidualKind::Full3,
+            reference_sigma: ReferenceSigma::Relative(0.01),
+            stride: 1,
+        };
+        for (k, m) in samples.iter().enumerate() {
+            let smp = problem.evaluate(k, *m, &p, &shape, 1.0, true).unwrap();
+            for axis in 0..3 {
+                let mut e = [0.0; 3];
+                e[axis] = 1.0;
+                let d = Problem::jacobian_derivative(&smp, &shape.solve_lower(e), &p, &shape);
+                let step = 1e-3;
+                let (mut mp, mut mm) = (*m, *m);
+                mp[axis] += step;
+                mm[axis] -= step;
+                let a = problem.evaluate(k, mp, &p, &shape, 1.0, true).unwrap();
+                let b = problem.evaluate(k, mm, &p, &shape, 1.0, true).unwrap();
+                let scale = d.iter().fold(0.0f64, |s, x| s.max(x.abs()));
+                assert!(scale > 0.0);
+                for i in 0..NP {
+                    let fd = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                    assert!(
+                        (fd - d[i]).abs() <= 1e-7 * scale,
+                        "sample {k}, axis {axis}, entry {i}: {} vs {fd}",
+                        d[i]
+                    );
+                }
+            }
+        }
+    }
 }
