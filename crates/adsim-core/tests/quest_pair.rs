@@ -274,3 +274,38 @@ fn batch_solves_every_epoch_on_its_own_and_only_as_many_as_fit() {
             .all(|o| *o == Err(AttitudeError::NoConvergence))
     );
 }
+
+/// The lane kernel of `quest_batch` against one `quest_pair` per epoch: the same results to the
+/// bit (and the same errors), on random problems, attitudes near half turns (both frames of the
+/// sequential rotation in one chunk), weight ratios to 10⁶ and garbage, in every lane position
+/// and with a remainder.
+#[test]
+fn batch_lanes_equal_quest_pair_to_the_bit() {
+    let mut rng = StdRng::seed_from_u64(4);
+    let mut epochs = Vec::new();
+    for t in 0..4000 {
+        let truth = if t % 3 == 0 {
+            near_half_turn(&mut rng, t)
+        } else {
+            random_attitude(&mut rng)
+        };
+        let ratio = log_uniform(&mut rng, 1.0, 1e6);
+        let sigma = if t % 2 == 0 { 0.0 } else { 1e-3 };
+        let mut obs = random_pair(&mut rng, &truth, ratio, sigma);
+        match t % 17 {
+            3 => obs[1].weight = f64::NAN,
+            5 => obs[0].body = Vector3::zeros(),
+            7 => obs[1].body = obs[0].body * 3.0,
+            11 => obs[0].sigma_rad = 1e300,
+            13 => obs[1].reference *= 1e200,
+            _ => {}
+        }
+        epochs.push(obs);
+    }
+    epochs.truncate(epochs.len() - 3);
+    let mut out = vec![Err(AttitudeError::NoConvergence); epochs.len()];
+    assert_eq!(quest_batch(&epochs, &mut out), epochs.len());
+    for (i, (e, o)) in epochs.iter().zip(&out).enumerate() {
+        assert_eq!(*o, quest_pair(e), "epoch {i}: {e:?}");
+    }
+}

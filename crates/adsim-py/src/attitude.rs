@@ -361,8 +361,12 @@ fn solve_range(
     Ok(out)
 }
 
+/// Epochs per call of the core's batch entry point (inputs gathered on the stack).
+const PAIR_CHUNK: usize = 64;
+
 /// Two observations per epoch (a magnetometer and an accelerometer): the core's straight-line
-/// path, epoch by epoch, straight into the output vectors.
+/// batch entry point ([`core_attitude::quest_batch`]) on chunks of [`PAIR_CHUNK`] epochs,
+/// straight into the output vectors.
 fn solve_range_pairs(
     p: &Problem<'_>,
     epochs: std::ops::Range<usize>,
@@ -371,29 +375,43 @@ fn solve_range_pairs(
     shared_reference: bool,
 ) -> BindResult<QuestOut> {
     let mut out = QuestOut::with_capacity(epochs.len());
-    for epoch in epochs {
-        let observation = |i: usize| {
-            let (weight, sigma_rad) = weight_and_sigma(p, epoch, i, has_weights, has_sigma);
-            let r = if shared_reference {
-                p.reference[i]
-            } else {
-                p.reference[epoch * 2 + i]
-            };
-            Observation {
-                body: Vector3::from(p.body[epoch * 2 + i]),
-                reference: Vector3::from(r),
-                weight,
-                sigma_rad,
-            }
+    let observation = |epoch: usize, i: usize| {
+        let (weight, sigma_rad) = weight_and_sigma(p, epoch, i, has_weights, has_sigma);
+        let r = if shared_reference {
+            p.reference[i]
+        } else {
+            p.reference[epoch * 2 + i]
         };
-        let solution = core_attitude::quest_pair(&[observation(0), observation(1)])
-            .map_err(|e| epoch_error(p, epoch, e))?;
-        out.q
-            .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
-        out.loss.push(solution.loss);
-        out.covariance.extend(row_major(&solution.covariance_rad2));
-        out.lambda_max.push(solution.lambda_max);
-        out.iterations.push(solution.iterations);
+        Observation {
+            body: Vector3::from(p.body[epoch * 2 + i]),
+            reference: Vector3::from(r),
+            weight,
+            sigma_rad,
+        }
+    };
+    if epochs.is_empty() {
+        return Ok(out);
+    }
+    let placeholder = observation(epochs.start, 0);
+    let mut chunk = [[placeholder; 2]; PAIR_CHUNK];
+    let mut solved = [Err(core_attitude::AttitudeError::NoConvergence); PAIR_CHUNK];
+    let mut start = epochs.start;
+    while start < epochs.end {
+        let len = (epochs.end - start).min(PAIR_CHUNK);
+        for (j, c) in chunk[..len].iter_mut().enumerate() {
+            *c = [observation(start + j, 0), observation(start + j, 1)];
+        }
+        core_attitude::quest_batch(&chunk[..len], &mut solved[..len]);
+        for (j, r) in solved[..len].iter().enumerate() {
+            let solution = r.as_ref().map_err(|e| epoch_error(p, start + j, *e))?;
+            out.q
+                .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
+            out.loss.push(solution.loss);
+            out.covariance.extend(row_major(&solution.covariance_rad2));
+            out.lambda_max.push(solution.lambda_max);
+            out.iterations.push(solution.iterations);
+        }
+        start += len;
     }
     Ok(out)
 }

@@ -38,6 +38,7 @@
 //! # Ok::<(), adsim_core::attitude::AttitudeError>(())
 //! ```
 
+mod batch;
 mod covariance;
 mod error;
 mod euler;
@@ -47,12 +48,13 @@ mod quest;
 mod two_observation;
 mod wahba;
 
+pub use batch::{LANES, quest_batch};
 pub use covariance::quest_covariance;
 pub use error::AttitudeError;
 pub use euler::{Euler, euler_covariance, euler_from_quaternion, quaternion_from_euler};
 pub use full::{FullObservation, FullSolution, direction_covariance, quest_full, skew};
 pub use qmethod::q_method;
-pub use quest::{MAX_NEWTON_ITERATIONS, quest, quest_batch, quest_general, quest_pair};
+pub use quest::{MAX_NEWTON_ITERATIONS, quest, quest_general, quest_pair};
 pub use two_observation::two_observation;
 
 use crate::float;

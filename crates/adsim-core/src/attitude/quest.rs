@@ -37,7 +37,7 @@ const NEWTON_STEP_TOLERANCE: f64 = 4.0 * f64::EPSILON;
 /// `f′(λ_max)` is the product of the three gaps from `λ_max` to the other eigenvalues of `K`
 /// (relative to `λ₀³`). Below this the largest eigenvalue is repeated to rounding and the
 /// attitude is not determined.
-const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
+pub(crate) const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
 
 /// The quartic `f(λ) = det(λI − K)` in Shuster's coefficients.
 #[derive(Clone, Copy, Debug)]
@@ -530,23 +530,6 @@ impl Sym3 {
             self.xz * v.x + self.yz * v.y + self.zz * v.z,
         )
     }
-}
-
-/// [`quest_pair`] over a batch of epochs into the caller's `out` (no allocation): epoch `i`'s
-/// result goes to `out[i]`, each epoch on its own (one failing epoch does not stop the others).
-/// Solves `min(epochs.len(), out.len())` epochs and returns that count.
-///
-/// The loop body is the inlined straight-line kernel with no call and no data-dependent trip
-/// count, so consecutive epochs overlap in the pipeline.
-pub fn quest_batch(
-    epochs: &[[Observation; 2]],
-    out: &mut [Result<AttitudeSolution, AttitudeError>],
-) -> usize {
-    let n = epochs.len().min(out.len());
-    for (o, e) in out[..n].iter_mut().zip(&epochs[..n]) {
-        *o = quest_pair(e);
-    }
-    n
 }
 
 /// QUEST for any number of observations by the general path (Newton–Raphson on the
