@@ -36,6 +36,10 @@ from scipy.spatial.transform import Rotation
 import adsim
 
 
+# Every ratio of the performance issue, with its target, for the summary at the end.
+SUMMARY: list[tuple[str, float, str]] = []
+
+
 def best_of(fn: Callable[[], object], repeats: int) -> float:
     best = float("inf")
     for _ in range(repeats):
@@ -107,6 +111,10 @@ def bench_quest(n: int) -> None:
     row("ahrs QUEST", t_ahrs, ratios(t_ahrs))
     row("scipy align_vectors loop", t_scipy, ratios(t_scipy))
     print(f"  max difference to adsim on 200 epochs: ahrs {d_ahrs:.2e} deg, scipy {d_scipy:.2e} deg")
+    SUMMARY.append(("QUEST vs ahrs, 1 thread", t_ahrs / t_adsim_1, ">= 500x"))
+    SUMMARY.append((f"QUEST vs ahrs, {cores} threads", t_ahrs / t_adsim, ">= 500x"))
+    SUMMARY.append(("QUEST vs scipy align_vectors loop, 1 thread", t_scipy / t_adsim_1, ">= 500x"))
+    SUMMARY.append((f"QUEST vs scipy align_vectors loop, {cores} threads", t_scipy / t_adsim, ">= 500x"))
 
 
 def scipy_loop_subset(references, acc_u, mag_u, weights) -> list[Rotation]:
@@ -134,6 +142,7 @@ def bench_igrf(m: int) -> None:
     print(f"  adsim.igrf   {t_adsim * 1e3:10.2f} ms  {t_adsim / m * 1e6:8.3f} us/point")
     print(f"  ppigrf.igrf  {t_ppigrf * 1e3:10.2f} ms  {t_ppigrf / m * 1e6:8.3f} us/point"
           f"  ratio {t_ppigrf / t_adsim:8.1f}x   (max |difference| {diff:.3f} nT)")
+    SUMMARY.append(("IGRF vs ppigrf", t_ppigrf / t_adsim, "(no target)"))
 
 
 def calibration_problem(n: int, seed: int = 1981):
@@ -180,6 +189,8 @@ def bench_calibrate(n: int) -> None:
     print(f"  numpy lstsq ellipsoid fit              {t_numpy * 1e3:10.2f} ms"
           f"  {t_numpy / n * 1e9:8.1f} ns/sample  (bias error {e_numpy:.2f} nT)"
           f"  ratio {t_numpy / t_adsim:6.1f}x")
+    SUMMARY.append((f"calibrate {n} samples vs numpy lstsq fit", t_numpy / t_adsim, "(ours: ML + covariance)"))
+    SUMMARY.append((f"calibrate {n} samples, ms", t_adsim * 1e3, "<= 200 ms"))
 
 
 def main() -> None:
@@ -195,6 +206,9 @@ def main() -> None:
     bench_quest(args.n)
     bench_igrf(args.m)
     bench_calibrate(args.calib_n)
+    print("Summary (ratio = peer time / adsim time)")
+    for label, value, target in SUMMARY:
+        print(f"  {label:<52} {value:10.1f}   target {target}")
 
 
 if __name__ == "__main__":

@@ -275,10 +275,9 @@ fn batch_solves_every_epoch_on_its_own_and_only_as_many_as_fit() {
     );
 }
 
-/// The lane kernel of `quest_batch` against one `quest_pair` per epoch: the same results to the
-/// bit (and the same errors), on random problems, attitudes near half turns (both frames of the
-/// sequential rotation in one chunk), weight ratios to 10⁶ and garbage, in every lane position
-/// and with a remainder.
+/// `quest_batch` against one `quest_pair` per epoch: the same results to the bit (and the same
+/// errors) in the same positions, on random problems, attitudes near half turns, weight ratios
+/// to 10⁶ and garbage mixed in one batch.
 #[test]
 fn batch_lanes_equal_quest_pair_to_the_bit() {
     let mut rng = StdRng::seed_from_u64(4);

@@ -48,7 +48,7 @@ mod quest;
 mod two_observation;
 mod wahba;
 
-pub use batch::{LANES, quest_batch};
+pub use batch::quest_batch;
 pub use covariance::quest_covariance;
 pub use error::AttitudeError;
 pub use euler::{Euler, euler_covariance, euler_from_quaternion, quaternion_from_euler};

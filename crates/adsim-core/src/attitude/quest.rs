@@ -37,7 +37,7 @@ const NEWTON_STEP_TOLERANCE: f64 = 4.0 * f64::EPSILON;
 /// `f′(λ_max)` is the product of the three gaps from `λ_max` to the other eigenvalues of `K`
 /// (relative to `λ₀³`). Below this the largest eigenvalue is repeated to rounding and the
 /// attitude is not determined.
-pub(crate) const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
+const DEGENERATE_SLOPE: f64 = 64.0 * f64::EPSILON;
 
 /// The quartic `f(λ) = det(λI − K)` in Shuster's coefficients.
 #[derive(Clone, Copy, Debug)]
