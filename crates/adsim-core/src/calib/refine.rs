@@ -721,6 +721,7 @@ pub(crate) fn levenberg_marquardt(
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
     use nalgebra::Vector3;
