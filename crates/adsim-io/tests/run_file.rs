@@ -457,7 +457,9 @@ fn a_killed_writer_loses_at_most_about_a_second() {
         let t = T0_NS + i * 10 * MS;
         w.write_imu(t, &imu(i)).unwrap();
         if i % 97 == 50 {
-            // What a SIGKILL now would leave: the bytes in the file, no summary.
+            // What a SIGKILL now would leave once the writing thread has done what it was
+            // given (a few milliseconds behind in a live run): the bytes in the file, no summary.
+            w.wait_written().unwrap();
             let snapshot = d.join(format!("snap{i}.mcap"));
             std::fs::copy(&path, &snapshot).unwrap();
             let (got, truncated) = read_all(&snapshot);

@@ -250,10 +250,11 @@ fn print_summary(summary: &SessionSummary, latency_report: bool, cpu0: Option<f6
         let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
         let v = &summary.latencies_us;
         println!(
-            "latency    {} epochs: p50 {:.0} µs, p99 {:.0} µs, max {:.0} µs (last byte read → attitude written)",
+            "latency    {} epochs: p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs (last byte read → attitude written)",
             v.len(),
             percentile(v, 0.5),
             percentile(v, 0.99),
+            percentile(v, 0.999),
             v.last().copied().unwrap_or(0.0)
         );
         if let Some(c) = cpu {

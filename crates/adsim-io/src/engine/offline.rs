@@ -30,8 +30,9 @@ pub enum Sample {
     Mag(i64, [f64; 3]),
     /// `/imu`: receive time, specific force (m/s²), rate (rad/s).
     Imu(i64, [f64; 3], [f64; 3]),
-    /// `/gps/fix`: receive time, fix.
-    Fix(i64, GpsFix),
+    /// `/gps/fix`: receive time, fix (boxed: a fix is five times a sample's size, and one in
+    /// seventy samples; unboxed, every sample of a run would take its size).
+    Fix(i64, Box<GpsFix>),
 }
 
 /// The decoded streams of a run, in file order, plus its truth.
@@ -79,8 +80,34 @@ struct TruthAttitude {
     quaternion_wxyz: Option<[f64; 4]>,
 }
 
+/// The part of a `/mag` message [`load_run`] keeps (the other fields are skipped unparsed).
+#[derive(serde::Deserialize)]
+struct MagField {
+    #[serde(deserialize_with = "crate::run::schema::de_f64_array")]
+    field_nt: [f64; 3],
+}
+
+/// The part of an `/imu` message [`load_run`] keeps.
+#[derive(serde::Deserialize)]
+struct ImuVectors {
+    #[serde(deserialize_with = "crate::run::schema::de_f64_array")]
+    rate_rps: [f64; 3],
+    #[serde(deserialize_with = "crate::run::schema::de_f64_array")]
+    specific_force_mps2: [f64; 3],
+}
+
 /// Reads a run's decoded channels, truth, metadata and attachments.
 pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
+    load_run_with(path, true)
+}
+
+/// [`load_run`] without the true attitude ([`RunSamples::truth_attitude`] stays empty): what
+/// a calibration needs, read faster and kept in less memory.
+pub fn load_run_for_calibration(path: &Path) -> Result<RunSamples, RunError> {
+    load_run_with(path, false)
+}
+
+fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunError> {
     let mut out = RunSamples::default();
     let mut reader = RunReader::open(path)?;
     let mut truth_message: Option<Truth> = None;
@@ -94,9 +121,36 @@ pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
         };
         // Only the channels used here are decoded: the raw bytes, the other truth channels,
         // transforms and locations are most of a run and are skipped undecoded.
+        let json = stored.message_encoding() == "json";
         match stored.kind() {
+            // The fields used, parsed straight into the sample; anything else (bad JSON, a
+            // missing field) takes the general decoding below, which says what is wrong.
+            TopicKind::Mag if json => {
+                if let Ok(MagField { field_nt }) = stored.json::<MagField>() {
+                    out.counts[0] += 1;
+                    out.samples
+                        .push(Sample::Mag(stored.log_time_ns(), field_nt));
+                    continue;
+                }
+            }
+            TopicKind::Imu if json => {
+                if let Ok(ImuVectors {
+                    rate_rps,
+                    specific_force_mps2,
+                }) = stored.json::<ImuVectors>()
+                {
+                    out.counts[1] += 1;
+                    out.samples.push(Sample::Imu(
+                        stored.log_time_ns(),
+                        specific_force_mps2,
+                        rate_rps,
+                    ));
+                    continue;
+                }
+            }
             TopicKind::Mag | TopicKind::Imu | TopicKind::Fix => {}
             TopicKind::Truth(suffix) if suffix == "calibration" => {}
+            TopicKind::Truth(suffix) if suffix == "attitude" && !truth_attitude => continue,
             TopicKind::Truth(suffix) if suffix == "attitude" => {
                 // The quaternion alone, without building the message's JSON tree; anything
                 // else (nulls, a missing field, bad JSON) takes the general decoding below.
@@ -129,7 +183,7 @@ pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
                 log_time_ns, fix, ..
             }) => {
                 out.counts[2] += 1;
-                out.samples.push(Sample::Fix(log_time_ns, fix));
+                out.samples.push(Sample::Fix(log_time_ns, Box::new(fix)));
             }
             Ok(RunMessage::Truth {
                 topic_suffix,

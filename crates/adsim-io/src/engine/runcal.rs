@@ -17,7 +17,8 @@ use crate::engine::align::{AlignConfig, Aligner};
 use crate::engine::calfile::{CalFile, Reference, SensorCalibration, Unit};
 use crate::engine::offline::{
     CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector,
-    accelerometer_data, is_level_only, level_accel_bias, load_run, magnetometer_data,
+    accelerometer_data, is_level_only, level_accel_bias, load_run_for_calibration,
+    magnetometer_data,
 };
 use crate::engine::pipeline::{ReferenceSigma as PipelineReferenceSigma, SensorNoise};
 use crate::run::RunError;
@@ -379,7 +380,8 @@ pub fn calibrate_run_file(
     path: &Path,
     opts: &RunCalOptions,
 ) -> Result<RunCalibration, RunCalError> {
-    let run = load_run(path).map_err(|source| RunCalError::Read {
+    // The true attitude is not needed to calibrate: not read.
+    let run = load_run_for_calibration(path).map_err(|source| RunCalError::Read {
         path: path.to_path_buf(),
         source,
     })?;

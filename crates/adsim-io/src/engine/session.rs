@@ -501,6 +501,9 @@ pub struct SessionStatus {
     pub events_dropped: u64,
     /// Messages the tap did not take (full or gone).
     pub tap_dropped: u64,
+    /// Messages not recorded because the storage did not keep up (the run writer's queue was
+    /// full; see [`RunWriter::dropped_messages`]); each stretch is also said on `/log`.
+    pub write_dropped: u64,
 }
 
 /// What a finished session did.
@@ -754,6 +757,9 @@ const SETUP_REPLY_WINDOW_NS: i64 = 200_000_000;
 /// How long the thread waits for port events before its housekeeping (silence, flush, stop).
 const TICK: Duration = Duration::from_millis(50);
 
+/// The person is told about messages the writer drops at most this often.
+const WRITE_DROP_REPORT_INTERVAL: Duration = Duration::from_secs(10);
+
 struct Role {
     device: Device,
     path: String,
@@ -881,6 +887,7 @@ fn run(
         keep_latency: config.keep_latency,
         sample_events: config.sample_events,
         storage_failure_reported: false,
+        write_dropped_reported: (0, None),
     };
     let started = Instant::now();
     for e in pending {
@@ -1255,6 +1262,8 @@ struct Engine {
     keep_latency: bool,
     sample_events: bool,
     storage_failure_reported: bool,
+    /// Messages the writer had dropped when the person was last told, and when.
+    write_dropped_reported: (u64, Option<Instant>),
 }
 
 fn writing(source: RunError) -> SessionError {
@@ -1342,6 +1351,21 @@ impl Engine {
             self.storage_failure_reported = true;
             self.event_log(LogLevel::Error, msg)?;
         }
+        let dropped = self.rec.writer().dropped_messages();
+        let (reported, at) = self.write_dropped_reported;
+        if dropped > reported && at.is_none_or(|t| t.elapsed() >= WRITE_DROP_REPORT_INTERVAL) {
+            // The writer says each stretch on /log itself; this is for the person watching.
+            emit_log(
+                &self.shared,
+                LogLevel::Warning,
+                format!(
+                    "recording falls behind the storage: {} messages not recorded so far ({} since the last report); attitude goes on",
+                    dropped,
+                    dropped - reported
+                ),
+            );
+            self.write_dropped_reported = (dropped, Some(Instant::now()));
+        }
         self.publish_status();
         Ok(())
     }
@@ -1351,6 +1375,7 @@ impl Engine {
         s.stats = self.rec.stats().clone();
         s.attitudes = self.attitudes;
         s.filter = self.filtered.as_ref().map(FilteredAttitude::counts);
+        s.write_dropped = self.rec.run_writer().dropped_messages();
     }
 
     fn handle(&mut self, e: PortEvent) -> Result<(), SessionError> {

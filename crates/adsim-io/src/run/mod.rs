@@ -38,7 +38,7 @@ pub use schema::{
     AttitudeFlags, AttitudeMessage, FixMessage, ImuMessage, LogLevel, MagMessage, SchemaDef,
 };
 pub use truth::{Truth, TruthSensor, TruthSource};
-pub use writer::{FLUSH_INTERVAL_NS, RunWriter, WriteTap};
+pub use writer::{FLUSH_INTERVAL_NS, RunWriter, WRITE_QUEUE_BATCHES, WRITER_LOG_NAME, WriteTap};
 
 /// The GPS fix of the run API (`/gps/fix`) is the Z-12 tracker's fix.
 pub use crate::protocol::z12::GpsFix;
@@ -155,6 +155,56 @@ mod tests {
             Err(RunError::StorageFailed { lost_messages, .. }) => assert!(lost_messages > 0),
             other => panic!("finish after a storage failure: {other:?}"),
         }
+    }
+
+    /// A burst faster than the writing thread: an offline writer waits and records all of it;
+    /// a live one (keep going) may drop, and then every message given is either in the file or
+    /// counted as dropped, and `/log` says so.
+    #[test]
+    fn a_burst_is_recorded_whole_offline_and_what_a_live_writer_drops_is_counted_and_logged() {
+        use super::{Device, RunMessage, RunReader, RunWriter, WRITER_LOG_NAME};
+        let dir = std::env::temp_dir().join(format!("adsim-writer-burst-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let t0 = 1_700_000_000_000_000_000i64;
+        let n = 30_000i64;
+        for keep_going in [false, true] {
+            let path = dir.join(format!("burst-{keep_going}.mcap"));
+            let mut w = RunWriter::create(&path).expect("create");
+            if keep_going {
+                w.keep_going_on_storage_failure();
+            }
+            // 10 kHz of log time: a flush (chunk compression) every 10 000 messages.
+            for i in 0..n {
+                w.write_raw(Device::Mag, t0 + i * 100_000, b"+  1234 -  5678 + 9012\r")
+                    .expect("write");
+            }
+            let dropped = w.dropped_messages();
+            w.finish().expect("finish");
+            let mut raw = 0u64;
+            let mut said = None;
+            let mut tf = 0u64;
+            for m in RunReader::open(&path).expect("open") {
+                match m.expect("message") {
+                    RunMessage::Raw { .. } => raw += 1,
+                    RunMessage::Transform { .. } => tf += 1,
+                    RunMessage::Log { name, message, .. } if name == WRITER_LOG_NAME => {
+                        said = Some(message);
+                    }
+                    other => panic!("unexpected {other:?}"),
+                }
+            }
+            if !keep_going {
+                assert_eq!((raw, dropped, said), (n as u64, 0, None));
+                continue;
+            }
+            // The static /tf (once a second of log time) is dropped like any message.
+            assert_eq!(raw + tf + dropped, n as u64 + 3, "{raw} {tf} {dropped}");
+            if dropped > 0 {
+                let said = said.expect("the drops are said on /log");
+                assert!(said.contains("messages from log time"), "{said}");
+            }
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

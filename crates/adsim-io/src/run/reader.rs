@@ -5,7 +5,9 @@ use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::sync::{Arc, RwLock};
+use std::thread::JoinHandle;
 
 use std::borrow::Cow;
 
@@ -221,6 +223,11 @@ impl<'r> StoredMessage<'r> {
     /// Publish time, ns since the Unix epoch.
     pub fn publish_time_ns(&self) -> i64 {
         self.publish_time_ns
+    }
+
+    /// The channel's message encoding (`json` for adsim's channels).
+    pub fn message_encoding(&self) -> &'r str {
+        &self.channel.message_encoding
     }
 
     /// The payload as stored (JSON for adsim's channels).
@@ -471,11 +478,16 @@ impl<R: Read> Read for CountingReader<R> {
 /// it ends at the end of the file or at the first point the file cannot be read past, which
 /// [`RunReader::truncated`] then describes.
 pub struct RunReader {
-    inner: mcap::io::MessageReader<CountingReader<BufReader<File>>>,
+    /// Blocks of records from the reading thread, in file order.
+    blocks: Receiver<Block>,
+    thread: Option<JoinHandle<()>>,
+    /// The block being walked, and where in it.
+    block: Vec<u8>,
+    pos: usize,
+    /// Schemas and channels as the file defines them (a differing redefinition is refused).
+    accumulator: mcap::read::ChannelAccumulator<'static>,
     /// The channels seen so far, by id (ids are dense from 1 in adsim's files).
     channels: Vec<Option<Box<ChannelInfo>>>,
-    /// The message last handed out by [`RunReader::next_stored`], which borrows from it.
-    current: Option<mcap::Message<'static>>,
     path: PathBuf,
     file_len: u64,
     bytes_read: Arc<AtomicU64>,
@@ -486,6 +498,142 @@ pub struct RunReader {
     progress: Vec<ProgressFn>,
     next_progress_at: u64,
     progress_finished: bool,
+}
+
+/// What the reading thread hands over: records framed as in MCAP (opcode, u64 length, body).
+enum Block {
+    /// A chunk's records, decompressed and checked, or a record outside chunks.
+    Records(Vec<u8>),
+    /// The end: `None` at a clean end of the file, else what stopped the reading.
+    End(Option<String>),
+}
+
+/// Blocks the reading thread may be ahead by (each at most one chunk, about 1 MiB).
+const BLOCKS_AHEAD: usize = 2;
+
+/// The reading thread: reads the file, decompresses and checks each chunk, hands the records
+/// on. Decompression runs beside the decoding of the previous chunk.
+fn read_blocks(mut source: CountingReader<BufReader<File>>, blocks: &SyncSender<Block>) {
+    let mut reader =
+        mcap::sans_io::LinearReader::new_with_options(reader_options().with_emit_chunks(true));
+    let mut past_data_end = false;
+    let mut decompressor: Option<zstd::bulk::Decompressor<'static>> = None;
+    loop {
+        let block = match reader.next_event() {
+            None => Block::End(None),
+            Some(Err(e)) => Block::End(Some(e.to_string())),
+            Some(Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need))) => {
+                let n = loop {
+                    match source.read(reader.insert(need)) {
+                        Ok(n) => break Ok(n),
+                        Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                        Err(e) => break Err(e),
+                    }
+                };
+                match n {
+                    Ok(n) => {
+                        reader.notify_read(n);
+                        continue;
+                    }
+                    Err(e) => Block::End(Some(mcap::McapError::from(e).to_string())),
+                }
+            }
+            Some(Ok(mcap::sans_io::LinearReadEvent::Record { opcode, data })) => {
+                // The summary repeats schemas and channels: what follows the data end is not
+                // read again (the reader still checks the file's end).
+                if past_data_end {
+                    continue;
+                }
+                match opcode {
+                    mcap::records::op::DATA_END => {
+                        past_data_end = true;
+                        continue;
+                    }
+                    mcap::records::op::CHUNK => match unchunk(data, &mut decompressor) {
+                        Ok(records) => Block::Records(records),
+                        Err(e) => Block::End(Some(e.to_string())),
+                    },
+                    mcap::records::op::SCHEMA
+                    | mcap::records::op::CHANNEL
+                    | mcap::records::op::MESSAGE => {
+                        let mut framed = Vec::with_capacity(9 + data.len());
+                        framed.push(opcode);
+                        framed.extend_from_slice(&(data.len() as u64).to_le_bytes());
+                        framed.extend_from_slice(data);
+                        Block::Records(framed)
+                    }
+                    _ => continue,
+                }
+            }
+        };
+        let end = matches!(block, Block::End(_));
+        if blocks.send(block).is_err() || end {
+            return;
+        }
+    }
+}
+
+/// A chunk record's records: decompressed, their CRC checked (when the file has one).
+fn unchunk(
+    body: &[u8],
+    decompressor: &mut Option<zstd::bulk::Decompressor<'static>>,
+) -> Result<Vec<u8>, mcap::McapError> {
+    let mcap::records::Record::Chunk { header, data } =
+        mcap::parse_record(mcap::records::op::CHUNK, body)?
+    else {
+        return Err(mcap::McapError::DecompressionError(
+            "not a chunk record".into(),
+        ));
+    };
+    let size = usize::try_from(header.uncompressed_size)
+        .ok()
+        .filter(|&n| n <= RECORD_LENGTH_LIMIT_BYTES)
+        .ok_or(mcap::McapError::RecordTooLarge {
+            opcode: mcap::records::op::CHUNK,
+            len: header.uncompressed_size,
+        })?;
+    let records = match header.compression.as_str() {
+        "" => data.into_owned(),
+        "zstd" => {
+            let d = match decompressor {
+                Some(d) => d,
+                None => decompressor.insert(
+                    zstd::bulk::Decompressor::new()
+                        .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?,
+                ),
+            };
+            d.decompress(&data, size)
+                .map_err(|e| mcap::McapError::DecompressionError(e.to_string()))?
+        }
+        other => return Err(mcap::McapError::UnsupportedCompression(other.to_owned())),
+    };
+    if records.len() != size {
+        return Err(mcap::McapError::DecompressionError(format!(
+            "chunk decompressed to {} bytes, its header says {size}",
+            records.len()
+        )));
+    }
+    if header.uncompressed_crc != 0 {
+        let calculated = crc32fast::hash(&records);
+        if calculated != header.uncompressed_crc {
+            return Err(mcap::McapError::BadChunkCrc {
+                saved: header.uncompressed_crc,
+                calculated,
+            });
+        }
+    }
+    Ok(records)
+}
+
+/// The opcode and body range of the record at `pos` of a block, if it fits.
+#[inline]
+fn record_at(block: &[u8], pos: usize) -> Option<(u8, std::ops::Range<usize>)> {
+    let opcode = *block.get(pos)?;
+    let len = block.get(pos + 1..pos + 9)?;
+    let len = usize::try_from(u64::from_le_bytes(len.try_into().ok()?)).ok()?;
+    let start = pos + 9;
+    let end = start.checked_add(len).filter(|&e| e <= block.len())?;
+    Some((opcode, start..end))
 }
 
 impl RunReader {
@@ -520,10 +668,18 @@ impl RunReader {
             .read()
             .map(|o| o.clone())
             .unwrap_or_else(|poisoned| poisoned.into_inner().clone());
+        let (tx, blocks) = sync_channel(BLOCKS_AHEAD);
+        let thread = std::thread::Builder::new()
+            .name("adsim-run-reader".into())
+            .spawn(move || read_blocks(source, &tx))
+            .map_err(io_err)?;
         Ok(RunReader {
-            inner: mcap::io::MessageReader::new_with_options(source, reader_options()),
+            blocks,
+            thread: Some(thread),
+            block: Vec::new(),
+            pos: 0,
+            accumulator: mcap::read::ChannelAccumulator::default(),
             channels: Vec::new(),
-            current: None,
             path: path.to_path_buf(),
             file_len,
             bytes_read,
@@ -579,92 +735,147 @@ impl RunReader {
     /// The next message as stored, without decoding its payload. `None` at the end (see
     /// [`RunReader::truncated`]); an error only for a time that does not fit an `i64`.
     pub fn next_raw(&mut self) -> Option<Result<RawMessage, RunError>> {
-        let (m, log_time_ns, publish_time_ns) = match self.advance()? {
-            Ok(next) => next,
-            Err(e) => return Some(Err(e)),
-        };
-        let channel = Self::channel_info(&mut self.channels, &m.channel);
-        Some(Ok(RawMessage {
-            topic: channel.topic.clone(),
-            schema_name: channel.schema_name.clone(),
-            message_encoding: channel.message_encoding.clone(),
-            log_time_ns,
-            publish_time_ns,
-            // The MCAP reader's own copy, moved.
-            data: m.data.into_owned(),
-        }))
+        Some(self.next_stored()?.map(|m| m.to_raw()))
     }
 
     /// The next message borrowed from the reader, its payload not decoded (nothing copied):
     /// what [`RunReader::next_raw`] gives, for a caller that decodes only some channels or
     /// parses only part of a message. Ends and errs as [`RunReader::next_raw`].
     pub fn next_stored(&mut self) -> Option<Result<StoredMessage<'_>, RunError>> {
-        let (m, log_time_ns, publish_time_ns) = match self.advance()? {
+        let (id, log_time, publish_time, data) = match self.advance()? {
             Ok(next) => next,
             Err(e) => return Some(Err(e)),
         };
-        let channel = Self::channel_info(&mut self.channels, &m.channel);
-        let m = self.current.insert(m);
+        let channel = self.channels.get(usize::from(id))?.as_deref()?;
+        let times = (i64::try_from(log_time), i64::try_from(publish_time));
+        let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
+            return Some(Err(RunError::BadMessage {
+                topic: channel.topic.clone(),
+                log_time_ns: i64::MAX,
+                reason: format!("time {log_time} ns does not fit an i64"),
+            }));
+        };
         Some(Ok(StoredMessage {
             channel,
             log_time_ns,
             publish_time_ns,
-            data: &m.data,
+            data: &self.block[data],
         }))
     }
 
-    /// The next message of the MCAP reader with its times as `i64`; at the end or at a point
-    /// the file cannot be read past, `None` (and [`RunReader::truncated`] says why).
+    /// The next message record: its channel id (known, with its [`ChannelInfo`] made), times
+    /// and where its payload lies in the current block; at the end or at a point the file
+    /// cannot be read past, `None` (and [`RunReader::truncated`] says why).
     #[inline]
-    fn advance(&mut self) -> Option<Result<(mcap::Message<'static>, i64, i64), RunError>> {
-        if self.done {
-            return None;
+    fn advance(&mut self) -> Option<Result<(u16, u64, u64, std::ops::Range<usize>), RunError>> {
+        loop {
+            if self.done {
+                return None;
+            }
+            if self.pos >= self.block.len() {
+                match self.blocks.recv() {
+                    Ok(Block::Records(records)) => {
+                        self.block = records;
+                        self.pos = 0;
+                        self.report_progress(false);
+                    }
+                    Ok(Block::End(why)) => {
+                        self.stop(why);
+                        return None;
+                    }
+                    Err(_) => {
+                        self.stop(Some("the reading thread ended".into()));
+                        return None;
+                    }
+                }
+                continue;
+            }
+            let Some((opcode, body)) = record_at(&self.block, self.pos) else {
+                self.stop(Some(format!(
+                    "a record runs past the end of its chunk ({} bytes left)",
+                    self.block.len() - self.pos
+                )));
+                return None;
+            };
+            self.pos = body.end;
+            match opcode {
+                mcap::records::op::MESSAGE => {
+                    // channel id u16, sequence u32, log time u64, publish time u64, payload.
+                    let h = &self.block[body.clone()];
+                    if h.len() < 22 {
+                        self.stop(Some(format!("a message record of {} bytes", h.len())));
+                        return None;
+                    }
+                    let id = u16::from_le_bytes([h[0], h[1]]);
+                    let word = |i: usize| {
+                        let mut b = [0u8; 8];
+                        b.copy_from_slice(&h[i..i + 8]);
+                        u64::from_le_bytes(b)
+                    };
+                    let (log_time, publish_time) = (word(6), word(14));
+                    if let Err(e) = self.channel_info(id) {
+                        self.stop(Some(e.to_string()));
+                        return None;
+                    }
+                    self.messages += 1;
+                    return Some(Ok((id, log_time, publish_time, body.start + 22..body.end)));
+                }
+                mcap::records::op::SCHEMA | mcap::records::op::CHANNEL => {
+                    if let Err(e) = self.define(opcode, body) {
+                        self.stop(Some(e.to_string()));
+                        return None;
+                    }
+                }
+                _ => {}
+            }
         }
-        let next = self.inner.next();
-        self.report_progress(!matches!(next, Some(Ok(_))));
-        let m = match next {
-            None => {
-                self.done = true;
-                return None;
-            }
-            Some(Err(err)) => {
-                self.done = true;
-                self.truncated = Some(format!(
-                    "{}: stopped after {} messages, near byte {} of {}: {err}",
-                    self.path.display(),
-                    self.messages,
-                    self.bytes_read().min(self.file_len),
-                    self.file_len
-                ));
-                return None;
-            }
-            Some(Ok(m)) => m,
-        };
-        self.messages += 1;
-        let times = (i64::try_from(m.log_time), i64::try_from(m.publish_time));
-        let (Ok(log_time_ns), Ok(publish_time_ns)) = times else {
-            return Some(Err(RunError::BadMessage {
-                topic: m.channel.topic.clone(),
-                log_time_ns: i64::MAX,
-                reason: format!("time {} ns does not fit an i64", m.log_time),
-            }));
-        };
-        Some(Ok((m, log_time_ns, publish_time_ns)))
     }
 
-    /// What the reader keeps of a message's channel, made when the channel is first seen. The
-    /// MCAP reader refuses a channel redefined differently, so an id names one channel for the
-    /// whole file.
-    #[inline]
-    fn channel_info<'c>(
-        channels: &'c mut Vec<Option<Box<ChannelInfo>>>,
-        channel: &mcap::Channel<'_>,
-    ) -> &'c ChannelInfo {
-        let id = usize::from(channel.id);
-        if channels.len() <= id {
-            channels.resize_with(id + 1, || None);
+    /// A schema or channel record.
+    fn define(&mut self, opcode: u8, body: std::ops::Range<usize>) -> Result<(), mcap::McapError> {
+        match mcap::parse_record(opcode, &self.block[body])? {
+            mcap::records::Record::Schema { header, data } => self
+                .accumulator
+                .add_schema(header, std::borrow::Cow::Owned(data.into_owned())),
+            mcap::records::Record::Channel(channel) => self.accumulator.add_channel(channel),
+            _ => Ok(()),
         }
-        channels[id].get_or_insert_with(|| Box::new(ChannelInfo::of(channel)))
+    }
+
+    /// Makes what the reader keeps of a message's channel when the channel is first seen. The
+    /// channel table refuses a channel redefined differently, so an id names one channel for
+    /// the whole file.
+    #[inline]
+    fn channel_info(&mut self, id: u16) -> Result<(), mcap::McapError> {
+        let i = usize::from(id);
+        if self.channels.get(i).is_some_and(Option::is_some) {
+            return Ok(());
+        }
+        let Some(channel) = self.accumulator.get(id) else {
+            return Err(mcap::McapError::UnknownChannel(0, id));
+        };
+        if self.channels.len() <= i {
+            self.channels.resize_with(i + 1, || None);
+        }
+        self.channels[i] = Some(Box::new(ChannelInfo::of(&channel)));
+        Ok(())
+    }
+
+    /// The end of the iteration: clean (`None`) or not (what stopped it).
+    fn stop(&mut self, why: Option<String>) {
+        self.done = true;
+        self.block = Vec::new();
+        self.pos = 0;
+        if let Some(err) = why {
+            self.truncated = Some(format!(
+                "{}: stopped after {} messages, near byte {} of {}: {err}",
+                self.path.display(),
+                self.messages,
+                self.bytes_read().min(self.file_len),
+                self.file_len
+            ));
+        }
+        self.report_progress(true);
     }
 
     /// After the iteration: how it ended, if not at a clean end of file (a cut, a killed
@@ -691,7 +902,7 @@ impl RunReader {
     /// The metadata records of a run, in file order (up to a truncation).
     pub fn metadata(path: &Path) -> Result<Vec<RunMetadata>, RunError> {
         let mut out = Vec::new();
-        scan_records(path, |record| {
+        records_of(path, mcap::records::op::METADATA, |record| {
             if let mcap::records::Record::Metadata(m) = record {
                 out.push(RunMetadata {
                     name: m.name,
@@ -705,7 +916,7 @@ impl RunReader {
     /// The attachments of a run, in file order (up to a truncation).
     pub fn attachments(path: &Path) -> Result<Vec<RunAttachment>, RunError> {
         let mut out = Vec::new();
-        scan_records(path, |record| {
+        records_of(path, mcap::records::op::ATTACHMENT, |record| {
             if let mcap::records::Record::Attachment { header, data, .. } = record {
                 out.push(RunAttachment {
                     name: header.name,
@@ -719,9 +930,136 @@ impl RunReader {
     }
 }
 
+/// The records of one kind (metadata or attachments) of a file, in file order: read where the
+/// summary's index says they are when the file has a complete summary that indexes them all,
+/// else found by walking the file ([`scan_records`]: a cut file, or one written without the
+/// indexes).
+fn records_of(
+    path: &Path,
+    opcode: u8,
+    mut each: impl FnMut(mcap::records::Record<'_>),
+) -> Result<(), RunError> {
+    let io_err = |source| RunError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let mut file = File::open(path).map_err(io_err)?;
+    if let Some(places) = indexed(&mut file, opcode) {
+        let mut records = Vec::with_capacity(places.len());
+        for (offset, length) in places {
+            match read_record_at(&mut file, offset, length) {
+                Some(r) => records.push(r),
+                // The index does not match the file: walk it instead.
+                None => return scan_records(path, |r| each(r)),
+            }
+        }
+        let mut parsed = Vec::with_capacity(records.len());
+        for (op, body) in &records {
+            match mcap::parse_record(*op, body) {
+                Ok(r) if *op == opcode => parsed.push(r),
+                _ => return scan_records(path, |r| each(r)),
+            }
+        }
+        parsed.into_iter().for_each(each);
+        return Ok(());
+    }
+    scan_records(path, |record| {
+        let wanted = match &record {
+            mcap::records::Record::Metadata(_) => opcode == mcap::records::op::METADATA,
+            mcap::records::Record::Attachment { .. } => opcode == mcap::records::op::ATTACHMENT,
+            _ => false,
+        };
+        if wanted {
+            each(record);
+        }
+    })
+}
+
+/// The record at `offset` of `length` bytes (opcode, length, body), if it is one.
+fn read_record_at(file: &mut File, offset: u64, length: u64) -> Option<(u8, Vec<u8>)> {
+    use std::io::{Seek, SeekFrom};
+    let length = usize::try_from(length)
+        .ok()
+        .filter(|&n| (9..=RECORD_LENGTH_LIMIT_BYTES).contains(&n))?;
+    file.seek(SeekFrom::Start(offset)).ok()?;
+    let mut buf = vec![0u8; length];
+    file.read_exact(&mut buf).ok()?;
+    let (op, range) = record_at(&buf, 0)?;
+    (range.end == length).then(|| (op, buf[range].to_vec()))
+}
+
+/// Where the summary of a complete file says its records of `opcode` (metadata or
+/// attachments) are: (offset, length) in file order; `None` when the file has no complete
+/// summary, or its statistics count more of them than it indexes.
+fn indexed(file: &mut File, opcode: u8) -> Option<Vec<(u64, u64)>> {
+    use mcap::records::{Record, op};
+    use std::io::{Seek, SeekFrom};
+    // The file ends with the footer record (opcode, length 20, summary start, summary offset
+    // start, CRC) and the magic.
+    const FOOTER: usize = 1 + 8 + 20;
+    let len = file.metadata().ok()?.len();
+    let footer_at = len.checked_sub((FOOTER + MCAP_MAGIC.len()) as u64)?;
+    file.seek(SeekFrom::Start(footer_at)).ok()?;
+    let mut tail = [0u8; FOOTER + 8];
+    file.read_exact(&mut tail).ok()?;
+    if &tail[FOOTER..] != MCAP_MAGIC {
+        return None;
+    }
+    let (fop, body) = record_at(&tail[..FOOTER], 0)?;
+    let Ok(Record::Footer(footer)) = mcap::parse_record(fop, &tail[body]) else {
+        return None;
+    };
+    let start = footer.summary_start;
+    if start == 0 || start >= footer_at {
+        return None;
+    }
+    let summary_len = usize::try_from(footer_at - start)
+        .ok()
+        .filter(|&n| n <= RECORD_LENGTH_LIMIT_BYTES)?;
+    file.seek(SeekFrom::Start(start)).ok()?;
+    let mut summary = vec![0u8; summary_len];
+    file.read_exact(&mut summary).ok()?;
+    let index_op = match opcode {
+        op::METADATA => op::METADATA_INDEX,
+        op::ATTACHMENT => op::ATTACHMENT_INDEX,
+        _ => return None,
+    };
+    let mut places = Vec::new();
+    let mut counted = None;
+    let mut pos = 0;
+    while pos < summary.len() {
+        let (rop, body) = record_at(&summary, pos)?;
+        pos = body.end;
+        if rop != index_op && rop != op::STATISTICS {
+            continue;
+        }
+        match mcap::parse_record(rop, &summary[body]).ok()? {
+            Record::MetadataIndex(i) => places.push((i.offset, i.length)),
+            Record::AttachmentIndex(i) => places.push((i.offset, i.length)),
+            Record::Statistics(st) => {
+                counted = Some(if opcode == op::METADATA {
+                    st.metadata_count
+                } else {
+                    st.attachment_count
+                });
+            }
+            _ => {}
+        }
+    }
+    // Without statistics the index cannot be told complete.
+    let counted = usize::try_from(counted?).ok()?;
+    (counted == places.len()).then_some(places)
+}
+
 impl Drop for RunReader {
     fn drop(&mut self) {
         self.report_progress(true);
+        // The reading thread ends at its next hand-over, which now fails.
+        let (_, gone) = sync_channel(0);
+        drop(std::mem::replace(&mut self.blocks, gone));
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 

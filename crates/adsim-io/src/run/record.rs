@@ -116,6 +116,11 @@ impl Recorder {
         &mut self.writer
     }
 
+    /// The writer, to read its counters.
+    pub fn run_writer(&self) -> &RunWriter {
+        &self.writer
+    }
+
     /// Counters so far.
     pub fn stats(&self) -> &RecordStats {
         &self.stats

@@ -387,7 +387,9 @@ fn de_f64<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
-fn de_f64_array<'de, D: Deserializer<'de>, const N: usize>(d: D) -> Result<[f64; N], D::Error> {
+pub(crate) fn de_f64_array<'de, D: Deserializer<'de>, const N: usize>(
+    d: D,
+) -> Result<[f64; N], D::Error> {
     /// Reads the numbers straight into the array (no `Vec` per message); the errors are those
     /// of reading a `Vec` first: "invalid length n, expected an array of N numbers".
     struct Numbers<const N: usize>;

@@ -1,9 +1,14 @@
-//! [`RunWriter`]: writes a run, closing a chunk at least once a second.
+//! [`RunWriter`]: writes a run, closing a chunk at least once a second; a thread of its own
+//! compresses the chunks and writes the file.
 
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use base64::Engine as _;
@@ -45,17 +50,95 @@ const WORLD_FROM_NED: Quaternion = Quaternion {
 /// must not block (hand the message on with a `try_send`).
 pub type WriteTap = Box<dyn FnMut(&str, i64, &[u8]) + Send>;
 
+/// The writer hands its messages to the writing thread in batches: at each flush (at least once
+/// a second, so a batch holds what the MCAP writer would hold in its open chunk anyway) or at
+/// this many jobs, whichever comes first. One hand-over (one wake-up of the thread) per batch,
+/// not per message.
+const WRITE_BATCH_JOBS: usize = 1024;
+
+/// How many batches can wait for the writing thread. In normal operation it takes each at once
+/// and is done within milliseconds (a chunk's compression and write), so the queue is empty
+/// and a killed logger loses what the flush promise says plus those milliseconds. It fills only
+/// when the storage stalls (an SD card's garbage collection, a dying USB stick): about eight
+/// seconds of a live run, at most a few MiB of JSON.
+pub const WRITE_QUEUE_BATCHES: usize = 8;
+
+/// The `/log` name of the writer's own warnings (messages dropped because the storage did not
+/// keep up).
+pub const WRITER_LOG_NAME: &str = "adsim.writer";
+
 struct ChannelState {
-    id: u16,
+    /// Index in the order of first use: the writing thread maps it to the MCAP channel id.
+    local: u16,
     sequence: u32,
 }
 
+/// What the writing thread is asked to do, in order.
+enum Job {
+    /// A new channel, index = the number of channels before it, for the message at
+    /// `log_time_ns`.
+    Channel {
+        topic: String,
+        schema: SchemaDef,
+        log_time_ns: i64,
+    },
+    Message {
+        channel: u16,
+        header: mcap::records::MessageHeader,
+        data: Vec<u8>,
+        /// The writer's report of dropped messages (count, first and last log time): when it
+        /// is dropped too, its count goes to the next report rather than among the dropped.
+        report: Option<(u64, i64, i64)>,
+    },
+    Metadata(mcap::records::Metadata),
+    Attachment(mcap::Attachment<'static>),
+    /// Close the chunk and flush the file; answer on the sender when done (if there is one).
+    Flush(Option<SyncSender<()>>),
+    /// Answer on the sender: every job before it is done.
+    Sync(SyncSender<()>),
+    /// Write the summary and end.
+    Finish,
+}
+
+/// What the writing thread tells the writer.
+#[derive(Default)]
+struct Shared {
+    /// Set once the thread has hit an error (of either kind below).
+    failed: AtomicBool,
+    /// Keep going: (what the OS said, log time of the first message lost).
+    failure: Mutex<Option<(String, i64)>>,
+    /// Not keep going: the error, until a write or `finish` returns it.
+    error: Mutex<Option<RunError>>,
+    /// Keep going: messages the thread dropped after the failure.
+    lost: AtomicU64,
+    /// Set before the first write: storage errors are survived (see
+    /// [`RunWriter::keep_going_on_storage_failure`]).
+    keep_going: AtomicBool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// Writes one run file. See the [module docs](super) for the channels and the flush promise.
+///
+/// The messages are encoded (JSON) on the caller's thread, shown to the tap there, and handed
+/// to a writing thread that owns the MCAP writer, in batches (one per flush): chunk compression
+/// and the file's I/O never run on the caller's thread (a live logger's attitude path). An
+/// offline writer waits when that thread is [`WRITE_QUEUE_BATCHES`] behind; a live one
+/// ([`RunWriter::keep_going_on_storage_failure`]) drops the batch's messages instead, counts
+/// them ([`RunWriter::dropped_messages`]) and says so on `/log` once the queue takes batches
+/// again.
 pub struct RunWriter {
-    mcap: Option<mcap::Writer<BufWriter<File>>>,
+    jobs: Option<SyncSender<Vec<Job>>>,
+    /// Jobs not handed over yet (the batch being gathered).
+    pending: Vec<Job>,
+    /// The report of dropped messages being written (see [`Job::Message`]).
+    reporting: Option<(u64, i64, i64)>,
+    thread: Option<JoinHandle<Result<(), RunError>>>,
+    shared: Arc<Shared>,
     path: PathBuf,
     channels: BTreeMap<String, ChannelState>,
-    schemas: BTreeMap<&'static str, u16>,
     last_flush_log_ns: Option<i64>,
     last_flush_wall: Instant,
     last_static_tf_ns: Option<i64>,
@@ -64,13 +147,21 @@ pub struct RunWriter {
     dirty: bool,
     tap: Option<WriteTap>,
     keep_going: bool,
+    /// The thread's storage failure, once this side has seen it.
     failure: Option<(String, i64)>,
+    /// Messages not handed to the thread because it had failed.
     lost_messages: u64,
-    last_log_ns: i64,
+    /// Messages dropped because the queue was full (keep going only).
+    dropped: u64,
+    /// Dropped since the last `/log` about it: (count, first log time, last log time).
+    dropped_unreported: Option<(u64, i64, i64)>,
+    /// The thread's error (not keep going) was returned to the caller.
+    error_returned: bool,
 }
 
 impl RunWriter {
-    /// Creates (or truncates) the file at `path`, zstd-compressed.
+    /// Creates (or truncates) the file at `path`, zstd-compressed, and starts its writing
+    /// thread.
     pub fn create(path: &Path) -> Result<RunWriter, RunError> {
         let file = File::create(path).map_err(|source| RunError::Io {
             path: path.display().to_string(),
@@ -88,11 +179,27 @@ impl RunWriter {
                 path: path.display().to_string(),
                 source,
             })?;
+        let shared = Arc::new(Shared::default());
+        let (jobs, queue) = sync_channel(WRITE_QUEUE_BATCHES);
+        let thread = {
+            let shared = Arc::clone(&shared);
+            let name = path.display().to_string();
+            std::thread::Builder::new()
+                .name("adsim-run-writer".into())
+                .spawn(move || WritingThread::new(mcap, name, shared).run(&queue))
+                .map_err(|source| RunError::Io {
+                    path: path.display().to_string(),
+                    source,
+                })?
+        };
         Ok(RunWriter {
-            mcap: Some(mcap),
+            jobs: Some(jobs),
+            pending: Vec::new(),
+            reporting: None,
+            thread: Some(thread),
+            shared,
             path: path.to_path_buf(),
             channels: BTreeMap::new(),
-            schemas: BTreeMap::new(),
             last_flush_log_ns: None,
             last_flush_wall: Instant::now(),
             last_static_tf_ns: None,
@@ -102,7 +209,9 @@ impl RunWriter {
             keep_going: false,
             failure: None,
             lost_messages: 0,
-            last_log_ns: 0,
+            dropped: 0,
+            dropped_unreported: None,
+            error_returned: false,
         })
     }
 
@@ -267,10 +376,10 @@ impl RunWriter {
             name: name.to_owned(),
             metadata: entries.clone(),
         };
-        let path = self.path.display().to_string();
-        self.mcap_mut()?
-            .write_metadata(&record)
-            .map_err(|source| RunError::Mcap { path, source })
+        if self.check_thread()? {
+            return Ok(());
+        }
+        self.send(Job::Metadata(record))
     }
 
     /// A JSON attachment (`config.json`, `cal.json`, `truth_calibration.json`), media type
@@ -294,27 +403,43 @@ impl RunWriter {
             media_type: "application/json".to_owned(),
             data: data.into(),
         };
-        let path = self.path.display().to_string();
-        self.mcap_mut()?
-            .attach(&attachment)
-            .map_err(|source| RunError::Mcap { path, source })
-    }
-
-    /// Closes the current chunk and flushes it to the file: everything written so far survives
-    /// a crash.
-    pub fn flush(&mut self) -> Result<(), RunError> {
-        if self.failure.is_some() {
+        if self.check_thread()? {
             return Ok(());
         }
-        let path = self.path.display().to_string();
-        let flushed = self
-            .mcap_mut()?
-            .flush()
-            .map_err(|source| RunError::Mcap { path, source });
-        self.survive(flushed, self.last_log_ns)?;
+        self.send(Job::Attachment(attachment))
+    }
+
+    /// Closes the current chunk and flushes it to the file, and waits until that is done:
+    /// everything written so far survives a crash. (The flushes the writer does by itself, once
+    /// a second, do not wait.)
+    pub fn flush(&mut self) -> Result<(), RunError> {
+        if self.check_thread()? {
+            return Ok(());
+        }
+        let (done, wait) = sync_channel(1);
+        self.send(Job::Flush(Some(done)))?;
+        if wait.recv().is_err() {
+            return Err(self.thread_gone());
+        }
+        self.check_thread()?;
         self.last_flush_wall = Instant::now();
         self.dirty = false;
         Ok(())
+    }
+
+    /// Waits until the writing thread has handled every message given so far (written into
+    /// the current chunk, or into the file by the flushes asked for so far), without closing
+    /// the chunk. What a crash would leave at this point is then what the flush promise says.
+    pub fn wait_written(&mut self) -> Result<(), RunError> {
+        if self.check_thread()? {
+            return Ok(());
+        }
+        let (done, wait) = sync_channel(1);
+        self.send(Job::Sync(done))?;
+        if wait.recv().is_err() {
+            return Err(self.thread_gone());
+        }
+        self.check_thread().map(|_| ())
     }
 
     /// From now on a failure to write the file (disk full, storage removed) does not fail the
@@ -322,82 +447,196 @@ impl RunWriter {
     /// counted as lost and dropped, and [`RunWriter::finish`] returns
     /// [`RunError::StorageFailed`]. For a live logger, whose attitude must go on when the disk
     /// does not; offline writers leave it off and fail at once.
+    ///
+    /// It also means the writer never waits for the storage: a message that finds the writing
+    /// thread [`WRITE_QUEUE_JOBS`] behind is dropped and counted
+    /// ([`RunWriter::dropped_messages`]), and a `/log` warning (name [`WRITER_LOG_NAME`]) says
+    /// how many and when once the queue takes messages again.
     pub fn keep_going_on_storage_failure(&mut self) {
         self.keep_going = true;
+        self.shared.keep_going.store(true, Ordering::SeqCst);
     }
 
     /// The first storage failure, if writing has failed: (what the OS said, the log time of the
-    /// first message lost, ns).
+    /// first message lost, ns). The writing thread reports it; the writer sees it at its next
+    /// write, flush or [`RunWriter::poll_flush`].
     pub fn storage_failure(&self) -> Option<(&str, i64)> {
         self.failure.as_ref().map(|(r, t)| (r.as_str(), *t))
     }
 
     /// Messages given to the writer since the storage failure (not in the file).
     pub fn lost_messages(&self) -> u64 {
-        self.lost_messages
+        self.lost_messages + self.shared.lost.load(Ordering::Relaxed)
     }
 
-    /// An I/O or MCAP error while keeping going: remembered, and the write counts as lost.
-    fn survive(&mut self, result: Result<(), RunError>, log_time_ns: i64) -> Result<(), RunError> {
-        match result {
-            Err(e @ (RunError::Io { .. } | RunError::Mcap { .. })) if self.keep_going => {
-                if self.failure.is_none() {
-                    // The MCAP error's message hides the OS's ("No space left on device").
-                    let mut reason = e.to_string();
-                    let mut source = std::error::Error::source(&e);
-                    while let Some(s) = source {
-                        let said = s.to_string();
-                        if !reason.contains(&said) {
-                            reason = format!("{reason}: {said}");
-                        }
-                        source = s.source();
-                    }
-                    self.failure = Some((reason, log_time_ns));
-                }
-                self.lost_messages += 1;
-                Ok(())
-            }
-            other => other,
-        }
+    /// Messages dropped because the writing thread was [`WRITE_QUEUE_JOBS`] behind (only with
+    /// [`RunWriter::keep_going_on_storage_failure`]; the tap saw them).
+    pub fn dropped_messages(&self) -> u64 {
+        self.dropped
     }
 
     /// Flushes if something is pending and the last flush is a second old (wall clock).
     /// A live loop calls this when a read times out, so an idle run still keeps the promise.
-    /// Returns whether it flushed.
+    /// Returns whether it flushed (handed the flush to the writing thread).
     pub fn poll_flush(&mut self) -> Result<bool, RunError> {
+        if self.check_thread()? {
+            return Ok(false);
+        }
         if self.dirty && self.last_flush_wall.elapsed() >= wall_interval() {
-            self.flush()?;
-            return Ok(true);
+            return self.request_flush();
         }
         Ok(false)
     }
 
-    /// Writes the summary (indexes, statistics) and closes the file.
+    /// Writes the summary (indexes, statistics), closes the file and ends the writing thread:
+    /// its first error, if it had one.
     pub fn finish(mut self) -> Result<(), RunError> {
         let path = self.path.display().to_string();
-        if let Some((reason, failed_at_ns)) = self.failure.take() {
+        if !self.shared.failed.load(Ordering::SeqCst) {
+            self.report_drops();
+        }
+        // A failed hand-over means the thread has ended: its result says why.
+        let _ = self.send(Job::Finish);
+        self.jobs = None;
+        let joined = match self.thread.take() {
+            Some(t) => t.join(),
+            None => return Err(RunError::Finished { path }),
+        };
+        let finished = match joined {
+            Ok(r) => r,
+            Err(_) => Err(RunError::Io {
+                path: path.clone(),
+                source: std::io::Error::other("the run writer's thread panicked"),
+            }),
+        };
+        let failure = self
+            .failure
+            .take()
+            .or_else(|| lock(&self.shared.failure).take());
+        if let Some((reason, failed_at_ns)) = failure {
             return Err(RunError::StorageFailed {
                 path,
                 reason,
                 failed_at_ns,
-                lost_messages: self.lost_messages,
+                lost_messages: self.lost_messages(),
             });
         }
-        let Some(mut mcap) = self.mcap.take() else {
+        if let Some(e) = lock(&self.shared.error).take() {
+            return Err(e);
+        }
+        if self.error_returned {
             return Err(RunError::Finished { path });
-        };
-        mcap.finish()
-            .map_err(|source| RunError::Mcap { path, source })?;
-        Ok(())
+        }
+        finished
     }
 
-    fn mcap_mut(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>, RunError> {
-        match self.mcap.as_mut() {
-            Some(m) => Ok(m),
-            None => Err(RunError::Finished {
-                path: self.path.display().to_string(),
-            }),
+    /// Looks at what the writing thread reported. `Ok(true)`: it failed and the writer keeps
+    /// going (the message is lost); `Err`: it failed and the writer does not keep going.
+    fn check_thread(&mut self) -> Result<bool, RunError> {
+        if !self.shared.failed.load(Ordering::Acquire) {
+            return Ok(false);
         }
+        if self.keep_going {
+            if self.failure.is_none() {
+                self.failure = lock(&self.shared.failure).clone();
+            }
+            if self.failure.is_some() {
+                return Ok(true);
+            }
+        }
+        if let Some(e) = lock(&self.shared.error).take() {
+            self.error_returned = true;
+            return Err(e);
+        }
+        Err(RunError::Finished {
+            path: self.path.display().to_string(),
+        })
+    }
+
+    fn thread_gone(&mut self) -> RunError {
+        // The thread ends early only after an error it has reported.
+        match self.check_thread() {
+            Err(e) => e,
+            Ok(_) => RunError::Io {
+                path: self.path.display().to_string(),
+                source: std::io::Error::other("the run writer's thread ended"),
+            },
+        }
+    }
+
+    /// Hands the pending jobs and `job` to the writing thread, waiting while its queue is full.
+    fn send(&mut self, job: Job) -> Result<(), RunError> {
+        self.pending.push(job);
+        self.ship(true)
+    }
+
+    /// Adds `job` to the batch, handed over at a flush or when the batch is full.
+    fn queue(&mut self, job: Job) -> Result<(), RunError> {
+        let ship = matches!(job, Job::Flush(_)) || self.pending.len() + 1 >= WRITE_BATCH_JOBS;
+        self.pending.push(job);
+        if ship { self.ship(false) } else { Ok(()) }
+    }
+
+    /// Hands the pending jobs to the thread: waiting for room when `wait` or offline; else,
+    /// when the queue is full, the batch's messages are dropped (counted) and its channels,
+    /// metadata and attachments kept for the next batch.
+    fn ship(&mut self, wait: bool) -> Result<(), RunError> {
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let batch = std::mem::replace(&mut self.pending, Vec::with_capacity(WRITE_BATCH_JOBS));
+        let handed = match self.jobs.as_ref() {
+            None => return Err(self.thread_gone()),
+            Some(jobs) if wait || !self.keep_going => jobs
+                .send(batch)
+                .map_err(|_| TrySendError::Disconnected(Vec::new())),
+            Some(jobs) => jobs.try_send(batch),
+        };
+        match handed {
+            Ok(()) => {
+                self.report_drops();
+                Ok(())
+            }
+            Err(TrySendError::Full(batch)) => {
+                self.drop_batch(batch);
+                Ok(())
+            }
+            Err(TrySendError::Disconnected(_)) => Err(self.thread_gone()),
+        }
+    }
+
+    /// A batch the queue had no room for: its messages are dropped and counted.
+    fn drop_batch(&mut self, batch: Vec<Job>) {
+        for job in batch {
+            match job {
+                Job::Message { header, report, .. } => {
+                    let t = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                    let (n, first, last) = match report {
+                        // A report dropped: said with the next one.
+                        Some(r) => r,
+                        None => {
+                            self.dropped += 1;
+                            (1, t, t)
+                        }
+                    };
+                    let d = self.dropped_unreported.get_or_insert((0, first, last));
+                    d.0 += n;
+                    d.1 = d.1.min(first);
+                    d.2 = d.2.max(last);
+                }
+                // The next flush comes with the next batch.
+                Job::Flush(_) => {}
+                keep => self.pending.push(keep),
+            }
+        }
+    }
+
+    /// Asks the thread to close the chunk, without waiting for it.
+    fn request_flush(&mut self) -> Result<bool, RunError> {
+        self.queue(Job::Flush(None))?;
+        self.last_flush_wall = Instant::now();
+        self.dirty = false;
+        Ok(true)
     }
 
     fn write_json<T: Serialize + ?Sized>(
@@ -409,7 +648,8 @@ impl RunWriter {
     ) -> Result<(), RunError> {
         let log_time = unsigned(log_time_ns)?;
         let publish_time = unsigned(publish_time_ns)?;
-        if self.failure.is_none() && topic != topic::TF {
+        let failed = self.check_thread()?;
+        if !failed && topic != topic::TF {
             self.static_tf_if_due(log_time_ns)?;
         }
         let data = serde_json::to_vec(value).map_err(|e| RunError::BadMessage {
@@ -421,40 +661,55 @@ impl RunWriter {
         if let Some(tap) = self.tap.as_mut() {
             tap(topic, log_time_ns, &data);
         }
-        if self.failure.is_some() {
+        if failed {
             self.lost_messages += 1;
             return Ok(());
         }
-        self.last_log_ns = log_time_ns;
-        let (channel_id, sequence) = match self.channel(topic) {
-            Ok(c) => c,
-            Err(e) => return self.survive(Err(e), log_time_ns),
+        let (channel, sequence) = self.channel(topic, log_time_ns)?;
+        let job = Job::Message {
+            channel,
+            header: mcap::records::MessageHeader {
+                channel_id: 0,
+                sequence,
+                log_time,
+                publish_time,
+            },
+            data,
+            report: self.reporting.take(),
         };
-        let path = self.path.display().to_string();
-        let header = mcap::records::MessageHeader {
-            channel_id,
-            sequence,
-            log_time,
-            publish_time,
-        };
-        let written = self
-            .mcap_mut()?
-            .write_to_known_channel(&header, &data)
-            .map_err(|source| RunError::Mcap { path, source });
-        self.survive(written, log_time_ns)?;
-        if self.failure.is_some() {
-            return Ok(());
-        }
+        self.queue(job)?;
         self.dirty = true;
         self.flush_if_due(log_time_ns)
     }
 
+    /// A `/log` warning for the messages dropped so far, once the queue takes batches again.
+    fn report_drops(&mut self) {
+        let Some((n, first, last)) = self.dropped_unreported.take() else {
+            return;
+        };
+        let message = format!(
+            "recording fell behind the storage: {n} messages from log time {first} ns to {last} ns were dropped (the writer does not wait for the disk)"
+        );
+        self.reporting = Some((n, first, last));
+        if self
+            .write_log(last, LogLevel::Warning, WRITER_LOG_NAME, &message)
+            .is_err()
+        {
+            // Not written at all: said with the next ones.
+            self.reporting = None;
+            let d = self.dropped_unreported.get_or_insert((0, first, last));
+            d.0 += n;
+            d.1 = d.1.min(first);
+            d.2 = d.2.max(last);
+        }
+    }
+
     fn flush_if_due(&mut self, log_time_ns: i64) -> Result<(), RunError> {
         let last = *self.last_flush_log_ns.get_or_insert(log_time_ns);
-        if log_time_ns.saturating_sub(last) >= FLUSH_INTERVAL_NS
-            || self.last_flush_wall.elapsed() >= wall_interval()
-        {
-            self.flush()?;
+        let due = log_time_ns.saturating_sub(last) >= FLUSH_INTERVAL_NS
+            || self.last_flush_wall.elapsed() >= wall_interval();
+        if due {
+            self.request_flush()?;
             self.last_flush_log_ns = Some(log_time_ns);
         }
         Ok(())
@@ -483,34 +738,220 @@ impl RunWriter {
         self.write_json(topic::TF, log_time_ns, log_time_ns, &tf)
     }
 
-    fn channel(&mut self, topic: &str) -> Result<(u16, u32), RunError> {
+    /// The channel's index and the message's sequence number, registering the channel with
+    /// the writing thread on first use.
+    fn channel(&mut self, topic: &str, log_time_ns: i64) -> Result<(u16, u32), RunError> {
         if let Some(c) = self.channels.get_mut(topic) {
             c.sequence = c.sequence.wrapping_add(1);
-            return Ok((c.id, c.sequence));
+            return Ok((c.local, c.sequence));
         }
-        let schema_def = TopicKind::of(topic).schema().unwrap_or(schema::TRUTH);
-        let schema_id = self.schema(schema_def)?;
-        let path = self.path.display().to_string();
-        let id = self
-            .mcap_mut()?
-            .add_channel(schema_id, topic, "json", &BTreeMap::new())
-            .map_err(|source| RunError::Mcap { path, source })?;
+        let local = u16::try_from(self.channels.len()).map_err(|_| RunError::BadMessage {
+            topic: topic.to_owned(),
+            log_time_ns,
+            reason: "more than 65 535 channels".into(),
+        })?;
+        let schema = TopicKind::of(topic).schema().unwrap_or(schema::TRUTH);
+        self.queue(Job::Channel {
+            topic: topic.to_owned(),
+            schema,
+            log_time_ns,
+        })?;
         self.channels
-            .insert(topic.to_owned(), ChannelState { id, sequence: 0 });
-        Ok((id, 0))
+            .insert(topic.to_owned(), ChannelState { local, sequence: 0 });
+        Ok((local, 0))
+    }
+}
+
+impl Drop for RunWriter {
+    /// A writer dropped without [`RunWriter::finish`] still closes its file as the MCAP writer
+    /// does (summary written, errors ignored): the thread drains its queue and ends.
+    fn drop(&mut self) {
+        if self.jobs.is_some() {
+            let _ = self.ship(true);
+        }
+        self.jobs = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The writing thread: owns the MCAP writer, compresses chunks and does the file's I/O.
+struct WritingThread {
+    mcap: mcap::Writer<BufWriter<File>>,
+    path: String,
+    shared: Arc<Shared>,
+    /// MCAP channel id per channel index (`None`: its registration failed while keeping going).
+    channels: Vec<Option<u16>>,
+    schemas: BTreeMap<&'static str, u16>,
+    failed: bool,
+    last_log_ns: i64,
+}
+
+impl WritingThread {
+    fn new(mcap: mcap::Writer<BufWriter<File>>, path: String, shared: Arc<Shared>) -> Self {
+        WritingThread {
+            mcap,
+            path,
+            shared,
+            channels: Vec::new(),
+            schemas: BTreeMap::new(),
+            failed: false,
+            last_log_ns: 0,
+        }
     }
 
-    fn schema(&mut self, def: SchemaDef) -> Result<u16, RunError> {
-        if let Some(&id) = self.schemas.get(def.name) {
-            return Ok(id);
+    fn run(mut self, queue: &Receiver<Vec<Job>>) -> Result<(), RunError> {
+        // Ends with `Finish`, or when the writer is dropped (the MCAP writer's drop then
+        // writes the summary).
+        while let Ok(batch) = queue.recv() {
+            for job in batch {
+                if let Some(end) = self.job(job) {
+                    return end;
+                }
+            }
         }
-        let path = self.path.display().to_string();
-        let id = self
-            .mcap_mut()?
-            .add_schema(def.name, "jsonschema", def.json.as_bytes())
-            .map_err(|source| RunError::Mcap { path, source })?;
-        self.schemas.insert(def.name, id);
-        Ok(id)
+        Ok(())
+    }
+
+    /// Does one job; `Some` with the thread's result after `Finish`.
+    fn job(&mut self, job: Job) -> Option<Result<(), RunError>> {
+        {
+            match job {
+                Job::Finish => {
+                    if self.failed {
+                        return Some(Ok(()));
+                    }
+                    let path = self.path.clone();
+                    return Some(
+                        self.mcap
+                            .finish()
+                            .map(|_| ())
+                            .map_err(|source| RunError::Mcap { path, source }),
+                    );
+                }
+                Job::Flush(done) => {
+                    if !self.failed {
+                        let r = self.mcap.flush();
+                        self.check(r, self.last_log_ns);
+                    }
+                    if let Some(done) = done {
+                        let _ = done.send(());
+                    }
+                }
+                Job::Sync(done) => {
+                    let _ = done.send(());
+                }
+                Job::Channel {
+                    topic,
+                    schema,
+                    log_time_ns,
+                } => {
+                    let id = if self.failed {
+                        None
+                    } else {
+                        match self.add_channel(&topic, schema) {
+                            Ok(id) => Some(id),
+                            Err(e) => {
+                                self.fail(e, log_time_ns);
+                                None
+                            }
+                        }
+                    };
+                    self.channels.push(id);
+                }
+                Job::Message {
+                    channel,
+                    mut header,
+                    data,
+                    ..
+                } => {
+                    let log_time_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                    let id = self.channels.get(usize::from(channel)).copied().flatten();
+                    match id {
+                        Some(id) if !self.failed => {
+                            self.last_log_ns = log_time_ns;
+                            header.channel_id = id;
+                            let r = self.mcap.write_to_known_channel(&header, &data);
+                            if !self.check(r, log_time_ns) {
+                                self.shared.lost.fetch_add(1, Ordering::Relaxed);
+                            }
+                        }
+                        _ => {
+                            self.shared.lost.fetch_add(1, Ordering::Relaxed);
+                        }
+                    }
+                }
+                Job::Metadata(record) => {
+                    if !self.failed {
+                        let r = self.mcap.write_metadata(&record);
+                        self.check(r, self.last_log_ns);
+                    }
+                }
+                Job::Attachment(attachment) => {
+                    if !self.failed {
+                        let r = self.mcap.attach(&attachment);
+                        self.check(r, self.last_log_ns);
+                    }
+                }
+            }
+        }
+        None
+    }
+
+    fn add_channel(&mut self, topic: &str, def: SchemaDef) -> Result<u16, mcap::McapError> {
+        let schema_id = match self.schemas.get(def.name) {
+            Some(&id) => id,
+            None => {
+                let id = self
+                    .mcap
+                    .add_schema(def.name, "jsonschema", def.json.as_bytes())?;
+                self.schemas.insert(def.name, id);
+                id
+            }
+        };
+        self.mcap
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+    }
+
+    /// `true` when `r` is Ok; else the failure is recorded.
+    fn check<T>(&mut self, r: Result<T, mcap::McapError>, log_time_ns: i64) -> bool {
+        match r {
+            Ok(_) => true,
+            Err(e) => {
+                self.fail(e, log_time_ns);
+                false
+            }
+        }
+    }
+
+    /// The first error: kept for the writer (as the storage failure when it keeps going, as
+    /// the error to return otherwise); everything after it is dropped.
+    fn fail(&mut self, source: mcap::McapError, log_time_ns: i64) {
+        if self.failed {
+            return;
+        }
+        self.failed = true;
+        let e = RunError::Mcap {
+            path: self.path.clone(),
+            source,
+        };
+        if self.shared.keep_going.load(Ordering::SeqCst) {
+            // The MCAP error's message hides the OS's ("No space left on device").
+            let mut reason = e.to_string();
+            let mut source = std::error::Error::source(&e);
+            while let Some(s) = source {
+                let said = s.to_string();
+                if !reason.contains(&said) {
+                    reason = format!("{reason}: {said}");
+                }
+                source = s.source();
+            }
+            *lock(&self.shared.failure) = Some((reason, log_time_ns));
+        } else {
+            *lock(&self.shared.error) = Some(e);
+        }
+        self.shared.failed.store(true, Ordering::Release);
     }
 }
 

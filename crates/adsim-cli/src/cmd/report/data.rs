@@ -499,7 +499,7 @@ fn path_points(
                     && f.lon_deg.is_finite()
                     && (f.lat_deg, f.lon_deg) != (0.0, 0.0) =>
             {
-                Some((*t, f))
+                Some((*t, &**f))
             }
             _ => None,
         })
