@@ -890,9 +890,13 @@ fn run(
         write_dropped_reported: (0, None),
     };
     let started = Instant::now();
+    // Bytes read while the ports opened and the run file was set up waited for that, not for
+    // the attitude path: their epochs are not counted in the latency.
+    let keep_latency = std::mem::replace(&mut engine.keep_latency, false);
     for e in pending {
         engine.handle(e)?;
     }
+    engine.keep_latency = keep_latency;
     let mut closed = 0usize;
     let reason = loop {
         if stop_requested(shared) {

@@ -1112,3 +1112,69 @@ pub(crate) fn scan_records(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use crate::run::{Device, RunWriter};
+
+    /// Metadata and attachments read through the summary's index are what walking the file
+    /// finds; a file without its summary is walked.
+    #[test]
+    fn metadata_and_attachments_by_the_index_are_those_of_the_walk() {
+        let dir = std::env::temp_dir().join(format!("adsim-reader-index-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.mcap");
+        let t0 = 1_700_000_000_000_000_000i64;
+        let mut w = RunWriter::create(&path).unwrap();
+        for k in 0..3 {
+            let entries = BTreeMap::from([("k".to_string(), format!("v{k}"))]);
+            w.put_metadata(&format!("m{k}"), &entries).unwrap();
+            w.attach_json(&format!("a{k}.json"), t0, &serde_json::json!({ "k": k }))
+                .unwrap();
+            for i in 0..2000i64 {
+                let t = t0 + (k * 2000 + i) * 1_000_000;
+                w.write_raw(Device::Mag, t, b"+  1234 -  5678 + 9012\r")
+                    .unwrap();
+            }
+        }
+        w.finish().unwrap();
+        let mut file = File::open(&path).unwrap();
+        assert_eq!(
+            indexed(&mut file, mcap::records::op::METADATA).map(|v| v.len()),
+            Some(3)
+        );
+        assert_eq!(
+            indexed(&mut file, mcap::records::op::ATTACHMENT).map(|v| v.len()),
+            Some(3)
+        );
+        let mut walked_meta = Vec::new();
+        let mut walked_att = Vec::new();
+        scan_records(&path, |r| match r {
+            mcap::records::Record::Metadata(m) => walked_meta.push((m.name, m.metadata)),
+            mcap::records::Record::Attachment { header, data, .. } => {
+                walked_att.push((header.name, data.into_owned()));
+            }
+            _ => {}
+        })
+        .unwrap();
+        let meta = RunReader::metadata(&path).unwrap();
+        let att = RunReader::attachments(&path).unwrap();
+        let by_index_meta: Vec<_> = meta.into_iter().map(|m| (m.name, m.entries)).collect();
+        let by_index_att: Vec<_> = att.into_iter().map(|a| (a.name, a.data)).collect();
+        assert_eq!(by_index_meta, walked_meta);
+        assert_eq!(by_index_att, walked_att);
+        assert_eq!(by_index_meta.len(), 3);
+
+        // Without the summary: no index, the walk finds what is before the cut.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = dir.join("cut.mcap");
+        std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
+        let mut file = File::open(&cut).unwrap();
+        assert_eq!(indexed(&mut file, mcap::records::op::METADATA), None);
+        let cut_meta = RunReader::metadata(&cut).unwrap();
+        assert_eq!(cut_meta.len(), 3);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}

@@ -816,83 +816,81 @@ impl WritingThread {
 
     /// Does one job; `Some` with the thread's result after `Finish`.
     fn job(&mut self, job: Job) -> Option<Result<(), RunError>> {
-        {
-            match job {
-                Job::Finish => {
-                    if self.failed {
-                        return Some(Ok(()));
-                    }
-                    let path = self.path.clone();
-                    return Some(
-                        self.mcap
-                            .finish()
-                            .map(|_| ())
-                            .map_err(|source| RunError::Mcap { path, source }),
-                    );
+        match job {
+            Job::Finish => {
+                if self.failed {
+                    return Some(Ok(()));
                 }
-                Job::Flush(done) => {
-                    if !self.failed {
-                        let r = self.mcap.flush();
-                        self.check(r, self.last_log_ns);
-                    }
-                    if let Some(done) = done {
-                        let _ = done.send(());
-                    }
+                let path = self.path.clone();
+                return Some(
+                    self.mcap
+                        .finish()
+                        .map(|_| ())
+                        .map_err(|source| RunError::Mcap { path, source }),
+                );
+            }
+            Job::Flush(done) => {
+                if !self.failed {
+                    let r = self.mcap.flush();
+                    self.check(r, self.last_log_ns);
                 }
-                Job::Sync(done) => {
+                if let Some(done) = done {
                     let _ = done.send(());
                 }
-                Job::Channel {
-                    topic,
-                    schema,
-                    log_time_ns,
-                } => {
-                    let id = if self.failed {
-                        None
-                    } else {
-                        match self.add_channel(&topic, schema) {
-                            Ok(id) => Some(id),
-                            Err(e) => {
-                                self.fail(e, log_time_ns);
-                                None
-                            }
+            }
+            Job::Sync(done) => {
+                let _ = done.send(());
+            }
+            Job::Channel {
+                topic,
+                schema,
+                log_time_ns,
+            } => {
+                let id = if self.failed {
+                    None
+                } else {
+                    match self.add_channel(&topic, schema) {
+                        Ok(id) => Some(id),
+                        Err(e) => {
+                            self.fail(e, log_time_ns);
+                            None
                         }
-                    };
-                    self.channels.push(id);
-                }
-                Job::Message {
-                    channel,
-                    mut header,
-                    data,
-                    ..
-                } => {
-                    let log_time_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
-                    let id = self.channels.get(usize::from(channel)).copied().flatten();
-                    match id {
-                        Some(id) if !self.failed => {
-                            self.last_log_ns = log_time_ns;
-                            header.channel_id = id;
-                            let r = self.mcap.write_to_known_channel(&header, &data);
-                            if !self.check(r, log_time_ns) {
-                                self.shared.lost.fetch_add(1, Ordering::Relaxed);
-                            }
-                        }
-                        _ => {
+                    }
+                };
+                self.channels.push(id);
+            }
+            Job::Message {
+                channel,
+                mut header,
+                data,
+                ..
+            } => {
+                let log_time_ns = i64::try_from(header.log_time).unwrap_or(i64::MAX);
+                let id = self.channels.get(usize::from(channel)).copied().flatten();
+                match id {
+                    Some(id) if !self.failed => {
+                        self.last_log_ns = log_time_ns;
+                        header.channel_id = id;
+                        let r = self.mcap.write_to_known_channel(&header, &data);
+                        if !self.check(r, log_time_ns) {
                             self.shared.lost.fetch_add(1, Ordering::Relaxed);
                         }
                     }
-                }
-                Job::Metadata(record) => {
-                    if !self.failed {
-                        let r = self.mcap.write_metadata(&record);
-                        self.check(r, self.last_log_ns);
+                    _ => {
+                        self.shared.lost.fetch_add(1, Ordering::Relaxed);
                     }
                 }
-                Job::Attachment(attachment) => {
-                    if !self.failed {
-                        let r = self.mcap.attach(&attachment);
-                        self.check(r, self.last_log_ns);
-                    }
+            }
+            Job::Metadata(record) => {
+                if !self.failed {
+                    let r = self.mcap.write_metadata(&record);
+                    self.check(r, self.last_log_ns);
+                }
+            }
+            Job::Attachment(attachment) => {
+                if !self.failed {
+                    let r = self.mcap.attach(&attachment);
+                    self.check(r, self.last_log_ns);
                 }
             }
         }

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use adsim_io::run::{AttitudeKind, Device, RunError, RunMessage, RunReader};
+use adsim_io::run::{AttitudeKind, Device, RunError, RunMessage, RunReader, TopicKind};
 use pyo3::intern;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
@@ -313,9 +313,27 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
         attachments: Vec::new(),
     };
     let mut reader = RunReader::open(path)?;
-    for item in reader.by_ref() {
-        let message = match item {
-            Ok(m) => m,
+    while let Some(item) = reader.next_stored() {
+        let decoded = item.and_then(|stored| {
+            // A truth message is handed over as its JSON text: the text as stored, once it
+            // is checked to be JSON (what parsing it and writing it again gave, for the
+            // compact JSON adsim writes, without building the tree).
+            if let TopicKind::Truth(suffix) = stored.kind()
+                && stored.message_encoding() == "json"
+                && serde_json::from_slice::<serde::de::IgnoredAny>(stored.data()).is_ok()
+                && let Ok(text) = std::str::from_utf8(stored.data())
+            {
+                data.truth
+                    .entry(suffix.clone())
+                    .or_default()
+                    .push((stored.log_time_ns(), text.to_owned()));
+                return Ok(None);
+            }
+            stored.decode().map(Some)
+        });
+        let message = match decoded {
+            Ok(Some(m)) => m,
+            Ok(None) => continue,
             Err(e @ RunError::BadMessage { .. }) => {
                 data.bad_messages.push(e.to_string());
                 continue;
