@@ -6,8 +6,12 @@
 #
 # 1. Latency: the emulator at SPEED× (default 10), the IMU polled at 20×SPEED Hz, for
 #    EPOCH_SECONDS wall seconds (default 60: 12 000 epochs at 10×). `--latency-report` gives
-#    p50/p99/max of the host time from the read of the frame that closes an epoch (stamped by
-#    the port thread when read() returns) to the return of the attitude write.
+#    p50/p99/p99.9/max of the host time from the read of the frame that closes an epoch
+#    (stamped by the port thread when read() returns) to the return of the attitude write
+#    (epochs of bytes read while the session was still setting up are not counted). The run
+#    file is compressed and written by the writer's own thread, off this path.
+#    On a shared machine the tail is the scheduler's: to see the attitude path alone, give
+#    ADSIM_BIN a wrapper that runs the binary under `chrt -f 20` (root).
 # 2. CPU at the experiment's rates (1×: HMR2300 50 Hz, IMU400 polled at 20 Hz, Z-12 1 Hz) for
 #    60 s: utime+stime from /proc/self/stat.
 # 3. Memory over MEMORY_SIM_SECONDS simulated seconds (default 3600 = one hour) at 20×:

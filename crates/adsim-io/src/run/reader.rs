@@ -625,6 +625,10 @@ fn unchunk(
     Ok(records)
 }
 
+/// A message record found by [`RunReader::advance`]: channel id, log and publish times, where
+/// its payload lies in the current block.
+type NextMessage = (u16, u64, u64, std::ops::Range<usize>);
+
 /// The opcode and body range of the record at `pos` of a block, if it fits.
 #[inline]
 fn record_at(block: &[u8], pos: usize) -> Option<(u8, std::ops::Range<usize>)> {
@@ -767,7 +771,7 @@ impl RunReader {
     /// and where its payload lies in the current block; at the end or at a point the file
     /// cannot be read past, `None` (and [`RunReader::truncated`] says why).
     #[inline]
-    fn advance(&mut self) -> Option<Result<(u16, u64, u64, std::ops::Range<usize>), RunError>> {
+    fn advance(&mut self) -> Option<Result<NextMessage, RunError>> {
         loop {
             if self.done {
                 return None;
@@ -950,14 +954,14 @@ fn records_of(
             match read_record_at(&mut file, offset, length) {
                 Some(r) => records.push(r),
                 // The index does not match the file: walk it instead.
-                None => return scan_records(path, |r| each(r)),
+                None => return scan_records(path, &mut each),
             }
         }
         let mut parsed = Vec::with_capacity(records.len());
         for (op, body) in &records {
             match mcap::parse_record(*op, body) {
                 Ok(r) if *op == opcode => parsed.push(r),
-                _ => return scan_records(path, |r| each(r)),
+                _ => return scan_records(path, &mut each),
             }
         }
         parsed.into_iter().for_each(each);
