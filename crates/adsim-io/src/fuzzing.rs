@@ -122,16 +122,26 @@ pub fn align(data: &[u8]) {
 /// The MCAP run reader on arbitrary bytes and on mutated run files (the seed corpus holds a
 /// small simulated run): no panic, bounded memory; every message decodes or is an error.
 pub fn run_reader(data: &[u8]) {
+    // The reader opens a path, so each input goes through one file of this process, removed
+    // again when the input is done: a fuzzer runs millions of inputs and must leave nothing in
+    // the temp directory (the campaign points TMPDIR at a tmpfs, so this costs no disk I/O).
+    struct Remove(std::path::PathBuf);
+    impl Drop for Remove {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
     let path = std::env::temp_dir().join(format!("adsim-fuzz-run-{}.mcap", std::process::id()));
+    let guard = Remove(path);
     {
-        let Ok(mut f) = std::fs::File::create(&path) else {
+        let Ok(mut f) = std::fs::File::create(&guard.0) else {
             return;
         };
         if f.write_all(data).is_err() {
             return;
         }
     }
-    if let Ok(mut reader) = RunReader::open(&path) {
+    if let Ok(mut reader) = RunReader::open(&guard.0) {
         let mut n = 0u64;
         for m in reader.by_ref() {
             if let Ok(m) = m {
@@ -235,4 +245,106 @@ pub fn quest(data: &[u8]) {
     }
     let _ = attitude::q_method(&obs);
     let _ = attitude::quest_covariance(&obs);
+}
+
+/// The multiplicative EKF and the RTS smoother on arbitrary rows (times, gyro, accelerometer and
+/// magnetometer samples, finite and non-finite, any magnitude) with and without a reference
+/// field: no panic; every estimate of an initialised filter is a finite unit quaternion with
+/// a finite bias and covariance, before and after smoothing. Returns the number of rows the
+/// filter was initialised at (the seeds must reach it).
+pub fn filter(data: &[u8]) -> usize {
+    use adsim_core::filter::{FilterConfig, Mekf, smooth};
+    let Some((&mode, rest)) = data.split_first() else {
+        return 0;
+    };
+    let reference = match mode % 4 {
+        0 => None,
+        1 => Some(Vector3::new(22_000.0, 1_800.0, 42_000.0)),
+        _ => Some(Vector3::new(f(rest, 0), f(rest, 8), f(rest, 16))),
+    };
+    let Ok(mut mekf) = Mekf::new(FilterConfig::default(), reference) else {
+        return 0;
+    };
+    // A row: 2 bytes of time step, 1 byte of which sensors, 9 values. Values near a sensible
+    // scale for half the inputs (so the filter initialises and the updates run), raw for the
+    // rest (huge, tiny, subnormal, NaN, ±inf).
+    let sane = mode & 4 == 0;
+    let value = |rec: &[u8], i: usize, scale: f64| {
+        let v = f(rec, 3 + 8 * i);
+        if sane && v.is_finite() { v % scale } else { v }
+    };
+    let mut t_s = 0.0f64;
+    let mut records = Vec::new();
+    let check = |q: &adsim_core::math::UnitQuaternion<f64>,
+                 b: &Vector3<f64>,
+                 p: &adsim_core::filter::Matrix6,
+                 what: &str| {
+        assert!(
+            q.coords.iter().all(|x| x.is_finite()),
+            "{what}: attitude {q:?}"
+        );
+        assert!(
+            (q.norm() - 1.0).abs() < 1e-6,
+            "{what}: attitude norm {}",
+            q.norm()
+        );
+        assert!(b.iter().all(|x| x.is_finite()), "{what}: bias {b:?}");
+        assert!(p.iter().all(|x| x.is_finite()), "{what}: covariance {p:?}");
+    };
+    for rec in data.get(1..).unwrap_or(&[]).chunks(3 + 9 * 8).take(512) {
+        let dt = u16::from_le_bytes([rec[0], rec.get(1).copied().unwrap_or(0)]);
+        let which = rec.get(2).copied().unwrap_or(0);
+        // Steps of 0.1 ms to 6.5 s; bit 3 of `which` sends the time backwards.
+        let step = f64::from(dt) * 1e-4;
+        t_s = if which & 8 != 0 {
+            t_s - step
+        } else {
+            t_s + step
+        };
+        let v3 = |k: usize, scale: f64| {
+            Vector3::new(
+                value(rec, 3 * k, scale),
+                value(rec, 3 * k + 1, scale),
+                value(rec, 3 * k + 2, scale),
+            )
+        };
+        let gyro = (which & 1 != 0).then(|| v3(0, 10.0));
+        let accel = (which & 2 != 0).then(|| {
+            // 9.8 m/s² along a direction that varies: the filter initialises.
+            let a = v3(1, 20.0);
+            if sane && which & 16 != 0 {
+                a.try_normalize(1e-9).map_or(a, |u| u * 9.8)
+            } else {
+                a
+            }
+        });
+        let mag = (which & 4 != 0).then(|| v3(2, 60_000.0));
+        match mekf.step(t_s, gyro, accel, mag) {
+            Ok(record) => {
+                if record.initialised {
+                    check(
+                        &record.ned_from_body,
+                        &record.gyro_bias_rps,
+                        &record.covariance,
+                        "step",
+                    );
+                }
+                records.push(record);
+            }
+            Err(_) => continue,
+        }
+        if let Some(s) = mekf.state() {
+            check(&s.ned_from_body, &s.gyro_bias_rps, &s.covariance, "state");
+        }
+    }
+    smooth(&mut records);
+    for r in records.iter().filter(|r| r.initialised) {
+        check(
+            &r.ned_from_body,
+            &r.gyro_bias_rps,
+            &r.covariance,
+            "smoothed",
+        );
+    }
+    records.iter().filter(|r| r.initialised).count()
 }

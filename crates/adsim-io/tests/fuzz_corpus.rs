@@ -69,7 +69,7 @@ fn std_target_corpora() {
     use adsim_io::fuzzing;
     // (corpus directory, the target's check)
     type Target = (&'static str, fn(&[u8]));
-    let targets: [Target; 7] = [
+    let targets: [Target; 8] = [
         ("z12_line", fuzzing::z12_line),
         ("fix_tracker", fuzzing::fix_tracker),
         ("align", fuzzing::align),
@@ -77,8 +77,25 @@ fn std_target_corpora() {
         ("calfile", fuzzing::calfile),
         ("calib", fuzzing::calib),
         ("quest", fuzzing::quest),
+        ("filter", |d| {
+            let _ = fuzzing::filter(d);
+        }),
     ];
     for (name, check) in targets {
         eprintln!("{name}: {} inputs", replay_fn(name, check));
+    }
+}
+
+#[test]
+fn the_filter_seeds_reach_the_initialised_filter() {
+    // Else the filter target would only ever check the uninitialised filter.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/filter");
+    for name in ["seed-still-ref", "seed-still-noref", "seed-turn-gap"] {
+        let data = std::fs::read(dir.join(name)).unwrap();
+        let rows = adsim_io::fuzzing::filter(&data);
+        assert!(
+            rows > 20,
+            "{name}: the filter was initialised at {rows} rows"
+        );
     }
 }
