@@ -358,3 +358,180 @@ fn sigkill_at_random_moments_leaves_every_file_readable_up_to_a_second_before() 
     }
     eprintln!("sigkill campaign: worst loss {worst_s:.2} s over {kills} kills");
 }
+
+/// Times of the `/log` lines of a run that contain all of `words`, with the lines.
+fn log_lines(path: &Path, words: &[&str]) -> Vec<(i64, String)> {
+    RunReader::open(path)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter_map(|m| match m {
+            RunMessage::Log {
+                log_time_ns,
+                message,
+                ..
+            } if words.iter().all(|w| message.contains(w)) => Some((log_time_ns, message)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// The longest gap (s) between consecutive times within `[from, to]`.
+fn longest_gap_s(times: &[i64], from: i64, to: i64) -> f64 {
+    let inside: Vec<i64> = times
+        .iter()
+        .copied()
+        .filter(|&t| t >= from && t <= to)
+        .collect();
+    inside
+        .windows(2)
+        .map(|w| (w[1] - w[0]) as f64 / 1e9)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_power_cycled_device_is_noticed_set_up_again_and_the_others_go_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_power_cycle");
+    // The IMU400 off for 3 s from 2.5 s (back in voltage mode, polled), then the HMR2300 from
+    // 8.5 s (back polled and mute, after its start-up text); the ports stay open throughout.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--power-cycle",
+            "imu:2.5:3",
+            "--power-cycle",
+            "mag:8.5:3",
+            "--linger",
+            "5",
+        ],
+    );
+    let args = live_args(&dir, "run.mcap");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    std::thread::sleep(Duration::from_secs(16));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let path = dir.join("run.mcap");
+    let run = read_run(&path);
+    assert_eq!(run.truncated, None, "SIGINT leaves a complete file");
+    let mag_times: Vec<i64> = run.raw_times[0].clone();
+    for (name, outage) in [("IMU400 IMU", "imu"), ("HMR2300 magnetometer", "mag")] {
+        // Noticed, set up again while silent and once more when it talks again.
+        let silent = log_lines(&path, &[name, "silent for", "sending its set-up again"]);
+        let again = log_lines(
+            &path,
+            &[name, "data again after", "sending its set-up again"],
+        );
+        assert!(
+            !silent.is_empty() && !again.is_empty(),
+            "{outage}: the silence and the return are logged:\n{}",
+            run.logs.join("\n")
+        );
+        assert!(silent[0].0 < again[0].0);
+    }
+    // Each device delivers again after its outage, and the other went on through it.
+    let imu_back = log_lines(&path, &["IMU400 IMU", "data again after"])[0].0;
+    let mag_back = log_lines(&path, &["HMR2300 magnetometer", "data again after"])[0].0;
+    let imu_off = log_lines(&path, &["IMU400 IMU", "silent for"])[0].0 - 2_000_000_000;
+    let mag_off = log_lines(&path, &["HMR2300 magnetometer", "silent for"])[0].0 - 2_000_000_000;
+    assert!(
+        run.imu_times.iter().filter(|&&t| t > imu_back).count() > 100,
+        "IMU samples after its power cycle"
+    );
+    let mag_samples_after = run
+        .attitude
+        .iter()
+        .filter(|a| a.1 > mag_back + 1_000_000_000)
+        .count();
+    assert!(
+        mag_samples_after > 40,
+        "attitude (mag and IMU) after the magnetometer's power cycle: {mag_samples_after}"
+    );
+    let mag_gap = longest_gap_s(&mag_times, imu_off, imu_back);
+    assert!(
+        mag_gap < 0.5,
+        "magnetometer gap {mag_gap} s while the IMU was off"
+    );
+    let imu_gap = longest_gap_s(&run.imu_times, mag_off, mag_back);
+    assert!(
+        imu_gap < 0.5,
+        "IMU gap {imu_gap} s while the magnetometer was off"
+    );
+    let gps_gap = longest_gap_s(&run.raw_times[2], 0, i64::MAX);
+    assert!(gps_gap < 1.6, "GPS gap {gps_gap} s");
+    // What the IMU400 sent in voltage mode before its set-up was not taken for samples.
+    let bad: Vec<f64> = RunReader::open(&path)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter_map(|m| match m {
+            RunMessage::Imu { msg, .. } => {
+                let f = msg.specific_force_mps2;
+                Some((f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt())
+            }
+            _ => None,
+        })
+        .filter(|f| (f - 9.79).abs() > 1.5)
+        .collect();
+    assert!(bad.is_empty(), "IMU samples off g: {bad:?}");
+}
+
+#[test]
+fn a_device_at_another_baud_rate_is_reported_and_detection_finds_its_rate() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_wrong_baud");
+    // The Z-12 set to 19 200 baud; the logger is told 9600 (its usual rate): framing garbage.
+    let emu = emulate(
+        &dir,
+        &["--speed", "1", "--baud", "gps:19200", "--linger", "5"],
+    );
+    let args = live_args(&dir, "run.mcap");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    std::thread::sleep(Duration::from_secs(7));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    let path = dir.join("run.mcap");
+    let run = read_run(&path);
+    assert_eq!(run.truncated, None);
+    let said = log_lines(&path, &["Z-12 GPS", "not one decoded", "at 9600 baud?"]);
+    assert_eq!(said.len(), 1, "said once:\n{}", run.logs.join("\n"));
+    assert!(err.contains("not one decoded"), "and on stderr:\n{err}");
+    assert!(run.raw[2].len() > 500, "the garbage is logged raw");
+    assert!(
+        run.raw[2].windows(6).all(|w| w != b"$GPGGA"),
+        "at the wrong rate no sentence comes through"
+    );
+    // The magnetometer and the IMU are not disturbed: attitude at its rate.
+    let epochs = attitude_epochs(&out);
+    assert!(epochs > 80, "{epochs} attitude epochs:\n{out}");
+    // Detection (ports without roles) listens at each rate and finds the Z-12 at 19 200.
+    let ports = ["mag", "imu", "gps"].map(|d| dir.join("ports").join(d).display().to_string());
+    let mut args: Vec<&str> = ports.iter().map(String::as_str).collect();
+    args.extend([
+        "--duration",
+        "5",
+        "--site",
+        "-23.2,-45.86,610",
+        "-o",
+        "detected.mcap",
+    ]);
+    let logger = live(&dir, &args);
+    let (st, out, err) = logger.wait(Duration::from_secs(40));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    assert!(
+        err.contains(&format!("detect: {}: Z-12 GPS (heard", ports[2]))
+            && err.contains("at 19200 baud"),
+        "{err}"
+    );
+    let run = read_run(&dir.join("detected.mcap"));
+    assert!(
+        run.raw[2].windows(6).any(|w| w == b"$GPGGA"),
+        "at the right rate the sentences come through"
+    );
+}

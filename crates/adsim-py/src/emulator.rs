@@ -121,6 +121,8 @@ impl PyEmulator {
             link_dir,
             record_dir,
             unplug: Vec::new(),
+            power_cycle: Vec::new(),
+            device_baud: [None; 3],
             garbage,
             linger_s: 0.0,
         };

@@ -42,6 +42,15 @@ pub struct Args {
     /// Unplug a device: DEVICE:AT_S:FOR_S (wall seconds), e.g. imu:3:1.5. Repeatable.
     #[arg(long, value_parser = Unplug::parse)]
     pub unplug: Vec<Unplug>,
+    /// Switch a device off and on again: DEVICE:AT_S:FOR_S (wall seconds), e.g. imu:3:1.5. Its
+    /// port stays; it comes back in its power-up state (the HMR2300 with its start-up text, the
+    /// IMU400 in voltage mode). Repeatable.
+    #[arg(long, value_parser = Unplug::parse)]
+    pub power_cycle: Vec<Unplug>,
+    /// A device set to another baud rate than its usual one: DEVICE:BAUD, e.g. gps:19200. A
+    /// host at another rate reads framing garbage, as from a real UART. Repeatable.
+    #[arg(long, value_parser = parse_device_baud)]
+    pub baud: Vec<(adsim_io::run::Device, u32)>,
     /// Insert a few garbage bytes after this fraction of frames (0..1).
     #[arg(long, default_value_t = 0.0)]
     pub garbage: f64,
@@ -49,6 +58,16 @@ pub struct Args {
     /// logger reads everything that was sent.
     #[arg(long, default_value_t = 0.0)]
     pub linger: f64,
+}
+
+fn parse_device_baud(s: &str) -> Result<(adsim_io::run::Device, u32), String> {
+    let (d, b) = s
+        .split_once(':')
+        .ok_or_else(|| format!("expected DEVICE:BAUD (e.g. gps:19200), got `{s}`"))?;
+    let baud = b
+        .parse::<u32>()
+        .map_err(|_| format!("`{s}`: BAUD must be a whole number of bits per second"))?;
+    Ok((parse_device(d)?, baud))
 }
 
 fn parse_scenario(s: &str) -> Result<Scenario, String> {
@@ -81,6 +100,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         d
     };
+    let mut device_baud = [None; 3];
+    for (d, b) in &args.baud {
+        device_baud[d.index()] = Some(*b);
+    }
     let options = EmulatorOptions {
         scenario: args.scenario,
         seed: args.seed,
@@ -90,6 +113,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         link_dir: args.link,
         record_dir: args.record,
         unplug: args.unplug,
+        power_cycle: args.power_cycle,
+        device_baud,
         garbage: args.garbage,
         linger_s: args.linger,
     };

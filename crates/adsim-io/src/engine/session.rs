@@ -59,7 +59,7 @@ use crate::protocol::xbow::{Command as ImuCommand, setup_commands as imu_setup};
 use crate::run::record::{RecordStats, Recorded, Recorder};
 use crate::run::{AttitudeKind, Device, LogLevel, RunError, RunWriter};
 use crate::serial::{
-    PortEvent, PortOpener, PortOptions, PortWorker, SetupStep, SpawnError, now_unix_ns,
+    PortCommand, PortEvent, PortOpener, PortOptions, PortWorker, SetupStep, SpawnError, now_unix_ns,
 };
 
 /// A message written to the run, as offered to the [tap](self#the-message-tap).
@@ -770,6 +770,16 @@ struct DeviceState {
     last_data: Option<Instant>,
     silent_since: Option<Instant>,
     disconnected_at: Option<Instant>,
+    /// The last read that decoded a sample (or the open).
+    last_sample: Option<Instant>,
+    /// Bytes read since then.
+    bytes_since_sample: u64,
+    /// Whether some of them were dropped by the decoder (garbage, not a quiet receiver).
+    garbled_since_sample: bool,
+    /// Since when bytes arrive that decode to nothing (reported).
+    undecoded_since: Option<Instant>,
+    /// When the set-up was last sent again (a silent or undecodable device).
+    resetup_at: Option<Instant>,
 }
 
 fn emit_log(shared: &Shared, level: LogLevel, message: String) {
@@ -881,6 +891,7 @@ fn run(
         keep_latency: config.keep_latency,
         sample_events: config.sample_events,
         storage_failure_reported: false,
+        resetup: Vec::new(),
     };
     let started = Instant::now();
     for e in pending {
@@ -908,6 +919,11 @@ fn run(
             break "all ports closed".to_string();
         }
         engine.housekeeping(started, config.silent_after)?;
+        for port in engine.take_resetup() {
+            if let Some(w) = workers.get(port) {
+                w.command(PortCommand::Setup);
+            }
+        }
     };
 
     // Orderly end: stop the readers (each reads what is pending), record the rest.
@@ -1255,6 +1271,8 @@ struct Engine {
     keep_latency: bool,
     sample_events: bool,
     storage_failure_reported: bool,
+    /// Ports whose set-up is to be run again (the loop tells their workers).
+    resetup: Vec<usize>,
 }
 
 fn writing(source: RunError) -> SessionError {
@@ -1298,23 +1316,68 @@ impl Engine {
     ) -> Result<(), SessionError> {
         let now = Instant::now();
         let mut silent = Vec::new();
-        for r in &self.roles {
+        for (port, r) in self.roles.iter().enumerate() {
             let s = &mut self.states[r.device.index()];
             if s.connected && s.silent_since.is_none() {
                 let since = s.last_data.unwrap_or(started);
                 if now.duration_since(since) >= silent_after {
                     s.silent_since = Some(since);
-                    silent.push(format!(
+                    let mut msg = format!(
                         "{} on {}: silent for {:.1} s",
                         long_name(r.device),
                         r.path,
                         now.duration_since(since).as_secs_f64()
-                    ));
+                    );
+                    if r.setup {
+                        // Switched off and on again, a device that needs a set-up is mute
+                        // (the HMR2300 polled) or in its power-up mode (the IMU400's voltage
+                        // mode): send it again, and again while the silence lasts.
+                        msg.push_str(
+                            "; sending its set-up again (it may have been switched off and on)",
+                        );
+                        s.resetup_at = Some(now);
+                        self.resetup.push(port);
+                    }
+                    silent.push((LogLevel::Warning, msg));
+                }
+            } else if s.connected
+                && r.setup
+                && s.silent_since.is_some()
+                && s.resetup_at
+                    .is_some_and(|t| now.duration_since(t) >= 2 * silent_after)
+            {
+                s.resetup_at = Some(now);
+                self.resetup.push(port);
+            }
+            // Bytes that decode to nothing: the port at another baud rate than the device
+            // (a UART at the wrong rate reads framing garbage), or a device in another mode.
+            if s.connected
+                && s.undecoded_since.is_none()
+                && s.bytes_since_sample > 0
+                && s.garbled_since_sample
+            {
+                let since = s.last_sample.unwrap_or(started);
+                if now.duration_since(since) >= silent_after {
+                    s.undecoded_since = Some(since);
+                    let mut msg = format!(
+                        "{} on {}: {} bytes in {:.1} s and not one decoded: is the device at {} baud? (a wrong baud rate reads as garbage; detection finds the rate)",
+                        long_name(r.device),
+                        r.path,
+                        s.bytes_since_sample,
+                        now.duration_since(since).as_secs_f64(),
+                        r.baud
+                    );
+                    if r.setup {
+                        msg.push_str("; sending its set-up again");
+                        s.resetup_at = Some(now);
+                        self.resetup.push(port);
+                    }
+                    silent.push((LogLevel::Warning, msg));
                 }
             }
         }
-        for msg in silent {
-            self.event_log(LogLevel::Warning, msg)?;
+        for (level, msg) in silent {
+            self.event_log(level, msg)?;
         }
         self.rec
             .writer()
@@ -1346,6 +1409,18 @@ impl Engine {
         Ok(())
     }
 
+    /// The ports whose set-up is to be sent again; their answers are expected from now on
+    /// (until the worker says the set-up is done), not decode errors.
+    fn take_resetup(&mut self) -> Vec<usize> {
+        let ports = std::mem::take(&mut self.resetup);
+        for &port in &ports {
+            if let Some(r) = self.roles.get(port) {
+                self.rec.expect_setup_replies(r.device, Some(i64::MAX));
+            }
+        }
+        ports
+    }
+
     fn publish_status(&self) {
         let mut s = self.shared.status();
         s.stats = self.rec.stats().clone();
@@ -1354,6 +1429,7 @@ impl Engine {
     }
 
     fn handle(&mut self, e: PortEvent) -> Result<(), SessionError> {
+        let port = e.port();
         let Some((device, path)) = self.roles.get(e.port()).map(|r| (r.device, r.path.clone()))
         else {
             return Ok(());
@@ -1365,13 +1441,50 @@ impl Engine {
                 let state = &mut self.states[i];
                 state.last_data = Some(Instant::now());
                 if let Some(since) = state.silent_since.take() {
-                    let msg = format!(
+                    let mut msg = format!(
                         "{name} on {path}: data again after {:.1} s",
                         since.elapsed().as_secs_f64()
                     );
+                    if self.roles.get(port).is_some_and(|r| r.setup) {
+                        // Back from a power cycle it is in its power-up state.
+                        msg.push_str("; sending its set-up again");
+                        self.resetup.push(port);
+                        state.resetup_at = Some(Instant::now());
+                    }
+                    // What it sends from now on is judged afresh (a start-up text is no
+                    // sign of a wrong baud rate).
+                    state.last_sample = Some(Instant::now());
+                    state.bytes_since_sample = 0;
+                    state.garbled_since_sample = false;
                     self.event_log(LogLevel::Info, msg)?;
                 }
-                self.data(device, t_ns, &bytes)?;
+                let dropped = |st: &RecordStats| st.decode_errors[i] + st.not_errors[i];
+                let dropped_before = dropped(self.rec.stats());
+                let samples = self.data(device, t_ns, &bytes)?;
+                // Garbage: bytes the decoder dropped, or, on the Z-12's NMEA (printable
+                // ASCII; its decoder holds a stretch of garbage until the next sentence), a
+                // byte that no sentence has.
+                let garbled = dropped(self.rec.stats()) > dropped_before
+                    || (device == Device::Gps
+                        && bytes
+                            .iter()
+                            .any(|&b| b >= 0x80 || (b < 0x20 && b != b'\r' && b != b'\n')));
+                let state = &mut self.states[i];
+                if samples > 0 {
+                    state.last_sample = Some(Instant::now());
+                    state.bytes_since_sample = 0;
+                    state.garbled_since_sample = false;
+                    if let Some(since) = state.undecoded_since.take() {
+                        let msg = format!(
+                            "{name} on {path}: decoding again after {:.1} s",
+                            since.elapsed().as_secs_f64()
+                        );
+                        self.event_log(LogLevel::Info, msg)?;
+                    }
+                } else {
+                    state.bytes_since_sample += bytes.len() as u64;
+                    state.garbled_since_sample |= garbled;
+                }
             }
             PortEvent::Sent { t_ns, bytes, .. } => {
                 self.rec.tx(device, t_ns, &bytes).map_err(writing)?;
@@ -1380,6 +1493,10 @@ impl Engine {
                 let state = &mut self.states[i];
                 state.connected = true;
                 state.last_data = Some(Instant::now());
+                state.last_sample = Some(Instant::now());
+                state.bytes_since_sample = 0;
+                state.garbled_since_sample = false;
+                state.undecoded_since = None;
                 let gap = state.disconnected_at.take();
                 self.port(device, PortState::Up);
                 self.rec.port_opened(device);
@@ -1438,9 +1555,11 @@ impl Engine {
         Ok(())
     }
 
-    /// Bytes read: recorded raw and decoded, then attitude for every epoch they close.
-    fn data(&mut self, device: Device, t_ns: i64, bytes: &[u8]) -> Result<(), SessionError> {
+    /// Bytes read: recorded raw and decoded, then attitude for every epoch they close. Returns
+    /// the number of samples they decoded to.
+    fn data(&mut self, device: Device, t_ns: i64, bytes: &[u8]) -> Result<usize, SessionError> {
         let decoded: Vec<Recorded> = self.rec.rx(device, t_ns, bytes).map_err(writing)?.to_vec();
+        let samples = decoded.len();
         let mut outputs: Vec<AttitudeOutput> = Vec::new();
         for d in decoded {
             match &d {
@@ -1475,7 +1594,7 @@ impl Engine {
             let us = (now_unix_ns() - t_ns) as f64 / 1e3;
             self.latencies_us.extend(std::iter::repeat_n(us as f32, n));
         }
-        Ok(())
+        Ok(samples)
     }
 
     /// Writes an epoch's attitude channels; returns the filter's epoch.

@@ -184,6 +184,10 @@ pub enum PortCommand {
     StartPoll(Vec<u8>, Duration),
     /// Stop the periodic poll.
     StopPoll,
+    /// Run the set-up sequence again, as after an open (the poll pauses until it is done): a
+    /// device that was switched off and on again is back in its power-up state. Ignored while
+    /// the port is closed (the next open runs it anyway).
+    Setup,
     /// Close the port and end the thread (after a last read of what is pending).
     Close,
 }
@@ -559,6 +563,13 @@ impl Runner {
             PortCommand::StopPoll => {
                 self.options.poll = None;
                 self.next_poll = None;
+            }
+            PortCommand::Setup => {
+                if self.serial.is_some() && !self.options.setup.is_empty() {
+                    self.setup_index = 0;
+                    self.next_setup = Some(Instant::now());
+                    self.next_poll = None;
+                }
             }
             PortCommand::Close => return Flow::Stop,
         }

@@ -14,6 +14,18 @@
 //!
 //! A device does not stop because nobody listens: what a full pty does not take is dropped
 //! and counted ([`EmulatorEvent::Dropping`], [`EmulatorEvent::Dropped`]), never an error.
+//!
+//! Faults on the table, besides line noise ([`EmulatorOptions::garbage`]):
+//! - **unplugged** ([`EmulatorOptions::unplug`]): the pty vanishes and comes back as another
+//!   pty (another name) behind the same link symlink, the device in its power-up state;
+//! - **power-cycled** ([`EmulatorOptions::power_cycle`]): the port stays, the device goes deaf
+//!   and mute, then comes back in its power-up state with its start-up text (the HMR2300's
+//!   `BAUD= 9600`; the IMU400 back in voltage mode, polled);
+//! - **at another baud rate** ([`EmulatorOptions::device_baud`]): the device talks at its own
+//!   rate; the emulator reads the rate the host set on the port (the pty's termios) and, where
+//!   they differ, delivers what a UART at the host's rate reads of the device's bits (and the
+//!   device reads the host's bits at its own rate): framing garbage, as on a real line
+//!   ([`uart_resample`]).
 
 use std::fmt;
 use std::fs::File;
@@ -101,6 +113,11 @@ pub struct EmulatorOptions {
     pub record_dir: Option<PathBuf>,
     /// Planned disconnects.
     pub unplug: Vec<Unplug>,
+    /// Planned power cycles (`at_s`: switched off, `for_s` later on again), the port staying.
+    pub power_cycle: Vec<Unplug>,
+    /// A device's own baud rate where it is not the usual one (mag, imu, gps): a host at
+    /// another rate reads framing garbage. The HMR2300's `*99!BR=` does not change it.
+    pub device_baud: [Option<u32>; 3],
     /// Garbage bytes inserted between frames, per frame (0..1).
     pub garbage: f64,
     /// After a stop (signal or end of the scenario), keep the ports open, silent, reading
@@ -120,6 +137,8 @@ impl EmulatorOptions {
             link_dir: None,
             record_dir: None,
             unplug: Vec::new(),
+            power_cycle: Vec::new(),
+            device_baud: [None; 3],
             garbage: 0.0,
             linger_s: 0.0,
         }
@@ -211,6 +230,18 @@ pub enum EmulatorEvent {
         /// For how long (wall seconds).
         for_s: f64,
     },
+    /// A device switched off for a planned power cycle (its port stays).
+    PoweredOff {
+        /// Which device.
+        device: Device,
+        /// For how long (wall seconds).
+        for_s: f64,
+    },
+    /// A device switched on again after a power cycle, in its power-up state.
+    PoweredOn {
+        /// Which device.
+        device: Device,
+    },
     /// Nobody reads a device's port: its output is being dropped.
     Dropping {
         /// Which device.
@@ -247,6 +278,12 @@ impl fmt::Display for EmulatorEvent {
             EmulatorEvent::Started { what } => write!(f, "{what}; Ctrl-C to stop"),
             EmulatorEvent::Unplugged { device, for_s } => {
                 write!(f, "emulated {}: unplugged for {for_s} s", device.name())
+            }
+            EmulatorEvent::PoweredOff { device, for_s } => {
+                write!(f, "emulated {}: switched off for {for_s} s", device.name())
+            }
+            EmulatorEvent::PoweredOn { device } => {
+                write!(f, "emulated {}: switched on again", device.name())
             }
             EmulatorEvent::Dropping { device, path } => write!(
                 f,
@@ -310,6 +347,8 @@ struct Link {
     _slave: TTYPort,
     path: String,
     baud: u32,
+    /// The device talks at `baud` whatever the host set: resample at the host's rate.
+    mismatch: bool,
     line_free: Instant,
     out: Option<File>,
     inp: Option<File>,
@@ -390,6 +429,7 @@ fn open_link(
         _slave: slave,
         path,
         baud,
+        mismatch: false,
         line_free: Instant::now(),
         out,
         inp,
@@ -418,12 +458,33 @@ impl Link {
             std::thread::sleep(done - now);
         }
         self.line_free = done;
+        let resampled;
+        let bytes = match self.host_baud() {
+            Some(host) => {
+                resampled = uart_resample(bytes, self.baud, host);
+                resampled.as_slice()
+            }
+            None => bytes,
+        };
         let written = write_or_drop(&mut self.master, bytes)?;
         self.note_dropped(bytes.len() - written, events);
         if let (Some(f), Some(sent)) = (self.out.as_mut(), bytes.get(..written)) {
             f.write_all(sent)?;
         }
         Ok(())
+    }
+
+    /// The rate the host set on the port, when the device talks at another one.
+    fn host_baud(&self) -> Option<u32> {
+        if !self.mismatch {
+            return None;
+        }
+        // The master shares the host side's termios (Linux: a pty master's TCGETS reads the
+        // slave's settings).
+        self.master
+            .baud_rate()
+            .ok()
+            .filter(|&b| b != self.baud && b > 0)
     }
 
     /// Counts bytes the host did not take, saying so once per episode.
@@ -455,12 +516,66 @@ impl Link {
                 if let (Some(f), Some(b)) = (self.inp.as_mut(), buf.get(..n)) {
                     f.write_all(b)?;
                 }
+                // What the device's UART makes of the host's bits at its own rate.
+                if let Some(host) = self.host_baud() {
+                    let heard = uart_resample(buf.get(..n).unwrap_or_default(), host, self.baud);
+                    let m = heard.len().min(buf.len());
+                    buf[..m].copy_from_slice(&heard[..m]);
+                    return Ok(m);
+                }
                 Ok(n)
             }
             Err(e) if e.kind() == std::io::ErrorKind::TimedOut => Ok(0),
             Err(e) => Err(e),
         }
     }
+}
+
+/// What a UART at `rx_baud` reads of `bytes` sent back to back at `tx_baud` (8N1, the line idle
+/// before and after): it waits for a falling edge (a start bit), samples the 8 data bits and the
+/// stop bit at the middle of its own bit times, then waits for the next falling edge. A framing
+/// error (the stop bit read low) still delivers the byte sampled, as Linux does in raw mode
+/// (no `INPCK`); a break reads as 0x00. At the same rate this is the identity.
+pub fn uart_resample(bytes: &[u8], tx_baud: u32, rx_baud: u32) -> Vec<u8> {
+    if tx_baud == rx_baud || tx_baud == 0 || rx_baud == 0 {
+        return bytes.to_vec();
+    }
+    // The line, one level per transmitted bit: start 0, data LSB first, stop 1.
+    let level = |bit: usize| -> bool {
+        let (byte, k) = (bit / 10, bit % 10);
+        match bytes.get(byte) {
+            None => true,
+            Some(&b) => match k {
+                0 => false,
+                9 => true,
+                _ => b >> (k - 1) & 1 == 1,
+            },
+        }
+    };
+    let total_bits = bytes.len() * 10;
+    // Bit times as fractions: t in transmitted bits; one received bit is tx/rx of them.
+    let ratio = f64::from(tx_baud) / f64::from(rx_baud);
+    let at = |t: f64| level(t.max(0.0) as usize);
+    let mut out = Vec::new();
+    let mut from = 0usize; // the first transmitted bit the next start bit may begin at
+    while from < total_bits {
+        // The next falling edge: a 0 bit after a 1 (the line is idle before bit 0).
+        let Some(edge) = (from..total_bits).find(|&j| !level(j) && (j == 0 || level(j - 1))) else {
+            break;
+        };
+        let t0 = edge as f64;
+        let mut byte = 0u8;
+        for k in 0..8 {
+            if at(t0 + (k as f64 + 1.5) * ratio) {
+                byte |= 1 << k;
+            }
+        }
+        out.push(byte);
+        // After the stop bit's sample the receiver looks for the next start bit.
+        let stop_sample = t0 + 9.5 * ratio;
+        from = (stop_sample.floor() as usize + 1).max(edge + 1);
+    }
+    out
 }
 
 fn baud_of(device: Device) -> u32 {
@@ -514,6 +629,18 @@ impl Emulator {
                 name: "linger",
                 must: "a non-negative number of seconds",
                 value: options.linger_s,
+            });
+        }
+        if let Some(&b) = options
+            .device_baud
+            .iter()
+            .flatten()
+            .find(|&&b| !(300..=1_000_000).contains(&b))
+        {
+            return Err(EmulatorError::InvalidOption {
+                name: "baud",
+                must: "a baud rate from 300 to 1000000",
+                value: f64::from(b),
             });
         }
         let trajectory = Trajectory::for_scenario(options.scenario, options.seed);
@@ -591,12 +718,14 @@ impl Emulator {
                     options.scenario.bad_pdop_windows(),
                 )),
             };
-            let link = open_link(
+            let own_baud = options.device_baud.get(device.index()).copied().flatten();
+            let mut link = open_link(
                 device,
-                baud_of(device),
+                own_baud.unwrap_or(baud_of(device)),
                 options.link_dir.as_deref(),
                 options.record_dir.as_deref(),
             )?;
+            link.mismatch = own_baud.is_some();
             set_port(&ports, device, Some(link.path.clone()));
             events(&link.port_event(options.link_dir.as_deref()));
             started.push((link, model));
@@ -695,6 +824,14 @@ fn device_loop(
         .collect();
     unplugs.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
     let mut unplugs = unplugs.into_iter().peekable();
+    let mut cycles: Vec<Unplug> = options
+        .power_cycle
+        .iter()
+        .copied()
+        .filter(|u| u.device == device)
+        .collect();
+    cycles.sort_by(|a, b| a.at_s.total_cmp(&b.at_s));
+    let mut cycles = cycles.into_iter().peekable();
     let mut buf = [0u8; 512];
     let mut out = Vec::new();
     let mut garbage_rng = StdRng::seed_from_u64(options.seed ^ 0x6761_7262);
@@ -707,7 +844,7 @@ fn device_loop(
                 device,
                 for_s: u.for_s,
             });
-            let baud = link.baud;
+            let (baud, mismatch) = (link.baud, link.mismatch);
             let dropped = link.dropped_bytes;
             drop(link);
             set_port(ports, device, None);
@@ -719,9 +856,34 @@ fn device_loop(
                 options.record_dir.as_deref(),
             )?;
             link.dropped_bytes = dropped;
+            link.mismatch = mismatch;
             set_port(ports, device, Some(link.path.clone()));
             events(&link.port_event(options.link_dir.as_deref()));
             model.power_up();
+            continue;
+        }
+        if let Some(c) = cycles.peek().copied()
+            && clock.start.elapsed().as_secs_f64() >= c.at_s
+        {
+            cycles.next();
+            events(&EmulatorEvent::PoweredOff {
+                device,
+                for_s: c.for_s,
+            });
+            // Off: deaf and mute; what the host sends meanwhile is lost.
+            let on_at = Instant::now() + Duration::from_secs_f64(c.for_s);
+            while Instant::now() < on_at && !clock.ended() {
+                link.receive(on_at, &mut buf)
+                    .map_err(io_err(format!("reading {}", link.path)))?;
+            }
+            model.power_up();
+            events(&EmulatorEvent::PoweredOn { device });
+            out.clear();
+            model.start_up_text(&mut out);
+            if !out.is_empty() {
+                link.send(clock, &out, events)
+                    .map_err(io_err(format!("writing {}", link.path)))?;
+            }
             continue;
         }
         let next_wall = match model.next_output_s() {
@@ -933,6 +1095,31 @@ mod tests {
         assert!(Unplug::parse("imu:3").is_err());
         assert!(Unplug::parse("gyro:3:1").is_err());
         assert!(Unplug::parse("mag:-1:1").is_err());
+    }
+
+    #[test]
+    fn a_uart_at_the_right_rate_reads_what_was_sent_and_at_another_rate_garbage() {
+        let line = b"$GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,*47\r\n";
+        assert_eq!(uart_resample(line, 9600, 9600), line.to_vec());
+        // At twice, half or a quarter the rate: bytes, never the text.
+        for (tx, rx) in [
+            (19_200, 9600),
+            (9600, 19_200),
+            (38_400, 9600),
+            (9600, 38_400),
+        ] {
+            let got = uart_resample(line, tx, rx);
+            assert!(!got.is_empty(), "{tx} -> {rx}: nothing read");
+            assert!(
+                got.windows(6).all(|w| w != b"$GPGGA"),
+                "{tx} -> {rx}: the text came through: {got:?}"
+            );
+        }
+        // A slower receiver reads fewer bytes than were sent, a faster one about as many.
+        assert!(uart_resample(line, 19_200, 9600).len() < line.len());
+        // A rate close enough (2 %) is within a UART's tolerance: read as sent.
+        assert_eq!(uart_resample(line, 9600, 9800), line.to_vec());
+        assert!(uart_resample(&[], 9600, 19_200).is_empty());
     }
 
     #[test]

@@ -274,6 +274,13 @@ impl DeviceModel for Hmr2300Device {
         self.line_too_long = false;
     }
 
+    /// The unit announces its baud rate as it restarts (`BAUD= 9600`, the text it sends after
+    /// `*ddRST` [HMR-DS]); the datasheet gives no other power-up text, so a unit switched on
+    /// is taken to restart the same way.
+    fn start_up_text(&self, out: &mut Vec<u8>) {
+        Self::reply(out, Reply::Baud(self.baud));
+    }
+
     fn receive(
         &mut self,
         world: &World,

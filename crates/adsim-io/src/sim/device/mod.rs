@@ -92,6 +92,9 @@ pub(crate) fn noise(
 pub trait DeviceModel: Send {
     /// Back to the power-up state (also after being unplugged).
     fn power_up(&mut self);
+    /// What the device sends by itself as it is switched on (after [`DeviceModel::power_up`]),
+    /// appended to `out`. Default: nothing.
+    fn start_up_text(&self, _out: &mut Vec<u8>) {}
     /// Bytes from the host at `now_s`; the replies are appended to `out`.
     fn receive(
         &mut self,
