@@ -18,7 +18,10 @@ fn run(data: &[u8], chunk: usize) -> Vec<adsim_io::z12::Sentence> {
             out.push(s);
         }
         let st = d.stats();
-        assert_eq!(st.bytes_in, st.frame_bytes + st.dropped_bytes + d.pending() as u64);
+        assert_eq!(
+            st.bytes_in,
+            st.frame_bytes + st.dropped_bytes + d.pending() as u64
+        );
     }
     d.finish();
     while let Some(item) = d.poll() {
