@@ -535,3 +535,84 @@ fn a_device_at_another_baud_rate_is_reported_and_detection_finds_its_rate() {
         "at the right rate the sentences come through"
     );
 }
+
+#[test]
+fn a_port_that_vanishes_comes_back_under_the_same_or_another_name_and_the_others_go_on() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_port_renamed");
+    // The Z-12's port vanishes at 2 s for 2 s and comes back under another name (a USB adapter
+    // re-enumerating as ttyUSB1), the HMR2300's at 6 s for 1.5 s and comes back under the
+    // same one (the pty number freed is taken again); the logger is given the links (as
+    // /dev/serial/by-id/...), which follow the device.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--unplug",
+            "gps:2:2:renamed",
+            "--unplug",
+            "mag:6:1.5",
+            "--linger",
+            "5",
+        ],
+    );
+    let link = |d: &str| std::fs::read_link(dir.join("ports").join(d)).unwrap();
+    let (gps_before, mag_before) = (link("gps"), link("mag"));
+    let args = live_args(&dir, "run.mcap");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let logger = live(&dir, &args);
+    std::thread::sleep(Duration::from_secs(11));
+    let (gps_after, mag_after) = (link("gps"), link("mag"));
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(10));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    assert_ne!(
+        gps_before, gps_after,
+        "the Z-12 came back under another name"
+    );
+    // Usually the same name again; another process may have taken it meanwhile.
+    eprintln!(
+        "HMR2300: {} before, {} after",
+        mag_before.display(),
+        mag_after.display()
+    );
+    let path = dir.join("run.mcap");
+    let run = read_run(&path);
+    assert_eq!(run.truncated, None);
+    let mut back = Vec::new();
+    for name in ["Z-12 GPS", "HMR2300 magnetometer"] {
+        let gone = log_lines(&path, &[name, "disconnected"]);
+        let again = log_lines(&path, &[name, "reopened after"]);
+        assert!(
+            gone.len() == 1 && again.len() == 1 && gone[0].0 < again[0].0,
+            "{name}: gone and back, each logged once:\n{}",
+            run.logs.join("\n")
+        );
+        back.push((gone[0].0, again[0].0));
+    }
+    let [(gps_gone, gps_back), (mag_gone, mag_back)] = [back[0], back[1]];
+    // The others went on through each outage.
+    let imu_gap = longest_gap_s(&run.imu_times, gps_gone, mag_back);
+    assert!(imu_gap < 0.5, "IMU gap {imu_gap} s");
+    let mag_gap = longest_gap_s(&run.raw_times[0], gps_gone, gps_back);
+    assert!(
+        mag_gap < 0.5,
+        "magnetometer gap {mag_gap} s while the Z-12 was gone"
+    );
+    let gps_gap = longest_gap_s(&run.raw_times[2], mag_gone, mag_back);
+    assert!(
+        gps_gap < 1.6,
+        "Z-12 gap {gps_gap} s while the HMR2300 was gone"
+    );
+    // And each delivers again.
+    assert!(run.raw_times[2].iter().filter(|&&t| t > gps_back).count() > 3);
+    assert!(
+        run.attitude
+            .iter()
+            .filter(|a| a.1 > mag_back + 500_000_000)
+            .count()
+            > 20
+    );
+}

@@ -39,7 +39,9 @@ pub struct Args {
     /// Record every byte sent to (DIR/<dev>.out) and received from (DIR/<dev>.in) each port.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
-    /// Unplug a device: DEVICE:AT_S:FOR_S (wall seconds), e.g. imu:3:1.5. Repeatable.
+    /// Unplug a device: DEVICE:AT_S:FOR_S[:renamed] (wall seconds), e.g. imu:3:1.5; with
+    /// `:renamed` its port comes back under another name (the --link symlink follows).
+    /// Repeatable.
     #[arg(long, value_parser = Unplug::parse)]
     pub unplug: Vec<Unplug>,
     /// Switch a device off and on again: DEVICE:AT_S:FOR_S (wall seconds), e.g. imu:3:1.5. Its

@@ -59,16 +59,24 @@ pub struct Unplug {
     pub at_s: f64,
     /// How long (wall seconds).
     pub for_s: f64,
+    /// Whether the port comes back under another name (a USB adapter re-enumerating as
+    /// ttyUSB1 while ttyUSB0 is still held open); else it takes the freed name again when the
+    /// system gives it (ptys reuse the lowest free number). The link follows it either way.
+    pub renamed: bool,
 }
 
 impl Unplug {
-    /// `DEVICE:AT:FOR`, e.g. `imu:3:1.5`.
+    /// `DEVICE:AT:FOR[:renamed]`, e.g. `imu:3:1.5` or `gps:2:2:renamed`.
     pub fn parse(s: &str) -> Result<Unplug, String> {
         let parts: Vec<&str> = s.split(':').collect();
-        let [d, at, dur] = parts.as_slice() else {
-            return Err(format!(
-                "expected DEVICE:AT_S:FOR_S (e.g. imu:3:1.5), got `{s}`"
-            ));
+        let (d, at, dur, renamed) = match parts.as_slice() {
+            [d, at, dur] => (d, at, dur, false),
+            [d, at, dur, r] if *r == "renamed" => (d, at, dur, true),
+            _ => {
+                return Err(format!(
+                    "expected DEVICE:AT_S:FOR_S[:renamed] (e.g. imu:3:1.5), got `{s}`"
+                ));
+            }
         };
         let device = parse_device(d)?;
         let num = |v: &str| v.parse::<f64>().ok().filter(|x| x.is_finite() && *x >= 0.0);
@@ -77,6 +85,7 @@ impl Unplug {
                 device,
                 at_s,
                 for_s,
+                renamed,
             }),
             _ => Err(format!(
                 "`{s}`: AT_S and FOR_S must be non-negative numbers of seconds"
@@ -392,7 +401,21 @@ fn open_link(
     link_dir: Option<&Path>,
     record_dir: Option<&Path>,
 ) -> Result<Link, EmulatorError> {
-    let (master, slave) = TTYPort::pair().map_err(EmulatorError::Pty)?;
+    open_link_on(None, device, baud, link_dir, record_dir)
+}
+
+/// As [`open_link`], on a pty pair already made (or a new one).
+fn open_link_on(
+    pair: Option<(TTYPort, TTYPort)>,
+    device: Device,
+    baud: u32,
+    link_dir: Option<&Path>,
+    record_dir: Option<&Path>,
+) -> Result<Link, EmulatorError> {
+    let (master, slave) = match pair {
+        Some(p) => p,
+        None => TTYPort::pair().map_err(EmulatorError::Pty)?,
+    };
     let path = slave.name().ok_or_else(|| EmulatorError::Io {
         what: "the pseudo-terminal has no path".into(),
         source: std::io::Error::other("no name"),
@@ -846,10 +869,18 @@ fn device_loop(
             });
             let (baud, mismatch) = (link.baud, link.mismatch);
             let dropped = link.dropped_bytes;
+            // Renamed: the new port exists before the old one is gone, so it gets another
+            // name; it is linked (announced) only when it comes back.
+            let mut next = if u.renamed {
+                Some(TTYPort::pair().map_err(EmulatorError::Pty)?)
+            } else {
+                None
+            };
             drop(link);
             set_port(ports, device, None);
             std::thread::sleep(Duration::from_secs_f64(u.for_s));
-            link = open_link(
+            link = open_link_on(
+                next.take(),
                 device,
                 baud,
                 options.link_dir.as_deref(),
@@ -1089,9 +1120,12 @@ mod tests {
             Unplug {
                 device: Device::Imu,
                 at_s: 3.0,
-                for_s: 1.5
+                for_s: 1.5,
+                renamed: false,
             }
         );
+        assert!(Unplug::parse("gps:2:2:renamed").unwrap().renamed);
+        assert!(Unplug::parse("gps:2:2:x").is_err());
         assert!(Unplug::parse("imu:3").is_err());
         assert!(Unplug::parse("gyro:3:1").is_err());
         assert!(Unplug::parse("mag:-1:1").is_err());
