@@ -438,9 +438,16 @@ impl FixTracker {
         let (time_unix_ns, date_after) = match (e.time_ms, self.date) {
             (Some(t), Some((d, ref_ms))) => {
                 let day = date_for(d, ref_ms, t);
-                let ns = (days_from_civil(day.year, day.month, day.day) * DAY_MS + i64::from(t))
-                    * 1_000_000;
-                (Some(ns), Some((day, t)))
+                // A date outside what an i64 of ns holds (1677-2262; a ZDA's year is any four
+                // digits): no time, not an overflow.
+                let ns = days_from_civil(day.year, day.month, day.day)
+                    .checked_mul(DAY_MS)
+                    .and_then(|ms| ms.checked_add(i64::from(t)))
+                    .and_then(|ms| ms.checked_mul(1_000_000));
+                match ns {
+                    Some(ns) => (Some(ns), Some((day, t))),
+                    None => (None, self.date),
+                }
             }
             _ => (None, self.date),
         };
