@@ -203,6 +203,10 @@ pub struct FixTracker {
     /// The last known date and the time of day it was valid at.
     date: Option<(Date, u32)>,
     cycle: Cycle,
+    /// The time (of day, and UTC where known) of the last fix yielded.
+    last_yielded: Option<(u32, Option<i64>)>,
+    /// Epochs with the time of the fix yielded just before, not yielded again.
+    repeated: u64,
 }
 
 impl Default for FixTracker {
@@ -220,7 +224,15 @@ impl FixTracker {
             epoch: Epoch::default(),
             date: None,
             cycle: Cycle::default(),
+            last_yielded: None,
+            repeated: 0,
         }
+    }
+
+    /// Epochs left out because they had the time of the fix yielded just before (a receiver
+    /// sending an epoch's sentences again after others): one fix per epoch.
+    pub fn repeated_epochs(&self) -> u64 {
+        self.repeated
     }
 
     /// Sentences left out because they came after their epoch's fix had been yielded at the
@@ -406,6 +418,21 @@ impl FixTracker {
     }
 
     fn close(&mut self) -> Option<GpsFix> {
+        let fix = self.close_epoch()?;
+        if let Some(t) = fix.time_of_day_ms {
+            if let Some((last_t, last_ns)) = self.last_yielded
+                && last_t == t
+                && (last_ns == fix.time_unix_ns || last_ns.is_none() || fix.time_unix_ns.is_none())
+            {
+                self.repeated += 1;
+                return None;
+            }
+            self.last_yielded = Some((t, fix.time_unix_ns));
+        }
+        Some(fix)
+    }
+
+    fn close_epoch(&mut self) -> Option<GpsFix> {
         let e = std::mem::take(&mut self.epoch);
         if let Some(d) = e.date {
             self.date = Some(d);
