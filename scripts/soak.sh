@@ -145,12 +145,12 @@ imu_t = np.sort(run.imu.log_time_ns)
 mag_t = np.sort(run.mag.log_time_ns)
 att_t = np.sort(run.attitude_uncalibrated.log_time_ns)
 t0 = min(x[0] for x in (imu_t, mag_t) if len(x)) if len(imu_t) and len(mag_t) else 0
-# An IMU sample with magnetometer samples within 0.2 s before and after it: both are up, an
-# epoch is due (within 0.5 s).
+# An IMU sample inside a magnetometer interval the aligner interpolates over (at most
+# DEFAULT_MAX_MAG_GAP_NS, 100 ms): both are up, an epoch is due (within 0.5 s).
 k = np.searchsorted(mag_t, imu_t, side="right")
-before = (k > 0) & (imu_t - mag_t[np.maximum(k - 1, 0)] <= 200_000_000)
-after = (k < len(mag_t)) & (mag_t[np.minimum(k, len(mag_t) - 1)] - imu_t <= 200_000_000)
-due = imu_t[before & after]
+inside = (k > 0) & (k < len(mag_t))
+kb, ka = np.maximum(k - 1, 0), np.minimum(k, len(mag_t) - 1)
+due = imu_t[inside & (mag_t[ka] - mag_t[kb] <= 100_000_000)]
 j = np.searchsorted(att_t, due, side="left")
 got = (j < len(att_t)) & (att_t[np.minimum(j, len(att_t) - 1)] - due <= 500_000_000)
 lost = due[~got]
