@@ -324,8 +324,10 @@ fn small_rotation(theta: &Vector3<f64>) -> UnitQuaternion<f64> {
     UnitQuaternion::new_unchecked(crate::math::Quaternion::from_parts(c, theta * s))
 }
 
+/// A usable vector: every component finite, and its length too (a gyro rate of 1e239 rad/s is
+/// finite, but its square overflows and the propagation would turn the attitude into NaN).
 fn finite(v: &Vector3<f64>) -> bool {
-    v.iter().all(|x| x.is_finite())
+    v.iter().all(|x| x.is_finite()) && v.norm_squared().is_finite()
 }
 
 impl Mekf {
