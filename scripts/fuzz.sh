@@ -86,6 +86,8 @@ for t in "${targets[@]}"; do
     "${build[@]}" ${features:+--features $features} "$t" >"$log" 2>&1 || {
     printf '%-14s build failed, see fuzz/%s\n' "$t" "$log"; continue; }
   start=$(date +%s)
+  stamp="logs/$t.start"
+  : >"$stamp"
   # shellcheck disable=SC2086
   nice -n "$niceness" cargo +nightly fuzz run "${build[@]}" \
     ${features:+--features $features} "$t" "work/$t" "corpus/$t" -- \
@@ -96,6 +98,7 @@ for t in "${targets[@]}"; do
   rate=$(grep -o 'stat::average_exec_per_sec: *[0-9]*' "$log" | grep -o '[0-9]*$' | tail -1)
   cov=$(grep -o ' cov: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*')
   ft=$(grep -o ' ft: [0-9]*' "$log" | tail -1 | grep -o '[0-9]*')
-  findings=$(find "artifacts/$t" -maxdepth 1 -type f 2>/dev/null | grep -c -E '/(crash|leak|timeout|oom|slow-unit)-' || true)
+  # This run's findings (artifacts of earlier runs stay until deleted).
+  findings=$(find "artifacts/$t" -maxdepth 1 -type f -newer "$stamp" 2>/dev/null | grep -c -E '/(crash|leak|timeout|oom|slow-unit)-' || true)
   printf '%-14s %8s %14s %8s %8s %8s  %s\n' "$t" "$secs" "${execs:-?}" "${rate:-?}" "${cov:-?}" "${ft:-?}" "${findings:-0}"
 done
