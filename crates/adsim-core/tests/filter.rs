@@ -55,6 +55,7 @@ fn matched_config() -> FilterConfig {
         mag_sigma_rad: MAG_SIGMA_RAD,
         accel_correlation_time_s: 0.0,
         mag_correlation_time_s: 0.0,
+        mag_orientation_sigma_rad: 0.0,
         accel_lowpass_time_constant_s: 0.0,
         lever_arm_m: 0.0,
         rest_rate_rps: 0.0,

@@ -45,8 +45,10 @@ pub struct FilterConfig {
     /// low-pass, the sensor's noise being averaged away. Its variance is scaled by the
     /// correlation time (the low-pass's at least), so the filter's trust is `σ·√τ` (rad·√s).
     pub accel_sigma_rad: f64,
-    /// Angular σ (rad) of the magnetic-field direction, sensor noise, calibration residual and
-    /// the local field's departure from the reference.
+    /// Angular σ (rad) of the part of the magnetic-field direction's error that decorrelates
+    /// in time, over `mag_correlation_time_s` (the sensor's noise, the field's departure from
+    /// the reference along the path). The part that is a function of the orientation is
+    /// `mag_orientation_sigma_rad`.
     pub mag_sigma_rad: f64,
     /// Correlation time (s) of the accelerometer's direction error (the vehicle's linear
     /// accelerations): samples closer than this are not independent, so an update's variance is
@@ -54,6 +56,23 @@ pub struct FilterConfig {
     pub accel_correlation_time_s: f64,
     /// The same for the magnetometer (the field's spatial inhomogeneity as the sensor moves).
     pub mag_correlation_time_s: f64,
+    /// Angular σ (rad) of the part of the magnetometer's direction error that is a function of
+    /// the orientation (calibration residuals, the vehicle's own hard and soft iron): samples
+    /// taken while the body holds still repeat it, and only turning the body samples a new one.
+    /// Its correlation time is `mag_correlation_angle_rad / |ω|` (at most
+    /// `mag_correlation_max_s`), so a rest does not average it away as if it were white. Its
+    /// variance adds to that of `mag_sigma_rad`. 0: no such part; not used for a magnetometer
+    /// whose calibration error is carried as consider states (`Mekf::with_constant_errors`),
+    /// which model the same error. The default, 0.02 rad, is what the real BROAD recordings
+    /// show: the field's direction in the earth frame (optical truth), averaged over 0.5 s of
+    /// motion, scatters by 1.3–1.4° rms about its mean, and the rest pose's mean departs from
+    /// it by 0.5–3°.
+    pub mag_orientation_sigma_rad: f64,
+    /// Rotation (rad) over which the orientation-dependent error (`mag_orientation_sigma_rad`)
+    /// decorrelates.
+    pub mag_correlation_angle_rad: f64,
+    /// See `mag_orientation_sigma_rad`: the correlation time (s) of that error at rest.
+    pub mag_correlation_max_s: f64,
     /// Time constant (s) of the second-order Butterworth low-pass (cutoff `√2/(2πτ)`, as VQF's
     /// `tauAcc`) of the specific force in an almost-inertial frame (the gyro-only strapdown
     /// attitude since initialisation), as VQF does: the vehicle's velocity is
@@ -105,9 +124,12 @@ impl Default for FilterConfig {
             initial_bias_sigma_rps: IMU400_INITIAL_BIAS_SIGMA_RPS,
             scale_factor_sigma: 0.0,
             accel_sigma_rad: 0.0015,
-            mag_sigma_rad: 0.06,
+            mag_sigma_rad: 0.04,
             accel_correlation_time_s: 0.1,
             mag_correlation_time_s: 0.1,
+            mag_orientation_sigma_rad: 0.02,
+            mag_correlation_angle_rad: 0.1,
+            mag_correlation_max_s: 10.0,
             accel_lowpass_time_constant_s: 3.0,
             gravity_mps2: 9.80665,
             lever_arm_m: 0.05,
@@ -161,6 +183,9 @@ impl FilterConfig {
             (self.scale_factor_sigma, "scale_factor_sigma"),
             (self.accel_correlation_time_s, "accel_correlation_time_s"),
             (self.mag_correlation_time_s, "mag_correlation_time_s"),
+            (self.mag_orientation_sigma_rad, "mag_orientation_sigma_rad"),
+            (self.mag_correlation_angle_rad, "mag_correlation_angle_rad"),
+            (self.mag_correlation_max_s, "mag_correlation_max_s"),
             (self.lever_arm_m, "lever_arm_m"),
             (
                 self.accel_lowpass_time_constant_s,

@@ -1054,9 +1054,29 @@ impl Mekf {
         let dn = (n / norm_ref - 1.0) / c.mag_norm_tolerance;
         let dd = (dip - dip_ref) / c.mag_dip_tolerance_rad;
         let corr = Self::correlation_scale(self.last_mag_t_s, t_s, c.mag_correlation_time_s);
+        // the orientation-dependent part of the error repeats while the body holds still (see
+        // `FilterConfig::mag_orientation_sigma_rad`): correlated over the time it takes to turn
+        let mut var = c.mag_sigma_rad * c.mag_sigma_rad * corr;
+        // a calibration's error carried as consider states is that orientation-dependent part
+        let modelled = self.consider && self.constant.mag.iter().any(|&x| x != 0.0);
+        let so = if modelled {
+            0.0
+        } else {
+            c.mag_orientation_sigma_rad
+        };
+        if so > 0.0 {
+            let turning = (self.rate_rps - self.bias).norm();
+            let cap = c.mag_correlation_max_s;
+            let tau_turn = if turning * cap > c.mag_correlation_angle_rad {
+                c.mag_correlation_angle_rad / turning
+            } else {
+                cap
+            };
+            var += so * so * Self::correlation_scale(self.last_mag_t_s, t_s, tau_turn);
+        }
         self.last_mag_t_s = Some(t_s);
         let inflation = 1.0 + dn * dn + dd * dd;
-        let var = c.mag_sigma_rad * c.mag_sigma_rad * inflation * inflation * corr;
+        let var = var * inflation * inflation;
         let outcome = if dn.abs() > 1.0 || (self.mag_reference.is_none() && dd.abs() > 1.0) {
             Outcome::Disturbed
         } else if let (Some(r), true) = (self.mag_reference, dd.abs() <= 1.0) {
