@@ -641,3 +641,47 @@ fn config_is_validated() {
         Err(FilterError::InvalidReference)
     ));
 }
+
+/// A magnetometer error that is constant in the body frame (a calibration residual; here the
+/// field turned by 1° about the body's z axis) is one error while the body holds still, not a
+/// new one per sample: with the orientation-dependent σ the heading σ after a minute at rest
+/// still covers it; without it the filter averages it away as if it were white.
+#[test]
+fn a_rest_does_not_average_away_the_orientation_dependent_mag_error() {
+    let rest: RateFn = |_| Vector3::zeros();
+    let turn = UnitQuaternion::from_scaled_axis(Vector3::z() * 1f64.to_radians());
+    let heading_error_in_sigmas = |orientation_sigma_rad: f64| {
+        let config = FilterConfig {
+            mag_orientation_sigma_rad: orientation_sigma_rad,
+            ..matched_config()
+        };
+        let mut f = Mekf::new(config, Some(Vector3::from(FIELD_NED))).unwrap();
+        let mut sim = Sim::new(3, UnitQuaternion::identity(), rest);
+        let mut last = None;
+        run(
+            &mut f,
+            &mut sim,
+            60.0,
+            |_, m| turn * m,
+            |f, s| {
+                if let Some(st) = f.state() {
+                    let e = attitude_error_rad(&s.truth, &st.ned_from_body);
+                    let u = st.ned_from_body.inverse() * Vector3::z();
+                    let var = u.dot(&(st.attitude_covariance_rad2() * u));
+                    last = Some((e.dot(&u), var.sqrt()));
+                }
+            },
+        );
+        let (e, sigma) = last.unwrap();
+        assert!(
+            e.abs().to_degrees() > 0.5,
+            "heading error {}°",
+            e.to_degrees()
+        );
+        (e / sigma).abs()
+    };
+    let with = heading_error_in_sigmas(0.02);
+    let without = heading_error_in_sigmas(0.0);
+    assert!(with < 3.0, "{with} σ with the orientation-dependent part");
+    assert!(without > 10.0, "{without} σ without it");
+}
