@@ -953,7 +953,8 @@ def track(
         gyro_noise: angle random walk, rad/sqrt(s) (default: the IMU400's 2.25 deg/sqrt(h)).
         gyro_bias_instability: bias instability, rad/s (default 0.01 deg/s over 100 s).
         accel_sigma: direction sigma of the low-passed specific force, rad (default 0.0015).
-        mag_sigma: direction sigma of the magnetic field, rad (default 0.06).
+        mag_sigma: direction sigma of the time-decorrelating part of the magnetic field's
+            error, rad (default 0.04; the orientation-dependent part, 0.02 rad, adds to it).
         accel_constant_cov: (12, 12) covariance of the accelerometer's constant error, carried
             as Schmidt consider states so that the filter's sigma covers it: the corrected
             vector is ``h + G h + d`` (a calibration's error), the 12 values ``d/|h|`` and ``G``
