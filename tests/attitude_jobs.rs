@@ -122,11 +122,11 @@ fn csv_keeps_its_columns_and_adds_the_filtered_ones_after() {
     let q = dir.join("quest.csv");
     let f = dir.join("filter.csv");
     attitude(
-        &run,
-        &cal,
+        run,
+        cal,
         &["--estimator", "quest", "-o", q.to_str().unwrap()],
     );
-    attitude(&run, &cal, &["-o", f.to_str().unwrap()]);
+    attitude(run, cal, &["-o", f.to_str().unwrap()]);
     let q = std::fs::read_to_string(&q).unwrap();
     let f = std::fs::read_to_string(&f).unwrap();
     let (qh, fh) = (q.lines().next().unwrap(), f.lines().next().unwrap());
@@ -157,7 +157,7 @@ fn csv_keeps_its_columns_and_adds_the_filtered_ones_after() {
 fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
     let (dir, run, cal) = slew_60s();
     let out = dir.join("with-attitude.mcap");
-    attitude(&run, &cal, &["-o", out.to_str().unwrap()]);
+    attitude(run, cal, &["-o", out.to_str().unwrap()]);
     // In file order: once the filter has an attitude, every ned → body transform is the
     // filtered attitude just written (the calibrated one drove /tf until then).
     let mut filtered = 0usize;
@@ -213,7 +213,7 @@ fn run_copy_has_the_filtered_attitude_and_tf_follows_it() {
 #[test]
 fn a_corrupt_run_is_an_error_not_fewer_epochs() {
     let (dir, run, cal) = slew_60s();
-    let bytes = std::fs::read(&run).unwrap();
+    let bytes = std::fs::read(run).unwrap();
     // A record in the first third overwritten: reading cannot go past it.
     let mut bad = bytes.clone();
     let at = bytes.len() / 3;
