@@ -108,6 +108,27 @@ pub fn load_run_for_calibration(path: &Path) -> Result<RunSamples, RunError> {
 }
 
 fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunError> {
+    let mut samples = Vec::new();
+    let mut out = read_run(path, truth_attitude, &mut |s| samples.push(s))?;
+    out.samples = samples;
+    Ok(out)
+}
+
+/// Reads a run, handing each decoded sample to `sink` in file order instead of keeping it:
+/// the returned [`RunSamples`] has everything but [`RunSamples::samples`] (empty).
+pub fn stream_run(
+    path: &Path,
+    truth_attitude: bool,
+    sink: &mut dyn FnMut(Sample),
+) -> Result<RunSamples, RunError> {
+    read_run(path, truth_attitude, sink)
+}
+
+fn read_run(
+    path: &Path,
+    truth_attitude: bool,
+    sink: &mut dyn FnMut(Sample),
+) -> Result<RunSamples, RunError> {
     let mut out = RunSamples::default();
     let mut reader = RunReader::open(path)?;
     let mut truth_message: Option<Truth> = None;
@@ -128,8 +149,7 @@ fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunErr
             TopicKind::Mag if json => {
                 if let Ok(MagField { field_nt }) = stored.json::<MagField>() {
                     out.counts[0] += 1;
-                    out.samples
-                        .push(Sample::Mag(stored.log_time_ns(), field_nt));
+                    sink(Sample::Mag(stored.log_time_ns(), field_nt));
                     continue;
                 }
             }
@@ -140,7 +160,7 @@ fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunErr
                 }) = stored.json::<ImuVectors>()
                 {
                     out.counts[1] += 1;
-                    out.samples.push(Sample::Imu(
+                    sink(Sample::Imu(
                         stored.log_time_ns(),
                         specific_force_mps2,
                         rate_rps,
@@ -169,11 +189,11 @@ fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunErr
         match stored.decode() {
             Ok(RunMessage::Mag { log_time_ns, msg }) => {
                 out.counts[0] += 1;
-                out.samples.push(Sample::Mag(log_time_ns, msg.field_nt));
+                sink(Sample::Mag(log_time_ns, msg.field_nt));
             }
             Ok(RunMessage::Imu { log_time_ns, msg }) => {
                 out.counts[1] += 1;
-                out.samples.push(Sample::Imu(
+                sink(Sample::Imu(
                     log_time_ns,
                     msg.specific_force_mps2,
                     msg.rate_rps,
@@ -183,7 +203,7 @@ fn load_run_with(path: &Path, truth_attitude: bool) -> Result<RunSamples, RunErr
                 log_time_ns, fix, ..
             }) => {
                 out.counts[2] += 1;
-                out.samples.push(Sample::Fix(log_time_ns, Box::new(fix)));
+                sink(Sample::Fix(log_time_ns, Box::new(fix)));
             }
             Ok(RunMessage::Truth {
                 topic_suffix,
@@ -264,6 +284,378 @@ pub struct CalibrationData {
     pub skipped: usize,
     /// Static intervals used (accelerometer only).
     pub intervals: usize,
+}
+
+/// Aligned epochs in struct-of-arrays form: the magnetometer field interpolated to each IMU
+/// time (nT) and that IMU sample's specific force (m/s²), both uncalibrated, sensor frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EpochPairs {
+    /// Field at the epoch (nT).
+    pub mag_nt: Vec<[f64; 3]>,
+    /// Specific force at the epoch (m/s²).
+    pub accel_mps2: Vec<[f64; 3]>,
+}
+
+impl EpochPairs {
+    fn push(&mut self, (m, f): ([f64; 3], [f64; 3])) {
+        self.mag_nt.push(m);
+        self.accel_mps2.push(f);
+    }
+
+    /// Number of epochs.
+    pub fn len(&self) -> usize {
+        self.mag_nt.len()
+    }
+
+    /// True when there are none.
+    pub fn is_empty(&self) -> bool {
+        self.mag_nt.is_empty()
+    }
+}
+
+/// What the calibration of a run keeps of it, built while streaming through the run
+/// ([`CalibrationRunBuilder`]): no decoded messages, only the per-sample arrays the solver and
+/// the self-check iterate over.
+#[derive(Clone, Debug, Default)]
+pub struct CalibrationRun {
+    /// [`magnetometer_data`]: every `/mag` sample with |IGRF| at it.
+    pub mag: CalibrationData,
+    /// [`accelerometer_data`] with the builder's detector: static IMU samples with gravity.
+    pub accel: CalibrationData,
+    /// Every IMU specific force, in file order (the tilt spread: its mean direction is known
+    /// only at the end, so the angles to it are taken then).
+    pub specific_force: Vec<[f64; 3]>,
+    /// Aligned epochs that are quasi-static by [`StaticDetector::default`] on their specific
+    /// force alone (the dip-angle check).
+    pub quiet_epochs: EpochPairs,
+    /// Aligned epochs quasi-static by the level-road detector
+    /// ([`LevelAccelOptions::default`]); `None` when that detector judges as the dip check's
+    /// does (the same epochs: [`CalibrationRun::level_epochs`]).
+    pub level_quiet_epochs: Option<EpochPairs>,
+    /// IGRF inclination (rad) at the last magnetometer sample, from the last usable fix (or
+    /// the site): the mirror choice and the planar model's reference.
+    pub inclination_rad: Option<f64>,
+    /// The run's truth (simulated runs).
+    pub truth: Option<Truth>,
+    /// How the file ended, if it was cut.
+    pub truncated: Option<String>,
+    /// Counts of magnetometer, IMU and GPS samples.
+    pub counts: [usize; 3],
+}
+
+impl CalibrationRun {
+    /// The quasi-static epochs of the level-road detector.
+    pub fn level_epochs(&self) -> &EpochPairs {
+        self.level_quiet_epochs
+            .as_ref()
+            .unwrap_or(&self.quiet_epochs)
+    }
+}
+
+/// [`adsim_core::calib::accel::detect_static`] over a stream: each sample's verdict is given
+/// once the half window after it has arrived (or at [`StaticStream::finish`]), with the same
+/// window, the same truncation at both ends and the same arithmetic, so the same verdicts.
+/// Memory: one window.
+struct StaticStream<T> {
+    config: StaticDetector,
+    valid: bool,
+    use_rate: bool,
+    half: usize,
+    /// The last samples: specific force, rate within the limit, payload.
+    buf: std::collections::VecDeque<([f64; 3], bool, T)>,
+    /// Index of `buf[0]`.
+    first: usize,
+    /// Samples pushed.
+    n: usize,
+    /// Next sample to judge.
+    next: usize,
+    scratch: Vec<[f64; 3]>,
+}
+
+impl<T: Copy> StaticStream<T> {
+    fn new(config: StaticDetector, use_rate: bool) -> Self {
+        let valid =
+            config.window >= 3 && config.max_rate_rps >= 0.0 && config.max_accel_std_mps2 >= 0.0;
+        StaticStream {
+            config,
+            valid,
+            use_rate,
+            half: config.window / 2,
+            buf: std::collections::VecDeque::new(),
+            first: 0,
+            n: 0,
+            next: 0,
+            scratch: Vec::new(),
+        }
+    }
+
+    /// True when this stream gives the verdicts `other` gives (rates are not used by either).
+    fn judges_as(&self, other: &Self) -> bool {
+        !self.use_rate
+            && !other.use_rate
+            && self.valid == other.valid
+            && (!self.valid
+                || (self.config.window == other.config.window
+                    && self.config.max_accel_std_mps2.to_bits()
+                        == other.config.max_accel_std_mps2.to_bits()))
+    }
+
+    fn push(
+        &mut self,
+        accel: [f64; 3],
+        rate: [f64; 3],
+        payload: T,
+        emit: &mut impl FnMut(T, bool),
+    ) {
+        let rate_ok = !self.use_rate || {
+            let r =
+                adsim_core::float::sqrt(rate[0] * rate[0] + rate[1] * rate[1] + rate[2] * rate[2]);
+            r.is_finite() && r <= self.config.max_rate_rps
+        };
+        self.buf.push_back((accel, rate_ok, payload));
+        self.n += 1;
+        while self.next + self.half < self.n {
+            self.judge(self.next + self.half + 1, emit);
+        }
+        let keep_from = self.next.saturating_sub(self.half);
+        while self.first < keep_from {
+            self.buf.pop_front();
+            self.first += 1;
+        }
+    }
+
+    fn finish(&mut self, emit: &mut impl FnMut(T, bool)) {
+        while self.next < self.n {
+            self.judge(self.n, emit);
+        }
+    }
+
+    /// The verdict of sample `next`, whose window ends before `hi`.
+    fn judge(&mut self, hi: usize, emit: &mut impl FnMut(T, bool)) {
+        let k = self.next;
+        self.next += 1;
+        let lo = k.saturating_sub(self.half);
+        let window = self.buf.range(lo - self.first..hi - self.first);
+        let len = (hi - lo) as f64;
+        let mut ok = self.valid && hi - lo >= 3;
+        if ok && self.use_rate {
+            ok = window.clone().all(|s| s.1);
+        }
+        if ok {
+            self.scratch.clear();
+            self.scratch.extend(window.map(|s| s.0));
+            let accel = &self.scratch[..];
+            for axis in 0..3 {
+                let mean = accel.iter().map(|f| f[axis]).sum::<f64>() / len;
+                let var = accel
+                    .iter()
+                    .map(|f| (f[axis] - mean) * (f[axis] - mean))
+                    .sum::<f64>()
+                    / (len - 1.0);
+                if !(adsim_core::float::sqrt(var) <= self.config.max_accel_std_mps2) {
+                    ok = false;
+                    break;
+                }
+            }
+        }
+        emit(self.buf[k - self.first].2, ok);
+    }
+}
+
+/// A static IMU sample's payload: specific force and the reference gravity with its flags
+/// (site reference, no usable fix), if there was a reference.
+type ImuPayload = ([f64; 3], Option<(f64, bool, bool)>);
+
+/// Builds a [`CalibrationRun`] from a run's samples in file order, keeping O(1) state besides
+/// the arrays it returns: the same reference logic as [`magnetometer_data`],
+/// [`accelerometer_data`], the self-check's aligned epochs and [`level_accel_bias`], each with
+/// its own [`Aligner`] as they have.
+pub struct CalibrationRunBuilder {
+    /// References for the magnetometer samples.
+    mag_ref: Aligner,
+    /// References for the IMU samples.
+    imu_ref: Aligner,
+    /// Aligned epochs (dip check, level road).
+    epochs: Aligner,
+    /// Fixes only: the inclination at the end.
+    fixes: Aligner,
+    last_mag_ns: Option<i64>,
+    accel_static: StaticStream<ImuPayload>,
+    accel_previous: bool,
+    quiet: StaticStream<([f64; 3], [f64; 3])>,
+    level: Option<StaticStream<([f64; 3], [f64; 3])>>,
+    out: CalibrationRun,
+}
+
+impl CalibrationRunBuilder {
+    /// A builder with the references of `align` and the accelerometer's static detector
+    /// `detector` (the run calibration's [`crate::engine::runcal::RunCalOptions`]).
+    pub fn new(align: &AlignConfig, detector: &StaticDetector) -> Self {
+        let quiet = StaticStream::new(StaticDetector::default(), false);
+        let level = StaticStream::new(LevelAccelOptions::default().detector, false);
+        CalibrationRunBuilder {
+            mag_ref: Aligner::new(align.clone()),
+            imu_ref: Aligner::new(align.clone()),
+            epochs: Aligner::new(align.clone()),
+            fixes: Aligner::new(align.clone()),
+            last_mag_ns: None,
+            accel_static: StaticStream::new(*detector, true),
+            accel_previous: false,
+            out: CalibrationRun {
+                level_quiet_epochs: (!level.judges_as(&quiet)).then(EpochPairs::default),
+                ..CalibrationRun::default()
+            },
+            level: (!level.judges_as(&quiet)).then_some(level),
+            quiet,
+        }
+    }
+
+    /// The next sample of the run (file order).
+    pub fn push(&mut self, s: &Sample) {
+        match s {
+            Sample::Mag(t, m) => {
+                self.last_mag_ns = Some(*t);
+                let d = &mut self.out.mag;
+                match self.mag_ref.reference_now(*t) {
+                    Some((r, flags)) => {
+                        let b = r.mag_in_ned_nt;
+                        d.samples.push(*m);
+                        d.reference
+                            .push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
+                        d.from_site += usize::from(flags.site_reference);
+                        d.without_current_fix +=
+                            usize::from(flags.no_usable_fix && !flags.site_reference);
+                    }
+                    None => d.skipped += 1,
+                }
+                let e = self.epochs.push_mag(*t, *m);
+                if let Some(e) = e {
+                    self.epoch(&e);
+                }
+            }
+            Sample::Imu(t, f, w) => {
+                self.out.specific_force.push(*f);
+                let r = self
+                    .imu_ref
+                    .reference_now(*t)
+                    .map(|(r, fl)| (r.gravity_mps2, fl.site_reference, fl.no_usable_fix));
+                let (d, previous) = (&mut self.out.accel, &mut self.accel_previous);
+                self.accel_static.push(*f, *w, (*f, r), &mut |p, st| {
+                    accel_verdict(d, previous, p, st)
+                });
+                self.epochs.push_imu(*t, *f, *w);
+            }
+            Sample::Fix(t, fix) => {
+                self.mag_ref.push_fix(*t, fix);
+                self.imu_ref.push_fix(*t, fix);
+                self.epochs.push_fix(*t, fix);
+                self.fixes.push_fix(*t, fix);
+            }
+        }
+        while let Some(e) = self.epochs.pop_epoch() {
+            self.epoch(&e);
+        }
+    }
+
+    fn epoch(&mut self, e: &crate::engine::align::Epoch) {
+        let pair = (e.mag_nt, e.accel_mps2);
+        let quiet = &mut self.out.quiet_epochs;
+        self.quiet.push(e.accel_mps2, [0.0; 3], pair, &mut |p, q| {
+            if q {
+                quiet.push(p);
+            }
+        });
+        if let Some(level) = &mut self.level {
+            let out = self
+                .out
+                .level_quiet_epochs
+                .get_or_insert_with(EpochPairs::default);
+            level.push(e.accel_mps2, [0.0; 3], pair, &mut |p, q| {
+                if q {
+                    out.push(p);
+                }
+            });
+        }
+    }
+
+    /// The compact run (with the loaded run's truth, cut and counts as given by the reader
+    /// in `header`, whose samples are not used).
+    pub fn finish(mut self, header: &RunSamples) -> CalibrationRun {
+        let (d, previous) = (&mut self.out.accel, &mut self.accel_previous);
+        self.accel_static
+            .finish(&mut |p, st| accel_verdict(d, previous, p, st));
+        let quiet = &mut self.out.quiet_epochs;
+        self.quiet.finish(&mut |p, q| {
+            if q {
+                quiet.push(p);
+            }
+        });
+        if let Some(level) = &mut self.level {
+            let out = self
+                .out
+                .level_quiet_epochs
+                .get_or_insert_with(EpochPairs::default);
+            level.finish(&mut |p, q| {
+                if q {
+                    out.push(p);
+                }
+            });
+        }
+        self.out.inclination_rad = self.last_mag_ns.and_then(|t| {
+            let (r, _) = self.fixes.reference_now(t)?;
+            let [n, e, d] = r.mag_in_ned_nt;
+            Some(d.atan2(n.hypot(e)))
+        });
+        self.out.truth = header.truth.clone();
+        self.out.truncated = header.truncated.clone();
+        self.out.counts = header.counts;
+        self.out.specific_force.shrink_to_fit();
+        self.out
+    }
+}
+
+/// One verdict of the accelerometer's static detector, as [`accelerometer_data`] takes it.
+fn accel_verdict(d: &mut CalibrationData, previous: &mut bool, (f, r): ImuPayload, st: bool) {
+    if st && !*previous {
+        d.intervals += 1;
+    }
+    *previous = st;
+    if !st {
+        return;
+    }
+    match r {
+        Some((g, site, no_usable_fix)) => {
+            d.samples.push(f);
+            d.reference.push(g);
+            d.from_site += usize::from(site);
+            d.without_current_fix += usize::from(no_usable_fix && !site);
+        }
+        None => d.skipped += 1,
+    }
+}
+
+/// Reads a run file into its [`CalibrationRun`], streaming: no decoded sample is kept.
+pub fn load_run_compact(
+    path: &Path,
+    align: &AlignConfig,
+    detector: &StaticDetector,
+) -> Result<CalibrationRun, RunError> {
+    let mut b = CalibrationRunBuilder::new(align, detector);
+    let header = read_run(path, false, &mut |s| b.push(&s))?;
+    Ok(b.finish(&header))
+}
+
+/// The [`CalibrationRun`] of a loaded run.
+pub fn compact_run(
+    run: &RunSamples,
+    align: &AlignConfig,
+    detector: &StaticDetector,
+) -> CalibrationRun {
+    let mut b = CalibrationRunBuilder::new(align, detector);
+    for s in &run.samples {
+        b.push(s);
+    }
+    b.finish(run)
 }
 
 /// The magnetometer's calibration data: every `/mag` sample with |IGRF| at the latest usable
@@ -613,22 +1005,6 @@ pub fn level_accel_bias(
     statics: &CalibrationData,
     options: &LevelAccelOptions,
 ) -> Option<LevelAccelBias> {
-    use adsim_core::math::{Matrix3, Vector3};
-    if statics.samples.is_empty() {
-        return None;
-    }
-    // Vertical: along the mean static direction, |f| − g.
-    let n_s = statics.samples.len();
-    let mut mean_dir = Vector3::zeros();
-    let mut excess = 0.0;
-    for (s, g) in statics.samples.iter().zip(&statics.reference) {
-        let v = Vector3::from(*s);
-        mean_dir += v / v.norm().max(1e-12);
-        excess += v.norm() - g;
-    }
-    let along = mean_dir.normalize();
-    let b_along = excess / n_s as f64;
-    let g_mean = statics.reference.iter().sum::<f64>() / n_s as f64;
     // Aligned epochs of the run.
     let mut aligner = Aligner::new(align.clone());
     let mut epochs = Vec::new();
@@ -652,15 +1028,45 @@ pub fn level_accel_bias(
     let accel: Vec<[f64; 3]> = epochs.iter().map(|e| e.accel_mps2).collect();
     let mut quiet = vec![false; accel.len()];
     let ok = detect_static(&[], &accel, &options.detector, &mut quiet).is_ok();
+    let mut pairs = EpochPairs::default();
+    for (e, &q) in epochs.iter().zip(&quiet) {
+        if ok && q {
+            pairs.push((e.mag_nt, e.accel_mps2));
+        }
+    }
+    level_accel_bias_quiet(&pairs, mag_params, statics, options)
+}
+
+/// [`level_accel_bias`] from the run's aligned epochs that are quasi-static by
+/// `options.detector` (as [`CalibrationRun::level_epochs`] holds them).
+pub fn level_accel_bias_quiet(
+    quiet: &EpochPairs,
+    mag_params: &adsim_core::calib::CalibrationParams,
+    statics: &CalibrationData,
+    options: &LevelAccelOptions,
+) -> Option<LevelAccelBias> {
+    use adsim_core::math::{Matrix3, Vector3};
+    if statics.samples.is_empty() {
+        return None;
+    }
+    // Vertical: along the mean static direction, |f| − g.
+    let n_s = statics.samples.len();
+    let mut mean_dir = Vector3::zeros();
+    let mut excess = 0.0;
+    for (s, g) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s);
+        mean_dir += v / v.norm().max(1e-12);
+        excess += v.norm() - g;
+    }
+    let along = mean_dir.normalize();
+    let b_along = excess / n_s as f64;
+    let g_mean = statics.reference.iter().sum::<f64>() / n_s as f64;
     // Normal equations of [h_x, h_y, −1]·[b_x, b_y, k] = h·f − h_z·b_z (k = g·B_down).
     let mut rows = Vec::new();
     let mut bins = [false; 36];
-    for (e, &q) in epochs.iter().zip(&quiet) {
-        if !ok || !q {
-            continue;
-        }
-        let h = mag_params.correct(&Vector3::from(e.mag_nt));
-        let f = Vector3::from(e.accel_mps2);
+    for (m, f) in quiet.mag_nt.iter().zip(&quiet.accel_mps2) {
+        let h = mag_params.correct(&Vector3::from(*m));
+        let f = Vector3::from(*f);
         // The bias along the static specific force is known; the part across it is not.
         let hz = h.dot(&along);
         let a = Vector3::new(h.x - hz * along.x, h.y - hz * along.y, -1.0);
@@ -797,6 +1203,176 @@ mod tests {
         RunSamples {
             samples,
             ..RunSamples::default()
+        }
+    }
+
+    /// [`level_run`] with a burst of motion (spread above the detector's threshold), a rate
+    /// above the calibration detector's limit for a while and GPS fixes, so that the static
+    /// detectors switch on and off and the references change.
+    fn busy_run() -> RunSamples {
+        let mut run = level_run([0.2, -0.1, 0.05], 1.5);
+        let mut rng = StdRng::seed_from_u64(3);
+        let burst = Normal::new(0.0, 0.4).unwrap();
+        let t0 = run.samples.iter().find_map(|s| match s {
+            Sample::Mag(t, _) => Some(*t),
+            _ => None,
+        });
+        let t0 = t0.unwrap();
+        let mut out = Vec::new();
+        let mut next_fix = t0 + 500_000_000;
+        for s in run.samples.drain(..) {
+            let t = match &s {
+                Sample::Mag(t, _) | Sample::Imu(t, ..) | Sample::Fix(t, _) => *t,
+            };
+            if t >= next_fix {
+                let k = (next_fix - t0) / 1_000_000_000;
+                let mut f = GpsFix::at(-23.2084 + 1e-3 * k as f64, -45.8614, 609.0, Some(t));
+                // Every seventh fix is not usable (PDOP above the limit).
+                f.pdop = Some(if k % 7 == 3 { 8.0 } else { 2.0 });
+                f.usable = k % 7 != 3;
+                out.push(Sample::Fix(t, Box::new(f)));
+                next_fix += 1_000_000_000;
+            }
+            let secs = (t - t0) as f64 * 1e-9;
+            out.push(match s {
+                Sample::Imu(t, f, w) if (40.0..55.0).contains(&secs) => {
+                    Sample::Imu(t, f.map(|x| x + burst.sample(&mut rng)), w)
+                }
+                Sample::Imu(t, f, _) if (70.0..80.0).contains(&secs) => {
+                    Sample::Imu(t, f, [0.0, 0.0, 0.2])
+                }
+                s => s,
+            });
+        }
+        run.samples = out;
+        run
+    }
+
+    /// The compact form built while streaming holds what the collecting functions compute
+    /// from the whole run: the same calibration data, the same quasi-static epochs (the
+    /// streamed detector judges as `detect_static` does, window ends included) and the same
+    /// level-road bias.
+    #[test]
+    fn the_streamed_compact_run_equals_what_the_collected_run_gives() {
+        let run = busy_run();
+        let align = AlignConfig::default();
+        let det = StaticDetector {
+            max_rate_rps: 0.15,
+            ..StaticDetector::default()
+        };
+        let c = compact_run(&run, &align, &det);
+        let mag = magnetometer_data(&run, &align);
+        assert!(mag.skipped > 0 && mag.without_current_fix > 0, "{mag:?}");
+        assert_eq!(c.mag, mag);
+        let accel = accelerometer_data(&run, &align, &det);
+        assert!(accel.intervals >= 2, "{}", accel.intervals);
+        assert_eq!(c.accel, accel);
+        let imu: Vec<[f64; 3]> = run
+            .samples
+            .iter()
+            .filter_map(|s| match s {
+                Sample::Imu(_, f, _) => Some(*f),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(c.specific_force, imu);
+        // The quiet epochs, collected: align everything, then detect.
+        let mut aligner = Aligner::new(align.clone());
+        let mut epochs = Vec::new();
+        for s in &run.samples {
+            match s {
+                Sample::Mag(t, m) => epochs.extend(aligner.push_mag(*t, *m)),
+                Sample::Imu(t, f, w) => aligner.push_imu(*t, *f, *w),
+                Sample::Fix(t, fix) => aligner.push_fix(*t, fix),
+            }
+            while let Some(e) = aligner.pop_epoch() {
+                epochs.push(e);
+            }
+        }
+        let acc: Vec<[f64; 3]> = epochs.iter().map(|e| e.accel_mps2).collect();
+        let mut quiet = vec![false; acc.len()];
+        detect_static(&[], &acc, &StaticDetector::default(), &mut quiet).unwrap();
+        let mut want = EpochPairs::default();
+        for (e, q) in epochs.iter().zip(&quiet) {
+            if *q {
+                want.push((e.mag_nt, e.accel_mps2));
+            }
+        }
+        assert!(!want.is_empty() && want.len() < epochs.len());
+        assert_eq!(c.quiet_epochs, want);
+        // The default level-road detector judges as the dip check's: one set, shared.
+        assert!(c.level_quiet_epochs.is_none());
+        assert_eq!(c.level_epochs(), &want);
+        let opts = LevelAccelOptions::default();
+        let p = CalibrationParams::IDENTITY;
+        assert_eq!(
+            level_accel_bias_quiet(c.level_epochs(), &p, &accel, &opts),
+            level_accel_bias(&run, &align, &p, &accel, &opts)
+        );
+        assert!(c.inclination_rad.is_some_and(|i| i < 0.0));
+        // A detector that judges otherwise gets its own epochs.
+        let mut b = CalibrationRunBuilder::new(&align, &det);
+        b.level = Some(StaticStream::new(
+            StaticDetector {
+                window: 7,
+                ..opts.detector
+            },
+            false,
+        ));
+        b.out.level_quiet_epochs = Some(EpochPairs::default());
+        for s in &run.samples {
+            b.push(s);
+        }
+        let c7 = b.finish(&run);
+        let mut q7 = vec![false; acc.len()];
+        let d7 = StaticDetector {
+            window: 7,
+            ..opts.detector
+        };
+        detect_static(&[], &acc, &d7, &mut q7).unwrap();
+        assert_eq!(c7.level_epochs().len(), q7.iter().filter(|q| **q).count());
+        assert_ne!(c7.level_epochs().len(), c7.quiet_epochs.len());
+    }
+
+    /// The streamed detector at the run's ends and on runs shorter than a window.
+    #[test]
+    fn the_streamed_detector_judges_as_detect_static_on_short_and_odd_windows() {
+        let mut rng = StdRng::seed_from_u64(5);
+        let n = Normal::new(0.0, 0.03).unwrap();
+        for len in [0usize, 1, 2, 3, 5, 11, 40] {
+            for window in [2usize, 3, 4, 9, 20] {
+                let accel: Vec<[f64; 3]> = (0..len)
+                    .map(|k| {
+                        let jump = if k % 13 > 9 { 1.0 } else { 0.0 };
+                        [0, 1, 2].map(|_| n.sample(&mut rng) + jump)
+                    })
+                    .collect();
+                let rate: Vec<[f64; 3]> = (0..len)
+                    .map(|k| [0.0, 0.0, if k % 17 == 4 { 0.5 } else { 0.0 }])
+                    .collect();
+                let det = StaticDetector {
+                    window,
+                    max_rate_rps: 0.1,
+                    max_accel_std_mps2: 0.05,
+                };
+                for use_rate in [false, true] {
+                    let mut want = vec![false; len];
+                    let r: &[[f64; 3]] = if use_rate { &rate } else { &[] };
+                    if detect_static(r, &accel, &det, &mut want).is_err() {
+                        want.iter_mut().for_each(|w| *w = false);
+                    }
+                    let mut got = Vec::new();
+                    let mut s = StaticStream::new(det, use_rate);
+                    for (k, (f, w)) in accel.iter().zip(&rate).enumerate() {
+                        s.push(*f, *w, k, &mut |k, v| got.push((k, v)));
+                    }
+                    s.finish(&mut |k, v| got.push((k, v)));
+                    let got_k: Vec<usize> = got.iter().map(|g| g.0).collect();
+                    assert_eq!(got_k, (0..len).collect::<Vec<_>>());
+                    let got: Vec<bool> = got.iter().map(|g| g.1).collect();
+                    assert_eq!(got, want, "len {len} window {window} rate {use_rate}");
+                }
+            }
         }
     }
 

@@ -13,12 +13,11 @@ use adsim_core::calib::{
 };
 use adsim_core::math::{SMatrix, Vector3};
 
-use crate::engine::align::{AlignConfig, Aligner};
+use crate::engine::align::AlignConfig;
 use crate::engine::calfile::{CalFile, Reference, SensorCalibration, Unit};
 use crate::engine::offline::{
-    CalibrationData, LevelAccelBias, LevelAccelOptions, RunSamples, StaticDetector,
-    accelerometer_data, is_level_only, level_accel_bias, load_run_for_calibration,
-    magnetometer_data,
+    CalibrationData, CalibrationRun, EpochPairs, LevelAccelBias, LevelAccelOptions, RunSamples,
+    StaticDetector, compact_run, is_level_only, level_accel_bias_quiet, load_run_compact,
 };
 use crate::engine::pipeline::{ReferenceSigma as PipelineReferenceSigma, SensorNoise};
 use crate::run::RunError;
@@ -128,49 +127,21 @@ fn rms(r: &ResidualStats) -> f64 {
     (r.mean * r.mean + r.std * r.std).sqrt()
 }
 
-/// The magnetometer–gravity angle (deg) on quasi-static epochs, raw and calibrated.
+/// The magnetometer–gravity angle (deg) on the quasi-static epochs
+/// ([`CalibrationRun::quiet_epochs`]), raw and calibrated.
 fn dip_angles(
-    run: &RunSamples,
-    align: &AlignConfig,
+    quiet: &EpochPairs,
     mag: &CalibrationParams,
     accel: &CalibrationParams,
 ) -> (Vec<f64>, Vec<f64>) {
-    let mut aligner = Aligner::new(align.clone());
-    let mut epochs = Vec::new();
-    for s in &run.samples {
-        let e = match s {
-            crate::engine::offline::Sample::Mag(t, m) => aligner.push_mag(*t, *m),
-            crate::engine::offline::Sample::Imu(t, f, w) => {
-                aligner.push_imu(*t, *f, *w);
-                None
-            }
-            crate::engine::offline::Sample::Fix(t, fix) => {
-                aligner.push_fix(*t, fix);
-                None
-            }
-        };
-        epochs.extend(e);
-        while let Some(e) = aligner.pop_epoch() {
-            epochs.push(e);
-        }
-    }
-    let accel_v: Vec<[f64; 3]> = epochs.iter().map(|e| e.accel_mps2).collect();
-    let mut quiet = vec![false; accel_v.len()];
-    let detector = StaticDetector::default();
-    if adsim_core::calib::accel::detect_static(&[], &accel_v, &detector, &mut quiet).is_err() {
-        return (Vec::new(), Vec::new());
-    }
     let angle = |m: Vector3<f64>, f: Vector3<f64>| {
         let c = m.dot(&f) / (m.norm() * f.norm());
         c.clamp(-1.0, 1.0).acos().to_degrees()
     };
     let mut before = Vec::new();
     let mut after = Vec::new();
-    for (e, &q) in epochs.iter().zip(&quiet) {
-        if !q {
-            continue;
-        }
-        let (m, f) = (Vector3::from(e.mag_nt), Vector3::from(e.accel_mps2));
+    for (m, f) in quiet.mag_nt.iter().zip(&quiet.accel_mps2) {
+        let (m, f) = (Vector3::from(*m), Vector3::from(*f));
         let a0 = angle(m, f);
         let a1 = angle(mag.correct(&m), accel.correct(&f));
         if a0.is_finite() && a1.is_finite() {
@@ -193,6 +164,21 @@ pub fn self_check(
     opts: &RunCalOptions,
     mag: Option<&SensorResult>,
     accel: Option<&SensorResult>,
+) -> SelfCheck {
+    self_check_compact(
+        &compact_run(run, &opts.align, &opts.detector),
+        mag,
+        accel,
+        opts,
+    )
+}
+
+/// [`self_check`] on the compact form of the run (built with `opts`' alignment and detector).
+pub fn self_check_compact(
+    run: &CalibrationRun,
+    mag: Option<&SensorResult>,
+    accel: Option<&SensorResult>,
+    opts: &RunCalOptions,
 ) -> SelfCheck {
     let mut sc = SelfCheck::default();
     let checks = [
@@ -236,11 +222,11 @@ pub fn self_check(
     }
     let mp = mag.map_or(CalibrationParams::IDENTITY, |m| m.calibration.params);
     let ap = accel.map_or(CalibrationParams::IDENTITY, |a| a.calibration.params);
-    let (before, after) = dip_angles(run, &opts.align, &mp, &ap);
+    let (before, after) = dip_angles(&run.quiet_epochs, &mp, &ap);
     sc.dip_epochs = before.len();
     if before.len() >= DIP_MIN_EPOCHS {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
-        if let Some(incl) = mean_inclination(run, &opts.align) {
+        if let Some(incl) = mean_inclination(run) {
             let reference = 90.0 + incl.to_degrees();
             let (mb, ma) = (mean(&before), mean(&after));
             sc.dip_mean_deg = Some([mb, ma, reference]);
@@ -388,12 +374,15 @@ pub fn calibrate_run_file(
     path: &Path,
     opts: &RunCalOptions,
 ) -> Result<RunCalibration, RunCalError> {
-    // The true attitude is not needed to calibrate: not read.
-    let run = load_run_for_calibration(path).map_err(|source| RunCalError::Read {
-        path: path.to_path_buf(),
-        source,
+    // Streamed: the decoded samples are not kept, only the compact arrays the calibration
+    // and its self-check use (the true attitude is not read).
+    let run = load_run_compact(path, &opts.align, &opts.detector).map_err(|source| {
+        RunCalError::Read {
+            path: path.to_path_buf(),
+            source,
+        }
     })?;
-    calibrate_run(&run, opts)
+    calibrate_compact(run, opts)
 }
 
 /// Calibrates both sensors of a loaded run.
@@ -401,12 +390,23 @@ pub fn calibrate_run(
     run: &RunSamples,
     opts: &RunCalOptions,
 ) -> Result<RunCalibration, RunCalError> {
+    calibrate_compact(compact_run(run, &opts.align, &opts.detector), opts)
+}
+
+/// Calibrates both sensors of a run in its compact form, built with `opts`' alignment and
+/// static detector ([`load_run_compact`], [`compact_run`] or
+/// [`crate::engine::offline::CalibrationRunBuilder`]).
+pub fn calibrate_compact(
+    mut run: CalibrationRun,
+    opts: &RunCalOptions,
+) -> Result<RunCalibration, RunCalError> {
     let align = opts.align.clone();
-    let mut mag_data = magnetometer_data(run, &align);
+    let mut mag_data = std::mem::take(&mut run.mag);
     if let Some(h) = opts.reference_magnitude_nt {
         mag_data.reference.iter_mut().for_each(|r| *r = h);
     }
-    let accel_data = accelerometer_data(run, &align, &opts.detector);
+    let accel_data = std::mem::take(&mut run.accel);
+    let run = &run;
     if mag_data.samples.is_empty() && mag_data.skipped > 0 {
         return Err(RunCalError::NoReference {
             pdop_limit: align.pdop_limit,
@@ -414,7 +414,7 @@ pub fn calibrate_run(
     }
     let mag_options = Options {
         reference_sigma: ReferenceSigma::Absolute(opts.reference_sigma_nt),
-        inclination_rad: mean_inclination(run, &align),
+        inclination_rad: mean_inclination(run),
         ..run_options(opts.mag_model, &opts.mag_prior)
     };
     let accel_prior = SensorPrior {
@@ -443,7 +443,7 @@ pub fn calibrate_run(
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
     // biased far beyond its σ. Against |IGRF| per sample the 3-D bias model needs no such
     // assumption (scale and non-orthogonality held at their prior, carried in σ).
-    let tilt_deg = tilt_spread_deg(run);
+    let tilt_deg = tilt_spread_deg(&run.specific_force);
     if opts.mag_model == ModelChoice::Auto
         && let Ok(m) = &mag
         && m.calibration.model == Model::Planar
@@ -484,7 +484,9 @@ pub fn calibrate_run(
             scale_sigma: accel_prior.scale_std,
             ..LevelAccelOptions::default()
         };
-        match mag_params.and_then(|p| level_accel_bias(run, &align, &p, &accel_data, &lopts)) {
+        match mag_params
+            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts))
+        {
             Some(lb) => Ok(level_result(
                 &lb,
                 accel_data,
@@ -523,7 +525,7 @@ pub fn calibrate_run(
             accel: a.clone(),
         });
     }
-    let check = self_check(run, opts, mag.as_ref().ok(), accel.as_ref().ok());
+    let check = self_check_compact(run, mag.as_ref().ok(), accel.as_ref().ok(), opts);
     let mut file = cal_file(
         mag.as_ref().ok(),
         accel.as_ref().ok(),
@@ -660,22 +662,10 @@ fn solve_accel(
     Err(last)
 }
 
-/// Mean IGRF inclination over the run's usable references (for the mirror choice and the
-/// planar model).
-fn mean_inclination(run: &RunSamples, align: &AlignConfig) -> Option<f64> {
-    let mut aligner = Aligner::new(align.clone());
-    for s in &run.samples {
-        if let crate::engine::offline::Sample::Fix(t, f) = s {
-            aligner.push_fix(*t, f);
-        }
-    }
-    let t = run.samples.iter().rev().find_map(|s| match s {
-        crate::engine::offline::Sample::Mag(t, _) => Some(*t),
-        _ => None,
-    })?;
-    let (r, _) = aligner.reference_now(t)?;
-    let [n, e, d] = r.mag_in_ned_nt;
-    Some(d.atan2(n.hypot(e)))
+/// The IGRF inclination at the run's last magnetometer sample, from its last usable fix (or
+/// the site): for the mirror choice and the planar model.
+fn mean_inclination(run: &CalibrationRun) -> Option<f64> {
+    run.inclination_rad
 }
 
 fn cal_file(
@@ -710,16 +700,12 @@ const ACCEL_REFERENCE_SIGMA_MPS2: f64 = 5e-4;
 const PLANAR_MAX_TILT_DEG: f64 = 0.1;
 
 /// 90th percentile of the angle between each IMU specific force and their mean direction (deg).
-fn tilt_spread_deg(run: &RunSamples) -> f64 {
-    let dirs: Vec<Vector3<f64>> = run
-        .samples
+fn tilt_spread_deg(specific_force: &[[f64; 3]]) -> f64 {
+    let dirs: Vec<Vector3<f64>> = specific_force
         .iter()
-        .filter_map(|s| match s {
-            crate::engine::offline::Sample::Imu(_, f, _) => {
-                let v = Vector3::from(*f);
-                (v.norm() > 0.0).then(|| v.normalize())
-            }
-            _ => None,
+        .filter_map(|f| {
+            let v = Vector3::from(*f);
+            (v.norm() > 0.0).then(|| v.normalize())
         })
         .collect();
     let mean: Vector3<f64> = dirs.iter().sum();
