@@ -452,7 +452,9 @@ impl<T: Copy> StaticStream<T> {
                     .map(|f| (f[axis] - mean) * (f[axis] - mean))
                     .sum::<f64>()
                     / (len - 1.0);
-                if !(adsim_core::float::sqrt(var) <= self.config.max_accel_std_mps2) {
+                // False for a NaN spread too, as in `detect_static`.
+                let within = adsim_core::float::sqrt(var) <= self.config.max_accel_std_mps2;
+                if !within {
                     ok = false;
                     break;
                 }
