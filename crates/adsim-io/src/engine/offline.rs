@@ -102,7 +102,8 @@ pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
 }
 
 /// [`load_run`] without the true attitude ([`RunSamples::truth_attitude`] stays empty): what
-/// a calibration needs, read faster and kept in less memory.
+/// a calibration needs, read faster and kept in less memory. (`calibrate_run_file` keeps even
+/// less: [`load_run_compact`] streams the run into the arrays the calibration iterates over.)
 pub fn load_run_for_calibration(path: &Path) -> Result<RunSamples, RunError> {
     load_run_with(path, false)
 }

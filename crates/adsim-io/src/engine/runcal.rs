@@ -167,18 +167,18 @@ pub fn self_check(
 ) -> SelfCheck {
     self_check_compact(
         &compact_run(run, &opts.align, &opts.detector),
+        opts,
         mag,
         accel,
-        opts,
     )
 }
 
 /// [`self_check`] on the compact form of the run (built with `opts`' alignment and detector).
 pub fn self_check_compact(
     run: &CalibrationRun,
+    opts: &RunCalOptions,
     mag: Option<&SensorResult>,
     accel: Option<&SensorResult>,
-    opts: &RunCalOptions,
 ) -> SelfCheck {
     let mut sc = SelfCheck::default();
     let checks = [
@@ -525,7 +525,7 @@ pub fn calibrate_compact(
             accel: a.clone(),
         });
     }
-    let check = self_check_compact(run, mag.as_ref().ok(), accel.as_ref().ok(), opts);
+    let check = self_check_compact(run, opts, mag.as_ref().ok(), accel.as_ref().ok());
     let mut file = cal_file(
         mag.as_ref().ok(),
         accel.as_ref().ok(),
