@@ -27,20 +27,30 @@ trap 'rm -rf "$work"' EXIT
 "$host" calibrate "$work/run.mcap" -o "$work/cal-x86_64.json" >/dev/null 2>&1
 "$host" attitude "$work/run.mcap" --cal "$work/cal-x86_64.json" -o "$work/att-x86_64.csv" >/dev/null 2>&1
 
-compare() { # compare A B: every number equal to 1e-9 (relative above 1), every string equal
+compare() { # compare A B: every number equal to 1e-9 (relative above 1; printed numbers up to one
+  # unit in their last printed decimal as well), every string equal
   python3 - "$1" "$2" <<'PY'
 import csv, json, math, sys
 a, b = sys.argv[1], sys.argv[2]
+def last_place(text):
+    # One unit in the last printed decimal of a fixed-point number (0 for other forms): two
+    # values closer than 1e-9 can still print one unit apart when they straddle a rounding.
+    if "e" in text.lower() or "." not in text:
+        return 0.0
+    return 10.0 ** -len(text.split(".", 1)[1])
 def same(x, y, where):
+    quantum = 0.0
     if isinstance(x, str) and isinstance(y, str):
         try:
+            quantum = max(last_place(x), last_place(y))
             x, y = float(x), float(y)
         except ValueError:
             if x != y:
                 sys.exit(f"{where}: {x!r} != {y!r}")
             return 1
     if isinstance(x, (int, float)) and isinstance(y, (int, float)):
-        if not (x == y or abs(x - y) <= 1e-9 * max(1.0, abs(x), abs(y))):
+        tolerance = 1e-9 * max(1.0, abs(x), abs(y)) + quantum * (1 + 1e-6)
+        if not (x == y or abs(x - y) <= tolerance):
             sys.exit(f"{where}: {x!r} != {y!r}")
         return 1
     if isinstance(x, dict) and isinstance(y, dict) and x.keys() == y.keys():
