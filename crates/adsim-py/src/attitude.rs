@@ -320,6 +320,16 @@ impl QuestOut {
             iterations: Vec::with_capacity(n),
         }
     }
+
+    /// One epoch's solution appended to the columns.
+    fn push(&mut self, solution: &core_attitude::AttitudeSolution) {
+        self.q
+            .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
+        self.loss.push(solution.loss);
+        self.covariance.extend(row_major(&solution.covariance_rad2));
+        self.lambda_max.push(solution.lambda_max);
+        self.iterations.push(solution.iterations);
+    }
 }
 
 fn solve_range(
@@ -351,12 +361,7 @@ fn solve_range(
             });
         }
         let solution = core_attitude::quest(&observations).map_err(|e| epoch_error(p, epoch, e))?;
-        out.q
-            .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
-        out.loss.push(solution.loss);
-        out.covariance.extend(row_major(&solution.covariance_rad2));
-        out.lambda_max.push(solution.lambda_max);
-        out.iterations.push(solution.iterations);
+        out.push(&solution);
     }
     Ok(out)
 }
@@ -404,12 +409,7 @@ fn solve_range_pairs(
         core_attitude::quest_batch(&chunk[..len], &mut solved[..len]);
         for (j, r) in solved[..len].iter().enumerate() {
             let solution = r.as_ref().map_err(|e| epoch_error(p, start + j, *e))?;
-            out.q
-                .extend_from_slice(&quat_to_wxyz(&solution.ned_from_body));
-            out.loss.push(solution.loss);
-            out.covariance.extend(row_major(&solution.covariance_rad2));
-            out.lambda_max.push(solution.lambda_max);
-            out.iterations.push(solution.iterations);
+            out.push(solution);
         }
         start += len;
     }

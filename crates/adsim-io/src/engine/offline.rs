@@ -1163,6 +1163,26 @@ mod tests {
     use rand::{SeedableRng, rngs::StdRng};
     use rand_distr::{Distribution, Normal};
 
+    /// The site of [`level_run`] for the aligner.
+    fn level_align() -> AlignConfig {
+        AlignConfig {
+            site: Some(Geodetic {
+                lat_deg: -23.2084,
+                lon_deg: -45.8614,
+                height_m: 609.0,
+            }),
+            ..AlignConfig::default()
+        }
+    }
+
+    /// A static detector that ignores the rate ([`level_run`]'s samples are all static poses).
+    fn level_detector() -> StaticDetector {
+        StaticDetector {
+            max_rate_rps: f64::INFINITY,
+            ..StaticDetector::default()
+        }
+    }
+
     /// A level sensor turning slowly through `turns` full yaw circles, at rest: IGRF field,
     /// gravity, an accelerometer bias, noise.
     fn level_run(bias: [f64; 3], turns: f64) -> RunSamples {
@@ -1381,22 +1401,11 @@ mod tests {
 
     #[test]
     fn level_accelerometer_bias_from_the_dot_product_over_a_full_turn() {
-        let site = Geodetic {
-            lat_deg: -23.2084,
-            lon_deg: -45.8614,
-            height_m: 609.0,
-        };
-        let align = AlignConfig {
-            site: Some(site),
-            ..AlignConfig::default()
-        };
+        let align = level_align();
         let bias = [0.3503, -0.1962, -0.0322];
         let run = level_run(bias, 1.0);
         // Every sample is a static level pose (rate is ignored by this detector).
-        let det = StaticDetector {
-            max_rate_rps: f64::INFINITY,
-            ..StaticDetector::default()
-        };
+        let det = level_detector();
         let statics = accelerometer_data(&run, &align, &det);
         assert!(is_level_only(&statics, 10.0));
         let opts = LevelAccelOptions::default();
@@ -1422,21 +1431,10 @@ mod tests {
     /// |f| is worse than the raw one (street seed 6 was refused for that).
     #[test]
     fn a_large_horizontal_bias_does_not_leak_into_the_vertical_one() {
-        let site = Geodetic {
-            lat_deg: -23.2084,
-            lon_deg: -45.8614,
-            height_m: 609.0,
-        };
-        let align = AlignConfig {
-            site: Some(site),
-            ..AlignConfig::default()
-        };
+        let align = level_align();
         let bias = [0.60, -0.70, -0.045];
         let run = level_run(bias, 1.0);
-        let det = StaticDetector {
-            max_rate_rps: f64::INFINITY,
-            ..StaticDetector::default()
-        };
+        let det = level_detector();
         let statics = accelerometer_data(&run, &align, &det);
         let opts = LevelAccelOptions::default();
         let lb =
@@ -1463,20 +1461,9 @@ mod tests {
 
     #[test]
     fn without_heading_change_the_horizontal_bias_stays_at_its_prior() {
-        let site = Geodetic {
-            lat_deg: -23.2084,
-            lon_deg: -45.8614,
-            height_m: 609.0,
-        };
-        let align = AlignConfig {
-            site: Some(site),
-            ..AlignConfig::default()
-        };
+        let align = level_align();
         let run = level_run([0.3, -0.2, 0.0], 0.0);
-        let det = StaticDetector {
-            max_rate_rps: f64::INFINITY,
-            ..StaticDetector::default()
-        };
+        let det = level_detector();
         let statics = accelerometer_data(&run, &align, &det);
         let opts = LevelAccelOptions::default();
         let lb =
