@@ -18,14 +18,16 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
+use adsim_core::attitude::{Euler, euler_from_quaternion};
 use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, smooth};
 use adsim_core::math::UnitQuaternion;
 
 use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
 use crate::engine::align::AlignStats;
+use crate::engine::fixed::{push_fixed, push_i64};
 use crate::engine::offline::{
-    Evaluation, RunSamples, Sample, SolutionScore, euler_errors_deg, evaluate, load_run, replay,
-    score_estimates,
+    Evaluation, RunSamples, Sample, SolutionScore, euler_errors_deg_from, evaluate, load_run,
+    replay, score_estimates,
 };
 use crate::engine::pipeline::{
     AttitudeEstimate, AttitudeOutput, EpochSolver, PipelineConfig, PipelineError, flag_names,
@@ -414,17 +416,23 @@ pub fn attitude_of_samples(
     })
 }
 
-fn csv_cells(e: Option<&AttitudeEstimate>) -> String {
+/// Appends `,x` for each value, with 5 decimals as `{:.5}` prints them.
+fn push_cells5(line: &mut Vec<u8>, values: &[f64]) {
+    for &v in values {
+        line.push(b',');
+        push_fixed(line, v, 5);
+    }
+}
+
+/// The six cells of an estimate (Euler angles and their σ, degrees, 5 decimals), each after
+/// a comma; six empty cells without one.
+fn push_estimate_cells(line: &mut Vec<u8>, e: Option<&AttitudeEstimate>) {
     match e {
         Some(e) => {
-            let d = e.euler_deg();
-            let s = e.euler_std_rad.map(f64::to_degrees);
-            format!(
-                "{:.5},{:.5},{:.5},{:.5},{:.5},{:.5}",
-                d[0], d[1], d[2], s[0], s[1], s[2]
-            )
+            push_cells5(line, &e.euler_deg());
+            push_cells5(line, &e.euler_std_rad.map(f64::to_degrees));
         }
-        None => ",,,,,".into(),
+        None => line.extend_from_slice(b",,,,,,"),
     }
 }
 
@@ -467,81 +475,80 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
         }
     }
     writeln!(w)?;
+    // Each row is made in one buffer and written at once; the numbers' text is std's
+    // (`fixed`), made without the formatting machinery.
+    let mut line = Vec::with_capacity(512);
     for (i, o) in r.outputs.iter().enumerate() {
+        line.clear();
         let u = o.uncalibrated.as_ref().ok();
         let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
-        write!(
-            w,
-            "{},{},{},{}",
-            o.epoch.t_ns,
-            flag_names(&o.epoch.flags).join("|"),
-            csv_cells(u),
-            csv_cells(c)
-        )?;
-        let q_true = r.run.truth_attitude.get(&o.epoch.t_ns);
+        push_i64(&mut line, o.epoch.t_ns);
+        line.push(b',');
+        for (k, name) in flag_names(&o.epoch.flags).iter().enumerate() {
+            if k > 0 {
+                line.push(b'|');
+            }
+            line.extend_from_slice(name.as_bytes());
+        }
+        push_estimate_cells(&mut line, u);
+        push_estimate_cells(&mut line, c);
+        // The true attitude's Euler angles, once per row (the errors of every estimate are
+        // taken against them).
+        let true_euler = truth
+            .then(|| r.run.truth_attitude.get(&o.epoch.t_ns))
+            .flatten()
+            .map(euler_from_quaternion);
         if truth {
-            match q_true {
-                Some(q) => {
-                    let t = adsim_core::attitude::euler_from_quaternion(q);
+            match &true_euler {
+                Some(t) => {
                     let h = t.heading_rad.to_degrees().rem_euclid(360.0);
-                    write!(
-                        w,
-                        ",{:.5},{:.5},{:.5}",
-                        t.roll_rad.to_degrees(),
-                        t.pitch_rad.to_degrees(),
-                        h
-                    )?;
+                    push_cells5(
+                        &mut line,
+                        &[t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h],
+                    );
                     for e in [u, c] {
-                        write_errors(w, e, q)?;
+                        push_errors(&mut line, e, t);
                     }
                 }
-                None => write!(w, ",,,,,,,,,")?,
+                None => line.extend_from_slice(b",,,,,,,,,"),
             }
         }
         if let Some(fe) = r.filtered_at(i) {
             let e = fe.estimate.as_ref();
-            write!(w, ",{}", csv_cells(e))?;
+            push_estimate_cells(&mut line, e);
             match e {
                 Some(e) => {
                     let q = e.quaternion_wxyz();
                     let b = fe.gyro_bias_rps;
-                    write!(
-                        w,
-                        ",{:.9},{:.9},{:.9},{:.9},{:.9},{:.9},{:.9}",
-                        q[0], q[1], q[2], q[3], b[0], b[1], b[2]
-                    )?;
+                    for v in q.into_iter().chain(b) {
+                        line.push(b',');
+                        push_fixed(&mut line, v, 9);
+                    }
                 }
-                None => write!(w, ",,,,,,,")?,
+                None => line.extend_from_slice(b",,,,,,,"),
             }
-            write!(
-                w,
-                ",{},{}",
-                u8::from(fe.rejected_accel),
-                u8::from(fe.rejected_mag)
-            )?;
+            line.push(b',');
+            line.push(if fe.rejected_accel { b'1' } else { b'0' });
+            line.push(b',');
+            line.push(if fe.rejected_mag { b'1' } else { b'0' });
             if truth {
-                match q_true {
-                    Some(q) => write_errors(w, e, q)?,
-                    None => write!(w, ",,,")?,
+                match &true_euler {
+                    Some(t) => push_errors(&mut line, e, t),
+                    None => line.extend_from_slice(b",,,"),
                 }
             }
         }
-        writeln!(w)?;
+        line.push(b'\n');
+        w.write_all(&line)?;
     }
     Ok(())
 }
 
-fn write_errors(
-    w: &mut dyn Write,
-    e: Option<&AttitudeEstimate>,
-    q: &UnitQuaternion<f64>,
-) -> std::io::Result<()> {
+/// The three error cells of an estimate against the true Euler angles.
+fn push_errors(line: &mut Vec<u8>, e: Option<&AttitudeEstimate>, truth: &Euler) {
     match e {
-        Some(e) => {
-            let d = euler_errors_deg(e, q);
-            write!(w, ",{:.5},{:.5},{:.5}", d[0], d[1], d[2])
-        }
-        None => write!(w, ",,,"),
+        Some(e) => push_cells5(line, &euler_errors_deg_from(e, truth)),
+        None => line.extend_from_slice(b",,,"),
     }
 }
 

@@ -22,6 +22,7 @@ pub mod calfile;
 pub mod detect;
 #[cfg(feature = "mcap")]
 pub mod filtered;
+pub mod fixed;
 #[cfg(feature = "mcap")]
 pub mod info;
 #[cfg(feature = "mcap")]

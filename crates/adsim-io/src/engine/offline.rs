@@ -6,7 +6,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use adsim_core::attitude::attitude_error_rad;
+use adsim_core::attitude::{Euler, attitude_error_rad};
 pub use adsim_core::calib::accel::StaticDetector;
 use adsim_core::calib::accel::detect_static;
 use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
@@ -808,7 +808,12 @@ fn wrap_deg(d: f64) -> f64 {
 
 /// Errors (deg) of an estimate against the truth: roll, pitch, heading (wrapped to ±180°).
 pub fn euler_errors_deg(est: &AttitudeEstimate, q_true: &UnitQuaternion<f64>) -> [f64; 3] {
-    let t = adsim_core::attitude::euler_from_quaternion(q_true);
+    euler_errors_deg_from(est, &adsim_core::attitude::euler_from_quaternion(q_true))
+}
+
+/// [`euler_errors_deg`] against the true Euler angles already taken (a caller that scores
+/// several estimates at one epoch takes them once).
+pub fn euler_errors_deg_from(est: &AttitudeEstimate, t: &Euler) -> [f64; 3] {
     let e = est.euler;
     [
         wrap_deg((e.roll_rad - t.roll_rad).to_degrees()),
