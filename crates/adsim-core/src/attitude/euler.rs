@@ -111,7 +111,13 @@ pub fn euler_covariance(
     ned_from_body: &UnitQuaternion<f64>,
     covariance_rad2: &Matrix3<f64>,
 ) -> Matrix3<f64> {
-    let e = euler_from_quaternion(ned_from_body);
+    euler_covariance_at(&euler_from_quaternion(ned_from_body), covariance_rad2)
+}
+
+/// [`euler_covariance`] with the attitude's Euler angles already taken
+/// ([`euler_from_quaternion`]): the same numbers, without computing the angles again (a
+/// caller that reports both takes the arc tangents once).
+pub fn euler_covariance_at(e: &Euler, covariance_rad2: &Matrix3<f64>) -> Matrix3<f64> {
     let (sr, cr) = float::sin_cos(e.roll_rad);
     let (sp, cp) = float::sin_cos(e.pitch_rad);
     let tp = sp / cp;

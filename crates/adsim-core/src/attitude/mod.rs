@@ -51,7 +51,9 @@ mod wahba;
 pub use batch::quest_batch;
 pub use covariance::quest_covariance;
 pub use error::AttitudeError;
-pub use euler::{Euler, euler_covariance, euler_from_quaternion, quaternion_from_euler};
+pub use euler::{
+    Euler, euler_covariance, euler_covariance_at, euler_from_quaternion, quaternion_from_euler,
+};
 pub use full::{FullObservation, FullSolution, direction_covariance, quest_full, skew};
 pub use qmethod::q_method;
 pub use quest::{MAX_NEWTON_ITERATIONS, quest, quest_general, quest_pair};

@@ -45,7 +45,7 @@
 //! The white σ are the mean over the field (gravity) pointing along each sensor axis, so they
 //! do not depend on the attitude.
 
-use adsim_core::attitude::{direction_covariance, euler_covariance, euler_from_quaternion};
+use adsim_core::attitude::{direction_covariance, euler_covariance_at, euler_from_quaternion};
 use adsim_core::calib::CalibrationParams;
 use adsim_core::filter::{
     ConstantErrors, FilterConfig, FilterCounts, FilterError, Matrix12, Mekf, Reinit, StepRecord,
@@ -247,10 +247,11 @@ pub struct FilteredEpoch {
 /// An attitude estimate from a filter state (quaternion and 3×3 attitude covariance).
 pub fn estimate_from(q: &UnitQuaternion<f64>, p: &Matrix3<f64>) -> AttitudeEstimate {
     let p = (p + p.transpose()) * 0.5;
-    let e_cov = euler_covariance(q, &p);
+    let euler = euler_from_quaternion(q);
+    let e_cov = euler_covariance_at(&euler, &p);
     AttitudeEstimate {
         ned_from_body: *q,
-        euler: euler_from_quaternion(q),
+        euler,
         euler_std_rad: [0, 1, 2].map(|i| e_cov[(i, i)].max(0.0).sqrt()),
         covariance_rad2: p,
         loss: f64::NAN,

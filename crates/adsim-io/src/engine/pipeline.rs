@@ -17,10 +17,10 @@ use std::collections::VecDeque;
 use std::fmt;
 
 use adsim_core::attitude::{
-    AttitudeError, Euler, FullObservation, euler_covariance, euler_from_quaternion, quest_full,
+    AttitudeError, Euler, FullObservation, euler_covariance_at, euler_from_quaternion, quest_full,
 };
 use adsim_core::calib::CalibrationParams;
-use adsim_core::calib::propagate::correct_with_covariance;
+use adsim_core::calib::propagate::{CovariancePropagation, correct_with_covariance};
 use adsim_core::math::{Matrix3, SMatrix, UnitQuaternion, Vector3, quat_to_wxyz};
 
 use crate::engine::align::{AlignConfig, Aligner, Epoch, EpochFlags};
@@ -225,16 +225,23 @@ impl PreparedCalibration {
     ) -> (Vector3<f64>, Matrix3<f64>) {
         correct_with_covariance(&self.params, &self.covariance, measured, noise_sigma)
     }
+
+    /// The same correction prepared for a stream of measurements (the same numbers, to the
+    /// bit; see [`CovariancePropagation`]).
+    pub fn propagation(&self) -> CovariancePropagation {
+        CovariancePropagation::new(&self.params, &self.covariance)
+    }
 }
 
 /// QUEST on two observations and the full-model covariance ([`quest_full`]).
 fn solve(obs: &[FullObservation; 2]) -> Result<AttitudeEstimate, AttitudeError> {
     let sol = quest_full(obs)?;
     let p = sol.covariance_rad2;
-    let e_cov = euler_covariance(&sol.ned_from_body, &p);
+    let euler = euler_from_quaternion(&sol.ned_from_body);
+    let e_cov = euler_covariance_at(&euler, &p);
     Ok(AttitudeEstimate {
         ned_from_body: sol.ned_from_body,
-        euler: euler_from_quaternion(&sol.ned_from_body),
+        euler,
         euler_std_rad: [0, 1, 2].map(|i| e_cov[(i, i)].max(0.0).sqrt()),
         covariance_rad2: p,
         loss: sol.loss,
@@ -249,6 +256,9 @@ pub struct EpochSolver {
     reference_sigma: ReferenceSigma,
     mag_cal: Option<PreparedCalibration>,
     accel_cal: Option<PreparedCalibration>,
+    /// The same calibrations prepared for every epoch's correction.
+    mag_prop: Option<CovariancePropagation>,
+    accel_prop: Option<CovariancePropagation>,
     has_calibration: bool,
     mag_body_from_sensor: UnitQuaternion<f64>,
     accel_body_from_sensor: UnitQuaternion<f64>,
@@ -289,6 +299,8 @@ impl EpochSolver {
             weights: w,
             noise: n,
             reference_sigma: r,
+            mag_prop: mag_cal.as_ref().map(PreparedCalibration::propagation),
+            accel_prop: accel_cal.as_ref().map(PreparedCalibration::propagation),
             mag_cal,
             accel_cal,
             has_calibration: cal.is_some(),
@@ -327,7 +339,7 @@ impl EpochSolver {
         let uncalibrated = self.solve_with(epoch, None, None);
         let calibrated = self
             .has_calibration
-            .then(|| self.solve_with(epoch, self.mag_cal.as_ref(), self.accel_cal.as_ref()));
+            .then(|| self.solve_with(epoch, self.mag_prop.as_ref(), self.accel_prop.as_ref()));
         AttitudeOutput {
             epoch: *epoch,
             uncalibrated,
@@ -338,8 +350,8 @@ impl EpochSolver {
     fn solve_with(
         &self,
         epoch: &Epoch,
-        mag_cal: Option<&PreparedCalibration>,
-        accel_cal: Option<&PreparedCalibration>,
+        mag_cal: Option<&CovariancePropagation>,
+        accel_cal: Option<&CovariancePropagation>,
     ) -> Result<AttitudeEstimate, AttitudeError> {
         solve(&self.observations_with(epoch, mag_cal, accel_cal))
     }
@@ -350,7 +362,7 @@ impl EpochSolver {
     /// gyro-aided filter (`engine::filtered`) take their vectors and σ from here.
     pub fn observations(&self, epoch: &Epoch) -> [FullObservation; 2] {
         if self.has_calibration {
-            self.observations_with(epoch, self.mag_cal.as_ref(), self.accel_cal.as_ref())
+            self.observations_with(epoch, self.mag_prop.as_ref(), self.accel_prop.as_ref())
         } else {
             self.observations_with(epoch, None, None)
         }
@@ -359,20 +371,20 @@ impl EpochSolver {
     fn observations_with(
         &self,
         epoch: &Epoch,
-        mag_cal: Option<&PreparedCalibration>,
-        accel_cal: Option<&PreparedCalibration>,
+        mag_cal: Option<&CovariancePropagation>,
+        accel_cal: Option<&CovariancePropagation>,
     ) -> [FullObservation; 2] {
         let m = Vector3::from(epoch.mag_nt);
         let f = Vector3::from(epoch.accel_mps2);
         let n = self.noise;
         let (m_s, m_cov) = match mag_cal {
-            Some(c) => c.correct_with_covariance(&m, n.mag_nt),
+            Some(c) => c.correct(&m, n.mag_nt),
             None => (m, Matrix3::identity() * n.mag_nt.powi(2)),
         };
         let accel_sigma = n.accel_mps2.hypot(n.accel_dynamic_mps2);
         let (f_s, f_cov) = match accel_cal {
             Some(c) => {
-                let (v, cov) = c.correct_with_covariance(&f, n.accel_mps2);
+                let (v, cov) = c.correct(&f, n.accel_mps2);
                 (v, cov + Matrix3::identity() * n.accel_dynamic_mps2.powi(2))
             }
             None => (f, Matrix3::identity() * accel_sigma.powi(2)),
@@ -847,7 +859,11 @@ mod tests {
         };
         let unc = solver.solve_with(&e, None, None).unwrap();
         let cal = solver
-            .solve_with(&e, Some(&prep(mag)), Some(&prep(acc)))
+            .solve_with(
+                &e,
+                Some(&prep(mag).propagation()),
+                Some(&prep(acc).propagation()),
+            )
             .unwrap();
         assert!(
             unc.ned_from_body.angle_to(&q).to_degrees() > 2.0,
