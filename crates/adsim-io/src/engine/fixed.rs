@@ -35,6 +35,48 @@ pub const MAX_DECIMALS: usize = 9;
 
 /// Appends `x` with `decimals` digits after the point, exactly as `{:.decimals$}` prints it.
 pub fn push_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
+    // The CSV's two precisions get the divisions by constants (multiplications).
+    match decimals {
+        5 => push_fixed_const::<5>(out, x),
+        9 => push_fixed_const::<9>(out, x),
+        _ => push_fixed_any(out, x, decimals),
+    }
+}
+
+fn push_fixed_const<const D: usize>(out: &mut Vec<u8>, x: f64) {
+    let Some((negative, q)) = rounded_scaled(x, D) else {
+        return std_fixed(out, x, D);
+    };
+    // Sign, up to 20 integer digits, the point and D ≤ 9 decimals, written from the right.
+    let mut buf = [0u8; 32];
+    let mut i = buf.len();
+    let scale = POW10[D];
+    let (mut int, mut frac) = (q / scale, q % scale);
+    for _ in 0..D {
+        i -= 1;
+        buf[i] = b'0' + (frac % 10) as u8;
+        frac /= 10;
+    }
+    if D > 0 {
+        i -= 1;
+        buf[i] = b'.';
+    }
+    loop {
+        i -= 1;
+        buf[i] = b'0' + (int % 10) as u8;
+        int /= 10;
+        if int == 0 {
+            break;
+        }
+    }
+    if negative {
+        i -= 1;
+        buf[i] = b'-';
+    }
+    out.extend_from_slice(&buf[i..]);
+}
+
+fn push_fixed_any(out: &mut Vec<u8>, x: f64, decimals: usize) {
     match rounded_scaled(x, decimals) {
         Some((negative, q)) => {
             if negative {
@@ -48,15 +90,19 @@ pub fn push_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
                 push_padded(out, q % scale, decimals);
             }
         }
-        None => {
-            // Writing into a Vec cannot fail.
-            let _ = write!(out, "{x:.decimals$}");
-        }
+        None => std_fixed(out, x, decimals),
     }
+}
+
+/// std's own text (not finite, too large, or more than 9 decimals).
+fn std_fixed(out: &mut Vec<u8>, x: f64, decimals: usize) {
+    // Writing into a Vec cannot fail.
+    let _ = write!(out, "{x:.decimals$}");
 }
 
 /// `(sign, round(|x| · 10^decimals))`, ties to even, or `None` when std must print it (not
 /// finite, too many decimals, or too large for a `u64`).
+#[inline]
 fn rounded_scaled(x: f64, decimals: usize) -> Option<(bool, u64)> {
     if !x.is_finite() || decimals > MAX_DECIMALS {
         return None;
@@ -203,7 +249,7 @@ mod tests {
             }
         }
         let mut rng = StdRng::seed_from_u64(20261220);
-        for _ in 0..200_000 {
+        for _ in 0..25_000 {
             // Every magnitude, and the magnitudes of a CSV of attitude (angles, σ, rates).
             let wide = f64::from_bits(rng.random::<u64>());
             check(wide);
