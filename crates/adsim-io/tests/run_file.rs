@@ -294,6 +294,98 @@ fn the_stored_view_decodes_as_the_owned_message() {
     assert_eq!(reader.truncated(), None);
 }
 
+/// `append_bytes` puts each raw or tx message's bytes after the others in one buffer, the
+/// same bytes `decode` gives; a payload that is not base64 JSON is the same error and leaves
+/// the buffer as it was.
+#[test]
+fn raw_chunks_appended_to_one_buffer_are_the_decoded_bytes() {
+    let path = dir("append_bytes").join("run.mcap");
+    let mut rng = StdRng::seed_from_u64(14);
+    let mut chunks: Vec<Vec<u8>> = Vec::new();
+    {
+        let mut w = RunWriter::create(&path).unwrap();
+        for i in 0..300i64 {
+            // Every length mod 3 (base64 padding), empty chunks and every byte value.
+            let len = rng.random_range(0..40usize);
+            let chunk: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+            if i % 5 == 0 {
+                w.write_tx(Device::Imu, T0_NS + i * MS, &chunk).unwrap();
+            } else {
+                w.write_raw(Device::Mag, T0_NS + i * MS, &chunk).unwrap();
+            }
+            w.write_mag(T0_NS + i * MS, &mag(i)).unwrap();
+            chunks.push(chunk);
+        }
+        w.finish().unwrap();
+    }
+    let mut reader = RunReader::open(&path).unwrap();
+    let mut joined = Vec::new();
+    let mut offsets = vec![0];
+    while let Some(stored) = reader.next_stored() {
+        let stored = stored.unwrap();
+        let bytes = match stored.decode().unwrap() {
+            RunMessage::Raw { bytes, .. } | RunMessage::Tx { bytes, .. } => bytes,
+            _ => continue,
+        };
+        stored.append_bytes(&mut joined).unwrap();
+        assert_eq!(&joined[*offsets.last().unwrap()..], &bytes[..]);
+        offsets.push(joined.len());
+    }
+    assert_eq!(joined, chunks.concat());
+    assert_eq!(offsets.len(), chunks.len() + 1);
+
+    let bad = dir("append_bytes").join("bad.mcap");
+    {
+        let file = std::io::BufWriter::new(std::fs::File::create(&bad).unwrap());
+        let mut w = mcap::Writer::new(file).unwrap();
+        let s = w.add_schema("adsim.RawBytes", "jsonschema", b"{}").unwrap();
+        let raw = w
+            .add_channel(s, "/mag/raw", "json", &BTreeMap::new())
+            .unwrap();
+        let cbor = w
+            .add_channel(s, "/imu/raw", "cbor", &BTreeMap::new())
+            .unwrap();
+        let payloads: [(u16, &[u8]); 5] = [
+            (raw, br#"{"data":"AAEC"}"#),
+            (raw, br#"{"data":"!!!!"}"#),
+            (raw, br#"{"data":"AAE"}"#),
+            (raw, br#"{"bytes":"AAEC"}"#),
+            (cbor, br#"{"data":"AAEC"}"#),
+        ];
+        for (k, (ch, data)) in payloads.into_iter().enumerate() {
+            let h = mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: 0,
+                log_time: (T0_NS + k as i64) as u64,
+                publish_time: (T0_NS + k as i64) as u64,
+            };
+            w.write_to_known_channel(&h, data).unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let mut reader = RunReader::open(&bad).unwrap();
+    let mut buffer = vec![7u8];
+    let mut results = Vec::new();
+    while let Some(stored) = reader.next_stored() {
+        let stored = stored.unwrap();
+        let before = buffer.clone();
+        let appended = stored.append_bytes(&mut buffer);
+        match (&appended, stored.decode()) {
+            (Ok(()), Ok(RunMessage::Raw { bytes, .. })) => {
+                assert_eq!(buffer[before.len()..], bytes[..]);
+            }
+            (Err(a), Err(d)) => {
+                assert_eq!(a.to_string(), d.to_string());
+                assert_eq!(buffer, before, "an error leaves the buffer as it was");
+            }
+            (a, d) => panic!("append_bytes {a:?}, decode {d:?}"),
+        }
+        results.push(appended.is_ok());
+    }
+    assert_eq!(results, [true, false, false, false, false]);
+    assert_eq!(buffer, [7, 0, 1, 2]);
+}
+
 /// Arrays of the wrong length are refused with the length found, nulls read as NaN.
 #[test]
 fn a_vector_of_the_wrong_length_is_a_bad_message() {

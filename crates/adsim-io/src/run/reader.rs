@@ -246,6 +246,22 @@ impl<'r> StoredMessage<'r> {
         self.payload().json()
     }
 
+    /// The bytes of a `…/raw` or `…/tx` message (what [`RunMessage::Raw`] and
+    /// [`RunMessage::Tx`] hold), appended to `out` instead of put in a vector of their own:
+    /// a reader that keeps every chunk keeps them in one buffer. Errors as
+    /// [`decode`](Self::decode) gives them (a message encoding other than JSON, bad JSON, bad
+    /// base64); on an error `out` is left as it was.
+    pub fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
+        let payload = self.payload();
+        if payload.message_encoding != "json" {
+            return Err(payload.bad(format!(
+                "message encoding {:?}, expected \"json\"",
+                payload.message_encoding
+            )));
+        }
+        payload.append_bytes(out)
+    }
+
     /// An owned copy, as [`RunReader::next_raw`] gives it.
     pub fn to_raw(&self) -> RawMessage {
         RawMessage {
@@ -361,6 +377,17 @@ impl<'a> Payload<'a> {
         base64::engine::general_purpose::STANDARD
             .decode(raw.data.as_bytes())
             .map_err(|e| self.bad(format!("base64: {e}")))
+    }
+
+    fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
+        let raw: RawBytesRef<'_> = self.json()?;
+        let before = out.len();
+        base64::engine::general_purpose::STANDARD
+            .decode_vec(raw.data.as_bytes(), out)
+            .map_err(|e| {
+                out.truncate(before);
+                self.bad(format!("base64: {e}"))
+            })
     }
 
     fn json<T: Deserialize<'a>>(&self) -> Result<T, RunError> {
