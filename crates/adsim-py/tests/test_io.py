@@ -95,6 +95,112 @@ def test_run_extras_and_pandas(table_run: Path) -> None:
     }
 
 
+def test_raw_buffers_are_the_chunks_the_mcap_package_reads(table_run: Path) -> None:
+    """raw_buffers (one buffer + offsets per device) and raw (a bytes object per chunk) hold
+    the chunks the `mcap` package reads from the file (JSON with base64 data), in order."""
+    import base64
+    import json
+
+    from mcap.reader import make_reader
+
+    expected: dict[str, dict[str, tuple[list[int], list[bytes]]]] = {"raw": {}, "tx": {}}
+    with open(table_run, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            parts = channel.topic.strip("/").split("/")
+            if len(parts) == 2 and parts[1] in ("raw", "tx"):
+                times, chunks = expected[parts[1]].setdefault(parts[0], ([], []))
+                times.append(message.log_time)
+                chunks.append(base64.b64decode(json.loads(message.data)["data"]))
+    run = adsim.read_run(table_run)
+    for kind, buffers, lists in [
+        ("raw", run.raw_buffers, run.raw),
+        ("tx", run.tx_buffers, run.tx),
+    ]:
+        assert set(buffers) == set(lists) == set(expected[kind]), kind
+        for device, (times, chunks) in expected[kind].items():
+            t, data, offsets = buffers[device]
+            assert t.dtype == np.int64 and offsets.dtype == np.int64
+            assert list(t) == times
+            assert offsets.shape == (len(chunks) + 1,) and offsets[0] == 0
+            assert offsets[-1] == len(data)
+            assert [data[a:b] for a, b in zip(offsets[:-1], offsets[1:])] == chunks
+            assert data == b"".join(chunks)
+            list_times, list_chunks = lists[device]
+            assert list(list_times) == times and list_chunks == chunks
+    assert set(run.raw) == {"mag", "imu", "gps"}
+    # The lists are made once.
+    assert run.raw is run.raw and run.truth is run.truth
+
+
+def test_truth_is_what_json_loads_gives(table_run: Path, tmp_path: Path) -> None:
+    """Run.truth (each channel's stored texts parsed at once, on the first look) equals
+    Python's json.loads of each message the `mcap` package reads, types, key order and signs
+    included, for a simulated run and for a foreign file's odd but valid JSON (an integer
+    beyond 64 bits, escapes, duplicate keys, whitespace, a bare number)."""
+    import json
+    import math
+
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    def expected(path: Path) -> dict[str, list[tuple[int, object]]]:
+        out: dict[str, list[tuple[int, object]]] = {}
+        with open(path, "rb") as f:
+            for _schema, channel, message in make_reader(f).iter_messages():
+                if channel.topic.startswith("/truth/"):
+                    value = json.loads(message.data)
+                    out.setdefault(channel.topic[len("/truth/") :], []).append(
+                        (message.log_time, value)
+                    )
+        return out
+
+    def same(a: object, b: object) -> bool:
+        if type(a) is not type(b):
+            return False
+        if isinstance(a, float):
+            assert isinstance(b, float)
+            return a == b and math.copysign(1, a) == math.copysign(1, b)
+        if isinstance(a, dict):
+            assert isinstance(b, dict)
+            return list(a) == list(b) and all(same(a[k], b[k]) for k in a)
+        if isinstance(a, (list, tuple)):
+            assert isinstance(b, (list, tuple))
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        return a == b
+
+    def same_channels(truth: dict[str, list[tuple[int, object]]], path: Path) -> None:
+        want = expected(path)
+        assert set(truth) == set(want)
+        for suffix in want:
+            assert same(truth[suffix], want[suffix]), suffix
+
+    truth = adsim.read_run(table_run).truth
+    assert {"attitude", "calibration"} <= set(truth)
+    same_channels(truth, table_run)
+
+    foreign = tmp_path / "foreign.mcap"
+    texts = [
+        b'{"n": 18446744073709551616, "x": [1, -0, -0.0, 1e300, 2.5e-320]}',
+        rb'{"s": "\u00e9\n\"", "a": 1, "a": 2, "deep": [[[{"k": null}]]], "t": true}',
+        b"  [ ]  ",
+        b"12345678901234567890123",
+    ]
+    with open(foreign, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("adsim.Truth", "jsonschema", b"{}")
+        for topic in ["/truth/odd", "/truth/plain"]:
+            ch = w.register_channel(topic, "json", schema)
+            plain = [b'{"x": [1, -0, -0.0, 1e300, 2.5e-320, 0.1]}', texts[1], texts[2]]
+            for i, text in enumerate(texts if topic == "/truth/odd" else plain):
+                w.add_message(ch, log_time=i, data=text, publish_time=i)
+        w.finish()
+    run = adsim.read_run(foreign)
+    assert run.bad_messages == []
+    same_channels(run.truth, foreign)
+    assert run.truth["odd"][0][1]["n"] == 2**64
+
+
 def test_decoders_reproduce_the_decoded_channels_from_raw_bytes(table_run: Path) -> None:
     run = adsim.read_run(table_run)
     mag = adsim.Hmr2300Decoder()

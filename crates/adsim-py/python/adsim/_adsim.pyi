@@ -665,6 +665,18 @@ class Run:
     def tx(self) -> dict[str, tuple[npt.NDArray[np.int64], list[bytes]]]:
         """``/<device>/tx``: bytes sent to each device, as :attr:`raw`."""
     @property
+    def raw_buffers(
+        self,
+    ) -> dict[str, tuple[npt.NDArray[np.int64], bytes, npt.NDArray[np.int64]]]:
+        """``/<device>/raw`` in one buffer per device: device -> (log_time_ns (N,) int64, data
+        bytes, offsets (N + 1,) int64); chunk ``i`` is ``data[offsets[i]:offsets[i + 1]]``
+        (what ``raw[device][1][i]`` holds), and ``data`` is the device's byte stream."""
+    @property
+    def tx_buffers(
+        self,
+    ) -> dict[str, tuple[npt.NDArray[np.int64], bytes, npt.NDArray[np.int64]]]:
+        """``/<device>/tx`` in one buffer per device, as :attr:`raw_buffers`."""
+    @property
     def bad_messages(self) -> list[str]:
         """Messages whose payload did not decode (skipped)."""
     @property

@@ -4,9 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use adsim_io::run::{AttitudeKind, Device, RunError, RunMessage, RunReader, TopicKind};
+use adsim_io::run::{AttitudeKind, RunError, RunMessage, RunReader, StoredMessage, TopicKind};
 use pyo3::intern;
 use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
 use pyo3::types::{PyBytes, PyDict, PyList};
 
 use crate::convert::{array_of, to_numpy};
@@ -220,13 +221,59 @@ struct RunData {
     gps: (usize, Cols),
     attitude: [(usize, Cols); 3],
     log: Vec<(i64, String, String, String)>,
-    truth: BTreeMap<String, Vec<(i64, String)>>,
-    raw: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
-    tx: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
+    truth: BTreeMap<String, TruthTexts>,
+    raw: BTreeMap<&'static str, Chunks>,
+    tx: BTreeMap<&'static str, Chunks>,
     bad_messages: Vec<String>,
     truncated: Option<String>,
     metadata: Vec<(String, BTreeMap<String, String>)>,
     attachments: Vec<(String, String, Vec<u8>)>,
+}
+
+/// The byte chunks of one raw or tx channel, in one buffer: chunk `i` is
+/// `data[offsets[i]..offsets[i + 1]]`, received at `times[i]`.
+pub(crate) struct Chunks {
+    times: Vec<i64>,
+    data: Vec<u8>,
+    offsets: Vec<i64>,
+}
+
+impl Chunks {
+    fn new() -> Self {
+        Chunks {
+            times: Vec::new(),
+            data: Vec::new(),
+            offsets: vec![0],
+        }
+    }
+
+    /// Appends the chunk of a raw or tx message (left as it was on an error).
+    fn push(&mut self, stored: &StoredMessage<'_>) -> Result<(), RunError> {
+        stored.append_bytes(&mut self.data)?;
+        self.times.push(stored.log_time_ns());
+        // A buffer in memory is far below i64::MAX bytes.
+        self.offsets
+            .push(i64::try_from(self.data.len()).unwrap_or(i64::MAX));
+        Ok(())
+    }
+}
+
+/// The JSON texts of one truth channel, as stored, joined by commas (the elements of a JSON
+/// array), with their times: parsed once, on the first look at :attr:`Run.truth`.
+#[derive(Default)]
+pub(crate) struct TruthTexts {
+    times: Vec<i64>,
+    joined: String,
+}
+
+impl TruthTexts {
+    fn push(&mut self, t: i64, text: &str) {
+        if !self.times.is_empty() {
+            self.joined.push(',');
+        }
+        self.joined.push_str(text);
+        self.times.push(t);
+    }
 }
 
 fn mag_cols() -> Cols {
@@ -326,7 +373,17 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 data.truth
                     .entry(suffix.clone())
                     .or_default()
-                    .push((stored.log_time_ns(), text.to_owned()));
+                    .push(stored.log_time_ns(), text);
+                return Ok(None);
+            }
+            // Raw and tx bytes go into their channel's one buffer (no vector per message).
+            let chunks = match stored.kind() {
+                TopicKind::Raw(device) => Some(data.raw.entry(device.name())),
+                TopicKind::Tx(device) => Some(data.tx.entry(device.name())),
+                _ => None,
+            };
+            if let Some(entry) = chunks {
+                entry.or_insert_with(Chunks::new).push(&stored)?;
                 return Ok(None);
             }
             stored.decode().map(Some)
@@ -438,25 +495,7 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                 data.truth
                     .entry(topic_suffix)
                     .or_default()
-                    .push((log_time_ns, value.to_string()));
-            }
-            RunMessage::Raw {
-                device,
-                log_time_ns,
-                bytes,
-            } => {
-                let e = data.raw.entry(device_name(device)).or_default();
-                e.0.push(log_time_ns);
-                e.1.push(bytes);
-            }
-            RunMessage::Tx {
-                device,
-                log_time_ns,
-                bytes,
-            } => {
-                let e = data.tx.entry(device_name(device)).or_default();
-                e.0.push(log_time_ns);
-                e.1.push(bytes);
+                    .push(log_time_ns, &value.to_string());
             }
             _ => {}
         }
@@ -474,10 +513,6 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
             .collect();
     }
     Ok(data)
-}
-
-fn device_name(device: Device) -> &'static str {
-    device.name()
 }
 
 /// A run file read into memory (see :func:`read_run`).
@@ -516,15 +551,15 @@ pub(crate) struct PyRun {
     /// ``/log``: (log_time_ns, level, name, message).
     #[pyo3(get)]
     log: Py<PyList>,
-    /// ``/truth/<suffix>`` of simulated runs: suffix -> [(log_time_ns, value)].
-    #[pyo3(get)]
-    truth: Py<PyDict>,
-    /// ``/<device>/raw``: device ("mag", "imu", "gps") -> (log_time_ns, chunks as read).
-    #[pyo3(get)]
-    raw: Py<PyDict>,
-    /// ``/<device>/tx``: bytes sent to each device, as :attr:`raw`.
-    #[pyo3(get)]
-    tx: Py<PyDict>,
+    /// The truth's JSON texts; parsed into :attr:`truth` on the first look.
+    truth_texts: BTreeMap<String, TruthTexts>,
+    truth: PyOnceLock<Py<PyDict>>,
+    /// The raw and tx channels as one buffer each.
+    raw_chunks: Vec<ChunkChannel>,
+    tx_chunks: Vec<ChunkChannel>,
+    /// Their chunks as a list of bytes each, made on the first look at :attr:`raw` / :attr:`tx`.
+    raw: PyOnceLock<Py<PyDict>>,
+    tx: PyOnceLock<Py<PyDict>>,
     /// Messages whose payload did not decode (skipped).
     #[pyo3(get)]
     bad_messages: Vec<String>,
@@ -557,6 +592,44 @@ impl PyRun {
                 ""
             }
         )
+    }
+
+    /// ``/truth/<suffix>`` of simulated runs: suffix -> [(log_time_ns, value)].
+    #[getter]
+    fn truth(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        self.truth
+            .get_or_try_init(py, || truth_dict(py, &self.truth_texts))
+            .map(|d| d.clone_ref(py))
+    }
+
+    /// ``/<device>/raw``: device ("mag", "imu", "gps") -> (log_time_ns, chunks as read).
+    #[getter]
+    fn raw(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        self.raw
+            .get_or_try_init(py, || chunk_lists(py, &self.raw_chunks))
+            .map(|d| d.clone_ref(py))
+    }
+
+    /// ``/<device>/tx``: bytes sent to each device, as :attr:`raw`.
+    #[getter]
+    fn tx(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        self.tx
+            .get_or_try_init(py, || chunk_lists(py, &self.tx_chunks))
+            .map(|d| d.clone_ref(py))
+    }
+
+    /// ``/<device>/raw`` in one buffer per device: device -> (log_time_ns (N,) int64, data
+    /// bytes, offsets (N + 1,) int64); chunk ``i`` is ``data[offsets[i]:offsets[i + 1]]``
+    /// (what ``raw[device][1][i]`` holds), and ``data`` is the device's byte stream.
+    #[getter]
+    fn raw_buffers(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        buffer_dict(py, &self.raw_chunks)
+    }
+
+    /// ``/<device>/tx`` in one buffer per device, as :attr:`raw_buffers`.
+    #[getter]
+    fn tx_buffers(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
+        buffer_dict(py, &self.tx_chunks)
     }
 
     /// The six channels as pandas DataFrames, by attribute name. Needs pandas.
@@ -593,17 +666,103 @@ fn import_pandas(py: Python<'_>) -> PyResult<Bound<'_, PyModule>> {
     })
 }
 
-fn bytes_channels<'py>(
-    py: Python<'py>,
-    channels: BTreeMap<&'static str, (Vec<i64>, Vec<Vec<u8>>)>,
-) -> PyResult<Bound<'py, PyDict>> {
+/// One raw or tx channel as Python objects: its times, its one buffer and the offsets of its
+/// chunks (kept here too, so the list of chunks is cut from what was read whatever a caller
+/// does to the arrays it was handed).
+struct ChunkChannel {
+    device: &'static str,
+    times: Py<PyAny>,
+    data: Py<PyBytes>,
+    offsets_array: Py<PyAny>,
+    offsets: Vec<i64>,
+}
+
+fn chunk_channels(
+    py: Python<'_>,
+    channels: BTreeMap<&'static str, Chunks>,
+) -> PyResult<Vec<ChunkChannel>> {
+    channels
+        .into_iter()
+        .map(|(device, c)| {
+            let n = c.times.len();
+            Ok(ChunkChannel {
+                device,
+                times: array_of(py, &[n], c.times)?.unbind(),
+                data: PyBytes::new(py, &c.data).unbind(),
+                offsets_array: array_of(py, &[n + 1], c.offsets.clone())?.unbind(),
+                offsets: c.offsets,
+            })
+        })
+        .collect()
+}
+
+/// device -> (times, data, offsets).
+fn buffer_dict(py: Python<'_>, channels: &[ChunkChannel]) -> PyResult<Py<PyDict>> {
     let d = PyDict::new(py);
-    for (device, (times, chunks)) in channels {
-        let n = times.len();
-        let list = PyList::new(py, chunks.iter().map(|c| PyBytes::new(py, c)))?;
-        d.set_item(device, (array_of(py, &[n], times)?, list))?;
+    for c in channels {
+        d.set_item(
+            c.device,
+            (
+                c.times.clone_ref(py),
+                c.data.clone_ref(py),
+                c.offsets_array.clone_ref(py),
+            ),
+        )?;
     }
-    Ok(d)
+    Ok(d.unbind())
+}
+
+/// device -> (times, [chunk bytes]) (the same times array as [`buffer_dict`]'s).
+fn chunk_lists(py: Python<'_>, channels: &[ChunkChannel]) -> PyResult<Py<PyDict>> {
+    let d = PyDict::new(py);
+    for c in channels {
+        let bytes = c.data.bind(py).as_bytes();
+        let chunk = |w: &[i64]| -> PyResult<Bound<'_, PyBytes>> {
+            let range = usize::try_from(w[0])
+                .ok()
+                .zip(usize::try_from(w[1]).ok())
+                .and_then(|(a, b)| bytes.get(a..b))
+                .ok_or_else(|| BindError::value(format!("offsets {w:?} outside the data")))?;
+            Ok(PyBytes::new(py, range))
+        };
+        let chunks = c
+            .offsets
+            .windows(2)
+            .map(chunk)
+            .collect::<PyResult<Vec<_>>>()?;
+        d.set_item(c.device, (c.times.clone_ref(py), PyList::new(py, chunks)?))?;
+    }
+    Ok(d.unbind())
+}
+
+/// suffix -> [(log_time_ns, value)], each channel's texts parsed by one `json.loads` of the
+/// JSON array they make. (A serde visitor that builds the Python objects itself was measured
+/// slower than Python's parser on an hour run, 0.94 s against 0.84 s: Python's parser shares
+/// repeated keys and parses numbers fast.)
+fn truth_dict(py: Python<'_>, texts: &BTreeMap<String, TruthTexts>) -> PyResult<Py<PyDict>> {
+    let json = py.import(intern!(py, "json"))?;
+    let truth = PyDict::new(py);
+    for (suffix, t) in texts {
+        let array = format!("[{}]", t.joined);
+        let values = json
+            .call_method1(intern!(py, "loads"), (array,))?
+            .cast_into::<PyList>()?;
+        if values.len() != t.times.len() {
+            return Err(BindError::value(format!(
+                "/truth/{suffix}: {} texts parsed into {} values",
+                t.times.len(),
+                values.len()
+            ))
+            .into());
+        }
+        let items = t
+            .times
+            .iter()
+            .zip(values.iter())
+            .map(|(time, v)| (*time, v));
+        truth.set_item(suffix, PyList::new(py, items)?)?;
+    }
+    Ok(truth.unbind())
 }
 
 /// Read a run file (MCAP, as written by ``adsim live`` or ``adsim simulate``).
@@ -619,19 +778,10 @@ fn bytes_channels<'py>(
 #[pyfunction]
 fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
     let data = py.detached(|| read_run_data(&path))?;
-    let json = py.import(intern!(py, "json"))?;
     let channel = |(n, cols): (usize, Cols), topic: &str| -> PyResult<Py<PyChannel>> {
         Py::new(py, PyChannel::from_cols(py, topic, n, cols)?)
     };
     let [att_uncal, att_cal, att_filt] = data.attitude;
-    let truth = PyDict::new(py);
-    for (suffix, items) in data.truth {
-        let list = PyList::empty(py);
-        for (t, text) in items {
-            list.append((t, json.call_method1(intern!(py, "loads"), (text,))?))?;
-        }
-        truth.set_item(suffix, list)?;
-    }
     let metadata = PyDict::new(py);
     for (name, entries) in data.metadata {
         metadata.set_item(name, entries)?;
@@ -649,9 +799,12 @@ fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
         attitude_calibrated: channel(att_cal, "/attitude/calibrated")?,
         attitude_filtered: channel(att_filt, "/attitude/filtered")?,
         log: PyList::new(py, data.log)?.unbind(),
-        truth: truth.unbind(),
-        raw: bytes_channels(py, data.raw)?.unbind(),
-        tx: bytes_channels(py, data.tx)?.unbind(),
+        truth_texts: data.truth,
+        truth: PyOnceLock::new(),
+        raw_chunks: chunk_channels(py, data.raw)?,
+        tx_chunks: chunk_channels(py, data.tx)?,
+        raw: PyOnceLock::new(),
+        tx: PyOnceLock::new(),
         bad_messages: data.bad_messages,
         truncated: data.truncated,
         metadata: metadata.unbind(),
