@@ -10,12 +10,20 @@ attitude σ through the cal.json covariance; the reference field's error (IGRF v
 per term with only that term on, and prints each term's share as the root of its variance
 increase (first order: the shares add in quadrature to the total, printed last beside the
 reported mean σ). Where the run has a truth, the rms error is printed beside it.
+
+With `--realized` (simulated runs: the run's `truth_calibration.json` attachment), each term's
+*realized* share is printed beside its σ: the rms over the epochs of the change in the
+calibrated attitude error when that term's parameters are replaced by their truth (the other
+estimates left as fitted), and the error left with the whole calibration true (the reference
+field's anomaly, noise and dynamics). Over many seeds, the mean of (realized / σ)² of a term
+is 1 when its σ is honest; one run's ratio is one draw.
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import csv
 import json
 import math
 import re
@@ -53,6 +61,46 @@ def mean_sigma(adsim: str, run: Path, cal: Path, reference_sigma_nt: float) -> t
     return sigma, rms
 
 
+def realized_errors(adsim: str, run: Path, cal: Path, out: Path) -> dict[str, list[float]]:
+    """The calibrated roll, pitch and heading errors (deg) of each epoch, from the CSV."""
+    done = subprocess.run(
+        [adsim, "attitude", str(run), "--cal", str(cal), "--estimator", "quest", "-o", str(out)],
+        capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        sys.exit(f"adsim attitude failed: {done.stderr.strip()[-300:]}")
+    with open(out) as f:
+        rows = list(csv.DictReader(f))
+    return {a: [float(r[f"cal_err_{a}_deg"]) for r in rows] for a in ANGLES}
+
+
+def truth_of(run: Path) -> dict:
+    """The run's true calibration (its `truth_calibration.json` attachment)."""
+    from mcap.reader import make_reader
+
+    with open(run, "rb") as f:
+        for att in make_reader(f).iter_attachments():
+            if att.name == "truth_calibration.json":
+                return json.loads(att.data)
+    sys.exit(f"{run}: no truth_calibration.json attachment (not a simulated run, or cut)")
+
+
+def with_truth(cal: dict, truth: dict, replace: set[tuple[str, int]]) -> dict:
+    """The calibration with the parameters in `replace` set to their truth."""
+    out = copy.deepcopy(cal)
+    for sensor, i in replace:
+        s, t = out.get(sensor), truth[sensor]
+        if s is None:
+            continue
+        group, k = [("bias", "bias"), ("scale", "scale"), ("misalignment_rad", "misalignment_rad")][i // 3], i % 3
+        s[group[0]][k] = t[group[1]][k]
+    return out
+
+
+def rms_diff(a: list[float], b: list[float]) -> float:
+    d = [x - y for x, y in zip(a, b) if math.isfinite(x) and math.isfinite(y)]
+    return math.sqrt(sum(x * x for x in d) / len(d)) if d else math.nan
+
+
 def with_only(cal: dict, keep: set[tuple[str, int]]) -> dict:
     """The calibration with every covariance row/column zeroed except those in `keep`."""
     out = copy.deepcopy(cal)
@@ -71,7 +119,10 @@ def with_only(cal: dict, keep: set[tuple[str, int]]) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--adsim", default="target/opt-test/adsim")
-    ap.add_argument("--reference-sigma-nt", type=float, default=150.0, help="as adsim attitude's")
+    # adsim's default (adsim_core::geomag::IGRF_LOCAL_SIGMA_NT: IGRF against the ground)
+    ap.add_argument("--reference-sigma-nt", type=float, default=92.9, help="as adsim attitude's")
+    ap.add_argument("--realized", action="store_true",
+                    help="also each term's realized error share against the run's truth")
     ap.add_argument("run", type=Path)
     ap.add_argument("cal", type=Path)
     args = ap.parse_args()
@@ -94,9 +145,37 @@ def main() -> int:
         rows.append((f"reference field ({args.reference_sigma_nt:g} nT)",
                      [math.sqrt(max(a * a - b * b, 0.0)) for a, b in zip(s, floor)]))
         total, rms = mean_sigma(args.adsim, args.run, args.cal, args.reference_sigma_nt)
-    print(f"{'mean σ term (deg)':30} {'roll':>7} {'pitch':>7} {'heading':>7}")
+        realized: dict[str, list[float]] = {}
+        if args.realized:
+            truth = truth_of(args.run)
+            csv_path = Path(tmp) / "att.csv"
+            base = realized_errors(args.adsim, args.run, args.cal, csv_path)
+
+            def realized_with(replace: set[tuple[str, int]]) -> dict[str, list[float]]:
+                p = Path(tmp) / "cal-truth.json"
+                p.write_text(json.dumps(with_truth(cal, truth, replace)))
+                return realized_errors(args.adsim, args.run, p, csv_path)
+
+            every = {(s, i) for s in SENSORS if s in cal for i in range(9)}
+            true_all = realized_with(every)
+            realized[rows[0][0]] = [math.sqrt(sum(x * x for x in true_all[a]) / len(true_all[a])) for a in ANGLES]
+            for sensor in SENSORS:
+                if sensor not in cal:
+                    continue
+                for name, idx in GROUPS:
+                    e = realized_with({(sensor, i) for i in idx})
+                    realized[f"{sensor[:5]} {name}"] = [rms_diff(base[a], e[a]) for a in ANGLES]
+    head = f"{'mean σ term (deg)':30} {'roll':>7} {'pitch':>7} {'heading':>7}"
+    if realized:
+        head += f"   {'realized (deg)':>23}"
+    print(head)
     for name, v in rows:
-        print(f"{name:30} " + " ".join(f"{x:7.3f}" for x in v))
+        line = f"{name:30} " + " ".join(f"{x:7.3f}" for x in v)
+        if name in realized:
+            line += "   " + " ".join(f"{x:7.3f}" for x in realized[name])
+        elif realized and name.startswith("reference"):
+            line += "   (in the first row's realized: with every parameter true)"
+        print(line)
     rss = [math.sqrt(sum(v[k] ** 2 for _, v in rows)) for k in range(3)]
     print(f"{'root-sum-square of the terms':30} " + " ".join(f"{x:7.3f}" for x in rss))
     print(f"{'reported mean σ':30} " + " ".join(f"{x:7.3f}" for x in total))

@@ -461,7 +461,7 @@ fn scalar_or_per_sample<'a>(arg: &'a FloatArg<'_>, n: usize) -> BindResult<Resul
 /// sensor : str
 ///     "mag" or "accel".
 /// reference_sigma : float, optional
-///     Shared uncertainty of the reference magnitude itself (e.g. 150 nT for IGRF versus the
+///     Shared uncertainty of the reference magnitude itself (e.g. 93 nT for IGRF versus the
 ///     local field), carried into the covariance.
 /// inclination_deg : float, optional
 ///     Inclination of the reference below the horizontal (IGRF's for a magnetometer; -90 for an

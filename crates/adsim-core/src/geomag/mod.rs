@@ -57,6 +57,20 @@ pub const IGRF_MAX_HEIGHT_M: f64 = 1.0e8;
 /// field's sources are inside it; the potential expansion only describes the field outside.
 pub const IGRF_MIN_RADIUS_M: f64 = 3_480_000.0;
 
+/// How far the real field at the ground departs from IGRF, per NED axis (north, east, down), nT:
+/// the half-widths of the 68.3 % intervals of IGRF's residuals against ground observatory
+/// data (Beggan et al. 2022, Earth, Planets and Space 74:68, doi:10.1186/s40623-022-01572-y:
+/// 87 nT in X, 73 nT in Y, 114 nT in Z). The model omits the crustal field (degree > 13) and
+/// the external fields. The residuals are heavy-tailed (their standard deviations are 144, 136
+/// and 293 nT, from a few anomalous sites), so the 68.3 % half-width is the σ of a typical
+/// site; a site next to steel or buildings can be far worse and is configured by hand.
+pub const IGRF_GROUND_RESIDUAL_68_NT: [f64; 3] = [87.0, 73.0, 114.0];
+
+/// One per-axis σ of the local field against IGRF, nT: the rms over the three axes of
+/// [`IGRF_GROUND_RESIDUAL_68_NT`], √((87² + 73² + 114²)/3) = 92.9 nT. The attitude and the
+/// run calibration take it as the reference field's shared (not per-sample) error.
+pub const IGRF_LOCAL_SIGMA_NT: f64 = 92.9;
+
 /// Lowest ellipsoidal height [`normal_gravity_mps2`] accepts, m.
 pub const GRAVITY_MIN_HEIGHT_M: f64 = -20_000.0;
 /// Highest ellipsoidal height [`normal_gravity_mps2`] accepts, m. The second-order height

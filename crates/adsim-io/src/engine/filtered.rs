@@ -449,15 +449,17 @@ mod tests {
         let f = FilterConfig::default();
         let s = FilterSigmas::from_solver(&solver, &reference(), &f);
         let b = Vector3::from(B_NED).norm();
-        // White: σ/|B| per perpendicular axis; the reference's 150 nT is constant (NED).
+        // White: σ/|B| per perpendicular axis; the reference's σ (IGRF against the ground,
+        // 92.9 nT per axis) is constant (NED).
+        let ref_nt = adsim_core::geomag::IGRF_LOCAL_SIGMA_NT;
         assert!((s.mag_white_rad - 7.0 / b).abs() < 1e-12, "{s:?}");
         let r = s.constant.mag_reference;
-        assert!((r[(0, 0)] - (150.0 / b).powi(2)).abs() < 1e-15, "{s:?}");
+        assert!((r[(0, 0)] - (ref_nt / b).powi(2)).abs() < 1e-15, "{s:?}");
         let accel = f.accel_sigma_rad.hypot(5e-5);
         assert!((s.accel_white_rad - accel).abs() < 1e-15, "{s:?}");
         assert_eq!(s.constant.mag, Matrix12::zeros());
         assert_eq!(s.constant.accel, Matrix12::zeros());
-        let total = (7.0_f64.powi(2) + 150.0_f64.powi(2)).sqrt() / b;
+        let total = (7.0_f64.powi(2) + ref_nt.powi(2)).sqrt() / b;
         assert!((s.mag_rad - total).abs() < 1e-12 * total, "{s:?}");
         assert!((s.accel_rad - accel).abs() < 1e-15, "{s:?}");
     }

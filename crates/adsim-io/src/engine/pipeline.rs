@@ -75,8 +75,10 @@ impl Default for SensorNoise {
 /// Uncertainty of the reference vectors.
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct ReferenceSigma {
-    /// Local field minus IGRF, per axis (nT). Default 150: crustal fields and buildings make the
-    /// real field differ from IGRF by 100–300 nT (DESIGN.md).
+    /// Local field minus IGRF, per axis (nT). Default
+    /// [`adsim_core::geomag::IGRF_LOCAL_SIGMA_NT`] (92.9 nT): IGRF against ground observatories,
+    /// the rms over N, E, D of the 68.3 % half-widths of its residuals (87, 73, 114 nT; Beggan
+    /// et al. 2022). Raise it next to buildings or steel.
     pub mag_nt: f64,
     /// Direction of the vertical (rad): deflection of the vertical. Default 5e-5 (10″).
     pub gravity_rad: f64,
@@ -85,7 +87,7 @@ pub struct ReferenceSigma {
 impl Default for ReferenceSigma {
     fn default() -> Self {
         ReferenceSigma {
-            mag_nt: 150.0,
+            mag_nt: adsim_core::geomag::IGRF_LOCAL_SIGMA_NT,
             gravity_rad: 5e-5,
         }
     }

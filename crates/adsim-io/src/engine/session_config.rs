@@ -33,7 +33,7 @@
 //! mag_noise_nt = 7
 //! accel_noise_mps2 = 0.0098
 //! accel_dynamic_mps2 = 0.05
-//! reference_sigma_nt = 150
+//! reference_sigma_nt = 92.9
 //! [site]                        # reference position until a fix with PDOP < 5 arrives
 //! lat_deg = -23.2084
 //! lon_deg = -45.8614

@@ -439,7 +439,7 @@ def calibrate(
     sensor : str
         "mag" or "accel".
     reference_sigma : float, optional
-        Shared uncertainty of the reference magnitude itself (e.g. 150 nT for IGRF versus the
+        Shared uncertainty of the reference magnitude itself (e.g. 93 nT for IGRF versus the
         local field), carried into the covariance.
     inclination_deg : float, optional
         Inclination of the reference below the horizontal (IGRF's for a magnetometer; -90 for an
@@ -774,7 +774,7 @@ def attitude(
     pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
     accel_dynamic_mps2, reference_sigma_nt : float, optional
         As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
-        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 92.9 nT).
     estimator : {"quest", "filter", "smoother"}, optional
         As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
         (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a

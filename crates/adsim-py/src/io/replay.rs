@@ -281,7 +281,7 @@ impl PyRunAttitude {
 /// pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
 /// accel_dynamic_mps2, reference_sigma_nt : float, optional
 ///     As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
-///     0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+///     0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 92.9 nT).
 /// estimator : {"quest", "filter", "smoother"}, optional
 ///     As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
 ///     (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
