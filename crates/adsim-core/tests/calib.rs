@@ -1026,3 +1026,74 @@ fn flat_road_with_a_lax_support_ratio_stays_honest() {
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// A car circling on a tilted lot (grade and camber that follow the heading, ±1.5°), in time
+/// order: the horizontal ellipse's shape (b/a, ρ) is in the data, and the 3-axis magnitude
+/// takes the tilt's leak of the vertical field that biases the planar model.
+fn tilting_circuit(truth: &CalibrationParams, n: usize, turns: f64, sigma: f64) -> Vec<[f64; 3]> {
+    let mut rng = StdRng::seed_from_u64(1542);
+    let h_ned = Vector3::new(
+        H_INPE_NT * INCLINATION_INPE_RAD.cos(),
+        0.0,
+        H_INPE_NT * INCLINATION_INPE_RAD.sin(),
+    );
+    (0..n)
+        .map(|k| {
+            let yaw = std::f64::consts::TAU * turns * k as f64 / n as f64;
+            let pitch = 1.5f64.to_radians() * yaw.cos();
+            let roll = 0.4f64.to_radians() + 1.0f64.to_radians() * yaw.sin();
+            let h = Rotation3::from_euler_angles(roll, pitch, yaw).inverse() * h_ned;
+            noisy(&mut rng, truth.distort(&h), sigma)
+        })
+        .collect()
+}
+
+#[test]
+fn horizontal_model_on_a_tilting_road_determines_the_ellipse_shape() {
+    const SIGMA_NT: f64 = 7.0;
+    let truth = CalibrationParams {
+        bias: paper_truth_nt().bias,
+        scale: Vector3::new(1.012, 0.991, 1.005),
+        misalignment_rad: Vector3::new(0.012, -0.008, 0.006),
+    };
+    let samples = tilting_circuit(&truth, 8000, 4.0, SIGMA_NT);
+    let fit = |model: Model| {
+        let options = Options {
+            inclination_rad: Some(INCLINATION_INPE_RAD),
+            ..adsim_core::calib::prior::HMR2300.options(ModelChoice::Fixed(model))
+        };
+        run(
+            &samples,
+            Magnitudes::Constant(H_INPE_NT),
+            Sigmas::Constant(SIGMA_NT),
+            &options,
+        )
+    };
+    let cal = fit(Model::Horizontal).unwrap();
+    assert_eq!(cal.model, Model::Horizontal);
+    assert_eq!(cal.estimated, Model::Horizontal.estimated());
+    // a is held at 1: the data fix b/a (and ρ); its σ is that of b − a.
+    let ratio = truth.scale.y / truth.scale.x;
+    let c = &cal.covariance;
+    let ratio_std = (c[(4, 4)] + c[(3, 3)] - 2.0 * c[(3, 4)]).sqrt();
+    let ratio_err = cal.params.scale.y - ratio;
+    assert!(
+        ratio_err.abs() <= 4.0 * ratio_std && ratio_std < 0.3 * 0.01,
+        "b/a {} vs {ratio} (σ {ratio_std})",
+        cal.params.scale.y
+    );
+    let rho_err = cal.params.misalignment_rad.x - truth.misalignment_rad.x;
+    assert!(
+        rho_err.abs() <= 4.0 * cal.std[6] && cal.std[6] < 0.3 * 0.01,
+        "ρ {} vs {} (σ {})",
+        cal.params.misalignment_rad.x,
+        truth.misalignment_rad.x,
+        cal.std[6]
+    );
+    // The bias model cannot follow the ellipse: its residual is far above the noise, the
+    // horizontal model's is not.
+    let bias = fit(Model::Bias).unwrap();
+    let rms = |c: &Calibration| c.residual_after.mean.hypot(c.residual_after.std);
+    assert!(rms(&cal) < 1.5 * SIGMA_NT, "{:?}", cal.residual_after);
+    assert!(rms(&bias) > 3.0 * SIGMA_NT, "{:?}", bias.residual_after);
+}

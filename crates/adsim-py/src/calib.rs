@@ -134,7 +134,7 @@ impl PyCalibration {
         self.sensor.name()
     }
 
-    /// "full", "scale", "bias" or "planar".
+    /// "full", "scale", "bias", "planar" or "horizontal".
     #[getter]
     fn model(&self) -> &str {
         &self.inner.model
@@ -456,7 +456,7 @@ fn scalar_or_per_sample<'a>(arg: &'a FloatArg<'_>, n: usize) -> BindResult<Resul
 /// sigma : float or array_like, shape (N,), optional
 ///     Per-axis noise of the samples (same unit). Default: estimated from the residuals.
 /// model : str
-///     "auto" picks the largest model the data determine (full, scale, planar, bias) and holds
+///     "auto" picks the largest model the data determine (full, scale, planar, horizontal, bias) and holds
 ///     the rest at nominal values, carrying their prior sigma into the covariance.
 /// sensor : str
 ///     "mag" or "accel".

@@ -52,6 +52,9 @@ pub enum ModelArg {
     Bias,
     /// The 2-axis horizontal model (yaw-only data; needs the inclination).
     Planar,
+    /// Bias, the y scale relative to x and ρ on the 3-axis magnitude (a vehicle that turns
+    /// and tilts a little: a road).
+    Horizontal,
 }
 
 /// Robust loss on the command line.
@@ -613,6 +616,7 @@ pub fn settings_from_args(args: &Args) -> anyhow::Result<Settings> {
             ModelArg::Scale => ModelChoice::Fixed(Model::Scale),
             ModelArg::Bias => ModelChoice::Fixed(Model::Bias),
             ModelArg::Planar => ModelChoice::Fixed(Model::Planar),
+            ModelArg::Horizontal => ModelChoice::Fixed(Model::Horizontal),
         },
         robust: match args.robust {
             RobustArg::Huber => RobustLoss::HUBER,

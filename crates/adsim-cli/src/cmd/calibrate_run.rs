@@ -215,6 +215,7 @@ fn model_choice(m: super::calibrate::ModelArg) -> adsim_core::calib::ModelChoice
         ModelArg::Scale => ModelChoice::Fixed(Model::Scale),
         ModelArg::Bias => ModelChoice::Fixed(Model::Bias),
         ModelArg::Planar => ModelChoice::Fixed(Model::Planar),
+        ModelArg::Horizontal => ModelChoice::Fixed(Model::Horizontal),
     }
 }
 

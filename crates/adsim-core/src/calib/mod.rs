@@ -14,7 +14,7 @@
 //! only per-sample storage is the caller's `scratch: &mut [f64]` (length ≥ N) that the robust
 //! MAD scale needs for its medians. A model is *supported* when every parameter it estimates
 //! has a Cramér–Rao σ at most `support_ratio ×` its prior σ; `Auto` picks the first supported
-//! of full → scale → planar → bias, so yaw-only data never yield a "full" calibration.
+//! of full → scale → planar → horizontal → bias, so yaw-only data never yield a "full" calibration.
 //!
 //! The calibrated output is in the sensor-x-aligned orthogonal frame; the rotation to the body
 //! (or between magnetometer and accelerometer) is invisible to magnitudes: see [`alignment`].
@@ -148,7 +148,7 @@ impl ReferenceSigma {
 /// Which model to fit.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ModelChoice {
-    /// The largest model the data support: full → scale → planar → bias.
+    /// The largest model the data support: full → scale → planar → horizontal → bias.
     Auto,
     /// This model; an error if the data do not support it.
     Fixed(Model),
@@ -351,7 +351,7 @@ pub struct Calibration {
     /// The block-split check of the chosen model.
     pub stability: Stability,
     /// Models tried before the chosen one and why they were not taken (first `len` entries).
-    pub refused: [Option<(Model, Refusal)>; 4],
+    pub refused: [Option<(Model, Refusal)>; 5],
 }
 
 /// Why [`calibrate`] (auto mode) passed over a model.
@@ -1477,7 +1477,13 @@ pub fn calibrate(
                 .inclination_rad
                 .is_some_and(|i| float::cos(i) >= PLANAR_MIN_COS_INCLINATION)
             {
-                &[Model::Full, Model::Scale, Model::Planar, Model::Bias]
+                &[
+                    Model::Full,
+                    Model::Scale,
+                    Model::Planar,
+                    Model::Horizontal,
+                    Model::Bias,
+                ]
             } else {
                 &[Model::Full, Model::Scale, Model::Bias]
             }
@@ -1487,13 +1493,14 @@ pub fn calibrate(
             Model::Scale => &[Model::Scale],
             Model::Bias => &[Model::Bias],
             Model::Planar => &[Model::Planar],
+            Model::Horizontal => &[Model::Horizontal],
         },
     };
     let mut last_refused = Model::Bias;
     // The last model fitted but not supported: its solution is where its refusal is judged.
     let mut refused_fit: Option<(Model, Fitted)> = None;
     let mut chosen: Option<(Model, Fitted, Stability)> = None;
-    let mut refused: [Option<(Model, Refusal)>; 4] = [None; 4];
+    let mut refused: [Option<(Model, Refusal)>; 5] = [None; 5];
     let mut n_refused = 0usize;
     // The last candidate's refusal when it was not a plain lack of support.
     let mut hard_refusal: Option<CalibError> = None;

@@ -103,16 +103,25 @@ pub enum Model {
     /// The 2-axis horizontal model for yaw-only motion: bias x, y, scales a, b and ρ from the
     /// horizontal components; bias z follows from the mean vertical reading; c, φ, λ held.
     Planar,
+    /// The horizontal shape on the 3-axis magnitude: bias x, y, z, the scale factor b of y
+    /// relative to x and ρ; a, c, φ, λ held. What a vehicle that turns about a near-vertical
+    /// axis determines when it also tilts (a road's grades and camber), where the planar model's
+    /// horizontal residual takes the leak of the vertical field: turning, the horizontal field
+    /// draws an ellipse whose shape (b/a, ρ) and centre the data fix, while the common
+    /// horizontal scale trades against bias z (held a, carried in σ).
+    Horizontal,
 }
 
 impl Model {
-    /// The name used in files and on the command line: `full`, `scale`, `bias`, `planar`.
+    /// The name used in files and on the command line: `full`, `scale`, `bias`, `planar`,
+    /// `horizontal`.
     pub const fn name(self) -> &'static str {
         match self {
             Model::Full => "full",
             Model::Scale => "scale",
             Model::Bias => "bias",
             Model::Planar => "planar",
+            Model::Horizontal => "horizontal",
         }
     }
 
@@ -123,6 +132,7 @@ impl Model {
             "scale" => Some(Model::Scale),
             "bias" => Some(Model::Bias),
             "planar" => Some(Model::Planar),
+            "horizontal" => Some(Model::Horizontal),
             _ => None,
         }
     }
@@ -134,6 +144,7 @@ impl Model {
             Model::Scale => [true, true, true, true, true, true, false, false, false],
             Model::Bias => [true, true, true, false, false, false, false, false, false],
             Model::Planar => [true, true, true, true, true, false, true, false, false],
+            Model::Horizontal => [true, true, true, false, true, false, true, false, false],
         }
     }
 }

@@ -441,8 +441,10 @@ pub fn calibrate_compact(
     // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
     // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
-    // biased far beyond its σ. Against |IGRF| per sample the 3-D bias model needs no such
-    // assumption (scale and non-orthogonality held at their prior, carried in σ).
+    // biased far beyond its σ. Against |IGRF| per sample the 3-D models need no such
+    // assumption: the horizontal model (the same ellipse shape b/a and ρ, on the magnitude)
+    // where the data determine it, else the bias model (scale and non-orthogonality held at
+    // their prior, carried in σ).
     let tilt_deg = tilt_spread_deg(&run.specific_force);
     if opts.mag_model == ModelChoice::Auto
         && let Ok(m) = &mag
@@ -450,13 +452,17 @@ pub fn calibrate_compact(
         && tilt_deg > PLANAR_MAX_TILT_DEG
     {
         let data = m.data.clone();
-        let bias_options = Options {
-            model: ModelChoice::Fixed(Model::Bias),
-            ..mag_options
-        };
-        if let Ok(c) = solve(&data, opts.mag_noise_nt, &bias_options) {
+        let refit = [Model::Horizontal, Model::Bias].into_iter().find_map(|model| {
+            let o = Options {
+                model: ModelChoice::Fixed(model),
+                ..mag_options
+            };
+            solve(&data, opts.mag_noise_nt, &o).ok()
+        });
+        if let Some(c) = refit {
             let note = format!(
-                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D bias model against |IGRF| per sample"
+                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
+                c.model
             );
             mag = Ok(SensorResult {
                 calibration: c,
@@ -788,7 +794,7 @@ fn level_result(
         reference_mean: data.reference.iter().sum::<f64>() / data.reference.len().max(1) as f64,
         mirror_ambiguous: false,
         stability: adsim_core::calib::Stability::default(),
-        refused: [None; 4],
+        refused: [None; 5],
     };
     let mut notes = vec![format!(
         "level-only data (every static pose within {LEVEL_ONLY_DEG}° of one direction): the magnitude sees only the bias along gravity; scale factors and non-orthogonality are not observable (held at their prior σ)"

@@ -314,7 +314,7 @@ class Calibration:
         """Which sensor."""
     @property
     def model(self) -> str:
-        """"full", "scale", "bias" or "planar"."""
+        """"full", "scale", "bias", "planar" or "horizontal"."""
     @property
     def unit(self) -> str:
         """The unit of the calibration file ("nT", "uT", "mG", "G", "m/s2", "g")."""
@@ -408,7 +408,7 @@ def calibrate(
     samples: _ArrayLike,
     reference: _ArrayLike,
     sigma: Optional[_ArrayLike] = None,
-    model: Literal["auto", "full", "scale", "bias", "planar"] = "auto",
+    model: Literal["auto", "full", "scale", "bias", "planar", "horizontal"] = "auto",
     sensor: Literal["mag", "accel"] = "mag",
     *,
     reference_sigma: Optional[float] = None,
@@ -434,7 +434,7 @@ def calibrate(
     sigma : float or array_like, shape (N,), optional
         Per-axis noise of the samples (same unit). Default: estimated from the residuals.
     model : str
-        "auto" picks the largest model the data determine (full, scale, planar, bias) and holds
+        "auto" picks the largest model the data determine (full, scale, planar, horizontal, bias) and holds
         the rest at nominal values, carrying their prior sigma into the covariance.
     sensor : str
         "mag" or "accel".
