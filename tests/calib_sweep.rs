@@ -436,9 +436,33 @@ fn split_half_table_600_s() {
     split_half_case("table", 600, 1);
 }
 
+/// The street's two turns are clockwise half circles (46–66 s and 320–340 s of each 630 s
+/// round trip): together they sweep the whole heading circle, which determines the horizontal
+/// magnetometer model (bias, b/a, ρ), and two turns that agree are its own cross-check. A
+/// 1300 s run's halves hold both turns each, so they choose what the run chooses.
 #[test]
-fn split_half_street_600_s() {
-    split_half_case("street", 600, 1);
+fn split_half_street_1300_s() {
+    split_half_case("street", 1300, 1);
+}
+
+/// A 600 s street run holds both turns, one in each half: the run determines the horizontal
+/// model with two blocks that agree, but each half has a single 180° turn, within one of its
+/// blocks, which nothing in that half can check (the rest is straight road, one heading). The
+/// halves keep the bias model (b/a and ρ held at the prior, carried in σ): their geometry is
+/// not the run's, so their choice differs, and the accelerometer's does not.
+#[test]
+fn street_600_s_halves_with_one_turn_each_keep_the_bias_model() {
+    let dir = test_dir("calib_sweep_split_street_600_1");
+    let run = simulate(&dir, "street", 600, 1);
+    let [first, second] = halves(&run);
+    let choose = |r: &Path| calibrate(r).map(|c| model_and_held(&c)).unwrap();
+    let all = choose(&run);
+    assert_eq!(all[0].0, "horizontal", "{all:?}");
+    for half in [&first, &second] {
+        let h = choose(half);
+        assert_eq!(h[0].0, "bias", "{}: {h:?}", half.display());
+        assert_eq!(h[1], all[1], "{}: {h:?}", half.display());
+    }
 }
 
 /// A table cycles through its twelve poses in 168 s: a quarter of the 190 s half of a 380 s

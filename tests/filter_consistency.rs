@@ -11,6 +11,14 @@
 
 use crate::util::{Adsim, test_dir};
 
+/// The simulated world's field anomaly per NED axis, rms (nT): a constant vector of 100–270 nT
+/// (uniform) in a uniformly random direction, E[m²] = (270³ − 100³)/(3·170) = 36 633 nT², a
+/// third of it per axis, plus a ±30 nT sinusoidal ripple along the path (450 nT² per axis):
+/// √(12 211 + 450) = 112.5 nT (`sim::truth::Truth::paper`). adsim's default reference σ is the
+/// real world's (IGRF against the ground, 92.9 nT per axis); a test of whether the filter's σ
+/// is honest tells it the simulated world's, as it tells it the simulated sensor noise.
+const SIM_ANOMALY_PER_AXIS_NT: &str = "112.5";
+
 /// The χ²ₖ quantile for the standard normal quantile `z` (Wilson–Hilferty; within 0.1 % for
 /// the k ≥ 30 used here).
 fn chi2_quantile(k: f64, z: f64) -> f64 {
@@ -57,7 +65,16 @@ fn filter_sigma_covers_the_error_on_calibrated_runs() {
             .ok();
             // a calibration the solver refuses (too little geometry in 120 s) is not a
             // calibrated run
-            let c = Adsim::new(["calibrate", "-q", run_s, "-o", cal_s]).output();
+            let c = Adsim::new([
+                "calibrate",
+                "-q",
+                run_s,
+                "--reference-sigma",
+                SIM_ANOMALY_PER_AXIS_NT,
+                "-o",
+                cal_s,
+            ])
+            .output();
             if !c.status.success() {
                 skipped.push(format!("{scenario} {seed}: no calibration"));
                 continue;
@@ -70,6 +87,8 @@ fn filter_sigma_covers_the_error_on_calibrated_runs() {
                 cal_s,
                 "--estimator",
                 "filter",
+                "--reference-sigma-nt",
+                SIM_ANOMALY_PER_AXIS_NT,
             ])
             .ok();
             // without an accelerometer calibration roll and pitch are as uncalibrated: not

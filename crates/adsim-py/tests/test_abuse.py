@@ -313,7 +313,7 @@ def test_calibrate_wrong_input_names_the_argument(shape: tuple[int, ...], bad: A
 def test_calibrate_unknown_names(model: str, sensor: str) -> None:
     samples = np.random.default_rng(1).normal(0, 1, (60, 3)) * 50000.0
     kind, e = outcome(lambda: adsim.calibrate(samples, 50000.0, model=model, sensor=sensor))  # type: ignore[arg-type]
-    valid_model = model in ("auto", "full", "scale", "bias", "planar")
+    valid_model = model in ("auto", "full", "scale", "bias", "planar", "horizontal")
     valid_sensor = sensor in ("mag", "accel")
     if not (valid_model and valid_sensor):
         assert kind == "error"
