@@ -452,13 +452,15 @@ pub fn calibrate_compact(
         && tilt_deg > PLANAR_MAX_TILT_DEG
     {
         let data = m.data.clone();
-        let refit = [Model::Horizontal, Model::Bias].into_iter().find_map(|model| {
-            let o = Options {
-                model: ModelChoice::Fixed(model),
-                ..mag_options
-            };
-            solve(&data, opts.mag_noise_nt, &o).ok()
-        });
+        let refit = [Model::Horizontal, Model::Bias]
+            .into_iter()
+            .find_map(|model| {
+                let o = Options {
+                    model: ModelChoice::Fixed(model),
+                    ..mag_options
+                };
+                solve(&data, opts.mag_noise_nt, &o).ok()
+            });
         if let Some(c) = refit {
             let note = format!(
                 "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
