@@ -492,9 +492,35 @@ pub fn calibrate_compact(
             scale_sigma: accel_prior.scale_std,
             ..LevelAccelOptions::default()
         };
-        match mag_params
-            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts))
-        {
+        let mut level = mag_params
+            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts));
+        // The magnitude cannot tell the magnetometer's common horizontal scale from its z bias
+        // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
+        // inclination, known to the reference field's σ). Then the horizontal accelerometer
+        // bias again, from the dot product with the updated magnetometer.
+        if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad) {
+            let accel_params = CalibrationParams {
+                bias: Vector3::from(lb.bias),
+                ..CalibrationParams::IDENTITY
+            };
+            let sigma_rad = opts.reference_sigma_nt / m.calibration.reference_mean;
+            if let Some(note) = dip_mean_update(
+                run.level_epochs(),
+                &mut m.calibration,
+                &accel_params,
+                incl,
+                sigma_rad,
+            ) {
+                m.notes.push(note);
+                let p = m.calibration.params;
+                if let Some(again) =
+                    level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
+                {
+                    level = Some(again);
+                }
+            }
+        }
+        match level {
             Some(lb) => Ok(level_result(
                 &lb,
                 accel_data,
@@ -752,6 +778,97 @@ fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
 
 /// The level-only accelerometer result in the solver's result type (bias model; scale factors
 /// and non-orthogonality held at their prior).
+/// Largest innovation (in its σ) of the mean magnetometer–gravity angle that
+/// [`dip_mean_update`] takes as a small error of the magnetometer's calibration; beyond it (a
+/// mirror solution, a sensor mounted otherwise than assumed) nothing is updated and the
+/// self-check judges the angle.
+const DIP_UPDATE_MAX_SIGMAS: f64 = 4.0;
+
+/// A held parameter the update determines to this fraction of its prior σ is reported as
+/// estimated (the solver's default support ratio).
+const DIP_UPDATE_SUPPORT_RATIO: f64 = 0.5;
+
+/// The mean calibrated magnetometer–gravity angle over `pairs`, rad.
+fn mean_dip_rad(
+    pairs: &EpochPairs,
+    mag: &CalibrationParams,
+    accel: &CalibrationParams,
+) -> Option<f64> {
+    let (_, after) = dip_angles(pairs, mag, accel);
+    (after.len() >= DIP_MIN_EPOCHS)
+        .then(|| (after.iter().sum::<f64>() / after.len() as f64).to_radians())
+}
+
+/// The mean magnetometer–gravity angle over a level run as one scalar measurement of the
+/// magnetometer calibration: it should be 90° + I (IGRF's inclination, known to
+/// `sigma_rad`, the reference field's σ over |B|). On a level road the magnitude fixes
+/// the field's length in the sensor but not its split between the horizontal axes and z: a
+/// common horizontal scale error ε moves bias z by about ε·B_h²/B_z and the angle by about
+/// 0.8° per 1 % at INPE, while a horizontal accelerometer bias, the z axis's tilt (φ, λ) and
+/// the sensors' relative tilt turn with the heading and leave the mean alone (over the
+/// headings covered). A linearised (Kalman) update through the calibration's joint 9×9
+/// covariance, so the correlated parameters move together and the covariance shrinks along
+/// the one direction the angle sees. Returns the note for the user, `None` if not applied.
+fn dip_mean_update(
+    pairs: &EpochPairs,
+    cal: &mut Calibration,
+    accel: &CalibrationParams,
+    inclination_rad: f64,
+    sigma_rad: f64,
+) -> Option<String> {
+    let p0 = cal.params.to_array();
+    let reference = core::f64::consts::FRAC_PI_2 + inclination_rad;
+    let d = mean_dip_rad(pairs, &cal.params, accel)? - reference;
+    // Central differences: 10 nT of bias, 1e-4 of scale and angle (the angle is smooth).
+    const STEPS: [f64; 9] = [10.0, 10.0, 10.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
+    let mut g = SMatrix::<f64, 9, 1>::zeros();
+    for i in 0..9 {
+        let (mut up, mut down) = (p0, p0);
+        up[i] += STEPS[i];
+        down[i] -= STEPS[i];
+        let a = mean_dip_rad(pairs, &CalibrationParams::from_array(up), accel)?;
+        let b = mean_dip_rad(pairs, &CalibrationParams::from_array(down), accel)?;
+        g[i] = (a - b) / (2.0 * STEPS[i]);
+    }
+    let p = cal.covariance;
+    let pg = p * g;
+    let s = g.dot(&pg) + sigma_rad * sigma_rad;
+    if !(s.is_finite() && s > 0.0 && g.iter().all(|v| v.is_finite()))
+        || d.abs() > DIP_UPDATE_MAX_SIGMAS * s.sqrt()
+    {
+        return None;
+    }
+    let k = pg / s;
+    let p1: [f64; 9] = core::array::from_fn(|i| p0[i] - k[i] * d);
+    let params = CalibrationParams::from_array(p1);
+    if !params.is_valid() {
+        return None;
+    }
+    let updated = p - k * pg.transpose();
+    let cov = (updated + updated.transpose()) * 0.5;
+    let std: [f64; 9] = core::array::from_fn(|i| cov[(i, i)].max(0.0).sqrt());
+    for i in 0..9 {
+        if !cal.estimated[i] && std[i] < DIP_UPDATE_SUPPORT_RATIO * cal.std[i] {
+            cal.estimated[i] = true;
+        }
+    }
+    let before = cal.params;
+    cal.params = params;
+    cal.covariance = cov;
+    cal.std = std;
+    Some(format!(
+        "mean magnetometer-gravity angle over {} quasi-static epochs {:.2}° against IGRF's {:.2}° (±{:.2}°, the reference field's σ): on a level road the magnitude cannot split the field between the horizontal axes and z, the angle can; scale x {:+.4}, y {:+.4}, bias z {:+.0} nT (scale x now ±{:.4})",
+        pairs.mag_nt.len(),
+        (reference + d).to_degrees(),
+        reference.to_degrees(),
+        sigma_rad.to_degrees(),
+        params.scale.x - before.scale.x,
+        params.scale.y - before.scale.y,
+        params.bias.z - before.bias.z,
+        std[3],
+    ))
+}
+
 fn level_result(
     lb: &LevelAccelBias,
     data: CalibrationData,
