@@ -939,3 +939,127 @@ fn level_result(
         notes,
     }
 }
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use adsim_core::calib::{Input, Magnitudes, Sigmas, calibrate};
+    use adsim_core::math::UnitQuaternion;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// The INPE field (NED, nT) and its inclination.
+    const B_NED: [f64; 3] = [17_414.0, -6_675.0, -13_537.0];
+
+    /// A vehicle circling four times on a slightly tilted lot: the magnetometer's raw samples
+    /// (`truth` applied, 7 nT noise) and the epoch pairs with an exact accelerometer.
+    fn circling(truth: &CalibrationParams, n: usize) -> (Vec<[f64; 3]>, EpochPairs) {
+        let mut rng = StdRng::seed_from_u64(6_300);
+        let noise = Normal::new(0.0, 7.0).unwrap();
+        let b = Vector3::from(B_NED);
+        let g = Vector3::new(0.0, 0.0, -9.786);
+        let mut samples = Vec::with_capacity(n);
+        let mut pairs = EpochPairs::default();
+        for k in 0..n {
+            let yaw = core::f64::consts::TAU * 4.0 * k as f64 / n as f64;
+            let pitch = 0.5f64.to_radians() * yaw.cos();
+            let roll = 0.4f64.to_radians() + 0.3f64.to_radians() * yaw.sin();
+            let body_from_ned = UnitQuaternion::from_euler_angles(roll, pitch, yaw).inverse();
+            let m = truth.distort(&(body_from_ned * b))
+                + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+            let m = [m.x, m.y, m.z];
+            samples.push(m);
+            let f = body_from_ned * g;
+            pairs.mag_nt.push(m);
+            pairs.accel_mps2.push([f.x, f.y, f.z]);
+        }
+        (samples, pairs)
+    }
+
+    /// On a level road the magnitude leaves the magnetometer's common horizontal scale to its
+    /// prior (it trades against bias z); the mean magnetometer–gravity angle against IGRF's
+    /// inclination determines it. A unit drawn 2 % off in x and y (2 prior σ) is brought back
+    /// within its new σ, b/a is kept, and the angle's mean error shrinks to the noise.
+    #[test]
+    fn the_mean_dip_determines_the_horizontal_scale_on_a_level_road() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(-2_593.0, 261.7, -3_346.2),
+            scale: Vector3::new(1.02, 1.025, 0.995),
+            misalignment_rad: Vector3::new(0.004, 0.0, 0.0),
+        };
+        let (samples, pairs) = circling(&truth, 6_000);
+        let b = Vector3::from(B_NED);
+        let incl = b.z.atan2(b.x.hypot(b.y));
+        let options = Options {
+            inclination_rad: Some(incl),
+            reference_sigma: ReferenceSigma::Absolute(92.9),
+            ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
+        };
+        let input = Input {
+            samples: &samples,
+            reference: Magnitudes::Constant(b.norm()),
+            sigma: Sigmas::Constant(7.0),
+        };
+        let mut scratch = vec![0.0; samples.len()];
+        let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
+        assert_eq!(cal.model, Model::Horizontal);
+        assert!(!cal.estimated[3], "scale x is held by the horizontal model");
+        let reference = core::f64::consts::FRAC_PI_2 + incl;
+        let accel = CalibrationParams::IDENTITY;
+        let error_before = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
+        let ratio_before = cal.params.scale.y / cal.params.scale.x;
+        let sigma_rad = 92.9 / b.norm();
+        let note = dip_mean_update(&pairs, &mut cal, &accel, incl, sigma_rad).unwrap();
+        let error_after = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
+        // 2 % of horizontal scale is about 1.6° of angle at INPE.
+        assert!(error_before.abs() > 1f64.to_radians(), "{error_before}");
+        assert!(
+            error_after.abs() < 0.2 * error_before.abs(),
+            "{error_before} -> {error_after}"
+        );
+        let a_err = cal.params.scale.x - truth.scale.x;
+        assert!(
+            a_err.abs() <= 3.0 * cal.std[3] && cal.std[3] < 0.5 * prior::HMR2300.scale_std,
+            "scale x {} (truth {}, σ {}): {note}",
+            cal.params.scale.x,
+            truth.scale.x,
+            cal.std[3]
+        );
+        assert!(cal.estimated[3], "{note}");
+        let ratio_after = cal.params.scale.y / cal.params.scale.x;
+        assert!((ratio_after - ratio_before).abs() < 1e-3, "{ratio_before} -> {ratio_after}");
+    }
+
+    /// An angle far outside what the calibration's σ allows (here a sensor whose z axis is
+    /// upside down relative to the accelerometer's) is not pulled in: the update refuses.
+    #[test]
+    fn the_mean_dip_update_refuses_a_far_angle() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(-2_593.0, 261.7, -3_346.2),
+            ..CalibrationParams::IDENTITY
+        };
+        let (samples, mut pairs) = circling(&truth, 3_000);
+        for f in &mut pairs.accel_mps2 {
+            f[2] = -f[2];
+        }
+        let b = Vector3::from(B_NED);
+        let incl = b.z.atan2(b.x.hypot(b.y));
+        let options = Options {
+            inclination_rad: Some(incl),
+            ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
+        };
+        let input = Input {
+            samples: &samples,
+            reference: Magnitudes::Constant(b.norm()),
+            sigma: Sigmas::Constant(7.0),
+        };
+        let mut scratch = vec![0.0; samples.len()];
+        let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
+        let before = cal.clone();
+        let accel = CalibrationParams::IDENTITY;
+        assert!(dip_mean_update(&pairs, &mut cal, &accel, incl, 92.9 / b.norm()).is_none());
+        assert_eq!(cal.params, before.params);
+    }
+}
