@@ -498,7 +498,9 @@ pub fn calibrate_compact(
         // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
         // inclination, known to the reference field's σ). Then the horizontal accelerometer
         // bias again, from the dot product with the updated magnetometer.
-        if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad) {
+        if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad)
+            && lb.heading_coverage >= DIP_UPDATE_MIN_HEADING_COVERAGE
+        {
             let accel_params = CalibrationParams {
                 bias: Vector3::from(lb.bias),
                 ..CalibrationParams::IDENTITY
@@ -507,7 +509,7 @@ pub fn calibrate_compact(
             if let Some(note) = dip_mean_update(
                 run.level_epochs(),
                 &mut m.calibration,
-                &accel_params,
+                (&accel_params, &lb.covariance),
                 incl,
                 sigma_rad,
             ) {
@@ -784,6 +786,13 @@ fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
 /// self-check judges the angle.
 const DIP_UPDATE_MAX_SIGMAS: f64 = 4.0;
 
+/// The fraction of the heading circle the quasi-static epochs must cover for the mean-dip
+/// update: only over the whole circle do the terms that turn with the heading (a horizontal
+/// accelerometer bias, the magnetometer's z-axis tilt, the sensors' relative tilt) average out
+/// of the mean. A shorter street run (one 180° turn, then one straight road) keeps them in it,
+/// correlated with each other in ways cal.json's per-sensor covariances do not hold.
+const DIP_UPDATE_MIN_HEADING_COVERAGE: f64 = 0.9;
+
 /// A held parameter the update determines to this fraction of its prior σ is reported as
 /// estimated (the solver's default support ratio).
 const DIP_UPDATE_SUPPORT_RATIO: f64 = 0.5;
@@ -806,19 +815,33 @@ fn mean_dip_rad(
 /// common horizontal scale error ε moves bias z by about ε·B_h²/B_z and the angle by about
 /// 0.8° per 1 % at INPE, while a horizontal accelerometer bias, the z axis's tilt (φ, λ) and
 /// the sensors' relative tilt turn with the heading and leave the mean alone (over the
-/// headings covered). A linearised (Kalman) update through the calibration's joint 9×9
+/// headings covered evenly). A linearised (Kalman) update through the calibration's joint 9×9
 /// covariance, so the correlated parameters move together and the covariance shrinks along
-/// the one direction the angle sees. Returns the note for the user, `None` if not applied.
+/// the one direction the angle sees. Where the headings are not covered evenly (a short run:
+/// one turn, then one straight road), the horizontal accelerometer bias (`accel`'s bias and
+/// its covariance) and φ, λ shift the mean too: their share of the angle's variance is in the
+/// update's innovation variance, so the update then does little. Returns the note for the
+/// user, `None` if not applied.
 fn dip_mean_update(
     pairs: &EpochPairs,
     cal: &mut Calibration,
-    accel: &CalibrationParams,
+    (accel, accel_bias_cov): (&CalibrationParams, &adsim_core::math::Matrix3<f64>),
     inclination_rad: f64,
     sigma_rad: f64,
 ) -> Option<String> {
     let p0 = cal.params.to_array();
     let reference = core::f64::consts::FRAC_PI_2 + inclination_rad;
     let d = mean_dip_rad(pairs, &cal.params, accel)? - reference;
+    // The accelerometer bias's share: its gradient (central differences of 0.01 m/s²).
+    let mut ga = Vector3::zeros();
+    for i in 0..3 {
+        let (mut up, mut down) = (*accel, *accel);
+        up.bias[i] += 0.01;
+        down.bias[i] -= 0.01;
+        ga[i] = (mean_dip_rad(pairs, &cal.params, &up)? - mean_dip_rad(pairs, &cal.params, &down)?)
+            / 0.02;
+    }
+    let accel_var = ga.dot(&(accel_bias_cov * ga));
     // Central differences: 10 nT of bias, 1e-4 of scale and angle (the angle is smooth).
     const STEPS: [f64; 9] = [10.0, 10.0, 10.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
     let mut g = SMatrix::<f64, 9, 1>::zeros();
@@ -832,7 +855,7 @@ fn dip_mean_update(
     }
     let p = cal.covariance;
     let pg = p * g;
-    let s = g.dot(&pg) + sigma_rad * sigma_rad;
+    let s = g.dot(&pg) + sigma_rad * sigma_rad + accel_var;
     if !(s.is_finite() && s > 0.0 && g.iter().all(|v| v.is_finite()))
         || d.abs() > DIP_UPDATE_MAX_SIGMAS * s.sqrt()
     {
@@ -1011,7 +1034,10 @@ mod tests {
         let error_before = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
         let ratio_before = cal.params.scale.y / cal.params.scale.x;
         let sigma_rad = 92.9 / b.norm();
-        let note = dip_mean_update(&pairs, &mut cal, &accel, incl, sigma_rad).unwrap();
+        // The exact accelerometer of this test, with the σ a road's m·f gives its bias.
+        let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
+        let note =
+            dip_mean_update(&pairs, &mut cal, (&accel, &accel_cov), incl, sigma_rad).unwrap();
         let error_after = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
         // 2 % of horizontal scale is about 1.6° of angle at INPE.
         assert!(error_before.abs() > 1f64.to_radians(), "{error_before}");
@@ -1029,7 +1055,10 @@ mod tests {
         );
         assert!(cal.estimated[3], "{note}");
         let ratio_after = cal.params.scale.y / cal.params.scale.x;
-        assert!((ratio_after - ratio_before).abs() < 1e-3, "{ratio_before} -> {ratio_after}");
+        assert!(
+            (ratio_after - ratio_before).abs() < 1e-3,
+            "{ratio_before} -> {ratio_after}"
+        );
     }
 
     /// An angle far outside what the calibration's σ allows (here a sensor whose z axis is
@@ -1059,7 +1088,15 @@ mod tests {
         let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
         let before = cal.clone();
         let accel = CalibrationParams::IDENTITY;
-        assert!(dip_mean_update(&pairs, &mut cal, &accel, incl, 92.9 / b.norm()).is_none());
+        let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
+        let update = dip_mean_update(
+            &pairs,
+            &mut cal,
+            (&accel, &accel_cov),
+            incl,
+            92.9 / b.norm(),
+        );
+        assert!(update.is_none());
         assert_eq!(cal.params, before.params);
     }
 }
