@@ -793,10 +793,6 @@ const DIP_UPDATE_MAX_SIGMAS: f64 = 4.0;
 /// correlated with each other in ways cal.json's per-sensor covariances do not hold.
 const DIP_UPDATE_MIN_HEADING_COVERAGE: f64 = 0.9;
 
-/// A held parameter the update determines to this fraction of its prior σ is reported as
-/// estimated (the solver's default support ratio).
-const DIP_UPDATE_SUPPORT_RATIO: f64 = 0.5;
-
 /// The mean calibrated magnetometer–gravity angle over `pairs`, rad.
 fn mean_dip_rad(
     pairs: &EpochPairs,
@@ -817,7 +813,10 @@ fn mean_dip_rad(
 /// the sensors' relative tilt turn with the heading and leave the mean alone (over the
 /// headings covered evenly). A linearised (Kalman) update through the calibration's joint 9×9
 /// covariance, so the correlated parameters move together and the covariance shrinks along
-/// the one direction the angle sees. Where the headings are not covered evenly (a short run:
+/// the one direction the angle sees. The estimated flags stay the magnitude model's (a
+/// parameter the angle moves, such as scale x, keeps `estimated` false: its value and σ carry
+/// the update), so the flags do not flip on a threshold between a run and its halves. Where
+/// the headings are not covered evenly (a short run:
 /// one turn, then one straight road), the horizontal accelerometer bias (`accel`'s bias and
 /// its covariance) and φ, λ shift the mean too: their share of the angle's variance is in the
 /// update's innovation variance, so the update then does little. Returns the note for the
@@ -870,11 +869,6 @@ fn dip_mean_update(
     let updated = p - k * pg.transpose();
     let cov = (updated + updated.transpose()) * 0.5;
     let std: [f64; 9] = core::array::from_fn(|i| cov[(i, i)].max(0.0).sqrt());
-    for i in 0..9 {
-        if !cal.estimated[i] && std[i] < DIP_UPDATE_SUPPORT_RATIO * cal.std[i] {
-            cal.estimated[i] = true;
-        }
-    }
     let before = cal.params;
     cal.params = params;
     cal.covariance = cov;
@@ -1053,7 +1047,7 @@ mod tests {
             truth.scale.x,
             cal.std[3]
         );
-        assert!(cal.estimated[3], "{note}");
+        assert!(!cal.estimated[3], "the flags stay the model's: {note}");
         let ratio_after = cal.params.scale.y / cal.params.scale.x;
         assert!(
             (ratio_after - ratio_before).abs() < 1e-3,
