@@ -1080,7 +1080,7 @@ mod tests {
         };
         let mut scratch = vec![0.0; samples.len()];
         let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
-        let before = cal.clone();
+        let before = cal;
         let accel = CalibrationParams::IDENTITY;
         let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
         let update = dip_mean_update(
