@@ -441,8 +441,10 @@ pub fn calibrate_compact(
     // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
     // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
-    // biased far beyond its σ. Against |IGRF| per sample the 3-D bias model needs no such
-    // assumption (scale and non-orthogonality held at their prior, carried in σ).
+    // biased far beyond its σ. Against |IGRF| per sample the 3-D models need no such
+    // assumption: the horizontal model (the same ellipse shape b/a and ρ, on the magnitude)
+    // where the data determine it, else the bias model (scale and non-orthogonality held at
+    // their prior, carried in σ).
     let tilt_deg = tilt_spread_deg(&run.specific_force);
     if opts.mag_model == ModelChoice::Auto
         && let Ok(m) = &mag
@@ -450,13 +452,19 @@ pub fn calibrate_compact(
         && tilt_deg > PLANAR_MAX_TILT_DEG
     {
         let data = m.data.clone();
-        let bias_options = Options {
-            model: ModelChoice::Fixed(Model::Bias),
-            ..mag_options
-        };
-        if let Ok(c) = solve(&data, opts.mag_noise_nt, &bias_options) {
+        let refit = [Model::Horizontal, Model::Bias]
+            .into_iter()
+            .find_map(|model| {
+                let o = Options {
+                    model: ModelChoice::Fixed(model),
+                    ..mag_options
+                };
+                solve(&data, opts.mag_noise_nt, &o).ok()
+            });
+        if let Some(c) = refit {
             let note = format!(
-                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D bias model against |IGRF| per sample"
+                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
+                c.model
             );
             mag = Ok(SensorResult {
                 calibration: c,
@@ -484,9 +492,37 @@ pub fn calibrate_compact(
             scale_sigma: accel_prior.scale_std,
             ..LevelAccelOptions::default()
         };
-        match mag_params
-            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts))
+        let mut level = mag_params
+            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts));
+        // The magnitude cannot tell the magnetometer's common horizontal scale from its z bias
+        // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
+        // inclination, known to the reference field's σ). Then the horizontal accelerometer
+        // bias again, from the dot product with the updated magnetometer.
+        if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad)
+            && lb.heading_coverage >= DIP_UPDATE_MIN_HEADING_COVERAGE
         {
+            let accel_params = CalibrationParams {
+                bias: Vector3::from(lb.bias),
+                ..CalibrationParams::IDENTITY
+            };
+            let sigma_rad = opts.reference_sigma_nt / m.calibration.reference_mean;
+            if let Some(note) = dip_mean_update(
+                run.level_epochs(),
+                &mut m.calibration,
+                (&accel_params, &lb.covariance),
+                incl,
+                sigma_rad,
+            ) {
+                m.notes.push(note);
+                let p = m.calibration.params;
+                if let Some(again) =
+                    level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
+                {
+                    level = Some(again);
+                }
+            }
+        }
+        match level {
             Some(lb) => Ok(level_result(
                 &lb,
                 accel_data,
@@ -744,6 +780,112 @@ fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
 
 /// The level-only accelerometer result in the solver's result type (bias model; scale factors
 /// and non-orthogonality held at their prior).
+/// Largest innovation (in its σ) of the mean magnetometer–gravity angle that
+/// [`dip_mean_update`] takes as a small error of the magnetometer's calibration; beyond it (a
+/// mirror solution, a sensor mounted otherwise than assumed) nothing is updated and the
+/// self-check judges the angle.
+const DIP_UPDATE_MAX_SIGMAS: f64 = 4.0;
+
+/// The fraction of the heading circle the quasi-static epochs must cover for the mean-dip
+/// update: only over the whole circle do the terms that turn with the heading (a horizontal
+/// accelerometer bias, the magnetometer's z-axis tilt, the sensors' relative tilt) average out
+/// of the mean. A shorter street run (one 180° turn, then one straight road) keeps them in it,
+/// correlated with each other in ways cal.json's per-sensor covariances do not hold.
+const DIP_UPDATE_MIN_HEADING_COVERAGE: f64 = 0.9;
+
+/// The mean calibrated magnetometer–gravity angle over `pairs`, rad.
+fn mean_dip_rad(
+    pairs: &EpochPairs,
+    mag: &CalibrationParams,
+    accel: &CalibrationParams,
+) -> Option<f64> {
+    let (_, after) = dip_angles(pairs, mag, accel);
+    (after.len() >= DIP_MIN_EPOCHS)
+        .then(|| (after.iter().sum::<f64>() / after.len() as f64).to_radians())
+}
+
+/// The mean magnetometer–gravity angle over a level run as one scalar measurement of the
+/// magnetometer calibration: it should be 90° + I (IGRF's inclination, known to
+/// `sigma_rad`, the reference field's σ over |B|). On a level road the magnitude fixes
+/// the field's length in the sensor but not its split between the horizontal axes and z: a
+/// common horizontal scale error ε moves bias z by about ε·B_h²/B_z and the angle by about
+/// 0.8° per 1 % at INPE, while a horizontal accelerometer bias, the z axis's tilt (φ, λ) and
+/// the sensors' relative tilt turn with the heading and leave the mean alone (over the
+/// headings covered evenly). A linearised (Kalman) update through the calibration's joint 9×9
+/// covariance, so the correlated parameters move together and the covariance shrinks along
+/// the one direction the angle sees. The estimated flags stay the magnitude model's (a
+/// parameter the angle moves, such as scale x, keeps `estimated` false: its value and σ carry
+/// the update), so the flags do not flip on a threshold between a run and its halves. Where
+/// the headings are not covered evenly (a short run:
+/// one turn, then one straight road), the horizontal accelerometer bias (`accel`'s bias and
+/// its covariance) and φ, λ shift the mean too: their share of the angle's variance is in the
+/// update's innovation variance, so the update then does little. Returns the note for the
+/// user, `None` if not applied.
+fn dip_mean_update(
+    pairs: &EpochPairs,
+    cal: &mut Calibration,
+    (accel, accel_bias_cov): (&CalibrationParams, &adsim_core::math::Matrix3<f64>),
+    inclination_rad: f64,
+    sigma_rad: f64,
+) -> Option<String> {
+    let p0 = cal.params.to_array();
+    let reference = core::f64::consts::FRAC_PI_2 + inclination_rad;
+    let d = mean_dip_rad(pairs, &cal.params, accel)? - reference;
+    // The accelerometer bias's share: its gradient (central differences of 0.01 m/s²).
+    let mut ga = Vector3::zeros();
+    for i in 0..3 {
+        let (mut up, mut down) = (*accel, *accel);
+        up.bias[i] += 0.01;
+        down.bias[i] -= 0.01;
+        ga[i] = (mean_dip_rad(pairs, &cal.params, &up)? - mean_dip_rad(pairs, &cal.params, &down)?)
+            / 0.02;
+    }
+    let accel_var = ga.dot(&(accel_bias_cov * ga));
+    // Central differences: 10 nT of bias, 1e-4 of scale and angle (the angle is smooth).
+    const STEPS: [f64; 9] = [10.0, 10.0, 10.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
+    let mut g = SMatrix::<f64, 9, 1>::zeros();
+    for i in 0..9 {
+        let (mut up, mut down) = (p0, p0);
+        up[i] += STEPS[i];
+        down[i] -= STEPS[i];
+        let a = mean_dip_rad(pairs, &CalibrationParams::from_array(up), accel)?;
+        let b = mean_dip_rad(pairs, &CalibrationParams::from_array(down), accel)?;
+        g[i] = (a - b) / (2.0 * STEPS[i]);
+    }
+    let p = cal.covariance;
+    let pg = p * g;
+    let s = g.dot(&pg) + sigma_rad * sigma_rad + accel_var;
+    if !(s.is_finite() && s > 0.0 && g.iter().all(|v| v.is_finite()))
+        || d.abs() > DIP_UPDATE_MAX_SIGMAS * s.sqrt()
+    {
+        return None;
+    }
+    let k = pg / s;
+    let p1: [f64; 9] = core::array::from_fn(|i| p0[i] - k[i] * d);
+    let params = CalibrationParams::from_array(p1);
+    if !params.is_valid() {
+        return None;
+    }
+    let updated = p - k * pg.transpose();
+    let cov = (updated + updated.transpose()) * 0.5;
+    let std: [f64; 9] = core::array::from_fn(|i| cov[(i, i)].max(0.0).sqrt());
+    let before = cal.params;
+    cal.params = params;
+    cal.covariance = cov;
+    cal.std = std;
+    Some(format!(
+        "mean magnetometer-gravity angle over {} quasi-static epochs {:.2}° against IGRF's {:.2}° (±{:.2}°, the reference field's σ): on a level road the magnitude cannot split the field between the horizontal axes and z, the angle can; scale x {:+.4}, y {:+.4}, bias z {:+.0} nT (scale x now ±{:.4})",
+        pairs.mag_nt.len(),
+        (reference + d).to_degrees(),
+        reference.to_degrees(),
+        sigma_rad.to_degrees(),
+        params.scale.x - before.scale.x,
+        params.scale.y - before.scale.y,
+        params.bias.z - before.bias.z,
+        std[3],
+    ))
+}
+
 fn level_result(
     lb: &LevelAccelBias,
     data: CalibrationData,
@@ -788,7 +930,7 @@ fn level_result(
         reference_mean: data.reference.iter().sum::<f64>() / data.reference.len().max(1) as f64,
         mirror_ambiguous: false,
         stability: adsim_core::calib::Stability::default(),
-        refused: [None; 4],
+        refused: [None; 5],
     };
     let mut notes = vec![format!(
         "level-only data (every static pose within {LEVEL_ONLY_DEG}° of one direction): the magnitude sees only the bias along gravity; scale factors and non-orthogonality are not observable (held at their prior σ)"
@@ -812,5 +954,143 @@ fn level_result(
         calibration,
         data,
         notes,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use adsim_core::calib::{Input, Magnitudes, Sigmas, calibrate};
+    use adsim_core::math::UnitQuaternion;
+    use rand::{SeedableRng, rngs::StdRng};
+    use rand_distr::{Distribution, Normal};
+
+    /// The INPE field (NED, nT) and its inclination.
+    const B_NED: [f64; 3] = [17_414.0, -6_675.0, -13_537.0];
+
+    /// A vehicle circling four times on a slightly tilted lot: the magnetometer's raw samples
+    /// (`truth` applied, 7 nT noise) and the epoch pairs with an exact accelerometer.
+    fn circling(truth: &CalibrationParams, n: usize) -> (Vec<[f64; 3]>, EpochPairs) {
+        let mut rng = StdRng::seed_from_u64(6_300);
+        let noise = Normal::new(0.0, 7.0).unwrap();
+        let b = Vector3::from(B_NED);
+        let g = Vector3::new(0.0, 0.0, -9.786);
+        let mut samples = Vec::with_capacity(n);
+        let mut pairs = EpochPairs::default();
+        for k in 0..n {
+            let yaw = core::f64::consts::TAU * 4.0 * k as f64 / n as f64;
+            let pitch = 0.5f64.to_radians() * yaw.cos();
+            let roll = 0.4f64.to_radians() + 0.3f64.to_radians() * yaw.sin();
+            let body_from_ned = UnitQuaternion::from_euler_angles(roll, pitch, yaw).inverse();
+            let m = truth.distort(&(body_from_ned * b))
+                + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+            let m = [m.x, m.y, m.z];
+            samples.push(m);
+            let f = body_from_ned * g;
+            pairs.mag_nt.push(m);
+            pairs.accel_mps2.push([f.x, f.y, f.z]);
+        }
+        (samples, pairs)
+    }
+
+    /// On a level road the magnitude leaves the magnetometer's common horizontal scale to its
+    /// prior (it trades against bias z); the mean magnetometer–gravity angle against IGRF's
+    /// inclination determines it. A unit drawn 2 % off in x and y (2 prior σ) is brought back
+    /// within its new σ, b/a is kept, and the angle's mean error shrinks to the noise.
+    #[test]
+    fn the_mean_dip_determines_the_horizontal_scale_on_a_level_road() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(-2_593.0, 261.7, -3_346.2),
+            scale: Vector3::new(1.02, 1.025, 0.995),
+            misalignment_rad: Vector3::new(0.004, 0.0, 0.0),
+        };
+        let (samples, pairs) = circling(&truth, 6_000);
+        let b = Vector3::from(B_NED);
+        let incl = b.z.atan2(b.x.hypot(b.y));
+        let options = Options {
+            inclination_rad: Some(incl),
+            reference_sigma: ReferenceSigma::Absolute(92.9),
+            ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
+        };
+        let input = Input {
+            samples: &samples,
+            reference: Magnitudes::Constant(b.norm()),
+            sigma: Sigmas::Constant(7.0),
+        };
+        let mut scratch = vec![0.0; samples.len()];
+        let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
+        assert_eq!(cal.model, Model::Horizontal);
+        assert!(!cal.estimated[3], "scale x is held by the horizontal model");
+        let reference = core::f64::consts::FRAC_PI_2 + incl;
+        let accel = CalibrationParams::IDENTITY;
+        let error_before = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
+        let ratio_before = cal.params.scale.y / cal.params.scale.x;
+        let sigma_rad = 92.9 / b.norm();
+        // The exact accelerometer of this test, with the σ a road's m·f gives its bias.
+        let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
+        let note =
+            dip_mean_update(&pairs, &mut cal, (&accel, &accel_cov), incl, sigma_rad).unwrap();
+        let error_after = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
+        // 2 % of horizontal scale is about 1.6° of angle at INPE.
+        assert!(error_before.abs() > 1f64.to_radians(), "{error_before}");
+        assert!(
+            error_after.abs() < 0.2 * error_before.abs(),
+            "{error_before} -> {error_after}"
+        );
+        let a_err = cal.params.scale.x - truth.scale.x;
+        assert!(
+            a_err.abs() <= 3.0 * cal.std[3] && cal.std[3] < 0.5 * prior::HMR2300.scale_std,
+            "scale x {} (truth {}, σ {}): {note}",
+            cal.params.scale.x,
+            truth.scale.x,
+            cal.std[3]
+        );
+        assert!(!cal.estimated[3], "the flags stay the model's: {note}");
+        let ratio_after = cal.params.scale.y / cal.params.scale.x;
+        assert!(
+            (ratio_after - ratio_before).abs() < 1e-3,
+            "{ratio_before} -> {ratio_after}"
+        );
+    }
+
+    /// An angle far outside what the calibration's σ allows (here a sensor whose z axis is
+    /// upside down relative to the accelerometer's) is not pulled in: the update refuses.
+    #[test]
+    fn the_mean_dip_update_refuses_a_far_angle() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(-2_593.0, 261.7, -3_346.2),
+            ..CalibrationParams::IDENTITY
+        };
+        let (samples, mut pairs) = circling(&truth, 3_000);
+        for f in &mut pairs.accel_mps2 {
+            f[2] = -f[2];
+        }
+        let b = Vector3::from(B_NED);
+        let incl = b.z.atan2(b.x.hypot(b.y));
+        let options = Options {
+            inclination_rad: Some(incl),
+            ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
+        };
+        let input = Input {
+            samples: &samples,
+            reference: Magnitudes::Constant(b.norm()),
+            sigma: Sigmas::Constant(7.0),
+        };
+        let mut scratch = vec![0.0; samples.len()];
+        let mut cal = calibrate(&input, &options, &mut scratch).unwrap();
+        let before = cal;
+        let accel = CalibrationParams::IDENTITY;
+        let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
+        let update = dip_mean_update(
+            &pairs,
+            &mut cal,
+            (&accel, &accel_cov),
+            incl,
+            92.9 / b.norm(),
+        );
+        assert!(update.is_none());
+        assert_eq!(cal.params, before.params);
     }
 }

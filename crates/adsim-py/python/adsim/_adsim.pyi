@@ -314,7 +314,7 @@ class Calibration:
         """Which sensor."""
     @property
     def model(self) -> str:
-        """"full", "scale", "bias" or "planar"."""
+        """"full", "scale", "bias", "planar" or "horizontal"."""
     @property
     def unit(self) -> str:
         """The unit of the calibration file ("nT", "uT", "mG", "G", "m/s2", "g")."""
@@ -408,7 +408,7 @@ def calibrate(
     samples: _ArrayLike,
     reference: _ArrayLike,
     sigma: Optional[_ArrayLike] = None,
-    model: Literal["auto", "full", "scale", "bias", "planar"] = "auto",
+    model: Literal["auto", "full", "scale", "bias", "planar", "horizontal"] = "auto",
     sensor: Literal["mag", "accel"] = "mag",
     *,
     reference_sigma: Optional[float] = None,
@@ -434,12 +434,12 @@ def calibrate(
     sigma : float or array_like, shape (N,), optional
         Per-axis noise of the samples (same unit). Default: estimated from the residuals.
     model : str
-        "auto" picks the largest model the data determine (full, scale, planar, bias) and holds
+        "auto" picks the largest model the data determine (full, scale, planar, horizontal, bias) and holds
         the rest at nominal values, carrying their prior sigma into the covariance.
     sensor : str
         "mag" or "accel".
     reference_sigma : float, optional
-        Shared uncertainty of the reference magnitude itself (e.g. 150 nT for IGRF versus the
+        Shared uncertainty of the reference magnitude itself (e.g. 93 nT for IGRF versus the
         local field), carried into the covariance.
     inclination_deg : float, optional
         Inclination of the reference below the horizontal (IGRF's for a magnetometer; -90 for an
@@ -786,7 +786,7 @@ def attitude(
     pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
     accel_dynamic_mps2, reference_sigma_nt : float, optional
         As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
-        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 150 nT).
+        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 92.9 nT).
     estimator : {"quest", "filter", "smoother"}, optional
         As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
         (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
