@@ -7,7 +7,8 @@
 
 use adsim_core::attitude::attitude_error_rad;
 use adsim_core::filter::{
-    ConstantErrors, FilterConfig, FilterError, Matrix12, Mekf, Outcome, Reinit, smooth,
+    ConstantErrors, FilterConfig, FilterError, Matrix12, Mekf, Outcome, Reinit, Row, StepRecord,
+    estimate_mag_delay, second_pass, smooth,
 };
 use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
@@ -410,6 +411,153 @@ fn smoother_is_consistent_and_better_than_the_filter() {
     assert!(s_rms < 0.9 * f_rms);
     // one run, correlated in time: a wide band around 3
     assert!(s_nees > 1.0 && s_nees < 9.0);
+}
+
+/// A 100 Hz IMU and magnetometer whose field is `delay_steps` samples old, over a fast tumble
+/// (up to ~2 rad/s, where 20 ms turn the field by 2°); the first pass smoothed, the rows and the
+/// truth.
+fn delayed_mag_run(
+    delay_steps: usize,
+    seed: u64,
+) -> (Vec<StepRecord>, Vec<Row>, Vec<UnitQuaternion<f64>>) {
+    fn fast(t: f64) -> Vector3<f64> {
+        Vector3::new(
+            1.2 * (t * 1.3).sin(),
+            0.8 * (t * 0.9 + 1.0).sin(),
+            1.5 * (t * 1.7).cos(),
+        )
+    }
+    let hz = 100.0;
+    let mut mekf = Mekf::new(matched_config(), Some(Vector3::from(FIELD_NED))).unwrap();
+    let mut sim = Sim::new(seed, UnitQuaternion::identity(), fast);
+    let (mut records, mut rows, mut truths) = (Vec::new(), Vec::new(), Vec::new());
+    for k in 0..(60.0 * hz) as usize {
+        let t = k as f64 / hz;
+        let w = sim.advance(t);
+        let g = sim.gyro(w, 1.0 / hz);
+        let f = sim.accel();
+        truths.push(sim.truth);
+        let old = truths[k.saturating_sub(delay_steps)];
+        let m = old.inverse() * Vector3::from(FIELD_NED);
+        let m = noisy(m, MAG_SIGMA_RAD, &mut sim.rng);
+        let row = Row {
+            t_s: t,
+            gyro_rps: Some(g),
+            specific_force_mps2: Some(f),
+            mag: Some(m),
+        };
+        records.push(
+            mekf.step(t, row.gyro_rps, row.specific_force_mps2, row.mag)
+                .unwrap(),
+        );
+        rows.push(row);
+    }
+    smooth(&mut records);
+    (records, rows, truths)
+}
+
+fn rms_deg(records: &[StepRecord], truths: &[UnitQuaternion<f64>], from: usize) -> f64 {
+    let mut sum = 0.0;
+    for (r, q) in records.iter().zip(truths).skip(from) {
+        sum += attitude_error_rad(q, &r.ned_from_body).norm_squared();
+    }
+    (sum / (records.len() - from) as f64).sqrt().to_degrees()
+}
+
+#[test]
+fn the_second_pass_finds_and_removes_a_magnetometer_delay() {
+    let from = 1000;
+    for (delay_steps, seed) in [(2, 11), (0, 12)] {
+        let delay_s = delay_steps as f64 * 0.01;
+        let (mut records, rows, truths) = delayed_mag_run(delay_steps, seed);
+        let d = estimate_mag_delay(&records, |i| rows[i].gyro_rps, |i| rows[i].mag).unwrap();
+        // the first pass has partly followed the delayed field (this magnetometer is trusted
+        // tightly, 0.6°), so the estimate is short of the delay by that share
+        assert!(
+            d.delay_s > 0.6 * delay_s - 0.002 && d.delay_s < 1.1 * delay_s + 0.002,
+            "{delay_s} s: {d:?}"
+        );
+        let first = rms_deg(&records, &truths, from);
+        let mut gravity = vec![None; records.len()];
+        let pass = second_pass(
+            matched_config(),
+            Some(Vector3::from(FIELD_NED)),
+            ConstantErrors::default(),
+            |i| rows[i],
+            &mut records,
+            &mut gravity,
+        )
+        .unwrap();
+        let second = rms_deg(&records, &truths, from);
+        eprintln!("delay {delay_s} s: estimated {d:?}; rms {first:.3}° → {second:.3}°");
+        assert_eq!(pass.mag_delay, Some(d));
+        // this configuration takes the raw specific force (no low-pass): nothing to filter
+        assert_eq!(matched_config().accel_lowpass_time_constant_s, 0.0);
+        assert_eq!(pass.gravity_rows, 0);
+        if delay_steps > 0 {
+            // the delay is the largest error of this run: removing it must show
+            assert!(second < 0.7 * first, "{first} → {second}");
+        } else {
+            assert!(second < 1.1 * first, "{first} → {second}");
+        }
+    }
+    // a scratch buffer of the wrong length is an error, and nothing is changed
+    let (mut records, rows, _) = delayed_mag_run(0, 13);
+    let before = records.clone();
+    let mut short = vec![None; 3];
+    let r = second_pass(
+        matched_config(),
+        Some(Vector3::from(FIELD_NED)),
+        ConstantErrors::default(),
+        |i| rows[i],
+        &mut records,
+        &mut short,
+    );
+    assert!(matches!(r, Err(FilterError::InvalidConfig { .. })));
+    assert_eq!(records, before);
+}
+
+#[test]
+fn zero_phase_gravity_is_the_specific_force_low_passed_both_ways() {
+    // a 0.5 Hz linear acceleration of 1 m/s² along north (a bounded velocity) while tumbling:
+    // the zero-phase low-pass (τ = 3 s) in the strapdown frame removes it; gravity survives
+    let (mut records, rows, truths) = delayed_mag_run(0, 14);
+    let mut rows = rows;
+    for (r, q) in rows.iter_mut().zip(&truths) {
+        let a = Vector3::new((std::f64::consts::PI * r.t_s).sin(), 0.0, -G);
+        r.specific_force_mps2 = Some(q.inverse() * a);
+    }
+    let mut out = vec![None; records.len()];
+    let n = adsim_core::filter::zero_phase_gravity(
+        &records,
+        |i| rows[i].gyro_rps,
+        |i| rows[i].specific_force_mps2,
+        3.0,
+        &mut out,
+    );
+    assert_eq!(n, records.len());
+    let mut worst: f64 = 0.0;
+    for k in 1500..records.len() - 1500 {
+        let g = out[k].unwrap();
+        let truth = truths[k].inverse() * Vector3::new(0.0, 0.0, -G);
+        worst = worst.max(g.angle(&truth).to_degrees());
+    }
+    // 1 m/s² at 0.5 Hz (5.8° of the raw direction) through the Butterworth twice leaves
+    // 1/(1 + (f/fc)⁴) ≈ 0.0005 of it; what remains is the strapdown frame's random walk over
+    // the filter's window (ARW·√τ ≈ 0.1°)
+    eprintln!("worst gravity direction error {worst:.3}°");
+    assert!(worst < 0.3, "{worst}");
+    // a wrong-length buffer or a time constant of 0: nothing written
+    let mut short = vec![None; 2];
+    assert_eq!(
+        adsim_core::filter::zero_phase_gravity(&records, |_| None, |_| None, 3.0, &mut short),
+        0
+    );
+    assert_eq!(
+        adsim_core::filter::zero_phase_gravity(&records, |_| None, |_| None, 0.0, &mut out),
+        0
+    );
+    records.clear();
 }
 
 #[test]

@@ -57,7 +57,10 @@ mod smoother;
 
 pub use config::*;
 pub use consider::{ConstantErrors, Matrix12};
-pub use smoother::{StepRecord, smooth};
+pub use smoother::{
+    MAX_MAG_DELAY_S, MagDelay, Row, SECOND_PASS_SCALE_FACTOR_SIGMA, SecondPass, StepRecord,
+    estimate_mag_delay, second_pass, smooth, undelay_mag, zero_phase_gravity,
+};
 
 use core::fmt;
 
@@ -265,6 +268,9 @@ const DEFERRED_MAX: usize = 8;
 /// Correlation of the scale-factor error (s) that turns it into a process noise.
 const SCALE_FACTOR_CORRELATION_S: f64 = 1.0;
 
+/// A measurement held for the gyro sample that covers it.
+type Deferred = (Sensor, f64, Vector3<f64>, Option<Vector3<f64>>);
+
 #[derive(Clone, Copy, Debug)]
 struct RestState {
     since_s: f64,
@@ -301,7 +307,9 @@ pub struct Mekf {
     rest: Option<RestState>,
     at_rest: bool,
     last_specific_force: Option<Vector3<f64>>,
-    deferred: [Option<(Sensor, f64, Vector3<f64>)>; DEFERRED_MAX],
+    /// Held measurements: sensor, time, vector, and for the accelerometer the gravity of a
+    /// second smoother pass (see [`Mekf::step_with_gravity`]).
+    deferred: [Option<Deferred>; DEFERRED_MAX],
     inertial_from_body: UnitQuaternion<f64>,
     accel_lowpass: Lowpass2,
     /// Time of the last sample through `accel_lowpass`.
@@ -637,6 +645,7 @@ impl Mekf {
         t_s: f64,
         sensor: Sensor,
         v: Vector3<f64>,
+        gravity: Option<Vector3<f64>>,
     ) -> Result<Option<Outcome>, FilterError> {
         let Some(t0) = self.t_s else {
             return Ok(None);
@@ -667,7 +676,7 @@ impl Mekf {
                 oldest
             }
         };
-        self.deferred[slot] = Some((sensor, t_s, v));
+        self.deferred[slot] = Some((sensor, t_s, v, gravity));
         Ok(Some(Outcome::Deferred))
     }
 
@@ -684,7 +693,7 @@ impl Mekf {
         loop {
             let mut next: Option<usize> = None;
             for (i, d) in self.deferred.iter().enumerate() {
-                if let Some((_, td, _)) = d
+                if let Some((_, td, _, _)) = d
                     && *td <= t_s
                     && next.is_none_or(|j| self.deferred[j].is_some_and(|x| *td < x.1))
                 {
@@ -692,14 +701,14 @@ impl Mekf {
                 }
             }
             let Some(i) = next else { return };
-            let Some((sensor, td, v)) = self.deferred[i].take() else {
+            let Some((sensor, td, v, gravity)) = self.deferred[i].take() else {
                 return;
             };
             let t0 = self.t_s.unwrap_or(td);
             self.integrate(td - t0);
             self.t_s = Some(td.max(t0));
             let _ = match sensor {
-                Sensor::Accel => self.update_accel(td, v),
+                Sensor::Accel => self.accel_update(td, v, gravity),
                 Sensor::Mag => self.update_mag(td, v),
                 Sensor::Gyro => Ok(Outcome::Skipped),
             };
@@ -940,6 +949,19 @@ impl Mekf {
         t_s: f64,
         specific_force_mps2: Vector3<f64>,
     ) -> Result<Outcome, FilterError> {
+        self.accel_update(t_s, specific_force_mps2, None)
+    }
+
+    /// [`Mekf::update_accel`]; `gravity`: the sample's specific force already low-passed
+    /// (offline, both ways: [`zero_phase_gravity`]), used instead of the filter's causal
+    /// low-pass. The raw sample still initialises the filter and feeds the rest detector.
+    fn accel_update(
+        &mut self,
+        t_s: f64,
+        specific_force_mps2: Vector3<f64>,
+        gravity: Option<Vector3<f64>>,
+    ) -> Result<Outcome, FilterError> {
+        let gravity = gravity.filter(|g| finite(g) && g.norm() > 0.0);
         if !t_s.is_finite() || !finite(&specific_force_mps2) {
             return Err(FilterError::NonFiniteInput {
                 sensor: Sensor::Accel,
@@ -959,11 +981,13 @@ impl Mekf {
             self.pending_accel = Some((t_s, specific_force_mps2));
             return Ok(self.try_initialise());
         }
-        if let Some(o) = self.schedule(t_s, Sensor::Accel, specific_force_mps2)? {
+        if let Some(o) = self.schedule(t_s, Sensor::Accel, specific_force_mps2, gravity)? {
             return Ok(o);
         }
         let tau = c.accel_lowpass_time_constant_s;
-        let f = if tau > 0.0 {
+        let f = if let (Some(g), true) = (gravity, tau > 0.0) {
+            g
+        } else if tau > 0.0 {
             let f_inertial = self.inertial_from_body * specific_force_mps2;
             let dt = self.accel_lowpass_t_s.map_or(0.0, |t0| (t_s - t0).max(0.0));
             self.accel_lowpass_t_s = Some(t_s);
@@ -1034,7 +1058,7 @@ impl Mekf {
             self.pending_mag = Some((t_s, field));
             return Ok(self.try_initialise());
         }
-        if let Some(o) = self.schedule(t_s, Sensor::Mag, field)? {
+        if let Some(o) = self.schedule(t_s, Sensor::Mag, field, None)? {
             return Ok(o);
         }
         let rot = self.q.to_rotation_matrix().into_inner();
@@ -1278,7 +1302,7 @@ impl Mekf {
         if self.gyro_row(t_s, gyro_rps)? {
             self.rest_update(t_s);
         }
-        self.vector_rows(t_s, specific_force_mps2, mag)
+        self.vector_rows(t_s, specific_force_mps2, None, mag)
     }
 
     /// The gyro sample of a row (non-finite: skipped); `true` if it propagated.
@@ -1299,11 +1323,12 @@ impl Mekf {
         &mut self,
         t_s: f64,
         specific_force_mps2: Option<Vector3<f64>>,
+        gravity: Option<Vector3<f64>>,
         mag: Option<Vector3<f64>>,
     ) -> Result<StepFlags, FilterError> {
         let mut flags = StepFlags::default();
         if let Some(f) = specific_force_mps2 {
-            match self.update_accel(t_s, f) {
+            match self.accel_update(t_s, f, gravity) {
                 Ok(o) => flags.rejected_accel = o.is_rejected(),
                 Err(FilterError::NonFiniteInput { .. }) => self.counts.skipped += 1,
                 Err(e) => return Err(e),
@@ -1330,6 +1355,23 @@ impl Mekf {
         specific_force_mps2: Option<Vector3<f64>>,
         mag: Option<Vector3<f64>>,
     ) -> Result<StepRecord, FilterError> {
+        self.step_with_gravity(t_s, gyro_rps, specific_force_mps2, None, mag)
+    }
+
+    /// [`Mekf::step`] for a smoother's second pass: `gravity` is the row's specific force
+    /// low-passed forwards and backwards over the whole run ([`zero_phase_gravity`]), used for
+    /// the gravity update instead of the filter's causal low-pass (which lags by about its time
+    /// constant, so that a forward pass sees the linear accelerations of the last seconds only
+    /// from one side). The raw `specific_force_mps2` still initialises the filter and feeds the
+    /// rest detector. `None` (or non-finite): the causal low-pass, as [`Mekf::step`].
+    pub fn step_with_gravity(
+        &mut self,
+        t_s: f64,
+        gyro_rps: Option<Vector3<f64>>,
+        specific_force_mps2: Option<Vector3<f64>>,
+        gravity: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepRecord, FilterError> {
         if !t_s.is_finite() {
             return Err(FilterError::NonFiniteInput {
                 sensor: Sensor::Gyro,
@@ -1348,7 +1390,7 @@ impl Mekf {
         let StepFlags {
             rejected_accel,
             rejected_mag,
-        } = self.vector_rows(t_s, specific_force_mps2, mag)?;
+        } = self.vector_rows(t_s, specific_force_mps2, gravity, mag)?;
         let post = self.state();
         Ok(StepRecord::new(
             t_s,
