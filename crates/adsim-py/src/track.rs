@@ -6,7 +6,8 @@
 //! devices after their decoder's `accel_sign` (DESIGN.md), so it goes to the filter unchanged.
 
 use adsim_core::filter::{
-    ConstantErrors, FilterConfig, FilterError, Matrix6, Matrix12, Mekf, StepRecord, smooth,
+    ConstantErrors, FilterConfig, FilterError, Matrix6, Matrix12, Mekf, Row, StepRecord,
+    second_pass, smooth,
 };
 use adsim_core::math::Matrix3;
 use adsim_core::math::{UnitQuaternion, Vector3, quat_to_wxyz};
@@ -124,6 +125,26 @@ fn run(
         records.push(mekf.step(t, g, f, m).map_err(|e| err(i, e))?);
     }
     smooth(&mut records);
+    // the second pass: the magnetometer's delay removed, gravity low-passed both ways
+    let mut gravity = vec![None; n];
+    let rows = |i: usize| {
+        let (t_s, gyro_rps, specific_force_mps2, mag) = row(i);
+        Row {
+            t_s,
+            gyro_rps,
+            specific_force_mps2,
+            mag,
+        }
+    };
+    second_pass(
+        config,
+        mag_reference,
+        *mekf.constant_errors(),
+        rows,
+        &mut records,
+        &mut gravity,
+    )
+    .map_err(|e| BindError::value(format!("smoother's second pass: {e}")))?;
     for r in &records {
         if r.initialised {
             out.push(&r.ned_from_body, &r.covariance, &r.gyro_bias_rps);
@@ -196,7 +217,9 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 ///         full vector observation (heading-only when the dip is disturbed). ``None``: heading
 ///         from the horizontal component (magnetic north), the dip estimated from the data.
 ///     mode: ``"filter"`` (causal, as ``adsim live``) or ``"smoother"`` (forward filter and
-///         backward Rauch-Tung-Striebel pass, with its covariance).
+///         backward Rauch-Tung-Striebel pass, with its covariance, run twice: the second pass
+///         removes the magnetometer's delay behind the gyro estimated from the first, and
+///         uses the specific force low-passed forwards and backwards).
 ///     gyro_noise: angle random walk, rad/sqrt(s) (default: the IMU400's 2.25 deg/sqrt(h)).
 ///     gyro_bias_instability: bias instability, rad/s (default 0.01 deg/s over 100 s).
 ///     accel_sigma: direction sigma of the low-passed specific force, rad (default 0.0015).

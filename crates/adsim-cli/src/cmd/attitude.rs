@@ -23,7 +23,7 @@ pub enum EstimatorArg {
     Quest,
     /// Also the gyro-aided filter (causal, as `adsim live`).
     Filter,
-    /// Also the filter followed by the RTS smoother (post-processed).
+    /// Also the filter followed by the RTS smoother, in two passes (post-processed).
     Smoother,
 }
 

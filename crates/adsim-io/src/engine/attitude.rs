@@ -18,8 +18,9 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, smooth};
+use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, Row, second_pass, smooth};
 use adsim_core::math::UnitQuaternion;
+use adsim_core::math::Vector3;
 
 use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
 use crate::engine::align::AlignStats;
@@ -318,6 +319,26 @@ pub fn filter_outputs(
     if smoothed {
         let mut records: Vec<_> = epochs.iter().map(|e| e.record).collect();
         smooth(&mut records);
+        // the second pass over what the filter was given (as `adsim.track` does with
+        // `filter_inputs`): the magnetometer's delay removed, gravity low-passed both ways
+        let rows = |i: usize| {
+            let input = &epochs[i].input;
+            Row {
+                t_s: input.t_s,
+                gyro_rps: Some(Vector3::from(input.gyro_rps)),
+                specific_force_mps2: Some(Vector3::from(input.accel_mps2)),
+                mag: Some(Vector3::from(input.mag_nt)),
+            }
+        };
+        let mut gravity = vec![None; records.len()];
+        second_pass(
+            f.config(),
+            f.mag_reference_nt().map(Vector3::from),
+            f.sigmas().map(|s| s.constant).unwrap_or_default(),
+            rows,
+            &mut records,
+            &mut gravity,
+        )?;
         for (e, r) in epochs.iter_mut().zip(records) {
             *e = e.with_record(r);
         }

@@ -949,7 +949,9 @@ def track(
             full vector observation (heading-only when the dip is disturbed). ``None``: heading
             from the horizontal component (magnetic north), the dip estimated from the data.
         mode: ``"filter"`` (causal, as ``adsim live``) or ``"smoother"`` (forward filter and
-            backward Rauch-Tung-Striebel pass, with its covariance).
+            backward Rauch-Tung-Striebel pass, with its covariance, run twice: the second pass
+            removes the magnetometer's delay behind the gyro estimated from the first, and
+            uses the specific force low-passed forwards and backwards).
         gyro_noise: angle random walk, rad/sqrt(s) (default: the IMU400's 2.25 deg/sqrt(h)).
         gyro_bias_instability: bias instability, rad/s (default 0.01 deg/s over 100 s).
         accel_sigma: direction sigma of the low-passed specific force, rad (default 0.0015).
