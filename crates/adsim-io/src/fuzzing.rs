@@ -275,6 +275,7 @@ pub fn filter(data: &[u8]) -> usize {
     };
     let mut t_s = 0.0f64;
     let mut records = Vec::new();
+    let mut rows = Vec::new();
     let check = |q: &adsim_core::math::UnitQuaternion<f64>,
                  b: &Vector3<f64>,
                  p: &adsim_core::filter::Matrix6,
@@ -321,6 +322,12 @@ pub fn filter(data: &[u8]) -> usize {
         let mag = (which & 4 != 0).then(|| v3(2, 60_000.0));
         match mekf.step(t_s, gyro, accel, mag) {
             Ok(record) => {
+                rows.push(adsim_core::filter::Row {
+                    t_s,
+                    gyro_rps: gyro,
+                    specific_force_mps2: accel,
+                    mag,
+                });
                 if record.initialised {
                     check(
                         &record.ned_from_body,
@@ -345,6 +352,27 @@ pub fn filter(data: &[u8]) -> usize {
             &r.covariance,
             "smoothed",
         );
+    }
+    // the smoother's second pass over the same rows
+    let mut gravity = vec![None; records.len()];
+    if adsim_core::filter::second_pass(
+        FilterConfig::default(),
+        reference,
+        adsim_core::filter::ConstantErrors::default(),
+        |i| rows[i],
+        &mut records,
+        &mut gravity,
+    )
+    .is_ok()
+    {
+        for r in records.iter().filter(|r| r.initialised) {
+            check(
+                &r.ned_from_body,
+                &r.gyro_bias_rps,
+                &r.covariance,
+                "second pass",
+            );
+        }
     }
     records.iter().filter(|r| r.initialised).count()
 }

@@ -252,8 +252,13 @@ pub fn estimate_mag_delay(
 
 /// The field a magnetometer sample `delay_s` old would read now: `m` rotated by the body's
 /// rotation over the delay, `exp(−δ[ω×]) m`, with `rate_rps` the rate less the bias (body).
+/// A rotation that is not finite (a rate beyond any sensor's) leaves `m` as it is.
 pub fn undelay_mag(m: &Vector3<f64>, rate_rps: &Vector3<f64>, delay_s: f64) -> Vector3<f64> {
-    error_quaternion(&(rate_rps * (-delay_s))) * m
+    let angle = rate_rps * (-delay_s);
+    if !angle.norm_squared().is_finite() {
+        return *m;
+    }
+    error_quaternion(&angle) * m
 }
 
 /// The specific force of every record low-passed forwards and backwards (see the module
@@ -274,7 +279,7 @@ pub fn zero_phase_gravity(
         return 0;
     }
     out.fill(None);
-    let usable = |v: Vector3<f64>| v.iter().all(|x| x.is_finite()).then_some(v);
+    let usable = |v: Vector3<f64>| v.norm_squared().is_finite().then_some(v);
     let mut written = 0;
     let mut start = 0;
     while start < records.len() {
