@@ -235,11 +235,11 @@ pub fn estimate_mag_delay(
         ee += e.dot(&e);
         count += 1;
     }
-    if count < 2 || !(gg > 0.0) {
+    if count < 2 || gg.is_nan() || gg <= 0.0 {
         return None;
     }
     let delay_s = eg / gg;
-    if !(delay_s.abs() <= MAX_MAG_DELAY_S) {
+    if delay_s.is_nan() || delay_s.abs() > MAX_MAG_DELAY_S {
         return None;
     }
     let residual = (ee - delay_s * eg).max(0.0) / (count as f64);
@@ -296,8 +296,7 @@ pub fn zero_phase_gravity(
         let frames = |f: &mut dyn FnMut(usize, &UnitQuaternion<f64>)| {
             let mut q = UnitQuaternion::identity();
             let mut last_gyro_t: Option<f64> = None;
-            for k in start..end {
-                let r = &records[k];
+            for (k, r) in records.iter().enumerate().take(end).skip(start) {
                 if let Some(w) = gyro(k).and_then(usable) {
                     if let Some(t0) = last_gyro_t {
                         let dt = r.t_s - t0;
