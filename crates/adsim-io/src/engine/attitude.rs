@@ -41,7 +41,8 @@ pub enum Estimator {
     Quest,
     /// The gyro-aided MEKF, causal (what a live session gives).
     Filter,
-    /// The MEKF followed by the Rauch–Tung–Striebel smoother (post-processed).
+    /// The MEKF followed by the Rauch–Tung–Striebel smoother, in two passes (post-processed;
+    /// `adsim_core::filter::second_pass`).
     Smoother,
 }
 
