@@ -490,7 +490,13 @@ fn the_second_pass_finds_and_removes_a_magnetometer_delay() {
         .unwrap();
         let second = rms_deg(&records, &truths, from);
         eprintln!("delay {delay_s} s: estimated {d:?}; rms {first:.3}° → {second:.3}°");
-        assert_eq!(pass.mag_delay, Some(d));
+        // a delay is removed only when it is significant: a zero delay is not
+        if delay_steps > 0 {
+            assert_eq!(pass.mag_delay, Some(d));
+        } else {
+            assert!(d.delay_s.abs() < 3.0 * d.sigma_s, "{d:?}");
+            assert_eq!(pass.mag_delay, None);
+        }
         // this configuration takes the raw specific force (no low-pass): nothing to filter
         assert_eq!(matched_config().accel_lowpass_time_constant_s, 0.0);
         assert_eq!(pass.gravity_rows, 0);

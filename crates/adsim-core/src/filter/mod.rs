@@ -58,8 +58,9 @@ mod smoother;
 pub use config::*;
 pub use consider::{ConstantErrors, Matrix12};
 pub use smoother::{
-    MAX_MAG_DELAY_S, MagDelay, Row, SECOND_PASS_SCALE_FACTOR_SIGMA, SecondPass, StepRecord,
-    estimate_mag_delay, second_pass, smooth, undelay_mag, zero_phase_gravity,
+    MAG_DELAY_MIN_SIGMAS, MAX_MAG_DELAY_S, MagDelay, Row, SECOND_PASS_SCALE_FACTOR_SIGMA,
+    SecondPass, StepRecord, estimate_mag_delay, second_pass, smooth, undelay_mag,
+    zero_phase_gravity,
 };
 
 use core::fmt;

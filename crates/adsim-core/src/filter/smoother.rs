@@ -53,6 +53,15 @@ pub const MAX_MAG_DELAY_S: f64 = 0.1;
 /// than this (rad) are disturbed and left out of the delay's fit.
 const DELAY_FIT_GATE_RAD: f64 = 0.2;
 
+/// Length (s) of the blocks over which the delay fit's residuals are taken as correlated (the
+/// field's and the attitude's errors last about that long): its standard error is the blocks'.
+const DELAY_BLOCK_S: f64 = 1.0;
+
+/// A delay is removed only when it is this many of its standard errors from zero: where the
+/// body hardly turns, other errors that follow the rotation (a tilt from a cornering car's
+/// centripetal acceleration, an uncalibrated accelerometer) dominate the fit.
+pub const MAG_DELAY_MIN_SIGMAS: f64 = 3.0;
+
 /// One row of a recording, as [`Mekf::step`] takes it (`None`: no sample of that sensor).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Row {
@@ -69,7 +78,8 @@ pub struct Row {
 /// What [`second_pass`] did.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SecondPass {
-    /// The magnetometer's delay removed, if one was found.
+    /// The magnetometer's delay removed, if one was found (and is more than
+    /// [`MAG_DELAY_MIN_SIGMAS`] of its standard errors from zero).
     pub mag_delay: Option<MagDelay>,
     /// Rows whose gravity update used the zero-phase low-pass.
     pub gravity_rows: usize,
@@ -83,7 +93,7 @@ pub struct SecondPass {
 pub struct MagDelay {
     /// The delay (s): a sample is the field of this long before its time stamp.
     pub delay_s: f64,
-    /// Its standard error (s) if the residuals were white (they are not: a lower bound).
+    /// Its standard error (s), with the residuals correlated within 1 s blocks.
     pub sigma_s: f64,
     /// Samples used.
     pub samples: usize,
@@ -193,7 +203,9 @@ pub fn smooth(records: &mut [StepRecord]) -> usize {
 /// any field unit). The field direction in NED, `n = R(q̂) m̂`, of a sample `δ` old is
 /// `n̄ + δ R(q̂)(ω × m̂)` to first order (`ω` the rate less the smoothed bias, `n̄` the run's mean
 /// direction); `δ` is the least-squares slope over the samples not rejected by the filter and
-/// within 0.2 rad of `n̄`. `None`: no usable sample, no rotation, or `|δ|` beyond
+/// within 0.2 rad of `n̄`, with `ω`'s component about the vertical left out (a cornering
+/// vehicle's tilt error follows it: on simulated street runs it made the fit 3–60 ms where
+/// the table runs of the same sensors give 9–13 ms). `None`: no usable sample, no rotation, or `|δ|` beyond
 /// [`MAX_MAG_DELAY_S`]. The estimate is short of the delay by the share of its error the first
 /// pass followed: little where the field is trusted loosely (on the BROAD trials a second
 /// estimate after the correction finds under 0.2 ms more of 12–13 ms), a quarter for a
@@ -214,6 +226,10 @@ pub fn estimate_mag_delay(
             return None;
         }
         let mh = m / n;
+        // the rotation about the vertical is left out: a vehicle's cornering couples it to
+        // the tilt error (the centripetal acceleration is v·ω), which would enter the fit
+        let down = r.ned_from_body.inverse() * Vector3::z();
+        let w = w - down * w.dot(&down);
         Some((r.ned_from_body * mh, r.ned_from_body * w.cross(&mh)))
     };
     let mut sum = Vector3::zeros();
@@ -223,7 +239,7 @@ pub fn estimate_mag_delay(
         }
     }
     let mean = sum.try_normalize(1e-12)?;
-    let (mut eg, mut gg, mut ee, mut count) = (0.0, 0.0, 0.0, 0usize);
+    let (mut eg, mut gg, mut count) = (0.0, 0.0, 0usize);
     for (i, r) in records.iter().enumerate() {
         let Some((n, g)) = sample(i, r) else { continue };
         let e = n - mean;
@@ -232,7 +248,6 @@ pub fn estimate_mag_delay(
         }
         eg += e.dot(&g);
         gg += g.dot(&g);
-        ee += e.dot(&e);
         count += 1;
     }
     if count < 2 || gg.is_nan() || gg <= 0.0 {
@@ -242,10 +257,26 @@ pub fn estimate_mag_delay(
     if delay_s.is_nan() || delay_s.abs() > MAX_MAG_DELAY_S {
         return None;
     }
-    let residual = (ee - delay_s * eg).max(0.0) / (count as f64);
+    // the standard error with the residuals correlated within blocks: Σ_b (Σ e·g − δ g·g)²
+    let (mut var, mut block, mut block_start) = (0.0, 0.0, None::<f64>);
+    for (i, r) in records.iter().enumerate() {
+        let Some((n, g)) = sample(i, r) else { continue };
+        let e = n - mean;
+        if e.norm() > DELAY_FIT_GATE_RAD {
+            continue;
+        }
+        if block_start.is_some_and(|t0| r.t_s - t0 >= DELAY_BLOCK_S) {
+            var += block * block;
+            block = 0.0;
+            block_start = None;
+        }
+        block_start.get_or_insert(r.t_s);
+        block += e.dot(&g) - delay_s * g.dot(&g);
+    }
+    var += block * block;
     Some(MagDelay {
         delay_s,
-        sigma_s: crate::float::sqrt(residual / gg),
+        sigma_s: crate::float::sqrt(var) / gg,
         samples: count,
     })
 }
@@ -369,7 +400,8 @@ pub fn second_pass(
         config.scale_factor_sigma = SECOND_PASS_SCALE_FACTOR_SIGMA;
     }
     let mut mekf = Mekf::new(config, mag_reference)?.with_constant_errors(constant)?;
-    let mag_delay = estimate_mag_delay(records, |i| rows(i).gyro_rps, |i| rows(i).mag);
+    let mag_delay = estimate_mag_delay(records, |i| rows(i).gyro_rps, |i| rows(i).mag)
+        .filter(|d| d.delay_s.abs() > MAG_DELAY_MIN_SIGMAS * d.sigma_s);
     let gravity_rows = zero_phase_gravity(
         records,
         |i| rows(i).gyro_rps,
