@@ -19,8 +19,9 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use adsim_core::attitude::{Euler, euler_from_quaternion};
-use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, smooth};
+use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, Row, second_pass, smooth};
 use adsim_core::math::UnitQuaternion;
+use adsim_core::math::Vector3;
 
 use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
 use crate::engine::align::AlignStats;
@@ -42,7 +43,8 @@ pub enum Estimator {
     Quest,
     /// The gyro-aided MEKF, causal (what a live session gives).
     Filter,
-    /// The MEKF followed by the Rauch–Tung–Striebel smoother (post-processed).
+    /// The MEKF followed by the Rauch–Tung–Striebel smoother, in two passes (post-processed;
+    /// `adsim_core::filter::second_pass`).
     Smoother,
 }
 
@@ -320,6 +322,26 @@ pub fn filter_outputs(
     if smoothed {
         let mut records: Vec<_> = epochs.iter().map(|e| e.record).collect();
         smooth(&mut records);
+        // the second pass over what the filter was given (as `adsim.track` does with
+        // `filter_inputs`): the magnetometer's delay removed, gravity low-passed both ways
+        let rows = |i: usize| {
+            let input = &epochs[i].input;
+            Row {
+                t_s: input.t_s,
+                gyro_rps: Some(Vector3::from(input.gyro_rps)),
+                specific_force_mps2: Some(Vector3::from(input.accel_mps2)),
+                mag: Some(Vector3::from(input.mag_nt)),
+            }
+        };
+        let mut gravity = vec![None; records.len()];
+        second_pass(
+            f.config(),
+            f.mag_reference_nt().map(Vector3::from),
+            f.sigmas().map(|s| s.constant).unwrap_or_default(),
+            rows,
+            &mut records,
+            &mut gravity,
+        )?;
         for (e, r) in epochs.iter_mut().zip(records) {
             *e = e.with_record(r);
         }
