@@ -73,7 +73,7 @@ pub use self::observability::{Combination, Observability};
 pub use self::robust::RobustLoss;
 
 use self::ellipsoid::QuadricScatter;
-use self::refine::{Mat10, NP, Problem, REF, ResidualKind, Weighting};
+use self::refine::{BatchScores, Mat10, NP, Problem, REF, ResidualKind, Weighting};
 use crate::float;
 
 /// Reference magnitudes `H_k` (data unit): one constant or one per sample.
@@ -721,6 +721,18 @@ fn survey(input: &Input<'_>, options: &Options) -> Result<Survey, CalibError> {
     })
 }
 
+/// What [`Context::refine`] returns.
+struct Refined {
+    params: CalibrationParams,
+    /// The robust scale², applied to the covariance.
+    variance_factor: f64,
+    /// The final pass at `params` (IRLS weights, noise information).
+    sums: refine::PassSums,
+    iterations: u32,
+    /// The same pass's batch scores.
+    scores: BatchScores,
+}
+
 /// One model fitted, with its covariance.
 #[derive(Clone, Copy, Debug)]
 struct Fitted {
@@ -788,14 +800,15 @@ impl Context<'_, '_> {
     }
 
     /// Robust rounds of Levenberg–Marquardt on `estimated`, then the final variance factor and
-    /// information matrix at the solution.
+    /// information matrix at the solution, with the scores of [`SCORE_BATCHES`] consecutive
+    /// batches from the same pass ([`Self::correlated_inflation`]).
     fn refine(
         &self,
         kind: ResidualKind,
         start: CalibrationParams,
         estimated: &[bool; 9],
         scratch: &mut [f64],
-    ) -> Result<(CalibrationParams, f64, refine::PassSums, u32), CalibError> {
+    ) -> Result<Refined, CalibError> {
         let full_problem = self.problem(kind);
         let sub_problem = self.subset_problem(kind);
         let robust = self.options.robust;
@@ -884,7 +897,8 @@ impl Context<'_, '_> {
         if self.input.sigma.is_known() {
             scale = scale.max(1.0);
         }
-        let sums = full_problem.pass(
+        let mut scores = BatchScores::new(SCORE_BATCHES);
+        let sums = full_problem.pass_batched(
             &params,
             &[true; NP],
             &Weighting {
@@ -894,8 +908,15 @@ impl Context<'_, '_> {
                 newton: false,
                 noise_information: true,
             },
+            Some(&mut scores),
         );
-        Ok((params, scale * scale, sums, iterations))
+        Ok(Refined {
+            params,
+            variance_factor: scale * scale,
+            sums,
+            iterations,
+            scores,
+        })
     }
 
     /// The prior covariance of the held entries (and of the reference error).
@@ -910,33 +931,15 @@ impl Context<'_, '_> {
         p
     }
 
-    /// The weighting of the last refinement pass at variance factor `vf` (see [`Self::refine`]).
-    fn final_weighting(&self, vf: f64) -> Weighting {
-        let scale = float::sqrt(vf);
-        Weighting {
-            loss: self.options.robust,
-            scale,
-            noise_bias_sigma: self.noise_bias_factor()
-                * if self.input.sigma.is_known() {
-                    1.0
-                } else {
-                    scale
-                },
-            newton: false,
-            noise_information: false,
-        }
-    }
-
-    /// σ factors for residuals correlated in time ([`sigma::correlated_inflation`]), from
-    /// [`SCORE_BATCHES`] consecutive batches of the samples; none when there are too few.
+    /// σ factors for residuals correlated in time ([`sigma::correlated_inflation`]), from the
+    /// scores of [`SCORE_BATCHES`] consecutive batches of the samples that the final pass of
+    /// [`Self::refine`] kept; none when there are too few.
     fn correlated_inflation(
         &self,
-        kind: ResidualKind,
-        params: &CalibrationParams,
+        scores: &BatchScores,
         mask: &[bool; NP],
         information: &Mat10,
         data_information: &Mat10,
-        vf: f64,
     ) -> [f64; NP] {
         if self.input.samples.len() < SCORE_BATCHES * SCORE_BATCH_MIN_SAMPLES {
             return sigma::NO_INFLATION;
@@ -952,14 +955,7 @@ impl Context<'_, '_> {
                 }
             }
         }
-        match self.problem(kind).score_scatter(
-            params,
-            mask,
-            &self.final_weighting(vf),
-            &a_inv,
-            &data,
-            SCORE_BATCHES,
-        ) {
+        match scores.scatter(mask, &a_inv, &data) {
             Some((scatter, expected)) => {
                 sigma::correlated_inflation(&a_inv, &data, &scatter, &expected, mask)
             }
@@ -1068,19 +1064,17 @@ impl Context<'_, '_> {
             _ => {
                 let estimated = model.estimated();
                 let start = self.with_nominal_held(start, &estimated);
-                let (params, vf, sums, iterations) =
-                    self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
+                let Refined {
+                    params,
+                    variance_factor: vf,
+                    sums,
+                    iterations,
+                    scores,
+                } = self.refine(ResidualKind::Full3, start, &estimated, scratch)?;
                 let mut mask = [false; NP];
                 mask[..9].copy_from_slice(&estimated);
                 let information = self.with_prior(&sums.normal, &estimated);
-                let inflate = self.correlated_inflation(
-                    ResidualKind::Full3,
-                    &params,
-                    &mask,
-                    &information,
-                    &sums.normal,
-                    vf,
-                );
+                let inflate = self.correlated_inflation(&scores, &mask, &information, &sums.normal);
                 let joint = sigma::consider_covariance(
                     &information,
                     &mask,
@@ -1126,7 +1120,13 @@ impl Context<'_, '_> {
         }
         let planar_est = [true, true, false, true, true, false, true, false, false];
         let start = self.with_nominal_held(start, &Model::Planar.estimated());
-        let (p1, vf1, sums1, it1) = self.refine(
+        let Refined {
+            params: p1,
+            variance_factor: vf1,
+            sums: sums1,
+            iterations: it1,
+            scores: scores1,
+        } = self.refine(
             ResidualKind::Planar {
                 cos_inclination: cos_i,
             },
@@ -1139,16 +1139,7 @@ impl Context<'_, '_> {
         let mut held1 = self.held_covariance(&planar_est);
         held1[(2, 2)] = 0.0; // bias z does not enter the horizontal residual
         let information1 = self.with_prior(&sums1.normal, &planar_est);
-        let inflate1 = self.correlated_inflation(
-            ResidualKind::Planar {
-                cos_inclination: cos_i,
-            },
-            &p1,
-            &mask1,
-            &information1,
-            &sums1.normal,
-            vf1,
-        );
+        let inflate1 = self.correlated_inflation(&scores1, &mask1, &information1, &sums1.normal);
         let joint1 = sigma::consider_covariance(&information1, &mask1, &held1, &inflate1).ok_or(
             CalibError::Degenerate {
                 what: "planar covariance: information matrix singular",
@@ -1159,7 +1150,13 @@ impl Context<'_, '_> {
         // Vertical bias: the mirror rule from the mean vertical reading, then refine it alone.
         let z_est = [false, false, true, false, false, false, false, false, false];
         let p_start = vertical_bias_start(self.input, &p1, sin_i.signum(), self.h_bar);
-        let (p2, vf2, sums2, it2) = self.refine(ResidualKind::Full3, p_start, &z_est, scratch)?;
+        let Refined {
+            params: p2,
+            sums: sums2,
+            iterations: it2,
+            scores: scores2,
+            ..
+        } = self.refine(ResidualKind::Full3, p_start, &z_est, scratch)?;
         let mut mask2 = [false; NP];
         mask2[..9].copy_from_slice(&z_est);
         let mut held2 = joint1;
@@ -1168,14 +1165,7 @@ impl Context<'_, '_> {
             held2[(j, 2)] = 0.0;
         }
         let information2 = self.with_prior(&sums2.normal, &z_est);
-        let inflate2 = self.correlated_inflation(
-            ResidualKind::Full3,
-            &p2,
-            &mask2,
-            &information2,
-            &sums2.normal,
-            vf2,
-        );
+        let inflate2 = self.correlated_inflation(&scores2, &mask2, &information2, &sums2.normal);
         let joint = sigma::consider_covariance(&information2, &mask2, &held2, &inflate2).ok_or(
             CalibError::Degenerate {
                 what: "planar covariance: vertical bias undetermined",
@@ -1253,7 +1243,7 @@ fn fallback_start(
         p = vertical_bias_start(ctx.input, &p, sign, ctx.h_bar);
     }
     match ctx.refine(ResidualKind::Full3, p, &Model::Bias.estimated(), scratch) {
-        Ok((q, ..)) => (q, ambiguous),
+        Ok(r) => (r.params, ambiguous),
         // The centroid is no calibration of data that do not surround it (one static pose:
         // every |h| ≈ 0); the nominal bias is at least at the right distance from the samples.
         Err(_) => {
@@ -1266,7 +1256,7 @@ fn fallback_start(
                 &Model::Bias.estimated(),
                 scratch,
             ) {
-                Ok((q, ..)) => (q, ambiguous),
+                Ok(r) => (r.params, ambiguous),
                 Err(_) => (nominal, ambiguous),
             }
         }

@@ -61,6 +61,96 @@ pub(crate) struct PassSums {
     pub stats: ResidualStats,
 }
 
+/// Most batches of [`BatchScores`].
+pub(crate) const MAX_SCORE_BATCHES: usize = 16;
+
+/// Each consecutive batch's score `G_b` and information `F_b` from one pass
+/// ([`Problem::pass_batched`]), for the scores' scatter.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BatchScores {
+    /// Batches asked for (≤ [`MAX_SCORE_BATCHES`]).
+    pub batches: usize,
+    f: [Mat10; MAX_SCORE_BATCHES],
+    g: [Vec10; MAX_SCORE_BATCHES],
+    /// Batches with at least one sample used (the first `m` entries).
+    m: usize,
+}
+
+impl BatchScores {
+    pub fn new(batches: usize) -> Self {
+        BatchScores {
+            batches: batches.clamp(1, MAX_SCORE_BATCHES),
+            f: [Mat10::zeros(); MAX_SCORE_BATCHES],
+            g: [Vec10::zeros(); MAX_SCORE_BATCHES],
+            m: 0,
+        }
+    }
+
+    fn clear(&mut self) {
+        self.m = 0;
+    }
+
+    fn push(&mut self, f: &SymSum10, g: &[f64; NP]) {
+        if self.m < MAX_SCORE_BATCHES {
+            self.f[self.m] = Mat10::from_fn(|i, j| f.get(i, j));
+            self.g[self.m] = Vec10::from(*g);
+            self.m += 1;
+        }
+    }
+
+    /// The scores' scatter over the batches, for the covariance of residuals correlated in
+    /// time (docs/calibration.md §1.5), on the `estimated` columns.
+    ///
+    /// Returns `(S, E₀)`: `S = Σ (G_b − Ḡ)(G_b − Ḡ)ᵀ`, the batch-means estimate of the scores'
+    /// long-run covariance, and `E₀`, what `S` is in expectation when the residuals are
+    /// independent: `Σ F_b − 2 F_b A⁻¹ F_b + F_b A⁻¹ F A⁻¹ F_b` with `A⁻¹ = a_inv` the
+    /// covariance of the solution and `F = information` (`Σ F_b` on the estimated columns; the
+    /// fit absorbs part of each batch's score, more where a batch alone determines a
+    /// parameter, as one pose of a table does). `None` with fewer than `batches / 2` batches.
+    pub fn scatter(
+        &self,
+        estimated: &[bool; NP],
+        a_inv: &Mat10,
+        information: &Mat10,
+    ) -> Option<(Mat10, Mat10)> {
+        let mut s_sum = Mat10::zeros();
+        let mut g_sum = Vec10::zeros();
+        let mut e0 = Mat10::zeros();
+        for b in 0..self.m {
+            let fb = Mat10::from_fn(|i, j| {
+                if estimated[i] && estimated[j] {
+                    self.f[b][(i, j)]
+                } else {
+                    0.0
+                }
+            });
+            let g = Vec10::from_fn(|i, _| if estimated[i] { self.g[b][i] } else { 0.0 });
+            s_sum += g * g.transpose();
+            g_sum += g;
+            let x = fb * a_inv;
+            e0 += fb - 2.0 * x * fb + x * information * x.transpose();
+        }
+        let m = self.m;
+        if 2 * m < self.batches || m < 2 {
+            return None;
+        }
+        s_sum -= g_sum * g_sum.transpose() / m as f64;
+        let sym = |a: Mat10| (a + a.transpose()) * 0.5;
+        Some((sym(s_sum), sym(e0)))
+    }
+}
+
+/// What [`Problem::gradient_pass`] returns.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct GradientSums {
+    /// `Σ ω r J` (as [`PassSums::gradient`]).
+    pub gradient: Vec10,
+    /// `Σ ρ(z)`.
+    pub cost: f64,
+    /// Samples used.
+    pub used: usize,
+}
+
 /// A standardised residual beyond this counts as an outlier in the reports (3σ: 0.27 % of
 /// normal data).
 pub(crate) const OUTLIER_Z: f64 = 3.0;
@@ -294,6 +384,20 @@ impl Problem<'_> {
         columns: &[bool; NP],
         weighting: &Weighting,
     ) -> PassSums {
+        self.pass_batched(params, columns, weighting, None)
+    }
+
+    /// [`Self::pass`], which with `scores` also keeps each of `scores.batches` consecutive
+    /// batches' score `G_b = Σ ω r J` and information `F_b = Σ ω J Jᵀ` (all ten columns), for
+    /// [`BatchScores::scatter`]: the score scatter then costs no pass of its own. The sums of
+    /// the whole pass are the sums of the batches' sums.
+    pub fn pass_batched(
+        &self,
+        params: &CalibrationParams,
+        columns: &[bool; NP],
+        weighting: &Weighting,
+        mut scores: Option<&mut BatchScores>,
+    ) -> PassSums {
         let p = params.to_array();
         let shape = Shape::new(params);
         let want_jac = columns.iter().any(|c| *c);
@@ -311,71 +415,116 @@ impl Problem<'_> {
             shape.solve_lower([0.0, 1.0, 0.0]),
             shape.solve_lower([0.0, 0.0, 1.0]),
         ];
-        for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
-            let m = self.samples[k];
-            let Some(smp) = self.evaluate(k, m, &p, &shape, weighting.noise_bias_sigma, want_jac)
-            else {
-                continue;
-            };
-            used += 1;
-            acc.push(smp.r);
-            let zs = smp.r / smp.sigma_eff;
-            chi2 += zs * zs;
-            let z = zs * inv_s;
-            if z.abs() > OUTLIER_Z {
-                outliers += 1;
+        let n = self.samples.len();
+        let stride = self.stride.max(1);
+        let batch_len = match scores.as_deref_mut() {
+            Some(b) => {
+                b.clear();
+                n.div_ceil(b.batches.max(1)).max(1)
             }
-            cost += weighting.loss.rho(z);
-            if want_jac {
-                let inv = inv_s / smp.sigma_eff;
-                let omega = weighting.loss.weight(z) * inv * inv;
-                let curv = if weighting.newton {
-                    weighting.loss.curvature(z) * inv * inv
-                } else {
-                    omega
+            None => n.max(1),
+        };
+        let mut total = SymSum10::new();
+        let mut grad_total = [0.0f64; NP];
+        for a in (0..n).step_by(batch_len) {
+            let e = a.saturating_add(batch_len).min(n);
+            let used_before = used;
+            // The batch's first strided sample.
+            let first = a.div_ceil(stride).saturating_mul(stride);
+            for k in (first..e).step_by(stride) {
+                let m = self.samples[k];
+                let Some(smp) =
+                    self.evaluate(k, m, &p, &shape, weighting.noise_bias_sigma, want_jac)
+                else {
+                    continue;
                 };
-                let or = omega * smp.r;
-                let j = &smp.jac;
-                for i in 0..NP {
-                    grad[i] += or * j[i];
+                used += 1;
+                acc.push(smp.r);
+                let zs = smp.r / smp.sigma_eff;
+                chi2 += zs * zs;
+                let z = zs * inv_s;
+                if z.abs() > OUTLIER_Z {
+                    outliers += 1;
                 }
-                normal.add(curv, j);
-                if weighting.noise_information {
-                    let sigma_m = self.sigma.get(k) * weighting.scale;
-                    let c = omega * sigma_m * sigma_m;
-                    if let ResidualKind::Full3 = self.kind {
-                        let d = [
-                            Self::jacobian_derivative(&smp, &dh[0], &p, &shape),
-                            Self::jacobian_derivative(&smp, &dh[1], &p, &shape),
-                            Self::jacobian_derivative(&smp, &dh[2], &p, &shape),
-                        ];
-                        noise.add_k(&[c; 3], &d);
+                cost += weighting.loss.rho(z);
+                if want_jac {
+                    let inv = inv_s / smp.sigma_eff;
+                    let omega = weighting.loss.weight(z) * inv * inv;
+                    let curv = if weighting.newton {
+                        weighting.loss.curvature(z) * inv * inv
                     } else {
-                        // Central differences of the Jacobian row in each measured axis.
-                        let step = NOISE_FD_STEP
-                            * (float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
-                                + self.reference.get(k));
-                        for axis in 0..3 {
-                            let (mut mp, mut mm) = (m, m);
-                            mp[axis] += step;
-                            mm[axis] -= step;
-                            let (Some(a), Some(b)) = (
-                                self.evaluate(k, mp, &p, &shape, weighting.noise_bias_sigma, true),
-                                self.evaluate(k, mm, &p, &shape, weighting.noise_bias_sigma, true),
-                            ) else {
-                                continue;
-                            };
-                            let mut d = [0.0; NP];
-                            for i in 0..NP {
-                                d[i] = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                        omega
+                    };
+                    let or = omega * smp.r;
+                    let j = &smp.jac;
+                    for i in 0..NP {
+                        grad[i] += or * j[i];
+                    }
+                    normal.add(curv, j);
+                    if weighting.noise_information {
+                        let sigma_m = self.sigma.get(k) * weighting.scale;
+                        let c = omega * sigma_m * sigma_m;
+                        if let ResidualKind::Full3 = self.kind {
+                            let d = [
+                                Self::jacobian_derivative(&smp, &dh[0], &p, &shape),
+                                Self::jacobian_derivative(&smp, &dh[1], &p, &shape),
+                                Self::jacobian_derivative(&smp, &dh[2], &p, &shape),
+                            ];
+                            noise.add_k(&[c; 3], &d);
+                        } else {
+                            // Central differences of the Jacobian row in each measured axis.
+                            let step = NOISE_FD_STEP
+                                * (float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+                                    + self.reference.get(k));
+                            for axis in 0..3 {
+                                let (mut mp, mut mm) = (m, m);
+                                mp[axis] += step;
+                                mm[axis] -= step;
+                                let (Some(a), Some(b)) = (
+                                    self.evaluate(
+                                        k,
+                                        mp,
+                                        &p,
+                                        &shape,
+                                        weighting.noise_bias_sigma,
+                                        true,
+                                    ),
+                                    self.evaluate(
+                                        k,
+                                        mm,
+                                        &p,
+                                        &shape,
+                                        weighting.noise_bias_sigma,
+                                        true,
+                                    ),
+                                ) else {
+                                    continue;
+                                };
+                                let mut d = [0.0; NP];
+                                for i in 0..NP {
+                                    d[i] = (a.jac[i] - b.jac[i]) / (2.0 * step);
+                                }
+                                noise.add(c, &d);
                             }
-                            noise.add(c, &d);
                         }
                     }
                 }
             }
+            let batch = normal.sum();
+            total.add_sum(&batch);
+            for i in 0..NP {
+                grad_total[i] += grad[i];
+            }
+            if let Some(b) = scores.as_deref_mut()
+                && used > used_before
+            {
+                b.push(&batch, &grad);
+            }
+            normal = Buffered::new();
+            grad = [0.0; NP];
         }
-        let normal = normal.sum();
+        let mut grad = grad_total;
+        let normal = total;
         let mut n = Mat10::zeros();
         let mut nn = Mat10::zeros();
         for i in 0..NP {
@@ -403,6 +552,167 @@ impl Problem<'_> {
         }
     }
 
+    /// The gradient `Σ ψ(z)·∂z/∂p` and cost `Σ ρ(z)` alone, no normal matrix: what the
+    /// quasi-Newton iterations of [`levenberg_marquardt`] need from the full data. The
+    /// gradient is [`Problem::pass`]'s (`ω r = ψ(z)/(σ_eff s)`, the same sum without the
+    /// division of the weight).
+    pub fn gradient_pass(
+        &self,
+        params: &CalibrationParams,
+        columns: &[bool; NP],
+        weighting: &Weighting,
+    ) -> GradientSums {
+        let mut out = match self.kind {
+            ResidualKind::Full3 => match (self.reference, self.sigma) {
+                (Magnitudes::Constant(h), Sigmas::Constant(s)) => {
+                    self.gradient_full3(params, weighting, |_| h, |_| s)
+                }
+                (Magnitudes::Constant(h), Sigmas::Unknown) => {
+                    self.gradient_full3(params, weighting, |_| h, |_| 1.0)
+                }
+                (Magnitudes::PerSample(_), Sigmas::Unknown) => {
+                    self.gradient_full3(params, weighting, |k| self.reference.get(k), |_| 1.0)
+                }
+                _ => self.gradient_full3(
+                    params,
+                    weighting,
+                    |k| self.reference.get(k),
+                    |k| self.sigma.get(k),
+                ),
+            },
+            ResidualKind::Planar { .. } => self.gradient_generic(params, weighting),
+        };
+        for i in 0..NP {
+            if !columns[i] {
+                out.gradient[i] = 0.0;
+            }
+        }
+        out
+    }
+
+    /// [`Self::gradient_pass`] of the 3-axis residual, with `H_k` and `σ_k` from closures so
+    /// that a constant one costs nothing per sample. Each Jacobian entry is a component of
+    /// `w = L⁻ᵀu` times a linear form in `h` ([`Self::evaluate`]), so the loop sums
+    /// `g·w_a·(1, h)` (10 sums) and the forms are applied once at the end.
+    #[inline(always)]
+    fn gradient_full3(
+        &self,
+        params: &CalibrationParams,
+        weighting: &Weighting,
+        reference: impl Fn(usize) -> f64,
+        sigma: impl Fn(usize) -> f64,
+    ) -> GradientSums {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let (l10, l20, l21) = (shape.l[(1, 0)], shape.l[(2, 0)], shape.l[(2, 1)]);
+        let [k0, k1, k2] = shape.inv_diag;
+        let inv_s = 1.0 / weighting.scale;
+        let nb = weighting.noise_bias_sigma;
+        let relative = matches!(self.reference_sigma, ReferenceSigma::Relative(_));
+        let loss = weighting.loss;
+        // Σ g w₀, Σ g w₀ h₀; Σ g w₁ (1, h₀, h₁); Σ g w₂ (1, h₀, h₁, h₂); Σ g ∂r/∂(ref).
+        let mut s0 = [0.0f64; 2];
+        let mut s1 = [0.0f64; 3];
+        let mut s2 = [0.0f64; 4];
+        let mut s_ref = 0.0;
+        let mut cost = 0.0;
+        let mut used = 0usize;
+        for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
+            let m = self.samples[k];
+            let big_h = reference(k);
+            let h0 = (m[0] - p[0]) * k0;
+            let h1 = (m[1] - p[1] - l10 * h0) * k1;
+            let h2 = (m[2] - p[2] - l20 * h0 - l21 * h1) * k2;
+            let n = float::sqrt(h0 * h0 + h1 * h1 + h2 * h2);
+            if !(n > 0.0) || !n.is_finite() {
+                continue;
+            }
+            used += 1;
+            let inv_n = 1.0 / n;
+            let w2 = h2 * inv_n * k2;
+            let w1 = (h1 * inv_n - l21 * w2) * k1;
+            let w0 = (h0 * inv_n - l10 * w1 - l20 * w2) * k0;
+            let sigma_eff = sigma(k) * float::sqrt(w0 * w0 + w1 * w1 + w2 * w2);
+            let e = nb * sigma_eff;
+            let target = if e > 0.0 {
+                float::sqrt(big_h * big_h + 2.0 * e * e)
+            } else {
+                big_h
+            };
+            let inv = inv_s / sigma_eff;
+            let z = (n - target) * inv;
+            cost += loss.rho(z);
+            let g = loss.psi(z) * inv;
+            let (g0, g1, g2) = (g * w0, g * w1, g * w2);
+            s0[0] += g0;
+            s0[1] += g0 * h0;
+            s1[0] += g1;
+            s1[1] += g1 * h0;
+            s1[2] += g1 * h1;
+            s2[0] += g2;
+            s2[1] += g2 * h0;
+            s2[2] += g2 * h1;
+            s2[3] += g2 * h2;
+            s_ref += if relative { g * big_h } else { g };
+        }
+        // The Jacobian's forms (see `evaluate`), applied to the sums.
+        let (b, c) = (p[4], p[5]);
+        let (sr, cr) = (shape.sin_rho, shape.cos_rho);
+        let (sp, cp) = (shape.sin_phi, shape.cos_phi);
+        let (sl, cl) = (shape.sin_lambda, shape.cos_lambda);
+        let mut grad = [0.0; NP];
+        grad[0] = -s0[0];
+        grad[1] = -s1[0];
+        grad[2] = -s2[0];
+        grad[3] = -s0[1];
+        grad[4] = -(sr * s1[1] + cr * s1[2]);
+        grad[5] = -(sl * s2[1] + sp * cl * s2[2] + cp * cl * s2[3]);
+        grad[6] = -b * (cr * s1[1] - sr * s1[2]);
+        grad[7] = -c * cl * (cp * s2[2] - sp * s2[3]);
+        grad[8] = -c * (cl * s2[1] - sl * (sp * s2[2] + cp * s2[3]));
+        grad[REF] = -s_ref;
+        GradientSums {
+            gradient: Vec10::from(grad),
+            cost,
+            used,
+        }
+    }
+
+    /// [`Self::gradient_pass`] through [`Self::evaluate`] (the planar residual).
+    fn gradient_generic(&self, params: &CalibrationParams, weighting: &Weighting) -> GradientSums {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let mut grad = [0.0f64; NP];
+        let mut cost = 0.0;
+        let mut used = 0usize;
+        let inv_s = 1.0 / weighting.scale;
+        for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
+            let Some(smp) = self.evaluate(
+                k,
+                self.samples[k],
+                &p,
+                &shape,
+                weighting.noise_bias_sigma,
+                true,
+            ) else {
+                continue;
+            };
+            used += 1;
+            let inv = inv_s / smp.sigma_eff;
+            let z = smp.r * inv;
+            cost += weighting.loss.rho(z);
+            let g = weighting.loss.psi(z) * inv;
+            for i in 0..NP {
+                grad[i] += g * smp.jac[i];
+            }
+        }
+        GradientSums {
+            gradient: Vec10::from(grad),
+            cost,
+            used,
+        }
+    }
+
     /// The scores' scatter over consecutive batches of samples (in their order: time, for a
     /// run), for the covariance of residuals correlated in time (docs/calibration.md §1.5).
     ///
@@ -418,6 +728,7 @@ impl Problem<'_> {
     /// `information` is `F` itself, on the `estimated` columns: the data information of the
     /// pass that found `params` with this weighting ([`Problem::pass`]), which is the sum of the
     /// batches' `F_b` (to rounding), so one sweep over the samples suffices.
+    #[cfg(test)]
     pub fn score_scatter(
         &self,
         params: &CalibrationParams,
@@ -562,19 +873,29 @@ impl StatsAcc {
 
 /// Solves `(N_EE + μ·diag N_EE) δ = −g_E` for the `estimated` columns; `None` if singular.
 pub(crate) fn damped_step(sums: &PassSums, estimated: &[bool; NP], mu: f64) -> Option<Vec10> {
+    damped_solve(&sums.normal, &sums.gradient, estimated, mu)
+}
+
+/// [`damped_step`] for a normal matrix and gradient given apart.
+fn damped_solve(
+    normal: &Mat10,
+    gradient: &Vec10,
+    estimated: &[bool; NP],
+    mu: f64,
+) -> Option<Vec10> {
     let mut a = Mat10::identity();
     let mut rhs = Vec10::zeros();
     for i in 0..NP {
         if !estimated[i] {
             continue;
         }
-        rhs[i] = -sums.gradient[i];
+        rhs[i] = -gradient[i];
         for j in 0..NP {
             if estimated[j] {
-                a[(i, j)] = sums.normal[(i, j)];
+                a[(i, j)] = normal[(i, j)];
             }
         }
-        let d = sums.normal[(i, i)];
+        let d = normal[(i, i)];
         if !(d > 0.0) {
             return None;
         }
@@ -640,9 +961,257 @@ impl PriorTerm {
             }
         }
     }
+
+    /// [`Self::add_to`] for a gradient pass: the prior's cost and gradient.
+    fn add_to_gradient(
+        &self,
+        sums: &mut GradientSums,
+        params: &CalibrationParams,
+        columns: &[bool; NP],
+    ) {
+        let a = params.to_array();
+        for i in 0..9 {
+            if columns[i] && self.inv_var[i] > 0.0 {
+                let d = a[i] - self.nominal[i];
+                sums.gradient[i] += self.inv_var[i] * d;
+                sums.cost += 0.5 * self.inv_var[i] * d * d;
+            }
+        }
+    }
+
+    /// The prior's curvature on the requested columns.
+    fn add_curvature(&self, normal: &mut Mat10, columns: &[bool; NP]) {
+        for i in 0..9 {
+            if columns[i] && self.inv_var[i] > 0.0 {
+                normal[(i, i)] += self.inv_var[i];
+            }
+        }
+    }
 }
 
+/// Samples (about) of the strided subset whose normal matrix stands in for the full data's in
+/// the quasi-Newton iterations of [`levenberg_marquardt`]: its relative sampling error, a few
+/// percent, is the factor by which each step shrinks the distance to the minimum.
+const HESSIAN_SAMPLES: usize = 10_000;
+
+/// Quasi-Newton steps before the plain iteration takes over from where they stopped.
+const QUASI_NEWTON_MAX_STEPS: u32 = 12;
+
+/// A step that raises the cost is still taken if the step after it is shorter than this
+/// fraction of it (in length): the iteration contracts towards the root.
+const QUASI_NEWTON_REFRESH_RATIO: f64 = 0.25;
+
+/// Steps shrinking by at least this factor each (in length) are in the contraction regime: the
+/// last one is taken without a pass to check it.
+const QUASI_NEWTON_BLIND_CONTRACTION: f64 = 0.1;
+
+/// Damping beyond which a quasi-Newton step that still fails hands over to the plain iteration.
+const QUASI_NEWTON_MAX_DAMPING: f64 = 1e-2;
+
+enum QuasiNewton {
+    Converged(LmResult),
+    /// Handed over at this point after this many iterations.
+    HandOver(CalibrationParams, u32),
+}
+
+/// Minimises the cost of `problem` (with the MAP prior) over the `estimated` parameters
+/// from `start`: Levenberg–Marquardt, its steps stopped once they are a small fraction of the
+/// parameters' σ.
+///
+/// On more than `2 × HESSIAN_SAMPLES` samples the iterations are quasi-Newton: the normal
+/// matrix comes from an evenly strided subset of about `HESSIAN_SAMPLES` samples (scaled to the
+/// full count), and the full data give only the gradient and cost (no 10×10 update per
+/// sample). The fixed point is the same (zero gradient of the full cost), and so is the
+/// stopping rule; each step shrinks the distance to the minimum by about the subset matrix's
+/// relative error. The matrix is formed again where the steps stop shrinking, and the plain
+/// iteration (full normal matrices) takes over if the steps still fail.
 pub(crate) fn levenberg_marquardt(
+    problem: &Problem<'_>,
+    start: CalibrationParams,
+    estimated: &[bool; 9],
+    weighting: &Weighting,
+    max_iterations: u32,
+    prior: Option<&PriorTerm>,
+) -> Result<LmResult, CalibError> {
+    let n = problem.samples.len().div_ceil(problem.stride.max(1));
+    let sub_stride = n / HESSIAN_SAMPLES;
+    if sub_stride < 2 {
+        return plain_levenberg_marquardt(
+            problem,
+            start,
+            estimated,
+            weighting,
+            max_iterations,
+            prior,
+        );
+    }
+    match quasi_newton(
+        problem,
+        start,
+        estimated,
+        weighting,
+        max_iterations,
+        prior,
+        sub_stride,
+    )? {
+        QuasiNewton::Converged(r) => Ok(r),
+        QuasiNewton::HandOver(p, done) => {
+            let r = plain_levenberg_marquardt(
+                problem,
+                p,
+                estimated,
+                weighting,
+                max_iterations.saturating_sub(done).max(1),
+                prior,
+            )?;
+            Ok(LmResult {
+                params: r.params,
+                iterations: done + r.iterations,
+            })
+        }
+    }
+}
+
+fn quasi_newton(
+    problem: &Problem<'_>,
+    start: CalibrationParams,
+    estimated: &[bool; 9],
+    weighting: &Weighting,
+    max_iterations: u32,
+    prior: Option<&PriorTerm>,
+    sub_stride: usize,
+) -> Result<QuasiNewton, CalibError> {
+    let mut columns = [false; NP];
+    columns[..9].copy_from_slice(estimated);
+    let sub = Problem {
+        stride: problem.stride.max(1).saturating_mul(sub_stride),
+        ..*problem
+    };
+    let gradient_at = |p: &CalibrationParams| {
+        let mut g = problem.gradient_pass(p, &columns, weighting);
+        if let Some(t) = prior {
+            t.add_to_gradient(&mut g, p, &columns);
+        }
+        g
+    };
+    // The subset's normal matrix at `p`, scaled to the `used` samples of the full data.
+    let matrix_at = |p: &CalibrationParams, used: usize| -> Option<Mat10> {
+        let s = sub.pass(p, &columns, weighting);
+        if s.used == 0 {
+            return None;
+        }
+        let mut m = s.normal * (used as f64 / s.used as f64);
+        if let Some(t) = prior {
+            t.add_curvature(&mut m, &columns);
+        }
+        Some(m)
+    };
+    let mut p = start;
+    let mut g = gradient_at(&p);
+    if g.used < estimated.iter().filter(|e| **e).count() {
+        return Err(CalibError::TooFewSamples {
+            got: g.used,
+            need: 9,
+        });
+    }
+    let Some(mut m) = matrix_at(&p, g.used) else {
+        return Ok(QuasiNewton::HandOver(p, 0));
+    };
+    let mut fresh = true;
+    let mut mu = 1e-6;
+    let mut iterations = 0;
+    // The length² of the step taken last (∞: none yet).
+    let mut previous = f64::INFINITY;
+    // The step at `p` and its length² in σ units (`δᵀ M δ`).
+    let step = |m: &Mat10, g: &GradientSums, mu: f64| {
+        damped_solve(m, &g.gradient, &columns, mu).map(|d| (d, (d.transpose() * m * d)[(0, 0)]))
+    };
+    let Some(mut current) = step(&m, &g, mu) else {
+        return Ok(QuasiNewton::HandOver(p, 0));
+    };
+    while iterations < max_iterations.min(QUASI_NEWTON_MAX_STEPS) {
+        iterations += 1;
+        let (delta, predicted) = current;
+        let tolerance = STEP_TOLERANCE.max(ROUNDING_TOLERANCE * g.cost);
+        if predicted < tolerance {
+            return Ok(QuasiNewton::Converged(LmResult {
+                params: p,
+                iterations,
+            }));
+        }
+        let mut trial = p.to_array();
+        for i in 0..9 {
+            trial[i] += delta[i];
+        }
+        let trial = CalibrationParams::from_array(trial);
+        // Steadily contracting, and the step after this one would be below the tolerance: take
+        // this one without a pass to check it (what is left after it is about `contraction`
+        // times its length, below the plain iteration's stopping error of √tolerance σ).
+        let contraction2 = predicted / previous;
+        if previous.is_finite()
+            && contraction2 < QUASI_NEWTON_BLIND_CONTRACTION * QUASI_NEWTON_BLIND_CONTRACTION
+            && contraction2 * predicted < tolerance
+            && trial.is_valid()
+        {
+            return Ok(QuasiNewton::Converged(LmResult {
+                params: trial,
+                iterations,
+            }));
+        }
+        if trial.is_valid() {
+            let gt = gradient_at(&trial);
+            let next = step(&m, &gt, mu);
+            // Accepted if the cost falls, or if the next step is much shorter: the iteration
+            // solves the estimating equations (zero of the Gauss–Newton gradient, which treats
+            // σ_eff as given), whose root sits a fraction of σ from the cost's own minimum, so
+            // near the root a step towards it may raise the cost a little.
+            let contracts = next.is_some_and(|(_, q)| {
+                q < QUASI_NEWTON_REFRESH_RATIO * QUASI_NEWTON_REFRESH_RATIO * predicted
+            });
+            if let Some(next) = next
+                && gt.used == g.used
+                && (contracts || gt.cost <= g.cost * (1.0 + 1e-14) + f64::MIN_POSITIVE)
+            {
+                p = trial;
+                g = gt;
+                previous = predicted;
+                current = next;
+                mu = (mu * 0.1).max(1e-12);
+                fresh = false;
+                continue;
+            }
+        }
+        if predicted < REJECTED_STEP_TOLERANCE {
+            return Ok(QuasiNewton::Converged(LmResult {
+                params: p,
+                iterations,
+            }));
+        }
+        // The stand-in matrix no longer describes the cost here: form it again at `p`; if it
+        // was just formed, damp the step.
+        if fresh {
+            mu *= 10.0;
+            if mu > QUASI_NEWTON_MAX_DAMPING {
+                return Ok(QuasiNewton::HandOver(p, iterations));
+            }
+        } else {
+            let Some(fresh_m) = matrix_at(&p, g.used) else {
+                return Ok(QuasiNewton::HandOver(p, iterations));
+            };
+            m = fresh_m;
+            fresh = true;
+        }
+        previous = f64::INFINITY;
+        let Some(s) = step(&m, &g, mu) else {
+            return Ok(QuasiNewton::HandOver(p, iterations));
+        };
+        current = s;
+    }
+    Ok(QuasiNewton::HandOver(p, iterations))
+}
+
+/// Levenberg–Marquardt with the full normal matrix at every step.
+fn plain_levenberg_marquardt(
     problem: &Problem<'_>,
     start: CalibrationParams,
     estimated: &[bool; 9],

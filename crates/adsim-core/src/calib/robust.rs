@@ -47,6 +47,26 @@ impl RobustLoss {
         }
     }
 
+    /// The influence `ψ(z) = ρ'(z) = z·w(z)`, without the division of `w` (Huber's is a clamp):
+    /// the gradient of the cost is `Σ ψ(z)·∂z/∂p`.
+    #[inline]
+    pub fn psi(self, z: f64) -> f64 {
+        match self {
+            RobustLoss::None => z,
+            // Not `clamp`, which panics on a negative or NaN `c`.
+            RobustLoss::Huber { c } => z.max(-c).min(c),
+            RobustLoss::Tukey { c } => {
+                let t = z / c;
+                if t.abs() < 1.0 {
+                    let u = 1.0 - t * t;
+                    z * u * u
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+
     /// The curvature used in the Gauss–Newton matrix: `ρ''(z)` for Huber (1 inside, 0 beyond:
     /// Newton's step, quadratic convergence, where the IRLS weight `c/|z|` converges only
     /// linearly), the IRLS weight otherwise (Tukey's `ρ''` can be negative).
