@@ -1295,6 +1295,181 @@ mod tests {
     use super::*;
     use nalgebra::Vector3;
 
+    /// 60 000 noisy samples over the sphere (a Fibonacci lattice, noise from a fixed LCG with
+    /// a few gross outliers), with the truth of the benches.
+    fn sphere_samples(n: usize) -> (CalibrationParams, Vec<[f64; 3]>) {
+        let truth = CalibrationParams {
+            bias: Vector3::new(-2593.0, 261.7, -3346.0),
+            scale: Vector3::new(1.03, 0.98, 1.01),
+            misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
+        };
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let samples = (0..n)
+            .map(|k| {
+                let z = 1.0 - (2 * k + 1) as f64 / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let a = k as f64 * 2.399_963_229_728_653;
+                let m = truth.distort(&(23_000.0 * Vector3::new(r * a.cos(), r * a.sin(), z)));
+                // Sums of four uniforms: σ = 10 nT, light tails; 1 % outliers of 300 nT.
+                let mut e = [0.0; 3];
+                for v in &mut e {
+                    *v = (0..4).map(|_| uniform() - 0.5).sum::<f64>() * 10.0 * 3.0f64.sqrt();
+                }
+                let outlier = if uniform() < 0.01 { 300.0 } else { 0.0 };
+                [m.x + e[0] + outlier, m.y + e[1], m.z + e[2]]
+            })
+            .collect();
+        (truth, samples)
+    }
+
+    /// Length² in σ units of the full Gauss–Newton step at `p` (exact normal matrix).
+    fn full_step(problem: &Problem<'_>, p: &CalibrationParams, w: &Weighting) -> f64 {
+        let mut columns = [true; NP];
+        columns[REF] = false;
+        let sums = problem.pass(p, &columns, w);
+        let d = damped_step(&sums, &columns, 0.0).unwrap();
+        (d.transpose() * sums.normal * d)[(0, 0)]
+    }
+
+    /// On more samples than the subset matrix needs, the quasi-Newton iteration (gradients
+    /// of the full data, the normal matrix of a strided subset) ends at the root of the
+    /// full data's estimating equations: the exact Gauss–Newton step there is below 1e-3 σ,
+    /// for Huber, Tukey and least squares, from a start tens of σ away; and the plain
+    /// iteration agrees with it.
+    #[test]
+    fn quasi_newton_reaches_the_root_of_the_full_data() {
+        let (truth, samples) = sphere_samples(60_000);
+        let problem = Problem {
+            samples: &samples,
+            reference: Magnitudes::Constant(23_000.0),
+            sigma: Sigmas::Constant(10.0),
+            kind: ResidualKind::Full3,
+            reference_sigma: ReferenceSigma::None,
+            stride: 1,
+        };
+        assert!(
+            samples.len() / HESSIAN_SAMPLES >= 2,
+            "the quasi-Newton path is taken"
+        );
+        let mut start = truth;
+        start.bias.x += 3.0;
+        start.scale.y *= 1.0 + 3e-4;
+        start.misalignment_rad.z += 5e-4;
+        for loss in [RobustLoss::HUBER, RobustLoss::TUKEY, RobustLoss::None] {
+            let w = Weighting {
+                loss,
+                scale: 1.0,
+                noise_bias_sigma: 1.0,
+                newton: true,
+                noise_information: false,
+            };
+            assert!(
+                full_step(&problem, &start, &w) > 100.0,
+                "{loss:?}: start far off"
+            );
+            let qn = levenberg_marquardt(&problem, start, &[true; 9], &w, 50, None).unwrap();
+            let step = full_step(&problem, &qn.params, &w);
+            assert!(
+                step < 1e-6,
+                "{loss:?}: Gauss–Newton step² at the end {step:e}"
+            );
+            let plain =
+                plain_levenberg_marquardt(&problem, start, &[true; 9], &w, 50, None).unwrap();
+            let mut columns = [true; NP];
+            columns[REF] = false;
+            let f = problem.pass(&qn.params, &columns, &w).normal;
+            let d = Vec10::from_fn(|i, _| {
+                if i < 9 {
+                    plain.params.to_array()[i] - qn.params.to_array()[i]
+                } else {
+                    0.0
+                }
+            });
+            let apart = (d.transpose() * f * d)[(0, 0)];
+            assert!(
+                apart < 1e-2,
+                "{loss:?}: plain and quasi-Newton apart by {apart:e} σ²"
+            );
+        }
+    }
+
+    /// The batch scores kept by the final pass give the scatter a separate sweep over the
+    /// samples gives (the sweep the covariance used before), and the pass's own sums are the
+    /// batches' sums.
+    #[test]
+    fn batch_scores_of_the_pass_equal_a_separate_sweep() {
+        let (truth, samples) = sphere_samples(5_000);
+        for stride in [1, 3] {
+            let problem = Problem {
+                samples: &samples,
+                reference: Magnitudes::Constant(23_000.0),
+                sigma: Sigmas::Constant(10.0),
+                kind: ResidualKind::Full3,
+                reference_sigma: ReferenceSigma::Relative(0.01),
+                stride,
+            };
+            let w = Weighting {
+                loss: RobustLoss::HUBER,
+                scale: 1.1,
+                noise_bias_sigma: 1.0,
+                newton: false,
+                noise_information: false,
+            };
+            let mut estimated = [true; NP];
+            estimated[7] = false;
+            let plain = problem.pass(&truth, &[true; NP], &w);
+            let mut scores = BatchScores::new(16);
+            let batched = problem.pass_batched(&truth, &[true; NP], &w, Some(&mut scores));
+            for i in 0..NP {
+                for j in 0..NP {
+                    let (a, b) = (plain.normal[(i, j)], batched.normal[(i, j)]);
+                    let scale = (plain.normal[(i, i)] * plain.normal[(j, j)]).sqrt();
+                    assert!((a - b).abs() <= 1e-12 * scale, "({i},{j}): {a:e} vs {b:e}");
+                }
+            }
+            let info = Mat10::from_fn(|i, j| {
+                if estimated[i] && estimated[j] {
+                    plain.normal[(i, j)]
+                } else {
+                    0.0
+                }
+            });
+            let a_inv = super::super::sigma::inverse_block(&info, &estimated).unwrap();
+            let (s_ref, e_ref) = problem
+                .score_scatter(&truth, &estimated, &w, &a_inv, &info, 16)
+                .unwrap();
+            let (s, e) = scores.scatter(&estimated, &a_inv, &info).unwrap();
+            for i in 0..NP {
+                for j in 0..NP {
+                    let tol = |m: &Mat10| 1e-9 * (m[(i, i)] * m[(j, j)]).abs().sqrt().max(1e-300);
+                    assert!(
+                        (s[(i, j)] - s_ref[(i, j)]).abs() <= tol(&s_ref),
+                        "S ({i},{j})"
+                    );
+                    assert!(
+                        (e[(i, j)] - e_ref[(i, j)]).abs() <= tol(&e_ref),
+                        "E0 ({i},{j})"
+                    );
+                }
+            }
+            // Five samples fill five of the sixteen batches: fewer than half, no scatter.
+            let short = Problem {
+                samples: &samples[..5 * stride],
+                ..problem
+            };
+            let mut scores = BatchScores::new(16);
+            short.pass_batched(&truth, &[true; NP], &w, Some(&mut scores));
+            assert_eq!(scores.m, 5);
+            assert!(scores.scatter(&estimated, &a_inv, &info).is_none());
+        }
+    }
+
     /// The analytic `∂J/∂m` of the 3-axis residual against central differences of `J`
     /// (what the noise information used before), at skewed shapes and scattered samples.
     #[test]
