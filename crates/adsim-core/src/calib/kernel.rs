@@ -80,14 +80,6 @@ impl SymSum10 {
         row!(9);
     }
 
-    /// `S += T` (entry by entry).
-    pub(crate) fn add_sum(&mut self, t: &SymSum10) {
-        for (a, b) in self.pairs.iter_mut().zip(&t.pairs) {
-            a[0] += b[0];
-            a[1] += b[1];
-        }
-    }
-
     /// Entry `(i, j)` (either order).
     #[inline]
     pub(crate) fn get(&self, i: usize, j: usize) -> f64 {

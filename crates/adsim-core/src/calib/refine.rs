@@ -90,9 +90,9 @@ impl BatchScores {
         self.m = 0;
     }
 
-    fn push(&mut self, f: &SymSum10, g: &[f64; NP]) {
+    fn push(&mut self, f: Mat10, g: &[f64; NP]) {
         if self.m < MAX_SCORE_BATCHES {
-            self.f[self.m] = Mat10::from_fn(|i, j| f.get(i, j));
+            self.f[self.m] = f;
             self.g[self.m] = Vec10::from(*g);
             self.m += 1;
         }
@@ -389,8 +389,8 @@ impl Problem<'_> {
 
     /// [`Self::pass`], which with `scores` also keeps each of `scores.batches` consecutive
     /// batches' score `G_b = Σ ω r J` and information `F_b = Σ ω J Jᵀ` (all ten columns), for
-    /// [`BatchScores::scatter`]: the score scatter then costs no pass of its own. The sums of
-    /// the whole pass are the sums of the batches' sums.
+    /// [`BatchScores::scatter`]: the score scatter then costs no pass of its own. The pass's
+    /// own sums are [`Self::pass`]'s to the bit.
     pub fn pass_batched(
         &self,
         params: &CalibrationParams,
@@ -424,8 +424,12 @@ impl Problem<'_> {
             }
             None => n.max(1),
         };
-        let mut total = SymSum10::new();
-        let mut grad_total = [0.0f64; NP];
+        // The running sums are those of one sweep (the same order as without batches); a
+        // batch's information is the difference of the running sum at its ends, its score is
+        // summed on its own.
+        let track = scores.is_some();
+        let mut g_batch = [0.0f64; NP];
+        let mut before = Mat10::zeros();
         for a in (0..n).step_by(batch_len) {
             let e = a.saturating_add(batch_len).min(n);
             let used_before = used;
@@ -459,6 +463,11 @@ impl Problem<'_> {
                     let j = &smp.jac;
                     for i in 0..NP {
                         grad[i] += or * j[i];
+                    }
+                    if track {
+                        for i in 0..NP {
+                            g_batch[i] += or * j[i];
+                        }
                     }
                     normal.add(curv, j);
                     if weighting.noise_information {
@@ -510,21 +519,17 @@ impl Problem<'_> {
                     }
                 }
             }
-            let batch = normal.sum();
-            total.add_sum(&batch);
-            for i in 0..NP {
-                grad_total[i] += grad[i];
-            }
             if let Some(b) = scores.as_deref_mut()
                 && used > used_before
             {
-                b.push(&batch, &grad);
+                let sum = normal.sum();
+                let after = Mat10::from_fn(|i, j| sum.get(i, j));
+                b.push(after - before, &g_batch);
+                before = after;
+                g_batch = [0.0; NP];
             }
-            normal = Buffered::new();
-            grad = [0.0; NP];
         }
-        let mut grad = grad_total;
-        let normal = total;
+        let normal = normal.sum();
         let mut n = Mat10::zeros();
         let mut nn = Mat10::zeros();
         for i in 0..NP {
@@ -1400,8 +1405,8 @@ mod tests {
     }
 
     /// The batch scores kept by the final pass give the scatter a separate sweep over the
-    /// samples gives (the sweep the covariance used before), and the pass's own sums are the
-    /// batches' sums.
+    /// samples gives (the sweep the covariance used before), and the pass's own sums are
+    /// those of a pass without batches, to the bit.
     #[test]
     fn batch_scores_of_the_pass_equal_a_separate_sweep() {
         let (truth, samples) = sphere_samples(5_000);
@@ -1429,8 +1434,9 @@ mod tests {
             for i in 0..NP {
                 for j in 0..NP {
                     let (a, b) = (plain.normal[(i, j)], batched.normal[(i, j)]);
-                    let scale = (plain.normal[(i, i)] * plain.normal[(j, j)]).sqrt();
-                    assert!((a - b).abs() <= 1e-12 * scale, "({i},{j}): {a:e} vs {b:e}");
+                    assert_eq!(a.to_bits(), b.to_bits(), "normal ({i},{j})");
+                    let (a, b) = (plain.gradient[i], batched.gradient[i]);
+                    assert_eq!(a.to_bits(), b.to_bits(), "gradient {i}");
                 }
             }
             let info = Mat10::from_fn(|i, j| {
