@@ -1,6 +1,8 @@
 //! Faults on the table, over pseudo-terminals with the emulator: line noise on every port, the
-//! disk filling up, the host clock stepping, and SIGKILL at random moments. Each checks that
-//! the run file stays readable, the other devices keep going and the event lands in `/log`.
+//! disk filling up, the host clock stepping, SIGKILL at random moments, power cycles, a wrong
+//! baud rate, and ports that vanish and come back (behind a link, or under a new name found by
+//! probing). Each checks that the run file stays readable, the other devices keep going and
+//! the event lands in `/log`.
 //! Serialised with the other pty tests (`live_pty::SERIAL`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -615,4 +617,124 @@ fn a_port_that_vanishes_comes_back_under_the_same_or_another_name_and_the_others
             .count()
             > 20
     );
+}
+
+#[test]
+fn a_port_that_comes_back_under_another_name_without_a_link_is_found_by_probing_new_ports() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_port_renumbered");
+    // A USB adapter re-enumerating (/dev/ttyUSB0 → /dev/ttyUSB1) with nothing that follows it:
+    // the Z-12's pty vanishes at 1.5 s and comes back under another name 1 s later (a
+    // streaming device: listening finds it), then the HMR2300's at 4 s (back in its power-up
+    // state, polled and mute: only the probe finds it). The logger is given the ptys
+    // themselves, not the links.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--unplug",
+            "gps:1.5:1:renamed",
+            "--unplug",
+            "mag:4:1:renamed",
+            "--linger",
+            "5",
+        ],
+    );
+    let pty = |d: &str| {
+        std::fs::read_link(dir.join("ports").join(d))
+            .unwrap()
+            .display()
+            .to_string()
+    };
+    let before = ["mag", "imu", "gps"].map(pty);
+    let args = [
+        "--mag",
+        &before[0],
+        "--imu",
+        &before[1],
+        "--gps",
+        &before[2],
+        "--site=-23.2,-45.86,610",
+        "-o",
+        "run.mcap",
+    ];
+    let logger = live(&dir, &args);
+    // The HMR2300's return takes the longest: 2 s gone, listening at three rates (1.3 s
+    // each), the probe, its set-up.
+    std::thread::sleep(Duration::from_secs(14));
+    let after = ["mag", "imu", "gps"].map(pty);
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(20));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    assert_ne!(
+        before[0], after[0],
+        "the HMR2300 came back under another name"
+    );
+    assert_ne!(before[2], after[2], "the Z-12 came back under another name");
+    let path = dir.join("run.mcap");
+    let run = read_run(&path);
+    assert_eq!(run.truncated, None, "SIGINT leaves a complete file");
+    let mut found_at = [0i64; 2];
+    for (k, (name, i)) in [("HMR2300 magnetometer", 0), ("Z-12 GPS", 2)]
+        .into_iter()
+        .enumerate()
+    {
+        let gone = log_lines(&path, &[name, &before[i], "disconnected"]);
+        let looking = log_lines(&path, &[name, &before[i], "looking for the device"]);
+        let found = log_lines(
+            &path,
+            &[name, &format!("found again on {} (", after[i]), &before[i]],
+        );
+        let reopened = log_lines(&path, &[name, &after[i], "reopened after"]);
+        assert!(
+            gone.len() == 1 && !looking.is_empty() && found.len() == 1 && reopened.len() == 1,
+            "{name}: gone, looked for, found on {} and reopened there, in /log:\n{}\n{err}",
+            after[i],
+            run.logs.join("\n")
+        );
+        assert!(gone[0].0 < looking[0].0 && looking[0].0 <= found[0].0);
+        assert!(found[0].0 <= reopened[0].0);
+        found_at[k] = found[0].0;
+    }
+    assert!(err.contains("found again on"), "said on stderr too:\n{err}");
+    // The Z-12 was heard (it streams); the HMR2300 was mute and answered the probe.
+    let how = |name: &str| log_lines(&path, &[name, "found again on"])[0].1.clone();
+    assert!(how("Z-12 GPS").contains("heard"), "{}", how("Z-12 GPS"));
+    assert!(
+        how("HMR2300 magnetometer").contains("answered *99ID="),
+        "{}",
+        how("HMR2300 magnetometer")
+    );
+    let [mag_found, gps_found] = found_at;
+    // Each delivers again from its new port: NMEA sentences, and the magnetometer (set up
+    // again after its power-up) closes attitude epochs.
+    let gps_after: Vec<i64> = run.raw_times[2]
+        .iter()
+        .copied()
+        .filter(|&t| t > gps_found)
+        .collect();
+    assert!(
+        gps_after.len() > 3,
+        "Z-12 reads after its return: {gps_after:?}"
+    );
+    let tail = run.raw[2].len().saturating_sub(2000);
+    assert!(
+        run.raw[2][tail..].windows(6).any(|w| w == b"$GPGGA"),
+        "GGA sentences from the new port"
+    );
+    let epochs_after = run
+        .attitude
+        .iter()
+        .filter(|a| a.1 > mag_found + 500_000_000)
+        .count();
+    assert!(
+        epochs_after > 20,
+        "attitude after the magnetometer's return: {epochs_after}\n{}",
+        run.logs.join("\n")
+    );
+    // The IMU went on through both outages.
+    let imu_gap = longest_gap_s(&run.imu_times, 0, run.last_ns);
+    assert!(imu_gap < 0.5, "IMU gap {imu_gap} s");
 }

@@ -77,6 +77,12 @@ pub struct Args {
     /// Listening window per baud rate during detection, seconds.
     #[arg(long, default_value_t = 1.3)]
     pub detect_listen: f64,
+    /// Seconds a port may be gone (its path vanished: a USB adapter re-enumerated under
+    /// another name, /dev/ttyUSB0 → /dev/ttyUSB1, with no link that follows it) before its
+    /// device is looked for on the ports that appeared beside it (listening, then probing),
+    /// again as often while it is missing; 0: never.
+    #[arg(long, default_value_t = 2.0)]
+    pub rescan_after: f64,
     /// At the end, print the processing latency (last byte read → attitude written: p50, p99,
     /// max), CPU time and peak memory.
     #[arg(long)]
@@ -360,6 +366,9 @@ fn session_config(args: &Args) -> anyhow::Result<SessionConfig> {
     if !(args.open_timeout.is_finite() && args.open_timeout > 0.0) {
         bail!("--open-timeout must be a positive number of seconds");
     }
+    if !(args.rescan_after.is_finite() && args.rescan_after >= 0.0) {
+        bail!("--rescan-after must be a number of seconds (0: never)");
+    }
     if args.listen_only && !args.ports.is_empty() {
         bail!(
             "--listen-only sends nothing, so it cannot probe: give each port's role with --mag/--imu/--gps instead of {:?}",
@@ -397,9 +406,12 @@ fn session_config(args: &Args) -> anyhow::Result<SessionConfig> {
     session.calibration = cal;
     session.silent_after = Duration::from_secs_f64(args.silent_after);
     session.open_timeout = Duration::from_secs_f64(args.open_timeout);
-    if !args.ports.is_empty() {
+    if detect_listen_ok {
+        // Detection at the start and the search for a vanished port's device.
         session.detect_listen = Duration::from_secs_f64(args.detect_listen);
     }
     session.keep_latency = args.latency_report;
+    session.rescan_after =
+        (args.rescan_after > 0.0).then(|| Duration::from_secs_f64(args.rescan_after));
     Ok(session)
 }

@@ -159,6 +159,14 @@ pub struct SessionConfig {
     pub tap: Option<SyncSender<TapMessage>>,
     /// The run's `source` metadata (`adsim live`, `adsim.live`).
     pub source: String,
+    /// A port whose path has vanished for this long (a USB adapter that re-enumerated under
+    /// another name, `/dev/ttyUSB0` → `/dev/ttyUSB1`, with no link that follows it): its
+    /// device is looked for on the ports that appeared beside it since it was last open
+    /// ([`crate::serial::port_siblings`]), by the [`Detector`] given to [`LiveSession::start`]
+    /// (listening, then probing), again every `rescan_after` while it is missing; found, the
+    /// port's reader moves there. `None`, no detector, or [`SessionConfig::listen_only`]:
+    /// never (the old path is still reopened when it comes back).
+    pub rescan_after: Option<Duration>,
 }
 
 impl SessionConfig {
@@ -180,6 +188,7 @@ impl SessionConfig {
             event_capacity: 4096,
             tap: None,
             source: "adsim live".into(),
+            rescan_after: Some(Duration::from_secs(2)),
         }
     }
 
@@ -190,6 +199,7 @@ impl SessionConfig {
             ("silent_after", self.silent_after),
             ("open_timeout", self.open_timeout),
             ("detect_listen", self.detect_listen),
+            ("rescan_after", self.rescan_after.unwrap_or(Duration::MAX)),
         ] {
             if d.is_zero() {
                 return Err(SessionError::Setting {
@@ -786,6 +796,99 @@ struct DeviceState {
     undecoded_since: Option<Instant>,
     /// When the set-up was last sent again (a silent or undecodable device).
     resetup_at: Option<Instant>,
+    /// Looking for the device on other ports while its path is gone.
+    rescan: RescanState,
+}
+
+/// A device whose port vanished, looked for on the ports that appeared beside it.
+#[derive(Default)]
+struct RescanState {
+    /// The ports beside the path (and beside what it resolved to) at the last open: those
+    /// were there before and are not this device under a new name.
+    known: std::collections::BTreeSet<String>,
+    /// What the path resolved to at the last open (a link's target).
+    resolved: Option<String>,
+    /// Ports found to hold another device: not tried again.
+    not_ours: std::collections::BTreeSet<String>,
+    /// A round is with the rescanning thread.
+    in_flight: bool,
+    /// No round before this.
+    next: Option<Instant>,
+    /// The candidates last said on `/log` (said again only when they change).
+    logged: Vec<String>,
+}
+
+/// Ports tried in one round at most (each is listened to and probed in parallel).
+const RESCAN_MAX_CANDIDATES: usize = 16;
+
+/// How often the ports beside each port are listed (what is there while the device is on its
+/// port is not the device; a name that vanishes while it is gone is forgotten).
+const SIBLINGS_REFRESH: Duration = Duration::from_secs(1);
+
+/// A round of looking for a device: its port index and the ports to try.
+struct RescanRequest {
+    port: usize,
+    candidates: Vec<String>,
+}
+
+/// What a round found.
+struct RescanResult {
+    port: usize,
+    findings: Vec<Finding>,
+}
+
+/// The thread that looks for vanished devices (detection blocks for seconds: not on the
+/// session's thread). It ends when the session drops its request channel, after the round
+/// under way; it is not joined, so a stop never waits for a round.
+struct Rescanner {
+    requests: std::sync::mpsc::Sender<RescanRequest>,
+    results: Receiver<RescanResult>,
+}
+
+impl Rescanner {
+    fn spawn(
+        opener: Arc<dyn PortOpener>,
+        detector: Arc<dyn Detector>,
+        listen: Duration,
+    ) -> Option<Rescanner> {
+        let (requests, todo) = channel::<RescanRequest>();
+        let (done, results) = channel::<RescanResult>();
+        std::thread::Builder::new()
+            .name("adsim live rescan".into())
+            .spawn(move || {
+                for r in todo {
+                    let findings = detector.detect(opener.as_ref(), &r.candidates, listen);
+                    if done
+                        .send(RescanResult {
+                            port: r.port,
+                            findings,
+                        })
+                        .is_err()
+                    {
+                        break;
+                    }
+                }
+            })
+            .ok()?;
+        Some(Rescanner { requests, results })
+    }
+}
+
+/// The ports beside `path` and beside what it resolved to.
+fn siblings_of(path: &str, resolved: Option<&str>) -> std::collections::BTreeSet<String> {
+    let mut all: std::collections::BTreeSet<String> =
+        crate::serial::port_siblings(path).into_iter().collect();
+    if let Some(r) = resolved.filter(|r| *r != path) {
+        all.extend(crate::serial::port_siblings(r));
+    }
+    all
+}
+
+/// Where `path` leads (a link's target), if it exists.
+fn resolve(path: &str) -> Option<String> {
+    std::fs::canonicalize(path)
+        .ok()
+        .and_then(|p| p.to_str().map(str::to_string))
 }
 
 fn emit_log(shared: &Shared, level: LogLevel, message: String) {
@@ -814,7 +917,13 @@ fn run(
     // This session's stamps start from the wall clock as it is now (see `anchor_run_clock`).
     crate::serial::anchor_run_clock();
     let mut early_log: Vec<(LogLevel, String)> = Vec::new();
-    let mut roles = find_roles(&config, opener.as_ref(), detector, shared, &mut early_log)?;
+    let mut roles = find_roles(
+        &config,
+        opener.as_ref(),
+        detector.clone(),
+        shared,
+        &mut early_log,
+    )?;
     roles.sort_by_key(|r| r.device.index());
     let cal = config.calibration.clone();
     let attitude_config = pipeline_config(&config.file, cal.clone());
@@ -899,6 +1008,15 @@ fn run(
         storage_failure_reported: false,
         write_dropped_reported: (0, None),
         resetup: Vec::new(),
+        rescanner: match (config.rescan_after, detector, config.listen_only) {
+            (Some(_), Some(d), false) => {
+                Rescanner::spawn(Arc::clone(&opener), d, config.detect_listen)
+            }
+            _ => None,
+        },
+        retarget: Vec::new(),
+        siblings_refreshed: None,
+        config: config.clone(),
     };
     let started = Instant::now();
     // Bytes read while the ports opened and the run file was set up waited for that, not for
@@ -933,6 +1051,11 @@ fn run(
         for port in engine.take_resetup() {
             if let Some(w) = workers.get(port) {
                 w.command(PortCommand::Setup);
+            }
+        }
+        for (port, path, options) in std::mem::take(&mut engine.retarget) {
+            if let Some(w) = workers.get(port) {
+                w.command(PortCommand::Retarget(path, Box::new(options)));
             }
         }
     };
@@ -1286,6 +1409,14 @@ struct Engine {
     write_dropped_reported: (u64, Option<Instant>),
     /// Ports whose set-up is to be run again (the loop tells their workers).
     resetup: Vec<usize>,
+    /// Looks for devices whose port vanished ([`SessionConfig::rescan_after`]).
+    rescanner: Option<Rescanner>,
+    /// Ports whose reader is to move to another path (the loop tells their workers).
+    retarget: Vec<(usize, String, PortOptions)>,
+    /// When the ports beside each port were last listed.
+    siblings_refreshed: Option<Instant>,
+    /// The session's configuration (a moved port's set-up is built from it).
+    config: SessionConfig,
 }
 
 fn writing(source: RunError) -> SessionError {
@@ -1392,6 +1523,7 @@ impl Engine {
         for (level, msg) in silent {
             self.event_log(level, msg)?;
         }
+        self.rescan(now)?;
         self.rec
             .writer()
             .poll_flush()
@@ -1435,6 +1567,165 @@ impl Engine {
         }
         self.publish_status();
         Ok(())
+    }
+
+    /// Vanished ports: hands the ports that appeared beside them to the rescanning thread,
+    /// and moves a port whose device was found on one of them.
+    fn rescan(&mut self, now: Instant) -> Result<(), SessionError> {
+        let (Some(after), Some(rescanner)) = (self.config.rescan_after, self.rescanner.as_ref())
+        else {
+            return Ok(());
+        };
+        let results: Vec<RescanResult> = rescanner.results.try_iter().collect();
+        if self
+            .siblings_refreshed
+            .is_none_or(|t| now.duration_since(t) >= SIBLINGS_REFRESH)
+        {
+            self.siblings_refreshed = Some(now);
+            for r in &self.roles {
+                let s = &mut self.states[r.device.index()];
+                let current = siblings_of(&r.path, s.rescan.resolved.as_deref());
+                if s.connected {
+                    // While the device is on its port, what appears beside it is not it.
+                    s.rescan.known = current;
+                } else {
+                    // A name that vanishes and comes back is new (numbers are reused).
+                    s.rescan.known.retain(|k| current.contains(k));
+                    s.rescan.not_ours.retain(|k| current.contains(k));
+                }
+            }
+        }
+        let mut requests = Vec::new();
+        let mut said = Vec::new();
+        // Every path in use by the other ports, as given and as resolved.
+        let ours: Vec<(usize, Option<String>, String)> = self
+            .roles
+            .iter()
+            .enumerate()
+            .map(|(i, r)| (i, resolve(&r.path), r.path.clone()))
+            .collect();
+        for (port, r) in self.roles.iter().enumerate() {
+            let s = &mut self.states[r.device.index()];
+            if s.connected || s.rescan.in_flight {
+                continue;
+            }
+            let Some(gone) = s.disconnected_at else {
+                continue;
+            };
+            if now.duration_since(gone) < after || s.rescan.next.is_some_and(|t| now < t) {
+                continue;
+            }
+            if resolve(&r.path).is_some() {
+                // The path is there (again): the reader reopens it.
+                continue;
+            }
+            let candidates: Vec<String> = siblings_of(&r.path, s.rescan.resolved.as_deref())
+                .into_iter()
+                .filter(|c| !s.rescan.known.contains(c) && !s.rescan.not_ours.contains(c))
+                .filter(|c| {
+                    let rc = resolve(c);
+                    !ours
+                        .iter()
+                        .any(|(i, op, p)| *i != port && (p == c || (op.is_some() && *op == rc)))
+                })
+                .take(RESCAN_MAX_CANDIDATES)
+                .collect();
+            s.rescan.next = Some(now + after);
+            if candidates.is_empty() {
+                continue;
+            }
+            if candidates != s.rescan.logged {
+                s.rescan.logged = candidates.clone();
+                said.push(format!(
+                    "{} on {}: the port is gone; looking for the device on the ports that appeared beside it: {}",
+                    long_name(r.device),
+                    r.path,
+                    candidates.join(", ")
+                ));
+            }
+            s.rescan.in_flight = true;
+            requests.push(RescanRequest { port, candidates });
+        }
+        for r in requests {
+            // A thread that has ended finds nothing: the port waits for its old path.
+            let _ = rescanner.requests.send(r);
+        }
+        for msg in said {
+            self.event_log(LogLevel::Info, msg)?;
+        }
+        for res in results {
+            self.rescanned(now, after, res)?;
+        }
+        Ok(())
+    }
+
+    /// A round's findings for one port.
+    fn rescanned(
+        &mut self,
+        now: Instant,
+        after: Duration,
+        res: RescanResult,
+    ) -> Result<(), SessionError> {
+        let Some(r) = self.roles.get(res.port) else {
+            return Ok(());
+        };
+        let device = r.device;
+        let s = &mut self.states[device.index()];
+        s.rescan.in_flight = false;
+        s.rescan.next = Some(now + after);
+        let mut found = None;
+        let mut others = Vec::new();
+        for f in res.findings {
+            match f.device {
+                Some((d, baud, how)) if d == device => {
+                    if found.is_none() {
+                        found = Some((f.path, baud, how));
+                    }
+                }
+                Some((d, _, _)) => {
+                    s.rescan.not_ours.insert(f.path.clone());
+                    others.push(format!("{} holds a {}", f.path, long_name(d)));
+                }
+                None => {}
+            }
+        }
+        // Back by itself meanwhile (its old path returned): nothing to move.
+        let back = s.connected;
+        for o in others {
+            self.quiet_log(&format!("{}: {o}, not tried again", long_name(device)))?;
+        }
+        let Some((path, baud, how)) = found.filter(|_| !back) else {
+            return Ok(());
+        };
+        let Some(r) = self.roles.get_mut(res.port) else {
+            return Ok(());
+        };
+        let old = std::mem::replace(&mut r.path, path.clone());
+        r.baud = baud;
+        r.how = format!("found again: {how}");
+        match port_options(&self.config, r) {
+            Ok(options) => {
+                r.setup = !options.setup.is_empty();
+                self.retarget.push((res.port, path.clone(), options));
+                self.event_log(
+                    LogLevel::Info,
+                    format!(
+                        "{}: found again on {path} ({how}); it was on {old}, which is gone",
+                        long_name(device)
+                    ),
+                )
+            }
+            Err(e) => {
+                r.path = old;
+                self.event_log(
+                    LogLevel::Error,
+                    format!(
+                        "{}: found on {path} ({how}) but not moved there: {e}",
+                        long_name(device)
+                    ),
+                )
+            }
+        }
     }
 
     /// The ports whose set-up is to be sent again; their answers are expected from now on
@@ -1527,6 +1818,11 @@ impl Engine {
                 state.garbled_since_sample = false;
                 state.undecoded_since = None;
                 let gap = state.disconnected_at.take();
+                // What is beside the port now was there before any later outage.
+                let resolved = resolve(&path);
+                state.rescan.known = siblings_of(&path, resolved.as_deref());
+                state.rescan.resolved = resolved;
+                state.rescan.logged.clear();
                 self.port(device, PortState::Up);
                 self.rec.port_opened(device);
                 if self.roles.get(e.port()).is_some_and(|r| r.setup) {

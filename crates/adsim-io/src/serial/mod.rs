@@ -125,7 +125,7 @@ impl PortOpener for SystemOpener {
 }
 
 /// How a worker runs its port.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct PortOptions {
     /// Baud rate (default 9600).
     pub baud: u32,
@@ -188,6 +188,11 @@ pub enum PortCommand {
     /// device that was switched off and on again is back in its power-up state. Ignored while
     /// the port is closed (the next open runs it anyway).
     Setup,
+    /// Use another path (and these options) from now on: the device was found again under
+    /// another name (a USB adapter re-enumerated as ttyUSB1 with no link to follow). A port
+    /// still open is closed; the new path is opened at once and set up as after any open
+    /// ([`PortEvent::Opened`] with `reopen`, since the device was there before).
+    Retarget(String, Box<PortOptions>),
     /// Close the port and end the thread (after a last read of what is pending).
     Close,
 }
@@ -411,6 +416,8 @@ struct Runner {
 
 enum Flow {
     Continue,
+    /// Open (the new path) now, not at the next attempt.
+    OpenNow,
     Stop,
 }
 
@@ -419,19 +426,21 @@ impl Runner {
         self.buf = vec![0u8; self.options.buffer_bytes.max(64)];
         let mut next_open = Instant::now();
         loop {
-            if let Flow::Stop = self.handle_commands() {
-                break;
+            match self.handle_commands() {
+                Flow::Stop => break,
+                Flow::OpenNow => next_open = Instant::now(),
+                Flow::Continue => {}
             }
             if self.serial.is_none() {
                 let now = Instant::now();
                 if now < next_open {
                     // Wait for the next attempt, but stay responsive to commands.
                     match self.commands.recv_timeout(next_open - now) {
-                        Ok(c) => {
-                            if let Flow::Stop = self.apply(c) {
-                                break;
-                            }
-                        }
+                        Ok(c) => match self.apply(c) {
+                            Flow::Stop => break,
+                            Flow::OpenNow => next_open = Instant::now(),
+                            Flow::Continue => {}
+                        },
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                     }
@@ -537,14 +546,15 @@ impl Runner {
     }
 
     fn handle_commands(&mut self) -> Flow {
+        let mut flow = Flow::Continue;
         loop {
             match self.commands.try_recv() {
-                Ok(c) => {
-                    if let Flow::Stop = self.apply(c) {
-                        return Flow::Stop;
-                    }
-                }
-                Err(TryRecvError::Empty) => return Flow::Continue,
+                Ok(c) => match self.apply(c) {
+                    Flow::Stop => return Flow::Stop,
+                    Flow::OpenNow => flow = Flow::OpenNow,
+                    Flow::Continue => {}
+                },
+                Err(TryRecvError::Empty) => return flow,
                 Err(TryRecvError::Disconnected) => return Flow::Stop,
             }
         }
@@ -570,6 +580,18 @@ impl Runner {
                     self.next_setup = Some(Instant::now());
                     self.next_poll = None;
                 }
+            }
+            PortCommand::Retarget(path, options) => {
+                self.serial = None;
+                self.next_setup = None;
+                self.next_poll = None;
+                self.path = path;
+                self.options = *options;
+                self.failure_reported = false;
+                if self.buf.len() < self.options.buffer_bytes.max(64) {
+                    self.buf = vec![0u8; self.options.buffer_bytes.max(64)];
+                }
+                return Flow::OpenNow;
             }
             PortCommand::Close => return Flow::Stop,
         }
@@ -708,6 +730,47 @@ impl Runner {
             }
         }
     }
+}
+
+/// The ports beside `path` that could be its device under another name: the entries of its
+/// directory named as it is up to a different number at the end (`/dev/ttyUSB0` →
+/// `/dev/ttyUSB1`, `/dev/ttyUSB7`; `/dev/pts/5` → `/dev/pts/9`, never `/dev/pts/ptmx`), in
+/// the order of that number. A name without a number at its end has none (a by-id link names
+/// its device and follows it by itself). An unreadable directory has none.
+///
+/// Why by name: a USB serial adapter that drops off the bus and comes back while its old node
+/// is still held open re-enumerates with the next free number, and nothing else (no link, no
+/// serial number the kernel keeps for us) says it is the same device; the caller probes them.
+pub fn port_siblings(path: &str) -> Vec<String> {
+    let p = std::path::Path::new(path);
+    let Some(name) = p.file_name().and_then(|n| n.to_str()) else {
+        return Vec::new();
+    };
+    let stem = name.trim_end_matches(|c: char| c.is_ascii_digit());
+    if stem.len() == name.len() {
+        return Vec::new();
+    }
+    let dir = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut found: Vec<(u128, String)> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let n = e.file_name().to_str()?.to_string();
+            let number = n.strip_prefix(stem)?;
+            if n == name || number.is_empty() || !number.bytes().all(|b| b.is_ascii_digit()) {
+                return None;
+            }
+            let key = number.parse::<u128>().unwrap_or(u128::MAX);
+            Some((key, dir.join(&n).to_str()?.to_string()))
+        })
+        .collect();
+    found.sort();
+    found.into_iter().map(|(_, p)| p).collect()
 }
 
 /// Reads from an open port until `deadline`, calling `sink` with each chunk; a timeout is no
