@@ -575,14 +575,11 @@ fn live(
         .iter()
         .map(|p| p.to_string_lossy().into_owned())
         .collect();
-    let detector: Option<std::sync::Arc<dyn adsim_io::engine::session::Detector>> =
-        if c.detect.is_empty() {
-            None
-        } else {
-            Some(std::sync::Arc::new(
-                adsim_io::engine::session::ProbeDetector,
-            ))
-        };
+    // Detection for the ports given without a role, and for a port that vanishes and comes
+    // back under another name (`SessionConfig::rescan_after`).
+    let detector: Option<std::sync::Arc<dyn adsim_io::engine::session::Detector>> = Some(
+        std::sync::Arc::new(adsim_io::engine::session::ProbeDetector),
+    );
     let session = LiveSession::start(c, std::sync::Arc::new(SystemOpener), detector)
         .map_err(|e| PyErr::from(session_error(&e)))?;
     let s = PyLiveSession {

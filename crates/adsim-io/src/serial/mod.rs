@@ -1162,6 +1162,103 @@ mod tests {
     }
 
     #[test]
+    fn a_retargeted_worker_opens_the_new_path_at_once_and_sets_it_up() {
+        let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+        let (master, slave) = TTYPort::pair().unwrap();
+        let path = slave.name().unwrap();
+        let (tx, rx) = channel();
+        let options = PortOptions {
+            // Long: the move must not wait for the next attempt.
+            reopen_interval: Duration::from_secs(30),
+            discard_after_open: Duration::from_millis(5),
+            ..PortOptions::default()
+        };
+        let worker = PortWorker::spawn(2, &path, Arc::new(SystemOpener), options, tx).unwrap();
+        let _ = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::Opened { .. })),
+            Duration::from_secs(3),
+        );
+        // The device under another name (made while the old one exists, as a USB adapter
+        // re-enumerates while its old node is held).
+        let (mut master2, slave2) = TTYPort::pair().unwrap();
+        let path2 = slave2.name().unwrap();
+        assert_ne!(path, path2);
+        drop(master);
+        drop(slave);
+        let _ = collect(
+            &rx,
+            |g| {
+                g.iter()
+                    .any(|e| matches!(e, PortEvent::Disconnected { .. }))
+            },
+            Duration::from_secs(3),
+        );
+        // The worker is told to move, with a set-up.
+        let moved = PortOptions {
+            setup: vec![SetupStep::Send(b"S".to_vec())],
+            setup_gap: Duration::from_millis(1),
+            discard_after_open: Duration::from_millis(5),
+            ..PortOptions::default()
+        };
+        let asked = Instant::now();
+        assert!(worker.command(PortCommand::Retarget(path2.clone(), Box::new(moved))));
+        let got = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::SetupDone { .. })),
+            Duration::from_secs(5),
+        );
+        assert!(
+            got.iter().any(|e| matches!(
+                e,
+                PortEvent::Opened {
+                    port: 2,
+                    reopen: true,
+                    ..
+                }
+            )),
+            "{got:?}"
+        );
+        assert!(asked.elapsed() < Duration::from_secs(5), "opened at once");
+        let mut b = [0u8; 1];
+        master2.set_timeout(Duration::from_secs(2)).unwrap();
+        master2.read_exact(&mut b).unwrap();
+        assert_eq!(&b, b"S", "the new port's set-up was sent there");
+        master2.write_all(b"xyz").unwrap();
+        let got = collect(&rx, |g| data(g) == b"xyz", Duration::from_secs(3));
+        assert_eq!(data(&got), b"xyz", "bytes from the new port");
+        worker.close();
+    }
+
+    #[test]
+    fn the_ports_beside_a_port_are_those_named_as_it_up_to_their_number() {
+        let dir = std::env::temp_dir().join(format!("adsim-siblings-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for n in [
+            "ttyUSB0", "ttyUSB1", "ttyUSB12", "ttyUSB2", "ttyUSBx", "ttyACM0", "ptmx", "7",
+        ] {
+            std::fs::write(dir.join(n), b"").unwrap();
+        }
+        let at = |n: &str| dir.join(n).display().to_string();
+        assert_eq!(
+            port_siblings(&at("ttyUSB0")),
+            [at("ttyUSB1"), at("ttyUSB2"), at("ttyUSB12")],
+            "by number, never another stem"
+        );
+        // Gone itself: still the same family.
+        assert_eq!(port_siblings(&at("ttyUSB5")).len(), 4);
+        // A pty's name is all number; ptmx is no sibling.
+        assert_eq!(port_siblings(&at("3")), [at("7")]);
+        // No number at the end (a link named for its device), no directory, no name.
+        assert!(port_siblings(&at("ptmx")).is_empty());
+        assert!(port_siblings("/nonexistent/dir/ttyUSB0").is_empty());
+        assert!(port_siblings("/").is_empty());
+        assert!(port_siblings("").is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn the_run_clock_starts_at_the_wall_clock_and_never_goes_back() {
         anchor_run_clock();
         let run = now_unix_ns();
