@@ -20,7 +20,7 @@ use adsim_io::run::Device;
 use adsim_io::serial::{PortOpener, SystemOpener, now_unix_ns};
 use anyhow::{Context, bail};
 
-use crate::live::status::{Status, cpu_seconds, peak_rss_kib, percentile};
+use crate::live::status::{Status, cpu_seconds, peak_rss_kib};
 
 /// Arguments of `adsim live`.
 #[derive(Debug, clap::Args)]
@@ -254,14 +254,14 @@ fn print_summary(summary: &SessionSummary, latency_report: bool, cpu0: Option<f6
     );
     if latency_report {
         let cpu = cpu_seconds().zip(cpu0).map(|(a, b)| a - b);
-        let v = &summary.latencies_us;
+        let h = &summary.latency;
         println!(
             "latency    {} epochs: p50 {:.0} µs, p99 {:.0} µs, p99.9 {:.0} µs, max {:.0} µs (last byte read → attitude written)",
-            v.len(),
-            percentile(v, 0.5),
-            percentile(v, 0.99),
-            percentile(v, 0.999),
-            v.last().copied().unwrap_or(0.0)
+            h.len(),
+            h.quantile_us(0.5),
+            h.quantile_us(0.99),
+            h.quantile_us(0.999),
+            h.max_us()
         );
         if let Some(c) = cpu {
             println!(

@@ -150,15 +150,6 @@ impl Status {
     }
 }
 
-/// The `q`-quantile of sorted values.
-pub fn percentile(sorted: &[f32], q: f64) -> f32 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted.get(i).copied().unwrap_or(0.0)
-}
-
 /// User + system CPU time of this process (s), from /proc/self/stat (Linux).
 pub fn cpu_seconds() -> Option<f64> {
     let text = std::fs::read_to_string("/proc/self/stat").ok()?;

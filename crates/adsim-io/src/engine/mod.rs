@@ -24,6 +24,7 @@ pub mod detect;
 pub mod filtered;
 #[cfg(feature = "mcap")]
 pub mod info;
+pub mod latency;
 #[cfg(feature = "mcap")]
 pub mod offline;
 pub mod pipeline;

@@ -49,6 +49,7 @@ use std::time::{Duration, Instant};
 use adsim_core::filter::{FilterConfig, FilterCounts};
 
 use super::filtered::{FilteredAttitude, FilteredEpoch};
+pub use super::latency::LatencyHistogram;
 use super::session_config::{ConfigError, LiveConfig, body_from_sensor};
 use crate::engine::calfile::CalFile;
 use crate::engine::pipeline::{
@@ -529,9 +530,9 @@ pub struct SessionSummary {
     pub wall_s: f64,
     /// The final counters.
     pub status: SessionStatus,
-    /// With [`SessionConfig::keep_latency`]: per epoch, last byte read → attitude written (µs),
-    /// sorted.
-    pub latencies_us: Vec<f32>,
+    /// With [`SessionConfig::keep_latency`]: the epochs' latencies, last byte read → attitude
+    /// written (µs), as a histogram of fixed size (quantiles to 1 %, exact maximum).
+    pub latency: LatencyHistogram,
     /// Writing the run file failed mid-run (disk full, storage removed): what was said. The
     /// attitude went on; the file reads back up to the failure and has no summary.
     pub recording_failed: Option<String>,
@@ -1002,7 +1003,7 @@ fn run(
         filtered,
         states: Default::default(),
         attitudes: [0; 3],
-        latencies_us: Vec::new(),
+        latency: LatencyHistogram::new(),
         keep_latency: config.keep_latency,
         sample_events: config.sample_events,
         storage_failure_reported: false,
@@ -1079,11 +1080,7 @@ fn run(
             source,
         })?;
     engine.publish_status();
-    let Engine {
-        rec,
-        mut latencies_us,
-        ..
-    } = engine;
+    let Engine { rec, latency, .. } = engine;
     let recording_failed = match rec.finish() {
         Ok(_) => None,
         Err(e @ RunError::StorageFailed { .. }) => Some(e.to_string()),
@@ -1095,7 +1092,6 @@ fn run(
         }
     };
     let wall_s = started.elapsed().as_secs_f64();
-    latencies_us.sort_by(f32::total_cmp);
     let mut status = shared.status().clone();
     status.events_dropped = shared.queue.dropped();
     status.tap_dropped = shared.tap_dropped.load(Ordering::Relaxed);
@@ -1110,7 +1106,7 @@ fn run(
         reason,
         wall_s,
         status,
-        latencies_us,
+        latency,
         recording_failed,
     })
 }
@@ -1401,7 +1397,7 @@ struct Engine {
     filtered: Option<FilteredAttitude>,
     states: [DeviceState; 3],
     attitudes: [u64; 3],
-    latencies_us: Vec<f32>,
+    latency: LatencyHistogram,
     keep_latency: bool,
     sample_events: bool,
     storage_failure_reported: bool,
@@ -1916,8 +1912,8 @@ impl Engine {
                 })));
         }
         if self.keep_latency && n > 0 {
-            let us = (now_unix_ns() - t_ns) as f64 / 1e3;
-            self.latencies_us.extend(std::iter::repeat_n(us as f32, n));
+            let us = now_unix_ns().saturating_sub(t_ns) as f64 / 1e3;
+            self.latency.record_n(us, n as u64);
         }
         Ok(samples)
     }
