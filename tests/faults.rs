@@ -49,8 +49,22 @@ fn attitude_epochs(stdout: &str) -> usize {
 fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("fault_noise");
-    // About one chunk in ten carries a burst of 1-11 random bytes, on every port.
-    let emu = emulate(&dir, &["--speed", "1", "--garbage", "0.1", "--linger", "5"]);
+    // About one frame in ten is followed by a burst of 1-11 random bytes, and one in twenty
+    // has 1-4 of its bytes overwritten, on every port: the streams and the IMU400's replies
+    // to its polls alike.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--garbage",
+            "0.1",
+            "--line-noise",
+            "0.05",
+            "--linger",
+            "5",
+        ],
+    );
     let args = live_args(&dir, "run.mcap");
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
@@ -77,11 +91,12 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
         );
     }
     // The noise is counted as decode errors on each device, and attitude went on at its rate.
-    for line in out
+    let devices: Vec<&str> = out
         .lines()
-        // The emulated IMU is polled: its replies carry no noise (the streaming ports do).
-        .filter(|l| l.starts_with("mag ") || l.starts_with("gps "))
-    {
+        .filter(|l| l.starts_with("mag ") || l.starts_with("imu ") || l.starts_with("gps "))
+        .collect();
+    assert_eq!(devices.len(), 3, "{out}");
+    for line in devices {
         let errors: u64 = line
             .split(", ")
             .find(|p| p.contains("decode errors"))
@@ -95,6 +110,42 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
         epochs as f64 > 0.7 * 20.0 * (seconds - 1.5),
         "{epochs} attitude epochs in {seconds} s of noise:\n{out}\n{err}"
     );
+    // Nothing the noise made of a frame was taken for a sample: a packet whose one-byte
+    // checksum a burst happens to satisfy (1 in 256) is caught by the plausibility checks.
+    // The table turns slowly and the emulated sensors are calibrated but for their biases:
+    // the specific force stays near g, the rates small, the field near the site's.
+    let mut imu = 0usize;
+    let mut mag = 0usize;
+    for m in RunReader::open(&dir.join("run.mcap")).unwrap() {
+        match m.unwrap() {
+            RunMessage::Imu { msg, .. } => {
+                imu += 1;
+                let f = norm(msg.specific_force_mps2);
+                let w = norm(msg.rate_rps);
+                assert!(
+                    (f - 9.79).abs() < 1.5 && w < 1.0,
+                    "an IMU sample made of noise: |f| {f} m/s², |ω| {w} rad/s"
+                );
+            }
+            RunMessage::Mag { msg, .. } => {
+                mag += 1;
+                let b = norm(msg.field_nt);
+                assert!(
+                    (5_000.0..80_000.0).contains(&b),
+                    "a magnetometer sample made of noise: |B| {b} nT"
+                );
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        imu > 50 && mag > 150,
+        "{imu} IMU and {mag} magnetometer samples"
+    );
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 /// A small file system for the run: a tmpfs of `kib` KiB mounted at `dir`, unmounted on drop.

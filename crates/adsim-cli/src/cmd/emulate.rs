@@ -53,9 +53,14 @@ pub struct Args {
     /// host at another rate reads framing garbage, as from a real UART. Repeatable.
     #[arg(long, value_parser = parse_device_baud)]
     pub baud: Vec<(adsim_io::run::Device, u32)>,
-    /// Insert a few garbage bytes after this fraction of frames (0..1).
+    /// Insert a few garbage bytes after this fraction of frames (0..1), streamed or sent in
+    /// reply (the IMU400's answers to polls).
     #[arg(long, default_value_t = 0.0)]
     pub garbage: f64,
+    /// Line noise: overwrite 1-4 bytes of this fraction of frames (0..1) with random bytes,
+    /// streamed or sent in reply.
+    #[arg(long, default_value_t = 0.0)]
+    pub line_noise: f64,
     /// On Ctrl-C or at the end, fall silent but keep the ports open this many seconds, so a
     /// logger reads everything that was sent.
     #[arg(long, default_value_t = 0.0)]
@@ -118,6 +123,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         power_cycle: args.power_cycle,
         device_baud,
         garbage: args.garbage,
+        line_noise: args.line_noise,
         linger_s: args.linger,
     };
     let stop = Arc::new(AtomicBool::new(false));

@@ -1776,7 +1776,13 @@ impl Engine {
                 }
                 let dropped = |st: &RecordStats| st.decode_errors[i] + st.not_errors[i];
                 let dropped_before = dropped(self.rec.stats());
+                let frames_before = self.rec.frames(device);
                 let samples = self.data(device, t_ns, &bytes)?;
+                // Decoding: samples, or on the Z-12 a sentence that passed its checksum (a fix
+                // needs several; line noise that spoils one sentence a second can keep fixes
+                // from completing for seconds while the rate is right).
+                let decoding = samples > 0
+                    || (device == Device::Gps && self.rec.frames(device) > frames_before);
                 // Garbage: bytes the decoder dropped, or, on the Z-12's NMEA (printable
                 // ASCII; its decoder holds a stretch of garbage until the next sentence), a
                 // byte that no sentence has.
@@ -1786,7 +1792,7 @@ impl Engine {
                             .iter()
                             .any(|&b| b >= 0x80 || (b < 0x20 && b != b'\r' && b != b'\n')));
                 let state = &mut self.states[i];
-                if samples > 0 {
+                if decoding {
                     state.last_sample = Some(Instant::now());
                     state.bytes_since_sample = 0;
                     state.garbled_since_sample = false;

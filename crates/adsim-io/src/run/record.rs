@@ -126,6 +126,17 @@ impl Recorder {
         &self.stats
     }
 
+    /// Frames the device's decoder has found so far, valid or not as samples: HMR2300 lines
+    /// and frames, IMU400 packets, Z-12 sentences that passed their checksum (a stretch of
+    /// them proves the baud rate right even when noise keeps a fix from completing).
+    pub fn frames(&self, device: Device) -> u64 {
+        match device {
+            Device::Mag => self.mag.stats().frames,
+            Device::Imu => self.imu.stats().frames,
+            Device::Gps => self.gps.stats().frames,
+        }
+    }
+
     /// Bytes sent to a device.
     pub fn tx(&mut self, device: Device, t_ns: i64, bytes: &[u8]) -> Result<(), RunError> {
         self.writer.write_tx(device, t_ns, bytes)

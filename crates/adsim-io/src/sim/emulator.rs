@@ -127,8 +127,13 @@ pub struct EmulatorOptions {
     /// A device's own baud rate where it is not the usual one (mag, imu, gps): a host at
     /// another rate reads framing garbage. The HMR2300's `*99!BR=` does not change it.
     pub device_baud: [Option<u32>; 3],
-    /// Garbage bytes inserted between frames, per frame (0..1).
+    /// Garbage bytes inserted between frames, per frame (0..1): a burst of 1–11 random bytes
+    /// after a frame, streamed or sent in reply (the IMU400's answer to a poll).
     pub garbage: f64,
+    /// Line noise, per frame (0..1): a burst that overwrites 1–4 consecutive bytes of a frame,
+    /// streamed or sent in reply, with random bytes (a frame the host must reject, or, past a
+    /// weak checksum, a plausibility check).
+    pub line_noise: f64,
     /// After a stop (signal or end of the scenario), keep the ports open, silent, reading
     /// what the host sends, for this long (wall seconds): the host can read everything sent.
     pub linger_s: f64,
@@ -149,6 +154,7 @@ impl EmulatorOptions {
             power_cycle: Vec::new(),
             device_baud: [None; 3],
             garbage: 0.0,
+            line_noise: 0.0,
             linger_s: 0.0,
         }
     }
@@ -640,12 +646,17 @@ impl Emulator {
                 value: options.speed,
             });
         }
-        if !(0.0..=1.0).contains(&options.garbage) {
-            return Err(EmulatorError::InvalidOption {
-                name: "garbage",
-                must: "a fraction in [0, 1]",
-                value: options.garbage,
-            });
+        for (name, value) in [
+            ("garbage", options.garbage),
+            ("line_noise", options.line_noise),
+        ] {
+            if !(0.0..=1.0).contains(&value) {
+                return Err(EmulatorError::InvalidOption {
+                    name,
+                    must: "a fraction in [0, 1]",
+                    value,
+                });
+            }
         }
         if !(options.linger_s.is_finite() && options.linger_s >= 0.0) {
             return Err(EmulatorError::InvalidOption {
@@ -828,6 +839,41 @@ fn set_port(ports: &Mutex<[Option<String>; 3]>, device: Device, path: Option<Str
     }
 }
 
+/// The line's noise on what a device sends (frames, or a reply): per frame (an NMEA sentence
+/// of a Z-12 burst, an HMR2300 line, an IMU400 packet), a burst overwriting a few of its bytes
+/// ([`EmulatorOptions::line_noise`]), then garbage after it ([`EmulatorOptions::garbage`]).
+fn noise(out: &mut Vec<u8>, options: &EmulatorOptions, rng: &mut StdRng) {
+    if options.line_noise <= 0.0 && options.garbage <= 0.0 {
+        return;
+    }
+    // Sentences end with LF; other frames come one at a time.
+    let mut frames: Vec<Vec<u8>> = out
+        .split_inclusive(|&b| b == b'\n')
+        .map(<[u8]>::to_vec)
+        .collect();
+    if frames.is_empty() {
+        frames.push(Vec::new());
+    }
+    out.clear();
+    for mut frame in frames {
+        if options.line_noise > 0.0
+            && !frame.is_empty()
+            && rng.random_bool(options.line_noise.min(1.0))
+        {
+            let len = rng.random_range(1..=4usize).min(frame.len());
+            let at = rng.random_range(0..=frame.len() - len);
+            for b in frame.iter_mut().skip(at).take(len) {
+                *b = rng.random();
+            }
+        }
+        out.extend_from_slice(&frame);
+        if options.garbage > 0.0 && rng.random_bool(options.garbage.min(1.0)) {
+            let n = rng.random_range(1..12);
+            out.extend((0..n).map(|_| rng.random::<u8>()));
+        }
+    }
+}
+
 fn device_loop(
     world: &World,
     clock: &Clock,
@@ -937,6 +983,7 @@ fn device_loop(
                     )
                     .map_err(model_err)?;
                 if !out.is_empty() {
+                    noise(&mut out, options, &mut garbage_rng);
                     link.send(clock, &out, events)
                         .map_err(io_err(format!("writing {}", link.path)))?;
                 }
@@ -948,10 +995,7 @@ fn device_loop(
         }
         out.clear();
         model.output(world, &mut out).map_err(model_err)?;
-        if options.garbage > 0.0 && garbage_rng.random_bool(options.garbage.min(1.0)) {
-            let n = garbage_rng.random_range(1..12);
-            out.extend((0..n).map(|_| garbage_rng.random::<u8>()));
-        }
+        noise(&mut out, options, &mut garbage_rng);
         if !out.is_empty() {
             link.send(clock, &out, events)
                 .map_err(io_err(format!("writing {}", link.path)))?;
