@@ -165,8 +165,10 @@ pub struct SessionConfig {
     /// device is looked for on the ports that appeared beside it since it was last open
     /// ([`crate::serial::port_siblings`]), by the [`Detector`] given to [`LiveSession::start`]
     /// (listening, then probing), again every `rescan_after` while it is missing; found, the
-    /// port's reader moves there. `None`, no detector, or [`SessionConfig::listen_only`]:
-    /// never (the old path is still reopened when it comes back).
+    /// port's reader moves there. A path given as a link (`/dev/serial/by-id/…`) is never
+    /// looked for elsewhere: the link names its device and follows it. `None`, no detector,
+    /// or [`SessionConfig::listen_only`]: never (the old path is still reopened when it comes
+    /// back).
     pub rescan_after: Option<Duration>,
 }
 
@@ -804,11 +806,12 @@ struct DeviceState {
 /// A device whose port vanished, looked for on the ports that appeared beside it.
 #[derive(Default)]
 struct RescanState {
-    /// The ports beside the path (and beside what it resolved to) at the last open: those
+    /// The ports beside the path at the last open (and while the device was up): those
     /// were there before and are not this device under a new name.
     known: std::collections::BTreeSet<String>,
-    /// What the path resolved to at the last open (a link's target).
-    resolved: Option<String>,
+    /// The path given is a link (`/dev/serial/by-id/…`, a udev rule's name): it names its
+    /// device and follows it, so a vanished link is waited for, never looked for elsewhere.
+    link: bool,
     /// Ports found to hold another device: not tried again.
     not_ours: std::collections::BTreeSet<String>,
     /// A round is with the rescanning thread.
@@ -875,14 +878,9 @@ impl Rescanner {
     }
 }
 
-/// The ports beside `path` and beside what it resolved to.
-fn siblings_of(path: &str, resolved: Option<&str>) -> std::collections::BTreeSet<String> {
-    let mut all: std::collections::BTreeSet<String> =
-        crate::serial::port_siblings(path).into_iter().collect();
-    if let Some(r) = resolved.filter(|r| *r != path) {
-        all.extend(crate::serial::port_siblings(r));
-    }
-    all
+/// The ports beside `path`.
+fn siblings_of(path: &str) -> std::collections::BTreeSet<String> {
+    crate::serial::port_siblings(path).into_iter().collect()
 }
 
 /// Where `path` leads (a link's target), if it exists.
@@ -1580,7 +1578,10 @@ impl Engine {
             self.siblings_refreshed = Some(now);
             for r in &self.roles {
                 let s = &mut self.states[r.device.index()];
-                let current = siblings_of(&r.path, s.rescan.resolved.as_deref());
+                if s.rescan.link {
+                    continue;
+                }
+                let current = siblings_of(&r.path);
                 if s.connected {
                     // While the device is on its port, what appears beside it is not it.
                     s.rescan.known = current;
@@ -1602,7 +1603,7 @@ impl Engine {
             .collect();
         for (port, r) in self.roles.iter().enumerate() {
             let s = &mut self.states[r.device.index()];
-            if s.connected || s.rescan.in_flight {
+            if s.connected || s.rescan.in_flight || s.rescan.link {
                 continue;
             }
             let Some(gone) = s.disconnected_at else {
@@ -1615,7 +1616,7 @@ impl Engine {
                 // The path is there (again): the reader reopens it.
                 continue;
             }
-            let candidates: Vec<String> = siblings_of(&r.path, s.rescan.resolved.as_deref())
+            let candidates: Vec<String> = siblings_of(&r.path)
                 .into_iter()
                 .filter(|c| !s.rescan.known.contains(c) && !s.rescan.not_ours.contains(c))
                 .filter(|c| {
@@ -1821,9 +1822,9 @@ impl Engine {
                 state.undecoded_since = None;
                 let gap = state.disconnected_at.take();
                 // What is beside the port now was there before any later outage.
-                let resolved = resolve(&path);
-                state.rescan.known = siblings_of(&path, resolved.as_deref());
-                state.rescan.resolved = resolved;
+                state.rescan.known = siblings_of(&path);
+                state.rescan.link =
+                    std::fs::symlink_metadata(&path).is_ok_and(|m| m.file_type().is_symlink());
                 state.rescan.logged.clear();
                 self.port(device, PortState::Up);
                 self.rec.port_opened(device);

@@ -923,6 +923,9 @@ fn device_loop(
             } else {
                 None
             };
+            // Gone, and its link with it (as udev removes a by-id link): a logger reopening
+            // the link meanwhile must not reach whatever pty takes the freed number.
+            unlink(options.link_dir.as_deref(), &link);
             drop(link);
             set_port(ports, device, None);
             std::thread::sleep(Duration::from_secs_f64(u.for_s));
@@ -1014,7 +1017,22 @@ fn device_loop(
             replay: false,
         });
     }
+    // The pty goes with this thread; its link must not outlive it and lead to another
+    // process's pty under the same number.
+    unlink(options.link_dir.as_deref(), &link);
     Ok(())
+}
+
+/// Removes the device's link if it still points to this pty.
+fn unlink(link_dir: Option<&Path>, link: &Link) {
+    let Some(dir) = link_dir else {
+        return;
+    };
+    let path = dir.join(link.device.name());
+    if std::fs::read_link(&path).is_ok_and(|t| t == Path::new(&link.path)) {
+        // Already gone is fine: nothing else is to be done about a link we cannot remove.
+        let _ = std::fs::remove_file(&path);
+    }
 }
 
 /// Plays a recorded run's raw bytes back through ptys, with the original timing divided by
