@@ -10,7 +10,7 @@ use std::sync::{Arc, Mutex};
 use adsim_io::run::Device;
 use adsim_io::sim::Scenario;
 use adsim_io::sim::emulator::{
-    Emulator, EmulatorError, EmulatorEvent, EmulatorOptions, EventSink, parse_device,
+    Emulator, EmulatorError, EmulatorEvent, EmulatorOptions, EventSink, Unplug, parse_device,
 };
 use pyo3::exceptions::PyOSError;
 use pyo3::prelude::*;
@@ -77,7 +77,26 @@ impl PyEmulator {
     /// record_dir : path, optional
     ///     Record every byte sent (``<dev>.out``) and received (``<dev>.in``).
     /// garbage : float
-    ///     Insert a few garbage bytes after this fraction of frames (0..1).
+    ///     Insert a few garbage bytes after this fraction of frames (0..1), streamed or sent
+    ///     in reply (the IMU400's answers to polls).
+    /// line_noise : float
+    ///     Overwrite 1-4 bytes of this fraction of frames (0..1) with random bytes, streamed
+    ///     or sent in reply.
+    /// unplug : sequence of str
+    ///     Unplug a device, ``"DEVICE:AT_S:FOR_S[:renamed]"`` in wall seconds (e.g.
+    ///     ``"imu:3:1.5"``), as ``adsim emulate --unplug``: its port vanishes and comes back,
+    ///     the device in its power-up state; with ``:renamed`` under another name (the
+    ///     ``link_dir`` link follows; the link is gone while the device is).
+    /// power_cycle : sequence of str
+    ///     Switch a device off and on, ``"DEVICE:AT_S:FOR_S"`` (e.g. ``"mag:8:3"``), as
+    ///     ``adsim emulate --power-cycle``: the port stays, the device comes back in its
+    ///     power-up state (the HMR2300 with its start-up text, the IMU400 in voltage mode).
+    /// baud : dict of str to int, optional
+    ///     A device set to another baud rate than its usual one (e.g. ``{"gps": 19200}``), as
+    ///     ``adsim emulate --baud``: a host at another rate reads framing garbage.
+    /// linger : float
+    ///     After :meth:`stop` or the end, keep the ports open and silent this many seconds,
+    ///     so a logger reads everything that was sent.
     ///
     /// Raises
     /// ------
@@ -86,7 +105,7 @@ impl PyEmulator {
     /// OSError
     ///     The pseudo-terminals or the directories could not be made.
     #[new]
-    #[pyo3(signature = (scenario = "table", *, seed = 1, speed = 1.0, duration = None, devices = vec!["mag".to_string(), "imu".to_string(), "gps".to_string()], link_dir = None, record_dir = None, garbage = 0.0))]
+    #[pyo3(signature = (scenario = "table", *, seed = 1, speed = 1.0, duration = None, devices = vec!["mag".to_string(), "imu".to_string(), "gps".to_string()], link_dir = None, record_dir = None, garbage = 0.0, line_noise = 0.0, unplug = Vec::new(), power_cycle = Vec::new(), baud = None, linger = 0.0))]
     #[allow(clippy::too_many_arguments)] // the keyword arguments of one Python constructor
     fn new(
         py: Python<'_>,
@@ -98,6 +117,11 @@ impl PyEmulator {
         link_dir: Option<PathBuf>,
         record_dir: Option<PathBuf>,
         garbage: f64,
+        line_noise: f64,
+        unplug: Vec<String>,
+        power_cycle: Vec<String>,
+        baud: Option<std::collections::BTreeMap<String, u32>>,
+        linger: f64,
     ) -> PyResult<Self> {
         let scenario = Scenario::from_name(scenario).ok_or_else(|| {
             BindError::value(format!(
@@ -112,6 +136,25 @@ impl PyEmulator {
         if !on.contains(&true) {
             return Err(BindError::value("devices: name at least one of mag, imu, gps").into());
         }
+        let unplug = unplug
+            .iter()
+            .map(|u| Unplug::parse(u).map_err(|e| BindError::value(format!("unplug: {e}"))))
+            .collect::<Result<Vec<_>, _>>()?;
+        let power_cycle = power_cycle
+            .iter()
+            .map(|u| match Unplug::parse(u) {
+                Ok(c) if c.renamed => Err(BindError::value(format!(
+                    "power_cycle: `{u}`: a power cycle keeps the port (`:renamed` is for unplug)"
+                ))),
+                Ok(c) => Ok(c),
+                Err(e) => Err(BindError::value(format!("power_cycle: {e}"))),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut device_baud = [None; 3];
+        for (d, b) in baud.unwrap_or_default() {
+            let device = parse_device(&d).map_err(|e| BindError::value(format!("baud: {e}")))?;
+            device_baud[device.index()] = Some(b);
+        }
         let options = EmulatorOptions {
             scenario,
             seed,
@@ -120,11 +163,12 @@ impl PyEmulator {
             devices: on,
             link_dir,
             record_dir,
-            unplug: Vec::new(),
-            power_cycle: Vec::new(),
-            device_baud: [None; 3],
+            unplug,
+            power_cycle,
+            device_baud,
             garbage,
-            linger_s: 0.0,
+            line_noise,
+            linger_s: linger,
         };
         let stop = Arc::new(AtomicBool::new(false));
         let log = Arc::new(Mutex::new(Vec::new()));

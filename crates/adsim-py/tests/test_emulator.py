@@ -120,3 +120,75 @@ def test_a_short_run_ends_by_itself() -> None:
     assert not emu.running
     emu.stop()
     assert "Emulator" in repr(emu)
+
+
+def test_the_faults_of_the_command_line_emulator_are_there_too(tmp_path: Path) -> None:
+    """Unplug (under another name), power cycle and a wrong baud rate, as `adsim emulate`."""
+    import termios
+
+    links = tmp_path / "ports"
+    with adsim.Emulator(
+        "table",
+        seed=3,
+        link_dir=links,
+        unplug=["gps:0.5:1:renamed"],
+        power_cycle=["mag:0.5:0.5"],
+        baud={"imu": 9600},
+        line_noise=0.0,
+        linger=0.2,
+    ) as emu:
+        before = emu.paths
+        assert os.readlink(links / "gps") == before["gps"]
+        # Opened now: making a port raw flushes what it holds.
+        mag = Port(before["mag"])
+
+        # The Z-12 unplugged: gone, link and all, then back under another name.
+        deadline = time.monotonic() + 5
+        while "gps" in emu.paths and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert "gps" not in emu.paths and not os.path.lexists(links / "gps")
+        while "gps" not in emu.paths and time.monotonic() < deadline:
+            time.sleep(0.02)
+        after = emu.paths["gps"]
+        assert after != before["gps"] and os.readlink(links / "gps") == after
+        assert any("gps" in line and "unplugged" in line for line in emu.log), emu.log
+
+        # The HMR2300 switched off and on meanwhile: its start-up text on the same port.
+        text = mag.read_until(lambda g: b"BAUD=" in g and g.endswith(b"\r"), timeout=4.0)
+        assert b"BAUD= 9600" in text, text
+        mag.close()
+
+        # The IMU400 at 9600 baud: a host at its usual 38 400 reads its answer as garbage,
+        # at 9600 as it was sent.
+        imu = Port(before["imu"])
+
+        def at(baud: int) -> bytes:
+            attrs = termios.tcgetattr(imu.fd)
+            speed = getattr(termios, f"B{baud}")
+            attrs[4] = attrs[5] = speed
+            termios.tcsetattr(imu.fd, termios.TCSANOW, attrs)
+            imu.write(b"R")
+            return imu.read_until(lambda g: len(g) >= 1, timeout=2.0)
+
+        assert at(9600) == b"H"
+        assert at(38400) != b"H"
+        imu.close()
+
+
+@pytest.mark.parametrize(
+    "kwargs, word",
+    [
+        ({"unplug": ["gps:1"]}, "unplug"),
+        ({"unplug": ["moon:1:1"]}, "unplug"),
+        ({"unplug": "gps:1:1"}, "unplug"),
+        ({"power_cycle": ["imu:1:1:renamed"]}, "power_cycle"),
+        ({"power_cycle": ["imu:-1:1"]}, "power_cycle"),
+        ({"baud": {"gyro": 9600}}, "baud"),
+        ({"baud": {"gps": 0}}, "baud"),
+        ({"line_noise": 1.5}, "line_noise"),
+        ({"linger": -1.0}, "linger"),
+    ],
+)
+def test_bad_fault_options_are_errors_naming_the_argument(kwargs: dict, word: str) -> None:
+    with pytest.raises((ValueError, TypeError), match=word):
+        adsim.Emulator("table", **kwargs)

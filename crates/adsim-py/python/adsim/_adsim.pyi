@@ -14,7 +14,7 @@ are used without a copy. A wrong shape raises ``ValueError``, a non-real dtype `
 import datetime
 import os
 import pathlib
-from typing import Any, Literal, Optional, Sequence, Union, final
+from typing import Any, Literal, Mapping, Optional, Sequence, Union, final
 
 import numpy as np
 import numpy.typing as npt
@@ -996,6 +996,11 @@ class Emulator:
         link_dir: Optional[_Path] = None,
         record_dir: Optional[_Path] = None,
         garbage: float = 0.0,
+        line_noise: float = 0.0,
+        unplug: Sequence[str] = (),
+        power_cycle: Sequence[str] = (),
+        baud: Optional[Mapping[str, int]] = None,
+        linger: float = 0.0,
     ) -> "Emulator":
         """Start the emulated devices.
 
@@ -1016,7 +1021,26 @@ class Emulator:
         record_dir : path, optional
             Record every byte sent (``<dev>.out``) and received (``<dev>.in``).
         garbage : float
-            Insert a few garbage bytes after this fraction of frames (0..1).
+            Insert a few garbage bytes after this fraction of frames (0..1), streamed or sent
+            in reply (the IMU400's answers to polls).
+        line_noise : float
+            Overwrite 1-4 bytes of this fraction of frames (0..1) with random bytes, streamed
+            or sent in reply.
+        unplug : sequence of str
+            Unplug a device, ``"DEVICE:AT_S:FOR_S[:renamed]"`` in wall seconds (e.g.
+            ``"imu:3:1.5"``), as ``adsim emulate --unplug``: its port vanishes and comes back,
+            the device in its power-up state; with ``:renamed`` under another name (the
+            ``link_dir`` link follows; the link is gone while the device is).
+        power_cycle : sequence of str
+            Switch a device off and on, ``"DEVICE:AT_S:FOR_S"`` (e.g. ``"mag:8:3"``), as
+            ``adsim emulate --power-cycle``: the port stays, the device comes back in its
+            power-up state (the HMR2300 with its start-up text, the IMU400 in voltage mode).
+        baud : dict of str to int, optional
+            A device set to another baud rate than its usual one (e.g. ``{"gps": 19200}``), as
+            ``adsim emulate --baud``: a host at another rate reads framing garbage.
+        linger : float
+            After :meth:`stop` or the end, keep the ports open and silent this many seconds,
+            so a logger reads everything that was sent.
 
         Raises
         ------
