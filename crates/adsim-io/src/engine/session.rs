@@ -1674,11 +1674,10 @@ impl Engine {
         let mut others = Vec::new();
         for f in res.findings {
             match f.device {
-                Some((d, baud, how)) if d == device => {
-                    if found.is_none() {
-                        found = Some((f.path, baud, how));
-                    }
+                Some((d, baud, how)) if d == device && found.is_none() => {
+                    found = Some((f.path, baud, how));
                 }
+                Some((d, _, _)) if d == device => {}
                 Some((d, _, _)) => {
                     s.rescan.not_ours.insert(f.path.clone());
                     others.push(format!("{} holds a {}", f.path, long_name(d)));
