@@ -110,10 +110,9 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
         epochs as f64 > 0.7 * 20.0 * (seconds - 1.5),
         "{epochs} attitude epochs in {seconds} s of noise:\n{out}\n{err}"
     );
-    // Nothing the noise made of a frame was taken for a sample: a packet whose one-byte
-    // checksum a burst happens to satisfy (1 in 256) is caught by the plausibility checks.
-    // The table turns slowly and the emulated sensors are calibrated but for their biases:
-    // the specific force stays near g, the rates small, the field near the site's.
+    // Nothing the noise made of an IMU400 packet was taken for a sample: a packet whose
+    // one-byte checksum a burst happens to satisfy (1 in 256) is caught by the plausibility
+    // checks. The table turns slowly: the specific force stays near g, the rates small.
     let mut imu = 0usize;
     let mut mag = 0usize;
     for m in RunReader::open(&dir.join("run.mcap")).unwrap() {
@@ -129,10 +128,15 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
             }
             RunMessage::Mag { msg, .. } => {
                 mag += 1;
-                let b = norm(msg.field_nt);
+                // The HMR2300's ASCII line has no checksum: a digit the noise turns into
+                // another digit is a sample within range, which nothing can tell from a real
+                // one. What the decoder guarantees is the format and a 16-bit count (beyond
+                // ±2 G it is flagged saturated).
+                let max_nt = f64::from(i16::MAX) / 15_000.0 * 1e5 + 1e-6;
                 assert!(
-                    (5_000.0..80_000.0).contains(&b),
-                    "a magnetometer sample made of noise: |B| {b} nT"
+                    msg.field_nt.iter().all(|b| b.abs() <= max_nt),
+                    "a magnetometer sample beyond 16-bit counts: {:?} nT",
+                    msg.field_nt
                 );
             }
             _ => {}
