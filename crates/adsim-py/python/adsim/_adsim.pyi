@@ -997,8 +997,8 @@ class Emulator:
         record_dir: Optional[_Path] = None,
         garbage: float = 0.0,
         line_noise: float = 0.0,
-        unplug: Sequence[str] = (),
-        power_cycle: Sequence[str] = (),
+        unplug: Sequence[str] = ...,
+        power_cycle: Sequence[str] = ...,
         baud: Optional[Mapping[str, int]] = None,
         linger: float = 0.0,
     ) -> "Emulator":
