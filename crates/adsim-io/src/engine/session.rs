@@ -22,7 +22,8 @@
 //! for the driver. Events go to the driver through a bounded queue that drops its oldest
 //! event when full (counted in [`SessionStatus::events_dropped`]): a driver that falls behind
 //! sees the latest attitude, and the logger never stalls. A port that fails is reopened by its
-//! worker and set up again; the others go on.
+//! worker and set up again; the others go on. A port whose path is gone (not a link) is looked
+//! for on the ports that appear beside it ([`SessionConfig::rescan_after`]).
 //!
 //! Every port must open within [`SessionConfig::open_timeout`] before the run file is created:
 //! a port that never opens is an error ([`SessionError::NotOpened`]), not an empty run. What
