@@ -1,6 +1,8 @@
 //! Faults on the table, over pseudo-terminals with the emulator: line noise on every port, the
-//! disk filling up, the host clock stepping, and SIGKILL at random moments. Each checks that
-//! the run file stays readable, the other devices keep going and the event lands in `/log`.
+//! disk filling up, the host clock stepping, SIGKILL at random moments, power cycles, a wrong
+//! baud rate, and ports that vanish and come back (behind a link, or under a new name found by
+//! probing). Each checks that the run file stays readable, the other devices keep going and
+//! the event lands in `/log`.
 //! Serialised with the other pty tests (`live_pty::SERIAL`).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -47,8 +49,22 @@ fn attitude_epochs(stdout: &str) -> usize {
 fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("fault_noise");
-    // About one chunk in ten carries a burst of 1-11 random bytes, on every port.
-    let emu = emulate(&dir, &["--speed", "1", "--garbage", "0.1", "--linger", "5"]);
+    // About one frame in ten is followed by a burst of 1-11 random bytes, and one in twenty
+    // has 1-4 of its bytes overwritten, on every port: the streams and the IMU400's replies
+    // to its polls alike.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--garbage",
+            "0.1",
+            "--line-noise",
+            "0.05",
+            "--linger",
+            "5",
+        ],
+    );
     let args = live_args(&dir, "run.mcap");
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let logger = live(&dir, &args);
@@ -75,11 +91,12 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
         );
     }
     // The noise is counted as decode errors on each device, and attitude went on at its rate.
-    for line in out
+    let devices: Vec<&str> = out
         .lines()
-        // The emulated IMU is polled: its replies carry no noise (the streaming ports do).
-        .filter(|l| l.starts_with("mag ") || l.starts_with("gps "))
-    {
+        .filter(|l| l.starts_with("mag ") || l.starts_with("imu ") || l.starts_with("gps "))
+        .collect();
+    assert_eq!(devices.len(), 3, "{out}");
+    for line in devices {
         let errors: u64 = line
             .split(", ")
             .find(|p| p.contains("decode errors"))
@@ -93,6 +110,46 @@ fn line_noise_on_every_port_is_counted_and_the_run_goes_on() {
         epochs as f64 > 0.7 * 20.0 * (seconds - 1.5),
         "{epochs} attitude epochs in {seconds} s of noise:\n{out}\n{err}"
     );
+    // Nothing the noise made of an IMU400 packet was taken for a sample: a packet whose
+    // one-byte checksum a burst happens to satisfy (1 in 256) is caught by the plausibility
+    // checks. The table turns slowly: the specific force stays near g, the rates small.
+    let mut imu = 0usize;
+    let mut mag = 0usize;
+    for m in RunReader::open(&dir.join("run.mcap")).unwrap() {
+        match m.unwrap() {
+            RunMessage::Imu { msg, .. } => {
+                imu += 1;
+                let f = norm(msg.specific_force_mps2);
+                let w = norm(msg.rate_rps);
+                assert!(
+                    (f - 9.79).abs() < 1.5 && w < 1.0,
+                    "an IMU sample made of noise: |f| {f} m/s², |ω| {w} rad/s"
+                );
+            }
+            RunMessage::Mag { msg, .. } => {
+                mag += 1;
+                // The HMR2300's ASCII line has no checksum: a digit the noise turns into
+                // another digit is a sample within range, which nothing can tell from a real
+                // one. What the decoder guarantees is the format and a 16-bit count (beyond
+                // ±2 G it is flagged saturated).
+                let max_nt = f64::from(i16::MAX) / 15_000.0 * 1e5 + 1e-6;
+                assert!(
+                    msg.field_nt.iter().all(|b| b.abs() <= max_nt),
+                    "a magnetometer sample beyond 16-bit counts: {:?} nT",
+                    msg.field_nt
+                );
+            }
+            _ => {}
+        }
+    }
+    assert!(
+        imu > 50 && mag > 150,
+        "{imu} IMU and {mag} magnetometer samples"
+    );
+}
+
+fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
 }
 
 /// A small file system for the run: a tmpfs of `kib` KiB mounted at `dir`, unmounted on drop.
@@ -615,4 +672,124 @@ fn a_port_that_vanishes_comes_back_under_the_same_or_another_name_and_the_others
             .count()
             > 20
     );
+}
+
+#[test]
+fn a_port_that_comes_back_under_another_name_without_a_link_is_found_by_probing_new_ports() {
+    let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = test_dir("fault_port_renumbered");
+    // A USB adapter re-enumerating (/dev/ttyUSB0 → /dev/ttyUSB1) with nothing that follows it:
+    // the Z-12's pty vanishes at 1.5 s and comes back under another name 1 s later (a
+    // streaming device: listening finds it), then the HMR2300's at 4 s (back in its power-up
+    // state, polled and mute: only the probe finds it). The logger is given the ptys
+    // themselves, not the links.
+    let emu = emulate(
+        &dir,
+        &[
+            "--speed",
+            "1",
+            "--unplug",
+            "gps:1.5:1:renamed",
+            "--unplug",
+            "mag:4:1:renamed",
+            "--linger",
+            "5",
+        ],
+    );
+    let pty = |d: &str| {
+        std::fs::read_link(dir.join("ports").join(d))
+            .unwrap()
+            .display()
+            .to_string()
+    };
+    let before = ["mag", "imu", "gps"].map(pty);
+    let args = [
+        "--mag",
+        &before[0],
+        "--imu",
+        &before[1],
+        "--gps",
+        &before[2],
+        "--site=-23.2,-45.86,610",
+        "-o",
+        "run.mcap",
+    ];
+    let logger = live(&dir, &args);
+    // The HMR2300's return takes the longest: 2 s gone, listening at three rates (1.3 s
+    // each), the probe, its set-up.
+    std::thread::sleep(Duration::from_secs(14));
+    let after = ["mag", "imu", "gps"].map(pty);
+    logger.signal("INT");
+    let (st, out, err) = logger.wait(Duration::from_secs(20));
+    drop(emu);
+    assert!(st.success(), "{st}\n{out}\n{err}");
+    assert_ne!(
+        before[0], after[0],
+        "the HMR2300 came back under another name"
+    );
+    assert_ne!(before[2], after[2], "the Z-12 came back under another name");
+    let path = dir.join("run.mcap");
+    let run = read_run(&path);
+    assert_eq!(run.truncated, None, "SIGINT leaves a complete file");
+    let mut found_at = [0i64; 2];
+    for (k, (name, i)) in [("HMR2300 magnetometer", 0), ("Z-12 GPS", 2)]
+        .into_iter()
+        .enumerate()
+    {
+        let gone = log_lines(&path, &[name, &before[i], "disconnected"]);
+        let looking = log_lines(&path, &[name, &before[i], "looking for the device"]);
+        let found = log_lines(
+            &path,
+            &[name, &format!("found again on {} (", after[i]), &before[i]],
+        );
+        let reopened = log_lines(&path, &[name, &after[i], "reopened after"]);
+        assert!(
+            gone.len() == 1 && !looking.is_empty() && found.len() == 1 && reopened.len() == 1,
+            "{name}: gone, looked for, found on {} and reopened there, in /log:\n{}\n{err}",
+            after[i],
+            run.logs.join("\n")
+        );
+        assert!(gone[0].0 < looking[0].0 && looking[0].0 <= found[0].0);
+        assert!(found[0].0 <= reopened[0].0);
+        found_at[k] = found[0].0;
+    }
+    assert!(err.contains("found again on"), "said on stderr too:\n{err}");
+    // The Z-12 was heard (it streams); the HMR2300 was mute and answered the probe.
+    let how = |name: &str| log_lines(&path, &[name, "found again on"])[0].1.clone();
+    assert!(how("Z-12 GPS").contains("heard"), "{}", how("Z-12 GPS"));
+    assert!(
+        how("HMR2300 magnetometer").contains("answered *99ID="),
+        "{}",
+        how("HMR2300 magnetometer")
+    );
+    let [mag_found, gps_found] = found_at;
+    // Each delivers again from its new port: NMEA sentences, and the magnetometer (set up
+    // again after its power-up) closes attitude epochs.
+    let gps_after: Vec<i64> = run.raw_times[2]
+        .iter()
+        .copied()
+        .filter(|&t| t > gps_found)
+        .collect();
+    assert!(
+        gps_after.len() > 3,
+        "Z-12 reads after its return: {gps_after:?}"
+    );
+    let tail = run.raw[2].len().saturating_sub(2000);
+    assert!(
+        run.raw[2][tail..].windows(6).any(|w| w == b"$GPGGA"),
+        "GGA sentences from the new port"
+    );
+    let epochs_after = run
+        .attitude
+        .iter()
+        .filter(|a| a.1 > mag_found + 500_000_000)
+        .count();
+    assert!(
+        epochs_after > 20,
+        "attitude after the magnetometer's return: {epochs_after}\n{}",
+        run.logs.join("\n")
+    );
+    // The IMU went on through both outages.
+    let imu_gap = longest_gap_s(&run.imu_times, 0, run.last_ns);
+    assert!(imu_gap < 0.5, "IMU gap {imu_gap} s");
 }

@@ -25,6 +25,7 @@ pub mod filtered;
 pub mod fixed;
 #[cfg(feature = "mcap")]
 pub mod info;
+pub mod latency;
 #[cfg(feature = "mcap")]
 pub mod offline;
 pub mod pipeline;

@@ -125,7 +125,7 @@ impl PortOpener for SystemOpener {
 }
 
 /// How a worker runs its port.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct PortOptions {
     /// Baud rate (default 9600).
     pub baud: u32,
@@ -188,6 +188,11 @@ pub enum PortCommand {
     /// device that was switched off and on again is back in its power-up state. Ignored while
     /// the port is closed (the next open runs it anyway).
     Setup,
+    /// Use another path (and these options) from now on: the device was found again under
+    /// another name (a USB adapter re-enumerated as ttyUSB1 with no link to follow). A port
+    /// still open is closed; the new path is opened at once and set up as after any open
+    /// ([`PortEvent::Opened`] with `reopen`, since the device was there before).
+    Retarget(String, Box<PortOptions>),
     /// Close the port and end the thread (after a last read of what is pending).
     Close,
 }
@@ -411,6 +416,8 @@ struct Runner {
 
 enum Flow {
     Continue,
+    /// Open (the new path) now, not at the next attempt.
+    OpenNow,
     Stop,
 }
 
@@ -419,19 +426,21 @@ impl Runner {
         self.buf = vec![0u8; self.options.buffer_bytes.max(64)];
         let mut next_open = Instant::now();
         loop {
-            if let Flow::Stop = self.handle_commands() {
-                break;
+            match self.handle_commands() {
+                Flow::Stop => break,
+                Flow::OpenNow => next_open = Instant::now(),
+                Flow::Continue => {}
             }
             if self.serial.is_none() {
                 let now = Instant::now();
                 if now < next_open {
                     // Wait for the next attempt, but stay responsive to commands.
                     match self.commands.recv_timeout(next_open - now) {
-                        Ok(c) => {
-                            if let Flow::Stop = self.apply(c) {
-                                break;
-                            }
-                        }
+                        Ok(c) => match self.apply(c) {
+                            Flow::Stop => break,
+                            Flow::OpenNow => next_open = Instant::now(),
+                            Flow::Continue => {}
+                        },
                         Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {}
                         Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => break,
                     }
@@ -537,14 +546,15 @@ impl Runner {
     }
 
     fn handle_commands(&mut self) -> Flow {
+        let mut flow = Flow::Continue;
         loop {
             match self.commands.try_recv() {
-                Ok(c) => {
-                    if let Flow::Stop = self.apply(c) {
-                        return Flow::Stop;
-                    }
-                }
-                Err(TryRecvError::Empty) => return Flow::Continue,
+                Ok(c) => match self.apply(c) {
+                    Flow::Stop => return Flow::Stop,
+                    Flow::OpenNow => flow = Flow::OpenNow,
+                    Flow::Continue => {}
+                },
+                Err(TryRecvError::Empty) => return flow,
                 Err(TryRecvError::Disconnected) => return Flow::Stop,
             }
         }
@@ -570,6 +580,18 @@ impl Runner {
                     self.next_setup = Some(Instant::now());
                     self.next_poll = None;
                 }
+            }
+            PortCommand::Retarget(path, options) => {
+                self.serial = None;
+                self.next_setup = None;
+                self.next_poll = None;
+                self.path = path;
+                self.options = *options;
+                self.failure_reported = false;
+                if self.buf.len() < self.options.buffer_bytes.max(64) {
+                    self.buf = vec![0u8; self.options.buffer_bytes.max(64)];
+                }
+                return Flow::OpenNow;
             }
             PortCommand::Close => return Flow::Stop,
         }
@@ -708,6 +730,47 @@ impl Runner {
             }
         }
     }
+}
+
+/// The ports beside `path` that could be its device under another name: the entries of its
+/// directory named as it is up to a different number at the end (`/dev/ttyUSB0` →
+/// `/dev/ttyUSB1`, `/dev/ttyUSB7`; `/dev/pts/5` → `/dev/pts/9`, never `/dev/pts/ptmx`), in
+/// the order of that number. A name without a number at its end has none (a by-id link names
+/// its device and follows it by itself). An unreadable directory has none.
+///
+/// Why by name: a USB serial adapter that drops off the bus and comes back while its old node
+/// is still held open re-enumerates with the next free number, and nothing else (no link, no
+/// serial number the kernel keeps for us) says it is the same device; the caller probes them.
+pub fn port_siblings(path: &str) -> Vec<String> {
+    let p = std::path::Path::new(path);
+    let Some(name) = p.file_name().and_then(|n| n.to_str()) else {
+        return Vec::new();
+    };
+    let stem = name.trim_end_matches(|c: char| c.is_ascii_digit());
+    if stem.len() == name.len() {
+        return Vec::new();
+    }
+    let dir = match p.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => std::path::PathBuf::from("."),
+    };
+    let Ok(entries) = std::fs::read_dir(&dir) else {
+        return Vec::new();
+    };
+    let mut found: Vec<(u128, String)> = entries
+        .filter_map(Result::ok)
+        .filter_map(|e| {
+            let n = e.file_name().to_str()?.to_string();
+            let number = n.strip_prefix(stem)?;
+            if n == name || number.is_empty() || !number.bytes().all(|b| b.is_ascii_digit()) {
+                return None;
+            }
+            let key = number.parse::<u128>().unwrap_or(u128::MAX);
+            Some((key, dir.join(&n).to_str()?.to_string()))
+        })
+        .collect();
+    found.sort();
+    found.into_iter().map(|(_, p)| p).collect()
 }
 
 /// Reads from an open port until `deadline`, calling `sink` with each chunk; a timeout is no
@@ -1096,6 +1159,103 @@ mod tests {
             rest.iter()
                 .any(|e| matches!(e, PortEvent::Closed { port: 1 }))
         );
+    }
+
+    #[test]
+    fn a_retargeted_worker_opens_the_new_path_at_once_and_sets_it_up() {
+        let _g = PTY.lock().unwrap_or_else(|e| e.into_inner());
+        let (master, slave) = TTYPort::pair().unwrap();
+        let path = slave.name().unwrap();
+        let (tx, rx) = channel();
+        let options = PortOptions {
+            // Long: the move must not wait for the next attempt.
+            reopen_interval: Duration::from_secs(30),
+            discard_after_open: Duration::from_millis(5),
+            ..PortOptions::default()
+        };
+        let worker = PortWorker::spawn(2, &path, Arc::new(SystemOpener), options, tx).unwrap();
+        let _ = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::Opened { .. })),
+            Duration::from_secs(3),
+        );
+        // The device under another name (made while the old one exists, as a USB adapter
+        // re-enumerates while its old node is held).
+        let (mut master2, slave2) = TTYPort::pair().unwrap();
+        let path2 = slave2.name().unwrap();
+        assert_ne!(path, path2);
+        drop(master);
+        drop(slave);
+        let _ = collect(
+            &rx,
+            |g| {
+                g.iter()
+                    .any(|e| matches!(e, PortEvent::Disconnected { .. }))
+            },
+            Duration::from_secs(3),
+        );
+        // The worker is told to move, with a set-up.
+        let moved = PortOptions {
+            setup: vec![SetupStep::Send(b"S".to_vec())],
+            setup_gap: Duration::from_millis(1),
+            discard_after_open: Duration::from_millis(5),
+            ..PortOptions::default()
+        };
+        let asked = Instant::now();
+        assert!(worker.command(PortCommand::Retarget(path2.clone(), Box::new(moved))));
+        let got = collect(
+            &rx,
+            |g| g.iter().any(|e| matches!(e, PortEvent::SetupDone { .. })),
+            Duration::from_secs(5),
+        );
+        assert!(
+            got.iter().any(|e| matches!(
+                e,
+                PortEvent::Opened {
+                    port: 2,
+                    reopen: true,
+                    ..
+                }
+            )),
+            "{got:?}"
+        );
+        assert!(asked.elapsed() < Duration::from_secs(5), "opened at once");
+        let mut b = [0u8; 1];
+        master2.set_timeout(Duration::from_secs(2)).unwrap();
+        master2.read_exact(&mut b).unwrap();
+        assert_eq!(&b, b"S", "the new port's set-up was sent there");
+        master2.write_all(b"xyz").unwrap();
+        let got = collect(&rx, |g| data(g) == b"xyz", Duration::from_secs(3));
+        assert_eq!(data(&got), b"xyz", "bytes from the new port");
+        worker.close();
+    }
+
+    #[test]
+    fn the_ports_beside_a_port_are_those_named_as_it_up_to_their_number() {
+        let dir = std::env::temp_dir().join(format!("adsim-siblings-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for n in [
+            "ttyUSB0", "ttyUSB1", "ttyUSB12", "ttyUSB2", "ttyUSBx", "ttyACM0", "ptmx", "7",
+        ] {
+            std::fs::write(dir.join(n), b"").unwrap();
+        }
+        let at = |n: &str| dir.join(n).display().to_string();
+        assert_eq!(
+            port_siblings(&at("ttyUSB0")),
+            [at("ttyUSB1"), at("ttyUSB2"), at("ttyUSB12")],
+            "by number, never another stem"
+        );
+        // Gone itself: still the same family.
+        assert_eq!(port_siblings(&at("ttyUSB5")).len(), 4);
+        // A pty's name is all number; ptmx is no sibling.
+        assert_eq!(port_siblings(&at("3")), [at("7")]);
+        // No number at the end (a link named for its device), no directory, no name.
+        assert!(port_siblings(&at("ptmx")).is_empty());
+        assert!(port_siblings("/nonexistent/dir/ttyUSB0").is_empty());
+        assert!(port_siblings("/").is_empty());
+        assert!(port_siblings("").is_empty());
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
