@@ -1011,7 +1011,7 @@ mod tests {
         let incl = b.z.atan2(b.x.hypot(b.y));
         let options = Options {
             inclination_rad: Some(incl),
-            reference_sigma: ReferenceSigma::Absolute(92.9),
+            reference_sigma: ReferenceSigma::Absolute(adsim_core::geomag::IGRF_LOCAL_SIGMA_NT),
             ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
         };
         let input = Input {
@@ -1027,7 +1027,7 @@ mod tests {
         let accel = CalibrationParams::IDENTITY;
         let error_before = mean_dip_rad(&pairs, &cal.params, &accel).unwrap() - reference;
         let ratio_before = cal.params.scale.y / cal.params.scale.x;
-        let sigma_rad = 92.9 / b.norm();
+        let sigma_rad = adsim_core::geomag::IGRF_LOCAL_SIGMA_NT / b.norm();
         // The exact accelerometer of this test, with the σ a road's m·f gives its bias.
         let accel_cov = adsim_core::math::Matrix3::identity() * 0.1f64.powi(2);
         let note =
@@ -1088,7 +1088,7 @@ mod tests {
             &mut cal,
             (&accel, &accel_cov),
             incl,
-            92.9 / b.norm(),
+            adsim_core::geomag::IGRF_LOCAL_SIGMA_NT / b.norm(),
         );
         assert!(update.is_none());
         assert_eq!(cal.params, before.params);
