@@ -119,6 +119,17 @@ pub fn align(data: &[u8]) {
     let _ = a.stats();
 }
 
+/// A file of this process and call in the temp directory: the replay tests run targets on
+/// several threads at once.
+fn scratch_path(kind: &str) -> std::path::PathBuf {
+    static CALLS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    std::env::temp_dir().join(format!(
+        "adsim-fuzz-{kind}-{}-{call}.mcap",
+        std::process::id()
+    ))
+}
+
 /// The MCAP run reader on arbitrary bytes and on mutated run files (the seed corpus holds a
 /// small simulated run): no panic, bounded memory; every message decodes or is an error.
 pub fn run_reader(data: &[u8]) {
@@ -131,7 +142,7 @@ pub fn run_reader(data: &[u8]) {
             let _ = std::fs::remove_file(&self.0);
         }
     }
-    let path = std::env::temp_dir().join(format!("adsim-fuzz-run-{}.mcap", std::process::id()));
+    let path = scratch_path("run");
     let guard = Remove(path);
     {
         let Ok(mut f) = std::fs::File::create(&guard.0) else {
@@ -152,6 +163,246 @@ pub fn run_reader(data: &[u8]) {
         }
         let _ = reader.truncated();
     }
+}
+
+/// The fuzzer's bytes taken a field at a time (zeros once they run out).
+struct Take<'a> {
+    data: &'a [u8],
+}
+
+impl<'a> Take<'a> {
+    fn byte(&mut self) -> Option<u8> {
+        let (&b, rest) = self.data.split_first()?;
+        self.data = rest;
+        Some(b)
+    }
+    fn bytes(&mut self, most: usize) -> &'a [u8] {
+        let n = usize::from(self.byte().unwrap_or(0))
+            .min(most)
+            .min(self.data.len());
+        let (head, rest) = self.data.split_at(n);
+        self.data = rest;
+        head
+    }
+    fn text(&mut self, most: usize) -> String {
+        String::from_utf8_lossy(self.bytes(most)).into_owned()
+    }
+    fn u64(&mut self) -> u64 {
+        let n = self.data.len().min(8);
+        let mut b = [0u8; 8];
+        b[..n].copy_from_slice(&self.data[..n]);
+        self.data = &self.data[n..];
+        u64::from_le_bytes(b)
+    }
+}
+
+/// The run file's writer (`McapFile`: nothing kept per chunk, the summary's chunk indexes
+/// rebuilt from the file at the end) against the `mcap` crate's writer on an arbitrary
+/// sequence of the calls a run writer makes — schemas, channels (on unknown schemas too),
+/// messages of any size and time (on unknown channels too), metadata, attachments and flushes,
+/// with a chunk size from 1 B to 64 KiB: each call gives the same result on both, the files
+/// are the same bytes, the crate reads back every message in the order written and its summary
+/// counts them, and [`RunReader`] reads them all without calling the file truncated.
+///
+/// Schema names and topics carry the call's index: `RunWriter` adds each once, and the crate's
+/// writer (not ours) hands back the id of an identical record added before. Returns the number
+/// of messages read back (0 where the temp directory failed the input).
+pub fn mcap_writer(data: &[u8]) -> usize {
+    use crate::run::{Calls, McapFile};
+    use mcap::records::{MessageHeader, Metadata};
+    use mcap::{Attachment, McapError};
+
+    struct Remove(std::path::PathBuf);
+    impl Drop for Remove {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(&self.0);
+        }
+    }
+    /// Our writer's I/O errors are the temp directory's, not a finding: the input is skipped.
+    fn io<T>(r: &Result<T, McapError>) -> bool {
+        matches!(r, Err(McapError::Io(_)))
+    }
+    fn same<T: PartialEq + std::fmt::Debug>(
+        call: usize,
+        what: &str,
+        ours: &Result<T, McapError>,
+        theirs: &Result<T, McapError>,
+    ) {
+        let agree = match (ours, theirs) {
+            (Ok(a), Ok(b)) => a == b,
+            (Err(_), Err(_)) => true,
+            _ => false,
+        };
+        assert!(
+            agree,
+            "call {call} ({what}): ours {ours:?}, the crate's {theirs:?}"
+        );
+    }
+
+    let mut input = Take { data };
+    let chunk_size =
+        1 + (u64::from(input.byte().unwrap_or(0)) << 8 | u64::from(input.byte().unwrap_or(0)));
+    let path = scratch_path("writer");
+    let guard = Remove(path);
+    let (Ok(file), Ok(read_back)) = (
+        std::fs::File::create(&guard.0),
+        std::fs::File::open(&guard.0),
+    ) else {
+        return 0;
+    };
+    let Ok(mut ours) = McapFile::create(file, read_back, "adsim fuzz", chunk_size) else {
+        return 0;
+    };
+    let mut buffer = std::io::Cursor::new(Vec::new());
+    let mut theirs = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
+        .chunk_size(Some(chunk_size))
+        .library("adsim fuzz")
+        .profile("")
+        .create(&mut buffer)
+        .expect("the crate's writer on a Vec");
+    // What was written: (channel, sequence, log time, publish time, data).
+    let mut written: Vec<(u16, u32, u64, u64, Vec<u8>)> = Vec::new();
+    let mut call = 0usize;
+    while let Some(op) = input.byte() {
+        call += 1;
+        match op % 8 {
+            0 => {
+                let name = format!("{}#{call}", input.text(16));
+                let schema = input.bytes(64);
+                let a = ours.schema(&name, schema);
+                if io(&a) {
+                    return 0;
+                }
+                same(call, "schema", &a, &theirs.schema(&name, schema));
+            }
+            1 => {
+                let schema = u16::from(input.byte().unwrap_or(0) % 8);
+                let topic = format!("/{}#{call}", input.text(16));
+                let a = ours.channel(schema, &topic);
+                if io(&a) {
+                    return 0;
+                }
+                same(call, "channel", &a, &theirs.channel(schema, &topic));
+            }
+            2..=4 => {
+                let channel_id = u16::from(input.byte().unwrap_or(0) % 8);
+                let sequence = input.u64() as u32;
+                let log_time = input.u64();
+                let publish_time = log_time ^ u64::from(input.byte().unwrap_or(0));
+                // Up to 255 bytes, or 255 times that for a message past a small chunk size.
+                let mut payload = input.bytes(255).to_vec();
+                if op & 0x80 != 0 {
+                    payload = payload.repeat(255);
+                }
+                let h = MessageHeader {
+                    channel_id,
+                    sequence,
+                    log_time,
+                    publish_time,
+                };
+                let a = ours.message(&h, &payload);
+                if io(&a) {
+                    return 0;
+                }
+                let b = theirs.message(&h, &payload);
+                same(call, "message", &a, &b);
+                if a.is_ok() {
+                    written.push((channel_id, sequence, log_time, publish_time, payload));
+                }
+            }
+            5 => {
+                let name = input.text(16);
+                let (k, v) = (input.text(16), input.text(32));
+                let m = Metadata {
+                    name,
+                    metadata: std::collections::BTreeMap::from([(k, v)]),
+                };
+                let a = ours.metadata(&m);
+                if io(&a) {
+                    return 0;
+                }
+                same(call, "metadata", &a, &theirs.metadata(&m));
+            }
+            6 => {
+                let a = Attachment {
+                    log_time: input.u64(),
+                    create_time: input.u64(),
+                    name: input.text(16),
+                    media_type: input.text(16),
+                    data: std::borrow::Cow::Borrowed(input.bytes(255)),
+                };
+                let r = ours.attachment(&a);
+                if io(&r) {
+                    return 0;
+                }
+                same(call, "attachment", &r, &theirs.attachment(&a));
+            }
+            _ => {
+                let a = Calls::flush(&mut ours);
+                if io(&a) {
+                    return 0;
+                }
+                same(call, "flush", &a, &Calls::flush(&mut theirs));
+            }
+        }
+    }
+    let a = Calls::finish(&mut ours);
+    if io(&a) {
+        return 0;
+    }
+    same(call + 1, "finish", &a, &Calls::finish(&mut theirs));
+    drop(theirs);
+    drop(ours);
+    let theirs = buffer.into_inner();
+    let Ok(file) = std::fs::read(&guard.0) else {
+        return 0;
+    };
+    let first = file.iter().zip(&theirs).position(|(x, y)| x != y);
+    assert!(
+        first.is_none() && file.len() == theirs.len(),
+        "the files differ at byte {first:?} (lengths {} and {})",
+        file.len(),
+        theirs.len()
+    );
+
+    let stream = mcap::MessageStream::new(&file).expect("the crate opens our file");
+    let mut n = 0usize;
+    for m in stream {
+        let m = m.expect("the crate reads every message of our file");
+        let (channel, sequence, log_time, publish_time, payload) =
+            written.get(n).expect("no more messages than written");
+        assert_eq!(
+            (
+                m.channel.id,
+                m.sequence,
+                m.log_time,
+                m.publish_time,
+                &m.data[..]
+            ),
+            (*channel, *sequence, *log_time, *publish_time, &payload[..]),
+            "message {n}"
+        );
+        n += 1;
+    }
+    assert_eq!(n, written.len(), "messages read back");
+    let summary = mcap::Summary::read(&file)
+        .expect("the summary reads")
+        .expect("a summary");
+    let counted = summary.stats.map(|s| s.message_count);
+    assert_eq!(counted, Some(written.len() as u64), "the summary's count");
+
+    let mut reader = RunReader::open(&guard.0).expect("RunReader opens our file");
+    let items = reader.by_ref().count();
+    assert_eq!(
+        items,
+        written.len(),
+        "RunReader's messages (it stopped: {:?})",
+        reader.truncated()
+    );
+    assert_eq!(reader.truncated(), None, "a finished file is not truncated");
+    n
 }
 
 /// cal.json: parsing, validation and the model of arbitrary text.

@@ -70,11 +70,14 @@ fn std_target_corpora() {
     use adsim_io::fuzzing;
     // (corpus directory, the target's check)
     type Target = (&'static str, fn(&[u8]));
-    let targets: [Target; 8] = [
+    let targets: [Target; 9] = [
         ("z12_line", fuzzing::z12_line),
         ("fix_tracker", fuzzing::fix_tracker),
         ("align", fuzzing::align),
         ("run_reader", fuzzing::run_reader),
+        ("mcap_writer", |d| {
+            let _ = fuzzing::mcap_writer(d);
+        }),
         ("calfile", fuzzing::calfile),
         ("calib", fuzzing::calib),
         ("quest", fuzzing::quest),
@@ -99,4 +102,14 @@ fn the_filter_seeds_reach_the_initialised_filter() {
             "{name}: the filter was initialised at {rows} rows"
         );
     }
+}
+
+#[test]
+fn the_writer_seed_writes_a_run_of_chunks() {
+    // Else the mcap_writer target would only ever compare empty files.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/mcap_writer");
+    let data = std::fs::read(dir.join("seed-run")).unwrap();
+    let messages = adsim_io::fuzzing::mcap_writer(&data);
+    // Four seconds of six magnetometer and two IMU messages, and one message past the chunk size.
+    assert_eq!(messages, 4 * 8 + 1);
 }

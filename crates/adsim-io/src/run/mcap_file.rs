@@ -673,6 +673,54 @@ fn put_string_map(b: &mut Vec<u8>, map: &BTreeMap<String, String>) -> McapResult
     Ok(())
 }
 
+/// The calls [`super::RunWriter`] makes, on this writer or the `mcap` crate's, so one driver
+/// runs both: the byte-for-byte comparison of the tests and of the `mcap_writer` fuzz target
+/// ([`crate::fuzzing::mcap_writer`]).
+#[cfg(any(test, feature = "sim"))]
+pub(crate) trait Calls {
+    fn schema(&mut self, name: &str, data: &[u8]) -> McapResult<u16>;
+    fn channel(&mut self, schema: u16, topic: &str) -> McapResult<u16>;
+    fn message(&mut self, h: &MessageHeader, data: &[u8]) -> McapResult<()>;
+    fn metadata(&mut self, m: &Metadata) -> McapResult<()>;
+    fn attachment(&mut self, a: &Attachment<'_>) -> McapResult<()>;
+    fn flush(&mut self) -> McapResult<()>;
+    fn finish(&mut self) -> McapResult<()>;
+}
+
+/// The two writers have the same methods; one body for both.
+#[cfg(any(test, feature = "sim"))]
+macro_rules! impl_calls {
+    ($t:ty $(; $($g:tt)+)?) => {
+        impl$(<$($g)+>)? Calls for $t {
+            fn schema(&mut self, name: &str, data: &[u8]) -> McapResult<u16> {
+                self.add_schema(name, "jsonschema", data)
+            }
+            fn channel(&mut self, schema: u16, topic: &str) -> McapResult<u16> {
+                self.add_channel(schema, topic, "json", &BTreeMap::new())
+            }
+            fn message(&mut self, h: &MessageHeader, data: &[u8]) -> McapResult<()> {
+                self.write_to_known_channel(h, data)
+            }
+            fn metadata(&mut self, m: &Metadata) -> McapResult<()> {
+                self.write_metadata(m)
+            }
+            fn attachment(&mut self, a: &Attachment<'_>) -> McapResult<()> {
+                self.attach(a)
+            }
+            fn flush(&mut self) -> McapResult<()> {
+                <$t>::flush(self)
+            }
+            fn finish(&mut self) -> McapResult<()> {
+                <$t>::finish(self).map(|_| ())
+            }
+        }
+    };
+}
+#[cfg(any(test, feature = "sim"))]
+impl_calls!(McapFile);
+#[cfg(any(test, feature = "sim"))]
+impl_calls!(mcap::Writer<W>; W: Write + Seek);
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -681,79 +729,18 @@ mod tests {
 
     use super::*;
 
-    /// The calls `RunWriter`'s thread makes, on either writer.
-    trait Calls {
-        fn schema(&mut self, name: &str, data: &[u8]) -> u16;
-        fn channel(&mut self, schema: u16, topic: &str) -> u16;
-        fn message(&mut self, h: &MessageHeader, data: &[u8]);
-        fn metadata(&mut self, m: &Metadata);
-        fn attachment(&mut self, a: &Attachment<'_>);
-        fn flush(&mut self);
-        fn finish(&mut self);
-    }
-
-    impl Calls for McapFile {
-        fn schema(&mut self, name: &str, data: &[u8]) -> u16 {
-            self.add_schema(name, "jsonschema", data).unwrap()
-        }
-        fn channel(&mut self, schema: u16, topic: &str) -> u16 {
-            self.add_channel(schema, topic, "json", &BTreeMap::new())
-                .unwrap()
-        }
-        fn message(&mut self, h: &MessageHeader, data: &[u8]) {
-            self.write_to_known_channel(h, data).unwrap();
-        }
-        fn metadata(&mut self, m: &Metadata) {
-            self.write_metadata(m).unwrap();
-        }
-        fn attachment(&mut self, a: &Attachment<'_>) {
-            self.attach(a).unwrap();
-        }
-        fn flush(&mut self) {
-            McapFile::flush(self).unwrap();
-        }
-        fn finish(&mut self) {
-            McapFile::finish(self).unwrap();
-        }
-    }
-
-    impl<W: Write + Seek> Calls for mcap::Writer<W> {
-        fn schema(&mut self, name: &str, data: &[u8]) -> u16 {
-            self.add_schema(name, "jsonschema", data).unwrap()
-        }
-        fn channel(&mut self, schema: u16, topic: &str) -> u16 {
-            self.add_channel(schema, topic, "json", &BTreeMap::new())
-                .unwrap()
-        }
-        fn message(&mut self, h: &MessageHeader, data: &[u8]) {
-            self.write_to_known_channel(h, data).unwrap();
-        }
-        fn metadata(&mut self, m: &Metadata) {
-            self.write_metadata(m).unwrap();
-        }
-        fn attachment(&mut self, a: &Attachment<'_>) {
-            self.attach(a).unwrap();
-        }
-        fn flush(&mut self) {
-            mcap::Writer::flush(self).unwrap();
-        }
-        fn finish(&mut self) {
-            mcap::Writer::finish(self).unwrap();
-        }
-    }
-
     /// A run's shape: schemas and channels added as they come, messages of several sizes
     /// on several channels, flushes every "second", a chunk that outgrows the chunk size,
     /// metadata and attachments between chunks, a chunk of a channel record alone, and
     /// channels silent in some chunks.
-    fn drive(w: &mut dyn Calls, seconds: u64) {
+    fn drive(w: &mut dyn Calls, seconds: u64) -> McapResult<()> {
         let t0 = 1_700_000_000_000_000_000u64;
-        let raw = w.schema("adsim.RawBytes", br#"{"type":"object"}"#);
-        let mag = w.channel(raw, "/mag/raw");
+        let raw = w.schema("adsim.RawBytes", br#"{"type":"object"}"#)?;
+        let mag = w.channel(raw, "/mag/raw")?;
         w.metadata(&Metadata {
             name: "device.mag".into(),
             metadata: BTreeMap::from([("port".into(), "/dev/ttyUSB0".into())]),
-        });
+        })?;
         let mut imu = None;
         let mut seq = 0u32;
         for s in 0..seconds {
@@ -766,12 +753,15 @@ mod tests {
                     log_time: t,
                     publish_time: t,
                 };
-                w.message(&h, format!(r#"{{"data":"{s}-{i}"}}"#).as_bytes());
+                w.message(&h, format!(r#"{{"data":"{s}-{i}"}}"#).as_bytes())?;
                 if s % 3 != 1 && i % 5 == 0 {
-                    let id = *imu.get_or_insert_with(|| {
-                        let schema = w.schema("adsim.Imu", br#"{"type":"object","x":1}"#);
-                        w.channel(schema, "/imu")
-                    });
+                    let id = match imu {
+                        Some(id) => id,
+                        None => {
+                            let schema = w.schema("adsim.Imu", br#"{"type":"object","x":1}"#)?;
+                            *imu.insert(w.channel(schema, "/imu")?)
+                        }
+                    };
                     let h = MessageHeader {
                         channel_id: id,
                         sequence: seq,
@@ -779,7 +769,7 @@ mod tests {
                         log_time: t - 5_000_000,
                         publish_time: t + 1,
                     };
-                    w.message(&h, &vec![b'x'; 100 + (i as usize) * 7]);
+                    w.message(&h, &vec![b'x'; 100 + (i as usize) * 7])?;
                 }
             }
             if s == 4 {
@@ -792,7 +782,7 @@ mod tests {
                         publish_time: 0,
                     };
                     let noise: Vec<u8> = (0..40_000u64).map(|k| (k * 7919 + i) as u8).collect();
-                    w.message(&h, &noise);
+                    w.message(&h, &noise)?;
                 }
             }
             if s == 6 {
@@ -802,13 +792,13 @@ mod tests {
                     name: "cal.json".into(),
                     media_type: "application/json".into(),
                     data: Cow::Borrowed(br#"{"version":1}"#),
-                });
+                })?;
                 // A chunk holding only a channel record.
-                w.channel(raw, "/gps/raw");
+                w.channel(raw, "/gps/raw")?;
             }
-            w.flush();
+            w.flush()?;
         }
-        w.finish();
+        w.finish()
     }
 
     fn scratch(name: &str) -> std::path::PathBuf {
@@ -821,7 +811,7 @@ mod tests {
         let file = File::create(path).unwrap();
         let read_back = File::open(path).unwrap();
         let mut w = McapFile::create(file, read_back, "adsim test", 1 << 20).unwrap();
-        drive(&mut w, seconds);
+        drive(&mut w, seconds).unwrap();
         drop(w);
         std::fs::read(path).unwrap()
     }
@@ -838,7 +828,7 @@ mod tests {
                 .profile("")
                 .create(&mut out)
                 .unwrap();
-            drive(&mut w, seconds);
+            drive(&mut w, seconds).unwrap();
         }
         out.into_inner()
     }

@@ -18,6 +18,8 @@
 mod channel;
 pub(crate) mod fastjson;
 mod mcap_file;
+#[cfg(feature = "sim")]
+pub(crate) use mcap_file::{Calls, McapFile};
 mod reader;
 pub mod record;
 mod recover;
