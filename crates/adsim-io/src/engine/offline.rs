@@ -17,7 +17,7 @@ use crate::engine::pipeline::{
 };
 use crate::protocol::z12::GpsFix;
 use crate::run::truth::Truth;
-use crate::run::{ImuMessage, MagMessage, RunError, RunMessage, RunReader, TopicKind, fastjson};
+use crate::run::{RunError, RunMessage, RunReader, StoredMessage, TopicKind, fastjson};
 
 pub use crate::engine::runcal::{
     RunCalError, RunCalOptions, RunCalibration, SensorResult, calibrate_run, calibrate_run_file,
@@ -96,6 +96,31 @@ struct ImuVectors {
     specific_force_mps2: [f64; 3],
 }
 
+// The fields used, parsed straight from the payload: the writer's shape by the fast path
+// (`run::fastjson`), else serde on the part used. `None` (bad JSON, a missing field) sends the
+// message to the general decoding, which says what is wrong.
+
+fn mag_field(m: &StoredMessage<'_>) -> Option<[f64; 3]> {
+    fastjson::mag(m.data())
+        .map(|msg| msg.field_nt)
+        .or_else(|| m.json::<MagField>().ok().map(|f| f.field_nt))
+}
+
+/// (specific force m/s², rate rad/s).
+fn imu_vectors(m: &StoredMessage<'_>) -> Option<([f64; 3], [f64; 3])> {
+    fastjson::imu(m.data())
+        .map(|msg| (msg.specific_force_mps2, msg.rate_rps))
+        .or_else(|| {
+            let v = m.json::<ImuVectors>().ok()?;
+            Some((v.specific_force_mps2, v.rate_rps))
+        })
+}
+
+/// The quaternion alone, without building the message's JSON tree.
+fn truth_quaternion(m: &StoredMessage<'_>) -> Option<[f64; 4]> {
+    fastjson::truth_quaternion(m.data()).or_else(|| m.json::<TruthAttitude>().ok()?.quaternion_wxyz)
+}
+
 /// Reads a run's decoded channels, truth, metadata and attachments.
 pub fn load_run(path: &Path) -> Result<RunSamples, RunError> {
     load_run_with(path, true)
@@ -145,42 +170,17 @@ fn read_run(
         // transforms and locations are most of a run and are skipped undecoded.
         let json = stored.message_encoding() == "json";
         match stored.kind() {
-            // The fields used, parsed straight into the sample; anything else (bad JSON, a
-            // missing field) takes the general decoding below, which says what is wrong.
-            // The writer's shape by the fast path (`run::fastjson`), then serde on the part
-            // used, then the general decoding.
+            // The fields used, parsed straight into the sample (`mag_field`, …); anything else
+            // takes the general decoding below, which says what is wrong.
             TopicKind::Mag if json => {
-                if let Some(MagMessage { field_nt, .. }) = fastjson::mag(stored.data()) {
-                    out.counts[0] += 1;
-                    sink(Sample::Mag(stored.log_time_ns(), field_nt));
-                    continue;
-                }
-                if let Ok(MagField { field_nt }) = stored.json::<MagField>() {
+                if let Some(field_nt) = mag_field(&stored) {
                     out.counts[0] += 1;
                     sink(Sample::Mag(stored.log_time_ns(), field_nt));
                     continue;
                 }
             }
             TopicKind::Imu if json => {
-                if let Some(ImuMessage {
-                    rate_rps,
-                    specific_force_mps2,
-                    ..
-                }) = fastjson::imu(stored.data())
-                {
-                    out.counts[1] += 1;
-                    sink(Sample::Imu(
-                        stored.log_time_ns(),
-                        specific_force_mps2,
-                        rate_rps,
-                    ));
-                    continue;
-                }
-                if let Ok(ImuVectors {
-                    rate_rps,
-                    specific_force_mps2,
-                }) = stored.json::<ImuVectors>()
-                {
+                if let Some((specific_force_mps2, rate_rps)) = imu_vectors(&stored) {
                     out.counts[1] += 1;
                     sink(Sample::Imu(
                         stored.log_time_ns(),
@@ -194,18 +194,7 @@ fn read_run(
             TopicKind::Truth(suffix) if suffix == "calibration" => {}
             TopicKind::Truth(suffix) if suffix == "attitude" && !truth_attitude => continue,
             TopicKind::Truth(suffix) if suffix == "attitude" => {
-                // The quaternion alone, without building the message's JSON tree; anything
-                // else (nulls, a missing field, bad JSON) takes the general decoding below.
-                if let Some(q) = fastjson::truth_quaternion(stored.data()) {
-                    if let Some(q) = quat_from_wxyz(q) {
-                        out.truth_attitude.insert(stored.log_time_ns(), q);
-                    }
-                    continue;
-                }
-                if let Ok(TruthAttitude {
-                    quaternion_wxyz: Some(q),
-                }) = stored.json::<TruthAttitude>()
-                {
+                if let Some(q) = truth_quaternion(&stored) {
                     if let Some(q) = quat_from_wxyz(q) {
                         out.truth_attitude.insert(stored.log_time_ns(), q);
                     }
