@@ -439,6 +439,25 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
     assert_eq!(tf_after, filtered_times);
 }
 
+/// A library session on the emulator's three ports of `dir`, at the emulated site, recording
+/// to `dir/file`.
+fn session_on_the_emulator(dir: &Path, file: &str) -> SessionConfig {
+    let ports = [Device::Mag, Device::Imu, Device::Gps]
+        .into_iter()
+        .map(|device| PortRole {
+            device,
+            path: port(dir, device.name()),
+        })
+        .collect();
+    let mut config = SessionConfig::new(ports, dir.join(file));
+    config.file.site = Some(adsim_io::engine::session_config::SiteSection {
+        lat_deg: -23.2,
+        lon_deg: -45.86,
+        height_m: 610.0,
+    });
+    config
+}
+
 /// The session from the library, in-process: epochs with the filter while it records, and a
 /// message tap nobody reads for a while fills, drops and counts, without stalling the logger.
 #[test]
@@ -447,19 +466,7 @@ fn the_library_session_hands_out_epochs_and_a_full_tap_never_stalls_it() {
     let dir = test_dir("live_library_session");
     let cal = calibration(&dir);
     let emu = emulate(&dir, &["--speed", "2"]);
-    let ports = [Device::Mag, Device::Imu, Device::Gps]
-        .into_iter()
-        .map(|device| PortRole {
-            device,
-            path: port(&dir, device.name()),
-        })
-        .collect();
-    let mut config = SessionConfig::new(ports, dir.join("lib.mcap"));
-    config.file.site = Some(adsim_io::engine::session_config::SiteSection {
-        lat_deg: -23.2,
-        lon_deg: -45.86,
-        height_m: 610.0,
-    });
+    let mut config = session_on_the_emulator(&dir, "lib.mcap");
     // The filter runs on calibrated sensors (as offline).
     config.calibration = Some(adsim_io::calfile::CalFile::load(&cal).unwrap());
     let (tap, tapped) = std::sync::mpsc::sync_channel(64);
@@ -545,19 +552,7 @@ fn the_writer_runs_at_nice_10_beside_a_realtime_attitude_path_and_the_latency_sp
     let _g = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let dir = test_dir("live_realtime");
     let emu = emulate(&dir, &["--speed", "2"]);
-    let ports = [Device::Mag, Device::Imu, Device::Gps]
-        .into_iter()
-        .map(|device| PortRole {
-            device,
-            path: port(&dir, device.name()),
-        })
-        .collect();
-    let mut config = SessionConfig::new(ports, dir.join("rt.mcap"));
-    config.file.site = Some(adsim_io::engine::session_config::SiteSection {
-        lat_deg: -23.2,
-        lon_deg: -45.86,
-        height_m: 610.0,
-    });
+    let mut config = session_on_the_emulator(&dir, "rt.mcap");
     config.keep_latency = true;
     config.realtime_priority = Some(10);
     let mut session = LiveSession::start(config, std::sync::Arc::new(SystemOpener), None).unwrap();
