@@ -26,6 +26,12 @@ const READ_BUFFER_BYTES: usize = 1 << 16;
 /// to allocate it.
 const RECORD_LENGTH_LIMIT_BYTES: usize = 256 << 20;
 
+/// The most the reading loops hand the `mcap` crate's sans-io reader for one read. It asks for
+/// a whole record at once and zero-fills what it asks for before the read, so a damaged length
+/// field (a cut or corrupt file) would make it allocate and clear up to the record limit for
+/// bytes the file does not have; a bounded request grows its buffer only by what is read.
+const READ_REQUEST_BYTES: usize = READ_BUFFER_BYTES;
+
 pub(crate) fn reader_options() -> mcap::sans_io::LinearReaderOptions {
     mcap::sans_io::LinearReaderOptions::default()
         .with_validate_chunk_crcs(true)
@@ -558,7 +564,7 @@ fn read_blocks(mut source: CountingReader<BufReader<File>>, blocks: &SyncSender<
             Some(Err(e)) => Block::End(Some(e.to_string())),
             Some(Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need))) => {
                 let n = loop {
-                    match source.read(reader.insert(need)) {
+                    match source.read(reader.insert(need.min(READ_REQUEST_BYTES))) {
                         Ok(n) => break Ok(n),
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                         Err(e) => break Err(e),
@@ -1019,6 +1025,11 @@ fn read_record_at(file: &mut File, offset: u64, length: u64) -> Option<(u8, Vec<
     let length = usize::try_from(length)
         .ok()
         .filter(|&n| (9..=RECORD_LENGTH_LIMIT_BYTES).contains(&n))?;
+    // A damaged index may point past the end: no buffer for bytes the file does not have.
+    let file_len = file.metadata().ok()?.len();
+    offset
+        .checked_add(length as u64)
+        .filter(|&end| end <= file_len)?;
     file.seek(SeekFrom::Start(offset)).ok()?;
     let mut buf = vec![0u8; length];
     file.read_exact(&mut buf).ok()?;
@@ -1126,7 +1137,7 @@ pub(crate) fn scan_records(
         match event {
             Ok(mcap::sans_io::LinearReadEvent::ReadRequest(need)) => {
                 let n = loop {
-                    match file.read(reader.insert(need)) {
+                    match file.read(reader.insert(need.min(READ_REQUEST_BYTES))) {
                         Ok(n) => break n,
                         Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
                         Err(e) => return Err(io_err(e)),
