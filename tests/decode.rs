@@ -45,6 +45,46 @@ fn hmr2300_ascii_capture_to_csv() {
 }
 
 #[test]
+fn hmr2300_the_units_rate_tightens_the_plausibility_check() {
+    let dir = test_dir("decode_hmr_rate");
+    // A unit at 50 samples/s; one line 2 000 counts off its neighbours (a digit changed by
+    // noise on the link, the line still well formed): beyond what the field can turn in a
+    // 50/s period (1 000 counts), within one period of the slowest rate (5 000).
+    let mut bytes = Vec::new();
+    for x in [" 15,000", " 15,010", " 17,020", " 15,030", " 15,040"] {
+        bytes.extend_from_slice(format!("{x}  -15,000    2,000  \r").as_bytes());
+    }
+    let file = write(&dir, "mag50.txt", &bytes);
+    let rows = |extra: &[&str]| {
+        let mut args = vec!["decode", "--device", "hmr2300"];
+        args.extend_from_slice(extra);
+        args.push(&file);
+        let out = Adsim::new(args).output();
+        assert!(out.status.success(), "{out:?}");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        (stdout.lines().count() - 1, stderr)
+    };
+    let (without, _) = rows(&[]);
+    assert_eq!(without, 5);
+    let (with, stderr) = rows(&["--mag-rate-sps", "50"]);
+    assert_eq!(with, 4, "{stderr}");
+    assert!(stderr.contains("implausible"), "{stderr}");
+    // A rate is a positive whole number.
+    let out = Adsim::new([
+        "decode",
+        "--device",
+        "hmr2300",
+        "--mag-rate-sps",
+        "0",
+        &file,
+    ])
+    .output();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--mag-rate-sps"));
+}
+
+#[test]
 fn hmr2300_binary_capture_to_jsonl() {
     let dir = test_dir("decode_hmr_binary");
     let mut bytes = vec![0x42, 0x0D]; // joined mid-frame

@@ -72,7 +72,9 @@ fn a_record_length_claiming_200_mib_is_read_with_buffers_of_the_files_size() {
     let mut reader = RunReader::open(&path).unwrap();
     let read = reader.by_ref().count();
     let largest = LARGEST.load(Ordering::Relaxed);
-    let why = reader.truncated().expect("the damaged file reads as truncated");
+    let why = reader
+        .truncated()
+        .expect("the damaged file reads as truncated");
     assert!(
         largest < 4 << 20,
         "largest allocation {largest} B for a {} B file ({read} messages; {why})",

@@ -49,6 +49,13 @@ pub struct Args {
     /// Output format.
     #[arg(long, value_enum, default_value = "csv")]
     pub format: Format,
+    /// HMR2300: the unit's sample rate when the capture was made (`*ddR=`), samples/s. An ASCII
+    /// line or binary frame whose field jumps further than the field can turn in one period is
+    /// dropped as implausible; without the rate the check allows one period of the slowest rate
+    /// (10/s), which lets more noise through. Give it only if the unit ran at that rate: a unit
+    /// running slower would have its real steps at a fast turn refused.
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..))]
+    pub mag_rate_sps: Option<u16>,
     /// IMU400: the mode the unit was in.
     #[arg(long, value_enum, default_value = "scaled")]
     pub imu_mode: ImuModeArg,
@@ -231,6 +238,7 @@ fn summary(device: &str, file: &Path, stats: &DecodeStats, extra: &str) {
 
 fn decode_hmr2300(args: &Args, bytes: &[u8], out: &mut impl Write) -> anyhow::Result<DecodeStats> {
     let mut decoder = Hmr2300Decoder::new();
+    decoder.set_sample_rate(args.mag_rate_sps);
     const COLUMNS: &str = "x_counts,y_counts,z_counts,x_nt,y_nt,z_nt,format,saturated";
     if args.format == Format::Csv {
         writeln!(out, "{COLUMNS}")?;
