@@ -16,40 +16,13 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use adsim_core::calib::ellipsoid::QuadricScatter;
-use adsim_core::calib::{CalibrationParams, Input, Magnitudes, Options, Sigmas, calibrate};
-use adsim_core::math::Vector3;
+use adsim_core::calib::{Input, Magnitudes, Options, Sigmas, calibrate};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group};
-use rand::SeedableRng;
-use rand::rngs::StdRng;
-use rand_distr::{Distribution, Normal};
 use std::hint::black_box;
 
-fn samples(n: usize) -> Vec<[f64; 3]> {
-    let truth = CalibrationParams {
-        bias: Vector3::new(-2593.094, 261.724, -3346.204),
-        scale: Vector3::new(1.03, 0.98, 1.01),
-        misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
-    };
-    let mut rng = StdRng::seed_from_u64(1);
-    let unit = Normal::new(0.0, 1.0).unwrap();
-    let noise = Normal::new(0.0, 10.0).unwrap();
-    (0..n)
-        .map(|_| {
-            let d = Vector3::new(
-                unit.sample(&mut rng),
-                unit.sample(&mut rng),
-                unit.sample(&mut rng),
-            )
-            .normalize();
-            let m = truth.distort(&(23_045.0 * d));
-            [
-                m.x + noise.sample(&mut rng),
-                m.y + noise.sample(&mut rng),
-                m.z + noise.sample(&mut rng),
-            ]
-        })
-        .collect()
-}
+#[path = "common/calib_samples.rs"]
+mod calib_samples;
+use calib_samples::samples;
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("calib");

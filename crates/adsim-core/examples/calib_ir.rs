@@ -26,33 +26,9 @@ use rand::{Rng, SeedableRng};
 use rand_distr::{Distribution, Normal};
 use std::hint::black_box;
 
-/// `benches/calib.rs`'s samples.
-fn samples(n: usize) -> Vec<[f64; 3]> {
-    let truth = CalibrationParams {
-        bias: Vector3::new(-2593.094, 261.724, -3346.204),
-        scale: Vector3::new(1.03, 0.98, 1.01),
-        misalignment_rad: Vector3::new(0.02, -0.015, 0.03),
-    };
-    let mut rng = StdRng::seed_from_u64(1);
-    let unit = Normal::new(0.0, 1.0).unwrap();
-    let noise = Normal::new(0.0, 10.0).unwrap();
-    (0..n)
-        .map(|_| {
-            let d = Vector3::new(
-                unit.sample(&mut rng),
-                unit.sample(&mut rng),
-                unit.sample(&mut rng),
-            )
-            .normalize();
-            let m = truth.distort(&(23_045.0 * d));
-            [
-                m.x + noise.sample(&mut rng),
-                m.y + noise.sample(&mut rng),
-                m.z + noise.sample(&mut rng),
-            ]
-        })
-        .collect()
-}
+#[path = "../../../benches/common/calib_samples.rs"]
+mod calib_samples;
+use calib_samples::samples;
 
 /// A level sensor turning about its z axis with ±2° of tilt, the field's magnitude drifting
 /// by ±0.5 % along the path, σ varying per sample, 1 % gross outliers.
