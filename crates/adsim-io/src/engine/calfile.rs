@@ -12,13 +12,16 @@
 //!    "reference": {"magnitude": H, "source": "constant", "sigma": 0.0, "sigma_kind": "none"},
 //!    "samples": n, "outliers": n, "variance_factor": s², "held_because": "none",
 //!    "unobservable": ["bias z ↔ scale z", ..]},
-//!  "accelerometer": {..}}
+//!  "accelerometer": {..},
+//!  "self_check": {..},
+//!  "magnetometer_accelerometer_covariance": [[9 × 9]]}
 //! ```
 //!
 //! Values are in the file's `unit` (`nT`, `uT`, `mG`, `G` for a magnetometer; `m/s2`, `g` for
 //! an accelerometer); the covariance is in the order bias xyz, scale xyz, misalignment ρφλ, in
-//! that unit (bias) and rad (angles). A calibration applies in the sensor frame, before the
-//! sensor-to-body alignment: `h = T⁻¹S⁻¹(m − o)`. Either sensor may be absent. Numbers are
+//! that unit (bias) and rad (angles); `magnetometer_accelerometer_covariance` (optional) has the
+//! magnetometer's nine parameters as rows and the accelerometer's as columns. A calibration
+//! applies in the sensor frame, before the sensor-to-body alignment: `h = T⁻¹S⁻¹(m − o)`. Either sensor may be absent. Numbers are
 //! written in the shortest form that reads back to the same `f64`, so a load/save round trip
 //! is exact.
 
