@@ -514,3 +514,41 @@ fn split_halves_hold_the_two_halves_of_the_run() {
         assert!(na.abs_diff(nb) * 20 < n, "{k}: halves {na} and {nb} of {n}");
     }
 }
+
+/// A street run's two turns let the gyros determine the accelerometer's horizontal bias
+/// (gravity before and after each turn), independently of the magnetometer: its σ falls far
+/// below what the dot product m·f alone gave (the magnetometer's z-axis tilt prior, 0.57°, is
+/// 0.098 m/s² of it), the estimate is within 4σ of the truth, and the dot product then
+/// updates the magnetometer's φ, λ, leaving the two sensors' cross-covariance in cal.json.
+#[test]
+fn street_380_s_takes_the_horizontal_accelerometer_bias_from_the_gyros() {
+    let seed = 2;
+    let dir = test_dir("calib_sweep_street_380_gyro");
+    let run = simulate(&dir, "street", 380, seed);
+    let cal = calibrate(&run).unwrap_or_else(|e| panic!("{e}"));
+    let a = &cal["accelerometer"];
+    let truth = adsim_io::sim::truth::Truth::seeded(seed).accelerometer.bias;
+    let bias = floats(&a["bias"]);
+    let std = floats(&a["bias_std"]);
+    for i in 0..2 {
+        assert!(std[i] < 0.05, "axis {i}: σ {} m/s²: {a}", std[i]);
+        assert!(
+            (bias[i] - truth[i]).abs() < MAX_PARAMETER_Z * std[i],
+            "axis {i}: {} against truth {} (σ {})",
+            bias[i],
+            truth[i],
+            std[i]
+        );
+    }
+    assert_eq!(
+        a["estimated"]["bias"],
+        serde_json::json!([true, true, true])
+    );
+    let cross = &cal["magnetometer_accelerometer_covariance"];
+    let rows = cross
+        .as_array()
+        .unwrap_or_else(|| panic!("no cross-covariance: {cal}"));
+    assert_eq!(rows.len(), 9);
+    // φ (row 7) and the y bias (column 1) are tied by the dot product.
+    assert!(rows[7][1].as_f64().unwrap().abs() > 0.0, "{cross}");
+}

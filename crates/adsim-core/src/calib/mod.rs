@@ -55,6 +55,7 @@ pub mod accel;
 pub mod alignment;
 pub mod ellipsoid;
 pub mod extract;
+pub mod gyro_accel;
 mod kernel;
 pub mod model;
 pub mod observability;

@@ -50,6 +50,13 @@ pub struct CalFile {
     /// from CSV data or older versions).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub self_check: Option<SelfCheckRecord>,
+    /// The covariance between the magnetometer's nine parameters (rows) and the
+    /// accelerometer's (columns), each in its sensor's order (bias xyz, scale xyz, ρφλ) and
+    /// file unit (bias) and rad (angles): where one measurement determined both (on a level
+    /// road the dot product m·f ties the accelerometer's horizontal bias to the
+    /// magnetometer's z-axis tilt). Absent: the two calibrations are independent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub magnetometer_accelerometer_covariance: Option<Vec<Vec<f64>>>,
 }
 
 /// `self_check`: the run calibration's check without truth (`adsim_io::runcal::SelfCheck`).
@@ -342,7 +349,30 @@ impl CalFile {
             magnetometer: None,
             accelerometer: None,
             self_check: None,
+            magnetometer_accelerometer_covariance: None,
         }
+    }
+
+    /// [`CalFile::magnetometer_accelerometer_covariance`] with bias rows in nT and bias columns
+    /// in m/s² (zero when absent or when a sensor is missing).
+    pub fn cross_covariance_nt_mps2(&self) -> [[f64; 9]; 9] {
+        let mut c = [[0.0; 9]; 9];
+        let (Some(rows), Some(m), Some(a)) = (
+            &self.magnetometer_accelerometer_covariance,
+            &self.magnetometer,
+            &self.accelerometer,
+        ) else {
+            return c;
+        };
+        let fm = m.unit().map_or(1.0, Unit::to_base);
+        let fa = a.unit().map_or(1.0, Unit::to_base);
+        for (i, row) in rows.iter().take(9).enumerate() {
+            for (j, v) in row.iter().take(9).enumerate() {
+                let k = if i < 3 { fm } else { 1.0 } * if j < 3 { fa } else { 1.0 };
+                c[i][j] = v * k;
+            }
+        }
+        c
     }
 
     /// Reads and validates `path`.
@@ -422,6 +452,21 @@ impl CalFile {
         ] {
             if let Some(s) = sensor {
                 s.validate(name, magnetic)?;
+            }
+        }
+        if let Some(c) = &self.magnetometer_accelerometer_covariance {
+            let field = "magnetometer_accelerometer_covariance".to_string();
+            if c.len() != 9 || c.iter().any(|r| r.len() != 9) {
+                return Err(invalid(field, "must be a 9×9 array of rows"));
+            }
+            if c.iter().flatten().any(|x| !x.is_finite()) {
+                return Err(invalid(field, "has a non-finite entry"));
+            }
+            if self.magnetometer.is_none() || self.accelerometer.is_none() {
+                return Err(invalid(
+                    field,
+                    "needs both the magnetometer and the accelerometer calibration",
+                ));
             }
         }
         Ok(())
@@ -666,6 +711,7 @@ mod tests {
             magnetometer: Some(sample()),
             accelerometer: None,
             self_check: None,
+            magnetometer_accelerometer_covariance: None,
         };
         file.save(&path).unwrap();
         let back = CalFile::load(&path).unwrap();
@@ -676,6 +722,40 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 
+    /// The cross-covariance is written, read back exactly, converted with each sensor's unit,
+    /// and refused when malformed or without both sensors.
+    #[test]
+    fn the_cross_covariance_round_trips_and_is_validated() {
+        let mut accel = sample();
+        accel.unit = "m/s2".into();
+        let mut rows = vec![vec![0.0; 9]; 9];
+        rows[7][0] = 0.125;
+        rows[0][1] = 2.5;
+        let file = CalFile {
+            version: 1,
+            magnetometer: Some(sample()),
+            accelerometer: Some(accel),
+            self_check: None,
+            magnetometer_accelerometer_covariance: Some(rows.clone()),
+        };
+        let back = CalFile::from_json(&file.to_json(), Path::new("c.json")).unwrap();
+        assert_eq!(back, file);
+        let c = back.cross_covariance_nt_mps2();
+        assert_eq!(c[7][0], 0.125);
+        // sample() is in mG: bias rows ×100 to nT.
+        assert_eq!(c[0][1], 250.0);
+        let mut bad = file.clone();
+        bad.magnetometer_accelerometer_covariance.as_mut().unwrap()[3].pop();
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("magnetometer_accelerometer_covariance"), "{e}");
+        let mut lone = file.clone();
+        lone.accelerometer = None;
+        assert!(lone.validate().is_err());
+        let mut nan = file;
+        nan.magnetometer_accelerometer_covariance.as_mut().unwrap()[0][0] = f64::NAN;
+        assert!(nan.validate().is_err());
+    }
+
     #[test]
     fn errors_name_the_file_and_the_field() {
         let path = Path::new("some/cal.json");
@@ -684,6 +764,7 @@ mod tests {
             magnetometer: Some(sample()),
             accelerometer: None,
             self_check: None,
+            magnetometer_accelerometer_covariance: None,
         };
         let json = file.to_json();
         let v2 = json.replacen("\"version\": 1", "\"version\": 2", 1);

@@ -353,6 +353,12 @@ pub struct CalibrationRun {
     /// Every IMU specific force, in file order (the tilt spread: its mean direction is known
     /// only at the end, so the angles to it are taken then).
     pub specific_force: Vec<[f64; 3]>,
+    /// Every IMU sample's time (s since the run's first IMU sample), in file order, beside
+    /// [`CalibrationRun::specific_force`].
+    pub imu_time_s: Vec<f64>,
+    /// Every IMU sample's angular rate (rad/s), beside [`CalibrationRun::specific_force`]: the
+    /// gyro-aided horizontal accelerometer bias ([`adsim_core::calib::gyro_accel`]).
+    pub rate_rps: Vec<[f64; 3]>,
     /// Aligned epochs that are quasi-static by [`StaticDetector::default`] on their specific
     /// force alone (the dip-angle check).
     pub quiet_epochs: EpochPairs,
@@ -510,6 +516,7 @@ pub struct CalibrationRunBuilder {
     /// Fixes only: the inclination at the end.
     fixes: Aligner,
     last_mag_ns: Option<i64>,
+    first_imu_ns: Option<i64>,
     accel_static: StaticStream<ImuPayload>,
     accel_previous: bool,
     quiet: StaticStream<([f64; 3], [f64; 3])>,
@@ -529,6 +536,7 @@ impl CalibrationRunBuilder {
             epochs: Aligner::new(align.clone()),
             fixes: Aligner::new(align.clone()),
             last_mag_ns: None,
+            first_imu_ns: None,
             accel_static: StaticStream::new(*detector, true),
             accel_previous: false,
             out: CalibrationRun {
@@ -565,6 +573,9 @@ impl CalibrationRunBuilder {
             }
             Sample::Imu(t, f, w) => {
                 self.out.specific_force.push(*f);
+                let t0 = *self.first_imu_ns.get_or_insert(*t);
+                self.out.imu_time_s.push(t.saturating_sub(t0) as f64 * 1e-9);
+                self.out.rate_rps.push(*w);
                 let r = self
                     .imu_ref
                     .reference_now(*t)
@@ -640,6 +651,8 @@ impl CalibrationRunBuilder {
         self.out.truncated = header.truncated.clone();
         self.out.counts = header.counts;
         self.out.specific_force.shrink_to_fit();
+        self.out.imu_time_s.shrink_to_fit();
+        self.out.rate_rps.shrink_to_fit();
         self.out
     }
 }

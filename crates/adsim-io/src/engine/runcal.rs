@@ -6,6 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
+use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_bias};
 use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
     Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
@@ -54,6 +55,10 @@ pub struct RunCalOptions {
     /// The accelerometer's prior (default [`prior::IMU400_ACCEL`]; its bias σ is
     /// [`RunCalOptions::accel_bias_prior_mps2`]).
     pub accel_prior: SensorPrior,
+    /// σ of the rotation between the IMU's gyro and accelerometer triads (rad), carried in the
+    /// gyro-aided horizontal accelerometer bias on a level road (default
+    /// [`adsim_core::calib::gyro_accel::GYRO_MISALIGNMENT_STD_RAD`]).
+    pub gyro_misalignment_std_rad: f64,
 }
 
 impl Default for RunCalOptions {
@@ -74,6 +79,7 @@ impl Default for RunCalOptions {
             },
             mag_prior: prior::HMR2300,
             accel_prior: prior::IMU400_ACCEL,
+            gyro_misalignment_std_rad: adsim_core::calib::gyro_accel::GYRO_MISALIGNMENT_STD_RAD,
         }
     }
 }
@@ -473,6 +479,9 @@ pub fn calibrate_compact(
             });
         }
     }
+    // The joint covariance of the magnetometer's nine parameters and the accelerometer's
+    // horizontal bias, where a level road's dot product ties them together.
+    let mut cross_cov: Option<SMatrix<f64, 9, 2>> = None;
     let accel = if is_level_only(&accel_data, LEVEL_ONLY_DEG) {
         // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
         // comes from the dot-product invariant with the calibrated magnetometer.
@@ -494,6 +503,26 @@ pub fn calibrate_compact(
         };
         let mut level = mag_params
             .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts));
+        // The gyros see the horizontal bias across a turn, whatever the magnetometer's
+        // calibration (the heading-manoeuvre observability of inertial navigation).
+        let gyro = gyro_level_bias(run, &accel_data, &lopts, opts);
+        let mut gyro_note = None;
+        let mut fallback_note = None;
+        match &gyro {
+            Ok((g, lb)) => {
+                gyro_note = Some(gyro_note_text(g, lb));
+                let (coverage, dots) = level
+                    .as_ref()
+                    .map_or((0.0, 0), |l| (l.heading_coverage, l.dot_samples));
+                level = Some(LevelAccelBias {
+                    heading_coverage: coverage,
+                    dot_samples: dots,
+                    ..*lb
+                });
+            }
+            Err(reason) => fallback_note = Some(reason.clone()),
+        }
+        let gyro_path = gyro.is_ok();
         // The magnitude cannot tell the magnetometer's common horizontal scale from its z bias
         // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
         // inclination, known to the reference field's σ). Then the horizontal accelerometer
@@ -515,11 +544,29 @@ pub fn calibrate_compact(
             ) {
                 m.notes.push(note);
                 let p = m.calibration.params;
-                if let Some(again) =
-                    level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
+                if !gyro_path
+                    && let Some(again) =
+                        level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
                 {
                     level = Some(again);
                 }
+            }
+        }
+        // With the horizontal bias from the gyros, the dot product m·f determines the
+        // magnetometer's z-axis tilt (φ, λ) instead: one joint update of both.
+        if gyro_path && let (Some(lb), Ok(m)) = (&mut level, &mut mag) {
+            match mf_tilt_update(
+                run.level_epochs(),
+                &mut m.calibration,
+                lb,
+                &accel_data,
+                &lopts,
+            ) {
+                Ok((note, cross)) => {
+                    m.notes.push(note);
+                    cross_cov = Some(cross);
+                }
+                Err(why) => m.notes.push(why),
             }
         }
         match level {
@@ -528,6 +575,7 @@ pub fn calibrate_compact(
                 accel_data,
                 &lopts,
                 accel_prior.misalignment_std_rad,
+                (gyro_note, fallback_note),
             )),
             None => Err(
                 "level-only static data and no magnetometer calibration to see the horizontal bias"
@@ -567,6 +615,18 @@ pub fn calibrate_compact(
         accel.as_ref().ok(),
         opts.reference_sigma_nt,
     );
+    // Written only with both sensors (the file's rule); in nT × m/s², the run's units.
+    if file.magnetometer.is_some() && file.accelerometer.is_some() {
+        file.magnetometer_accelerometer_covariance = cross_cov.map(|c| {
+            (0..9)
+                .map(|i| {
+                    (0..9)
+                        .map(|j| if j < 2 { c[(i, j)] } else { 0.0 })
+                        .collect()
+                })
+                .collect()
+        });
+    }
     file.self_check = Some(crate::engine::calfile::SelfCheckRecord::from(&check));
     let truth_comparison = run.truth.as_ref().map(|t| TruthComparison {
         magnetometer: mag
@@ -886,11 +946,262 @@ fn dip_mean_update(
     ))
 }
 
+/// The accelerometer bias of a level-only run from the gyros ([`gyro_accel_bias`]): the
+/// horizontal components across the run's turns, the along-gravity one from the magnitude of
+/// the static samples with that horizontal bias removed. `Err` says why not (no gyro, no
+/// turn, not determined): the caller then takes today's path (the dot product m·f).
+fn gyro_level_bias(
+    run: &CalibrationRun,
+    statics: &CalibrationData,
+    lopts: &LevelAccelOptions,
+    opts: &RunCalOptions,
+) -> Result<(GyroAccelBias, LevelAccelBias), String> {
+    let why = "horizontal accelerometer bias not from the gyros";
+    if run.rate_rps.is_empty() || run.rate_rps.len() != run.specific_force.len() {
+        return Err(format!("{why}: the run has no IMU rates"));
+    }
+    let has_gyro = run
+        .rate_rps
+        .iter()
+        .any(|w| w.iter().all(|x| x.is_finite()) && w.iter().any(|x| *x != 0.0));
+    if !has_gyro {
+        return Err(format!(
+            "{why}: the IMU's rates are all zero or missing (no gyro)"
+        ));
+    }
+    if statics.samples.is_empty() {
+        return Err(format!(
+            "{why}: no static interval for the along-gravity bias"
+        ));
+    }
+    let n_s = statics.samples.len() as f64;
+    let mut mean_dir = Vector3::zeros();
+    let mut excess = 0.0;
+    for (s, g) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s);
+        mean_dir += v / v.norm().max(1e-12);
+        excess += v.norm() - g;
+    }
+    let along = mean_dir.normalize();
+    let b0 = along * (excess / n_s);
+    let gopts = GyroAccelOptions {
+        accel_bias_prior_mps2: lopts.prior_sigma_mps2,
+        gyro_misalignment_std_rad: opts.gyro_misalignment_std_rad,
+        ..GyroAccelOptions::default()
+    };
+    let Some(g) = gyro_accel_bias(
+        &run.imu_time_s,
+        &run.specific_force,
+        &run.rate_rps,
+        b0.z,
+        &gopts,
+    ) else {
+        return Err(format!(
+            "{why}: no window of quasi-static IMU samples to compare gravity before and after a rotation"
+        ));
+    };
+    if g.turn_windows == 0 {
+        return Err(format!(
+            "{why}: the run does not turn about the vertical between quasi-static epochs (largest heading span {:.0}°, 90° needed): the gyros cannot tell the bias from a tilt",
+            g.max_heading_span_rad.to_degrees()
+        ));
+    }
+    let (vx, vy) = (g.covariance[(0, 0)], g.covariance[(1, 1)]);
+    let prior = lopts.prior_sigma_mps2.powi(2);
+    // NaN fails too.
+    if vx.max(vy).partial_cmp(&(prior / 4.0)) != Some(core::cmp::Ordering::Less) {
+        return Err(format!(
+            "{why}: across {} turn(s) its σ ({:.3}, {:.3} m/s2) is not below half the prior's",
+            g.turn_windows,
+            vx.sqrt(),
+            vy.sqrt()
+        ));
+    }
+    let b_h = Vector3::new(g.accel_bias_xy[0], g.accel_bias_xy[1], 0.0);
+    let b_along = statics
+        .samples
+        .iter()
+        .zip(&statics.reference)
+        .map(|(s, r)| (Vector3::from(*s) - b_h).norm() - r)
+        .sum::<f64>()
+        / n_s;
+    let g_mean = statics.reference.iter().sum::<f64>() / n_s;
+    let var_along = (lopts.noise_mps2.powi(2) * lopts.detector.window as f64 / n_s)
+        + (lopts.scale_sigma * g_mean).powi(2)
+        + 5e-4_f64.powi(2);
+    let bias = b_h + along * b_along;
+    let mut cov = adsim_core::math::Matrix3::zeros();
+    for i in 0..2 {
+        for j in 0..2 {
+            cov[(i, j)] = g.covariance[(i, j)];
+        }
+    }
+    cov[(2, 2)] = var_along;
+    Ok((
+        g,
+        LevelAccelBias {
+            bias: bias.into(),
+            covariance: cov,
+            horizontal_estimated: true,
+            static_samples: statics.samples.len(),
+            dot_samples: 0,
+            heading_coverage: 0.0,
+            dot_residual_rms: f64::NAN,
+        },
+    ))
+}
+
+fn gyro_note_text(g: &GyroAccelBias, lb: &LevelAccelBias) -> String {
+    let c = &g.covariance;
+    format!(
+        "horizontal bias from the gyros: gravity before and after the run's turns ({} window(s) turning by 90° or more, {} quasi-static nodes in {} windows, {} rejected; node residual σ {:.4} m/s2, lag-one correlation {:.2}): x {:+.4} ± {:.4}, y {:+.4} ± {:.4} m/s2, independent of the magnetometer; gyro bias ({:+.3}, {:+.3}, {:+.3}) °/s",
+        g.turn_windows,
+        g.nodes,
+        g.windows,
+        g.rejected,
+        g.residual_sigma_mps2,
+        g.residual_correlation,
+        lb.bias[0],
+        c[(0, 0)].sqrt(),
+        lb.bias[1],
+        c[(1, 1)].sqrt(),
+        g.gyro_bias_rps[0].to_degrees(),
+        g.gyro_bias_rps[1].to_degrees(),
+        g.gyro_bias_rps[2].to_degrees(),
+    )
+}
+
+/// Largest χ² (2 degrees of freedom) of the dot product's horizontal bias against the gyros'
+/// that [`mf_tilt_update`] takes (99.97 %).
+const MF_TILT_MAX_CHI2: f64 = 16.0;
+
+/// With the accelerometer's horizontal bias from the gyros, the dot product m·f over the
+/// quasi-static epochs measures the magnetometer's z-axis tilt (φ, λ): the bias the dot
+/// product sees is `b_h` plus what the calibrated field's tilt adds. One linearised (Kalman)
+/// update of the magnetometer's nine parameters and the accelerometer's horizontal bias
+/// together: the measurement is the dot product's estimate minus the gyros', predicted zero,
+/// with the noise of both. Returns the note and the cross-covariance (magnetometer's nine ×
+/// accelerometer's x, y) the update leaves; `Err` says why nothing was updated.
+fn mf_tilt_update(
+    pairs: &EpochPairs,
+    cal: &mut Calibration,
+    lb: &mut LevelAccelBias,
+    statics: &CalibrationData,
+    lopts: &LevelAccelOptions,
+) -> Result<(String, SMatrix<f64, 9, 2>), String> {
+    let lo = LevelAccelOptions {
+        mag_tilt_sigma_rad: [0.0, 0.0],
+        alignment_sigma_rad: 0.0,
+        ..*lopts
+    };
+    let why = "magnetometer z-axis tilt (phi, lambda) not updated from m·f";
+    let fit = |p: &CalibrationParams| {
+        level_accel_bias_quiet(pairs, p, statics, &lo).filter(|l| l.horizontal_estimated)
+    };
+    let Some(x0) = fit(&cal.params) else {
+        return Err(format!(
+            "{why}: the dot product does not determine a horizontal bias on this run (headings covered too few)"
+        ));
+    };
+    let p0 = cal.params.to_array();
+    const STEPS: [f64; 9] = [10.0, 10.0, 10.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4];
+    let mut h = SMatrix::<f64, 2, 9>::zeros();
+    for i in 0..9 {
+        let (mut up, mut down) = (p0, p0);
+        up[i] += STEPS[i];
+        down[i] -= STEPS[i];
+        let (Some(a), Some(b)) = (
+            fit(&CalibrationParams::from_array(up)),
+            fit(&CalibrationParams::from_array(down)),
+        ) else {
+            return Err(format!(
+                "{why}: the dot product's fit fails near the estimate"
+            ));
+        };
+        for r in 0..2 {
+            h[(r, i)] = (a.bias[r] - b.bias[r]) / (2.0 * STEPS[i]);
+        }
+    }
+    // Over part of the heading circle the dot product's horizontal bias is an extrapolation
+    // that the road's own accelerations bias: a ramp's 0.1–0.25 m/s² passes the quasi-static
+    // detector, and one leg's ramps do not cancel (a 120 s street run, one turn then the ramp,
+    // put λ 4σ off with the noise-only σ). There the non-gravitational acceleration the
+    // attitude pipeline allows a towed vehicle (`SensorNoise::accel_dynamic_mps2`) is added to
+    // the measurement's σ; over the whole circle the two legs' accelerations cancel.
+    let partial = x0.heading_coverage < DIP_UPDATE_MIN_HEADING_COVERAGE;
+    let dynamic = if partial {
+        SensorNoise::default().accel_dynamic_mps2
+    } else {
+        0.0
+    };
+    let c_mf = x0.covariance.fixed_view::<2, 2>(0, 0).into_owned()
+        + SMatrix::<f64, 2, 2>::identity() * (dynamic * dynamic);
+    let c_g = lb.covariance.fixed_view::<2, 2>(0, 0).into_owned();
+    let z =
+        adsim_core::math::SVector::<f64, 2>::new(x0.bias[0] - lb.bias[0], x0.bias[1] - lb.bias[1]);
+    let pp = cal.covariance;
+    let s = h * pp * h.transpose() + c_g + c_mf;
+    let Some(si) = s.try_inverse() else {
+        return Err(format!("{why}: singular innovation"));
+    };
+    let chi2 = (z.transpose() * si * z)[(0, 0)];
+    if !(chi2.is_finite() && chi2 <= MF_TILT_MAX_CHI2) {
+        return Err(format!(
+            "{why}: the dot product's horizontal bias ({:+.3}, {:+.3} m/s2) disagrees with the gyros' ({:+.3}, {:+.3}) beyond their σ (χ² {chi2:.1}): a sensor mounted otherwise than configured, or a field that is not IGRF's",
+            x0.bias[0], x0.bias[1], lb.bias[0], lb.bias[1]
+        ));
+    }
+    let kp = pp * h.transpose() * si;
+    let kb = c_g * si;
+    let dp = kp * z;
+    let p1: [f64; 9] = core::array::from_fn(|i| p0[i] - dp[i]);
+    let params = CalibrationParams::from_array(p1);
+    if !params.is_valid() {
+        return Err(format!("{why}: the update leaves an invalid calibration"));
+    }
+    let pp1 = pp - kp * s * kp.transpose();
+    let pp1 = (pp1 + pp1.transpose()) * 0.5;
+    let pb1 = c_g - c_g * si * c_g;
+    let cross = pp * h.transpose() * si * c_g;
+    let db = kb * z;
+    let before = cal.params;
+    cal.params = params;
+    cal.covariance = pp1;
+    cal.std = core::array::from_fn(|i| pp1[(i, i)].max(0.0).sqrt());
+    lb.bias[0] += db[0];
+    lb.bias[1] += db[1];
+    for i in 0..2 {
+        for j in 0..2 {
+            lb.covariance[(i, j)] = 0.5 * (pb1[(i, j)] + pb1[(j, i)]);
+        }
+    }
+    Ok((
+        format!(
+            "dot product m·f over {} quasi-static epochs covering {:.0}% of the heading circle{} with the gyros' horizontal accelerometer bias: z-axis tilt phi {:+.3}° (±{:.3}°), lambda {:+.3}° (±{:.3}°); accelerometer bias x {:+.4}, y {:+.4} m/s2 (χ² {chi2:.1})",
+            x0.dot_samples,
+            100.0 * x0.heading_coverage,
+            if partial {
+                format!(" (the road's accelerations do not cancel: ±{dynamic} m/s2 added to its σ)")
+            } else {
+                String::new()
+            },
+            (params.misalignment_rad.y - before.misalignment_rad.y).to_degrees(),
+            cal.std[7].to_degrees(),
+            (params.misalignment_rad.z - before.misalignment_rad.z).to_degrees(),
+            cal.std[8].to_degrees(),
+            db[0],
+            db[1],
+        ),
+        cross,
+    ))
+}
+
 fn level_result(
     lb: &LevelAccelBias,
     data: CalibrationData,
     o: &LevelAccelOptions,
     misalignment_std_rad: f64,
+    (gyro_note, fallback_note): (Option<String>, Option<String>),
 ) -> SensorResult {
     let params = CalibrationParams {
         bias: Vector3::from(lb.bias),
@@ -935,7 +1246,10 @@ fn level_result(
     let mut notes = vec![format!(
         "level-only data (every static pose within {LEVEL_ONLY_DEG}° of one direction): the magnitude sees only the bias along gravity; scale factors and non-orthogonality are not observable (held at their prior σ)"
     )];
-    if h {
+    if let Some(n) = gyro_note {
+        notes.push(n);
+    } else if h {
+        notes.extend(fallback_note);
         notes.push(format!(
             "horizontal bias from the magnetometer–accelerometer dot product over {} quasi-static samples covering {:.0}% of the heading circle; on a level road it cannot be told from the magnetometer's z-axis tilt (its non-orthogonality phi ±{:.2}°, lambda ±{:.2}°, carried in σ): roll and pitch are no better than that",
             lb.dot_samples,
@@ -944,6 +1258,7 @@ fn level_result(
             o.mag_tilt_sigma_rad[0].to_degrees(),
         ));
     } else {
+        notes.extend(fallback_note);
         notes.push(format!(
             "horizontal bias not observable from this run (headings covered: {:.0}%): held at 0 with prior σ {:.3} m/s2",
             100.0 * lb.heading_coverage,
@@ -1092,5 +1407,89 @@ mod tests {
         );
         assert!(update.is_none());
         assert_eq!(cal.params, before.params);
+    }
+
+    /// A level IMU at rest, turned by 180° about the vertical, at rest again (20 Hz): its
+    /// specific force with a horizontal bias, its rates with a gyro bias, and the static
+    /// samples with gravity as the run calibration has them.
+    fn half_turn_run(bias: [f64; 3], rates: bool) -> (CalibrationRun, CalibrationData) {
+        let g = 9.786;
+        let dt = 0.05;
+        let bg = Vector3::new(0.003, -0.002, 0.001);
+        let mut rng = StdRng::seed_from_u64(41);
+        let noise = Normal::new(0.0, 0.0098).unwrap();
+        let mut run = CalibrationRun::default();
+        let mut statics = CalibrationData::default();
+        let mut yaw: f64 = 0.0;
+        for k in 0..2400 {
+            let t = k as f64 * dt;
+            let u = ((t - 40.0) / 20.0).clamp(0.0, 1.0);
+            let rate = if u > 0.0 && u < 1.0 {
+                core::f64::consts::PI
+                    * core::f64::consts::FRAC_PI_2
+                    * (core::f64::consts::PI * u).sin()
+                    / 20.0
+            } else {
+                0.0
+            };
+            // Gravity in a body tilted 0.3° about x, turned by `yaw` about the vertical.
+            let tilt = UnitQuaternion::from_euler_angles(0.3f64.to_radians(), 0.0, yaw);
+            let gb = tilt.inverse() * Vector3::new(0.0, 0.0, -g);
+            let f = gb + Vector3::from(bias) + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+            run.imu_time_s.push(t);
+            run.specific_force.push([f.x, f.y, f.z]);
+            let w = if rates {
+                Vector3::new(0.0, 0.0, rate) + bg
+            } else {
+                Vector3::zeros()
+            };
+            run.rate_rps.push([w.x, w.y, w.z]);
+            if rate == 0.0 {
+                statics.samples.push([f.x, f.y, f.z]);
+                statics.reference.push(g);
+            }
+            yaw += rate * dt;
+        }
+        (run, statics)
+    }
+
+    /// Across a half turn the gyros determine the horizontal accelerometer bias, far below
+    /// its prior and within its σ, without any magnetometer.
+    #[test]
+    fn the_gyros_determine_the_horizontal_accelerometer_bias_across_a_turn() {
+        let bias = [0.35, -0.25, 0.1];
+        let (run, statics) = half_turn_run(bias, true);
+        let lopts = LevelAccelOptions::default();
+        let (g, lb) = gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap();
+        assert!(g.turn_windows >= 1, "{g:?}");
+        for (i, truth) in bias.iter().enumerate().take(2) {
+            let s = lb.covariance[(i, i)].sqrt();
+            assert!(s < 0.1 * lopts.prior_sigma_mps2, "{i}: σ {s}");
+            assert!(
+                (lb.bias[i] - truth).abs() < 4.0 * s,
+                "{i}: {} vs {truth} (σ {s})",
+                lb.bias[i]
+            );
+        }
+        assert!((lb.bias[2] - bias[2]).abs() < 0.02, "{:?}", lb.bias);
+    }
+
+    /// Without rates (no gyro) or without a turn the gyro path says why and is not taken.
+    #[test]
+    fn without_a_gyro_or_a_turn_the_gyro_path_says_why() {
+        let (run, statics) = half_turn_run([0.3, 0.1, 0.0], false);
+        let lopts = LevelAccelOptions::default();
+        let e = gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap_err();
+        assert!(e.contains("no gyro"), "{e}");
+        let (mut run, statics) = half_turn_run([0.3, 0.1, 0.0], true);
+        // Keep only the first 38 s (before the turn).
+        run.imu_time_s.truncate(760);
+        run.specific_force.truncate(760);
+        run.rate_rps.truncate(760);
+        let e = gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap_err();
+        assert!(e.contains("does not turn"), "{e}");
+        let empty = CalibrationRun::default();
+        let e = gyro_level_bias(&empty, &statics, &lopts, &RunCalOptions::default()).unwrap_err();
+        assert!(e.contains("no IMU rates"), "{e}");
     }
 }

@@ -164,7 +164,7 @@ pub struct ReportData {
 /// The run's calibration for the report: a cal.json, or the run calibrated on the spot.
 pub enum CalSource {
     File(std::path::PathBuf, Box<CalFile>),
-    Run(RunCalOptions),
+    Run(Box<RunCalOptions>),
 }
 
 /// Builds everything from the run.

@@ -84,7 +84,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some((p, f)) => data::CalSource::File(p, Box::new(f)),
         None => {
             say("calibrating the run");
-            data::CalSource::Run(crate::cmd::calibrate_run::options(&args.process))
+            data::CalSource::Run(Box::new(crate::cmd::calibrate_run::options(&args.process)))
         }
     };
     say("solving and drawing");
