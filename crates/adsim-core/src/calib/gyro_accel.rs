@@ -45,6 +45,17 @@ pub struct GyroAccelOptions {
     /// Largest per-axis standard deviation (m/s²) of the horizontal axes within a node for it
     /// to count as quasi-static.
     pub node_max_std_mps2: f64,
+    /// Largest rate (rad/s, the estimated gyro bias removed; the node's mean) for a node to
+    /// count as quasi-static. A rotating sensor sees non-gravitational acceleration that the
+    /// specific force's spread does not show: the centripetal `ω² r` of a head off the rotation
+    /// axis (a slewing table), a vehicle's `v ω` through a turn. 3°/s keeps both below 1 mm/s²
+    /// for `r` ≈ 0.3 m and a trailer swung round at 0.1 m/s per rad/s, and lets a resting node
+    /// through before the bias is known (the IMU400's is ±1°/s).
+    pub node_max_rate_rps: f64,
+    /// Largest change of the rate across a node (rad/s; the mean of its second half minus
+    /// that of its first): the tangential acceleration `α × r` of a head off the axis. 0.5°/s
+    /// over a node's 0.45 s at 20 Hz is `α` ≈ 1.1°/s², 6 mm/s² at 0.3 m.
+    pub node_max_rate_change_rps: f64,
     /// Shortest window (s); a window closes after this once the vehicle is not turning.
     pub window_s: f64,
     /// Longest window (s), turning or not.
@@ -68,8 +79,8 @@ pub struct GyroAccelOptions {
     pub reject_sigmas: f64,
     /// Gauss–Newton iterations at most.
     pub max_iterations: usize,
-    /// A window closes only this long (s) after the vehicle last turned, so the quasi-static
-    /// epochs after a turn are in the turn's window.
+    /// A window closes only this long (s) after the vehicle last turned and before it next
+    /// turns, so the quasi-static epochs before and after a turn are in the turn's window.
     pub turn_settle_s: f64,
 }
 
@@ -78,6 +89,8 @@ impl Default for GyroAccelOptions {
         GyroAccelOptions {
             node_samples: 10,
             node_max_std_mps2: 0.05,
+            node_max_rate_rps: 3f64.to_radians(),
+            node_max_rate_change_rps: 0.5f64.to_radians(),
             window_s: 30.0,
             max_window_s: 90.0,
             max_gap_s: 0.5,
@@ -435,9 +448,17 @@ fn window_end(
         if span >= opts.max_window_s {
             break;
         }
-        if corrected_rate(&rate[j], map, est).z.abs() >= opts.turn_rate_rps {
+        let turning = |k: usize| corrected_rate(&rate[k], map, est).z.abs() >= opts.turn_rate_rps;
+        if turning(j) {
             last_turn = t_s[j];
-        } else if span >= opts.window_s && t_s[j] - last_turn >= opts.turn_settle_s {
+        } else if span >= opts.window_s
+            && t_s[j] - last_turn >= opts.turn_settle_s
+            // nor just before a turn: the quasi-static nodes before it belong to its window
+            // (those while turning are not quasi-static)
+            && !(j..n)
+                .take_while(|&k| t_s[k] - t_s[j] < opts.turn_settle_s)
+                .any(|k| finite3(&rate[k]) && turning(k))
+        {
             break;
         }
         j += 1;
@@ -477,8 +498,18 @@ fn for_nodes(
         let mut node_c = Matrix3::identity();
         let mut node_sum = Matrix3::zeros();
         let mut node_yaw = 0.0;
+        // The node's rate, first and second half (bias removed).
+        let (mut w_first, mut w_second) = (Vector3::zeros(), Vector3::zeros());
         // Integrate from k to k+m, noting the state at the centre.
         for j in k..k + m {
+            // Judged on the rates as read (not the consider terms' perturbed map), so that a
+            // perturbation does not change which nodes count.
+            let w = corrected_rate(&rate[j], RateMap::IDENTITY, est);
+            if j < centre {
+                w_first += w;
+            } else {
+                w_second += w;
+            }
             if j == centre {
                 node_c = c;
                 node_sum = sum_c;
@@ -496,7 +527,14 @@ fn for_nodes(
             let mf = m as f64;
             mean /= mf;
             let var = (sq / mf - mean.component_mul(&mean)) * (mf / (mf - 1.0));
-            let quiet = var.x.max(0.0) <= opts.node_max_std_mps2 * opts.node_max_std_mps2
+            let (n1, n2) = ((centre - k) as f64, (k + m - centre) as f64);
+            let (w1, w2) = (w_first / n1, w_second / n2);
+            let w_mean = (w_first + w_second) / mf;
+            // NaN fails too.
+            let still = w_mean.norm() <= opts.node_max_rate_rps
+                && (w2 - w1).norm() <= opts.node_max_rate_change_rps;
+            let quiet = still
+                && var.x.max(0.0) <= opts.node_max_std_mps2 * opts.node_max_std_mps2
                 && var.y.max(0.0) <= opts.node_max_std_mps2 * opts.node_max_std_mps2;
             if quiet {
                 visit(&Node {
@@ -717,6 +755,46 @@ mod tests {
             r.covariance[(0, 0)].sqrt() > 0.5 * opts.accel_bias_prior_mps2,
             "{r:?}"
         );
+    }
+
+    /// A head 0.3 m off the axis of a table that rests 10 s, then spins about the vertical
+    /// without pause: the centripetal acceleration `ω² r` is fixed in the body, a horizontal
+    /// bias to the gravity comparison, and the spread within a node does not show it. The
+    /// spinning nodes are not quasi-static, so no window compares gravity across a turn (the
+    /// caller then takes another path) instead of a bias off by `ω² r`.
+    #[test]
+    fn a_spinning_head_off_the_axis_gives_no_turn() {
+        let dt = 0.05;
+        let n = 2400;
+        let r = Vector3::new(0.3, 0.0, 0.0);
+        let g0 = Vector3::new(0.0, 0.0, -9.786);
+        let bg = Vector3::new(0.01, -0.005, 0.02); // 1.1°/s about z: rest nodes still pass
+        let (mut t, mut f, mut w) = (vec![0.0; n], vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
+        let mut c = Matrix3::<f64>::identity();
+        for k in 0..n {
+            let tk = k as f64 * dt;
+            t[k] = tk;
+            let rate = (((tk - 10.0) / 2.0).clamp(0.0, 1.0)) * 20f64.to_radians();
+            let omega = Vector3::new(0.0, 0.0, rate);
+            let centripetal = omega.cross(&omega.cross(&r));
+            let fk = c.transpose() * g0 + centripetal;
+            f[k] = [fk.x, fk.y, fk.z];
+            let wk = omega + bg;
+            w[k] = [wk.x, wk.y, wk.z];
+            c *= exp_so3(&(omega * dt));
+        }
+        let opts = GyroAccelOptions::default();
+        let res = gyro_accel_bias(&t, &f, &w, 0.0, &opts);
+        assert!(res.is_none_or(|r| r.turn_windows == 0), "{res:?}");
+        // Without the stillness test the spinning nodes are taken, and the centripetal
+        // acceleration is read as a bias.
+        let loose = GyroAccelOptions {
+            node_max_rate_rps: f64::INFINITY,
+            node_max_rate_change_rps: f64::INFINITY,
+            ..opts
+        };
+        let r0 = gyro_accel_bias(&t, &f, &w, 0.0, &loose).unwrap();
+        assert!(r0.turn_windows >= 1, "{r0:?}");
     }
 
     #[test]
