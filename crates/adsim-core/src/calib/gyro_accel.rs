@@ -11,8 +11,17 @@
 //! equations determine it (on straight road `C ≈ I` plus the road's pitch and roll changes,
 //! which the accelerometer sees too).
 //!
+//! **Quasi-static nodes.** A node is the mean of [`GyroAccelOptions::node_samples`] samples
+//! whose horizontal spread is small *and* during which the body does not rotate
+//! ([`GyroAccelOptions::node_max_rate_rps`], [`GyroAccelOptions::node_max_rate_change_rps`]):
+//! a rotating sensor sees non-gravitational acceleration that the spread does not show, the
+//! centripetal `ω² r` of a head off the rotation axis (fixed in the body, so indistinguishable
+//! from the bias sought: a slewing table put it 6σ off), the tangential `α × r`, and a
+//! vehicle's lateral push through a turn. Nodes come from before and after a turn, not from it.
+//!
 //! **Formulation.** The run is cut into windows of [`GyroAccelOptions::window_s`] (closed
-//! outside turns, so a turn stays inside one window; broken at gaps). Within a window the
+//! outside turns and not just before one, so a turn and the still nodes either side of it stay
+//! inside one window; broken at gaps). Within a window the
 //! unknown gravity vector `g_w` of its first sample is a nuisance parameter, and every
 //! quasi-static node `k` (the mean of [`GyroAccelOptions::node_samples`] samples) predicts
 //! `f̄_k = C_kᵀ(b_g) g_w + b`. So each node's error enters once (no pair shares a node), and
