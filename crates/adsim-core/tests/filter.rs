@@ -301,6 +301,7 @@ fn constant_vector_errors_are_covered_by_the_sigma() {
         accel: psi_covariance(covariance(accel_sigma, &frame_a), accel_gain_sigma),
         mag: psi_covariance(covariance(mag_sigma, &frame_m), mag_gain_sigma),
         mag_reference: covariance(ref_sigma, &UnitQuaternion::identity()),
+        mag_accel: Matrix12::zeros(),
     };
     for with_reference in [true, false] {
         let (mut sum, mut untreated, mut count) = (0.0, 0.0, 0usize);

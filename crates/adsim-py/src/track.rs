@@ -333,6 +333,7 @@ fn track(
             .map_or(Matrix12::zeros(), |v| Matrix12::from_row_slice(&v)),
         mag_reference: square::<3>(mag_reference_cov, "mag_reference_cov")?
             .map_or(Matrix3::zeros(), |v| Matrix3::from_row_slice(&v)),
+        mag_accel: Matrix12::zeros(),
     };
     let inputs = Inputs {
         t: times,

@@ -11,6 +11,8 @@
 //! `P = F⁻¹ (Σ aᵢ² [bᵢ×] Cᵢ [bᵢ×]ᵀ) F⁻¹`, `F = Σ aᵢ (I − bᵢbᵢᵀ)`,
 //!
 //! which reduces to QUEST's for `Cᵢ = σᵢ² (I − bᵢbᵢᵀ)` (tested in `adsim-io`'s pipeline).
+//! Two observations whose errors are correlated (calibrations that share a measurement) add
+//! `F⁻¹ (a₀a₁ ([b₀×] C₀₁ [b₁×]ᵀ + [b₁×] C₀₁ᵀ [b₀×]ᵀ)) F⁻¹` ([`full_cross_covariance`]).
 
 use super::quest::quest_pair_attitude;
 use super::{AttitudeError, Observation, wahba};
@@ -158,4 +160,119 @@ pub fn quest_full(obs: &[FullObservation; 2]) -> Result<FullSolution, AttitudeEr
         covariance_rad2: (p + p.transpose()) * 0.5,
         loss: sol.loss,
     })
+}
+
+/// What a correlation between the two observations' measured vectors adds to
+/// [`quest_full`]'s covariance (rad², body): `F⁻¹ (a₀a₁ (X + Xᵀ)) F⁻¹` with
+/// `X = [b̂₀×] C₀₁ [b̂₁×]ᵀ / (|b₀| |b₁|)` and `C₀₁ = E[δb₀ δb₁ᵀ]` (body frame, the vectors'
+/// units), the cross terms of the module documentation's sum (the attitude error is
+/// `F⁻¹ Σ aᵢ [b̂ᵢ×] δb̂ᵢ` to first order). A common rotation of both vectors is an attitude error
+/// that their weights do not average away; opposite errors cancel. `None` when `F` is singular
+/// (parallel vectors) or an input is not finite.
+pub fn full_cross_covariance(
+    obs: &[FullObservation; 2],
+    cross_body: &Matrix3<f64>,
+) -> Option<Matrix3<f64>> {
+    let u = [wahba::unit(&obs[0].body)?, wahba::unit(&obs[1].body)?];
+    let (w0, w1) = (obs[0].weight, obs[1].weight);
+    let n = u[0].cross(&u[1]);
+    let s2 = n.norm_squared();
+    let f_inv = n * n.transpose() / (s2 * (w0 + w1))
+        + (u[1] * u[1].transpose() / w0 + u[0] * u[0].transpose() / w1) / s2;
+    let x = skew(&u[0])
+        * cross_body
+        * skew(&u[1]).transpose()
+        * (w0 * w1 / (obs[0].body.norm() * obs[1].body.norm()));
+    let p = f_inv * (x + x.transpose()) * f_inv;
+    p.iter()
+        .all(|v| v.is_finite())
+        .then(|| (p + p.transpose()) * 0.5)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    /// Correlated errors of the two measured vectors, drawn jointly: the spread of the QUEST
+    /// attitude matches `quest_full`'s covariance plus [`full_cross_covariance`], and not
+    /// `quest_full`'s alone (a common tilt of both vectors is not averaged by the weights).
+    #[test]
+    fn correlated_vector_errors_add_the_cross_term() {
+        let q = UnitQuaternion::from_euler_angles(0.05, -0.03, 2.3);
+        let b = Vector3::new(17_180.0, -6_740.0, -13_500.0);
+        let g = Vector3::new(0.0, 0.0, -9.787);
+        let (bb, gb) = (q.inverse() * b, q.inverse() * g);
+        // Each vector tilted by a common rotation δ about body x and y (σ 5 mrad) plus its own
+        // small noise: δb_i = δ × b_i + n_i.
+        let (sd, sm, sa) = (5e-3, 20.0, 0.004);
+        // E[δδᵀ] of a tilt about body x and y only
+        let pxy = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0)) * (sd * sd);
+        let cm = skew(&bb) * pxy * skew(&bb).transpose() + Matrix3::identity() * (sm * sm);
+        let ca = skew(&gb) * pxy * skew(&gb).transpose() + Matrix3::identity() * (sa * sa);
+        let cross = skew(&bb) * pxy * skew(&gb).transpose();
+        let obs = [
+            FullObservation {
+                body: bb,
+                body_cov: cm,
+                reference: b,
+                reference_cov: Matrix3::zeros(),
+                weight: 0.625,
+            },
+            FullObservation {
+                body: gb,
+                body_cov: ca,
+                reference: g,
+                reference_cov: Matrix3::zeros(),
+                weight: 0.375,
+            },
+        ];
+        let p0 = quest_full(&obs).unwrap().covariance_rad2;
+        let p = p0 + full_cross_covariance(&obs, &cross).unwrap();
+        // Monte Carlo with a small deterministic generator (Box–Muller).
+        let mut seed = 7u64;
+        let mut uniform = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((seed >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let mut normal = || {
+            let (u1, u2) = (uniform(), uniform());
+            crate::float::sqrt(-2.0 * crate::float::ln(u1))
+                * crate::float::sin_cos(2.0 * core::f64::consts::PI * u2).1
+        };
+        const N: usize = 4000;
+        let mut sum = Matrix3::zeros();
+        for _ in 0..N {
+            let d = Vector3::new(normal() * sd, normal() * sd, 0.0);
+            let nm = Vector3::new(normal(), normal(), normal()) * sm;
+            let na = Vector3::new(normal(), normal(), normal()) * sa;
+            let mut o = obs;
+            o[0].body = bb + d.cross(&bb) + nm;
+            o[1].body = gb + d.cross(&gb) + na;
+            let est = quest_full(&o).unwrap().ned_from_body;
+            let e = (est.inverse() * q).scaled_axis();
+            sum += e * e.transpose() / N as f64;
+        }
+        // every axis as the cross term says; and it changes the σ of at least one by 30 %
+        let mut change: f64 = 0.0;
+        for i in 0..3 {
+            let r = sum[(i, i)] / p[(i, i)];
+            assert!(
+                (r - 1.0).abs() < 0.1,
+                "axis {i}: {} vs {} (ratio {r}; {} without the cross term)",
+                sum[(i, i)],
+                p[(i, i)],
+                p0[(i, i)]
+            );
+            change = change.max((p[(i, i)] / p0[(i, i)] - 1.0).abs());
+        }
+        assert!(
+            change > 0.3,
+            "the cross term changes the variances by {change} only"
+        );
+        let zero = full_cross_covariance(&obs, &Matrix3::zeros()).unwrap();
+        assert!(zero.iter().all(|&x| x == 0.0));
+    }
 }

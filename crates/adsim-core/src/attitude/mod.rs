@@ -54,7 +54,9 @@ pub use error::AttitudeError;
 pub use euler::{
     Euler, euler_covariance, euler_covariance_at, euler_from_quaternion, quaternion_from_euler,
 };
-pub use full::{FullObservation, FullSolution, direction_covariance, quest_full, skew};
+pub use full::{
+    FullObservation, FullSolution, direction_covariance, full_cross_covariance, quest_full, skew,
+};
 pub use qmethod::q_method;
 pub use quest::{MAX_NEWTON_ITERATIONS, quest, quest_general, quest_pair};
 pub use two_observation::two_observation;

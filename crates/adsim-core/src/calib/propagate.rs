@@ -98,6 +98,20 @@ impl CovariancePropagation {
         measured: &Vector3<f64>,
         noise_sigma: f64,
     ) -> (Vector3<f64>, Matrix3<f64>) {
+        let (h, jac) = self.correct_with_jacobian(measured);
+        let dh_dm = -jac.fixed_view::<3, 3>(0, 0).into_owned();
+        let c = jac * self.cov * jac.transpose()
+            + dh_dm * dh_dm.transpose() * (noise_sigma * noise_sigma);
+        (h, (c + c.transpose()) * 0.5)
+    }
+
+    /// The corrected vector and its Jacobian `∂h/∂p` (3×9, the parameters' order of
+    /// [`correct_with_covariance`]): what [`CovariancePropagation::correct`] carries the
+    /// covariance through, for a covariance shared with another sensor's calibration.
+    pub fn correct_with_jacobian(
+        &self,
+        measured: &Vector3<f64>,
+    ) -> (Vector3<f64>, SMatrix<f64, 3, 9>) {
         let solve = |shape: &Shape, bias: &Vector3<f64>| {
             let d = measured - bias;
             let h = shape.solve_lower([d.x, d.y, d.z]);
@@ -120,10 +134,7 @@ impl CovariancePropagation {
             let d = (solve(plus, &bias) - solve(minus, &bias)) / (2.0 * step);
             jac.set_column(k + 3, &d);
         }
-        let dh_dm = -jac.fixed_view::<3, 3>(0, 0).into_owned();
-        let c = jac * self.cov * jac.transpose()
-            + dh_dm * dh_dm.transpose() * (noise_sigma * noise_sigma);
-        (h, (c + c.transpose()) * 0.5)
+        (h, jac)
     }
 }
 

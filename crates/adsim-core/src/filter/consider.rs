@@ -34,6 +34,10 @@ pub struct ConstantErrors {
     /// Covariance (rad², NED) of the reference field's unit-vector error. Used only with a
     /// reference field.
     pub mag_reference: Matrix3<f64>,
+    /// Cross-covariance of the magnetometer's `ψ` (rows) with the accelerometer's (columns):
+    /// two calibrations that share a measurement (a level road's dot product m·f ties the
+    /// magnetometer's z-axis tilt to the accelerometer's horizontal bias). Zero: independent.
+    pub mag_accel: Matrix12,
 }
 
 impl Default for ConstantErrors {
@@ -42,6 +46,7 @@ impl Default for ConstantErrors {
             accel: Matrix12::zeros(),
             mag: Matrix12::zeros(),
             mag_reference: Matrix3::zeros(),
+            mag_accel: Matrix12::zeros(),
         }
     }
 }
@@ -52,6 +57,7 @@ impl ConstantErrors {
         self.accel.iter().all(|&x| x == 0.0)
             && self.mag.iter().all(|&x| x == 0.0)
             && self.mag_reference.iter().all(|&x| x == 0.0)
+            && self.mag_accel.iter().all(|&x| x == 0.0)
     }
 
     /// Finite, symmetric and positive semi-definite (to rounding), each of them.
@@ -74,6 +80,23 @@ impl ConstantErrors {
             return Err(FilterError::InvalidConfig {
                 field: "constant_errors.mag_reference",
             });
+        }
+        if self.mag_accel.iter().any(|&x| x != 0.0) {
+            // the two sensors' joint covariance must be one
+            let mut joint = SMatrix::<f64, 24, 24>::zeros();
+            joint.fixed_view_mut::<12, 12>(0, 0).copy_from(&self.accel);
+            joint.fixed_view_mut::<12, 12>(12, 12).copy_from(&self.mag);
+            joint
+                .fixed_view_mut::<12, 12>(12, 0)
+                .copy_from(&self.mag_accel);
+            joint
+                .fixed_view_mut::<12, 12>(0, 12)
+                .copy_from(&self.mag_accel.transpose());
+            if !is_covariance(&joint) {
+                return Err(FilterError::InvalidConfig {
+                    field: "constant_errors.mag_accel",
+                });
+            }
         }
         Ok(())
     }
@@ -147,6 +170,18 @@ mod tests {
             ..ConstantErrors::default()
         };
         assert!(c.validate().is_ok());
+        // a cross-covariance must leave the joint covariance one: |ρ| ≤ 1
+        let mut c = ConstantErrors {
+            accel: Matrix12::identity() * 1e-6,
+            mag: Matrix12::identity() * 1e-6,
+            ..ConstantErrors::default()
+        };
+        c.mag_accel[(0, 0)] = 0.9e-6;
+        assert!(c.validate().is_ok());
+        c.mag_accel[(0, 0)] = 1.1e-6;
+        assert!(c.validate().is_err());
+        c.mag_accel[(0, 0)] = f64::NAN;
+        assert!(c.validate().is_err());
     }
 
     #[test]

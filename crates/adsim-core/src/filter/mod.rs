@@ -292,6 +292,8 @@ pub struct Mekf {
     constant: ConstantErrors,
     /// Whether any consider covariance is non-zero (else their bookkeeping is skipped).
     consider: bool,
+    /// Whether the two sensors' consider states are correlated (`ConstantErrors::mag_accel`).
+    consider_cross: bool,
     initialised: bool,
     t_s: Option<f64>,
     rate_rps: Vector3<f64>,
@@ -385,6 +387,7 @@ impl Mekf {
             pxc: CrossCov::zeros(),
             constant: ConstantErrors::default(),
             consider: false,
+            consider_cross: false,
             initialised: false,
             t_s: None,
             rate_rps: Vector3::zeros(),
@@ -429,6 +432,7 @@ impl Mekf {
             c.mag_reference = Matrix3::zeros();
         }
         self.consider = !c.is_zero();
+        self.consider_cross = c.mag_accel.iter().any(|&x| x != 0.0);
         self.constant = c;
         self.pxc = CrossCov::zeros();
         Ok(self)
@@ -439,11 +443,17 @@ impl Mekf {
         &self.constant
     }
 
-    /// `P_cc · v` for the block-diagonal covariance of the consider states.
+    /// `P_cc · v` for the covariance of the consider states (the sensors' blocks, their
+    /// cross-covariance, the reference's block).
     fn pcc_times(&self, v: &VectorC) -> VectorC {
         let mut out = VectorC::zeros();
-        let a = self.constant.accel * v.fixed_rows::<12>(C_ACCEL);
-        let m = self.constant.mag * v.fixed_rows::<12>(C_MAG);
+        let (va, vm) = (v.fixed_rows::<12>(C_ACCEL), v.fixed_rows::<12>(C_MAG));
+        let mut a = self.constant.accel * va;
+        let mut m = self.constant.mag * vm;
+        if self.consider_cross {
+            a += self.constant.mag_accel.transpose() * vm;
+            m += self.constant.mag_accel * va;
+        }
         let r = self.constant.mag_reference * v.fixed_rows::<3>(C_REF);
         out.fixed_rows_mut::<12>(C_ACCEL).copy_from(&a);
         out.fixed_rows_mut::<12>(C_MAG).copy_from(&m);

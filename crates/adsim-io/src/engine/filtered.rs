@@ -88,6 +88,13 @@ pub struct FilterSigmas {
 /// measurement), so `ψ = J δp` with `J` by central differences of the correction, and its
 /// covariance is `J C Jᵀ`.
 fn constant_error_covariance(cal: &PreparedCalibration, magnitude: f64) -> Matrix12 {
+    let jac = constant_error_jacobian(cal, magnitude);
+    let c = jac * cal.covariance * jac.transpose();
+    (c + c.transpose()) * 0.5
+}
+
+/// `J = ∂ψ/∂p` of [`constant_error_covariance`] (12×9).
+fn constant_error_jacobian(cal: &PreparedCalibration, magnitude: f64) -> SMatrix<f64, 12, 9> {
     let p0 = cal.params.to_array();
     let origin = cal.params.distort(&Vector3::zeros());
     let axes = [0, 1, 2].map(|k| {
@@ -121,8 +128,7 @@ fn constant_error_covariance(cal: &PreparedCalibration, magnitude: f64) -> Matri
             }
         }
     }
-    let c = jac * cal.covariance * jac.transpose();
-    (c + c.transpose()) * 0.5
+    jac
 }
 
 /// Mean perpendicular variance (rad²) of the unit-vector error that a constant error of
@@ -190,6 +196,18 @@ impl FilterSigmas {
         let accel_constant = solver
             .accel_calibration()
             .map_or(Matrix12::zeros(), |c| constant_error_covariance(c, g));
+        // The two calibrations' cross-covariance (a level road's m·f ties them), carried into
+        // their ψ as `J_m X J_aᵀ`.
+        let mag_accel = match (
+            solver.mag_calibration(),
+            solver.accel_calibration(),
+            solver.cross_covariance(),
+        ) {
+            (Some(m), Some(a), Some(x)) => {
+                constant_error_jacobian(m, b) * x * constant_error_jacobian(a, g).transpose()
+            }
+            _ => Matrix12::zeros(),
+        };
         let reference_var = (rs.mag_nt / b).powi(2);
         FilterSigmas {
             mag_rad: (mag_white_var + mean_constant_variance(&mag_constant) + reference_var).sqrt(),
@@ -200,6 +218,7 @@ impl FilterSigmas {
                 accel: accel_constant,
                 mag: mag_constant,
                 mag_reference: Matrix3::identity() * reference_var,
+                mag_accel,
             },
         }
     }

@@ -17,7 +17,8 @@ use std::collections::VecDeque;
 use std::fmt;
 
 use adsim_core::attitude::{
-    AttitudeError, Euler, FullObservation, euler_covariance_at, euler_from_quaternion, quest_full,
+    AttitudeError, Euler, FullObservation, euler_covariance_at, euler_from_quaternion,
+    full_cross_covariance, quest_full,
 };
 use adsim_core::calib::CalibrationParams;
 use adsim_core::calib::propagate::{CovariancePropagation, correct_with_covariance};
@@ -235,10 +236,18 @@ impl PreparedCalibration {
     }
 }
 
-/// QUEST on two observations and the full-model covariance ([`quest_full`]).
-fn solve(obs: &[FullObservation; 2]) -> Result<AttitudeEstimate, AttitudeError> {
+/// QUEST on two observations and the full-model covariance ([`quest_full`]), plus what the
+/// correlation `cross_body` of the two measured vectors' errors adds
+/// ([`full_cross_covariance`]).
+fn solve(
+    obs: &[FullObservation; 2],
+    cross_body: Option<&Matrix3<f64>>,
+) -> Result<AttitudeEstimate, AttitudeError> {
     let sol = quest_full(obs)?;
-    let p = sol.covariance_rad2;
+    let mut p = sol.covariance_rad2;
+    if let Some(c) = cross_body {
+        p += full_cross_covariance(obs, c).ok_or(AttitudeError::ParallelObservations)?;
+    }
     let euler = euler_from_quaternion(&sol.ned_from_body);
     let e_cov = euler_covariance_at(&euler, &p);
     Ok(AttitudeEstimate {
@@ -261,6 +270,9 @@ pub struct EpochSolver {
     /// The same calibrations prepared for every epoch's correction.
     mag_prop: Option<CovariancePropagation>,
     accel_prop: Option<CovariancePropagation>,
+    /// The two calibrations' cross-covariance (magnetometer rows × accelerometer columns, nT ×
+    /// m/s² for the biases), when cal.json carries one.
+    cross: Option<SMatrix<f64, 9, 9>>,
     has_calibration: bool,
     mag_body_from_sensor: UnitQuaternion<f64>,
     accel_body_from_sensor: UnitQuaternion<f64>,
@@ -297,6 +309,20 @@ impl EpochSolver {
             .and_then(|c| c.accelerometer.as_ref())
             .map(|s| PreparedCalibration::from_sensor("accelerometer", s))
             .transpose()?;
+        let cross = match (cal, &mag_cal, &accel_cal) {
+            (Some(c), Some(_), Some(_)) if c.magnetometer_accelerometer_covariance.is_some() => {
+                let rows = c.cross_covariance_nt_mps2();
+                let x = SMatrix::<f64, 9, 9>::from_fn(|i, j| rows[i][j]);
+                if !x.iter().all(|v| v.is_finite()) {
+                    return Err(PipelineError::Calibration {
+                        sensor: "magnetometer_accelerometer_covariance",
+                        reason: "non-finite cross-covariance".into(),
+                    });
+                }
+                Some(x)
+            }
+            _ => None,
+        };
         Ok(EpochSolver {
             weights: w,
             noise: n,
@@ -305,6 +331,7 @@ impl EpochSolver {
             accel_prop: accel_cal.as_ref().map(PreparedCalibration::propagation),
             mag_cal,
             accel_cal,
+            cross,
             has_calibration: cal.is_some(),
             mag_body_from_sensor: config.mag_body_from_sensor,
             accel_body_from_sensor: config.accel_body_from_sensor,
@@ -331,6 +358,12 @@ impl EpochSolver {
         self.accel_cal.as_ref()
     }
 
+    /// The two calibrations' cross-covariance (magnetometer's nine parameters × the
+    /// accelerometer's, pipeline units), if the calibration carries one.
+    pub fn cross_covariance(&self) -> Option<&SMatrix<f64, 9, 9>> {
+        self.cross.as_ref()
+    }
+
     /// True when a calibration is configured (so calibrated solutions are computed).
     pub fn has_calibration(&self) -> bool {
         self.has_calibration
@@ -355,7 +388,32 @@ impl EpochSolver {
         mag_cal: Option<&CovariancePropagation>,
         accel_cal: Option<&CovariancePropagation>,
     ) -> Result<AttitudeEstimate, AttitudeError> {
-        solve(&self.observations_with(epoch, mag_cal, accel_cal))
+        let obs = self.observations_with(epoch, mag_cal, accel_cal);
+        let cross = match (mag_cal, accel_cal, &self.cross) {
+            (Some(m), Some(a), Some(x)) => Some(self.body_cross_covariance(epoch, m, a, x)),
+            _ => None,
+        };
+        solve(&obs, cross.as_ref())
+    }
+
+    /// `E[δm δfᵀ]` (body frame, nT × m/s²) of the epoch's calibrated field and specific force
+    /// from the calibrations' cross-covariance `x`: `J_m X J_fᵀ` through each correction's
+    /// Jacobian, rotated by each sensor's alignment. The sensors' white noises are independent.
+    fn body_cross_covariance(
+        &self,
+        epoch: &Epoch,
+        mag_cal: &CovariancePropagation,
+        accel_cal: &CovariancePropagation,
+        x: &SMatrix<f64, 9, 9>,
+    ) -> Matrix3<f64> {
+        let (_, jm) = mag_cal.correct_with_jacobian(&Vector3::from(epoch.mag_nt));
+        let (_, ja) = accel_cal.correct_with_jacobian(&Vector3::from(epoch.accel_mps2));
+        let rm = self.mag_body_from_sensor.to_rotation_matrix().into_inner();
+        let ra = self
+            .accel_body_from_sensor
+            .to_rotation_matrix()
+            .into_inner();
+        rm * (jm * x * ja.transpose()) * ra.transpose()
     }
 
     /// The epoch's two observations (magnetometer, accelerometer), body frame, with their full
@@ -725,7 +783,7 @@ mod tests {
             Matrix3::zeros(),
             None,
         );
-        let ours = solve(&o).unwrap();
+        let ours = solve(&o, None).unwrap();
         let b = Vector3::from(B_NED);
         let qo = [
             Observation::new(o[0].body, o[0].reference, 0.625, sm / b.norm()),
@@ -756,7 +814,7 @@ mod tests {
         let mut sum = 0.0;
         for _ in 0..TRIALS {
             let o = obs(&q, bm, ba, rm, Some(&mut rng));
-            let est = solve(&o).unwrap();
+            let est = solve(&o, None).unwrap();
             sum += est.nees(&q).unwrap();
         }
         let mean = sum / TRIALS as f64;
@@ -838,6 +896,117 @@ mod tests {
             },
             flags: EpochFlags::default(),
         }
+    }
+
+    /// Two calibrations whose errors are tied: bias errors that turn both corrected vectors by
+    /// the same small rotation about the body's y axis (what a level road's m·f leaves between
+    /// the magnetometer's z-axis tilt and the accelerometer's horizontal bias), drawn jointly.
+    /// A common rotation is an attitude error the weights do not average: the calibrated
+    /// attitude's NEES is 3 with the cross-covariance carried, and not without it.
+    #[test]
+    fn a_cross_covariance_between_the_calibrations_is_carried_into_the_sigma() {
+        let q = q_true();
+        let mag = CalibrationParams {
+            bias: Vector3::new(-2593.0, 261.7, -3346.2),
+            scale: Vector3::new(1.0005, 0.9993, 1.0),
+            misalignment_rad: Vector3::new(0.002, -0.003, 0.001),
+        };
+        let acc = CalibrationParams {
+            bias: Vector3::new(0.35, -0.2, -0.03),
+            ..CalibrationParams::IDENTITY
+        };
+        // δo = −δθ (e_y × v) turns the corrected vector v by δθ about y (h = m − o, to first
+        // order through the near-identity scale)
+        let tilt_sd = 0.01;
+        let hm = q.inverse() * Vector3::from(B_NED);
+        let hf = q.inverse() * Vector3::new(0.0, 0.0, -G);
+        let (wm, wf) = (-Vector3::y().cross(&hm), -Vector3::y().cross(&hf));
+        let mut w = SMatrix::<f64, 18, 1>::zeros();
+        for i in 0..3 {
+            w[i] = wm[i];
+            w[9 + i] = wf[i];
+        }
+        let mut joint = w * w.transpose() * (tilt_sd * tilt_sd);
+        // small independent parts of every parameter
+        let sd = [
+            5.0, 5.0, 5.0, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, 1e-5, //
+            0.002, 0.002, 0.002, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6,
+        ];
+        for (i, s) in sd.iter().enumerate() {
+            joint[(i, i)] += s * s;
+        }
+        let cm = joint.fixed_view::<9, 9>(0, 0).into_owned();
+        let ca = joint.fixed_view::<9, 9>(9, 9).into_owned();
+        let x = joint.fixed_view::<9, 9>(0, 9).into_owned();
+        let quiet = PipelineConfig {
+            noise: SensorNoise {
+                mag_nt: 1e-3,
+                accel_mps2: 1e-7,
+                accel_dynamic_mps2: 0.0,
+            },
+            reference_sigma: ReferenceSigma {
+                mag_nt: 0.0,
+                gravity_rad: 0.0,
+            },
+            ..PipelineConfig::default()
+        };
+        let l = joint.cholesky().unwrap().l();
+        let mut rng = StdRng::seed_from_u64(10);
+        let e = epoch_for(&q, &mag, &acc);
+        const N: usize = 2000;
+        let (mut with, mut without) = (0.0, 0.0);
+        let (mut spread, mut p_with, mut p_without) =
+            (Matrix3::zeros(), Matrix3::zeros(), Matrix3::zeros());
+        for _ in 0..N {
+            let z = SMatrix::<f64, 18, 1>::from_fn(|_, _| StandardNormal.sample(&mut rng));
+            let d = l * z;
+            let shift = |p: &CalibrationParams, k: usize| {
+                let mut a = p.to_array();
+                for (i, v) in a.iter_mut().enumerate() {
+                    *v += d[k + i];
+                }
+                CalibrationParams::from_array(a)
+            };
+            let (pm, pa) = (shift(&mag, 0), shift(&acc, 9));
+            let mut solver = EpochSolver::new(&quiet).unwrap();
+            let mp = PreparedCalibration {
+                params: pm,
+                covariance: cm,
+            }
+            .propagation();
+            let ap = PreparedCalibration {
+                params: pa,
+                covariance: ca,
+            }
+            .propagation();
+            let independent = solver.solve_with(&e, Some(&mp), Some(&ap)).unwrap();
+            without += independent.nees(&q).unwrap();
+            p_without += independent.covariance_rad2 / N as f64;
+            solver.cross = Some(x);
+            let tied = solver.solve_with(&e, Some(&mp), Some(&ap)).unwrap();
+            with += tied.nees(&q).unwrap();
+            p_with += tied.covariance_rad2 / N as f64;
+            let err = adsim_core::attitude::attitude_error_rad(&q, &tied.ned_from_body);
+            spread += err * err.transpose() / N as f64;
+        }
+        let (with, without) = (with / N as f64, without / N as f64);
+        // χ²₃'s mean over 2000 draws: 3 ± 0.06 (1σ); first order: a few %.
+        assert!(
+            (with - 3.0).abs() < 0.25,
+            "with the cross-covariance: NEES {with} ({without} without)"
+        );
+        // each axis's variance as the cross-covariance says (sampling error of a variance
+        // from 2000 draws: 3 %), and without it one axis is off by far more
+        let mut off: f64 = 0.0;
+        for i in 0..3 {
+            let r = spread[(i, i)] / p_with[(i, i)];
+            assert!((r - 1.0).abs() < 0.12, "axis {i}: spread/σ² {r}");
+            off = off.max((spread[(i, i)] / p_without[(i, i)] - 1.0).abs());
+        }
+        assert!(
+            off > 0.5,
+            "without the cross-covariance the variances are off by {off} only"
+        );
     }
 
     #[test]
