@@ -5,12 +5,12 @@
 //! filter's propagation; the sensors are the truth plus Gaussian noise of known σ.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use adsim_core::attitude::attitude_error_rad;
+use adsim_core::attitude::{attitude_error_rad, skew};
 use adsim_core::filter::{
     ConstantErrors, FilterConfig, FilterError, Matrix12, Mekf, Outcome, Reinit, Row, StepRecord,
     estimate_mag_delay, second_pass, smooth,
 };
-use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
+use adsim_core::math::{Matrix3, SMatrix, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -839,4 +839,85 @@ fn a_rest_does_not_average_away_the_orientation_dependent_mag_error() {
     let without = heading_error_in_sigmas(0.0);
     assert!(with < 3.0, "{with} σ with the orientation-dependent part");
     assert!(without > 10.0, "{without} σ without it");
+}
+
+/// Two sensors' constant errors that are one error (calibrations that share a measurement):
+/// both vectors turned by the same small rotation `δθ`, drawn once per run (`G = [δθ×]` for
+/// both). No update can see a common rotation, so the σ must carry all of it: with the
+/// cross-covariance (`ConstantErrors::mag_accel`) the filter's σ covers the error; the same
+/// errors taken as independent are averaged between the two sensors, and the σ is smaller.
+#[test]
+fn correlated_constant_errors_of_the_two_sensors_are_covered_by_the_sigma() {
+    let sigma = [0.006, 0.008, 0.005];
+    let frame = UnitQuaternion::from_euler_angles(0.4, -0.3, 0.8);
+    let rotation = covariance(sigma, &frame);
+    // ψ = (d, G row by row) = S δθ for G = [δθ×]
+    let mut s_map = SMatrix::<f64, 12, 3>::zeros();
+    for k in 0..3 {
+        let mut e = Vector3::zeros();
+        e[k] = 1.0;
+        let g = skew(&e);
+        for r in 0..3 {
+            for c in 0..3 {
+                s_map[(3 + 3 * r + c, k)] = g[(r, c)];
+            }
+        }
+    }
+    let psi = s_map * rotation * s_map.transpose();
+    let small = Matrix12::identity() * 1e-8;
+    let mut constant = ConstantErrors {
+        accel: psi + small,
+        mag: psi + small,
+        mag_reference: Matrix3::zeros(),
+        mag_accel: Matrix12::zeros(),
+    };
+    let independent = constant;
+    constant.mag_accel = psi;
+    let reference = Vector3::from(FIELD_NED);
+    let (mut sum, mut apart) = (0.0, 0.0);
+    for seed in 0..RUNS as u64 {
+        let start = UnitQuaternion::from_euler_angles(0.1, -0.2, 2.0 + seed as f64);
+        let mut sim = Sim::new(300 + seed, start, tumble);
+        let g = skew(&draw(&mut sim.rng, sigma, &frame));
+        sim.accel_gain = g;
+        sim.mag_gain = g;
+        for (c, total) in [(constant, &mut sum), (independent, &mut apart)] {
+            let mut s = sim.clone();
+            let mut mekf = Mekf::new(matched_config(), Some(reference))
+                .unwrap()
+                .with_constant_errors(c)
+                .unwrap();
+            let (mut a, mut n) = (0.0, 0usize);
+            run(
+                &mut mekf,
+                &mut s,
+                120.0,
+                |_, m| m,
+                |f, s| {
+                    if s.t >= 20.0 && f.is_initialised() {
+                        let st = f.state().unwrap();
+                        let e = attitude_error_rad(&s.truth, &st.ned_from_body);
+                        let p = st.attitude_covariance_rad2();
+                        a += e.dot(&(p.try_inverse().unwrap() * e));
+                        n += 1;
+                    }
+                },
+            );
+            *total += a / n as f64;
+        }
+    }
+    let (mean, mean_apart) = (sum / RUNS as f64, apart / RUNS as f64);
+    eprintln!(
+        "mean NEES {mean:.3} with the cross-covariance, {mean_apart:.3} taken as independent (band {NEES_BAND:?})"
+    );
+    assert!(
+        mean > NEES_BAND.0 && mean < NEES_BAND.1,
+        "with the cross-covariance: NEES {mean}"
+    );
+    // the same draws: taken as independent, the common rotation is averaged between the
+    // two sensors and the σ is smaller (the cross block is what adds it back)
+    assert!(
+        mean_apart > 1.1 * mean,
+        "taken as independent: NEES {mean_apart}, with the cross-covariance {mean}"
+    );
 }
