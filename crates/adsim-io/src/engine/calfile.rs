@@ -54,7 +54,8 @@ pub struct CalFile {
     /// accelerometer's (columns), each in its sensor's order (bias xyz, scale xyz, ρφλ) and
     /// file unit (bias) and rad (angles): where one measurement determined both (on a level
     /// road the dot product m·f ties the accelerometer's horizontal bias to the
-    /// magnetometer's z-axis tilt). Absent: the two calibrations are independent.
+    /// magnetometer's z-axis tilt). Absent: the two calibrations are independent. The
+    /// attitude pipeline and the filter carry it into the attitude σ.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub magnetometer_accelerometer_covariance: Option<Vec<Vec<f64>>>,
 }
