@@ -35,7 +35,7 @@ decoder_s=${1:-3600}
 other_s=${2:-900}
 shift $(( $# > 2 ? 2 : $# ))
 decoders=(hmr2300 xbow z12 z12_line)
-others=(fix_tracker align run_reader mcap_writer calfile calibrate_csv live_config calib quest filter)
+others=(fix_tracker align run_reader mcap_writer calfile calibrate_csv live_config calib gyro_accel quest filter)
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=("${decoders[@]}" "${others[@]}")
 sanitizer=${FUZZ_SANITIZER:-none}
@@ -77,7 +77,7 @@ for t in "${targets[@]}"; do
   # costs time in every later execution. The run reader needs
   # room for a small run file; the filter for its rows (75 bytes each).
   max_len=1024
-  case $t in run_reader) max_len=65536 ;; filter|calib|quest|align|fix_tracker|mcap_writer) max_len=4096 ;; esac
+  case $t in run_reader) max_len=65536 ;; gyro_accel) max_len=8192 ;; filter|calib|quest|align|fix_tracker|mcap_writer) max_len=4096 ;; esac
   mkdir -p "work/$t" "corpus/$t"
   log="logs/$t.log"
   # Build first (its time is not the fuzzer's).

@@ -471,6 +471,78 @@ pub fn calib(data: &[u8]) {
     }
 }
 
+/// The gyro-aided horizontal accelerometer bias (`calib::gyro_accel`) on arbitrary samples and
+/// options: no panic; a result has a finite bias and a finite, symmetric covariance with a
+/// non-negative diagonal. Odd first bytes give raw samples (any f64, non-finite too; times
+/// as read or as sums of their magnitudes); even ones a level vehicle at 20 Hz whose yaw rate
+/// and noise come from the bytes (two per sample), so turns, quasi-static nodes and the
+/// Gauss–Newton iterations are reached. Returns the result's windows with a turn (0 without
+/// a result).
+pub fn gyro_accel(data: &[u8]) -> usize {
+    use adsim_core::calib::gyro_accel::{GyroAccelOptions, gyro_accel_bias};
+    let mut input = Take { data };
+    let mode = input.byte().unwrap_or(0);
+    let mut opts = GyroAccelOptions {
+        node_samples: 2 + usize::from(input.byte().unwrap_or(8) % 19),
+        window_s: 0.5 + f64::from(input.byte().unwrap_or(60)) * 0.25,
+        turn_settle_s: f64::from(input.byte().unwrap_or(6)) * 0.5,
+        max_iterations: 1 + usize::from(input.byte().unwrap_or(23) % 24),
+        ..GyroAccelOptions::default()
+    };
+    opts.max_window_s = opts.window_s * 3.0;
+    let (mut t, mut accel, mut rate) = (Vec::new(), Vec::new(), Vec::new());
+    if mode & 1 == 1 {
+        let values: Vec<f64> = input
+            .data
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
+        let mut clock = 0.0;
+        for v in values.chunks_exact(7).take(2000) {
+            clock = if mode & 2 == 0 {
+                v[0]
+            } else {
+                clock + v[0].abs()
+            };
+            t.push(clock);
+            accel.push([v[1], v[2], v[3]]);
+            rate.push([v[4], v[5], v[6]]);
+        }
+    } else {
+        for (i, pair) in input.data.chunks_exact(2).take(4000).enumerate() {
+            let (turn, noise) = (pair[0], f64::from(pair[1]) - 127.5);
+            t.push(i as f64 * 0.05);
+            accel.push([0.2 + noise * 1e-3, -0.1 - noise * 5e-4, -9.8 + noise * 1e-4]);
+            let z = if turn < 128 {
+                0.0
+            } else {
+                (f64::from(turn) - 128.0) / 127.0 * 0.8
+            };
+            rate.push([1e-3 + noise * 1e-5, -1e-3, z]);
+        }
+    }
+    if let Some(r) = gyro_accel_bias(&t, &accel, &rate, 0.05, &opts) {
+        assert!(
+            r.accel_bias_xy
+                .iter()
+                .chain(&r.gyro_bias_rps)
+                .all(|x| x.is_finite()),
+            "{r:?}"
+        );
+        let c = r.covariance;
+        assert!(c.iter().all(|x| x.is_finite()), "{c:?}");
+        assert!((0..5).all(|i| c[(i, i)] >= 0.0), "{c:?}");
+        assert!(
+            (c - c.transpose())
+                .iter()
+                .all(|x| x.abs() <= 1e-9 * c.norm()),
+            "{c:?}"
+        );
+        return r.turn_windows;
+    }
+    0
+}
+
 /// QUEST, the q-method and QUEST's covariance on arbitrary observations (finite and
 /// non-finite, zero vectors, zero or negative weights): no panic; an Ok attitude is a finite
 /// unit quaternion.

@@ -70,7 +70,7 @@ fn std_target_corpora() {
     use adsim_io::fuzzing;
     // (corpus directory, the target's check)
     type Target = (&'static str, fn(&[u8]));
-    let targets: [Target; 9] = [
+    let targets: [Target; 10] = [
         ("z12_line", fuzzing::z12_line),
         ("fix_tracker", fuzzing::fix_tracker),
         ("align", fuzzing::align),
@@ -80,6 +80,9 @@ fn std_target_corpora() {
         }),
         ("calfile", fuzzing::calfile),
         ("calib", fuzzing::calib),
+        ("gyro_accel", |d| {
+            let _ = fuzzing::gyro_accel(d);
+        }),
         ("quest", fuzzing::quest),
         ("filter", |d| {
             let _ = fuzzing::filter(d);
@@ -112,4 +115,12 @@ fn the_writer_seed_writes_a_run_of_chunks() {
     let messages = adsim_io::fuzzing::mcap_writer(&data);
     // Four seconds of six magnetometer and two IMU messages, and one message past the chunk size.
     assert_eq!(messages, 4 * 8 + 1);
+}
+
+#[test]
+fn the_gyro_accel_seed_turns() {
+    // Else the gyro_accel target would only ever see runs without a turn.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/corpus/gyro_accel");
+    let data = std::fs::read(dir.join("seed-half-turn")).unwrap();
+    assert!(adsim_io::fuzzing::gyro_accel(&data) >= 1);
 }
