@@ -353,7 +353,10 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
     ])
     .ok();
     let text = std::fs::read_to_string(&csv).unwrap();
-    let mut offline = std::collections::BTreeMap::new();
+    // Epochs by time, in file order: two IMU packets read in one read share their host
+    // receive time, so one time can hold two epochs (more often on a loaded machine).
+    let mut offline: std::collections::BTreeMap<i64, Vec<[f64; 3]>> = Default::default();
+    let mut offline_rows = 0;
     for line in text.lines().skip(1) {
         let c: Vec<&str> = line.split(',').collect();
         if let (Ok(t), Ok(r), Ok(p), Ok(h)) = (
@@ -362,7 +365,8 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
             c[9].parse::<f64>(),
             c[10].parse::<f64>(),
         ) {
-            offline.insert(t, [r, p, h]);
+            offline.entry(t).or_default().push([r, p, h]);
+            offline_rows += 1;
         }
     }
     let cal_live: Vec<_> = run
@@ -372,10 +376,16 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
         .collect();
     assert!(cal_live.len() > 50);
     let mut matched = 0;
+    let mut seen: std::collections::BTreeMap<i64, usize> = Default::default();
     for (_, t, e) in &cal_live {
+        let nth = seen.entry(*t).or_default();
         let o = offline
             .get(t)
-            .unwrap_or_else(|| panic!("epoch {t} of the live run is missing offline"));
+            .and_then(|rows| rows.get(*nth))
+            .unwrap_or_else(|| {
+                panic!("epoch {t} (#{nth} at that time) of the live run is missing offline")
+            });
+        *nth += 1;
         for k in 0..3 {
             let mut d = (e[k] - o[k]).abs();
             if k == 2 {
@@ -389,8 +399,7 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
         matched += 1;
     }
     assert_eq!(
-        matched,
-        offline.len(),
+        matched, offline_rows,
         "offline has epochs the live run did not write"
     );
 
@@ -405,7 +414,8 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
     let mut filter =
         FilteredAttitude::new(&config, adsim_core::filter::FilterConfig::default()).unwrap();
     let (outputs, _) = adsim_io::offline::replay(&samples, config).unwrap();
-    let offline_filtered: std::collections::BTreeMap<i64, [f64; 3]> = outputs
+    // In epoch order (one time can hold two epochs, as above).
+    let offline_filtered: Vec<(i64, [f64; 3])> = outputs
         .iter()
         .filter_map(|o| filter.push(&o.epoch).ok())
         .filter_map(|f| f.estimate.map(|e| (f.t_ns, e.euler_deg())))
@@ -417,8 +427,11 @@ fn three_emulated_devices_are_logged_byte_for_byte_with_attitude_matching_the_of
         .collect();
     assert!(live_filtered.len() > 50, "{}", live_filtered.len());
     assert_eq!(live_filtered.len(), offline_filtered.len());
-    for (_, t, e) in &live_filtered {
-        let o = offline_filtered[t];
+    for ((_, t, e), (t_offline, o)) in live_filtered.iter().zip(&offline_filtered) {
+        assert_eq!(
+            t, t_offline,
+            "the live filter's epochs are the offline ones, in order"
+        );
         for k in 0..3 {
             assert!(
                 (e[k] - o[k]).abs() < 1e-9,
