@@ -53,6 +53,8 @@
 
 pub mod accel;
 pub mod alignment;
+#[cfg(test)]
+mod block_tests;
 pub mod ellipsoid;
 pub mod extract;
 pub mod gyro_accel;
@@ -297,7 +299,8 @@ pub struct Stability {
     /// (with [`ReferenceSigma::None`]: of the plain rms, the level included).
     pub max_prediction_ratio: f64,
     /// Largest difference of the mean radial residual of a block predicted by its
-    /// neighbour's estimate from the whole run's fit's on that block, in the reference's σ
+    /// neighbour's estimate from that estimate's mean residual on its own block (the level
+    /// change from one block's place to the other's), in the reference's σ
     /// ([`Options::reference_sigma`]; 0 with [`ReferenceSigma::None`], whose level differences
     /// are in [`Stability::max_prediction_ratio`]).
     pub max_level_shift_sigmas: f64,
@@ -1887,9 +1890,7 @@ fn block_check(
     // disagree with.
     if halves.blocks == 2
         && (halves.fitted == 0
-            || (halves.fitted == 1
-                && !short_block_determines
-                && prediction_passes(&halves)))
+            || (halves.fitted == 1 && !short_block_determines && prediction_passes(&halves)))
     {
         return Stability {
             passed: true,
@@ -1976,10 +1977,14 @@ fn block_check_in(
         let pb = CalibrationParams::from_array(est[b]);
         let floor = 1e-9 * ctx.h_bar;
         if ref_std > 0.0 {
-            let (fit_mean, fit_spread) = level_and_spread(&sub, &fitted.params);
+            let (_, fit_spread) = level_and_spread(&sub, &fitted.params);
             let (mean, spread) = level_and_spread(&sub, &pb);
+            let (a_own, e_own) = (b * n / k, (b + 1) * n / k);
+            let (own_mean, _) = level_and_spread(&sub_input(ctx.input, a_own, e_own), &pb);
             let ratio = spread / fit_spread.max(floor);
-            let shift = (mean - fit_mean).abs() / ref_std;
+            // The level change from the block's place to its neighbour's, as the block's
+            // estimate sees it (its mean residual there less its own).
+            let shift = (mean - own_mean).abs() / ref_std;
             st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
             st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
         } else {
@@ -2040,9 +2045,7 @@ fn block_check_in(
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
     }
-    st.passed = enough
-        && st.max_disagreement_sigmas <= BLOCK_MAX_Z
-        && prediction_passes(&st);
+    st.passed = enough && st.max_disagreement_sigmas <= BLOCK_MAX_Z && prediction_passes(&st);
     st
 }
 
