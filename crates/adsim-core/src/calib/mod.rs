@@ -222,7 +222,8 @@ pub struct Options {
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
     /// and the prior, and each block's estimate predicts its neighbour's magnitudes within
-    /// their noise (spread) and the reference's σ (level) ([`Stability::scatter_std`] reports their scatter). When fewer than half of
+    /// their noise (spread) and the reference's σ (level) ([`Stability::scatter_std`] reports
+    /// their scatter). When fewer than half of
     /// the blocks determine it because each is shorter than the run's cycle of directions,
     /// fewer and longer blocks are tried, down to two halves ([`Stability::blocks`] says how
     /// many were used).
@@ -1854,7 +1855,8 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// determines it on its own (the whole run's geometry is needed), unchecked by blocks; or if
 /// one half does, no shorter block does (the support is spread over that half, not in one
 /// short stretch) and that half's estimate predicts the other half's magnitudes (held-out)
-/// within the whole fit's residual times [`BLOCK_MAX_PREDICTION`]. Otherwise only part of
+/// within the whole fit's residual spread times [`BLOCK_MAX_PREDICTION`] and their level
+/// within [`BLOCK_MAX_Z`] reference σ. Otherwise only part of
 /// the run supports the model: refused.
 fn block_check(
     ctx: &Context<'_, '_>,
