@@ -1074,6 +1074,22 @@ pub fn level_accel_bias(
     level_accel_bias_quiet(&pairs, mag_params, statics, options)
 }
 
+/// The static specific force's mean direction and the accelerometer bias along it, the mean of
+/// `|f| − g` (the magnitude sees a bias across gravity only at second order). `statics` must
+/// not be empty.
+pub(crate) fn static_vertical_bias(
+    statics: &CalibrationData,
+) -> (adsim_core::math::Vector3<f64>, f64) {
+    let mut mean_dir = adsim_core::math::Vector3::zeros();
+    let mut excess = 0.0;
+    for (s, g) in statics.samples.iter().zip(&statics.reference) {
+        let v = adsim_core::math::Vector3::from(*s);
+        mean_dir += v / v.norm().max(1e-12);
+        excess += v.norm() - g;
+    }
+    (mean_dir.normalize(), excess / statics.samples.len() as f64)
+}
+
 /// [`level_accel_bias`] from the run's aligned epochs that are quasi-static by
 /// `options.detector` (as [`CalibrationRun::level_epochs`] holds them).
 pub fn level_accel_bias_quiet(
@@ -1088,15 +1104,7 @@ pub fn level_accel_bias_quiet(
     }
     // Vertical: along the mean static direction, |f| − g.
     let n_s = statics.samples.len();
-    let mut mean_dir = Vector3::zeros();
-    let mut excess = 0.0;
-    for (s, g) in statics.samples.iter().zip(&statics.reference) {
-        let v = Vector3::from(*s);
-        mean_dir += v / v.norm().max(1e-12);
-        excess += v.norm() - g;
-    }
-    let along = mean_dir.normalize();
-    let b_along = excess / n_s as f64;
+    let (along, b_along) = static_vertical_bias(statics);
     let g_mean = statics.reference.iter().sum::<f64>() / n_s as f64;
     // Normal equations of [h_x, h_y, −1]·[b_x, b_y, k] = h·f − h_z·b_z (k = g·B_down).
     let mut rows = Vec::new();

@@ -975,15 +975,8 @@ fn gyro_level_bias(
         ));
     }
     let n_s = statics.samples.len() as f64;
-    let mut mean_dir = Vector3::zeros();
-    let mut excess = 0.0;
-    for (s, g) in statics.samples.iter().zip(&statics.reference) {
-        let v = Vector3::from(*s);
-        mean_dir += v / v.norm().max(1e-12);
-        excess += v.norm() - g;
-    }
-    let along = mean_dir.normalize();
-    let b0 = along * (excess / n_s);
+    let (along, b_along) = super::offline::static_vertical_bias(statics);
+    let b0 = along * b_along;
     let gopts = GyroAccelOptions {
         accel_bias_prior_mps2: lopts.prior_sigma_mps2,
         gyro_misalignment_std_rad: opts.gyro_misalignment_std_rad,
