@@ -173,6 +173,8 @@ struct Data<'a> {
     t_s: &'a [f64],
     accel: &'a [[f64; 3]],
     rate: &'a [[f64; 3]],
+    /// Samples that may not be part of a node (empty: none).
+    excluded: &'a [bool],
 }
 
 /// How the rates are read (the consider terms perturb them).
@@ -237,10 +239,35 @@ pub fn gyro_accel_bias(
     bias_z: f64,
     opts: &GyroAccelOptions,
 ) -> Option<GyroAccelBias> {
-    if t_s.len() != accel.len() || t_s.len() != rate.len() || opts.node_samples < 2 {
+    gyro_accel_bias_excluding(t_s, accel, rate, &[], bias_z, opts)
+}
+
+/// [`gyro_accel_bias`] with the samples marked in `excluded` (empty, or one flag per sample)
+/// kept out of every node: samples during which another sensor saw the body accelerate (a
+/// car's braking in a straight line is still in rotation and steady in its specific force, so
+/// neither the spread nor the stillness test sees it; the GPS velocity does). They still
+/// carry the gyro's integration across them.
+pub fn gyro_accel_bias_excluding(
+    t_s: &[f64],
+    accel: &[[f64; 3]],
+    rate: &[[f64; 3]],
+    excluded: &[bool],
+    bias_z: f64,
+    opts: &GyroAccelOptions,
+) -> Option<GyroAccelBias> {
+    if t_s.len() != accel.len()
+        || t_s.len() != rate.len()
+        || !(excluded.is_empty() || excluded.len() == t_s.len())
+        || opts.node_samples < 2
+    {
         return None;
     }
-    let data = Data { t_s, accel, rate };
+    let data = Data {
+        t_s,
+        accel,
+        rate,
+        excluded,
+    };
     let (est, sums, iterations) = solve(data, bias_z, opts, RateMap::IDENTITY)?;
     let prior = prior_info(opts);
     let noise_cov = (sums.n + prior).try_inverse()?;
@@ -477,7 +504,12 @@ fn window_end(
 
 /// Visits the window's quasi-static nodes in order.
 fn for_nodes(
-    Data { t_s, accel, rate }: Data<'_>,
+    Data {
+        t_s,
+        accel,
+        rate,
+        excluded,
+    }: Data<'_>,
     (i, end): (usize, usize),
     opts: &GyroAccelOptions,
     map: RateMap,
@@ -495,8 +527,8 @@ fn for_nodes(
         let mut mean = Vector3::zeros();
         let mut sq = Vector3::zeros();
         let mut ok = true;
-        for s in &accel[k..k + m] {
-            if !finite3(s) {
+        for (j, s) in accel[k..k + m].iter().enumerate() {
+            if !finite3(s) || excluded.get(k + j).copied().unwrap_or(false) {
                 ok = false;
                 break;
             }
@@ -690,18 +722,20 @@ mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
 
-    /// A level vehicle at rest, turned 180° about the vertical in 20 s, then at rest again,
-    /// with a horizontal accelerometer bias and a gyro bias: both are found, the accelerometer
-    /// bias within its σ, and its σ far below the prior.
-    #[test]
-    fn a_half_turn_determines_the_horizontal_accelerometer_bias() {
-        let b = Vector3::new(0.3, -0.2, 0.05);
-        let bg = Vector3::new(0.004, -0.003, 0.002);
+    /// A level vehicle at rest, turned 180° about the vertical in 20 s (30–50 s), then at rest
+    /// again, for 80 s at 20 Hz: times, specific force (gravity, the accelerometer bias `b`, a
+    /// small pseudo-noise and `push` m/s² in the body from `push_s.0` to `push_s.1` s) and
+    /// rates (with the gyro bias `bg`).
+    #[allow(clippy::type_complexity)]
+    fn half_turn(
+        b: Vector3<f64>,
+        bg: Vector3<f64>,
+        push: Vector3<f64>,
+        push_s: (f64, f64),
+    ) -> (Vec<f64>, Vec<[f64; 3]>, Vec<[f64; 3]>) {
         let dt = 0.05;
-        let n = 1600; // 80 s
-        let mut t = [0.0; 1600];
-        let mut f = [[0.0; 3]; 1600];
-        let mut w = [[0.0; 3]; 1600];
+        let n = 1600;
+        let (mut t, mut f, mut w) = (vec![0.0; n], vec![[0.0; 3]; n], vec![[0.0; 3]; n]);
         let mut c = Matrix3::<f64>::identity();
         // Gravity in the body at the start: a small tilt.
         let g0 = Vector3::new(0.05, -0.03, -9.786);
@@ -715,7 +749,12 @@ mod tests {
             let tk = k as f64 * dt;
             t[k] = tk;
             let g = c.transpose() * g0;
-            let fk = g + b + Vector3::new(noise(), noise(), noise());
+            let a = if tk >= push_s.0 && tk < push_s.1 {
+                push
+            } else {
+                Vector3::zeros()
+            };
+            let fk = g + b + a + Vector3::new(noise(), noise(), noise());
             f[k] = [fk.x, fk.y, fk.z];
             let u = ((tk - 30.0) / 20.0).clamp(0.0, 1.0);
             let yaw_rate = if u > 0.0 && u < 1.0 {
@@ -732,6 +771,17 @@ mod tests {
             w[k] = [wk.x, wk.y, wk.z];
             c *= exp_so3(&(omega * dt));
         }
+        (t, f, w)
+    }
+
+    /// A level vehicle at rest, turned 180° about the vertical in 20 s, then at rest again,
+    /// with a horizontal accelerometer bias and a gyro bias: both are found, the accelerometer
+    /// bias within its σ, and its σ far below the prior.
+    #[test]
+    fn a_half_turn_determines_the_horizontal_accelerometer_bias() {
+        let b = Vector3::new(0.3, -0.2, 0.05);
+        let bg = Vector3::new(0.004, -0.003, 0.002);
+        let (mut t, f, w) = half_turn(b, bg, Vector3::zeros(), (0.0, 0.0));
         // Two samples read together carry the same host time (a serial read holding two
         // frames): the window goes on through them.
         t[799] = t[800];
@@ -747,6 +797,32 @@ mod tests {
         );
         assert!(sx.max(sy) < 0.05, "{r:?}");
         assert!((r.gyro_bias_rps[0] - bg.x).abs() < 2e-4, "{r:?}");
+    }
+
+    /// A steady push along the body's x axis before the turn (a car accelerating gently in a
+    /// straight line: still in rotation, its specific force steady) reads as accelerometer
+    /// bias; with those samples excluded (the GPS saw the speed change) the bias is found.
+    #[test]
+    fn samples_seen_accelerating_are_kept_out_of_the_nodes() {
+        let b = Vector3::new(0.3, -0.2, 0.05);
+        let bg = Vector3::new(0.004, -0.003, 0.002);
+        let push = (1.0, 29.0);
+        let (t, f, w) = half_turn(b, bg, Vector3::new(0.3, 0.0, 0.0), push);
+        let opts = GyroAccelOptions::default();
+        let within = |r: &GyroAccelBias| {
+            (0..2).all(|i| {
+                let s = r.covariance[(i, i)].sqrt();
+                (r.accel_bias_xy[i] - [b.x, b.y][i]).abs() < 4.0 * s
+            })
+        };
+        let taken = gyro_accel_bias(&t, &f, &w, b.z, &opts).unwrap();
+        assert!(!within(&taken), "the push should read as bias: {taken:?}");
+        let excluded: Vec<bool> = t.iter().map(|&s| s >= push.0 && s < push.1).collect();
+        let r = gyro_accel_bias_excluding(&t, &f, &w, &excluded, b.z, &opts).unwrap();
+        assert!(r.turn_windows >= 1, "{r:?}");
+        assert!(within(&r), "{r:?}");
+        // A mask of the wrong length is refused, not read past its end.
+        assert!(gyro_accel_bias_excluding(&t, &f, &w, &excluded[1..], b.z, &opts).is_none());
     }
 
     /// Straight and still: the horizontal accelerometer bias cannot be told from a tilt, and

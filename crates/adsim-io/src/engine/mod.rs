@@ -1,6 +1,8 @@
 //! Processing: time alignment, the attitude pipeline, calibration files, the whole-run jobs
 //! and device detection on ports.
 //!
+//! - [`gps_motion`]: the GPS velocity as the witness of a vehicle's acceleration (which samples
+//!   the calibration may take as quasi-static).
 //! - [`info`]: the summary of a run file (`adsim info`, `adsim.info`, the report's health).
 //! - [`filtered`]: the gyro-aided attitude of aligned epochs ([`filtered::FilteredAttitude`]),
 //!   offline and live alike.
@@ -23,6 +25,7 @@ pub mod detect;
 #[cfg(feature = "mcap")]
 pub mod filtered;
 pub mod fixed;
+pub mod gps_motion;
 #[cfg(feature = "mcap")]
 pub mod info;
 pub mod latency;

@@ -12,6 +12,7 @@ use adsim_core::calib::accel::detect_static;
 use adsim_core::math::{UnitQuaternion, quat_from_wxyz};
 
 use crate::engine::align::{AlignConfig, AlignStats, Aligner};
+use crate::engine::gps_motion::GpsMotion;
 use crate::engine::pipeline::{
     AttitudeEstimate, AttitudeOutput, Pipeline, PipelineConfig, PipelineError,
 };
@@ -348,6 +349,11 @@ pub struct CalibrationRun {
     /// Every IMU sample's angular rate (rad/s), beside [`CalibrationRun::specific_force`]: the
     /// gyro-aided horizontal accelerometer bias ([`adsim_core::calib::gyro_accel`]).
     pub rate_rps: Vec<[f64; 3]>,
+    /// Beside [`CalibrationRun::specific_force`]: true for the IMU samples around which the GPS
+    /// velocity changed faster than a quasi-static sample allows
+    /// ([`crate::engine::gps_motion`]). They are left out of [`CalibrationRun::accel`], of the
+    /// quasi-static epochs and of the gyro path's nodes. Empty when no fix carried a velocity.
+    pub gps_accelerating: Vec<bool>,
     /// Aligned epochs that are quasi-static by [`StaticDetector::default`] on their specific
     /// force alone (the dip-angle check).
     pub quiet_epochs: EpochPairs,
@@ -506,12 +512,23 @@ pub struct CalibrationRunBuilder {
     fixes: Aligner,
     last_mag_ns: Option<i64>,
     first_imu_ns: Option<i64>,
-    accel_static: StaticStream<ImuPayload>,
-    accel_previous: bool,
-    quiet: StaticStream<([f64; 3], [f64; 3])>,
-    level: Option<StaticStream<([f64; 3], [f64; 3])>>,
+    accel_static: StaticStream<(usize, i64, ImuPayload)>,
+    /// The accelerometer detector's static samples (index, receive time, payload), judged
+    /// against the GPS velocity at the end.
+    accel_statics: Vec<(usize, i64, ImuPayload)>,
+    imu_count: usize,
+    quiet: StaticStream<(EpochPair, i64)>,
+    level: Option<StaticStream<(EpochPair, i64)>>,
+    /// The quasi-static epochs of `quiet` and `level` with their times, judged against the
+    /// GPS velocity at the end.
+    quiet_pending: Vec<(EpochPair, i64)>,
+    level_pending: Vec<(EpochPair, i64)>,
+    gps: GpsMotion,
     out: CalibrationRun,
 }
+
+/// One aligned epoch's field (nT) and specific force (m/s²).
+type EpochPair = ([f64; 3], [f64; 3]);
 
 impl CalibrationRunBuilder {
     /// A builder with the references of `align` and the accelerometer's static detector
@@ -527,7 +544,11 @@ impl CalibrationRunBuilder {
             last_mag_ns: None,
             first_imu_ns: None,
             accel_static: StaticStream::new(*detector, true),
-            accel_previous: false,
+            accel_statics: Vec::new(),
+            imu_count: 0,
+            quiet_pending: Vec::new(),
+            level_pending: Vec::new(),
+            gps: GpsMotion::new(),
             out: CalibrationRun {
                 level_quiet_epochs: (!level.judges_as(&quiet)).then(EpochPairs::default),
                 ..CalibrationRun::default()
@@ -569,10 +590,14 @@ impl CalibrationRunBuilder {
                     .imu_ref
                     .reference_now(*t)
                     .map(|(r, fl)| (r.gravity_mps2, fl.site_reference, fl.no_usable_fix));
-                let (d, previous) = (&mut self.out.accel, &mut self.accel_previous);
-                self.accel_static.push(*f, *w, (*f, r), &mut |p, st| {
-                    accel_verdict(d, previous, p, st)
-                });
+                let statics = &mut self.accel_statics;
+                self.accel_static
+                    .push(*f, *w, (self.imu_count, *t, (*f, r)), &mut |p, st| {
+                        if st {
+                            statics.push(p);
+                        }
+                    });
+                self.imu_count += 1;
                 self.epochs.push_imu(*t, *f, *w);
             }
             Sample::Fix(t, fix) => {
@@ -580,6 +605,7 @@ impl CalibrationRunBuilder {
                 self.imu_ref.push_fix(*t, fix);
                 self.epochs.push_fix(*t, fix);
                 self.fixes.push_fix(*t, fix);
+                self.gps.push(*t, fix);
             }
         }
         while let Some(e) = self.epochs.pop_epoch() {
@@ -588,18 +614,15 @@ impl CalibrationRunBuilder {
     }
 
     fn epoch(&mut self, e: &crate::engine::align::Epoch) {
-        let pair = (e.mag_nt, e.accel_mps2);
-        let quiet = &mut self.out.quiet_epochs;
+        let pair = ((e.mag_nt, e.accel_mps2), e.t_ns);
+        let quiet = &mut self.quiet_pending;
         self.quiet.push(e.accel_mps2, [0.0; 3], pair, &mut |p, q| {
             if q {
                 quiet.push(p);
             }
         });
         if let Some(level) = &mut self.level {
-            let out = self
-                .out
-                .level_quiet_epochs
-                .get_or_insert_with(EpochPairs::default);
+            let out = &mut self.level_pending;
             level.push(e.accel_mps2, [0.0; 3], pair, &mut |p, q| {
                 if q {
                     out.push(p);
@@ -611,25 +634,47 @@ impl CalibrationRunBuilder {
     /// The compact run (with the loaded run's truth, cut and counts as given by the reader
     /// in `header`, whose samples are not used).
     pub fn finish(mut self, header: &RunSamples) -> CalibrationRun {
-        let (d, previous) = (&mut self.out.accel, &mut self.accel_previous);
-        self.accel_static
-            .finish(&mut |p, st| accel_verdict(d, previous, p, st));
-        let quiet = &mut self.out.quiet_epochs;
+        let statics = &mut self.accel_statics;
+        self.accel_static.finish(&mut |p, st| {
+            if st {
+                statics.push(p);
+            }
+        });
+        let gps = &self.gps;
+        self.out.accel = static_accel_data(self.accel_statics.drain(..), gps);
+        let quiet = &mut self.quiet_pending;
         self.quiet.finish(&mut |p, q| {
             if q {
                 quiet.push(p);
             }
         });
+        let still = |(_, t): &(EpochPair, i64)| !gps.accelerating(*t);
+        for (p, _) in self.quiet_pending.iter().filter(|x| still(x)) {
+            self.out.quiet_epochs.push(*p);
+        }
         if let Some(level) = &mut self.level {
+            let pending = &mut self.level_pending;
+            level.finish(&mut |p, q| {
+                if q {
+                    pending.push(p);
+                }
+            });
             let out = self
                 .out
                 .level_quiet_epochs
                 .get_or_insert_with(EpochPairs::default);
-            level.finish(&mut |p, q| {
-                if q {
-                    out.push(p);
-                }
-            });
+            for (p, _) in self.level_pending.iter().filter(|x| still(x)) {
+                out.push(*p);
+            }
+        }
+        if !gps.is_empty() {
+            let t0 = self.first_imu_ns.unwrap_or(0);
+            self.out.gps_accelerating = self
+                .out
+                .imu_time_s
+                .iter()
+                .map(|s| gps.accelerating(t0.saturating_add((s * 1e9).round() as i64)))
+                .collect();
         }
         self.out.inclination_rad = self.last_mag_ns.and_then(|t| {
             let (r, _) = self.fixes.reference_now(t)?;
@@ -646,24 +691,34 @@ impl CalibrationRunBuilder {
     }
 }
 
-/// One verdict of the accelerometer's static detector, as [`accelerometer_data`] takes it.
-fn accel_verdict(d: &mut CalibrationData, previous: &mut bool, (f, r): ImuPayload, st: bool) {
-    if st && !*previous {
-        d.intervals += 1;
-    }
-    *previous = st;
-    if !st {
-        return;
-    }
-    match r {
-        Some((g, site, no_usable_fix)) => {
-            d.samples.push(f);
-            d.reference.push(g);
-            d.from_site += usize::from(site);
-            d.without_current_fix += usize::from(no_usable_fix && !site);
+/// The accelerometer's calibration data from its static detector's verdicts (each static
+/// sample's index, receive time and payload, in order), without the samples the GPS saw
+/// accelerating: an interval is a run of consecutive samples kept.
+fn static_accel_data(
+    statics: impl IntoIterator<Item = (usize, i64, ImuPayload)>,
+    gps: &GpsMotion,
+) -> CalibrationData {
+    let mut d = CalibrationData::default();
+    let mut last: Option<usize> = None;
+    for (k, t, (f, r)) in statics {
+        if gps.accelerating(t) {
+            continue;
         }
-        None => d.skipped += 1,
+        if last.is_none_or(|l| l + 1 != k) {
+            d.intervals += 1;
+        }
+        last = Some(k);
+        match r {
+            Some((g, site, no_usable_fix)) => {
+                d.samples.push(f);
+                d.reference.push(g);
+                d.from_site += usize::from(site);
+                d.without_current_fix += usize::from(no_usable_fix && !site);
+            }
+            None => d.skipped += 1,
+        }
     }
+    d
 }
 
 /// Reads a run file into its [`CalibrationRun`], streaming: no decoded sample is kept.
@@ -725,45 +780,38 @@ pub fn accelerometer_data(
     detector: &StaticDetector,
 ) -> CalibrationData {
     let mut aligner = Aligner::new(align.clone());
+    let mut gps = GpsMotion::new();
     let mut accel = Vec::new();
     let mut rate = Vec::new();
+    let mut times = Vec::new();
     let mut refs = Vec::new();
     for s in &run.samples {
         match s {
-            Sample::Fix(t, fix) => aligner.push_fix(*t, fix),
+            Sample::Fix(t, fix) => {
+                aligner.push_fix(*t, fix);
+                gps.push(*t, fix);
+            }
             Sample::Imu(t, f, w) => {
                 accel.push(*f);
                 rate.push(*w);
-                refs.push(aligner.reference_now(*t));
+                times.push(*t);
+                refs.push(
+                    aligner.reference_now(*t).map(|(r, flags)| {
+                        (r.gravity_mps2, flags.site_reference, flags.no_usable_fix)
+                    }),
+                );
             }
             Sample::Mag(..) => {}
         }
     }
     let mut is_static = vec![false; accel.len()];
-    let mut d = CalibrationData::default();
     if detect_static(&rate, &accel, detector, &mut is_static).is_err() {
-        return d;
+        return CalibrationData::default();
     }
-    let mut previous = false;
-    for ((f, r), &st) in accel.iter().zip(&refs).zip(&is_static) {
-        if st && !previous {
-            d.intervals += 1;
-        }
-        previous = st;
-        if !st {
-            continue;
-        }
-        match r {
-            Some((r, flags)) => {
-                d.samples.push(*f);
-                d.reference.push(r.gravity_mps2);
-                d.from_site += usize::from(flags.site_reference);
-                d.without_current_fix += usize::from(flags.no_usable_fix && !flags.site_reference);
-            }
-            None => d.skipped += 1,
-        }
-    }
-    d
+    let statics = (0..accel.len())
+        .filter(|&k| is_static[k])
+        .map(|k| (k, times[k], (accel[k], refs[k])));
+    static_accel_data(statics, &gps)
 }
 
 /// Replays a run through a pipeline: all attitude outputs, in order, and the aligner's counts.
@@ -1044,6 +1092,7 @@ pub fn level_accel_bias(
 ) -> Option<LevelAccelBias> {
     // Aligned epochs of the run.
     let mut aligner = Aligner::new(align.clone());
+    let mut gps = GpsMotion::new();
     let mut epochs = Vec::new();
     for s in &run.samples {
         let e = match s {
@@ -1054,6 +1103,7 @@ pub fn level_accel_bias(
             }
             Sample::Fix(t, fix) => {
                 aligner.push_fix(*t, fix);
+                gps.push(*t, fix);
                 None
             }
         };
@@ -1067,7 +1117,7 @@ pub fn level_accel_bias(
     let ok = detect_static(&[], &accel, &options.detector, &mut quiet).is_ok();
     let mut pairs = EpochPairs::default();
     for (e, &q) in epochs.iter().zip(&quiet) {
-        if ok && q {
+        if ok && q && !gps.accelerating(e.t_ns) {
             pairs.push((e.mag_nt, e.accel_mps2));
         }
     }

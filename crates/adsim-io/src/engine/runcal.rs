@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_bias};
+use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_bias_excluding};
 use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
     Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
@@ -982,10 +982,11 @@ fn gyro_level_bias(
         gyro_misalignment_std_rad: opts.gyro_misalignment_std_rad,
         ..GyroAccelOptions::default()
     };
-    let Some(g) = gyro_accel_bias(
+    let Some(g) = gyro_accel_bias_excluding(
         &run.imu_time_s,
         &run.specific_force,
         &run.rate_rps,
+        &run.gps_accelerating,
         b0.z,
         &gopts,
     ) else {
