@@ -476,10 +476,12 @@ pub fn calib(data: &[u8]) {
 /// non-negative diagonal. Odd first bytes give raw samples (any f64, non-finite too; times
 /// as read or as sums of their magnitudes); even ones a level vehicle at 20 Hz whose yaw rate
 /// and noise come from the bytes (two per sample), so turns, quasi-static nodes and the
-/// Gauss–Newton iterations are reached. Returns the result's windows with a turn (0 without
-/// a result).
+/// Gauss–Newton iterations are reached. A first byte with bit 6 set also keeps samples out of
+/// the nodes (`gyro_accel_bias_excluding`, as the GPS's accelerating samples are): every
+/// sample whose index divided by 7 is a multiple of the byte's top two bits plus 2. Returns
+/// the result's windows with a turn (0 without a result).
 pub fn gyro_accel(data: &[u8]) -> usize {
-    use adsim_core::calib::gyro_accel::{GyroAccelOptions, gyro_accel_bias};
+    use adsim_core::calib::gyro_accel::{GyroAccelOptions, gyro_accel_bias_excluding};
     let mut input = Take { data };
     let mode = input.byte().unwrap_or(0);
     let mut opts = GyroAccelOptions {
@@ -521,7 +523,13 @@ pub fn gyro_accel(data: &[u8]) -> usize {
             rate.push([1e-3 + noise * 1e-5, -1e-3, z]);
         }
     }
-    if let Some(r) = gyro_accel_bias(&t, &accel, &rate, 0.05, &opts) {
+    let excluded: Vec<bool> = if mode & 0x40 != 0 {
+        let every = usize::from(mode >> 6) + 2;
+        (0..t.len()).map(|i| (i / 7) % every == 0).collect()
+    } else {
+        Vec::new()
+    };
+    if let Some(r) = gyro_accel_bias_excluding(&t, &accel, &rate, &excluded, 0.05, &opts) {
         assert!(
             r.accel_bias_xy
                 .iter()
