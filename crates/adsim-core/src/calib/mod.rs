@@ -53,6 +53,8 @@
 
 pub mod accel;
 pub mod alignment;
+#[cfg(test)]
+mod block_tests;
 pub mod ellipsoid;
 pub mod extract;
 pub mod gyro_accel;
@@ -219,8 +221,9 @@ pub struct Options {
     /// Split the samples into this many consecutive time blocks (≥ 2; 0 = off, default): a
     /// model (other than bias) is chosen only if at least half of the blocks
     /// determine it on their own, their estimates agree within their σ
-    /// and the prior, and each block's estimate predicts the next block's magnitudes within
-    /// its noise ([`Stability::scatter_std`] reports their scatter). When fewer than half of
+    /// and the prior, and each block's estimate predicts its neighbour's magnitudes within
+    /// their noise (spread) and the reference's σ (level) ([`Stability::scatter_std`] reports
+    /// their scatter). When fewer than half of
     /// the blocks determine it because each is shorter than the run's cycle of directions,
     /// fewer and longer blocks are tried, down to two halves ([`Stability::blocks`] says how
     /// many were used).
@@ -292,9 +295,16 @@ pub struct Stability {
     /// Largest disagreement of a block's estimate with the others' mean, in the combined σ
     /// (Fisher σ of the block and the prior's share), over the estimated parameters.
     pub max_disagreement_sigmas: f64,
-    /// Largest ratio of the rms radial residual of a block predicted by its neighbour's
-    /// estimate to the rms of the whole run's fit on that block.
+    /// Largest ratio of the spread (de-meaned rms) of the radial residual of a block
+    /// predicted by its neighbour's estimate to that of the whole run's fit on that block
+    /// (with [`ReferenceSigma::None`]: of the plain rms, the level included).
     pub max_prediction_ratio: f64,
+    /// Largest difference of the mean radial residual of a block predicted by its
+    /// neighbour's estimate from that estimate's mean residual on its own block (the level
+    /// change from one block's place to the other's), in the reference's σ
+    /// ([`Options::reference_sigma`]; 0 with [`ReferenceSigma::None`], whose level differences
+    /// are in [`Stability::max_prediction_ratio`]).
+    pub max_level_shift_sigmas: f64,
     /// The run's σ of each parameter times the Birge ratio of the blocks (their scatter in
     /// their own σ) when above 1 (0 when not estimated). A diagnostic: it is not applied to
     /// [`Calibration::std`], whose time-correlated part comes from the score batches (the
@@ -373,6 +383,8 @@ pub enum Refusal {
         disagreement_sigmas: f64,
         /// Largest prediction ratio.
         prediction_ratio: f64,
+        /// Largest level shift of a prediction, in the reference's σ.
+        level_shift_sigmas: f64,
     },
 }
 
@@ -397,9 +409,10 @@ impl fmt::Display for Refusal {
             Refusal::Unstable {
                 disagreement_sigmas,
                 prediction_ratio,
+                level_shift_sigmas,
             } => write!(
                 f,
-                "time blocks disagree (by {disagreement_sigmas:.1} sigma; neighbour prediction {prediction_ratio:.2}x the fit's residual)"
+                "time blocks disagree (by {disagreement_sigmas:.1} sigma; neighbour prediction {prediction_ratio:.2}x the fit's residual, level shift {level_shift_sigmas:.1} reference sigma)"
             ),
         }
     }
@@ -582,8 +595,11 @@ impl fmt::Display for CalibError {
             }
             CalibError::Unstable { model, stability } => write!(
                 f,
-                "the {model} model is not stable over the run: its {} time blocks disagree by {:.1} sigma (a block's estimate predicts its neighbour's magnitudes {:.2}x worse than the fit)",
-                stability.blocks, stability.max_disagreement_sigmas, stability.max_prediction_ratio
+                "the {model} model is not stable over the run: its {} time blocks disagree by {:.1} sigma (a block's estimate predicts its neighbour's magnitudes {:.2}x worse than the fit, level shift {:.1} reference sigma)",
+                stability.blocks,
+                stability.max_disagreement_sigmas,
+                stability.max_prediction_ratio,
+                stability.max_level_shift_sigmas
             ),
         }
     }
@@ -1562,6 +1578,7 @@ pub fn calibrate(
                             st.max_disagreement_sigmas
                         },
                         prediction_ratio: st.max_prediction_ratio,
+                        level_shift_sigmas: st.max_level_shift_sigmas,
                     });
                     hard_refusal = Some(CalibError::Unstable {
                         model,
@@ -1684,9 +1701,24 @@ const MAX_BLOCKS: usize = 16;
 /// A block's estimate may differ from the blocks' mean by this many combined σ.
 const BLOCK_MAX_Z: f64 = 4.0;
 
-/// A block's estimate may predict its neighbour's magnitudes this much worse (rms) than the
-/// whole run's fit does.
+/// A block's estimate may predict its neighbour's magnitudes this much worse (spread of the
+/// residual, de-meaned rms) than the whole run's fit does.
 const BLOCK_MAX_PREDICTION: f64 = 1.5;
+
+/// Whether a prediction of a held-out block passes: its spread within
+/// [`BLOCK_MAX_PREDICTION`] of the whole fit's, its level within [`BLOCK_MAX_Z`] reference σ.
+fn prediction_passes(st: &Stability) -> bool {
+    st.max_prediction_ratio <= BLOCK_MAX_PREDICTION && st.max_level_shift_sigmas <= BLOCK_MAX_Z
+}
+
+/// The reference's σ in the data unit (0: taken as exact).
+fn reference_std(options: &Options, h_bar: f64) -> f64 {
+    match options.reference_sigma {
+        ReferenceSigma::None => 0.0,
+        ReferenceSigma::Relative(s) => s * h_bar,
+        ReferenceSigma::Absolute(s) => s,
+    }
+}
 
 /// The bias model whose time blocks disagree: their scatter goes into σ (each bias row and
 /// column of the covariance scaled by its Birge ratio, which keeps the correlations); a bias
@@ -1769,6 +1801,27 @@ fn sub_input<'a>(input: &Input<'a>, a: usize, e: usize) -> Input<'a> {
     }
 }
 
+/// Mean and de-meaned rms (spread) of the radial residual of `input` under `p` (infinite
+/// when no residual is finite).
+fn level_and_spread(input: &Input<'_>, p: &CalibrationParams) -> (f64, f64) {
+    let (mut n, mut mean, mut m2) = (0usize, 0.0, 0.0);
+    for (k, m) in input.samples.iter().enumerate() {
+        let r = p.correct(&Vector3::new(m[0], m[1], m[2])).norm() - input.reference.get(k);
+        if !r.is_finite() {
+            continue;
+        }
+        n += 1;
+        let delta = r - mean;
+        mean += delta / n as f64;
+        m2 += delta * (r - mean);
+    }
+    if n == 0 {
+        (f64::INFINITY, f64::INFINITY)
+    } else {
+        (mean, float::sqrt(m2 / n as f64))
+    }
+}
+
 /// rms of the radial residual of `input` under `p`.
 fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
     let mut sum = 0.0;
@@ -1802,7 +1855,8 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// determines it on its own (the whole run's geometry is needed), unchecked by blocks; or if
 /// one half does, no shorter block does (the support is spread over that half, not in one
 /// short stretch) and that half's estimate predicts the other half's magnitudes (held-out)
-/// within the whole fit's residual times [`BLOCK_MAX_PREDICTION`]. Otherwise only part of
+/// within the whole fit's residual spread times [`BLOCK_MAX_PREDICTION`] and their level
+/// within [`BLOCK_MAX_Z`] reference σ. Otherwise only part of
 /// the run supports the model: refused.
 fn block_check(
     ctx: &Context<'_, '_>,
@@ -1838,9 +1892,7 @@ fn block_check(
     // disagree with.
     if halves.blocks == 2
         && (halves.fitted == 0
-            || (halves.fitted == 1
-                && !short_block_determines
-                && halves.max_prediction_ratio <= BLOCK_MAX_PREDICTION))
+            || (halves.fitted == 1 && !short_block_determines && prediction_passes(&halves)))
     {
         return Stability {
             passed: true,
@@ -1902,18 +1954,46 @@ fn block_check_in(
     // At least half of the run's blocks must determine the model on their own: a model that
     // only a short stretch of the run supports changes when the run is cut.
     let enough = 2 * m >= k;
-    // Each voter's estimate predicts its neighbour's magnitudes (held-out data).
+    // Each voter's estimate predicts its neighbour's magnitudes (held-out data), judged in
+    // spread and level separately. A block's fit pins the |h| level to the reference field
+    // where the block was taken; another place's field differs from the reference by the
+    // local anomaly's change, which the reference σ already stands for (IGRF against the
+    // local field, `geomag::IGRF_LOCAL_SIGMA_NT`): a level difference within `BLOCK_MAX_Z`
+    // of it is the field changing from place to place, not a calibration error. A wrong
+    // model shows in the spread over the held-out directions. Physics, not tuning: on the
+    // 380 s street run of seed 33, |B| − |IGRF| per quarter is +169/+180/+180/+190 nT, and
+    // block 3 predicting block 0 shifted the mean by −20.9 nT (0.2 σ of 92.9 nT) with a
+    // spread ratio of 0.90; the plain rms (1.70× the fit's) refused the horizontal model
+    // that the 120 s and 1200 s runs choose. The neighbour is a real one (b + 1; b − 1 for
+    // the last block): no wrap from the last block to the first, on a road the run's two
+    // furthest-apart places. With the reference taken as exact (σ 0) a level difference
+    // cannot be the reference's: it is judged with the spread, in the plain rms.
+    let ref_std = reference_std(ctx.options, ctx.h_bar);
     for b in (0..k).filter(|b| ok[*b]) {
-        let next = (b + 1) % k;
+        let next = if b + 1 < k { b + 1 } else { b - 1 };
         let (a, e) = (next * n / k, (next + 1) * n / k);
         if a >= e {
             continue;
         }
         let sub = sub_input(ctx.input, a, e);
         let pb = CalibrationParams::from_array(est[b]);
-        let fit_rms = rms_residual(&sub, &fitted.params).max(1e-9 * ctx.h_bar);
-        let ratio = rms_residual(&sub, &pb) / fit_rms;
-        st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+        let floor = 1e-9 * ctx.h_bar;
+        if ref_std > 0.0 {
+            let (_, fit_spread) = level_and_spread(&sub, &fitted.params);
+            let (mean, spread) = level_and_spread(&sub, &pb);
+            let (a_own, e_own) = (b * n / k, (b + 1) * n / k);
+            let (own_mean, _) = level_and_spread(&sub_input(ctx.input, a_own, e_own), &pb);
+            let ratio = spread / fit_spread.max(floor);
+            // The level change from the block's place to its neighbour's, as the block's
+            // estimate sees it (its mean residual there less its own).
+            let shift = (mean - own_mean).abs() / ref_std;
+            st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+            st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
+        } else {
+            let fit_rms = rms_residual(&sub, &fitted.params).max(floor);
+            let ratio = rms_residual(&sub, &pb) / fit_rms;
+            st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+        }
     }
     if m < 2 {
         st.passed = false;
@@ -1967,9 +2047,7 @@ fn block_check_in(
             st.max_disagreement_sigmas = st.max_disagreement_sigmas.max(z);
         }
     }
-    st.passed = enough
-        && st.max_disagreement_sigmas <= BLOCK_MAX_Z
-        && st.max_prediction_ratio <= BLOCK_MAX_PREDICTION;
+    st.passed = enough && st.max_disagreement_sigmas <= BLOCK_MAX_Z && prediction_passes(&st);
     st
 }
 
