@@ -226,7 +226,9 @@ pub struct Options {
     /// their scatter). When fewer than half of
     /// the blocks determine it because each is shorter than the run's cycle of directions,
     /// fewer and longer blocks are tried, down to two halves ([`Stability::blocks`] says how
-    /// many were used).
+    /// many were used). When no split has enough, a block that determines the model on its
+    /// own (the run's geometry in one stretch, such as a vehicle's one turn) must predict
+    /// every other block and agree with the whole run's fit ([`Stability::one_stretch`]).
     pub stability_blocks: usize,
 }
 
@@ -293,10 +295,12 @@ pub struct Stability {
     /// Blocks whose fit succeeded and determined the model on their own (the voters).
     pub fitted: usize,
     /// Largest disagreement of a block's estimate with the others' mean, in the combined σ
-    /// (Fisher σ of the block and the prior's share), over the estimated parameters.
+    /// (Fisher σ of the block and the prior's share), over the estimated parameters; with
+    /// [`Stability::one_stretch`], also with the whole run's fit.
     pub max_disagreement_sigmas: f64,
     /// Largest ratio of the spread (de-meaned rms) of the radial residual of a block
-    /// predicted by its neighbour's estimate to that of the whole run's fit on that block
+    /// predicted by its neighbour's estimate (with [`Stability::one_stretch`]: by each
+    /// voter's estimate, on every other block) to that of the whole run's fit on that block
     /// (with [`ReferenceSigma::None`]: of the plain rms, the level included).
     pub max_prediction_ratio: f64,
     /// Largest difference of the mean radial residual of a block predicted by its
@@ -322,6 +326,13 @@ pub struct Stability {
     /// false): the data support no model, so the lesser one, the nominal calibration with
     /// the prior's σ, is the result, not a refusal.
     pub scatter_in_sigma: bool,
+    /// The model's support lies in one stretch of the run: no split had at least half of its
+    /// blocks (and two) determining the model, but some block of [`Stability::blocks`] (the
+    /// finest split in which one does) did. Each such block's estimate was then judged on
+    /// every other block (held-out prediction in spread and level) and against the whole
+    /// run's fit ([`Stability::max_disagreement_sigmas`]), instead of by the number of
+    /// voters: a vehicle's heading geometry is in its turns, which are short.
+    pub one_stretch: bool,
 }
 
 /// The result of [`calibrate`].
@@ -378,6 +389,7 @@ pub enum Refusal {
         prior_sigmas: f64,
     },
     /// The time blocks disagree (largest disagreement in σ, largest prediction ratio).
+    /// Infinite `disagreement_sigmas`: too few blocks determine the model.
     Unstable {
         /// Largest disagreement in σ.
         disagreement_sigmas: f64,
@@ -385,6 +397,9 @@ pub enum Refusal {
         prediction_ratio: f64,
         /// Largest level shift of a prediction, in the reference's σ.
         level_shift_sigmas: f64,
+        /// The support lay in one stretch of the run ([`Stability::one_stretch`]): its
+        /// estimate was judged on every other block and against the whole run's fit.
+        one_stretch: bool,
     },
 }
 
@@ -402,6 +417,7 @@ impl fmt::Display for Refusal {
             ),
             Refusal::Unstable {
                 disagreement_sigmas,
+                one_stretch: false,
                 ..
             } if disagreement_sigmas.is_infinite() => f.write_str(
                 "fewer than half of its time blocks determine it on their own (only part of the run supports it)",
@@ -410,6 +426,16 @@ impl fmt::Display for Refusal {
                 disagreement_sigmas,
                 prediction_ratio,
                 level_shift_sigmas,
+                one_stretch: true,
+            } => write!(
+                f,
+                "its support lies in one stretch of the run, whose estimate does not hold for the rest (predicts the other time blocks' magnitudes {prediction_ratio:.2}x the fit's residual spread, level shift {level_shift_sigmas:.1} reference sigma; {disagreement_sigmas:.1} sigma from the whole run's fit)"
+            ),
+            Refusal::Unstable {
+                disagreement_sigmas,
+                prediction_ratio,
+                level_shift_sigmas,
+                one_stretch: false,
             } => write!(
                 f,
                 "time blocks disagree (by {disagreement_sigmas:.1} sigma; neighbour prediction {prediction_ratio:.2}x the fit's residual, level shift {level_shift_sigmas:.1} reference sigma)"
@@ -583,6 +609,15 @@ impl fmt::Display for CalibError {
                 f,
                 "the {model} model gives {} = {value:.6}, {prior_sigmas:.1} prior sigma from nominal: physically implausible for the sensor, refused (check the data, or widen the prior if the sensor really is that far off)",
                 param.name()
+            ),
+            CalibError::Unstable { model, stability } if stability.one_stretch => write!(
+                f,
+                "the {model} model is not stable over the run: its support lies in one stretch ({} of its {} time blocks determine it on their own), whose estimate predicts the other blocks' magnitudes {:.2}x worse than the fit (level shift {:.1} reference sigma) and lies {:.1} sigma from the whole run's fit",
+                stability.fitted,
+                stability.blocks,
+                stability.max_prediction_ratio,
+                stability.max_level_shift_sigmas,
+                stability.max_disagreement_sigmas
             ),
             CalibError::Unstable { model, stability }
                 if 2 * stability.fitted < stability.blocks =>
@@ -1572,13 +1607,14 @@ pub fn calibrate(
                 if !st.passed {
                     refuse(Refusal::Unstable {
                         // Infinite: too few blocks determine the model (see its Display).
-                        disagreement_sigmas: if 2 * st.fitted < st.blocks {
+                        disagreement_sigmas: if 2 * st.fitted < st.blocks && !st.one_stretch {
                             f64::INFINITY
                         } else {
                             st.max_disagreement_sigmas
                         },
                         prediction_ratio: st.max_prediction_ratio,
                         level_shift_sigmas: st.max_level_shift_sigmas,
+                        one_stretch: st.one_stretch,
                     });
                     hard_refusal = Some(CalibError::Unstable {
                         model,
@@ -1850,14 +1886,18 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// run is split into fewer, longer blocks (down to two halves, each of which must determine
 /// it): the split is then into the shortest parts that each cover the geometry. The verdict
 /// (agreement and neighbour prediction) is that of the first split with enough voters; a
-/// split is never chosen because it agrees better. A run of which not both halves determine
-/// the model is shorter than two cycles of its geometry. It keeps the model if neither half
-/// determines it on its own (the whole run's geometry is needed), unchecked by blocks; or if
-/// one half does, no shorter block does (the support is spread over that half, not in one
-/// short stretch) and that half's estimate predicts the other half's magnitudes (held-out)
-/// within the whole fit's residual spread times [`BLOCK_MAX_PREDICTION`] and their level
-/// within [`BLOCK_MAX_Z`] reference σ. Otherwise only part of
-/// the run supports the model: refused.
+/// split is never chosen because it agrees better.
+///
+/// A run with no such split is shorter than two cycles of its geometry. If no block of any
+/// split determines the model on its own, the whole run's geometry is needed: the model
+/// stands on the whole run's Fisher matrix, unchecked by blocks (there is no second estimate
+/// to compare). If some block does, the model's support lies in one stretch of the run (a
+/// vehicle's heading geometry is in its turns, which are short): the check is then the
+/// held-out one ([`one_stretch_check`]), on the finest split in which a block determines
+/// the model: each such block's estimate must predict *every* other block's magnitudes (in
+/// spread within [`BLOCK_MAX_PREDICTION`] of the whole fit's, in level within
+/// [`BLOCK_MAX_Z`] reference σ) and agree with the whole run's fit within [`BLOCK_MAX_Z`]
+/// combined σ. Where the support lies does not decide; whether it predicts the rest does.
 fn block_check(
     ctx: &Context<'_, '_>,
     model: Model,
@@ -1865,64 +1905,169 @@ fn block_check(
     scratch: &mut [f64],
 ) -> Stability {
     let configured = ctx.options.stability_blocks;
-    let first = block_check_in(ctx, model, fitted, scratch, configured);
-    if configured < 2 || 2 * first.fitted >= configured {
+    let (first, first_fits) = block_check_in(ctx, model, fitted, scratch, configured);
+    if configured < 2 || (2 * first.fitted >= configured && first.fitted >= 2) {
         return first;
     }
+    // The finest split in which some block determines the model on its own.
+    let mut finest = (first.fitted > 0).then_some((first, first_fits));
     let mut halves = first;
-    // Whether some block shorter than a half determines the model on its own.
-    let mut short_block_determines = first.fitted > 0;
     for k in (2..configured).rev() {
-        let st = block_check_in(ctx, model, fitted, scratch, k);
+        let (st, fits) = block_check_in(ctx, model, fitted, scratch, k);
         if 2 * st.fitted >= k && st.fitted >= 2 {
             return st;
         }
-        if k > 2 {
-            short_block_determines |= st.fitted > 0;
+        if finest.is_none() && st.fitted > 0 {
+            finest = Some((st, fits));
         }
         halves = st;
     }
-    // No split into parts that each determine the model: the run is shorter than two cycles
-    // of its geometry. With one half determining it while no shorter block does (the support
-    // is spread over that half, as a table's poses are, not concentrated in a short stretch
-    // such as one tumble), that half's estimate must also predict the other half's
-    // magnitudes within the whole fit's residual (held-out data); with neither half
-    // determining it (the whole run's geometry is needed), the model stands on the whole
-    // run's geometry, unchecked by blocks. Either way there is no second estimate to
-    // disagree with.
-    if halves.blocks == 2
-        && (halves.fitted == 0
-            || (halves.fitted == 1 && !short_block_determines && prediction_passes(&halves)))
-    {
-        return Stability {
+    match finest {
+        Some((st, fits)) => one_stretch_check(ctx, fitted, st, &fits),
+        // No block determines the model on its own: the whole run's geometry decides.
+        None => Stability {
             passed: true,
             max_disagreement_sigmas: 0.0,
             ..halves
-        };
+        },
     }
-    first
 }
 
-/// The block-split check of `model` in `k` consecutive time blocks.
+/// The check of a model whose support lies in one stretch of the run: `st` and `fits` are
+/// the finest split in which fewer than half of the blocks, but at least one, determine it.
+///
+/// Each such block's estimate predicts every other block's magnitudes (held-out data, not
+/// only its neighbour's; [`held_out_prediction`]) and is compared with the whole run's fit,
+/// parameter by parameter, in the combined σ of the blocks' agreement test (the block's
+/// Fisher σ and the prior's share). Physics: the whole run's Fisher matrix has decided that
+/// the run determines the model; what the blocks can still say is whether the estimate from
+/// the part that sees the geometry holds for the parts that do not. A change of the sensor
+/// after the turn (soft iron moved, a scale or ρ change) shows in the spread of the residual
+/// over the other blocks' directions, as far as they have any; on a block at one heading
+/// every model error is a level, confounded with the local field's change (the reference σ)
+/// — a limit of what the data show, not of the test.
+fn one_stretch_check(
+    ctx: &Context<'_, '_>,
+    fitted: &Fitted,
+    mut st: Stability,
+    fits: &BlockFits,
+) -> Stability {
+    let k = st.blocks;
+    let (mut ratio, mut shift, mut z) = (0.0f64, 0.0f64, 0.0f64);
+    for b in (0..k).filter(|b| fits.ok[*b]) {
+        let pb = CalibrationParams::from_array(fits.est[b]);
+        for o in (0..k).filter(|o| *o != b) {
+            if let Some((r, s)) = held_out_prediction(ctx, fitted, &pb, b, o, k) {
+                ratio = ratio.max(r);
+                shift = shift.max(s);
+            }
+        }
+        let whole = fitted.params.to_array();
+        for i in (0..9).filter(|i| fitted.estimated[*i]) {
+            let share = ctx.options.support_ratio * ctx.prior_std[i];
+            let sd = fits.sd[b][i];
+            let zi = (fits.est[b][i] - whole[i]).abs() / float::sqrt(sd * sd + share * share);
+            // NaN (a non-finite σ) counts as a disagreement.
+            z = if zi.is_nan() {
+                f64::INFINITY
+            } else {
+                z.max(zi)
+            };
+        }
+    }
+    st.one_stretch = true;
+    st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+    st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
+    // With two voters or more their agreement with each other was judged too (finite then).
+    st.max_disagreement_sigmas = if st.fitted >= 2 {
+        st.max_disagreement_sigmas.max(z)
+    } else {
+        z
+    };
+    st.passed = st.max_disagreement_sigmas <= BLOCK_MAX_Z && prediction_passes(&st);
+    st
+}
+
+/// The estimates of one split's blocks ([`block_check_in`]): parameters, their σ, and which
+/// blocks determined the model on their own (the voters).
+struct BlockFits {
+    est: [[f64; 9]; MAX_BLOCKS],
+    sd: [[f64; 9]; MAX_BLOCKS],
+    ok: [bool; MAX_BLOCKS],
+}
+
+/// Block `b`'s estimate `pb` predicting block `o`'s magnitudes (held-out data) in a split
+/// into `k`: the spread ratio and the level shift in the reference's σ (with the reference
+/// taken as exact, the plain rms ratio and 0). `None` when `o` holds no samples.
+///
+/// A block's fit pins the |h| level to the reference field where the block was taken;
+/// another place's field differs from the reference by the local anomaly's change, which the
+/// reference σ already stands for (IGRF against the local field,
+/// `geomag::IGRF_LOCAL_SIGMA_NT`): a level difference within `BLOCK_MAX_Z` of it is the field
+/// changing from place to place, not a calibration error. A wrong model shows in the spread
+/// over the held-out directions. Physics, not tuning: on the 380 s street run of seed 33,
+/// |B| − |IGRF| per quarter is +169/+180/+180/+190 nT, and block 3 predicting block 0 shifted
+/// the mean by −20.9 nT (0.2 σ of 92.9 nT) with a spread ratio of 0.90; the plain rms (1.70×
+/// the fit's) refused the horizontal model that the 120 s and 1200 s runs choose. With the
+/// reference taken as exact (σ 0) a level difference cannot be the reference's: it is judged
+/// with the spread, in the plain rms.
+fn held_out_prediction(
+    ctx: &Context<'_, '_>,
+    fitted: &Fitted,
+    pb: &CalibrationParams,
+    b: usize,
+    o: usize,
+    k: usize,
+) -> Option<(f64, f64)> {
+    let n = ctx.input.samples.len();
+    let (a, e) = (o * n / k, (o + 1) * n / k);
+    if a >= e {
+        return None;
+    }
+    let sub = sub_input(ctx.input, a, e);
+    let floor = 1e-9 * ctx.h_bar;
+    let ref_std = reference_std(ctx.options, ctx.h_bar);
+    if ref_std > 0.0 {
+        let (_, fit_spread) = level_and_spread(&sub, &fitted.params);
+        let (mean, spread) = level_and_spread(&sub, pb);
+        let (a_own, e_own) = (b * n / k, (b + 1) * n / k);
+        let (own_mean, _) = level_and_spread(&sub_input(ctx.input, a_own, e_own), pb);
+        // The level change from the block's place to the other's, as the block's estimate
+        // sees it (its mean residual there less its own).
+        Some((
+            spread / fit_spread.max(floor),
+            (mean - own_mean).abs() / ref_std,
+        ))
+    } else {
+        let fit_rms = rms_residual(&sub, &fitted.params).max(floor);
+        Some((rms_residual(&sub, pb) / fit_rms, 0.0))
+    }
+}
+
+/// The block-split check of `model` in `k` consecutive time blocks, and the blocks'
+/// estimates.
 fn block_check_in(
     ctx: &Context<'_, '_>,
     model: Model,
     fitted: &Fitted,
     scratch: &mut [f64],
     k: usize,
-) -> Stability {
+) -> (Stability, BlockFits) {
     let mut st = Stability {
         blocks: k,
         passed: true,
         ..Stability::default()
     };
+    let mut fits = BlockFits {
+        est: [[0.0; 9]; MAX_BLOCKS],
+        sd: [[0.0; 9]; MAX_BLOCKS],
+        ok: [false; MAX_BLOCKS],
+    };
     if k < 2 {
-        return st;
+        return (st, fits);
     }
     let n = ctx.input.samples.len();
-    let mut est = [[0.0; 9]; MAX_BLOCKS];
-    let mut sd = [[0.0; 9]; MAX_BLOCKS];
-    let mut ok = [false; MAX_BLOCKS];
+    let BlockFits { est, sd, ok } = &mut fits;
     for b in 0..k {
         let (a, e) = (b * n / k, (b + 1) * n / k);
         if e - a < ctx.options.min_samples.max(10) {
@@ -1952,53 +2097,24 @@ fn block_check_in(
     let m = ok.iter().filter(|o| **o).count();
     st.fitted = m;
     // At least half of the run's blocks must determine the model on their own: a model that
-    // only a short stretch of the run supports changes when the run is cut.
+    // only a short stretch of the run supports is judged by `one_stretch_check` instead.
     let enough = 2 * m >= k;
     // Each voter's estimate predicts its neighbour's magnitudes (held-out data), judged in
-    // spread and level separately. A block's fit pins the |h| level to the reference field
-    // where the block was taken; another place's field differs from the reference by the
-    // local anomaly's change, which the reference σ already stands for (IGRF against the
-    // local field, `geomag::IGRF_LOCAL_SIGMA_NT`): a level difference within `BLOCK_MAX_Z`
-    // of it is the field changing from place to place, not a calibration error. A wrong
-    // model shows in the spread over the held-out directions. Physics, not tuning: on the
-    // 380 s street run of seed 33, |B| − |IGRF| per quarter is +169/+180/+180/+190 nT, and
-    // block 3 predicting block 0 shifted the mean by −20.9 nT (0.2 σ of 92.9 nT) with a
-    // spread ratio of 0.90; the plain rms (1.70× the fit's) refused the horizontal model
-    // that the 120 s and 1200 s runs choose. The neighbour is a real one (b + 1; b − 1 for
-    // the last block): no wrap from the last block to the first, on a road the run's two
-    // furthest-apart places. With the reference taken as exact (σ 0) a level difference
-    // cannot be the reference's: it is judged with the spread, in the plain rms.
-    let ref_std = reference_std(ctx.options, ctx.h_bar);
+    // spread and level separately (`held_out_prediction`). The neighbour is a real one
+    // (b + 1; b − 1 for the last block): no wrap from the last block to the first, on a road
+    // the run's two furthest-apart places.
     for b in (0..k).filter(|b| ok[*b]) {
         let next = if b + 1 < k { b + 1 } else { b - 1 };
-        let (a, e) = (next * n / k, (next + 1) * n / k);
-        if a >= e {
-            continue;
-        }
-        let sub = sub_input(ctx.input, a, e);
         let pb = CalibrationParams::from_array(est[b]);
-        let floor = 1e-9 * ctx.h_bar;
-        if ref_std > 0.0 {
-            let (_, fit_spread) = level_and_spread(&sub, &fitted.params);
-            let (mean, spread) = level_and_spread(&sub, &pb);
-            let (a_own, e_own) = (b * n / k, (b + 1) * n / k);
-            let (own_mean, _) = level_and_spread(&sub_input(ctx.input, a_own, e_own), &pb);
-            let ratio = spread / fit_spread.max(floor);
-            // The level change from the block's place to its neighbour's, as the block's
-            // estimate sees it (its mean residual there less its own).
-            let shift = (mean - own_mean).abs() / ref_std;
+        if let Some((ratio, shift)) = held_out_prediction(ctx, fitted, &pb, b, next, k) {
             st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
             st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
-        } else {
-            let fit_rms = rms_residual(&sub, &fitted.params).max(floor);
-            let ratio = rms_residual(&sub, &pb) / fit_rms;
-            st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
         }
     }
     if m < 2 {
         st.passed = false;
         st.max_disagreement_sigmas = f64::INFINITY;
-        return st;
+        return (st, fits);
     }
     for i in 0..9 {
         if !fitted.estimated[i] {
@@ -2048,7 +2164,7 @@ fn block_check_in(
         }
     }
     st.passed = enough && st.max_disagreement_sigmas <= BLOCK_MAX_Z && prediction_passes(&st);
-    st
+    (st, fits)
 }
 
 /// Consecutive batches of the samples whose scores' scatter measures the residuals'

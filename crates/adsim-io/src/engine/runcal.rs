@@ -659,7 +659,17 @@ fn refusal_notes(c: &Calibration) -> Vec<String> {
         .map(|(m, r)| format!("{m} model not chosen: {r}"))
         .collect();
     let st = &c.stability;
-    if st.blocks == 2 && st.fitted < 2 && c.model != Model::Bias {
+    if st.one_stretch && c.model != Model::Bias && !(st.blocks == 2 && st.fitted == 1) {
+        v.push(format!(
+            "stability: the {} model's support lies in one stretch of the run ({} of {} time blocks determine it on their own); that estimate predicts every other block's magnitudes within {:.2}x the fit's residual spread and {:.1} reference sigma of level, and lies {:.2} sigma from the whole run's fit",
+            c.model,
+            st.fitted,
+            st.blocks,
+            st.max_prediction_ratio,
+            st.max_level_shift_sigmas,
+            st.max_disagreement_sigmas
+        ));
+    } else if st.blocks == 2 && st.fitted < 2 && c.model != Model::Bias {
         v.push(if st.fitted == 0 {
             format!(
                 "stability: neither half of the run determines the {} model on its own (the run is shorter than two cycles of its directions): chosen on the whole run's geometry, not checked by time blocks",
