@@ -451,22 +451,44 @@ fn split_half_street_1300_s() {
 }
 
 /// A 600 s street run holds both turns, one in each half: the run determines the horizontal
-/// model with two blocks that agree, but each half has a single 180° turn, within one of its
-/// blocks, which nothing in that half can check (the rest is straight road, one heading). The
-/// halves keep the bias model (b/a and ρ held at the prior, carried in σ): their geometry is
-/// not the run's, so their choice differs, and the accelerometer's does not.
+/// model with two blocks that agree. Each half has a single 180° turn, inside one of its
+/// quarters, and straight road for the rest. The block check judges support that lies in one
+/// stretch by whether the turn's estimate predicts every other block of the half (spread and
+/// level) and agrees with the half's whole fit, not by where the turn fell against the block
+/// boundaries (before, the halves kept the bias model because their turn sat inside a quarter,
+/// while a 120 s run, whose turn straddles its halves' boundary, was accepted unchecked). So
+/// the halves choose what the run chooses; and since nothing else in a half checks its turn,
+/// the ρ and y scale that only the turn determines must be right: within 4σ of the truth.
 #[test]
-fn street_600_s_halves_with_one_turn_each_keep_the_bias_model() {
+fn street_600_s_halves_with_one_turn_each_choose_the_run_s_model() {
+    let seed = 1;
     let dir = test_dir("calib_sweep_split_street_600_1");
-    let run = simulate(&dir, "street", 600, 1);
+    let run = simulate(&dir, "street", 600, seed);
     let [first, second] = halves(&run);
-    let choose = |r: &Path| calibrate(r).map(|c| model_and_held(&c)).unwrap();
-    let all = choose(&run);
+    let all = model_and_held(&calibrate(&run).unwrap());
     assert_eq!(all[0].0, "horizontal", "{all:?}");
+    let truth = adsim_io::sim::truth::Truth::seeded(seed).magnetometer;
     for half in [&first, &second] {
-        let h = choose(half);
-        assert_eq!(h[0].0, "bias", "{}: {h:?}", half.display());
-        assert_eq!(h[1], all[1], "{}: {h:?}", half.display());
+        let cal = calibrate(half).unwrap_or_else(|e| panic!("{e}"));
+        let h = model_and_held(&cal);
+        assert_eq!(h, all, "{}", half.display());
+        let m = &cal["magnetometer"];
+        for (group, std, i, t) in [
+            (
+                "misalignment_rad",
+                "misalignment_std_rad",
+                0,
+                truth.misalignment_rad[0],
+            ),
+            ("scale", "scale_std", 1, truth.scale[1]),
+        ] {
+            let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
+            assert!(
+                (v - t).abs() <= MAX_PARAMETER_Z * s,
+                "{}: {group}[{i}] {v} against truth {t} (σ {s})",
+                half.display()
+            );
+        }
     }
 }
 
