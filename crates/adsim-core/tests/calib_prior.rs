@@ -123,16 +123,15 @@ fn the_datasheet_prior_refuses_a_physically_absurd_scale_factor() {
     );
 }
 
-#[test]
-fn a_model_only_part_of_the_run_supports_is_not_chosen() {
-    // The first fifth of the run tumbles the sensor through every orientation; the rest turns
-    // it about its z axis only, level (a table locked in tilt, a road).
-    let t = truth();
+/// The first fifth of a run tumbles the sensor through every orientation; the rest turns it
+/// about its z axis only, level (a table locked in tilt, a road). From 2/5 of the run on, the
+/// sensor's calibration is `late` (the same as [`truth`] for a sensor that does not change).
+fn tumble_then_level(late: &CalibrationParams) -> Vec<[f64; 3]> {
     let n = 10_000;
     let mut rng = StdRng::seed_from_u64(3);
     let white = Normal::new(0.0, NOISE_NT).unwrap();
     let incl = (-35.0f64).to_radians();
-    let s: Vec<[f64; 3]> = (0..n)
+    (0..n)
         .map(|k| {
             let h = if k < n / 5 {
                 H_NT * spiral(k, n / 5)
@@ -140,16 +139,28 @@ fn a_model_only_part_of_the_run_supports_is_not_chosen() {
                 let yaw = rng.random_range(0.0..std::f64::consts::TAU);
                 H_NT * Vector3::new(incl.cos() * yaw.cos(), incl.cos() * yaw.sin(), -incl.sin())
             };
-            let m = t.distort(&h);
+            let m = if 5 * k < 2 * n { truth() } else { *late }.distort(&h);
             [0, 1, 2].map(|i| m[i] + white.sample(&mut rng))
         })
-        .collect();
+        .collect()
+}
+
+/// Only the tumble (inside the first quarter) determines the full model: its support lies in
+/// one stretch of the run. The block check then asks whether that stretch's estimate holds for
+/// the rest (it predicts every other block's magnitudes, which the level turns cover in every
+/// heading, and agrees with the whole run's fit), not where the stretch lies: the same sensor
+/// throughout keeps the full model, with every parameter within 4σ of the truth; a sensor whose
+/// x scale changes by 1 % after the tumble (soft iron moved) is refused with that reason.
+#[test]
+fn a_model_only_part_of_the_run_supports_is_judged_on_the_rest() {
+    let incl = (-35.0f64).to_radians();
     let no_blocks = Options {
         stability_blocks: 0,
         inclination_rad: Some(incl),
         ..HMR2300.options(ModelChoice::Auto)
     };
-    let whole = solve(&s, &no_blocks).unwrap();
+    let same = tumble_then_level(&truth());
+    let whole = solve(&same, &no_blocks).unwrap();
     assert_eq!(
         whole.model,
         Model::Full,
@@ -159,13 +170,36 @@ fn a_model_only_part_of_the_run_supports_is_not_chosen() {
         stability_blocks: 4,
         ..no_blocks
     };
-    let c = solve(&s, &blocks).unwrap();
+    let c = solve(&same, &blocks).unwrap();
+    assert_eq!(c.model, Model::Full, "{:?}", c.refused);
+    assert!(
+        c.stability.one_stretch && c.stability.passed,
+        "{:?}",
+        c.stability
+    );
+    assert_eq!(c.stability.fitted, 1, "{:?}", c.stability);
+    let (p, t) = (c.params.to_array(), truth().to_array());
+    for i in 0..9 {
+        let z = (p[i] - t[i]) / c.std[i];
+        assert!(z.abs() <= 4.0, "{}: {z:.2} sigma", Param::ALL[i].name());
+    }
+
+    let changed = CalibrationParams {
+        scale: truth().scale + Vector3::new(0.01, 0.0, 0.0),
+        ..truth()
+    };
+    let moved = tumble_then_level(&changed);
+    let c = solve(&moved, &blocks).unwrap();
     assert_ne!(c.model, Model::Full);
     assert!(
-        c.refused
-            .iter()
-            .flatten()
-            .any(|(m, r)| *m == Model::Full && matches!(r, Refusal::Unstable { .. })),
+        c.refused.iter().flatten().any(|(m, r)| *m == Model::Full
+            && matches!(
+                r,
+                Refusal::Unstable {
+                    one_stretch: true,
+                    ..
+                }
+            )),
         "{:?}",
         c.refused
     );
@@ -174,9 +208,15 @@ fn a_model_only_part_of_the_run_supports_is_not_chosen() {
         model: ModelChoice::Fixed(Model::Full),
         ..blocks
     };
-    let e = solve(&s, &fixed).unwrap_err();
-    assert!(matches!(e, CalibError::Unstable { .. }), "{e}");
-    assert!(e.to_string().contains("time blocks"), "{e}");
+    let e = solve(&moved, &fixed).unwrap_err();
+    match &e {
+        CalibError::Unstable { stability, .. } => {
+            assert!(stability.one_stretch, "{stability:?}");
+            assert!(stability.max_prediction_ratio > 1.5, "{stability:?}");
+        }
+        other => panic!("expected Unstable, got {other:?}"),
+    }
+    assert!(e.to_string().contains("one stretch"), "{e}");
 }
 
 /// Mean NEES (per parameter, so 1 when σ is honest) of the nine parameters over `seeds` runs,
