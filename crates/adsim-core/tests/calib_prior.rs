@@ -1,6 +1,6 @@
 //! The run solver's safeguards (docs/calibration.md, issue 10): the MAP prior of the sensor's
-//! datasheet class refuses physically absurd results, the time-block check keeps a model that
-//! only part of the run supports from being chosen, and σ covers residuals correlated in time
+//! datasheet class refuses physically absurd results, the time-block check judges a model that
+//! only part of the run supports by whether it predicts the rest, and σ covers residuals correlated in time
 //! (checked by Monte Carlo: the parameter errors' NEES against the reported covariance).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::result_large_err)]
 
