@@ -21,6 +21,11 @@ Criteria of every run (issue 10, "Tests"), each named in the verdict when it fai
             split[sensor model-of-run/first-half/second-half, "held" if only the held sets differ]
   refused   adsim calibrate wrote no calibration (exit code and reason shown)
 
+Informative, not a criterion: `cover` (uncut runs) is the true heading's coverage of the circle
+(10° bins) of the run / its first half / its second half, in %: a vehicle's heading geometry is
+in its turns, so a half without one cannot determine what the run does (a street run's halves
+with one turn each cover 53 %; a half with none covers one or two bins).
+
 The truth of a run comes from its own truth_calibration.json attachment (the uncut file's, for a
 cut one). The seeds are not 0, so every run's truth is drawn from the datasheet-class spreads.
 """
@@ -72,6 +77,7 @@ class Row:
     worst_z_name: str = ""
     worst_scale: float = math.nan
     split: str = ""
+    coverage: str = ""
     failures: list[str] = field(default_factory=list)
 
     def verdict(self) -> str:
@@ -121,6 +127,18 @@ def calibrate(adsim: str, run_file: Path, out: Path) -> tuple[dict | None, str]:
         reason = (done.stderr.strip().splitlines() or ["no output"])[-1]
         return None, f"exit {done.returncode}: {reason[:120]}"
     return json.loads(out.read_text()), ""
+
+
+def heading_coverage(run_file: Path) -> float:
+    """Fraction of the heading circle (10° bins) the run's true heading visits."""
+    bins: set[int] = set()
+    with open(run_file, "rb") as f:
+        try:
+            for _, _, message in make_reader(f).iter_messages(topics=["/truth/attitude"]):
+                bins.add(int(json.loads(message.data)["heading_deg"] // 10.0) % 36)
+        except Exception:  # a cut file: what was read so far
+            pass
+    return len(bins) / 36.0
 
 
 def split_by_time(run_file: Path, first: Path, second: Path) -> None:
@@ -234,6 +252,7 @@ def evaluate(adsim: str, work: Path, scenario: str, duration_s: float, seed: int
     if cut is None:
         halves = [Path(f"{stem}.first.mcap"), Path(f"{stem}.second.mcap")]
         split_by_time(run_file, *halves)
+        row.coverage = "/".join(f"{100 * heading_coverage(r):.0f}" for r in (run_file, *halves))
         choices = [tuple(model_and_held(cal, s) for s in SENSORS)]
         for h in halves:
             hc, why = calibrate(adsim, h, Path(f"{h.with_suffix('')}.cal.json"))
@@ -254,7 +273,7 @@ def evaluate(adsim: str, work: Path, scenario: str, duration_s: float, seed: int
 def print_table(rows: list[Row]) -> None:
     head = (f"{'scenario':8} {'dur_s':>5} {'run':17} {'model mag/acc':15} {'heading rms deg':>16} "
             f"{'roll':>6} {'pitch':>6} {'NEES':>8} {'in3σ':>5} {'σ/rms':>6} {'worst err/σ':>18} "
-            f"{'scale':>6} {'split':>6}  verdict")
+            f"{'scale':>6} {'split':>6} {'cover %':>9}  verdict")
     print(head)
     print("-" * len(head))
     for r in rows:
@@ -262,7 +281,7 @@ def print_table(rows: list[Row]) -> None:
         wz = f"{r.worst_z:+7.1f} {r.worst_z_name}" if r.worst_z_name else "-"
         print(f"{r.scenario:8} {r.duration_s:5g} {r.label:17} {r.models:15} {hd:>16} {r.roll:6.2f} {r.pitch:6.2f} "
               f"{r.nees:8.2f} {r.within_3sigma:5.2f} {r.sigma_over_rms:6.2f} {wz:>18} "
-              f"{100 * r.worst_scale:5.1f}% {r.split or '-':>6}  {r.verdict()}")
+              f"{100 * r.worst_scale:5.1f}% {r.split or '-':>6} {r.coverage or '-':>9}  {r.verdict()}")
 
 
 def print_summary(rows: list[Row]) -> None:
