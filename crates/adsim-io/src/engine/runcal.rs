@@ -829,6 +829,9 @@ fn tilt_spread_deg(specific_force: &[[f64; 3]]) -> f64 {
 
 /// Static directions all within this of their mean: level-only data.
 const LEVEL_ONLY_DEG: f64 = 10.0;
+/// The gyro path's turns are about the sensor's z axis and its horizontal bias is in sensor x
+/// and y: gravity within this of the z axis (a tilted mounting beyond it takes the m·f path).
+const GYRO_PATH_MAX_TILT_DEG: f64 = 30.0;
 
 fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
     let n = data.samples.len().max(1) as f64;
@@ -1021,19 +1024,35 @@ fn gyro_level_bias(
             vy.sqrt()
         ));
     }
+    // The gyros give the bias's sensor x and y components (`f̄ = Cᵀ g_w + b`, `b` in sensor
+    // axes); its z component comes from the magnitude with those removed: with `v = f − b_h`
+    // and `u` its mean direction, `|v − b_z e_z| = g` gives `b_z = (|v| − g) / u_z` to first
+    // order. (Composing it as `b_h + along · b_along`, `along` the raw static direction, added
+    // `along_xy · b_along` to x and y: `along` is tilted by the horizontal bias itself, 7° on
+    // street seed 61, so a 1.27 m/s² bias came out 0.12 m/s² (4σ) short, and the m·f update then
+    // put that error into the magnetometer's tilt.)
     let b_h = Vector3::new(g.accel_bias_xy[0], g.accel_bias_xy[1], 0.0);
-    let b_along = statics
-        .samples
-        .iter()
-        .zip(&statics.reference)
-        .map(|(s, r)| (Vector3::from(*s) - b_h).norm() - r)
-        .sum::<f64>()
-        / n_s;
+    let (mut u, mut excess) = (Vector3::zeros(), 0.0);
+    for (s, r) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s) - b_h;
+        u += v / v.norm().max(1e-12);
+        excess += v.norm() - r;
+    }
+    let u = u.normalize();
+    let excess = excess / n_s;
+    // NaN fails too.
+    if !(u.z.abs() >= GYRO_PATH_MAX_TILT_DEG.to_radians().cos()) {
+        return Err(format!(
+            "{why}: the static specific force is {:.0}° from the sensor's z axis; the gyro path needs the z axis near the vertical (the turns about it)",
+            u.z.abs().clamp(0.0, 1.0).acos().to_degrees()
+        ));
+    }
+    let b_z = excess / u.z;
     let g_mean = statics.reference.iter().sum::<f64>() / n_s;
     let var_along = (lopts.noise_mps2.powi(2) * lopts.detector.window as f64 / n_s)
         + (lopts.scale_sigma * g_mean).powi(2)
         + 5e-4_f64.powi(2);
-    let bias = b_h + along * b_along;
+    let bias = b_h + Vector3::new(0.0, 0.0, b_z);
     let mut cov = adsim_core::math::Matrix3::zeros();
     for i in 0..2 {
         for j in 0..2 {
