@@ -989,6 +989,13 @@ fn gyro_level_bias(
     }
     let n_s = statics.samples.len() as f64;
     let (along, b_along) = super::offline::static_vertical_bias(statics);
+    // NaN fails too.
+    if !(along.z.abs() >= GYRO_PATH_MAX_TILT_DEG.to_radians().cos()) {
+        return Err(format!(
+            "{why}: the static specific force is {:.0}° from the sensor's z axis; the gyro path needs the z axis near the vertical (the turns about it)",
+            along.z.abs().clamp(0.0, 1.0).acos().to_degrees()
+        ));
+    }
     let b0 = along * b_along;
     let gopts = GyroAccelOptions {
         accel_bias_prior_mps2: lopts.prior_sigma_mps2,
@@ -1040,13 +1047,6 @@ fn gyro_level_bias(
     }
     let u = u.normalize();
     let excess = excess / n_s;
-    // NaN fails too.
-    if !(u.z.abs() >= GYRO_PATH_MAX_TILT_DEG.to_radians().cos()) {
-        return Err(format!(
-            "{why}: the static specific force is {:.0}° from the sensor's z axis; the gyro path needs the z axis near the vertical (the turns about it)",
-            u.z.abs().clamp(0.0, 1.0).acos().to_degrees()
-        ));
-    }
     let b_z = excess / u.z;
     let g_mean = statics.reference.iter().sum::<f64>() / n_s;
     let var_along = (lopts.noise_mps2.powi(2) * lopts.detector.window as f64 / n_s)
@@ -1480,21 +1480,44 @@ mod tests {
     /// its prior and within its σ, without any magnetometer.
     #[test]
     fn the_gyros_determine_the_horizontal_accelerometer_bias_across_a_turn() {
-        let bias = [0.35, -0.25, 0.1];
-        let (run, statics) = half_turn_run(bias, true);
-        let lopts = LevelAccelOptions::default();
-        let (g, lb) = gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap();
-        assert!(g.turn_windows >= 1, "{g:?}");
-        for (i, truth) in bias.iter().enumerate().take(2) {
-            let s = lb.covariance[(i, i)].sqrt();
-            assert!(s < 0.1 * lopts.prior_sigma_mps2, "{i}: σ {s}");
-            assert!(
-                (lb.bias[i] - truth).abs() < 4.0 * s,
-                "{i}: {} vs {truth} (σ {s})",
-                lb.bias[i]
-            );
+        // A small bias, and a large one (street seed 61's truth: 1.46 m/s² across gravity
+        // tilts the raw static direction by 8.6°; composing the bias along that direction had
+        // left x 0.12 m/s², 6σ here, short).
+        for bias in [[0.35, -0.25, 0.1], [-1.271, 0.719, 0.859]] {
+            let (run, statics) = half_turn_run(bias, true);
+            let lopts = LevelAccelOptions::default();
+            let (g, lb) =
+                gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap();
+            assert!(g.turn_windows >= 1, "{g:?}");
+            for (i, truth) in bias.iter().enumerate().take(2) {
+                let s = lb.covariance[(i, i)].sqrt();
+                assert!(s < 0.1 * lopts.prior_sigma_mps2, "{i}: σ {s}");
+                assert!(
+                    (lb.bias[i] - truth).abs() < 3.0 * s,
+                    "{i}: {} vs {truth} (σ {s})",
+                    lb.bias[i]
+                );
+            }
+            assert!((lb.bias[2] - bias[2]).abs() < 0.02, "{:?}", lb.bias);
         }
-        assert!((lb.bias[2] - bias[2]).abs() < 0.02, "{:?}", lb.bias);
+    }
+
+    /// The gyro path turns about the sensor's z axis: an IMU mounted on its side (gravity
+    /// along x) is refused with the reason, not solved as if z were vertical.
+    #[test]
+    fn the_gyro_path_needs_the_sensor_z_axis_near_the_vertical() {
+        let (mut run, mut statics) = half_turn_run([0.2, -0.1, 0.05], true);
+        let side = |v: &mut [f64; 3]| *v = [v[2], v[1], -v[0]];
+        run.specific_force.iter_mut().for_each(side);
+        statics.samples.iter_mut().for_each(side);
+        let e = gyro_level_bias(
+            &run,
+            &statics,
+            &LevelAccelOptions::default(),
+            &RunCalOptions::default(),
+        )
+        .unwrap_err();
+        assert!(e.contains("z axis"), "{e}");
     }
 
     /// Without rates (no gyro) or without a turn the gyro path says why and is not taken.
