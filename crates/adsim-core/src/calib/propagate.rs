@@ -98,11 +98,24 @@ impl CovariancePropagation {
         measured: &Vector3<f64>,
         noise_sigma: f64,
     ) -> (Vector3<f64>, Matrix3<f64>) {
+        let (h, c, _) = self.correct_with_covariance_and_jacobian(measured, noise_sigma);
+        (h, c)
+    }
+
+    /// [`CovariancePropagation::correct`] that also hands back the Jacobian `∂h/∂p` it carried
+    /// the covariance through (what [`CovariancePropagation::correct_with_jacobian`] gives),
+    /// for a caller that needs both (a covariance shared with another sensor's calibration):
+    /// the correction's eighteen solves are made once.
+    pub fn correct_with_covariance_and_jacobian(
+        &self,
+        measured: &Vector3<f64>,
+        noise_sigma: f64,
+    ) -> (Vector3<f64>, Matrix3<f64>, SMatrix<f64, 3, 9>) {
         let (h, jac) = self.correct_with_jacobian(measured);
         let dh_dm = -jac.fixed_view::<3, 3>(0, 0).into_owned();
         let c = jac * self.cov * jac.transpose()
             + dh_dm * dh_dm.transpose() * (noise_sigma * noise_sigma);
-        (h, (c + c.transpose()) * 0.5)
+        (h, (c + c.transpose()) * 0.5, jac)
     }
 
     /// The corrected vector and its Jacobian `∂h/∂p` (3×9, the parameters' order of
@@ -183,6 +196,16 @@ mod tests {
                     bits(&h0, &c0),
                     bits(&h1, &c1),
                     "case {case}, measurement {k}"
+                );
+                // The covariance's Jacobian is the one `correct_with_jacobian` gives.
+                let (h2, c2, j2) = prepared.correct_with_covariance_and_jacobian(&m, noise);
+                let (h3, j3) = prepared.correct_with_jacobian(&m);
+                assert_eq!(bits(&h0, &c0), bits(&h2, &c2), "case {case}, {k}");
+                assert_eq!(h2.map(f64::to_bits), h3.map(f64::to_bits));
+                assert_eq!(
+                    j2.map(f64::to_bits),
+                    j3.map(f64::to_bits),
+                    "case {case}, {k}"
                 );
             }
         }

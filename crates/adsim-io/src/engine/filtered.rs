@@ -45,7 +45,9 @@
 //! The white σ are the mean over the field (gravity) pointing along each sensor axis, so they
 //! do not depend on the attitude.
 
-use adsim_core::attitude::{direction_covariance, euler_covariance_at, euler_from_quaternion};
+use adsim_core::attitude::{
+    FullObservation, direction_covariance, euler_covariance_at, euler_from_quaternion,
+};
 use adsim_core::calib::CalibrationParams;
 use adsim_core::filter::{
     ConstantErrors, FilterConfig, FilterCounts, FilterError, Matrix12, Mekf, Reinit, StepRecord,
@@ -396,12 +398,29 @@ impl FilteredAttitude {
     /// The next epoch (in time order). Errors: an epoch before the previous one, or a filter
     /// configuration the filter refuses (at the first epoch).
     pub fn push(&mut self, epoch: &Epoch) -> Result<FilteredEpoch, FilterError> {
-        let mut mekf = match self.mekf.take() {
-            Some(m) => m,
-            None => self.start(epoch)?,
+        let observations = self.solver.observations(epoch);
+        self.push_observed(epoch, observations)
+    }
+
+    /// [`FilteredAttitude::push`] with the epoch's observations already made: what
+    /// [`EpochSolver::observations`] (or [`EpochSolver::solve_observed`]) gives for it with
+    /// this runner's pipeline configuration.
+    pub fn push_observed(
+        &mut self,
+        epoch: &Epoch,
+        observations: [FullObservation; 2],
+    ) -> Result<FilteredEpoch, FilterError> {
+        // The filter is used in place (it is several kB: moving it out of its slot and back
+        // for every epoch was a tenth of this function).
+        let mekf = match self.mekf {
+            Some(ref mut m) => m,
+            None => {
+                let m = self.start(epoch)?;
+                self.mekf.insert(m)
+            }
         };
         let t_s = (epoch.t_ns - self.t0_ns) as f64 * 1e-9;
-        let [mag, accel] = self.solver.observations(epoch);
+        let [mag, accel] = observations;
         let rate = self.gyro_body_from_sensor * Vector3::from(epoch.rate_rps);
         // The IMU's rate is a sample at its time, the filter wants the mean over the interval
         // since the previous one: the trapezoid's. (The closing sample held over the interval
@@ -421,7 +440,6 @@ impl FilteredAttitude {
         };
         let stepped = mekf.step(t_s, Some(gyro), Some(f), Some(mag.body));
         let last = mekf.last_reinit();
-        self.mekf = Some(mekf);
         let record = stepped?;
         let reinit = match last {
             r @ Some(_) if r != self.last_reinit => {

@@ -371,15 +371,27 @@ impl EpochSolver {
 
     /// Both solutions for one epoch.
     pub fn solve(&self, epoch: &Epoch) -> AttitudeOutput {
-        let uncalibrated = self.solve_with(epoch, None, None);
-        let calibrated = self
-            .has_calibration
-            .then(|| self.solve_with(epoch, self.mag_prop.as_ref(), self.accel_prop.as_ref()));
-        AttitudeOutput {
+        self.solve_observed(epoch).0
+    }
+
+    /// [`EpochSolver::solve`], and the observations of [`EpochSolver::observations`] (those of
+    /// the calibrated solution when a calibration is configured), made once for both: what
+    /// the gyro-aided filter takes
+    /// ([`FilteredAttitude::push_observed`](crate::engine::filtered::FilteredAttitude::push_observed)).
+    pub fn solve_observed(&self, epoch: &Epoch) -> (AttitudeOutput, [FullObservation; 2]) {
+        let (uncalibrated, raw) = self.solve_with(epoch, None, None);
+        let (calibrated, observations) = if self.has_calibration {
+            let (c, obs) = self.solve_with(epoch, self.mag_prop.as_ref(), self.accel_prop.as_ref());
+            (Some(c), obs)
+        } else {
+            (None, raw)
+        };
+        let output = AttitudeOutput {
             epoch: *epoch,
             uncalibrated,
             calibrated,
-        }
+        };
+        (output, observations)
     }
 
     fn solve_with(
@@ -387,27 +399,30 @@ impl EpochSolver {
         epoch: &Epoch,
         mag_cal: Option<&CovariancePropagation>,
         accel_cal: Option<&CovariancePropagation>,
-    ) -> Result<AttitudeEstimate, AttitudeError> {
-        let obs = self.observations_with(epoch, mag_cal, accel_cal);
-        let cross = match (mag_cal, accel_cal, &self.cross) {
-            (Some(m), Some(a), Some(x)) => Some(self.body_cross_covariance(epoch, m, a, x)),
+    ) -> (
+        Result<AttitudeEstimate, AttitudeError>,
+        [FullObservation; 2],
+    ) {
+        let want_jacobians = mag_cal.is_some() && accel_cal.is_some() && self.cross.is_some();
+        let (obs, jacobians) =
+            self.observations_and_jacobians(epoch, mag_cal, accel_cal, want_jacobians);
+        let cross = match (jacobians, &self.cross) {
+            (Some((jm, ja)), Some(x)) => Some(self.body_cross_covariance(&jm, &ja, x)),
             _ => None,
         };
-        solve(&obs, cross.as_ref())
+        (solve(&obs, cross.as_ref()), obs)
     }
 
     /// `E[δm δfᵀ]` (body frame, nT × m/s²) of the epoch's calibrated field and specific force
     /// from the calibrations' cross-covariance `x`: `J_m X J_fᵀ` through each correction's
-    /// Jacobian, rotated by each sensor's alignment. The sensors' white noises are independent.
+    /// Jacobian (`jm`, `ja`: the ones the observations' covariances were carried through),
+    /// rotated by each sensor's alignment. The sensors' white noises are independent.
     fn body_cross_covariance(
         &self,
-        epoch: &Epoch,
-        mag_cal: &CovariancePropagation,
-        accel_cal: &CovariancePropagation,
+        jm: &SMatrix<f64, 3, 9>,
+        ja: &SMatrix<f64, 3, 9>,
         x: &SMatrix<f64, 9, 9>,
     ) -> Matrix3<f64> {
-        let (_, jm) = mag_cal.correct_with_jacobian(&Vector3::from(epoch.mag_nt));
-        let (_, ja) = accel_cal.correct_with_jacobian(&Vector3::from(epoch.accel_mps2));
         let rm = self.mag_body_from_sensor.to_rotation_matrix().into_inner();
         let ra = self
             .accel_body_from_sensor
@@ -421,33 +436,48 @@ impl EpochSolver {
     /// covariance carried into them), the raw ones otherwise. The QUEST solutions and the
     /// gyro-aided filter (`engine::filtered`) take their vectors and σ from here.
     pub fn observations(&self, epoch: &Epoch) -> [FullObservation; 2] {
-        if self.has_calibration {
-            self.observations_with(epoch, self.mag_prop.as_ref(), self.accel_prop.as_ref())
+        let (mag_cal, accel_cal) = if self.has_calibration {
+            (self.mag_prop.as_ref(), self.accel_prop.as_ref())
         } else {
-            self.observations_with(epoch, None, None)
-        }
+            (None, None)
+        };
+        self.observations_and_jacobians(epoch, mag_cal, accel_cal, false)
+            .0
     }
 
-    fn observations_with(
+    /// The observations, and with `jacobians` (and both calibrations) the two corrections'
+    /// Jacobians `∂h/∂p` their covariances were carried through (each correction made once).
+    fn observations_and_jacobians(
         &self,
         epoch: &Epoch,
         mag_cal: Option<&CovariancePropagation>,
         accel_cal: Option<&CovariancePropagation>,
-    ) -> [FullObservation; 2] {
+        jacobians: bool,
+    ) -> (
+        [FullObservation; 2],
+        Option<(SMatrix<f64, 3, 9>, SMatrix<f64, 3, 9>)>,
+    ) {
         let m = Vector3::from(epoch.mag_nt);
         let f = Vector3::from(epoch.accel_mps2);
         let n = self.noise;
-        let (m_s, m_cov) = match mag_cal {
-            Some(c) => c.correct(&m, n.mag_nt),
-            None => (m, Matrix3::identity() * n.mag_nt.powi(2)),
+        let (m_s, m_cov, jm) = match mag_cal {
+            Some(c) => {
+                let (v, cov, j) = c.correct_with_covariance_and_jacobian(&m, n.mag_nt);
+                (v, cov, Some(j))
+            }
+            None => (m, Matrix3::identity() * n.mag_nt.powi(2), None),
         };
         let accel_sigma = n.accel_mps2.hypot(n.accel_dynamic_mps2);
-        let (f_s, f_cov) = match accel_cal {
+        let (f_s, f_cov, ja) = match accel_cal {
             Some(c) => {
-                let (v, cov) = c.correct(&f, n.accel_mps2);
-                (v, cov + Matrix3::identity() * n.accel_dynamic_mps2.powi(2))
+                let (v, cov, j) = c.correct_with_covariance_and_jacobian(&f, n.accel_mps2);
+                (
+                    v,
+                    cov + Matrix3::identity() * n.accel_dynamic_mps2.powi(2),
+                    Some(j),
+                )
             }
-            None => (f, Matrix3::identity() * accel_sigma.powi(2)),
+            None => (f, Matrix3::identity() * accel_sigma.powi(2), None),
         };
         let rm = self.mag_body_from_sensor.to_rotation_matrix().into_inner();
         let ra = self
@@ -456,7 +486,7 @@ impl EpochSolver {
             .into_inner();
         let r = &epoch.reference;
         let g = r.gravity_mps2;
-        [
+        let obs = [
             FullObservation {
                 body: rm * m_s,
                 body_cov: rm * m_cov * rm.transpose(),
@@ -471,7 +501,8 @@ impl EpochSolver {
                 reference_cov: Matrix3::identity() * (self.reference_sigma.gravity_rad * g).powi(2),
                 weight: self.weights.accel,
             },
-        ]
+        ];
+        (obs, jm.zip(ja).filter(|_| jacobians))
     }
 
     /// Statements about what limits the calibrated attitude, from the calibration's estimated
