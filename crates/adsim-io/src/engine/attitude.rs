@@ -17,18 +17,20 @@
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
 
-use adsim_core::attitude::{Euler, euler_from_quaternion};
+use adsim_core::attitude::{Euler, FullObservation, euler_from_quaternion};
 use adsim_core::filter::{FilterConfig, FilterCounts, FilterError, Row, second_pass, smooth};
 use adsim_core::math::UnitQuaternion;
 use adsim_core::math::Vector3;
 
 use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
-use crate::engine::align::AlignStats;
+use crate::engine::align::{AlignStats, Aligner, Epoch};
 use crate::engine::fixed::{push_fixed, push_i64};
 use crate::engine::offline::{
     Evaluation, RunSamples, Sample, SolutionScore, euler_errors_deg_from, evaluate, load_run,
-    replay, score_estimates,
+    run_metadata, score_estimates, stream_run,
 };
 use crate::engine::pipeline::{
     AttitudeEstimate, AttitudeOutput, EpochSolver, PipelineConfig, PipelineError, flag_names,
@@ -262,7 +264,15 @@ pub fn has_rates(run: &RunSamples) -> bool {
 /// Reads a run for its attitude: [`load_run`] with read errors made errors (see the module
 /// documentation).
 pub fn load_run_checked(path: &Path) -> Result<RunSamples, AttitudeJobError> {
-    let run = load_run(path).map_err(|source| AttitudeJobError::Read {
+    checked(path, load_run(path))
+}
+
+/// A run as read, with read errors made errors (see the module documentation).
+fn checked(
+    path: &Path,
+    read: Result<RunSamples, RunError>,
+) -> Result<RunSamples, AttitudeJobError> {
+    let run = read.map_err(|source| AttitudeJobError::Read {
         path: path.to_path_buf(),
         source,
     })?;
@@ -319,6 +329,16 @@ pub fn filter_outputs(
     for o in outputs {
         epochs.push(f.push(&o.epoch)?);
     }
+    finish_filter(&f, epochs, smoothed)
+}
+
+/// The filter's run from its epochs: smoothed (the RTS smoother, then the second pass) for
+/// [`Estimator::Smoother`].
+fn finish_filter(
+    f: &FilteredAttitude,
+    mut epochs: Vec<FilteredEpoch>,
+    smoothed: bool,
+) -> Result<FilterRun, AttitudeJobError> {
     if smoothed {
         let mut records: Vec<_> = epochs.iter().map(|e| e.record).collect();
         smooth(&mut records);
@@ -355,10 +375,223 @@ pub fn filter_outputs(
     })
 }
 
+/// Epochs handed to the filter's thread at a time, with their observations.
+const FILTER_BATCH: usize = 512;
+
+/// Batches the filter's thread may be behind by (so memory stays bounded: the reading waits).
+const FILTER_BATCHES_AHEAD: usize = 4;
+
+/// One epoch for the filter: the epoch and its observations
+/// ([`EpochSolver::solve_observed`]).
+type FilterItem = (Epoch, [FullObservation; 2]);
+
+/// The filter on a thread of its own, fed epochs as the aligner closes them (see
+/// [`attitude_of_run`]).
+struct FilterFeed {
+    tx: Option<SyncSender<Vec<FilterItem>>>,
+    batch: Vec<FilterItem>,
+}
+
+impl FilterFeed {
+    /// The feed and the thread's body: it filters every epoch it is given, in order, stops at
+    /// the first error (so the feed's sends fail and are ignored), and smooths at the end.
+    fn new(
+        pipeline: &PipelineConfig,
+        filter: FilterConfig,
+        smoothed: bool,
+    ) -> (
+        FilterFeed,
+        impl FnOnce() -> Result<FilterRun, AttitudeJobError> + Send + use<>,
+    ) {
+        let (tx, rx) = sync_channel::<Vec<FilterItem>>(FILTER_BATCHES_AHEAD);
+        let made = FilteredAttitude::new(pipeline, filter);
+        let work = move || {
+            let mut f = made?;
+            let mut epochs = Vec::new();
+            for batch in rx {
+                for (epoch, observations) in batch {
+                    epochs.push(f.push_observed(&epoch, observations)?);
+                }
+            }
+            finish_filter(&f, epochs, smoothed)
+        };
+        let feed = FilterFeed {
+            tx: Some(tx),
+            batch: Vec::with_capacity(FILTER_BATCH),
+        };
+        (feed, work)
+    }
+
+    fn push(&mut self, item: FilterItem) {
+        self.batch.push(item);
+        if self.batch.len() >= FILTER_BATCH {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        let Some(tx) = &self.tx else {
+            self.batch.clear();
+            return;
+        };
+        if self.batch.is_empty() {
+            return;
+        }
+        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(FILTER_BATCH));
+        if tx.send(batch).is_err() {
+            // The filter stopped at an error, which its thread hands back.
+            self.tx = None;
+        }
+    }
+
+    /// Hands over the last batch and closes the feed: the thread finishes what it was given.
+    fn close(mut self) {
+        self.flush();
+    }
+}
+
+/// The aligner and the epoch solver over a run's samples in file order (what
+/// [`replay`](crate::engine::offline::replay) does), feeding each epoch's observations to the filter's thread when there is one.
+struct Replay<'a> {
+    aligner: Aligner,
+    solver: &'a EpochSolver,
+    outputs: Vec<AttitudeOutput>,
+    filter: Option<FilterFeed>,
+}
+
+impl Replay<'_> {
+    fn push(&mut self, s: &Sample) {
+        match s {
+            Sample::Mag(t, m) => {
+                if let Some(e) = self.aligner.push_mag(*t, *m) {
+                    self.solve(&e);
+                }
+            }
+            Sample::Imu(t, f, w) => self.aligner.push_imu(*t, *f, *w),
+            Sample::Fix(t, fix) => self.aligner.push_fix(*t, fix),
+        }
+        while let Some(e) = self.aligner.pop_epoch() {
+            self.solve(&e);
+        }
+    }
+
+    fn solve(&mut self, e: &Epoch) {
+        match &mut self.filter {
+            Some(feed) => {
+                let (o, observations) = self.solver.solve_observed(e);
+                self.outputs.push(o);
+                feed.push((*e, observations));
+            }
+            None => self.outputs.push(self.solver.solve(e)),
+        }
+    }
+}
+
+/// What the estimator will be once the run is read (the filter's thread starts before:
+/// `None` from `job.estimator` is the filter when the run has rates).
+fn filter_wanted(job: &AttitudeJob) -> bool {
+    job.pipeline.calibration.is_some() && job.estimator != Some(Estimator::Quest)
+}
+
 /// Computes the attitude of the run at `path` (see the module documentation).
+///
+/// The work is spread over threads, each doing its part in order, so the result is the same,
+/// bit for bit, as doing it all on one: the run's reader decompresses chunks on its own thread
+/// (`run::reader`); this thread decodes the samples, aligns them and solves QUEST as they are
+/// read; the gyro-aided filter (when the job may need it: a calibration and no `--estimator
+/// quest`) runs on a thread of its own, fed each epoch with the calibrated observations QUEST
+/// used, through a bounded queue (the reading waits when the filter is behind). If the run
+/// then turns out to have no rates (so the estimator is QUEST) the filter's result is dropped.
+/// Errors are those, and in the order, of reading the run first and computing after.
 pub fn attitude_of_run(path: &Path, job: &AttitudeJob) -> Result<RunAttitude, AttitudeJobError> {
-    let run = load_run_checked(path)?;
-    attitude_of_samples(path, run, job)
+    let Ok(solver) = EpochSolver::new(&job.pipeline) else {
+        // The configuration is refused: the error comes after the run's own (read first).
+        let run = load_run_checked(path)?;
+        return attitude_of_samples(path, run, job);
+    };
+    let metadata = run_metadata(path);
+    let reconstructed = metadata
+        .get("reconstructed_time")
+        .is_some_and(|v| v == "true");
+    std::thread::scope(|scope| {
+        let (feed, filter) = if filter_wanted(job) {
+            let smoothed = job.estimator == Some(Estimator::Smoother);
+            let (feed, work) = FilterFeed::new(&job.pipeline, job.filter, smoothed);
+            (Some(feed), Some(spawn_in(scope, "adsim-filter", work)))
+        } else {
+            (None, None)
+        };
+        let mut align = job.pipeline.align.clone();
+        align.reconstructed_time |= reconstructed;
+        let mut replay = Replay {
+            aligner: Aligner::new(align),
+            solver: &solver,
+            outputs: Vec::new(),
+            filter: feed,
+        };
+        let mut samples = Vec::new();
+        let read = stream_run(path, true, &mut |s| {
+            replay.push(&s);
+            samples.push(s);
+        });
+        if let Some(feed) = replay.filter.take() {
+            feed.close();
+        }
+        let read = read.map(|mut run| {
+            run.samples = samples;
+            run
+        });
+        let run = checked(path, read)?;
+        let outputs = replay.outputs;
+        let stats = replay.aligner.stats();
+        finish(path, run, job, &solver, outputs, stats, filter)
+    })
+}
+
+/// Runs `work` on a named thread of `scope`; where no thread can be made, here, at once.
+fn spawn_in<'scope, T: Send + 'scope>(
+    scope: &'scope std::thread::Scope<'scope, '_>,
+    name: &str,
+    work: impl FnOnce() -> T + Send + 'scope,
+) -> Worker<'scope, T> {
+    let slot = Arc::new(Mutex::new(Some(work)));
+    let theirs = Arc::clone(&slot);
+    let spawned = std::thread::Builder::new()
+        .name(name.into())
+        .spawn_scoped(scope, move || take_and_run(&theirs));
+    match spawned {
+        Ok(handle) => Worker::Thread(handle),
+        // The closure was not run: the work is still in its slot.
+        Err(_) => Worker::Done(take_and_run(&slot)),
+    }
+}
+
+/// Runs the work in `slot` if it is still there.
+fn take_and_run<T>(slot: &Mutex<Option<impl FnOnce() -> T>>) -> Option<T> {
+    let taken = match slot.lock() {
+        Ok(mut w) => w.take(),
+        Err(poisoned) => poisoned.into_inner().take(),
+    };
+    taken.map(|w| w())
+}
+
+/// Work on a scoped thread, or done already.
+enum Worker<'scope, T> {
+    Thread(std::thread::ScopedJoinHandle<'scope, Option<T>>),
+    Done(Option<T>),
+}
+
+impl<T> Worker<'_, T> {
+    /// Its result (a panic on the thread goes on here, as if the work had run on this one).
+    fn join(self) -> Option<T> {
+        match self {
+            Worker::Thread(h) => match h.join() {
+                Ok(v) => v,
+                Err(panic) => std::panic::resume_unwind(panic),
+            },
+            Worker::Done(v) => v,
+        }
+    }
 }
 
 /// [`attitude_of_run`] on streams already read.
@@ -367,10 +600,46 @@ pub fn attitude_of_samples(
     run: RunSamples,
     job: &AttitudeJob,
 ) -> Result<RunAttitude, AttitudeJobError> {
+    let estimator = estimator_of(path, &run, job)?;
+    let solver = EpochSolver::new(&job.pipeline)?;
+    let mut align = job.pipeline.align.clone();
+    align.reconstructed_time |= run.reconstructed_time();
+    std::thread::scope(|scope| {
+        let (feed, filter) = if estimator != Estimator::Quest {
+            let smoothed = job.estimator == Some(Estimator::Smoother);
+            let (feed, work) = FilterFeed::new(&job.pipeline, job.filter, smoothed);
+            (Some(feed), Some(spawn_in(scope, "adsim-filter", work)))
+        } else {
+            (None, None)
+        };
+        let mut replay = Replay {
+            aligner: Aligner::new(align),
+            solver: &solver,
+            outputs: Vec::new(),
+            filter: feed,
+        };
+        for s in &run.samples {
+            replay.push(s);
+        }
+        if let Some(feed) = replay.filter.take() {
+            feed.close();
+        }
+        let outputs = replay.outputs;
+        let stats = replay.aligner.stats();
+        finish(path, run, job, &solver, outputs, stats, filter)
+    })
+}
+
+/// The estimator of a job on a run, or why it cannot be used.
+fn estimator_of(
+    path: &Path,
+    run: &RunSamples,
+    job: &AttitudeJob,
+) -> Result<Estimator, AttitudeJobError> {
     let calibrated = job.pipeline.calibration.is_some();
     let estimator = match job.estimator {
         Some(e) => e,
-        None if calibrated && has_rates(&run) => Estimator::Filter,
+        None if calibrated && has_rates(run) => Estimator::Filter,
         None => Estimator::Quest,
     };
     if estimator != Estimator::Quest && !calibrated {
@@ -378,15 +647,29 @@ pub fn attitude_of_samples(
             estimator: estimator.name(),
         });
     }
-    if estimator != Estimator::Quest && !has_rates(&run) {
+    if estimator != Estimator::Quest && !has_rates(run) {
         return Err(AttitudeJobError::NoRates {
             path: path.to_path_buf(),
             estimator: estimator.name(),
         });
     }
-    let solver = EpochSolver::new(&job.pipeline)?;
+    Ok(estimator)
+}
+
+/// The rest of the job once the run is read and solved: the checks, the filter's result and
+/// the scores.
+#[allow(clippy::too_many_arguments)]
+fn finish(
+    path: &Path,
+    run: RunSamples,
+    job: &AttitudeJob,
+    solver: &EpochSolver,
+    outputs: Vec<AttitudeOutput>,
+    align: AlignStats,
+    filter: Option<Worker<'_, Result<FilterRun, AttitudeJobError>>>,
+) -> Result<RunAttitude, AttitudeJobError> {
+    let estimator = estimator_of(path, &run, job)?;
     let limitations = solver.limitations(job.pipeline.calibration.as_ref());
-    let (outputs, align) = replay(&run, job.pipeline.clone())?;
     if outputs.is_empty() {
         if align.dropped_no_reference > 0 {
             return Err(AttitudeJobError::NoReference {
@@ -399,10 +682,18 @@ pub fn attitude_of_samples(
             stats: align,
         });
     }
+    // Scored here while the filter's thread finishes.
     let evaluation = evaluate(&outputs, &run.truth_attitude);
-    let (filtered, filter_counts, filter_sigmas, filter_setup) = match estimator {
-        Estimator::Quest => (None, None, None, None),
-        e => {
+    let filter = filter.and_then(Worker::join);
+    let (filtered, filter_counts, filter_sigmas, filter_setup) = match (estimator, filter) {
+        (Estimator::Quest, _) => (None, None, None, None),
+        (_, Some(f)) => {
+            let f = f?;
+            let setup = f.mag_reference_nt.map(|r| (f.config, r));
+            (Some(f.epochs), Some(f.counts), f.sigmas, setup)
+        }
+        // Not started (it always is when the estimator is not QUEST): on this thread.
+        (e, None) => {
             let f = filter_outputs(
                 &outputs,
                 &job.pipeline,
@@ -497,14 +788,70 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
         }
     }
     writeln!(w)?;
-    // Each row is made in one buffer and written at once; the numbers' text is std's
-    // (`fixed`), made without the formatting machinery.
-    let mut line = Vec::with_capacity(512);
-    for (i, o) in r.outputs.iter().enumerate() {
-        line.clear();
+    let n = r.outputs.len();
+    let blocks = n.div_ceil(CSV_BLOCK_ROWS);
+    if blocks < 2 {
+        let mut text = Vec::new();
+        push_rows(r, truth, 0..n, &mut text);
+        return w.write_all(&text);
+    }
+    // The rows' text is made in blocks, the odd ones on a second thread, and written in order:
+    // the same bytes as one thread makes. A block's buffer goes back to the thread that fills
+    // it, so memory stays a few blocks whatever the run's length.
+    let rows = |b: usize| b * CSV_BLOCK_ROWS..((b + 1) * CSV_BLOCK_ROWS).min(n);
+    std::thread::scope(|scope| {
+        let (full_tx, full_rx) = sync_channel::<Vec<u8>>(2);
+        let (empty_tx, empty_rx) = sync_channel::<Vec<u8>>(4);
+        let odd = move || {
+            for b in (1..blocks).step_by(2) {
+                let mut text = empty_rx.try_recv().unwrap_or_default();
+                text.clear();
+                push_rows(r, truth, rows(b), &mut text);
+                if full_tx.send(text).is_err() {
+                    // The writing failed: its error is returned below.
+                    return;
+                }
+            }
+        };
+        let helper = std::thread::Builder::new()
+            .name("adsim-csv".into())
+            .spawn_scoped(scope, odd);
+        let mut text = Vec::new();
+        for b in 0..blocks {
+            let from_helper = if b % 2 == 1 && helper.is_ok() {
+                full_rx.recv().ok()
+            } else {
+                None
+            };
+            match from_helper {
+                Some(t) => {
+                    w.write_all(&t)?;
+                    // A full queue only means the helper is done with buffers.
+                    let _ = empty_tx.try_send(t);
+                }
+                // Even blocks, and every block when no helper could be made (or it ended).
+                None => {
+                    text.clear();
+                    push_rows(r, truth, rows(b), &mut text);
+                    w.write_all(&text)?;
+                }
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Rows of the CSV in one block (see [`write_csv_to`]).
+const CSV_BLOCK_ROWS: usize = 2048;
+
+/// Appends the CSV rows of `outputs[range]` (see [`write_csv`]).
+fn push_rows(r: &RunAttitude, truth: bool, range: std::ops::Range<usize>, line: &mut Vec<u8>) {
+    // The numbers' text is std's (`fixed`), made without the formatting machinery.
+    for i in range {
+        let o = &r.outputs[i];
         let u = o.uncalibrated.as_ref().ok();
         let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
-        push_i64(&mut line, o.epoch.t_ns);
+        push_i64(line, o.epoch.t_ns);
         line.push(b',');
         for (k, name) in flag_names(&o.epoch.flags).iter().enumerate() {
             if k > 0 {
@@ -512,8 +859,8 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
             }
             line.extend_from_slice(name.as_bytes());
         }
-        push_estimate_cells(&mut line, u);
-        push_estimate_cells(&mut line, c);
+        push_estimate_cells(line, u);
+        push_estimate_cells(line, c);
         // The true attitude's Euler angles, once per row (the errors of every estimate are
         // taken against them).
         let true_euler = truth
@@ -525,11 +872,11 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
                 Some(t) => {
                     let h = t.heading_rad.to_degrees().rem_euclid(360.0);
                     push_cells5(
-                        &mut line,
+                        line,
                         &[t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h],
                     );
                     for e in [u, c] {
-                        push_errors(&mut line, e, t);
+                        push_errors(line, e, t);
                     }
                 }
                 None => line.extend_from_slice(b",,,,,,,,,"),
@@ -537,14 +884,14 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
         }
         if let Some(fe) = r.filtered_at(i) {
             let e = fe.estimate.as_ref();
-            push_estimate_cells(&mut line, e);
+            push_estimate_cells(line, e);
             match e {
                 Some(e) => {
                     let q = e.quaternion_wxyz();
                     let b = fe.gyro_bias_rps;
                     for v in q.into_iter().chain(b) {
                         line.push(b',');
-                        push_fixed(&mut line, v, 9);
+                        push_fixed(line, v, 9);
                     }
                 }
                 None => line.extend_from_slice(b",,,,,,,"),
@@ -555,15 +902,13 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
             line.push(if fe.rejected_mag { b'1' } else { b'0' });
             if truth {
                 match &true_euler {
-                    Some(t) => push_errors(&mut line, e, t),
+                    Some(t) => push_errors(line, e, t),
                     None => line.extend_from_slice(b",,,"),
                 }
             }
         }
         line.push(b'\n');
-        w.write_all(&line)?;
     }
-    Ok(())
 }
 
 /// The three error cells of an estimate against the true Euler angles.

@@ -268,11 +268,7 @@ fn read_run(
     out.file_len = reader.file_len();
     out.unread_bytes = reader.file_len().saturating_sub(reader.bytes_read());
     // Metadata and attachments: a cut file may have lost them; that is not an error here.
-    if let Ok(meta) = RunReader::metadata(path) {
-        for m in meta.into_iter().filter(|m| m.name == "run") {
-            out.metadata.extend(m.entries);
-        }
-    }
+    out.metadata = run_metadata(path);
     if let Ok(atts) = RunReader::attachments(path) {
         out.truth = atts
             .iter()
@@ -284,6 +280,18 @@ fn read_run(
         out.truth = truth_message;
     }
     Ok(out)
+}
+
+/// The run's `run` metadata record ([`RunSamples::metadata`]); empty when the file has none
+/// or has lost its summary (a cut file).
+pub fn run_metadata(path: &Path) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    if let Ok(meta) = RunReader::metadata(path) {
+        for m in meta.into_iter().filter(|m| m.name == "run") {
+            out.extend(m.entries);
+        }
+    }
+    out
 }
 
 /// Calibration data of one sensor: samples (sensor frame), per-sample reference magnitude.
