@@ -106,6 +106,7 @@ impl CovariancePropagation {
     /// the covariance through (what [`CovariancePropagation::correct_with_jacobian`] gives),
     /// for a caller that needs both (a covariance shared with another sensor's calibration):
     /// the correction's eighteen solves are made once.
+    #[inline]
     pub fn correct_with_covariance_and_jacobian(
         &self,
         measured: &Vector3<f64>,

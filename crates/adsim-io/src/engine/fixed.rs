@@ -47,33 +47,70 @@ fn push_fixed_const<const D: usize>(out: &mut Vec<u8>, x: f64) {
     let Some((negative, q)) = rounded_scaled(x, D) else {
         return std_fixed(out, x, D);
     };
-    // Sign, up to 20 integer digits, the point and D ≤ 9 decimals, written from the right.
+    // Sign, up to 20 integer digits, the point and D ≤ 9 decimals, written from the right,
+    // two digits at a time (a division by 100 and a table look-up per pair).
     let mut buf = [0u8; 32];
     let mut i = buf.len();
     let scale = POW10[D];
-    let (mut int, mut frac) = (q / scale, q % scale);
-    for _ in 0..D {
+    let (int, mut frac) = (q / scale, q % scale);
+    for _ in 0..D / 2 {
+        i -= 2;
+        put_pair(&mut buf, i, frac % 100);
+        frac /= 100;
+    }
+    if D % 2 == 1 {
         i -= 1;
-        buf[i] = b'0' + (frac % 10) as u8;
-        frac /= 10;
+        buf[i] = b'0' + frac as u8;
     }
     if D > 0 {
         i -= 1;
         buf[i] = b'.';
     }
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (int % 10) as u8;
-        int /= 10;
-        if int == 0 {
-            break;
-        }
-    }
+    i = put_int(&mut buf, i, int);
     if negative {
         i -= 1;
         buf[i] = b'-';
     }
     out.extend_from_slice(&buf[i..]);
+}
+
+/// "00" to "99".
+const PAIRS: [[u8; 2]; 100] = {
+    let mut t = [[0u8; 2]; 100];
+    let mut n = 0;
+    while n < 100 {
+        t[n] = [b'0' + (n / 10) as u8, b'0' + (n % 10) as u8];
+        n += 1;
+    }
+    t
+};
+
+/// Writes the two digits of `pair` (< 100) at `buf[at..at + 2]`.
+#[inline]
+fn put_pair(buf: &mut [u8; 32], at: usize, pair: u64) {
+    let [a, b] = PAIRS[(pair % 100) as usize];
+    buf[at] = a;
+    buf[at + 1] = b;
+}
+
+/// Writes the decimal digits of `n` (at least one) right-aligned before `buf[end]`, as `{}`
+/// prints them; returns where they start. `end` ≥ 20 (a `u64` has at most 20 digits).
+#[inline]
+fn put_int(buf: &mut [u8; 32], end: usize, mut n: u64) -> usize {
+    let mut i = end;
+    while n >= 100 {
+        i -= 2;
+        put_pair(buf, i, n % 100);
+        n /= 100;
+    }
+    if n >= 10 {
+        i -= 2;
+        put_pair(buf, i, n);
+    } else {
+        i -= 1;
+        buf[i] = b'0' + n as u8;
+    }
+    i
 }
 
 fn push_fixed_any(out: &mut Vec<u8>, x: f64, decimals: usize) {
@@ -142,17 +179,9 @@ fn rounded_scaled(x: f64, decimals: usize) -> Option<(bool, u64)> {
 }
 
 /// Appends the decimal digits of `n`.
-fn push_u64(out: &mut Vec<u8>, mut n: u64) {
-    let mut buf = [0u8; 20];
-    let mut i = buf.len();
-    loop {
-        i -= 1;
-        buf[i] = b'0' + (n % 10) as u8;
-        n /= 10;
-        if n == 0 {
-            break;
-        }
-    }
+fn push_u64(out: &mut Vec<u8>, n: u64) {
+    let mut buf = [0u8; 32];
+    let i = put_int(&mut buf, 32, n);
     out.extend_from_slice(&buf[i..]);
 }
 
@@ -278,6 +307,20 @@ mod tests {
             i64::MIN,
             1_766_000_000_000_000_000,
         ] {
+            let mut v = Vec::new();
+            push_i64(&mut v, n);
+            assert_eq!(String::from_utf8(v).unwrap(), n.to_string());
+        }
+        // Every digit count (the pairs and the odd digit), and random values.
+        let mut rng = StdRng::seed_from_u64(8);
+        let mut values: Vec<i64> = (0..19)
+            .flat_map(|k| {
+                let p = 10i64.pow(k);
+                [p - 1, p, p + 1, -p, 99 * (p / 10).max(1)]
+            })
+            .collect();
+        values.extend((0..10_000).map(|_| rng.random::<i64>() >> rng.random_range(0..63)));
+        for n in values {
             let mut v = Vec::new();
             push_i64(&mut v, n);
             assert_eq!(String::from_utf8(v).unwrap(), n.to_string());

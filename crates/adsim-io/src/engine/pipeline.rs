@@ -394,6 +394,7 @@ impl EpochSolver {
         (output, observations)
     }
 
+    #[inline]
     fn solve_with(
         &self,
         epoch: &Epoch,
@@ -447,6 +448,7 @@ impl EpochSolver {
 
     /// The observations, and with `jacobians` (and both calibrations) the two corrections'
     /// Jacobians `∂h/∂p` their covariances were carried through (each correction made once).
+    #[inline]
     fn observations_and_jacobians(
         &self,
         epoch: &Epoch,
@@ -1010,11 +1012,11 @@ mod tests {
                 covariance: ca,
             }
             .propagation();
-            let independent = solver.solve_with(&e, Some(&mp), Some(&ap)).unwrap();
+            let independent = solver.solve_with(&e, Some(&mp), Some(&ap)).0.unwrap();
             without += independent.nees(&q).unwrap();
             p_without += independent.covariance_rad2 / N as f64;
             solver.cross = Some(x);
-            let tied = solver.solve_with(&e, Some(&mp), Some(&ap)).unwrap();
+            let tied = solver.solve_with(&e, Some(&mp), Some(&ap)).0.unwrap();
             with += tied.nees(&q).unwrap();
             p_with += tied.covariance_rad2 / N as f64;
             let err = adsim_core::attitude::attitude_error_rad(&q, &tied.ned_from_body);
@@ -1059,13 +1061,14 @@ mod tests {
             params: p,
             covariance: SMatrix::zeros(),
         };
-        let unc = solver.solve_with(&e, None, None).unwrap();
+        let unc = solver.solve_with(&e, None, None).0.unwrap();
         let cal = solver
             .solve_with(
                 &e,
                 Some(&prep(mag).propagation()),
                 Some(&prep(acc).propagation()),
             )
+            .0
             .unwrap();
         assert!(
             unc.ned_from_body.angle_to(&q).to_degrees() > 2.0,
