@@ -454,6 +454,146 @@ pub(crate) fn truth_quaternion(b: &[u8]) -> Option<[f64; 4]> {
     q
 }
 
+/// The base64 text of an `adsim.RawBytes` message (`/…/raw`, `/…/tx`) in the writer's shape,
+/// `{"data":"…"}` with nothing but the base64 alphabet (`A–Z a–z 0–9 + / =`) inside the
+/// string: there serde_json's borrowed `data` is exactly these bytes (no escapes, no control
+/// characters, ASCII). Anything else gives `None`: take serde_json.
+pub(crate) fn raw_base64(b: &[u8]) -> Option<&[u8]> {
+    let text = b.strip_prefix(br#"{"data":""#)?.strip_suffix(br#""}"#)?;
+    text.iter()
+        .all(|&c| c.is_ascii_alphanumeric() || c == b'+' || c == b'/' || c == b'=')
+        .then_some(text)
+}
+
+/// True when `b` is one JSON value in the writer's compact form — no whitespace, strings of
+/// printable ASCII without escapes, numbers of the JSON grammar, objects and arrays nested at
+/// most [`PLAIN_DEPTH`] deep — so that serde_json reads it as JSON (`IgnoredAny`: serde_json
+/// only checks a number's grammar when it ignores it) and it is ASCII, hence UTF-8. `false`
+/// is no answer (whitespace, an escape, a byte beyond ASCII, bad JSON, …): take serde_json.
+pub(crate) fn plain_json(b: &[u8]) -> bool {
+    let mut v = Plain { b, i: 0, depth: 0 };
+    v.value() && v.i == b.len()
+}
+
+/// The deepest nesting [`plain_json`] answers for (serde_json's limit is 128).
+pub(crate) const PLAIN_DEPTH: u32 = 64;
+
+/// The cursor of [`plain_json`].
+struct Plain<'a> {
+    b: &'a [u8],
+    i: usize,
+    depth: u32,
+}
+
+impl Plain<'_> {
+    fn peek(&self) -> Option<u8> {
+        self.b.get(self.i).copied()
+    }
+
+    fn eat(&mut self, c: u8) -> bool {
+        let hit = self.peek() == Some(c);
+        self.i += usize::from(hit);
+        hit
+    }
+
+    fn value(&mut self) -> bool {
+        match self.peek() {
+            Some(b'{') => self.nested(b'}', true),
+            Some(b'[') => self.nested(b']', false),
+            Some(b'"') => self.string(),
+            Some(b't') => self.lit(b"true"),
+            Some(b'f') => self.lit(b"false"),
+            Some(b'n') => self.lit(b"null"),
+            Some(b'-' | b'0'..=b'9') => self.number(),
+            _ => false,
+        }
+    }
+
+    /// An object (`keyed`) or an array, at its opening bracket.
+    fn nested(&mut self, close: u8, keyed: bool) -> bool {
+        if self.depth >= PLAIN_DEPTH {
+            return false;
+        }
+        self.depth += 1;
+        self.i += 1;
+        if !self.eat(close) {
+            loop {
+                let member = if keyed {
+                    self.peek() == Some(b'"') && self.string() && self.eat(b':') && self.value()
+                } else {
+                    self.value()
+                };
+                if !member {
+                    return false;
+                }
+                if self.eat(close) {
+                    break;
+                }
+                if !self.eat(b',') {
+                    return false;
+                }
+            }
+        }
+        self.depth -= 1;
+        true
+    }
+
+    /// A string at its opening quote: printable ASCII, no escapes.
+    fn string(&mut self) -> bool {
+        self.i += 1;
+        while let Some(c) = self.peek() {
+            self.i += 1;
+            match c {
+                b'"' => return true,
+                b'\\' => return false,
+                0x20..=0x7e => {}
+                _ => return false,
+            }
+        }
+        false
+    }
+
+    fn lit(&mut self, word: &[u8]) -> bool {
+        let hit = self.b.get(self.i..self.i + word.len()) == Some(word);
+        if hit {
+            self.i += word.len();
+        }
+        hit
+    }
+
+    /// `-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?`
+    fn number(&mut self) -> bool {
+        self.eat(b'-');
+        match self.peek() {
+            Some(b'0') => self.i += 1,
+            Some(b'1'..=b'9') => self.digits(),
+            _ => return false,
+        }
+        if self.eat(b'.') {
+            if !self.peek().is_some_and(|c| c.is_ascii_digit()) {
+                return false;
+            }
+            self.digits();
+        }
+        if self.eat(b'e') || self.eat(b'E') {
+            if !self.eat(b'+') {
+                self.eat(b'-');
+            }
+            if !self.peek().is_some_and(|c| c.is_ascii_digit()) {
+                return false;
+            }
+            self.digits();
+        }
+        true
+    }
+
+    fn digits(&mut self) {
+        while self.peek().is_some_and(|c| c.is_ascii_digit()) {
+            self.i += 1;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -526,6 +666,118 @@ mod tests {
             Just(5e-324),
             Just(f64::MAX),
         ]
+    }
+
+    #[derive(serde::Deserialize)]
+    struct RawBytes<'a> {
+        #[serde(borrow)]
+        data: std::borrow::Cow<'a, str>,
+    }
+
+    /// `plain_json` says yes only where serde_json reads JSON and the text is UTF-8.
+    #[test]
+    fn plain_json_answers_only_for_serdes_json() {
+        let deep_ok = format!("{}1{}", "[".repeat(64), "]".repeat(64));
+        let too_deep = format!("{}1{}", "[".repeat(65), "]".repeat(65));
+        let yes = [
+            &br#"{"a":1,"b":[1.5,-2e-3,3E+4,0,-0.0],"c":{"d":null,"e":true,"f":false},"g":"x y"}"#
+                [..],
+            br#"[]"#,
+            br#"{}"#,
+            br#""s""#,
+            br#"-0"#,
+            br#"1e999"#,
+            br#"{"a":1,"a":2}"#,
+            br#"{"sample_time_ns":1317219253000000000,"quaternion_wxyz":[0.9,0.1,-0.2,0.3]}"#,
+            deep_ok.as_bytes(),
+        ];
+        for c in yes {
+            assert!(plain_json(c), "{}", String::from_utf8_lossy(c));
+        }
+        let no = [
+            &br#"{"a": 1}"#[..],
+            br#" 1"#,
+            br#"1 "#,
+            br#"{"a":1,}"#,
+            br#"[1,]"#,
+            br#"[01]"#,
+            br#"[1.]"#,
+            br#"[.5]"#,
+            br#"[1e]"#,
+            br#"[+1]"#,
+            br#"[-]"#,
+            br#"["a"b"]"#,
+            br#"["a
+b"]"#,
+            b"[\"a\tb\"]",
+            b"[\"\xc3\xa9\"]",
+            b"[\"\xff\"]",
+            br#"{1:2}"#,
+            br#"{"a"}"#,
+            br#"[nul]"#,
+            br#"[truex]"#,
+            br#"NaN"#,
+            br#""#,
+            br#"[1][2]"#,
+            too_deep.as_bytes(),
+        ];
+        for c in no {
+            assert!(!plain_json(c), "{}", String::from_utf8_lossy(c));
+        }
+        // Wherever it says yes, serde_json reads JSON and the text is UTF-8.
+        for c in yes.iter().chain(no.iter()) {
+            if plain_json(c) {
+                assert!(serde_json::from_slice::<serde::de::IgnoredAny>(c).is_ok());
+                assert!(std::str::from_utf8(c).is_ok());
+            }
+        }
+    }
+
+    /// The raw channels' fast path gives serde's string where it answers, and answers on the
+    /// writer's own messages.
+    #[test]
+    fn raw_base64_is_serdes_string_or_none() {
+        use base64::Engine as _;
+        let mut rng_bytes: Vec<u8> = Vec::new();
+        for n in 0..300u32 {
+            rng_bytes.push((n.wrapping_mul(2_654_435_761) >> 13) as u8);
+            let b64 = base64::engine::general_purpose::STANDARD.encode(&rng_bytes);
+            let msg = serde_json::to_vec(&crate::run::schema::RawBytesJson { data: b64.clone() })
+                .unwrap();
+            assert_eq!(raw_base64(&msg), Some(b64.as_bytes()), "the writer's shape");
+        }
+        let cases = [
+            &br#"{"data":""}"#[..],
+            br#"{"data":"QUJD"}"#,
+            br#"{"data":"QU\/D"}"#,
+            br#"{"data":"QUB"}"#,
+            br#"{"data":"Q"U"}"#,
+            br#"{ "data":"QUJD"}"#,
+            br#"{"data":"QUJD"} "#,
+            br#"{"data":"QUJD","data":"QUJD"}"#,
+            br#"{"data":"QUJD","x":1}"#,
+            br#"{"data":"QU JD"}"#,
+            b"{\"data\":\"QU\tJD\"}",
+            b"{\"data\":\"QU\xc3\xa9\"}",
+            b"{\"data\":\"QU\xff\"}",
+            br#"{"data":"QUJD"#,
+            br#"{"data":null}"#,
+            br#"{"data":"====="}"#,
+            br#"{"dat":"QUJD"}"#,
+        ];
+        for c in cases {
+            if let Some(fast) = raw_base64(c) {
+                let serde: RawBytes<'_> = serde_json::from_slice(c).unwrap();
+                assert_eq!(
+                    fast,
+                    serde.data.as_bytes(),
+                    "{:?}",
+                    String::from_utf8_lossy(c)
+                );
+            }
+        }
+        assert!(raw_base64(br#"{"data":"QU\/D"}"#).is_none());
+        assert!(raw_base64(br#"{"data":"QUJD","x":1}"#).is_none());
     }
 
     #[test]

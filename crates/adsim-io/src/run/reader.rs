@@ -246,6 +246,16 @@ impl<'r> StoredMessage<'r> {
         self.payload().decode()
     }
 
+    /// The payload as text when it is JSON (what serde_json reads as a value) in UTF-8, for a
+    /// caller that hands the text on (Python's truth channels); `None` otherwise. The writer's
+    /// compact JSON is checked by a cursor (`fastjson::plain_json`), anything else by
+    /// serde_json.
+    pub fn json_text(&self) -> Option<&'r str> {
+        let json = fastjson::plain_json(self.data)
+            || serde_json::from_slice::<serde::de::IgnoredAny>(self.data).is_ok();
+        json.then(|| std::str::from_utf8(self.data).ok()).flatten()
+    }
+
     /// Parses the JSON payload as `T` (which may borrow from it), for a caller that needs one
     /// part of a message; errors as [`RunMessage`] decoding gives them.
     pub fn json<T: Deserialize<'r>>(&self) -> Result<T, RunError> {
@@ -385,18 +395,31 @@ impl<'a> Payload<'a> {
         })
     }
 
-    fn bytes(&self) -> Result<Vec<u8>, RunError> {
+    /// The base64 text of a raw or tx message: the writer's shape by the fast path, anything
+    /// else (and every error) by serde.
+    fn base64_text(&self) -> Result<Cow<'a, [u8]>, RunError> {
+        if let Some(text) = fastjson::raw_base64(self.data) {
+            return Ok(Cow::Borrowed(text));
+        }
         let raw: RawBytesRef<'_> = self.json()?;
+        Ok(match raw.data {
+            Cow::Borrowed(s) => Cow::Borrowed(s.as_bytes()),
+            Cow::Owned(s) => Cow::Owned(s.into_bytes()),
+        })
+    }
+
+    fn bytes(&self) -> Result<Vec<u8>, RunError> {
+        let text = self.base64_text()?;
         base64::engine::general_purpose::STANDARD
-            .decode(raw.data.as_bytes())
+            .decode(&*text)
             .map_err(|e| self.bad(format!("base64: {e}")))
     }
 
     fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
-        let raw: RawBytesRef<'_> = self.json()?;
+        let text = self.base64_text()?;
         let before = out.len();
         base64::engine::general_purpose::STANDARD
-            .decode_vec(raw.data.as_bytes(), out)
+            .decode_vec(&*text, out)
             .map_err(|e| {
                 out.truncate(before);
                 self.bad(format!("base64: {e}"))

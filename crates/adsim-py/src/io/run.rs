@@ -367,8 +367,7 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
             // compact JSON adsim writes, without building the tree).
             if let TopicKind::Truth(suffix) = stored.kind()
                 && stored.message_encoding() == "json"
-                && serde_json::from_slice::<serde::de::IgnoredAny>(stored.data()).is_ok()
-                && let Ok(text) = std::str::from_utf8(stored.data())
+                && let Some(text) = stored.json_text()
             {
                 data.truth
                     .entry(suffix.clone())
