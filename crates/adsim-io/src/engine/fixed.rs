@@ -316,7 +316,7 @@ mod tests {
         let mut values: Vec<i64> = (0..19)
             .flat_map(|k| {
                 let p = 10i64.pow(k);
-                [p - 1, p, p + 1, -p, 99 * (p / 10).max(1)]
+                [p - 1, p, p + 1, -p, (p / 10).max(1).saturating_mul(99)]
             })
             .collect();
         values.extend((0..10_000).map(|_| rng.random::<i64>() >> rng.random_range(0..63)));
