@@ -259,6 +259,9 @@ fn solve(
     })
 }
 
+/// The Jacobians `∂h/∂p` of the magnetometer's and the accelerometer's corrections (3×9 each).
+type CorrectionJacobians = (SMatrix<f64, 3, 9>, SMatrix<f64, 3, 9>);
+
 /// Everything needed to turn one epoch into attitude (the pipeline without the aligner).
 #[derive(Clone, Debug)]
 pub struct EpochSolver {
@@ -455,10 +458,7 @@ impl EpochSolver {
         mag_cal: Option<&CovariancePropagation>,
         accel_cal: Option<&CovariancePropagation>,
         jacobians: bool,
-    ) -> (
-        [FullObservation; 2],
-        Option<(SMatrix<f64, 3, 9>, SMatrix<f64, 3, 9>)>,
-    ) {
+    ) -> ([FullObservation; 2], Option<CorrectionJacobians>) {
         let m = Vector3::from(epoch.mag_nt);
         let f = Vector3::from(epoch.accel_mps2);
         let n = self.noise;
