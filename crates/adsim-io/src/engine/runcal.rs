@@ -6,7 +6,7 @@
 
 use std::path::{Path, PathBuf};
 
-use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_bias};
+use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_bias_excluding};
 use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
     Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
@@ -829,6 +829,9 @@ fn tilt_spread_deg(specific_force: &[[f64; 3]]) -> f64 {
 
 /// Static directions all within this of their mean: level-only data.
 const LEVEL_ONLY_DEG: f64 = 10.0;
+/// The gyro path's turns are about the sensor's z axis and its horizontal bias is in sensor x
+/// and y: gravity within this of the z axis (a tilted mounting beyond it takes the m·f path).
+const GYRO_PATH_MAX_TILT_DEG: f64 = 30.0;
 
 fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
     let n = data.samples.len().max(1) as f64;
@@ -986,16 +989,24 @@ fn gyro_level_bias(
     }
     let n_s = statics.samples.len() as f64;
     let (along, b_along) = super::offline::static_vertical_bias(statics);
+    // NaN fails too.
+    if !(along.z.abs() >= GYRO_PATH_MAX_TILT_DEG.to_radians().cos()) {
+        return Err(format!(
+            "{why}: the static specific force is {:.0}° from the sensor's z axis; the gyro path needs the z axis near the vertical (the turns about it)",
+            along.z.abs().clamp(0.0, 1.0).acos().to_degrees()
+        ));
+    }
     let b0 = along * b_along;
     let gopts = GyroAccelOptions {
         accel_bias_prior_mps2: lopts.prior_sigma_mps2,
         gyro_misalignment_std_rad: opts.gyro_misalignment_std_rad,
         ..GyroAccelOptions::default()
     };
-    let Some(g) = gyro_accel_bias(
+    let Some(g) = gyro_accel_bias_excluding(
         &run.imu_time_s,
         &run.specific_force,
         &run.rate_rps,
+        &run.gps_accelerating,
         b0.z,
         &gopts,
     ) else {
@@ -1020,19 +1031,28 @@ fn gyro_level_bias(
             vy.sqrt()
         ));
     }
+    // The gyros give the bias's sensor x and y components (`f̄ = Cᵀ g_w + b`, `b` in sensor
+    // axes); its z component comes from the magnitude with those removed: with `v = f − b_h`
+    // and `u` its mean direction, `|v − b_z e_z| = g` gives `b_z = (|v| − g) / u_z` to first
+    // order. (Composing it as `b_h + along · b_along`, `along` the raw static direction, added
+    // `along_xy · b_along` to x and y: `along` is tilted by the horizontal bias itself, 7° on
+    // street seed 61, so a 1.27 m/s² bias came out 0.12 m/s² (4σ) short, and the m·f update then
+    // put that error into the magnetometer's tilt.)
     let b_h = Vector3::new(g.accel_bias_xy[0], g.accel_bias_xy[1], 0.0);
-    let b_along = statics
-        .samples
-        .iter()
-        .zip(&statics.reference)
-        .map(|(s, r)| (Vector3::from(*s) - b_h).norm() - r)
-        .sum::<f64>()
-        / n_s;
+    let (mut u, mut excess) = (Vector3::zeros(), 0.0);
+    for (s, r) in statics.samples.iter().zip(&statics.reference) {
+        let v = Vector3::from(*s) - b_h;
+        u += v / v.norm().max(1e-12);
+        excess += v.norm() - r;
+    }
+    let u = u.normalize();
+    let excess = excess / n_s;
+    let b_z = excess / u.z;
     let g_mean = statics.reference.iter().sum::<f64>() / n_s;
     let var_along = (lopts.noise_mps2.powi(2) * lopts.detector.window as f64 / n_s)
         + (lopts.scale_sigma * g_mean).powi(2)
         + 5e-4_f64.powi(2);
-    let bias = b_h + along * b_along;
+    let bias = b_h + Vector3::new(0.0, 0.0, b_z);
     let mut cov = adsim_core::math::Matrix3::zeros();
     for i in 0..2 {
         for j in 0..2 {
@@ -1460,21 +1480,44 @@ mod tests {
     /// its prior and within its σ, without any magnetometer.
     #[test]
     fn the_gyros_determine_the_horizontal_accelerometer_bias_across_a_turn() {
-        let bias = [0.35, -0.25, 0.1];
-        let (run, statics) = half_turn_run(bias, true);
-        let lopts = LevelAccelOptions::default();
-        let (g, lb) = gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap();
-        assert!(g.turn_windows >= 1, "{g:?}");
-        for (i, truth) in bias.iter().enumerate().take(2) {
-            let s = lb.covariance[(i, i)].sqrt();
-            assert!(s < 0.1 * lopts.prior_sigma_mps2, "{i}: σ {s}");
-            assert!(
-                (lb.bias[i] - truth).abs() < 4.0 * s,
-                "{i}: {} vs {truth} (σ {s})",
-                lb.bias[i]
-            );
+        // A small bias, and a large one (street seed 61's truth: 1.46 m/s² across gravity
+        // tilts the raw static direction by 8.6°; composing the bias along that direction had
+        // left x 0.12 m/s², 6σ here, short).
+        for bias in [[0.35, -0.25, 0.1], [-1.271, 0.719, 0.859]] {
+            let (run, statics) = half_turn_run(bias, true);
+            let lopts = LevelAccelOptions::default();
+            let (g, lb) =
+                gyro_level_bias(&run, &statics, &lopts, &RunCalOptions::default()).unwrap();
+            assert!(g.turn_windows >= 1, "{g:?}");
+            for (i, truth) in bias.iter().enumerate().take(2) {
+                let s = lb.covariance[(i, i)].sqrt();
+                assert!(s < 0.1 * lopts.prior_sigma_mps2, "{i}: σ {s}");
+                assert!(
+                    (lb.bias[i] - truth).abs() < 3.0 * s,
+                    "{i}: {} vs {truth} (σ {s})",
+                    lb.bias[i]
+                );
+            }
+            assert!((lb.bias[2] - bias[2]).abs() < 0.02, "{:?}", lb.bias);
         }
-        assert!((lb.bias[2] - bias[2]).abs() < 0.02, "{:?}", lb.bias);
+    }
+
+    /// The gyro path turns about the sensor's z axis: an IMU mounted on its side (gravity
+    /// along x) is refused with the reason, not solved as if z were vertical.
+    #[test]
+    fn the_gyro_path_needs_the_sensor_z_axis_near_the_vertical() {
+        let (mut run, mut statics) = half_turn_run([0.2, -0.1, 0.05], true);
+        let side = |v: &mut [f64; 3]| *v = [v[2], v[1], -v[0]];
+        run.specific_force.iter_mut().for_each(side);
+        statics.samples.iter_mut().for_each(side);
+        let e = gyro_level_bias(
+            &run,
+            &statics,
+            &LevelAccelOptions::default(),
+            &RunCalOptions::default(),
+        )
+        .unwrap_err();
+        assert!(e.contains("z axis"), "{e}");
     }
 
     /// Without rates (no gyro) or without a turn the gyro path says why and is not taken.
