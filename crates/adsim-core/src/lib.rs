@@ -39,6 +39,7 @@ pub mod filter;
 pub mod float;
 pub mod geomag;
 pub mod math;
+pub mod motion;
 pub mod time;
 
 pub use attitude::{

@@ -446,6 +446,7 @@ fn delayed_mag_run(
             gyro_rps: Some(g),
             specific_force_mps2: Some(f),
             mag: Some(m),
+            accel_reference_sigma_mps2: 0.0,
         };
         records.push(
             mekf.step(t, row.gyro_rps, row.specific_force_mps2, row.mag)

@@ -650,6 +650,7 @@ pub fn filter(data: &[u8]) -> usize {
                     gyro_rps: gyro,
                     specific_force_mps2: accel,
                     mag,
+                    accel_reference_sigma_mps2: 0.0,
                 });
                 if record.initialised {
                     check(

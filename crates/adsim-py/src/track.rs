@@ -134,6 +134,7 @@ fn run(
             gyro_rps,
             specific_force_mps2,
             mag,
+            accel_reference_sigma_mps2: 0.0,
         }
     };
     second_pass(

@@ -317,6 +317,11 @@ pub struct Mekf {
     accel_lowpass: Lowpass2,
     /// Time of the last sample through `accel_lowpass`.
     accel_lowpass_t_s: Option<f64>,
+    /// σ (m/s², per horizontal axis) of the vehicle's acceleration already removed from the
+    /// specific force given ([`Mekf::set_accel_reference_sigma`]), and its low-pass (the same
+    /// filter as the specific force's, on its x component).
+    accel_reference_sigma_mps2: f64,
+    accel_reference_lowpass: Lowpass2,
     transition_f11: Matrix3<f64>,
     transition_f12: Matrix3<f64>,
     /// Whether [`Mekf::transition`] is wanted (set by [`Mekf::reset_transition`]): the filter
@@ -407,6 +412,8 @@ impl Mekf {
             inertial_from_body: UnitQuaternion::identity(),
             accel_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
             accel_lowpass_t_s: None,
+            accel_reference_sigma_mps2: 0.0,
+            accel_reference_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
             transition_wanted: false,
@@ -953,6 +960,20 @@ impl Mekf {
         }
     }
 
+    /// The σ (m/s² per horizontal axis) of what is left of the vehicle's own acceleration in
+    /// the specific forces given from now on, after the caller removed its estimate (e.g. from
+    /// GPS velocity: `adsim_core::motion`): `f − R(q̂)ᵀ a_n` in place of `f`. It is low-passed
+    /// with the specific force and added to the accelerometer update's variance as a tilt
+    /// `σ/g`. 0 (the default): nothing was removed, the filter as it was. Not finite or
+    /// negative: taken as 0.
+    pub fn set_accel_reference_sigma(&mut self, sigma_mps2: f64) {
+        self.accel_reference_sigma_mps2 = if sigma_mps2.is_finite() && sigma_mps2 > 0.0 {
+            sigma_mps2
+        } else {
+            0.0
+        };
+    }
+
     /// An accelerometer sample: specific force (m/s², body; reads g upwards at rest, i.e.
     /// `(0, 0, −g)` in NED).
     pub fn update_accel(
@@ -996,17 +1017,25 @@ impl Mekf {
             return Ok(o);
         }
         let tau = c.accel_lowpass_time_constant_s;
-        let f = if let (Some(g), true) = (gravity, tau > 0.0) {
-            g
+        let reference_sigma = self.accel_reference_sigma_mps2;
+        let (f, reference_sigma) = if let (Some(g), true) = (gravity, tau > 0.0) {
+            (g, reference_sigma)
         } else if tau > 0.0 {
             let f_inertial = self.inertial_from_body * specific_force_mps2;
             let dt = self.accel_lowpass_t_s.map_or(0.0, |t0| (t_s - t0).max(0.0));
             self.accel_lowpass_t_s = Some(t_s);
             let lp = self.accel_lowpass.update(f_inertial, dt);
-            self.inertial_from_body.inverse() * lp
+            // the error left of the acceleration removed is correlated over seconds: its σ
+            // after the low-pass is at most the low-pass of its σ
+            let sigma = self
+                .accel_reference_lowpass
+                .update(Vector3::new(reference_sigma, 0.0, 0.0), dt)
+                .x;
+            (self.inertial_from_body.inverse() * lp, sigma.max(0.0))
         } else {
-            specific_force_mps2
+            (specific_force_mps2, reference_sigma)
         };
+        let reference_tilt = reference_sigma / c.gravity_mps2;
         let n_used = f.norm();
         if n_used == 0.0 {
             self.counts.skipped += 1;
@@ -1024,7 +1053,10 @@ impl Mekf {
         } else {
             w.norm_squared() * c.lever_arm_m / c.gravity_mps2
         };
-        let r = (c.accel_sigma_rad * c.accel_sigma_rad + dev * dev + centripetal * centripetal)
+        let r = (c.accel_sigma_rad * c.accel_sigma_rad
+            + dev * dev
+            + centripetal * centripetal
+            + reference_tilt * reference_tilt)
             * Self::correlation_scale(
                 self.last_accel_t_s,
                 t_s,
@@ -1279,6 +1311,7 @@ impl Mekf {
         self.q = q;
         self.inertial_from_body = UnitQuaternion::identity();
         self.accel_lowpass.reset();
+        self.accel_reference_lowpass.reset();
         self.accel_lowpass_t_s = None;
         let bias_block = self.p.fixed_view::<3, 3>(3, 3).into_owned();
         self.p = Matrix6::zeros();

@@ -73,6 +73,9 @@ pub struct Row {
     pub specific_force_mps2: Option<Vector3<f64>>,
     /// Magnetic field (body, the filter's unit).
     pub mag: Option<Vector3<f64>>,
+    /// σ of the vehicle's acceleration removed from `specific_force_mps2` (m/s², per
+    /// horizontal axis; [`super::Mekf::set_accel_reference_sigma`]); 0: none removed.
+    pub accel_reference_sigma_mps2: f64,
 }
 
 /// What [`second_pass`] did.
@@ -418,6 +421,7 @@ pub fn second_pass(
             }
             (m, _, _) => m,
         };
+        mekf.set_accel_reference_sigma(row.accel_reference_sigma_mps2);
         records[i] =
             mekf.step_with_gravity(row.t_s, row.gyro_rps, row.specific_force_mps2, *g, mag)?;
     }

@@ -6,6 +6,14 @@
 //! gravity at the latest usable GPS fix (PDOP below the limit), or at a configured site when no
 //! usable fix has been seen; epochs without a current usable fix are flagged.
 //!
+//! The accelerometer's reference is the specific force `a_n − g_n`: the vehicle's own
+//! acceleration `a_n` comes from the velocity of the usable fixes received up to the epoch
+//! (`adsim_core::motion::acceleration_from_velocity`: the difference of the last two, held,
+//! with the velocity noise and the hold's lag as its variance), and is zero (the rest
+//! reference `(0, 0, −g)`, as before) when it is not known or not significant: no GPS,
+//! `--no-gps` with a site, PDOP above the limit, a gap, or a vehicle at rest whose velocity
+//! difference is noise. Only fixes already received are used, so live and offline agree.
+//!
 //! **Design decision:** the aligner is causal and deterministic — it only ever uses samples that
 //! have arrived, in arrival order — so replaying a run file through it gives exactly the epochs
 //! the live logger produced. Times are the host receive times (`log_time`, ns since the Unix
@@ -14,6 +22,9 @@
 use std::collections::VecDeque;
 
 use adsim_core::geomag::{Geodetic, igrf, normal_gravity_mps2};
+use adsim_core::motion::{
+    AccelerationConfig, JERK_WINDOW, VelocityFix, acceleration_from_velocity,
+};
 use adsim_core::time::decimal_year_from_unix_ns;
 
 use crate::protocol::z12::GpsFix;
@@ -31,6 +42,12 @@ pub const DEFAULT_MAX_FIX_AGE_NS: i64 = 5_000_000_000;
 pub const DEFAULT_MAX_PENDING: usize = 100;
 /// Magnetometer samples kept for interpolating late IMU samples.
 const MAG_HISTORY: usize = 8;
+/// Default σ per axis of a fix's velocity (m/s): the resolution of the speed over ground the
+/// Z-12 sends (0.1 knot in `$PASHR,POS` and VTG), more than its Doppler velocity's noise.
+pub const DEFAULT_GPS_VELOCITY_SIGMA_MPS: f64 = 0.05;
+/// Velocity fixes kept: the last two and the intervals before them that the acceleration's
+/// change is judged on.
+const VELOCITY_HISTORY: usize = JERK_WINDOW + 2;
 
 /// Configuration of the [`Aligner`].
 #[derive(Clone, Debug, PartialEq)]
@@ -48,6 +65,11 @@ pub struct AlignConfig {
     /// Mark every epoch as having reconstructed (not host-stamped) times: set for imported
     /// bare captures.
     pub reconstructed_time: bool,
+    /// The vehicle's acceleration from the fixes' velocity in the accelerometer's reference
+    /// (see the module documentation); `None`: always the rest reference.
+    pub vehicle_acceleration: Option<AccelerationConfig>,
+    /// σ per axis of a fix's velocity (m/s; default [`DEFAULT_GPS_VELOCITY_SIGMA_MPS`]).
+    pub gps_velocity_sigma_mps: f64,
 }
 
 impl Default for AlignConfig {
@@ -59,6 +81,8 @@ impl Default for AlignConfig {
             max_fix_age_ns: DEFAULT_MAX_FIX_AGE_NS,
             max_pending: DEFAULT_MAX_PENDING,
             reconstructed_time: false,
+            vehicle_acceleration: Some(AccelerationConfig::default()),
+            gps_velocity_sigma_mps: DEFAULT_GPS_VELOCITY_SIGMA_MPS,
         }
     }
 }
@@ -75,12 +99,24 @@ pub struct ReferenceVectors {
     pub position: Geodetic,
     /// True when the position came from a GPS fix (possibly an older one), false for the site.
     pub from_fix: bool,
+    /// The vehicle's own acceleration (NED, m/s²) from the GPS velocity; zero when not known
+    /// (see the module documentation).
+    pub vehicle_accel_ned_mps2: [f64; 3],
+    /// Its variance per NED axis ((m/s²)²); zero when not known.
+    pub vehicle_accel_var_mps2: [f64; 3],
 }
 
 impl ReferenceVectors {
-    /// The specific force at rest in NED, `(0, 0, −g)`.
+    /// The specific force in NED: `(0, 0, −g)` at rest, `a_n − g_n` with the vehicle's
+    /// acceleration.
     pub fn specific_force_in_ned_mps2(&self) -> [f64; 3] {
-        [0.0, 0.0, -self.gravity_mps2]
+        let a = self.vehicle_accel_ned_mps2;
+        [a[0], a[1], a[2] - self.gravity_mps2]
+    }
+
+    /// Whether the vehicle's acceleration is in the reference.
+    pub fn has_vehicle_acceleration(&self) -> bool {
+        self.vehicle_accel_var_mps2.iter().any(|&v| v > 0.0)
     }
 }
 
@@ -161,6 +197,9 @@ pub struct Aligner {
     /// Time of the latest fix and whether it was usable.
     latest_fix: Option<(i64, bool)>,
     site_reference: Option<ReferenceVectors>,
+    /// The usable fixes' velocities (times in s since `velocity_origin_ns`), oldest first.
+    velocities: VecDeque<VelocityFix>,
+    velocity_origin_ns: Option<i64>,
     last_reference_error: Option<String>,
     stats: AlignStats,
 }
@@ -176,6 +215,8 @@ impl Aligner {
             fix_reference: None,
             latest_fix: None,
             site_reference: None,
+            velocities: VecDeque::with_capacity(VELOCITY_HISTORY + 1),
+            velocity_origin_ns: None,
             last_reference_error: None,
             stats: AlignStats::default(),
         }
@@ -256,6 +297,7 @@ impl Aligner {
             return;
         }
         self.stats.usable_fixes += 1;
+        self.push_velocity(t_ns, fix);
         let position = Geodetic {
             lat_deg: fix.lat_deg,
             lon_deg: fix.lon_deg,
@@ -265,6 +307,47 @@ impl Aligner {
         match self.reference_at(position, time_ns, true) {
             Some(r) => self.fix_reference = Some((t_ns, r)),
             None => self.latest_fix = Some((t_ns, false)),
+        }
+    }
+
+    /// Keeps a usable fix's velocity (receive time) for the vehicle's acceleration.
+    fn push_velocity(&mut self, t_ns: i64, fix: &GpsFix) {
+        let Some(v) = fix.velocity_ned_mps.filter(|v| v.iter().all(|x| x.is_finite())) else {
+            return;
+        };
+        let sigma = self.config.gps_velocity_sigma_mps;
+        if self.config.vehicle_acceleration.is_none() || !(sigma.is_finite() && sigma > 0.0) {
+            return;
+        }
+        let origin = *self.velocity_origin_ns.get_or_insert(t_ns);
+        let t_s = t_ns.saturating_sub(origin) as f64 * 1e-9;
+        if self.velocities.back().is_some_and(|f| t_s <= f.t_s) {
+            // time went backwards (or a repeated stamp): the history is not one sequence
+            self.velocities.clear();
+        }
+        self.velocities.push_back(VelocityFix {
+            t_s,
+            velocity_ned_mps: v,
+            sigma_mps: [sigma; 3],
+        });
+        while self.velocities.len() > VELOCITY_HISTORY {
+            self.velocities.pop_front();
+        }
+    }
+
+    /// The vehicle's acceleration at `t_ns` from the velocities received at or before it:
+    /// (acceleration, variance), zero when not known.
+    fn vehicle_acceleration(&mut self, t_ns: i64) -> ([f64; 3], [f64; 3]) {
+        let (Some(config), Some(origin)) = (self.config.vehicle_acceleration, self.velocity_origin_ns)
+        else {
+            return ([0.0; 3], [0.0; 3]);
+        };
+        let t_s = t_ns.saturating_sub(origin) as f64 * 1e-9;
+        let v = self.velocities.make_contiguous();
+        let k = v.partition_point(|f| f.t_s <= t_s);
+        match acceleration_from_velocity(&v[..k], t_s, &config) {
+            Some(a) => (a.accel_ned_mps2, a.variance_mps2),
+            None => ([0.0; 3], [0.0; 3]),
         }
     }
 
@@ -299,6 +382,8 @@ impl Aligner {
                 gravity_mps2: g,
                 position,
                 from_fix,
+                vehicle_accel_ned_mps2: [0.0; 3],
+                vehicle_accel_var_mps2: [0.0; 3],
             }),
             (Err(e), _) | (_, Err(e)) => {
                 self.stats.reference_errors += 1;
@@ -361,8 +446,9 @@ impl Aligner {
             no_usable_fix: !matches!(self.latest_fix, Some((_, true))),
             ..EpochFlags::default()
         };
-        if let Some((t_fix, r)) = self.fix_reference {
+        if let Some((t_fix, mut r)) = self.fix_reference {
             flags.stale_fix = t_ns - t_fix > self.config.max_fix_age_ns;
+            (r.vehicle_accel_ned_mps2, r.vehicle_accel_var_mps2) = self.vehicle_acceleration(t_ns);
             return Some((r, flags));
         }
         let site = self.config.site?;
@@ -532,6 +618,122 @@ mod tests {
         assert_eq!((first.t_ns, second.t_ns), (T0 + 10 * MS, T0 + 30 * MS));
         assert_eq!((first.mag_nt[0], second.mag_nt[0]), (10.0, 30.0));
         assert_eq!(a.pop_epoch(), None);
+    }
+
+    /// Fixes once a second from `T0` with velocity `v(k)` (the k-th second), then an epoch at
+    /// `at_ms` after `T0`: its reference.
+    fn reference_with_fixes(
+        config: AlignConfig,
+        fixes: usize,
+        v: impl Fn(usize) -> Option<[f64; 3]>,
+        at_ms: i64,
+    ) -> ReferenceVectors {
+        let mut a = Aligner::new(config);
+        for k in 0..fixes {
+            let mut f = fix(2.0);
+            f.velocity_ned_mps = v(k);
+            a.push_fix(T0 + k as i64 * 1_000 * MS, &f);
+        }
+        a.push_mag(T0 + (at_ms - 10) * MS, [0.0; 3]);
+        a.push_imu(T0 + at_ms * MS, [0.0; 3], [0.0; 3]);
+        a.push_mag(T0 + (at_ms + 10) * MS, [0.0; 3])
+            .expect("closed")
+            .reference
+    }
+
+    #[test]
+    fn the_gps_velocity_gives_the_vehicle_acceleration_in_the_reference() {
+        // braking at 2 m/s² heading east: the specific force leans west
+        let r = reference_with_fixes(
+            AlignConfig::default(),
+            6,
+            |k| Some([0.0, 12.0 - 2.0 * k as f64, 0.0]),
+            5_400,
+        );
+        assert!(r.has_vehicle_acceleration(), "{r:?}");
+        let f = r.specific_force_in_ned_mps2();
+        assert!(f[0].abs() < 1e-9 && (f[1] + 2.0).abs() < 1e-9, "{f:?}");
+        assert_eq!(f[2], -r.gravity_mps2);
+        // a constant deceleration: only the velocity noise (0.05 m/s, twice, over 1 s)
+        assert!((r.vehicle_accel_var_mps2[1] - 0.005).abs() < 1e-9, "{r:?}");
+    }
+
+    #[test]
+    fn without_a_significant_acceleration_the_reference_is_the_rest_one() {
+        let rest = |config: AlignConfig, v: Option<[f64; 3]>| {
+            reference_with_fixes(config, 4, move |_| v, 3_500)
+        };
+        let at_rest = [0.0, 0.0, -rest(AlignConfig::default(), None).gravity_mps2];
+        // no velocity in the fixes, a vehicle at rest, the estimate switched off
+        for r in [
+            rest(AlignConfig::default(), None),
+            rest(AlignConfig::default(), Some([0.0; 3])),
+            rest(
+                AlignConfig {
+                    vehicle_acceleration: None,
+                    ..AlignConfig::default()
+                },
+                Some([0.0; 3]),
+            ),
+        ] {
+            assert!(!r.has_vehicle_acceleration(), "{r:?}");
+            assert_eq!(r.specific_force_in_ned_mps2(), at_rest);
+            assert_eq!(r.vehicle_accel_var_mps2, [0.0; 3]);
+        }
+        // velocity noise alone (a few cm/s) is not an acceleration
+        let noisy = reference_with_fixes(
+            AlignConfig::default(),
+            4,
+            |k| Some([0.03 * (k % 2) as f64, -0.02 * (k % 2) as f64, 0.0]),
+            3_500,
+        );
+        assert!(!noisy.has_vehicle_acceleration(), "{noisy:?}");
+        // switched off, an accelerating vehicle is at rest as before
+        let off = reference_with_fixes(
+            AlignConfig {
+                vehicle_acceleration: None,
+                ..AlignConfig::default()
+            },
+            4,
+            |k| Some([2.0 * k as f64, 0.0, 0.0]),
+            3_500,
+        );
+        assert_eq!(off.specific_force_in_ned_mps2(), at_rest);
+    }
+
+    #[test]
+    fn only_fixes_received_by_the_epoch_and_recent_enough_are_used() {
+        let accelerating = |k: usize| Some([2.0 * k as f64, 0.0, 0.0]);
+        // the epoch at 1.5 s sees the fixes at 0 and 1 s only; the same epoch with a third fix
+        // received (at 2 s) before its closing magnetometer sample does not see that one either
+        let mut a = Aligner::new(AlignConfig::default());
+        for k in 0..2 {
+            let mut f = fix(2.0);
+            f.velocity_ned_mps = accelerating(k);
+            a.push_fix(T0 + k as i64 * 1_000 * MS, &f);
+        }
+        a.push_mag(T0 + 1_490 * MS, [0.0; 3]);
+        a.push_imu(T0 + 1_500 * MS, [0.0; 3], [0.0; 3]);
+        let mut late = fix(2.0);
+        late.velocity_ned_mps = Some([100.0, 0.0, 0.0]);
+        a.push_fix(T0 + 1_505 * MS, &late);
+        let e = a.push_mag(T0 + 1_510 * MS, [0.0; 3]).unwrap();
+        assert!((e.reference.vehicle_accel_ned_mps2[0] - 2.0).abs() < 1e-9, "{e:?}");
+        // an epoch 3 s after the last fix: too old, the rest reference
+        let old = reference_with_fixes(AlignConfig::default(), 3, accelerating, 5_000);
+        assert!(!old.has_vehicle_acceleration(), "{old:?}");
+        // fixes with PDOP at the limit are not used: nothing to difference
+        let mut b = Aligner::new(AlignConfig::default());
+        for k in 0..3 {
+            let mut f = fix(6.0);
+            f.velocity_ned_mps = accelerating(k);
+            b.push_fix(T0 + k as i64 * 1_000 * MS, &f);
+        }
+        b.push_fix(T0 + 3_000 * MS, &fix(2.0));
+        b.push_mag(T0 + 3_490 * MS, [0.0; 3]);
+        b.push_imu(T0 + 3_500 * MS, [0.0; 3], [0.0; 3]);
+        let e = b.push_mag(T0 + 3_510 * MS, [0.0; 3]).unwrap();
+        assert!(!e.reference.has_vehicle_acceleration(), "{e:?}");
     }
 
     #[test]

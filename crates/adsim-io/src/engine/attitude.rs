@@ -331,6 +331,7 @@ pub fn filter_outputs(
                 gyro_rps: Some(Vector3::from(input.gyro_rps)),
                 specific_force_mps2: Some(Vector3::from(input.accel_mps2)),
                 mag: Some(Vector3::from(input.mag_nt)),
+                accel_reference_sigma_mps2: input.accel_reference_sigma_mps2,
             }
         };
         let mut gravity = vec![None; records.len()];

@@ -237,6 +237,9 @@ pub struct FilterInput {
     pub accel_mps2: [f64; 3],
     /// Magnetic field (nT), calibrated when a calibration is configured.
     pub mag_nt: [f64; 3],
+    /// σ (m/s², per horizontal axis) of the vehicle's acceleration removed from
+    /// `accel_mps2` (`Mekf::set_accel_reference_sigma`); 0 when none was removed.
+    pub accel_reference_sigma_mps2: f64,
 }
 
 /// The filter's output for one epoch.
@@ -412,13 +415,30 @@ impl FilteredAttitude {
             _ => rate,
         };
         self.previous_rate = Some((t_s, rate));
-        let f = accel.body * (mekf.config().gravity_mps2 / epoch.reference.gravity_mps2);
+        let scale = mekf.config().gravity_mps2 / epoch.reference.gravity_mps2;
+        // The vehicle's acceleration from the GPS velocity (see the module documentation),
+        // removed from the specific force in the body frame of the filter's last estimate:
+        // what is low-passed is then gravity alone, and the σ of what is left of the
+        // acceleration goes into the accelerometer update's variance.
+        let r = &epoch.reference;
+        let (f_body, reference_sigma) = match mekf.state() {
+            Some(s) if r.has_vehicle_acceleration() => {
+                let a_body = s.ned_from_body.inverse() * Vector3::from(r.vehicle_accel_ned_mps2);
+                let var = r.vehicle_accel_var_mps2;
+                (accel.body - a_body, (0.5 * (var[0] + var[1])).sqrt())
+            }
+            _ => (accel.body, 0.0),
+        };
+        let f = f_body * scale;
+        let reference_sigma = reference_sigma * scale;
         let input = FilterInput {
             t_s,
             gyro_rps: gyro.into(),
             accel_mps2: f.into(),
             mag_nt: mag.body.into(),
+            accel_reference_sigma_mps2: reference_sigma,
         };
+        mekf.set_accel_reference_sigma(reference_sigma);
         let stepped = mekf.step(t_s, Some(gyro), Some(f), Some(mag.body));
         let last = mekf.last_reinit();
         self.mekf = Some(mekf);
@@ -460,6 +480,8 @@ mod tests {
                 height_m: 609.0,
             },
             from_fix: true,
+            vehicle_accel_ned_mps2: [0.0; 3],
+            vehicle_accel_var_mps2: [0.0; 3],
         }
     }
 

@@ -456,6 +456,9 @@ impl EpochSolver {
             .into_inner();
         let r = &epoch.reference;
         let g = r.gravity_mps2;
+        // the accelerometer's reference: the specific force `a_n − g_n` with the vehicle's
+        // acceleration from the GPS velocity and its variance (zero without one: at rest)
+        let a_var = Matrix3::from_diagonal(&Vector3::from(r.vehicle_accel_var_mps2));
         [
             FullObservation {
                 body: rm * m_s,
@@ -467,8 +470,9 @@ impl EpochSolver {
             FullObservation {
                 body: ra * f_s,
                 body_cov: ra * f_cov * ra.transpose(),
-                reference: Vector3::new(0.0, 0.0, -g),
-                reference_cov: Matrix3::identity() * (self.reference_sigma.gravity_rad * g).powi(2),
+                reference: Vector3::from(r.specific_force_in_ned_mps2()),
+                reference_cov: Matrix3::identity() * (self.reference_sigma.gravity_rad * g).powi(2)
+                    + a_var,
                 weight: self.weights.accel,
             },
         ]
@@ -893,9 +897,39 @@ mod tests {
                     height_m: 609.0,
                 },
                 from_fix: true,
+                vehicle_accel_ned_mps2: [0.0; 3],
+                vehicle_accel_var_mps2: [0.0; 3],
             },
             flags: EpochFlags::default(),
         }
+    }
+
+    #[test]
+    fn the_vehicle_acceleration_in_the_reference_removes_its_tilt_and_adds_its_sigma() {
+        // a car braking at 3 m/s² (0.3 g): at rest the reference tilts QUEST by ~17° × its
+        // weight share; with the acceleration in the reference the attitude is exact
+        let q = q_true();
+        let a_ned = Vector3::new(-2.0, 2.2, 0.0);
+        let mut epoch = epoch_for(&q, &CalibrationParams::IDENTITY, &CalibrationParams::IDENTITY);
+        let f = q.inverse() * (a_ned - Vector3::new(0.0, 0.0, G));
+        epoch.accel_mps2 = f.into();
+        let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
+        let at_rest = solver.solve(&epoch).uncalibrated.unwrap();
+        let error = |e: &AttitudeEstimate| e.ned_from_body.angle_to(&q).to_degrees();
+        assert!(error(&at_rest) > 3.0, "{}", error(&at_rest));
+        epoch.reference.vehicle_accel_ned_mps2 = a_ned.into();
+        let var = 0.3 * 0.3;
+        epoch.reference.vehicle_accel_var_mps2 = [var, var, 0.0];
+        let moving = solver.solve(&epoch).uncalibrated.unwrap();
+        assert!(error(&moving) < 1e-6, "{}", error(&moving));
+        // the reference's σ (0.3 m/s² of 9.79, 1.8° of tilt) is in the roll and pitch σ
+        let tilt_sigma = |e: &AttitudeEstimate| e.euler_std_rad[0].hypot(e.euler_std_rad[1]);
+        assert!(
+            tilt_sigma(&moving) > 2.0 * tilt_sigma(&at_rest),
+            "{} vs {}",
+            tilt_sigma(&moving),
+            tilt_sigma(&at_rest)
+        );
     }
 
     /// Two calibrations whose errors are tied: bias errors that turn both corrected vectors by
