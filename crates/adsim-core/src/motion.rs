@@ -215,7 +215,10 @@ mod tests {
         let expected = 2.0 * 0.05 * 0.05 + 0.25 * (1.4 * 1.4 + 1.0 / 12.0);
         assert!((a.variance_mps2[1] - expected).abs() < 1e-9, "{a:?}");
         // the north axis saw no change
-        assert!((a.variance_mps2[0] - 2.0 * 0.05 * 0.05).abs() < 1e-12, "{a:?}");
+        assert!(
+            (a.variance_mps2[0] - 2.0 * 0.05 * 0.05).abs() < 1e-12,
+            "{a:?}"
+        );
     }
 
     #[test]
@@ -250,6 +253,9 @@ mod tests {
         assert_eq!(acceleration_from_velocity(&bad, 1.2, &c), None);
         assert_eq!(acceleration_from_velocity(&bad[..1], 1.2, &c), None);
         assert_eq!(acceleration_from_velocity(&[], 1.2, &c), None);
-        assert_eq!(acceleration_from_velocity(&moving(0.0, 1.0), f64::NAN, &c), None);
+        assert_eq!(
+            acceleration_from_velocity(&moving(0.0, 1.0), f64::NAN, &c),
+            None
+        );
     }
 }

@@ -922,3 +922,60 @@ fn correlated_constant_errors_of_the_two_sensors_are_covered_by_the_sigma() {
         "taken as independent: NEES {mean_apart}, with the cross-covariance {mean}"
     );
 }
+
+/// What is left of a vehicle's acceleration after the caller removed its estimate (from GPS
+/// velocity, held between 1 Hz fixes): a horizontal error in NED that changes every second,
+/// σ 0.3 m/s² per axis (1.8° of tilt). Given its σ (`Mekf::set_accel_reference_sigma`) the
+/// filter's σ covers the tilt it causes through the low-pass; without it the filter is sure of
+/// a tilt that is wrong.
+#[test]
+fn a_residual_vehicle_acceleration_is_covered_when_its_sigma_is_given() {
+    const RESIDUAL: f64 = 0.3;
+    let mean_nees = |with_sigma: bool| {
+        let mut sum = 0.0;
+        let mut n = 0usize;
+        for seed in 0..20u64 {
+            let mut mekf =
+                Mekf::new(FilterConfig::default(), Some(Vector3::from(FIELD_NED))).unwrap();
+            if with_sigma {
+                mekf.set_accel_reference_sigma(RESIDUAL);
+            }
+            let mut sim = Sim::new(
+                500 + seed,
+                UnitQuaternion::from_euler_angles(0.1, -0.05, 1.0),
+                |_| Vector3::zeros(),
+            );
+            let mut residual = Vector3::zeros();
+            let mut second = -1i64;
+            let steps = (40.0 * IMU_HZ) as usize;
+            for k in 0..=steps {
+                let t = k as f64 / IMU_HZ;
+                if t.floor() as i64 != second {
+                    second = t.floor() as i64;
+                    residual = Vector3::new(normal3(&mut sim.rng).x, normal3(&mut sim.rng).y, 0.0)
+                        * RESIDUAL;
+                }
+                let w = sim.advance(t);
+                let g = sim.gyro(w, 1.0 / IMU_HZ);
+                let f = sim.accel() + sim.truth.inverse() * residual;
+                let m = sim.mag();
+                mekf.step(t, Some(g), Some(f), Some(m)).unwrap();
+                if t > 10.0 && k % 20 == 0 {
+                    sum += nees(&mekf, &sim).0;
+                    n += 1;
+                }
+            }
+        }
+        sum / n as f64
+    };
+    let with = mean_nees(true);
+    let without = mean_nees(false);
+    eprintln!(
+        "tilt from a residual acceleration: mean NEES {with:.2} with its sigma, {without:.2} without"
+    );
+    assert!(with < 4.88, "with the sigma: mean NEES {with}");
+    assert!(
+        without > 3.0 * 4.88,
+        "without the sigma: mean NEES {without}"
+    );
+}

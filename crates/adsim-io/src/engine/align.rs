@@ -312,7 +312,10 @@ impl Aligner {
 
     /// Keeps a usable fix's velocity (receive time) for the vehicle's acceleration.
     fn push_velocity(&mut self, t_ns: i64, fix: &GpsFix) {
-        let Some(v) = fix.velocity_ned_mps.filter(|v| v.iter().all(|x| x.is_finite())) else {
+        let Some(v) = fix
+            .velocity_ned_mps
+            .filter(|v| v.iter().all(|x| x.is_finite()))
+        else {
             return;
         };
         let sigma = self.config.gps_velocity_sigma_mps;
@@ -338,7 +341,8 @@ impl Aligner {
     /// The vehicle's acceleration at `t_ns` from the velocities received at or before it:
     /// (acceleration, variance), zero when not known.
     fn vehicle_acceleration(&mut self, t_ns: i64) -> ([f64; 3], [f64; 3]) {
-        let (Some(config), Some(origin)) = (self.config.vehicle_acceleration, self.velocity_origin_ns)
+        let (Some(config), Some(origin)) =
+            (self.config.vehicle_acceleration, self.velocity_origin_ns)
         else {
             return ([0.0; 3], [0.0; 3]);
         };
@@ -718,7 +722,10 @@ mod tests {
         late.velocity_ned_mps = Some([100.0, 0.0, 0.0]);
         a.push_fix(T0 + 1_505 * MS, &late);
         let e = a.push_mag(T0 + 1_510 * MS, [0.0; 3]).unwrap();
-        assert!((e.reference.vehicle_accel_ned_mps2[0] - 2.0).abs() < 1e-9, "{e:?}");
+        assert!(
+            (e.reference.vehicle_accel_ned_mps2[0] - 2.0).abs() < 1e-9,
+            "{e:?}"
+        );
         // an epoch 3 s after the last fix: too old, the rest reference
         let old = reference_with_fixes(AlignConfig::default(), 3, accelerating, 5_000);
         assert!(!old.has_vehicle_acceleration(), "{old:?}");

@@ -910,7 +910,11 @@ mod tests {
         // weight share; with the acceleration in the reference the attitude is exact
         let q = q_true();
         let a_ned = Vector3::new(-2.0, 2.2, 0.0);
-        let mut epoch = epoch_for(&q, &CalibrationParams::IDENTITY, &CalibrationParams::IDENTITY);
+        let mut epoch = epoch_for(
+            &q,
+            &CalibrationParams::IDENTITY,
+            &CalibrationParams::IDENTITY,
+        );
         let f = q.inverse() * (a_ned - Vector3::new(0.0, 0.0, G));
         epoch.accel_mps2 = f.into();
         let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
