@@ -2,7 +2,7 @@
 //! `demo`): the reference site, the PDOP limit, the QUEST weights and the noise model.
 
 use adsim_core::geomag::Geodetic;
-use adsim_io::align::{AlignConfig, DEFAULT_PDOP_LIMIT};
+use adsim_io::align::{AlignConfig, DEFAULT_GPS_VELOCITY_SIGMA_MPS, DEFAULT_PDOP_LIMIT};
 use adsim_io::pipeline::{
     AttitudeWeights, DEFAULT_ACCEL_WEIGHT, DEFAULT_MAG_WEIGHT, PipelineConfig, ReferenceSigma,
     SensorNoise,
@@ -37,6 +37,15 @@ pub fn parse_site(s: &str) -> Result<Geodetic, String> {
     })
 }
 
+/// A σ: a finite number > 0.
+fn parse_sigma(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a finite number > 0, got {v}")),
+        Err(_) => Err(format!("`{s}` is not a number")),
+    }
+}
+
 /// The reference and noise options of run processing.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProcessArgs {
@@ -64,6 +73,14 @@ pub struct ProcessArgs {
     /// Local field minus IGRF, per axis, nT.
     #[arg(long, default_value_t = ReferenceSigma::default().mag_nt)]
     pub reference_sigma_nt: f64,
+    /// σ per axis of the GPS velocity, m/s: the vehicle's acceleration from it goes into the
+    /// accelerometer's reference (QUEST and the filter).
+    #[arg(long, default_value_t = DEFAULT_GPS_VELOCITY_SIGMA_MPS, value_parser = parse_sigma)]
+    pub gps_velocity_sigma_mps: f64,
+    /// Take the accelerometer's reference as at rest, (0, 0, -g), even when the GPS velocity
+    /// shows the vehicle accelerating (as before this option existed).
+    #[arg(long)]
+    pub no_vehicle_acceleration: bool,
 }
 
 impl ProcessArgs {
@@ -72,6 +89,12 @@ impl ProcessArgs {
         AlignConfig {
             site: self.site,
             pdop_limit: self.pdop_limit,
+            gps_velocity_sigma_mps: self.gps_velocity_sigma_mps,
+            vehicle_acceleration: if self.no_vehicle_acceleration {
+                None
+            } else {
+                AlignConfig::default().vehicle_acceleration
+            },
             ..AlignConfig::default()
         }
     }
@@ -109,6 +132,8 @@ impl Default for ProcessArgs {
             accel_noise_mps2: SensorNoise::default().accel_mps2,
             accel_dynamic_mps2: SensorNoise::default().accel_dynamic_mps2,
             reference_sigma_nt: ReferenceSigma::default().mag_nt,
+            gps_velocity_sigma_mps: DEFAULT_GPS_VELOCITY_SIGMA_MPS,
+            no_vehicle_acceleration: false,
         }
     }
 }

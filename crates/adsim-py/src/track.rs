@@ -67,6 +67,8 @@ struct Inputs<'a> {
     gyro: &'a [[f64; 3]],
     accel: &'a [[f64; 3]],
     mag: &'a [[f64; 3]],
+    /// Per row: σ of the vehicle's acceleration removed from `accel` (m/s²), if given.
+    accel_reference_sigma: Option<&'a [f64]>,
 }
 
 struct TrackOut {
@@ -104,11 +106,13 @@ fn run(
             vec3(&inputs.mag[i]),
         )
     };
+    let sigma = |i: usize| inputs.accel_reference_sigma.map_or(0.0, |s| s[i]);
     let err = |i: usize, e: FilterError| BindError::value(format!("row {i}: {e}"));
     if !smoother {
         // the filter alone: no smoother records (about 1 kB a row), the estimate straight out
         for i in 0..n {
             let (t, g, f, m) = row(i);
+            mekf.set_accel_reference_sigma(sigma(i));
             let flags = mekf.advance(t, g, f, m).map_err(|e| err(i, e))?;
             match mekf.state() {
                 Some(s) => out.push(&s.ned_from_body, &s.covariance, &s.gyro_bias_rps),
@@ -122,6 +126,7 @@ fn run(
     let mut records: Vec<StepRecord> = Vec::with_capacity(n);
     for i in 0..n {
         let (t, g, f, m) = row(i);
+        mekf.set_accel_reference_sigma(sigma(i));
         records.push(mekf.step(t, g, f, m).map_err(|e| err(i, e))?);
     }
     smooth(&mut records);
@@ -134,7 +139,7 @@ fn run(
             gyro_rps,
             specific_force_mps2,
             mag,
-            accel_reference_sigma_mps2: 0.0,
+            accel_reference_sigma_mps2: sigma(i),
         }
     };
     second_pass(
@@ -233,6 +238,11 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 ///     mag_constant_cov: the same for the magnetometer.
 ///     mag_reference_cov: (3, 3) covariance (rad^2, NED) of the reference field's direction
 ///         error, with ``mag_reference`` only.
+///     accel_reference_sigma: (N,) sigma, m/s^2 per horizontal axis, of the vehicle's own
+///         acceleration already removed from each row's ``accel`` (as :func:`attitude` does
+///         with the GPS velocity: its ``filter_inputs.accel_reference_sigma_mps2``); added to
+///         the accelerometer update's variance as a tilt sigma/g. ``None``: zero (nothing
+///         removed).
 ///
 /// Returns:
 ///     :class:`Track`.
@@ -240,9 +250,10 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 /// Raises:
 ///     ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
 ///         negative or non-finite noise parameter, a zero or non-finite ``mag_reference``, a
-///         constant-error covariance that is not symmetric positive semi-definite.
+///         constant-error covariance that is not symmetric positive semi-definite, an
+///         ``accel_reference_sigma`` value that is negative or not finite.
 #[pyfunction]
-#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None, accel_constant_cov = None, mag_constant_cov = None, mag_reference_cov = None))]
+#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None, accel_constant_cov = None, mag_constant_cov = None, mag_reference_cov = None, accel_reference_sigma = None))]
 #[allow(clippy::too_many_arguments)]
 fn track(
     py: Python<'_>,
@@ -259,6 +270,7 @@ fn track(
     accel_constant_cov: Option<&Bound<'_, PyAny>>,
     mag_constant_cov: Option<&Bound<'_, PyAny>>,
     mag_reference_cov: Option<&Bound<'_, PyAny>>,
+    accel_reference_sigma: Option<&Bound<'_, PyAny>>,
 ) -> PyResult<PyTrack> {
     let smoother = match mode {
         "filter" => false,
@@ -336,11 +348,38 @@ fn track(
             .map_or(Matrix3::zeros(), |v| Matrix3::from_row_slice(&v)),
         mag_accel: Matrix12::zeros(),
     };
+    let reference_sigma = match accel_reference_sigma {
+        None => None,
+        Some(a) => Some(FloatArg::extract(a, "accel_reference_sigma", "(N,)")?),
+    };
+    let reference_sigma = match &reference_sigma {
+        None => None,
+        Some(a) => {
+            if a.shape() != [n] {
+                return Err(
+                    shape_error("accel_reference_sigma", &format!("({n},)"), a.shape()).into(),
+                );
+            }
+            let v = a.as_slice()?;
+            if let Some((i, x)) = v
+                .iter()
+                .enumerate()
+                .find(|(_, x)| !(x.is_finite() && **x >= 0.0))
+            {
+                return Err(BindError::value(format!(
+                    "accel_reference_sigma: must be finite and >= 0; row {i} is {x}"
+                ))
+                .into());
+            }
+            Some(v)
+        }
+    };
     let inputs = Inputs {
         t: times,
         gyro: gyro.as_vec3s("(N, 3)")?,
         accel: accel.as_vec3s("(N, 3)")?,
         mag: mag.as_vec3s("(N, 3)")?,
+        accel_reference_sigma: reference_sigma,
     };
     let out = py.detached(|| run(&inputs, config, reference, constant, smoother))?;
     Ok(PyTrack {

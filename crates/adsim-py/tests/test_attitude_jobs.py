@@ -65,6 +65,32 @@ def test_attitude_cli_and_track_give_the_same_filtered_attitude(
     assert np.array_equal(quest.calibrated.q, result.calibrated.q)
 
 
+def test_track_on_the_filter_inputs_of_a_braking_car_needs_the_reference_sigma(
+    adsim_cli: Path, tmp_path: Path
+) -> None:
+    """A car that brakes and corners: the filter is given the specific force with the
+    acceleration from the GPS velocity removed, and that acceleration's sigma; track on the
+    inputs gives the filtered attitude only with the sigma column."""
+    run, cal = tmp_path / "car.mcap", tmp_path / "cal.json"
+    run_cli(adsim_cli, "simulate", "--scenario", "street-dynamic", "--seed", "3", "--duration", "60", "-o", run)
+    run_cli(adsim_cli, "calibrate", run, "-o", cal, "--force")
+    result = adsim.attitude(run, cal, estimator="filter")
+    f, inputs, setup = result.filtered, result.filter_inputs, result.filter_setup
+    assert f is not None and inputs is not None and setup is not None
+    sigma = inputs.accel_reference_sigma_mps2
+    assert sigma.shape == (len(f),) and np.all(sigma >= 0) and np.count_nonzero(sigma) > 100
+    args = (inputs.t_s, inputs.gyro_rps, inputs.accel_mps2, inputs.mag_nt)
+    track = adsim.track(*args, mode="filter", accel_reference_sigma=sigma, **setup)
+    assert np.max(np.abs(track.q - f.q)) < 1e-12
+    assert np.max(np.abs(track.covariance - f.covariance)) < 1e-15
+    without = adsim.track(*args, mode="filter", **setup)
+    assert np.max(np.abs(without.covariance - f.covariance)) > 1e-9
+    with pytest.raises(ValueError, match="accel_reference_sigma"):
+        adsim.track(*args, accel_reference_sigma=-sigma - 1.0, **setup)
+    with pytest.raises(ValueError, match="accel_reference_sigma"):
+        adsim.track(*args, accel_reference_sigma=sigma[:-1], **setup)
+
+
 def test_estimator_errors(slew: tuple[Path, Path]) -> None:
     run, _ = slew
     assert adsim.attitude(run).estimator == "quest"

@@ -42,9 +42,10 @@ pub const DEFAULT_MAX_FIX_AGE_NS: i64 = 5_000_000_000;
 pub const DEFAULT_MAX_PENDING: usize = 100;
 /// Magnetometer samples kept for interpolating late IMU samples.
 const MAG_HISTORY: usize = 8;
-/// Default σ per axis of a fix's velocity (m/s): the resolution of the speed over ground the
-/// Z-12 sends (0.1 knot in `$PASHR,POS` and VTG), more than its Doppler velocity's noise.
-pub const DEFAULT_GPS_VELOCITY_SIGMA_MPS: f64 = 0.05;
+/// Default σ per axis of a fix's velocity (m/s): a geodetic receiver's Doppler velocity, about
+/// 0.025 m/s rms at 1 Hz, with the resolution of the speed over ground the Z-12 sends (0.1
+/// knot in `$PASHR,POS` and VTG: 0.015 m/s rms).
+pub const DEFAULT_GPS_VELOCITY_SIGMA_MPS: f64 = 0.03;
 /// Velocity fixes kept: the last two and the intervals before them that the acceleration's
 /// change is judged on.
 const VELOCITY_HISTORY: usize = JERK_WINDOW + 2;
@@ -658,8 +659,8 @@ mod tests {
         let f = r.specific_force_in_ned_mps2();
         assert!(f[0].abs() < 1e-9 && (f[1] + 2.0).abs() < 1e-9, "{f:?}");
         assert_eq!(f[2], -r.gravity_mps2);
-        // a constant deceleration: only the velocity noise (0.05 m/s, twice, over 1 s)
-        assert!((r.vehicle_accel_var_mps2[1] - 0.005).abs() < 1e-9, "{r:?}");
+        // a constant deceleration: only the velocity noise (0.03 m/s, twice, over 1 s)
+        assert!((r.vehicle_accel_var_mps2[1] - 0.0018).abs() < 1e-9, "{r:?}");
     }
 
     #[test]
@@ -688,7 +689,7 @@ mod tests {
         let noisy = reference_with_fixes(
             AlignConfig::default(),
             4,
-            |k| Some([0.03 * (k % 2) as f64, -0.02 * (k % 2) as f64, 0.0]),
+            |k| Some([0.02 * (k % 2) as f64, -0.02 * (k % 2) as f64, 0.0]),
             3_500,
         );
         assert!(!noisy.has_vehicle_acceleration(), "{noisy:?}");

@@ -151,6 +151,9 @@ struct DrivePhase {
     v0: f64,
     v1: f64,
     curvature: f64,
+    /// The lateral acceleration the body's roll follows at the phase's start (m/s²; see
+    /// [`DYNAMIC_ROLL_TIME_CONSTANT_S`]).
+    roll_accel0: f64,
     /// Heading (rad) and position (north, east, m) at the phase's start.
     heading0: f64,
     north0: f64,
@@ -171,6 +174,11 @@ const DYNAMIC_LAPS: f64 = 3.0;
 pub const DYNAMIC_PITCH_PER_ACCEL: f64 = 0.009;
 /// See [`DYNAMIC_PITCH_PER_ACCEL`].
 pub const DYNAMIC_ROLL_PER_ACCEL: f64 = 0.011;
+/// The body's roll follows the lateral acceleration through the suspension with this time
+/// constant (s): the curvature steps at a corner's entry and exit, and a roll that stepped
+/// with it (1.3° in no time) read as a rate spike of hundreds of °/s in the one gyro sample
+/// that straddled it, an unphysical 15° turn for the filter.
+pub const DYNAMIC_ROLL_TIME_CONSTANT_S: f64 = 0.3;
 
 /// The air-bearing table slewing and spinning without pause: yaw rate up to 27°/s (a slow
 /// drift plus back-and-forth slews), tilts sweeping within ±20° in roll and pitch, the total body
@@ -649,6 +657,7 @@ impl StreetDynamic {
         straight(&mut plan, half, vk, 0.0);
         let mut phases = Vec::with_capacity(plan.len());
         let (mut t, mut heading, mut north, mut east) = (0.0, initial_heading_rad, 0.0, 0.0);
+        let mut roll_accel = 0.0;
         for (duration_s, v0, v1, curvature) in plan {
             let p = DrivePhase {
                 start_s: t,
@@ -656,12 +665,14 @@ impl StreetDynamic {
                 v0,
                 v1,
                 curvature,
+                roll_accel0: roll_accel,
                 heading0: heading,
                 north0: north,
                 east0: east,
             };
             let (n, e, h) = p.position(duration_s);
             (north, east, heading) = (n, e, h);
+            roll_accel = p.roll_accel(duration_s);
             t += duration_s;
             phases.push(p);
         }
@@ -687,7 +698,7 @@ impl StreetDynamic {
         let forward = Vector3::new(ch, sh, 0.0);
         let right = Vector3::new(-sh, ch, 0.0);
         Pose {
-            roll_rad: -DYNAMIC_ROLL_PER_ACCEL * a_lat,
+            roll_rad: -DYNAMIC_ROLL_PER_ACCEL * p.roll_accel(u),
             pitch_rad: DYNAMIC_PITCH_PER_ACCEL * a_t,
             heading_rad: heading.rem_euclid(2.0 * PI),
             north_m,
@@ -702,6 +713,13 @@ impl StreetDynamic {
 }
 
 impl DrivePhase {
+    /// The lateral acceleration the roll follows `u` seconds into the phase: the phase's own
+    /// (constant: speed changes only on straights) reached through the suspension's lag.
+    fn roll_accel(&self, u: f64) -> f64 {
+        let a = self.v0 * self.v0 * self.curvature;
+        a + (self.roll_accel0 - a) * (-u.max(0.0) / DYNAMIC_ROLL_TIME_CONSTANT_S).exp()
+    }
+
     /// North, east (m) and heading (rad) `u` seconds into the phase.
     fn position(&self, u: f64) -> (f64, f64, f64) {
         let s = smooth_distance(self.v0, self.v1, self.duration_s, u);
@@ -998,6 +1016,19 @@ mod tests {
             (max_rate - 5.0 / 12.0).abs() < 0.03,
             "yaw rate {max_rate} rad/s"
         );
+        // no rate spike where a corner begins or ends: the roll follows the curvature's step
+        // through the suspension (a gyro sample straddling a stepped roll read 300 °/s)
+        for p in &d.phases {
+            for dt in [-5e-4, 0.0, 5e-4] {
+                let w = tr.state(p.start_s + dt).rate_in_body_rps;
+                assert!(
+                    w.x.abs() < 0.2,
+                    "roll rate {} rad/s at {}",
+                    w.x,
+                    p.start_s + dt
+                );
+            }
+        }
         assert!((max_speed - 12.0).abs() < 0.2, "speed {max_speed} m/s");
         // the accelerometer sees the braking: |f| departs from g by up to 0.3 g
         let dev = (0..2000)

@@ -756,8 +756,10 @@ class RunAttitude:
     @property
     def filter_inputs(self) -> Optional[Channel]:
         """What the filter was given, body frame: t_s (seconds since the first epoch);
-        gyro_rps, accel_mps2 (scaled to the filter's gravity), mag_nt (calibrated) (N, 3).
-        With :attr:`filter_setup`, :func:`track` on these gives :attr:`filtered` again."""
+        gyro_rps, accel_mps2 (scaled to the filter's gravity, the vehicle's acceleration from
+        the GPS velocity removed), mag_nt (calibrated) (N, 3); accel_reference_sigma_mps2 (N,)
+        the sigma of that acceleration (0 where none was removed). With :attr:`filter_setup`,
+        :func:`track` on these (``accel_reference_sigma=``) gives :attr:`filtered` again."""
     @property
     def filter_setup(self) -> Optional[dict[str, Any]]:
         """The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
@@ -948,6 +950,7 @@ def track(
     accel_constant_cov: Optional[_ArrayLike] = None,
     mag_constant_cov: Optional[_ArrayLike] = None,
     mag_reference_cov: Optional[_ArrayLike] = None,
+    accel_reference_sigma: Optional[_ArrayLike] = None,
 ) -> Track:
     """Gyro-aided attitude: a multiplicative EKF over the gyro rates, or its RTS smoother.
 
@@ -983,6 +986,11 @@ def track(
         mag_constant_cov: the same for the magnetometer.
         mag_reference_cov: (3, 3) covariance (rad^2, NED) of the reference field's direction
             error, with ``mag_reference`` only.
+        accel_reference_sigma: (N,) sigma, m/s^2 per horizontal axis, of the vehicle's own
+            acceleration already removed from each row's ``accel`` (as :func:`attitude` does
+            with the GPS velocity: its ``filter_inputs.accel_reference_sigma_mps2``); added to
+            the accelerometer update's variance as a tilt sigma/g. ``None``: zero (nothing
+            removed).
 
     Returns:
         :class:`Track`.
@@ -990,7 +998,8 @@ def track(
     Raises:
         ValueError: wrong shapes, ``t`` not finite or decreasing, an unknown ``mode``, a
             negative or non-finite noise parameter, a zero or non-finite ``mag_reference``, a
-            constant-error covariance that is not symmetric positive semi-definite.
+            constant-error covariance that is not symmetric positive semi-definite, an
+            ``accel_reference_sigma`` value that is negative or not finite.
     """
 
 # --- emulated devices -------------------------------------------------------------------------

@@ -237,8 +237,10 @@ pub(crate) struct PyRunAttitude {
     #[pyo3(get)]
     filtered: Option<Py<PyChannel>>,
     /// What the filter was given, body frame: t_s (seconds since the first epoch);
-    /// gyro_rps, accel_mps2 (scaled to the filter's gravity), mag_nt (calibrated) (N, 3).
-    /// With :attr:`filter_setup`, :func:`track` on these gives :attr:`filtered` again.
+    /// gyro_rps, accel_mps2 (scaled to the filter's gravity, the vehicle's acceleration from
+    /// the GPS velocity removed), mag_nt (calibrated) (N, 3); accel_reference_sigma_mps2 (N,)
+    /// the sigma of that acceleration (0 where none was removed). With :attr:`filter_setup`,
+    /// :func:`track` on these (``accel_reference_sigma=``) gives :attr:`filtered` again.
     #[pyo3(get)]
     filter_inputs: Option<Py<PyChannel>>,
     /// The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
@@ -489,6 +491,7 @@ fn filtered_channels(
     inp.f("gyro_rps", &[3]);
     inp.f("accel_mps2", &[3]);
     inp.f("mag_nt", &[3]);
+    inp.f("accel_reference_sigma_mps2", &[]);
     for e in f {
         c.i64s[0].1.push(e.t_ns);
         match &e.estimate {
@@ -514,6 +517,7 @@ fn filtered_channels(
         inp.f64s[1].2.extend(e.input.gyro_rps);
         inp.f64s[2].2.extend(e.input.accel_mps2);
         inp.f64s[3].2.extend(e.input.mag_nt);
+        inp.f64s[4].2.push(e.input.accel_reference_sigma_mps2);
     }
     Ok((
         Py::new(py, PyChannel::from_cols(py, "filtered", n, c)?)?,
