@@ -116,7 +116,7 @@ pub fn acceleration_from_velocity(
         (s0 * s0 + s1 * s1) / (dt * dt)
     });
     let chi2: f64 = (0..3).map(|k| a[k] * a[k] / noise[k]).sum();
-    if !(chi2 > config.significance_chi2) {
+    if chi2.is_nan() || chi2 <= config.significance_chi2 {
         return None;
     }
     // the largest change of the difference per second over the last intervals
@@ -129,8 +129,8 @@ pub fn acceleration_from_velocity(
             break;
         };
         let span = 0.5 * (newer.1 + older.1);
-        for k in 0..3 {
-            jerk[k] = jerk[k].max((newer.0[k] - older.0[k]).abs() / span);
+        for (k, jk) in jerk.iter_mut().enumerate() {
+            *jk = jk.max((newer.0[k] - older.0[k]).abs() / span);
         }
         seen = true;
         newer = older;
