@@ -989,8 +989,8 @@ fn gyro_level_bias(
     }
     let n_s = statics.samples.len() as f64;
     let (along, b_along) = super::offline::static_vertical_bias(statics);
-    // NaN fails too.
-    if !(along.z.abs() >= GYRO_PATH_MAX_TILT_DEG.to_radians().cos()) {
+    let cos_z = along.z.abs();
+    if cos_z.is_nan() || cos_z < GYRO_PATH_MAX_TILT_DEG.to_radians().cos() {
         return Err(format!(
             "{why}: the static specific force is {:.0}° from the sensor's z axis; the gyro path needs the z axis near the vertical (the turns about it)",
             along.z.abs().clamp(0.0, 1.0).acos().to_degrees()
