@@ -1838,23 +1838,15 @@ fn sub_input<'a>(input: &Input<'a>, a: usize, e: usize) -> Input<'a> {
 }
 
 /// Mean and de-meaned rms (spread) of the radial residual of `input` under `p` (infinite
-/// when no residual is finite).
+/// when no residual is finite): [`residual_stats`]' mean, and its sample standard deviation
+/// taken back to the population's.
 fn level_and_spread(input: &Input<'_>, p: &CalibrationParams) -> (f64, f64) {
-    let (mut n, mut mean, mut m2) = (0usize, 0.0, 0.0);
-    for (k, m) in input.samples.iter().enumerate() {
-        let r = p.correct(&Vector3::new(m[0], m[1], m[2])).norm() - input.reference.get(k);
-        if !r.is_finite() {
-            continue;
-        }
-        n += 1;
-        let delta = r - mean;
-        mean += delta / n as f64;
-        m2 += delta * (r - mean);
-    }
-    if n == 0 {
+    let s = residual_stats(input, p);
+    if s.samples == 0 {
         (f64::INFINITY, f64::INFINITY)
     } else {
-        (mean, float::sqrt(m2 / n as f64))
+        let n = s.samples as f64;
+        (s.mean, s.std * float::sqrt((n - 1.0) / n))
     }
 }
 
