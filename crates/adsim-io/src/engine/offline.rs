@@ -542,6 +542,13 @@ impl CalibrationRunBuilder {
     /// A builder with the references of `align` and the accelerometer's static detector
     /// `detector` (the run calibration's [`crate::engine::runcal::RunCalOptions`]).
     pub fn new(align: &AlignConfig, detector: &StaticDetector) -> Self {
+        // The calibration takes magnitudes (|IGRF|, gravity) and the measured specific force,
+        // never the accelerometer's reference vector: the vehicle's acceleration in it is not
+        // computed (a third of the builder's work on an hour's run).
+        let align = &AlignConfig {
+            vehicle_acceleration: None,
+            ..align.clone()
+        };
         let quiet = StaticStream::new(StaticDetector::default(), false);
         let level = StaticStream::new(LevelAccelOptions::default().detector, false);
         CalibrationRunBuilder {
