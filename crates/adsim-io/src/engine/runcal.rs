@@ -1035,7 +1035,7 @@ fn gyro_level_bias(
     // axes); its z component comes from the magnitude with those removed: with `v = f − b_h`
     // and `u` its mean direction, `|v − b_z e_z| = g` gives `b_z = (|v| − g) / u_z` to first
     // order. (Composing it as `b_h + along · b_along`, `along` the raw static direction, added
-    // `along_xy · b_along` to x and y: `along` is tilted by the horizontal bias itself, 7° on
+    // `along_xy · b_along` to x and y: `along` is tilted by the horizontal bias itself, 9.3° on
     // street seed 61, so a 1.27 m/s² bias came out 0.12 m/s² (4σ) short, and the m·f update then
     // put that error into the magnetometer's tilt.)
     let b_h = Vector3::new(g.accel_bias_xy[0], g.accel_bias_xy[1], 0.0);
@@ -1481,7 +1481,7 @@ mod tests {
     #[test]
     fn the_gyros_determine_the_horizontal_accelerometer_bias_across_a_turn() {
         // A small bias, and a large one (street seed 61's truth: 1.46 m/s² across gravity
-        // tilts the raw static direction by 8.6°; composing the bias along that direction had
+        // tilts the raw static direction by 9.3°; composing the bias along that direction had
         // left x 0.12 m/s², 6σ here, short).
         for bias in [[0.35, -0.25, 0.1], [-1.271, 0.719, 0.859]] {
             let (run, statics) = half_turn_run(bias, true);
