@@ -1145,10 +1145,19 @@ pub fn level_accel_bias(
 pub(crate) fn static_vertical_bias(
     statics: &CalibrationData,
 ) -> (adsim_core::math::Vector3<f64>, f64) {
+    static_vertical_bias_after(statics, &adsim_core::math::Vector3::zeros())
+}
+
+/// [`static_vertical_bias`] of the static samples with `offset` (a bias already known, e.g.
+/// the gyros' horizontal one) removed first.
+pub(crate) fn static_vertical_bias_after(
+    statics: &CalibrationData,
+    offset: &adsim_core::math::Vector3<f64>,
+) -> (adsim_core::math::Vector3<f64>, f64) {
     let mut mean_dir = adsim_core::math::Vector3::zeros();
     let mut excess = 0.0;
     for (s, g) in statics.samples.iter().zip(&statics.reference) {
-        let v = adsim_core::math::Vector3::from(*s);
+        let v = adsim_core::math::Vector3::from(*s) - offset;
         mean_dir += v / v.norm().max(1e-12);
         excess += v.norm() - g;
     }

@@ -1039,14 +1039,7 @@ fn gyro_level_bias(
     // street seed 61, so a 1.27 m/s² bias came out 0.12 m/s² (4σ) short, and the m·f update then
     // put that error into the magnetometer's tilt.)
     let b_h = Vector3::new(g.accel_bias_xy[0], g.accel_bias_xy[1], 0.0);
-    let (mut u, mut excess) = (Vector3::zeros(), 0.0);
-    for (s, r) in statics.samples.iter().zip(&statics.reference) {
-        let v = Vector3::from(*s) - b_h;
-        u += v / v.norm().max(1e-12);
-        excess += v.norm() - r;
-    }
-    let u = u.normalize();
-    let excess = excess / n_s;
+    let (u, excess) = super::offline::static_vertical_bias_after(statics, &b_h);
     let b_z = excess / u.z;
     let g_mean = statics.reference.iter().sum::<f64>() / n_s;
     let var_along = (lopts.noise_mps2.powi(2) * lopts.detector.window as f64 / n_s)
