@@ -894,3 +894,64 @@ fn regeneration_with_the_device_decoders() {
             .any(|m| matches!(m, RunMessage::Log { name, .. } if name == "decode/imu"))
     );
 }
+
+/// A magnetometer unplugged while the table turned (the field moved 7900 counts, beyond the
+/// plausibility bound of one sample period): after a 3 s pause the first line is a sample,
+/// both as recorded and when the raw channel is decoded again, because the clock and not only
+/// the bytes bounds how far the field can have moved. The same jump after a 0.1 s pause (a
+/// host's read cadence) is still refused as implausible.
+#[test]
+fn a_magnetometer_turned_while_unplugged_loses_no_sample_after_the_pause() {
+    use adsim_io::hmr2300::{MagSample, encode_ascii};
+    use adsim_io::run::record::Recorder;
+    let before = |k: i16| MagSample {
+        counts: [3000 + k, 0, 2500],
+    };
+    let after = |k: i16| MagSample {
+        counts: [-3000 + k, 1200, -2500],
+    };
+    for (pause_ms, delivered, refused) in [(3_000, 20, 0), (100, 19, 1)] {
+        let d = dir(&format!("mag_pause_{pause_ms}"));
+        let input = d.join("run.mcap");
+        let writer = RunWriter::create(&input).unwrap();
+        let mut rec = Recorder::new(writer, adsim_io::xbow::ImuConfig::default(), 6.0);
+        let mut t = T0_NS;
+        for k in 0..10 {
+            rec.rx(Device::Mag, t, &encode_ascii(&before(k))).unwrap();
+            t += 20 * MS;
+        }
+        t += pause_ms * MS;
+        for k in 0..10 {
+            rec.rx(Device::Mag, t, &encode_ascii(&after(k))).unwrap();
+            t += 20 * MS;
+        }
+        let stats = rec.finish().unwrap();
+        let mag = Device::Mag.index();
+        assert_eq!(
+            (stats.decoded[mag], stats.decode_errors[mag]),
+            (delivered, refused),
+            "pause {pause_ms} ms: {stats:?}"
+        );
+        let output = d.join("again.mcap");
+        let summary = adsim_io::run::regenerate_decoded(
+            &input,
+            &output,
+            adsim_io::run::RegenerateOptions::default(),
+        )
+        .unwrap();
+        let (got, _) = read_all(&output);
+        let counts: Vec<[i16; 3]> = got
+            .iter()
+            .filter_map(|m| match m {
+                RunMessage::Mag { msg, .. } => Some(msg.counts),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            counts.len() as u64,
+            delivered,
+            "pause {pause_ms} ms, decoded again: {summary:?}"
+        );
+        assert_eq!(counts.last(), Some(&after(9).counts));
+    }
+}

@@ -71,6 +71,9 @@ pub struct Recorder {
     before_first_frame: [bool; 3],
     /// Per device: reads stamped up to this time may carry answers to set-up commands.
     replies_until_ns: [Option<i64>; 3],
+    /// Receive time of the HMR2300's last read: a pause before the next one widens its
+    /// plausibility bound (`Hmr2300Decoder::stream_paused`).
+    last_mag_rx_ns: Option<i64>,
 }
 
 /// The `/log` name of drops that are not decode errors.
@@ -98,6 +101,7 @@ impl Recorder {
             last_gps_ns: None,
             before_first_frame: [false; 3],
             replies_until_ns: [None; 3],
+            last_mag_rx_ns: None,
         }
     }
 
@@ -170,6 +174,10 @@ impl Recorder {
         let forgive = |first: &mut bool| in_replies || std::mem::replace(first, false);
         match device {
             Device::Mag => {
+                if let Some(before) = self.last_mag_rx_ns.replace(t_ns) {
+                    self.mag
+                        .stream_paused(super::regenerate::pause_s(before, t_ns));
+                }
                 for item in self.mag.feed(bytes) {
                     match item {
                         Ok(frame) => {

@@ -46,6 +46,12 @@ pub trait RawDecoder {
     fn finish(&mut self, out: &mut Vec<Decoded>) {
         let _ = out;
     }
+    /// The raw channel had no message for `seconds` before the next one (its receive times
+    /// say so). The default ignores it; the HMR2300's plausibility check widens its bound
+    /// (`Hmr2300Decoder::stream_paused`), as the recording did.
+    fn paused(&mut self, seconds: f64) {
+        let _ = seconds;
+    }
 }
 
 /// A [`RawDecoder`] from a protocol [`Decoder`] and a function from its frames to messages
@@ -158,6 +164,9 @@ impl RawDecoder for MagRawDecoder {
         for item in self.0.finish() {
             push(item, out, |f| Some(Decoded::Mag(MagMessage::from(&f))));
         }
+    }
+    fn paused(&mut self, seconds: f64) {
+        self.0.stream_paused(seconds);
     }
 }
 
@@ -358,10 +367,13 @@ pub fn regenerate_decoded_with(
             } => {
                 writer.write_raw(device, log_time_ns, &bytes)?;
                 summary.raw_messages += 1;
-                last_raw_ns.insert(device, log_time_ns);
+                let before = last_raw_ns.insert(device, log_time_ns);
                 let Some(dec) = decoders.iter_mut().find(|d| d.device() == device) else {
                     continue;
                 };
+                if let Some(before) = before {
+                    dec.paused(pause_s(before, log_time_ns));
+                }
                 decoded.clear();
                 dec.decode(&bytes, &mut decoded);
                 for d in decoded.drain(..) {
@@ -413,6 +425,11 @@ pub fn regenerate_decoded_with(
     summary.truncated = reader.truncated();
     writer.finish()?;
     Ok(summary)
+}
+
+/// Seconds from one receive time to the next (negative when the host clock stepped back).
+pub(crate) fn pause_s(before_ns: i64, now_ns: i64) -> f64 {
+    now_ns.saturating_sub(before_ns) as f64 * 1e-9
 }
 
 fn write_decoded(

@@ -37,6 +37,12 @@ pub const MAX_FIELD_JUMP_COUNTS: i32 = 5_000;
 /// any rate when the rate is not known.
 const SLOWEST_RATE_SPS: u16 = 10;
 
+/// A pause in the stream at least this long, s, is counted by the clock
+/// ([`Hmr2300Decoder::stream_paused`]): no unit streaming at 10–154 samples/s falls silent
+/// that long, while a pulled cable or a power cycle does. Shorter pauses are the host's read
+/// cadence, which the bytes already account for.
+pub const PAUSE_COUNTED_S: f64 = 0.5;
+
 const CR: u8 = b'\r';
 const LF: u8 = b'\n';
 const BUF_LEN: usize = 2 * ASCII_FRAME_LEN;
@@ -86,6 +92,9 @@ pub struct Hmr2300Decoder {
     /// Stream offset just after the last sample delivered: the bytes from there to a candidate
     /// tell how many sample periods at least lie between them.
     last_end: u64,
+    /// Sample periods the stream was silent for since the last sample delivered
+    /// ([`Hmr2300Decoder::stream_paused`]).
+    paused_periods: u64,
 }
 
 impl Default for Hmr2300Decoder {
@@ -134,6 +143,7 @@ impl Hmr2300Decoder {
             rejected: None,
             rate_sps: None,
             last_end: 0,
+            paused_periods: 0,
         }
     }
 
@@ -144,6 +154,25 @@ impl Hmr2300Decoder {
     /// told would have its real steps at a fast turn refused.
     pub fn set_sample_rate(&mut self, rate_sps: Option<u16>) {
         self.rate_sps = rate_sps;
+    }
+
+    /// No bytes came for `seconds` before the ones about to be fed (a caller that stamps its
+    /// reads tells the decoder the time between them): a cable pulled and plugged back in, a
+    /// unit power-cycled. The field may have moved by the largest step of every sample period
+    /// in that time (the unit turned while its stream was down), so the plausibility bound of
+    /// the next candidate widens by them and the first sample after the pause is delivered
+    /// instead of refused. Pauses shorter than [`PAUSE_COUNTED_S`] (and non-finite or negative
+    /// values, e.g. a host clock stepped back) change nothing.
+    pub fn stream_paused(&mut self, seconds: f64) {
+        if seconds >= PAUSE_COUNTED_S {
+            let rate = self
+                .rate_sps
+                .unwrap_or(SLOWEST_RATE_SPS)
+                .max(SLOWEST_RATE_SPS);
+            // A float to integer `as` saturates: an absurd pause gives u64::MAX, not a panic.
+            let periods = (seconds * f64::from(rate)) as u64;
+            self.paused_periods = self.paused_periods.saturating_add(periods);
+        }
     }
 
     /// The sample rate the plausibility check assumes, if one was set.
@@ -330,10 +359,11 @@ impl Hmr2300Decoder {
     /// the last candidate refused (then the field really moved). The periods are counted from
     /// the bytes in between: a line lost to noise took its time on the wire, so the sample
     /// after it may have moved twice as far (garbage inserted counts too, which only widens
-    /// the bound).
+    /// the bound), plus the periods of a pause in the stream the caller reported
+    /// ([`Self::stream_paused`]).
     fn implausible(&self, sample: &MagSample, format: OutputFormat) -> Option<(u8, i16, i16)> {
         let between = self.offset.saturating_sub(self.last_end);
-        let periods = 1 + between / format.frame_len() as u64;
+        let periods = (1 + between / format.frame_len() as u64).saturating_add(self.paused_periods);
         let limit = i64::from(self.max_field_step_counts())
             .saturating_mul(i64::try_from(periods).unwrap_or(i64::MAX));
         let jump = self
@@ -359,6 +389,7 @@ impl Hmr2300Decoder {
         }
         self.shift(len);
         self.last_end = self.offset;
+        self.paused_periods = 0;
         self.binary_locked = format == OutputFormat::Binary;
         self.ascii_locked = format == OutputFormat::Ascii;
         self.after_ascii_frame = self.ascii_locked;

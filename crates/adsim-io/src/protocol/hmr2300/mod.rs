@@ -33,7 +33,8 @@ pub use command::{
 };
 pub use decode::Finish;
 pub use decode::{
-    ASCII_FRAME_LEN, BINARY_CONFIRM_FRAMES, BINARY_FRAME_LEN, Hmr2300Decoder, MAX_FIELD_JUMP_COUNTS,
+    ASCII_FRAME_LEN, BINARY_CONFIRM_FRAMES, BINARY_FRAME_LEN, Hmr2300Decoder,
+    MAX_FIELD_JUMP_COUNTS, PAUSE_COUNTED_S,
 };
 pub use device::{MAX_COMMAND_LEN, ReplyBytes, parse_command};
 pub use encode::{encode_ascii, encode_binary};
