@@ -416,7 +416,7 @@ fn hmr_ascii_line_noise_gets_through_only_within_the_bound() {
 #[test]
 fn hmr_the_fastest_simulated_motion_never_trips_the_check() {
     use adsim_io::sim::{Scenario, SimOptions, simulate};
-    let dir = std::env::temp_dir().join(format!("adsim-plausibility-{}", std::process::id()));
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("plausibility");
     std::fs::create_dir_all(&dir).unwrap();
     for (scenario, seed) in [
         (Scenario::TableSlew, 41),

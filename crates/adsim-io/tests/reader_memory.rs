@@ -63,7 +63,7 @@ fn a_record_length_claiming_200_mib_is_read_with_buffers_of_the_files_size() {
         .find(|(op, _, _)| *op == mcap::records::op::CHUNK)
         .expect("the run has a chunk");
     file[at + 1..at + 9].copy_from_slice(&(200u64 << 20).to_le_bytes());
-    let dir = std::env::temp_dir().join(format!("adsim-reader-memory-{}", std::process::id()));
+    let dir = std::path::PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("reader_memory");
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("damaged.mcap");
     std::fs::write(&path, &file).unwrap();

@@ -801,10 +801,10 @@ mod tests {
         w.finish()
     }
 
+    /// A file of this test process in the temp directory (each test removes its own; a
+    /// directory per process would stay behind).
     fn scratch(name: &str) -> std::path::PathBuf {
-        let dir = std::env::temp_dir().join(format!("adsim-mcap-file-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        dir.join(name)
+        std::env::temp_dir().join(format!("adsim-mcap-file-{}-{name}", std::process::id()))
     }
 
     fn ours(path: &std::path::Path, seconds: u64) -> Vec<u8> {
