@@ -17,6 +17,16 @@ calibrated attitude error when that term's parameters are replaced by their trut
 estimates left as fitted), and the error left with the whole calibration true (the reference
 field's anomaly, noise and dynamics). Over many seeds, the mean of (realized / σ)² of a term
 is 1 when its σ is honest; one run's ratio is one draw.
+
+`--realized` also prints the whole calibration's share, realized against σ: the rms over the
+epochs of (error as calibrated − error with every parameter true) beside the σ the calibration
+adds to the floor (the reported mean σ against the σ with the calibration's covariance zeroed,
+the reference field kept), and the correlation of that share with the error left with every
+parameter true (anomaly, noise, dynamics), uncentred (about zero, not about their means: a
+calibrated run's error is mostly one constant). The attitude σ adds the two as independent; a
+negative correlation over many seeds means the calibration absorbs part of what the floor
+counts (the magnitude and the m·f steps are fitted against the same IGRF field whose error the
+reference σ carries), and the sum of the two σ is then larger than the error they make together.
 """
 
 from __future__ import annotations
@@ -74,14 +84,31 @@ def realized_errors(adsim: str, run: Path, cal: Path, out: Path) -> dict[str, li
 
 
 def truth_of(run: Path) -> dict:
-    """The run's true calibration (its `truth_calibration.json` attachment)."""
+    """The run's true calibration: its `truth_calibration.json` attachment, or for a file cut
+    with `head -c` (no summary, no attachment) its `/truth/calibration` message."""
     from mcap.reader import make_reader
 
     with open(run, "rb") as f:
-        for att in make_reader(f).iter_attachments():
-            if att.name == "truth_calibration.json":
-                return json.loads(att.data)
-    sys.exit(f"{run}: no truth_calibration.json attachment (not a simulated run, or cut)")
+        try:
+            for att in make_reader(f).iter_attachments():
+                if att.name == "truth_calibration.json":
+                    return json.loads(att.data)
+        except Exception:  # a cut file: no summary to find attachments by
+            pass
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
+
+    channel_id = None
+    with open(run, "rb") as f:
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Channel) and record.topic == "/truth/calibration":
+                    channel_id = record.id
+                elif isinstance(record, Message) and record.channel_id == channel_id:
+                    return json.loads(record.data)
+        except Exception:  # the cut's last, partial record
+            pass
+    sys.exit(f"{run}: no true calibration (not a simulated run, or cut before /truth/calibration)")
 
 
 def with_truth(cal: dict, truth: dict, replace: set[tuple[str, int]]) -> dict:
@@ -142,6 +169,7 @@ def main() -> int:
                 s, _ = run_with(with_only(cal, {(sensor, i) for i in idx}), 0.0)
                 rows.append((f"{sensor[:5]} {name}", [math.sqrt(max(a * a - b * b, 0.0)) for a, b in zip(s, floor)]))
         s, _ = run_with(with_only(cal, set()), args.reference_sigma_nt)
+        floor_with_reference = s
         rows.append((f"reference field ({args.reference_sigma_nt:g} nT)",
                      [math.sqrt(max(a * a - b * b, 0.0)) for a, b in zip(s, floor)]))
         total, rms = mean_sigma(args.adsim, args.run, args.cal, args.reference_sigma_nt)
@@ -158,6 +186,7 @@ def main() -> int:
 
             every = {(s, i) for s in SENSORS if s in cal for i in range(9)}
             true_all = realized_with(every)
+            whole = whole_calibration_share(base, true_all)
             realized[rows[0][0]] = [math.sqrt(sum(x * x for x in true_all[a]) / len(true_all[a])) for a in ANGLES]
             for sensor in SENSORS:
                 if sensor not in cal:
@@ -181,7 +210,30 @@ def main() -> int:
     print(f"{'reported mean σ':30} " + " ".join(f"{x:7.3f}" for x in total))
     if all(math.isfinite(x) for x in rms):
         print(f"{'rms error against truth':30} " + " ".join(f"{x:7.3f}" for x in rms))
+    if realized:
+        share_sigma = [math.sqrt(max(t * t - f * f, 0.0)) for t, f in zip(total, floor_with_reference)]
+        print(f"{'calibration share: σ':30} " + " ".join(f"{x:7.3f}" for x in share_sigma))
+        print(f"{'calibration share: realized':30} " + " ".join(f"{x:7.3f}" for x, _ in whole))
+        print(f"{'  its correlation with the rest':30} " + " ".join(f"{c:+7.2f}" for _, c in whole))
     return 0
+
+
+def whole_calibration_share(base: dict[str, list[float]],
+                            true_all: dict[str, list[float]]) -> list[tuple[float, float]]:
+    """Per angle: the rms of (calibrated error − error with every parameter true), and the
+    correlation over the epochs of that difference with the error with every parameter true."""
+    out = []
+    for a in ANGLES:
+        pairs = [(x - y, y) for x, y in zip(base[a], true_all[a]) if math.isfinite(x) and math.isfinite(y)]
+        if not pairs:
+            out.append((math.nan, math.nan))
+            continue
+        n = len(pairs)
+        dd = sum(d * d for d, _ in pairs) / n
+        ee = sum(e * e for _, e in pairs) / n
+        de = sum(d * e for d, e in pairs) / n
+        out.append((math.sqrt(dd), de / math.sqrt(dd * ee) if dd > 0 and ee > 0 else math.nan))
+    return out
 
 
 if __name__ == "__main__":
