@@ -574,3 +574,49 @@ fn street_380_s_takes_the_horizontal_accelerometer_bias_from_the_gyros() {
     // φ (row 7) and the y bias (column 1) are tied by the dot product.
     assert!(rows[7][1].as_f64().unwrap().abs() > 0.0, "{cross}");
 }
+
+/// A 120 s street run covers half the heading circle (one 180° turn, then one straight road).
+/// On a level road the magnitude trades the magnetometer's common horizontal scale against
+/// its bias z; the mean magnetometer–gravity angle against IGRF's inclination separates them.
+/// Over half the circle the terms that turn with the heading stay in that mean, and with the
+/// accelerometer's horizontal bias from the gyros (independent of the magnetometer) the update
+/// carries them in its innovation; before, a short run skipped it and left scale x at its 1 %
+/// prior, bias z at ±325 nT and the pitch σ at 0.55° (0.29° at 380 s). The held scale x gets
+/// the angle's σ and stays within 3σ of its truth, bias z within 4σ; the flags stay the
+/// horizontal model's.
+#[test]
+fn street_120_s_mean_dip_determines_the_magnetometer_s_horizontal_scale() {
+    let seed = 4;
+    let dir = test_dir("calib_sweep_street_120_dip");
+    let run = simulate(&dir, "street", 120, seed);
+    let cal = calibrate(&run).unwrap_or_else(|e| panic!("{e}"));
+    let m = &cal["magnetometer"];
+    assert_eq!(m["model"], "horizontal", "{m}");
+    assert_eq!(
+        m["estimated"]["scale"],
+        serde_json::json!([false, true, false])
+    );
+    let truth = adsim_io::sim::truth::Truth::seeded(seed).magnetometer;
+    let (scale, scale_std) = (floats(&m["scale"]), floats(&m["scale_std"]));
+    let prior = adsim_core::calib::prior::HMR2300.scale_std;
+    assert!(
+        scale_std[0] < 0.6 * prior,
+        "scale x σ {} against the prior {prior}: the mean angle was not used",
+        scale_std[0]
+    );
+    assert!(
+        (scale[0] - truth.scale[0]).abs() <= 3.0 * scale_std[0],
+        "scale x {} against truth {} (σ {})",
+        scale[0],
+        truth.scale[0],
+        scale_std[0]
+    );
+    let (bias, bias_std) = (floats(&m["bias"]), floats(&m["bias_std"]));
+    assert!(
+        (bias[2] - truth.bias[2]).abs() <= MAX_PARAMETER_Z * bias_std[2],
+        "bias z {} against truth {} (σ {})",
+        bias[2],
+        truth.bias[2],
+        bias_std[2]
+    );
+}

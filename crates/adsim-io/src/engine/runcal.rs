@@ -528,7 +528,7 @@ pub fn calibrate_compact(
         // inclination, known to the reference field's σ). Then the horizontal accelerometer
         // bias again, from the dot product with the updated magnetometer.
         if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad)
-            && lb.heading_coverage >= DIP_UPDATE_MIN_HEADING_COVERAGE
+            && let Some(accel_cov) = dip_update_accel_covariance(lb, gyro_path)
         {
             let accel_params = CalibrationParams {
                 bias: Vector3::from(lb.bias),
@@ -538,7 +538,7 @@ pub fn calibrate_compact(
             if let Some(note) = dip_mean_update(
                 run.level_epochs(),
                 &mut m.calibration,
-                (&accel_params, &lb.covariance),
+                (&accel_params, &accel_cov),
                 incl,
                 sigma_rad,
             ) {
@@ -860,11 +860,46 @@ fn residuals(data: &CalibrationData, p: &CalibrationParams) -> ResidualStats {
 const DIP_UPDATE_MAX_SIGMAS: f64 = 4.0;
 
 /// The fraction of the heading circle the quasi-static epochs must cover for the mean-dip
-/// update: only over the whole circle do the terms that turn with the heading (a horizontal
-/// accelerometer bias, the magnetometer's z-axis tilt, the sensors' relative tilt) average out
-/// of the mean. A shorter street run (one 180° turn, then one straight road) keeps them in it,
-/// correlated with each other in ways cal.json's per-sensor covariances do not hold.
+/// update to take the level bias as it is: only over the whole circle do the terms that turn
+/// with the heading (a horizontal accelerometer bias, the magnetometer's z-axis tilt, the
+/// sensors' relative tilt) average out of the mean. A shorter street run (one 180° turn, then
+/// one straight road) keeps them in it ([`dip_update_accel_covariance`] says when their
+/// variance is then honest).
 const DIP_UPDATE_MIN_HEADING_COVERAGE: f64 = 0.9;
+
+/// The covariance of the horizontal accelerometer bias that [`dip_mean_update`] carries into
+/// its innovation, or `None` where the update is not made.
+///
+/// Over the whole heading circle (coverage ≥ [`DIP_UPDATE_MIN_HEADING_COVERAGE`]) it is the
+/// level bias's own. Over part of it (a short street run: one 180° turn, then one straight
+/// road) the terms that turn with the heading stay in the mean angle, in proportion to the
+/// gradient `dip_mean_update` takes over the epochs' actual headings. Their variance is then
+/// honest only where the accelerometer's horizontal bias is independent of the magnetometer:
+/// from the gyros across a turn (`gyro_path`); the dot product's bias is the magnetometer's
+/// own tilt seen again, correlated with it as cal.json's per-sensor covariances do not say, and
+/// there the update is not made. The road's own accelerations on one leg do not cancel either
+/// (a ramp's 0.1–0.25 m/s² passes the quasi-static detector): the non-gravitational
+/// acceleration the attitude allows a towed vehicle (`SensorNoise::accel_dynamic_mps2`) is
+/// added to each horizontal axis, as the m·f update does ([`mf_tilt_update`]). Without the
+/// update, a short run's common horizontal scale stayed at its 1 % prior and moved bias z
+/// with it (±325 nT on a 120 s street run against ±166 nT at 380 s, 0.55° of pitch σ against
+/// 0.29°), although the angle measures it.
+fn dip_update_accel_covariance(
+    lb: &LevelAccelBias,
+    gyro_path: bool,
+) -> Option<adsim_core::math::Matrix3<f64>> {
+    if lb.heading_coverage >= DIP_UPDATE_MIN_HEADING_COVERAGE {
+        return Some(lb.covariance);
+    }
+    if !gyro_path {
+        return None;
+    }
+    let dynamic = SensorNoise::default().accel_dynamic_mps2;
+    let mut c = lb.covariance;
+    c[(0, 0)] += dynamic * dynamic;
+    c[(1, 1)] += dynamic * dynamic;
+    Some(c)
+}
 
 /// The mean calibrated magnetometer–gravity angle over `pairs`, rad.
 fn mean_dip_rad(
