@@ -1421,6 +1421,34 @@ mod tests {
         );
     }
 
+    /// The mean-dip update's accelerometer covariance: the level bias's own over the whole
+    /// circle; over part of it only with the gyros' bias (independent of the magnetometer),
+    /// with the towed vehicle's allowance on the two horizontal axes; never with the dot
+    /// product's bias over part of the circle (correlated with the magnetometer's own tilt).
+    #[test]
+    fn a_short_run_s_mean_dip_update_needs_the_gyros_horizontal_bias() {
+        let c = adsim_core::math::Matrix3::from_diagonal(&Vector3::new(9e-4, 1e-3, 4e-3));
+        let lb = |coverage: f64| LevelAccelBias {
+            bias: [0.1, -0.2, 0.05],
+            covariance: c,
+            horizontal_estimated: true,
+            static_samples: 900,
+            dot_samples: 1400,
+            heading_coverage: coverage,
+            dot_residual_rms: 0.01,
+        };
+        for gyro in [false, true] {
+            assert_eq!(dip_update_accel_covariance(&lb(1.0), gyro), Some(c));
+        }
+        assert_eq!(dip_update_accel_covariance(&lb(0.53), false), None);
+        let d = SensorNoise::default().accel_dynamic_mps2.powi(2);
+        let partial = dip_update_accel_covariance(&lb(0.53), true).unwrap();
+        let mut expected = c;
+        expected[(0, 0)] += d;
+        expected[(1, 1)] += d;
+        assert_eq!(partial, expected);
+    }
+
     /// An angle far outside what the calibration's σ allows (here a sensor whose z axis is
     /// upside down relative to the accelerometer's) is not pulled in: the update refuses.
     #[test]
