@@ -73,6 +73,11 @@ fn paper_source() -> TruthSource {
     TruthSource::Paper
 }
 
+/// The ripple's phases before they were drawn per seed: `sin`, `cos`, `sin`.
+fn legacy_ripple_phase() -> [f64; 3] {
+    [0.0, core::f64::consts::FRAC_PI_2, 0.0]
+}
+
 /// One sensor's true calibration, in the form of a cal.json entry (units nT or m/s²).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TruthSensor {
@@ -111,6 +116,17 @@ pub struct Truth {
     pub field_anomaly_ned_nt: [f64; 3],
     /// Amplitude of the part of the anomaly that varies along the path (nT).
     pub field_anomaly_ripple_nt: f64,
+    /// Phases of the ripple on the N, E, D axes (rad): at `n`, `e` metres north and east of
+    /// the start the ripple is `a·sin(2π·n/140 m + φ_N)`, `a·sin(2π·e/95 m + φ_E)`,
+    /// `a·sin(2π·(n + e)/210 m + φ_D)` with `a` = [`Truth::field_anomaly_ripple_nt`]. Runs
+    /// written before the phases were drawn read as (0, π/2, 0), the ripple they had.
+    #[serde(default = "legacy_ripple_phase")]
+    pub field_anomaly_ripple_phase_rad: [f64; 3],
+    /// The per-axis σ (N, E, D, nT) of the site the anomaly was drawn from: the anomaly at any
+    /// point (constant plus ripple) has this spread over seeds. Absent in runs written before
+    /// the anomaly was drawn from the documented site distribution.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field_anomaly_site_sigma_nt: Option<[f64; 3]>,
     /// Noise σ per axis.
     pub mag_noise_nt: f64,
     /// Accelerometer noise σ per axis.

@@ -32,16 +32,54 @@
 //!   the calibration branch): one statement of the sensor class for both.
 //!
 //! Seeds are drawn from their own random stream: the anomaly, gyro bias, noise and motion of a
-//! seed are the same whichever calibration is true, so `--truth paper` (the CLI's override)
-//! reproduces a run made before the draw existed, sample for sample.
+//! seed are the same whichever calibration is true.
 //!
-//! Everything else (field anomaly, gyro bias, noise) is seeded for every seed, as before. The
-//! run's `/truth/calibration` message and its `truth_calibration.json` attachment hold the whole
+//! Everything else (field anomaly, gyro bias, noise) is seeded for every seed. The run's
+//! `/truth/calibration` message and its `truth_calibration.json` attachment hold the whole
 //! [`Truth`], including [`Truth::source`] and, for drawn runs, the spreads drawn from.
+//!
+//! # The local field anomaly
+//!
+//! The real field at a site differs from IGRF (crustal fields the model's degree 13 omits,
+//! external fields, buildings). The attitude and the run calibration take that difference as
+//! one shared error of the reference field with the documented site distribution: per NED axis
+//! the 68.3 % half-widths of IGRF's residuals against ground observatories,
+//! [`adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT`] (87, 73, 114 nT; Beggan et al. 2022),
+//! whose rms over the axes is the attitude's σ, `IGRF_LOCAL_SIGMA_NT`. The simulator's world is
+//! drawn from that same distribution, for every seed, so a run's reference error is a draw of
+//! what the estimator assumes and its NEES can be judged against 3:
+//!
+//! - **At any point, the anomaly is Gaussian-like with σ = [`IGRF_GROUND_RESIDUAL_68_NT`] per
+//!   axis.** It is the sum of a constant vector ([`Truth::field_anomaly_ned_nt`]) and a ripple
+//!   along the path ([`Truth::anomaly_ned_nt`]: ±[`RIPPLE_NT`] on each axis, wavelengths of
+//!   95–210 m, a phase per axis drawn uniformly per seed).
+//! - **The ripple is part of the site's σ, not added to it.** An observatory's residual is
+//!   the field at one point, every wavelength of the crustal field included, so the documented
+//!   σ already holds the part that changes along a road. A random-phase sinusoid of amplitude
+//!   `a` has variance a²/2 (450 nT²) at any fixed point, so the constant part is drawn per axis
+//!   from N(0, σ² − a²/2): constant plus ripple has variance σ² at every point the vehicle
+//!   passes, and the attitude's one shared σ covers each epoch's reference error without
+//!   counting the ripple twice. What the shared model does not describe is that the ripple
+//!   decorrelates over ~100 m; it treats the whole error as common to all epochs, which is
+//!   the conservative side for anything averaged along a path. On a table (which does not
+//!   move) the ripple is one more constant: its phase makes it a zero-mean draw as well.
+//! - **Gaussian, not heavy-tailed.** Observatory residuals are heavy-tailed (standard
+//!   deviations 144, 136 and 293 nT, from a few anomalous sites next to strong crustal
+//!   sources). The estimator assumes the typical site and says so (`--reference-sigma-nt` for
+//!   a site near steel or buildings); a simulated world drawn from the tails would be a site
+//!   outside the model by design and measure the documentation, not the estimator. So the
+//!   draw is an untruncated Gaussian of the 68.3 % half-widths.
+//! - Runs made before this draw (data/sample-street.mcap) had a uniform 100–270 nT magnitude in
+//!   a uniform direction (110.5 nT per axis rms, never below 100 nT) and the ripple's phases
+//!   (0, π/2, 0); their truth records keep it ([`Truth::field_anomaly_ripple_phase_rad`] reads
+//!   as those phases when absent). The three draws that placed that anomaly are still taken
+//!   from the seed's main stream, so every other part of a seed's truth (non-orthogonality,
+//!   gyro bias) is what it was; the anomaly comes from a stream of its own.
 
 use core::f64::consts::PI;
 
 use adsim_core::calib::prior;
+use adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT;
 use adsim_core::math::Vector3;
 use rand::{Rng, SeedableRng, rngs::StdRng};
 use rand_distr::{Distribution, Normal};
@@ -84,6 +122,31 @@ pub const IMU400_ACCEL_SPREAD: CalibrationSpread = CalibrationSpread {
     misalignment_std_rad: prior::IMU400_ACCEL.misalignment_std_rad,
     truncated_at_sigmas: DRAW_TRUNCATION_SIGMAS,
 };
+
+/// Amplitude of the anomaly's ripple along the path, per axis (nT): the part of the site's
+/// anomaly that changes over ~100 m (see the module docs; it is inside the site's σ).
+pub const RIPPLE_NT: f64 = 30.0;
+
+/// Wavelengths of the ripple on the N, E and D axes (m), along north, east and north + east.
+pub const RIPPLE_WAVELENGTH_M: [f64; 3] = [140.0, 95.0, 210.0];
+
+/// σ per NED axis of the anomaly's constant part (nT): the site's σ
+/// ([`IGRF_GROUND_RESIDUAL_68_NT`]) less the ripple's variance at a point, a²/2, so that
+/// constant plus ripple has the site's σ (84.4, 69.9, 112.0 nT).
+pub fn anomaly_constant_sigma_nt() -> [f64; 3] {
+    let ripple_var = RIPPLE_NT * RIPPLE_NT / 2.0;
+    IGRF_GROUND_RESIDUAL_68_NT.map(|s| (s * s - ripple_var).max(0.0).sqrt())
+}
+
+/// The anomaly of a seed from its own stream: the constant part per axis from N(0,
+/// [`anomaly_constant_sigma_nt`]) and the ripple's phases uniform in [0, 2π).
+fn draw_anomaly(seed: u64) -> ([f64; 3], [f64; 3]) {
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x616e_6f6d_616c_79);
+    let sigma = anomaly_constant_sigma_nt();
+    let constant = sigma.map(|s| Normal::new(0.0, s).map_or(0.0, |n| n.sample(&mut rng)));
+    let phase = [0; 3].map(|_| rng.random_range(0.0..2.0 * PI));
+    (constant, phase)
+}
 
 /// HMR2300 noise per axis (nT): its < 70 µG resolution.
 pub const MAG_NOISE_NT: f64 = 7.0;
@@ -133,12 +196,13 @@ impl Truth {
         let mut angles = || [0; 3].map(|_| rng.random_range(-max..max));
         let mag_angles = angles();
         let accel_angles = angles();
-        // Anomaly: a random direction, 100–300 nT in all (constant part plus a ±30 nT ripple).
-        let magnitude = rng.random_range(100.0..270.0);
-        let z: f64 = rng.random_range(-1.0..1.0);
-        let az = rng.random_range(0.0..2.0 * PI);
-        let r = (1.0 - z * z).sqrt();
-        let anomaly = [r * az.cos(), r * az.sin(), z].map(|c| c * magnitude);
+        // The three draws that placed the anomaly before it came from the site distribution
+        // (a uniform magnitude, z and azimuth): still taken, so the gyro bias after them is
+        // every seed's as before (module docs).
+        for range in [100.0..270.0, -1.0..1.0, 0.0..2.0 * PI] {
+            let _: f64 = rng.random_range(range);
+        }
+        let (anomaly, ripple_phase) = draw_anomaly(seed);
         let gyro = Normal::new(0.0, 0.3_f64.to_radians())
             .map_or([0.0; 3], |n| [0; 3].map(|_| n.sample(&mut rng)));
         Truth {
@@ -156,7 +220,9 @@ impl Truth {
             },
             gyro_bias_rps: gyro,
             field_anomaly_ned_nt: anomaly,
-            field_anomaly_ripple_nt: 30.0,
+            field_anomaly_ripple_nt: RIPPLE_NT,
+            field_anomaly_ripple_phase_rad: ripple_phase,
+            field_anomaly_site_sigma_nt: Some(IGRF_GROUND_RESIDUAL_68_NT),
             mag_noise_nt: MAG_NOISE_NT,
             accel_noise_mps2: ACCEL_NOISE_MPS2,
             gyro_noise_rps: GYRO_NOISE_RPS,
@@ -165,14 +231,17 @@ impl Truth {
         }
     }
 
-    /// The anomaly at a position `north_m`, `east_m` from the start (nT, NED).
+    /// The anomaly at a position `north_m`, `east_m` from the start (nT, NED): the constant
+    /// part plus the ripple ([`Truth::field_anomaly_ripple_phase_rad`]).
     pub fn anomaly_ned_nt(&self, north_m: f64, east_m: f64) -> Vector3<f64> {
         let a = self.field_anomaly_ripple_nt;
+        let [pn, pe, pd] = self.field_anomaly_ripple_phase_rad;
+        let [ln, le, ld] = RIPPLE_WAVELENGTH_M;
         Vector3::from(self.field_anomaly_ned_nt)
             + Vector3::new(
-                a * (2.0 * PI * north_m / 140.0).sin(),
-                a * (2.0 * PI * east_m / 95.0).cos(),
-                a * (2.0 * PI * (north_m + east_m) / 210.0).sin(),
+                a * (2.0 * PI * north_m / ln + pn).sin(),
+                a * (2.0 * PI * east_m / le + pe).sin(),
+                a * (2.0 * PI * (north_m + east_m) / ld + pd).sin(),
             )
     }
 }
@@ -317,12 +386,119 @@ mod tests {
         assert!(v["drawn_from"]["magnetometer"]["bias_std"].is_number());
         let back: Truth = serde_json::from_value(v).unwrap();
         assert_eq!(back, t);
-        // A truth attachment written before `source` existed (data/sample-street.mcap).
+        // A truth attachment written before `source` and the anomaly's phases and site σ
+        // existed (data/sample-street.mcap): the paper, with the ripple it had.
         let mut old = serde_json::to_value(Truth::paper(1)).unwrap();
         let obj = old.as_object_mut().unwrap();
-        obj.remove("source");
-        obj.remove("drawn_from");
+        for key in [
+            "source",
+            "drawn_from",
+            "field_anomaly_ripple_phase_rad",
+            "field_anomaly_site_sigma_nt",
+        ] {
+            assert!(obj.remove(key).is_some() || key == "drawn_from", "{key}");
+        }
         let back: Truth = serde_json::from_value(old).unwrap();
-        assert_eq!(back, Truth::paper(1));
+        let mut expected = Truth::paper(1);
+        expected.field_anomaly_ripple_phase_rad = [0.0, PI / 2.0, 0.0];
+        expected.field_anomaly_site_sigma_nt = None;
+        assert_eq!(back, expected);
+    }
+
+    /// The ripple of a run written before the phases were drawn: sin, cos, sin.
+    #[test]
+    fn old_truths_keep_the_ripple_they_had() {
+        let mut t = Truth::paper(1);
+        t.field_anomaly_ripple_phase_rad = [0.0, PI / 2.0, 0.0];
+        let c = Vector3::from(t.field_anomaly_ned_nt);
+        for (n, e) in [(0.0, 0.0), (37.0, -12.5), (-260.0, 410.0)] {
+            let old = c + Vector3::new(
+                30.0 * (2.0 * PI * n / 140.0).sin(),
+                30.0 * (2.0 * PI * e / 95.0).cos(),
+                30.0 * (2.0 * PI * (n + e) / 210.0).sin(),
+            );
+            assert!((t.anomaly_ned_nt(n, e) - old).norm() < 1e-9, "{n} {e}");
+        }
+    }
+
+    /// Over seeds, the anomaly at a point (constant plus ripple) has the documented site σ
+    /// per axis, IGRF's 68.3 % half-widths against ground observatories: mean 0, variance σ²,
+    /// and 68.3 % of the draws within ±σ. The old world (a uniform 100–270 nT magnitude in a
+    /// uniform direction, plus the fixed-phase ripple) fails it: 110.5 nT rms on every axis,
+    /// 114.5 nT on east at the start.
+    #[test]
+    fn the_anomaly_at_any_point_is_drawn_from_the_documented_site_distribution() {
+        const SEEDS: u64 = 40000;
+        let sigma = IGRF_GROUND_RESIDUAL_68_NT;
+        for (n, e) in [(0.0, 0.0), (120.0, -35.0), (-310.0, 480.0)] {
+            let (mut sum, mut sum_sq, mut within) = ([0.0; 3], [0.0; 3], [0.0; 3]);
+            for seed in 0..SEEDS {
+                let t = Truth::seeded(seed);
+                assert_eq!(t.field_anomaly_site_sigma_nt, Some(sigma));
+                let a = t.anomaly_ned_nt(n, e);
+                for i in 0..3 {
+                    sum[i] += a[i];
+                    sum_sq[i] += a[i] * a[i];
+                    within[i] += f64::from(u8::from(a[i].abs() <= sigma[i]));
+                }
+            }
+            let m = SEEDS as f64;
+            for i in 0..3 {
+                let mean = sum[i] / m;
+                let std = (sum_sq[i] / m - mean * mean).sqrt();
+                let frac = within[i] / m;
+                // the mean's σ is σ/√m (0.5 %σ), the standard deviation's about √(1/2m)
+                // (0.35 %), the fraction's √(0.683·0.317/m) (0.23 %): bands of 5σ or more
+                assert!(
+                    mean.abs() < 0.025 * sigma[i],
+                    "axis {i} at {n},{e}: mean {mean}"
+                );
+                assert!(
+                    (std / sigma[i] - 1.0).abs() < 0.02,
+                    "axis {i} at {n},{e}: σ {std} against {}",
+                    sigma[i]
+                );
+                assert!((frac - 0.683).abs() < 0.012, "axis {i} at {n},{e}: {frac}");
+            }
+        }
+    }
+
+    /// The anomaly's constant part leaves room for the ripple: σ_c² + a²/2 = σ².
+    #[test]
+    fn constant_and_ripple_add_up_to_the_site_sigma() {
+        let c = anomaly_constant_sigma_nt();
+        for i in 0..3 {
+            let total = c[i] * c[i] + RIPPLE_NT * RIPPLE_NT / 2.0;
+            let site = IGRF_GROUND_RESIDUAL_68_NT[i];
+            assert!((total - site * site).abs() < 1e-9, "axis {i}");
+            assert!(c[i] > 0.0 && c[i] < site);
+        }
+    }
+
+    /// Only the anomaly changed when it came from the site distribution: the sample run of
+    /// `data/` (seed 1, `--truth paper`, recorded before the change) has the non-orthogonality
+    /// and gyro bias that seed 1 still draws.
+    #[test]
+    fn the_sample_run_s_other_truths_are_still_seed_1_s() {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../data/sample-street.mcap");
+        let attachments = crate::run::RunReader::attachments(&path).unwrap();
+        let a = attachments
+            .iter()
+            .find(|a| a.name == "truth_calibration.json")
+            .unwrap();
+        let recorded: Truth = serde_json::from_value(a.json().unwrap()).unwrap();
+        let now = Truth::with_source(1, TruthSource::Paper);
+        assert_eq!(recorded.gyro_bias_rps, now.gyro_bias_rps);
+        assert_eq!(
+            recorded.magnetometer.misalignment_rad,
+            now.magnetometer.misalignment_rad
+        );
+        assert_eq!(
+            recorded.accelerometer.misalignment_rad,
+            now.accelerometer.misalignment_rad
+        );
+        assert_ne!(recorded.field_anomaly_ned_nt, now.field_anomaly_ned_nt);
+        assert_eq!(recorded.field_anomaly_site_sigma_nt, None);
     }
 }
