@@ -17,7 +17,10 @@ pub struct Args {
     pub scenario: Scenario,
     /// Seed of every random choice. Seed 0 keeps the paper's calibration as the truth; every
     /// other seed draws the sensors' true biases, scale factors and non-orthogonality from
-    /// their datasheet-class spreads (the run's truth says what was drawn).
+    /// their datasheet-class spreads (the run's truth says what was drawn). Every seed draws
+    /// the local field's departure from IGRF from the typical site's distribution (IGRF
+    /// against ground observatories, per N/E/D axis), the reference error the attitude and
+    /// the calibration assume by default.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// Override where the true calibration comes from: `paper` (DESIGN.md Tables 1 and 2) or
