@@ -11,13 +11,12 @@
 
 use crate::util::{Adsim, test_dir};
 
-/// The simulated world's field anomaly per NED axis, rms (nT): a constant vector of 100–270 nT
-/// (uniform) in a uniformly random direction, E[m²] = (270³ − 100³)/(3·170) = 36 633 nT², a
-/// third of it per axis, plus a ±30 nT sinusoidal ripple along the path (450 nT² per axis):
-/// √(12 211 + 450) = 112.5 nT (`sim::truth::Truth::paper`). adsim's default reference σ is the
-/// real world's (IGRF against the ground, 92.9 nT per axis); a test of whether the filter's σ
-/// is honest tells it the simulated world's, as it tells it the simulated sensor noise.
-const SIM_ANOMALY_PER_AXIS_NT: &str = "112.5";
+// The reference field's σ is adsim's default (`IGRF_LOCAL_SIGMA_NT`, 92.9 nT per axis): the
+// simulator draws its field anomaly from the site distribution that σ describes (IGRF against
+// ground observatories, 87/73/114 nT per N/E/D axis at any point, the ripple along the path
+// included; `sim::truth`), so the test tells the filter nothing the user's default does not.
+// Before the simulator drew from it (a uniform 100–270 nT magnitude in a random direction plus
+// a fixed-phase ripple, 112.5 nT per axis) this test passed 112.5 nT explicitly.
 
 /// The χ²ₖ quantile for the standard normal quantile `z` (Wilson–Hilferty; within 0.1 % for
 /// the k ≥ 30 used here).
@@ -69,8 +68,6 @@ fn filter_sigma_covers_the_error_on_calibrated_runs() {
                 "calibrate",
                 "-q",
                 run_s,
-                "--reference-sigma",
-                SIM_ANOMALY_PER_AXIS_NT,
                 "-o",
                 cal_s,
             ])
@@ -87,8 +84,6 @@ fn filter_sigma_covers_the_error_on_calibrated_runs() {
                 cal_s,
                 "--estimator",
                 "filter",
-                "--reference-sigma-nt",
-                SIM_ANOMALY_PER_AXIS_NT,
             ])
             .ok();
             // without an accelerometer calibration roll and pitch are as uncalibrated: not
