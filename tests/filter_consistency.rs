@@ -64,14 +64,7 @@ fn filter_sigma_covers_the_error_on_calibrated_runs() {
             .ok();
             // a calibration the solver refuses (too little geometry in 120 s) is not a
             // calibrated run
-            let c = Adsim::new([
-                "calibrate",
-                "-q",
-                run_s,
-                "-o",
-                cal_s,
-            ])
-            .output();
+            let c = Adsim::new(["calibrate", "-q", run_s, "-o", cal_s]).output();
             if !c.status.success() {
                 skipped.push(format!("{scenario} {seed}: no calibration"));
                 continue;

@@ -141,7 +141,7 @@ pub fn anomaly_constant_sigma_nt() -> [f64; 3] {
 /// The anomaly of a seed from its own stream: the constant part per axis from N(0,
 /// [`anomaly_constant_sigma_nt`]) and the ripple's phases uniform in [0, 2π).
 fn draw_anomaly(seed: u64) -> ([f64; 3], [f64; 3]) {
-    let mut rng = StdRng::seed_from_u64(seed ^ 0x616e_6f6d_616c_79);
+    let mut rng = StdRng::seed_from_u64(seed ^ 0x0061_6e6f_6d61_6c79);
     let sigma = anomaly_constant_sigma_nt();
     let constant = sigma.map(|s| Normal::new(0.0, s).map_or(0.0, |n| n.sample(&mut rng)));
     let phase = [0; 3].map(|_| rng.random_range(0.0..2.0 * PI));
