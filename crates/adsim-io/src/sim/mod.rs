@@ -2,7 +2,8 @@
 //!
 //! A [`Scenario`] is a seeded vehicle motion ([`trajectory`]) in a seeded world ([`truth`]: the
 //! sensors' calibrations — the paper's for seed 0, drawn from datasheet-class spreads for every
-//! other seed — a local field anomaly, device noise, GPS geometry). The three devices
+//! other seed — a local field anomaly drawn from the site distribution the attitude assumes,
+//! device noise, GPS geometry). The three devices
 //! are emulated byte for byte with the project's own encoders (HMR2300 ASCII lines at 50 Hz,
 //! IMU400 scaled packets polled with `G` at 20 Hz, Z-12 GGA + GSA + `$PASHR,POS` at 1 Hz), paced
 //! at their baud rates and read in chunks as a host's serial reads deliver them; the chunks go
