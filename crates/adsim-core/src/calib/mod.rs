@@ -61,6 +61,7 @@ pub mod gyro_accel;
 mod kernel;
 pub mod model;
 pub mod observability;
+pub mod path;
 pub mod prior;
 pub mod propagate;
 pub mod refine;

@@ -596,6 +596,25 @@ impl Problem<'_> {
         }
     }
 
+    /// Each usable sample's index, residual `r`, effective σ (`σ_k |L⁻ᵀu|`) and Jacobian row
+    /// (all ten columns) at `params`, in sample order (every `stride`-th), evaluated as the
+    /// passes evaluate them: for sums of the caller's own ([`super::path`]).
+    pub(crate) fn for_each_sample(
+        &self,
+        params: &CalibrationParams,
+        noise_bias_sigma: f64,
+        mut f: impl FnMut(usize, f64, f64, &[f64; NP]),
+    ) {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        for k in (0..self.samples.len()).step_by(self.stride.max(1)) {
+            if let Some(smp) = self.evaluate(k, self.samples[k], &p, &shape, noise_bias_sigma, true)
+            {
+                f(k, smp.r, smp.sigma_eff, &smp.jac);
+            }
+        }
+    }
+
     /// The gradient `Σ ψ(z)·∂z/∂p` and cost `Σ ρ(z)` alone, no normal matrix: what the
     /// quasi-Newton iterations of [`levenberg_marquardt`] need from the full data. The
     /// gradient is [`Problem::pass`]'s (`ω r = ψ(z)/(σ_eff s)`, the same sum without the
