@@ -302,6 +302,10 @@ pub struct CalibrationData {
     pub samples: Vec<[f64; 3]>,
     /// Reference magnitude at each sample.
     pub reference: Vec<f64>,
+    /// Latitude and longitude (deg) of each sample's reference (its fix, or the site), beside
+    /// [`CalibrationData::samples`]: where the reference field's error along the path is the
+    /// same ([`adsim_core::calib::path`]). Empty when not recorded (the accelerometer's data).
+    pub position_deg: Vec<[f64; 2]>,
     /// Samples whose reference came from the configured site (no usable fix yet).
     pub from_site: usize,
     /// Samples whose reference came from an older fix while the latest was unusable.
@@ -585,6 +589,8 @@ impl CalibrationRunBuilder {
                         d.samples.push(*m);
                         d.reference
                             .push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
+                        d.position_deg
+                            .push([r.position.lat_deg, r.position.lon_deg]);
                         d.from_site += usize::from(flags.site_reference);
                         d.without_current_fix +=
                             usize::from(flags.no_usable_fix && !flags.site_reference);
@@ -774,6 +780,8 @@ pub fn magnetometer_data(run: &RunSamples, align: &AlignConfig) -> CalibrationDa
                     d.samples.push(*m);
                     d.reference
                         .push((b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt());
+                    d.position_deg
+                        .push([r.position.lat_deg, r.position.lon_deg]);
                     d.from_site += usize::from(flags.site_reference);
                     d.without_current_fix +=
                         usize::from(flags.no_usable_fix && !flags.site_reference);

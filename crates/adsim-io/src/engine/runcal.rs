@@ -439,11 +439,12 @@ pub fn calibrate_compact(
         inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
         ..run_options(accel_model, &accel_prior)
     };
-    let mut mag = solve(&mag_data, opts.mag_noise_nt, &mag_options).map(|c| SensorResult {
-        notes: refusal_notes(&c),
-        calibration: c,
-        data: mag_data,
-    });
+    let mut mag =
+        solve_mag(&mag_data, opts.mag_noise_nt, &mag_options).map(|(c, path)| SensorResult {
+            notes: refusal_notes(&c).into_iter().chain(path).collect(),
+            calibration: c,
+            data: mag_data,
+        });
     // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
     // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
@@ -465,9 +466,9 @@ pub fn calibrate_compact(
                     model: ModelChoice::Fixed(model),
                     ..mag_options
                 };
-                solve(&data, opts.mag_noise_nt, &o).ok()
+                solve_mag(&data, opts.mag_noise_nt, &o).ok()
             });
-        if let Some(c) = refit {
+        if let Some((c, path)) = refit {
             let note = format!(
                 "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
                 c.model
@@ -475,7 +476,7 @@ pub fn calibrate_compact(
             mag = Ok(SensorResult {
                 calibration: c,
                 data,
-                notes: vec![note],
+                notes: std::iter::once(note).chain(path).collect(),
             });
         }
     }
@@ -739,6 +740,111 @@ fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibr
     };
     let mut scratch = vec![0.0; data.samples.len()];
     calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
+}
+
+/// The magnetometer: [`solve`], then the reference field's error along the path carried into
+/// σ ([`path_reference_note`]), with its note.
+fn solve_mag(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+) -> Result<(Calibration, Option<String>), String> {
+    let mut c = solve(data, noise, options)?;
+    let note = path_reference_note(data, noise, options, &mut c);
+    Ok((c, note))
+}
+
+/// Side (m) of the path's cells, between which the reference field's error is taken as
+/// independent ([`adsim_core::calib::path`]). A cell should be no shorter than the distance over
+/// which the field's error stays correlated (a shorter one takes neighbours as independent and
+/// gives too small a σ) and no shorter than what the 1 Hz fix's held position blurs (12 m at a
+/// car's 43 km/h); street-scale anomalies change over tens of metres. On street-dynamic 380 s
+/// seeds 121–136 (Python prototype, ρ's err/σ) 25, 50 and 100 m give the same σ within 15 %,
+/// 10 m about 25 % less.
+const PATH_CELL_M: f64 = 25.0;
+
+/// Mean Earth radius (m), for the local north/east offsets of the cells.
+const EARTH_RADIUS_M: f64 = 6_371_008.8;
+
+/// Each position's cell (squares of `cell_m` in the local north/east plane at the first
+/// position), numbered from 0 in order of first visit, and the number of cells. `None` when a
+/// position is not finite.
+fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize)> {
+    let first = position_deg.first()?;
+    let (lat0, lon0) = (first[0], first[1]);
+    let cos_lat0 = lat0.to_radians().cos();
+    let mut number: std::collections::HashMap<(i64, i64), u32> = std::collections::HashMap::new();
+    let mut cells = Vec::with_capacity(position_deg.len());
+    for p in position_deg {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return None;
+        }
+        let north = EARTH_RADIUS_M * (p[0] - lat0).to_radians();
+        // Across the antimeridian the longitude difference wraps.
+        let dlon = (p[1] - lon0 + 540.0).rem_euclid(360.0) - 180.0;
+        let east = EARTH_RADIUS_M * cos_lat0 * dlon.to_radians();
+        // `as` saturates: a position beyond ±9e18 cells shares the last one.
+        let key = (
+            (north / cell_m).floor() as i64,
+            (east / cell_m).floor() as i64,
+        );
+        let next = u32::try_from(number.len()).ok()?;
+        cells.push(*number.entry(key).or_insert(next));
+    }
+    Some((cells, number.len()))
+}
+
+/// Carries the reference field's error along the path into `c`'s σ
+/// ([`adsim_core::calib::path::path_reference_consider`], cells of [`PATH_CELL_M`]) when the
+/// samples have positions and visit two cells or more; the note says by how much.
+fn path_reference_note(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+    c: &mut Calibration,
+) -> Option<String> {
+    if data.position_deg.len() != data.samples.len() {
+        return None;
+    }
+    let (cells, n_cells) = path_cells(&data.position_deg, PATH_CELL_M)?;
+    if n_cells < 2 {
+        return None;
+    }
+    let input = Input {
+        samples: &data.samples,
+        reference: Magnitudes::PerSample(&data.reference),
+        sigma: Sigmas::Constant(noise),
+    };
+    let mut sums = vec![adsim_core::calib::path::PathCell::default(); n_cells];
+    match adsim_core::calib::path::path_reference_consider(&input, options, c, &cells, &mut sums) {
+        Ok(Some(p)) if p.sigma > 0.0 => {
+            let (worst, ratio) = (0..9)
+                .filter(|&i| c.estimated[i] && p.std_before[i] > 0.0)
+                .map(|i| (i, c.std[i] / p.std_before[i]))
+                .fold((0, 1.0), |a, b| if b.1 > a.1 { b } else { a });
+            let name = adsim_core::calib::Param::from_index(worst).map_or("-", |q| q.name());
+            let show = |v: f64| {
+                if worst >= 6 {
+                    format!("{:.4}°", v.to_degrees())
+                } else if worst >= 3 {
+                    format!("{v:.5}")
+                } else {
+                    format!("{v:.1} nT")
+                }
+            };
+            Some(format!(
+                "reference field along the path: its error changes by {:.1} nT (the residuals' lag covariance) over {} cells of {PATH_CELL_M:.0} m, the same at every pass, so it does not average out with laps: carried into sigma (most: {name} {} -> {}, x{ratio:.2})",
+                p.sigma,
+                p.cells,
+                show(p.std_before[worst]),
+                show(c.std[worst]),
+            ))
+        }
+        Ok(_) => None,
+        Err(e) => Some(format!(
+            "reference field along the path not carried into sigma: {e}"
+        )),
+    }
 }
 
 /// The accelerometer: `Auto` as the solver does it, but never the planar model (gravity is the
