@@ -1637,4 +1637,115 @@ mod tests {
         let e = gyro_level_bias(&empty, &statics, &lopts, &RunCalOptions::default()).unwrap_err();
         assert!(e.contains("no IMU rates"), "{e}");
     }
+
+    #[test]
+    fn path_cells_are_squares_numbered_by_first_visit() {
+        // 25 m is 2.25e-4° of latitude; at 23° S a degree of longitude is 0.92 of one.
+        let d = PATH_CELL_M / EARTH_RADIUS_M;
+        let dlat = d.to_degrees();
+        let p = [
+            [-23.2, -45.86],
+            [-23.2 + 0.5 * dlat, -45.86],
+            [-23.2 + 1.5 * dlat, -45.86],
+            [-23.2 - 0.5 * dlat, -45.86],
+            [-23.2 + 0.5 * dlat, -45.86],
+        ];
+        let (cells, n) = path_cells(&p, PATH_CELL_M).unwrap();
+        assert_eq!(cells, vec![0, 0, 1, 2, 0]);
+        assert_eq!(n, 3);
+        // Across the antimeridian: 179.9999° E and 179.9999° W are 22 m apart at the equator.
+        let (cells, n) = path_cells(&[[0.0, 179.9999], [0.0, -179.9999]], PATH_CELL_M).unwrap();
+        assert!(n <= 2 && cells[0] == 0, "{cells:?}");
+        assert!(path_cells(&[[0.0, 0.0], [f64::NAN, 0.0]], PATH_CELL_M).is_none());
+        assert!(path_cells(&[], PATH_CELL_M).is_none());
+    }
+
+    /// Laps round a square block (200 m sides, right-hand corners of 12 m radius, 10 m/s,
+    /// 10 Hz) at INPE, the field's true magnitude off |IGRF| by an error drawn per 25 m cell
+    /// (the same at every lap): the magnetometer data with their positions.
+    fn block_laps(truth: &CalibrationParams, laps: usize, seed: u64) -> CalibrationData {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 7.0).unwrap();
+        let field_error = Normal::new(0.0, 20.0).unwrap();
+        let mut errors: std::collections::HashMap<(i64, i64), f64> = Default::default();
+        let b = Vector3::from(B_NED);
+        let (lat0, lon0) = (-23.2f64, -45.86f64);
+        let (side, r, v, rate) = (200.0, 12.0, 10.0, 10.0);
+        let corner = std::f64::consts::FRAC_PI_2 * r;
+        let step = v / rate;
+        let mut d = CalibrationData::default();
+        let (mut north, mut east, mut heading) = (0.0f64, 0.0f64, 0.3f64);
+        for _ in 0..laps {
+            for _ in 0..4 {
+                let mut s = 0.0;
+                while s < side + corner {
+                    let turn = if s >= side { step / r } else { 0.0 };
+                    heading += turn;
+                    north += step * heading.cos();
+                    east += step * heading.sin();
+                    s += step;
+                    let key = ((north / 25.0).floor() as i64, (east / 25.0).floor() as i64);
+                    let e = *errors
+                        .entry(key)
+                        .or_insert_with(|| field_error.sample(&mut rng));
+                    let (sh, ch) = heading.sin_cos();
+                    let body = Vector3::new(ch * b.x + sh * b.y, -sh * b.x + ch * b.y, b.z);
+                    let m = truth.distort(&(body * (1.0 + e / b.norm())));
+                    d.samples
+                        .push([0, 1, 2].map(|i| m[i] + noise.sample(&mut rng)));
+                    d.reference.push(b.norm());
+                    d.position_deg.push([
+                        lat0 + (north / EARTH_RADIUS_M).to_degrees(),
+                        lon0 + (east / (EARTH_RADIUS_M * lat0.to_radians().cos())).to_degrees(),
+                    ]);
+                }
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn the_magnetometer_carries_the_path_s_field_error_into_sigma() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(2_000.0, -1_000.0, 500.0),
+            scale: Vector3::new(1.0, 0.99, 1.0),
+            misalignment_rad: Vector3::new(-0.004, 0.0, 0.0),
+        };
+        let opts = RunCalOptions::default();
+        let options = Options {
+            reference_sigma: ReferenceSigma::Absolute(opts.reference_sigma_nt),
+            inclination_rad: Some((-B_NED[2] / B_NED[0].hypot(B_NED[1])).atan()),
+            // The σ is tested here, not the time blocks' judgement of the model.
+            stability_blocks: 0,
+            ..run_options(ModelChoice::Fixed(Model::Horizontal), &opts.mag_prior)
+        };
+        let data = block_laps(&truth, 6, 7);
+        let plain = solve(&data, 7.0, &options).unwrap();
+        let (with_path, note) = solve_mag(&data, 7.0, &options).unwrap();
+        let note = note.expect("a run round a block carries the path's field error");
+        assert!(note.contains("reference field along the path"), "{note}");
+        assert_eq!(with_path.params, plain.params, "only sigma changes");
+        assert!(
+            with_path.std[6] > 1.5 * plain.std[6],
+            "rho sigma {:.5} -> {:.5} deg",
+            plain.std[6].to_degrees(),
+            with_path.std[6].to_degrees()
+        );
+        // Without positions (a CSV, the accelerometer) the calibration is the solver's own.
+        let no_positions = CalibrationData {
+            position_deg: Vec::new(),
+            ..data.clone()
+        };
+        let (same, none) = solve_mag(&no_positions, 7.0, &options).unwrap();
+        assert!(none.is_none());
+        assert_eq!(same, plain);
+        // At one place (a table) there is nothing along a path to carry.
+        let one_place = CalibrationData {
+            position_deg: vec![[-23.2, -45.86]; data.samples.len()],
+            ..data
+        };
+        let (same, none) = solve_mag(&one_place, 7.0, &options).unwrap();
+        assert!(none.is_none());
+        assert_eq!(same, plain);
+    }
 }
