@@ -9,8 +9,8 @@
 use adsim_core::calib::path::{PathCell, PathReference, path_reference_consider};
 use adsim_core::calib::prior::HMR2300;
 use adsim_core::calib::{
-    Calibration, CalibrationParams, Input, Magnitudes, Model, ModelChoice, Options,
-    ReferenceSigma, Sigmas, calibrate,
+    Calibration, CalibrationParams, Input, Magnitudes, Model, ModelChoice, Options, ReferenceSigma,
+    Sigmas, calibrate,
 };
 use adsim_core::math::Vector3;
 use rand::rngs::StdRng;
@@ -126,7 +126,8 @@ fn run(laps: usize, seed: u64) -> Run {
         let body = Vector3::new(c * b.x + s * b.y, -s * b.x + c * b.y, b.z);
         let body = body * (1.0 + delta / b.norm());
         let m = t.distort(&body);
-        out.samples.push([0, 1, 2].map(|i| m[i] + noise.sample(&mut rng)));
+        out.samples
+            .push([0, 1, 2].map(|i| m[i] + noise.sample(&mut rng)));
         out.reference.push(b.norm());
         out.cells.push(cell);
     }
