@@ -763,18 +763,25 @@ fn solve_mag(
 /// 10 m about 25 % less.
 const PATH_CELL_M: f64 = 25.0;
 
+/// A run whose positions span less than this (m, north or east) is at one place: what
+/// spreads its fixes is the receiver's own error (metres; tens at a poor PDOP), not a path, and
+/// its reference error is the constant one, already carried.
+const PATH_MIN_EXTENT_M: f64 = 100.0;
+
 /// Mean Earth radius (m), for the local north/east offsets of the cells.
 const EARTH_RADIUS_M: f64 = 6_371_008.8;
 
 /// Each position's cell (squares of `cell_m` in the local north/east plane at the first
 /// position), numbered from 0 in order of first visit, and the number of cells. `None` when a
-/// position is not finite.
+/// position is not finite, or when the positions span less than [`PATH_MIN_EXTENT_M`] (one
+/// place).
 fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize)> {
     let first = position_deg.first()?;
     let (lat0, lon0) = (first[0], first[1]);
     let cos_lat0 = lat0.to_radians().cos();
     let mut number: std::collections::HashMap<(i64, i64), u32> = std::collections::HashMap::new();
     let mut cells = Vec::with_capacity(position_deg.len());
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in position_deg {
         if !(p[0].is_finite() && p[1].is_finite()) {
             return None;
@@ -783,6 +790,10 @@ fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize
         // Across the antimeridian the longitude difference wraps.
         let dlon = (p[1] - lon0 + 540.0).rem_euclid(360.0) - 180.0;
         let east = EARTH_RADIUS_M * cos_lat0 * dlon.to_radians();
+        for (i, v) in [north, east].into_iter().enumerate() {
+            lo[i] = lo[i].min(v);
+            hi[i] = hi[i].max(v);
+        }
         // `as` saturates: a position beyond ±9e18 cells shares the last one.
         let key = (
             (north / cell_m).floor() as i64,
@@ -790,6 +801,9 @@ fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize
         );
         let next = u32::try_from(number.len()).ok()?;
         cells.push(*number.entry(key).or_insert(next));
+    }
+    if (0..2).all(|i| hi[i] - lo[i] < PATH_MIN_EXTENT_M) {
+        return None;
     }
     Some((cells, number.len()))
 }
@@ -1649,13 +1663,21 @@ mod tests {
             [-23.2 + 1.5 * dlat, -45.86],
             [-23.2 - 0.5 * dlat, -45.86],
             [-23.2 + 0.5 * dlat, -45.86],
+            [-23.2 + 4.5 * dlat, -45.86],
         ];
         let (cells, n) = path_cells(&p, PATH_CELL_M).unwrap();
-        assert_eq!(cells, vec![0, 0, 1, 2, 0]);
-        assert_eq!(n, 3);
-        // Across the antimeridian: 179.9999° E and 179.9999° W are 22 m apart at the equator.
-        let (cells, n) = path_cells(&[[0.0, 179.9999], [0.0, -179.9999]], PATH_CELL_M).unwrap();
-        assert!(n <= 2 && cells[0] == 0, "{cells:?}");
+        assert_eq!(cells, vec![0, 0, 1, 2, 0, 3]);
+        assert_eq!(n, 4);
+        // A table's fixes scattered by the receiver's error over 3 cells (75 m) are one place.
+        assert!(path_cells(&p[..5], PATH_CELL_M).is_none());
+        // Across the antimeridian: 179.9999° E and 179.9999° W are 22 m apart at the equator,
+        // 179.999° W is 111 m from the first.
+        let (cells, n) = path_cells(
+            &[[0.0, 179.9999], [0.0, -179.9999], [0.0, -179.999]],
+            PATH_CELL_M,
+        )
+        .unwrap();
+        assert_eq!((cells, n), (vec![0, 0, 1], 2));
         assert!(path_cells(&[[0.0, 0.0], [f64::NAN, 0.0]], PATH_CELL_M).is_none());
         assert!(path_cells(&[], PATH_CELL_M).is_none());
     }
