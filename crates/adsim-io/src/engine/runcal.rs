@@ -439,11 +439,12 @@ pub fn calibrate_compact(
         inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
         ..run_options(accel_model, &accel_prior)
     };
-    let mut mag = solve(&mag_data, opts.mag_noise_nt, &mag_options).map(|c| SensorResult {
-        notes: refusal_notes(&c),
-        calibration: c,
-        data: mag_data,
-    });
+    let mut mag =
+        solve_mag(&mag_data, opts.mag_noise_nt, &mag_options).map(|(c, path)| SensorResult {
+            notes: refusal_notes(&c).into_iter().chain(path).collect(),
+            calibration: c,
+            data: mag_data,
+        });
     // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
     // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
     // vertical field into the horizontal axes, correlated with heading: the planar fit is then
@@ -465,9 +466,9 @@ pub fn calibrate_compact(
                     model: ModelChoice::Fixed(model),
                     ..mag_options
                 };
-                solve(&data, opts.mag_noise_nt, &o).ok()
+                solve_mag(&data, opts.mag_noise_nt, &o).ok()
             });
-        if let Some(c) = refit {
+        if let Some((c, path)) = refit {
             let note = format!(
                 "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
                 c.model
@@ -475,7 +476,7 @@ pub fn calibrate_compact(
             mag = Ok(SensorResult {
                 calibration: c,
                 data,
-                notes: vec![note],
+                notes: std::iter::once(note).chain(path).collect(),
             });
         }
     }
@@ -739,6 +740,125 @@ fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibr
     };
     let mut scratch = vec![0.0; data.samples.len()];
     calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
+}
+
+/// The magnetometer: [`solve`], then the reference field's error along the path carried into
+/// σ ([`path_reference_note`]), with its note.
+fn solve_mag(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+) -> Result<(Calibration, Option<String>), String> {
+    let mut c = solve(data, noise, options)?;
+    let note = path_reference_note(data, noise, options, &mut c);
+    Ok((c, note))
+}
+
+/// Side (m) of the path's cells, between which the reference field's error is taken as
+/// independent ([`adsim_core::calib::path`]). A cell should be no shorter than the distance over
+/// which the field's error stays correlated (a shorter one takes neighbours as independent and
+/// gives too small a σ) and no shorter than what the 1 Hz fix's held position blurs (12 m at a
+/// car's 43 km/h); street-scale anomalies change over tens of metres. On street-dynamic 380 s
+/// seeds 121–136 (Python prototype, ρ's err/σ) 25, 50 and 100 m give the same σ within 15 %,
+/// 10 m about 25 % less.
+const PATH_CELL_M: f64 = 25.0;
+
+/// A run whose positions span less than this (m, north or east) is at one place: what
+/// spreads its fixes is the receiver's own error (metres; tens at a poor PDOP), not a path, and
+/// its reference error is the constant one, already carried.
+const PATH_MIN_EXTENT_M: f64 = 100.0;
+
+/// Mean Earth radius (m), for the local north/east offsets of the cells.
+const EARTH_RADIUS_M: f64 = 6_371_008.8;
+
+/// Each position's cell (squares of `cell_m` in the local north/east plane at the first
+/// position), numbered from 0 in order of first visit, and the number of cells. `None` when a
+/// position is not finite, or when the positions span less than [`PATH_MIN_EXTENT_M`] (one
+/// place).
+fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize)> {
+    let first = position_deg.first()?;
+    let (lat0, lon0) = (first[0], first[1]);
+    let cos_lat0 = lat0.to_radians().cos();
+    let mut number: std::collections::HashMap<(i64, i64), u32> = std::collections::HashMap::new();
+    let mut cells = Vec::with_capacity(position_deg.len());
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in position_deg {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return None;
+        }
+        let north = EARTH_RADIUS_M * (p[0] - lat0).to_radians();
+        // Across the antimeridian the longitude difference wraps.
+        let dlon = (p[1] - lon0 + 540.0).rem_euclid(360.0) - 180.0;
+        let east = EARTH_RADIUS_M * cos_lat0 * dlon.to_radians();
+        for (i, v) in [north, east].into_iter().enumerate() {
+            lo[i] = lo[i].min(v);
+            hi[i] = hi[i].max(v);
+        }
+        // `as` saturates: a position beyond ±9e18 cells shares the last one.
+        let key = (
+            (north / cell_m).floor() as i64,
+            (east / cell_m).floor() as i64,
+        );
+        let next = u32::try_from(number.len()).ok()?;
+        cells.push(*number.entry(key).or_insert(next));
+    }
+    if (0..2).all(|i| hi[i] - lo[i] < PATH_MIN_EXTENT_M) {
+        return None;
+    }
+    Some((cells, number.len()))
+}
+
+/// Carries the reference field's error along the path into `c`'s σ
+/// ([`adsim_core::calib::path::path_reference_consider`], cells of [`PATH_CELL_M`]) when the
+/// samples have positions and visit two cells or more; the note says by how much.
+fn path_reference_note(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+    c: &mut Calibration,
+) -> Option<String> {
+    if data.position_deg.len() != data.samples.len() {
+        return None;
+    }
+    let (cells, n_cells) = path_cells(&data.position_deg, PATH_CELL_M)?;
+    if n_cells < 2 {
+        return None;
+    }
+    let input = Input {
+        samples: &data.samples,
+        reference: Magnitudes::PerSample(&data.reference),
+        sigma: Sigmas::Constant(noise),
+    };
+    let mut sums = vec![adsim_core::calib::path::PathCell::default(); n_cells];
+    match adsim_core::calib::path::path_reference_consider(&input, options, c, &cells, &mut sums) {
+        Ok(Some(p)) if p.sigma > 0.0 => {
+            let (worst, ratio) = (0..9)
+                .filter(|&i| c.estimated[i] && p.std_before[i] > 0.0)
+                .map(|i| (i, c.std[i] / p.std_before[i]))
+                .fold((0, 1.0), |a, b| if b.1 > a.1 { b } else { a });
+            let name = adsim_core::calib::Param::from_index(worst).map_or("-", |q| q.name());
+            let show = |v: f64| {
+                if worst >= 6 {
+                    format!("{:.4}°", v.to_degrees())
+                } else if worst >= 3 {
+                    format!("{v:.5}")
+                } else {
+                    format!("{v:.1} nT")
+                }
+            };
+            Some(format!(
+                "reference field along the path: its error changes by {:.1} nT (the residuals' lag covariance) over {} cells of {PATH_CELL_M:.0} m, the same at every pass, so it does not average out with laps: carried into sigma (most: {name} {} -> {}, x{ratio:.2})",
+                p.sigma,
+                p.cells,
+                show(p.std_before[worst]),
+                show(c.std[worst]),
+            ))
+        }
+        Ok(_) => None,
+        Err(e) => Some(format!(
+            "reference field along the path not carried into sigma: {e}"
+        )),
+    }
 }
 
 /// The accelerometer: `Auto` as the solver does it, but never the planar model (gravity is the
@@ -1593,5 +1713,124 @@ mod tests {
         let empty = CalibrationRun::default();
         let e = gyro_level_bias(&empty, &statics, &lopts, &RunCalOptions::default()).unwrap_err();
         assert!(e.contains("no IMU rates"), "{e}");
+    }
+
+    #[test]
+    fn path_cells_are_squares_numbered_by_first_visit() {
+        // 25 m is 2.25e-4° of latitude; at 23° S a degree of longitude is 0.92 of one.
+        let d = PATH_CELL_M / EARTH_RADIUS_M;
+        let dlat = d.to_degrees();
+        let p = [
+            [-23.2, -45.86],
+            [-23.2 + 0.5 * dlat, -45.86],
+            [-23.2 + 1.5 * dlat, -45.86],
+            [-23.2 - 0.5 * dlat, -45.86],
+            [-23.2 + 0.5 * dlat, -45.86],
+            [-23.2 + 4.5 * dlat, -45.86],
+        ];
+        let (cells, n) = path_cells(&p, PATH_CELL_M).unwrap();
+        assert_eq!(cells, vec![0, 0, 1, 2, 0, 3]);
+        assert_eq!(n, 4);
+        // A table's fixes scattered by the receiver's error over 3 cells (75 m) are one place.
+        assert!(path_cells(&p[..5], PATH_CELL_M).is_none());
+        // Across the antimeridian: 179.9999° E and 179.9999° W are 22 m apart at the equator,
+        // 179.999° W is 111 m from the first.
+        let (cells, n) = path_cells(
+            &[[0.0, 179.9999], [0.0, -179.9999], [0.0, -179.999]],
+            PATH_CELL_M,
+        )
+        .unwrap();
+        assert_eq!((cells, n), (vec![0, 0, 1], 2));
+        assert!(path_cells(&[[0.0, 0.0], [f64::NAN, 0.0]], PATH_CELL_M).is_none());
+        assert!(path_cells(&[], PATH_CELL_M).is_none());
+    }
+
+    /// Laps round a square block (200 m sides, right-hand corners of 12 m radius, 10 m/s,
+    /// 10 Hz) at INPE, the field's true magnitude off |IGRF| by an error drawn per 25 m cell
+    /// (the same at every lap): the magnetometer data with their positions.
+    fn block_laps(truth: &CalibrationParams, laps: usize, seed: u64) -> CalibrationData {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 7.0).unwrap();
+        let field_error = Normal::new(0.0, 20.0).unwrap();
+        let mut errors: std::collections::HashMap<(i64, i64), f64> = Default::default();
+        let b = Vector3::from(B_NED);
+        let (lat0, lon0) = (-23.2f64, -45.86f64);
+        let (side, r, v, rate) = (200.0, 12.0, 10.0, 10.0);
+        let corner = std::f64::consts::FRAC_PI_2 * r;
+        let step = v / rate;
+        let mut d = CalibrationData::default();
+        let (mut north, mut east, mut heading) = (0.0f64, 0.0f64, 0.3f64);
+        for _ in 0..laps {
+            for _ in 0..4 {
+                let mut s = 0.0;
+                while s < side + corner {
+                    let turn = if s >= side { step / r } else { 0.0 };
+                    heading += turn;
+                    north += step * heading.cos();
+                    east += step * heading.sin();
+                    s += step;
+                    let key = ((north / 25.0).floor() as i64, (east / 25.0).floor() as i64);
+                    let e = *errors
+                        .entry(key)
+                        .or_insert_with(|| field_error.sample(&mut rng));
+                    let (sh, ch) = heading.sin_cos();
+                    let body = Vector3::new(ch * b.x + sh * b.y, -sh * b.x + ch * b.y, b.z);
+                    let m = truth.distort(&(body * (1.0 + e / b.norm())));
+                    d.samples
+                        .push([0, 1, 2].map(|i| m[i] + noise.sample(&mut rng)));
+                    d.reference.push(b.norm());
+                    d.position_deg.push([
+                        lat0 + (north / EARTH_RADIUS_M).to_degrees(),
+                        lon0 + (east / (EARTH_RADIUS_M * lat0.to_radians().cos())).to_degrees(),
+                    ]);
+                }
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn the_magnetometer_carries_the_path_s_field_error_into_sigma() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(2_000.0, -1_000.0, 500.0),
+            scale: Vector3::new(1.0, 0.99, 1.0),
+            misalignment_rad: Vector3::new(-0.004, 0.0, 0.0),
+        };
+        let opts = RunCalOptions::default();
+        let options = Options {
+            reference_sigma: ReferenceSigma::Absolute(opts.reference_sigma_nt),
+            inclination_rad: Some((-B_NED[2] / B_NED[0].hypot(B_NED[1])).atan()),
+            // The σ is tested here, not the time blocks' judgement of the model.
+            stability_blocks: 0,
+            ..run_options(ModelChoice::Fixed(Model::Horizontal), &opts.mag_prior)
+        };
+        let data = block_laps(&truth, 6, 7);
+        let plain = solve(&data, 7.0, &options).unwrap();
+        let (with_path, note) = solve_mag(&data, 7.0, &options).unwrap();
+        let note = note.expect("a run round a block carries the path's field error");
+        assert!(note.contains("reference field along the path"), "{note}");
+        assert_eq!(with_path.params, plain.params, "only sigma changes");
+        assert!(
+            with_path.std[6] > 1.5 * plain.std[6],
+            "rho sigma {:.5} -> {:.5} deg",
+            plain.std[6].to_degrees(),
+            with_path.std[6].to_degrees()
+        );
+        // Without positions (a CSV, the accelerometer) the calibration is the solver's own.
+        let no_positions = CalibrationData {
+            position_deg: Vec::new(),
+            ..data.clone()
+        };
+        let (same, none) = solve_mag(&no_positions, 7.0, &options).unwrap();
+        assert!(none.is_none());
+        assert_eq!(same, plain);
+        // At one place (a table) there is nothing along a path to carry.
+        let one_place = CalibrationData {
+            position_deg: vec![[-23.2, -45.86]; data.samples.len()],
+            ..data
+        };
+        let (same, none) = solve_mag(&one_place, 7.0, &options).unwrap();
+        assert!(none.is_none());
+        assert_eq!(same, plain);
     }
 }
