@@ -425,7 +425,10 @@ pub fn calfile(data: &[u8]) {
 }
 
 /// The ellipsoid calibration on arbitrary samples (finite and non-finite), reference
-/// magnitudes and σ: no panic; an Ok result is finite.
+/// magnitudes and σ: no panic; an Ok result is finite. The path's reference error
+/// (`calib::path::path_reference_consider`) then runs on it with 1–8 cells of the path taken
+/// from the samples' bits (the first byte's top three bits give the count): no panic, and a σ
+/// it adds to never makes one smaller or non-finite.
 pub fn calib(data: &[u8]) {
     let Some((&mode, rest)) = data.split_first() else {
         return;
@@ -465,9 +468,28 @@ pub fn calib(data: &[u8]) {
         sigma,
     };
     let mut scratch = vec![0.0; samples.len()];
-    if let Ok(cal) = calibrate(&input, &Options::default(), &mut scratch) {
+    if let Ok(mut cal) = calibrate(&input, &Options::default(), &mut scratch) {
         let p = cal.params;
         assert!(p.bias.iter().all(|x| x.is_finite()), "{p:?}");
+        use adsim_core::calib::path::{PathCell, path_reference_consider};
+        let n_cells = 1 + usize::from(mode >> 5);
+        let cells: Vec<u32> = samples
+            .iter()
+            .map(|s| (s[0].to_bits() % n_cells as u64) as u32)
+            .collect();
+        let mut sums = vec![PathCell::default(); n_cells];
+        if let Ok(Some(added)) =
+            path_reference_consider(&input, &Options::default(), &mut cal, &cells, &mut sums)
+        {
+            for (i, (&after, &before)) in cal.std.iter().zip(&added.std_before).enumerate() {
+                if before.is_finite() {
+                    assert!(
+                        after.is_finite() && after >= before * (1.0 - 1e-6),
+                        "parameter {i}: σ {before} -> {after} ({added:?})"
+                    );
+                }
+            }
+        }
     }
 }
 
