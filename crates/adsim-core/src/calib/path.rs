@@ -201,13 +201,16 @@ pub fn path_reference_consider(
     // like a calibration; dividing by the rest gives `σ_p²` unbiased, as `N − p` does a
     // residual variance.
     let vec = |a: &[f64; 9]| Vec10::from_fn(|i, _| if i < 9 { a[i] } else { 0.0 });
-    let mut scatter = Mat10::zeros();
+    // `A⁻¹ M A⁻¹` as `Σ_c (A⁻¹s_c)(A⁻¹s_c)ᵀ`: positive semi-definite however `A⁻¹` rounds (the
+    // product of three matrices of an ill-conditioned `A` gave a diagonal below zero, a σ of 0,
+    // found by the calib fuzz target: fuzz/corpus/calib/regress-path-sigma-zero).
+    let mut consider = Mat10::zeros();
     let (mut tr_hc, mut tr_hch) = (0.0f64, 0.0f64);
     for c in cell_sums.iter().filter(|c| c.samples > 0) {
         let s = vec(&c.weighted);
         let t = vec(&c.plain);
-        scatter += s * s.transpose();
         let ais = a_inv * s;
+        consider += ais * ais.transpose();
         tr_hc += t.dot(&ais);
         tr_hch += ais.dot(&(plain_normal * ais));
     }
@@ -222,14 +225,14 @@ pub fn path_reference_consider(
     };
     let std_before = cal.std;
     if var > 0.0 {
-        let added = a_inv * scatter * a_inv * var;
+        let added = consider * var;
+        // All or nothing: a part of a positive semi-definite term is not one.
+        let finite = (0..9)
+            .all(|i| (0..9).all(|j| !(estimated[i] && estimated[j]) || added[(i, j)].is_finite()));
         for i in 0..9 {
             for j in 0..9 {
-                if estimated[i] && estimated[j] {
-                    let v = 0.5 * (added[(i, j)] + added[(j, i)]);
-                    if v.is_finite() {
-                        cal.covariance[(i, j)] += v;
-                    }
+                if finite && estimated[i] && estimated[j] {
+                    cal.covariance[(i, j)] += 0.5 * (added[(i, j)] + added[(j, i)]);
                 }
             }
         }
