@@ -446,21 +446,18 @@ fn split_half_table_600_s() {
 /// magnetometer model (bias, b/a, ρ), and two turns that agree are its own cross-check. A
 /// 1300 s run's halves hold both turns each, so they choose what the run chooses.
 ///
-/// Ignored since the simulated anomaly is drawn from the site distribution (`sim::truth`): its
-/// ±30 nT ripple along the road now has a phase per seed (it is part of the site's σ and must be
-/// zero-mean at every point), where before every seed had the same ripple pattern, whose |B|
-/// varied by 13.5 nT rms along the street. Seed 1's pattern varies |B| by 18.0 nT rms (19.6 nT
-/// in the halves' end blocks; 21 nT is the long-path expectation for this amplitude), and the
-/// halves' block check refuses the horizontal model: one block's estimate absorbs its stretch
-/// of road field and predicts its neighbour 1.77× worse than the fit (limit 1.5×,
-/// `calib::BLOCK_MAX_PREDICTION`), so each half keeps `bias` while the whole run chooses
-/// `horizontal`. With the old phases and the new constant anomaly seeds 1 and 2 pass; seeds 1 and
-/// 2 of 1–4 fail, seeds 3 and 4 pass (`scripts/calib_sweep.sh --scenarios street --durations
-/// 1300 --seeds 1,2,3,4`). A field that changes along the road at its typical amplitude
-/// breaking split-half stability is the calibration's open problem (issue 10, item 1), not
-/// the simulator's; picking a seed that passes would hide it.
+/// The simulated anomaly is drawn from the site distribution (`sim::truth`): its ±30 nT ripple
+/// along the road has a phase per seed. Seed 1's pattern varies |B| by 18.0 nT rms (21 nT is
+/// the long-path expectation for this amplitude). A half's block whose turn lies over its
+/// stretch of road field absorbs that field into its estimate, and predicts its neighbour's
+/// spread 1.77× (first half) and 1.53× (second half) the fit's. Against the raw limit of 1.5
+/// (`calib::BLOCK_MAX_PREDICTION`) the halves kept `bias` while the whole run chose
+/// `horizontal`. The check now allows what a right model's block estimate is expected to
+/// mis-predict: its own estimation error (its covariance less the whole fit's, on the
+/// neighbour's directions: 11.1 and 12.7 nT rms there against a fit's spread of 13.4 and
+/// 14.8 nT), which gives 1.37× and 1.16× of the expected spread (`Stability::max_prediction_excess`).
+/// A sensor that changes after its turn still fails it (`calib::block_tests`).
 #[test]
-#[ignore = "a typical along-road field change makes the halves' block check refuse the horizontal model (issue 10 item 1); see the doc comment"]
 fn split_half_street_1300_s() {
     split_half_case("street", 1300, 1);
 }

@@ -164,6 +164,12 @@ fn a_scale_change_between_the_halves_is_still_refused() {
     };
     let st = horizontal_unstable(&road(&changed, 0.0, 12));
     assert!(st.max_prediction_ratio > 1.5, "{st:?}");
+    // Beyond what the predicting block's own estimation error explains (the decision).
+    assert!(st.max_prediction_excess > 1.5, "{st:?}");
+    assert!(
+        st.max_prediction_excess <= st.max_prediction_ratio,
+        "{st:?}"
+    );
 }
 
 #[test]
@@ -257,6 +263,12 @@ fn a_sensor_that_changes_after_its_one_turn_is_refused() {
     };
     let st = one_stretch_refused(&road_along(one_turn_path, &changed, 0.0, 23));
     assert!(st.max_prediction_ratio > 1.5, "{st:?}");
+    // The turn's estimate is well determined: its own error explains little of that.
+    assert!(st.max_prediction_excess > 1.5, "{st:?}");
+    assert!(
+        st.max_prediction_excess <= st.max_prediction_ratio,
+        "{st:?}"
+    );
 }
 
 #[test]

@@ -304,6 +304,16 @@ pub struct Stability {
     /// voter's estimate, on every other block) to that of the whole run's fit on that block
     /// (with [`ReferenceSigma::None`]: of the plain rms, the level included).
     pub max_prediction_ratio: f64,
+    /// Largest ratio of such a predicted spread to the spread expected of a right model: the
+    /// whole fit's on that block combined with what the predicting block's own estimation
+    /// error is expected to add there (`√(s_fit² + tr(S (C_b − C_fit)))`, `S` the block's
+    /// de-meaned second moment of the residual's Jacobian, `C_b` and `C_fit` the block's and
+    /// the whole fit's covariance of the estimated parameters; see [`held_out_prediction`]).
+    /// The check passes this, not the raw ratio, against `BLOCK_MAX_PREDICTION` (1.5): a
+    /// block whose estimate is uncertain (a short turn over a field that changes along the
+    /// road) is expected to mis-predict by its uncertainty; a wrong model mis-predicts beyond
+    /// it. At most [`Stability::max_prediction_ratio`].
+    pub max_prediction_excess: f64,
     /// Largest difference of the mean radial residual of a block predicted by its
     /// neighbour's estimate from that estimate's mean residual on its own block (the level
     /// change from one block's place to the other's), in the reference's σ
@@ -1739,13 +1749,15 @@ const MAX_BLOCKS: usize = 16;
 const BLOCK_MAX_Z: f64 = 4.0;
 
 /// A block's estimate may predict its neighbour's magnitudes this much worse (spread of the
-/// residual, de-meaned rms) than the whole run's fit does.
+/// residual, de-meaned rms) than a right model is expected to: the whole run's fit there,
+/// with the block's own estimation error allowed for ([`Stability::max_prediction_excess`]).
 const BLOCK_MAX_PREDICTION: f64 = 1.5;
 
 /// Whether a prediction of a held-out block passes: its spread within
-/// [`BLOCK_MAX_PREDICTION`] of the whole fit's, its level within [`BLOCK_MAX_Z`] reference σ.
+/// [`BLOCK_MAX_PREDICTION`] of what a right model's is expected to be, its level within
+/// [`BLOCK_MAX_Z`] reference σ.
 fn prediction_passes(st: &Stability) -> bool {
-    st.max_prediction_ratio <= BLOCK_MAX_PREDICTION && st.max_level_shift_sigmas <= BLOCK_MAX_Z
+    st.max_prediction_excess <= BLOCK_MAX_PREDICTION && st.max_level_shift_sigmas <= BLOCK_MAX_Z
 }
 
 /// The reference's σ in the data unit (0: taken as exact).
@@ -1946,13 +1958,14 @@ fn one_stretch_check(
     fits: &BlockFits,
 ) -> Stability {
     let k = st.blocks;
-    let (mut ratio, mut shift, mut z) = (0.0f64, 0.0f64, 0.0f64);
+    let (mut ratio, mut excess, mut shift, mut z) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
     for b in (0..k).filter(|b| fits.ok[*b]) {
         let pb = CalibrationParams::from_array(fits.est[b]);
         for o in (0..k).filter(|o| *o != b) {
-            if let Some((r, s)) = held_out_prediction(ctx, fitted, &pb, b, o, k) {
-                ratio = ratio.max(r);
-                shift = shift.max(s);
+            if let Some(p) = held_out_prediction(ctx, fitted, &pb, &fits.cov[b], b, o, k) {
+                ratio = ratio.max(p.ratio);
+                excess = excess.max(p.excess);
+                shift = shift.max(p.shift);
             }
         }
         let whole = fitted.params.to_array();
@@ -1970,6 +1983,7 @@ fn one_stretch_check(
     }
     st.one_stretch = true;
     st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
+    st.max_prediction_excess = st.max_prediction_excess.max(excess);
     st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
     // With two voters or more their agreement with each other was judged too (finite then).
     st.max_disagreement_sigmas = if st.fitted >= 2 {
@@ -1986,12 +2000,26 @@ fn one_stretch_check(
 struct BlockFits {
     est: [[f64; 9]; MAX_BLOCKS],
     sd: [[f64; 9]; MAX_BLOCKS],
+    /// Each block's covariance of the nine parameters (its fit's).
+    cov: [SMatrix<f64, 9, 9>; MAX_BLOCKS],
     ok: [bool; MAX_BLOCKS],
 }
 
-/// Block `b`'s estimate `pb` predicting block `o`'s magnitudes (held-out data) in a split
-/// into `k`: the spread ratio and the level shift in the reference's σ (with the reference
-/// taken as exact, the plain rms ratio and 0). `None` when `o` holds no samples.
+/// One block's estimate predicting another block's magnitudes ([`held_out_prediction`]).
+struct Prediction {
+    /// The predicted spread over the whole fit's there (see [`Stability::max_prediction_ratio`]).
+    ratio: f64,
+    /// The predicted spread over the spread expected of a right model
+    /// ([`Stability::max_prediction_excess`]).
+    excess: f64,
+    /// The level change in the reference's σ ([`Stability::max_level_shift_sigmas`]).
+    shift: f64,
+}
+
+/// Block `b`'s estimate `pb` (its fit's covariance `cb`) predicting block `o`'s magnitudes
+/// (held-out data) in a split into `k`: the spread ratio, the same over the spread a right
+/// model is expected to give, and the level shift in the reference's σ (with the reference
+/// taken as exact, the plain rms ratios and 0). `None` when `o` holds no samples.
 ///
 /// A block's fit pins the |h| level to the reference field where the block was taken;
 /// another place's field differs from the reference by the local anomaly's change, which the
@@ -2004,14 +2032,26 @@ struct BlockFits {
 /// the fit's) refused the horizontal model that the 120 s and 1200 s runs choose. With the
 /// reference taken as exact (σ 0) a level difference cannot be the reference's: it is judged
 /// with the spread, in the plain rms.
+///
+/// The spread is judged against what a right model gives (the `excess`): the block's estimate
+/// differs from the whole fit's by its own estimation error, whose covariance is
+/// `C_b − C_fit` (the whole fit holds the block: the difference of a subset's estimate from
+/// the efficient one, as in Hausman's test), and on block `o` that error adds
+/// `tr(S_o (C_b − C_fit))` to the residual's mean square (`S_o` the de-meaned second moment
+/// of the residual's Jacobian over `o`; not de-meaned with the reference exact). `C_b`
+/// carries what the block's data do not average out (the score batches' scatter, so also a
+/// field that changes along the road under a short turn: the block's estimate absorbs that
+/// stretch's field and mis-predicts elsewhere by as much as its σ says). A wrong model (a
+/// sensor that changed) mis-predicts beyond its σ.
 fn held_out_prediction(
     ctx: &Context<'_, '_>,
     fitted: &Fitted,
     pb: &CalibrationParams,
+    cb: &SMatrix<f64, 9, 9>,
     b: usize,
     o: usize,
     k: usize,
-) -> Option<(f64, f64)> {
+) -> Option<Prediction> {
     let n = ctx.input.samples.len();
     let (a, e) = (o * n / k, (o + 1) * n / k);
     if a >= e {
@@ -2020,20 +2060,85 @@ fn held_out_prediction(
     let sub = sub_input(ctx.input, a, e);
     let floor = 1e-9 * ctx.h_bar;
     let ref_std = reference_std(ctx.options, ctx.h_bar);
-    if ref_std > 0.0 {
+    let de_mean = ref_std > 0.0;
+    let added = expected_misprediction(ctx, fitted, cb, &sub, de_mean);
+    if de_mean {
         let (_, fit_spread) = level_and_spread(&sub, &fitted.params);
         let (mean, spread) = level_and_spread(&sub, pb);
         let (a_own, e_own) = (b * n / k, (b + 1) * n / k);
         let (own_mean, _) = level_and_spread(&sub_input(ctx.input, a_own, e_own), pb);
+        let fit_spread = fit_spread.max(floor);
         // The level change from the block's place to the other's, as the block's estimate
         // sees it (its mean residual there less its own).
-        Some((
-            spread / fit_spread.max(floor),
-            (mean - own_mean).abs() / ref_std,
-        ))
+        Some(Prediction {
+            ratio: spread / fit_spread,
+            excess: spread / float::sqrt(fit_spread * fit_spread + added),
+            shift: (mean - own_mean).abs() / ref_std,
+        })
     } else {
         let fit_rms = rms_residual(&sub, &fitted.params).max(floor);
-        Some((rms_residual(&sub, pb) / fit_rms, 0.0))
+        let rms = rms_residual(&sub, pb);
+        Some(Prediction {
+            ratio: rms / fit_rms,
+            excess: rms / float::sqrt(fit_rms * fit_rms + added),
+            shift: 0.0,
+        })
+    }
+}
+
+/// What a block's estimation error (covariance `cb`, less the whole fit's) is expected to add
+/// to the mean square of the residual over `sub` ([`held_out_prediction`]): `tr(S (C_b −
+/// C_fit))` over the estimated parameters, `S` the second moment of the residual's Jacobian at
+/// the whole fit's solution (de-meaned when `de_mean`). Never negative; 0 when not finite.
+fn expected_misprediction(
+    ctx: &Context<'_, '_>,
+    fitted: &Fitted,
+    cb: &SMatrix<f64, 9, 9>,
+    sub: &Input<'_>,
+    de_mean: bool,
+) -> f64 {
+    let problem = Problem {
+        samples: sub.samples,
+        reference: sub.reference,
+        sigma: sub.sigma,
+        kind: ResidualKind::Full3,
+        reference_sigma: ctx.options.reference_sigma,
+        stride: 1,
+    };
+    let est = fitted.estimated;
+    let mut count = 0usize;
+    let mut sum = [0.0f64; 9];
+    let mut moment = SMatrix::<f64, 9, 9>::zeros();
+    problem.for_each_sample(&fitted.params, 0.0, |_, r, _, jac| {
+        if !r.is_finite() || jac[..9].iter().any(|v| !v.is_finite()) {
+            return;
+        }
+        count += 1;
+        for i in (0..9).filter(|i| est[*i]) {
+            sum[i] += jac[i];
+            for j in (0..9).filter(|j| est[*j]) {
+                moment[(i, j)] += jac[i] * jac[j];
+            }
+        }
+    });
+    if count == 0 {
+        return 0.0;
+    }
+    let m = count as f64;
+    let mut added = 0.0;
+    for i in (0..9).filter(|i| est[*i]) {
+        for j in (0..9).filter(|j| est[*j]) {
+            let mut s = moment[(i, j)] / m;
+            if de_mean {
+                s -= (sum[i] / m) * (sum[j] / m);
+            }
+            added += s * (cb[(i, j)] - fitted.joint[(i, j)]);
+        }
+    }
+    if added.is_finite() {
+        added.max(0.0)
+    } else {
+        0.0
     }
 }
 
@@ -2054,13 +2159,14 @@ fn block_check_in(
     let mut fits = BlockFits {
         est: [[0.0; 9]; MAX_BLOCKS],
         sd: [[0.0; 9]; MAX_BLOCKS],
+        cov: [SMatrix::<f64, 9, 9>::zeros(); MAX_BLOCKS],
         ok: [false; MAX_BLOCKS],
     };
     if k < 2 {
         return (st, fits);
     }
     let n = ctx.input.samples.len();
-    let BlockFits { est, sd, ok } = &mut fits;
+    let BlockFits { est, sd, cov, ok } = &mut fits;
     for b in 0..k {
         let (a, e) = (b * n / k, (b + 1) * n / k);
         if e - a < ctx.options.min_samples.max(10) {
@@ -2084,6 +2190,7 @@ fn block_check_in(
             for i in 0..9 {
                 sd[b][i] = float::sqrt(f.joint[(i, i)].max(0.0));
             }
+            cov[b] = SMatrix::<f64, 9, 9>::from_fn(|i, j| f.joint[(i, j)]);
             ok[b] = est[b].iter().all(|v| v.is_finite());
         }
     }
@@ -2099,9 +2206,10 @@ fn block_check_in(
     for b in (0..k).filter(|b| ok[*b]) {
         let next = if b + 1 < k { b + 1 } else { b - 1 };
         let pb = CalibrationParams::from_array(est[b]);
-        if let Some((ratio, shift)) = held_out_prediction(ctx, fitted, &pb, b, next, k) {
-            st.max_prediction_ratio = st.max_prediction_ratio.max(ratio);
-            st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(shift);
+        if let Some(p) = held_out_prediction(ctx, fitted, &pb, &cov[b], b, next, k) {
+            st.max_prediction_ratio = st.max_prediction_ratio.max(p.ratio);
+            st.max_prediction_excess = st.max_prediction_excess.max(p.excess);
+            st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(p.shift);
         }
     }
     if m < 2 {
