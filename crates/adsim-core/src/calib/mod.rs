@@ -2033,12 +2033,18 @@ struct Prediction {
 /// reference taken as exact (σ 0) a level difference cannot be the reference's: it is judged
 /// with the spread, in the plain rms.
 ///
-/// The spread is judged against what a right model gives (the `excess`): the block's estimate
-/// differs from the whole fit's by its own estimation error, whose covariance is
-/// `C_b − C_fit` (the whole fit holds the block: the difference of a subset's estimate from
-/// the efficient one, as in Hausman's test), and on block `o` that error adds
-/// `tr(S_o (C_b − C_fit))` to the residual's mean square (`S_o` the de-meaned second moment
-/// of the residual's Jacobian over `o`; not de-meaned with the reference exact). `C_b`
+/// The spread is judged against what a right model gives (the `excess`): the prediction's
+/// residual is the fit's plus `J (p_fit − p_b)`, and the block's estimate differs from the
+/// whole fit's with covariance `C_b − C_fit` (the whole fit holds the block: the difference
+/// of a subset's estimate from the efficient one, as in Hausman's test; the consider terms,
+/// the held parameters' and the reference level's errors, are common to both estimates and
+/// cancel in it), so on block `o` it adds `tr(S_o (C_b − C_fit))` to the residual's mean
+/// square (`S_o` the de-meaned second moment of the residual's Jacobian over `o`; not
+/// de-meaned with the reference exact). The cross term with the fit's in-sample residual
+/// (its leverage on `o`, of the order of the fit's own white-noise error) is left out, which
+/// errs towards refusing. Not `C_b` alone or `C_b + C_fit`: they count the common consider
+/// terms and the whole fit's score-batch inflation, which a wrong model's misfit raises, and
+/// with either the sensor-change controls of `block_tests` were accepted. `C_b`
 /// carries what the block's data do not average out (the score batches' scatter, so also a
 /// field that changes along the road under a short turn: the block's estimate absorbs that
 /// stretch's field and mis-predicts elsewhere by as much as its σ says). A wrong model (a
