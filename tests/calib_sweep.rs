@@ -387,7 +387,8 @@ fn halves(run: &Path) -> [PathBuf; 2] {
     out
 }
 
-fn split_half_case(scenario: &str, duration_s: u32, seed: u64) {
+/// The split-half check of one run; returns the halves' run files (their `.cal.json` written).
+fn split_half_case(scenario: &str, duration_s: u32, seed: u64) -> [PathBuf; 2] {
     let dir = test_dir(&format!("calib_sweep_split_{scenario}_{duration_s}_{seed}"));
     let run = simulate(&dir, scenario, duration_s, seed);
     let [first, second] = halves(&run);
@@ -399,6 +400,7 @@ fn split_half_case(scenario: &str, duration_s: u32, seed: u64) {
         all.is_ok() && all == a && a == b,
         "{scenario} {duration_s} s seed {seed}: model and held set (estimated flags: bias xyz, scale xyz, ρφλ) per sensor\n  whole run   {all:?}\n  first half  {a:?}\n  second half {b:?}"
     );
+    [first, second]
 }
 
 #[test]
@@ -456,10 +458,33 @@ fn split_half_table_600_s() {
 /// mis-predict: its own estimation error (its covariance less the whole fit's, on the
 /// neighbour's directions: 11.1 and 12.7 nT rms there against a fit's spread of 13.4 and
 /// 14.8 nT), which gives 1.37× and 1.16× of the expected spread (`Stability::max_prediction_excess`).
-/// A sensor that changes after its turn still fails it (`calib::block_tests`).
+/// A sensor that changes after its turn still fails it (`calib::block_tests`). What the halves
+/// now accept must be right: their ρ and y scale (which only the turns determine) within 4σ
+/// of the truth.
 #[test]
 fn split_half_street_1300_s() {
-    split_half_case("street", 1300, 1);
+    let seed = 1;
+    let truth = adsim_io::sim::truth::Truth::seeded(seed).magnetometer;
+    for half in split_half_case("street", 1300, seed) {
+        let cal = calibrate(&half).unwrap_or_else(|e| panic!("{e}"));
+        let m = &cal["magnetometer"];
+        for (group, std, i, t) in [
+            (
+                "misalignment_rad",
+                "misalignment_std_rad",
+                0,
+                truth.misalignment_rad[0],
+            ),
+            ("scale", "scale_std", 1, truth.scale[1]),
+        ] {
+            let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
+            assert!(
+                (v - t).abs() <= MAX_PARAMETER_Z * s,
+                "{}: {group}[{i}] {v} against truth {t} (σ {s})",
+                half.display()
+            );
+        }
+    }
 }
 
 /// A 600 s street run holds both turns, one in each half: the run determines the horizontal
