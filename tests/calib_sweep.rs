@@ -387,7 +387,8 @@ fn halves(run: &Path) -> [PathBuf; 2] {
     out
 }
 
-fn split_half_case(scenario: &str, duration_s: u32, seed: u64) {
+/// The split-half check of one run; returns the halves' run files (their `.cal.json` written).
+fn split_half_case(scenario: &str, duration_s: u32, seed: u64) -> [PathBuf; 2] {
     let dir = test_dir(&format!("calib_sweep_split_{scenario}_{duration_s}_{seed}"));
     let run = simulate(&dir, scenario, duration_s, seed);
     let [first, second] = halves(&run);
@@ -399,6 +400,7 @@ fn split_half_case(scenario: &str, duration_s: u32, seed: u64) {
         all.is_ok() && all == a && a == b,
         "{scenario} {duration_s} s seed {seed}: model and held set (estimated flags: bias xyz, scale xyz, ρφλ) per sensor\n  whole run   {all:?}\n  first half  {a:?}\n  second half {b:?}"
     );
+    [first, second]
 }
 
 #[test]
@@ -446,23 +448,43 @@ fn split_half_table_600_s() {
 /// magnetometer model (bias, b/a, ρ), and two turns that agree are its own cross-check. A
 /// 1300 s run's halves hold both turns each, so they choose what the run chooses.
 ///
-/// Ignored since the simulated anomaly is drawn from the site distribution (`sim::truth`): its
-/// ±30 nT ripple along the road now has a phase per seed (it is part of the site's σ and must be
-/// zero-mean at every point), where before every seed had the same ripple pattern, whose |B|
-/// varied by 13.5 nT rms along the street. Seed 1's pattern varies |B| by 18.0 nT rms (19.6 nT
-/// in the halves' end blocks; 21 nT is the long-path expectation for this amplitude), and the
-/// halves' block check refuses the horizontal model: one block's estimate absorbs its stretch
-/// of road field and predicts its neighbour 1.77× worse than the fit (limit 1.5×,
-/// `calib::BLOCK_MAX_PREDICTION`), so each half keeps `bias` while the whole run chooses
-/// `horizontal`. With the old phases and the new constant anomaly seeds 1 and 2 pass; seeds 1 and
-/// 2 of 1–4 fail, seeds 3 and 4 pass (`scripts/calib_sweep.sh --scenarios street --durations
-/// 1300 --seeds 1,2,3,4`). A field that changes along the road at its typical amplitude
-/// breaking split-half stability is the calibration's open problem (issue 10, item 1), not
-/// the simulator's; picking a seed that passes would hide it.
+/// The simulated anomaly is drawn from the site distribution (`sim::truth`): its ±30 nT ripple
+/// along the road has a phase per seed. Seed 1's pattern varies |B| by 18.0 nT rms (21 nT is
+/// the long-path expectation for this amplitude). A half's block whose turn lies over its
+/// stretch of road field absorbs that field into its estimate, and predicts its neighbour's
+/// spread 1.77× (first half) and 1.53× (second half) the fit's. Against the raw limit of 1.5
+/// (`calib::BLOCK_MAX_PREDICTION`) the halves kept `bias` while the whole run chose
+/// `horizontal`. The check now allows what a right model's block estimate is expected to
+/// mis-predict: its own estimation error (its covariance less the whole fit's, on the
+/// neighbour's directions: 11.1 and 12.7 nT rms there against a fit's spread of 13.4 and
+/// 14.8 nT), which gives 1.37× and 1.16× of the expected spread (`Stability::max_prediction_excess`).
+/// A sensor that changes after its turn still fails it (`calib::block_tests`). What the halves
+/// now accept must be right: their ρ and y scale (which only the turns determine) within 4σ
+/// of the truth.
 #[test]
-#[ignore = "a typical along-road field change makes the halves' block check refuse the horizontal model (issue 10 item 1); see the doc comment"]
 fn split_half_street_1300_s() {
-    split_half_case("street", 1300, 1);
+    let seed = 1;
+    let truth = adsim_io::sim::truth::Truth::seeded(seed).magnetometer;
+    for half in split_half_case("street", 1300, seed) {
+        let cal = calibrate(&half).unwrap_or_else(|e| panic!("{e}"));
+        let m = &cal["magnetometer"];
+        for (group, std, i, t) in [
+            (
+                "misalignment_rad",
+                "misalignment_std_rad",
+                0,
+                truth.misalignment_rad[0],
+            ),
+            ("scale", "scale_std", 1, truth.scale[1]),
+        ] {
+            let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
+            assert!(
+                (v - t).abs() <= MAX_PARAMETER_Z * s,
+                "{}: {group}[{i}] {v} against truth {t} (σ {s})",
+                half.display()
+            );
+        }
+    }
 }
 
 /// A 600 s street run holds both turns, one in each half: the run determines the horizontal
