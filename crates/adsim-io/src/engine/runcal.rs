@@ -662,11 +662,12 @@ fn refusal_notes(c: &Calibration) -> Vec<String> {
     let st = &c.stability;
     if st.one_stretch && c.model != Model::Bias && !(st.blocks == 2 && st.fitted == 1) {
         v.push(format!(
-            "stability: the {} model's support lies in one stretch of the run ({} of {} time blocks determine it on their own); that estimate predicts every other block's magnitudes within {:.2}x the fit's residual spread and {:.1} reference sigma of level, and lies {:.2} sigma from the whole run's fit",
+            "stability: the {} model's support lies in one stretch of the run ({} of {} time blocks determine it on their own); that estimate predicts every other block's magnitudes within {:.2}x the fit's residual spread ({:.2}x the spread expected with its own estimation error, limit 1.5) and {:.1} reference sigma of level, and lies {:.2} sigma from the whole run's fit",
             c.model,
             st.fitted,
             st.blocks,
             st.max_prediction_ratio,
+            st.max_prediction_excess,
             st.max_level_shift_sigmas,
             st.max_disagreement_sigmas
         ));
@@ -678,14 +679,19 @@ fn refusal_notes(c: &Calibration) -> Vec<String> {
             )
         } else {
             format!(
-                "stability: one half of the run determines the {} model on its own; its estimate predicts the other half's magnitudes within {:.2}x the fit's residual",
-                c.model, st.max_prediction_ratio
+                "stability: one half of the run determines the {} model on its own; its estimate predicts the other half's magnitudes within {:.2}x the fit's residual ({:.2}x the spread expected with its own estimation error, limit 1.5)",
+                c.model, st.max_prediction_ratio, st.max_prediction_excess
             )
         });
     } else if st.blocks >= 2 {
         v.push(format!(
-            "stability: {} of {} time blocks determine the {} model on their own; largest disagreement {:.2} sigma, neighbour prediction {:.2}x",
-            st.fitted, st.blocks, c.model, st.max_disagreement_sigmas, st.max_prediction_ratio
+            "stability: {} of {} time blocks determine the {} model on their own; largest disagreement {:.2} sigma, neighbour prediction {:.2}x the fit's residual spread ({:.2}x the spread expected with the block's own estimation error, limit 1.5)",
+            st.fitted,
+            st.blocks,
+            c.model,
+            st.max_disagreement_sigmas,
+            st.max_prediction_ratio,
+            st.max_prediction_excess
         ));
     }
     if st.scatter_in_sigma {
