@@ -443,6 +443,28 @@ fn split_half_table_600_s() {
     split_half_case("table", 600, 1);
 }
 
+/// The magnetometer's ρ and y scale in `cal` (which only a vehicle's turns determine) within
+/// [`MAX_PARAMETER_Z`] σ of the truth.
+fn turn_parameters_match_the_truth(cal: &Value, truth: &TruthSensor, run: &Path) {
+    let m = &cal["magnetometer"];
+    for (group, std, i, t) in [
+        (
+            "misalignment_rad",
+            "misalignment_std_rad",
+            0,
+            truth.misalignment_rad[0],
+        ),
+        ("scale", "scale_std", 1, truth.scale[1]),
+    ] {
+        let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
+        assert!(
+            (v - t).abs() <= MAX_PARAMETER_Z * s,
+            "{}: {group}[{i}] {v} against truth {t} (σ {s})",
+            run.display()
+        );
+    }
+}
+
 /// The street's two turns are clockwise half circles (46–66 s and 320–340 s of each 630 s
 /// round trip): together they sweep the whole heading circle, which determines the horizontal
 /// magnetometer model (bias, b/a, ρ), and two turns that agree are its own cross-check. A
@@ -467,23 +489,7 @@ fn split_half_street_1300_s() {
     let truth = adsim_io::sim::truth::Truth::seeded(seed).magnetometer;
     for half in split_half_case("street", 1300, seed) {
         let cal = calibrate(&half).unwrap_or_else(|e| panic!("{e}"));
-        let m = &cal["magnetometer"];
-        for (group, std, i, t) in [
-            (
-                "misalignment_rad",
-                "misalignment_std_rad",
-                0,
-                truth.misalignment_rad[0],
-            ),
-            ("scale", "scale_std", 1, truth.scale[1]),
-        ] {
-            let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
-            assert!(
-                (v - t).abs() <= MAX_PARAMETER_Z * s,
-                "{}: {group}[{i}] {v} against truth {t} (σ {s})",
-                half.display()
-            );
-        }
+        turn_parameters_match_the_truth(&cal, &truth, &half);
     }
 }
 
@@ -509,23 +515,7 @@ fn street_600_s_halves_with_one_turn_each_choose_the_run_s_model() {
         let cal = calibrate(half).unwrap_or_else(|e| panic!("{e}"));
         let h = model_and_held(&cal);
         assert_eq!(h, all, "{}", half.display());
-        let m = &cal["magnetometer"];
-        for (group, std, i, t) in [
-            (
-                "misalignment_rad",
-                "misalignment_std_rad",
-                0,
-                truth.misalignment_rad[0],
-            ),
-            ("scale", "scale_std", 1, truth.scale[1]),
-        ] {
-            let (v, s) = (floats(&m[group])[i], floats(&m[std])[i]);
-            assert!(
-                (v - t).abs() <= MAX_PARAMETER_Z * s,
-                "{}: {group}[{i}] {v} against truth {t} (σ {s})",
-                half.display()
-            );
-        }
+        turn_parameters_match_the_truth(&cal, &truth, half);
     }
 }
 
