@@ -146,16 +146,26 @@ fn options() -> Options {
     }
 }
 
-/// The calibration of `r`, and the same with the path's term.
-fn solve(r: &Run) -> (Calibration, Calibration, PathReference) {
-    let input = Input {
+/// The solver's input for `r`: its samples against the reference magnitude, constant noise.
+fn input(r: &Run) -> Input<'_> {
+    Input {
         samples: &r.samples,
         reference: Magnitudes::PerSample(&r.reference),
         sigma: Sigmas::Constant(NOISE_NT),
-    };
+    }
+}
+
+/// The calibration without the path's term.
+fn plain(input: &Input<'_>, o: &Options) -> Calibration {
+    let mut scratch = vec![0.0; input.samples.len()];
+    calibrate(input, o, &mut scratch).unwrap()
+}
+
+/// The calibration of `r`, and the same with the path's term.
+fn solve(r: &Run) -> (Calibration, Calibration, PathReference) {
+    let input = input(r);
     let o = options();
-    let mut scratch = vec![0.0; r.samples.len()];
-    let plain = calibrate(&input, &o, &mut scratch).unwrap();
+    let plain = plain(&input, &o);
     let mut with_path = plain;
     let mut cells = vec![PathCell::default(); r.n_cells];
     let p = path_reference_consider(&input, &o, &mut with_path, &r.cells, &mut cells)
@@ -228,14 +238,9 @@ fn with_the_path_term_rho_s_sigma_stops_shrinking_with_laps() {
 #[test]
 fn one_place_adds_nothing_and_bad_cells_are_refused() {
     let r = run(2, 3000);
-    let input = Input {
-        samples: &r.samples,
-        reference: Magnitudes::PerSample(&r.reference),
-        sigma: Sigmas::Constant(NOISE_NT),
-    };
+    let input = input(&r);
     let o = options();
-    let mut scratch = vec![0.0; r.samples.len()];
-    let mut cal = calibrate(&input, &o, &mut scratch).unwrap();
+    let mut cal = plain(&input, &o);
     let before = cal;
     let mut one = vec![PathCell::default(); 1];
     let zeros = vec![0u32; r.samples.len()];
