@@ -180,10 +180,16 @@ pub fn print_self_check(r: &RunCalibration, out: &mut dyn Write) -> std::io::Res
         )?,
     }
     if let Some([b, a, r]) = c.dip_mean_deg {
-        writeln!(
-            out,
-            "  magnetometer-gravity angle mean: {b:.3} -> {a:.3} deg (IGRF {r:.3})"
-        )?;
+        match c.dip_mean_sigma_deg {
+            Some(s) => writeln!(
+                out,
+                "  magnetometer-gravity angle mean: {b:.3} -> {a:.3} deg (IGRF {r:.3}; the calibration's sigma of it {s:.3})"
+            )?,
+            None => writeln!(
+                out,
+                "  magnetometer-gravity angle mean: {b:.3} -> {a:.3} deg (IGRF {r:.3})"
+            )?,
+        }
     }
     for (name, d) in ["magnetometer", "accelerometer"]
         .iter()

@@ -85,6 +85,10 @@ pub struct SelfCheckRecord {
     /// Mean dip raw, calibrated, and the reference field's (90° + IGRF inclination), deg.
     #[serde(default)]
     pub dip_mean_deg: Option<[f64; 3]>,
+    /// The calibration's own σ of the calibrated mean dip, deg (only where the mean moved more
+    /// than 3° from the reference's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dip_mean_sigma_deg: Option<f64>,
     /// Largest block disagreement in σ: magnetometer, accelerometer.
     pub block_disagreement_sigmas: [Option<f64>; 2],
     /// What did not improve.
@@ -103,6 +107,7 @@ impl From<&crate::engine::runcal::SelfCheck> for SelfCheckRecord {
             dip_std_deg_after: c.dip_std_deg_after,
             dip_epochs: c.dip_epochs,
             dip_mean_deg: c.dip_mean_deg,
+            dip_mean_sigma_deg: c.dip_mean_sigma_deg,
             block_disagreement_sigmas: c.block_disagreement_sigmas,
             problems: c.problems.clone(),
         }

@@ -12,7 +12,7 @@ use adsim_core::calib::{
     Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
     Observability, Options, ReferenceSigma, ResidualStats, Sigmas, calibrate,
 };
-use adsim_core::math::{SMatrix, Vector3};
+use adsim_core::math::{SMatrix, SVector, Vector3};
 
 use crate::engine::align::AlignConfig;
 use crate::engine::calfile::{CalFile, Reference, SensorCalibration, Unit};
@@ -109,6 +109,9 @@ pub struct SelfCheck {
     pub dip_epochs: usize,
     /// Mean magnetometer–gravity angle raw / calibrated, and the reference's (IGRF: 90° + I), deg.
     pub dip_mean_deg: Option<[f64; 3]>,
+    /// The calibration's own σ of the calibrated mean angle (deg), from both sensors'
+    /// covariances; computed only when the mean moves more than 3° away from the reference's.
+    pub dip_mean_sigma_deg: Option<f64>,
     /// Largest block disagreement (σ) of the magnetometer / accelerometer calibration.
     pub block_disagreement_sigmas: [Option<f64>; 2],
     /// What did not improve (empty: the calibration improves every check).
@@ -236,12 +239,14 @@ pub fn self_check_compact(
             let reference = 90.0 + incl.to_degrees();
             let (mb, ma) = (mean(&before), mean(&after));
             sc.dip_mean_deg = Some([mb, ma, reference]);
-            // A mirror solution (vertical field flipped) keeps the angle constant but wrong.
-            if (ma - reference).abs() > DIP_MEAN_TOLERANCE_DEG.max((mb - reference).abs()) {
-                sc.problems.push(format!(
-                    "the mean magnetometer-gravity angle moves away from the reference field's ({mb:.2} -> {ma:.2} deg, IGRF {reference:.2} deg)"
-                ));
-            }
+            let (sigma, problem) = dip_mean_check(
+                &run.quiet_epochs,
+                mag.map(|m| &m.calibration),
+                accel.map(|a| &a.calibration),
+                [mb, ma, reference],
+            );
+            sc.dip_mean_sigma_deg = sigma;
+            sc.problems.extend(problem);
         }
         let (b, a) = (std_dev(&before), std_dev(&after));
         sc.dip_std_deg_before = Some(b);
@@ -257,6 +262,98 @@ pub fn self_check_compact(
 
 /// The calibrated mean dip may differ from IGRF's by this much (anomaly, alignment), deg.
 const DIP_MEAN_TOLERANCE_DEG: f64 = 3.0;
+
+/// ... and beyond it by this many of the calibration's own σ of the mean dip.
+const DIP_MEAN_SIGMAS: f64 = 3.0;
+
+/// The mean dip's check: the calibrated mean angle `ma` may not move away from the reference's
+/// by more than [`DIP_MEAN_TOLERANCE_DEG`] beyond where the raw one `mb` was — a mirror solution
+/// (vertical field flipped) keeps the angle constant but wrong. Past that it is judged against
+/// what the calibration says it knows: a parameter the run cannot determine (a street run's
+/// horizontal accelerometer bias, held at 0 with its prior σ) leaves its error in the calibrated
+/// angle, and correcting the magnetometer uncovers it; so the tolerance grows by
+/// [`DIP_MEAN_SIGMAS`] of the calibrations' own σ of the mean angle ([`mean_dip_sigma_deg`]),
+/// computed only then (a passing run pays nothing). Returns that σ where computed, and the
+/// problem where there is one.
+fn dip_mean_check(
+    quiet: &EpochPairs,
+    mag: Option<&Calibration>,
+    accel: Option<&Calibration>,
+    [mb, ma, reference]: [f64; 3],
+) -> (Option<f64>, Option<String>) {
+    if (ma - reference).abs() <= DIP_MEAN_TOLERANCE_DEG.max((mb - reference).abs()) {
+        return (None, None);
+    }
+    let sigma = mean_dip_sigma_deg(quiet, mag, accel);
+    let tolerance = DIP_MEAN_TOLERANCE_DEG.hypot(DIP_MEAN_SIGMAS * sigma);
+    // NaN (no σ) keeps the plain tolerance.
+    let tolerance = if tolerance.is_nan() {
+        DIP_MEAN_TOLERANCE_DEG
+    } else {
+        tolerance
+    };
+    let problem = ((ma - reference).abs() > tolerance.max((mb - reference).abs())).then(|| {
+        format!(
+            "the mean magnetometer-gravity angle moves away from the reference field's ({mb:.2} -> {ma:.2} deg, IGRF {reference:.2} deg; the calibration's own sigma of it {sigma:.2} deg)"
+        )
+    });
+    (Some(sigma), problem)
+}
+
+/// The mean calibrated magnetometer–gravity angle (deg) over `quiet` (NaN without epochs).
+fn mean_dip_deg(quiet: &EpochPairs, mag: &CalibrationParams, accel: &CalibrationParams) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (m, f) in quiet.mag_nt.iter().zip(&quiet.accel_mps2) {
+        let (m, f) = (
+            mag.correct(&Vector3::from(*m)),
+            accel.correct(&Vector3::from(*f)),
+        );
+        let a = (m.dot(&f) / (m.norm() * f.norm())).clamp(-1.0, 1.0).acos();
+        if a.is_finite() {
+            sum += a;
+            n += 1;
+        }
+    }
+    (sum / n as f64).to_degrees()
+}
+
+/// σ (deg) of [`mean_dip_deg`] from the two calibrations' covariances (estimated parameters'
+/// σ and held ones' priors alike), through its gradient by central differences at ±1σ of each
+/// parameter. The sensors' calibrations are independent. NaN where a covariance is not finite.
+fn mean_dip_sigma_deg(
+    quiet: &EpochPairs,
+    mag: Option<&Calibration>,
+    accel: Option<&Calibration>,
+) -> f64 {
+    let mp = mag.map_or(CalibrationParams::IDENTITY, |m| m.params);
+    let ap = accel.map_or(CalibrationParams::IDENTITY, |a| a.params);
+    let mut variance = 0.0;
+    for (which, c) in [(0, mag), (1, accel)] {
+        let Some(c) = c else { continue };
+        let p = c.params.to_array();
+        let mut gradient = [0.0; 9];
+        for (i, g) in gradient.iter_mut().enumerate() {
+            let h = c.std[i];
+            if !(h.is_finite() && h > 0.0) {
+                continue;
+            }
+            let at = |step: f64| {
+                let mut q = p;
+                q[i] += step;
+                let q = CalibrationParams::from_array(q);
+                if which == 0 {
+                    mean_dip_deg(quiet, &q, &ap)
+                } else {
+                    mean_dip_deg(quiet, &mp, &q)
+                }
+            };
+            *g = (at(h) - at(-h)) / (2.0 * h);
+        }
+        let g = SVector::<f64, 9>::from(gradient);
+        variance += (g.transpose() * c.covariance * g)[(0, 0)];
+    }
+    variance.max(0.0).sqrt()
+}
 
 /// Fewest quasi-static epochs for the dip-angle check.
 const DIP_MIN_EPOCHS: usize = 50;
@@ -1838,5 +1935,91 @@ mod tests {
         let (same, none) = solve_mag(&one_place, 7.0, &options).unwrap();
         assert!(none.is_none());
         assert_eq!(same, plain);
+    }
+
+    /// A vehicle that stops at one place (every quasi-static epoch at one heading, level) with
+    /// a horizontal accelerometer bias no such run determines, held at 0: the calibrated
+    /// magnetometer uncovers the bias's tilt in the mean dip. Held at the IMU400's prior σ
+    /// (0.05 g) the self-check accepts it, since the calibration says that it does not know the
+    /// angle better; claimed known to 0.005 g the same shift is refused. The σ is checked
+    /// against the spread of the mean dip over biases drawn from the covariance.
+    #[test]
+    fn the_mean_dip_check_allows_what_the_calibration_holds_at_its_prior() {
+        let mag_truth = CalibrationParams {
+            bias: Vector3::new(8_000.0, -1_000.0, -8_000.0),
+            ..CalibrationParams::IDENTITY
+        };
+        let (samples, _) = circling(&mag_truth, 4_000);
+        let input = Input {
+            samples: &samples,
+            reference: Magnitudes::Constant(Vector3::from(B_NED).norm()),
+            sigma: Sigmas::Constant(7.0),
+        };
+        let b = Vector3::from(B_NED);
+        let incl = b.z.atan2(b.x.hypot(b.y));
+        let opts = Options {
+            inclination_rad: Some(incl),
+            ..prior::HMR2300.options(ModelChoice::Fixed(Model::Horizontal))
+        };
+        let mut scratch = vec![0.0; samples.len()];
+        let mag = calibrate(&input, &opts, &mut scratch).unwrap();
+        // 480 stops at heading 30°, the accelerometer reading a y bias of 1.2 m/s².
+        let mut rng = StdRng::seed_from_u64(127);
+        let noise = Normal::new(0.0, 0.01).unwrap();
+        let body_from_ned =
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 30f64.to_radians()).inverse();
+        let m = mag_truth.distort(&(body_from_ned * Vector3::from(B_NED)));
+        let f = body_from_ned * Vector3::new(0.0, 0.0, -9.786) + Vector3::new(0.0, 1.2, 0.0);
+        let mut quiet = EpochPairs::default();
+        for _ in 0..480 {
+            let f = f + Vector3::from_fn(|_, _| noise.sample(&mut rng));
+            quiet.mag_nt.push([m.x, m.y, m.z]);
+            quiet.accel_mps2.push([f.x, f.y, f.z]);
+        }
+        let accel_held = |bias_sigma: f64| {
+            let mut a = mag;
+            a.params = CalibrationParams::IDENTITY;
+            a.std = [
+                bias_sigma, bias_sigma, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01, 0.01,
+            ];
+            a.covariance = SMatrix::from_diagonal(&SVector::<f64, 9>::from(a.std.map(|x| x * x)));
+            a
+        };
+        let (before, after) = dip_angles(&quiet, &mag.params, &CalibrationParams::IDENTITY);
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+        let reference = 90.0 + incl.to_degrees();
+        let means = [mean(&before), mean(&after), reference];
+        assert!(
+            (means[1] - reference).abs() > 3.0 + (means[0] - reference).abs().min(3.0),
+            "the test needs a bias that moves the calibrated mean dip: {means:?}"
+        );
+
+        let prior = accel_held(0.05 * 9.806_65);
+        let (sigma, problem) = dip_mean_check(&quiet, Some(&mag), Some(&prior), means);
+        let sigma = sigma.expect("computed where the plain tolerance fails");
+        assert!(problem.is_none(), "{problem:?} (sigma {sigma:.2} deg)");
+
+        // The σ is the spread of the mean dip over biases drawn from the covariance.
+        let draw = Normal::new(0.0, 0.05 * 9.806_65).unwrap();
+        let dips: Vec<f64> = (0..400)
+            .map(|_| {
+                let mut p = CalibrationParams::IDENTITY;
+                p.bias = Vector3::new(draw.sample(&mut rng), draw.sample(&mut rng), 0.0);
+                mean_dip_deg(&quiet, &mag.params, &p)
+            })
+            .collect();
+        let spread = std_dev(&dips);
+        eprintln!("mean dip {means:?}, sigma {sigma:.3} deg, drawn spread {spread:.3} deg");
+        assert!(
+            (0.85..1.15).contains(&(sigma / spread)),
+            "sigma {sigma:.3} deg against the drawn spread {spread:.3} deg"
+        );
+
+        let tight = accel_held(0.005 * 9.806_65);
+        let (_, problem) = dip_mean_check(&quiet, Some(&mag), Some(&tight), means);
+        assert!(
+            problem.is_some(),
+            "a bias claimed known to 0.005 g must not explain the shift"
+        );
     }
 }
