@@ -55,6 +55,13 @@ cd fuzz
 if [ -z "${TMPDIR:-}" ] && [ -d /dev/shm ] && [ -w /dev/shm ]; then
   export TMPDIR=/dev/shm
 fi
+# glibc hands allocations above 128 KiB straight to mmap and back to munmap on free, so a
+# target that creates a zstd context per chunk (mcap_writer: the mcap crate's writer, the peer
+# it is compared with) page-faults its tables in on every execution: half its time in the
+# kernel. Keeping them in the heap cuts mcap_writer's CPU time per execution by ~40 % (its work
+# corpus, 1466 inputs: user+system 4.6 -> 2.8 s, system 1.8 -> 0.4 s); nothing the targets test changes.
+export MALLOC_MMAP_THRESHOLD_=${MALLOC_MMAP_THRESHOLD_:-67108864}
+export MALLOC_TRIM_THRESHOLD_=${MALLOC_TRIM_THRESHOLD_:-268435456}
 mkdir -p work logs
 printf '%-14s %8s %14s %8s %8s %8s  %s\n' target seconds executions exec/s cov ft findings
 for t in "${targets[@]}"; do
