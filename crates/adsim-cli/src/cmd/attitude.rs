@@ -8,10 +8,11 @@ use std::path::{Path, PathBuf};
 
 use adsim_io::calfile::CalFile;
 use adsim_io::engine::attitude::{
-    AttitudeJob, AttitudeJobError, Estimator, RunAttitude, attitude_of_run,
+    AttitudeJob, AttitudeJobError, AttitudeSummary, Estimator, RunAttitude, attitude_of_run,
+    attitude_summary_of_run, mean_std_deg,
 };
 use adsim_io::offline::SolutionScore;
-use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
+use adsim_io::pipeline::PipelineConfig;
 use anyhow::Context;
 
 use crate::runargs::ProcessArgs;
@@ -58,6 +59,18 @@ pub struct Args {
     pub process: ProcessArgs,
 }
 
+/// The job of `adsim attitude` and `adsim demo`.
+fn job(cal: Option<CalFile>, process: &ProcessArgs, estimator: Option<Estimator>) -> AttitudeJob {
+    AttitudeJob {
+        pipeline: PipelineConfig {
+            calibration: cal,
+            ..process.pipeline()
+        },
+        estimator,
+        ..AttitudeJob::default()
+    }
+}
+
 /// Computes the attitude of a run, with progress on stderr and the CLI's hints on errors.
 pub fn compute(
     run_path: &Path,
@@ -66,26 +79,39 @@ pub fn compute(
     estimator: Option<Estimator>,
 ) -> anyhow::Result<RunAttitude> {
     eprintln!("reading {}", run_path.display());
-    let job = AttitudeJob {
-        pipeline: PipelineConfig {
-            calibration: cal,
-            ..process.pipeline()
-        },
-        estimator,
-        ..AttitudeJob::default()
-    };
-    let r = attitude_of_run(run_path, &job).map_err(with_hint)?;
-    if let Some(t) = &r.truncated {
+    let r = attitude_of_run(run_path, &job(cal, process, estimator)).map_err(with_hint)?;
+    said_what_was_read(r.truncated.as_deref(), r.run.counts, r.estimator);
+    Ok(r)
+}
+
+/// [`compute`] for a report and a CSV (or no output), without keeping the epochs
+/// ([`attitude_summary_of_run`]: the same report and the same bytes).
+pub fn compute_summary(
+    run_path: &Path,
+    cal: Option<CalFile>,
+    process: &ProcessArgs,
+    estimator: Option<Estimator>,
+    csv: Option<&Path>,
+) -> anyhow::Result<AttitudeSummary> {
+    eprintln!("reading {}", run_path.display());
+    let job = job(cal, process, estimator);
+    let r = attitude_summary_of_run(run_path, &job, csv).map_err(with_hint)?;
+    said_what_was_read(r.truncated.as_deref(), r.counts, r.estimator);
+    Ok(r)
+}
+
+/// What was read, on stderr: a cut, the counts and the estimator.
+fn said_what_was_read(truncated: Option<&str>, counts: [usize; 3], estimator: Estimator) {
+    if let Some(t) = truncated {
         eprintln!("warning: {t}; using the messages before the cut");
     }
     eprintln!(
         "aligned and solved {} mag / {} imu / {} gps samples ({})",
-        r.run.counts[0],
-        r.run.counts[1],
-        r.run.counts[2],
-        r.estimator.name()
+        counts[0],
+        counts[1],
+        counts[2],
+        estimator.name()
     );
-    Ok(r)
 }
 
 /// The library error with what the user can do about it, in CLI terms.
@@ -105,24 +131,6 @@ fn with_hint(e: AttitudeJobError) -> anyhow::Error {
         Some(h) => anyhow::anyhow!("{e}; {h}"),
         None => anyhow::Error::new(e),
     }
-}
-
-fn sigma_row(e: &AttitudeEstimate) -> [f64; 6] {
-    let d = e.euler_deg();
-    let s = e.euler_std_rad.map(f64::to_degrees);
-    [d[0], d[1], d[2], s[0], s[1], s[2]]
-}
-
-fn mean6<'a>(rows: impl Iterator<Item = &'a AttitudeEstimate>) -> ([f64; 6], usize) {
-    let v: Vec<[f64; 6]> = rows.map(sigma_row).collect();
-    let n = v.len().max(1) as f64;
-    let mut m = [0.0; 6];
-    for x in &v {
-        for i in 0..6 {
-            m[i] += x[i] / n;
-        }
-    }
-    (m, v.len())
 }
 
 fn score_table(out: &mut dyn Write, name: &str, s: &SolutionScore) -> std::io::Result<()> {
@@ -152,24 +160,25 @@ fn score_table(out: &mut dyn Write, name: &str, s: &SolutionScore) -> std::io::R
 
 /// Prints the summary tables to stdout.
 pub fn print_report(r: &RunAttitude, out: &mut dyn Write) -> std::io::Result<()> {
+    print_summary(&r.summary(), out)
+}
+
+/// [`print_report`] from the summary alone ([`attitude_summary_of_run`] keeps no epochs).
+pub fn print_summary(r: &AttitudeSummary, out: &mut dyn Write) -> std::io::Result<()> {
     let a = &r.align;
     writeln!(
         out,
         "epochs        {} (IMU rate; {} without a usable fix)",
         a.epochs, a.epochs_without_usable_fix
     )?;
-    let site = r
-        .outputs
-        .iter()
-        .filter(|o| o.epoch.flags.site_reference)
-        .count();
+    let site = r.rows.site_reference_epochs;
     if site > 0 {
         writeln!(
             out,
             "reference     configured site (--site) for {site} epochs: no usable GPS fix"
         )?;
     }
-    if r.run.reconstructed_time() {
+    if r.reconstructed_time {
         writeln!(
             out,
             "time          reconstructed from nominal rates (imported bare captures)"
@@ -193,11 +202,7 @@ pub fn print_report(r: &RunAttitude, out: &mut dyn Write) -> std::io::Result<()>
         Estimator::Smoother => "smoothed",
         _ => "filtered",
     };
-    let (mu, nu) = mean6(
-        r.outputs
-            .iter()
-            .filter_map(|o| o.uncalibrated.as_ref().ok()),
-    );
+    let (mu, nu) = mean_std_deg(&r.rows.uncalibrated_std_deg);
     // With a truth, the NEES beside each σ says which σ is honest (3 when it is).
     let nees = |calibrated: bool| {
         r.evaluation
@@ -224,28 +229,28 @@ pub fn print_report(r: &RunAttitude, out: &mut dyn Write) -> std::io::Result<()>
     writeln!(
         out,
         "  uncalibrated      {:7.3}  {:7.3}  {:7.3}{}   ({nu} epochs)",
-        mu[3],
-        mu[4],
-        mu[5],
+        mu[0],
+        mu[1],
+        mu[2],
         nees(false)
     )?;
-    if r.outputs.iter().any(|o| o.calibrated.is_some()) {
-        let (mc, nc) = mean6(r.outputs.iter().filter_map(calibrated));
+    if r.rows.any_calibrated {
+        let (mc, nc) = mean_std_deg(&r.rows.calibrated_std_deg);
         writeln!(
             out,
             "  calibrated        {:7.3}  {:7.3}  {:7.3}{}   ({nc} epochs)",
-            mc[3],
-            mc[4],
-            mc[5],
+            mc[0],
+            mc[1],
+            mc[2],
             nees(true)
         )?;
     }
-    if let Some(f) = &r.filtered {
-        let (mf, nf) = mean6(f.iter().filter_map(|e| e.estimate.as_ref()));
+    if let Some(f) = &r.rows.filtered_std_deg {
+        let (mf, nf) = mean_std_deg(f);
         writeln!(
             out,
             "  {filtered_name:<16}  {:7.3}  {:7.3}  {:7.3}   ({nf} epochs)",
-            mf[3], mf[4], mf[5]
+            mf[0], mf[1], mf[2]
         )?;
     }
     if let Some(ev) = &r.evaluation {
@@ -297,10 +302,6 @@ pub fn print_report(r: &RunAttitude, out: &mut dyn Write) -> std::io::Result<()>
     Ok(())
 }
 
-fn calibrated(o: &AttitudeOutput) -> Option<&AttitudeEstimate> {
-    o.calibrated.as_ref().and_then(|c| c.as_ref().ok())
-}
-
 /// Root of the summed squared rms of roll, pitch and heading (deg).
 pub fn total_rms(s: &SolutionScore) -> f64 {
     s.angles
@@ -332,17 +333,27 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let report = compute(
-        &args.run,
-        cal,
-        &args.process,
-        args.estimator.map(Into::into),
-    )?;
+    let estimator = args.estimator.map(Into::into);
+    // A CSV (or nothing) is written as the run is read; a run copy needs every epoch first.
+    let csv = args
+        .output
+        .as_deref()
+        .is_none_or(|o| o.extension().and_then(|e| e.to_str()) == Some("csv"));
+    let stdout = std::io::stdout();
+    if csv {
+        let output = args.output.as_deref();
+        let summary = compute_summary(&args.run, cal, &args.process, estimator, output)?;
+        if let Some(o) = output {
+            eprintln!("wrote {}", o.display());
+        }
+        print_summary(&summary, &mut stdout.lock())?;
+        return Ok(());
+    }
+    let report = compute(&args.run, cal, &args.process, estimator)?;
     if let Some(o) = &args.output {
         write_output(&report, &args.run, o)?;
         eprintln!("wrote {}", o.display());
     }
-    let stdout = std::io::stdout();
     print_report(&report, &mut stdout.lock())?;
     Ok(())
 }

@@ -26,6 +26,8 @@ use adsim_core::math::UnitQuaternion;
 use adsim_core::math::Vector3;
 
 use super::filtered::{FilterSigmas, FilteredAttitude, FilteredEpoch};
+
+mod stream;
 use crate::engine::align::{AlignStats, Aligner, Epoch};
 use crate::engine::fixed::{push_fixed, push_i64};
 use crate::engine::offline::{
@@ -36,6 +38,7 @@ use crate::engine::pipeline::{
     AttitudeEstimate, AttitudeOutput, EpochSolver, PipelineConfig, PipelineError, flag_names,
 };
 use crate::run::{AttitudeKind, RunError, RunMessage, RunReader, RunWriter};
+pub use stream::attitude_summary_of_run;
 
 /// Which attitude estimator a run's attitude is computed with (the QUEST solutions are always
 /// computed; the others add the filtered attitude).
@@ -252,13 +255,133 @@ impl RunAttitude {
     pub fn filtered_at(&self, i: usize) -> Option<&FilteredEpoch> {
         self.filtered.as_ref().and_then(|f| f.get(i))
     }
+
+    /// What a report of the run's attitude says ([`AttitudeSummary`]).
+    pub fn summary(&self) -> AttitudeSummary {
+        let mut rows = SummaryRows::new(self.filtered.is_some());
+        for (i, o) in self.outputs.iter().enumerate() {
+            rows.add(o, self.filtered_at(i));
+        }
+        AttitudeSummary {
+            path: self.path.clone(),
+            counts: self.run.counts,
+            reconstructed_time: self.run.reconstructed_time(),
+            estimator: self.estimator,
+            align: self.align,
+            rows,
+            evaluation: self.evaluation,
+            filtered_score: self.filtered_score,
+            filter_counts: self.filter_counts,
+            filter_sigmas: self.filter_sigmas,
+            limitations: self.limitations.clone(),
+            truncated: self.truncated.clone(),
+        }
+    }
+}
+
+/// What a report of a run's attitude says (`adsim attitude`'s tables): the run's counts, the
+/// estimator, the aligner's and the filter's counters, the scores against the truth, and the
+/// σ of every epoch's solutions — everything of [`RunAttitude`] but the epochs themselves, so
+/// [`attitude_summary_of_run`] can give it without keeping them.
+#[derive(Clone, Debug)]
+pub struct AttitudeSummary {
+    /// The file.
+    pub path: PathBuf,
+    /// Counts of magnetometer, IMU and GPS samples ([`RunSamples::counts`]).
+    pub counts: [usize; 3],
+    /// The run's times were reconstructed from nominal rates
+    /// ([`RunSamples::reconstructed_time`]).
+    pub reconstructed_time: bool,
+    /// The estimator used.
+    pub estimator: Estimator,
+    /// The aligner's counters.
+    pub align: AlignStats,
+    /// Per epoch, what the report averages.
+    pub rows: SummaryRows,
+    /// Scores of the QUEST solutions against the truth.
+    pub evaluation: Option<Evaluation>,
+    /// Score of the filtered attitude against the truth.
+    pub filtered_score: Option<SolutionScore>,
+    /// The filter's counters.
+    pub filter_counts: Option<FilterCounts>,
+    /// The σ given to the filter's vector updates.
+    pub filter_sigmas: Option<FilterSigmas>,
+    /// What limits the calibrated attitude.
+    pub limitations: Vec<String>,
+    /// How the file ended if it was cut at its end.
+    pub truncated: Option<String>,
+}
+
+/// The per-epoch part of an [`AttitudeSummary`]: the Euler σ (degrees) of each solution, in
+/// epoch order (a mean of them divides each by the count before adding, as the report has
+/// always done, so they are kept rather than summed), and counts.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SummaryRows {
+    /// Epochs.
+    pub epochs: usize,
+    /// Epochs whose reference came from the configured site (no usable fix).
+    pub site_reference_epochs: usize,
+    /// Some epoch has a calibrated solution (a calibration was given).
+    pub any_calibrated: bool,
+    /// Roll, pitch, heading σ (deg) of each uncalibrated solution.
+    pub uncalibrated_std_deg: Vec<[f64; 3]>,
+    /// The same of each calibrated solution.
+    pub calibrated_std_deg: Vec<[f64; 3]>,
+    /// The same of each filtered (or smoothed) estimate; `None` without the filter.
+    pub filtered_std_deg: Option<Vec<[f64; 3]>>,
+}
+
+impl SummaryRows {
+    fn new(filtered: bool) -> Self {
+        SummaryRows {
+            filtered_std_deg: filtered.then(Vec::new),
+            ..SummaryRows::default()
+        }
+    }
+
+    fn add(&mut self, o: &AttitudeOutput, filtered: Option<&FilteredEpoch>) {
+        let std_deg = |e: &AttitudeEstimate| e.euler_std_rad.map(f64::to_degrees);
+        self.epochs += 1;
+        self.site_reference_epochs += usize::from(o.epoch.flags.site_reference);
+        if let Ok(e) = &o.uncalibrated {
+            self.uncalibrated_std_deg.push(std_deg(e));
+        }
+        if let Some(c) = &o.calibrated {
+            self.any_calibrated = true;
+            if let Ok(e) = c {
+                self.calibrated_std_deg.push(std_deg(e));
+            }
+        }
+        if let (Some(rows), Some(e)) = (
+            &mut self.filtered_std_deg,
+            filtered.and_then(|f| f.estimate.as_ref()),
+        ) {
+            rows.push(std_deg(e));
+        }
+    }
+}
+
+/// The mean of σ rows as the report takes it (each divided by the count, then added, in
+/// order), and the count.
+pub fn mean_std_deg(rows: &[[f64; 3]]) -> ([f64; 3], usize) {
+    let n = rows.len().max(1) as f64;
+    let mut m = [0.0; 3];
+    for x in rows {
+        for i in 0..3 {
+            m[i] += x[i] / n;
+        }
+    }
+    (m, rows.len())
 }
 
 /// True when some IMU sample has a non-zero angular rate.
 pub fn has_rates(run: &RunSamples) -> bool {
-    run.samples
-        .iter()
-        .any(|s| matches!(s, Sample::Imu(_, _, w) if w.iter().any(|x| x.is_finite() && *x != 0.0)))
+    run.samples.iter().any(sample_has_rate)
+}
+
+/// True for an IMU sample with a non-zero angular rate.
+fn sample_has_rate(s: &Sample) -> bool {
+    matches!(s, Sample::Imu(_, _, w) if w.iter().any(|x| x.is_finite() && *x != 0.0))
 }
 
 /// Reads a run for its attitude: [`load_run`] with read errors made errors (see the module
@@ -637,10 +760,19 @@ fn estimator_of(
     run: &RunSamples,
     job: &AttitudeJob,
 ) -> Result<Estimator, AttitudeJobError> {
+    estimator_given_rates(path, has_rates(run), job)
+}
+
+/// [`estimator_of`] for a run that has angular rates (`rates`: [`has_rates`]) or not.
+fn estimator_given_rates(
+    path: &Path,
+    rates: bool,
+    job: &AttitudeJob,
+) -> Result<Estimator, AttitudeJobError> {
     let calibrated = job.pipeline.calibration.is_some();
     let estimator = match job.estimator {
         Some(e) => e,
-        None if calibrated && has_rates(run) => Estimator::Filter,
+        None if calibrated && rates => Estimator::Filter,
         None => Estimator::Quest,
     };
     if estimator != Estimator::Quest && !calibrated {
@@ -648,7 +780,7 @@ fn estimator_of(
             estimator: estimator.name(),
         });
     }
-    if estimator != Estimator::Quest && !has_rates(run) {
+    if estimator != Estimator::Quest && !rates {
         return Err(AttitudeJobError::NoRates {
             path: path.to_path_buf(),
             estimator: estimator.name(),
@@ -767,8 +899,9 @@ pub fn write_csv(r: &RunAttitude, path: &Path) -> Result<(), AttitudeJobError> {
     w.flush().map_err(werr)
 }
 
-fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
-    let truth = !r.run.truth_attitude.is_empty();
+/// The CSV's header line: the truth's columns with `truth`, the `filt_…` columns with
+/// `filtered`.
+fn write_csv_header(w: &mut dyn Write, truth: bool, filtered: bool) -> std::io::Result<()> {
     write!(
         w,
         "t_ns,flags,roll_deg,pitch_deg,heading_deg,roll_std_deg,pitch_std_deg,heading_std_deg,cal_roll_deg,cal_pitch_deg,cal_heading_deg,cal_roll_std_deg,cal_pitch_std_deg,cal_heading_std_deg"
@@ -779,7 +912,7 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
             ",true_roll_deg,true_pitch_deg,true_heading_deg,err_roll_deg,err_pitch_deg,err_heading_deg,cal_err_roll_deg,cal_err_pitch_deg,cal_err_heading_deg"
         )?;
     }
-    if r.filtered.is_some() {
+    if filtered {
         write!(w, "{FILTERED_COLUMNS}")?;
         if truth {
             write!(
@@ -788,7 +921,12 @@ fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
             )?;
         }
     }
-    writeln!(w)?;
+    writeln!(w)
+}
+
+fn write_csv_to(r: &RunAttitude, w: &mut dyn Write) -> std::io::Result<()> {
+    let truth = !r.run.truth_attitude.is_empty();
+    write_csv_header(w, truth, r.filtered.is_some())?;
     let n = r.outputs.len();
     let blocks = n.div_ceil(CSV_BLOCK_ROWS);
     if blocks < 2 {
@@ -847,69 +985,82 @@ const CSV_BLOCK_ROWS: usize = 2048;
 
 /// Appends the CSV rows of `outputs[range]` (see [`write_csv`]).
 fn push_rows(r: &RunAttitude, truth: bool, range: std::ops::Range<usize>, line: &mut Vec<u8>) {
-    // The numbers' text is std's (`fixed`), made without the formatting machinery.
     for i in range {
         let o = &r.outputs[i];
-        let u = o.uncalibrated.as_ref().ok();
-        let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
-        push_i64(line, o.epoch.t_ns);
-        line.push(b',');
-        for (k, name) in flag_names(&o.epoch.flags).iter().enumerate() {
-            if k > 0 {
-                line.push(b'|');
-            }
-            line.extend_from_slice(name.as_bytes());
-        }
-        push_estimate_cells(line, u);
-        push_estimate_cells(line, c);
         // The true attitude's Euler angles, once per row (the errors of every estimate are
         // taken against them).
         let true_euler = truth
             .then(|| r.run.truth_attitude.get(&o.epoch.t_ns))
             .flatten()
             .map(euler_from_quaternion);
-        if truth {
-            match &true_euler {
-                Some(t) => {
-                    let h = t.heading_rad.to_degrees().rem_euclid(360.0);
-                    push_cells5(
-                        line,
-                        &[t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h],
-                    );
-                    for e in [u, c] {
-                        push_errors(line, e, t);
-                    }
-                }
-                None => line.extend_from_slice(b",,,,,,,,,"),
-            }
-        }
-        if let Some(fe) = r.filtered_at(i) {
-            let e = fe.estimate.as_ref();
-            push_estimate_cells(line, e);
-            match e {
-                Some(e) => {
-                    let q = e.quaternion_wxyz();
-                    let b = fe.gyro_bias_rps;
-                    for v in q.into_iter().chain(b) {
-                        line.push(b',');
-                        push_fixed(line, v, 9);
-                    }
-                }
-                None => line.extend_from_slice(b",,,,,,,"),
-            }
-            line.push(b',');
-            line.push(if fe.rejected_accel { b'1' } else { b'0' });
-            line.push(b',');
-            line.push(if fe.rejected_mag { b'1' } else { b'0' });
-            if truth {
-                match &true_euler {
-                    Some(t) => push_errors(line, e, t),
-                    None => line.extend_from_slice(b",,,"),
-                }
-            }
-        }
-        line.push(b'\n');
+        push_row(line, o, truth, true_euler.as_ref(), r.filtered_at(i));
     }
+}
+
+/// Appends the CSV row of one output: with `truth` the truth's columns (empty without
+/// `true_euler`, the true attitude's Euler angles at the epoch), with `filtered` the
+/// `filt_…` columns (see [`write_csv`]).
+fn push_row(
+    line: &mut Vec<u8>,
+    o: &AttitudeOutput,
+    truth: bool,
+    true_euler: Option<&Euler>,
+    filtered: Option<&FilteredEpoch>,
+) {
+    // The numbers' text is std's (`fixed`), made without the formatting machinery.
+    let u = o.uncalibrated.as_ref().ok();
+    let c = o.calibrated.as_ref().and_then(|c| c.as_ref().ok());
+    push_i64(line, o.epoch.t_ns);
+    line.push(b',');
+    for (k, name) in flag_names(&o.epoch.flags).iter().enumerate() {
+        if k > 0 {
+            line.push(b'|');
+        }
+        line.extend_from_slice(name.as_bytes());
+    }
+    push_estimate_cells(line, u);
+    push_estimate_cells(line, c);
+    if truth {
+        match true_euler {
+            Some(t) => {
+                let h = t.heading_rad.to_degrees().rem_euclid(360.0);
+                push_cells5(
+                    line,
+                    &[t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h],
+                );
+                for e in [u, c] {
+                    push_errors(line, e, t);
+                }
+            }
+            None => line.extend_from_slice(b",,,,,,,,,"),
+        }
+    }
+    if let Some(fe) = filtered {
+        let e = fe.estimate.as_ref();
+        push_estimate_cells(line, e);
+        match e {
+            Some(e) => {
+                let q = e.quaternion_wxyz();
+                let b = fe.gyro_bias_rps;
+                for v in q.into_iter().chain(b) {
+                    line.push(b',');
+                    push_fixed(line, v, 9);
+                }
+            }
+            None => line.extend_from_slice(b",,,,,,,"),
+        }
+        line.push(b',');
+        line.push(if fe.rejected_accel { b'1' } else { b'0' });
+        line.push(b',');
+        line.push(if fe.rejected_mag { b'1' } else { b'0' });
+        if truth {
+            match true_euler {
+                Some(t) => push_errors(line, e, t),
+                None => line.extend_from_slice(b",,,"),
+            }
+        }
+    }
+    line.push(b'\n');
 }
 
 /// The three error cells of an estimate against the true Euler angles.

@@ -156,6 +156,24 @@ fn read_run(
     truth_attitude: bool,
     sink: &mut dyn FnMut(Sample),
 ) -> Result<RunSamples, RunError> {
+    read_run_seeing_truth(path, truth_attitude, &mut |s, _| sink(s))
+}
+
+/// [`stream_run`] whose sink also sees the true attitude read so far (every `/truth/attitude`
+/// message before the sample in file order; the returned [`RunSamples::truth_attitude`] is
+/// the whole run's): what a consumer that scores epochs as they are closed needs.
+pub(crate) fn stream_run_seeing_truth(
+    path: &Path,
+    sink: &mut dyn FnMut(Sample, &BTreeMap<i64, UnitQuaternion<f64>>),
+) -> Result<RunSamples, RunError> {
+    read_run_seeing_truth(path, true, sink)
+}
+
+fn read_run_seeing_truth(
+    path: &Path,
+    truth_attitude: bool,
+    sink: &mut dyn FnMut(Sample, &BTreeMap<i64, UnitQuaternion<f64>>),
+) -> Result<RunSamples, RunError> {
     let mut out = RunSamples::default();
     let mut reader = RunReader::open(path)?;
     let mut truth_message: Option<Truth> = None;
@@ -176,18 +194,20 @@ fn read_run(
             TopicKind::Mag if json => {
                 if let Some(field_nt) = mag_field(&stored) {
                     out.counts[0] += 1;
-                    sink(Sample::Mag(stored.log_time_ns(), field_nt));
+                    sink(
+                        Sample::Mag(stored.log_time_ns(), field_nt),
+                        &out.truth_attitude,
+                    );
                     continue;
                 }
             }
             TopicKind::Imu if json => {
                 if let Some((specific_force_mps2, rate_rps)) = imu_vectors(&stored) {
                     out.counts[1] += 1;
-                    sink(Sample::Imu(
-                        stored.log_time_ns(),
-                        specific_force_mps2,
-                        rate_rps,
-                    ));
+                    sink(
+                        Sample::Imu(stored.log_time_ns(), specific_force_mps2, rate_rps),
+                        &out.truth_attitude,
+                    );
                     continue;
                 }
             }
@@ -207,21 +227,20 @@ fn read_run(
         match stored.decode() {
             Ok(RunMessage::Mag { log_time_ns, msg }) => {
                 out.counts[0] += 1;
-                sink(Sample::Mag(log_time_ns, msg.field_nt));
+                sink(Sample::Mag(log_time_ns, msg.field_nt), &out.truth_attitude);
             }
             Ok(RunMessage::Imu { log_time_ns, msg }) => {
                 out.counts[1] += 1;
-                sink(Sample::Imu(
-                    log_time_ns,
-                    msg.specific_force_mps2,
-                    msg.rate_rps,
-                ));
+                sink(
+                    Sample::Imu(log_time_ns, msg.specific_force_mps2, msg.rate_rps),
+                    &out.truth_attitude,
+                );
             }
             Ok(RunMessage::Fix {
                 log_time_ns, fix, ..
             }) => {
                 out.counts[2] += 1;
-                sink(Sample::Fix(log_time_ns, Box::new(fix)));
+                sink(Sample::Fix(log_time_ns, Box::new(fix)), &out.truth_attitude);
             }
             Ok(RunMessage::Truth {
                 topic_suffix,
@@ -924,22 +943,54 @@ pub fn euler_errors_deg_from(est: &AttitudeEstimate, t: &Euler) -> [f64; 3] {
 
 /// Scores estimates paired with the true attitude at their epochs.
 pub fn score_estimates(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> SolutionScore {
-    let n = pairs.len();
-    if n == 0 {
-        return SolutionScore::default();
-    }
-    let mut angles = [AngleStats {
-        min_deg: f64::INFINITY,
-        max_deg: f64::NEG_INFINITY,
-        ..AngleStats::default()
-    }; 3];
-    let mut nees_sum = 0.0;
-    let mut nees_n = 0usize;
-    let mut nees_ok = 0usize;
+    let mut sums = ScoreSums::default();
     for (est, q) in pairs {
-        let err = euler_errors_deg(est, q);
+        sums.add(est, q, &adsim_core::attitude::euler_from_quaternion(q));
+    }
+    sums.score()
+}
+
+/// [`score_estimates`] one pair at a time, in order (the same sums in the same order, so the
+/// same score bit for bit): for a caller that scores epochs as they come and keeps none.
+#[derive(Copy, Clone, Debug)]
+pub struct ScoreSums {
+    angles: [AngleStats; 3],
+    nees_sum: f64,
+    nees_n: usize,
+    nees_ok: usize,
+    n: usize,
+}
+
+impl Default for ScoreSums {
+    fn default() -> Self {
+        ScoreSums {
+            angles: [AngleStats {
+                min_deg: f64::INFINITY,
+                max_deg: f64::NEG_INFINITY,
+                ..AngleStats::default()
+            }; 3],
+            nees_sum: 0.0,
+            nees_n: 0,
+            nees_ok: 0,
+            n: 0,
+        }
+    }
+}
+
+impl ScoreSums {
+    /// Adds an estimate with the true attitude at its epoch, `truth_euler` being
+    /// `euler_from_quaternion(q_true)` (taken once by a caller that scores several estimates
+    /// at one epoch).
+    pub fn add(
+        &mut self,
+        est: &AttitudeEstimate,
+        q_true: &UnitQuaternion<f64>,
+        truth_euler: &Euler,
+    ) {
+        self.n += 1;
+        let err = euler_errors_deg_from(est, truth_euler);
         for i in 0..3 {
-            let a = &mut angles[i];
+            let a = &mut self.angles[i];
             let s = est.euler_std_rad[i].to_degrees();
             a.rms_deg += err[i] * err[i];
             a.min_deg = a.min_deg.min(err[i]);
@@ -947,32 +998,90 @@ pub fn score_estimates(pairs: &[(&AttitudeEstimate, &UnitQuaternion<f64>)]) -> S
             a.mean_std_deg += s;
             a.within_3sigma += f64::from(u8::from(err[i].abs() <= 3.0 * s));
         }
-        if let Some(v) = est.nees(q)
+        if let Some(v) = est.nees(q_true)
             && v.is_finite()
         {
-            nees_sum += v;
-            nees_n += 1;
-            nees_ok += usize::from(v <= CHI2_3DOF_99);
+            self.nees_sum += v;
+            self.nees_n += 1;
+            self.nees_ok += usize::from(v <= CHI2_3DOF_99);
         }
     }
-    for a in &mut angles {
-        a.rms_deg = (a.rms_deg / n as f64).sqrt();
-        a.mean_std_deg /= n as f64;
-        a.within_3sigma /= n as f64;
+
+    /// Estimates added so far.
+    pub fn len(&self) -> usize {
+        self.n
     }
-    SolutionScore {
-        angles,
-        nees_mean: if nees_n > 0 {
-            nees_sum / nees_n as f64
-        } else {
-            f64::NAN
-        },
-        nees_within_99: if nees_n > 0 {
-            nees_ok as f64 / nees_n as f64
-        } else {
-            f64::NAN
-        },
-        epochs: n,
+
+    /// True before the first [`ScoreSums::add`].
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The score of what was added (the default score when nothing was).
+    pub fn score(&self) -> SolutionScore {
+        let n = self.n;
+        if n == 0 {
+            return SolutionScore::default();
+        }
+        let mut angles = self.angles;
+        for a in &mut angles {
+            a.rms_deg = (a.rms_deg / n as f64).sqrt();
+            a.mean_std_deg /= n as f64;
+            a.within_3sigma /= n as f64;
+        }
+        let (nees_sum, nees_n, nees_ok) = (self.nees_sum, self.nees_n, self.nees_ok);
+        SolutionScore {
+            angles,
+            nees_mean: if nees_n > 0 {
+                nees_sum / nees_n as f64
+            } else {
+                f64::NAN
+            },
+            nees_within_99: if nees_n > 0 {
+                nees_ok as f64 / nees_n as f64
+            } else {
+                f64::NAN
+            },
+            epochs: n,
+        }
+    }
+}
+
+/// [`evaluate`] one output at a time, in order (bit for bit the same scores).
+#[derive(Copy, Clone, Debug, Default)]
+pub struct EvaluationSums {
+    uncalibrated: ScoreSums,
+    calibrated: ScoreSums,
+    any_calibrated: bool,
+}
+
+impl EvaluationSums {
+    /// Adds an output with the true attitude at its epoch (`None`: the truth has none there)
+    /// and, with it, its Euler angles (`euler_from_quaternion`).
+    pub fn add(&mut self, o: &AttitudeOutput, truth: Option<(&UnitQuaternion<f64>, &Euler)>) {
+        let Some((q, t)) = truth else {
+            return;
+        };
+        if let Ok(e) = &o.uncalibrated {
+            self.uncalibrated.add(e, q, t);
+        }
+        if let Some(c) = &o.calibrated {
+            self.any_calibrated = true;
+            if let Ok(e) = c {
+                self.calibrated.add(e, q, t);
+            }
+        }
+    }
+
+    /// The evaluation, given whether the run has any truth attitude at all (`None` without).
+    pub fn evaluation(&self, run_has_truth: bool) -> Option<Evaluation> {
+        if !run_has_truth || self.uncalibrated.is_empty() {
+            return None;
+        }
+        Some(Evaluation {
+            uncalibrated: self.uncalibrated.score(),
+            calibrated: self.any_calibrated.then(|| self.calibrated.score()),
+        })
     }
 }
 
@@ -984,30 +1093,14 @@ pub fn evaluate(
     if truth.is_empty() {
         return None;
     }
-    let mut unc = Vec::new();
-    let mut cal = Vec::new();
-    let mut any_cal = false;
+    let mut sums = EvaluationSums::default();
     for o in outputs {
-        let Some(q) = truth.get(&o.epoch.t_ns) else {
-            continue;
-        };
-        if let Ok(e) = &o.uncalibrated {
-            unc.push((e, q));
-        }
-        if let Some(c) = &o.calibrated {
-            any_cal = true;
-            if let Ok(e) = c {
-                cal.push((e, q));
-            }
+        if let Some(q) = truth.get(&o.epoch.t_ns) {
+            let t = adsim_core::attitude::euler_from_quaternion(q);
+            sums.add(o, Some((q, &t)));
         }
     }
-    if unc.is_empty() {
-        return None;
-    }
-    Some(Evaluation {
-        uncalibrated: score_estimates(&unc),
-        calibrated: any_cal.then(|| score_estimates(&cal)),
-    })
+    sums.evaluation(true)
 }
 
 /// The body-frame attitude error of an estimate (rad), for callers that want the vector.
