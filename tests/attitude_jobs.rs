@@ -262,3 +262,147 @@ fn a_corrupt_run_is_an_error_not_fewer_epochs() {
         "{err}"
     );
 }
+
+/// The run at `run` written again to `out`, each message passed through `change` (which may
+/// drop it by giving `None`), and the `/truth/attitude` messages it keeps written after all
+/// the others when `truth_last`.
+fn rewritten(
+    run: &Path,
+    out: &Path,
+    truth_last: bool,
+    change: impl Fn(RunMessage) -> Option<RunMessage>,
+) {
+    use adsim_io::run::RunWriter;
+    let mut w = RunWriter::create(out).unwrap();
+    for m in RunReader::metadata(run).unwrap() {
+        w.put_metadata(&m.name, &m.entries).unwrap();
+    }
+    let mut truth = Vec::new();
+    for m in RunReader::open(run).unwrap() {
+        let Some(m) = change(m.unwrap()) else {
+            continue;
+        };
+        match m {
+            RunMessage::Mag { log_time_ns, msg } => w.write_mag(log_time_ns, &msg).unwrap(),
+            RunMessage::Imu { log_time_ns, msg } => w.write_imu(log_time_ns, &msg).unwrap(),
+            RunMessage::Fix {
+                log_time_ns,
+                publish_time_ns,
+                fix,
+            } => w.write_fix(log_time_ns, publish_time_ns, &fix).unwrap(),
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } if topic_suffix == "attitude" && truth_last => truth.push((log_time_ns, value)),
+            RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            } => w
+                .write_truth_json(&topic_suffix, log_time_ns, &value)
+                .unwrap(),
+            _ => {}
+        }
+    }
+    for (t, v) in truth {
+        w.write_truth_json("attitude", t, &v).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+/// `attitude_summary_of_run` (what `adsim attitude` runs: the epochs streamed, not kept) gives
+/// the report and the CSV bytes of `attitude_of_run` + `write_csv`, for every estimator; and
+/// where what it assumed at the first epoch turns out wrong at the end (the truth written after
+/// the epochs it belongs to; a calibrated run without rates, whose estimator is then QUEST) it
+/// reads the run again the collecting way, with the same result.
+#[test]
+fn the_streamed_report_and_csv_are_the_collected_ones() {
+    use adsim_io::calfile::CalFile;
+    use adsim_io::engine::attitude::{
+        AttitudeJob, Estimator, attitude_of_run, attitude_summary_of_run, write_csv,
+    };
+    use adsim_io::pipeline::PipelineConfig;
+    let (dir, run, cal) = slew_60s();
+    let cal = CalFile::load(cal).unwrap();
+    let late_truth = dir.join("late_truth.mcap");
+    rewritten(run, &late_truth, true, Some);
+    let no_rates = dir.join("no_rates.mcap");
+    rewritten(run, &no_rates, false, |m| match m {
+        RunMessage::Imu {
+            log_time_ns,
+            mut msg,
+        } => {
+            msg.rate_rps = [0.0; 3];
+            Some(RunMessage::Imu { log_time_ns, msg })
+        }
+        m => Some(m),
+    });
+    let cases: [(&Path, Option<Estimator>, bool, bool); 8] = [
+        (run, None, true, true),
+        (run, Some(Estimator::Quest), true, true),
+        (run, Some(Estimator::Filter), true, true),
+        (run, Some(Estimator::Smoother), true, false),
+        (run, None, false, true),
+        (&late_truth, None, true, false),
+        (&late_truth, Some(Estimator::Quest), false, false),
+        (&no_rates, None, true, false),
+    ];
+    for (k, (path, estimator, calibrated, streamed)) in cases.into_iter().enumerate() {
+        let job = AttitudeJob {
+            pipeline: PipelineConfig {
+                calibration: calibrated.then(|| cal.clone()),
+                ..PipelineConfig::default()
+            },
+            estimator,
+            ..AttitudeJob::default()
+        };
+        let collected = attitude_of_run(path, &job).unwrap();
+        let a = dir.join(format!("collected_{k}.csv"));
+        write_csv(&collected, &a).unwrap();
+        let b = dir.join(format!("streamed_{k}.csv"));
+        let summary = attitude_summary_of_run(path, &job, Some(&b)).unwrap();
+        let case = format!(
+            "case {k}: {} {estimator:?} calibrated {calibrated}",
+            path.display()
+        );
+        assert_eq!(summary.streamed, streamed, "{case}");
+        assert!(
+            std::fs::read(&a).unwrap() == std::fs::read(&b).unwrap(),
+            "{case}: the CSVs differ"
+        );
+        // Debug text: NaN (a NEES without epochs) is equal to itself there.
+        let expected = adsim_io::engine::attitude::AttitudeSummary {
+            streamed,
+            ..collected.summary()
+        };
+        assert_eq!(format!("{summary:?}"), format!("{expected:?}"), "{case}");
+        // Nothing is left beside the output.
+        let left: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .filter_map(|e| e.ok())
+            .filter(|e| e.file_name().to_string_lossy().ends_with(".partial"))
+            .collect();
+        assert!(left.is_empty(), "{case}: {left:?}");
+    }
+    // An error leaves the output as it was (the CSV is renamed over it only at the end).
+    let keep = dir.join("kept.csv");
+    std::fs::write(&keep, b"before\n").unwrap();
+    let job = AttitudeJob {
+        estimator: Some(Estimator::Filter),
+        ..AttitudeJob::default()
+    };
+    let err = attitude_summary_of_run(&no_rates, &job, Some(&keep)).unwrap_err();
+    assert!(err.to_string().contains("calibration"), "{err}");
+    let job = AttitudeJob {
+        pipeline: PipelineConfig {
+            calibration: Some(cal.clone()),
+            ..PipelineConfig::default()
+        },
+        estimator: Some(Estimator::Filter),
+        ..AttitudeJob::default()
+    };
+    let err = attitude_summary_of_run(&no_rates, &job, Some(&keep)).unwrap_err();
+    assert!(err.to_string().contains("no angular rates"), "{err}");
+    assert_eq!(std::fs::read(&keep).unwrap(), b"before\n");
+}

@@ -275,6 +275,7 @@ impl RunAttitude {
             filter_sigmas: self.filter_sigmas,
             limitations: self.limitations.clone(),
             truncated: self.truncated.clone(),
+            streamed: false,
         }
     }
 }
@@ -310,6 +311,9 @@ pub struct AttitudeSummary {
     pub limitations: Vec<String>,
     /// How the file ended if it was cut at its end.
     pub truncated: Option<String>,
+    /// The epochs were streamed ([`attitude_summary_of_run`] without falling back to
+    /// [`attitude_of_run`]), not collected.
+    pub streamed: bool,
 }
 
 /// The per-epoch part of an [`AttitudeSummary`]: the Euler σ (degrees) of each solution, in

@@ -159,12 +159,15 @@ fn read_run(
     read_run_seeing_truth(path, truth_attitude, &mut |s, _| sink(s))
 }
 
+/// The true attitude by epoch (ns) read so far, as a streaming sink sees it.
+pub(crate) type TruthSoFar = BTreeMap<i64, UnitQuaternion<f64>>;
+
 /// [`stream_run`] whose sink also sees the true attitude read so far (every `/truth/attitude`
 /// message before the sample in file order; the returned [`RunSamples::truth_attitude`] is
 /// the whole run's): what a consumer that scores epochs as they are closed needs.
 pub(crate) fn stream_run_seeing_truth(
     path: &Path,
-    sink: &mut dyn FnMut(Sample, &BTreeMap<i64, UnitQuaternion<f64>>),
+    sink: &mut dyn FnMut(Sample, &TruthSoFar),
 ) -> Result<RunSamples, RunError> {
     read_run_seeing_truth(path, true, sink)
 }
@@ -172,7 +175,7 @@ pub(crate) fn stream_run_seeing_truth(
 fn read_run_seeing_truth(
     path: &Path,
     truth_attitude: bool,
-    sink: &mut dyn FnMut(Sample, &BTreeMap<i64, UnitQuaternion<f64>>),
+    sink: &mut dyn FnMut(Sample, &TruthSoFar),
 ) -> Result<RunSamples, RunError> {
     let mut out = RunSamples::default();
     let mut reader = RunReader::open(path)?;
@@ -989,14 +992,13 @@ impl ScoreSums {
     ) {
         self.n += 1;
         let err = euler_errors_deg_from(est, truth_euler);
-        for i in 0..3 {
-            let a = &mut self.angles[i];
-            let s = est.euler_std_rad[i].to_degrees();
-            a.rms_deg += err[i] * err[i];
-            a.min_deg = a.min_deg.min(err[i]);
-            a.max_deg = a.max_deg.max(err[i]);
+        for ((a, &e), std_rad) in self.angles.iter_mut().zip(&err).zip(est.euler_std_rad) {
+            let s = std_rad.to_degrees();
+            a.rms_deg += e * e;
+            a.min_deg = a.min_deg.min(e);
+            a.max_deg = a.max_deg.max(e);
             a.mean_std_deg += s;
-            a.within_3sigma += f64::from(u8::from(err[i].abs() <= 3.0 * s));
+            a.within_3sigma += f64::from(u8::from(e.abs() <= 3.0 * s));
         }
         if let Some(v) = est.nees(q_true)
             && v.is_finite()

@@ -478,5 +478,6 @@ fn finish(
         filter_sigmas,
         limitations: solver.limitations(job.pipeline.calibration.as_ref()),
         truncated: run.truncated,
+        streamed: true,
     }))
 }
