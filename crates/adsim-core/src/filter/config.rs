@@ -73,6 +73,16 @@ pub struct FilterConfig {
     pub mag_correlation_angle_rad: f64,
     /// See `mag_orientation_sigma_rad`: the correlation time (s) of that error at rest.
     pub mag_correlation_max_s: f64,
+    /// σ (s) of the magnetometer sample's age relative to the gyro's rate, a delay the filter
+    /// does not know (the magnetometer's sampling instant, internal filter and serial frame
+    /// against the IMU's). While the body turns at `ω` a delay `δ` turns the measured field
+    /// by `δ·(ω × m̂)`: an error that is neither white (it repeats over a whole turn) nor
+    /// constant (it follows the rate and changes sign with it), so it is carried as one more
+    /// Schmidt consider state, the delay itself, whose sensitivity is `ω × m̂`. At rest it
+    /// costs nothing; during a turn the field is trusted less and the σ covers what it does.
+    /// 0 (the default): no such error, the filter as it was. `engine::filtered` sets it for
+    /// adsim's serial devices.
+    pub mag_delay_sigma_s: f64,
     /// Time constant (s) of the second-order Butterworth low-pass (cutoff `√2/(2πτ)`, as VQF's
     /// `tauAcc`) of the specific force in an almost-inertial frame (the gyro-only strapdown
     /// attitude since initialisation), as VQF does: the vehicle's velocity is
@@ -130,6 +140,7 @@ impl Default for FilterConfig {
             mag_orientation_sigma_rad: 0.02,
             mag_correlation_angle_rad: 0.1,
             mag_correlation_max_s: 10.0,
+            mag_delay_sigma_s: 0.0,
             accel_lowpass_time_constant_s: 3.0,
             gravity_mps2: 9.80665,
             lever_arm_m: 0.05,
@@ -186,6 +197,7 @@ impl FilterConfig {
             (self.mag_orientation_sigma_rad, "mag_orientation_sigma_rad"),
             (self.mag_correlation_angle_rad, "mag_correlation_angle_rad"),
             (self.mag_correlation_max_s, "mag_correlation_max_s"),
+            (self.mag_delay_sigma_s, "mag_delay_sigma_s"),
             (self.lever_arm_m, "lever_arm_m"),
             (
                 self.accel_lowpass_time_constant_s,

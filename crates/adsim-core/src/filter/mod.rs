@@ -76,14 +76,16 @@ use lowpass::Lowpass2;
 pub type Matrix6 = SMatrix<f64, 6, 6>;
 type Vector6 = SMatrix<f64, 6, 1>;
 /// The consider states (Schmidt, see [`ConstantErrors`]): the constant errors `ψ` of the
-/// accelerometer (0..12) and of the magnetometer (12..24), and of the reference field's
-/// direction (NED, 24..27).
-const NC: usize = 27;
+/// accelerometer (0..12) and of the magnetometer (12..24), of the reference field's
+/// direction (NED, 24..27), and the magnetometer's delay behind the gyro (s, 27;
+/// `FilterConfig::mag_delay_sigma_s`).
+const NC: usize = 28;
 type VectorC = SMatrix<f64, NC, 1>;
 type CrossCov = SMatrix<f64, 6, NC>;
 const C_ACCEL: usize = 0;
 const C_MAG: usize = 12;
 const C_REF: usize = 24;
+const C_DELAY: usize = 27;
 
 /// A sensor, in errors and counts.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -290,7 +292,8 @@ pub struct Mekf {
     pxc: CrossCov,
     /// Covariance of the consider states (constant).
     constant: ConstantErrors,
-    /// Whether any consider covariance is non-zero (else their bookkeeping is skipped).
+    /// Whether any consider covariance is non-zero, the delay's included (else their
+    /// bookkeeping is skipped).
     consider: bool,
     /// Whether the two sensors' consider states are correlated (`ConstantErrors::mag_accel`).
     consider_cross: bool,
@@ -391,7 +394,7 @@ impl Mekf {
             p,
             pxc: CrossCov::zeros(),
             constant: ConstantErrors::default(),
-            consider: false,
+            consider: config.mag_delay_sigma_s > 0.0,
             consider_cross: false,
             initialised: false,
             t_s: None,
@@ -438,7 +441,7 @@ impl Mekf {
         if self.mag_reference.is_none() {
             c.mag_reference = Matrix3::zeros();
         }
-        self.consider = !c.is_zero();
+        self.consider = !c.is_zero() || self.config.mag_delay_sigma_s > 0.0;
         self.consider_cross = c.mag_accel.iter().any(|&x| x != 0.0);
         self.constant = c;
         self.pxc = CrossCov::zeros();
@@ -465,6 +468,8 @@ impl Mekf {
         out.fixed_rows_mut::<12>(C_ACCEL).copy_from(&a);
         out.fixed_rows_mut::<12>(C_MAG).copy_from(&m);
         out.fixed_rows_mut::<3>(C_REF).copy_from(&r);
+        let sd = self.config.mag_delay_sigma_s;
+        out[C_DELAY] = sd * sd * v[C_DELAY];
         out
     }
 
@@ -810,7 +815,9 @@ impl Mekf {
     /// beyond the gate is not rejected but down-weighted, its variance scaled by `nis / gate`
     /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
     /// `body_block`: the consider states of this sensor's constant error (its `ψ`);
-    /// `ned_from_body`: with the reference's consider states (NED), the predicted rotation.
+    /// `ned_from_body`: with the reference's consider states (NED), the predicted rotation;
+    /// `delay_rate`: the magnetometer's, the body rate less the bias (its delay's consider
+    /// state moves the measured vector by `δ·(ω × b̂)`).
     #[allow(clippy::too_many_arguments)] // one update, its measurement and its model
     fn vector_update(
         &mut self,
@@ -821,6 +828,7 @@ impl Mekf {
         robust: bool,
         body_block: usize,
         ned_from_body: Option<&Matrix3<f64>>,
+        delay_rate: Option<&Vector3<f64>>,
     ) -> Outcome {
         let axis = if b_hat.x.abs() < 0.57 {
             Vector3::x()
@@ -850,6 +858,9 @@ impl Mekf {
                     .copy_from(&consider::sensitivity(e, b_hat));
                 if let Some(rot) = ned_from_body {
                     hc[i].fixed_rows_mut::<3>(C_REF).copy_from(&(rot * e));
+                }
+                if let Some(w) = delay_rate {
+                    hc[i][C_DELAY] = e.dot(&w.cross(b_hat));
                 }
             }
             let top = self.pxc.fixed_view::<3, NC>(0, 0);
@@ -1065,8 +1076,16 @@ impl Mekf {
         self.last_accel_t_s = Some(t_s);
         // the low-passed vector's large errors are sustained accelerations, not spikes:
         // down-weighted (a rejection would hold the attitude on the gyro alone for as long)
-        let outcome =
-            self.vector_update(&b, &b_hat, r, c.gate_chi2_vector, tau > 0.0, C_ACCEL, None);
+        let outcome = self.vector_update(
+            &b,
+            &b_hat,
+            r,
+            c.gate_chi2_vector,
+            tau > 0.0,
+            C_ACCEL,
+            None,
+            None,
+        );
         if outcome.is_rejected() {
             self.counts.accel_rejected += 1;
             let plausible = ((n - c.gravity_mps2) / c.gravity_mps2).abs() < 0.1;
@@ -1159,6 +1178,7 @@ impl Mekf {
                 false,
                 C_MAG,
                 Some(&rot),
+                Some(&(self.rate_rps - self.bias)),
             )
         } else {
             let cos_dip = horizontal / n;
@@ -1177,6 +1197,8 @@ impl Mekf {
                 let w = rot.transpose() * a * (-n);
                 hc.fixed_rows_mut::<12>(C_MAG)
                     .copy_from(&consider::sensitivity(&w, &(field / n)));
+                // the delay moves the unit vector by δ·(ω × m̂)
+                hc[C_DELAY] = w.dot(&(self.rate_rps - self.bias).cross(&(field / n)));
                 if let Some(r) = self.mag_reference {
                     let rh2 = r.x * r.x + r.y * r.y;
                     if rh2 > 0.0 {
@@ -1255,10 +1277,14 @@ impl Mekf {
         let accel_sigma = float::sqrt(
             c.accel_sigma_rad * c.accel_sigma_rad + self.perpendicular_consider(C_ACCEL, &fb),
         );
+        // the delay's error δ·(ω × m̂) at the rate of the moment, as a mean per perpendicular
+        // axis
+        let delay = c.mag_delay_sigma_s * (self.rate_rps - self.bias).cross(&mb).norm();
         let mag_sigma = float::sqrt(
             c.mag_sigma_rad * c.mag_sigma_rad
                 + self.perpendicular_consider(C_MAG, &mb)
-                + self.perpendicular_consider(C_REF, &reference.normalize()),
+                + self.perpendicular_consider(C_REF, &reference.normalize())
+                + delay * delay / 2.0,
         );
         let obs = [
             Observation::optimal(fb, Vector3::new(0.0, 0.0, -1.0), accel_sigma),

@@ -402,9 +402,15 @@ pub fn second_pass(
     if config.scale_factor_sigma == 0.0 {
         config.scale_factor_sigma = SECOND_PASS_SCALE_FACTOR_SIGMA;
     }
-    let mut mekf = Mekf::new(config, mag_reference)?.with_constant_errors(constant)?;
     let mag_delay = estimate_mag_delay(records, |i| rows(i).gyro_rps, |i| rows(i).mag)
         .filter(|d| d.delay_s.abs() > MAG_DELAY_MIN_SIGMAS * d.sigma_s);
+    // with the delay removed, what is left of it is the estimate's error
+    if let Some(d) = mag_delay
+        && config.mag_delay_sigma_s > 0.0
+    {
+        config.mag_delay_sigma_s = config.mag_delay_sigma_s.min(d.sigma_s);
+    }
+    let mut mekf = Mekf::new(config, mag_reference)?.with_constant_errors(constant)?;
     let gravity_rows = zero_phase_gravity(
         records,
         |i| rows(i).gyro_rps,

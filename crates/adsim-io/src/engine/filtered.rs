@@ -44,6 +44,19 @@
 //! understood an uncalibrated sensor stays as before.
 //! The white σ are the mean over the field (gravity) pointing along each sensor axis, so they
 //! do not depend on the attitude.
+//!
+//! **The magnetometer's delay.** Each epoch's field is interpolated to the IMU sample's time
+//! stamp, and both stamps are the host's receive time of a frame's last byte: the field is
+//! older than the rate by about the difference of the two frames (an HMR2300 ASCII line takes
+//! 14.6 ms at 19 200 baud, an IMU400 packet 4.7 ms at 38 400) and the devices' own latencies.
+//! While the table turns at 20 °/s that is 0.2° of field direction, repeated over the whole
+//! turn and reversed on the way back. The causal filter does not know the delay (the
+//! smoother's second pass estimates it from the whole run, 9–13 ms on the simulated table),
+//! so it carries it as a consider state of σ [`MAG_DELAY_SIGMA_S`]
+//! (`FilterConfig::mag_delay_sigma_s`, unless the given configuration sets one). Without it the
+//! filter took that error as information: on table runs its mean z² was 1.1–1.25 per angle
+//! (seeds 105–116), a quarter of the magnetometer's updates were gated out during turns, and
+//! the heading it had turned with the delayed field stayed for seconds after a turn.
 
 use adsim_core::attitude::{
     FullObservation, direction_covariance, euler_covariance_at, euler_from_quaternion,
@@ -56,9 +69,17 @@ use adsim_core::math::SMatrix;
 use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::engine::align::{Epoch, EpochFlags, ReferenceVectors};
+use crate::protocol::hmr2300::ASCII_FRAME_LEN;
 use crate::engine::pipeline::{
     AttitudeEstimate, EpochSolver, PipelineConfig, PipelineError, PreparedCalibration,
 };
+
+/// σ (s) of the magnetometer's delay behind the gyro that the filter carries (see the module
+/// documentation): the duration of the HMR2300's ASCII frame at its default 19 200 baud
+/// (28 bytes of 10 bits), 14.6 ms, the largest of the delay's known parts. The delay of the
+/// default devices, that frame less the IMU400's 4.7 ms packet plus their latencies, is about
+/// 10 ms; a binary frame (7 bytes) or 9 600 baud moves it within about ±σ.
+pub const MAG_DELAY_SIGMA_S: f64 = ASCII_FRAME_LEN as f64 * 10.0 / 19_200.0;
 
 /// The direction σ (rad) given to the filter's vector updates: a white part, averaged over
 /// the updates, and the constant errors (covariances, rad²) the filter carries as consider
@@ -347,7 +368,8 @@ pub struct FilteredAttitude {
 impl FilteredAttitude {
     /// A runner with the pipeline's calibration, noise and alignment and the filter's
     /// configuration (its `mag_sigma_rad` and `accel_sigma_rad` are replaced at the first epoch
-    /// as the module documentation says).
+    /// as the module documentation says, and a `mag_delay_sigma_s` of 0 by
+    /// [`MAG_DELAY_SIGMA_S`]).
     pub fn new(pipeline: &PipelineConfig, filter: FilterConfig) -> Result<Self, PipelineError> {
         Ok(FilteredAttitude {
             solver: EpochSolver::new(pipeline)?,
@@ -368,6 +390,11 @@ impl FilteredAttitude {
         let config = FilterConfig {
             mag_sigma_rad: sigmas.mag_white_rad,
             accel_sigma_rad: sigmas.accel_white_rad,
+            mag_delay_sigma_s: if self.config.mag_delay_sigma_s > 0.0 {
+                self.config.mag_delay_sigma_s
+            } else {
+                MAG_DELAY_SIGMA_S
+            },
             ..self.config
         };
         let m = Mekf::new(config, Some(Vector3::from(epoch.reference.mag_in_ned_nt)))?
