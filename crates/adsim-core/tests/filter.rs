@@ -365,6 +365,77 @@ fn constant_vector_errors_are_covered_by_the_sigma() {
     }
 }
 
+/// A magnetometer whose samples are older than the gyro's rate by a delay the filter does not
+/// know (a serial frame's duration: an HMR2300 line is 14.6 ms at 19 200 baud) turns the field
+/// by `δ·(ω × m̂)` while the body turns: an error that repeats over a turn and reverses with it,
+/// neither white nor constant. With the delay carried as a consider state of its σ
+/// (`FilterConfig::mag_delay_sigma_s`) the σ covers it (the delay drawn from that σ per run);
+/// without it the same runs' NEES is beyond the band and more field updates are gated out.
+#[test]
+fn a_magnetometer_delay_is_covered_by_the_sigma() {
+    const DELAY_SIGMA_S: f64 = 0.015;
+    let reference = Vector3::from(FIELD_NED);
+    let (mut sum, mut untreated, mut count) = (0.0, 0.0, 0usize);
+    let (mut sq, mut sq_untreated, mut samples) = (0.0, 0.0, 0usize);
+    let mut rejected = [0u64; 2];
+    for seed in 0..RUNS as u64 {
+        let start = UnitQuaternion::from_euler_angles(0.1, -0.2, 2.0 + seed as f64);
+        let mut sim = Sim::new(300 + seed, start, tumble);
+        let z: f64 = StandardNormal.sample(&mut sim.rng);
+        let delay_s = DELAY_SIGMA_S * z;
+        for (carried, total) in [(true, &mut sum), (false, &mut untreated)] {
+            let mut s = sim.clone();
+            let config = FilterConfig {
+                mag_delay_sigma_s: if carried { DELAY_SIGMA_S } else { 0.0 },
+                ..matched_config()
+            };
+            let mut mekf = Mekf::new(config, Some(reference)).unwrap();
+            let (mut a, mut n, mut e2) = (0.0, 0usize, 0.0);
+            run(
+                &mut mekf,
+                &mut s,
+                120.0,
+                // the sample at t is the field of t − δ: the body turned by ω δ since
+                |t, m| UnitQuaternion::from_scaled_axis(tumble(t) * delay_s) * m,
+                |f, s| {
+                    if s.t >= 20.0 && f.is_initialised() {
+                        let st = f.state().unwrap();
+                        let e = attitude_error_rad(&s.truth, &st.ned_from_body);
+                        let p = st.attitude_covariance_rad2();
+                        a += e.dot(&(p.try_inverse().unwrap() * e));
+                        e2 += e.norm_squared();
+                        n += 1;
+                    }
+                },
+            );
+            *total += a / n as f64;
+            if carried {
+                sq += e2;
+                samples += n;
+            } else {
+                sq_untreated += e2;
+            }
+            rejected[usize::from(!carried)] += mekf.counts().mag_rejected;
+        }
+        count += 1;
+    }
+    let mean = sum / count as f64;
+    let mean_untreated = untreated / count as f64;
+    let rms = (sq / samples as f64).sqrt().to_degrees();
+    let rms_untreated = (sq_untreated / samples as f64).sqrt().to_degrees();
+    eprintln!(
+        "mean NEES {mean:.3} with the delay carried, {mean_untreated:.3} without (band \
+         {NEES_BAND:?}); error rms {rms:.4}° / {rms_untreated:.4}°; magnetometer updates \
+         rejected {} / {}",
+        rejected[0], rejected[1]
+    );
+    assert!(mean > NEES_BAND.0 && mean < NEES_BAND.1, "NEES {mean}");
+    // the test can fail: without the delay's σ the same runs are not covered
+    assert!(mean_untreated > NEES_BAND.1, "{mean_untreated}");
+    // and carrying it costs no accuracy: the delayed field is trusted less during turns
+    assert!(rms <= rms_untreated * 1.05, "{rms} vs {rms_untreated}");
+}
+
 #[test]
 fn smoother_is_consistent_and_better_than_the_filter() {
     let reference = Vector3::from(FIELD_NED);
