@@ -83,6 +83,12 @@ pub struct FilterConfig {
     /// 0 (the default): no such error, the filter as it was. `engine::filtered` sets it for
     /// adsim's serial devices.
     pub mag_delay_sigma_s: f64,
+    /// σ (s) of the random part of that age, from one sample to the next (a serial read's
+    /// latency: a USB adapter's latency timer delivers a frame up to 16 ms after it arrived, and
+    /// the host stamps it then): white, it moves the measured field by `δⱼ·(ω × m̂)`, so it adds
+    /// `(σ·|ω × m̂|)²` to the update's variance. 0 (the default): none. `engine::filtered` sets
+    /// it for adsim's serial devices.
+    pub mag_timing_jitter_s: f64,
     /// Time constant (s) of the second-order Butterworth low-pass (cutoff `√2/(2πτ)`, as VQF's
     /// `tauAcc`) of the specific force in an almost-inertial frame (the gyro-only strapdown
     /// attitude since initialisation), as VQF does: the vehicle's velocity is
@@ -141,6 +147,7 @@ impl Default for FilterConfig {
             mag_correlation_angle_rad: 0.1,
             mag_correlation_max_s: 10.0,
             mag_delay_sigma_s: 0.0,
+            mag_timing_jitter_s: 0.0,
             accel_lowpass_time_constant_s: 3.0,
             gravity_mps2: 9.80665,
             lever_arm_m: 0.05,
@@ -198,6 +205,7 @@ impl FilterConfig {
             (self.mag_correlation_angle_rad, "mag_correlation_angle_rad"),
             (self.mag_correlation_max_s, "mag_correlation_max_s"),
             (self.mag_delay_sigma_s, "mag_delay_sigma_s"),
+            (self.mag_timing_jitter_s, "mag_timing_jitter_s"),
             (self.lever_arm_m, "lever_arm_m"),
             (
                 self.accel_lowpass_time_constant_s,

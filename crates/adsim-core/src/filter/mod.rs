@@ -1163,6 +1163,9 @@ impl Mekf {
             var += so * so * Self::correlation_scale(self.last_mag_t_s, t_s, tau_turn);
         }
         self.last_mag_t_s = Some(t_s);
+        // the sample's time jitters (a serial read's latency): white, along ω × m̂
+        let jitter = c.mag_timing_jitter_s * (self.rate_rps - self.bias).cross(&field).norm() / n;
+        var += jitter * jitter;
         let inflation = 1.0 + dn * dn + dd * dd;
         let var = var * inflation * inflation;
         let outcome = if dn.abs() > 1.0 || (self.mag_reference.is_none() && dd.abs() > 1.0) {
@@ -1279,12 +1282,14 @@ impl Mekf {
         );
         // the delay's error δ·(ω × m̂) at the rate of the moment, as a mean per perpendicular
         // axis
-        let delay = c.mag_delay_sigma_s * (self.rate_rps - self.bias).cross(&mb).norm();
+        let turn = (self.rate_rps - self.bias).cross(&mb).norm();
+        let delay = c.mag_delay_sigma_s * turn;
+        let jitter = c.mag_timing_jitter_s * turn;
         let mag_sigma = float::sqrt(
             c.mag_sigma_rad * c.mag_sigma_rad
                 + self.perpendicular_consider(C_MAG, &mb)
                 + self.perpendicular_consider(C_REF, &reference.normalize())
-                + delay * delay / 2.0,
+                + (delay * delay + jitter * jitter) / 2.0,
         );
         let obs = [
             Observation::optimal(fb, Vector3::new(0.0, 0.0, -1.0), accel_sigma),

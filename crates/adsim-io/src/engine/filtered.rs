@@ -69,10 +69,10 @@ use adsim_core::math::SMatrix;
 use adsim_core::math::{Matrix3, UnitQuaternion, Vector3};
 
 use crate::engine::align::{Epoch, EpochFlags, ReferenceVectors};
-use crate::protocol::hmr2300::ASCII_FRAME_LEN;
 use crate::engine::pipeline::{
     AttitudeEstimate, EpochSolver, PipelineConfig, PipelineError, PreparedCalibration,
 };
+use crate::protocol::hmr2300::ASCII_FRAME_LEN;
 
 /// σ (s) of the magnetometer's delay behind the gyro that the filter carries (see the module
 /// documentation): the duration of the HMR2300's ASCII frame at its default 19 200 baud
@@ -80,6 +80,16 @@ use crate::engine::pipeline::{
 /// default devices, that frame less the IMU400's 4.7 ms packet plus their latencies, is about
 /// 10 ms; a binary frame (7 bytes) or 9 600 baud moves it within about ±σ.
 pub const MAG_DELAY_SIGMA_S: f64 = ASCII_FRAME_LEN as f64 * 10.0 / 19_200.0;
+
+/// Latency timer (s) of a USB serial adapter (the FTDI default, 16 ms): a frame is delivered,
+/// and stamped, up to this long after its last byte arrived.
+const USB_LATENCY_TIMER_S: f64 = 0.016;
+
+/// σ (s) of the random part of the field's age relative to the epoch's rate
+/// (`FilterConfig::mag_timing_jitter_s`): two stamps (the field's and the IMU's), each late by a
+/// latency uniform over [`USB_LATENCY_TIMER_S`], `16 ms / √12 · √2` = 6.5 ms.
+pub const MAG_TIMING_JITTER_S: f64 =
+    USB_LATENCY_TIMER_S * core::f64::consts::SQRT_2 / 3.464_101_615_137_754_6;
 
 /// The direction σ (rad) given to the filter's vector updates: a white part, averaged over
 /// the updates, and the constant errors (covariances, rad²) the filter carries as consider
@@ -394,6 +404,11 @@ impl FilteredAttitude {
                 self.config.mag_delay_sigma_s
             } else {
                 MAG_DELAY_SIGMA_S
+            },
+            mag_timing_jitter_s: if self.config.mag_timing_jitter_s > 0.0 {
+                self.config.mag_timing_jitter_s
+            } else {
+                MAG_TIMING_JITTER_S
             },
             ..self.config
         };
