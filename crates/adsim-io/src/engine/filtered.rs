@@ -57,6 +57,10 @@
 //! filter took that error as information: on table runs its mean z² was 1.1–1.25 per angle
 //! (seeds 105–116), a quarter of the magnetometer's updates were gated out during turns, and
 //! the heading it had turned with the delayed field stayed for seconds after a turn.
+//! Both stamps are also late by a USB adapter's latency timer, a different amount each frame:
+//! the field's age jitters by [`MAG_TIMING_JITTER_S`] about that delay, white noise along
+//! `ω × m̂` that the filter adds to the field's variance during turns
+//! (`FilterConfig::mag_timing_jitter_s`, unless the given configuration sets one).
 
 use adsim_core::attitude::{
     FullObservation, direction_covariance, euler_covariance_at, euler_from_quaternion,
@@ -378,8 +382,8 @@ pub struct FilteredAttitude {
 impl FilteredAttitude {
     /// A runner with the pipeline's calibration, noise and alignment and the filter's
     /// configuration (its `mag_sigma_rad` and `accel_sigma_rad` are replaced at the first epoch
-    /// as the module documentation says, and a `mag_delay_sigma_s` of 0 by
-    /// [`MAG_DELAY_SIGMA_S`]).
+    /// as the module documentation says, a `mag_delay_sigma_s` of 0 by [`MAG_DELAY_SIGMA_S`]
+    /// and a `mag_timing_jitter_s` of 0 by [`MAG_TIMING_JITTER_S`]).
     pub fn new(pipeline: &PipelineConfig, filter: FilterConfig) -> Result<Self, PipelineError> {
         Ok(FilteredAttitude {
             solver: EpochSolver::new(pipeline)?,
