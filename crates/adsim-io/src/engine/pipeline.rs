@@ -74,13 +74,27 @@ impl Default for SensorNoise {
 }
 
 /// Uncertainty of the reference vectors.
+///
+/// The reference field's error is one shared error of the IGRF vector at the site (crustal
+/// field, buildings), not per-sample noise. It is carried as a covariance in NED: diagonal with
+/// the per-axis σ [`ReferenceSigma::mag_ned_nt`] (by default Beggan et al.'s 68 % half-widths,
+/// 87 / 73 / 114 nT N/E/D, [`adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT`]), or isotropic
+/// [`ReferenceSigma::mag_nt`] when no per-axis σ is given (`--reference-sigma-nt X`). Per axis
+/// matters because each angle sees the error's projection on its own direction: heading mostly
+/// the east component (73 nT), the field's tilt the down one (114 nT); one isotropic 92.9 nT
+/// made the street's heading σ pessimistic (heading z² 0.56 over 12 seeds).
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct ReferenceSigma {
-    /// Local field minus IGRF, per axis (nT). Default
-    /// [`adsim_core::geomag::IGRF_LOCAL_SIGMA_NT`] (92.9 nT): IGRF against ground observatories,
-    /// the rms over N, E, D of the 68.3 % half-widths of its residuals (87, 73, 114 nT; Beggan
-    /// et al. 2022). Raise it next to buildings or steel.
+    /// Local field minus IGRF, the same σ on every axis (nT): used when
+    /// [`ReferenceSigma::mag_ned_nt`] is `None`. Default
+    /// [`adsim_core::geomag::IGRF_LOCAL_SIGMA_NT`] (92.9 nT, the rms over N, E, D of the
+    /// per-axis σ; also what a magnitude's σ is where the field's direction is not known).
+    /// Raise it next to buildings or steel.
     pub mag_nt: f64,
+    /// Local field minus IGRF per NED axis (north, east, down; nT), the diagonal of the
+    /// reference's covariance. Default `Some(IGRF_GROUND_RESIDUAL_68_NT)` (87, 73, 114 nT);
+    /// `None`: isotropic [`ReferenceSigma::mag_nt`].
+    pub mag_ned_nt: Option<[f64; 3]>,
     /// Direction of the vertical (rad): deflection of the vertical. Default 5e-5 (10″).
     pub gravity_rad: f64,
 }
@@ -89,8 +103,104 @@ impl Default for ReferenceSigma {
     fn default() -> Self {
         ReferenceSigma {
             mag_nt: adsim_core::geomag::IGRF_LOCAL_SIGMA_NT,
+            mag_ned_nt: Some(adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT),
             gravity_rad: 5e-5,
         }
+    }
+}
+
+impl ReferenceSigma {
+    /// The default with an isotropic field σ of `mag_nt` (what `--reference-sigma-nt` means).
+    pub fn isotropic(mag_nt: f64) -> Self {
+        ReferenceSigma {
+            mag_nt,
+            mag_ned_nt: None,
+            ..ReferenceSigma::default()
+        }
+    }
+
+    /// The default with the per-axis field σ `mag_ned_nt` (N, E, D; nT).
+    pub fn per_axis(mag_ned_nt: [f64; 3]) -> Self {
+        ReferenceSigma {
+            mag_ned_nt: Some(mag_ned_nt),
+            ..ReferenceSigma::default()
+        }
+    }
+
+    /// The field's σ per NED axis (nT): the per-axis one, or the isotropic one on each axis.
+    pub fn mag_sigma_ned_nt(&self) -> [f64; 3] {
+        self.mag_ned_nt.unwrap_or([self.mag_nt; 3])
+    }
+
+    /// The reference field's error covariance in NED (nT²), diagonal.
+    pub fn mag_covariance_ned(&self) -> Matrix3<f64> {
+        Matrix3::from_diagonal(&Vector3::from(self.mag_sigma_ned_nt().map(|s| s * s)))
+    }
+
+    /// The σ (nT) of the reference field's *magnitude* for a field `field_ned` (NED, nT): the
+    /// error's projection on the field's direction, `√(b̂ᵀ Σ b̂)`. Without a usable direction
+    /// (`None`, zero or not finite) the mean over directions, `√(tr Σ / 3)` (92.9 nT by default).
+    pub fn magnitude_sigma_nt(&self, field_ned: Option<[f64; 3]>) -> f64 {
+        let c = self.mag_covariance_ned();
+        match field_ned
+            .map(Vector3::from)
+            .filter(|b| b.norm() > 0.0 && b.norm().is_finite())
+        {
+            Some(b) => {
+                let u = b / b.norm();
+                u.dot(&(c * u)).max(0.0).sqrt()
+            }
+            None => (c.trace() / 3.0).max(0.0).sqrt(),
+        }
+    }
+
+    /// The σ (rad) of the reference field's *inclination* (dip) for a field `field_ned`: the
+    /// error's projection on the direction perpendicular to the field in its vertical plane,
+    /// `√(êᵀ Σ ê)/|B|` with `ê = (−sin I cos D, −sin I sin D, cos I)` (the dip's gradient
+    /// `(H δZ − Z δH)/|B|²`). A field with no horizontal part (at a magnetic pole) has no
+    /// meridian: the mean over the perpendicular plane. `None` without a usable field.
+    pub fn dip_sigma_rad(&self, field_ned: [f64; 3]) -> Option<f64> {
+        let b = Vector3::from(field_ned);
+        let n = b.norm();
+        if !(n > 0.0 && n.is_finite()) {
+            return None;
+        }
+        let c = self.mag_covariance_ned();
+        let h = b.x.hypot(b.y);
+        let var = if h > 1e-9 * n {
+            // ê: the unit vector in the field's vertical plane perpendicular to it, with the
+            // horizontal part against the field's when the field points down
+            let e = Vector3::new(-b.z * b.x / h, -b.z * b.y / h, h) / n;
+            e.dot(&(c * e))
+        } else {
+            (c[(0, 0)] + c[(1, 1)]) / 2.0
+        };
+        Some(var.max(0.0).sqrt() / n)
+    }
+
+    /// Each σ finite and ≥ 0, else the error naming it.
+    fn validate(&self) -> Result<(), PipelineError> {
+        let mut checks = vec![
+            ("reference field σ", self.mag_nt),
+            ("vertical deflection σ", self.gravity_rad),
+        ];
+        if let Some(ned) = self.mag_ned_nt {
+            checks.extend(
+                [
+                    "reference field σ north",
+                    "reference field σ east",
+                    "reference field σ down",
+                ]
+                .into_iter()
+                .zip(ned),
+            );
+        }
+        for (name, value) in checks {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(PipelineError::InvalidSigma { name, value });
+            }
+        }
+        Ok(())
     }
 }
 
@@ -268,6 +378,8 @@ pub struct EpochSolver {
     weights: AttitudeWeights,
     noise: SensorNoise,
     reference_sigma: ReferenceSigma,
+    /// [`ReferenceSigma::mag_covariance_ned`], made once.
+    mag_reference_cov: Matrix3<f64>,
     mag_cal: Option<PreparedCalibration>,
     accel_cal: Option<PreparedCalibration>,
     /// The same calibrations prepared for every epoch's correction.
@@ -296,13 +408,12 @@ impl EpochSolver {
             ("magnetometer noise σ", n.mag_nt),
             ("accelerometer noise σ", n.accel_mps2),
             ("accelerometer dynamic σ", n.accel_dynamic_mps2),
-            ("reference field σ", r.mag_nt),
-            ("vertical deflection σ", r.gravity_rad),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return Err(PipelineError::InvalidSigma { name, value });
             }
         }
+        r.validate()?;
         let cal = config.calibration.as_ref();
         let mag_cal = cal
             .and_then(|c| c.magnetometer.as_ref())
@@ -330,6 +441,7 @@ impl EpochSolver {
             weights: w,
             noise: n,
             reference_sigma: r,
+            mag_reference_cov: r.mag_covariance_ned(),
             mag_prop: mag_cal.as_ref().map(PreparedCalibration::propagation),
             accel_prop: accel_cal.as_ref().map(PreparedCalibration::propagation),
             mag_cal,
@@ -496,7 +608,10 @@ impl EpochSolver {
                 body: rm * m_s,
                 body_cov: rm * m_cov * rm.transpose(),
                 reference: Vector3::from(r.mag_in_ned_nt),
-                reference_cov: Matrix3::identity() * self.reference_sigma.mag_nt.powi(2),
+                // The reference's shared error as its NED covariance (diagonal, per axis):
+                // `quest_full` brings it into the body frame and takes each angle's
+                // projection of it.
+                reference_cov: self.mag_reference_cov,
                 weight: self.weights.mag,
             },
             FullObservation {
@@ -1017,6 +1132,7 @@ mod tests {
             },
             reference_sigma: ReferenceSigma {
                 mag_nt: 0.0,
+                mag_ned_nt: None,
                 gravity_rad: 0.0,
             },
             ..PipelineConfig::default()
@@ -1115,6 +1231,111 @@ mod tests {
         assert!(cal.ned_from_body.angle_to(&q).to_degrees() < 1e-6);
     }
 
+    /// A level body, both sensors noise-free, the reference field off by a draw of the
+    /// per-axis σ: the heading's σ is the azimuth error of the field's horizontal part,
+    /// `√(B_N² σ_E² + B_E² σ_N²)/H²` (the rotation about gravity is the field's turn about it,
+    /// whatever the weights), and a Monte Carlo of the errors gives z² ≈ 1 on every angle. The
+    /// isotropic 92.9 nT gives 92.9/H instead: at INPE 1.24× the per-axis σ (z² 0.65).
+    #[test]
+    fn a_per_axis_reference_sigma_gives_each_angle_its_projection() {
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 2.3);
+        let sigma = adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT;
+        let quiet = SensorNoise {
+            mag_nt: 1e-6,
+            accel_mps2: 1e-9,
+            accel_dynamic_mps2: 0.0,
+        };
+        let config = |r: ReferenceSigma| PipelineConfig {
+            noise: quiet,
+            reference_sigma: ReferenceSigma {
+                gravity_rad: 0.0,
+                ..r
+            },
+            ..PipelineConfig::default()
+        };
+        let per_axis = EpochSolver::new(&config(ReferenceSigma::default())).unwrap();
+        let iso = EpochSolver::new(&config(ReferenceSigma::isotropic(92.9))).unwrap();
+        let id = CalibrationParams::IDENTITY;
+        let e = epoch_for(&q, &id, &id);
+        let heading_sigma = |s: &EpochSolver| s.solve(&e).uncalibrated.unwrap().euler_std_rad[2];
+        let [n, east, _] = B_NED;
+        let h2 = n * n + east * east;
+        let want = (n * n * sigma[1].powi(2) + east * east * sigma[0].powi(2)).sqrt() / h2;
+        let got = heading_sigma(&per_axis);
+        assert!((got / want - 1.0).abs() < 1e-6, "{got} {want}");
+        let got_iso = heading_sigma(&iso);
+        assert!((got_iso * h2.sqrt() / 92.9 - 1.0).abs() < 1e-6, "{got_iso}");
+        assert!(got_iso / got > 1.2, "{got_iso} {got}");
+        // The Monte Carlo: the world's field is IGRF plus the per-axis draw.
+        let mut rng = StdRng::seed_from_u64(7);
+        const N: usize = 4000;
+        let mut z2 = [0.0; 3];
+        let mut z2_iso = [0.0; 3];
+        let truth = euler_from_quaternion(&q);
+        for _ in 0..N {
+            let d = Vector3::from_fn(|i, _| {
+                sigma[i] * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng)
+            });
+            let world = Vector3::from(B_NED) + d;
+            let mut e = epoch_for(&q, &id, &id);
+            e.mag_nt = (q.inverse() * world).into();
+            for (solver, z2) in [(&per_axis, &mut z2), (&iso, &mut z2_iso)] {
+                let est = solver.solve(&e).uncalibrated.unwrap();
+                let err = [
+                    est.euler.roll_rad - truth.roll_rad,
+                    est.euler.pitch_rad - truth.pitch_rad,
+                    est.euler.heading_rad - truth.heading_rad,
+                ];
+                for k in 0..3 {
+                    z2[k] += (err[k] / est.euler_std_rad[k]).powi(2) / N as f64;
+                }
+            }
+        }
+        // χ²₁'s mean over 4000 draws: 1 ± 0.022 (1σ).
+        for k in 0..3 {
+            assert!((z2[k] - 1.0).abs() < 0.1, "per axis {z2:?}");
+        }
+        assert!(z2_iso[2] < 0.8, "isotropic heading z² {z2_iso:?}");
+    }
+
+    /// A magnitude's σ is the error's projection on the field, an inclination's the one
+    /// perpendicular to it in the field's vertical plane: against a Monte Carlo of the field
+    /// drawn with the per-axis σ, and the isotropic σ on both.
+    #[test]
+    fn the_magnitude_and_dip_sigma_are_the_projections_of_the_per_axis_sigma() {
+        let r = ReferenceSigma::default();
+        let sigma = adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT;
+        let b = Vector3::from(B_NED);
+        let dip = |v: &Vector3<f64>| v.z.atan2(v.x.hypot(v.y));
+        let mut rng = StdRng::seed_from_u64(3);
+        const N: usize = 20_000;
+        let (mut mag2, mut dip2) = (0.0, 0.0);
+        for _ in 0..N {
+            let d = Vector3::from_fn(|i, _| {
+                sigma[i] * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng)
+            });
+            mag2 += ((b + d).norm() - b.norm()).powi(2) / N as f64;
+            dip2 += (dip(&(b + d)) - dip(&b)).powi(2) / N as f64;
+        }
+        let m = r.magnitude_sigma_nt(Some(B_NED));
+        let i = r.dip_sigma_rad(B_NED).unwrap();
+        // 20 000 draws: the variances to ±1 % (1σ); first order to 0.1 %.
+        assert!((mag2.sqrt() / m - 1.0).abs() < 0.03, "{} {m}", mag2.sqrt());
+        assert!((dip2.sqrt() / i - 1.0).abs() < 0.03, "{} {i}", dip2.sqrt());
+        // At INPE (the field 36° up) the dip sees more of the down axis's 114 nT.
+        assert!(
+            (m - 96.2).abs() < 0.5 && (i * b.norm() - 104.8).abs() < 0.5,
+            "{m} {i}"
+        );
+        let iso = ReferenceSigma::isotropic(92.9);
+        assert!((iso.magnitude_sigma_nt(Some(B_NED)) - 92.9).abs() < 1e-9);
+        assert!((iso.dip_sigma_rad(B_NED).unwrap() * b.norm() - 92.9).abs() < 1e-9);
+        // Without a direction: the mean over directions, the rms of the three σ.
+        assert!((r.magnitude_sigma_nt(None) - 92.9).abs() < 0.05);
+        assert!(r.dip_sigma_rad([0.0; 3]).is_none());
+        assert!(r.dip_sigma_rad([0.0, 0.0, 40_000.0]).unwrap() > 0.0);
+    }
+
     #[test]
     fn bad_weights_and_sigmas_are_typed_errors() {
         let bad = PipelineConfig {
@@ -1139,5 +1360,15 @@ mod tests {
             EpochSolver::new(&bad),
             Err(PipelineError::InvalidSigma { .. })
         ));
+        for ned in [[87.0, f64::NAN, 114.0], [87.0, 73.0, -1.0]] {
+            let bad = PipelineConfig {
+                reference_sigma: ReferenceSigma::per_axis(ned),
+                ..PipelineConfig::default()
+            };
+            assert!(matches!(
+                EpochSolver::new(&bad),
+                Err(PipelineError::InvalidSigma { name, .. }) if name.starts_with("reference field σ ")
+            ));
+        }
     }
 }
