@@ -210,7 +210,16 @@ impl FilterSigmas {
             }
             _ => Matrix12::zeros(),
         };
-        let reference_var = (rs.mag_nt / b).powi(2);
+        // The reference field's shared error as the covariance of its unit vector in NED: the
+        // per-axis NED covariance (`ReferenceSigma::mag_covariance_ned`) projected
+        // perpendicular to the field over |B|², so each update and the heading take the
+        // component they see (heading mostly the east one); isotropic it is σ²/|B|² per
+        // perpendicular axis, as before. `reference_var` is its mean per perpendicular axis.
+        let mag_reference = direction_covariance(
+            &Vector3::from(reference.mag_in_ned_nt),
+            &rs.mag_covariance_ned(),
+        );
+        let reference_var = mag_reference.trace() / 2.0;
         FilterSigmas {
             mag_rad: (mag_white_var + mean_constant_variance(&mag_constant) + reference_var).sqrt(),
             accel_rad: (accel_white_var + mean_constant_variance(&accel_constant)).sqrt(),
@@ -219,7 +228,7 @@ impl FilterSigmas {
             constant: ConstantErrors {
                 accel: accel_constant,
                 mag: mag_constant,
-                mag_reference: Matrix3::identity() * reference_var,
+                mag_reference,
                 mag_accel,
             },
         }
@@ -508,20 +517,45 @@ mod tests {
         let solver = EpochSolver::new(&PipelineConfig::default()).unwrap();
         let f = FilterConfig::default();
         let s = FilterSigmas::from_solver(&solver, &reference(), &f);
-        let b = Vector3::from(B_NED).norm();
+        let b = Vector3::from(B_NED);
+        let u = b / b.norm();
         // White: σ/|B| per perpendicular axis; the reference's σ (IGRF against the ground,
-        // 92.9 nT per axis) is constant (NED).
-        let ref_nt = adsim_core::geomag::IGRF_LOCAL_SIGMA_NT;
-        assert!((s.mag_white_rad - 7.0 / b).abs() < 1e-12, "{s:?}");
+        // 87 / 73 / 114 nT N/E/D) is constant: its unit vector's covariance in NED is the
+        // diagonal projected perpendicular to the field, over |B|².
+        let sigma = adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT;
+        assert!((s.mag_white_rad - 7.0 / b.norm()).abs() < 1e-12, "{s:?}");
         let r = s.constant.mag_reference;
-        assert!((r[(0, 0)] - (ref_nt / b).powi(2)).abs() < 1e-15, "{s:?}");
+        for i in 0..3 {
+            for j in 0..3 {
+                // (I − ûûᵀ) Σ (I − ûûᵀ) written out: Σᵢⱼ − ûᵢ(Σû)ⱼ − (Σû)ᵢûⱼ + ûᵢûⱼ ûᵀΣû
+                let c = |k: usize| sigma[k] * sigma[k];
+                let su = |k: usize| c(k) * u[k];
+                let usu: f64 = (0..3).map(|k| c(k) * u[k] * u[k]).sum();
+                let want = (if i == j { c(i) } else { 0.0 }) - u[i] * su(j) - su(i) * u[j]
+                    + u[i] * u[j] * usu;
+                let want = want / b.norm_squared();
+                assert!((r[(i, j)] - want).abs() < 1e-15, "{i}{j}: {r:?}");
+            }
+        }
+        assert!((r * u).norm() < 1e-15, "no variance along the field: {r:?}");
         let accel = f.accel_sigma_rad.hypot(5e-5);
         assert!((s.accel_white_rad - accel).abs() < 1e-15, "{s:?}");
         assert_eq!(s.constant.mag, Matrix12::zeros());
         assert_eq!(s.constant.accel, Matrix12::zeros());
-        let total = (7.0_f64.powi(2) + ref_nt.powi(2)).sqrt() / b;
+        let total = (7.0_f64.powi(2) / b.norm_squared() + r.trace() / 2.0).sqrt();
         assert!((s.mag_rad - total).abs() < 1e-12 * total, "{s:?}");
         assert!((s.accel_rad - accel).abs() < 1e-15, "{s:?}");
+        // `--reference-sigma-nt X`: isotropic, X/|B| on each perpendicular axis.
+        let iso = PipelineConfig {
+            reference_sigma: crate::engine::pipeline::ReferenceSigma::isotropic(92.9),
+            ..PipelineConfig::default()
+        };
+        let s = FilterSigmas::from_solver(&EpochSolver::new(&iso).unwrap(), &reference(), &f);
+        let r = s.constant.mag_reference;
+        let want = (Matrix3::identity() - u * u.transpose()) * (92.9 / b.norm()).powi(2);
+        assert!((r - want).norm() < 1e-15, "{r:?}");
+        let total = (7.0_f64.powi(2) + 92.9_f64.powi(2)).sqrt() / b.norm();
+        assert!((s.mag_rad - total).abs() < 1e-12 * total, "{s:?}");
     }
 
     #[test]
