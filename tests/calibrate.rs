@@ -342,6 +342,7 @@ fn broad_trials_pass_the_self_check() {
             // The lab's field is not one magnitude: BROAD's README measures 42–44 µT at the
             // trials' rest positions (±1 µT), where outdoors IGRF is within 150 nT.
             reference_sigma_nt: 1000.0,
+            reference_sigma_ned_nt: None,
             ..RunCalOptions::default()
         };
         let r = calibrate_run(&run, &opts).unwrap_or_else(|e| panic!("{name}: {e}"));

@@ -376,6 +376,11 @@ pub struct CalibrationRun {
     /// IGRF inclination (rad) at the last magnetometer sample, from the last usable fix (or
     /// the site): the mirror choice and the planar model's reference.
     pub inclination_rad: Option<f64>,
+    /// The IGRF field (NED, nT) at the same place and time as
+    /// [`CalibrationRun::inclination_rad`]: the direction on which the reference field's
+    /// per-axis σ is projected for a magnitude's and the inclination's σ
+    /// ([`crate::engine::pipeline::ReferenceSigma::magnitude_sigma_nt`]).
+    pub reference_ned_nt: Option<[f64; 3]>,
     /// The run's truth (simulated runs).
     pub truth: Option<Truth>,
     /// How the file ended, if it was cut.
@@ -697,11 +702,13 @@ impl CalibrationRunBuilder {
                 .map(|s| gps.accelerating(t0.saturating_add((s * 1e9).round() as i64)))
                 .collect();
         }
-        self.out.inclination_rad = self.last_mag_ns.and_then(|t| {
-            let (r, _) = self.fixes.reference_now(t)?;
-            let [n, e, d] = r.mag_in_ned_nt;
-            Some(d.atan2(n.hypot(e)))
-        });
+        self.out.reference_ned_nt = self
+            .last_mag_ns
+            .and_then(|t| Some(self.fixes.reference_now(t)?.0.mag_in_ned_nt));
+        self.out.inclination_rad = self
+            .out
+            .reference_ned_nt
+            .map(|[n, e, d]| d.atan2(n.hypot(e)));
         self.out.truth = header.truth.clone();
         self.out.truncated = header.truncated.clone();
         self.out.counts = header.counts;

@@ -34,8 +34,15 @@ pub struct RunCalOptions {
     pub mag_noise_nt: f64,
     /// Accelerometer noise per axis, m/s².
     pub accel_noise_mps2: f64,
-    /// Local field minus IGRF, nT (the magnetometer's reference σ).
+    /// Local field minus IGRF, the same σ on every axis, nT: used when
+    /// [`RunCalOptions::reference_sigma_ned_nt`] is `None` (`--reference-sigma X`).
     pub reference_sigma_nt: f64,
+    /// Local field minus IGRF per NED axis, nT (default
+    /// [`adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT`]); `None`: isotropic
+    /// [`RunCalOptions::reference_sigma_nt`]. The magnitude the magnetometer is calibrated
+    /// against takes its projection on the field's direction, the mean-dip update its
+    /// projection on the inclination ([`RunCalOptions::mag_reference_sigma`]).
+    pub reference_sigma_ned_nt: Option<[f64; 3]>,
     /// The local field's magnitude, nT, where it is known to differ from |IGRF| (indoors, next
     /// to steel: measured with a reference magnetometer): the magnetometer is calibrated
     /// against it instead of |IGRF| along the path. `None` (default): |IGRF|.
@@ -68,6 +75,7 @@ impl Default for RunCalOptions {
             mag_noise_nt: SensorNoise::default().mag_nt,
             accel_noise_mps2: SensorNoise::default().accel_mps2,
             reference_sigma_nt: PipelineReferenceSigma::default().mag_nt,
+            reference_sigma_ned_nt: PipelineReferenceSigma::default().mag_ned_nt,
             reference_magnitude_nt: None,
             mag_model: ModelChoice::Auto,
             accel_model: ModelChoice::Auto,
@@ -80,6 +88,28 @@ impl Default for RunCalOptions {
             mag_prior: prior::HMR2300,
             accel_prior: prior::IMU400_ACCEL,
             gyro_misalignment_std_rad: adsim_core::calib::gyro_accel::GYRO_MISALIGNMENT_STD_RAD,
+        }
+    }
+}
+
+impl RunCalOptions {
+    /// The reference field's σ of these options as the attitude's type (per axis, or isotropic
+    /// without a per-axis σ).
+    pub fn mag_reference_sigma(&self) -> PipelineReferenceSigma {
+        PipelineReferenceSigma {
+            mag_nt: self.reference_sigma_nt,
+            mag_ned_nt: self.reference_sigma_ned_nt,
+            ..PipelineReferenceSigma::default()
+        }
+    }
+
+    /// These options with the reference field's σ of a pipeline configuration (what
+    /// `--reference-sigma-nt` / `--reference-sigma-ned-nt` set for the attitude).
+    pub fn with_mag_reference_sigma(self, r: &PipelineReferenceSigma) -> Self {
+        RunCalOptions {
+            reference_sigma_nt: r.mag_nt,
+            reference_sigma_ned_nt: r.mag_ned_nt,
+            ..self
         }
     }
 }
@@ -418,8 +448,16 @@ pub fn calibrate_compact(
             pdop_limit: align.pdop_limit,
         });
     }
+    // The reference field's error is one vector for the whole run (the site's anomaly); the
+    // calibration fits magnitudes, whose error is its projection on the field's direction,
+    // `√(b̂ᵀ Σ b̂)` (96 nT at INPE with the per-axis σ; the isotropic σ itself when isotropic).
+    // The field's direction changes by a fraction of a degree over a run: the last fix's. The
+    // path term (`path_reference_note`) takes the same options: its reference level is this
+    // one, and its own along-path σ is estimated from the residuals.
+    let reference_sigma = opts.mag_reference_sigma();
+    let magnitude_sigma_nt = reference_sigma.magnitude_sigma_nt(run.reference_ned_nt);
     let mag_options = Options {
-        reference_sigma: ReferenceSigma::Absolute(opts.reference_sigma_nt),
+        reference_sigma: ReferenceSigma::Absolute(magnitude_sigma_nt),
         inclination_rad: mean_inclination(run),
         ..run_options(opts.mag_model, &opts.mag_prior)
     };
@@ -535,7 +573,16 @@ pub fn calibrate_compact(
                 bias: Vector3::from(lb.bias),
                 ..CalibrationParams::IDENTITY
             };
-            let sigma_rad = opts.reference_sigma_nt / m.calibration.reference_mean;
+            // The inclination's σ: the reference error's projection perpendicular to the
+            // field in its vertical plane (105 nT over |B| at INPE with the per-axis σ: the
+            // down axis's 114 nT weighs more in it than in the magnitude). Its correlation with
+            // the magnitude's error (b̂ᵀ Σ ê, −0.27 at INPE; zero when isotropic) is not
+            // carried: the calibration's covariance does not keep its parameters' covariance
+            // with the reference level.
+            let sigma_rad = run
+                .reference_ned_nt
+                .and_then(|b| reference_sigma.dip_sigma_rad(b))
+                .unwrap_or(magnitude_sigma_nt / m.calibration.reference_mean);
             if let Some(note) = dip_mean_update(
                 run.level_epochs(),
                 &mut m.calibration,
@@ -611,11 +658,8 @@ pub fn calibrate_compact(
         });
     }
     let check = self_check_compact(run, opts, mag.as_ref().ok(), accel.as_ref().ok());
-    let mut file = cal_file(
-        mag.as_ref().ok(),
-        accel.as_ref().ok(),
-        opts.reference_sigma_nt,
-    );
+    // cal.json's reference σ is the magnitude's the magnetometer was calibrated with.
+    let mut file = cal_file(mag.as_ref().ok(), accel.as_ref().ok(), magnitude_sigma_nt);
     // Written only with both sensors (the file's rule); in nT × m/s², the run's units.
     if file.magnetometer.is_some() && file.accelerometer.is_some() {
         file.magnetometer_accelerometer_covariance = cross_cov.map(|c| {
