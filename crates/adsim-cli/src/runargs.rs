@@ -46,6 +46,20 @@ fn parse_sigma(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `--reference-sigma-ned-nt N,E,D`: three σ, finite and ≥ 0 (nT).
+fn parse_sigma_ned(s: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [n, e, d] = parts.as_slice() else {
+        return Err(format!("expected N,E,D (three σ in nT), got `{s}`"));
+    };
+    let num = |name: &str, v: &str| match v.parse::<f64>() {
+        Ok(x) if x.is_finite() && x >= 0.0 => Ok(x),
+        Ok(x) => Err(format!("{name} σ must be a finite number ≥ 0, got {x}")),
+        Err(_) => Err(format!("{name} σ `{v}` is not a number")),
+    };
+    Ok([num("north", n)?, num("east", e)?, num("down", d)?])
+}
+
 /// The reference and noise options of run processing.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ProcessArgs {
@@ -70,9 +84,14 @@ pub struct ProcessArgs {
     /// Non-gravitational acceleration allowance per axis, m/s².
     #[arg(long, default_value_t = SensorNoise::default().accel_dynamic_mps2)]
     pub accel_dynamic_mps2: f64,
-    /// Local field minus IGRF, per axis, nT.
-    #[arg(long, default_value_t = ReferenceSigma::default().mag_nt)]
-    pub reference_sigma_nt: f64,
+    /// Local field minus IGRF, nT, the same σ on every axis. Default: the per-axis σ of
+    /// --reference-sigma-ned-nt.
+    #[arg(long, conflicts_with = "reference_sigma_ned_nt")]
+    pub reference_sigma_nt: Option<f64>,
+    /// Local field minus IGRF per NED axis, N,E,D in nT (default 87,73,114: IGRF against
+    /// ground observatories, Beggan et al. 2022; raise them next to buildings or steel).
+    #[arg(long, value_parser = parse_sigma_ned, value_name = "N,E,D")]
+    pub reference_sigma_ned_nt: Option<[f64; 3]>,
     /// σ per axis of the GPS velocity, m/s: the vehicle's acceleration from it goes into the
     /// accelerometer's reference (QUEST and the filter).
     #[arg(long, default_value_t = DEFAULT_GPS_VELOCITY_SIGMA_MPS, value_parser = parse_sigma)]
@@ -112,11 +131,18 @@ impl ProcessArgs {
                 accel_mps2: self.accel_noise_mps2,
                 accel_dynamic_mps2: self.accel_dynamic_mps2,
             },
-            reference_sigma: ReferenceSigma {
-                mag_nt: self.reference_sigma_nt,
-                ..ReferenceSigma::default()
-            },
+            reference_sigma: self.reference_sigma(),
             ..PipelineConfig::default()
+        }
+    }
+
+    /// The reference field's σ: isotropic with `--reference-sigma-nt`, else per axis
+    /// (`--reference-sigma-ned-nt` or the default).
+    pub fn reference_sigma(&self) -> ReferenceSigma {
+        match (self.reference_sigma_nt, self.reference_sigma_ned_nt) {
+            (Some(x), _) => ReferenceSigma::isotropic(x),
+            (None, Some(ned)) => ReferenceSigma::per_axis(ned),
+            (None, None) => ReferenceSigma::default(),
         }
     }
 }
@@ -131,7 +157,8 @@ impl Default for ProcessArgs {
             mag_noise_nt: SensorNoise::default().mag_nt,
             accel_noise_mps2: SensorNoise::default().accel_mps2,
             accel_dynamic_mps2: SensorNoise::default().accel_dynamic_mps2,
-            reference_sigma_nt: ReferenceSigma::default().mag_nt,
+            reference_sigma_nt: None,
+            reference_sigma_ned_nt: None,
             gps_velocity_sigma_mps: DEFAULT_GPS_VELOCITY_SIGMA_MPS,
             no_vehicle_acceleration: false,
         }

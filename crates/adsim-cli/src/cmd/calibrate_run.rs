@@ -19,9 +19,9 @@ pub fn options(process: &ProcessArgs) -> RunCalOptions {
         align: process.align(),
         mag_noise_nt: process.mag_noise_nt,
         accel_noise_mps2: process.accel_noise_mps2,
-        reference_sigma_nt: process.reference_sigma_nt,
         ..RunCalOptions::default()
     }
+    .with_mag_reference_sigma(&process.reference_sigma())
 }
 
 /// Calibrates both sensors of a run (progress on stderr).
@@ -251,14 +251,16 @@ pub fn run_from_args(args: &super::calibrate::Args) -> anyhow::Result<()> {
         process.mag_noise_nt = s;
     }
     if let Some(r) = &args.reference_sigma {
-        process.reference_sigma_nt = r
-            .trim()
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite() && *v >= 0.0)
-            .with_context(|| {
-                format!("--reference-sigma `{r}`: for a run give the field-minus-IGRF σ in nT")
-            })?;
+        // a σ given for a run is isotropic, as `--reference-sigma-nt` is for the attitude
+        process.reference_sigma_nt = Some(
+            r.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|v| v.is_finite() && *v >= 0.0)
+                .with_context(|| {
+                    format!("--reference-sigma `{r}`: for a run give the field-minus-IGRF σ in nT")
+                })?,
+        );
     }
     let mut opts = options(&process);
     if let Some(h) = args.reference_magnitude {

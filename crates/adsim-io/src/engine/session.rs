@@ -54,8 +54,7 @@ pub use super::latency::LatencyHistogram;
 use super::session_config::{ConfigError, LiveConfig, body_from_sensor};
 use crate::engine::calfile::CalFile;
 use crate::engine::pipeline::{
-    AttitudeOutput, AttitudeWeights, Pipeline, PipelineConfig, PipelineError, ReferenceSigma,
-    SensorNoise,
+    AttitudeOutput, AttitudeWeights, Pipeline, PipelineConfig, PipelineError, SensorNoise,
 };
 use crate::protocol::xbow::{Command as ImuCommand, setup_commands as imu_setup};
 use crate::run::record::{MAG_RATE_METADATA_KEY, RecordStats, Recorded, Recorder};
@@ -1250,10 +1249,7 @@ fn pipeline_config(file: &LiveConfig, calibration: Option<CalFile>) -> PipelineC
             accel_mps2: file.attitude.accel_noise_mps2,
             accel_dynamic_mps2: file.attitude.accel_dynamic_mps2,
         },
-        reference_sigma: ReferenceSigma {
-            mag_nt: file.attitude.reference_sigma_nt,
-            ..ReferenceSigma::default()
-        },
+        reference_sigma: file.attitude.reference_sigma(),
         calibration,
         mag_body_from_sensor: body_from_sensor(file.mag.alignment_deg),
         accel_body_from_sensor: body_from_sensor(file.imu.alignment_deg),

@@ -33,7 +33,8 @@
 //! mag_noise_nt = 7
 //! accel_noise_mps2 = 0.0098
 //! accel_dynamic_mps2 = 0.05
-//! reference_sigma_nt = 92.9
+//! reference_sigma_ned_nt = [87, 73, 114]  # local field minus IGRF per N/E/D axis, nT
+//! # reference_sigma_nt = 150  # instead: one σ on every axis
 //! [site]                        # reference position until a fix with PDOP < 5 arrives
 //! lat_deg = -23.2084
 //! lon_deg = -45.8614
@@ -253,8 +254,25 @@ pub struct AttitudeSection {
     pub accel_noise_mps2: f64,
     /// Non-gravitational acceleration allowance, m/s².
     pub accel_dynamic_mps2: f64,
-    /// Local field minus IGRF per axis, nT.
-    pub reference_sigma_nt: f64,
+    /// Local field minus IGRF, the same σ on every axis, nT; not given (default): the per-axis
+    /// σ of `reference_sigma_ned_nt`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_sigma_nt: Option<f64>,
+    /// Local field minus IGRF per NED axis (north, east, down), nT; not given (default):
+    /// [`adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT`] (87, 73, 114).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reference_sigma_ned_nt: Option<[f64; 3]>,
+}
+
+impl AttitudeSection {
+    /// The reference field's σ: isotropic with `reference_sigma_nt`, else per axis.
+    pub fn reference_sigma(&self) -> ReferenceSigma {
+        match (self.reference_sigma_nt, self.reference_sigma_ned_nt) {
+            (Some(x), _) => ReferenceSigma::isotropic(x),
+            (None, Some(ned)) => ReferenceSigma::per_axis(ned),
+            (None, None) => ReferenceSigma::default(),
+        }
+    }
 }
 
 impl Default for AttitudeSection {
@@ -267,7 +285,8 @@ impl Default for AttitudeSection {
             mag_noise_nt: n.mag_nt,
             accel_noise_mps2: n.accel_mps2,
             accel_dynamic_mps2: n.accel_dynamic_mps2,
-            reference_sigma_nt: ReferenceSigma::default().mag_nt,
+            reference_sigma_nt: None,
+            reference_sigma_ned_nt: None,
         }
     }
 }
@@ -350,6 +369,23 @@ impl LiveConfig {
                     format!("alignment_deg must be finite, got {a:?}"),
                 ));
             }
+        }
+        let a = &self.attitude;
+        if a.reference_sigma_nt.is_some() && a.reference_sigma_ned_nt.is_some() {
+            return Err(invalid(
+                "attitude",
+                "give reference_sigma_nt (one σ on every axis) or reference_sigma_ned_nt (per axis), not both",
+            ));
+        }
+        let sigmas = a
+            .reference_sigma_nt
+            .into_iter()
+            .chain(a.reference_sigma_ned_nt.into_iter().flatten());
+        if let Some(bad) = sigmas.into_iter().find(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(invalid(
+                "attitude",
+                format!("reference field σ must be finite and ≥ 0 nT, got {bad}"),
+            ));
         }
         if let Some(s) = &self.site
             && (!(-90.0..=90.0).contains(&s.lat_deg)
@@ -434,6 +470,39 @@ mod tests {
         assert!(e.contains("[mag]"), "{e}");
         let c: LiveConfig = toml::from_str("[mag]\nbaud = 9600\nrate_hz = 30\n").unwrap();
         c.check().unwrap();
+    }
+
+    #[test]
+    fn the_reference_sigma_is_per_axis_unless_one_sigma_is_given() {
+        let c: LiveConfig = toml::from_str("").unwrap();
+        assert_eq!(c.attitude.reference_sigma(), ReferenceSigma::default());
+        assert_eq!(
+            c.attitude.reference_sigma().mag_sigma_ned_nt(),
+            adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT
+        );
+        let c: LiveConfig = toml::from_str("[attitude]\nreference_sigma_nt = 150\n").unwrap();
+        c.check().unwrap();
+        assert_eq!(c.attitude.reference_sigma().mag_sigma_ned_nt(), [150.0; 3]);
+        let c: LiveConfig =
+            toml::from_str("[attitude]\nreference_sigma_ned_nt = [100, 80, 200]\n").unwrap();
+        c.check().unwrap();
+        assert_eq!(
+            c.attitude.reference_sigma().mag_sigma_ned_nt(),
+            [100.0, 80.0, 200.0]
+        );
+        let both = "[attitude]\nreference_sigma_nt = 150\nreference_sigma_ned_nt = [1, 2, 3]\n";
+        let e = toml::from_str::<LiveConfig>(both)
+            .unwrap()
+            .check()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("[attitude]") && e.contains("not both"), "{e}");
+        let c: LiveConfig =
+            toml::from_str("[attitude]\nreference_sigma_ned_nt = [100, -1, 200]\n").unwrap();
+        assert!(c.check().unwrap_err().to_string().contains("≥ 0"));
+        assert!(
+            toml::from_str::<LiveConfig>("[attitude]\nreference_sigma_ned_nt = [1, 2]\n").is_err()
+        );
     }
 
     #[test]

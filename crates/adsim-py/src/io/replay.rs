@@ -11,7 +11,7 @@ use adsim_io::offline::{
     RunCalError, RunCalOptions, RunSamples, StaticDetector, accelerometer_data, calibrate_run_file,
     load_run, magnetometer_data,
 };
-use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig};
+use adsim_io::pipeline::{AttitudeEstimate, AttitudeOutput, PipelineConfig, ReferenceSigma};
 
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -91,6 +91,7 @@ struct Process {
     accel_noise_mps2: Option<f64>,
     accel_dynamic_mps2: Option<f64>,
     reference_sigma_nt: Option<f64>,
+    reference_sigma_ned_nt: Option<[f64; 3]>,
 }
 
 impl Process {
@@ -127,8 +128,23 @@ impl Process {
         if let Some(s) = self.accel_dynamic_mps2 {
             c.noise.accel_dynamic_mps2 = s;
         }
-        if let Some(s) = self.reference_sigma_nt {
-            c.reference_sigma.mag_nt = s;
+        // One σ given is isotropic (as `--reference-sigma-nt`); the per-axis σ otherwise.
+        match (self.reference_sigma_nt, self.reference_sigma_ned_nt) {
+            (Some(_), Some(_)) => {
+                return Err(BindError::value(
+                    "give reference_sigma_nt (one sigma on every axis) or reference_sigma_ned_nt (north, east, down), not both",
+                ));
+            }
+            (Some(s), None) => c.reference_sigma = ReferenceSigma::isotropic(s),
+            (None, Some(ned)) => {
+                if let Some(v) = ned.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+                    return Err(BindError::value(format!(
+                        "reference_sigma_ned_nt: each sigma must be finite and >= 0, got {v}"
+                    )));
+                }
+                c.reference_sigma = ReferenceSigma::per_axis(ned);
+            }
+            (None, None) => {}
         }
         c.calibration = calibration;
         Ok(c)
@@ -283,7 +299,11 @@ impl PyRunAttitude {
 /// pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
 /// accel_dynamic_mps2, reference_sigma_nt : float, optional
 ///     As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
-///     0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 92.9 nT).
+///     0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2). ``reference_sigma_nt`` is one sigma
+///     on every axis; None: the per-axis one of ``reference_sigma_ned_nt``.
+/// reference_sigma_ned_nt : (north, east, down), optional
+///     Local field minus IGRF per NED axis, nT, as ``--reference-sigma-ned-nt``; None: 87, 73,
+///     114 (IGRF against ground observatories). Not with ``reference_sigma_nt``.
 /// estimator : {"quest", "filter", "smoother"}, optional
 ///     As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
 ///     (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
@@ -300,7 +320,7 @@ impl PyRunAttitude {
 ///     Invalid options or calibration; a gyro-aided estimator without a calibration or on a run
 ///     without angular rates.
 #[pyfunction]
-#[pyo3(signature = (run, calibration = None, *, site = None, pdop_limit = None, mag_weight = None, accel_weight = None, mag_noise_nt = None, accel_noise_mps2 = None, accel_dynamic_mps2 = None, reference_sigma_nt = None, estimator = None))]
+#[pyo3(signature = (run, calibration = None, *, site = None, pdop_limit = None, mag_weight = None, accel_weight = None, mag_noise_nt = None, accel_noise_mps2 = None, accel_dynamic_mps2 = None, reference_sigma_nt = None, estimator = None, reference_sigma_ned_nt = None))]
 #[allow(clippy::too_many_arguments)]
 fn attitude(
     py: Python<'_>,
@@ -315,6 +335,7 @@ fn attitude(
     accel_dynamic_mps2: Option<f64>,
     reference_sigma_nt: Option<f64>,
     estimator: Option<&str>,
+    reference_sigma_ned_nt: Option<[f64; 3]>,
 ) -> PyResult<PyRunAttitude> {
     let path = run_path(run)?;
     let estimator = match estimator {
@@ -336,6 +357,7 @@ fn attitude(
         accel_noise_mps2,
         accel_dynamic_mps2,
         reference_sigma_nt,
+        reference_sigma_ned_nt,
     };
     let job = AttitudeJob {
         pipeline: process.config(cal)?,
@@ -594,7 +616,11 @@ fn calibration_data<'py>(
 /// mag_noise_nt, accel_noise_mps2 : float, optional
 ///     Sensor noise per axis (nT, m/s^2).
 /// reference_sigma_nt : float, optional
-///     Local field minus IGRF (nT).
+///     Local field minus IGRF (nT), one sigma on every axis; None: the per-axis one.
+/// reference_sigma_ned_nt : (north, east, down), optional
+///     Local field minus IGRF per NED axis (nT); None: 87, 73, 114. The magnitude the
+///     magnetometer is calibrated against takes its projection on the field's direction.
+///     Not with ``reference_sigma_nt``.
 ///
 /// Returns
 /// -------
@@ -612,7 +638,8 @@ fn calibration_data<'py>(
 /// CalibrationError
 ///     No reference field (no usable fix and no site), or neither sensor could be calibrated.
 #[pyfunction]
-#[pyo3(signature = (run, *, site = None, pdop_limit = None, mag_noise_nt = None, accel_noise_mps2 = None, reference_sigma_nt = None))]
+#[pyo3(signature = (run, *, site = None, pdop_limit = None, mag_noise_nt = None, accel_noise_mps2 = None, reference_sigma_nt = None, reference_sigma_ned_nt = None))]
+#[allow(clippy::too_many_arguments)]
 fn calibrate_run(
     py: Python<'_>,
     run: &Bound<'_, PyAny>,
@@ -621,6 +648,7 @@ fn calibrate_run(
     mag_noise_nt: Option<f64>,
     accel_noise_mps2: Option<f64>,
     reference_sigma_nt: Option<f64>,
+    reference_sigma_ned_nt: Option<[f64; 3]>,
 ) -> PyResult<(PyCalibrationFile, Vec<String>)> {
     let path = run_path(run)?;
     for (name, v) in [
@@ -649,6 +677,7 @@ fn calibrate_run(
         mag_noise_nt,
         accel_noise_mps2,
         reference_sigma_nt,
+        reference_sigma_ned_nt,
         ..Process::default()
     }
     .config(None)?;
@@ -656,9 +685,9 @@ fn calibrate_run(
         align: config.align,
         mag_noise_nt: config.noise.mag_nt,
         accel_noise_mps2: config.noise.accel_mps2,
-        reference_sigma_nt: config.reference_sigma.mag_nt,
         ..RunCalOptions::default()
-    };
+    }
+    .with_mag_reference_sigma(&config.reference_sigma);
     let r = py.detached(|| {
         calibrate_run_file(&path, &options).map_err(|e| match e {
             RunCalError::Read { source, .. } => BindError::from(source),
