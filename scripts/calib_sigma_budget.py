@@ -47,11 +47,11 @@ GROUPS = (("bias", range(0, 3)), ("scale", range(3, 6)), ("non-orthogonality", r
 ANGLES = ("roll", "pitch", "heading")
 
 
-def mean_sigma(adsim: str, run: Path, cal: Path, reference_sigma_nt: float) -> tuple[list[float], list[float]]:
-    """The calibrated mean σ and rms error (nan without truth) of roll, pitch and heading."""
+def mean_sigma(adsim: str, run: Path, cal: Path, reference_args: list[str]) -> tuple[list[float], list[float]]:
+    """The calibrated mean σ and rms error (nan without truth) of roll, pitch and heading, with
+    `reference_args` (the reference σ's options of `adsim attitude`; [] for its default)."""
     done = subprocess.run(
-        [adsim, "attitude", str(run), "--cal", str(cal), "--estimator", "quest",
-         "--reference-sigma-nt", f"{reference_sigma_nt:g}"],
+        [adsim, "attitude", str(run), "--cal", str(cal), "--estimator", "quest", *reference_args],
         capture_output=True, text=True, check=False)
     if done.returncode != 0:
         sys.exit(f"adsim attitude failed: {done.stderr.strip()[-300:]}")
@@ -146,33 +146,42 @@ def with_only(cal: dict, keep: set[tuple[str, int]]) -> dict:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--adsim", default="target/opt-test/adsim")
-    # adsim's default (adsim_core::geomag::IGRF_LOCAL_SIGMA_NT: IGRF against the ground)
-    ap.add_argument("--reference-sigma-nt", type=float, default=92.9, help="as adsim attitude's")
+    # not given: adsim's default (adsim_core::geomag::IGRF_GROUND_RESIDUAL_68_NT per N/E/D axis,
+    # IGRF against the ground; 92.9 nT on every axis before the per-axis σ)
+    ap.add_argument("--reference-sigma-nt", type=float, help="as adsim attitude's (one σ on every axis)")
+    ap.add_argument("--reference-sigma-ned-nt", help="as adsim attitude's (N,E,D)")
     ap.add_argument("--realized", action="store_true",
                     help="also each term's realized error share against the run's truth")
     ap.add_argument("run", type=Path)
     ap.add_argument("cal", type=Path)
     args = ap.parse_args()
     cal = json.loads(args.cal.read_text())
+    reference: list[str] = []
+    label = "adsim's default"
+    if args.reference_sigma_nt is not None:
+        reference, label = ["--reference-sigma-nt", f"{args.reference_sigma_nt:g}"], f"{args.reference_sigma_nt:g} nT"
+    elif args.reference_sigma_ned_nt is not None:
+        reference, label = ["--reference-sigma-ned-nt", args.reference_sigma_ned_nt], f"{args.reference_sigma_ned_nt} nT N,E,D"
+    exact = ["--reference-sigma-nt", "0"]
     with tempfile.TemporaryDirectory(prefix="adsim-budget-") as tmp:
-        def run_with(c: dict, ref: float) -> tuple[list[float], list[float]]:
+        def run_with(c: dict, ref: list[str]) -> tuple[list[float], list[float]]:
             p = Path(tmp) / "cal.json"
             p.write_text(json.dumps(c))
             return mean_sigma(args.adsim, args.run, p, ref)
 
-        floor, _ = run_with(with_only(cal, set()), 0.0)
+        floor, _ = run_with(with_only(cal, set()), exact)
         rows: list[tuple[str, list[float]]] = [("noise (sensors, dynamics)", floor)]
         for sensor in SENSORS:
             if sensor not in cal:
                 continue
             for name, idx in GROUPS:
-                s, _ = run_with(with_only(cal, {(sensor, i) for i in idx}), 0.0)
+                s, _ = run_with(with_only(cal, {(sensor, i) for i in idx}), exact)
                 rows.append((f"{sensor[:5]} {name}", [math.sqrt(max(a * a - b * b, 0.0)) for a, b in zip(s, floor)]))
-        s, _ = run_with(with_only(cal, set()), args.reference_sigma_nt)
+        s, _ = run_with(with_only(cal, set()), reference)
         floor_with_reference = s
-        rows.append((f"reference field ({args.reference_sigma_nt:g} nT)",
+        rows.append((f"reference field ({label})",
                      [math.sqrt(max(a * a - b * b, 0.0)) for a, b in zip(s, floor)]))
-        total, rms = mean_sigma(args.adsim, args.run, args.cal, args.reference_sigma_nt)
+        total, rms = mean_sigma(args.adsim, args.run, args.cal, reference)
         realized: dict[str, list[float]] = {}
         if args.realized:
             truth = truth_of(args.run)

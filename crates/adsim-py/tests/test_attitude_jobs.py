@@ -128,3 +128,34 @@ def test_filtered_channel_reads_back_and_info_matches_the_cli(
         adsim.info(copy, receive_jitter=-1.0)
     with pytest.raises(FileNotFoundError):
         adsim.info(tmp_path / "missing.mcap")
+
+
+def test_the_reference_sigma_is_per_axis_unless_one_sigma_is_given(slew: tuple[Path, Path]) -> None:
+    run, cal = slew
+    per_axis = adsim.attitude(run, cal, estimator="quest").calibrated
+    iso = adsim.attitude(run, cal, estimator="quest", reference_sigma_nt=92.9).calibrated
+    same = adsim.attitude(
+        run, cal, estimator="quest", reference_sigma_ned_nt=(92.9, 92.9, 92.9)
+    ).calibrated
+    explicit = adsim.attitude(
+        run, cal, estimator="quest", reference_sigma_ned_nt=(87.0, 73.0, 114.0)
+    ).calibrated
+    assert per_axis is not None and iso is not None and same is not None and explicit is not None
+    # one sigma on every axis, given either way, is the same covariance
+    assert np.max(np.abs(iso.covariance - same.covariance)) < 1e-18
+    # the default is 87 / 73 / 114 nT N/E/D, and differs from the isotropic 92.9 nT
+    assert np.array_equal(per_axis.covariance, explicit.covariance)
+    assert np.max(np.abs(per_axis.euler_std_deg - iso.euler_std_deg)) > 1e-3
+    assert np.array_equal(per_axis.q, iso.q)
+    with pytest.raises(ValueError, match="not both"):
+        adsim.attitude(run, cal, reference_sigma_nt=92.9, reference_sigma_ned_nt=(1.0, 2.0, 3.0))
+    with pytest.raises(ValueError, match="reference_sigma_ned_nt"):
+        adsim.attitude(run, cal, reference_sigma_ned_nt=(87.0, -1.0, 114.0))
+    cal_default, _ = adsim.calibrate_run(run)
+    cal_iso, _ = adsim.calibrate_run(run, reference_sigma_nt=92.9)
+    assert cal_iso.magnetometer is not None and cal_default.magnetometer is not None
+    sigma_iso = json.loads(cal_iso.magnetometer.to_json())["reference"]["sigma"]
+    sigma_default = json.loads(cal_default.magnetometer.to_json())["reference"]["sigma"]
+    assert sigma_iso == pytest.approx(92.9)
+    # the magnitude's sigma is the per-axis sigma projected on the field (96 nT at INPE)
+    assert 93.0 < sigma_default < 100.0

@@ -67,8 +67,10 @@ pub const IGRF_MIN_RADIUS_M: f64 = 3_480_000.0;
 pub const IGRF_GROUND_RESIDUAL_68_NT: [f64; 3] = [87.0, 73.0, 114.0];
 
 /// One per-axis σ of the local field against IGRF, nT: the rms over the three axes of
-/// [`IGRF_GROUND_RESIDUAL_68_NT`], √((87² + 73² + 114²)/3) = 92.9 nT. The attitude and the
-/// run calibration take it as the reference field's shared (not per-sample) error.
+/// [`IGRF_GROUND_RESIDUAL_68_NT`], √((87² + 73² + 114²)/3) = 92.9 nT: the mean over directions
+/// of a projection of the per-axis error. The attitude and the run calibration take the per-axis
+/// σ as the reference field's shared (not per-sample) error; this one is what a magnitude's σ is
+/// where the field's direction is not known, and the isotropic σ before the per-axis one.
 pub const IGRF_LOCAL_SIGMA_NT: f64 = 92.9;
 
 /// Lowest ellipsoidal height [`normal_gravity_mps2`] accepts, m.

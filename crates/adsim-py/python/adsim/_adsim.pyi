@@ -780,6 +780,7 @@ def attitude(
     accel_dynamic_mps2: Optional[float] = None,
     reference_sigma_nt: Optional[float] = None,
     estimator: Optional[Literal["quest", "filter", "smoother"]] = None,
+    reference_sigma_ned_nt: Optional[tuple[float, float, float]] = None,
 ) -> RunAttitude:
     """The attitude of a run, epoch by epoch: the same epochs and numbers as
     ``adsim attitude`` (the same library job, aligner and pipeline, in Rust).
@@ -795,7 +796,11 @@ def attitude(
     pdop_limit, mag_weight, accel_weight, mag_noise_nt, accel_noise_mps2,
     accel_dynamic_mps2, reference_sigma_nt : float, optional
         As the CLI options of the same names; None keeps the CLI's default (PDOP 5, weights
-        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2, 92.9 nT).
+        0.625 / 0.375, 7 nT, 0.0098 m/s^2, 0.05 m/s^2). ``reference_sigma_nt`` is one sigma
+        on every axis; None: the per-axis one of ``reference_sigma_ned_nt``.
+    reference_sigma_ned_nt : (north, east, down), optional
+        Local field minus IGRF per NED axis, nT, as ``--reference-sigma-ned-nt``; None: 87, 73,
+        114 (IGRF against ground observatories). Not with ``reference_sigma_nt``.
     estimator : {"quest", "filter", "smoother"}, optional
         As ``adsim attitude --estimator``: "filter" or "smoother" add the gyro-aided attitude
         (:attr:`RunAttitude.filtered`) and need a calibration. Default: "filter" when a
@@ -856,6 +861,7 @@ def calibrate_run(
     mag_noise_nt: Optional[float] = None,
     accel_noise_mps2: Optional[float] = None,
     reference_sigma_nt: Optional[float] = None,
+    reference_sigma_ned_nt: Optional[tuple[float, float, float]] = None,
 ) -> tuple[CalibrationFile, list[str]]:
     """Calibrates both sensors of a run exactly as ``adsim calibrate RUN.mcap`` does.
 
@@ -873,7 +879,11 @@ def calibrate_run(
     mag_noise_nt, accel_noise_mps2 : float, optional
         Sensor noise per axis (nT, m/s^2).
     reference_sigma_nt : float, optional
-        Local field minus IGRF (nT).
+        Local field minus IGRF (nT), one sigma on every axis; None: the per-axis one.
+    reference_sigma_ned_nt : (north, east, down), optional
+        Local field minus IGRF per NED axis (nT); None: 87, 73, 114. The magnitude the
+        magnetometer is calibrated against takes its projection on the field's direction.
+        Not with ``reference_sigma_nt``.
 
     Returns
     -------
