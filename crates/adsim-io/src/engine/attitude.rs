@@ -79,6 +79,11 @@ pub struct AttitudeJob {
     /// The gyro-aided filter's configuration (its vector σ and gravity are set from the
     /// pipeline, see [`FilteredAttitude`]).
     pub filter: FilterConfig,
+    /// Leave `/truth/attitude` unread, so nothing is scored against it
+    /// ([`RunAttitude::evaluation`] and `filtered_score` are `None`): for a caller that shows
+    /// no scores (Python's `adsim.attitude`), which saves parsing a simulated run's truth
+    /// message of every epoch. The attitude is the same either way.
+    pub unscored: bool,
 }
 
 /// Why the attitude of a run could not be computed or written.
@@ -531,7 +536,7 @@ pub fn attitude_of_run(path: &Path, job: &AttitudeJob) -> Result<RunAttitude, At
             filter: feed,
         };
         let mut samples = Vec::new();
-        let read = stream_run(path, true, &mut |s| {
+        let read = stream_run(path, !job.unscored, &mut |s| {
             replay.push(&s);
             samples.push(s);
         });
