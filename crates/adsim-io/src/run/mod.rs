@@ -30,8 +30,8 @@ mod writer;
 
 pub use channel::{AttitudeKind, Device, TopicKind, frame, topic};
 pub use reader::{
-    ProgressFn, RawMessage, ReadProgress, RunAttachment, RunMessage, RunMetadata, RunReader,
-    StoredMessage,
+    KeptPayload, ProgressFn, RawMessage, ReadProgress, RunAttachment, RunMessage, RunMetadata,
+    RunReader, StoredMessage,
 };
 pub use recover::{RecoverSummary, recover};
 pub use regenerate::{

@@ -251,9 +251,7 @@ impl<'r> StoredMessage<'r> {
     /// compact JSON is checked by a cursor (`fastjson::plain_json`), anything else by
     /// serde_json.
     pub fn json_text(&self) -> Option<&'r str> {
-        let json = fastjson::plain_json(self.data)
-            || serde_json::from_slice::<serde::de::IgnoredAny>(self.data).is_ok();
-        json.then(|| std::str::from_utf8(self.data).ok()).flatten()
+        json_text(self.data)
     }
 
     /// Parses the JSON payload as `T` (which may borrow from it), for a caller that needs one
@@ -268,14 +266,7 @@ impl<'r> StoredMessage<'r> {
     /// [`decode`](Self::decode) gives them (a message encoding other than JSON, bad JSON, bad
     /// base64); on an error `out` is left as it was.
     pub fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
-        let payload = self.payload();
-        if payload.message_encoding != "json" {
-            return Err(payload.bad(format!(
-                "message encoding {:?}, expected \"json\"",
-                payload.message_encoding
-            )));
-        }
-        payload.append_bytes(out)
+        self.payload().append_json_bytes(out)
     }
 
     /// An owned copy, as [`RunReader::next_raw`] gives it.
@@ -300,6 +291,63 @@ impl<'r> StoredMessage<'r> {
             data: self.data,
         }
     }
+}
+
+/// A message's payload kept out of the reader (a copy of [`StoredMessage::data`]), with its
+/// channel's kind, topic and encoding and its times: decoded later exactly as the reader's
+/// message would have been ([`StoredMessage::decode`], [`json_text`](StoredMessage::json_text),
+/// [`append_bytes`](StoredMessage::append_bytes): the same code, the same values and errors).
+/// Python's `read_run` keeps the raw, tx and truth payloads so and decodes them on the first
+/// look, since most callers never look.
+#[derive(Clone, Copy, Debug)]
+pub struct KeptPayload<'a> {
+    /// What its topic holds.
+    pub kind: &'a TopicKind,
+    /// Its topic.
+    pub topic: &'a str,
+    /// Its channel's message encoding.
+    pub message_encoding: &'a str,
+    /// Log time, ns since the Unix epoch.
+    pub log_time_ns: i64,
+    /// Publish time, ns since the Unix epoch.
+    pub publish_time_ns: i64,
+    /// The payload as stored.
+    pub data: &'a [u8],
+}
+
+impl<'a> KeptPayload<'a> {
+    /// As [`StoredMessage::decode`].
+    pub fn decode(&self) -> Result<RunMessage, RunError> {
+        self.payload().decode()
+    }
+
+    /// As [`StoredMessage::json_text`].
+    pub fn json_text(&self) -> Option<&'a str> {
+        json_text(self.data)
+    }
+
+    /// As [`StoredMessage::append_bytes`].
+    pub fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
+        self.payload().append_json_bytes(out)
+    }
+
+    fn payload(&self) -> Payload<'a> {
+        Payload {
+            kind: self.kind,
+            topic: self.topic,
+            message_encoding: self.message_encoding,
+            log_time_ns: self.log_time_ns,
+            publish_time_ns: self.publish_time_ns,
+            data: self.data,
+        }
+    }
+}
+
+/// The payload as text when it is JSON in UTF-8 ([`StoredMessage::json_text`]).
+fn json_text(data: &[u8]) -> Option<&str> {
+    let json =
+        fastjson::plain_json(data) || serde_json::from_slice::<serde::de::IgnoredAny>(data).is_ok();
+    json.then(|| std::str::from_utf8(data).ok()).flatten()
 }
 
 /// The payload of `adsim.RawBytes` as it lies in the message: the base64 text borrowed (JSON
@@ -413,6 +461,17 @@ impl<'a> Payload<'a> {
         base64::engine::general_purpose::STANDARD
             .decode(&*text)
             .map_err(|e| self.bad(format!("base64: {e}")))
+    }
+
+    /// [`Payload::append_bytes`] for a JSON message; any other encoding is refused.
+    fn append_json_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
+        if self.message_encoding != "json" {
+            return Err(self.bad(format!(
+                "message encoding {:?}, expected \"json\"",
+                self.message_encoding
+            )));
+        }
+        self.append_bytes(out)
     }
 
     fn append_bytes(&self, out: &mut Vec<u8>) -> Result<(), RunError> {
