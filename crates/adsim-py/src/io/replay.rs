@@ -5,7 +5,9 @@ use std::path::PathBuf;
 
 use adsim_core::geomag::Geodetic;
 use adsim_io::calfile::CalFile;
-use adsim_io::engine::attitude::{AttitudeJob, AttitudeJobError, Estimator, attitude_of_run};
+use adsim_io::engine::attitude::{
+    AttitudeJob, AttitudeJobError, Estimator, RunAttitude, attitude_of_run,
+};
 use adsim_io::engine::filtered::FilteredEpoch;
 use adsim_io::offline::{
     RunCalError, RunCalOptions, RunSamples, StaticDetector, accelerometer_data, calibrate_run_file,
@@ -154,12 +156,11 @@ fn load_samples(path: &std::path::Path) -> BindResult<RunSamples> {
     Ok(run)
 }
 
-fn solution_channel(
-    py: Python<'_>,
-    topic: &str,
+/// One solution's columns (without the GIL) and why each epoch's solution failed.
+fn solution_cols(
     outputs: &[AttitudeOutput],
     pick: impl Fn(&AttitudeOutput) -> Option<Result<&AttitudeEstimate, String>>,
-) -> PyResult<(Py<PyChannel>, Vec<Option<String>>)> {
+) -> (Cols, Vec<Option<String>>) {
     let n = outputs.len();
     let mut c = Cols::default();
     c.i("log_time_ns");
@@ -169,6 +170,7 @@ fn solution_channel(
     c.f("covariance", &[3, 3]);
     c.f("loss", &[]);
     c.b("valid");
+    c.reserve(n);
     let mut errors = Vec::with_capacity(n);
     for o in outputs {
         c.i64s[0].1.push(o.epoch.t_ns);
@@ -193,7 +195,7 @@ fn solution_channel(
             }
         }
     }
-    Ok((Py::new(py, PyChannel::from_cols(py, topic, n, c)?)?, errors))
+    (c, errors)
 }
 
 /// The attitude of every aligned epoch of a run (see :func:`attitude`).
@@ -340,11 +342,103 @@ fn attitude(
     let job = AttitudeJob {
         pipeline: process.config(cal)?,
         estimator,
+        // Python returns no scores against a simulated run's truth: it is not read.
+        unscored: true,
         ..AttitudeJob::default()
     };
-    let result = py.detached(|| attitude_of_run(&path, &job).map_err(job_error))?;
+    // The job and the columns without the GIL (the job's result is dropped there too);
+    // with it, only the arrays are made, from the columns' vectors (no copy).
+    let c = py.detached(|| {
+        attitude_of_run(&path, &job)
+            .map(|r| columns(&r, has_cal))
+            .map_err(job_error)
+    })?;
+    let channel = |topic: &str, cols: Cols| -> PyResult<Py<PyChannel>> {
+        Py::new(py, PyChannel::from_cols(py, topic, c.n, cols)?)
+    };
+    let epochs = channel("epochs", c.epochs)?;
+    let uncalibrated = channel("uncalibrated", c.uncalibrated)?;
+    let calibrated = c
+        .calibrated
+        .map(|cols| channel("calibrated", cols))
+        .transpose()?;
+    let (filtered, filter_inputs) = match c.filtered {
+        Some((f, inputs, n)) => (
+            Some(Py::new(py, PyChannel::from_cols(py, "filtered", n, f)?)?),
+            Some(Py::new(
+                py,
+                PyChannel::from_cols(py, "filter_inputs", n, inputs)?,
+            )?),
+        ),
+        None => (None, None),
+    };
+    let align_stats = PyDict::new(py);
+    for (k, v) in c.align_stats {
+        align_stats.set_item(k, v)?;
+    }
+    let filter_setup = match c.filter_setup {
+        Some(setup) => {
+            let d = PyDict::new(py);
+            d.set_item("mag_reference", to_numpy(py, &[3], setup.mag_reference)?)?;
+            d.set_item("mag_sigma", setup.mag_sigma)?;
+            d.set_item("accel_sigma", setup.accel_sigma)?;
+            d.set_item("gyro_noise", setup.gyro_noise)?;
+            d.set_item("gyro_bias_instability", setup.gyro_bias_instability)?;
+            if let Some([accel, mag, reference]) = setup.constant_covariances {
+                d.set_item("accel_constant_cov", to_numpy(py, &[12, 12], accel)?)?;
+                d.set_item("mag_constant_cov", to_numpy(py, &[12, 12], mag)?)?;
+                d.set_item("mag_reference_cov", to_numpy(py, &[3, 3], reference)?)?;
+            }
+            Some(d.unbind())
+        }
+        None => None,
+    };
+    Ok(PyRunAttitude {
+        epochs,
+        uncalibrated,
+        calibrated,
+        uncalibrated_errors: c.uncalibrated_errors,
+        calibrated_errors: c.calibrated_errors,
+        align_stats: align_stats.unbind(),
+        truncated: c.truncated,
+        estimator: c.estimator,
+        filtered,
+        filter_inputs,
+        filter_setup,
+    })
+}
+
+/// Everything :class:`RunAttitude` holds, as Rust columns and values (made without the GIL).
+struct AttitudeColumns {
+    n: usize,
+    epochs: Cols,
+    uncalibrated: Cols,
+    uncalibrated_errors: Vec<Option<String>>,
+    calibrated: Option<Cols>,
+    calibrated_errors: Vec<Option<String>>,
+    /// The filtered attitude's and the filter inputs' columns, and their length.
+    filtered: Option<(Cols, Cols, usize)>,
+    filter_setup: Option<FilterSetup>,
+    align_stats: Vec<(&'static str, u64)>,
+    truncated: Option<String>,
+    estimator: String,
+}
+
+/// :attr:`RunAttitude.filter_setup`'s values.
+struct FilterSetup {
+    mag_reference: Vec<f64>,
+    mag_sigma: f64,
+    accel_sigma: f64,
+    gyro_noise: f64,
+    gyro_bias_instability: f64,
+    /// accel_constant_cov (12, 12), mag_constant_cov (12, 12), mag_reference_cov (3, 3), row
+    /// by row.
+    constant_covariances: Option<[Vec<f64>; 3]>,
+}
+
+fn columns(result: &RunAttitude, has_cal: bool) -> AttitudeColumns {
     let outputs = &result.outputs;
-    let stats = result.align;
+    let stats = &result.align;
     let n = outputs.len();
     let mut e = Cols::default();
     e.i("log_time_ns");
@@ -362,6 +456,7 @@ fn attitude(
     ] {
         e.b(name);
     }
+    e.reserve(n);
     for o in outputs {
         let ep = &o.epoch;
         e.i64s[0].1.push(ep.t_ns);
@@ -383,22 +478,20 @@ fn attitude(
             col.1.push(v);
         }
     }
-    let epochs = Py::new(py, PyChannel::from_cols(py, "epochs", n, e)?)?;
-    let (uncalibrated, uncalibrated_errors) = solution_channel(py, "uncalibrated", outputs, |o| {
+    let (uncalibrated, uncalibrated_errors) = solution_cols(outputs, |o| {
         Some(o.uncalibrated.as_ref().map_err(|e| e.to_string()))
-    })?;
+    });
     let (calibrated, calibrated_errors) = if has_cal {
-        let (ch, errs) = solution_channel(py, "calibrated", outputs, |o| {
+        let (cols, errs) = solution_cols(outputs, |o| {
             o.calibrated
                 .as_ref()
                 .map(|r| r.as_ref().map_err(|e| e.to_string()))
-        })?;
-        (Some(ch), errs)
+        });
+        (Some(cols), errs)
     } else {
         (None, Vec::new())
     };
-    let align_stats = PyDict::new(py);
-    for (k, v) in [
+    let align_stats = vec![
         ("epochs", stats.epochs),
         ("epochs_without_usable_fix", stats.epochs_without_usable_fix),
         ("dropped_before_first_mag", stats.dropped_before_first_mag),
@@ -409,52 +502,44 @@ fn attitude(
         ("fixes", stats.fixes),
         ("usable_fixes", stats.usable_fixes),
         ("reference_errors", stats.reference_errors),
-    ] {
-        align_stats.set_item(k, v)?;
-    }
-    let (filtered, filter_inputs) = match &result.filtered {
-        Some(f) => {
-            let (a, b) = filtered_channels(py, f)?;
-            (Some(a), Some(b))
-        }
-        None => (None, None),
-    };
-    let filter_setup = match &result.filter_setup {
-        Some((config, reference)) => {
-            let d = PyDict::new(py);
-            d.set_item("mag_reference", to_numpy(py, &[3], reference.to_vec())?)?;
-            d.set_item("mag_sigma", config.mag_sigma_rad)?;
-            d.set_item("accel_sigma", config.accel_sigma_rad)?;
-            d.set_item("gyro_noise", config.angle_random_walk_rad_per_sqrt_s)?;
-            d.set_item("gyro_bias_instability", config.bias_instability_rps)?;
-            if let Some(c) = result.filter_sigmas.map(|s| s.constant) {
+    ];
+    let filtered = result.filtered.as_ref().map(|f| {
+        let (a, b) = filtered_cols(f);
+        (a, b, f.len())
+    });
+    let filter_setup = result
+        .filter_setup
+        .as_ref()
+        .map(|(config, reference)| FilterSetup {
+            mag_reference: reference.to_vec(),
+            mag_sigma: config.mag_sigma_rad,
+            accel_sigma: config.accel_sigma_rad,
+            gyro_noise: config.angle_random_walk_rad_per_sqrt_s,
+            gyro_bias_instability: config.bias_instability_rps,
+            constant_covariances: result.filter_sigmas.as_ref().map(|s| {
+                let c = &s.constant;
                 let rows = |m: &[f64]| m.to_vec();
                 let t12 = |m: adsim_core::filter::Matrix12| rows(m.transpose().as_slice());
-                d.set_item("accel_constant_cov", to_numpy(py, &[12, 12], t12(c.accel))?)?;
-                d.set_item("mag_constant_cov", to_numpy(py, &[12, 12], t12(c.mag))?)?;
-                let r = c.mag_reference.transpose();
-                d.set_item(
-                    "mag_reference_cov",
-                    to_numpy(py, &[3, 3], rows(r.as_slice()))?,
-                )?;
-            }
-            Some(d.unbind())
-        }
-        None => None,
-    };
-    Ok(PyRunAttitude {
-        epochs,
+                [
+                    t12(c.accel),
+                    t12(c.mag),
+                    rows(c.mag_reference.transpose().as_slice()),
+                ]
+            }),
+        });
+    AttitudeColumns {
+        n,
+        epochs: e,
         uncalibrated,
-        calibrated,
         uncalibrated_errors,
+        calibrated,
         calibrated_errors,
-        align_stats: align_stats.unbind(),
+        filtered,
+        filter_setup,
+        align_stats,
         truncated: result.truncated.clone(),
         estimator: result.estimator.name().to_owned(),
-        filtered,
-        filter_inputs,
-        filter_setup,
-    })
+    }
 }
 
 /// The library job's errors as Python exceptions.
@@ -470,12 +555,8 @@ fn job_error(e: AttitudeJobError) -> BindError {
     }
 }
 
-/// The filtered attitude and the filter's inputs as channels.
-fn filtered_channels(
-    py: Python<'_>,
-    f: &[FilteredEpoch],
-) -> PyResult<(Py<PyChannel>, Py<PyChannel>)> {
-    let n = f.len();
+/// The filtered attitude's and the filter's inputs' columns.
+fn filtered_cols(f: &[FilteredEpoch]) -> (Cols, Cols) {
     let mut c = Cols::default();
     c.i("log_time_ns");
     c.f("q", &[4]);
@@ -492,6 +573,8 @@ fn filtered_channels(
     inp.f("accel_mps2", &[3]);
     inp.f("mag_nt", &[3]);
     inp.f("accel_reference_sigma_mps2", &[]);
+    c.reserve(f.len());
+    inp.reserve(f.len());
     for e in f {
         c.i64s[0].1.push(e.t_ns);
         match &e.estimate {
@@ -519,10 +602,7 @@ fn filtered_channels(
         inp.f64s[3].2.extend(e.input.mag_nt);
         inp.f64s[4].2.push(e.input.accel_reference_sigma_mps2);
     }
-    Ok((
-        Py::new(py, PyChannel::from_cols(py, "filtered", n, c)?)?,
-        Py::new(py, PyChannel::from_cols(py, "filter_inputs", n, inp)?)?,
-    ))
+    (c, inp)
 }
 
 /// The calibration data ``adsim calibrate`` takes from a run.

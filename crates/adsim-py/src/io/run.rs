@@ -59,6 +59,25 @@ impl Cols {
         self.bools.push((name, Vec::new()));
         self.bools.len() - 1
     }
+    /// Room for `n` more rows in every column.
+    pub(super) fn reserve(&mut self, n: usize) {
+        let rows = |tail: &[usize]| n.saturating_mul(tail.iter().product());
+        for (_, tail, v) in &mut self.f64s {
+            v.reserve(rows(tail));
+        }
+        for (_, tail, v) in &mut self.i16s {
+            v.reserve(rows(tail));
+        }
+        for (_, v) in &mut self.i64s {
+            v.reserve(n);
+        }
+        for (_, v) in &mut self.u16s {
+            v.reserve(n);
+        }
+        for (_, v) in &mut self.bools {
+            v.reserve(n);
+        }
+    }
 }
 
 /// One channel of a run: named numpy columns of equal length N, in file order.
