@@ -201,6 +201,61 @@ def test_truth_is_what_json_loads_gives(table_run: Path, tmp_path: Path) -> None
     assert run.truth["odd"][0][1]["n"] == 2**64
 
 
+def test_bad_messages_name_the_message_and_its_place_whatever_is_looked_at_first(
+    tmp_path: Path,
+) -> None:
+    """A corrupt raw, tx or truth message (decoded on the first look at raw, tx, truth or
+    bad_messages) is skipped and listed in bad_messages by its topic and log time, in file order
+    among the messages that fail while reading (a decoded channel's), the same list whichever
+    attribute is looked at first; the good messages around it are all there."""
+    import base64
+
+    from mcap.writer import Writer
+
+    def raw(chunk: bytes) -> bytes:
+        return b'{"data":"' + base64.b64encode(chunk) + b'"}'
+
+    messages = [
+        ("/mag/raw", raw(b"first")),
+        ("/truth/x", b'{"a":1}'),
+        ("/truth/x", b'{"a":'),  # cut JSON
+        ("/mag", b"{"),  # a decoded channel's: fails while reading
+        ("/mag/raw", b'{"data":"!!"}'),  # not base64
+        ("/gps/tx", b"[1]"),  # not raw bytes
+        ("/truth/x", b"[2]"),
+        ("/mag/raw", raw(b"last")),
+        ("/mag", b"[]"),
+    ]
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        schema = w.register_schema("adsim.Any", "jsonschema", b"{}")
+        ids = {t: w.register_channel(t, "json", schema) for t, _ in dict(messages).items()}
+        for i, (topic, data) in enumerate(messages):
+            w.add_message(ids[topic], log_time=1000 + i, data=data, publish_time=1000 + i)
+        w.finish()
+
+    # the bad ones, by their index in the file
+    expected = [
+        f"bad message on {messages[i][0]} at log time {1000 + i} ns: " for i in [2, 3, 4, 5, 8]
+    ]
+    looks = ["bad_messages", "raw", "tx", "truth", "raw_buffers", "tx_buffers"]
+    for first in looks:
+        run = adsim.read_run(path)
+        getattr(run, first)
+        for name in looks:
+            getattr(run, name)
+        bad = run.bad_messages
+        assert len(bad) == len(expected), (first, bad)
+        for message, start in zip(bad, expected):
+            assert message.startswith(start), (first, message)
+        assert run.raw["mag"][1] == [b"first", b"last"]
+        assert list(run.raw["mag"][0]) == [1000, 1007]
+        assert set(run.tx) == {"gps"} and run.tx["gps"][1] == []
+        assert run.truth == {"x": [(1001, {"a": 1}), (1006, [2])]}
+        assert len(run.mag) == 0
+
 def test_decoders_reproduce_the_decoded_channels_from_raw_bytes(table_run: Path) -> None:
     run = adsim.read_run(table_run)
     mag = adsim.Hmr2300Decoder()

@@ -3,8 +3,11 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::OnceLock;
 
-use adsim_io::run::{AttitudeKind, RunError, RunMessage, RunReader, StoredMessage, TopicKind};
+use adsim_io::run::{
+    AttitudeKind, KeptPayload, RunError, RunMessage, RunReader, StoredMessage, TopicKind,
+};
 use pyo3::intern;
 use pyo3::prelude::*;
 use pyo3::sync::PyOnceLock;
@@ -240,13 +243,174 @@ struct RunData {
     gps: (usize, Cols),
     attitude: [(usize, Cols); 3],
     log: Vec<(i64, String, String, String)>,
-    truth: BTreeMap<String, TruthTexts>,
-    raw: BTreeMap<&'static str, Chunks>,
-    tx: BTreeMap<&'static str, Chunks>,
-    bad_messages: Vec<String>,
+    /// The truth, raw and tx payloads as stored, decoded on the first look.
+    truth: Kept,
+    raw: Kept,
+    tx: Kept,
+    /// Messages that did not decode while reading, with their place in the file.
+    bad_messages: Vec<(u64, String)>,
     truncated: Option<String>,
     metadata: Vec<(String, BTreeMap<String, String>)>,
     attachments: Vec<(String, String, Vec<u8>)>,
+}
+
+/// The channel of kept payloads: what decoding them needs.
+struct KeptChannel {
+    kind: TopicKind,
+    topic: String,
+    message_encoding: String,
+}
+
+/// Payloads of some channels copied out of the reader as stored (one buffer), decoded on the
+/// first look through [`KeptPayload`], the reader's own code: the same values and the same
+/// errors as decoding them while reading, in a fraction of the reading's time for those who
+/// never look (the raw bytes and the truth texts are most of a run's messages).
+#[derive(Default)]
+pub(crate) struct Kept {
+    channels: Vec<KeptChannel>,
+    /// Per message: its index among all the file's messages (the order of bad messages),
+    /// its channel in `channels`, its log time and the end of its payload in `data`.
+    seq: Vec<u64>,
+    channel: Vec<u16>,
+    times: Vec<i64>,
+    ends: Vec<usize>,
+    data: Vec<u8>,
+    /// The channel of a topic seen while reading, by the address of the reader's topic
+    /// string (stable while the reader lives; cleared when it is dropped).
+    seen: Vec<(usize, usize, u16)>,
+}
+
+impl Kept {
+    fn push(&mut self, seq: u64, stored: &StoredMessage<'_>) {
+        let (topic, encoding) = (stored.topic(), stored.message_encoding());
+        let key = (topic.as_ptr() as usize, encoding.as_ptr() as usize);
+        let channel = match self.seen.iter().find(|(t, e, _)| (*t, *e) == key) {
+            Some(&(_, _, c)) => c,
+            None => {
+                let c = match self
+                    .channels
+                    .iter()
+                    .position(|c| c.topic == topic && c.message_encoding == encoding)
+                {
+                    Some(c) => c,
+                    None => {
+                        self.channels.push(KeptChannel {
+                            kind: stored.kind().clone(),
+                            topic: topic.to_owned(),
+                            message_encoding: encoding.to_owned(),
+                        });
+                        self.channels.len() - 1
+                    }
+                };
+                // More distinct channels than a u16 channel id can name do not exist.
+                let c = u16::try_from(c).unwrap_or(u16::MAX);
+                self.seen.push((key.0, key.1, c));
+                c
+            }
+        };
+        self.seq.push(seq);
+        self.channel.push(channel);
+        self.times.push(stored.log_time_ns());
+        self.data.extend_from_slice(stored.data());
+        self.ends.push(self.data.len());
+    }
+
+    /// Done reading: the reader's addresses are no longer valid keys.
+    fn reader_closed(&mut self) {
+        self.seen = Vec::new();
+    }
+
+    fn len(&self) -> usize {
+        self.seq.len()
+    }
+
+    /// Message `i` as the reader gave it (the publish time is not kept: decoding the raw, tx
+    /// and truth channels does not read it).
+    fn payload(&self, i: usize) -> Option<KeptPayload<'_>> {
+        let start = if i == 0 { 0 } else { *self.ends.get(i - 1)? };
+        let c = self.channels.get(usize::from(*self.channel.get(i)?))?;
+        let t = *self.times.get(i)?;
+        Some(KeptPayload {
+            kind: &c.kind,
+            topic: &c.topic,
+            message_encoding: &c.message_encoding,
+            log_time_ns: t,
+            publish_time_ns: t,
+            data: self.data.get(start..*self.ends.get(i)?)?,
+        })
+    }
+}
+
+/// The raw or tx channels decoded: device -> chunks, and the messages that did not decode.
+pub(crate) struct ChunkPart {
+    chunks: BTreeMap<&'static str, Chunks>,
+    bad: Vec<(u64, String)>,
+}
+
+/// Decodes kept raw or tx payloads as `read_run` did while reading: each device's chunks in
+/// one buffer (a device is listed once one of its messages is seen, even if none decodes).
+fn decode_chunks(kept: &Kept) -> ChunkPart {
+    let mut part = ChunkPart {
+        chunks: BTreeMap::new(),
+        bad: Vec::new(),
+    };
+    for i in 0..kept.len() {
+        let Some(p) = kept.payload(i) else { continue };
+        let (TopicKind::Raw(device) | TopicKind::Tx(device)) = p.kind else {
+            continue;
+        };
+        let chunks = part.chunks.entry(device.name()).or_insert_with(Chunks::new);
+        if let Err(e) = chunks.push(&p) {
+            part.bad.push((kept.seq[i], e.to_string()));
+        }
+    }
+    part
+}
+
+/// The truth channels decoded: suffix -> texts, and the messages that did not decode.
+pub(crate) struct TruthPart {
+    texts: BTreeMap<String, TruthTexts>,
+    bad: Vec<(u64, String)>,
+}
+
+/// Decodes kept truth payloads as `read_run` did while reading: a JSON text as stored once it
+/// is checked to be JSON (what parsing it and writing it again gives, for the compact JSON
+/// adsim writes, without building the tree), anything else through the reader's decoding
+/// (its value written again, or why it is not JSON).
+fn decode_truth(kept: &Kept) -> TruthPart {
+    let mut part = TruthPart {
+        texts: BTreeMap::new(),
+        bad: Vec::new(),
+    };
+    for i in 0..kept.len() {
+        let Some(p) = kept.payload(i) else { continue };
+        let TopicKind::Truth(suffix) = p.kind else {
+            continue;
+        };
+        if p.message_encoding == "json"
+            && let Some(text) = p.json_text()
+        {
+            part.texts
+                .entry(suffix.clone())
+                .or_default()
+                .push(p.log_time_ns, text);
+            continue;
+        }
+        match p.decode() {
+            Ok(RunMessage::Truth {
+                topic_suffix,
+                log_time_ns,
+                value,
+            }) => part
+                .texts
+                .entry(topic_suffix)
+                .or_default()
+                .push(log_time_ns, &value.to_string()),
+            Ok(_) => {}
+            Err(e) => part.bad.push((kept.seq[i], e.to_string())),
+        }
+    }
+    part
 }
 
 /// The byte chunks of one raw or tx channel, in one buffer: chunk `i` is
@@ -267,9 +431,9 @@ impl Chunks {
     }
 
     /// Appends the chunk of a raw or tx message (left as it was on an error).
-    fn push(&mut self, stored: &StoredMessage<'_>) -> Result<(), RunError> {
-        stored.append_bytes(&mut self.data)?;
-        self.times.push(stored.log_time_ns());
+    fn push(&mut self, kept: &KeptPayload<'_>) -> Result<(), RunError> {
+        kept.append_bytes(&mut self.data)?;
+        self.times.push(kept.log_time_ns);
         // A buffer in memory is far below i64::MAX bytes.
         self.offsets
             .push(i64::try_from(self.data.len()).unwrap_or(i64::MAX));
@@ -370,38 +534,30 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
             (0, attitude_cols()),
         ],
         log: Vec::new(),
-        truth: BTreeMap::new(),
-        raw: BTreeMap::new(),
-        tx: BTreeMap::new(),
+        truth: Kept::default(),
+        raw: Kept::default(),
+        tx: Kept::default(),
         bad_messages: Vec::new(),
         truncated: None,
         metadata: Vec::new(),
         attachments: Vec::new(),
     };
     let mut reader = RunReader::open(path)?;
+    // The index of each message in the file (the order of bad messages).
+    let mut seq: u64 = 0;
     while let Some(item) = reader.next_stored() {
+        let this = seq;
+        seq += 1;
         let decoded = item.and_then(|stored| {
-            // A truth message is handed over as its JSON text: the text as stored, once it
-            // is checked to be JSON (what parsing it and writing it again gave, for the
-            // compact JSON adsim writes, without building the tree).
-            if let TopicKind::Truth(suffix) = stored.kind()
-                && stored.message_encoding() == "json"
-                && let Some(text) = stored.json_text()
-            {
-                data.truth
-                    .entry(suffix.clone())
-                    .or_default()
-                    .push(stored.log_time_ns(), text);
-                return Ok(None);
-            }
-            // Raw and tx bytes go into their channel's one buffer (no vector per message).
-            let chunks = match stored.kind() {
-                TopicKind::Raw(device) => Some(data.raw.entry(device.name())),
-                TopicKind::Tx(device) => Some(data.tx.entry(device.name())),
+            // Truth, raw and tx payloads are kept as stored and decoded on the first look.
+            let kept = match stored.kind() {
+                TopicKind::Truth(_) => Some(&mut data.truth),
+                TopicKind::Raw(_) => Some(&mut data.raw),
+                TopicKind::Tx(_) => Some(&mut data.tx),
                 _ => None,
             };
-            if let Some(entry) = chunks {
-                entry.or_insert_with(Chunks::new).push(&stored)?;
+            if let Some(kept) = kept {
+                kept.push(this, &stored);
                 return Ok(None);
             }
             stored.decode().map(Some)
@@ -410,7 +566,7 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
             Ok(Some(m)) => m,
             Ok(None) => continue,
             Err(e @ RunError::BadMessage { .. }) => {
-                data.bad_messages.push(e.to_string());
+                data.bad_messages.push((this, e.to_string()));
                 continue;
             }
             Err(e) => return Err(e.into()),
@@ -505,20 +661,14 @@ fn read_run_data(path: &std::path::Path) -> BindResult<RunData> {
                     message,
                 ));
             }
-            RunMessage::Truth {
-                topic_suffix,
-                log_time_ns,
-                value,
-            } => {
-                data.truth
-                    .entry(topic_suffix)
-                    .or_default()
-                    .push(log_time_ns, &value.to_string());
-            }
             _ => {}
         }
     }
     data.truncated = reader.truncated();
+    drop(reader);
+    for kept in [&mut data.truth, &mut data.raw, &mut data.tx] {
+        kept.reader_closed();
+    }
     if data.truncated.is_none() {
         // the summary section (metadata, attachments) exists only in a cleanly finished file
         data.metadata = RunReader::metadata(path)?
@@ -569,18 +719,26 @@ pub(crate) struct PyRun {
     /// ``/log``: (log_time_ns, level, name, message).
     #[pyo3(get)]
     log: Py<PyList>,
-    /// The truth's JSON texts; parsed into :attr:`truth` on the first look.
-    truth_texts: BTreeMap<String, TruthTexts>,
+    /// The truth, raw and tx payloads as stored, decoded on the first look at any of
+    /// :attr:`truth`, :attr:`raw`, :attr:`tx`, :attr:`raw_buffers`, :attr:`tx_buffers` or
+    /// :attr:`bad_messages` (without the GIL; each part once).
+    kept_truth: Kept,
+    kept_raw: Kept,
+    kept_tx: Kept,
+    truth_part: OnceLock<TruthPart>,
+    raw_part: OnceLock<ChunkPart>,
+    tx_part: OnceLock<ChunkPart>,
+    /// The truth's texts parsed (one `json.loads` per channel).
     truth: PyOnceLock<Py<PyDict>>,
     /// The raw and tx channels as one buffer each.
-    raw_chunks: Vec<ChunkChannel>,
-    tx_chunks: Vec<ChunkChannel>,
+    raw_chunks: PyOnceLock<Vec<ChunkChannel>>,
+    tx_chunks: PyOnceLock<Vec<ChunkChannel>>,
     /// Their chunks as a list of bytes each, made on the first look at :attr:`raw` / :attr:`tx`.
     raw: PyOnceLock<Py<PyDict>>,
     tx: PyOnceLock<Py<PyDict>>,
-    /// Messages whose payload did not decode (skipped).
-    #[pyo3(get)]
-    bad_messages: Vec<String>,
+    /// The messages that did not decode while reading, with their place in the file.
+    bad_while_reading: Vec<(u64, String)>,
+    bad_messages: OnceLock<Vec<String>>,
     /// How the file ended if it was cut (a killed logger); the messages before the cut are
     /// all there. None for a clean file.
     #[pyo3(get)]
@@ -616,7 +774,7 @@ impl PyRun {
     #[getter]
     fn truth(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
         self.truth
-            .get_or_try_init(py, || truth_dict(py, &self.truth_texts))
+            .get_or_try_init(py, || truth_dict(py, &self.truth_part(py).texts))
             .map(|d| d.clone_ref(py))
     }
 
@@ -624,7 +782,7 @@ impl PyRun {
     #[getter]
     fn raw(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
         self.raw
-            .get_or_try_init(py, || chunk_lists(py, &self.raw_chunks))
+            .get_or_try_init(py, || chunk_lists(py, self.raw_chunks(py)?))
             .map(|d| d.clone_ref(py))
     }
 
@@ -632,7 +790,7 @@ impl PyRun {
     #[getter]
     fn tx(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
         self.tx
-            .get_or_try_init(py, || chunk_lists(py, &self.tx_chunks))
+            .get_or_try_init(py, || chunk_lists(py, self.tx_chunks(py)?))
             .map(|d| d.clone_ref(py))
     }
 
@@ -641,13 +799,35 @@ impl PyRun {
     /// (what ``raw[device][1][i]`` holds), and ``data`` is the device's byte stream.
     #[getter]
     fn raw_buffers(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
-        buffer_dict(py, &self.raw_chunks)
+        buffer_dict(py, self.raw_chunks(py)?)
     }
 
     /// ``/<device>/tx`` in one buffer per device, as :attr:`raw_buffers`.
     #[getter]
     fn tx_buffers(&self, py: Python<'_>) -> PyResult<Py<PyDict>> {
-        buffer_dict(py, &self.tx_chunks)
+        buffer_dict(py, self.tx_chunks(py)?)
+    }
+
+    /// Messages whose payload did not decode (skipped).
+    #[getter]
+    fn bad_messages(&self, py: Python<'_>) -> Vec<String> {
+        let parts = (self.truth_part(py), self.raw_part(py), self.tx_part(py));
+        py.detach(|| {
+            self.bad_messages
+                .get_or_init(|| {
+                    let mut all: Vec<&(u64, String)> = self
+                        .bad_while_reading
+                        .iter()
+                        .chain(&parts.0.bad)
+                        .chain(&parts.1.bad)
+                        .chain(&parts.2.bad)
+                        .collect();
+                    // in file order, as they were met when everything was decoded while reading
+                    all.sort_by_key(|(seq, _)| *seq);
+                    all.into_iter().map(|(_, m)| m.clone()).collect()
+                })
+                .clone()
+        })
     }
 
     /// The six channels as pandas DataFrames, by attribute name. Needs pandas.
@@ -664,6 +844,37 @@ impl PyRun {
             d.set_item(name, ch.get().to_pandas(py)?)?;
         }
         Ok(d)
+    }
+}
+
+impl PyRun {
+    /// The truth decoded (once; the GIL is released while it is, and while another thread
+    /// is decoding it, so the two never wait on each other).
+    fn truth_part(&self, py: Python<'_>) -> &TruthPart {
+        py.detach(|| {
+            self.truth_part
+                .get_or_init(|| decode_truth(&self.kept_truth))
+        })
+    }
+
+    fn raw_part(&self, py: Python<'_>) -> &ChunkPart {
+        py.detach(|| self.raw_part.get_or_init(|| decode_chunks(&self.kept_raw)))
+    }
+
+    fn tx_part(&self, py: Python<'_>) -> &ChunkPart {
+        py.detach(|| self.tx_part.get_or_init(|| decode_chunks(&self.kept_tx)))
+    }
+
+    fn raw_chunks(&self, py: Python<'_>) -> PyResult<&[ChunkChannel]> {
+        self.raw_chunks
+            .get_or_try_init(py, || chunk_channels(py, &self.raw_part(py).chunks))
+            .map(Vec::as_slice)
+    }
+
+    fn tx_chunks(&self, py: Python<'_>) -> PyResult<&[ChunkChannel]> {
+        self.tx_chunks
+            .get_or_try_init(py, || chunk_channels(py, &self.tx_part(py).chunks))
+            .map(Vec::as_slice)
     }
 }
 
@@ -697,18 +908,18 @@ struct ChunkChannel {
 
 fn chunk_channels(
     py: Python<'_>,
-    channels: BTreeMap<&'static str, Chunks>,
+    channels: &BTreeMap<&'static str, Chunks>,
 ) -> PyResult<Vec<ChunkChannel>> {
     channels
-        .into_iter()
+        .iter()
         .map(|(device, c)| {
             let n = c.times.len();
             Ok(ChunkChannel {
                 device,
-                times: array_of(py, &[n], c.times)?.unbind(),
+                times: array_of(py, &[n], c.times.clone())?.unbind(),
                 data: PyBytes::new(py, &c.data).unbind(),
                 offsets_array: array_of(py, &[n + 1], c.offsets.clone())?.unbind(),
-                offsets: c.offsets,
+                offsets: c.offsets.clone(),
             })
         })
         .collect()
@@ -817,13 +1028,19 @@ fn read_run(py: Python<'_>, path: PathBuf) -> PyResult<PyRun> {
         attitude_calibrated: channel(att_cal, "/attitude/calibrated")?,
         attitude_filtered: channel(att_filt, "/attitude/filtered")?,
         log: PyList::new(py, data.log)?.unbind(),
-        truth_texts: data.truth,
+        kept_truth: data.truth,
+        kept_raw: data.raw,
+        kept_tx: data.tx,
+        truth_part: OnceLock::new(),
+        raw_part: OnceLock::new(),
+        tx_part: OnceLock::new(),
         truth: PyOnceLock::new(),
-        raw_chunks: chunk_channels(py, data.raw)?,
-        tx_chunks: chunk_channels(py, data.tx)?,
+        raw_chunks: PyOnceLock::new(),
+        tx_chunks: PyOnceLock::new(),
         raw: PyOnceLock::new(),
         tx: PyOnceLock::new(),
-        bad_messages: data.bad_messages,
+        bad_while_reading: data.bad_messages,
+        bad_messages: OnceLock::new(),
         truncated: data.truncated,
         metadata: metadata.unbind(),
         attachments: attachments.unbind(),
