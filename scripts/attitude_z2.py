@@ -11,7 +11,8 @@ honest: 1 per angle (3 for the sum) if it is.
         --scenario street --duration 380 --seeds 105-116 [--sim-adsim BIN]
 
 The runs are simulated with --sim-adsim (default: --adsim); the calibrations and CSVs go to
-DIR/LABEL/. Prints one row per seed and the means.
+DIR/LABEL/. Prints one row per seed and the means over seeds of z² and of the fraction of
+epochs with |error| ≤ 3σ.
 """
 
 from __future__ import annotations
@@ -48,9 +49,11 @@ def run(cmd: list[str]) -> None:
         sys.exit(f"{' '.join(cmd)}: exit {done.returncode}: {done.stderr.strip()[-300:]}")
 
 
-def z2_of(csv_path: Path) -> dict[str, list[float]]:
-    """Per estimator, the mean over epochs of z² per angle (NaN where the CSV has none)."""
+def z2_of(csv_path: Path) -> tuple[dict[str, list[float]], dict[str, list[float]]]:
+    """Per estimator and angle, the mean over epochs of z² and the fraction of epochs with
+    |z| ≤ 3 (NaN where the CSV has none)."""
     sums = {e: [0.0, 0.0, 0.0] for e in COLUMNS}
+    within = {e: [0, 0, 0] for e in COLUMNS}
     counts = {e: [0, 0, 0] for e in COLUMNS}
     with csv_path.open() as f:
         for row in csv.DictReader(f):
@@ -65,8 +68,13 @@ def z2_of(csv_path: Path) -> dict[str, list[float]]:
                         err = (err + 180.0) % 360.0 - 180.0
                     if math.isfinite(err) and math.isfinite(std) and std > 0.0:
                         sums[e][k] += (err / std) ** 2
+                        within[e][k] += abs(err) <= 3.0 * std
                         counts[e][k] += 1
-    return {e: [s / c if c else math.nan for s, c in zip(sums[e], counts[e])] for e in COLUMNS}
+
+    def per_epoch(x: dict[str, list]) -> dict[str, list[float]]:
+        return {e: [s / c if c else math.nan for s, c in zip(x[e], counts[e])] for e in COLUMNS}
+
+    return per_epoch(sums), per_epoch(within)
 
 
 def main() -> None:
@@ -94,16 +102,19 @@ def main() -> None:
         cal, att = out_dir / f"{stem}.cal.json", out_dir / f"{stem}.att.csv"
         run([args.adsim, "calibrate", str(mcap), "-o", str(cal), *args.calibrate_args.split()])
         run([args.adsim, "attitude", str(mcap), "--cal", str(cal), "-o", str(att), *args.attitude_args.split()])
-        z = z2_of(att)
-        rows.append((seed, z))
+        z, w = z2_of(att)
+        rows.append((seed, z, w))
         q, f = z["quest"], z["filter"]
         print(f"seed {seed}: quest z² {q[0]:.2f} {q[1]:.2f} {q[2]:.2f}   filter z² {f[0]:.2f} {f[1]:.2f} {f[2]:.2f}",
               flush=True)
     print(f"\n{args.scenario} {args.duration:g} s, {len(rows)} seeds ({args.seeds}), {args.adsim}")
-    print("mean z² (1 per angle if σ is honest)   roll   pitch  heading    sum")
+    print("mean over seeds           z² (1 if σ is honest)          within 3σ (0.997 if Gaussian)")
+    print("                          roll  pitch heading   sum      roll  pitch heading")
     for e in COLUMNS:
-        means = [sum(r[1][e][k] for r in rows) / len(rows) for k in range(3)]
-        print(f"  {e:<36} {means[0]:6.2f} {means[1]:6.2f} {means[2]:8.2f} {sum(means):6.2f}")
+        z = [sum(r[1][e][k] for r in rows) / len(rows) for k in range(3)]
+        w = [sum(r[2][e][k] for r in rows) / len(rows) for k in range(3)]
+        print(f"  {e:<22} {z[0]:6.2f} {z[1]:6.2f} {z[2]:6.2f} {sum(z):6.2f}    "
+              f"{w[0]:6.3f} {w[1]:6.3f} {w[2]:6.3f}")
 
 
 if __name__ == "__main__":

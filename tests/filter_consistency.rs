@@ -11,10 +11,11 @@
 
 use crate::util::{Adsim, test_dir};
 
-// The reference field's σ is adsim's default (`IGRF_LOCAL_SIGMA_NT`, 92.9 nT per axis): the
-// simulator draws its field anomaly from the site distribution that σ describes (IGRF against
-// ground observatories, 87/73/114 nT per N/E/D axis at any point, the ripple along the path
-// included; `sim::truth`), so the test tells the filter nothing the user's default does not.
+// The reference field's σ is adsim's default (`IGRF_GROUND_RESIDUAL_68_NT`, 87/73/114 nT per
+// N/E/D axis; before it, the isotropic `IGRF_LOCAL_SIGMA_NT`, 92.9 nT): the simulator draws its
+// field anomaly from the site distribution that σ describes (IGRF against ground observatories,
+// the same σ per axis at any point, the ripple along the path included; `sim::truth`), so the
+// test tells the filter nothing the user's default does not.
 // Before the simulator drew from it (a uniform 100–270 nT magnitude in a random direction plus
 // a fixed-phase ripple, 112.5 nT per axis) this test passed 112.5 nT explicitly.
 
