@@ -243,6 +243,14 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 ///         with the GPS velocity: its ``filter_inputs.accel_reference_sigma_mps2``); added to
 ///         the accelerometer update's variance as a tilt sigma/g. ``None``: zero (nothing
 ///         removed).
+///     mag_delay_sigma: sigma, seconds, of the magnetometer's constant delay behind the gyro,
+///         carried as a consider state whose sensitivity is the field's turn ``w x m`` (a
+///         delayed field during a turn is trusted less). ``None``: 0 (none). :func:`attitude`
+///         uses the HMR2300 ASCII frame's 14.6 ms (its ``filter_setup``).
+///     mag_timing_jitter: sigma, seconds, of the field's age from one sample to the next
+///         (a serial read's latency), white: adds ``(sigma |w x m|)^2`` to the magnetometer
+///         update's variance. ``None``: 0 (none). :func:`attitude` uses 6.5 ms (a USB
+///         adapter's 16 ms latency timer on both stamps).
 ///
 /// Returns:
 ///     :class:`Track`.
@@ -253,7 +261,7 @@ fn positive(name: &str, v: Option<f64>) -> BindResult<Option<f64>> {
 ///         constant-error covariance that is not symmetric positive semi-definite, an
 ///         ``accel_reference_sigma`` value that is negative or not finite.
 #[pyfunction]
-#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None, accel_constant_cov = None, mag_constant_cov = None, mag_reference_cov = None, accel_reference_sigma = None))]
+#[pyo3(signature = (t, gyro, accel, mag, *, mag_reference = None, mode = "filter", gyro_noise = None, gyro_bias_instability = None, accel_sigma = None, mag_sigma = None, accel_constant_cov = None, mag_constant_cov = None, mag_reference_cov = None, accel_reference_sigma = None, mag_delay_sigma = None, mag_timing_jitter = None))]
 #[allow(clippy::too_many_arguments)]
 fn track(
     py: Python<'_>,
@@ -271,6 +279,8 @@ fn track(
     mag_constant_cov: Option<&Bound<'_, PyAny>>,
     mag_reference_cov: Option<&Bound<'_, PyAny>>,
     accel_reference_sigma: Option<&Bound<'_, PyAny>>,
+    mag_delay_sigma: Option<f64>,
+    mag_timing_jitter: Option<f64>,
 ) -> PyResult<PyTrack> {
     let smoother = match mode {
         "filter" => false,
@@ -338,6 +348,12 @@ fn track(
     }
     if let Some(v) = positive("mag_sigma", mag_sigma)? {
         config.mag_sigma_rad = v;
+    }
+    if let Some(v) = positive("mag_delay_sigma", mag_delay_sigma)? {
+        config.mag_delay_sigma_s = v;
+    }
+    if let Some(v) = positive("mag_timing_jitter", mag_timing_jitter)? {
+        config.mag_timing_jitter_s = v;
     }
     let constant = ConstantErrors {
         accel: square::<12>(accel_constant_cov, "accel_constant_cov")?

@@ -52,6 +52,14 @@ def test_attitude_cli_and_track_give_the_same_filtered_attitude(
     assert np.max(np.abs(track.q - f.q)) < 1e-12
     assert np.max(np.abs(track.covariance - f.covariance)) < 1e-15
     assert np.array_equal(track.rejected_mag, f.rejected_mag)
+    # The set-up carries the magnetometer's delay behind the gyro and its jitter: on the
+    # slewing table the filter without them is another filter.
+    assert setup["mag_delay_sigma"] > 0 and setup["mag_timing_jitter"] > 0
+    undelayed = adsim.track(
+        inputs.t_s, inputs.gyro_rps, inputs.accel_mps2, inputs.mag_nt, mode="filter",
+        **{**setup, "mag_delay_sigma": 0.0, "mag_timing_jitter": 0.0},
+    )
+    assert np.max(np.abs(undelayed.covariance - f.covariance)) > 1e-9
     smoothed = adsim.attitude(run, cal, estimator="smoother")
     assert smoothed.filtered is not None
     back = adsim.track(

@@ -764,7 +764,8 @@ class RunAttitude:
     def filter_setup(self) -> Optional[dict[str, Any]]:
         """The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
         accel_sigma (rad, from the calibrated sensors' sigma including the calibration
-        covariance), gyro_noise, gyro_bias_instability; None for the quest estimator."""
+        covariance), gyro_noise, gyro_bias_instability, mag_delay_sigma, mag_timing_jitter
+        (seconds); None for the quest estimator."""
     def __len__(self) -> int: ...
 
 def attitude(
@@ -961,6 +962,8 @@ def track(
     mag_constant_cov: Optional[_ArrayLike] = None,
     mag_reference_cov: Optional[_ArrayLike] = None,
     accel_reference_sigma: Optional[_ArrayLike] = None,
+    mag_delay_sigma: Optional[float] = None,
+    mag_timing_jitter: Optional[float] = None,
 ) -> Track:
     """Gyro-aided attitude: a multiplicative EKF over the gyro rates, or its RTS smoother.
 
@@ -1001,6 +1004,14 @@ def track(
             with the GPS velocity: its ``filter_inputs.accel_reference_sigma_mps2``); added to
             the accelerometer update's variance as a tilt sigma/g. ``None``: zero (nothing
             removed).
+        mag_delay_sigma: sigma, seconds, of the magnetometer's constant delay behind the gyro,
+            carried as a consider state whose sensitivity is the field's turn ``w x m`` (a
+            delayed field during a turn is trusted less). ``None``: 0 (none). :func:`attitude`
+            uses the HMR2300 ASCII frame's 14.6 ms (its ``filter_setup``).
+        mag_timing_jitter: sigma, seconds, of the field's age from one sample to the next
+            (a serial read's latency), white: adds ``(sigma |w x m|)^2`` to the magnetometer
+            update's variance. ``None``: 0 (none). :func:`attitude` uses 6.5 ms (a USB
+            adapter's 16 ms latency timer on both stamps).
 
     Returns:
         :class:`Track`.

@@ -263,7 +263,8 @@ pub(crate) struct PyRunAttitude {
     filter_inputs: Option<Py<PyChannel>>,
     /// The filter's set-up as :func:`track` keywords: mag_reference (NED, nT), mag_sigma,
     /// accel_sigma (rad, from the calibrated sensors' sigma including the calibration
-    /// covariance), gyro_noise, gyro_bias_instability; None for the quest estimator.
+    /// covariance), gyro_noise, gyro_bias_instability, mag_delay_sigma, mag_timing_jitter
+    /// (seconds); None for the quest estimator.
     #[pyo3(get)]
     filter_setup: Option<Py<PyDict>>,
 }
@@ -406,6 +407,8 @@ fn attitude(
             d.set_item("accel_sigma", setup.accel_sigma)?;
             d.set_item("gyro_noise", setup.gyro_noise)?;
             d.set_item("gyro_bias_instability", setup.gyro_bias_instability)?;
+            d.set_item("mag_delay_sigma", setup.mag_delay_sigma)?;
+            d.set_item("mag_timing_jitter", setup.mag_timing_jitter)?;
             if let Some([accel, mag, reference]) = setup.constant_covariances {
                 d.set_item("accel_constant_cov", to_numpy(py, &[12, 12], accel)?)?;
                 d.set_item("mag_constant_cov", to_numpy(py, &[12, 12], mag)?)?;
@@ -453,6 +456,9 @@ struct FilterSetup {
     accel_sigma: f64,
     gyro_noise: f64,
     gyro_bias_instability: f64,
+    /// The magnetometer's delay σ and timing jitter (s).
+    mag_delay_sigma: f64,
+    mag_timing_jitter: f64,
     /// accel_constant_cov (12, 12), mag_constant_cov (12, 12), mag_reference_cov (3, 3), row
     /// by row.
     constant_covariances: Option<[Vec<f64>; 3]>,
@@ -538,6 +544,8 @@ fn columns(result: &RunAttitude, has_cal: bool) -> AttitudeColumns {
             accel_sigma: config.accel_sigma_rad,
             gyro_noise: config.angle_random_walk_rad_per_sqrt_s,
             gyro_bias_instability: config.bias_instability_rps,
+            mag_delay_sigma: config.mag_delay_sigma_s,
+            mag_timing_jitter: config.mag_timing_jitter_s,
             constant_covariances: result.filter_sigmas.as_ref().map(|s| {
                 let c = &s.constant;
                 let rows = |m: &[f64]| m.to_vec();
