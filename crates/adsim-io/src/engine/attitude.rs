@@ -813,16 +813,7 @@ fn finish(
     let estimator = estimator_of(path, &run, job)?;
     let limitations = solver.limitations(job.pipeline.calibration.as_ref());
     if outputs.is_empty() {
-        if align.dropped_no_reference > 0 {
-            return Err(AttitudeJobError::NoReference {
-                path: path.to_path_buf(),
-                pdop_limit: job.pipeline.align.pdop_limit,
-            });
-        }
-        return Err(AttitudeJobError::NoEpochs {
-            path: path.to_path_buf(),
-            stats: align,
-        });
+        return Err(no_epochs_error(path, job, align));
     }
     // Scored here while the filter's thread finishes.
     let evaluation = evaluate(&outputs, &run.truth_attitude);
@@ -1219,5 +1210,24 @@ pub fn write_output(
         Some("csv") => write_csv(r, output).map(|()| CopyNotes::default()),
         Some("mcap") => copy_with_attitude(r, input, output),
         _ => Err(AttitudeJobError::OutputKind(output.to_path_buf())),
+    }
+}
+
+/// Why a run gave no epoch: no usable reference (the fixes' PDOP) when the aligner dropped
+/// samples for that, else the aligner's counters.
+pub(super) fn no_epochs_error(
+    path: &Path,
+    job: &AttitudeJob,
+    align: AlignStats,
+) -> AttitudeJobError {
+    if align.dropped_no_reference > 0 {
+        return AttitudeJobError::NoReference {
+            path: path.to_path_buf(),
+            pdop_limit: job.pipeline.align.pdop_limit,
+        };
+    }
+    AttitudeJobError::NoEpochs {
+        path: path.to_path_buf(),
+        stats: align,
     }
 }

@@ -439,16 +439,7 @@ fn finish(
         return Ok(None);
     }
     if feed.epochs == 0 {
-        if align.dropped_no_reference > 0 {
-            return Err(AttitudeJobError::NoReference {
-                path: path.to_path_buf(),
-                pdop_limit: job.pipeline.align.pdop_limit,
-            });
-        }
-        return Err(AttitudeJobError::NoEpochs {
-            path: path.to_path_buf(),
-            stats: align,
-        });
+        return Err(super::no_epochs_error(path, job, align));
     }
     let (filter_counts, filter_sigmas) = match rows.filter {
         Some(f) => {
