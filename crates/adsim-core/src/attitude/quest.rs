@@ -282,9 +282,12 @@ fn det_from_adjugate(m: &Matrix3<f64>, adj: &Matrix3<f64>) -> f64 {
 /// allocates.
 #[inline]
 pub fn quest(observations: &[Observation]) -> Result<AttitudeSolution, AttitudeError> {
-    match observations {
-        [o0, o1] => quest_pair(&[*o0, *o1]),
-        _ => quest_general(observations),
+    // The pair by reference: the copy onto the stack that `[o0, o1]` made cost some 20 ns per
+    // call on one repeated problem (stored in other widths than the kernel loads it, which
+    // defeats store-to-load forwarding, we believe; `quest_ir time single`: 94 -> 76 ns).
+    match <&[Observation; 2]>::try_from(observations) {
+        Ok(pair) => quest_pair(pair),
+        Err(_) => quest_general(observations),
     }
 }
 
@@ -301,33 +304,25 @@ pub fn quest(observations: &[Observation]) -> Result<AttitudeSolution, AttitudeE
 /// Errors and guarantees as for [`quest`].
 #[inline]
 pub fn quest_pair(observations: &[Observation; 2]) -> Result<AttitudeSolution, AttitudeError> {
-    match pair_kernel::<true>(observations) {
-        Some(s) => Ok(s),
-        None => quest_general(observations),
-    }
+    pair_kernel::<true, _>(observations, |r| r)
 }
 
-/// [`quest_pair`] written into `out`: each arm stores its own result, so the kernel's solution
-/// goes straight to the caller's slot instead of through a temporary and a copy (the general
-/// path, rare, is out of line).
+/// [`quest_pair`] written into `out`: every exit of the kernel stores its own result (see
+/// `pair_kernel`'s `emit`), so the solution goes straight to the caller's slot instead of
+/// through a temporary and a copy (the general path, rare, is out of line).
 #[inline(always)]
 pub(crate) fn quest_pair_into(
     observations: &[Observation; 2],
     out: &mut Result<AttitudeSolution, AttitudeError>,
 ) {
-    match pair_kernel::<true>(observations) {
-        Some(s) => *out = Ok(s),
-        None => general_cold(observations, out),
-    }
+    pair_kernel::<true, _>(observations, |r| *out = r);
 }
 
+/// The general path for the kernel's irregular inputs.
 #[cold]
 #[inline(never)]
-fn general_cold(
-    observations: &[Observation; 2],
-    out: &mut Result<AttitudeSolution, AttitudeError>,
-) {
-    *out = quest_general(observations);
+fn general_cold(observations: &[Observation; 2]) -> Result<AttitudeSolution, AttitudeError> {
+    quest_general(observations)
 }
 
 /// The attitude, `λ_max` and loss of [`quest_pair`] without the covariance (which is left
@@ -336,10 +331,7 @@ fn general_cold(
 pub(crate) fn quest_pair_attitude(
     observations: &[Observation; 2],
 ) -> Result<AttitudeSolution, AttitudeError> {
-    match pair_kernel::<false>(observations) {
-        Some(s) => Ok(s),
-        None => quest_general(observations),
-    }
+    pair_kernel::<false, _>(observations, |r| r)
 }
 
 /// `lo ≤ x ≤ hi` for every `x` (false for NaN), without branching.
@@ -354,8 +346,10 @@ fn all_within<const N: usize>(xs: [f64; N], lo: f64, hi: f64) -> bool {
 /// `√(2(1 + b̂₃·r̂₃)) ≥ ⅓` for components of absolute error `ε`: at most `3ε` relative.
 const PAIR_TURN_THRESHOLD: f64 = 1.0 / 16.0;
 
-/// The two-observation kernel: `None` for anything but a regular problem (invalid or extreme
-/// input, parallel vectors, a degenerate `λ_max`), which the caller hands to the general path.
+/// The two-observation kernel: anything but a regular problem (invalid or extreme input,
+/// parallel vectors, a degenerate `λ_max`) goes to the general path, out of line. Every exit
+/// hands its result to `emit` (the identity, or a store into a batch's slot), so the result
+/// is built where it goes, not in an `Option` that is then copied (136 bytes per solve).
 ///
 /// For two observations the optimal attitude maps the reference frame's normal
 /// `r̂₃ = r₀ × r₁/|r₀ × r₁|` onto the body's `b̂₃` exactly, and the turn about `b̂₃` that
@@ -377,9 +371,10 @@ const PAIR_TURN_THRESHOLD: f64 = 1.0 / 16.0;
 /// about the axis `k` with the largest `b̂₃ₖ r̂₃ₖ` (Shuster's sequential rotation) and the
 /// result turned back.
 #[inline(always)]
-fn pair_kernel<const COVARIANCE: bool>(
+fn pair_kernel<const COVARIANCE: bool, R>(
     observations: &[Observation; 2],
-) -> Option<AttitudeSolution> {
+    emit: impl FnOnce(Result<AttitudeSolution, AttitudeError>) -> R,
+) -> R {
     let [o0, o1] = observations;
     let (w0, w1, sg0, sg1) = (o0.weight, o1.weight, o0.sigma_rad, o1.sigma_rad);
     let (b0, r0, b1, r1) = (&o0.body, &o0.reference, &o1.body, &o1.reference);
@@ -395,7 +390,7 @@ fn pair_kernel<const COVARIANCE: bool>(
     let fast = all_within([nb0, nr0, nb1, nr1], 1e-100, 1e100)
         & all_within([w0, w1, sg0, sg1], 1e-50, 1e50);
     if !fast {
-        return None;
+        return emit(general_cold(observations));
     }
     // sᵢ = |bᵢ||rᵢ| ∈ [1e-100, 1e100]; one division gives both 1/sᵢ.
     let (s0, s1) = (float::sqrt(nb0 * nr0), float::sqrt(nb1 * nr1));
@@ -420,7 +415,7 @@ fn pair_kernel<const COVARIANCE: bool>(
     // λ_max not repeated (`DEGENERATE_SLOPE`; both sides are of degree 3 in the weights).
     let regular = parallel_ok & (slope > DEGENERATE_SLOPE * lambda0 * lambda0 * lambda0);
     if !regular {
-        return None;
+        return emit(general_cold(observations));
     }
 
     // The unit normals, from one division: |n||r| ∈ [1e-206, 1e200].
@@ -464,13 +459,13 @@ fn pair_kernel<const COVARIANCE: bool>(
     } else {
         Matrix3::zeros()
     };
-    Some(AttitudeSolution {
+    emit(Ok(AttitudeSolution {
         ned_from_body,
         lambda_max: lambda,
         loss: (lambda0 - lambda).max(0.0),
         covariance_rad2,
         iterations: 0,
-    })
+    }))
 }
 
 /// Markley's unnormalised quaternion `(w, v)` (ours, `ned_from_body`; Shuster's `q̄` of `A` in
