@@ -388,3 +388,105 @@ fn fast_path_is_exact_on_noise_free_pairs_at_any_weight_ratio() {
         );
     }
 }
+
+/// A pair of unit vectors `sin` apart (in a random plane), for near-parallel frames.
+fn near_parallel(rng: &mut StdRng, sin: f64) -> (Vector3<f64>, Vector3<f64>) {
+    let r1 = random_unit(rng);
+    let perp = r1.cross(&random_unit(rng)).normalize();
+    let flip = if rng.random::<bool>() { 1.0 } else { -1.0 };
+    (
+        r1,
+        (r1 * (flip * (1.0 - sin * sin).sqrt()) + perp * sin).normalize(),
+    )
+}
+
+/// Near-degenerate geometries beyond the random sets: a frame's two vectors down to sin θ = 2e-6
+/// (near-parallel or near-antiparallel, just above `PARALLEL_SIN_MIN`) in one frame or both,
+/// weight ratios to 1e8, noise-free and noisy, near half turns too. The fast path (`quest`,
+/// `quest_pair`, `quest_batch`) against `quest_general` and `q_method`: the same errors, and the
+/// attitudes within 1e-12 rad beyond each solution's own distance from the exact optimum; the
+/// fast path within `50ε/sin θ` of the optimum (its normals' rounding), and a unit quaternion
+/// to 4ε.
+#[test]
+fn fast_path_agrees_with_general_and_q_method_on_near_degenerate_pairs() {
+    use adsim_core::attitude::q_method;
+    let mut rng = StdRng::seed_from_u64(2002);
+    let mut compared = 0;
+    for t in 0..20_000 {
+        let truth = if t % 4 == 0 {
+            near_half_turn(&mut rng, t)
+        } else {
+            random_attitude(&mut rng)
+        };
+        let a = attitude_matrix(&truth);
+        let sin = log_uniform(&mut rng, 2e-6, 1e-2);
+        let (r0, r1) = if t % 3 == 2 {
+            let (r0, r1) = (random_unit(&mut rng), random_unit(&mut rng));
+            (r0, r1)
+        } else {
+            near_parallel(&mut rng, sin)
+        };
+        let ratio = log_uniform(&mut rng, 1.0, 1e8);
+        let (w0, w1) = if t % 2 == 0 {
+            (1.0, 1.0 / ratio)
+        } else {
+            (1.0 / ratio, 1.0)
+        };
+        let sigma = if t % 5 < 2 { 0.0 } else { sin * 0.1 };
+        // Near-parallel in the body frame only (the reference pair well apart) for t % 3 == 1.
+        let (u0, u1) = if t % 3 == 1 {
+            near_parallel(&mut rng, sin)
+        } else {
+            (r0, r1)
+        };
+        let mut body = |r: &Vector3<f64>| (a * r + normal3(&mut rng) * sigma) * 3.0;
+        let (b0, b1) = (body(&u0), body(&u1));
+        let obs = [
+            Observation::new(b0, r0 * 50_000.0, w0, 0.02),
+            Observation::new(b1, r1 * 9.8, w1, 0.01),
+        ];
+        let what = format!("near-degenerate {t}, sin {sin:.1e}, ratio {ratio:.1e}");
+        let fast = quest_pair(&obs);
+        assert_eq!(quest(&obs), fast, "{what}");
+        let mut out = [Err(AttitudeError::NoConvergence)];
+        quest_batch(core::slice::from_ref(&obs), &mut out);
+        assert_eq!(out[0], fast, "{what}");
+        for (name, other) in [
+            ("general", quest_general(&obs)),
+            ("q-method", q_method(&obs)),
+        ] {
+            match (&fast, &other) {
+                (Ok(f), Ok(g)) => {
+                    let q = f.ned_from_body.quaternion();
+                    assert!(
+                        (q.norm() - 1.0).abs() <= 4.0 * f64::EPSILON,
+                        "{what}: |q| {}",
+                        q.norm()
+                    );
+                    let sin_min = [(b0, b1), (r0, r1)]
+                        .iter()
+                        .map(|(u, v)| u.cross(v).norm() / (u.norm() * v.norm()))
+                        .fold(1.0, f64::min);
+                    let fast_off = optimality_error_rad(&obs, &f.ned_from_body);
+                    assert!(
+                        fast_off <= 50.0 * f64::EPSILON / sin_min,
+                        "{what}: the fast path is {fast_off:e} rad from the optimum"
+                    );
+                    let other_off = optimality_error_rad(&obs, &g.ned_from_body);
+                    let d = attitude_error_rad(&g.ned_from_body, &f.ned_from_body).norm();
+                    // The distance from the optimum is first order: allow its square too.
+                    assert!(
+                        d <= ATTITUDE_TOL_RAD + fast_off + other_off + other_off * other_off,
+                        "{what}: {d:e} rad from {name}, which is {other_off:e} from the optimum"
+                    );
+                    compared += 1;
+                }
+                (Err(f), Err(g)) => assert_eq!(f, g, "{what}: {name}"),
+                // The q-method's degeneracy test is its own (an eigenvalue gap): only the
+                // general path must fail exactly where the fast path does.
+                _ => assert!(name != "general", "{what}: fast {fast:?}, {name} {other:?}"),
+            }
+        }
+    }
+    assert!(compared > 30_000, "only {compared} solutions compared");
+}
