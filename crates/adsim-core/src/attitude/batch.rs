@@ -7,7 +7,8 @@
 //! the compiler already pairs within one epoch (the lanes' transposition and SSE2's
 //! two-operand register copies ate the gain; `git log` of this file has it). Markley's form
 //! (see `quest.rs`) took the scalar kernel to 546 instructions; the batch writes each
-//! solution straight into its slot (`quest_pair_into`), 498 per epoch.
+//! solution straight into its slot (`quest_pair_into`), 498 per epoch (497 since the kernel
+//! hands every exit's result to an `emit` closure, which also took `quest_pair` from 557 to 527).
 
 use super::quest::quest_pair_into;
 use super::{AttitudeError, AttitudeSolution, Observation};

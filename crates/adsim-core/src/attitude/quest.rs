@@ -493,6 +493,14 @@ fn markley(
 }
 
 /// The unit quaternion with `w ≥ 0` from a non-zero `(w, v)` of moderate scale.
+///
+/// The norm is summed from the components on purpose. The solve's speed is bound by its
+/// critical path (square root, division, `λ_max`'s square root, this square root and division),
+/// and `|q|² = 2(1 + c)((γ + |α|)² + β²)` (`x ⊥ e`, `|x|² + (1 + c)² = |e|² = 2(1 + c)`) would
+/// shorten it, but measured (`quest_ir time`, beside load) no faster, with `|q|` ~20ε from 1
+/// near the turn threshold; the shorter `4(1 + c)γ(γ + |α|)` was 5 ns faster but assumes
+/// `γ² = α² + β²`, which `γ = (1 + c)λ_max` misses by the normals' rounding: `|q|` 2e-13 from 1
+/// at sin θ = 1e-5 (the near-degenerate test in `tests/quest_pair.rs` catches it).
 #[inline(always)]
 fn pair_unit(w: f64, v: Vector3<f64>) -> UnitQuaternion<f64> {
     let inv = 1.0 / float::sqrt(v.norm_squared() + w * w);
