@@ -21,12 +21,16 @@
 #                   so `none` is the default; `address` for a run that also checks the
 #                   dependencies' unsafe code (mcap, serde_json, toml).
 #   FUZZ_TRACE_COMPARES  others|all|none (default others): which targets are built
-#                   with libFuzzer's comparison tracing. Default: all but the byte decoders. On the
+#                   with libFuzzer's comparison tracing. Default: all but the byte decoders and gyro_accel. On the
 #                   decoders it costs 3x the time per execution for no coverage (hmr2300, 10^5
 #                   executions from the committed corpus: cov 208 ft 919 with it, 208 ft 913
 #                   without; 46 vs 15 us of CPU each): their constants are single bytes (CR, ',',
 #                   0xFF, a one-byte checksum) that plain mutation finds and the corpus holds. The
-#                   text targets (NMEA names, JSON and TOML keys) keep it.
+#                   text targets (NMEA names, JSON and TOML keys) keep it. So does every other
+#                   target but gyro_accel: its comparisons are float thresholds and loop bounds,
+#                   and tracing them cost 1.65x the CPU for no coverage (3 committed seeds,
+#                   3*10^4 executions, -seed=7: cov 272 ft 1412 in 225 s with it, cov 278 ft 1404
+#                   in 137 s without).
 #   FUZZ_RUNS_DECODER / FUZZ_RUNS_OTHER  executions per target (see above).
 #   FUZZ_NICE       niceness of the fuzzer (default 19).
 set -euo pipefail
@@ -35,6 +39,8 @@ decoder_s=${1:-3600}
 other_s=${2:-900}
 shift $(( $# > 2 ? 2 : $# ))
 decoders=(hmr2300 xbow z12 z12_line)
+# Targets built without comparison tracing under the default FUZZ_TRACE_COMPARES=others.
+untraced=("${decoders[@]}" gyro_accel)
 others=(fix_tracker align run_reader mcap_writer calfile calibrate_csv live_config calib gyro_accel quest filter)
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=("${decoders[@]}" "${others[@]}")
@@ -67,14 +73,15 @@ printf '%-14s %8s %14s %8s %8s %8s  %s\n' target seconds executions exec/s cov f
 for t in "${targets[@]}"; do
   budget=$other_s
   runs=$runs_other
-  is_decoder=0
   for d in "${decoders[@]}"; do
-    if [ "$d" = "$t" ]; then budget=$decoder_s; runs=$runs_decoder; is_decoder=1; fi
+    if [ "$d" = "$t" ]; then budget=$decoder_s; runs=$runs_decoder; fi
   done
   features=std
   case $t in hmr2300|xbow) features="" ;; esac
   build=(--sanitizer "$sanitizer")
-  if [ "$trace_compares" = none ] || { [ "$trace_compares" = others ] && [ $is_decoder = 1 ]; }; then
+  is_untraced=0
+  for u in "${untraced[@]}"; do if [ "$u" = "$t" ]; then is_untraced=1; fi; done
+  if [ "$trace_compares" = none ] || { [ "$trace_compares" = others ] && [ $is_untraced = 1 ]; }; then
     # Other RUSTFLAGS: a target directory of their own, so switching does not rebuild all.
     build+=(--no-trace-compares --target-dir "$PWD/target/notc")
   fi
