@@ -21,16 +21,17 @@
 #                   so `none` is the default; `address` for a run that also checks the
 #                   dependencies' unsafe code (mcap, serde_json, toml).
 #   FUZZ_TRACE_COMPARES  others|all|none (default others): which targets are built
-#                   with libFuzzer's comparison tracing. Default: all but the byte decoders and gyro_accel. On the
+#                   with libFuzzer's comparison tracing. Default: all but the byte decoders, gyro_accel and mcap_writer. On the
 #                   decoders it costs 3x the time per execution for no coverage (hmr2300, 10^5
 #                   executions from the committed corpus: cov 208 ft 919 with it, 208 ft 913
 #                   without; 46 vs 15 us of CPU each): their constants are single bytes (CR, ',',
 #                   0xFF, a one-byte checksum) that plain mutation finds and the corpus holds. The
 #                   text targets (NMEA names, JSON and TOML keys) keep it. So does every other
-#                   target but gyro_accel: its comparisons are float thresholds and loop bounds,
-#                   and tracing them cost 1.65x the CPU for no coverage (3 committed seeds,
-#                   3*10^4 executions, -seed=7: cov 272 ft 1412 in 225 s with it, cov 278 ft 1404
-#                   in 137 s without).
+#                   target but two, measured from their 3 committed seeds, 3*10^4 executions,
+#                   -seed=7, CPU user+system: gyro_accel (float thresholds and loop bounds): cov
+#                   272 ft 1412 in 225 s with it, 278 ft 1404 in 137 s without; mcap_writer
+#                   (its input is a sequence of calls, not a file to parse): cov 2705 ft 11208
+#                   in 76 s with it, 2700 ft 11462 in 56 s without.
 #   FUZZ_RUNS_DECODER / FUZZ_RUNS_OTHER  executions per target (see above).
 #   FUZZ_NICE       niceness of the fuzzer (default 19).
 set -euo pipefail
@@ -40,7 +41,7 @@ other_s=${2:-900}
 shift $(( $# > 2 ? 2 : $# ))
 decoders=(hmr2300 xbow z12 z12_line)
 # Targets built without comparison tracing under the default FUZZ_TRACE_COMPARES=others.
-untraced=("${decoders[@]}" gyro_accel)
+untraced=("${decoders[@]}" gyro_accel mcap_writer)
 others=(fix_tracker align run_reader mcap_writer calfile calibrate_csv live_config calib gyro_accel quest filter)
 targets=("$@")
 [ ${#targets[@]} -gt 0 ] || targets=("${decoders[@]}" "${others[@]}")
