@@ -1050,3 +1050,64 @@ fn a_residual_vehicle_acceleration_is_covered_when_its_sigma_is_given() {
         "without the sigma: mean NEES {without}"
     );
 }
+
+/// A car's yaw: level, straight for 8 s, then a right turn of 90° at 45°/s, over and over.
+fn block_drive(t: f64) -> Vector3<f64> {
+    let phase = t % 10.0;
+    let turn = 0.5 * core::f64::consts::PI / 2.0;
+    if (8.0..10.0).contains(&phase) {
+        Vector3::new(0.0, 0.0, turn)
+    } else {
+        Vector3::zeros()
+    }
+}
+
+/// A level body that only yaws, in 90° turns (a car round a block), with a large horizontal
+/// offset of the accelerometer (a bias held at its prior, 0.07 rad of tilt per axis: the
+/// IMU400's 0.05 g prior is 0.05) carried as consider states, and the specific force
+/// low-passed in the almost-inertial frame as by default (τ = 3 s). The offset is constant in
+/// the body, so through a turn the low-pass hands back less of it, turned; the update's
+/// sensitivity to it must be the low-passed one, or the σ is too small (mean NEES 4.2 with
+/// the sample's own sensitivity, 3.3 with the low-passed one, seeds 700–739).
+#[test]
+fn a_held_accelerometer_bias_is_covered_through_the_low_pass_on_a_body_turning_in_yaw() {
+    let accel_sigma = [0.07, 0.07, 0.001];
+    let constant = ConstantErrors {
+        accel: psi_covariance(covariance(accel_sigma, &UnitQuaternion::identity()), 1e-6),
+        ..ConstantErrors::default()
+    };
+    let config = FilterConfig {
+        accel_lowpass_time_constant_s: 3.0,
+        ..matched_config()
+    };
+    let mut sum = 0.0;
+    for seed in 0..RUNS as u64 {
+        let start = UnitQuaternion::from_euler_angles(0.0, 0.0, 1.0 + seed as f64);
+        let mut sim = Sim::new(700 + seed, start, block_drive);
+        sim.accel_offset = draw(&mut sim.rng, accel_sigma, &UnitQuaternion::identity());
+        let mut mekf = Mekf::new(config, Some(Vector3::from(FIELD_NED)))
+            .unwrap()
+            .with_constant_errors(constant)
+            .unwrap();
+        let (mut a, mut n) = (0.0, 0usize);
+        run(
+            &mut mekf,
+            &mut sim,
+            200.0,
+            |_, m| m,
+            |f, s| {
+                if s.t >= 20.0 && f.is_initialised() {
+                    a += nees(f, s).0;
+                    n += 1;
+                }
+            },
+        );
+        sum += a / n as f64;
+    }
+    let mean = sum / RUNS as f64;
+    eprintln!("mean NEES {mean:.3} (band {NEES_BAND:?})");
+    assert!(
+        mean > NEES_BAND.0 && mean < NEES_BAND.1,
+        "mean NEES {mean} outside {NEES_BAND:?}"
+    );
+}

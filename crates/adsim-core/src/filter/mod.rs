@@ -325,6 +325,12 @@ pub struct Mekf {
     /// filter as the specific force's, on its x component).
     accel_reference_sigma_mps2: f64,
     accel_reference_lowpass: Lowpass2,
+    /// The accelerometer's constant error `ψ` through the same low-pass: column `k` is the
+    /// low-passed inertial-frame error of the specific force per unit of `ψₖ` (see
+    /// [`Mekf::accel_update`]). Run only while the accelerometer has consider states.
+    accel_consider_lowpass: [Lowpass2; 12],
+    /// Whether the accelerometer's consider block is non-zero.
+    accel_consider: bool,
     transition_f11: Matrix3<f64>,
     transition_f12: Matrix3<f64>,
     /// Whether [`Mekf::transition`] is wanted (set by [`Mekf::reset_transition`]): the filter
@@ -417,6 +423,8 @@ impl Mekf {
             accel_lowpass_t_s: None,
             accel_reference_sigma_mps2: 0.0,
             accel_reference_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
+            accel_consider_lowpass: [Lowpass2::new(config.accel_lowpass_time_constant_s); 12],
+            accel_consider: false,
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
             transition_wanted: false,
@@ -443,6 +451,7 @@ impl Mekf {
         }
         self.consider = !c.is_zero() || self.config.mag_delay_sigma_s > 0.0;
         self.consider_cross = c.mag_accel.iter().any(|&x| x != 0.0);
+        self.accel_consider = c.accel.iter().any(|&x| x != 0.0);
         self.constant = c;
         self.pxc = CrossCov::zeros();
         Ok(self)
@@ -814,7 +823,9 @@ impl Mekf {
     /// (rad²) per perpendicular axis, gate `gate` (χ², 2 d.o.f.). `robust`: an innovation
     /// beyond the gate is not rejected but down-weighted, its variance scaled by `nis / gate`
     /// (Huber's weighting), for a measurement whose large errors are sustained, not spikes.
-    /// `body_block`: the consider states of this sensor's constant error (its `ψ`);
+    /// `body_block`: the consider states of this sensor's constant error (its `ψ`), and the
+    /// measured unit vector's sensitivity to them (3×12) when it is not the sample's own
+    /// (`∂u/∂ψ` at `b̂`: the low-passed accelerometer);
     /// `ned_from_body`: with the reference's consider states (NED), the predicted rotation;
     /// `delay_rate`: the magnetometer's, the body rate less the bias (its delay's consider
     /// state moves the measured vector by `δ·(ω × b̂)`).
@@ -826,7 +837,7 @@ impl Mekf {
         r: f64,
         gate: f64,
         robust: bool,
-        body_block: usize,
+        body_block: (usize, Option<&SMatrix<f64, 3, 12>>),
         ned_from_body: Option<&Matrix3<f64>>,
         delay_rate: Option<&Vector3<f64>>,
     ) -> Outcome {
@@ -852,10 +863,13 @@ impl Mekf {
         let mut mc = [VectorC::zeros(); 2];
         if self.consider {
             let mut hc = [VectorC::zeros(); 2];
+            let (block, sensitivity) = body_block;
             for (i, e) in [e1, e2].iter().enumerate() {
-                hc[i]
-                    .fixed_rows_mut::<12>(body_block)
-                    .copy_from(&consider::sensitivity(e, b_hat));
+                let s = match sensitivity {
+                    Some(m) => (e.transpose() * m).transpose(),
+                    None => consider::sensitivity(e, b_hat),
+                };
+                hc[i].fixed_rows_mut::<12>(block).copy_from(&s);
                 if let Some(rot) = ned_from_body {
                     hc[i].fixed_rows_mut::<3>(C_REF).copy_from(&(rot * e));
                 }
@@ -1029,6 +1043,9 @@ impl Mekf {
         }
         let tau = c.accel_lowpass_time_constant_s;
         let reference_sigma = self.accel_reference_sigma_mps2;
+        // the sensitivity of the low-passed specific force to the accelerometer's constant
+        // error (body, m/s² per unit of ψ), when the low-pass is the causal one
+        let mut lowpassed_sensitivity = None;
         let (f, reference_sigma) = if let (Some(g), true) = (gravity, tau > 0.0) {
             (g, reference_sigma)
         } else if tau > 0.0 {
@@ -1036,6 +1053,28 @@ impl Mekf {
             let dt = self.accel_lowpass_t_s.map_or(0.0, |t0| (t_s - t0).max(0.0));
             self.accel_lowpass_t_s = Some(t_s);
             let lp = self.accel_lowpass.update(f_inertial, dt);
+            if self.consider && self.accel_consider {
+                // A constant error of the sensor is constant in the body, not in the frame the
+                // force is low-passed in: while the body turns, the low-pass averages it over
+                // the orientations of the last τ and hands back less of it, turned by part of
+                // the turn, for seconds after the turn. The error of each sample,
+                // `|f| ∂u/∂ψ`, goes through the same (linear) low-pass as the force, so the
+                // update's sensitivity to ψ is that of the vector it uses.
+                let u = specific_force_mps2 / n;
+                let body_from_inertial = self.inertial_from_body.inverse();
+                let mut sens = SMatrix::<f64, 3, 12>::zeros();
+                for (k, lpk) in self.accel_consider_lowpass.iter_mut().enumerate() {
+                    let mut col = Vector3::zeros();
+                    if k < 3 {
+                        col[k] = n;
+                    } else {
+                        col[(k - 3) / 3] = n * u[(k - 3) % 3];
+                    }
+                    let out = body_from_inertial * lpk.update(self.inertial_from_body * col, dt);
+                    sens.set_column(k, &out);
+                }
+                lowpassed_sensitivity = Some(sens);
+            }
             // the error left of the acceleration removed is correlated over seconds: its σ
             // after the low-pass is at most the low-pass of its σ
             let sigma = self
@@ -1054,6 +1093,8 @@ impl Mekf {
         }
         let b = f / n_used;
         let b_hat = -self.down_in_body();
+        // per unit vector: the error of `f / |f|` is the perpendicular part of `δf / |f|`
+        let lowpassed_sensitivity = lowpassed_sensitivity.map(|s| s / n_used);
         let w = self.rate_rps - self.bias;
         let dev = 2.0 * (n_used - c.gravity_mps2) / c.gravity_mps2;
         // the centripetal acceleration of a sensor off the rotation axis is a linear
@@ -1082,7 +1123,7 @@ impl Mekf {
             r,
             c.gate_chi2_vector,
             tau > 0.0,
-            C_ACCEL,
+            (C_ACCEL, lowpassed_sensitivity.as_ref()),
             None,
             None,
         );
@@ -1179,7 +1220,7 @@ impl Mekf {
                 var,
                 c.gate_chi2_vector,
                 false,
-                C_MAG,
+                (C_MAG, None),
                 Some(&rot),
                 Some(&(self.rate_rps - self.bias)),
             )
@@ -1342,6 +1383,9 @@ impl Mekf {
         self.q = q;
         self.inertial_from_body = UnitQuaternion::identity();
         self.accel_lowpass.reset();
+        for lp in &mut self.accel_consider_lowpass {
+            lp.reset();
+        }
         self.accel_reference_lowpass.reset();
         self.accel_lowpass_t_s = None;
         let bias_block = self.p.fixed_view::<3, 3>(3, 3).into_owned();
