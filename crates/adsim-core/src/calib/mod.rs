@@ -1386,12 +1386,42 @@ fn spread_of(sums: &refine::DirectionSums) -> Option<[f64; 3]> {
     Some(out)
 }
 
+/// Runs independent pieces of [`calibrate_with`]'s work (the time-block fits of
+/// [`Options::stability_blocks`]): the caller decides where, as this crate has no threads.
+/// Each piece is a pure function of its item, so every schedule gives the same bits.
+pub trait Parallel: Sync {
+    /// Calls `f` once on every item of `items`, in any order, possibly on several threads at
+    /// once.
+    fn for_each<T: Send, F: Fn(&mut T) + Sync>(&self, items: &mut [T], f: F);
+}
+
+/// [`Parallel`] on the calling thread, one item after the other ([`calibrate`]'s).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Serial;
+
+impl Parallel for Serial {
+    fn for_each<T: Send, F: Fn(&mut T) + Sync>(&self, items: &mut [T], f: F) {
+        items.iter_mut().for_each(f);
+    }
+}
+
 /// Calibrates `input`: see the module documentation for the pipeline. `scratch` must hold at
 /// least [`scratch_len`]`(N)` values when the robust loss is on (it is overwritten).
 pub fn calibrate(
     input: &Input<'_>,
     options: &Options,
     scratch: &mut [f64],
+) -> Result<Calibration, CalibError> {
+    calibrate_with(input, options, scratch, &Serial)
+}
+
+/// [`calibrate`], with the time blocks' fits (independent of each other, each on its own part
+/// of the samples and of `scratch`) run by `parallel`: the result is the same bit for bit.
+pub fn calibrate_with<P: Parallel>(
+    input: &Input<'_>,
+    options: &Options,
+    scratch: &mut [f64],
+    parallel: &P,
 ) -> Result<Calibration, CalibError> {
     let sv = survey(input, options)?;
     let n = input.samples.len();
@@ -1604,7 +1634,7 @@ pub fn calibrate(
                     });
                     continue;
                 }
-                let mut st = block_check(&ctx, model, &f, scratch);
+                let mut st = block_check(&ctx, model, &f, scratch, parallel);
                 let mut f = f;
                 if model == Model::Bias {
                     st.passed = true;
@@ -1903,14 +1933,15 @@ fn rms_residual(input: &Input<'_>, p: &CalibrationParams) -> f64 {
 /// spread within [`BLOCK_MAX_PREDICTION`] of the whole fit's, in level within
 /// [`BLOCK_MAX_Z`] reference σ) and agree with the whole run's fit within [`BLOCK_MAX_Z`]
 /// combined σ. Where the support lies does not decide; whether it predicts the rest does.
-fn block_check(
+fn block_check<P: Parallel>(
     ctx: &Context<'_, '_>,
     model: Model,
     fitted: &Fitted,
     scratch: &mut [f64],
+    parallel: &P,
 ) -> Stability {
     let configured = ctx.options.stability_blocks;
-    let (first, first_fits) = block_check_in(ctx, model, fitted, scratch, configured);
+    let (first, first_fits) = block_check_in(ctx, model, fitted, scratch, configured, parallel);
     if configured < 2 || (2 * first.fitted >= configured && first.fitted >= 2) {
         return first;
     }
@@ -1918,7 +1949,7 @@ fn block_check(
     let mut finest = (first.fitted > 0).then_some((first, first_fits));
     let mut halves = first;
     for k in (2..configured).rev() {
-        let (st, fits) = block_check_in(ctx, model, fitted, scratch, k);
+        let (st, fits) = block_check_in(ctx, model, fitted, scratch, k, parallel);
         if 2 * st.fitted >= k && st.fitted >= 2 {
             return st;
         }
@@ -2148,14 +2179,74 @@ fn expected_misprediction(
     }
 }
 
+/// One time block's share of [`block_check_in`]: its samples `range`, its part of the
+/// scratch, and what it found.
+struct BlockJob<'s> {
+    block: usize,
+    range: (usize, usize),
+    scratch: &'s mut [f64],
+    /// The block's estimate, its σ and its covariance, when it determines the model on its
+    /// own (a voter).
+    #[allow(clippy::type_complexity)]
+    fit: Option<([f64; 9], [f64; 9], SMatrix<f64, 9, 9>)>,
+    /// A voter's estimate predicting its neighbour's magnitudes (held-out data). The neighbour
+    /// is a real one (b + 1; b − 1 for the last block): no wrap from the last block to the
+    /// first, on a road the run's two furthest-apart places.
+    prediction: Option<Prediction>,
+}
+
+/// Fits `job`'s block of a split into `k` from the whole run's solution, and when it votes,
+/// its prediction of its neighbour.
+fn block_job(
+    ctx: &Context<'_, '_>,
+    model: Model,
+    fitted: &Fitted,
+    k: usize,
+    job: &mut BlockJob<'_>,
+) {
+    let (a, e) = job.range;
+    if e - a < ctx.options.min_samples.max(10) {
+        return;
+    }
+    let sub = sub_input(ctx.input, a, e);
+    let bctx = Context {
+        input: &sub,
+        options: ctx.options,
+        stride: (e - a).div_ceil(SUBSET_SAMPLES).max(1),
+        h_bar: ctx.h_bar,
+        prior_std: ctx.prior_std,
+        prior_term: ctx.prior_term,
+        sigma_ms: ctx.sigma_ms,
+    };
+    // A block that cannot determine the model on its own (too few poses) has no vote.
+    let Ok(f) = bctx.fit(model, &fitted.params, job.scratch) else {
+        return;
+    };
+    if !f.supported {
+        return;
+    }
+    let est = f.params.to_array();
+    if !est.iter().all(|v| v.is_finite()) {
+        return;
+    }
+    let sd: [f64; 9] = core::array::from_fn(|i| float::sqrt(f.joint[(i, i)].max(0.0)));
+    let cov = SMatrix::<f64, 9, 9>::from_fn(|i, j| f.joint[(i, j)]);
+    let b = job.block;
+    let next = if b + 1 < k { b + 1 } else { b - 1 };
+    let pb = CalibrationParams::from_array(est);
+    job.prediction = held_out_prediction(ctx, fitted, &pb, &cov, b, next, k);
+    job.fit = Some((est, sd, cov));
+}
+
 /// The block-split check of `model` in `k` consecutive time blocks, and the blocks'
 /// estimates.
-fn block_check_in(
+fn block_check_in<P: Parallel>(
     ctx: &Context<'_, '_>,
     model: Model,
     fitted: &Fitted,
     scratch: &mut [f64],
     k: usize,
+    parallel: &P,
 ) -> (Stability, BlockFits) {
     let mut st = Stability {
         blocks: k,
@@ -2172,32 +2263,37 @@ fn block_check_in(
         return (st, fits);
     }
     let n = ctx.input.samples.len();
-    let BlockFits { est, sd, cov, ok } = &mut fits;
-    for b in 0..k {
-        let (a, e) = (b * n / k, (b + 1) * n / k);
-        if e - a < ctx.options.min_samples.max(10) {
-            continue;
-        }
-        let sub = sub_input(ctx.input, a, e);
-        let bctx = Context {
-            input: &sub,
-            options: ctx.options,
-            stride: (e - a).div_ceil(SUBSET_SAMPLES).max(1),
-            h_bar: ctx.h_bar,
-            prior_std: ctx.prior_std,
-            prior_term: ctx.prior_term,
-            sigma_ms: ctx.sigma_ms,
+    // Each block's fit and its prediction of its neighbour, on the block's own part of
+    // `scratch` (its robust scale's medians need as many values as it has samples; the parts
+    // are disjoint, so the blocks are independent and `parallel` may run them at once).
+    let mut rest = scratch;
+    let mut jobs: [BlockJob<'_>; MAX_BLOCKS] = core::array::from_fn(|b| {
+        let (a, e) = if b < k {
+            (b * n / k, (b + 1) * n / k)
+        } else {
+            (0, 0)
         };
-        // A block that cannot determine the model on its own (too few poses) has no vote.
-        if let Ok(f) = bctx.fit(model, &fitted.params, scratch)
-            && f.supported
-        {
-            est[b] = f.params.to_array();
-            for i in 0..9 {
-                sd[b][i] = float::sqrt(f.joint[(i, i)].max(0.0));
-            }
-            cov[b] = SMatrix::<f64, 9, 9>::from_fn(|i, j| f.joint[(i, j)]);
-            ok[b] = est[b].iter().all(|v| v.is_finite());
+        let all = core::mem::take(&mut rest);
+        let len = (e - a).min(all.len());
+        let (part, tail) = all.split_at_mut(len);
+        rest = tail;
+        BlockJob {
+            block: b,
+            range: (a, e),
+            scratch: part,
+            fit: None,
+            prediction: None,
+        }
+    });
+    parallel.for_each(&mut jobs[..k], |job| block_job(ctx, model, fitted, k, job));
+    let BlockFits { est, sd, cov, ok } = &mut fits;
+    for job in &jobs[..k] {
+        if let Some((e, s, c)) = &job.fit {
+            let b = job.block;
+            est[b] = *e;
+            sd[b] = *s;
+            cov[b] = *c;
+            ok[b] = true;
         }
     }
     let m = ok.iter().filter(|o| **o).count();
@@ -2206,13 +2302,10 @@ fn block_check_in(
     // only a short stretch of the run supports is judged by `one_stretch_check` instead.
     let enough = 2 * m >= k;
     // Each voter's estimate predicts its neighbour's magnitudes (held-out data), judged in
-    // spread and level separately (`held_out_prediction`). The neighbour is a real one
-    // (b + 1; b − 1 for the last block): no wrap from the last block to the first, on a road
-    // the run's two furthest-apart places.
-    for b in (0..k).filter(|b| ok[*b]) {
-        let next = if b + 1 < k { b + 1 } else { b - 1 };
-        let pb = CalibrationParams::from_array(est[b]);
-        if let Some(p) = held_out_prediction(ctx, fitted, &pb, &cov[b], b, next, k) {
+    // spread and level separately (`held_out_prediction`, in `block_job`), taken in block
+    // order.
+    for job in jobs[..k].iter().filter(|j| j.fit.is_some()) {
+        if let Some(p) = &job.prediction {
             st.max_prediction_ratio = st.max_prediction_ratio.max(p.ratio);
             st.max_prediction_excess = st.max_prediction_excess.max(p.excess);
             st.max_level_shift_sigmas = st.max_level_shift_sigmas.max(p.shift);

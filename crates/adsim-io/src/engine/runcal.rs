@@ -10,7 +10,8 @@ use adsim_core::calib::gyro_accel::{GyroAccelBias, GyroAccelOptions, gyro_accel_
 use adsim_core::calib::prior::{self, SensorPrior};
 use adsim_core::calib::{
     Calibration, CalibrationParams, HeldReason, Input, Magnitudes, Model, ModelChoice,
-    Observability, Options, ReferenceSigma, ResidualStats, Sigmas, calibrate,
+    Observability, Options, Parallel, ReferenceSigma, ResidualStats, Serial, Sigmas,
+    calibrate_with,
 };
 use adsim_core::math::{SMatrix, SVector, Vector3};
 
@@ -574,147 +575,140 @@ pub fn calibrate_compact(
         inclination_rad: Some(-core::f64::consts::FRAC_PI_2),
         ..run_options(accel_model, &accel_prior)
     };
-    let mut mag =
-        solve_mag(&mag_data, opts.mag_noise_nt, &mag_options).map(|(c, path)| SensorResult {
-            notes: refusal_notes(&c).into_iter().chain(path).collect(),
-            calibration: c,
-            data: mag_data,
-        });
-    // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
-    // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
-    // vertical field into the horizontal axes, correlated with heading: the planar fit is then
-    // biased far beyond its σ. Against |IGRF| per sample the 3-D models need no such
-    // assumption: the horizontal model (the same ellipse shape b/a and ρ, on the magnitude)
-    // where the data determine it, else the bias model (scale and non-orthogonality held at
-    // their prior, carried in σ).
-    let tilt_deg = tilt_spread_deg(&run.specific_force);
-    if opts.mag_model == ModelChoice::Auto
-        && let Ok(m) = &mag
-        && m.calibration.model == Model::Planar
-        && tilt_deg > PLANAR_MAX_TILT_DEG
-    {
-        let data = m.data.clone();
-        let refit = [Model::Horizontal, Model::Bias]
-            .into_iter()
-            .find_map(|model| {
-                let o = Options {
-                    model: ModelChoice::Fixed(model),
-                    ..mag_options
-                };
-                solve_mag(&data, opts.mag_noise_nt, &o).ok()
-            });
-        if let Some((c, path)) = refit {
-            let note = format!(
-                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
-                c.model
-            );
-            mag = Ok(SensorResult {
+    let cores = Cores::available();
+    // Off a level road (a table) the accelerometer's solve does not use the magnetometer's
+    // result: it runs on a thread of its own while the magnetometer is solved (its time
+    // blocks on the calling thread alone, the magnetometer's on every core once it is done).
+    let level_only = is_level_only(&accel_data, LEVEL_ONLY_DEG);
+    let mag_alone = |mag_data: CalibrationData| {
+        let mag = solve_mag(&mag_data, opts.mag_noise_nt, &mag_options, &cores).map(|(c, path)| {
+            SensorResult {
+                notes: refusal_notes(&c).into_iter().chain(path).collect(),
                 calibration: c,
-                data,
-                notes: std::iter::once(note).chain(path).collect(),
-            });
-        }
-    }
+                data: mag_data,
+            }
+        });
+        planar_rejected(mag, &run.specific_force, opts, &mag_options, &cores)
+    };
+    let (mut mag, accel_stage) = if level_only {
+        (mag_alone(mag_data), AccelStage::Level(accel_data))
+    } else {
+        let accel_alone = || {
+            accel_not_level(
+                accel_data,
+                opts,
+                &accel_options,
+                poses,
+                accel_prior.name,
+                &Serial,
+            )
+        };
+        let (mag, accel) = join(|| mag_alone(mag_data), accel_alone);
+        let accel = accel.unwrap_or_else(|| Err("the accelerometer's solve did not run".into()));
+        (mag, AccelStage::Solved(accel))
+    };
     // The joint covariance of the magnetometer's nine parameters and the accelerometer's
     // horizontal bias, where a level road's dot product ties them together.
     let mut cross_cov: Option<SMatrix<f64, 9, 2>> = None;
-    let accel = if is_level_only(&accel_data, LEVEL_ONLY_DEG) {
-        // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
-        // comes from the dot-product invariant with the calibrated magnetometer.
-        let mag_params = mag.as_ref().ok().map(|m| m.calibration.params);
-        // The magnetometer's z-axis tilt (λ toward x, φ toward y): its σ from the calibration
-        // (the prior when held, as on a road).
-        let mag_tilt_sigma_rad = mag
-            .as_ref()
-            .ok()
-            .map_or([opts.mag_prior.misalignment_std_rad; 2], |m| {
-                [m.calibration.std[8], m.calibration.std[7]]
-            });
-        let lopts = LevelAccelOptions {
-            mag_tilt_sigma_rad,
-            prior_sigma_mps2: opts.accel_bias_prior_mps2,
-            noise_mps2: opts.accel_noise_mps2,
-            scale_sigma: accel_prior.scale_std,
-            ..LevelAccelOptions::default()
-        };
-        let mut level = mag_params
-            .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts));
-        // The gyros see the horizontal bias across a turn, whatever the magnetometer's
-        // calibration (the heading-manoeuvre observability of inertial navigation).
-        let gyro = gyro_level_bias(run, &accel_data, &lopts, opts);
-        let mut gyro_note = None;
-        let mut fallback_note = None;
-        match &gyro {
-            Ok((g, lb)) => {
-                gyro_note = Some(gyro_note_text(g, lb));
-                let (coverage, dots) = level
-                    .as_ref()
-                    .map_or((0.0, 0), |l| (l.heading_coverage, l.dot_samples));
-                level = Some(LevelAccelBias {
-                    heading_coverage: coverage,
-                    dot_samples: dots,
-                    ..*lb
+    let accel = match accel_stage {
+        AccelStage::Solved(accel) => accel,
+        AccelStage::Level(accel_data) => {
+            // A flat road: only the bias along gravity is seen by the magnitude; the horizontal bias
+            // comes from the dot-product invariant with the calibrated magnetometer.
+            let mag_params = mag.as_ref().ok().map(|m| m.calibration.params);
+            // The magnetometer's z-axis tilt (λ toward x, φ toward y): its σ from the calibration
+            // (the prior when held, as on a road).
+            let mag_tilt_sigma_rad = mag
+                .as_ref()
+                .ok()
+                .map_or([opts.mag_prior.misalignment_std_rad; 2], |m| {
+                    [m.calibration.std[8], m.calibration.std[7]]
                 });
-            }
-            Err(reason) => fallback_note = Some(reason.clone()),
-        }
-        let gyro_path = gyro.is_ok();
-        // The magnitude cannot tell the magnetometer's common horizontal scale from its z bias
-        // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
-        // inclination, known to the reference field's σ). Then the horizontal accelerometer
-        // bias again, from the dot product with the updated magnetometer.
-        if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad)
-            && let Some(accel_cov) = dip_update_accel_covariance(lb, gyro_path)
-        {
-            let accel_params = CalibrationParams {
-                bias: Vector3::from(lb.bias),
-                ..CalibrationParams::IDENTITY
+            let lopts = LevelAccelOptions {
+                mag_tilt_sigma_rad,
+                prior_sigma_mps2: opts.accel_bias_prior_mps2,
+                noise_mps2: opts.accel_noise_mps2,
+                scale_sigma: accel_prior.scale_std,
+                ..LevelAccelOptions::default()
             };
-            // The inclination's σ: the reference error's projection perpendicular to the
-            // field in its vertical plane (105 nT over |B| at INPE with the per-axis σ: the
-            // down axis's 114 nT weighs more in it than in the magnitude). Its correlation with
-            // the magnitude's error (b̂ᵀ Σ ê, −0.27 at INPE; zero when isotropic) is not
-            // carried: the calibration's covariance does not keep its parameters' covariance
-            // with the reference level.
-            let sigma_rad = run
-                .reference_ned_nt
-                .and_then(|b| reference_sigma.dip_sigma_rad(b))
-                .unwrap_or(magnitude_sigma_nt / m.calibration.reference_mean);
-            if let Some(note) = dip_mean_update(
-                run.level_epochs(),
-                &mut m.calibration,
-                (&accel_params, &accel_cov),
-                incl,
-                sigma_rad,
-            ) {
-                m.notes.push(note);
-                let p = m.calibration.params;
-                if !gyro_path
-                    && let Some(again) =
-                        level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
-                {
-                    level = Some(again);
+            let mut level = mag_params
+                .and_then(|p| level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts));
+            // The gyros see the horizontal bias across a turn, whatever the magnetometer's
+            // calibration (the heading-manoeuvre observability of inertial navigation).
+            let gyro = gyro_level_bias(run, &accel_data, &lopts, opts);
+            let mut gyro_note = None;
+            let mut fallback_note = None;
+            match &gyro {
+                Ok((g, lb)) => {
+                    gyro_note = Some(gyro_note_text(g, lb));
+                    let (coverage, dots) = level
+                        .as_ref()
+                        .map_or((0.0, 0), |l| (l.heading_coverage, l.dot_samples));
+                    level = Some(LevelAccelBias {
+                        heading_coverage: coverage,
+                        dot_samples: dots,
+                        ..*lb
+                    });
                 }
+                Err(reason) => fallback_note = Some(reason.clone()),
             }
-        }
-        // With the horizontal bias from the gyros, the dot product m·f determines the
-        // magnetometer's z-axis tilt (φ, λ) instead: one joint update of both.
-        if gyro_path && let (Some(lb), Ok(m)) = (&mut level, &mut mag) {
-            match mf_tilt_update(
-                run.level_epochs(),
-                &mut m.calibration,
-                lb,
-                &accel_data,
-                &lopts,
-            ) {
-                Ok((note, cross)) => {
+            let gyro_path = gyro.is_ok();
+            // The magnitude cannot tell the magnetometer's common horizontal scale from its z bias
+            // on a level road; the mean magnetometer–gravity angle over the run can (IGRF's
+            // inclination, known to the reference field's σ). Then the horizontal accelerometer
+            // bias again, from the dot product with the updated magnetometer.
+            if let (Some(lb), Ok(m), Some(incl)) = (&level, &mut mag, run.inclination_rad)
+                && let Some(accel_cov) = dip_update_accel_covariance(lb, gyro_path)
+            {
+                let accel_params = CalibrationParams {
+                    bias: Vector3::from(lb.bias),
+                    ..CalibrationParams::IDENTITY
+                };
+                // The inclination's σ: the reference error's projection perpendicular to the
+                // field in its vertical plane (105 nT over |B| at INPE with the per-axis σ: the
+                // down axis's 114 nT weighs more in it than in the magnitude). Its correlation with
+                // the magnitude's error (b̂ᵀ Σ ê, −0.27 at INPE; zero when isotropic) is not
+                // carried: the calibration's covariance does not keep its parameters' covariance
+                // with the reference level.
+                let sigma_rad = run
+                    .reference_ned_nt
+                    .and_then(|b| reference_sigma.dip_sigma_rad(b))
+                    .unwrap_or(magnitude_sigma_nt / m.calibration.reference_mean);
+                if let Some(note) = dip_mean_update(
+                    run.level_epochs(),
+                    &mut m.calibration,
+                    (&accel_params, &accel_cov),
+                    incl,
+                    sigma_rad,
+                ) {
                     m.notes.push(note);
-                    cross_cov = Some(cross);
+                    let p = m.calibration.params;
+                    if !gyro_path
+                        && let Some(again) =
+                            level_accel_bias_quiet(run.level_epochs(), &p, &accel_data, &lopts)
+                    {
+                        level = Some(again);
+                    }
                 }
-                Err(why) => m.notes.push(why),
             }
-        }
-        match level {
+            // With the horizontal bias from the gyros, the dot product m·f determines the
+            // magnetometer's z-axis tilt (φ, λ) instead: one joint update of both.
+            if gyro_path && let (Some(lb), Ok(m)) = (&mut level, &mut mag) {
+                match mf_tilt_update(
+                    run.level_epochs(),
+                    &mut m.calibration,
+                    lb,
+                    &accel_data,
+                    &lopts,
+                ) {
+                    Ok((note, cross)) => {
+                        m.notes.push(note);
+                        cross_cov = Some(cross);
+                    }
+                    Err(why) => m.notes.push(why),
+                }
+            }
+            match level {
             Some(lb) => Ok(level_result(
                 &lb,
                 accel_data,
@@ -727,26 +721,7 @@ pub fn calibrate_compact(
                     .to_string(),
             ),
         }
-    } else if matches!(
-        opts.accel_model,
-        ModelChoice::Fixed(Model::Full | Model::Scale)
-    ) && poses < 6
-    {
-        Err(format!(
-            "the accelerometer's scale factors need the multi-pose procedure: static poses with each sensor axis up and down (6 poses), this run covers {poses} of the 6 axis directions; use the bias model or collect the poses (see adsim calibrate --help)"
-        ))
-    } else {
-        let note = (opts.accel_model == ModelChoice::Auto && poses < 6).then(|| {
-            format!(
-                "static poses cover {poses} of the 6 axis directions: bias only (scale factors and non-orthogonality held at the {} prior, carried in sigma); the full model needs the multi-pose procedure",
-                accel_prior.name
-            )
-        });
-        solve_accel(&accel_data, opts.accel_noise_mps2, &accel_options).map(|c| SensorResult {
-            notes: note.into_iter().chain(refusal_notes(&c)).collect(),
-            calibration: c,
-            data: accel_data,
-        })
+        }
     };
     if let (Err(m), Err(a)) = (&mag, &accel) {
         return Err(RunCalError::NeitherSensor {
@@ -790,6 +765,170 @@ pub fn calibrate_compact(
         counts: run.counts,
         self_check: check,
     })
+}
+
+/// The accelerometer's result, or its data still to be calibrated with the magnetometer's
+/// (a level road). One per run, moved once: its size does not matter.
+#[allow(clippy::large_enum_variant)]
+enum AccelStage {
+    Solved(Result<SensorResult, String>),
+    Level(CalibrationData),
+}
+
+/// [`Parallel`] on the machine's cores: every item is taken by the first free thread, the
+/// calling one and one more per further core (at most one per item). A thread that cannot be
+/// started leaves its share to the others; the items are independent, so the result does
+/// not depend on which thread ran which.
+#[derive(Clone, Copy, Debug)]
+struct Cores(usize);
+
+impl Cores {
+    fn available() -> Self {
+        Cores(std::thread::available_parallelism().map_or(1, std::num::NonZero::get))
+    }
+}
+
+/// `m`'s lock, also when another thread panicked holding it (its data are only ever taken
+/// whole).
+fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+impl Parallel for Cores {
+    fn for_each<T: Send, F: Fn(&mut T) + Sync>(&self, items: &mut [T], f: F) {
+        let threads = self.0.min(items.len());
+        if threads <= 1 {
+            items.iter_mut().for_each(f);
+            return;
+        }
+        let slots: Vec<std::sync::Mutex<Option<&mut T>>> = items
+            .iter_mut()
+            .map(|t| std::sync::Mutex::new(Some(t)))
+            .collect();
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let work = || {
+            loop {
+                let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(slot) = slots.get(i) else { break };
+                if let Some(t) = lock(slot).take() {
+                    f(t);
+                }
+            }
+        };
+        std::thread::scope(|s| {
+            for _ in 1..threads {
+                // Not started (the system's limit): the others take its share.
+                let _ = std::thread::Builder::new().spawn_scoped(s, work);
+            }
+            work();
+        });
+    }
+}
+
+/// Runs `a` on the calling thread and `b` on a thread of its own (after `a` when no thread
+/// can be started), and returns both results (`None` for `b` only if it did not run, which
+/// the scope rules out: a panic in it is the caller's).
+fn join<RA, RB: Send>(a: impl FnOnce() -> RA, b: impl FnOnce() -> RB + Send) -> (RA, Option<RB>) {
+    let job = std::sync::Mutex::new(Some(b));
+    let out = std::sync::Mutex::new(None);
+    let run_b = || {
+        let b = lock(&job).take();
+        if let Some(b) = b {
+            let r = b();
+            *lock(&out) = Some(r);
+        }
+    };
+    let ra = std::thread::scope(|s| {
+        let _ = std::thread::Builder::new().spawn_scoped(s, run_b);
+        let ra = a();
+        run_b();
+        ra
+    });
+    (
+        ra,
+        out.into_inner()
+            .unwrap_or_else(std::sync::PoisonError::into_inner),
+    )
+}
+
+/// The planar (2-axis) magnetometer model refitted in 3-D when the accelerometer shows tilt.
+fn planar_rejected<P: Parallel>(
+    mut mag: Result<SensorResult, String>,
+    specific_force: &[[f64; 3]],
+    opts: &RunCalOptions,
+    mag_options: &Options,
+    parallel: &P,
+) -> Result<SensorResult, String> {
+    // The planar (2-axis) model assumes the sensor turns about its own z axis only. A road
+    // tilts the vehicle, and every 0.1° of tilt leaks B_z·sin(0.1°) (≈ 25 nT at INPE) of the
+    // vertical field into the horizontal axes, correlated with heading: the planar fit is then
+    // biased far beyond its σ. Against |IGRF| per sample the 3-D models need no such
+    // assumption: the horizontal model (the same ellipse shape b/a and ρ, on the magnitude)
+    // where the data determine it, else the bias model (scale and non-orthogonality held at
+    // their prior, carried in σ).
+    let tilt_deg = tilt_spread_deg(specific_force);
+    if opts.mag_model == ModelChoice::Auto
+        && let Ok(m) = &mag
+        && m.calibration.model == Model::Planar
+        && tilt_deg > PLANAR_MAX_TILT_DEG
+    {
+        let data = m.data.clone();
+        let refit = [Model::Horizontal, Model::Bias]
+            .into_iter()
+            .find_map(|model| {
+                let o = Options {
+                    model: ModelChoice::Fixed(model),
+                    ..*mag_options
+                };
+                solve_mag(&data, opts.mag_noise_nt, &o, parallel).ok()
+            });
+        if let Some((c, path)) = refit {
+            let note = format!(
+                "planar model rejected: the vehicle tilts by {tilt_deg:.2}° (accelerometer, 90th percentile), which leaks the vertical field into the horizontal axes; fitted the 3-D {} model against |IGRF| per sample",
+                c.model
+            );
+            mag = Ok(SensorResult {
+                calibration: c,
+                data,
+                notes: std::iter::once(note).chain(path).collect(),
+            });
+        }
+    }
+    mag
+}
+
+/// The accelerometer off a level road: its own solve (full → scale → bias as its poses allow),
+/// independent of the magnetometer's.
+fn accel_not_level<P: Parallel>(
+    accel_data: CalibrationData,
+    opts: &RunCalOptions,
+    accel_options: &Options,
+    poses: usize,
+    prior_name: &str,
+    parallel: &P,
+) -> Result<SensorResult, String> {
+    if matches!(
+        opts.accel_model,
+        ModelChoice::Fixed(Model::Full | Model::Scale)
+    ) && poses < 6
+    {
+        Err(format!(
+            "the accelerometer's scale factors need the multi-pose procedure: static poses with each sensor axis up and down (6 poses), this run covers {poses} of the 6 axis directions; use the bias model or collect the poses (see adsim calibrate --help)"
+        ))
+    } else {
+        let note = (opts.accel_model == ModelChoice::Auto && poses < 6).then(|| {
+            format!(
+                "static poses cover {poses} of the 6 axis directions: bias only (scale factors and non-orthogonality held at the {prior_name} prior, carried in sigma); the full model needs the multi-pose procedure",
+            )
+        });
+        solve_accel(&accel_data, opts.accel_noise_mps2, accel_options, parallel).map(|c| {
+            SensorResult {
+                notes: note.into_iter().chain(refusal_notes(&c)).collect(),
+                calibration: c,
+                data: accel_data,
+            }
+        })
+    }
 }
 
 /// One note per model the automatic choice passed over, and the blocks' check.
@@ -872,7 +1011,12 @@ fn pose_coverage(data: &CalibrationData) -> usize {
 /// Static samples needed near an axis direction to count it as a pose.
 const POSE_MIN_SAMPLES: usize = 40;
 
-fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibration, String> {
+fn solve<P: Parallel>(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+    parallel: &P,
+) -> Result<Calibration, String> {
     if data.samples.is_empty() {
         return Err(if data.skipped > 0 {
             "no samples with a reference (no usable fix, no --site)".into()
@@ -886,17 +1030,18 @@ fn solve(data: &CalibrationData, noise: f64, options: &Options) -> Result<Calibr
         sigma: Sigmas::Constant(noise),
     };
     let mut scratch = vec![0.0; data.samples.len()];
-    calibrate(&input, options, &mut scratch).map_err(|e| e.to_string())
+    calibrate_with(&input, options, &mut scratch, parallel).map_err(|e| e.to_string())
 }
 
 /// The magnetometer: [`solve`], then the reference field's error along the path carried into
 /// σ ([`path_reference_note`]), with its note.
-fn solve_mag(
+fn solve_mag<P: Parallel>(
     data: &CalibrationData,
     noise: f64,
     options: &Options,
+    parallel: &P,
 ) -> Result<(Calibration, Option<String>), String> {
-    let mut c = solve(data, noise, options)?;
+    let mut c = solve(data, noise, options, parallel)?;
     let note = path_reference_note(data, noise, options, &mut c);
     Ok((c, note))
 }
@@ -1010,13 +1155,14 @@ fn path_reference_note(
 
 /// The accelerometer: `Auto` as the solver does it, but never the planar model (gravity is the
 /// reference: a vertical vector has no horizontal part to fit), so full → scale → bias.
-fn solve_accel(
+fn solve_accel<P: Parallel>(
     data: &CalibrationData,
     noise: f64,
     options: &Options,
+    parallel: &P,
 ) -> Result<Calibration, String> {
     if options.model != ModelChoice::Auto {
-        return solve(data, noise, options);
+        return solve(data, noise, options, parallel);
     }
     let mut last = String::new();
     for m in [Model::Full, Model::Scale, Model::Bias] {
@@ -1027,6 +1173,7 @@ fn solve_accel(
                 model: ModelChoice::Fixed(m),
                 ..*options
             },
+            parallel,
         ) {
             Ok(c) => return Ok(c),
             Err(e) => last = e,
@@ -1952,8 +2099,8 @@ mod tests {
             ..run_options(ModelChoice::Fixed(Model::Horizontal), &opts.mag_prior)
         };
         let data = block_laps(&truth, 6, 7);
-        let plain = solve(&data, 7.0, &options).unwrap();
-        let (with_path, note) = solve_mag(&data, 7.0, &options).unwrap();
+        let plain = solve(&data, 7.0, &options, &Serial).unwrap();
+        let (with_path, note) = solve_mag(&data, 7.0, &options, &Serial).unwrap();
         let note = note.expect("a run round a block carries the path's field error");
         assert!(note.contains("reference field along the path"), "{note}");
         assert_eq!(with_path.params, plain.params, "only sigma changes");
@@ -1968,7 +2115,7 @@ mod tests {
             position_deg: Vec::new(),
             ..data.clone()
         };
-        let (same, none) = solve_mag(&no_positions, 7.0, &options).unwrap();
+        let (same, none) = solve_mag(&no_positions, 7.0, &options, &Serial).unwrap();
         assert!(none.is_none());
         assert_eq!(same, plain);
         // At one place (a table) there is nothing along a path to carry.
@@ -1976,7 +2123,7 @@ mod tests {
             position_deg: vec![[-23.2, -45.86]; data.samples.len()],
             ..data
         };
-        let (same, none) = solve_mag(&one_place, 7.0, &options).unwrap();
+        let (same, none) = solve_mag(&one_place, 7.0, &options, &Serial).unwrap();
         assert!(none.is_none());
         assert_eq!(same, plain);
     }
@@ -2065,5 +2212,68 @@ mod tests {
             problem.is_some(),
             "a bias claimed known to 0.005 g must not explain the shift"
         );
+    }
+
+    #[test]
+    fn the_cores_run_every_item_once_and_join_runs_both() {
+        for (threads, len) in [(1, 5), (2, 0), (2, 1), (2, 4), (3, 7), (8, 3)] {
+            let mut items: Vec<(usize, usize)> = (0..len).map(|i| (i, 0)).collect();
+            Cores(threads).for_each(&mut items, |(i, runs)| *runs += 1 + *i);
+            for (i, runs) in &items {
+                assert_eq!(*runs, 1 + i, "{threads} threads, {len} items");
+            }
+        }
+        let (a, b) = join(|| 1, || 2);
+        assert_eq!((a, b), (1, Some(2)));
+    }
+
+    /// Table-like data: `n` samples of the field in orientations drawn over the sphere,
+    /// `truth` applied, 7 nT noise.
+    fn tumbling(truth: &CalibrationParams, n: usize) -> CalibrationData {
+        let mut rng = StdRng::seed_from_u64(1_201);
+        let noise = Normal::new(0.0, 7.0).unwrap();
+        let axis = Normal::new(0.0, 1.0).unwrap();
+        let b = Vector3::from(B_NED);
+        let mut d = CalibrationData::default();
+        for _ in 0..n {
+            let q = UnitQuaternion::from_quaternion(adsim_core::math::Quaternion::new(
+                axis.sample(&mut rng),
+                axis.sample(&mut rng),
+                axis.sample(&mut rng),
+                axis.sample(&mut rng),
+            ));
+            let m = truth.distort(&(q * b));
+            d.samples
+                .push([0, 1, 2].map(|i| m[i] + noise.sample(&mut rng)));
+            d.reference.push(b.norm());
+        }
+        d
+    }
+
+    #[test]
+    fn the_time_blocks_on_every_core_give_the_serial_calibration() {
+        // The blocks' fits are independent, each on its own samples and part of the scratch:
+        // whichever thread runs which, the calibration is the same bit for bit (Debug prints
+        // every f64 so that it reads back exactly).
+        let truth = CalibrationParams {
+            bias: Vector3::new(-3_369.0, 6_587.0, 6_643.0),
+            scale: Vector3::new(1.01, 0.987, 1.005),
+            misalignment_rad: Vector3::new(-0.015, 0.0035, -0.011),
+        };
+        let data = tumbling(&truth, 8_000);
+        let options = run_options(ModelChoice::Auto, &prior::HMR2300);
+        let serial = solve(&data, 7.0, &options, &Serial).unwrap();
+        assert_eq!(serial.model, Model::Full);
+        // Every block of the first split votes: each of their fits ran.
+        assert_eq!(serial.stability.blocks, options.stability_blocks);
+        assert_eq!(serial.stability.fitted, options.stability_blocks);
+        for threads in [2, 3, 16] {
+            let parallel = solve(&data, 7.0, &options, &Cores(threads)).unwrap();
+            assert_eq!(
+                format!("{parallel:?}"),
+                format!("{serial:?}"),
+                "{threads} threads"
+            );
+        }
     }
 }
