@@ -1073,6 +1073,9 @@ fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize
     let cos_lat0 = lat0.to_radians().cos();
     let mut number: std::collections::HashMap<(i64, i64), u32> = std::collections::HashMap::new();
     let mut cells = Vec::with_capacity(position_deg.len());
+    // Consecutive samples mostly share a cell (the fix's position is held between fixes):
+    // the last one's number is reused without hashing.
+    let mut last: Option<((i64, i64), u32)> = None;
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for p in position_deg {
         if !(p[0].is_finite() && p[1].is_finite()) {
@@ -1091,8 +1094,15 @@ fn path_cells(position_deg: &[[f64; 2]], cell_m: f64) -> Option<(Vec<u32>, usize
             (north / cell_m).floor() as i64,
             (east / cell_m).floor() as i64,
         );
-        let next = u32::try_from(number.len()).ok()?;
-        cells.push(*number.entry(key).or_insert(next));
+        let cell = match last {
+            Some((k, c)) if k == key => c,
+            _ => {
+                let next = u32::try_from(number.len()).ok()?;
+                *number.entry(key).or_insert(next)
+            }
+        };
+        last = Some((key, cell));
+        cells.push(cell);
     }
     if (0..2).all(|i| hi[i] - lo[i] < PATH_MIN_EXTENT_M) {
         return None;
