@@ -167,6 +167,42 @@ fn rms(r: &ResidualStats) -> f64 {
     (r.mean * r.mean + r.std * r.std).sqrt()
 }
 
+/// The angle (deg) between a magnetometer and an accelerometer vector.
+fn angle_deg(m: Vector3<f64>, f: Vector3<f64>) -> f64 {
+    let c = m.dot(&f) / (m.norm() * f.norm());
+    c.clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// The half of [`dip_angles`] that does not need the magnetometer's calibration: per
+/// quasi-static epoch the raw angle and the calibrated accelerometer vector. Off a level road
+/// it is computed beside the magnetometer's solve, on the core the accelerometer's solve
+/// frees.
+struct QuietAccel {
+    /// The accelerometer calibration the vectors are corrected with.
+    params: CalibrationParams,
+    /// The raw magnetometer–gravity angle (deg).
+    raw_deg: Vec<f64>,
+    /// The calibrated specific force.
+    accel: Vec<Vector3<f64>>,
+}
+
+impl QuietAccel {
+    fn new(quiet: &EpochPairs, accel: &CalibrationParams) -> Self {
+        let n = quiet.mag_nt.len().min(quiet.accel_mps2.len());
+        let (mut raw_deg, mut corrected) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for (m, f) in quiet.mag_nt.iter().zip(&quiet.accel_mps2) {
+            let (m, f) = (Vector3::from(*m), Vector3::from(*f));
+            raw_deg.push(angle_deg(m, f));
+            corrected.push(accel.correct(&f));
+        }
+        QuietAccel {
+            params: *accel,
+            raw_deg,
+            accel: corrected,
+        }
+    }
+}
+
 /// The magnetometer–gravity angle (deg) on the quasi-static epochs
 /// ([`CalibrationRun::quiet_epochs`]), raw and calibrated.
 fn dip_angles(
@@ -174,18 +210,21 @@ fn dip_angles(
     mag: &CalibrationParams,
     accel: &CalibrationParams,
 ) -> (Vec<f64>, Vec<f64>) {
-    let angle = |m: Vector3<f64>, f: Vector3<f64>| {
-        let c = m.dot(&f) / (m.norm() * f.norm());
-        c.clamp(-1.0, 1.0).acos().to_degrees()
-    };
+    dip_angles_from(quiet, mag, &QuietAccel::new(quiet, accel))
+}
+
+/// [`dip_angles`] with its accelerometer half already computed.
+fn dip_angles_from(
+    quiet: &EpochPairs,
+    mag: &CalibrationParams,
+    pre: &QuietAccel,
+) -> (Vec<f64>, Vec<f64>) {
     let mut before = Vec::new();
     let mut after = Vec::new();
-    for (m, f) in quiet.mag_nt.iter().zip(&quiet.accel_mps2) {
-        let (m, f) = (Vector3::from(*m), Vector3::from(*f));
-        let a0 = angle(m, f);
-        let a1 = angle(mag.correct(&m), accel.correct(&f));
+    for ((m, a0), f) in quiet.mag_nt.iter().zip(&pre.raw_deg).zip(&pre.accel) {
+        let a1 = angle_deg(mag.correct(&Vector3::from(*m)), *f);
         if a0.is_finite() && a1.is_finite() {
-            before.push(a0);
+            before.push(*a0);
             after.push(a1);
         }
     }
@@ -219,6 +258,18 @@ pub fn self_check_compact(
     opts: &RunCalOptions,
     mag: Option<&SensorResult>,
     accel: Option<&SensorResult>,
+) -> SelfCheck {
+    self_check_with(run, opts, mag, accel, None)
+}
+
+/// [`self_check_compact`], with the dip angles' accelerometer half where already computed
+/// (used only if computed with `accel`'s calibration).
+fn self_check_with(
+    run: &CalibrationRun,
+    opts: &RunCalOptions,
+    mag: Option<&SensorResult>,
+    accel: Option<&SensorResult>,
+    pre: Option<QuietAccel>,
 ) -> SelfCheck {
     let mut sc = SelfCheck::default();
     let checks = [
@@ -262,7 +313,10 @@ pub fn self_check_compact(
     }
     let mp = mag.map_or(CalibrationParams::IDENTITY, |m| m.calibration.params);
     let ap = accel.map_or(CalibrationParams::IDENTITY, |a| a.calibration.params);
-    let (before, after) = dip_angles(&run.quiet_epochs, &mp, &ap);
+    let pre = pre
+        .filter(|p| p.params == ap)
+        .unwrap_or_else(|| QuietAccel::new(&run.quiet_epochs, &ap));
+    let (before, after) = dip_angles_from(&run.quiet_epochs, &mp, &pre);
     sc.dip_epochs = before.len();
     if before.len() >= DIP_MIN_EPOCHS {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -580,32 +634,51 @@ pub fn calibrate_compact(
     // result: it runs on a thread of its own while the magnetometer is solved (its time
     // blocks on the calling thread alone, the magnetometer's on every core once it is done).
     let level_only = is_level_only(&accel_data, LEVEL_ONLY_DEG);
-    let mag_alone = |mag_data: CalibrationData| {
-        let mag = solve_mag(&mag_data, opts.mag_noise_nt, &mag_options, &cores).map(|(c, path)| {
-            SensorResult {
-                notes: refusal_notes(&c).into_iter().chain(path).collect(),
-                calibration: c,
-                data: mag_data,
-            }
+    let mag_result = |solved: Result<(Calibration, Option<String>), String>,
+                      mag_data: CalibrationData| {
+        let mag = solved.map(|(c, path)| SensorResult {
+            notes: refusal_notes(&c).into_iter().chain(path).collect(),
+            calibration: c,
+            data: mag_data,
         });
         planar_rejected(mag, &run.specific_force, opts, &mag_options, &cores)
     };
+    // What does not need the magnetometer's result goes beside its solve, after the
+    // accelerometer's: the path's cells (first: the magnetometer's σ needs them once solved)
+    // and the self-check's accelerometer half of the dip angles.
+    let cells = MagPathCellsOnce::new();
+    let mut quiet_accel = None;
     let (mut mag, accel_stage) = if level_only {
-        (mag_alone(mag_data), AccelStage::Level(accel_data))
+        let solved = solve_mag_with(&mag_data, opts.mag_noise_nt, &mag_options, &cores, &cells);
+        (mag_result(solved, mag_data), AccelStage::Level(accel_data))
     } else {
-        let accel_alone = || {
-            accel_not_level(
+        let beside = || {
+            cells.get_or_init(|| mag_path_cells(&mag_data));
+            let accel = accel_not_level(
                 accel_data,
                 opts,
                 &accel_options,
                 poses,
                 accel_prior.name,
                 &Serial,
-            )
+            );
+            let ap = accel
+                .as_ref()
+                .map_or(CalibrationParams::IDENTITY, |a| a.calibration.params);
+            (accel, QuietAccel::new(&run.quiet_epochs, &ap))
         };
-        let (mag, accel) = join(|| mag_alone(mag_data), accel_alone);
-        let accel = accel.unwrap_or_else(|| Err("the accelerometer's solve did not run".into()));
-        (mag, AccelStage::Solved(accel))
+        let (solved, beside) = join(
+            || solve_mag_with(&mag_data, opts.mag_noise_nt, &mag_options, &cores, &cells),
+            beside,
+        );
+        let accel = match beside {
+            Some((accel, pre)) => {
+                quiet_accel = Some(pre);
+                accel
+            }
+            None => Err("the accelerometer's solve did not run".into()),
+        };
+        (mag_result(solved, mag_data), AccelStage::Solved(accel))
     };
     // The joint covariance of the magnetometer's nine parameters and the accelerometer's
     // horizontal bias, where a level road's dot product ties them together.
@@ -729,7 +802,13 @@ pub fn calibrate_compact(
             accel: a.clone(),
         });
     }
-    let check = self_check_compact(run, opts, mag.as_ref().ok(), accel.as_ref().ok());
+    let check = self_check_with(
+        run,
+        opts,
+        mag.as_ref().ok(),
+        accel.as_ref().ok(),
+        quiet_accel,
+    );
     // cal.json's reference σ is the magnitude's the magnetometer was calibrated with.
     let mut file = cal_file(mag.as_ref().ok(), accel.as_ref().ok(), magnitude_sigma_nt);
     // Written only with both sensors (the file's rule); in nT × m/s², the run's units.
@@ -866,10 +945,11 @@ fn planar_rejected<P: Parallel>(
     // assumption: the horizontal model (the same ellipse shape b/a and ρ, on the magnitude)
     // where the data determine it, else the bias model (scale and non-orthogonality held at
     // their prior, carried in σ).
-    let tilt_deg = tilt_spread_deg(specific_force);
+    // The tilt is computed only where the planar model is in question.
     if opts.mag_model == ModelChoice::Auto
         && let Ok(m) = &mag
         && m.calibration.model == Model::Planar
+        && let tilt_deg = tilt_spread_deg(specific_force)
         && tilt_deg > PLANAR_MAX_TILT_DEG
     {
         let data = m.data.clone();
@@ -1041,8 +1121,37 @@ fn solve_mag<P: Parallel>(
     options: &Options,
     parallel: &P,
 ) -> Result<(Calibration, Option<String>), String> {
+    solve_mag_with(data, noise, options, parallel, &std::sync::OnceLock::new())
+}
+
+/// The path's cells of the magnetometer's samples for [`path_reference_note`] (`None` without
+/// a position per sample, or at one place).
+type MagPathCells = Option<(Vec<u32>, usize)>;
+
+/// [`mag_path_cells`]'s result, computed once by whichever thread comes first (another thread
+/// may compute it while the magnetometer is solved).
+type MagPathCellsOnce = std::sync::OnceLock<MagPathCells>;
+
+/// The path's cells of `data`'s samples ([`path_cells`] of [`PATH_CELL_M`]), where every sample
+/// has a position.
+fn mag_path_cells(data: &CalibrationData) -> MagPathCells {
+    if data.position_deg.len() != data.samples.len() {
+        return None;
+    }
+    path_cells(&data.position_deg, PATH_CELL_M)
+}
+
+/// [`solve_mag`] with the path's cells taken from `cells` (computed here if not yet).
+fn solve_mag_with<P: Parallel>(
+    data: &CalibrationData,
+    noise: f64,
+    options: &Options,
+    parallel: &P,
+    cells: &MagPathCellsOnce,
+) -> Result<(Calibration, Option<String>), String> {
     let mut c = solve(data, noise, options, parallel)?;
-    let note = path_reference_note(data, noise, options, &mut c);
+    let cells = cells.get_or_init(|| mag_path_cells(data));
+    let note = path_reference_note(data, noise, options, &mut c, cells);
     Ok((c, note))
 }
 
@@ -1118,11 +1227,10 @@ fn path_reference_note(
     noise: f64,
     options: &Options,
     c: &mut Calibration,
+    cells: &MagPathCells,
 ) -> Option<String> {
-    if data.position_deg.len() != data.samples.len() {
-        return None;
-    }
-    let (cells, n_cells) = path_cells(&data.position_deg, PATH_CELL_M)?;
+    let (cells, n_cells) = cells.as_ref()?;
+    let n_cells = *n_cells;
     if n_cells < 2 {
         return None;
     }
@@ -1132,7 +1240,7 @@ fn path_reference_note(
         sigma: Sigmas::Constant(noise),
     };
     let mut sums = vec![adsim_core::calib::path::PathCell::default(); n_cells];
-    match adsim_core::calib::path::path_reference_consider(&input, options, c, &cells, &mut sums) {
+    match adsim_core::calib::path::path_reference_consider(&input, options, c, cells, &mut sums) {
         Ok(Some(p)) if p.sigma > 0.0 => {
             let (worst, ratio) = (0..9)
                 .filter(|&i| c.estimated[i] && p.std_before[i] > 0.0)
