@@ -219,14 +219,60 @@ fn dip_angles_from(
     mag: &CalibrationParams,
     pre: &QuietAccel,
 ) -> (Vec<f64>, Vec<f64>) {
+    dip_angles_of(&quiet.mag_nt, mag, &pre.raw_deg, &pre.accel)
+}
+
+/// [`dip_angles_from`] on epochs' raw field, raw angle and calibrated accelerometer vector.
+fn dip_angles_of(
+    mag_nt: &[[f64; 3]],
+    mag: &CalibrationParams,
+    raw_deg: &[f64],
+    accel: &[Vector3<f64>],
+) -> (Vec<f64>, Vec<f64>) {
     let mut before = Vec::new();
     let mut after = Vec::new();
-    for ((m, a0), f) in quiet.mag_nt.iter().zip(&pre.raw_deg).zip(&pre.accel) {
+    for ((m, a0), f) in mag_nt.iter().zip(raw_deg).zip(accel) {
         let a1 = angle_deg(mag.correct(&Vector3::from(*m)), *f);
         if a0.is_finite() && a1.is_finite() {
             before.push(*a0);
             after.push(a1);
         }
+    }
+    (before, after)
+}
+
+/// [`dip_angles_from`] in time blocks on `parallel`'s cores, joined in order (the same vectors).
+fn dip_angles_on<P: Parallel>(
+    quiet: &EpochPairs,
+    mag: &CalibrationParams,
+    pre: &QuietAccel,
+    parallel: &P,
+) -> (Vec<f64>, Vec<f64>) {
+    const BLOCKS: usize = 4;
+    let n = quiet
+        .mag_nt
+        .len()
+        .min(pre.raw_deg.len())
+        .min(pre.accel.len());
+    let step = n.div_ceil(BLOCKS).max(1);
+    let mut blocks: Vec<(usize, Vec<f64>, Vec<f64>)> = (0..n)
+        .step_by(step)
+        .map(|start| (start, Vec::new(), Vec::new()))
+        .collect();
+    parallel.for_each(&mut blocks, |(start, before, after)| {
+        let r = *start..(*start + step).min(n);
+        (*before, *after) = dip_angles_of(
+            &quiet.mag_nt[r.clone()],
+            mag,
+            &pre.raw_deg[r.clone()],
+            &pre.accel[r],
+        );
+    });
+    let mut before = Vec::with_capacity(n);
+    let mut after = Vec::with_capacity(n);
+    for (_, b, a) in blocks {
+        before.extend(b);
+        after.extend(a);
     }
     (before, after)
 }
@@ -259,7 +305,7 @@ pub fn self_check_compact(
     mag: Option<&SensorResult>,
     accel: Option<&SensorResult>,
 ) -> SelfCheck {
-    self_check_with(run, opts, mag, accel, None)
+    self_check_with(run, opts, mag, accel, None, &Serial)
 }
 
 /// [`self_check_compact`], with the dip angles' accelerometer half where already computed
@@ -270,6 +316,7 @@ fn self_check_with(
     mag: Option<&SensorResult>,
     accel: Option<&SensorResult>,
     pre: Option<QuietAccel>,
+    parallel: &impl Parallel,
 ) -> SelfCheck {
     let mut sc = SelfCheck::default();
     let checks = [
@@ -316,7 +363,7 @@ fn self_check_with(
     let pre = pre
         .filter(|p| p.params == ap)
         .unwrap_or_else(|| QuietAccel::new(&run.quiet_epochs, &ap));
-    let (before, after) = dip_angles_from(&run.quiet_epochs, &mp, &pre);
+    let (before, after) = dip_angles_on(&run.quiet_epochs, &mp, &pre, parallel);
     sc.dip_epochs = before.len();
     if before.len() >= DIP_MIN_EPOCHS {
         let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
@@ -808,6 +855,7 @@ pub fn calibrate_compact(
         mag.as_ref().ok(),
         accel.as_ref().ok(),
         quiet_accel,
+        &cores,
     );
     // cal.json's reference σ is the magnitude's the magnetometer was calibrated with.
     let mut file = cal_file(mag.as_ref().ok(), accel.as_ref().ok(), magnitude_sigma_nt);
@@ -2330,6 +2378,30 @@ mod tests {
             problem.is_some(),
             "a bias claimed known to 0.005 g must not explain the shift"
         );
+    }
+
+    /// The self-check's dip angles in blocks on every core, from the accelerometer half
+    /// computed beforehand, are the serial ones, in order (an epoch dropped as not finite
+    /// included).
+    #[test]
+    fn the_dip_angles_on_every_core_are_the_serial_ones() {
+        let truth = CalibrationParams {
+            bias: Vector3::new(300.0, -200.0, 150.0),
+            ..CalibrationParams::IDENTITY
+        };
+        let (_, mut quiet) = circling(&truth, 203);
+        quiet.accel_mps2[17] = [0.0; 3];
+        let accel = CalibrationParams {
+            bias: Vector3::new(0.02, -0.03, 0.01),
+            ..CalibrationParams::IDENTITY
+        };
+        let serial = dip_angles(&quiet, &truth, &accel);
+        assert_eq!(serial.0.len(), 202);
+        let pre = QuietAccel::new(&quiet, &accel);
+        for threads in [1, 2, 3] {
+            let parallel = dip_angles_on(&quiet, &truth, &pre, &Cores(threads));
+            assert_eq!(parallel, serial, "{threads} threads");
+        }
     }
 
     #[test]
