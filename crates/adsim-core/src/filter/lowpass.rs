@@ -1,4 +1,6 @@
-//! A second-order Butterworth low-pass of a 3-vector, for samples at any (varying) interval.
+//! A second-order Butterworth low-pass of a 3-vector (or of `C` of them side by side, as one
+//! 3×`C` matrix: the same filter on each, sharing its coefficients and its phase), for samples
+//! at any (varying) interval.
 //!
 //! Parametrised as VQF does (Laidig & Seel 2023, §3.2): by the time constant `τ` of the damped,
 //! non-oscillating part of the step response, cutoff `f_c = √2 / (2π τ)`; discretised by the
@@ -13,14 +15,16 @@
 //! back-and-forth of a hand-held or towed sensor (about 1 Hz) that is 10–20 times less.
 
 use crate::float;
-use crate::math::Vector3;
+use crate::math::SMatrix;
 
 /// Beyond this `π f_c Δt` (close to π/2) the bilinear transform degenerates: the sample interval
 /// is a large fraction of the time constant, and the filter restarts from the sample.
 const MAX_WARPED: f64 = 1.2;
 
+/// `C` columns filtered as `C` filters of one column each would filter them, value by value
+/// (the arithmetic is per element), at the cost of one filter's bookkeeping.
 #[derive(Clone, Copy, Debug)]
-pub(super) struct Lowpass2 {
+pub(super) struct Lowpass2<const C: usize = 1> {
     tau_s: f64,
     /// Interval the coefficients were computed for (NaN: none yet).
     coeff_dt_s: f64,
@@ -28,18 +32,18 @@ pub(super) struct Lowpass2 {
     a1: f64,
     a2: f64,
     /// Direct form II transposed state.
-    s0: Vector3<f64>,
-    s1: Vector3<f64>,
+    s0: SMatrix<f64, 3, C>,
+    s1: SMatrix<f64, 3, C>,
     /// The last output.
-    last: Vector3<f64>,
+    last: SMatrix<f64, 3, C>,
     /// Averaging phase: sum of the samples and the time they cover; `running` after it.
-    sum: Vector3<f64>,
+    sum: SMatrix<f64, 3, C>,
     count: u32,
     elapsed_s: f64,
     running: bool,
 }
 
-impl Lowpass2 {
+impl<const C: usize> Lowpass2<C> {
     pub(super) fn new(tau_s: f64) -> Self {
         Self {
             tau_s,
@@ -47,10 +51,10 @@ impl Lowpass2 {
             b0: 0.0,
             a1: 0.0,
             a2: 0.0,
-            s0: Vector3::zeros(),
-            s1: Vector3::zeros(),
-            last: Vector3::zeros(),
-            sum: Vector3::zeros(),
+            s0: SMatrix::zeros(),
+            s1: SMatrix::zeros(),
+            last: SMatrix::zeros(),
+            sum: SMatrix::zeros(),
             count: 0,
             elapsed_s: 0.0,
             running: false,
@@ -103,7 +107,7 @@ impl Lowpass2 {
     }
 
     /// Filters the sample `x`, taken `dt_s` after the previous one; returns the output.
-    pub(super) fn update(&mut self, x: Vector3<f64>, dt_s: f64) -> Vector3<f64> {
+    pub(super) fn update(&mut self, x: SMatrix<f64, 3, C>, dt_s: f64) -> SMatrix<f64, 3, C> {
         if !self.running {
             self.sum += x;
             self.count += 1;
@@ -135,6 +139,7 @@ impl Lowpass2 {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+    use crate::math::Vector3;
 
     fn run(tau: f64, dt: f64, secs: f64, f: impl Fn(f64) -> f64) -> Vec<(f64, f64)> {
         let mut lp = Lowpass2::new(tau);
@@ -191,5 +196,35 @@ mod tests {
         // an interval of 5 s against τ = 2 s: restarts from the sample
         let y = lp.update(Vector3::new(7.0, 0.0, 0.0), 5.0);
         assert_eq!(y, Vector3::new(7.0, 0.0, 0.0));
+    }
+
+    #[test]
+    fn columns_side_by_side_are_filtered_as_filters_of_one_column_each() {
+        // through the averaging phase, a change of interval (the state adapted) and a restart
+        let mut bank = Lowpass2::<4>::new(0.5);
+        let mut single = [Lowpass2::new(0.5); 4];
+        let dts = [0.0, 0.01, 0.01, 0.02, 0.01, 0.3, 0.01, 1.0, 0.01, 0.01];
+        for step in 0..400 {
+            let dt = dts[step % dts.len()];
+            let x = SMatrix::<f64, 3, 4>::from_fn(|i, k| {
+                let a = (step * 7 + i * 3 + k) as f64;
+                (a * 0.37).sin() * 9.81 + (k as f64) * 0.1
+            });
+            let y = bank.update(x, dt);
+            for (k, lp) in single.iter_mut().enumerate() {
+                let yk = lp.update(x.column(k).into_owned(), dt);
+                assert_eq!(y.column(k).into_owned(), yk, "step {step} column {k}");
+            }
+        }
+        bank.reset();
+        single.iter_mut().for_each(Lowpass2::reset);
+        let x = SMatrix::<f64, 3, 4>::from_element(2.5);
+        let y = bank.update(x, 0.01);
+        for (k, lp) in single.iter_mut().enumerate() {
+            assert_eq!(
+                y.column(k).into_owned(),
+                lp.update(x.column(k).into_owned(), 0.01)
+            );
+        }
     }
 }

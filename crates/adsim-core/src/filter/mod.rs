@@ -327,8 +327,9 @@ pub struct Mekf {
     accel_reference_lowpass: Lowpass2,
     /// The accelerometer's constant error `ψ` through the same low-pass: column `k` is the
     /// low-passed inertial-frame error of the specific force per unit of `ψₖ` (see
-    /// [`Mekf::accel_update`]). Run only while the accelerometer has consider states.
-    accel_consider_lowpass: [Lowpass2; 12],
+    /// [`Mekf::accel_update`]), twelve filters side by side. Run only while the accelerometer
+    /// has consider states.
+    accel_consider_lowpass: Lowpass2<12>,
     /// Whether the accelerometer's consider block is non-zero.
     accel_consider: bool,
     transition_f11: Matrix3<f64>,
@@ -423,7 +424,7 @@ impl Mekf {
             accel_lowpass_t_s: None,
             accel_reference_sigma_mps2: 0.0,
             accel_reference_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
-            accel_consider_lowpass: [Lowpass2::new(config.accel_lowpass_time_constant_s); 12],
+            accel_consider_lowpass: Lowpass2::new(config.accel_lowpass_time_constant_s),
             accel_consider: false,
             transition_f11: Matrix3::identity(),
             transition_f12: Matrix3::zeros(),
@@ -1060,20 +1061,22 @@ impl Mekf {
                 // the turn, for seconds after the turn. The error of each sample,
                 // `|f| ∂u/∂ψ`, goes through the same (linear) low-pass as the force, so the
                 // update's sensitivity to ψ is that of the vector it uses.
-                let u = specific_force_mps2 / n;
-                let body_from_inertial = self.inertial_from_body.inverse();
-                let mut sens = SMatrix::<f64, 3, 12>::zeros();
-                for (k, lpk) in self.accel_consider_lowpass.iter_mut().enumerate() {
-                    let mut col = Vector3::zeros();
-                    if k < 3 {
-                        col[k] = n;
-                    } else {
-                        col[(k - 3) / 3] = n * u[(k - 3) % 3];
+                //
+                // In the body the columns are `|f| e_k` (k < 3) and `f_j e_i` (column
+                // 3 + 3i + j, `|f| u_j e_i`); turned into the inertial frame by `R`, they are
+                // `|f| R e_k` and `f_j R e_i`: scaled columns of `R`, low-passed as they are
+                // and turned back once.
+                let rot = self.inertial_from_body.to_rotation_matrix().into_inner();
+                let mut cols = SMatrix::<f64, 3, 12>::zeros();
+                for i in 0..3 {
+                    let ri = rot.column(i);
+                    cols.set_column(i, &(ri * n));
+                    for j in 0..3 {
+                        cols.set_column(3 + 3 * i + j, &(ri * specific_force_mps2[j]));
                     }
-                    let out = body_from_inertial * lpk.update(self.inertial_from_body * col, dt);
-                    sens.set_column(k, &out);
                 }
-                lowpassed_sensitivity = Some(sens);
+                let lowpassed = self.accel_consider_lowpass.update(cols, dt);
+                lowpassed_sensitivity = Some(rot.transpose() * lowpassed);
             }
             // the error left of the acceleration removed is correlated over seconds: its σ
             // after the low-pass is at most the low-pass of its σ
@@ -1383,9 +1386,7 @@ impl Mekf {
         self.q = q;
         self.inertial_from_body = UnitQuaternion::identity();
         self.accel_lowpass.reset();
-        for lp in &mut self.accel_consider_lowpass {
-            lp.reset();
-        }
+        self.accel_consider_lowpass.reset();
         self.accel_reference_lowpass.reset();
         self.accel_lowpass_t_s = None;
         let bias_block = self.p.fixed_view::<3, 3>(3, 3).into_owned();
