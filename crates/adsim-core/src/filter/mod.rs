@@ -373,6 +373,55 @@ fn finite(v: &Vector3<f64>) -> bool {
     v.iter().all(|x| x.is_finite()) && v.norm_squared().is_finite()
 }
 
+// In-place forms of the covariance algebra's expressions, value for value what nalgebra's
+// expressions compute (its products of small fixed matrices sum over the inner index in order,
+// `((a₀b₀ + a₁b₁) + a₂b₂) + …`, with no fused operations), without their temporaries: the
+// cross-covariance is 6×28, and each `a bᵀ` or `Aᵀ` of it made and copied a matrix of that size.
+
+/// `m -= a bᵀ + c dᵀ`.
+fn sub_rank2<const R: usize, const C: usize>(
+    m: &mut SMatrix<f64, R, C>,
+    (a, b): (&SMatrix<f64, R, 1>, &SMatrix<f64, C, 1>),
+    (c, d): (&SMatrix<f64, R, 1>, &SMatrix<f64, C, 1>),
+) {
+    for j in 0..C {
+        let (bj, dj) = (b[j], d[j]);
+        for i in 0..R {
+            m[(i, j)] -= a[i] * bj + c[i] * dj;
+        }
+    }
+}
+
+/// `m -= a bᵀ`.
+fn sub_rank1<const R: usize, const C: usize>(
+    m: &mut SMatrix<f64, R, C>,
+    a: &SMatrix<f64, R, 1>,
+    b: &SMatrix<f64, C, 1>,
+) {
+    for j in 0..C {
+        let bj = b[j];
+        for i in 0..R {
+            m[(i, j)] -= a[i] * bj;
+        }
+    }
+}
+
+/// `p ← (p + pᵀ) / 2`.
+fn symmetrise(p: &mut Matrix6) {
+    for j in 0..6 {
+        for i in j..6 {
+            let v = (p[(i, j)] + p[(j, i)]) * 0.5;
+            p[(i, j)] = v;
+            p[(j, i)] = v;
+        }
+    }
+}
+
+/// `topᵀ h + v`, `top` the first three rows of the cross-covariance.
+fn top_transpose_times_plus(pxc: &CrossCov, h: &Vector3<f64>, v: &VectorC) -> VectorC {
+    VectorC::from_fn(|j, _| (pxc[(0, j)] * h[0] + pxc[(1, j)] * h[1]) + pxc[(2, j)] * h[2] + v[j])
+}
+
 impl Mekf {
     /// A filter with this configuration and, optionally, the reference magnetic field in NED
     /// (any unit, the magnetometer's). Without a reference, heading comes from the field's
@@ -657,11 +706,14 @@ impl Mekf {
         self.p.fixed_view_mut::<3, 3>(3, 3).copy_from(&c_new);
         if self.consider {
             // the consider states are constant: only the state's rows move, δθ ← Φ₁₁δθ − Δt δb
-            let top = self.pxc.fixed_view::<3, NC>(0, 0).into_owned();
-            let bottom = self.pxc.fixed_view::<3, NC>(3, 0).into_owned();
-            self.pxc
-                .fixed_view_mut::<3, NC>(0, 0)
-                .copy_from(&(phi11 * top - bottom * dt));
+            for j in 0..NC {
+                let top = Vector3::new(self.pxc[(0, j)], self.pxc[(1, j)], self.pxc[(2, j)]);
+                for i in 0..3 {
+                    self.pxc[(i, j)] = ((phi11[(i, 0)] * top[0] + phi11[(i, 1)] * top[1])
+                        + phi11[(i, 2)] * top[2])
+                        - self.pxc[(3 + i, j)] * dt;
+                }
+            }
         }
         if self.transition_wanted {
             self.transition_f12 = phi11 * self.transition_f12 - Matrix3::identity() * dt;
@@ -880,7 +932,7 @@ impl Mekf {
             }
             let top = self.pxc.fixed_view::<3, NC>(0, 0);
             for i in 0..2 {
-                mc[i] = top.transpose() * h[i] + self.pcc_times(&hc[i]);
+                mc[i] = top_transpose_times_plus(&self.pxc, &h[i], &self.pcc_times(&hc[i]));
             }
             g0 += self.pxc * hc[0];
             g1 += self.pxc * hc[1];
@@ -919,10 +971,10 @@ impl Mekf {
             let k1 = g0 * i01 + g1 * i11;
             let dx = g0 * y0 + g1 * y1;
             self.apply_correction(&dx);
-            self.p -= k0 * g0.transpose() + k1 * g1.transpose();
-            self.p = (self.p + self.p.transpose()) * 0.5;
+            sub_rank2(&mut self.p, (&k0, &g0), (&k1, &g1));
+            symmetrise(&mut self.p);
             if self.consider {
-                self.pxc -= k0 * mc[0].transpose() + k1 * mc[1].transpose();
+                sub_rank2(&mut self.pxc, (&k0, &mc[0]), (&k1, &mc[1]));
             }
             return Outcome::Accepted {
                 nis: nis_first.unwrap_or(nis),
@@ -943,7 +995,7 @@ impl Mekf {
         let mut mc = VectorC::zeros();
         if self.consider {
             let top = self.pxc.fixed_view::<3, NC>(0, 0);
-            mc = top.transpose() * h + self.pcc_times(hc);
+            mc = top_transpose_times_plus(&self.pxc, h, &self.pcc_times(hc));
             g += self.pxc * hc;
             s += h.dot(&(top * hc)) + hc.dot(&mc);
         }
@@ -961,9 +1013,9 @@ impl Mekf {
         self.apply_correction(&(kr * nu));
         let kg = kr * g.transpose();
         self.p += -kg - kg.transpose() + kr * kr.transpose() * s;
-        self.p = (self.p + self.p.transpose()) * 0.5;
+        symmetrise(&mut self.p);
         if self.consider {
-            self.pxc -= kr * mc.transpose();
+            sub_rank1(&mut self.pxc, &kr, &mc);
         }
         Outcome::Accepted { nis }
     }
@@ -1521,5 +1573,45 @@ impl Mekf {
             rejected_accel,
             rejected_mag,
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng, rngs::StdRng};
+
+    fn random<const R: usize, const C: usize>(rng: &mut StdRng) -> SMatrix<f64, R, C> {
+        SMatrix::from_fn(|_, _| rng.random_range(-1.0..1.0) * 10f64.powi(rng.random_range(-6..3)))
+    }
+
+    #[test]
+    fn the_in_place_forms_are_the_expressions_value_for_value() {
+        let mut rng = StdRng::seed_from_u64(14);
+        for _ in 0..200 {
+            let (k0, k1): (Vector6, Vector6) = (random(&mut rng), random(&mut rng));
+            let (g0, g1): (Vector6, Vector6) = (random(&mut rng), random(&mut rng));
+            let (m0, m1): (VectorC, VectorC) = (random(&mut rng), random(&mut rng));
+            let p: Matrix6 = random(&mut rng);
+            let pxc: CrossCov = random(&mut rng);
+            let mut a = p;
+            sub_rank2(&mut a, (&k0, &g0), (&k1, &g1));
+            assert_eq!(a, p - (k0 * g0.transpose() + k1 * g1.transpose()));
+            let mut a = pxc;
+            sub_rank2(&mut a, (&k0, &m0), (&k1, &m1));
+            assert_eq!(a, pxc - (k0 * m0.transpose() + k1 * m1.transpose()));
+            let mut a = pxc;
+            sub_rank1(&mut a, &k0, &m0);
+            assert_eq!(a, pxc - k0 * m0.transpose());
+            let mut a = p;
+            symmetrise(&mut a);
+            assert_eq!(a, (p + p.transpose()) * 0.5);
+            let h: Vector3<f64> = random(&mut rng);
+            let top = pxc.fixed_view::<3, NC>(0, 0);
+            assert_eq!(
+                top_transpose_times_plus(&pxc, &h, &m0),
+                top.transpose() * h + m0
+            );
+        }
     }
 }
