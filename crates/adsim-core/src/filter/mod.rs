@@ -285,6 +285,8 @@ struct RestState {
 pub struct Mekf {
     config: FilterConfig,
     mag_reference: Option<Vector3<f64>>,
+    /// The reference's norm, dip and azimuth (rad), taken once (see [`Mekf::update_mag`]).
+    mag_reference_angles: Option<(f64, f64, f64)>,
     q: UnitQuaternion<f64>,
     bias: Vector3<f64>,
     p: Matrix6,
@@ -406,6 +408,23 @@ fn sub_rank1<const R: usize, const C: usize>(
     }
 }
 
+/// `P_xc v` for a `v` that is zero outside the column ranges `(start, len)` given, in
+/// increasing order: the terms of `P_xc v` in the same order, the zero ones left out (the same
+/// values; a sum of zeros only may differ in its sign).
+fn cross_times(pxc: &CrossCov, v: &VectorC, columns: &[(usize, usize)]) -> Vector6 {
+    let mut out: Option<Vector6> = None;
+    for &(start, len) in columns {
+        for j in start..start + len {
+            let term = pxc.column(j) * v[j];
+            out = Some(match out {
+                Some(o) => term + o,
+                None => term,
+            });
+        }
+    }
+    out.unwrap_or_else(Vector6::zeros)
+}
+
 /// `p ← (p + pᵀ) / 2`.
 fn symmetrise(p: &mut Matrix6) {
     for j in 0..6 {
@@ -445,6 +464,13 @@ impl Mekf {
         Ok(Self {
             config,
             mag_reference: mag_reference_ned,
+            mag_reference_angles: mag_reference_ned.map(|r| {
+                (
+                    r.norm(),
+                    float::atan2(r.z, float::hypot(r.x, r.y)),
+                    float::atan2(r.y, r.x),
+                )
+            }),
             q: UnitQuaternion::identity(),
             bias: Vector3::zeros(),
             p,
@@ -517,11 +543,23 @@ impl Mekf {
     fn pcc_times(&self, v: &VectorC) -> VectorC {
         let mut out = VectorC::zeros();
         let (va, vm) = (v.fixed_rows::<12>(C_ACCEL), v.fixed_rows::<12>(C_MAG));
-        let mut a = self.constant.accel * va;
-        let mut m = self.constant.mag * vm;
+        // a sensor's update has no sensitivity to the other sensor's states: a block whose
+        // part of `v` is zero adds nothing (zeros, whatever the sign of a sum of them)
+        let (a_used, m_used) = (va.iter().any(|&x| x != 0.0), vm.iter().any(|&x| x != 0.0));
+        let zero = crate::math::SMatrix::<f64, 12, 1>::zeros();
+        let mut a = if a_used {
+            self.constant.accel * va
+        } else {
+            zero
+        };
+        let mut m = if m_used { self.constant.mag * vm } else { zero };
         if self.consider_cross {
-            a += self.constant.mag_accel.transpose() * vm;
-            m += self.constant.mag_accel * va;
+            if m_used {
+                a += self.constant.mag_accel.transpose() * vm;
+            }
+            if a_used {
+                m += self.constant.mag_accel * va;
+            }
         }
         let r = self.constant.mag_reference * v.fixed_rows::<3>(C_REF);
         out.fixed_rows_mut::<12>(C_ACCEL).copy_from(&a);
@@ -930,14 +968,25 @@ impl Mekf {
                     hc[i][C_DELAY] = e.dot(&w.cross(b_hat));
                 }
             }
-            let top = self.pxc.fixed_view::<3, NC>(0, 0);
             for i in 0..2 {
                 mc[i] = top_transpose_times_plus(&self.pxc, &h[i], &self.pcc_times(&hc[i]));
             }
-            g0 += self.pxc * hc[0];
-            g1 += self.pxc * hc[1];
-            let ctop0 = top * hc[0];
-            let ctop1 = top * hc[1];
+            // `hc` is zero outside this sensor's block and, when they are given, the
+            // reference's and the delay's states: the product takes only those columns
+            let mut columns = [(block, 12), (C_REF, 0), (C_DELAY, 0)];
+            if ned_from_body.is_some() {
+                columns[1].1 = 3;
+            }
+            if delay_rate.is_some() {
+                columns[2].1 = 1;
+            }
+            let t0 = cross_times(&self.pxc, &hc[0], &columns);
+            let t1 = cross_times(&self.pxc, &hc[1], &columns);
+            g0 += t0;
+            g1 += t1;
+            // the first three rows of `P_xc hc` are `top · hc`
+            let ctop0 = t0.fixed_rows::<3>(0);
+            let ctop1 = t1.fixed_rows::<3>(0);
             p00 += h[0].dot(&ctop0) + hc[0].dot(&mc[0]);
             s01 += h[0].dot(&ctop1) + hc[0].dot(&mc[1]);
             p11 += h[1].dot(&ctop1) + hc[1].dot(&mc[1]);
@@ -994,10 +1043,11 @@ impl Mekf {
         let mut s = h.dot(&g.fixed_rows::<3>(0)) + r;
         let mut mc = VectorC::zeros();
         if self.consider {
-            let top = self.pxc.fixed_view::<3, NC>(0, 0);
             mc = top_transpose_times_plus(&self.pxc, h, &self.pcc_times(hc));
-            g += self.pxc * hc;
-            s += h.dot(&(top * hc)) + hc.dot(&mc);
+            let t = self.pxc * hc;
+            g += t;
+            // the first three rows of `P_xc hc` are `top · hc`
+            s += h.dot(&t.fixed_rows::<3>(0)) + hc.dot(&mc);
         }
         if s.is_nan() || s <= 0.0 || !s.is_finite() {
             self.counts.skipped += 1;
@@ -1227,12 +1277,8 @@ impl Mekf {
             return Ok(Outcome::Skipped);
         }
         let dip = float::atan2(m_ned.z, horizontal);
-        let (norm_ref, dip_ref, azimuth_ref) = match self.mag_reference {
-            Some(r) => (
-                r.norm(),
-                float::atan2(r.z, float::hypot(r.x, r.y)),
-                float::atan2(r.y, r.x),
-            ),
+        let (norm_ref, dip_ref, azimuth_ref) = match self.mag_reference_angles {
+            Some(angles) => angles,
             None => (self.mag_norm_est, self.mag_dip_est_rad, 0.0),
         };
         let dn = (n / norm_ref - 1.0) / c.mag_norm_tolerance;
@@ -1612,6 +1658,20 @@ mod tests {
                 top_transpose_times_plus(&pxc, &h, &m0),
                 top.transpose() * h + m0
             );
+            // a sensitivity zero outside a block, the reference's and the delay's states
+            let mut v = VectorC::zeros();
+            let block = if rng.random_bool(0.5) { C_ACCEL } else { C_MAG };
+            let columns = [(block, 12), (C_REF, 3), (C_DELAY, 1)];
+            for &(start, len) in &columns {
+                v.rows_mut(start, len).copy_from(&m1.rows(start, len));
+            }
+            let n = rng.random_range(1..=3);
+            assert_eq!(cross_times(&pxc, &v, &columns[..n]), {
+                for &(start, len) in &columns[n..] {
+                    v.rows_mut(start, len).fill(0.0);
+                }
+                pxc * v
+            });
         }
     }
 }
