@@ -185,7 +185,8 @@ fn rows_thread(
             // Into a Vec: cannot fail.
             let _ = write_csv_header(&mut text, batch.truth_columns, filtered_columns);
         }
-        for item in batch.items {
+        // By reference: an item is a few kB, moving each out of the batch was a copy of it.
+        for item in &batch.items {
             let o = &item.output;
             let fe = match (&mut filter, item.observations) {
                 (Some(Ok(f)), Some(obs)) => match f.push_observed(&o.epoch, obs) {
