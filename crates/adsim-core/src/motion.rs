@@ -19,11 +19,21 @@
 //!   (the last few seconds of manoeuvre), or, with no earlier interval, `|â|/Δt` (the
 //!   acceleration came from nothing within the interval).
 //!
+//! The turn part of the acceleration need not wait for the next fix: a vehicle travelling along
+//! its velocity `v` accelerates across it by `ω × v`, and the gyro gives the rate of turn at
+//! the IMU's rate. [`with_turn_rate`] replaces the held difference's turn part by the current
+//! one (the along-track part is the change of the speed over the interval: only the velocities
+//! know it). On a car round a block (`adsim simulate --scenario street-dynamic`) this takes
+//! about a tenth off the reference's error, and so off the calibrated QUEST heading's, which
+//! that error makes almost entirely (the tilt error goes into heading through the dip).
+//!
 //! A difference that the velocity noise alone explains (its `χ²` over the three axes below
 //! [`AccelerationConfig::significance_chi2`]) is not used: on a resting table the difference of
 //! two noisy velocities is only noise (0.07 m/s² per axis for 0.05 m/s velocities, more than the
 //! accelerometer's own), and subtracting it would make the attitude worse. The caller then
 //! falls back to the rest reference `(0, 0, −g)`, as without a GPS.
+
+use crate::float;
 
 /// How many fix intervals back the largest change of the acceleration is looked for.
 pub const JERK_WINDOW: usize = 5;
@@ -151,6 +161,85 @@ pub fn acceleration_from_velocity(
     })
 }
 
+/// Below this horizontal speed (m/s) the direction of travel is not known well enough to split
+/// the acceleration into its along-track and turn parts ([`with_turn_rate`]): four times a
+/// geodetic receiver's velocity noise per axis.
+pub const TURN_MIN_SPEED_MPS: f64 = 0.12;
+
+/// The held acceleration with its turn part made current (see the module documentation).
+///
+/// A vehicle that travels along its velocity accelerates along the track (the change of its
+/// speed, which only the velocities know, late) and across it by `ω × v`, with `ω` the rate of
+/// turn about the vertical. The difference of two fixes holds the turn of half to one and a
+/// half seconds ago (a turn just begun or just ended is missing or still there), and its
+/// direction is the chord's, between the two velocities; the gyro knows the rate of turn now.
+/// So the horizontal acceleration is rebuilt from the two fixes' velocities `v₀`, `v₁`
+/// (`interval_s` apart, the epoch `age_s` after `v₁`) as
+///
+/// `a = ṡ u' + ω_D s' (−u'_E, u'_N)`,  `ṡ = (‖v₁‖ − ‖v₀‖) / Δt`,
+///
+/// with `u'` the direction of `v₁` turned by `ω_D · age_s` and `s' = ‖v₁‖ + ṡ · age_s` the
+/// speed now (held: only the velocities know it). The vertical part and the variance are
+/// kept: the variance is what the hold cannot know of the whole difference, which covers the
+/// turn part's smaller error. Unchanged when either speed is below [`TURN_MIN_SPEED_MPS`]
+/// (no direction of travel) or a number is not finite.
+pub fn with_turn_rate(
+    held: &VehicleAcceleration,
+    previous_velocity_ned_mps: [f64; 3],
+    velocity_ned_mps: [f64; 3],
+    interval_s: f64,
+    age_s: f64,
+    yaw_rate_rps: f64,
+) -> VehicleAcceleration {
+    let [vn, ve, _] = velocity_ned_mps;
+    let speed = float::hypot(vn, ve);
+    let speed0 = float::hypot(previous_velocity_ned_mps[0], previous_velocity_ned_mps[1]);
+    let a = held.accel_ned_mps2;
+    if !(speed > TURN_MIN_SPEED_MPS
+        && speed0 > TURN_MIN_SPEED_MPS
+        && speed.is_finite()
+        && speed0.is_finite()
+        && interval_s > 0.0
+        && age_s.is_finite()
+        && age_s >= 0.0
+        && yaw_rate_rps.is_finite())
+    {
+        return *held;
+    }
+    let (un, ue) = (vn / speed, ve / speed);
+    let along = (speed - speed0) / interval_s;
+    let (s, c) = float::sin_cos(yaw_rate_rps * age_s);
+    let (un2, ue2) = (c * un - s * ue, s * un + c * ue);
+    let speed_now = (speed + along * age_s).max(0.0);
+    let turn = yaw_rate_rps * speed_now;
+    let out = [along * un2 - turn * ue2, along * ue2 + turn * un2, a[2]];
+    if !out.iter().all(|x| x.is_finite()) {
+        return *held;
+    }
+    VehicleAcceleration {
+        accel_ned_mps2: out,
+        variance_mps2: held.variance_mps2,
+    }
+}
+
+/// The rate of turn about the vertical (rad/s, positive to the right, as the heading grows)
+/// from a gyro sample and the specific force in the same sensor frame, and gravity: `−ω·f/g`.
+/// With `f = a − g` and a horizontal acceleration, `ω·f = ω_h·a_h − ω_D g`, so this is `ω_D`
+/// exactly while the vehicle turns about the vertical (a car: its roll and pitch rates are a
+/// small part), whatever the acceleration tilts `f` by (normalising `f` instead would lose
+/// `1 − cos θ`, 4 % at 0.3 g). `None` when gravity is not a number above 1 m/s² or the result
+/// is not finite.
+pub fn yaw_rate_about_down(
+    rate_rps: [f64; 3],
+    specific_force_mps2: [f64; 3],
+    gravity_mps2: f64,
+) -> Option<f64> {
+    let (w, f) = (rate_rps, specific_force_mps2);
+    let dot = w[0] * f[0] + w[1] * f[1] + w[2] * f[2];
+    let yaw = -dot / gravity_mps2;
+    (gravity_mps2 > 1.0 && yaw.is_finite()).then_some(yaw)
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
@@ -229,6 +318,65 @@ mod tests {
         // j = |a|/Δt = 2, L = 1: 4 (1 + 1/12) plus the noise
         let expected = 2.0 * 0.05 * 0.05 + 4.0 * (1.0 + 1.0 / 12.0);
         assert!((a.variance_mps2[0] - expected).abs() < 1e-9, "{a:?}");
+    }
+
+    #[test]
+    fn the_turn_rate_is_the_rate_about_down_whatever_the_tilt_of_the_specific_force() {
+        // level, turning right at 0.3 rad/s with 3 m/s² to the right: f leans 17° off vertical
+        let w = yaw_rate_about_down([0.0, 0.0, 0.3], [0.0, 3.0, -9.8], 9.8).unwrap();
+        assert!((w - 0.3).abs() < 1e-12, "{w}");
+        // turned over (sensor z up): the same turn is a negative rate about sensor z
+        let w = yaw_rate_about_down([0.0, 0.0, -0.3], [0.0, -3.0, 9.8], 9.8).unwrap();
+        assert!((w - 0.3).abs() < 1e-12, "{w}");
+        assert_eq!(yaw_rate_about_down([0.0; 3], [0.0, 0.0, -9.8], 0.0), None);
+        assert_eq!(
+            yaw_rate_about_down([f64::NAN, 0.0, 0.0], [0.0; 3], 9.8),
+            None
+        );
+    }
+
+    #[test]
+    fn the_turn_part_follows_the_rate_and_a_slow_vehicle_keeps_the_difference() {
+        let held = VehicleAcceleration {
+            accel_ned_mps2: [0.5, 1.0, 0.0],
+            variance_mps2: [0.1, 0.2, 0.3],
+        };
+        // north at 10 → 11 m/s over 1 s, no turn now: only the speed's change, along north
+        let a = with_turn_rate(&held, [10.0, 0.0, 0.0], [11.0, 0.0, 0.0], 1.0, 0.5, 0.0);
+        assert!((a.accel_ned_mps2[0] - 1.0).abs() < 1e-12, "{a:?}");
+        assert!(a.accel_ned_mps2[1].abs() < 1e-12, "{a:?}");
+        assert_eq!(a.variance_mps2, held.variance_mps2);
+        // turning right at 0.2 rad/s, 0.5 s after the fix: 11.5 m/s × 0.2 to the right of a
+        // direction turned by 0.1 rad
+        let a = with_turn_rate(&held, [10.0, 0.0, 0.0], [11.0, 0.0, 0.0], 1.0, 0.5, 0.2);
+        let (s, c) = 0.1_f64.sin_cos();
+        let expect = [c - 2.3 * s, s + 2.3 * c];
+        for (got, want) in a.accel_ned_mps2.iter().zip(expect) {
+            assert!((got - want).abs() < 1e-12, "{a:?}");
+        }
+        // below the speed that gives a direction, or with bad numbers: the difference as held
+        for a in [
+            with_turn_rate(&held, [0.1, 0.0, 0.0], [0.05, 0.0, 0.0], 1.0, 0.5, 0.2),
+            with_turn_rate(&held, [10.0, 0.0, 0.0], [11.0, 0.0, 0.0], 0.0, 0.5, 0.2),
+            with_turn_rate(
+                &held,
+                [10.0, 0.0, 0.0],
+                [11.0, 0.0, 0.0],
+                1.0,
+                f64::NAN,
+                0.2,
+            ),
+            with_turn_rate(
+                &held,
+                [10.0, 0.0, 0.0],
+                [f64::INFINITY, 0.0, 0.0],
+                1.0,
+                0.5,
+                0.2,
+            ),
+        ] {
+            assert_eq!(a, held);
+        }
     }
 
     #[test]

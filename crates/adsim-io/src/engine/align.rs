@@ -9,7 +9,8 @@
 //! The accelerometer's reference is the specific force `a_n − g_n`: the vehicle's own
 //! acceleration `a_n` comes from the velocity of the usable fixes received up to the epoch
 //! (`adsim_core::motion::acceleration_from_velocity`: the difference of the last two, held,
-//! with the velocity noise and the hold's lag as its variance), and is zero (the rest
+//! with the velocity noise and the hold's lag as its variance; its turn part made current from
+//! the epoch's gyro rate and the last velocity, `adsim_core::motion::with_turn_rate`), and is zero (the rest
 //! reference `(0, 0, −g)`, as before) when it is not known or not significant: no GPS,
 //! `--no-gps` with a site, PDOP above the limit, a gap, or a vehicle at rest whose velocity
 //! difference is noise. Only fixes already received are used, so live and offline agree.
@@ -23,7 +24,8 @@ use std::collections::VecDeque;
 
 use adsim_core::geomag::{Geodetic, igrf, normal_gravity_mps2};
 use adsim_core::motion::{
-    AccelerationConfig, JERK_WINDOW, VelocityFix, acceleration_from_velocity,
+    AccelerationConfig, JERK_WINDOW, VelocityFix, acceleration_from_velocity, with_turn_rate,
+    yaw_rate_about_down,
 };
 use adsim_core::time::decimal_year_from_unix_ns;
 
@@ -340,8 +342,14 @@ impl Aligner {
     }
 
     /// The vehicle's acceleration at `t_ns` from the velocities received at or before it:
-    /// (acceleration, variance), zero when not known.
-    fn vehicle_acceleration(&mut self, t_ns: i64) -> ([f64; 3], [f64; 3]) {
+    /// (acceleration, variance), zero when not known. With the epoch's IMU sample, its turn
+    /// part is the current one (`with_turn_rate`).
+    fn vehicle_acceleration(
+        &mut self,
+        t_ns: i64,
+        imu: Option<&ImuSample>,
+        gravity_mps2: f64,
+    ) -> ([f64; 3], [f64; 3]) {
         let (Some(config), Some(origin)) =
             (self.config.vehicle_acceleration, self.velocity_origin_ns)
         else {
@@ -350,10 +358,25 @@ impl Aligner {
         let t_s = t_ns.saturating_sub(origin) as f64 * 1e-9;
         let v = self.velocities.make_contiguous();
         let k = v.partition_point(|f| f.t_s <= t_s);
-        match acceleration_from_velocity(&v[..k], t_s, &config) {
-            Some(a) => (a.accel_ned_mps2, a.variance_mps2),
-            None => ([0.0; 3], [0.0; 3]),
-        }
+        let Some(held) = acceleration_from_velocity(&v[..k], t_s, &config) else {
+            return ([0.0; 3], [0.0; 3]);
+        };
+        // (`acceleration_from_velocity` returned a value: at least two fixes up to `k`)
+        let turned = imu
+            .and_then(|s| yaw_rate_about_down(s.rate, s.accel, gravity_mps2))
+            .zip(k.checked_sub(2).and_then(|i| v.get(i..k)))
+            .map_or(held, |(w, two)| {
+                let (v0, v1) = (&two[0], &two[1]);
+                with_turn_rate(
+                    &held,
+                    v0.velocity_ned_mps,
+                    v1.velocity_ned_mps,
+                    v1.t_s - v0.t_s,
+                    t_s - v1.t_s,
+                    w,
+                )
+            });
+        (turned.accel_ned_mps2, turned.variance_mps2)
     }
 
     /// The next epoch already closed, if any.
@@ -362,9 +385,11 @@ impl Aligner {
     }
 
     /// The reference vectors and flags an epoch at `t_ns` would get now (for selecting
-    /// calibration data with the same reference logic). `None` without a usable fix or site.
+    /// calibration data with the same reference logic), without an IMU sample: the vehicle's
+    /// acceleration is the held difference, with no current turn part. `None` without a usable
+    /// fix or site.
     pub fn reference_now(&mut self, t_ns: i64) -> Option<(ReferenceVectors, EpochFlags)> {
-        self.reference_for(t_ns)
+        self.reference_for(t_ns, None)
     }
 
     /// Epochs still open (waiting for a magnetometer sample).
@@ -426,7 +451,7 @@ impl Aligner {
             (s.t_ns - t0) as f64 / (t1 - t0) as f64
         };
         let mag = [0, 1, 2].map(|i| m0[i] + w * (m1[i] - m0[i]));
-        let Some((reference, flags)) = self.reference_for(s.t_ns) else {
+        let Some((reference, flags)) = self.reference_for(s.t_ns, Some(&s)) else {
             self.stats.dropped_no_reference += 1;
             return;
         };
@@ -445,7 +470,11 @@ impl Aligner {
         });
     }
 
-    fn reference_for(&mut self, t_ns: i64) -> Option<(ReferenceVectors, EpochFlags)> {
+    fn reference_for(
+        &mut self,
+        t_ns: i64,
+        imu: Option<&ImuSample>,
+    ) -> Option<(ReferenceVectors, EpochFlags)> {
         let mut flags = EpochFlags {
             reconstructed_time: self.config.reconstructed_time,
             no_usable_fix: !matches!(self.latest_fix, Some((_, true))),
@@ -453,7 +482,8 @@ impl Aligner {
         };
         if let Some((t_fix, mut r)) = self.fix_reference {
             flags.stale_fix = t_ns - t_fix > self.config.max_fix_age_ns;
-            (r.vehicle_accel_ned_mps2, r.vehicle_accel_var_mps2) = self.vehicle_acceleration(t_ns);
+            (r.vehicle_accel_ned_mps2, r.vehicle_accel_var_mps2) =
+                self.vehicle_acceleration(t_ns, imu, r.gravity_mps2);
             return Some((r, flags));
         }
         let site = self.config.site?;
@@ -742,6 +772,45 @@ mod tests {
         b.push_imu(T0 + 3_500 * MS, [0.0; 3], [0.0; 3]);
         let e = b.push_mag(T0 + 3_510 * MS, [0.0; 3]).unwrap();
         assert!(!e.reference.has_vehicle_acceleration(), "{e:?}");
+    }
+
+    #[test]
+    fn a_steady_turn_gets_its_centripetal_acceleration_from_the_gyro_now() {
+        // a car on a circle at 10 m/s turning right at 0.3 rad/s (17°/s): its acceleration is
+        // ω s = 3 m/s² towards the centre, perpendicular to the velocity of the moment. The
+        // difference of the last two fixes is the chord's, rotated back by ω (L) ≈ 0.4 rad at
+        // L = 1.4 s; the gyro's rate and the last velocity give the acceleration of the epoch.
+        let (speed, omega) = (10.0, 0.3);
+        let velocity = |t: f64| [speed * (omega * t).cos(), speed * (omega * t).sin(), 0.0];
+        let mut a = Aligner::new(AlignConfig::default());
+        for k in 0..5 {
+            let mut f = fix(2.0);
+            f.velocity_ned_mps = Some(velocity(k as f64));
+            a.push_fix(T0 + k as i64 * 1_000 * MS, &f);
+        }
+        let t = 5.4;
+        let heading = omega * t;
+        // level, the body's x along the velocity: the specific force is the centripetal
+        // acceleration to the right and gravity up; the rate is about body z (down)
+        let g = 9.787;
+        a.push_mag(T0 + 5_390 * MS, [0.0; 3]);
+        a.push_imu(T0 + 5_400 * MS, [0.0, omega * speed, -g], [0.0, 0.0, omega]);
+        let r = a.push_mag(T0 + 5_410 * MS, [0.0; 3]).unwrap().reference;
+        let truth = [
+            -omega * speed * heading.sin(),
+            omega * speed * heading.cos(),
+            0.0,
+        ];
+        let got = r.vehicle_accel_ned_mps2;
+        let error = ((got[0] - truth[0]).powi(2) + (got[1] - truth[1]).powi(2)).sqrt();
+        // the fixes are 4 s of the circle's 21: the rate's projection on the gravity of the
+        // site against 9.787 and the held speed are exact to the rounding of g
+        assert!(
+            error < 0.01,
+            "error {error} m/s²: {got:?} against {truth:?}"
+        );
+        // and the variance still covers it
+        assert!(error * error < r.vehicle_accel_var_mps2[0] + r.vehicle_accel_var_mps2[1]);
     }
 
     #[test]
