@@ -107,7 +107,10 @@ impl<'a> Fields<'a> {
         }
         let start = self.i;
         let n = self.number()?;
-        let x = match (n.digits <= 19).then(|| decimal_to_f64(n.mantissa, n.exponent)) {
+        // The mantissa is exact when its significant digits are at most 19: leading zeros
+        // (`0.00123…`, the rates' usual shape) add nothing to it.
+        let exact = n.digits <= 19 || n.digits - leading_zeros(&self.b[start..self.i]) <= 19;
+        let x = match exact.then(|| decimal_to_f64(n.mantissa, n.exponent)) {
             Some(Some(x)) => {
                 if n.negative {
                     -x
@@ -272,6 +275,20 @@ struct Number {
     exponent: i64,
 }
 
+/// The leading zeros of a number's digits (`-0.000123` has four), which its mantissa does not
+/// hold: the digits before the first nonzero one, the decimal point skipped.
+fn leading_zeros(text: &[u8]) -> usize {
+    let mut zeros = 0;
+    for &c in text {
+        match c {
+            b'0' => zeros += 1,
+            b'-' | b'.' => {}
+            _ => break,
+        }
+    }
+    zeros
+}
+
 /// Reads decimal digits from `i` into `mantissa` (wrapping: exact up to 19 digits); returns
 /// the index after them.
 fn digits(b: &[u8], mut i: usize, mantissa: &mut u64) -> usize {
@@ -327,7 +344,9 @@ fn decimal_to_f64(m: u64, e: i64) -> Option<f64> {
         let d = 10u128.pow(e.unsigned_abs() as u32);
         let s = u128::from(m).leading_zeros();
         let n = u128::from(m) << s;
-        return round_u128(n / d, n % d != 0, -(s as i32));
+        // One division: the remainder's test by a multiplication.
+        let q = n / d;
+        return round_u128(q, q * d != n, -(s as i32));
     }
     None
 }
@@ -828,6 +847,109 @@ b"]"#,
         assert!(!truth_agrees(br#"{"quaternion_wxyz":[null,0.0,0.0,1.0]}"#).unwrap());
         assert!(!truth_agrees(br#"{"quaternion_wxyz":null}"#).unwrap());
         assert!(!truth_agrees(br#"{"roll_deg":0.0}"#).unwrap());
+    }
+
+    /// The number parser gives `str::parse::<f64>`'s bits on every text of a valid JSON
+    /// number: the writer's shortest texts of any bit pattern, the magnetometer's 17-digit
+    /// values, fixed-point texts with up to 30 decimals (leading zeros, more than 19
+    /// significant digits), exponents, subnormals and halfway cases.
+    #[test]
+    fn numbers_read_as_std_parses_them() {
+        fn check(text: &str) {
+            let want = text.parse::<f64>().unwrap();
+            // At the input's end and followed by more (digits are read eight at a time only
+            // where eight bytes follow).
+            for b in [text.to_owned(), format!("{text},0,0,0,0,0]")] {
+                let mut f = Fields {
+                    b: b.as_bytes(),
+                    i: 0,
+                    first: true,
+                };
+                let got = f.f64(false);
+                if want.is_finite() {
+                    assert_eq!(got.map(f64::to_bits), Some(want.to_bits()), "{text}");
+                    assert_eq!(f.i, text.len(), "{text}");
+                } else {
+                    assert_eq!(got, None, "{text}");
+                }
+            }
+        }
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        for _ in 0..20_000 {
+            let bits = next();
+            let x = f64::from_bits(bits);
+            if x.is_finite() {
+                check(&serde_json::to_string(&x).unwrap());
+                check(&format!("{x:e}"));
+            }
+            // Magnitudes of the sensors' values (nT, m/s², rad/s) and far below.
+            let scale = 10f64.powi((bits >> 56) as i32 % 40 - 30);
+            let y = (bits as f64 / u64::MAX as f64 - 0.5) * scale;
+            check(&serde_json::to_string(&y).unwrap());
+            let decimals = (bits >> 8) as usize % 31;
+            check(&format!("{y:.decimals$}"));
+            check(&format!("{y:.decimals$e}"));
+            // The magnetometer's counts times its scale: 17-digit texts.
+            let counts = (bits % 65_536) as f64 - 32_768.0;
+            check(&serde_json::to_string(&(counts * 20.0 / 3.0)).unwrap());
+            check(&serde_json::to_string(&(counts * 6.667)).unwrap());
+            // 19 digits over a large power of ten: a quotient of few bits beyond the 53 kept,
+            // where the remainder decides the ties.
+            let m = 1_000_000_000_000_000_000 + bits % 9_000_000_000_000_000_000;
+            check(&format!("{m}e-{}", 15 + bits % 7));
+            check(&format!("0.00{m}"));
+        }
+        for text in [
+            "0",
+            "-0",
+            "0.0",
+            "-0.0",
+            "1",
+            "-1",
+            "5e-324",
+            "4.9406564584124654e-324",
+            "2.4703282292062327e-324",
+            "2.4703282292062328e-324",
+            "1e-310",
+            "2.2250738585072011e-308",
+            "2.2250738585072014e-308",
+            "1.7976931348623157e308",
+            "1.7976931348623159e308",
+            "1e309",
+            "9007199254740992",
+            "9007199254740993",
+            "9007199254740993.0",
+            "9007199254740994",
+            "9007199254740995",
+            "18446744073709551615",
+            "18446744073709551616",
+            "0.000000000000000000001",
+            "0.00000000000000000000123456789",
+            "1.00000000000000011102230246251565404236316680908203125",
+            "1.00000000000000011102230246251565404236316680908203124",
+            "0.0033556853808906144",
+            "-0.0001597945419471721",
+            "-21613.333333333336",
+            "29.923222656249997",
+            "-10.448315627002776",
+            "1E22",
+            "1e23",
+            "1e-22",
+            "1e-23",
+            "123456789012345678901234567890",
+            "0.1e1",
+            "10e-1",
+            "1e+0",
+            "0E-5",
+        ] {
+            check(text);
+        }
     }
 
     proptest! {
