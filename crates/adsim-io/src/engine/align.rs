@@ -20,9 +20,10 @@
 //! measured on street-dynamic 380 s: calibrated QUEST z² sum 34.2 → 17.7 (seeds 401–412) and
 //! 4.37 → 3.33 (413–420), and the filter's low-passed reference error in those stretches
 //! 1.0 → 0.45 m/s² rms; but the filter's z² sum rose 9.07 → 12.13 on 413–420 (heading rms
-//! 1.31 → 1.52°), whose error is a tilt the filter holds for minutes and which the stretches
+//! 1.31 → 1.52°), whose error is a tilt the filter holds for minutes (the accelerometer's
+//! horizontal bias, held at its prior, leaves it almost no weight) and which the stretches
 //! without a removed acceleration happened to pull back (ARCHITECTURE.md, "Known gaps"). So
-//! it is not used until the filter's tilt σ under a removed acceleration is honest.
+//! it is not used until the filter handles that bias.
 //!
 //! **Design decision:** the aligner is causal and deterministic — it only ever uses samples that
 //! have arrived, in arrival order — so replaying a run file through it gives exactly the epochs
