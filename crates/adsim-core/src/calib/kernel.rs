@@ -1,6 +1,7 @@
-//! The one inner loop every per-sample pass shares: the weighted rank-one update
-//! `S += w·v vᵀ` of a symmetric 10×10 sum (the quadric scatter, the Gauss–Newton normal
-//! matrix).
+//! The one inner loop the Gauss–Newton passes share: the weighted rank-one update
+//! `S += w·v vᵀ` of a symmetric 10×10 sum (the normal matrix and the noise information; the
+//! quadric scatter of the linear step is accumulated as its moments instead, see
+//! `ellipsoid.rs`).
 //!
 //! The upper triangle is stored as 30 pairs of adjacent columns: row `i` holds the columns
 //! `i & !1 ..= 9`, so every update is a whole number of two-wide multiply-adds the compiler maps

@@ -1479,10 +1479,10 @@ pub fn calibrate_with<P: Parallel>(
 
     // Linear step on the quadric, in constant memory.
     let mut scatter = QuadricScatter::new(sv.mean, sv.rms_radius);
-    for (k, m) in input.samples.iter().enumerate() {
+    scatter.accumulate_all(input.samples, |k| {
         let s = input.sigma.get(k);
-        scatter.accumulate(m, 1.0 / (s * s));
-    }
+        1.0 / (s * s)
+    });
     let linear = scatter
         .fit()
         .and_then(|q| extract::extract(&q, h_bar))
