@@ -259,6 +259,22 @@ struct Sample {
     w: [f64; 3],
 }
 
+/// Two samples' 3-axis residual intermediates ([`Problem::full3_pairs`]): `h = L⁻¹(m − o)`,
+/// `n = |h|`, `w = L⁻ᵀh/n`, `σ_eff`, `H` and `r = n − target`, lane by lane.
+#[derive(Clone, Copy)]
+struct Full3Pair {
+    h0: [f64; 2],
+    h1: [f64; 2],
+    h2: [f64; 2],
+    n: [f64; 2],
+    w0: [f64; 2],
+    w1: [f64; 2],
+    w2: [f64; 2],
+    sigma_eff: [f64; 2],
+    big_h: [f64; 2],
+    r: [f64; 2],
+}
+
 impl Problem<'_> {
     // Inlined into each pass so the sample never goes through memory.
     #[inline(always)]
@@ -628,15 +644,15 @@ impl Problem<'_> {
         let mut out = match self.kind {
             ResidualKind::Full3 => match (self.reference, self.sigma) {
                 (Magnitudes::Constant(h), Sigmas::Constant(s)) => {
-                    self.gradient_full3(params, weighting, |_| h, |_| s)
+                    self.gradient_full3_loss(params, weighting, |_| h, |_| s)
                 }
                 (Magnitudes::Constant(h), Sigmas::Unknown) => {
-                    self.gradient_full3(params, weighting, |_| h, |_| 1.0)
+                    self.gradient_full3_loss(params, weighting, |_| h, |_| 1.0)
                 }
                 (Magnitudes::PerSample(_), Sigmas::Unknown) => {
-                    self.gradient_full3(params, weighting, |k| self.reference.get(k), |_| 1.0)
+                    self.gradient_full3_loss(params, weighting, |k| self.reference.get(k), |_| 1.0)
                 }
-                _ => self.gradient_full3(
+                _ => self.gradient_full3_loss(
                     params,
                     weighting,
                     |k| self.reference.get(k),
@@ -653,36 +669,22 @@ impl Problem<'_> {
         out
     }
 
-    /// [`Self::gradient_pass`] of the 3-axis residual, with `H_k` and `σ_k` from closures so
-    /// that a constant one costs nothing per sample. Each Jacobian entry is a component of
-    /// `w = L⁻ᵀu` times a linear form in `h` ([`Self::evaluate`]), so the loop sums
-    /// `g·w_a·(1, h)` (10 sums) and the forms are applied once at the end.
+    /// The 3-axis residual of every `stride`-th sample, two samples side by side (lanes the
+    /// compiler pairs into SIMD), each lane's arithmetic [`Self::evaluate`]'s operation for
+    /// operation: `f(two, pair)` for each pair, where without `two` only lane 0 is a sample
+    /// (the last of an odd count). A lane with `!(n > 0)` or `n` not finite is to be skipped.
     #[inline(always)]
-    fn gradient_full3(
+    fn full3_pairs(
         &self,
-        params: &CalibrationParams,
-        weighting: &Weighting,
+        p: &[f64; 9],
+        shape: &Shape,
+        nb: f64,
         reference: impl Fn(usize) -> f64,
         sigma: impl Fn(usize) -> f64,
-    ) -> GradientSums {
-        let p = params.to_array();
-        let shape = Shape::new(params);
+        mut f: impl FnMut(bool, &Full3Pair),
+    ) {
         let (l10, l20, l21) = (shape.l[(1, 0)], shape.l[(2, 0)], shape.l[(2, 1)]);
         let [k0, k1, k2] = shape.inv_diag;
-        let inv_s = 1.0 / weighting.scale;
-        let nb = weighting.noise_bias_sigma;
-        let relative = matches!(self.reference_sigma, ReferenceSigma::Relative(_));
-        let loss = weighting.loss;
-        // Σ g w₀, Σ g w₀ h₀; Σ g w₁ (1, h₀, h₁); Σ g w₂ (1, h₀, h₁, h₂); Σ g ∂r/∂(ref).
-        let mut s0 = [0.0f64; 2];
-        let mut s1 = [0.0f64; 3];
-        let mut s2 = [0.0f64; 4];
-        let mut s_ref = 0.0;
-        let mut cost = 0.0;
-        let mut used = 0usize;
-        // Two samples' arithmetic side by side (lanes the compiler pairs into SIMD), their
-        // contributions then added one sample after the other, in sample order: the sums are
-        // those of one sample at a time, to the bit.
         let stride = self.stride.max(1);
         let count = self.samples.len().div_ceil(stride);
         let lane = |k: usize| {
@@ -741,29 +743,139 @@ impl Problem<'_> {
                     big_h[1]
                 },
             ];
+            let r = [n[0] - target[0], n[1] - target[1]];
+            f(
+                two,
+                &Full3Pair {
+                    h0,
+                    h1,
+                    h2,
+                    n,
+                    w0,
+                    w1,
+                    w2,
+                    sigma_eff,
+                    big_h,
+                    r,
+                },
+            );
+        }
+    }
+
+    /// [`Self::gradient_pass`] of the 3-axis residual, with `H_k` and `σ_k` from closures so
+    /// that a constant one costs nothing per sample. Each Jacobian entry is a component of
+    /// `w = L⁻ᵀu` times a linear form in `h` ([`Self::evaluate`]), so the loop sums
+    /// `g·w_a·(1, h)` (10 sums) and the forms are applied once at the end.
+    #[inline(always)]
+    fn gradient_full3_loss(
+        &self,
+        params: &CalibrationParams,
+        weighting: &Weighting,
+        reference: impl Fn(usize) -> f64,
+        sigma: impl Fn(usize) -> f64,
+    ) -> GradientSums {
+        // The loss's ψ and ρ as closures of the one loss in use: no match per sample.
+        match weighting.loss {
+            RobustLoss::None => {
+                self.gradient_full3(params, weighting, reference, sigma, |z| z, |z| 0.5 * z * z)
+            }
+            RobustLoss::Huber { c } => {
+                let f = RobustLoss::Huber { c };
+                self.gradient_full3(
+                    params,
+                    weighting,
+                    reference,
+                    sigma,
+                    move |z| f.psi(z),
+                    move |z| f.rho(z),
+                )
+            }
+            f @ RobustLoss::Tukey { .. } => self.gradient_full3(
+                params,
+                weighting,
+                reference,
+                sigma,
+                move |z| f.psi(z),
+                move |z| f.rho(z),
+            ),
+        }
+    }
+
+    /// [`Self::gradient_full3_loss`] for one loss, given as its `ψ` and `ρ`.
+    #[inline(always)]
+    fn gradient_full3(
+        &self,
+        params: &CalibrationParams,
+        weighting: &Weighting,
+        reference: impl Fn(usize) -> f64,
+        sigma: impl Fn(usize) -> f64,
+        psi: impl Fn(f64) -> f64,
+        rho: impl Fn(f64) -> f64,
+    ) -> GradientSums {
+        let p = params.to_array();
+        let shape = Shape::new(params);
+        let inv_s = 1.0 / weighting.scale;
+        let nb = weighting.noise_bias_sigma;
+        let relative = matches!(self.reference_sigma, ReferenceSigma::Relative(_));
+        // Σ g w₀, Σ g w₀ h₀; Σ g w₁ (1, h₀, h₁); Σ g w₂ (1, h₀, h₁, h₂); Σ g ∂r/∂(ref); Σ ρ:
+        // each as two partial sums, of the even and of the odd samples.
+        let mut acc = [[0.0f64; 2]; 11];
+        let mut used = 0usize;
+        self.full3_pairs(&p, &shape, nb, reference, sigma, |two, x| {
+            let Full3Pair {
+                h0,
+                h1,
+                h2,
+                n,
+                w0,
+                w1,
+                w2,
+                sigma_eff,
+                big_h,
+                r,
+            } = *x;
             let inv = [inv_s / sigma_eff[0], inv_s / sigma_eff[1]];
-            let z = [(n[0] - target[0]) * inv[0], (n[1] - target[1]) * inv[1]];
-            let g = [loss.psi(z[0]) * inv[0], loss.psi(z[1]) * inv[1]];
-            for l in 0..if two { 2 } else { 1 } {
-                if !(n[l] > 0.0) || !n[l].is_finite() {
-                    continue;
-                }
-                used += 1;
-                cost += loss.rho(z[l]);
+            let z = [r[0] * inv[0], r[1] * inv[1]];
+            let g = [psi(z[0]) * inv[0], psi(z[1]) * inv[1]];
+            let ok = [
+                n[0] > 0.0 && n[0].is_finite(),
+                n[1] > 0.0 && n[1].is_finite(),
+            ];
+            // Lane l of each sum takes the samples of lane l: both at once when both are used
+            // (nearly always), else one at a time.
+            let add = |l: usize, acc: &mut [[f64; 2]; 11]| {
                 let g = g[l];
                 let (g0, g1, g2) = (g * w0[l], g * w1[l], g * w2[l]);
-                s0[0] += g0;
-                s0[1] += g0 * h0[l];
-                s1[0] += g1;
-                s1[1] += g1 * h0[l];
-                s1[2] += g1 * h1[l];
-                s2[0] += g2;
-                s2[1] += g2 * h0[l];
-                s2[2] += g2 * h1[l];
-                s2[3] += g2 * h2[l];
-                s_ref += if relative { g * big_h[l] } else { g };
+                acc[0][l] += g0;
+                acc[1][l] += g0 * h0[l];
+                acc[2][l] += g1;
+                acc[3][l] += g1 * h0[l];
+                acc[4][l] += g1 * h1[l];
+                acc[5][l] += g2;
+                acc[6][l] += g2 * h0[l];
+                acc[7][l] += g2 * h1[l];
+                acc[8][l] += g2 * h2[l];
+                acc[9][l] += if relative { g * big_h[l] } else { g };
+                acc[10][l] += rho(z[l]);
+            };
+            if two && ok[0] && ok[1] {
+                used += 2;
+                add(0, &mut acc);
+                add(1, &mut acc);
+            } else {
+                for l in 0..if two { 2 } else { 1 } {
+                    if ok[l] {
+                        used += 1;
+                        add(l, &mut acc);
+                    }
+                }
             }
-        }
+        });
+        let sum = |i: usize| acc[i][0] + acc[i][1];
+        let s0 = [sum(0), sum(1)];
+        let s1 = [sum(2), sum(3), sum(4)];
+        let s2 = [sum(5), sum(6), sum(7), sum(8)];
+        let (s_ref, cost) = (sum(9), sum(10));
         // The Jacobian's forms (see `evaluate`), applied to the sums.
         let (b, c) = (p[4], p[5]);
         let (sr, cr) = (shape.sin_rho, shape.cos_rho);
@@ -938,11 +1050,41 @@ impl Problem<'_> {
         let p = params.to_array();
         let shape = Shape::new(params);
         let mut used = 0;
-        for k in (0..n).step_by(self.stride.max(1)) {
-            if let Some(s) = self.evaluate(k, self.samples[k], &p, &shape, noise_bias_sigma, false)
-            {
-                scratch[used] = s.r / s.sigma_eff;
-                used += 1;
+        if let ResidualKind::Full3 = self.kind {
+            let nb = noise_bias_sigma;
+            let mut put = |two: bool, x: &Full3Pair| {
+                let z = [x.r[0] / x.sigma_eff[0], x.r[1] / x.sigma_eff[1]];
+                for l in 0..if two { 2 } else { 1 } {
+                    if x.n[l] > 0.0 && x.n[l].is_finite() {
+                        scratch[used] = z[l];
+                        used += 1;
+                    }
+                }
+            };
+            match (self.reference, self.sigma) {
+                (Magnitudes::Constant(h), Sigmas::Constant(s)) => {
+                    self.full3_pairs(&p, &shape, nb, |_| h, |_| s, &mut put)
+                }
+                (Magnitudes::Constant(h), Sigmas::Unknown) => {
+                    self.full3_pairs(&p, &shape, nb, |_| h, |_| 1.0, &mut put)
+                }
+                _ => self.full3_pairs(
+                    &p,
+                    &shape,
+                    nb,
+                    |k| self.reference.get(k),
+                    |k| self.sigma.get(k),
+                    &mut put,
+                ),
+            }
+        } else {
+            for k in (0..n).step_by(self.stride.max(1)) {
+                if let Some(s) =
+                    self.evaluate(k, self.samples[k], &p, &shape, noise_bias_sigma, false)
+                {
+                    scratch[used] = s.r / s.sigma_eff;
+                    used += 1;
+                }
             }
         }
         mad_sigma(&mut scratch[..used]).ok_or(CalibError::TooFewSamples { got: used, need: 1 })
