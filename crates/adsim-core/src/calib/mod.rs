@@ -748,20 +748,32 @@ fn survey(input: &Input<'_>, options: &Options) -> Result<Survey, CalibError> {
     }
     let nf = n as f64;
     let mean = [sum[0] / nf, sum[1] / nf, sum[2] / nf];
-    let mut cov = Matrix3::zeros();
+    // The upper triangle of Σ d dᵀ (the lower one is the same products).
+    let mut c = [0.0; 6];
     let mut acc_mean = 0.0;
     let mut acc_m2 = 0.0;
     let mut max_abs = 0.0f64;
     for k in 0..n {
         let m = input.samples[k];
-        let d = Vector3::new(m[0] - mean[0], m[1] - mean[1], m[2] - mean[2]);
-        cov += d * d.transpose();
+        let d = [m[0] - mean[0], m[1] - mean[1], m[2] - mean[2]];
+        c[0] += d[0] * d[0];
+        c[1] += d[0] * d[1];
+        c[2] += d[0] * d[2];
+        c[3] += d[1] * d[1];
+        c[4] += d[1] * d[2];
+        c[5] += d[2] * d[2];
         let r = float::sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) - input.reference.get(k);
         let delta = r - acc_mean;
         acc_mean += delta / (k + 1) as f64;
         acc_m2 += delta * (r - acc_mean);
         max_abs = max_abs.max(r.abs());
     }
+    #[rustfmt::skip]
+    let mut cov = Matrix3::new(
+        c[0], c[1], c[2],
+        c[1], c[3], c[4],
+        c[2], c[4], c[5],
+    );
     cov /= nf;
     let rms_radius = float::sqrt(cov.trace());
     let h_bar = float::sqrt(h2 / nf);
