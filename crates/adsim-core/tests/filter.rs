@@ -485,6 +485,89 @@ fn smoother_is_consistent_and_better_than_the_filter() {
     assert!(s_nees > 1.0 && s_nees < 9.0);
 }
 
+#[test]
+fn a_step_without_the_smoothers_record_gives_the_same_estimates() {
+    let reference = Vector3::from(FIELD_NED);
+    let mut recorded = Mekf::new(matched_config(), Some(reference)).unwrap();
+    let mut unrecorded = recorded.clone();
+    let mut sim = Sim::new(11, UnitQuaternion::identity(), tumble);
+    let mut records = Vec::new();
+    let mut next_mag = 0.003;
+    for k in 0..(40.0 * IMU_HZ) as usize {
+        // a 3 s gap in the IMU (a re-initialisation) and a non-finite gyro sample
+        let t = k as f64 / IMU_HZ + if k >= 400 { 3.0 } else { 0.0 };
+        let w = sim.advance(t);
+        let g = if k == 200 {
+            Vector3::new(f64::NAN, 0.0, 0.0)
+        } else {
+            sim.gyro(w, 1.0 / IMU_HZ)
+        };
+        let f = sim.accel();
+        let mut m = None;
+        while next_mag <= t {
+            m = Some(sim.mag());
+            next_mag += 1.0 / MAG_HZ;
+        }
+        let a = recorded.step(t, Some(g), Some(f), m).unwrap();
+        // the filter alone, except for a stretch of recorded steps in between
+        let b = if (300..320).contains(&k) {
+            unrecorded.step(t, Some(g), Some(f), m).unwrap()
+        } else {
+            unrecorded.step_unrecorded(t, Some(g), Some(f), m).unwrap()
+        };
+        assert_eq!(
+            (
+                a.t_s,
+                a.initialised,
+                a.ned_from_body,
+                a.gyro_bias_rps,
+                a.covariance
+            ),
+            (
+                b.t_s,
+                b.initialised,
+                b.ned_from_body,
+                b.gyro_bias_rps,
+                b.covariance
+            ),
+            "step {k}"
+        );
+        assert_eq!(
+            (a.rejected_accel, a.rejected_mag),
+            (b.rejected_accel, b.rejected_mag)
+        );
+        if !(300..320).contains(&k) {
+            assert!(!b.linked);
+            assert_eq!(b.transition, SMatrix::<f64, 6, 6>::identity());
+            assert_eq!(
+                (
+                    b.prior_ned_from_body,
+                    b.prior_gyro_bias_rps,
+                    b.prior_covariance
+                ),
+                (b.ned_from_body, b.gyro_bias_rps, b.covariance)
+            );
+            records.push(b);
+        }
+    }
+    assert_eq!(recorded.counts(), unrecorded.counts());
+    assert!(recorded.counts().reinit_gap >= 1 && recorded.counts().skipped >= 1);
+    assert_eq!(recorded.state(), unrecorded.state());
+    // the smoother leaves such records as they are
+    let before = records.clone();
+    smooth(&mut records);
+    assert_eq!(records, before);
+    // a propagation step with the errors of `step`
+    assert!(matches!(
+        unrecorded.step_unrecorded(f64::NAN, None, None, None),
+        Err(FilterError::NonFiniteInput { .. })
+    ));
+    assert!(matches!(
+        unrecorded.step_unrecorded(0.0, Some(Vector3::zeros()), None, None),
+        Err(FilterError::TimeNotIncreasing { .. })
+    ));
+}
+
 /// A 100 Hz IMU and magnetometer whose field is `delay_steps` samples old, over a fast tumble
 /// (up to ~2 rad/s, where 20 ms turn the field by 2°); the first pass smoothed, the rows and the
 /// truth.

@@ -1576,6 +1576,35 @@ impl Mekf {
         self.step_with_gravity(t_s, gyro_rps, specific_force_mps2, None, mag)
     }
 
+    /// [`Mekf::step`] for a filter whose records no smoother will read: the same estimates,
+    /// counts and errors, without the smoother's bookkeeping (no transition accumulated, no
+    /// prior kept). The record's posterior fields (time, attitude, bias, covariance,
+    /// `initialised`, the rejections) are [`Mekf::step`]'s; its prior is the posterior, its
+    /// transition the identity and it is not `linked`, so [`smooth`] leaves it filtered.
+    pub fn step_unrecorded(
+        &mut self,
+        t_s: f64,
+        gyro_rps: Option<Vector3<f64>>,
+        specific_force_mps2: Option<Vector3<f64>>,
+        mag: Option<Vector3<f64>>,
+    ) -> Result<StepRecord, FilterError> {
+        // A `step` before this one asked for the transition; nothing reads it now.
+        self.transition_wanted = false;
+        let StepFlags {
+            rejected_accel,
+            rejected_mag,
+        } = self.advance(t_s, gyro_rps, specific_force_mps2, mag)?;
+        Ok(StepRecord::new(
+            t_s,
+            self.state(),
+            None,
+            Matrix6::identity(),
+            false,
+            rejected_accel,
+            rejected_mag,
+        ))
+    }
+
     /// [`Mekf::step`] for a smoother's second pass: `gravity` is the row's specific force
     /// low-passed forwards and backwards over the whole run ([`zero_phase_gravity`]), used for
     /// the gravity update instead of the filter's causal low-pass (which lags by about its time

@@ -437,7 +437,8 @@ fn checked(
 /// The filter over a run's epochs.
 #[derive(Clone, Debug)]
 pub struct FilterRun {
-    /// One per output.
+    /// One per output. Their [`FilteredEpoch::record`] is the smoother's when smoothed, else
+    /// the posterior only ([`FilteredAttitude::without_smoother_records`]).
     pub epochs: Vec<FilteredEpoch>,
     /// The filter's counters.
     pub counts: FilterCounts,
@@ -456,12 +457,26 @@ pub fn filter_outputs(
     filter: FilterConfig,
     smoothed: bool,
 ) -> Result<FilterRun, AttitudeJobError> {
-    let mut f = FilteredAttitude::new(pipeline, filter)?;
+    let mut f = filter_runner(pipeline, filter, smoothed)?;
     let mut epochs = Vec::with_capacity(outputs.len());
     for o in outputs {
         epochs.push(f.push(&o.epoch)?);
     }
     finish_filter(&f, epochs, smoothed)
+}
+
+/// The filter's runner: with the smoother's records only when they will be smoothed.
+fn filter_runner(
+    pipeline: &PipelineConfig,
+    filter: FilterConfig,
+    smoothed: bool,
+) -> Result<FilteredAttitude, PipelineError> {
+    let f = FilteredAttitude::new(pipeline, filter)?;
+    Ok(if smoothed {
+        f
+    } else {
+        f.without_smoother_records()
+    })
 }
 
 /// The filter's run from its epochs: smoothed (the RTS smoother, then the second pass) for
@@ -537,7 +552,7 @@ impl FilterFeed {
         impl FnOnce() -> Result<FilterRun, AttitudeJobError> + Send + use<>,
     ) {
         let (tx, rx) = sync_channel::<Vec<FilterItem>>(FILTER_BATCHES_AHEAD);
-        let made = FilteredAttitude::new(pipeline, filter);
+        let made = filter_runner(pipeline, filter, smoothed);
         let work = move || {
             let mut f = made?;
             let mut epochs = Vec::new();

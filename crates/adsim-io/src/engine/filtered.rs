@@ -306,7 +306,8 @@ pub struct FilteredEpoch {
     pub rejected_mag: bool,
     /// The filter re-initialised at this epoch, and why.
     pub reinit: Option<Reinit>,
-    /// What the smoother needs (times in the filter's clock, s).
+    /// What the smoother needs (times in the filter's clock, s); the posterior only from a
+    /// runner [`FilteredAttitude::without_smoother_records`].
     pub record: StepRecord,
     /// What the filter was given.
     pub input: FilterInput,
@@ -386,6 +387,9 @@ pub struct FilteredAttitude {
     last_reinit: Option<(f64, Reinit)>,
     /// The previous epoch's rate (body) and time (filter clock, s).
     previous_rate: Option<(f64, Vector3<f64>)>,
+    /// Whether each [`FilteredEpoch::record`] is filled for the smoother (see
+    /// [`FilteredAttitude::without_smoother_records`]).
+    smoother_records: bool,
 }
 
 impl FilteredAttitude {
@@ -404,7 +408,17 @@ impl FilteredAttitude {
             t0_ns: 0,
             last_reinit: None,
             previous_rate: None,
+            smoother_records: true,
         })
+    }
+
+    /// The same runner for a filter alone: the same estimates, counts and errors, without the
+    /// smoother's bookkeeping ([`Mekf::step_unrecorded`]). Each [`FilteredEpoch::record`] then
+    /// holds the posterior only (its prior is the posterior, its transition the identity, not
+    /// `linked`), which [`adsim_core::filter::smooth`] leaves as it is.
+    pub fn without_smoother_records(mut self) -> Self {
+        self.smoother_records = false;
+        self
     }
 
     /// The filter, set up at the first epoch with its reference, gravity and σ.
@@ -513,7 +527,11 @@ impl FilteredAttitude {
             accel_reference_sigma_mps2: reference_sigma,
         };
         mekf.set_accel_reference_sigma(reference_sigma);
-        let stepped = mekf.step(t_s, Some(gyro), Some(f), Some(mag.body));
+        let stepped = if self.smoother_records {
+            mekf.step(t_s, Some(gyro), Some(f), Some(mag.body))
+        } else {
+            mekf.step_unrecorded(t_s, Some(gyro), Some(f), Some(mag.body))
+        };
         let last = mekf.last_reinit();
         let record = stepped?;
         let reinit = match last {

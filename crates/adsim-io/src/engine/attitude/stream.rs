@@ -386,8 +386,11 @@ fn stream(
     align.reconstructed_time |= reconstructed;
     std::thread::scope(|scope| {
         let (tx, rx) = sync_channel::<Batch>(BATCHES_AHEAD);
+        // No smoother reads the stream's records (a smoothed job takes the collecting path).
         let made = filter.then(|| {
-            FilteredAttitude::new(&job.pipeline, job.filter).map_err(AttitudeJobError::from)
+            FilteredAttitude::new(&job.pipeline, job.filter)
+                .map(FilteredAttitude::without_smoother_records)
+                .map_err(AttitudeJobError::from)
         });
         let rows = spawn_in(scope, "adsim-rows", move || rows_thread(rx, made, file));
         let mut feed = Feed {
