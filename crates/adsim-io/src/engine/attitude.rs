@@ -32,7 +32,7 @@ use crate::engine::align::{AlignStats, Aligner, Epoch};
 use crate::engine::fixed::{push_fixed, push_i64};
 use crate::engine::offline::{
     Evaluation, RunSamples, Sample, SolutionScore, euler_errors_deg_from, evaluate, load_run,
-    run_metadata, score_estimates, stream_run,
+    rem_euclid_360, run_metadata, score_estimates, stream_run,
 };
 use crate::engine::pipeline::{
     AttitudeEstimate, AttitudeOutput, EpochSolver, PipelineConfig, PipelineError, flag_names,
@@ -1008,18 +1008,45 @@ fn push_rows(r: &RunAttitude, truth: bool, range: std::ops::Range<usize>, line: 
             .then(|| r.run.truth_attitude.get(&o.epoch.t_ns))
             .flatten()
             .map(euler_from_quaternion);
-        push_row(line, o, truth, true_euler.as_ref(), r.filtered_at(i));
+        let filtered = r.filtered_at(i);
+        let errors = true_euler.as_ref().map(|t| row_errors(o, filtered, t));
+        push_row(
+            line,
+            o,
+            truth,
+            true_euler.as_ref().zip(errors.as_ref()),
+            filtered,
+        );
     }
 }
 
+/// The errors (deg, [`euler_errors_deg_from`]) of an epoch's uncalibrated, calibrated and
+/// filtered estimates against the true Euler angles, `None` where there is no such estimate:
+/// taken once for the row and the scores.
+pub(crate) type RowErrors = [Option<[f64; 3]>; 3];
+
+/// The [`RowErrors`] of an output and its filtered estimate against `truth`.
+pub(crate) fn row_errors(
+    o: &AttitudeOutput,
+    filtered: Option<&FilteredEpoch>,
+    truth: &Euler,
+) -> RowErrors {
+    let err = |e: Option<&AttitudeEstimate>| e.map(|e| euler_errors_deg_from(e, truth));
+    [
+        err(o.uncalibrated.as_ref().ok()),
+        err(o.calibrated.as_ref().and_then(|c| c.as_ref().ok())),
+        err(filtered.and_then(|f| f.estimate.as_ref())),
+    ]
+}
+
 /// Appends the CSV row of one output: with `truth` the truth's columns (empty without
-/// `true_euler`, the true attitude's Euler angles at the epoch), with `filtered` the
-/// `filt_…` columns (see [`write_csv`]).
+/// `true_euler`, the true attitude's Euler angles at the epoch with the estimates' errors
+/// against them, [`row_errors`]), with `filtered` the `filt_…` columns (see [`write_csv`]).
 fn push_row(
     line: &mut Vec<u8>,
     o: &AttitudeOutput,
     truth: bool,
-    true_euler: Option<&Euler>,
+    true_euler: Option<(&Euler, &RowErrors)>,
     filtered: Option<&FilteredEpoch>,
 ) {
     // The numbers' text is std's (`fixed`), made without the formatting machinery.
@@ -1037,15 +1064,14 @@ fn push_row(
     push_estimate_cells(line, c);
     if truth {
         match true_euler {
-            Some(t) => {
-                let h = t.heading_rad.to_degrees().rem_euclid(360.0);
+            Some((t, errors)) => {
+                let h = rem_euclid_360(t.heading_rad.to_degrees());
                 push_cells5(
                     line,
                     &[t.roll_rad.to_degrees(), t.pitch_rad.to_degrees(), h],
                 );
-                for e in [u, c] {
-                    push_errors(line, e, t);
-                }
+                push_errors(line, &errors[0]);
+                push_errors(line, &errors[1]);
             }
             None => line.extend_from_slice(b",,,,,,,,,"),
         }
@@ -1070,7 +1096,7 @@ fn push_row(
         line.push(if fe.rejected_mag { b'1' } else { b'0' });
         if truth {
             match true_euler {
-                Some(t) => push_errors(line, e, t),
+                Some((_, errors)) => push_errors(line, &errors[2]),
                 None => line.extend_from_slice(b",,,"),
             }
         }
@@ -1078,10 +1104,10 @@ fn push_row(
     line.push(b'\n');
 }
 
-/// The three error cells of an estimate against the true Euler angles.
-fn push_errors(line: &mut Vec<u8>, e: Option<&AttitudeEstimate>, truth: &Euler) {
-    match e {
-        Some(e) => push_cells5(line, &euler_errors_deg_from(e, truth)),
+/// The three error cells of an estimate against the true Euler angles (empty without one).
+fn push_errors(line: &mut Vec<u8>, errors: &Option<[f64; 3]>) {
+    match errors {
+        Some(e) => push_cells5(line, e),
         None => line.extend_from_slice(b",,,"),
     }
 }

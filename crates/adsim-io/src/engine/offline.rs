@@ -932,7 +932,23 @@ pub struct Evaluation {
 }
 
 fn wrap_deg(d: f64) -> f64 {
-    (d + 180.0).rem_euclid(360.0) - 180.0
+    rem_euclid_360(d + 180.0) - 180.0
+}
+
+/// `x.rem_euclid(360.0)`, the same value to the bit, without its remainder's loop for
+/// `−360 < x < 720` (an angle in degrees or one difference of two): there the remainder is
+/// `x` or `x − 360` (exact, `360 ≤ x < 2·360`) and a negative one has 360 added, as
+/// `rem_euclid` adds it.
+pub(crate) fn rem_euclid_360(x: f64) -> f64 {
+    if (0.0..360.0).contains(&x) {
+        x
+    } else if (360.0..720.0).contains(&x) {
+        x - 360.0
+    } else if x > -360.0 && x < 0.0 {
+        x + 360.0
+    } else {
+        x.rem_euclid(360.0)
+    }
 }
 
 /// Errors (deg) of an estimate against the truth: roll, pitch, heading (wrapped to ±180°).
@@ -997,9 +1013,20 @@ impl ScoreSums {
         q_true: &UnitQuaternion<f64>,
         truth_euler: &Euler,
     ) {
+        self.add_errors(est, q_true, &euler_errors_deg_from(est, truth_euler));
+    }
+
+    /// [`ScoreSums::add`] with the estimate's errors already taken: `err` is
+    /// `euler_errors_deg_from(est, truth_euler)` (a caller that also writes them takes them
+    /// once).
+    pub fn add_errors(
+        &mut self,
+        est: &AttitudeEstimate,
+        q_true: &UnitQuaternion<f64>,
+        err: &[f64; 3],
+    ) {
         self.n += 1;
-        let err = euler_errors_deg_from(est, truth_euler);
-        for ((a, &e), std_rad) in self.angles.iter_mut().zip(&err).zip(est.euler_std_rad) {
+        for ((a, &e), std_rad) in self.angles.iter_mut().zip(err).zip(est.euler_std_rad) {
             let s = std_rad.to_degrees();
             a.rms_deg += e * e;
             a.min_deg = a.min_deg.min(e);
@@ -1071,13 +1098,30 @@ impl EvaluationSums {
         let Some((q, t)) = truth else {
             return;
         };
-        if let Ok(e) = &o.uncalibrated {
-            self.uncalibrated.add(e, q, t);
+        let errors = [
+            o.uncalibrated.as_ref().ok(),
+            o.calibrated.as_ref().and_then(|c| c.as_ref().ok()),
+        ]
+        .map(|e| e.map(|e| euler_errors_deg_from(e, t)));
+        self.add_errors(o, q, &errors);
+    }
+
+    /// [`EvaluationSums::add`] with the errors already taken: `errors` are
+    /// `euler_errors_deg_from` of the uncalibrated and the calibrated estimate against the
+    /// true attitude `q_true` (`None` where the output has no such estimate).
+    pub fn add_errors(
+        &mut self,
+        o: &AttitudeOutput,
+        q_true: &UnitQuaternion<f64>,
+        errors: &[Option<[f64; 3]>; 2],
+    ) {
+        if let (Ok(e), Some(err)) = (&o.uncalibrated, &errors[0]) {
+            self.uncalibrated.add_errors(e, q_true, err);
         }
         if let Some(c) = &o.calibrated {
             self.any_calibrated = true;
-            if let Ok(e) = c {
-                self.calibrated.add(e, q, t);
+            if let (Ok(e), Some(err)) = (c, &errors[1]) {
+                self.calibrated.add_errors(e, q_true, err);
             }
         }
     }
@@ -1384,6 +1428,46 @@ mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
     use adsim_core::calib::CalibrationParams;
+
+    #[test]
+    fn rem_euclid_360_is_rem_euclid_to_the_bit() {
+        let mut xs = vec![
+            0.0,
+            -0.0,
+            360.0,
+            -360.0,
+            720.0,
+            -720.0,
+            1080.0,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::MIN_POSITIVE,
+            -f64::MIN_POSITIVE,
+            1e-300,
+            -1e-300,
+            1e300,
+            -1e300,
+        ];
+        for edge in [-720.0_f64, -360.0, 0.0, 360.0, 720.0, 1080.0] {
+            let (mut up, mut down) = (edge, edge);
+            for _ in 0..4 {
+                up = up.next_up();
+                down = down.next_down();
+                xs.extend([up, down]);
+            }
+        }
+        let mut rng = StdRng::seed_from_u64(360);
+        let wide = Normal::new(0.0, 400.0).unwrap();
+        xs.extend((0..100_000).map(|_| wide.sample(&mut rng)));
+        for x in xs {
+            assert_eq!(
+                rem_euclid_360(x).to_bits(),
+                x.rem_euclid(360.0).to_bits(),
+                "{x:e}"
+            );
+        }
+    }
     use adsim_core::geomag::Geodetic;
     use adsim_core::math::Vector3;
     use rand::{SeedableRng, rngs::StdRng};

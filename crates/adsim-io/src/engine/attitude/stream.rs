@@ -33,13 +33,13 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 
-use adsim_core::attitude::{Euler, FullObservation, euler_from_quaternion};
+use adsim_core::attitude::{FullObservation, euler_from_quaternion};
 use adsim_core::math::UnitQuaternion;
 
 use super::{
     AttitudeJob, AttitudeJobError, AttitudeSummary, Estimator, FilteredAttitude, SummaryRows,
-    attitude_of_run, checked, estimator_given_rates, filter_wanted, push_row, sample_has_rate,
-    spawn_in, write_csv, write_csv_header,
+    attitude_of_run, checked, estimator_given_rates, filter_wanted, push_row, row_errors,
+    sample_has_rate, spawn_in, write_csv, write_csv_header,
 };
 use crate::engine::align::{AlignStats, Aligner, Epoch};
 use crate::engine::filtered::FilterSigmas;
@@ -204,21 +204,25 @@ fn rows_thread(
                 file = None;
                 continue;
             }
+            // The true Euler angles and every estimate's errors against them, once for the
+            // scores and the row.
             let truth_euler = item.truth.as_ref().map(euler_from_quaternion);
-            let truth: Option<(&UnitQuaternion<f64>, &Euler)> =
-                item.truth.as_ref().zip(truth_euler.as_ref());
+            let errors = truth_euler.as_ref().map(|t| row_errors(o, fe.as_ref(), t));
             out.rows.add(o, fe.as_ref());
-            out.evaluation.add(o, truth);
-            if let (Some(e), Some((q, t))) = (fe.as_ref().and_then(|f| f.estimate.as_ref()), truth)
-            {
-                out.filtered_score.add(e, q, t);
+            if let (Some(q), Some([u, c, filtered])) = (item.truth.as_ref(), &errors) {
+                out.evaluation.add_errors(o, q, &[*u, *c]);
+                if let (Some(e), Some(err)) =
+                    (fe.as_ref().and_then(|f| f.estimate.as_ref()), filtered)
+                {
+                    out.filtered_score.add_errors(e, q, err);
+                }
             }
             if let Some(f) = file {
                 push_row(
                     &mut text,
                     o,
                     batch.truth_columns,
-                    truth_euler.as_ref(),
+                    truth_euler.as_ref().zip(errors.as_ref()),
                     fe.as_ref(),
                 );
                 if text.len() >= CSV_BLOCK_BYTES {
