@@ -1594,12 +1594,9 @@ impl Mekf {
             rejected_accel,
             rejected_mag,
         } = self.advance(t_s, gyro_rps, specific_force_mps2, mag)?;
-        Ok(StepRecord::new(
+        Ok(StepRecord::posterior(
             t_s,
             self.state(),
-            None,
-            Matrix6::identity(),
-            false,
             rejected_accel,
             rejected_mag,
         ))

@@ -167,6 +167,42 @@ impl StepRecord {
     }
 }
 
+impl StepRecord {
+    /// [`StepRecord::new`] without a prior or a transition (what `Mekf::step_unrecorded`
+    /// returns): the prior is the posterior, the transition the identity, not linked. Built
+    /// field by field, without the intermediate states `new` copies through.
+    pub(super) fn posterior(
+        t_s: f64,
+        post: Option<FilterState>,
+        rejected_accel: bool,
+        rejected_mag: bool,
+    ) -> Self {
+        let (initialised, q, b, p) = match post {
+            Some(s) => (true, s.ned_from_body, s.gyro_bias_rps, s.covariance),
+            None => (
+                false,
+                UnitQuaternion::identity(),
+                Vector3::zeros(),
+                Matrix6::zeros(),
+            ),
+        };
+        Self {
+            t_s,
+            initialised,
+            ned_from_body: q,
+            gyro_bias_rps: b,
+            covariance: p,
+            prior_ned_from_body: q,
+            prior_gyro_bias_rps: b,
+            prior_covariance: p,
+            transition: Matrix6::identity(),
+            linked: false,
+            rejected_accel,
+            rejected_mag,
+        }
+    }
+}
+
 /// Smooths a recorded run in place (see the module documentation). Steps whose prior
 /// covariance cannot be inverted are left filtered (and the pass restarts there). Returns the
 /// number of steps smoothed.
