@@ -375,9 +375,9 @@ const PAIR_TURN_THRESHOLD: f64 = 1.0 / 16.0;
 /// `pair` against 546 / 527; wall times beside a load of 8-10 on two cores): the quaternion
 /// solved with (D, W, λ) scaled by S/λ₀ (`S = |b₀||r₀||b₁||r₁|`, it is homogeneous in them),
 /// so that `λ′ = √((a₀² + a₁²)S² + 2a₀a₁ S·S cos)` needs no division before the square root
-/// and the quaternion's chain loses the division `1/S`: 567 / 553, no faster (`quest_ir time
-/// single 10000`, 72-78 ns either way), so the solve is bound by its instructions rather than
-/// that chain; one division for both `1/S` and the covariance's `1/λ₀`: 558 / 516; the
+/// and the quaternion's chain loses the division `1/S`: 567 / 553, and slower (the bench's
+/// `quest/2 observations`, the two builds alternated: 70-74 ns against 67-69), so the solve is
+/// bound by its instructions rather than that chain; one division for both `1/S` and the covariance's `1/λ₀`: 558 / 516; the
 /// covariance's outer products with a pre-scaled factor: 543 / 523, a change of the
 /// covariance's last bits for 3 instructions.
 #[inline(always)]
