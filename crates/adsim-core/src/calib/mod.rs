@@ -53,6 +53,7 @@
 
 pub mod accel;
 pub mod alignment;
+mod bias_correction;
 #[cfg(test)]
 mod block_tests;
 pub mod ellipsoid;
@@ -209,6 +210,10 @@ pub struct Options {
     pub max_iterations: u32,
     /// Correct the `E‖h + ε‖ ≈ H + σ²/H` bias of the radial residual (default true).
     pub correct_noise_bias: bool,
+    /// Subtract the estimator's own second-order bias from the refined estimate (default true):
+    /// `O(σ²)`, independent of the sample count, largest along weakly determined directions
+    /// (bias z on a ±30° table); see the `bias_correction` module.
+    pub correct_estimator_bias: bool,
     /// MAP refinement: the priors act as Gaussian pseudo-observations on the estimated
     /// parameters, and an estimate further than [`prior::REFUSE_BEYOND_PRIOR_SIGMAS`] prior σ
     /// from its nominal value refuses the model (default false: bare ML).
@@ -245,6 +250,7 @@ impl Default for Options {
             min_samples: 50,
             max_iterations: 50,
             correct_noise_bias: true,
+            correct_estimator_bias: true,
             map_prior: false,
             geometry_resolution: None,
             stability_blocks: 0,
@@ -962,6 +968,10 @@ impl Context<'_, '_> {
         if self.input.sigma.is_known() {
             scale = scale.max(1.0);
         }
+        if self.options.correct_estimator_bias {
+            params =
+                self.without_estimator_bias(&full_problem, params, estimated, final_loss, scale);
+        }
         let mut scores = BatchScores::new(SCORE_BATCHES);
         let sums = full_problem.pass_batched(
             &params,
@@ -982,6 +992,47 @@ impl Context<'_, '_> {
             iterations,
             scores,
         })
+    }
+
+    /// `params` minus the estimator's second-order bias ([`bias_correction`]) with the final
+    /// pass's weights; `params` unchanged where it cannot be computed.
+    fn without_estimator_bias(
+        &self,
+        problem: &Problem<'_>,
+        params: CalibrationParams,
+        estimated: &[bool; 9],
+        loss: RobustLoss,
+        scale: f64,
+    ) -> CalibrationParams {
+        let known = self.input.sigma.is_known();
+        let noise_factor = if known { 1.0 } else { scale };
+        let w = Weighting {
+            loss,
+            scale,
+            noise_bias_sigma: self.noise_bias_factor() * noise_factor,
+            newton: false,
+            noise_information: false,
+        };
+        let Some((shift, _)) = bias_correction::estimator_bias_shift(
+            problem,
+            &params,
+            estimated,
+            &w,
+            noise_factor,
+            self.prior_term.as_ref(),
+        ) else {
+            return params;
+        };
+        let mut a = params.to_array();
+        for i in 0..9 {
+            a[i] += shift[i];
+        }
+        let corrected = CalibrationParams::from_array(a);
+        if corrected.is_valid() {
+            corrected
+        } else {
+            params
+        }
     }
 
     /// The prior covariance of the held entries (and of the reference error).

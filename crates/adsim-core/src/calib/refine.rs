@@ -615,6 +615,22 @@ impl Problem<'_> {
         }
     }
 
+    /// Residual `r`, effective σ and Jacobian row (all ten columns) of sample `k`'s reference
+    /// and σ at any point `m`, evaluated as the passes evaluate a sample: for
+    /// [`super::bias_correction`], which evaluates around each sample's projection.
+    #[inline(always)]
+    pub(crate) fn residual_at(
+        &self,
+        k: usize,
+        m: [f64; 3],
+        p: &[f64; 9],
+        shape: &Shape,
+        noise_bias_sigma: f64,
+    ) -> Option<(f64, f64, [f64; NP])> {
+        self.evaluate(k, m, p, shape, noise_bias_sigma, true)
+            .map(|s| (s.r, s.sigma_eff, s.jac))
+    }
+
     /// The gradient `Σ ψ(z)·∂z/∂p` and cost `Σ ρ(z)` alone, no normal matrix: what the
     /// quasi-Newton iterations of [`levenberg_marquardt`] need from the full data. The
     /// gradient is [`Problem::pass`]'s (`ω r = ψ(z)/(σ_eff s)`, the same sum without the
