@@ -1097,3 +1097,68 @@ fn horizontal_model_on_a_tilting_road_determines_the_ellipse_shape() {
     assert!(rms(&cal) < 1.5 * SIGMA_NT, "{:?}", cal.residual_after);
     assert!(rms(&bias) > 3.0 * SIGMA_NT, "{:?}", bias.residual_after);
 }
+
+/// The estimator's own second-order bias (`calib::bias_correction`): on partial coverage (a
+/// ±30° table) the radial-residual ML estimate of bias z, the weakly determined direction, is
+/// off by `O(σ²)` independent of N; the same noise draws fitted without the correction show it
+/// beyond 3σ of their mean, with it the mean error is within 2σ of the mean.
+#[test]
+fn estimator_bias_correction_removes_the_partial_coverage_bias() {
+    const N: usize = 40_000;
+    const DRAWS: usize = 8;
+    const SIGMA_NT: f64 = 20.0;
+    let truth = paper_truth_nt();
+    let mut rng = StdRng::seed_from_u64(1_222);
+    let clean: Vec<Vector3<f64>> = (0..N)
+        .map(|_| {
+            let h = body_field(
+                &mut rng,
+                H_INPE_NT,
+                INCLINATION_INPE_RAD,
+                30f64.to_radians(),
+            );
+            truth.distort(&h)
+        })
+        .collect();
+    let draws: Vec<Vec<[f64; 3]>> = (0..DRAWS)
+        .map(|_| {
+            clean
+                .iter()
+                .map(|m| noisy(&mut rng, *m, SIGMA_NT))
+                .collect()
+        })
+        .collect();
+    let mean_error = |correct: bool| {
+        let options = Options {
+            model: ModelChoice::Fixed(Model::Full),
+            correct_estimator_bias: correct,
+            ..Options::default()
+        };
+        let (mut err, mut var) = (0.0, 0.0);
+        for samples in &draws {
+            let cal = run(
+                samples,
+                Magnitudes::Constant(H_INPE_NT),
+                Sigmas::Constant(SIGMA_NT),
+                &options,
+            )
+            .unwrap();
+            err += cal.params.bias.z - truth.bias.z;
+            var += cal.std[2] * cal.std[2];
+        }
+        let n = DRAWS as f64;
+        // The mean error and the σ of the mean (from the reported σ).
+        (err / n, (var / n).sqrt() / n.sqrt())
+    };
+    let (before, sm_before) = mean_error(false);
+    let (after, sm_after) = mean_error(true);
+    assert!(
+        before > 3.0 * sm_before,
+        "without the correction: bias z mean error {before} nT, σ of the mean {sm_before}"
+    );
+    assert!(
+        after.abs() < 2.0 * sm_after,
+        "with the correction: bias z mean error {after} nT, σ of the mean {sm_after} \
+         (without: {before})"
+    );
+}
