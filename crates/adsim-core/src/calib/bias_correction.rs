@@ -26,7 +26,9 @@
 //! estimated parameters only (held ones stay at their values; the reference column is a
 //! consider parameter, not estimated).
 //!
-//! One pass over the samples (eight residual evaluations each), no allocation. The remaining
+//! One pass over the samples (eight residual evaluations each; on more than
+//! [`CORRECTION_SAMPLES`] samples an evenly strided subset of that many, scaled to the full
+//! count), no allocation. The remaining
 //! terms of the second-order bias (the Hessian's noise and third derivatives) are `O(σ²/N)`:
 //! they shrink with the sample count.
 //!
@@ -47,6 +49,12 @@ use crate::float;
 /// information): the Monte Carlo bias of an hour on the ±30° table at 20 nT noise is 3.9σ in
 /// bias z; a flat road's nearly unobservable full model gives 13σ and more.
 pub(crate) const MAX_SHIFT_SIGMAS: f64 = 6.0;
+
+/// Samples (about) the correction is computed on: an evenly strided subset of larger data sets,
+/// its sums scaled to the full count. The correction is a mean of smooth per-sample terms over
+/// the geometry, so its relative sampling error on this many samples is about 1 % (0.005 nT of
+/// the hour on the table's 0.5 nT), while the pass costs a ninth of the hour's 180 000 samples.
+pub(crate) const CORRECTION_SAMPLES: usize = 20_000;
 
 /// `√3`: the cubature's sigma points sit at `±√3 σ` on each axis.
 const SQRT3: f64 = 1.732_050_807_568_877_2;
@@ -75,8 +83,13 @@ pub(crate) fn estimator_bias_shift(
     let mut a = Mat10::zeros();
     let mut g = Vec10::zeros();
     let mut used = 0usize;
-    let stride = problem.stride.max(1);
-    for k in (0..problem.samples.len()).step_by(stride) {
+    let n = problem.samples.len();
+    let stride = problem.stride.max(1) * (n / problem.stride.max(1) / CORRECTION_SAMPLES).max(1);
+    // The subset's sums stand for the problem's own (every `problem.stride`-th sample).
+    let full_count = n.div_ceil(problem.stride.max(1));
+    let subset_count = n.div_ceil(stride);
+    let to_full = full_count as f64 / subset_count.max(1) as f64;
+    for k in (0..n).step_by(stride) {
         let m = problem.samples[k];
         let Some((r, sigma_eff, jac)) = problem.residual_at(k, m, &p, &shape, nb) else {
             continue;
@@ -134,6 +147,8 @@ pub(crate) fn estimator_bias_shift(
     if used == 0 {
         return None;
     }
+    a *= to_full;
+    g *= to_full;
     if let Some(prior) = prior {
         for i in 0..9 {
             if estimated[i] && prior.inv_var[i] > 0.0 {
